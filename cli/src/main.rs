@@ -6,19 +6,7 @@
 use std::process::ExitCode;
 
 use clap::{Parser, Subcommand};
-
-mod atomic;
-mod cold;
-mod commands;
-mod dataset;
-mod error;
-mod features;
-mod frames;
-mod inputs;
-mod mapfile;
-mod paths;
-mod progress;
-mod safetensors_file;
+use topomap_cli::{commands, error, progress};
 
 /// Topological semantic maps from a robot's camera images, after Sousa & Bassani, "Topological Semantic Mapping
 /// by Consolidation of Deep Visual Features".
