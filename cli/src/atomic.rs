@@ -39,6 +39,12 @@ pub fn write_bytes_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
     write_atomic(path, |w| Ok(w.write_all(bytes)?))
 }
 
+/// Fails early, before hours of work, when `path` cannot be written: it is a folder, or its folder is missing
+/// or not writable. Leaves nothing behind.
+pub fn check_writable(path: &Path) -> Result<()> {
+    temp_beside(path).map(drop)
+}
+
 /// A temporary file in the folder of `path` (so the final rename stays on one file system).
 fn temp_beside(path: &Path) -> Result<NamedTempFile> {
     if path.is_dir() {
@@ -51,6 +57,18 @@ fn temp_beside(path: &Path) -> Result<NamedTempFile> {
         Some(p) if !p.as_os_str().is_empty() => p,
         _ => Path::new("."),
     };
+    if !dir.is_dir() {
+        let what = if dir.exists() {
+            "is not a folder"
+        } else {
+            "does not exist"
+        };
+        return Err(crate::bad_input!(
+            "{}: cannot write there: {} {what}",
+            path.display(),
+            dir.display()
+        ));
+    }
     tempfile::Builder::new()
         .prefix(".topomap-")
         .suffix(".tmp")

@@ -96,7 +96,8 @@ pub fn sequence_name(path: &Path) -> String {
 pub fn read_table(path: &Path) -> Result<Frames> {
     let file = std::fs::File::open(path)
         .map_err(|e| bad_input!("{}: cannot open: {e}", path.display()))?;
-    read_table_from(path, file)
+    let len = file.metadata().map_or(0, |m| m.len());
+    read_table_from(path, crate::progress::reading(file, len, "reading"))
 }
 
 /// Reads a feature table from any reader; `path` is used in messages.

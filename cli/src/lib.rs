@@ -26,3 +26,5 @@ pub mod paths;
 pub mod progress;
 /// A deterministic safetensors writer (sorted header, byte-identical for equal inputs).
 pub mod safetensors_file;
+/// Ctrl-C as a request to stop and save; file-size limits as write errors.
+pub mod signals;

@@ -6,7 +6,7 @@
 use std::process::ExitCode;
 
 use clap::{Parser, Subcommand};
-use topomap_cli::{commands, error, progress};
+use topomap_cli::{commands, error, progress, signals};
 
 /// Topological semantic maps from a robot's camera images, after Sousa & Bassani, "Topological Semantic Mapping
 /// by Consolidation of Deep Visual Features".
@@ -38,6 +38,7 @@ enum Command {
 }
 
 fn main() -> ExitCode {
+    signals::ignore_file_size_limit_signal();
     let cli = Cli::parse();
     progress::set_quiet(cli.quiet);
     let result = match cli.command {
@@ -57,7 +58,9 @@ fn main() -> ExitCode {
         Ok(()) => ExitCode::SUCCESS,
         Err(err) => {
             eprintln!("topomap: {err:#}");
-            if error::is_bad_input(&err) {
+            if signals::is_interrupted(&err) {
+                ExitCode::from(signals::EXIT_INTERRUPTED)
+            } else if error::is_bad_input(&err) {
                 ExitCode::from(2)
             } else {
                 ExitCode::from(1)

@@ -4,6 +4,12 @@
 //! `has_last` (u8, n) marking which rows hold a last consolidated vector, `edges` (i64, e × 2). The metadata
 //! header holds JSON strings: `format` = `topomap-map`, `version`, `params`, `last_visited`, `steps`.
 //! Files are written atomically, so a crash never leaves a half-written map.
+//!
+//! A *checkpoint* — the map of a run that has not fed all its inputs yet (`map --checkpoint-every`, Ctrl-C, a
+//! failed final write) — also has the key `checkpoint`: the run's inputs (file name and frame count) and the
+//! position it reached ([`Checkpoint`]). Version 2 is version 1 plus that key; a file is written with the
+//! lowest version that can read it, so finished maps stay version 1 and a version-1 reader refuses a
+//! checkpoint rather than continuing it from the wrong place.
 
 use std::collections::BTreeMap;
 use std::path::Path;
@@ -20,8 +26,51 @@ use crate::safetensors_file::{self, Entry};
 
 /// The `format` value that marks a topomap map file.
 const FORMAT: &str = "topomap-map";
-/// The version this build writes and the newest it reads.
-pub const VERSION: u32 = 1;
+/// The newest version this build reads (and writes, for checkpoints).
+pub const VERSION: u32 = 2;
+/// The version of a finished map, which has no `checkpoint` key.
+const VERSION_WITHOUT_CHECKPOINT: u32 = 1;
+
+/// Where a run stopped: inputs `0..input` were fed whole, and the first `frame` frames of input `input`.
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Checkpoint {
+    /// The run's inputs in order.
+    pub inputs: Vec<CheckpointInput>,
+    /// The input the run reached (`inputs.len()` once every input was fed).
+    pub input: usize,
+    /// Frames of that input already fed.
+    pub frame: usize,
+}
+
+/// One input of a checkpointed run.
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct CheckpointInput {
+    /// The path as given on the command line.
+    pub file: String,
+    /// Its number of frames.
+    pub frames: usize,
+}
+
+impl Checkpoint {
+    /// Checks that the position lies within the inputs.
+    fn validate(&self) -> Result<()> {
+        let fits = match self.inputs.get(self.input) {
+            Some(i) => self.frame < i.frames,
+            None => self.input == self.inputs.len() && self.frame == 0,
+        };
+        if !fits {
+            anyhow::bail!(
+                "metadata key `checkpoint`: frame {} of input {} is outside its {} inputs",
+                self.frame,
+                self.input,
+                self.inputs.len()
+            );
+        }
+        Ok(())
+    }
+}
 
 /// The method's parameters as stored in a map file and printed by `export`.
 #[derive(Debug, Clone, Copy, Serialize, Deserialize)]
@@ -66,11 +115,21 @@ impl From<ParamsJson> for Params {
 
 /// Writes `map` to `path` atomically.
 pub fn save(map: &Map, path: &Path) -> Result<()> {
-    write_bytes_atomic(path, &to_bytes(map)?)
+    save_checkpoint(map, None, path)
+}
+
+/// Writes `map` to `path` atomically, as a checkpoint when `checkpoint` is given.
+pub fn save_checkpoint(map: &Map, checkpoint: Option<&Checkpoint>, path: &Path) -> Result<()> {
+    write_bytes_atomic(path, &to_bytes_checkpoint(map, checkpoint)?)
 }
 
 /// The bytes of a map file.
 pub fn to_bytes(map: &Map) -> Result<Vec<u8>> {
+    to_bytes_checkpoint(map, None)
+}
+
+/// The bytes of a map file, a checkpoint when `checkpoint` is given.
+pub fn to_bytes_checkpoint(map: &Map, checkpoint: Option<&Checkpoint>) -> Result<Vec<u8>> {
     let parts = map.to_parts();
     let (n, d, m) = (
         parts.positions.len() / parts.position_dims.max(1),
@@ -115,9 +174,13 @@ pub fn to_bytes(map: &Map) -> Result<Vec<u8>> {
             &edges_bytes,
         ),
     ];
-    let metadata = BTreeMap::from([
+    let version = match checkpoint {
+        Some(_) => VERSION,
+        None => VERSION_WITHOUT_CHECKPOINT,
+    };
+    let mut metadata = BTreeMap::from([
         ("format".to_string(), FORMAT.to_string()),
-        ("version".to_string(), VERSION.to_string()),
+        ("version".to_string(), version.to_string()),
         (
             "params".to_string(),
             serde_json::to_string(&ParamsJson::from(&parts.params))?,
@@ -128,18 +191,31 @@ pub fn to_bytes(map: &Map) -> Result<Vec<u8>> {
         ),
         ("steps".to_string(), parts.steps.to_string()),
     ]);
+    if let Some(checkpoint) = checkpoint {
+        metadata.insert("checkpoint".into(), serde_json::to_string(checkpoint)?);
+    }
     Ok(safetensors_file::serialize(&tensors, &metadata))
 }
 
 /// Reads a map file; every problem is bad input naming the file.
 pub fn load(path: &Path) -> Result<Map> {
+    Ok(load_checkpoint(path)?.0)
+}
+
+/// Reads a map file and, if it is a checkpoint, where its run stopped.
+pub fn load_checkpoint(path: &Path) -> Result<(Map, Option<Checkpoint>)> {
     let bytes = std::fs::read(path)
         .map_err(|e| bad_input!("{}: cannot read the map: {e}", path.display()))?;
-    from_bytes(&bytes).map_err(|e| bad_input!("{}: {e:#}", path.display()))
+    from_bytes_checkpoint(&bytes).map_err(|e| bad_input!("{}: {e:#}", path.display()))
 }
 
 /// Parses the bytes of a map file.
 pub fn from_bytes(bytes: &[u8]) -> Result<Map> {
+    Ok(from_bytes_checkpoint(bytes)?.0)
+}
+
+/// Parses the bytes of a map file, with its checkpoint if it has one.
+pub fn from_bytes_checkpoint(bytes: &[u8]) -> Result<(Map, Option<Checkpoint>)> {
     let (_, header) = SafeTensors::read_metadata(bytes)
         .map_err(|e| anyhow::anyhow!("not a topomap map file (safetensors header: {e})"))?;
     let meta = header.metadata().clone().unwrap_or_default();
@@ -163,6 +239,13 @@ pub fn from_bytes(bytes: &[u8]) -> Result<Map> {
     let steps: u64 = get("steps")?
         .parse()
         .context("metadata key `steps` is not a number")?;
+    let checkpoint: Option<Checkpoint> = meta
+        .get("checkpoint")
+        .map(|c| serde_json::from_str(c).context("metadata key `checkpoint`"))
+        .transpose()?;
+    if let Some(c) = &checkpoint {
+        c.validate()?;
+    }
 
     let tensors =
         SafeTensors::deserialize(bytes).map_err(|e| anyhow::anyhow!("corrupt map file: {e}"))?;
@@ -219,7 +302,7 @@ pub fn from_bytes(bytes: &[u8]) -> Result<Map> {
         last_visited,
         steps,
     };
-    Ok(Map::from_parts(parts)?)
+    Ok((Map::from_parts(parts)?, checkpoint))
 }
 
 /// The tensor `name`, checked for dtype and rank.
@@ -251,4 +334,99 @@ fn from_le<T, const N: usize>(bytes: &[u8], f: fn([u8; N]) -> T) -> Vec<T> {
         .chunks_exact(N)
         .map(|c| f(c.try_into().expect("chunk of N bytes")))
         .collect()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn small_map() -> Map {
+        let mut map = Map::new(Params::default(), 2, 2).unwrap();
+        for (k, x) in [0.0, 0.5, 2.0].iter().enumerate() {
+            map.step(&[*x, 0.0], &[k as f32, 1.0]).unwrap();
+        }
+        map
+    }
+
+    fn version_and_keys(bytes: &[u8]) -> (String, Vec<String>) {
+        let (_, header) = SafeTensors::read_metadata(bytes).unwrap();
+        let meta = header.metadata().clone().unwrap();
+        let mut keys: Vec<String> = meta.keys().cloned().collect();
+        keys.sort();
+        (meta["version"].clone(), keys)
+    }
+
+    fn checkpoint(input: usize, frame: usize) -> Checkpoint {
+        Checkpoint {
+            inputs: vec![
+                CheckpointInput {
+                    file: "a.csv".into(),
+                    frames: 3,
+                },
+                CheckpointInput {
+                    file: "b.csv".into(),
+                    frames: 2,
+                },
+            ],
+            input,
+            frame,
+        }
+    }
+
+    #[test]
+    fn a_finished_map_is_version_1_without_a_checkpoint_key() {
+        let bytes = to_bytes(&small_map()).unwrap();
+        let (version, keys) = version_and_keys(&bytes);
+        assert_eq!(version, "1");
+        assert_eq!(
+            keys,
+            ["format", "last_visited", "params", "steps", "version"]
+        );
+        assert_eq!(from_bytes_checkpoint(&bytes).unwrap().1, None);
+    }
+
+    #[test]
+    fn a_checkpoint_is_version_2_and_round_trips() {
+        let map = small_map();
+        let c = checkpoint(1, 1);
+        let bytes = to_bytes_checkpoint(&map, Some(&c)).unwrap();
+        assert_eq!(version_and_keys(&bytes).0, "2");
+        let (back, back_c) = from_bytes_checkpoint(&bytes).unwrap();
+        assert_eq!(back_c, Some(c));
+        // The map itself is unchanged: its finished file is byte-identical to the original's.
+        assert_eq!(to_bytes(&back).unwrap(), to_bytes(&map).unwrap());
+    }
+
+    #[test]
+    fn positions_outside_the_inputs_are_refused() {
+        // Input 0 has 3 frames: frame 3 is past its end (that position is spelled (1, 0)); input 2 is the end
+        // of the run, where only frame 0 makes sense.
+        for (input, frame, ok) in [
+            (0, 2, true),
+            (0, 3, false),
+            (1, 1, true),
+            (2, 0, true),
+            (2, 1, false),
+            (3, 0, false),
+        ] {
+            let bytes = to_bytes_checkpoint(&small_map(), Some(&checkpoint(input, frame))).unwrap();
+            let result = from_bytes_checkpoint(&bytes);
+            assert_eq!(result.is_ok(), ok, "({input}, {frame}): {:?}", result.err());
+        }
+    }
+
+    #[test]
+    fn a_newer_version_is_refused_with_the_versions() {
+        let mut bytes = to_bytes_checkpoint(&small_map(), Some(&checkpoint(0, 0))).unwrap();
+        let at = bytes
+            .windows(13)
+            .position(|w| w == b"\"version\":\"2\"")
+            .unwrap();
+        bytes[at + 11] = b'3';
+        let err = from_bytes(&bytes).unwrap_err();
+        assert_eq!(
+            err.to_string(),
+            "map format version 3 is newer than this topomap reads (2); upgrade topomap"
+        );
+    }
 }

@@ -4,7 +4,7 @@
 use std::io::IsTerminal;
 use std::sync::atomic::{AtomicBool, Ordering};
 
-use indicatif::{ProgressBar, ProgressStyle};
+use indicatif::{ProgressBar, ProgressFinish, ProgressStyle};
 
 static QUIET: AtomicBool = AtomicBool::new(false);
 
@@ -51,4 +51,12 @@ pub fn bytes_bar(len: Option<u64>, what: &str) -> ProgressBar {
         .expect("valid template")
         .progress_chars("=> ");
     ProgressBar::new(len.unwrap_or(0)).with_style(style)
+}
+
+/// Wraps `reader` of a `len`-byte file so that reading it advances a bytes bar labelled `what` (hidden unless
+/// stderr is a terminal); the bar clears itself when the reader is dropped, on success or error alike.
+pub fn reading<R: std::io::Read>(reader: R, len: u64, what: &str) -> impl std::io::Read {
+    bytes_bar(Some(len), what)
+        .with_finish(ProgressFinish::AndClear)
+        .wrap_read(reader)
 }

@@ -1,30 +1,40 @@
 //! `topomap map`: build (or continue) a topological map from inputs fed in the order given.
 
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 
-use anyhow::Result;
+use anyhow::{Context, Result};
 use topomap_mapper::{Map, Params};
 
 use crate::error::bad;
 use crate::frames::Frames;
 use crate::inputs::InputArgs;
-use crate::{bad_input, inputs, mapfile, status};
+use crate::mapfile::{Checkpoint, CheckpointInput};
+use crate::{atomic, bad_input, inputs, mapfile, progress, signals, status};
 
 /// Build a topological map from inputs fed in the order given.
 ///
+/// Ctrl-C stops after the current step and writes the map so far (exit code 130); `--resume` continues it.
+///
 /// Example: topomap map --input freiburg_seq1_cloudy1.csv --input freiburg_seq2_cloudy1.csv --output fr.map
+///
+/// Example: topomap map -i seq1.csv -i seq2.csv -o fr.map --checkpoint-every 1000    (after a crash, add: --resume fr.map)
 #[derive(Debug, clap::Args)]
 pub struct Args {
     /// Input frames: a feature table (CSV with x, y[, z] and feature columns), a feature file from `extract`,
     /// or an image dataset (with --weights). Repeat to feed several in order.
     #[arg(long = "input", short, required = true, value_name = "FILE")]
     pub inputs: Vec<PathBuf>,
-    /// Continue this saved map instead of starting an empty one (its parameters are kept).
+    /// Continue this saved map instead of starting an empty one (its parameters are kept). A checkpoint
+    /// (--checkpoint-every, Ctrl-C) continues where its run stopped, given the same inputs; it may be --output.
     #[arg(long, value_name = "MAP")]
     pub resume: Option<PathBuf>,
     /// Where to write the map (written atomically).
     #[arg(long, short, value_name = "MAP")]
     pub output: PathBuf,
+    /// Also write the map to --output every N mapping steps, with the input position reached, so that a crashed
+    /// run can be continued with --resume.
+    #[arg(long, value_name = "N")]
+    pub checkpoint_every: Option<u64>,
     #[command(flatten)]
     pub params: ParamArgs,
     #[command(flatten)]
@@ -95,39 +105,148 @@ impl ParamArgs {
 }
 
 pub fn run(args: Args) -> Result<()> {
-    let mut map = match &args.resume {
+    if args.checkpoint_every == Some(0) {
+        return Err(bad_input!("--checkpoint-every must be at least 1"));
+    }
+    let (mut map, checkpoint) = match &args.resume {
         Some(path) => {
-            if args.params.any() {
+            let (map, checkpoint) = mapfile::load_checkpoint(path)?;
+            if args.params.any() && args.params.apply(*map.params())? != *map.params() {
                 return Err(bad_input!(
-                    "--resume {}: the map keeps its own parameters; drop the parameter flags",
+                    "--resume {}: the map keeps its own parameters; drop the parameter flags that differ",
                     path.display()
                 ));
             }
-            Some(mapfile::load(path)?)
+            (Some(map), checkpoint)
         }
-        None => None,
+        None => (None, None),
     };
-    let params = args.params.apply(Params::default())?;
+    let params = match &map {
+        Some(map) => *map.params(),
+        None => args.params.apply(Params::default())?,
+    };
+    atomic::check_writable(&args.output)?;
     // Read every input before mapping, so that a bad file fails before any work.
     let inputs = inputs::load_all(&args.inputs, &args.sources)?;
-    for frames in &inputs {
+    let run_inputs: Vec<CheckpointInput> = args
+        .inputs
+        .iter()
+        .zip(&inputs)
+        .map(|(path, frames)| CheckpointInput {
+            file: path.display().to_string(),
+            frames: frames.len(),
+        })
+        .collect();
+    let start = match (&checkpoint, &args.resume) {
+        (Some(c), Some(path)) => resume_position(c, &run_inputs, path)?,
+        _ => (0, 0),
+    };
+    let to_feed = inputs.iter().map(Frames::len).sum::<usize>()
+        - inputs[..start.0].iter().map(Frames::len).sum::<usize>()
+        - start.1;
+    if start != (0, 0) {
+        status!(
+            "resuming after frame {} of {} ({} frames to go)",
+            start.1,
+            args.inputs[start.0].display(),
+            to_feed
+        );
+    }
+
+    signals::catch_ctrl_c()?;
+    let bar = progress::bar(to_feed as u64, "mapping");
+    let checkpoint_at = |map: &Map, (input, frame)| {
+        let checkpoint = Checkpoint {
+            inputs: run_inputs.clone(),
+            input,
+            frame,
+        };
+        mapfile::save_checkpoint(map, Some(&checkpoint), &args.output)
+    };
+    for (i, frames) in inputs.iter().enumerate().skip(start.0) {
         let map = match &mut map {
             Some(map) => map,
             None => map
                 .insert(Map::new(params, frames.position_dims, frames.feature_dims).map_err(bad)?),
         };
-        feed(map, frames)?;
+        check_dims(map, frames)?;
+        let first = if i == start.0 { start.1 } else { 0 };
+        for k in first..frames.len() {
+            map.step(frames.position(k), frames.feature(k))
+                .map_err(bad)?;
+            bar.inc(1);
+            let reached = if k + 1 == frames.len() {
+                (i + 1, 0)
+            } else {
+                (i, k + 1)
+            };
+            if reached.0 == inputs.len() {
+                break; // the final map follows
+            }
+            if signals::interrupted() {
+                bar.finish_and_clear();
+                checkpoint_at(map, reached)?;
+                return Err(anyhow::Error::new(signals::Interrupted(format!(
+                    "interrupted after frame {} of {}: the map so far is in {}; continue with the same command and --resume {}",
+                    k + 1,
+                    frames.source.display(),
+                    args.output.display(),
+                    args.output.display()
+                ))));
+            }
+            if args.checkpoint_every.is_some_and(|n| map.steps() % n == 0) {
+                checkpoint_at(map, reached)
+                    .with_context(|| format!("checkpoint after {} steps", map.steps()))?;
+            }
+        }
     }
+    bar.finish_and_clear();
     let map = map.expect("at least one input");
     mapfile::save(&map, &args.output)?;
     status!(
-        "{} frames -> {} nodes, {} edges: {}",
-        inputs.iter().map(Frames::len).sum::<usize>(),
+        "{to_feed} frames -> {} nodes, {} edges: {}",
         map.len(),
         map.edge_count(),
         args.output.display()
     );
     Ok(())
+}
+
+/// Where to continue the run `checkpoint` stopped, given this run's inputs: the same files (by name, as paths
+/// may be spelled differently) with the same frame counts, in the same order.
+fn resume_position(
+    checkpoint: &Checkpoint,
+    inputs: &[CheckpointInput],
+    map_path: &Path,
+) -> Result<(usize, usize)> {
+    let name = |file: &str| {
+        Path::new(file)
+            .file_name()
+            .map(|n| n.to_os_string())
+            .unwrap_or_default()
+    };
+    let same = checkpoint.inputs.len() == inputs.len()
+        && checkpoint
+            .inputs
+            .iter()
+            .zip(inputs)
+            .all(|(a, b)| name(&a.file) == name(&b.file) && a.frames == b.frames);
+    if !same {
+        let list = |inputs: &[CheckpointInput]| {
+            inputs
+                .iter()
+                .map(|i| format!("{} ({} frames)", i.file, i.frames))
+                .collect::<Vec<_>>()
+                .join(", ")
+        };
+        return Err(bad_input!(
+            "--resume {}: a checkpoint of a run over {}; to continue it give the same --input files in the same order, not {}",
+            map_path.display(),
+            list(&checkpoint.inputs),
+            list(inputs)
+        ));
+    }
+    Ok((checkpoint.input, checkpoint.frame))
 }
 
 /// Feeds every frame to the map, checking first that the dimensions agree.

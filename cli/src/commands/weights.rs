@@ -10,6 +10,8 @@ use crate::error::bad;
 use crate::{paths, progress, status};
 
 /// Convert, inspect or download model weights.
+///
+/// Example: topomap weights download && topomap weights inspect ~/.local/share/topomap/googlenet.safetensors
 #[derive(Debug, clap::Subcommand)]
 pub enum Weights {
     Convert(ConvertArgs),

@@ -7,6 +7,8 @@ use rand_chacha::ChaCha8Rng;
 pub mod topology;
 
 /// Run one of the paper's experiments.
+///
+/// Example: topomap eval topology --data ../shared/data/cold --runs 10 --seed 0
 #[derive(Debug, clap::Subcommand)]
 pub enum Eval {
     Topology(topology::Args),

@@ -1,0 +1,787 @@
+//! The bad-input catalogue: every command, fed what users (and the internet) really feed it, must exit with
+//! code 2 and one line `topomap: …` naming the file (or flag) and the problem, and leave no output behind —
+//! no output file, no temporary file, nothing on stdout.
+
+mod common;
+
+use std::path::{Path, PathBuf};
+use std::sync::OnceLock;
+
+use common::{tempdir, topomap, write};
+use topomap_cli::mapfile::{self, Checkpoint, CheckpointInput};
+use topomap_cli::safetensors_file::{serialize, Entry};
+
+/// A walk with 2-d features and place labels (three nodes at λ = 0.9).
+const WALK: &str = "frame,x,y,place,f0,f1\n0,0,0,corridor,1,0\n1,0.1,0,corridor,1,0.5\n\
+2,1,0,office,0,1\n3,1.2,0,office,0.2,1\n4,2,0,kitchen,0,0\n5,2.1,0,kitchen,0.5,0.5\n";
+
+/// Random GoogLeNet weights, written once per run of this test binary (`topomap weights random`).
+fn googlenet_weights() -> &'static Path {
+    static WEIGHTS: OnceLock<PathBuf> = OnceLock::new();
+    WEIGHTS.get_or_init(|| {
+        let dir = Path::new(env!("CARGO_TARGET_TMPDIR")).join("bad_input");
+        std::fs::create_dir_all(&dir).unwrap();
+        let path = dir.join("random-googlenet.safetensors");
+        topomap([
+            "weights",
+            "random",
+            "--seed",
+            "1",
+            "-o",
+            path.to_str().unwrap(),
+        ])
+        .ok();
+        path
+    })
+}
+
+fn s(p: &Path) -> String {
+    p.display().to_string()
+}
+
+/// A safetensors file of f32 zeros with the given tensors.
+fn safetensors(path: &Path, tensors: &[(&str, &[usize])], meta: &[(&str, &str)]) -> PathBuf {
+    let data: Vec<Vec<u8>> = tensors
+        .iter()
+        .map(|(_, shape)| vec![0u8; 4 * shape.iter().product::<usize>()])
+        .collect();
+    let entries: Vec<Entry> = tensors
+        .iter()
+        .zip(&data)
+        .map(|((name, shape), data)| Entry {
+            name,
+            dtype: safetensors::Dtype::F32,
+            shape: shape.to_vec(),
+            data,
+        })
+        .collect();
+    let meta = meta
+        .iter()
+        .map(|(k, v)| (k.to_string(), v.to_string()))
+        .collect();
+    std::fs::write(path, serialize(&entries, &meta)).unwrap();
+    path.to_path_buf()
+}
+
+/// One row of the catalogue: what is wrong, the command line, and what the message must contain.
+struct Case {
+    what: &'static str,
+    args: Vec<String>,
+    expect: Vec<&'static str>,
+}
+
+fn case(what: &'static str, args: &[&str], expect: &[&'static str]) -> Case {
+    Case {
+        what,
+        args: args.iter().map(|a| a.to_string()).collect(),
+        expect: expect.to_vec(),
+    }
+}
+
+#[test]
+fn every_bad_input_exits_2_with_one_line_naming_the_file_and_leaves_nothing() {
+    let dir = tempdir();
+    let d = dir.path();
+    // Every output of the catalogue goes here; it must still be empty after each case.
+    let out_dir = d.join("out");
+    std::fs::create_dir(&out_dir).unwrap();
+    let out = |name: &str| s(&out_dir.join(name));
+
+    let walk = s(&write(d, "walk.csv", WALK));
+    let walk_map = d.join("walk.map");
+    topomap(["map", "-i", &walk, "-o", &s(&walk_map)]).ok();
+    let walk_map = s(&walk_map);
+    let model = s(&d.join("places.model"));
+    topomap(["train-places", "-i", &walk, "--epochs", "5", "-o", &model]).ok();
+    let weights = s(googlenet_weights());
+
+    let empty_csv = s(&write(d, "empty.csv", ""));
+    let header_only = s(&write(d, "header.csv", "x,y,f0\n"));
+    let nan = s(&write(d, "nan.csv", "x,y,f0\n0,0,1\nNaN,0,1\n"));
+    let inf_feature = s(&write(d, "inf.csv", "x,y,f0\n0,0,inf\n"));
+    let dup = s(&write(d, "dup.csv", "x,y,f0,f0\n0,0,1,2\n"));
+    let ragged = s(&write(d, "ragged.csv", "x,y,f0\n0,0,1\n1,0\n"));
+    let no_y = s(&write(d, "noy.csv", "x,f0\n0,1\n"));
+    let three_d = s(&write(d, "pos3.csv", "x,y,z,f0,f1\n0,0,0,1,2\n"));
+    let three_features = s(&write(d, "three.csv", "x,y,f0,f1,f2\n0,0,1,2,3\n"));
+    let no_labels = s(&write(d, "nolabels.csv", "x,y,f0,f1\n0,0,1,2\n"));
+    let one_class = s(&write(
+        d,
+        "oneclass.csv",
+        "x,y,place,f0\n0,0,office,1\n1,0,office,2\n",
+    ));
+    let text_input = s(&write(d, "notes.txt", "hello\n"));
+    let missing = s(&d.join("missing.csv"));
+    let not_a_map = s(&write(d, "text.map", "this is not a map\n"));
+    let zero_map = s(&write(d, "zero.map", ""));
+    let folder = d.join("folder");
+    std::fs::create_dir(&folder).unwrap();
+    let folder = s(&folder);
+    let regular = s(&write(d, "regular.txt", "a file, not a folder\n"));
+
+    // A map written by a newer topomap: the same file with a higher version (same length, same header size).
+    let mut bytes = std::fs::read(&walk_map).unwrap();
+    let at = bytes
+        .windows(13)
+        .position(|w| w == b"\"version\":\"1\"")
+        .expect("a version-1 map");
+    bytes[at + 11] = b'9';
+    let newer = d.join("newer.map");
+    std::fs::write(&newer, bytes).unwrap();
+    let newer = s(&newer);
+    // A checkpoint of a run over another input.
+    let checkpoint = d.join("checkpoint.map");
+    mapfile::save_checkpoint(
+        &mapfile::load(Path::new(&walk_map)).unwrap(),
+        Some(&Checkpoint {
+            inputs: vec![CheckpointInput {
+                file: "other.csv".into(),
+                frames: 10,
+            }],
+            input: 0,
+            frame: 6,
+        }),
+        &checkpoint,
+    )
+    .unwrap();
+    let checkpoint = s(&checkpoint);
+
+    let corrupt_features = s(&write(d, "corrupt.safetensors", "garbage, not safetensors"));
+    let map_as_features = d.join("map.safetensors");
+    std::fs::copy(&walk_map, &map_as_features).unwrap();
+    let map_as_features = s(&map_as_features);
+    // Weights of another network: a classifier whose layers GoogLeNet does not have.
+    let other_net = s(&safetensors(
+        &d.join("resnet.safetensors"),
+        &[("conv1.weight", &[4, 3, 7, 7]), ("fc.weight", &[10, 512])],
+        &[],
+    ));
+    let empty_pth = s(&write(d, "empty.pth", ""));
+    let text_pth = s(&write(
+        d,
+        "text.pth",
+        "import os; os.system('echo pwned')\n",
+    ));
+
+    // Image datasets: a 0-byte JPEG in a COLD folder, a text file posing as an image, a badly named image.
+    let zero_jpeg = d.join("seq_zero");
+    std::fs::create_dir_all(zero_jpeg.join("std_cam")).unwrap();
+    std::fs::write(zero_jpeg.join("std_cam/t1.0_x0.0_y0.0_a0.0.jpeg"), b"").unwrap();
+    let zero_jpeg = s(&zero_jpeg);
+    let bad_name = d.join("seq_name");
+    std::fs::create_dir_all(bad_name.join("std_cam")).unwrap();
+    std::fs::write(bad_name.join("std_cam/holiday.jpeg"), b"").unwrap();
+    let bad_name = s(&bad_name);
+    write(d, "readme.jpg", "a text file with an image's name\n");
+    let text_image = s(&write(d, "images.csv", "image,x,y\nreadme.jpg,0,0\n"));
+    let missing_image = s(&write(d, "gone.csv", "image,x,y\nnowhere.jpg,0,0\n"));
+    let cold_missing = d.join("cold_empty");
+    std::fs::create_dir(&cold_missing).unwrap();
+    let cold_missing = s(&cold_missing);
+
+    let cases = vec![
+        // map: feature tables
+        case(
+            "empty CSV",
+            &["map", "-i", &empty_csv, "-o", &out("a.map")],
+            &["empty.csv", "empty file"],
+        ),
+        case(
+            "header only",
+            &["map", "-i", &header_only, "-o", &out("a.map")],
+            &["header.csv", "no rows"],
+        ),
+        case(
+            "NaN position",
+            &["map", "-i", &nan, "-o", &out("a.map")],
+            &["nan.csv:3", "`x`", "not a finite number"],
+        ),
+        case(
+            "infinite feature",
+            &["map", "-i", &inf_feature, "-o", &out("a.map")],
+            &["inf.csv:2", "`f0`", "not a finite"],
+        ),
+        case(
+            "duplicate CSV header",
+            &["map", "-i", &dup, "-o", &out("a.map")],
+            &["dup.csv:1", "duplicate column `f0`"],
+        ),
+        case(
+            "ragged row",
+            &["map", "-i", &ragged, "-o", &out("a.map")],
+            &["ragged.csv:3", "2 fields", "3 columns"],
+        ),
+        case(
+            "no y column",
+            &["map", "-i", &no_y, "-o", &out("a.map")],
+            &["noy.csv:1", "no `y` column"],
+        ),
+        case(
+            "missing input",
+            &["map", "-i", &missing, "-o", &out("a.map")],
+            &["missing.csv", "cannot open"],
+        ),
+        case(
+            "unknown input kind",
+            &["map", "-i", &text_input, "-o", &out("a.map")],
+            &["notes.txt", "unknown input kind"],
+        ),
+        case(
+            "a folder that is no dataset",
+            &["map", "-i", &folder, "-o", &out("a.map")],
+            &["folder", "not a COLD sequence folder"],
+        ),
+        case(
+            "mismatched feature dims between inputs",
+            &[
+                "map",
+                "-i",
+                &walk,
+                "-i",
+                &three_features,
+                "-o",
+                &out("a.map"),
+            ],
+            &["three.csv", "3-d features", "2-d"],
+        ),
+        case(
+            "mismatched feature dims between map and input",
+            &[
+                "map",
+                "-i",
+                &three_features,
+                "--resume",
+                &walk_map,
+                "-o",
+                &out("a.map"),
+            ],
+            &["three.csv", "3-d features, but the map holds 2-d"],
+        ),
+        case(
+            "corrupt feature file",
+            &["map", "-i", &corrupt_features, "-o", &out("a.map")],
+            &["corrupt.safetensors", "not a feature file"],
+        ),
+        case(
+            "a map given as features",
+            &["map", "-i", &map_as_features, "-o", &out("a.map")],
+            &["map.safetensors", "map file, not a feature file"],
+        ),
+        // map: parameters and outputs
+        case(
+            "negative lambda",
+            &["map", "-i", &walk, "-o", &out("a.map"), "--lambda=-1"],
+            &["lambda", "-1", "out of range"],
+        ),
+        case(
+            "zero alpha",
+            &["map", "-i", &walk, "-o", &out("a.map"), "--alpha", "0"],
+            &["alpha", "0", "out of range"],
+        ),
+        case(
+            "gamma above 1",
+            &["map", "-i", &walk, "-o", &out("a.map"), "--gamma", "1.5"],
+            &["gamma", "1.5"],
+        ),
+        case(
+            "zero checkpoint interval",
+            &[
+                "map",
+                "-i",
+                &walk,
+                "-o",
+                &out("a.map"),
+                "--checkpoint-every",
+                "0",
+            ],
+            &["--checkpoint-every", "at least 1"],
+        ),
+        case(
+            "output is a folder",
+            &["map", "-i", &walk, "-o", &s(&out_dir)],
+            &["out", "is a directory"],
+        ),
+        case(
+            "output inside a regular file",
+            &["map", "-i", &walk, "-o", &format!("{regular}/a.map")],
+            &["regular.txt", "not a folder"],
+        ),
+        case(
+            "output folder missing",
+            &["map", "-i", &walk, "-o", &out("no/such/a.map")],
+            &["a.map", "does not exist"],
+        ),
+        // map files
+        case(
+            "resume from a text file",
+            &[
+                "map",
+                "-i",
+                &walk,
+                "--resume",
+                &not_a_map,
+                "-o",
+                &out("a.map"),
+            ],
+            &["text.map", "not a topomap map file"],
+        ),
+        case(
+            "map from a newer format version",
+            &["map", "-i", &walk, "--resume", &newer, "-o", &out("a.map")],
+            &["newer.map", "version 9 is newer"],
+        ),
+        case(
+            "resume with other parameters",
+            &[
+                "map",
+                "-i",
+                &walk,
+                "--resume",
+                &walk_map,
+                "--lambda",
+                "2",
+                "-o",
+                &out("a.map"),
+            ],
+            &["walk.map", "parameter"],
+        ),
+        case(
+            "checkpoint of a run over other inputs",
+            &[
+                "map",
+                "-i",
+                &walk,
+                "--resume",
+                &checkpoint,
+                "-o",
+                &out("a.map"),
+            ],
+            &[
+                "checkpoint.map",
+                "other.csv (10 frames)",
+                "walk.csv (6 frames)",
+            ],
+        ),
+        case(
+            "export a 0-byte map",
+            &["export", "--map", &zero_map],
+            &["zero.map", "not a topomap map file"],
+        ),
+        case(
+            "export a missing map",
+            &["export", "--map", &s(&d.join("gone.map"))],
+            &["gone.map", "cannot read"],
+        ),
+        case(
+            "export a folder",
+            &["export", "--map", &folder],
+            &["folder", "cannot read"],
+        ),
+        // plot
+        case(
+            "plot to an unknown format",
+            &[
+                "plot",
+                "--map",
+                &walk_map,
+                "-i",
+                &walk,
+                "-o",
+                &out("fig.jpg"),
+            ],
+            &["fig.jpg", "svg", "png"],
+        ),
+        case(
+            "plot zero width",
+            &[
+                "plot",
+                "--map",
+                &walk_map,
+                "-o",
+                &out("fig.svg"),
+                "--width",
+                "0",
+            ],
+            &["--width", "0"],
+        ),
+        case(
+            "plot a bad trajectory",
+            &[
+                "plot",
+                "--map",
+                &walk_map,
+                "-i",
+                &nan,
+                "-o",
+                &out("fig.svg"),
+            ],
+            &["nan.csv:3", "not a finite"],
+        ),
+        // localize
+        case(
+            "localize top 0",
+            &["localize", "--map", &walk_map, "-i", &walk, "--top", "0"],
+            &["--top", "at least 1"],
+        ),
+        case(
+            "localize zero slope",
+            &["localize", "--map", &walk_map, "-i", &walk, "--slope", "0"],
+            &["slope", "0"],
+        ),
+        case(
+            "localize mismatched dims",
+            &["localize", "--map", &walk_map, "-i", &three_features],
+            &["three.csv", "3-d features", "2-d"],
+        ),
+        case(
+            "localize 3-d positions on a 2-d map",
+            &["localize", "--map", &walk_map, "-i", &three_d],
+            &["pos3.csv", "3-d positions, but the map holds 2-d"],
+        ),
+        // train-places and classify
+        case(
+            "unknown label column",
+            &[
+                "train-places",
+                "-i",
+                &walk,
+                "--label",
+                "room",
+                "-o",
+                &out("p.model"),
+            ],
+            &["walk.csv", "no `room` labels", "place"],
+        ),
+        case(
+            "no label columns at all",
+            &["train-places", "-i", &no_labels, "-o", &out("p.model")],
+            &["nolabels.csv", "no `place` labels", "none"],
+        ),
+        case(
+            "a single class",
+            &["train-places", "-i", &one_class, "-o", &out("p.model")],
+            &["office", "two classes"],
+        ),
+        case(
+            "zero epochs",
+            &[
+                "train-places",
+                "-i",
+                &walk,
+                "--epochs",
+                "0",
+                "-o",
+                &out("p.model"),
+            ],
+            &["epochs"],
+        ),
+        case(
+            "zero hidden units",
+            &[
+                "train-places",
+                "-i",
+                &walk,
+                "--hidden",
+                "0",
+                "-o",
+                &out("p.model"),
+            ],
+            &["hidden"],
+        ),
+        case(
+            "negative learning rate",
+            &[
+                "train-places",
+                "-i",
+                &walk,
+                "--lr=-0.1",
+                "-o",
+                &out("p.model"),
+            ],
+            &["lr", "-0.1"],
+        ),
+        case(
+            "classify with a text model",
+            &["classify", "--map", &walk_map, "--model", &text_input],
+            &["notes.txt"],
+        ),
+        case(
+            "classify with a map as the model",
+            &["classify", "--map", &walk_map, "--model", &walk_map],
+            &["walk.map"],
+        ),
+        case(
+            "classify mismatched dims",
+            &["classify", "-i", &three_features, "--model", &model],
+            &["three.csv", "3"],
+        ),
+        // objects and find
+        case(
+            "objects without fc weights",
+            &["objects", "--map", &walk_map, "--weights", &other_net],
+            &["resnet.safetensors", "fc"],
+        ),
+        case(
+            "objects on a 2-d map",
+            &["objects", "--map", &walk_map, "--weights", &weights],
+            &["walk.map", "2-d features", "1024-d"],
+        ),
+        case(
+            "find an unknown class",
+            &[
+                "find",
+                "--map",
+                &walk_map,
+                "--weights",
+                &weights,
+                "--class",
+                "unicorn",
+            ],
+            &["unicorn"],
+        ),
+        case(
+            "objects top 0",
+            &[
+                "objects",
+                "--map",
+                &walk_map,
+                "--weights",
+                &weights,
+                "--top",
+                "0",
+            ],
+            &["--top", "at least 1"],
+        ),
+        // extract (images through GoogLeNet)
+        case(
+            "a 0-byte JPEG",
+            &[
+                "extract",
+                "-i",
+                &zero_jpeg,
+                "--weights",
+                &weights,
+                "-o",
+                &out("f.safetensors"),
+            ],
+            &["t1.0_x0.0_y0.0_a0.0.jpeg"],
+        ),
+        case(
+            "a text file as an image",
+            &[
+                "extract",
+                "-i",
+                &text_image,
+                "--weights",
+                &weights,
+                "-o",
+                &out("f.safetensors"),
+            ],
+            &["readme.jpg"],
+        ),
+        case(
+            "a missing image",
+            &[
+                "extract",
+                "-i",
+                &missing_image,
+                "--weights",
+                &weights,
+                "-o",
+                &out("f.safetensors"),
+            ],
+            &["nowhere.jpg"],
+        ),
+        case(
+            "a badly named COLD image",
+            &[
+                "extract",
+                "-i",
+                &bad_name,
+                "--weights",
+                &weights,
+                "-o",
+                &out("f.safetensors"),
+            ],
+            &["holiday.jpeg", "not a COLD image name"],
+        ),
+        case(
+            "a COLD folder without std_cam",
+            &[
+                "extract",
+                "-i",
+                &cold_missing,
+                "--weights",
+                &weights,
+                "-o",
+                &out("f.safetensors"),
+            ],
+            &["cold_empty", "std_cam"],
+        ),
+        case(
+            "weights of another network",
+            &[
+                "extract",
+                "-i",
+                &text_image,
+                "--weights",
+                &other_net,
+                "-o",
+                &out("f.safetensors"),
+            ],
+            &["resnet.safetensors"],
+        ),
+        case(
+            "weights that are not safetensors",
+            &[
+                "extract",
+                "-i",
+                &text_image,
+                "--weights",
+                &text_input,
+                "-o",
+                &out("f.safetensors"),
+            ],
+            &["notes.txt"],
+        ),
+        case(
+            "extract a feature table",
+            &[
+                "extract",
+                "-i",
+                &walk,
+                "--weights",
+                &weights,
+                "-o",
+                &out("f.safetensors"),
+            ],
+            &["walk.csv", "not an image dataset"],
+        ),
+        case(
+            "zero threads",
+            &[
+                "extract",
+                "-i",
+                &text_image,
+                "--weights",
+                &weights,
+                "--threads",
+                "0",
+                "-o",
+                &out("f.safetensors"),
+            ],
+            &["--threads", "at least 1"],
+        ),
+        case(
+            "zero batch",
+            &[
+                "extract",
+                "-i",
+                &text_image,
+                "--weights",
+                &weights,
+                "--batch",
+                "0",
+                "-o",
+                &out("f.safetensors"),
+            ],
+            &["--batch", "at least 1"],
+        ),
+        // weights
+        case(
+            "convert a 0-byte .pth",
+            &[
+                "weights",
+                "convert",
+                &empty_pth,
+                "-o",
+                &out("w.safetensors"),
+            ],
+            &["empty.pth"],
+        ),
+        case(
+            "convert a text file posing as .pth",
+            &["weights", "convert", &text_pth, "-o", &out("w.safetensors")],
+            &["text.pth"],
+        ),
+        case(
+            "inspect a text file",
+            &["weights", "inspect", &text_input],
+            &["notes.txt"],
+        ),
+        case(
+            "random weights into a folder",
+            &["weights", "random", "-o", &s(&out_dir)],
+            &["out", "is a directory"],
+        ),
+        // eval
+        case(
+            "eval topology with zero runs",
+            &["eval", "topology", "--data", &folder, "--runs", "0"],
+            &["--runs", "at least 1"],
+        ),
+        case(
+            "eval topology on a missing folder",
+            &["eval", "topology", "--data", &s(&d.join("nodata"))],
+            &["nodata"],
+        ),
+        case(
+            "eval topology on a folder without sequences",
+            &["eval", "topology", "--data", &folder],
+            &["folder"],
+        ),
+    ];
+    assert!(cases.len() >= 30);
+
+    let mut failures = Vec::new();
+    for c in &cases {
+        let run = topomap(&c.args);
+        let msg = run.stderr.trim_end();
+        let mut problems = Vec::new();
+        if run.code != 2 {
+            problems.push(format!("exit code {}", run.code));
+        }
+        if msg.lines().count() != 1 || !msg.starts_with("topomap: ") {
+            problems.push("not one `topomap: …` line".to_string());
+        }
+        for part in &c.expect {
+            if !msg.contains(part) {
+                problems.push(format!("no {part:?}"));
+            }
+        }
+        if !run.stdout.is_empty() {
+            problems.push(format!("stdout: {:?}", run.stdout));
+        }
+        let left: Vec<String> = std::fs::read_dir(&out_dir)
+            .unwrap()
+            .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
+            .collect();
+        if !left.is_empty() {
+            problems.push(format!("left behind: {left:?}"));
+            for name in left {
+                let p = out_dir.join(name);
+                let _ = std::fs::remove_file(&p).or_else(|_| std::fs::remove_dir_all(&p));
+            }
+        }
+        if !problems.is_empty() {
+            failures.push(format!(
+                "{}: {}\n    stderr: {msg}",
+                c.what,
+                problems.join("; ")
+            ));
+        }
+    }
+    assert!(
+        failures.is_empty(),
+        "{} of {} cases failed:\n{}",
+        failures.len(),
+        cases.len(),
+        failures.join("\n")
+    );
+    let temps: Vec<_> = std::fs::read_dir(d)
+        .unwrap()
+        .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
+        .filter(|n| n.ends_with(".tmp"))
+        .collect();
+    assert!(temps.is_empty(), "temporary files left: {temps:?}");
+}
