@@ -179,557 +179,83 @@ fn every_bad_input_exits_2_with_one_line_naming_the_file_and_leaves_nothing() {
     std::fs::create_dir(&cold_missing).unwrap();
     let cold_missing = s(&cold_missing);
 
+    #[rustfmt::skip]
     let cases = vec![
         // map: feature tables
-        case(
-            "empty CSV",
-            &["map", "-i", &empty_csv, "-o", &out("a.map")],
-            &["empty.csv", "empty file"],
-        ),
-        case(
-            "header only",
-            &["map", "-i", &header_only, "-o", &out("a.map")],
-            &["header.csv", "no rows"],
-        ),
-        case(
-            "NaN position",
-            &["map", "-i", &nan, "-o", &out("a.map")],
-            &["nan.csv:3", "`x`", "not a finite number"],
-        ),
-        case(
-            "infinite feature",
-            &["map", "-i", &inf_feature, "-o", &out("a.map")],
-            &["inf.csv:2", "`f0`", "not a finite"],
-        ),
-        case(
-            "duplicate CSV header",
-            &["map", "-i", &dup, "-o", &out("a.map")],
-            &["dup.csv:1", "duplicate column `f0`"],
-        ),
-        case(
-            "ragged row",
-            &["map", "-i", &ragged, "-o", &out("a.map")],
-            &["ragged.csv:3", "2 fields", "3 columns"],
-        ),
-        case(
-            "no y column",
-            &["map", "-i", &no_y, "-o", &out("a.map")],
-            &["noy.csv:1", "no `y` column"],
-        ),
-        case(
-            "missing input",
-            &["map", "-i", &missing, "-o", &out("a.map")],
-            &["missing.csv", "cannot open"],
-        ),
-        case(
-            "unknown input kind",
-            &["map", "-i", &text_input, "-o", &out("a.map")],
-            &["notes.txt", "unknown input kind"],
-        ),
-        case(
-            "a folder that is no dataset",
-            &["map", "-i", &folder, "-o", &out("a.map")],
-            &["folder", "not a COLD sequence folder"],
-        ),
-        case(
-            "mismatched feature dims between inputs",
-            &[
-                "map",
-                "-i",
-                &walk,
-                "-i",
-                &three_features,
-                "-o",
-                &out("a.map"),
-            ],
-            &["three.csv", "3-d features", "2-d"],
-        ),
-        case(
-            "mismatched feature dims between map and input",
-            &[
-                "map",
-                "-i",
-                &three_features,
-                "--resume",
-                &walk_map,
-                "-o",
-                &out("a.map"),
-            ],
-            &["three.csv", "3-d features, but the map holds 2-d"],
-        ),
-        case(
-            "corrupt feature file",
-            &["map", "-i", &corrupt_features, "-o", &out("a.map")],
-            &["corrupt.safetensors", "not a feature file"],
-        ),
-        case(
-            "a map given as features",
-            &["map", "-i", &map_as_features, "-o", &out("a.map")],
-            &["map.safetensors", "map file, not a feature file"],
-        ),
+        case("empty CSV", &["map", "-i", &empty_csv, "-o", &out("a.map")], &["empty.csv", "empty file"]),
+        case("header only", &["map", "-i", &header_only, "-o", &out("a.map")], &["header.csv", "no rows"]),
+        case("NaN position", &["map", "-i", &nan, "-o", &out("a.map")], &["nan.csv:3", "`x`", "not a finite number"]),
+        case("infinite feature", &["map", "-i", &inf_feature, "-o", &out("a.map")], &["inf.csv:2", "`f0`", "not a finite"]),
+        case("duplicate CSV header", &["map", "-i", &dup, "-o", &out("a.map")], &["dup.csv:1", "duplicate column `f0`"]),
+        case("ragged row", &["map", "-i", &ragged, "-o", &out("a.map")], &["ragged.csv:3", "2 fields", "3 columns"]),
+        case("no y column", &["map", "-i", &no_y, "-o", &out("a.map")], &["noy.csv:1", "no `y` column"]),
+        case("missing input", &["map", "-i", &missing, "-o", &out("a.map")], &["missing.csv", "cannot open"]),
+        case("unknown input kind", &["map", "-i", &text_input, "-o", &out("a.map")], &["notes.txt", "unknown input kind"]),
+        case("a folder that is no dataset", &["map", "-i", &folder, "-o", &out("a.map")], &["folder", "not a COLD sequence folder"]),
+        case("mismatched feature dims between inputs", &["map", "-i", &walk, "-i", &three_features, "-o", &out("a.map")], &["three.csv", "3-d features", "2-d"]),
+        case("mismatched feature dims between map and input", &["map", "-i", &three_features, "--resume", &walk_map, "-o", &out("a.map")], &["three.csv", "3-d features, but the map holds 2-d"]),
+        case("corrupt feature file", &["map", "-i", &corrupt_features, "-o", &out("a.map")], &["corrupt.safetensors", "not a feature file"]),
+        case("a map given as features", &["map", "-i", &map_as_features, "-o", &out("a.map")], &["map.safetensors", "map file, not a feature file"]),
         // map: parameters and outputs
-        case(
-            "negative lambda",
-            &["map", "-i", &walk, "-o", &out("a.map"), "--lambda=-1"],
-            &["lambda", "-1", "out of range"],
-        ),
-        case(
-            "zero alpha",
-            &["map", "-i", &walk, "-o", &out("a.map"), "--alpha", "0"],
-            &["alpha", "0", "out of range"],
-        ),
-        case(
-            "gamma above 1",
-            &["map", "-i", &walk, "-o", &out("a.map"), "--gamma", "1.5"],
-            &["gamma", "1.5"],
-        ),
-        case(
-            "zero checkpoint interval",
-            &[
-                "map",
-                "-i",
-                &walk,
-                "-o",
-                &out("a.map"),
-                "--checkpoint-every",
-                "0",
-            ],
-            &["--checkpoint-every", "at least 1"],
-        ),
-        case(
-            "output is a folder",
-            &["map", "-i", &walk, "-o", &s(&out_dir)],
-            &["out", "is a directory"],
-        ),
-        case(
-            "output inside a regular file",
-            &["map", "-i", &walk, "-o", &format!("{regular}/a.map")],
-            &["regular.txt", "not a folder"],
-        ),
-        case(
-            "output folder missing",
-            &["map", "-i", &walk, "-o", &out("no/such/a.map")],
-            &["a.map", "does not exist"],
-        ),
+        case("negative lambda", &["map", "-i", &walk, "-o", &out("a.map"), "--lambda=-1"], &["lambda", "-1", "out of range"]),
+        case("zero alpha", &["map", "-i", &walk, "-o", &out("a.map"), "--alpha", "0"], &["alpha", "0", "out of range"]),
+        case("gamma above 1", &["map", "-i", &walk, "-o", &out("a.map"), "--gamma", "1.5"], &["gamma", "1.5"]),
+        case("zero checkpoint interval", &["map", "-i", &walk, "-o", &out("a.map"), "--checkpoint-every", "0"], &["--checkpoint-every", "at least 1"]),
+        case("output is a folder", &["map", "-i", &walk, "-o", &s(&out_dir)], &["out", "is a directory"]),
+        case("output inside a regular file", &["map", "-i", &walk, "-o", &format!("{regular}/a.map")], &["regular.txt", "not a folder"]),
+        case("output folder missing", &["map", "-i", &walk, "-o", &out("no/such/a.map")], &["a.map", "does not exist"]),
         // map files
-        case(
-            "resume from a text file",
-            &[
-                "map",
-                "-i",
-                &walk,
-                "--resume",
-                &not_a_map,
-                "-o",
-                &out("a.map"),
-            ],
-            &["text.map", "not a topomap map file"],
-        ),
-        case(
-            "map from a newer format version",
-            &["map", "-i", &walk, "--resume", &newer, "-o", &out("a.map")],
-            &["newer.map", "version 9 is newer"],
-        ),
-        case(
-            "resume with other parameters",
-            &[
-                "map",
-                "-i",
-                &walk,
-                "--resume",
-                &walk_map,
-                "--lambda",
-                "2",
-                "-o",
-                &out("a.map"),
-            ],
-            &["walk.map", "parameter"],
-        ),
-        case(
-            "checkpoint of a run over other inputs",
-            &[
-                "map",
-                "-i",
-                &walk,
-                "--resume",
-                &checkpoint,
-                "-o",
-                &out("a.map"),
-            ],
-            &[
-                "checkpoint.map",
-                "other.csv (10 frames)",
-                "walk.csv (6 frames)",
-            ],
-        ),
-        case(
-            "export a 0-byte map",
-            &["export", "--map", &zero_map],
-            &["zero.map", "not a topomap map file"],
-        ),
-        case(
-            "export a missing map",
-            &["export", "--map", &s(&d.join("gone.map"))],
-            &["gone.map", "cannot read"],
-        ),
-        case(
-            "export a folder",
-            &["export", "--map", &folder],
-            &["folder", "cannot read"],
-        ),
+        case("resume from a text file", &["map", "-i", &walk, "--resume", &not_a_map, "-o", &out("a.map")], &["text.map", "not a topomap map file"]),
+        case("map from a newer format version", &["map", "-i", &walk, "--resume", &newer, "-o", &out("a.map")], &["newer.map", "version 9 is newer"]),
+        case("resume with other parameters", &["map", "-i", &walk, "--resume", &walk_map, "--lambda", "2", "-o", &out("a.map")], &["walk.map", "parameter"]),
+        case("checkpoint of a run over other inputs", &["map", "-i", &walk, "--resume", &checkpoint, "-o", &out("a.map")], &["checkpoint.map", "other.csv (10 frames)", "walk.csv (6 frames)"]),
+        case("export a 0-byte map", &["export", "--map", &zero_map], &["zero.map", "not a topomap map file"]),
+        case("export a missing map", &["export", "--map", &s(&d.join("gone.map"))], &["gone.map", "cannot read"]),
+        case("export a folder", &["export", "--map", &folder], &["folder", "cannot read"]),
         // plot
-        case(
-            "plot to an unknown format",
-            &[
-                "plot",
-                "--map",
-                &walk_map,
-                "-i",
-                &walk,
-                "-o",
-                &out("fig.jpg"),
-            ],
-            &["fig.jpg", "svg", "png"],
-        ),
-        case(
-            "plot zero width",
-            &[
-                "plot",
-                "--map",
-                &walk_map,
-                "-o",
-                &out("fig.svg"),
-                "--width",
-                "0",
-            ],
-            &["--width", "0"],
-        ),
-        case(
-            "plot a bad trajectory",
-            &[
-                "plot",
-                "--map",
-                &walk_map,
-                "-i",
-                &nan,
-                "-o",
-                &out("fig.svg"),
-            ],
-            &["nan.csv:3", "not a finite"],
-        ),
+        case("plot to an unknown format", &["plot", "--map", &walk_map, "-i", &walk, "-o", &out("fig.jpg")], &["fig.jpg", "svg", "png"]),
+        case("plot zero width", &["plot", "--map", &walk_map, "-o", &out("fig.svg"), "--width", "0"], &["--width", "0"]),
+        case("plot a bad trajectory", &["plot", "--map", &walk_map, "-i", &nan, "-o", &out("fig.svg")], &["nan.csv:3", "not a finite"]),
         // localize
-        case(
-            "localize top 0",
-            &["localize", "--map", &walk_map, "-i", &walk, "--top", "0"],
-            &["--top", "at least 1"],
-        ),
-        case(
-            "localize zero slope",
-            &["localize", "--map", &walk_map, "-i", &walk, "--slope", "0"],
-            &["slope", "0"],
-        ),
-        case(
-            "localize mismatched dims",
-            &["localize", "--map", &walk_map, "-i", &three_features],
-            &["three.csv", "3-d features", "2-d"],
-        ),
-        case(
-            "localize 3-d positions on a 2-d map",
-            &["localize", "--map", &walk_map, "-i", &three_d],
-            &["pos3.csv", "3-d positions, but the map holds 2-d"],
-        ),
+        case("localize top 0", &["localize", "--map", &walk_map, "-i", &walk, "--top", "0"], &["--top", "at least 1"]),
+        case("localize zero slope", &["localize", "--map", &walk_map, "-i", &walk, "--slope", "0"], &["slope", "0"]),
+        case("localize mismatched dims", &["localize", "--map", &walk_map, "-i", &three_features], &["three.csv", "3-d features", "2-d"]),
+        case("localize 3-d positions on a 2-d map", &["localize", "--map", &walk_map, "-i", &three_d], &["pos3.csv", "3-d positions, but the map holds 2-d"]),
         // train-places and classify
-        case(
-            "unknown label column",
-            &[
-                "train-places",
-                "-i",
-                &walk,
-                "--label",
-                "room",
-                "-o",
-                &out("p.model"),
-            ],
-            &["walk.csv", "no `room` labels", "place"],
-        ),
-        case(
-            "no label columns at all",
-            &["train-places", "-i", &no_labels, "-o", &out("p.model")],
-            &["nolabels.csv", "no `place` labels", "none"],
-        ),
-        case(
-            "a single class",
-            &["train-places", "-i", &one_class, "-o", &out("p.model")],
-            &["office", "two classes"],
-        ),
-        case(
-            "zero epochs",
-            &[
-                "train-places",
-                "-i",
-                &walk,
-                "--epochs",
-                "0",
-                "-o",
-                &out("p.model"),
-            ],
-            &["epochs"],
-        ),
-        case(
-            "zero hidden units",
-            &[
-                "train-places",
-                "-i",
-                &walk,
-                "--hidden",
-                "0",
-                "-o",
-                &out("p.model"),
-            ],
-            &["hidden"],
-        ),
-        case(
-            "negative learning rate",
-            &[
-                "train-places",
-                "-i",
-                &walk,
-                "--lr=-0.1",
-                "-o",
-                &out("p.model"),
-            ],
-            &["lr", "-0.1"],
-        ),
-        case(
-            "classify with a text model",
-            &["classify", "--map", &walk_map, "--model", &text_input],
-            &["notes.txt"],
-        ),
-        case(
-            "classify with a map as the model",
-            &["classify", "--map", &walk_map, "--model", &walk_map],
-            &["walk.map"],
-        ),
-        case(
-            "classify mismatched dims",
-            &["classify", "-i", &three_features, "--model", &model],
-            &["three.csv", "3"],
-        ),
+        case("unknown label column", &["train-places", "-i", &walk, "--label", "room", "-o", &out("p.model")], &["walk.csv", "no `room` labels", "place"]),
+        case("no label columns at all", &["train-places", "-i", &no_labels, "-o", &out("p.model")], &["nolabels.csv", "no `place` labels", "none"]),
+        case("a single class", &["train-places", "-i", &one_class, "-o", &out("p.model")], &["oneclass.csv", "`place` labels", "\"office\"", "two classes"]),
+        case("zero epochs", &["train-places", "-i", &walk, "--epochs", "0", "-o", &out("p.model")], &["--epochs must be at least 1"]),
+        case("zero hidden units", &["train-places", "-i", &walk, "--hidden", "0", "-o", &out("p.model")], &["--hidden must be at least 1"]),
+        case("negative learning rate", &["train-places", "-i", &walk, "--lr=-0.1", "-o", &out("p.model")], &["--lr -0.1", "> 0"]),
+        case("classify with a text model", &["classify", "--map", &walk_map, "--model", &text_input], &["notes.txt"]),
+        case("classify with a map as the model", &["classify", "--map", &walk_map, "--model", &walk_map], &["walk.map"]),
+        case("classify mismatched dims", &["classify", "-i", &three_features, "--model", &model], &["three.csv", "3"]),
         // objects and find
-        case(
-            "objects without fc weights",
-            &["objects", "--map", &walk_map, "--weights", &other_net],
-            &["resnet.safetensors", "fc"],
-        ),
-        case(
-            "objects on a 2-d map",
-            &["objects", "--map", &walk_map, "--weights", &weights],
-            &["walk.map", "2-d features", "1024-d"],
-        ),
-        case(
-            "find an unknown class",
-            &[
-                "find",
-                "--map",
-                &walk_map,
-                "--weights",
-                &weights,
-                "--class",
-                "unicorn",
-            ],
-            &["unicorn"],
-        ),
-        case(
-            "objects top 0",
-            &[
-                "objects",
-                "--map",
-                &walk_map,
-                "--weights",
-                &weights,
-                "--top",
-                "0",
-            ],
-            &["--top", "at least 1"],
-        ),
+        case("objects without fc weights", &["objects", "--map", &walk_map, "--weights", &other_net], &["resnet.safetensors", "fc"]),
+        case("objects on a 2-d map", &["objects", "--map", &walk_map, "--weights", &weights], &["walk.map", "2-d features", "1024-d"]),
+        case("find an unknown class", &["find", "--map", &walk_map, "--weights", &weights, "--class", "unicorn"], &["unicorn"]),
+        case("objects top 0", &["objects", "--map", &walk_map, "--weights", &weights, "--top", "0"], &["--top", "at least 1"]),
         // extract (images through GoogLeNet)
-        case(
-            "a 0-byte JPEG",
-            &[
-                "extract",
-                "-i",
-                &zero_jpeg,
-                "--weights",
-                &weights,
-                "-o",
-                &out("f.safetensors"),
-            ],
-            &["t1.0_x0.0_y0.0_a0.0.jpeg"],
-        ),
-        case(
-            "a text file as an image",
-            &[
-                "extract",
-                "-i",
-                &text_image,
-                "--weights",
-                &weights,
-                "-o",
-                &out("f.safetensors"),
-            ],
-            &["readme.jpg"],
-        ),
-        case(
-            "a missing image",
-            &[
-                "extract",
-                "-i",
-                &missing_image,
-                "--weights",
-                &weights,
-                "-o",
-                &out("f.safetensors"),
-            ],
-            &["nowhere.jpg"],
-        ),
-        case(
-            "a badly named COLD image",
-            &[
-                "extract",
-                "-i",
-                &bad_name,
-                "--weights",
-                &weights,
-                "-o",
-                &out("f.safetensors"),
-            ],
-            &["holiday.jpeg", "not a COLD image name"],
-        ),
-        case(
-            "a COLD folder without std_cam",
-            &[
-                "extract",
-                "-i",
-                &cold_missing,
-                "--weights",
-                &weights,
-                "-o",
-                &out("f.safetensors"),
-            ],
-            &["cold_empty", "std_cam"],
-        ),
-        case(
-            "weights of another network",
-            &[
-                "extract",
-                "-i",
-                &text_image,
-                "--weights",
-                &other_net,
-                "-o",
-                &out("f.safetensors"),
-            ],
-            &["resnet.safetensors"],
-        ),
-        case(
-            "weights that are not safetensors",
-            &[
-                "extract",
-                "-i",
-                &text_image,
-                "--weights",
-                &text_input,
-                "-o",
-                &out("f.safetensors"),
-            ],
-            &["notes.txt"],
-        ),
-        case(
-            "extract a feature table",
-            &[
-                "extract",
-                "-i",
-                &walk,
-                "--weights",
-                &weights,
-                "-o",
-                &out("f.safetensors"),
-            ],
-            &["walk.csv", "not an image dataset"],
-        ),
-        case(
-            "zero threads",
-            &[
-                "extract",
-                "-i",
-                &text_image,
-                "--weights",
-                &weights,
-                "--threads",
-                "0",
-                "-o",
-                &out("f.safetensors"),
-            ],
-            &["--threads", "at least 1"],
-        ),
-        case(
-            "zero batch",
-            &[
-                "extract",
-                "-i",
-                &text_image,
-                "--weights",
-                &weights,
-                "--batch",
-                "0",
-                "-o",
-                &out("f.safetensors"),
-            ],
-            &["--batch", "at least 1"],
-        ),
+        case("a 0-byte JPEG", &["extract", "-i", &zero_jpeg, "--weights", &weights, "-o", &out("f.safetensors")], &["t1.0_x0.0_y0.0_a0.0.jpeg"]),
+        case("a text file as an image", &["extract", "-i", &text_image, "--weights", &weights, "-o", &out("f.safetensors")], &["readme.jpg"]),
+        case("a missing image", &["extract", "-i", &missing_image, "--weights", &weights, "-o", &out("f.safetensors")], &["nowhere.jpg"]),
+        case("a badly named COLD image", &["extract", "-i", &bad_name, "--weights", &weights, "-o", &out("f.safetensors")], &["holiday.jpeg", "not a COLD image name"]),
+        case("a COLD folder without std_cam", &["extract", "-i", &cold_missing, "--weights", &weights, "-o", &out("f.safetensors")], &["cold_empty", "std_cam"]),
+        case("weights of another network", &["extract", "-i", &text_image, "--weights", &other_net, "-o", &out("f.safetensors")], &["resnet.safetensors", "GoogLeNet", "missing key(s): conv1.conv.weight"]),
+        case("weights that are not safetensors", &["extract", "-i", &text_image, "--weights", &text_input, "-o", &out("f.safetensors")], &["notes.txt"]),
+        case("extract a feature table", &["extract", "-i", &walk, "--weights", &weights, "-o", &out("f.safetensors")], &["walk.csv", "not an image dataset"]),
+        case("zero threads", &["extract", "-i", &text_image, "--weights", &weights, "--threads", "0", "-o", &out("f.safetensors")], &["--threads", "at least 1"]),
+        case("zero batch", &["extract", "-i", &text_image, "--weights", &weights, "--batch", "0", "-o", &out("f.safetensors")], &["--batch", "at least 1"]),
         // weights
-        case(
-            "convert a 0-byte .pth",
-            &[
-                "weights",
-                "convert",
-                &empty_pth,
-                "-o",
-                &out("w.safetensors"),
-            ],
-            &["empty.pth"],
-        ),
-        case(
-            "convert a text file posing as .pth",
-            &["weights", "convert", &text_pth, "-o", &out("w.safetensors")],
-            &["text.pth"],
-        ),
-        case(
-            "inspect a text file",
-            &["weights", "inspect", &text_input],
-            &["notes.txt"],
-        ),
-        case(
-            "random weights into a folder",
-            &["weights", "random", "-o", &s(&out_dir)],
-            &["out", "is a directory"],
-        ),
+        case("convert a 0-byte .pth", &["weights", "convert", &empty_pth, "-o", &out("w.safetensors")], &["empty.pth"]),
+        case("convert a text file posing as .pth", &["weights", "convert", &text_pth, "-o", &out("w.safetensors")], &["text.pth"]),
+        case("inspect a text file", &["weights", "inspect", &text_input], &["notes.txt"]),
+        case("random weights into a folder", &["weights", "random", "-o", &s(&out_dir)], &["out", "is a directory"]),
         // eval
-        case(
-            "eval topology with zero runs",
-            &["eval", "topology", "--data", &folder, "--runs", "0"],
-            &["--runs", "at least 1"],
-        ),
-        case(
-            "eval topology on a missing folder",
-            &["eval", "topology", "--data", &s(&d.join("nodata"))],
-            &["nodata"],
-        ),
-        case(
-            "eval topology on a folder without sequences",
-            &["eval", "topology", "--data", &folder],
-            &["folder"],
-        ),
+        case("eval topology with zero runs", &["eval", "topology", "--data", &folder, "--runs", "0"], &["--runs", "at least 1"]),
+        case("eval topology on a missing folder", &["eval", "topology", "--data", &s(&d.join("nodata"))], &["nodata"]),
+        case("eval topology on a folder without sequences", &["eval", "topology", "--data", &folder], &["folder"]),
     ];
     assert!(cases.len() >= 30);
 
@@ -743,6 +269,9 @@ fn every_bad_input_exits_2_with_one_line_naming_the_file_and_leaves_nothing() {
         }
         if msg.lines().count() != 1 || !msg.starts_with("topomap: ") {
             problems.push("not one `topomap: …` line".to_string());
+        }
+        if msg.len() > 400 {
+            problems.push(format!("a {}-character line", msg.len()));
         }
         for part in &c.expect {
             if !msg.contains(part) {
@@ -762,6 +291,9 @@ fn every_bad_input_exits_2_with_one_line_naming_the_file_and_leaves_nothing() {
                 let p = out_dir.join(name);
                 let _ = std::fs::remove_file(&p).or_else(|_| std::fs::remove_dir_all(&p));
             }
+        }
+        if std::env::var_os("TOPOMAP_SHOW_MESSAGES").is_some() {
+            eprintln!("{}: {msg}", c.what);
         }
         if !problems.is_empty() {
             failures.push(format!(

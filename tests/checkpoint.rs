@@ -170,6 +170,10 @@ fn killed_at_seeded_random_points_then_resumed_equals_an_uninterrupted_run() {
             child.kill().unwrap(); // SIGKILL
         }
         let (status, stderr) = stderr_of(child);
+        eprintln!(
+            "target {target}: {status:?}, map at {:?}",
+            header(&map).map(|h| h.0)
+        );
         match status.signal() {
             Some(libc::SIGKILL) => kills += 1,
             _ => assert!(status.success(), "run failed: {stderr}"),
@@ -316,8 +320,11 @@ fn a_checkpoint_resumes_only_with_the_inputs_of_its_run() {
     let stderr = String::from_utf8_lossy(&out.stderr);
     assert_eq!(out.status.code(), Some(2), "{stderr}");
     assert!(
-        stderr.contains("part0.safetensors (3000 frames), part1.safetensors (2000 frames)")
-            && stderr.contains("same --input files"),
+        stderr.contains("a checkpoint of a run over ")
+            && stderr.contains("part0.safetensors (3000 frames), ")
+            && stderr.contains(
+                "part1.safetensors (2000 frames); to continue it give the same --input files"
+            ),
         "{stderr}"
     );
     assert!(

@@ -28,6 +28,9 @@ pub struct InputArgs {
 impl InputArgs {
     /// The extraction options, or a clear error when no weights can be found.
     pub fn extract_options(&self, dataset: &Path) -> Result<ExtractOptions> {
+        if self.batch == 0 {
+            return Err(bad_input!("--batch must be at least 1"));
+        }
         let weights = match &self.weights {
             Some(w) => w.clone(),
             None => {

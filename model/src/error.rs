@@ -80,11 +80,13 @@ impl fmt::Display for WeightProblems {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
         let mut parts = Vec::new();
         if !self.missing.is_empty() {
-            parts.push(format!(
-                "{} missing key(s): {}",
-                self.missing.len(),
-                self.missing.join(", ")
-            ));
+            // Weights of another network miss hundreds of keys: the first few say enough on one line.
+            const SHOWN: usize = 8;
+            let mut list = self.missing[..self.missing.len().min(SHOWN)].join(", ");
+            if self.missing.len() > SHOWN {
+                list.push_str(&format!(", … ({} more)", self.missing.len() - SHOWN));
+            }
+            parts.push(format!("{} missing key(s): {list}", self.missing.len()));
         }
         for m in &self.wrong_shape {
             parts.push(format!(

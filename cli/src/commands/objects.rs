@@ -99,6 +99,9 @@ fn node_features(map: &Map, head: &ObjectHead, source: &std::path::Path) -> Resu
 }
 
 pub fn objects(args: ObjectsArgs) -> Result<()> {
+    if args.top == 0 {
+        return Err(bad_input!("--top must be at least 1"));
+    }
     let map = mapfile::load(&args.map)?;
     let head = head(&args.weights)?;
     let c = node_features(&map, &head, &args.map)?;
@@ -158,6 +161,9 @@ fn top_of(pairs: impl Iterator<Item = (usize, f32)>, k: usize) -> Vec<(usize, f3
 }
 
 pub fn find(args: FindArgs) -> Result<()> {
+    if args.top == 0 {
+        return Err(bad_input!("--top must be at least 1"));
+    }
     let map = mapfile::load(&args.map)?;
     let head = head(&args.weights)?;
     let class = resolve_classes(std::slice::from_ref(&args.class)).map_err(bad)?[0];

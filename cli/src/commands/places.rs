@@ -83,6 +83,14 @@ pub struct Classified {
 }
 
 pub fn train(args: TrainArgs) -> Result<()> {
+    // Checked before the inputs are read (which can take minutes for image datasets).
+    if args.epochs == 0 || args.hidden == 0 {
+        let flag = if args.epochs == 0 { "epochs" } else { "hidden" };
+        return Err(bad_input!("--{flag} must be at least 1"));
+    }
+    if !(args.lr.is_finite() && args.lr > 0.0) {
+        return Err(bad_input!("--lr {}: expected a finite number > 0", args.lr));
+    }
     let inputs = inputs::load_all(&args.inputs, &args.sources)?;
     let (features, labels, m) = training_set(&inputs, &args.label)?;
     let config = TrainConfig {
@@ -93,9 +101,17 @@ pub fn train(args: TrainArgs) -> Result<()> {
         standardize: true,
     };
     let bar = crate::progress::bar(args.epochs as u64, "training");
+    let sources = || {
+        let names: Vec<String> = args
+            .inputs
+            .iter()
+            .map(|p| p.display().to_string())
+            .collect();
+        names.join(", ")
+    };
     let model =
         PlaceModel::train_with_progress(&features, &labels, m, &config, &mut |_, _| bar.inc(1))
-            .map_err(bad)?;
+            .map_err(|e| bad_input!("{}: `{}` labels: {e}", sources(), args.label))?;
     bar.finish_and_clear();
     let predictions = model.predict(&features, labels.len()).map_err(bad)?;
     let correct = predictions

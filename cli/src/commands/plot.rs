@@ -37,7 +37,19 @@ const FONT_PATHS: [&str; 2] = [
     "/usr/share/fonts/TTF/DejaVuSans.ttf",
 ];
 
+/// Figure widths accepted: narrower leaves no room for the axes; the height can reach 4 × the width, so wider
+/// would take gigabytes for a PNG.
+const WIDTHS: std::ops::RangeInclusive<u32> = 200..=8000;
+
 pub fn run(args: Args) -> Result<()> {
+    if !WIDTHS.contains(&args.width) {
+        return Err(bad_input!(
+            "--width {}: expected {} to {} pixels",
+            args.width,
+            WIDTHS.start(),
+            WIDTHS.end()
+        ));
+    }
     let map = mapfile::load(&args.map)?;
     let trajectories = args
         .inputs
