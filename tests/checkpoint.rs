@@ -332,3 +332,63 @@ fn a_checkpoint_resumes_only_with_the_inputs_of_its_run() {
         "checkpoint untouched"
     );
 }
+
+/// Runs `cmd` with stderr on a fresh pseudo-terminal (120 columns) and returns what it wrote there.
+fn stderr_on_a_terminal(cmd: &mut Command) -> (std::process::ExitStatus, String) {
+    use std::os::fd::FromRawFd;
+    let (mut master, mut slave) = (0, 0);
+    let size = libc::winsize {
+        ws_row: 24,
+        ws_col: 120,
+        ws_xpixel: 0,
+        ws_ypixel: 0,
+    };
+    // SAFETY: openpty writes two file descriptors into the given integers; name and termios may be null.
+    let rc = unsafe {
+        libc::openpty(
+            &mut master,
+            &mut slave,
+            std::ptr::null_mut(),
+            std::ptr::null(),
+            &size,
+        )
+    };
+    assert_eq!(rc, 0, "openpty: {}", std::io::Error::last_os_error());
+    // SAFETY: both descriptors were just opened and are owned by nothing else.
+    let (mut master, slave) = unsafe {
+        (
+            std::fs::File::from_raw_fd(master),
+            std::fs::File::from_raw_fd(slave),
+        )
+    };
+    let mut child = cmd.stderr(Stdio::from(slave)).spawn().unwrap();
+    // The parent's copy of the slave end lives in `cmd`; replace it so that reads end when the child exits.
+    cmd.stderr(Stdio::null());
+    let mut bytes = Vec::new();
+    // Reading a pty whose other end is closed fails with EIO: that is the end of the output.
+    let _ = master.read_to_end(&mut bytes);
+    let status = child.wait().unwrap();
+    (status, String::from_utf8_lossy(&bytes).into_owned())
+}
+
+#[test]
+fn map_draws_a_progress_bar_on_a_terminal_only() {
+    let f = fixture();
+    let map = f.dir.join("run.map");
+    let (status, tty) = stderr_on_a_terminal(&mut map_command(&f.inputs, &map, &[]));
+    assert!(status.success(), "{tty}");
+    assert!(
+        tty.contains("mapping") && tty.contains("/5000") && tty.contains("ETA"),
+        "no bar with items, rate and ETA on the terminal: {tty:?}"
+    );
+    let out = map_command(&f.inputs, &map, &[]).output().unwrap();
+    let piped = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        !piped.contains("mapping") && !piped.contains('\r'),
+        "{piped:?}"
+    );
+    assert!(piped.starts_with("topomap: 5000 frames -> "), "{piped:?}");
+    let (status, quiet) = stderr_on_a_terminal(&mut map_command(&f.inputs, &map, &["--quiet"]));
+    assert!(status.success());
+    assert_eq!(quiet, "", "--quiet prints nothing");
+}
