@@ -392,3 +392,38 @@ fn map_draws_a_progress_bar_on_a_terminal_only() {
     assert!(status.success());
     assert_eq!(quiet, "", "--quiet prints nothing");
 }
+
+#[test]
+fn a_checkpoint_at_the_end_of_its_inputs_resumes_to_the_finished_map() {
+    let dir = tempdir();
+    let walk = common::write(dir.path(), "walk.csv", "x,y,f0\n0,0,1\n0.5,0,2\n2,0,3\n");
+    let finished = dir.path().join("walk.map");
+    let out = map_command(std::slice::from_ref(&walk), &finished, &[])
+        .output()
+        .unwrap();
+    assert!(out.status.success());
+    let end = dir.path().join("end.map");
+    let checkpoint = mapfile::Checkpoint {
+        inputs: vec![mapfile::CheckpointInput {
+            file: walk.display().to_string(),
+            frames: 3,
+        }],
+        input: 1,
+        frame: 0,
+    };
+    mapfile::save_checkpoint(&mapfile::load(&finished).unwrap(), Some(&checkpoint), &end).unwrap();
+    let resumed = dir.path().join("resumed.map");
+    let out = map_command(
+        std::slice::from_ref(&walk),
+        &resumed,
+        &["--resume", end.to_str().unwrap()],
+    )
+    .output()
+    .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    assert!(std::fs::read(&resumed).unwrap() == std::fs::read(&finished).unwrap());
+}

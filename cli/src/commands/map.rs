@@ -144,12 +144,11 @@ pub fn run(args: Args) -> Result<()> {
     let to_feed = inputs.iter().map(Frames::len).sum::<usize>()
         - inputs[..start.0].iter().map(Frames::len).sum::<usize>()
         - start.1;
-    if start != (0, 0) {
+    if let (Some(_), Some(path)) = (&checkpoint, args.inputs.get(start.0)) {
         status!(
-            "resuming after frame {} of {} ({} frames to go)",
+            "resuming after frame {} of {} ({to_feed} frames to go)",
             start.1,
-            args.inputs[start.0].display(),
-            to_feed
+            path.display()
         );
     }
 
