@@ -20,7 +20,8 @@ pub enum Error {
         /// Why writing failed.
         source: candle_core::Error,
     },
-    /// The weights do not fit the network: every missing key and every wrong shape is listed.
+    /// The weights do not fit the network: `problems` holds every missing key and every wrong shape (the
+    /// message shows the first 8 missing keys and the count).
     #[error("{origin} does not hold torchvision's GoogLeNet weights: {problems}")]
     BadWeights {
         /// Where the weights came from (a file path, or "the VarBuilder").
