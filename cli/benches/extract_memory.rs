@@ -1,0 +1,152 @@
+//! Peak memory of `topomap extract` as the dataset grows: the issue's bound is ≤ 1 GiB for 10 000 images.
+//!
+//! Runs the real binary on CSV manifests of N images (a handful of distinct 640×480 JPEGs, the size of COLD's
+//! frames, repeated), with deterministic random weights, and reads each child's peak resident set size from
+//! `wait4`. Streaming keeps the pixels of two batches in memory, so the peak should grow only by the 4 KiB of
+//! features (plus the image name) per image.
+//!
+//!     cargo bench -p topomap-cli --bench extract_memory -- [--images 1000,10000] [--batch 8] [--threads 2]
+
+use std::fs;
+use std::os::unix::process::ExitStatusExt;
+use std::path::{Path, PathBuf};
+use std::process::{Command, ExitStatus};
+use std::time::Instant;
+
+use image::{Rgb, RgbImage};
+
+const DISTINCT_IMAGES: usize = 16;
+const LIMIT_MIB: f64 = 1024.0;
+
+struct Options {
+    images: Vec<usize>,
+    batch: usize,
+    threads: usize,
+}
+
+fn parse_options() -> Options {
+    let mut opts = Options {
+        images: vec![1000, 10_000],
+        batch: 8,
+        threads: 2,
+    };
+    let mut args = std::env::args().skip(1);
+    while let Some(arg) = args.next() {
+        let mut value = || args.next().unwrap_or_else(|| panic!("{arg} needs a value"));
+        match arg.as_str() {
+            "--images" => {
+                opts.images = value()
+                    .split(',')
+                    .map(|n| {
+                        n.parse()
+                            .expect("--images takes a comma-separated list of counts")
+                    })
+                    .collect()
+            }
+            "--batch" => opts.batch = value().parse().expect("--batch takes a number"),
+            "--threads" => opts.threads = value().parse().expect("--threads takes a number"),
+            // `cargo bench` passes --bench; anything else is a mistake worth stopping on.
+            "--bench" => {}
+            other => panic!("unknown argument {other}"),
+        }
+    }
+    opts
+}
+
+/// A smooth, seeded 640×480 picture: JPEG decoding costs what a camera frame costs.
+fn write_image(path: &Path, seed: u32) {
+    let img = RgbImage::from_fn(640, 480, |x, y| {
+        let v = |k: u32| ((x * (k + seed) + y * (2 * k + 1) + seed * 37) % 256) as u8;
+        Rgb([v(1), v(2), v(3)])
+    });
+    img.save(path).expect("write a benchmark image");
+}
+
+fn write_manifest(dir: &Path, images: usize) -> PathBuf {
+    let path = dir.join(format!("manifest-{images}.csv"));
+    let mut csv = String::from("image,x,y\n");
+    for k in 0..images {
+        csv += &format!(
+            "img{}.jpeg,{},{}\n",
+            k % DISTINCT_IMAGES,
+            k as f64 * 0.1,
+            0.0
+        );
+    }
+    fs::write(&path, csv).expect("write the manifest");
+    path
+}
+
+/// Runs `cmd` to completion and returns its exit status and peak resident set size in MiB.
+// wait4 reaps the child itself (std's wait does not report rusage), which clippy cannot see.
+#[allow(clippy::zombie_processes)]
+fn run_measured(cmd: &mut Command) -> (ExitStatus, f64) {
+    let child = cmd.spawn().expect("start topomap");
+    let mut status = 0;
+    // SAFETY: an all-zero rusage is a valid value for wait4 to overwrite.
+    let mut usage: libc::rusage = unsafe { std::mem::zeroed() };
+    // SAFETY: `child` is our own unwaited child; status and usage are valid for writes.
+    let pid = unsafe { libc::wait4(child.id() as libc::pid_t, &mut status, 0, &mut usage) };
+    assert_eq!(pid, child.id() as libc::pid_t, "wait4 failed");
+    // Linux reports ru_maxrss in KiB.
+    (
+        ExitStatus::from_raw(status),
+        usage.ru_maxrss as f64 / 1024.0,
+    )
+}
+
+fn main() {
+    let opts = parse_options();
+    let exe = env!("CARGO_BIN_EXE_topomap");
+    let dir = tempfile::tempdir().expect("temporary directory");
+    for k in 0..DISTINCT_IMAGES {
+        write_image(&dir.path().join(format!("img{k}.jpeg")), k as u32);
+    }
+    let weights = dir.path().join("weights.safetensors");
+    let status = Command::new(exe)
+        .args(["--quiet", "weights", "random", "--seed", "0", "-o"])
+        .arg(&weights)
+        .status()
+        .expect("run topomap weights random");
+    assert!(status.success(), "topomap weights random failed");
+
+    let mut measured = Vec::new();
+    for &images in &opts.images {
+        let manifest = write_manifest(dir.path(), images);
+        let output = dir.path().join("features.safetensors");
+        let start = Instant::now();
+        let (status, peak_mib) = run_measured(
+            Command::new(exe)
+                .args(["--quiet", "extract", "--input"])
+                .arg(&manifest)
+                .arg("--weights")
+                .arg(&weights)
+                .arg("--output")
+                .arg(&output)
+                .args(["--batch", &opts.batch.to_string()])
+                .args(["--threads", &opts.threads.to_string()]),
+        );
+        let seconds = start.elapsed().as_secs_f64();
+        assert!(
+            status.success(),
+            "topomap extract failed on {images} images"
+        );
+        let output_mib =
+            fs::metadata(&output).expect("the feature file").len() as f64 / (1024.0 * 1024.0);
+        println!(
+            "extract memory: images={images} batch={} threads={} peak_rss_mib={peak_mib:.1} \
+             output_mib={output_mib:.1} seconds={seconds:.1} images_per_s={:.1} within_1gib={}",
+            opts.batch,
+            opts.threads,
+            images as f64 / seconds,
+            peak_mib <= LIMIT_MIB,
+        );
+        measured.push((images, peak_mib));
+    }
+    if let (Some(&(n0, m0)), Some(&(n1, m1))) = (measured.first(), measured.last()) {
+        if n1 > n0 {
+            let kib_per_image = (m1 - m0) * 1024.0 / (n1 - n0) as f64;
+            println!("extract memory: growth={kib_per_image:.2} KiB per image between {n0} and {n1} images");
+        }
+    }
+}
