@@ -36,12 +36,12 @@ pub const INPUT_SIZE: usize = 224;
 const BN_EPS: f64 = 1e-3;
 
 /// The per-channel statistics torchvision's eval transform normalizes with.
-const IMAGENET_MEAN: [f64; 3] = [0.485, 0.456, 0.406];
-const IMAGENET_STD: [f64; 3] = [0.229, 0.224, 0.225];
+pub(crate) const IMAGENET_MEAN: [f64; 3] = [0.485, 0.456, 0.406];
+pub(crate) const IMAGENET_STD: [f64; 3] = [0.229, 0.224, 0.225];
 
 /// The nine inception blocks, with torchvision's `Inception(...)` arguments.
 #[rustfmt::skip]
-const INCEPTION: [(&str, [usize; 7]); 9] = [
+pub(crate) const INCEPTION: [(&str, [usize; 7]); 9] = [
     //               in  1x1 3x3red 3x3 5x5red 5x5 pool_proj
     ("inception3a", [192,  64,  96, 128,  16,  32,  32]),
     ("inception3b", [256, 128, 128, 192,  32,  96,  64]),
@@ -67,7 +67,7 @@ pub enum BatchNormMode {
 
 /// torchvision's `BasicConv2d`: conv (no bias) → BatchNorm → ReLU.
 #[derive(Debug, Clone)]
-enum BasicConv2d {
+pub(crate) enum BasicConv2d {
     Separate { conv: Conv2d, bn: BatchNorm },
     Folded(Conv2d),
 }
@@ -98,6 +98,16 @@ impl BasicConv2d {
         })
     }
 
+    /// The conv with its BatchNorm folded in, for paths that take the layers apart.
+    pub(crate) fn folded(&self) -> candle_core::Result<&Conv2d> {
+        match self {
+            Self::Folded(conv) => Ok(conv),
+            Self::Separate { .. } => {
+                candle_core::bail!("the network was built with BatchNormMode::Separate")
+            }
+        }
+    }
+
     fn forward(&self, x: &Tensor) -> candle_core::Result<Tensor> {
         let x = match self {
             Self::Separate { conv, bn } => bn.forward_t(&conv.forward(x)?, false)?,
@@ -109,11 +119,11 @@ impl BasicConv2d {
 
 /// torchvision's `Inception` block: four branches concatenated along the channels.
 #[derive(Debug, Clone)]
-struct Inception {
-    branch1: BasicConv2d,
-    branch2: [BasicConv2d; 2],
-    branch3: [BasicConv2d; 2],
-    branch4: BasicConv2d,
+pub(crate) struct Inception {
+    pub(crate) branch1: BasicConv2d,
+    pub(crate) branch2: [BasicConv2d; 2],
+    pub(crate) branch3: [BasicConv2d; 2],
+    pub(crate) branch4: BasicConv2d,
 }
 
 impl Inception {
@@ -151,11 +161,11 @@ impl Inception {
 /// torchvision's GoogLeNet in eval mode, without the auxiliary heads.
 #[derive(Debug, Clone)]
 pub struct GoogLeNet {
-    conv1: BasicConv2d,
-    conv2: BasicConv2d,
-    conv3: BasicConv2d,
-    inception: [Inception; 9],
-    fc: Linear,
+    pub(crate) conv1: BasicConv2d,
+    pub(crate) conv2: BasicConv2d,
+    pub(crate) conv3: BasicConv2d,
+    pub(crate) inception: [Inception; 9],
+    pub(crate) fc: Linear,
 }
 
 impl GoogLeNet {

@@ -4,6 +4,8 @@
 
 /// The crate's error type.
 pub mod error;
+/// The fast CPU inference path: the same GoogLeNet on NHWC activations with merged, packed gemms.
+pub mod fast;
 /// GoogLeNet: 1024-d pooled features and ImageNet logits, loaded from torchvision's `state_dict` keys.
 pub mod googlenet;
 /// torchvision's ImageNet eval preprocessing (decode, Resize(256), CenterCrop(224), Normalize).
@@ -12,4 +14,5 @@ pub mod preprocess;
 pub mod random_weights;
 
 pub use error::Error;
+pub use fast::FastGoogLeNet;
 pub use googlenet::{GoogLeNet, FEATURE_DIM, INPUT_SIZE, NUM_CLASSES};

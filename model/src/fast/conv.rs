@@ -1,0 +1,271 @@
+//! Convolutions on NHWC activations as single gemm calls.
+//!
+//! An activation is a matrix with one row per pixel (image-major, then row, then column) and one
+//! column per channel; a [`View`] may be a column slice of a wider matrix, which is how the
+//! inception branches write straight into their part of the concatenated output and how the
+//! next layer reads it back without a copy.
+//!
+//! A k×k convolution is `dst[pixels × c_out] = patches[pixels × k·k·c_in] · W[k·k·c_in × c_out]`.
+//! For k = 1, stride 1, the patches are the input itself (no im2col); otherwise [`im2col`]
+//! gathers them, in (ky, kx, c) order, which is the order [`Conv::new`] packs the weights in.
+
+use candle_core::Tensor;
+use gemm::Parallelism;
+
+use super::{par_rows, View};
+
+/// A convolution with its BatchNorm folded in, its weights packed once as the gemm's right-hand
+/// matrix.
+#[derive(Debug, Clone)]
+pub(crate) struct Conv {
+    /// `k·k·c_in` rows × `c_out` columns, row-major; row `(ky·k + kx)·c_in + c`.
+    weight: Vec<f32>,
+    bias: Vec<f32>,
+    pub(crate) c_in: usize,
+    pub(crate) c_out: usize,
+    pub(crate) kernel: usize,
+    pub(crate) stride: usize,
+    pub(crate) padding: usize,
+}
+
+impl Conv {
+    /// Packs folded convolutions that read the same input side by side, as one with their
+    /// output channels concatenated in the order given.
+    pub(crate) fn new(convs: &[&candle_nn::Conv2d]) -> candle_core::Result<Self> {
+        let first = convs[0];
+        let (_, c_in, kernel, _) = first.weight().dims4()?;
+        let (stride, padding) = (first.config().stride, first.config().padding);
+        let mut weights = Vec::new();
+        let mut bias = Vec::new();
+        for conv in convs {
+            let (c_out, ci, kh, kw) = conv.weight().dims4()?;
+            let cfg = conv.config();
+            if (ci, kh, kw, cfg.stride, cfg.padding) != (c_in, kernel, kernel, stride, padding) {
+                candle_core::bail!("merged convolutions must share their input and geometry");
+            }
+            // (c_out, c_in, ky, kx) → (ky, kx, c_in, c_out)
+            weights.push(conv.weight().permute((2, 3, 1, 0))?.contiguous()?);
+            let b = match conv.bias() {
+                Some(b) => b.clone(),
+                None => Tensor::zeros(c_out, candle_core::DType::F32, conv.weight().device())?,
+            };
+            bias.extend(b.to_vec1::<f32>()?);
+        }
+        let weight = Tensor::cat(&weights, 3)?;
+        let c_out = bias.len();
+        Ok(Self {
+            weight: weight.flatten_all()?.to_vec1()?,
+            bias,
+            c_in,
+            c_out,
+            kernel,
+            stride,
+            padding,
+        })
+    }
+
+    /// Output height and width for an input of `h` × `w`.
+    pub(crate) fn out_size(&self, h: usize, w: usize) -> (usize, usize) {
+        let o = |len: usize| (len + 2 * self.padding - self.kernel) / self.stride + 1;
+        (o(h), o(w))
+    }
+
+    /// Whether the input itself is the patch matrix.
+    pub(crate) fn is_pointwise(&self) -> bool {
+        self.kernel == 1 && self.stride == 1 && self.padding == 0
+    }
+
+    /// Floats of the patch matrix for `n` images of `h` × `w` (0 when none is needed).
+    pub(crate) fn col_len(&self, n: usize, h: usize, w: usize) -> usize {
+        if self.is_pointwise() {
+            return 0;
+        }
+        let (oh, ow) = self.out_size(h, w);
+        n * oh * ow * self.kernel * self.kernel * self.c_in
+    }
+
+    /// `dst = relu(src ∗ W + b)`: writes `dst`'s `c_out` columns from `src` (whose patches are
+    /// gathered into `col` unless the conv is pointwise).
+    pub(crate) fn forward(
+        &self,
+        src: &[f32],
+        input: View,
+        col: &mut [f32],
+        dst: &mut [f32],
+        output: View,
+        threads: usize,
+    ) {
+        assert_eq!(input.c, self.c_in, "conv input channels");
+        assert_eq!(output.c, self.c_out, "conv output channels");
+        let (oh, ow) = self.out_size(input.h, input.w);
+        assert_eq!((output.n, output.h, output.w), (input.n, oh, ow));
+        let rows = output.pixels();
+        if self.is_pointwise() {
+            let lhs = &src[input.offset..];
+            self.gemm(rows, lhs, input.stride, dst, output, threads);
+        } else {
+            let col = &mut col[..rows * self.patch_len()];
+            let geometry = (self.kernel, self.stride, self.padding);
+            im2col(src, input, geometry, col, threads);
+            self.forward_patches(col, dst, output, threads);
+        }
+    }
+
+    /// Floats of one pixel's patch: a row of the patch matrix.
+    pub(crate) fn patch_len(&self) -> usize {
+        self.kernel * self.kernel * self.c_in
+    }
+
+    /// `dst = relu(patches · W + b)` on patches [`im2col`] has gathered.
+    pub(crate) fn forward_patches(
+        &self,
+        patches: &[f32],
+        dst: &mut [f32],
+        output: View,
+        threads: usize,
+    ) {
+        let k = self.patch_len();
+        self.gemm(output.pixels(), patches, k, dst, output, threads);
+    }
+
+    /// The gemm, then bias and ReLU in one pass over the freshly written (cache-warm) columns.
+    fn gemm(
+        &self,
+        rows: usize,
+        lhs: &[f32],
+        lhs_rs: usize,
+        dst: &mut [f32],
+        output: View,
+        threads: usize,
+    ) {
+        let (k, n) = (self.kernel * self.kernel * self.c_in, self.c_out);
+        assert!(lhs.len() >= (rows - 1) * lhs_rs + k, "gemm lhs too short");
+        let dst = &mut dst[output.offset..output.offset + (rows - 1) * output.stride + n];
+        assert_eq!(self.weight.len(), k * n);
+        let parallelism = if threads > 1 {
+            Parallelism::Rayon(threads)
+        } else {
+            Parallelism::None
+        };
+        // SAFETY: the assert and the slicing above keep every element the gemm touches (rows × k
+        // of lhs at row stride lhs_rs, k × n of the weights, rows × n of dst at row stride
+        // output.stride) inside the slices; dst is borrowed mutably, so it overlaps neither
+        // operand.
+        unsafe {
+            gemm::gemm(
+                rows,
+                n,
+                k,
+                dst.as_mut_ptr(),
+                1,
+                output.stride as isize,
+                false,
+                lhs.as_ptr(),
+                1,
+                lhs_rs as isize,
+                self.weight.as_ptr(),
+                1,
+                n as isize,
+                0.0,
+                1.0,
+                false,
+                false,
+                false,
+                parallelism,
+            );
+        }
+        let stride = output.stride;
+        par_rows(threads, rows, stride, dst, |_, chunk| {
+            bias_relu(chunk, stride, &self.bias);
+        });
+    }
+}
+
+simd_dispatch! {
+    /// `row[..bias.len()] = max(row + bias, 0)` for each row of `stride` floats in `dst`.
+    fn bias_relu(dst: &mut [f32], stride: usize, bias: &[f32]) {
+        let n = bias.len();
+        let mut start = 0;
+        while start + n <= dst.len() {
+            for (v, b) in dst[start..start + n].iter_mut().zip(bias) {
+                *v = (*v + b).max(0.0);
+            }
+            start += stride;
+        }
+    }
+}
+
+/// Gathers the k×k patches of `src` (zero outside the image) into `col`, one row of `k·k·c`
+/// floats per output pixel, in (ky, kx, c) order.
+pub(crate) fn im2col(
+    src: &[f32],
+    input: View,
+    (kernel, stride, padding): (usize, usize, usize),
+    col: &mut [f32],
+    threads: usize,
+) {
+    let out = |len: usize| (len + 2 * padding - kernel) / stride + 1;
+    let (oh, ow) = (out(input.h), out(input.w));
+    let c = input.c;
+    let k = kernel * kernel * c;
+    par_rows(threads, input.n * oh * ow, k, col, |first, chunk| {
+        for (i, patch) in chunk.chunks_exact_mut(k).enumerate() {
+            let p = first + i;
+            let (b, oy, ox) = (p / (oh * ow), p / ow % oh, p % ow);
+            for ky in 0..kernel {
+                let iy = (oy * stride + ky).wrapping_sub(padding);
+                let line = &mut patch[ky * kernel * c..(ky + 1) * kernel * c];
+                if iy >= input.h {
+                    line.fill(0.0);
+                    continue;
+                }
+                for kx in 0..kernel {
+                    let ix = (ox * stride + kx).wrapping_sub(padding);
+                    let to = &mut line[kx * c..(kx + 1) * c];
+                    if ix >= input.w {
+                        to.fill(0.0);
+                    } else {
+                        let at = input.at(b, iy, ix);
+                        to.copy_from_slice(&src[at..at + c]);
+                    }
+                }
+            }
+        }
+    });
+}
+
+/// [`im2col`] straight from an N×3×H×W (NCHW) batch, applying the per-channel affine map
+/// `x·scale + shift` on the way, so the first layer needs no separate layout or transform pass.
+/// Padding stays 0 *after* the transform, as in torchvision, where the conv pads its input.
+pub(crate) fn im2col_nchw(
+    src: &[f32],
+    (n, c, h, w): (usize, usize, usize, usize),
+    (scale, shift): (&[f32], &[f32]),
+    (kernel, stride, padding): (usize, usize, usize),
+    col: &mut [f32],
+    threads: usize,
+) {
+    let out = |len: usize| (len + 2 * padding - kernel) / stride + 1;
+    let (oh, ow) = (out(h), out(w));
+    let k = kernel * kernel * c;
+    par_rows(threads, n * oh * ow, k, col, |first, chunk| {
+        for (i, patch) in chunk.chunks_exact_mut(k).enumerate() {
+            let p = first + i;
+            let (b, oy, ox) = (p / (oh * ow), p / ow % oh, p % ow);
+            for ky in 0..kernel {
+                let iy = (oy * stride + ky).wrapping_sub(padding);
+                for kx in 0..kernel {
+                    let ix = (ox * stride + kx).wrapping_sub(padding);
+                    let to = &mut patch[(ky * kernel + kx) * c..(ky * kernel + kx + 1) * c];
+                    if iy >= h || ix >= w {
+                        to.fill(0.0);
+                        continue;
+                    }
+                    for (ch, v) in to.iter_mut().enumerate() {
+                        *v = src[((b * c + ch) * h + iy) * w + ix] * scale[ch] + shift[ch];
+                    }
+                }
+            }
+        }
+    });
+}

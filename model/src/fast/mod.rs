@@ -1,0 +1,458 @@
+//! A layout-aware GoogLeNet inference path for the CPU: the same function as
+//! [`crate::googlenet`], computed with fewer passes over memory.
+//!
+//! - Activations stay NHWC across layers (a pixels × channels matrix), so a 1×1 conv is one gemm
+//!   on the activation itself, with no im2col and no layout change per call.
+//! - Each BatchNorm is folded into its conv at load time, and the weights are packed once as the
+//!   gemm's right-hand matrix; bias and ReLU are one pass over the gemm's fresh output.
+//! - The three 1×1 convs of an inception block that read the block's input (branch1, and the
+//!   reductions of branch2 and branch3) are one gemm. Its output columns sit at the front of the
+//!   block's output matrix, laid out `[reduce2 | reduce3 | branch1 | branch2 | branch3 | branch4]`:
+//!   every branch writes straight into its channel slice (the gemm takes a row stride), so there
+//!   is no concatenation copy, and the next layer reads columns `reduce2 + reduce3 ..` in place.
+//! - 3×3 and 7×7 convs gather their patches (im2col, in NHWC a few contiguous copies per pixel)
+//!   into one buffer and run one gemm; the max-pools run across channels in SIMD lanes.
+//! - Buffers live in a pool of workspaces that grow to the largest batch seen and are reused.
+//! - Threads: a batch of at least as many images as threads is split into one chunk per thread,
+//!   each run start to end on its own thread (no synchronisation inside the network); a smaller
+//!   batch runs as one chunk whose gemms and memory passes are split across the threads.
+//!
+//! The gemm is the `gemm` crate's, which picks its AVX-512, AVX2 or SSE kernels at run time; the
+//! element-wise loops here are compiled for AVX-512 and AVX2 as well and chosen the same way
+//! ([`simd_dispatch!`]), so the binary runs, and stays fast, on any x86-64 CPU.
+
+use std::path::Path;
+use std::sync::Mutex;
+
+use candle_core::{DType, Device, Tensor};
+use candle_nn::{Linear, Module, VarBuilder};
+use rayon::prelude::*;
+
+use crate::googlenet::{
+    BasicConv2d, BatchNormMode, GoogLeNet, IMAGENET_MEAN, IMAGENET_STD, INCEPTION,
+};
+use crate::{Error, FEATURE_DIM};
+
+/// Compiles the body of an element-wise function three times — for AVX-512, for AVX2 + FMA and
+/// for the baseline — and calls the best one the running CPU supports.
+macro_rules! simd_dispatch {
+    ($(#[$doc:meta])* fn $name:ident($($arg:ident: $ty:ty),*) $body:block) => {
+        $(#[$doc])*
+        pub(crate) fn $name($($arg: $ty),*) {
+            #[inline(always)]
+            fn body($($arg: $ty),*) $body
+            #[cfg(target_arch = "x86_64")]
+            {
+                #[target_feature(enable = "avx512f")]
+                unsafe fn avx512($($arg: $ty),*) { body($($arg),*) }
+                #[target_feature(enable = "avx2,fma")]
+                unsafe fn avx2($($arg: $ty),*) { body($($arg),*) }
+                if std::arch::is_x86_feature_detected!("avx512f") {
+                    // SAFETY: the CPU has the features avx512 is compiled for.
+                    return unsafe { avx512($($arg),*) };
+                }
+                if std::arch::is_x86_feature_detected!("avx2")
+                    && std::arch::is_x86_feature_detected!("fma")
+                {
+                    // SAFETY: the CPU has the features avx2 is compiled for.
+                    return unsafe { avx2($($arg),*) };
+                }
+            }
+            body($($arg),*)
+        }
+    };
+}
+
+mod conv;
+mod pool;
+
+use conv::Conv;
+
+/// Where an NHWC activation sits in a buffer: pixel `(b, y, x)` has its `c` channels at
+/// `offset + ((b·h + y)·w + x)·stride ..`, `stride ≥ c`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub(crate) struct View {
+    pub(crate) n: usize,
+    pub(crate) h: usize,
+    pub(crate) w: usize,
+    pub(crate) c: usize,
+    pub(crate) stride: usize,
+    pub(crate) offset: usize,
+}
+
+impl View {
+    pub(crate) fn dense(n: usize, h: usize, w: usize, c: usize) -> Self {
+        Self {
+            n,
+            h,
+            w,
+            c,
+            stride: c,
+            offset: 0,
+        }
+    }
+
+    pub(crate) fn pixels(&self) -> usize {
+        self.n * self.h * self.w
+    }
+
+    /// Index of the first channel of pixel `(b, y, x)`.
+    pub(crate) fn at(&self, b: usize, y: usize, x: usize) -> usize {
+        self.offset + ((b * self.h + y) * self.w + x) * self.stride
+    }
+
+    /// Floats a buffer needs to hold this view.
+    fn len(&self) -> usize {
+        self.offset + self.pixels() * self.stride
+    }
+
+    /// Channels `start .. start + c` of this view.
+    fn columns(&self, start: usize, c: usize) -> Self {
+        Self {
+            c,
+            offset: self.offset + start,
+            ..*self
+        }
+    }
+}
+
+/// Runs `f(first_row, rows)` on `out`, a matrix of `rows` rows of `row_len` floats (the last row
+/// may be cut short), split into one band of rows per thread.
+pub(crate) fn par_rows(
+    threads: usize,
+    rows: usize,
+    row_len: usize,
+    out: &mut [f32],
+    f: impl Fn(usize, &mut [f32]) + Sync,
+) {
+    if threads <= 1 || rows < 2 {
+        return f(0, out);
+    }
+    let band = rows.div_ceil(threads);
+    out.par_chunks_mut(band * row_len)
+        .enumerate()
+        .for_each(|(i, chunk)| f(i * band, chunk));
+}
+
+/// Grows `buf` to at least `len` floats (never shrinks, so a workspace allocates only until it
+/// has seen its largest batch) and returns its first `len`.
+fn grow(buf: &mut Vec<f32>, len: usize) -> &mut [f32] {
+    if buf.len() < len {
+        buf.resize(len, 0.0);
+    }
+    &mut buf[..len]
+}
+
+/// The buffers one chunk of a batch runs in.
+#[derive(Debug, Default)]
+struct Workspace {
+    /// Activations ping-pong between these two.
+    a: Vec<f32>,
+    b: Vec<f32>,
+    /// im2col patches.
+    col: Vec<f32>,
+    /// The max-pooled input of inception branch4.
+    pool: Vec<f32>,
+}
+
+/// An inception block: the merged 1×1 gemm, the two 3×3 convs and branch4's pool projection.
+#[derive(Debug, Clone)]
+struct Block {
+    /// branch2.0, branch3.0 and branch1, in that column order.
+    reduce: Conv,
+    branch2: Conv,
+    branch3: Conv,
+    branch4: Conv,
+}
+
+impl Block {
+    fn new(block: &crate::googlenet::Inception) -> candle_core::Result<Self> {
+        let conv = |c: &BasicConv2d| c.folded().cloned();
+        let [b2_0, b2_1] = &block.branch2;
+        let [b3_0, b3_1] = &block.branch3;
+        Ok(Self {
+            reduce: Conv::new(&[&conv(b2_0)?, &conv(b3_0)?, &conv(&block.branch1)?])?,
+            branch2: Conv::new(&[&conv(b2_1)?])?,
+            branch3: Conv::new(&[&conv(b3_1)?])?,
+            branch4: Conv::new(&[&conv(&block.branch4)?])?,
+        })
+    }
+
+    /// Channels of the block's output.
+    fn c_out(&self) -> usize {
+        self.reduce.c_out - self.branch2.c_in - self.branch3.c_in
+            + self.branch2.c_out
+            + self.branch3.c_out
+            + self.branch4.c_out
+    }
+
+    /// Runs the block on `input` (in `src`), writing `dst`; returns the view of its output.
+    fn forward(
+        &self,
+        src: &[f32],
+        input: View,
+        dst: &mut Vec<f32>,
+        col: &mut Vec<f32>,
+        pooled: &mut Vec<f32>,
+        threads: usize,
+    ) -> candle_core::Result<View> {
+        let (r2, r3) = (self.branch2.c_in, self.branch3.c_in);
+        let whole = View {
+            stride: r2 + r3 + self.c_out(),
+            ..View::dense(input.n, input.h, input.w, r2 + r3 + self.c_out())
+        };
+        let dst = grow(dst, whole.len());
+        let col = grow(
+            col,
+            (self.branch2.col_len(input.n, input.h, input.w))
+                .max(self.branch3.col_len(input.n, input.h, input.w)),
+        );
+        // [reduce2 | reduce3 | branch1]
+        self.reduce.forward(
+            src,
+            input,
+            col,
+            dst,
+            whole.columns(0, self.reduce.c_out),
+            threads,
+        );
+        let mut at = self.reduce.c_out;
+        // branch2, branch3: 3x3 convs (the paper's 5x5 is 3x3 in torchvision, issue #906)
+        for (conv, reduced) in [(&self.branch2, 0), (&self.branch3, r2)] {
+            let out = whole.columns(at, conv.c_out);
+            let input = whole.columns(reduced, conv.c_in);
+            // The conv reads its input from and writes its output to columns of the same
+            // matrix; the patches are gathered first, so the two never alias during the gemm.
+            let patches = &mut col[..out.pixels() * conv.patch_len()];
+            let geometry = (conv.kernel, conv.stride, conv.padding);
+            conv::im2col(dst, input, geometry, patches, threads);
+            conv.forward_patches(patches, dst, out, threads);
+            at += conv.c_out;
+        }
+        // branch4: MaxPool2d(3, stride=1, padding=1, ceil_mode=True), then a 1x1 conv
+        let pool_view = pool::max_pool_view(input, 3, 1, 1)?;
+        let pooled = grow(pooled, pool_view.len());
+        pool::max_pool(src, input, (3, 1, 1), pooled, pool_view, threads);
+        let out = whole.columns(at, self.branch4.c_out);
+        self.branch4
+            .forward(pooled, pool_view, &mut [], dst, out, threads);
+        Ok(whole.columns(r2 + r3, self.c_out()))
+    }
+}
+
+/// GoogLeNet for CPU inference: the function of [`GoogLeNet`] (torchvision's network in eval
+/// mode), computed by the layout-aware path the module docs describe. Tests hold it to the
+/// reference and to torchvision within 1e-4 relative.
+#[derive(Debug)]
+pub struct FastGoogLeNet {
+    conv1: Conv,
+    conv2: Conv,
+    conv3: Conv,
+    inception: [Block; 9],
+    fc: Linear,
+    /// `transform_input` as a per-channel `x·scale + shift`, applied while gathering conv1's
+    /// patches.
+    transform: ([f32; 3], [f32; 3]),
+    workspaces: Mutex<Vec<Workspace>>,
+}
+
+impl FastGoogLeNet {
+    /// Loads a safetensors file of torchvision's `state_dict` (extra keys are ignored); a bad
+    /// file fails as [`GoogLeNet::load`] does.
+    pub fn load(path: &Path) -> Result<Self, Error> {
+        Self::from_reference(&GoogLeNet::load_with(
+            path,
+            &Device::Cpu,
+            BatchNormMode::Folded,
+        )?)
+    }
+
+    /// Builds the network from a `VarBuilder` rooted at the `state_dict`'s top level.
+    pub fn new(vb: VarBuilder) -> Result<Self, Error> {
+        Self::from_reference(&GoogLeNet::new_with(vb, BatchNormMode::Folded)?)
+    }
+
+    /// Packs the folded convolutions of a reference network built with
+    /// [`BatchNormMode::Folded`], which has read and checked every weight.
+    fn from_reference(net: &GoogLeNet) -> Result<Self, Error> {
+        let single = |c: &BasicConv2d| -> candle_core::Result<Conv> { Conv::new(&[c.folded()?]) };
+        let blocks = net
+            .inception
+            .iter()
+            .map(Block::new)
+            .collect::<candle_core::Result<Vec<_>>>()?;
+        debug_assert_eq!(blocks.len(), INCEPTION.len());
+        Ok(Self {
+            conv1: single(&net.conv1)?,
+            conv2: single(&net.conv2)?,
+            conv3: single(&net.conv3)?,
+            inception: blocks
+                .try_into()
+                .expect("the reference network has nine inception blocks"),
+            fc: net.fc.clone(),
+            transform: (
+                IMAGENET_STD.map(|s| (s / 0.5) as f32),
+                IMAGENET_MEAN.map(|m| ((m - 0.5) / 0.5) as f32),
+            ),
+            workspaces: Mutex::new(Vec::new()),
+        })
+    }
+
+    /// The 1024-d features of a batch, as [`GoogLeNet::features`]: `x` is N×3×H×W f32
+    /// (H = W = 224 for the trained weights), normalized as torchvision's eval transform leaves
+    /// it; the result is N×1024.
+    pub fn features(&self, x: &Tensor) -> Result<Tensor, Error> {
+        if x.dtype() != DType::F32 || x.rank() != 4 || x.dim(1)? != 3 {
+            return Err(Error::InputShape {
+                shape: x.dims().to_vec(),
+                dtype: x.dtype(),
+            });
+        }
+        let (n, _, h, w) = x.dims4()?;
+        let pixels = x.flatten_all()?.to_vec1::<f32>()?;
+        let mut out = vec![0f32; n * FEATURE_DIM];
+        let threads = rayon::current_num_threads().max(1);
+        let image = 3 * h * w;
+        if n >= threads && threads > 1 {
+            // One chunk per thread, sizes differing by at most one image.
+            let mut jobs = Vec::with_capacity(threads);
+            let (mut xs, mut outs) = (pixels.as_slice(), out.as_mut_slice());
+            for t in 0..threads {
+                let images = (n - t).div_ceil(threads);
+                let (x, rest) = xs.split_at(images * image);
+                let (o, rest_out) = outs.split_at_mut(images * FEATURE_DIM);
+                jobs.push((images, x, o));
+                (xs, outs) = (rest, rest_out);
+            }
+            jobs.into_par_iter()
+                .try_for_each(|(images, x, o)| self.run_chunk(x, (images, h, w), o, 1))?;
+        } else {
+            self.run_chunk(&pixels, (n, h, w), &mut out, threads)?;
+        }
+        Ok(Tensor::from_vec(out, (n, FEATURE_DIM), &Device::Cpu)?)
+    }
+
+    /// The ImageNet logits (N×1000) of a batch laid out as for [`FastGoogLeNet::features`].
+    pub fn logits(&self, x: &Tensor) -> Result<Tensor, Error> {
+        self.classify_features(&self.features(x)?)
+    }
+
+    /// The `fc` layer alone, as [`GoogLeNet::classify_features`].
+    pub fn classify_features(&self, features: &Tensor) -> Result<Tensor, Error> {
+        if features.dtype() != DType::F32 || features.dims().get(1..) != Some(&[FEATURE_DIM]) {
+            return Err(Error::FeatureShape {
+                shape: features.dims().to_vec(),
+                dtype: features.dtype(),
+            });
+        }
+        Ok(self.fc.forward(features)?)
+    }
+
+    /// Runs `n` images with a workspace from the pool (a new one if all are in use).
+    fn run_chunk(
+        &self,
+        x: &[f32],
+        size: (usize, usize, usize),
+        out: &mut [f32],
+        threads: usize,
+    ) -> Result<(), Error> {
+        let taken = self.workspaces.lock().expect("no panics while held").pop();
+        let mut ws = taken.unwrap_or_default();
+        let result = self.forward(x, size, &mut ws, out, threads);
+        self.workspaces
+            .lock()
+            .expect("no panics while held")
+            .push(ws);
+        Ok(result?)
+    }
+
+    fn forward(
+        &self,
+        x: &[f32],
+        (n, h, w): (usize, usize, usize),
+        ws: &mut Workspace,
+        out: &mut [f32],
+        threads: usize,
+    ) -> candle_core::Result<()> {
+        let Workspace { a, b, col, pool } = ws;
+        let (scale, shift) = &self.transform;
+        // N x 3 x 224 x 224, transform_input applied while gathering conv1's patches
+        let c1 = &self.conv1;
+        let (oh, ow) = c1.out_size(h, w);
+        let v = View::dense(n, oh, ow, c1.c_out);
+        let col1 = grow(col, c1.col_len(n, h, w));
+        conv::im2col_nchw(
+            x,
+            (n, 3, h, w),
+            (scale, shift),
+            (c1.kernel, c1.stride, c1.padding),
+            col1,
+            threads,
+        );
+        c1.forward_patches(col1, grow(a, v.len()), v, threads);
+        // N x 112 x 112 x 64
+        let v = self.max_pool(a, v, (3, 2, 0), b, threads)?;
+        // N x 56 x 56 x 64
+        let v = self.conv(&self.conv2, b, v, col, a, threads);
+        // N x 56 x 56 x 64
+        let v = self.conv(&self.conv3, a, v, col, b, threads);
+        // N x 56 x 56 x 192
+        let mut v = self.max_pool(b, v, (3, 2, 0), a, threads)?;
+        // N x 28 x 28 x 192
+        let [i3a, i3b, i4a, i4b, i4c, i4d, i4e, i5a, i5b] = &self.inception;
+        v = i3a.forward(a, v, b, col, pool, threads)?;
+        // N x 28 x 28 x 256
+        v = i3b.forward(b, v, a, col, pool, threads)?;
+        // N x 28 x 28 x 480
+        v = self.max_pool(a, v, (3, 2, 0), b, threads)?;
+        // N x 14 x 14 x 480
+        v = i4a.forward(b, v, a, col, pool, threads)?;
+        // N x 14 x 14 x 512
+        v = i4b.forward(a, v, b, col, pool, threads)?;
+        // N x 14 x 14 x 512
+        v = i4c.forward(b, v, a, col, pool, threads)?;
+        // N x 14 x 14 x 512
+        v = i4d.forward(a, v, b, col, pool, threads)?;
+        // N x 14 x 14 x 528
+        v = i4e.forward(b, v, a, col, pool, threads)?;
+        // N x 14 x 14 x 832
+        v = self.max_pool(a, v, (2, 2, 0), b, threads)?;
+        // N x 7 x 7 x 832
+        v = i5a.forward(b, v, a, col, pool, threads)?;
+        // N x 7 x 7 x 832
+        v = i5b.forward(a, v, b, col, pool, threads)?;
+        // N x 7 x 7 x 1024 → AdaptiveAvgPool2d((1, 1)) and flatten: N x 1024
+        pool::global_avg_pool(b, v, out);
+        Ok(())
+    }
+
+    fn conv(
+        &self,
+        conv: &Conv,
+        src: &[f32],
+        input: View,
+        col: &mut Vec<f32>,
+        dst: &mut Vec<f32>,
+        threads: usize,
+    ) -> View {
+        let (oh, ow) = conv.out_size(input.h, input.w);
+        let out = View::dense(input.n, oh, ow, conv.c_out);
+        let col = grow(col, conv.col_len(input.n, input.h, input.w));
+        conv.forward(src, input, col, grow(dst, out.len()), out, threads);
+        out
+    }
+
+    fn max_pool(
+        &self,
+        src: &[f32],
+        input: View,
+        (kernel, stride, padding): (usize, usize, usize),
+        dst: &mut Vec<f32>,
+        threads: usize,
+    ) -> candle_core::Result<View> {
+        let out = pool::max_pool_view(input, kernel, stride, padding)?;
+        let d = grow(dst, out.len());
+        pool::max_pool(src, input, (kernel, stride, padding), d, out, threads);
+        Ok(out)
+    }
+}

@@ -1,0 +1,159 @@
+//! The fast path against the reference path and against torchvision's fixture (see parity.rs
+//! for how `make_fixtures.py` made it), at batch 1 and batch 3, on one and on several threads —
+//! which are different code paths: a batch of at least as many images as threads is split into
+//! per-thread chunks, a smaller one splits each layer's work.
+//!
+//! Error norm as in parity.rs: per row, max_j |ours_j − theirs_j| / max_j |theirs_j|, worst row.
+
+use std::collections::HashMap;
+use std::path::{Path, PathBuf};
+use std::sync::OnceLock;
+
+use candle_core::{DType, Device, IndexOp, Tensor};
+use candle_nn::VarBuilder;
+use topomap_model::googlenet::BatchNormMode;
+use topomap_model::random_weights::{googlenet_weights, input_batch, write_googlenet_weights};
+use topomap_model::{Error, FastGoogLeNet, GoogLeNet, FEATURE_DIM, NUM_CLASSES};
+
+/// The seed `make_fixtures.py` used.
+const SEED: u64 = 1;
+/// Maximum per-row relative error (norm in the module docs).
+const PARITY_TOL: f32 = 1e-4;
+
+fn fixture() -> &'static HashMap<String, Tensor> {
+    static FIXTURE: OnceLock<HashMap<String, Tensor>> = OnceLock::new();
+    FIXTURE.get_or_init(|| {
+        let path =
+            Path::new(env!("CARGO_MANIFEST_DIR")).join("fixtures/googlenet_seed1.safetensors");
+        candle_core::safetensors::load(path, &Device::Cpu).unwrap()
+    })
+}
+
+fn vb() -> VarBuilder<'static> {
+    static WEIGHTS: OnceLock<HashMap<String, Tensor>> = OnceLock::new();
+    let w = WEIGHTS.get_or_init(|| googlenet_weights(SEED).unwrap().into_iter().collect());
+    VarBuilder::from_tensors(w.clone(), DType::F32, &Device::Cpu)
+}
+
+fn fast() -> &'static FastGoogLeNet {
+    static NET: OnceLock<FastGoogLeNet> = OnceLock::new();
+    NET.get_or_init(|| FastGoogLeNet::new(vb()).unwrap())
+}
+
+/// The reference (BatchNorm evaluated separately, as PyTorch does) on the fixture's 3 inputs.
+fn reference() -> &'static (Tensor, Tensor) {
+    static OUT: OnceLock<(Tensor, Tensor)> = OnceLock::new();
+    OUT.get_or_init(|| {
+        let net = GoogLeNet::new_with(vb(), BatchNormMode::Separate).unwrap();
+        let x = input_batch(SEED, 3, &Device::Cpu).unwrap();
+        let f = net.features(&x).unwrap();
+        let l = net.classify_features(&f).unwrap();
+        (f, l)
+    })
+}
+
+/// Worst per-row max|a − b| / max|b|.
+fn rel_err(a: &Tensor, b: &Tensor) -> f32 {
+    assert_eq!(a.dims(), b.dims());
+    let (a, b) = (a.to_vec2::<f32>().unwrap(), b.to_vec2::<f32>().unwrap());
+    a.iter()
+        .zip(&b)
+        .map(|(ra, rb)| {
+            let diff = ra.iter().zip(rb).map(|(x, y)| (x - y).abs());
+            let scale = rb.iter().fold(0f32, |m, y| m.max(y.abs()));
+            diff.fold(0f32, f32::max) / scale
+        })
+        .fold(0f32, f32::max)
+}
+
+/// Features and logits of the first `n` fixture inputs on a pool of `threads` threads.
+fn run(n: usize, threads: usize) -> (Tensor, Tensor) {
+    let pool = rayon::ThreadPoolBuilder::new()
+        .num_threads(threads)
+        .build()
+        .unwrap();
+    let x = input_batch(SEED, n, &Device::Cpu).unwrap();
+    pool.install(|| {
+        let f = fast().features(&x).unwrap();
+        let l = fast().logits(&x).unwrap();
+        (f, l)
+    })
+}
+
+fn check(n: usize, threads: usize) {
+    let (f, l) = run(n, threads);
+    assert_eq!(f.dims(), [n, FEATURE_DIM]);
+    assert_eq!(l.dims(), [n, NUM_CLASSES]);
+    let (rf, rl) = reference();
+    let vs_ref = rel_err(&f, &rf.i(0..n).unwrap()).max(rel_err(&l, &rl.i(0..n).unwrap()));
+    let fixture = (&fixture()["features"], &fixture()["logits"]);
+    let vs_torch =
+        rel_err(&f, &fixture.0.i(0..n).unwrap()).max(rel_err(&l, &fixture.1.i(0..n).unwrap()));
+    eprintln!("fast, batch {n}, {threads} threads: vs reference {vs_ref:.2e}, vs torchvision {vs_torch:.2e}");
+    assert!(vs_ref < PARITY_TOL, "vs reference: {vs_ref}");
+    assert!(vs_torch < PARITY_TOL, "vs torchvision: {vs_torch}");
+}
+
+#[test]
+fn batch_1_one_thread_matches_reference_and_torchvision() {
+    check(1, 1);
+}
+
+#[test]
+fn batch_1_two_threads_splits_each_layer_and_matches() {
+    check(1, 2);
+}
+
+#[test]
+fn batch_3_one_thread_matches_reference_and_torchvision() {
+    check(3, 1);
+}
+
+#[test]
+fn batch_3_two_threads_uneven_chunks_match() {
+    check(3, 2);
+}
+
+/// Rows of one batch do not leak into each other (a per-image indexing slip would only show
+/// when images differ), and a reused workspace gives the same bits as a fresh one.
+#[test]
+fn each_image_is_independent_of_its_batch_and_reruns_are_identical() {
+    let (f3, _) = run(3, 1);
+    let x = input_batch(SEED, 3, &Device::Cpu).unwrap();
+    let last = fast().features(&x.i(2..3).unwrap()).unwrap();
+    assert!(rel_err(&last, &f3.i(2..3).unwrap()) < PARITY_TOL);
+    let (again, _) = run(3, 1);
+    assert_eq!(
+        f3.to_vec2::<f32>().unwrap(),
+        again.to_vec2::<f32>().unwrap()
+    );
+}
+
+#[test]
+fn load_reads_a_file_and_bad_files_fail_like_the_reference() {
+    let dir = tempfile::tempdir().unwrap();
+    let path: PathBuf = dir.path().join("w.safetensors");
+    write_googlenet_weights(&path, SEED).unwrap();
+    let net = FastGoogLeNet::load(&path).unwrap();
+    let x = input_batch(SEED, 1, &Device::Cpu).unwrap();
+    let e = rel_err(
+        &net.features(&x).unwrap(),
+        &fixture()["features"].i(0..1).unwrap(),
+    );
+    assert!(e < PARITY_TOL, "{e}");
+    let missing = FastGoogLeNet::load(Path::new("/nonexistent/w.safetensors"));
+    assert!(matches!(missing, Err(Error::ReadWeights { .. })));
+}
+
+#[test]
+fn bad_inputs_are_rejected_with_their_shape() {
+    let x = Tensor::zeros((2, 1, 224, 224), DType::F32, &Device::Cpu).unwrap();
+    let err = fast().features(&x).unwrap_err();
+    assert!(
+        matches!(&err, Error::InputShape { shape, .. } if shape == &[2, 1, 224, 224]),
+        "{err}"
+    );
+    let f = Tensor::zeros((2, 512), DType::F32, &Device::Cpu).unwrap();
+    let err = fast().classify_features(&f).unwrap_err();
+    assert!(matches!(&err, Error::FeatureShape { .. }), "{err}");
+}
