@@ -2,26 +2,37 @@
 //! printed in the format of `shared/bench/peers.py`, which measures PyTorch and ONNX Runtime:
 //!
 //! ```text
-//! peer=topomap-candle threads=<t> batch=<b> img_per_s=<median>          BatchNorm separate
-//! peer=topomap-candle-folded threads=<t> batch=<b> img_per_s=<median>   BatchNorm folded
+//! peer=topomap-candle threads=<t> batch=<b> img_per_s=<median>          reference, BatchNorm separate
+//! peer=topomap-candle-folded threads=<t> batch=<b> img_per_s=<median>   reference, BatchNorm folded
+//! peer=topomap-fast threads=<t> batch=<b> img_per_s=<median>            the fast path (what `topomap extract` runs)
 //! ```
 //!
-//! `cargo bench -p topomap-model --bench extract [-- --threads 1,2 --batch 1,8 --seconds 5]`
+//! `cargo bench -p topomap-model --bench extract [-- --threads 1,2 --batch 1,8 --seconds 5
+//! --nets candle,candle-folded,fast --peers ort]`
+//!
+//! With `--peers LIST` (or `TOPOMAP_BENCH_PEERS=LIST`; LIST as peers.py's `--peers`, e.g.
+//! `ort` or `torch,torch_cl,ort`) the same run also runs peers.py for every thread count and
+//! batch, right after measuring ours on that configuration, and ends with a table of
+//! `topomap-fast / ort` ratios. peers.py is found at `../shared/bench/peers.py` beside the
+//! workspace and run by `~/.cache/topomap-peers/bin/python` (override with `TOPOMAP_PEERS_SCRIPT`
+//! and `TOPOMAP_PEERS_PYTHON`).
 //!
 //! Timing follows peers.py: 3 warm-up runs, then runs until at least 5 were timed and `--seconds`
 //! have passed; the rate is batch / median run time. Weights are the seeded random ones (the same
-//! compute as the pretrained network). candle's CPU backend sizes its rayon pool, and gemm's
-//! parallelism, from `RAYON_NUM_THREADS` when first used, so each thread count runs in a child
+//! compute as the pretrained network). candle's CPU backend, the fast path and gemm size their
+//! thread pools from `RAYON_NUM_THREADS` when first used, so each configuration runs in a child
 //! process of this binary with that variable set.
 
-use std::process::{Command, ExitCode};
+use std::collections::BTreeMap;
+use std::path::PathBuf;
+use std::process::{Command, ExitCode, Stdio};
 use std::time::{Duration, Instant};
 
-use candle_core::{DType, Device};
+use candle_core::{DType, Device, Tensor};
 use candle_nn::VarBuilder;
 use topomap_model::googlenet::BatchNormMode;
 use topomap_model::random_weights::{googlenet_weights, input_batch};
-use topomap_model::GoogLeNet;
+use topomap_model::{FastGoogLeNet, GoogLeNet};
 
 /// Set in a child process: the thread count it measures.
 const CHILD_ENV: &str = "TOPOMAP_BENCH_THREADS";
@@ -30,6 +41,8 @@ struct Args {
     threads: Vec<usize>,
     batches: Vec<usize>,
     seconds: f64,
+    nets: Vec<String>,
+    peers: Option<String>,
 }
 
 fn parse_args() -> Result<Args, String> {
@@ -37,6 +50,10 @@ fn parse_args() -> Result<Args, String> {
         threads: vec![1, 2],
         batches: vec![1, 8],
         seconds: 5.0,
+        nets: ["candle", "candle-folded", "fast"]
+            .map(String::from)
+            .to_vec(),
+        peers: std::env::var("TOPOMAP_BENCH_PEERS").ok(),
     };
     let list = |v: Option<String>| -> Result<Vec<usize>, String> {
         let v = v.ok_or("missing value")?;
@@ -53,6 +70,18 @@ fn parse_args() -> Result<Args, String> {
                 let v = it.next().ok_or("--seconds needs a value")?;
                 args.seconds = v.parse().map_err(|e| format!("--seconds {v:?}: {e}"))?;
             }
+            "--nets" => {
+                let v = it.next().ok_or("--nets needs a value")?;
+                args.nets = v.split(',').map(String::from).collect();
+                if let Some(bad) = args
+                    .nets
+                    .iter()
+                    .find(|n| !["candle", "candle-folded", "fast"].contains(&n.as_str()))
+                {
+                    return Err(format!("--nets: unknown net {bad:?}"));
+                }
+            }
+            "--peers" => args.peers = Some(it.next().ok_or("--peers needs a value")?),
             "--bench" => {} // passed by `cargo bench`
             other => return Err(format!("unknown argument {other:?}")),
         }
@@ -82,26 +111,128 @@ fn rate(batch: usize, seconds: f64, mut run: impl FnMut()) -> f64 {
     batch as f64 / median
 }
 
+/// In a child process: every net of `args` at every batch, on `threads` threads.
 fn measure(threads: usize, args: &Args) -> Result<(), String> {
     let actual = candle_core::utils::get_num_threads();
-    if actual != threads {
-        return Err(format!("candle uses {actual} threads, expected {threads}"));
+    if actual != threads || rayon::current_num_threads() != threads {
+        return Err(format!(
+            "candle uses {actual} threads, rayon {}, expected {threads}",
+            rayon::current_num_threads()
+        ));
     }
     let device = Device::Cpu;
-    let weights = googlenet_weights(0).map_err(|e| e.to_string())?;
-    for (peer, mode) in [
-        ("topomap-candle", BatchNormMode::Separate),
-        ("topomap-candle-folded", BatchNormMode::Folded),
-    ] {
-        let vb = VarBuilder::from_tensors(weights.iter().cloned().collect(), DType::F32, &device);
-        let net = GoogLeNet::new_with(vb, mode).map_err(|e| e.to_string())?;
+    let weights: Vec<(String, Tensor)> = googlenet_weights(0).map_err(|e| e.to_string())?;
+    let vb = || VarBuilder::from_tensors(weights.iter().cloned().collect(), DType::F32, &device);
+    let err = |e: topomap_model::Error| e.to_string();
+    for name in &args.nets {
+        let features: Box<dyn Fn(&Tensor)> = match name.as_str() {
+            "candle" | "candle-folded" => {
+                let mode = if name == "candle" {
+                    BatchNormMode::Separate
+                } else {
+                    BatchNormMode::Folded
+                };
+                let net = GoogLeNet::new_with(vb(), mode).map_err(err)?;
+                Box::new(move |x| drop(net.features(x).expect("the bench input fits")))
+            }
+            _ => {
+                let net = FastGoogLeNet::new(vb()).map_err(err)?;
+                Box::new(move |x| drop(net.features(x).expect("the bench input fits")))
+            }
+        };
         for &batch in &args.batches {
-            let x = input_batch(0, batch, &device).map_err(|e| e.to_string())?;
-            let r = rate(batch, args.seconds, || {
-                net.features(&x)
-                    .expect("the bench input has the right shape");
-            });
-            println!("peer={peer} threads={threads} batch={batch} img_per_s={r:.1}");
+            let x = input_batch(0, batch, &device).map_err(err)?;
+            let r = rate(batch, args.seconds, || features(&x));
+            println!("peer=topomap-{name} threads={threads} batch={batch} img_per_s={r:.1}");
+        }
+    }
+    Ok(())
+}
+
+/// Runs `cmd`, echoes its stdout and collects its `peer=… threads=… batch=… img_per_s=…` lines.
+fn run_and_collect(
+    mut cmd: Command,
+    what: &str,
+    rates: &mut BTreeMap<(String, usize, usize), f64>,
+) -> Result<(), String> {
+    let out = cmd
+        .stderr(Stdio::inherit())
+        .output()
+        .map_err(|e| format!("running {what}: {e}"))?;
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    print!("{stdout}");
+    if !out.status.success() {
+        return Err(format!("{what} failed: {}", out.status));
+    }
+    for line in stdout.lines() {
+        let fields: BTreeMap<&str, &str> = line
+            .split_whitespace()
+            .filter_map(|f| f.split_once('='))
+            .collect();
+        if let (Some(p), Some(t), Some(b), Some(r)) = (
+            fields.get("peer"),
+            fields.get("threads").and_then(|t| t.parse().ok()),
+            fields.get("batch").and_then(|b| b.parse().ok()),
+            fields.get("img_per_s").and_then(|r| r.parse().ok()),
+        ) {
+            rates.insert((p.to_string(), t, b), r);
+        }
+    }
+    Ok(())
+}
+
+fn parent(args: &Args) -> Result<(), String> {
+    let exe = std::env::current_exe().map_err(|e| e.to_string())?;
+    let script = std::env::var_os("TOPOMAP_PEERS_SCRIPT").map_or_else(
+        || PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../shared/bench/peers.py"),
+        PathBuf::from,
+    );
+    let python = std::env::var_os("TOPOMAP_PEERS_PYTHON").map_or_else(
+        || {
+            let home = std::env::var_os("HOME").unwrap_or_default();
+            PathBuf::from(home).join(".cache/topomap-peers/bin/python")
+        },
+        PathBuf::from,
+    );
+    let mut rates = BTreeMap::new();
+    for &t in &args.threads {
+        for &b in &args.batches {
+            let mut ours = Command::new(&exe);
+            ours.args(std::env::args().skip(1))
+                .args(["--batch", &b.to_string()])
+                .env("RAYON_NUM_THREADS", t.to_string())
+                .env(CHILD_ENV, t.to_string());
+            run_and_collect(ours, &format!("the {t}-thread run"), &mut rates)?;
+            if let Some(peers) = &args.peers {
+                let mut theirs = Command::new(&python);
+                theirs.arg(&script).args([
+                    "--threads",
+                    &t.to_string(),
+                    "--batch",
+                    &b.to_string(),
+                    "--seconds",
+                    &args.seconds.to_string(),
+                    "--peers",
+                    peers,
+                ]);
+                run_and_collect(
+                    theirs,
+                    &format!("{} {}", python.display(), script.display()),
+                    &mut rates,
+                )?;
+            }
+        }
+    }
+    if args.peers.is_some() {
+        println!("# same-run ratios: topomap-fast img/s over ort img/s");
+        for &t in &args.threads {
+            for &b in &args.batches {
+                let fast = rates.get(&("topomap-fast".into(), t, b));
+                let ort = rates.get(&("ort".into(), t, b));
+                if let (Some(f), Some(o)) = (fast, ort) {
+                    println!("ratio=fast/ort threads={t} batch={b} value={:.2}", f / o);
+                }
+            }
         }
     }
     Ok(())
@@ -113,21 +244,7 @@ fn main() -> ExitCode {
             t.parse().map_err(|e| format!("{CHILD_ENV}={t}: {e}"))?,
             &args,
         ),
-        Err(_) => {
-            let exe = std::env::current_exe().map_err(|e| e.to_string())?;
-            for &t in &args.threads {
-                let status = Command::new(&exe)
-                    .args(std::env::args().skip(1))
-                    .env("RAYON_NUM_THREADS", t.to_string())
-                    .env(CHILD_ENV, t.to_string())
-                    .status()
-                    .map_err(|e| format!("running {exe:?}: {e}"))?;
-                if !status.success() {
-                    return Err(format!("the {t}-thread run failed: {status}"));
-                }
-            }
-            Ok(())
-        }
+        Err(_) => parent(&args),
     });
     match result {
         Ok(()) => ExitCode::SUCCESS,

@@ -269,3 +269,76 @@ pub(crate) fn im2col_nchw(
         }
     });
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use candle_core::Device;
+    use candle_nn::{Conv2d, Conv2dConfig};
+
+    fn conv2d(
+        weight: &[f32],
+        shape: (usize, usize, usize, usize),
+        bias: &[f32],
+        padding: usize,
+    ) -> Conv2d {
+        let w = Tensor::from_slice(weight, shape, &Device::Cpu).unwrap();
+        let b = Tensor::from_slice(bias, bias.len(), &Device::Cpu).unwrap();
+        let config = Conv2dConfig {
+            padding,
+            ..Default::default()
+        };
+        Conv2d::new(w, Some(b), config)
+    }
+
+    #[test]
+    fn im2col_gathers_zero_padded_patches_in_ky_kx_c_order() {
+        // One 2x2 image, 1 channel: a b / c d = 1 2 / 3 4; 3x3 kernel, padding 1.
+        // Pixel (0,0): ky=0 is above the image; ky=1 → 0 a b; ky=2 → 0 c d.
+        let x = [1.0, 2.0, 3.0, 4.0];
+        let mut col = vec![f32::NAN; 4 * 9];
+        im2col(&x, View::dense(1, 2, 2, 1), (3, 1, 1), &mut col, 1);
+        assert_eq!(&col[..9], [0.0, 0.0, 0.0, 0.0, 1.0, 2.0, 0.0, 3.0, 4.0]);
+        // Pixel (1,1): ky=0 → a b 0; ky=1 → c d 0; ky=2 below the image.
+        assert_eq!(&col[27..], [1.0, 2.0, 0.0, 3.0, 4.0, 0.0, 0.0, 0.0, 0.0]);
+    }
+
+    #[test]
+    fn a_3x3_conv_with_bias_and_relu_by_hand() {
+        // Input 2x2, 1 channel: 1 2 / 3 4. Kernel (row-major) 1..9, bias -20, padding 1.
+        // Output (0,0): patch 0 0 0 / 0 1 2 / 0 3 4 → 5·1 + 6·2 + 8·3 + 9·4 = 77 → 77 − 20 = 57.
+        // Output (0,1): patch 0 0 0 / 1 2 0 / 3 4 0 → 4·1 + 5·2 + 7·3 + 8·4 = 67 → 47.
+        // Output (1,0): patch 0 1 2 / 0 3 4 / 0 0 0 → 2·1 + 3·2 + 5·3 + 6·4 = 47 → 27.
+        // Output (1,1): patch 1 2 0 / 3 4 0 / 0 0 0 → 1·1 + 2·2 + 4·3 + 5·4 = 37 → 17.
+        // A second output channel, kernel all −1, bias 0: −10 everywhere → ReLU → 0.
+        let mut w: Vec<f32> = (1..=9).map(|v| v as f32).collect();
+        w.extend([-1.0; 9]);
+        let conv = Conv::new(&[&conv2d(&w, (2, 1, 3, 3), &[-20.0, 0.0], 1)]).unwrap();
+        let x = [1.0, 2.0, 3.0, 4.0];
+        let mut col = vec![0.0; conv.col_len(1, 2, 2)];
+        let out = View::dense(1, 2, 2, 2);
+        let mut y = vec![f32::NAN; out.len()];
+        conv.forward(&x, View::dense(1, 2, 2, 1), &mut col, &mut y, out, 1);
+        assert_eq!(y, [57.0, 0.0, 47.0, 0.0, 27.0, 0.0, 17.0, 0.0]);
+    }
+
+    #[test]
+    fn merged_pointwise_convs_write_only_their_columns_of_a_wider_output() {
+        // Two 1x1 convs of a 2-channel input (p, q): u = p + 2q + 1 and v = 3p − q − 1,
+        // merged into one gemm writing columns 1..3 of a 4-wide output; columns 0 and 3 keep
+        // their 7s. Pixel (1, 2): u = 6, v = 0 (ReLU of 0). Pixel (−1, 1): u = 2, v = max(−5, 0).
+        let u = conv2d(&[1.0, 2.0], (1, 2, 1, 1), &[1.0], 0);
+        let v = conv2d(&[3.0, -1.0], (1, 2, 1, 1), &[-1.0], 0);
+        let conv = Conv::new(&[&u, &v]).unwrap();
+        assert_eq!(conv.c_out, 2);
+        let x = [1.0, 2.0, -1.0, 1.0];
+        let mut y = vec![7.0; 8];
+        let out = View {
+            stride: 4,
+            ..View::dense(1, 1, 2, 4)
+        }
+        .columns(1, 2);
+        conv.forward(&x, View::dense(1, 1, 2, 2), &mut [], &mut y, out, 1);
+        assert_eq!(y, [7.0, 6.0, 0.0, 7.0, 7.0, 2.0, 0.0, 7.0]);
+    }
+}

@@ -96,3 +96,68 @@ simd_dispatch! {
         }
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn pool(x: &[f32], input: View, geometry: (usize, usize, usize)) -> Vec<f32> {
+        let out = max_pool_view(input, geometry.0, geometry.1, geometry.2).unwrap();
+        let mut dst = vec![f32::NAN; out.len()];
+        max_pool(x, input, geometry, &mut dst, out, 1);
+        dst
+    }
+
+    #[test]
+    fn ceil_mode_keeps_the_partial_window_and_padding_never_wins() {
+        // All values ≤ 0, so zero padding would show as 0 in the partial windows.
+        //   -0  -1  -2  -3
+        //   -4  -5  -6  -7        3x3 windows, stride 2: rows/cols {0,1,2} and {2,3}
+        //   -8  -9 -10 -11
+        //  -12 -13 -14 -15
+        let x: Vec<f32> = (0..16).map(|v| -(v as f32)).collect();
+        let y = pool(&x, View::dense(1, 4, 4, 1), (3, 2, 0));
+        assert_eq!(y, [0.0, -2.0, -8.0, -10.0]);
+    }
+
+    #[test]
+    fn inception_branch4_pool_on_a_column_view_of_two_channels() {
+        // Channel 0, 3x3 windows, stride 1, padding 1:
+        //   1 5 2        max over rows y-1..=y+1, cols x-1..=x+1 clipped to the image:
+        //   0 3 0        5 5 5
+        //   4 0 6        5 6 6
+        //                4 6 6
+        // Channel 1 is channel 0 turned by 180°; the windows are symmetric, so its result is
+        // the one above turned by 180°.
+        let c0 = [1.0, 5.0, 2.0, 0.0, 3.0, 0.0, 4.0, 0.0, 6.0];
+        // Stored with a row stride of 3 floats and the two channels at columns 1..3, as a
+        // block output's column slice is; column 0 is junk that must never be read.
+        let mut x = Vec::new();
+        for v in c0 {
+            x.extend([99.0, v, 0.0]);
+        }
+        for (i, &v) in c0.iter().rev().enumerate() {
+            x[3 * i + 2] = v;
+        }
+        let input = View {
+            stride: 3,
+            offset: 1,
+            ..View::dense(1, 3, 3, 2)
+        };
+        let y = pool(&x, input, (3, 1, 1));
+        let ch0: Vec<f32> = y.iter().step_by(2).copied().collect();
+        let ch1: Vec<f32> = y.iter().skip(1).step_by(2).copied().collect();
+        assert_eq!(ch0, [5.0, 5.0, 5.0, 5.0, 6.0, 6.0, 4.0, 6.0, 6.0]);
+        assert_eq!(ch1, [6.0, 6.0, 4.0, 6.0, 6.0, 5.0, 5.0, 5.0, 5.0]);
+    }
+
+    #[test]
+    fn global_average_is_the_mean_of_each_images_pixels() {
+        // 2 images of 1x2 pixels, 2 channels: image 0 (1,10),(3,30) → (2, 20); image 1
+        // (-1,0),(1,4) → (0, 2).
+        let x = [1.0, 10.0, 3.0, 30.0, -1.0, 0.0, 1.0, 4.0];
+        let mut y = [f32::NAN; 4];
+        global_avg_pool(&x, View::dense(2, 1, 2, 2), &mut y);
+        assert_eq!(y, [2.0, 20.0, 0.0, 2.0]);
+    }
+}
