@@ -196,7 +196,8 @@ simd_dispatch! {
 }
 
 /// Gathers the k×k patches of `src` (zero outside the image) into `col`, one row of `k·k·c`
-/// floats per output pixel, in (ky, kx, c) order.
+/// floats per output pixel, in (ky, kx, c) order. On a dense input the pixels of a kernel row
+/// are adjacent, so each kernel row is one copy.
 pub(crate) fn im2col(
     src: &[f32],
     input: View,
@@ -208,24 +209,31 @@ pub(crate) fn im2col(
     let (oh, ow) = (out(input.h), out(input.w));
     let c = input.c;
     let k = kernel * kernel * c;
+    let dense = input.stride == c;
     par_rows(threads, input.n * oh * ow, k, col, |first, chunk| {
         for (i, patch) in chunk.chunks_exact_mut(k).enumerate() {
             let p = first + i;
             let (b, oy, ox) = (p / (oh * ow), p / ow % oh, p % ow);
+            // The kernel columns that land inside the image: kx0..kx1.
+            let left = ox * stride;
+            let kx0 = padding.saturating_sub(left);
+            let kx1 = (input.w + padding).saturating_sub(left).min(kernel);
             for ky in 0..kernel {
                 let iy = (oy * stride + ky).wrapping_sub(padding);
                 let line = &mut patch[ky * kernel * c..(ky + 1) * kernel * c];
-                if iy >= input.h {
+                if iy >= input.h || kx0 >= kx1 {
                     line.fill(0.0);
                     continue;
                 }
-                for kx in 0..kernel {
-                    let ix = (ox * stride + kx).wrapping_sub(padding);
-                    let to = &mut line[kx * c..(kx + 1) * c];
-                    if ix >= input.w {
-                        to.fill(0.0);
-                    } else {
-                        let at = input.at(b, iy, ix);
+                line[..kx0 * c].fill(0.0);
+                line[kx1 * c..].fill(0.0);
+                let ix0 = left + kx0 - padding;
+                if dense {
+                    let at = input.at(b, iy, ix0);
+                    line[kx0 * c..kx1 * c].copy_from_slice(&src[at..at + (kx1 - kx0) * c]);
+                } else {
+                    for (j, to) in line[kx0 * c..kx1 * c].chunks_exact_mut(c).enumerate() {
+                        let at = input.at(b, iy, ix0 + j);
                         to.copy_from_slice(&src[at..at + c]);
                     }
                 }
@@ -234,40 +242,33 @@ pub(crate) fn im2col(
     });
 }
 
-/// [`im2col`] straight from an N×3×H×W (NCHW) batch, applying the per-channel affine map
-/// `x·scale + shift` on the way, so the first layer needs no separate layout or transform pass.
-/// Padding stays 0 *after* the transform, as in torchvision, where the conv pads its input.
-pub(crate) fn im2col_nchw(
+/// An N×C×H×W (NCHW) batch to a dense NHWC one, applying the per-channel affine map
+/// `x·scale + shift` on the way (`transform_input`), so the first layer needs one pass for both.
+pub(crate) fn nchw_to_nhwc(
     src: &[f32],
-    (n, c, h, w): (usize, usize, usize, usize),
     (scale, shift): (&[f32], &[f32]),
-    (kernel, stride, padding): (usize, usize, usize),
-    col: &mut [f32],
+    out: View,
+    dst: &mut [f32],
     threads: usize,
 ) {
-    let out = |len: usize| (len + 2 * padding - kernel) / stride + 1;
-    let (oh, ow) = (out(h), out(w));
-    let k = kernel * kernel * c;
-    par_rows(threads, n * oh * ow, k, col, |first, chunk| {
-        for (i, patch) in chunk.chunks_exact_mut(k).enumerate() {
-            let p = first + i;
-            let (b, oy, ox) = (p / (oh * ow), p / ow % oh, p % ow);
-            for ky in 0..kernel {
-                let iy = (oy * stride + ky).wrapping_sub(padding);
-                for kx in 0..kernel {
-                    let ix = (ox * stride + kx).wrapping_sub(padding);
-                    let to = &mut patch[(ky * kernel + kx) * c..(ky * kernel + kx + 1) * c];
-                    if iy >= h || ix >= w {
-                        to.fill(0.0);
-                        continue;
-                    }
-                    for (ch, v) in to.iter_mut().enumerate() {
-                        *v = src[((b * c + ch) * h + iy) * w + ix] * scale[ch] + shift[ch];
+    let (h, w, c) = (out.h, out.w, out.c);
+    par_rows(
+        threads,
+        out.n * h,
+        w * c,
+        &mut dst[..out.len()],
+        |first, chunk| {
+            for (i, row) in chunk.chunks_exact_mut(w * c).enumerate() {
+                let (b, y) = ((first + i) / h, (first + i) % h);
+                for ch in 0..c {
+                    let line = &src[((b * c + ch) * h + y) * w..][..w];
+                    for (x, v) in line.iter().enumerate() {
+                        row[x * c + ch] = v * scale[ch] + shift[ch];
                     }
                 }
             }
-        }
-    });
+        },
+    );
 }
 
 #[cfg(test)]
@@ -301,6 +302,34 @@ mod tests {
         assert_eq!(&col[..9], [0.0, 0.0, 0.0, 0.0, 1.0, 2.0, 0.0, 3.0, 4.0]);
         // Pixel (1,1): ky=0 → a b 0; ky=1 → c d 0; ky=2 below the image.
         assert_eq!(&col[27..], [1.0, 2.0, 0.0, 3.0, 4.0, 0.0, 0.0, 0.0, 0.0]);
+    }
+
+    #[test]
+    fn im2col_with_stride_2_clips_each_kernel_row_to_the_image() {
+        // One 3x3 image, 1 channel, 1..9; kernel 3, stride 2, padding 1 → 2x2 outputs centred
+        // on input pixels (0,0), (0,2), (2,0), (2,2).
+        let x: Vec<f32> = (1..=9).map(|v| v as f32).collect();
+        let mut col = vec![f32::NAN; 4 * 9];
+        im2col(&x, View::dense(1, 3, 3, 1), (3, 2, 1), &mut col, 1);
+        assert_eq!(&col[..9], [0.0, 0.0, 0.0, 0.0, 1.0, 2.0, 0.0, 4.0, 5.0]);
+        assert_eq!(&col[9..18], [0.0, 0.0, 0.0, 2.0, 3.0, 0.0, 5.0, 6.0, 0.0]);
+        assert_eq!(&col[27..], [5.0, 6.0, 0.0, 8.0, 9.0, 0.0, 0.0, 0.0, 0.0]);
+    }
+
+    #[test]
+    fn nchw_to_nhwc_applies_the_per_channel_affine_map() {
+        // Channels 1 2 / 3 4 and 5 6 / 7 8; scale (2, 1), shift (0, 10):
+        // pixel (y, x) = (2·c0, c1 + 10).
+        let x = [1.0, 2.0, 3.0, 4.0, 5.0, 6.0, 7.0, 8.0];
+        let mut y = vec![f32::NAN; 8];
+        nchw_to_nhwc(
+            &x,
+            (&[2.0, 1.0], &[0.0, 10.0]),
+            View::dense(1, 2, 2, 2),
+            &mut y,
+            1,
+        );
+        assert_eq!(y, [2.0, 15.0, 4.0, 16.0, 6.0, 17.0, 8.0, 18.0]);
     }
 
     #[test]

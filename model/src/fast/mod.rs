@@ -250,8 +250,8 @@ pub struct FastGoogLeNet {
     conv3: Conv,
     inception: [Block; 9],
     fc: Linear,
-    /// `transform_input` as a per-channel `x·scale + shift`, applied while gathering conv1's
-    /// patches.
+    /// `transform_input` as a per-channel `x·scale + shift`, applied while changing the input's
+    /// layout.
     transform: ([f32; 3], [f32; 3]),
     workspaces: Mutex<Vec<Workspace>>,
 }
@@ -376,20 +376,10 @@ impl FastGoogLeNet {
     ) -> candle_core::Result<()> {
         let Workspace { a, b, col, pool } = ws;
         let (scale, shift) = &self.transform;
-        // N x 3 x 224 x 224, transform_input applied while gathering conv1's patches
-        let c1 = &self.conv1;
-        let (oh, ow) = c1.out_size(h, w);
-        let v = View::dense(n, oh, ow, c1.c_out);
-        let col1 = grow(col, c1.col_len(n, h, w));
-        conv::im2col_nchw(
-            x,
-            (n, 3, h, w),
-            (scale, shift),
-            (c1.kernel, c1.stride, c1.padding),
-            col1,
-            threads,
-        );
-        c1.forward_patches(col1, grow(a, v.len()), v, threads);
+        // N x 3 x 224 x 224 → N x 224 x 224 x 3, transform_input applied on the way
+        let v = View::dense(n, h, w, 3);
+        conv::nchw_to_nhwc(x, (scale, shift), v, grow(pool, v.len()), threads);
+        let v = self.conv(&self.conv1, pool, v, col, a, threads);
         // N x 112 x 112 x 64
         let v = self.max_pool(a, v, (3, 2, 0), b, threads)?;
         // N x 56 x 56 x 64
