@@ -10,8 +10,10 @@
 //!   block's output matrix, laid out `[reduce2 | reduce3 | branch1 | branch2 | branch3 | branch4]`:
 //!   every branch writes straight into its channel slice (the gemm takes a row stride), so there
 //!   is no concatenation copy, and the next layer reads columns `reduce2 + reduce3 ..` in place.
-//! - 3×3 and 7×7 convs gather their patches (im2col, in NHWC a few contiguous copies per pixel)
-//!   into one buffer and run one gemm; the max-pools run across channels in SIMD lanes.
+//! - The 3×3 convs (two thirds of the network's FLOPs) run as Winograd F(2×2, 3×3): 16 gemms
+//!   on transformed tiles, 2.25× fewer multiplications ([`winograd`]). The strided 7×7 conv1
+//!   gathers its patches (im2col: one copy per kernel row in NHWC) and runs one gemm.
+//! - The max-pools run across channels in SIMD lanes.
 //! - Buffers live in a pool of workspaces that grow to the largest batch seen and are reused.
 //! - Threads: a batch of at least as many images as threads is split into one chunk per thread,
 //!   each run start to end on its own thread (no synchronisation inside the network); a smaller
@@ -65,8 +67,10 @@ macro_rules! simd_dispatch {
 
 mod conv;
 mod pool;
+mod winograd;
 
 use conv::Conv;
+use winograd::Winograd;
 
 /// Where an NHWC activation sits in a buffer: pixel `(b, y, x)` has its `c` channels at
 /// `offset + ((b·h + y)·w + x)·stride ..`, `stride ≥ c`.
@@ -160,8 +164,8 @@ struct Workspace {
 struct Block {
     /// branch2.0, branch3.0 and branch1, in that column order.
     reduce: Conv,
-    branch2: Conv,
-    branch3: Conv,
+    branch2: Winograd,
+    branch3: Winograd,
     branch4: Conv,
 }
 
@@ -172,8 +176,8 @@ impl Block {
         let [b3_0, b3_1] = &block.branch3;
         Ok(Self {
             reduce: Conv::new(&[&conv(b2_0)?, &conv(b3_0)?, &conv(&block.branch1)?])?,
-            branch2: Conv::new(&[&conv(b2_1)?])?,
-            branch3: Conv::new(&[&conv(b3_1)?])?,
+            branch2: Winograd::new(&conv(b2_1)?)?,
+            branch3: Winograd::new(&conv(b3_1)?)?,
             branch4: Conv::new(&[&conv(&block.branch4)?])?,
         })
     }
@@ -202,16 +206,11 @@ impl Block {
             ..View::dense(input.n, input.h, input.w, r2 + r3 + self.c_out())
         };
         let dst = grow(dst, whole.len());
-        let col = grow(
-            col,
-            (self.branch2.col_len(input.n, input.h, input.w))
-                .max(self.branch3.col_len(input.n, input.h, input.w)),
-        );
         // [reduce2 | reduce3 | branch1]
         self.reduce.forward(
             src,
             input,
-            col,
+            &mut [],
             dst,
             whole.columns(0, self.reduce.c_out),
             threads,
@@ -221,12 +220,12 @@ impl Block {
         for (conv, reduced) in [(&self.branch2, 0), (&self.branch3, r2)] {
             let out = whole.columns(at, conv.c_out);
             let input = whole.columns(reduced, conv.c_in);
-            // The conv reads its input from and writes its output to columns of the same
-            // matrix; the patches are gathered first, so the two never alias during the gemm.
-            let patches = &mut col[..out.pixels() * conv.patch_len()];
-            let geometry = (conv.kernel, conv.stride, conv.padding);
-            conv::im2col(dst, input, geometry, patches, threads);
-            conv.forward_patches(patches, dst, out, threads);
+            let (vl, ml) = conv.scratch_len(input.n, input.h, input.w);
+            let (v, m) = (grow(col, vl), grow(pooled, ml));
+            // Input and output are columns of the same matrix; the input is transformed into
+            // `v` before any output is written, so the two never alias.
+            conv.transform_input(dst, input, v, threads);
+            conv.finish(v, m, dst, out, threads);
             at += conv.c_out;
         }
         // branch4: MaxPool2d(3, stride=1, padding=1, ceil_mode=True), then a 1x1 conv
@@ -247,7 +246,7 @@ impl Block {
 pub struct FastGoogLeNet {
     conv1: Conv,
     conv2: Conv,
-    conv3: Conv,
+    conv3: Winograd,
     inception: [Block; 9],
     fc: Linear,
     /// `transform_input` as a per-channel `x·scale + shift`, applied while changing the input's
@@ -285,7 +284,7 @@ impl FastGoogLeNet {
         Ok(Self {
             conv1: single(&net.conv1)?,
             conv2: single(&net.conv2)?,
-            conv3: single(&net.conv3)?,
+            conv3: Winograd::new(net.conv3.folded()?)?,
             inception: blocks
                 .try_into()
                 .expect("the reference network has nine inception blocks"),
@@ -385,7 +384,12 @@ impl FastGoogLeNet {
         // N x 56 x 56 x 64
         let v = self.conv(&self.conv2, b, v, col, a, threads);
         // N x 56 x 56 x 64
-        let v = self.conv(&self.conv3, a, v, col, b, threads);
+        let c3 = &self.conv3;
+        let (vl, ml) = c3.scratch_len(v.n, v.h, v.w);
+        let c3_out = View::dense(v.n, v.h, v.w, c3.c_out);
+        let (vs, ms) = (grow(col, vl), grow(pool, ml));
+        c3.forward(a, v, vs, ms, grow(b, c3_out.len()), c3_out, threads);
+        let v = c3_out;
         // N x 56 x 56 x 192
         let mut v = self.max_pool(b, v, (3, 2, 0), a, threads)?;
         // N x 28 x 28 x 192
