@@ -38,7 +38,7 @@ use crate::{Error, FEATURE_DIM};
 /// Compiles the body of an element-wise function three times — for AVX-512, for AVX2 + FMA and
 /// for the baseline — and calls the best one the running CPU supports.
 macro_rules! simd_dispatch {
-    ($(#[$doc:meta])* fn $name:ident($($arg:ident: $ty:ty),*) $body:block) => {
+    ($(#[$doc:meta])* fn $name:ident($($arg:ident: $ty:ty),* $(,)?) $body:block) => {
         $(#[$doc])*
         pub(crate) fn $name($($arg: $ty),*) {
             #[inline(always)]

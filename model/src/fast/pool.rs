@@ -33,41 +33,50 @@ pub(crate) fn max_pool(
     output: View,
     threads: usize,
 ) {
-    let c = input.c;
-    let (oh, ow) = (output.h, output.w);
-    let window = |o: usize, len: usize| {
-        let start = (o * stride).saturating_sub(padding);
-        let end = (o * stride + kernel - padding).min(len);
-        start..end
-    };
+    let len = output.pixels() * input.c;
     par_rows(
         threads,
         output.pixels(),
-        c,
-        &mut dst[..output.pixels() * c],
+        input.c,
+        &mut dst[..len],
         |first, chunk| {
-            for (i, out) in chunk.chunks_exact_mut(c).enumerate() {
-                let p = first + i;
-                let (b, oy, ox) = (p / (oh * ow), p / ow % oh, p % ow);
-                let (ys, xs) = (window(oy, input.h), window(ox, input.w));
-                let at = input.at(b, ys.start, xs.start);
-                out.copy_from_slice(&src[at..at + c]);
-                for y in ys {
-                    for x in xs.clone() {
-                        let at = input.at(b, y, x);
-                        max_into(out, &src[at..at + c]);
-                    }
-                }
-            }
+            max_pool_band(src, input, (kernel, stride, padding), output, first, chunk);
         },
     );
 }
 
 simd_dispatch! {
-    /// `out = max(out, x)` elementwise.
-    fn max_into(out: &mut [f32], x: &[f32]) {
-        for (o, v) in out.iter_mut().zip(x) {
-            *o = o.max(*v);
+    /// The output pixels `first ..` of [`max_pool`] that `chunk` holds.
+    fn max_pool_band(
+        src: &[f32],
+        input: View,
+        geometry: (usize, usize, usize),
+        output: View,
+        first: usize,
+        chunk: &mut [f32]
+    ) {
+        let (kernel, stride, padding) = geometry;
+        let c = input.c;
+        let (oh, ow) = (output.h, output.w);
+        let window = |o: usize, len: usize| {
+            let start = (o * stride).saturating_sub(padding);
+            let end = (o * stride + kernel - padding).min(len);
+            start..end
+        };
+        for (i, out) in chunk.chunks_exact_mut(c).enumerate() {
+            let p = first + i;
+            let (b, oy, ox) = (p / (oh * ow), p / ow % oh, p % ow);
+            let (ys, xs) = (window(oy, input.h), window(ox, input.w));
+            let at = input.at(b, ys.start, xs.start);
+            out.copy_from_slice(&src[at..at + c]);
+            for y in ys {
+                for x in xs.clone() {
+                    let at = input.at(b, y, x);
+                    for (o, v) in out.iter_mut().zip(&src[at..at + c]) {
+                        *o = o.max(*v);
+                    }
+                }
+            }
         }
     }
 }

@@ -179,23 +179,16 @@ impl Winograd {
             let end = output.at(b, output.h - 1, output.w - 1) + co;
             let band = 2 * output.w * output.stride;
             par_rows(threads, th, band, &mut dst[start..end], |first, chunk| {
+                let mut y = vec![0f32; 4 * co];
                 for ty in first..(first + chunk.len().div_ceil(band)).min(th) {
                     for tx in 0..tw {
                         let t = (b * th + ty) * tw + tx;
-                        let tile = &m[t * 16 * co..(t + 1) * 16 * co];
-                        for dy in 0..2 {
-                            for dx in 0..2 {
-                                let (y, x) = (2 * ty + dy, 2 * tx + dx);
-                                if y >= output.h || x >= output.w {
-                                    continue;
-                                }
+                        output_transform(&m[t * 16 * co..(t + 1) * 16 * co], &self.bias, &mut y);
+                        for (p, yp) in y.chunks_exact(co).enumerate() {
+                            let (y, x) = (2 * ty + p / 2, 2 * tx + p % 2);
+                            if y < output.h && x < output.w {
                                 let at = ((y - 2 * first) * output.w + x) * output.stride;
-                                output_transform(
-                                    tile,
-                                    (dy, dx),
-                                    &self.bias,
-                                    &mut chunk[at..at + co],
-                                );
+                                chunk[at..at + co].copy_from_slice(yp);
                             }
                         }
                     }
@@ -271,29 +264,39 @@ simd_dispatch! {
 }
 
 simd_dispatch! {
-    /// Output pixel `(dy, dx)` of `Aᵀ M A` for one tile (`m` is `[ξ][channel]`), plus bias,
-    /// through ReLU, into `out`.
-    fn output_transform(m: &[f32], pixel: (usize, usize), bias: &[f32], out: &mut [f32]) {
-        let (dy, dx) = pixel;
-        let c = out.len();
-        // Row dy of Aᵀ: (1, 1, 1, 0) or (0, 1, −1, −1); likewise column dx of A.
-        const A: [[f32; 4]; 2] = [[1.0, 1.0, 1.0, 0.0], [0.0, 1.0, -1.0, -1.0]];
-        let (ay, ax) = (A[dy], A[dx]);
-        out.copy_from_slice(bias);
-        for i in 0..4 {
+    /// `Aᵀ M A` of one tile (`m` is `[ξ][channel]`), plus bias, through ReLU: the tile's four
+    /// output pixels `[(0,0), (0,1), (1,0), (1,1)][channel]` into `y`.
+    fn output_transform(m: &[f32], bias: &[f32], y: &mut [f32]) {
+        let c = bias.len();
+        let mut start = 0;
+        while start < c {
+            let len = LANES.min(c - start);
+            let mut mm = [[[0f32; LANES]; 4]; 4];
+            for (xi, row) in mm.iter_mut().flatten().enumerate() {
+                row[..len].copy_from_slice(&m[xi * c + start..xi * c + start + len]);
+            }
+            // Aᵀ M: rows (1, 1, 1, 0) and (0, 1, −1, −1).
+            let mut s = [[[0f32; LANES]; 4]; 2];
             for j in 0..4 {
-                let w = ay[i] * ax[j];
-                if w == 0.0 {
-                    continue;
-                }
-                let row = &m[(i * 4 + j) * c..(i * 4 + j + 1) * c];
-                for (o, v) in out.iter_mut().zip(row) {
-                    *o += w * v;
+                for l in 0..LANES {
+                    s[0][j][l] = mm[0][j][l] + mm[1][j][l] + mm[2][j][l];
+                    s[1][j][l] = mm[1][j][l] - mm[2][j][l] - mm[3][j][l];
                 }
             }
-        }
-        for o in out.iter_mut() {
-            *o = o.max(0.0);
+            // (Aᵀ M) A, + bias, ReLU.
+            for (dy, sr) in s.iter().enumerate() {
+                let mut out = [[0f32; LANES]; 2];
+                for l in 0..len {
+                    let b = bias[start + l];
+                    out[0][l] = (sr[0][l] + sr[1][l] + sr[2][l] + b).max(0.0);
+                    out[1][l] = (sr[1][l] - sr[2][l] - sr[3][l] + b).max(0.0);
+                }
+                for (dx, o) in out.iter().enumerate() {
+                    let at = (dy * 2 + dx) * c + start;
+                    y[at..at + len].copy_from_slice(&o[..len]);
+                }
+            }
+            start += len;
         }
     }
 }
