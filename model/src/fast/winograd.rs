@@ -198,6 +198,28 @@ impl Winograd {
     }
 }
 
+/// `lanes[..src.len()] = src`; a full register's worth as one fixed-size move, since a
+/// variable-length copy becomes a call to memcpy.
+#[inline(always)]
+fn load(lanes: &mut [f32; LANES], src: &[f32]) {
+    match <&[f32; LANES]>::try_from(src) {
+        Ok(full) => *lanes = *full,
+        Err(_) => lanes[..src.len()].copy_from_slice(src),
+    }
+}
+
+/// `dst = lanes[..dst.len()]`, as [`load`].
+#[inline(always)]
+fn store(dst: &mut [f32], lanes: &[f32; LANES]) {
+    match <&mut [f32; LANES]>::try_from(&mut *dst) {
+        Ok(full) => *full = *lanes,
+        Err(_) => {
+            let n = dst.len();
+            dst.copy_from_slice(&lanes[..n]);
+        }
+    }
+}
+
 /// `G g Gᵀ` for one 3×3 kernel (row-major), computed in f64 and rounded once.
 fn kernel_transform(g: &[f32; 9]) -> [f32; 16] {
     const G: [[f64; 3]; 4] = [
@@ -231,7 +253,7 @@ simd_dispatch! {
             let mut d = [[[0f32; LANES]; 4]; 4];
             for r in 0..4 {
                 for col in 0..4 {
-                    d[r][col][..len].copy_from_slice(&rows[r][col][start..start + len]);
+                    load(&mut d[r][col], &rows[r][col][start..start + len]);
                 }
             }
             // Bᵀ d: combine rows.
@@ -255,7 +277,7 @@ simd_dispatch! {
                 }
                 for (j, vj) in v.iter().enumerate() {
                     let at = (r * 4 + j) * c + start;
-                    out[at..at + len].copy_from_slice(&vj[..len]);
+                    store(&mut out[at..at + len], vj);
                 }
             }
             start += len;
@@ -273,7 +295,7 @@ simd_dispatch! {
             let len = LANES.min(c - start);
             let mut mm = [[[0f32; LANES]; 4]; 4];
             for (xi, row) in mm.iter_mut().flatten().enumerate() {
-                row[..len].copy_from_slice(&m[xi * c + start..xi * c + start + len]);
+                load(row, &m[xi * c + start..xi * c + start + len]);
             }
             // Aᵀ M: rows (1, 1, 1, 0) and (0, 1, −1, −1).
             let mut s = [[[0f32; LANES]; 4]; 2];
@@ -293,7 +315,7 @@ simd_dispatch! {
                 }
                 for (dx, o) in out.iter().enumerate() {
                     let at = (dy * 2 + dx) * c + start;
-                    y[at..at + len].copy_from_slice(&o[..len]);
+                    store(&mut y[at..at + len], o);
                 }
             }
             start += len;
