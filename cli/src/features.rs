@@ -13,7 +13,7 @@ use anyhow::{Context, Result};
 use candle_core::{Device, Tensor};
 use safetensors::{Dtype, SafeTensors};
 use topomap_model::preprocess::{self, TENSOR_LEN};
-use topomap_model::{GoogLeNet, FEATURE_DIM};
+use topomap_model::{FastGoogLeNet, GoogLeNet, FEATURE_DIM};
 
 use crate::atomic::write_bytes_atomic;
 use crate::dataset::Dataset;
@@ -164,9 +164,39 @@ pub struct ExtractOptions {
     pub skip_bad: bool,
 }
 
-/// Loads GoogLeNet from `weights`; a bad file is bad input.
-pub fn load_network(weights: &Path) -> Result<GoogLeNet> {
-    GoogLeNet::load(weights, &Device::Cpu).map_err(bad)
+/// GoogLeNet as extraction runs it: the fast path, or the plain candle reference it is tested against.
+#[derive(Debug)]
+pub enum Network {
+    /// `topomap_model::fast`: NHWC, merged and packed gemms; the default.
+    Fast(Box<FastGoogLeNet>),
+    /// `topomap_model::googlenet`, BatchNorm evaluated as PyTorch does (`--reference-cnn`).
+    Reference(Box<GoogLeNet>),
+}
+
+impl Network {
+    /// The N×1024 features of an N×3×224×224 normalized batch.
+    pub fn features(&self, x: &Tensor) -> Result<Tensor, topomap_model::Error> {
+        match self {
+            Self::Fast(net) => net.features(x),
+            Self::Reference(net) => net.features(x),
+        }
+    }
+}
+
+/// Loads GoogLeNet's fast path from `weights`; a bad file is bad input.
+pub fn load_network(weights: &Path) -> Result<Network> {
+    load_network_with(weights, false)
+}
+
+/// Loads GoogLeNet from `weights`, the plain candle reference if `reference`; a bad file is bad input.
+pub fn load_network_with(weights: &Path, reference: bool) -> Result<Network> {
+    Ok(if reference {
+        Network::Reference(Box::new(
+            GoogLeNet::load(weights, &Device::Cpu).map_err(bad)?,
+        ))
+    } else {
+        Network::Fast(Box::new(FastGoogLeNet::load(weights).map_err(bad)?))
+    })
 }
 
 /// GoogLeNet features of every image of `dataset`, with its positions and labels.
@@ -174,7 +204,7 @@ pub fn load_network(weights: &Path) -> Result<GoogLeNet> {
 /// Decoding and preprocessing run on a thread of their own, a batch ahead of the network, so the two overlap.
 /// Memory stays bounded by two batches of images whatever the dataset's size (plus the features themselves,
 /// 4 KiB per image).
-pub fn extract(net: &GoogLeNet, dataset: &Dataset, opts: &ExtractOptions) -> Result<Frames> {
+pub fn extract(net: &Network, dataset: &Dataset, opts: &ExtractOptions) -> Result<Frames> {
     let batch = opts.batch.max(1);
     let bar = progress::bar(dataset.images.len() as u64, "extracting");
     let (tx, rx) = mpsc::sync_channel::<Vec<(usize, Result<Vec<f32>, preprocess::Error>)>>(1);

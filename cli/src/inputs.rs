@@ -23,6 +23,10 @@ pub struct InputArgs {
     /// Skip images that cannot be read or decoded (counted in a summary line) instead of stopping.
     #[arg(long)]
     pub skip_bad: bool,
+    /// Run the plain candle GoogLeNet (the readable reference the fast path is tested against) instead of the
+    /// fast path; same features within float rounding, several times slower.
+    #[arg(long)]
+    pub reference_cnn: bool,
 }
 
 impl InputArgs {
@@ -62,7 +66,10 @@ pub fn load_all(paths: &[PathBuf], args: &InputArgs) -> Result<Vec<Frames>> {
             let data = dataset::read(path)?;
             let opts = args.extract_options(path)?;
             if net.is_none() {
-                net = Some(features::load_network(&opts.weights)?);
+                net = Some(features::load_network_with(
+                    &opts.weights,
+                    args.reference_cnn,
+                )?);
             }
             features::extract(net.as_ref().expect("loaded above"), &data, &opts)
         })
