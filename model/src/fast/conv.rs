@@ -1,0 +1,373 @@
+//! Convolutions on NHWC activations as single gemm calls.
+//!
+//! An activation is a matrix with one row per pixel (image-major, then row, then column) and one
+//! column per channel; a [`View`] may be a column slice of a wider matrix, which is how the
+//! inception branches write straight into their part of the concatenated output and how the
+//! next layer reads it back without a copy.
+//!
+//! A k×k convolution is `dst[pixels × c_out] = patches[pixels × k·k·c_in] · W[k·k·c_in × c_out]`.
+//! For k = 1, stride 1, the patches are the input itself (no im2col); otherwise [`im2col`]
+//! gathers them, in (ky, kx, c) order, which is the order [`Conv::new`] packs the weights in.
+
+use candle_core::Tensor;
+use gemm::Parallelism;
+
+use super::{par_rows, View};
+
+/// A convolution with its BatchNorm folded in, its weights packed once as the gemm's right-hand
+/// matrix.
+#[derive(Debug, Clone)]
+pub(crate) struct Conv {
+    /// `k·k·c_in` rows × `c_out` columns, row-major; row `(ky·k + kx)·c_in + c`.
+    weight: Vec<f32>,
+    bias: Vec<f32>,
+    pub(crate) c_in: usize,
+    pub(crate) c_out: usize,
+    pub(crate) kernel: usize,
+    pub(crate) stride: usize,
+    pub(crate) padding: usize,
+}
+
+impl Conv {
+    /// Packs folded convolutions that read the same input side by side, as one with their
+    /// output channels concatenated in the order given.
+    pub(crate) fn new(convs: &[&candle_nn::Conv2d]) -> candle_core::Result<Self> {
+        let first = convs[0];
+        let (_, c_in, kernel, _) = first.weight().dims4()?;
+        let (stride, padding) = (first.config().stride, first.config().padding);
+        let mut weights = Vec::new();
+        let mut bias = Vec::new();
+        for conv in convs {
+            let (c_out, ci, kh, kw) = conv.weight().dims4()?;
+            let cfg = conv.config();
+            if (ci, kh, kw, cfg.stride, cfg.padding) != (c_in, kernel, kernel, stride, padding) {
+                candle_core::bail!("merged convolutions must share their input and geometry");
+            }
+            // (c_out, c_in, ky, kx) → (ky, kx, c_in, c_out)
+            weights.push(conv.weight().permute((2, 3, 1, 0))?.contiguous()?);
+            let b = match conv.bias() {
+                Some(b) => b.clone(),
+                None => Tensor::zeros(c_out, candle_core::DType::F32, conv.weight().device())?,
+            };
+            bias.extend(b.to_vec1::<f32>()?);
+        }
+        let weight = Tensor::cat(&weights, 3)?;
+        let c_out = bias.len();
+        Ok(Self {
+            weight: weight.flatten_all()?.to_vec1()?,
+            bias,
+            c_in,
+            c_out,
+            kernel,
+            stride,
+            padding,
+        })
+    }
+
+    /// Output height and width for an input of `h` × `w`.
+    pub(crate) fn out_size(&self, h: usize, w: usize) -> (usize, usize) {
+        let o = |len: usize| (len + 2 * self.padding - self.kernel) / self.stride + 1;
+        (o(h), o(w))
+    }
+
+    /// Whether the input itself is the patch matrix.
+    pub(crate) fn is_pointwise(&self) -> bool {
+        self.kernel == 1 && self.stride == 1 && self.padding == 0
+    }
+
+    /// Floats of the patch matrix for `n` images of `h` × `w` (0 when none is needed).
+    pub(crate) fn col_len(&self, n: usize, h: usize, w: usize) -> usize {
+        if self.is_pointwise() {
+            return 0;
+        }
+        let (oh, ow) = self.out_size(h, w);
+        n * oh * ow * self.kernel * self.kernel * self.c_in
+    }
+
+    /// `dst = relu(src ∗ W + b)`: writes `dst`'s `c_out` columns from `src` (whose patches are
+    /// gathered into `col` unless the conv is pointwise).
+    pub(crate) fn forward(
+        &self,
+        src: &[f32],
+        input: View,
+        col: &mut [f32],
+        dst: &mut [f32],
+        output: View,
+        threads: usize,
+    ) {
+        assert_eq!(input.c, self.c_in, "conv input channels");
+        assert_eq!(output.c, self.c_out, "conv output channels");
+        let (oh, ow) = self.out_size(input.h, input.w);
+        assert_eq!((output.n, output.h, output.w), (input.n, oh, ow));
+        let rows = output.pixels();
+        if self.is_pointwise() {
+            let lhs = &src[input.offset..];
+            self.gemm(rows, lhs, input.stride, dst, output, threads);
+        } else {
+            let col = &mut col[..rows * self.patch_len()];
+            let geometry = (self.kernel, self.stride, self.padding);
+            im2col(src, input, geometry, col, threads);
+            self.forward_patches(col, dst, output, threads);
+        }
+    }
+
+    /// Floats of one pixel's patch: a row of the patch matrix.
+    pub(crate) fn patch_len(&self) -> usize {
+        self.kernel * self.kernel * self.c_in
+    }
+
+    /// `dst = relu(patches · W + b)` on patches [`im2col`] has gathered.
+    pub(crate) fn forward_patches(
+        &self,
+        patches: &[f32],
+        dst: &mut [f32],
+        output: View,
+        threads: usize,
+    ) {
+        let k = self.patch_len();
+        self.gemm(output.pixels(), patches, k, dst, output, threads);
+    }
+
+    /// The gemm, then bias and ReLU in one pass over the freshly written (cache-warm) columns.
+    fn gemm(
+        &self,
+        rows: usize,
+        lhs: &[f32],
+        lhs_rs: usize,
+        dst: &mut [f32],
+        output: View,
+        threads: usize,
+    ) {
+        let (k, n) = (self.kernel * self.kernel * self.c_in, self.c_out);
+        assert!(lhs.len() >= (rows - 1) * lhs_rs + k, "gemm lhs too short");
+        let dst = &mut dst[output.offset..output.offset + (rows - 1) * output.stride + n];
+        assert_eq!(self.weight.len(), k * n);
+        let parallelism = if threads > 1 {
+            Parallelism::Rayon(threads)
+        } else {
+            Parallelism::None
+        };
+        // SAFETY: the assert and the slicing above keep every element the gemm touches (rows × k
+        // of lhs at row stride lhs_rs, k × n of the weights, rows × n of dst at row stride
+        // output.stride) inside the slices; dst is borrowed mutably, so it overlaps neither
+        // operand.
+        unsafe {
+            gemm::gemm(
+                rows,
+                n,
+                k,
+                dst.as_mut_ptr(),
+                1,
+                output.stride as isize,
+                false,
+                lhs.as_ptr(),
+                1,
+                lhs_rs as isize,
+                self.weight.as_ptr(),
+                1,
+                n as isize,
+                0.0,
+                1.0,
+                false,
+                false,
+                false,
+                parallelism,
+            );
+        }
+        let stride = output.stride;
+        par_rows(threads, rows, stride, dst, |_, chunk| {
+            bias_relu(chunk, stride, &self.bias);
+        });
+    }
+}
+
+simd_dispatch! {
+    /// `row[..bias.len()] = max(row + bias, 0)` for each row of `stride` floats in `dst`.
+    fn bias_relu(dst: &mut [f32], stride: usize, bias: &[f32]) {
+        let n = bias.len();
+        let mut start = 0;
+        while start + n <= dst.len() {
+            for (v, b) in dst[start..start + n].iter_mut().zip(bias) {
+                *v = (*v + b).max(0.0);
+            }
+            start += stride;
+        }
+    }
+}
+
+/// Gathers the k×k patches of `src` (zero outside the image) into `col`, one row of `k·k·c`
+/// floats per output pixel, in (ky, kx, c) order. On a dense input the pixels of a kernel row
+/// are adjacent, so each kernel row is one copy.
+pub(crate) fn im2col(
+    src: &[f32],
+    input: View,
+    (kernel, stride, padding): (usize, usize, usize),
+    col: &mut [f32],
+    threads: usize,
+) {
+    let out = |len: usize| (len + 2 * padding - kernel) / stride + 1;
+    let (oh, ow) = (out(input.h), out(input.w));
+    let c = input.c;
+    let k = kernel * kernel * c;
+    let dense = input.stride == c;
+    par_rows(threads, input.n * oh * ow, k, col, |first, chunk| {
+        for (i, patch) in chunk.chunks_exact_mut(k).enumerate() {
+            let p = first + i;
+            let (b, oy, ox) = (p / (oh * ow), p / ow % oh, p % ow);
+            // The kernel columns that land inside the image: kx0..kx1.
+            let left = ox * stride;
+            let kx0 = padding.saturating_sub(left);
+            let kx1 = (input.w + padding).saturating_sub(left).min(kernel);
+            for ky in 0..kernel {
+                let iy = (oy * stride + ky).wrapping_sub(padding);
+                let line = &mut patch[ky * kernel * c..(ky + 1) * kernel * c];
+                if iy >= input.h || kx0 >= kx1 {
+                    line.fill(0.0);
+                    continue;
+                }
+                line[..kx0 * c].fill(0.0);
+                line[kx1 * c..].fill(0.0);
+                let ix0 = left + kx0 - padding;
+                if dense {
+                    let at = input.at(b, iy, ix0);
+                    line[kx0 * c..kx1 * c].copy_from_slice(&src[at..at + (kx1 - kx0) * c]);
+                } else {
+                    for (j, to) in line[kx0 * c..kx1 * c].chunks_exact_mut(c).enumerate() {
+                        let at = input.at(b, iy, ix0 + j);
+                        to.copy_from_slice(&src[at..at + c]);
+                    }
+                }
+            }
+        }
+    });
+}
+
+/// An N×C×H×W (NCHW) batch to a dense NHWC one, applying the per-channel affine map
+/// `x·scale + shift` on the way (`transform_input`), so the first layer needs one pass for both.
+pub(crate) fn nchw_to_nhwc(
+    src: &[f32],
+    (scale, shift): (&[f32], &[f32]),
+    out: View,
+    dst: &mut [f32],
+    threads: usize,
+) {
+    let (h, w, c) = (out.h, out.w, out.c);
+    par_rows(
+        threads,
+        out.n * h,
+        w * c,
+        &mut dst[..out.len()],
+        |first, chunk| {
+            for (i, row) in chunk.chunks_exact_mut(w * c).enumerate() {
+                let (b, y) = ((first + i) / h, (first + i) % h);
+                for ch in 0..c {
+                    let line = &src[((b * c + ch) * h + y) * w..][..w];
+                    for (x, v) in line.iter().enumerate() {
+                        row[x * c + ch] = v * scale[ch] + shift[ch];
+                    }
+                }
+            }
+        },
+    );
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use candle_core::Device;
+    use candle_nn::{Conv2d, Conv2dConfig};
+
+    fn conv2d(
+        weight: &[f32],
+        shape: (usize, usize, usize, usize),
+        bias: &[f32],
+        padding: usize,
+    ) -> Conv2d {
+        let w = Tensor::from_slice(weight, shape, &Device::Cpu).unwrap();
+        let b = Tensor::from_slice(bias, bias.len(), &Device::Cpu).unwrap();
+        let config = Conv2dConfig {
+            padding,
+            ..Default::default()
+        };
+        Conv2d::new(w, Some(b), config)
+    }
+
+    #[test]
+    fn im2col_gathers_zero_padded_patches_in_ky_kx_c_order() {
+        // One 2x2 image, 1 channel: a b / c d = 1 2 / 3 4; 3x3 kernel, padding 1.
+        // Pixel (0,0): ky=0 is above the image; ky=1 → 0 a b; ky=2 → 0 c d.
+        let x = [1.0, 2.0, 3.0, 4.0];
+        let mut col = vec![f32::NAN; 4 * 9];
+        im2col(&x, View::dense(1, 2, 2, 1), (3, 1, 1), &mut col, 1);
+        assert_eq!(&col[..9], [0.0, 0.0, 0.0, 0.0, 1.0, 2.0, 0.0, 3.0, 4.0]);
+        // Pixel (1,1): ky=0 → a b 0; ky=1 → c d 0; ky=2 below the image.
+        assert_eq!(&col[27..], [1.0, 2.0, 0.0, 3.0, 4.0, 0.0, 0.0, 0.0, 0.0]);
+    }
+
+    #[test]
+    fn im2col_with_stride_2_clips_each_kernel_row_to_the_image() {
+        // One 3x3 image, 1 channel, 1..9; kernel 3, stride 2, padding 1 → 2x2 outputs centred
+        // on input pixels (0,0), (0,2), (2,0), (2,2).
+        let x: Vec<f32> = (1..=9).map(|v| v as f32).collect();
+        let mut col = vec![f32::NAN; 4 * 9];
+        im2col(&x, View::dense(1, 3, 3, 1), (3, 2, 1), &mut col, 1);
+        assert_eq!(&col[..9], [0.0, 0.0, 0.0, 0.0, 1.0, 2.0, 0.0, 4.0, 5.0]);
+        assert_eq!(&col[9..18], [0.0, 0.0, 0.0, 2.0, 3.0, 0.0, 5.0, 6.0, 0.0]);
+        assert_eq!(&col[27..], [5.0, 6.0, 0.0, 8.0, 9.0, 0.0, 0.0, 0.0, 0.0]);
+    }
+
+    #[test]
+    fn nchw_to_nhwc_applies_the_per_channel_affine_map() {
+        // Channels 1 2 / 3 4 and 5 6 / 7 8; scale (2, 1), shift (0, 10):
+        // pixel (y, x) = (2·c0, c1 + 10).
+        let x = [1.0, 2.0, 3.0, 4.0, 5.0, 6.0, 7.0, 8.0];
+        let mut y = vec![f32::NAN; 8];
+        nchw_to_nhwc(
+            &x,
+            (&[2.0, 1.0], &[0.0, 10.0]),
+            View::dense(1, 2, 2, 2),
+            &mut y,
+            1,
+        );
+        assert_eq!(y, [2.0, 15.0, 4.0, 16.0, 6.0, 17.0, 8.0, 18.0]);
+    }
+
+    #[test]
+    fn a_3x3_conv_with_bias_and_relu_by_hand() {
+        // Input 2x2, 1 channel: 1 2 / 3 4. Kernel (row-major) 1..9, bias -20, padding 1.
+        // Output (0,0): patch 0 0 0 / 0 1 2 / 0 3 4 → 5·1 + 6·2 + 8·3 + 9·4 = 77 → 77 − 20 = 57.
+        // Output (0,1): patch 0 0 0 / 1 2 0 / 3 4 0 → 4·1 + 5·2 + 7·3 + 8·4 = 67 → 47.
+        // Output (1,0): patch 0 1 2 / 0 3 4 / 0 0 0 → 2·1 + 3·2 + 5·3 + 6·4 = 47 → 27.
+        // Output (1,1): patch 1 2 0 / 3 4 0 / 0 0 0 → 1·1 + 2·2 + 4·3 + 5·4 = 37 → 17.
+        // A second output channel, kernel all −1, bias 0: −10 everywhere → ReLU → 0.
+        let mut w: Vec<f32> = (1..=9).map(|v| v as f32).collect();
+        w.extend([-1.0; 9]);
+        let conv = Conv::new(&[&conv2d(&w, (2, 1, 3, 3), &[-20.0, 0.0], 1)]).unwrap();
+        let x = [1.0, 2.0, 3.0, 4.0];
+        let mut col = vec![0.0; conv.col_len(1, 2, 2)];
+        let out = View::dense(1, 2, 2, 2);
+        let mut y = vec![f32::NAN; out.len()];
+        conv.forward(&x, View::dense(1, 2, 2, 1), &mut col, &mut y, out, 1);
+        assert_eq!(y, [57.0, 0.0, 47.0, 0.0, 27.0, 0.0, 17.0, 0.0]);
+    }
+
+    #[test]
+    fn merged_pointwise_convs_write_only_their_columns_of_a_wider_output() {
+        // Two 1x1 convs of a 2-channel input (p, q): u = p + 2q + 1 and v = 3p − q − 1,
+        // merged into one gemm writing columns 1..3 of a 4-wide output; columns 0 and 3 keep
+        // their 7s. Pixel (1, 2): u = 6, v = 0 (ReLU of 0). Pixel (−1, 1): u = 2, v = max(−5, 0).
+        let u = conv2d(&[1.0, 2.0], (1, 2, 1, 1), &[1.0], 0);
+        let v = conv2d(&[3.0, -1.0], (1, 2, 1, 1), &[-1.0], 0);
+        let conv = Conv::new(&[&u, &v]).unwrap();
+        assert_eq!(conv.c_out, 2);
+        let x = [1.0, 2.0, -1.0, 1.0];
+        let mut y = vec![7.0; 8];
+        let out = View {
+            stride: 4,
+            ..View::dense(1, 1, 2, 4)
+        }
+        .columns(1, 2);
+        conv.forward(&x, View::dense(1, 1, 2, 2), &mut [], &mut y, out, 1);
+        assert_eq!(y, [7.0, 6.0, 0.0, 7.0, 7.0, 2.0, 0.0, 7.0]);
+    }
+}
