@@ -173,6 +173,11 @@ fn room_code(room: &str) -> &str {
 pub fn read_places_lst(path: &Path) -> Result<BTreeMap<String, String>> {
     let text = std::fs::read_to_string(path)
         .map_err(|e| bad_input!("{}: cannot read: {e}", path.display()))?;
+    parse_places_lst(path, &text)
+}
+
+/// Parses the text of a `places.lst`; `path` is used in messages.
+pub fn parse_places_lst(path: &Path, text: &str) -> Result<BTreeMap<String, String>> {
     let mut rooms = BTreeMap::new();
     for (i, line) in text.lines().enumerate() {
         let line = line.trim();

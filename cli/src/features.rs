@@ -68,10 +68,11 @@ pub fn save(frames: &Frames, path: &Path) -> Result<()> {
 pub fn load(path: &Path) -> Result<Frames> {
     let bytes =
         std::fs::read(path).map_err(|e| bad_input!("{}: cannot read: {e}", path.display()))?;
-    parse(path, &bytes).map_err(|e| bad_input!("{}: {e:#}", path.display()))
+    from_bytes(path, &bytes).map_err(|e| bad_input!("{}: {e:#}", path.display()))
 }
 
-fn parse(path: &Path, bytes: &[u8]) -> Result<Frames> {
+/// Parses the bytes of a feature file; `path` only becomes the frames' source.
+pub fn from_bytes(path: &Path, bytes: &[u8]) -> Result<Frames> {
     let (_, header) = SafeTensors::read_metadata(bytes)
         .map_err(|e| anyhow::anyhow!("not a feature file (safetensors header: {e})"))?;
     let meta = header.metadata().clone().unwrap_or_default();

@@ -18,8 +18,12 @@ pub(crate) type Id = u32;
 
 /// Most values on the stack at once; a state_dict pickle needs a handful.
 const MAX_STACK: usize = 1 << 20;
-/// Most objects (arena values plus container elements) one pickle may create.
+/// Most objects (arena values, container elements, tensor dimensions) one pickle may create.
 const MAX_OBJECTS: usize = 1 << 23;
+/// Objects always allowed on top of one per byte of input. torch's pickles create fewer than one object per two
+/// bytes, while a hostile stream can create many per byte (a memoized tuple repeated in tensor sizes), so the
+/// arena stays proportional to the file.
+const OBJECTS_SLACK: usize = 4096;
 /// Longest LONG4 integer accepted, in bytes; torch writes at most 10 (the magic number).
 const MAX_LONG_BYTES: usize = 64;
 
@@ -164,6 +168,11 @@ pub(crate) fn unpickle(
         base,
         values: Vec::new(),
         objects: 0,
+        max_objects: MAX_OBJECTS.min(
+            data.len()
+                .saturating_sub(start)
+                .saturating_add(OBJECTS_SLACK),
+        ),
         stack: Vec::new(),
         marks: Vec::new(),
         memo: HashMap::new(),
@@ -186,6 +195,9 @@ struct Machine<'a> {
     base: u64,
     values: Vec<Value>,
     objects: usize,
+    /// [`MAX_OBJECTS`], or fewer for a short input: one per byte from the pickle's start to the file's end,
+    /// plus [`OBJECTS_SLACK`].
+    max_objects: usize,
     stack: Vec<Id>,
     /// Stack lengths at each MARK.
     marks: Vec<usize>,
@@ -321,8 +333,12 @@ impl<'a> Machine<'a> {
 
     fn count(&mut self, n: usize) -> Result<(), Error> {
         self.objects += n;
-        if self.objects > MAX_OBJECTS {
-            return Err(self.limit(format!("more than {MAX_OBJECTS} objects")));
+        if self.objects > self.max_objects {
+            return Err(self.limit(format!(
+                "more than {} objects (one per byte from the pickle to the end of the file, plus \
+                 {OBJECTS_SLACK})",
+                self.max_objects
+            )));
         }
         Ok(())
     }
@@ -626,6 +642,11 @@ impl<'a> Machine<'a> {
                     let args = self.pop()?;
                     let callable = self.pop()?;
                     let v = self.reduce(callable, args)?;
+                    // A tensor owns copies of its size and stride, which a memoized tuple lets the stream
+                    // repeat for a few bytes each.
+                    if let Value::Tensor(t) = &v {
+                        self.count(t.size.len() + t.stride.len())?;
+                    }
                     self.push_new(v)?;
                 }
                 b'b' => {

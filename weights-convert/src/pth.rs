@@ -320,7 +320,7 @@ fn read_zip<R: Read + std::io::Seek>(
     let pickle = pickle::unpickle(path, &pkl, 0, 0, &mut |arena: &Arena<'_>, pid| {
         load_persistent_id(arena, pid, &mut storages)
     })?;
-    let tensors = state_dict_entries(path, &pickle)?;
+    let tensors = state_dict_entries(path, &pickle, &mut budget)?;
 
     // Storage records in the order tensors first use them, each read once.
     let mut data: HashMap<String, Vec<u8>> = HashMap::new();
@@ -375,7 +375,7 @@ fn read_zip<R: Read + std::io::Seek>(
         .into_iter()
         .map(|(name, t)| {
             let storage = &data[&t.storage.key];
-            contiguous(path, name, &t, storage, &mut budget)
+            contiguous(path, name, t, storage, &mut budget)
         })
         .collect()
 }
@@ -423,7 +423,7 @@ fn read_legacy(path: &Path, data: &[u8], mut budget: Budget) -> Result<Vec<Tenso
         0,
         &mut |arena: &Arena<'_>, pid| load_persistent_id(arena, pid, &mut storages),
     )?;
-    let tensors = state_dict_entries(path, &main)?;
+    let tensors = state_dict_entries(path, &main, &mut budget)?;
 
     let keys = pickle::unpickle(path, data, main.end, 0, no_storages)?;
     let Value::List(key_ids) = keys.get(keys.root) else {
@@ -495,7 +495,7 @@ fn read_legacy(path: &Path, data: &[u8], mut budget: Budget) -> Result<Vec<Tenso
                     format!("tensor {name:?} uses it but it has no data"),
                 ));
             };
-            contiguous(path, name, &t, storage, &mut budget)
+            contiguous(path, name, t, storage, &mut budget)
         })
         .collect()
 }
@@ -513,21 +513,35 @@ fn byte_len(numel: u64, dtype: Dtype) -> Option<u64> {
 }
 
 /// The (flattened key, tensor) pairs of the unpickled object, in pickle order.
-fn state_dict_entries(path: &Path, pickle: &Pickle) -> Result<Vec<(String, TensorRef)>, Error> {
+///
+/// Each tensor's name and shape count against `budget` like its bytes: a pickle can store one memoized tensor of
+/// high rank under thousands of keys, or under keys nested below a long prefix, for a few bytes per entry.
+fn state_dict_entries<'p>(
+    path: &Path,
+    pickle: &'p Pickle,
+    budget: &mut Budget,
+) -> Result<Vec<(String, &'p TensorRef)>, Error> {
     let mut out = Vec::new();
-    let mut seen = HashMap::new();
-    flatten(path, pickle, pickle.root, "", 0, &mut out, &mut seen)?;
+    flatten(path, pickle, pickle.root, "", 0, budget, &mut out)?;
+    let mut seen = std::collections::HashSet::new();
+    if let Some((name, _)) = out.iter().find(|(name, _)| !seen.insert(name.as_str())) {
+        return Err(Error::Structure {
+            path: path.into(),
+            key: name.clone(),
+            reason: "appears twice".into(),
+        });
+    }
     Ok(out)
 }
 
-fn flatten(
+fn flatten<'p>(
     path: &Path,
-    pickle: &Pickle,
+    pickle: &'p Pickle,
     id: Id,
     prefix: &str,
     depth: usize,
-    out: &mut Vec<(String, TensorRef)>,
-    seen: &mut HashMap<String, ()>,
+    budget: &mut Budget,
+    out: &mut Vec<(String, &'p TensorRef)>,
 ) -> Result<(), Error> {
     let structure = |key: &str, reason: String| Error::Structure {
         path: path.into(),
@@ -570,12 +584,13 @@ fn flatten(
         };
         match pickle.get(v) {
             Value::Tensor(t) => {
-                if seen.insert(name.clone(), ()).is_some() {
-                    return Err(structure(&name, "appears twice".into()));
-                }
-                out.push((name, (**t).clone()));
+                let meta = name.len() + std::mem::size_of::<usize>() * t.size.len();
+                budget.spend(meta as u64, || {
+                    format!("{} (name and shape of tensor {name:?})", t.storage.key)
+                })?;
+                out.push((name, &**t));
             }
-            Value::Dict(_) => flatten(path, pickle, v, &name, depth + 1, out, seen)?,
+            Value::Dict(_) => flatten(path, pickle, v, &name, depth + 1, budget, out)?,
             other => {
                 return Err(structure(
                     &name,

@@ -1,0 +1,170 @@
+//! The readers the fuzz targets drive, each with the invariants its result must satisfy and the memory it may
+//! use. The stable test `tests/fuzz_regressions.rs` includes this same file, so CI replays the committed corpus
+//! through exactly what the fuzzer ran, without nightly.
+//!
+//! Memory is measured by [`Counting`], a global allocator that tracks the live heap; a reader may at no point
+//! hold more than [`allowed_bytes`] for its input. The bound is what each format legitimately needs: a `.pth`
+//! may expand (a storage shared by two tensors is copied into each) up to the reader's own budget of
+//! 8 × the file + 1 MiB, plus its pickle arena; every other reader copies its input into typed values a few
+//! times over.
+
+use std::alloc::{GlobalAlloc, Layout, System};
+use std::path::Path;
+use std::sync::atomic::{AtomicUsize, Ordering};
+
+/// Every fuzz target, by the name of its binary in `fuzz/fuzz_targets/` and its corpus folder.
+pub const TARGETS: [&str; 6] = [
+    "pth",
+    "mapfile",
+    "features",
+    "table",
+    "cold_name",
+    "places_lst",
+];
+
+/// Bytes the heap may grow by while `target` reads an input of `len` bytes.
+pub fn allowed_bytes(target: &str, len: usize) -> usize {
+    let (factor, slack) = match target {
+        // The reader's output budget (8 × + 1 MiB) plus the pickle arena, ~40 bytes per pickle opcode byte.
+        "pth" => (64, 2 << 20),
+        _ => (32, 256 << 10),
+    };
+    len.saturating_mul(factor).saturating_add(slack)
+}
+
+/// Runs `target`'s reader on `data`, panicking if a result breaks the reader's invariants or the heap grows
+/// beyond [`allowed_bytes`]. Errors are fine (most inputs are bad); panics, hangs and memory are not.
+pub fn run(target: &str, data: &[u8]) {
+    let ((), peak) = peak_heap(|| read(target, data));
+    let allowed = allowed_bytes(target, data.len());
+    assert!(
+        peak <= allowed,
+        "{target}: reading {} bytes grew the heap by {peak} bytes, more than the {allowed} allowed",
+        data.len()
+    );
+}
+
+fn read(target: &str, data: &[u8]) {
+    match target {
+        "pth" => {
+            if let Ok((tensors, _)) = topomap_weights::read_pth_bytes(Path::new("fuzz.pth"), data) {
+                for t in &tensors {
+                    let numel: usize = t.shape.iter().product();
+                    assert_eq!(t.data.len(), numel * t.dtype.size(), "tensor {}", t.name);
+                }
+            }
+        }
+        "mapfile" => {
+            if let Ok(map) = topomap_cli::mapfile::from_bytes(data) {
+                // What was read writes back to a file that reads back to the same bytes.
+                let bytes = topomap_cli::mapfile::to_bytes(&map).expect("a map read serializes");
+                let again = topomap_cli::mapfile::from_bytes(&bytes).expect("a written map reads");
+                let again = topomap_cli::mapfile::to_bytes(&again).expect("serializes");
+                assert!(bytes == again, "map file round trip changed the bytes");
+            }
+        }
+        "features" => {
+            if let Ok(f) = topomap_cli::features::from_bytes(Path::new("fuzz.safetensors"), data) {
+                check_frames(&f);
+            }
+        }
+        "table" => {
+            if let Ok(f) = topomap_cli::frames::read_table_from(Path::new("fuzz.csv"), data) {
+                check_frames(&f);
+            }
+        }
+        "cold_name" => {
+            if let Ok(name) = std::str::from_utf8(data) {
+                if let Some((t, x, y, a)) = topomap_cli::dataset::parse_cold_name(name) {
+                    assert!([t, x, y, a].iter().all(|v| v.is_finite()), "{name:?}");
+                }
+            }
+        }
+        "places_lst" => {
+            if let Ok(text) = std::str::from_utf8(data) {
+                let path = Path::new("places.lst");
+                if let Ok(rooms) = topomap_cli::dataset::parse_places_lst(path, text) {
+                    for (name, room) in &rooms {
+                        for field in [name, room] {
+                            assert!(!field.is_empty() && !field.contains(char::is_whitespace));
+                        }
+                    }
+                }
+            }
+        }
+        other => panic!("no fuzz target {other:?}; the targets are {TARGETS:?}"),
+    }
+}
+
+fn check_frames(f: &topomap_cli::frames::Frames) {
+    let n = f.len();
+    assert!(n > 0, "frames without rows");
+    assert!(
+        (2..=3).contains(&f.position_dims),
+        "{} position dims",
+        f.position_dims
+    );
+    assert_eq!(f.positions.len(), n * f.position_dims);
+    assert_eq!(f.features.len(), n * f.feature_dims);
+    assert!(f.labels.values().all(|col| col.len() == n));
+    assert!(f.positions.iter().all(|v| v.is_finite()));
+    assert!(f.features.iter().all(|v| v.is_finite()));
+}
+
+/// The global allocator of the fuzz targets and of the replay test: the system allocator, counting live bytes.
+pub struct Counting;
+
+static LIVE: AtomicUsize = AtomicUsize::new(0);
+static PEAK: AtomicUsize = AtomicUsize::new(0);
+
+fn grew(bytes: usize) {
+    let live = LIVE.fetch_add(bytes, Ordering::Relaxed) + bytes;
+    PEAK.fetch_max(live, Ordering::Relaxed);
+}
+
+// SAFETY: every call is forwarded unchanged to `System`; the counters only observe sizes.
+unsafe impl GlobalAlloc for Counting {
+    unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
+        // SAFETY: the caller's contract for `alloc` is passed on.
+        let p = unsafe { System.alloc(layout) };
+        if !p.is_null() {
+            grew(layout.size());
+        }
+        p
+    }
+
+    unsafe fn alloc_zeroed(&self, layout: Layout) -> *mut u8 {
+        // SAFETY: as for `alloc`.
+        let p = unsafe { System.alloc_zeroed(layout) };
+        if !p.is_null() {
+            grew(layout.size());
+        }
+        p
+    }
+
+    unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
+        // SAFETY: as for `alloc`.
+        unsafe { System.dealloc(ptr, layout) };
+        LIVE.fetch_sub(layout.size(), Ordering::Relaxed);
+    }
+
+    unsafe fn realloc(&self, ptr: *mut u8, layout: Layout, new_size: usize) -> *mut u8 {
+        // SAFETY: as for `alloc`.
+        let p = unsafe { System.realloc(ptr, layout, new_size) };
+        if !p.is_null() {
+            // Counted as the new block arriving before the old one leaves, as a moving realloc does.
+            grew(new_size);
+            LIVE.fetch_sub(layout.size(), Ordering::Relaxed);
+        }
+        p
+    }
+}
+
+/// Runs `f` and returns its result with the most the live heap grew meanwhile. Only meaningful when nothing
+/// else allocates at the same time (the fuzzer is single-threaded; the replay test runs one reader at a time).
+pub fn peak_heap<R>(f: impl FnOnce() -> R) -> (R, usize) {
+    let base = LIVE.load(Ordering::Relaxed);
+    PEAK.store(base, Ordering::Relaxed);
+    let r = f();
+    (r, PEAK.load(Ordering::Relaxed).saturating_sub(base))
+}
