@@ -188,3 +188,32 @@ fn rebuilding_from_one_memoized_high_rank_size_hits_the_object_limit() {
         file.len()
     );
 }
+
+/// The worst case for a table's heap that review found: a wide header of two-letter names, each costing three
+/// bytes of text but about 130 bytes of parsed header (csv's records, the column map, the feature names).
+/// Measured at 30 × the input, inside the bound but close to it.
+#[test]
+fn a_wide_header_of_short_names_stays_within_the_table_bound() {
+    let letters: Vec<char> = ('a'..='z').chain('A'..='Z').chain('0'..='9').collect();
+    let mut names = vec!["x".to_string(), "y".to_string()];
+    names.extend((0..3000).map(|i| format!("{}{}", letters[i % 62], letters[i / 62])));
+    let text = format!(
+        "{}\n{}\n",
+        names.join(","),
+        vec!["0"; names.len()].join(",")
+    );
+    let _one = one_at_a_time();
+    let (frames, peak) = readers::peak_heap(|| {
+        topomap_cli::frames::read_table_from(Path::new("wide.csv"), text.as_bytes()).unwrap()
+    });
+    assert_eq!((frames.len(), frames.feature_dims), (1, 3000));
+    assert!(
+        peak <= readers::allowed_bytes("table", text.len()),
+        "{} bytes: heap grew by {peak}",
+        text.len()
+    );
+    assert!(
+        peak > 10 * text.len(),
+        "the heap counter missed the table: {peak} bytes"
+    );
+}

@@ -117,13 +117,15 @@ pub fn read_table_from(path: &Path, reader: impl std::io::Read) -> Result<Frames
         ));
     }
 
-    let mut column = BTreeMap::new();
+    // Keys borrow from the header: a header is the one part of a table whose parsed size is not proportional
+    // to its text (a column of a two-letter name costs three bytes).
+    let mut column: BTreeMap<&str, usize> = BTreeMap::new();
     for (i, name) in header.iter().enumerate() {
         let name = name.trim();
         if name.is_empty() {
             return Err(bad_input!("{}: column {} has an empty name", at(1), i + 1));
         }
-        if column.insert(name.to_string(), i).is_some() {
+        if column.insert(name, i).is_some() {
             return Err(bad_input!("{}: duplicate column `{name}`", at(1)));
         }
     }

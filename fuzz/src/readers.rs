@@ -3,10 +3,7 @@
 //! through exactly what the fuzzer ran, without nightly.
 //!
 //! Memory is measured by [`Counting`], a global allocator that tracks the live heap; a reader may at no point
-//! hold more than [`allowed_bytes`] for its input. The bound is what each format legitimately needs: a `.pth`
-//! may expand (a storage shared by two tensors is copied into each) up to the reader's own budget of
-//! 8 × the file + 1 MiB, plus its pickle arena; every other reader copies its input into typed values a few
-//! times over.
+//! hold more than [`allowed_bytes`] for its input.
 
 use std::alloc::{GlobalAlloc, Layout, System};
 use std::path::Path;
@@ -22,14 +19,15 @@ pub const TARGETS: [&str; 6] = [
     "places_lst",
 ];
 
-/// Bytes the heap may grow by while `target` reads an input of `len` bytes.
+/// Bytes the heap may grow by while `target` reads an input of `len` bytes: 64 × the input plus a constant.
+///
+/// The factor is what parsing costs where the text is densest: a pickle opcode byte can become a 32-byte
+/// arena value, a three-byte CSV column name about 130 bytes of parsed header. A `.pth` may also expand (a
+/// storage shared by two tensors is copied into each) within the reader's own budget of 8 × the file + 1 MiB,
+/// hence its larger constant.
 pub fn allowed_bytes(target: &str, len: usize) -> usize {
-    let (factor, slack) = match target {
-        // The reader's output budget (8 × + 1 MiB) plus the pickle arena, ~40 bytes per pickle opcode byte.
-        "pth" => (64, 2 << 20),
-        _ => (32, 256 << 10),
-    };
-    len.saturating_mul(factor).saturating_add(slack)
+    let slack = if target == "pth" { 2 << 20 } else { 256 << 10 };
+    len.saturating_mul(64).saturating_add(slack)
 }
 
 /// Runs `target`'s reader on `data`, panicking if a result breaks the reader's invariants or the heap grows
