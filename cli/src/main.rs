@@ -22,6 +22,7 @@ struct Cli {
 
 #[derive(Debug, Subcommand)]
 enum Command {
+    Demo(commands::demo::Args),
     Extract(commands::extract::Args),
     Map(commands::map::Args),
     Export(commands::export::Args),
@@ -41,6 +42,7 @@ fn main() -> ExitCode {
     let cli = Cli::parse();
     progress::set_quiet(cli.quiet);
     let result = match cli.command {
+        Command::Demo(args) => commands::demo::run(args),
         Command::Extract(args) => commands::extract::run(args),
         Command::Map(args) => commands::map::run(args),
         Command::Export(args) => commands::export::run(args),

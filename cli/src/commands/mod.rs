@@ -1,5 +1,6 @@
 //! One module per subcommand: its clap `Args` (whose doc comments are the help text) and its `run`.
 
+pub mod demo;
 pub mod eval;
 pub mod export;
 pub mod extract;

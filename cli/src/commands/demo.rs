@@ -1,0 +1,383 @@
+//! `topomap demo`: the whole pipeline on the built-in building, with nothing to download.
+//!
+//! Renders the world's runs as COLD sequences, extracts GoogLeNet features, builds a map from two runs, trains
+//! the place MLP on one of them, classifies the nodes, localizes the held-out run, lists each node's objects,
+//! prints a summary and writes `demo-report/`.
+
+use std::io::Write;
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+use anyhow::{Context, Result};
+use candle_core::{Device, Tensor};
+use topomap_classifier::imagenet::imagenet_class_names;
+use topomap_classifier::mlp::{PlaceModel, TrainConfig};
+use topomap_classifier::objects::ObjectHead;
+use topomap_mapper::{Map, Params};
+
+use crate::commands::localize::{self, DEFAULT_SLOPE};
+use crate::commands::{map as map_cmd, places};
+use crate::demo::report::{self, Example, NodeRow, Report, Summary};
+use crate::demo::world::{Place, World};
+use crate::error::bad;
+use crate::features::{self, ExtractOptions};
+use crate::frames::Frames;
+use crate::{bad_input, dataset, paths, status};
+
+/// Frames over all runs by default: about 0.1 m apart.
+pub const DEFAULT_FRAMES: usize = 2500;
+/// The runs: the first two are mapped, the place MLP learns from the first, the last is held out.
+const MAPPED_RUNS: usize = 2;
+/// Nodes listed per frame when localizing.
+const TOP_K: usize = 5;
+/// Objects listed per node.
+const TOP_OBJECTS: usize = 3;
+/// Seed of the random GoogLeNet weights used when no pretrained ones are installed.
+const RANDOM_WEIGHTS_SEED: u64 = 0;
+
+/// Run the whole pipeline on a built-in, procedurally generated office building and write a report.
+///
+/// Renders three runs through six kinds of room (two mapped, one held out) as COLD sequences, extracts
+/// GoogLeNet features (the pretrained weights from `topomap weights download` if present, else random ones),
+/// builds the map, trains the place MLP, classifies the nodes, localizes the held-out run, lists each node's
+/// objects, prints a summary and writes DIR/index.html (open it in a browser).
+///
+/// Example: topomap demo --frames 600 --output demo-report
+#[derive(Debug, clap::Args)]
+pub struct Args {
+    /// Frames over all runs (≈ 0.1 m apart at the default; fewer frames are spread farther apart).
+    #[arg(long, default_value_t = DEFAULT_FRAMES)]
+    pub frames: usize,
+    /// Seed of the world: furniture, colours, routes, sensor noise.
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
+    /// The report folder (replaced atomically).
+    #[arg(long, short, default_value = "demo-report", value_name = "DIR")]
+    pub output: PathBuf,
+    /// Keep the rendered world: its runs as COLD sequence folders in DIR (a new folder).
+    #[arg(long, value_name = "DIR")]
+    pub write_world: Option<PathBuf>,
+    /// Only write the world (with --write-world), run nothing.
+    #[arg(long, requires = "write_world")]
+    pub world_only: bool,
+    /// GoogLeNet weights [default: the file `topomap weights download` writes, else random weights].
+    #[arg(long, value_name = "FILE")]
+    pub weights: Option<PathBuf>,
+    /// Threads for rendering and the network [default: all cores].
+    #[arg(long)]
+    pub threads: Option<usize>,
+}
+
+/// Wall-clock time of each stage.
+struct Stages {
+    start: Instant,
+    done: Vec<(String, f64)>,
+}
+
+impl Stages {
+    fn new() -> Self {
+        Self {
+            start: Instant::now(),
+            done: Vec::new(),
+        }
+    }
+
+    fn lap(&mut self, stage: &str) {
+        let now = Instant::now();
+        self.done
+            .push((stage.to_string(), (now - self.start).as_secs_f64()));
+        self.start = now;
+    }
+}
+
+pub fn run(args: Args) -> Result<()> {
+    if let Some(t) = args.threads {
+        crate::commands::extract::set_threads(t)?;
+    }
+    let threads = args.threads.unwrap_or_else(|| {
+        std::thread::available_parallelism().map_or(1, std::num::NonZeroUsize::get)
+    });
+    if let Some(w) = &args.weights {
+        if !w.is_file() {
+            return Err(bad_input!("--weights {}: no such file", w.display()));
+        }
+    }
+    if let Some(dir) = &args.write_world {
+        if dir.exists() {
+            return Err(bad_input!(
+                "--write-world {}: already exists; give a new folder",
+                dir.display()
+            ));
+        }
+    }
+    let world = World::new(args.seed);
+    let runs = world.runs(args.frames)?;
+    let mut stages = Stages::new();
+
+    // The world: kept where asked (built beside it, renamed when complete), else in a temporary folder.
+    let scratch = tempfile::tempdir().context("creating a temporary folder")?;
+    let world_dir = match &args.write_world {
+        Some(dir) => {
+            let parent = match dir.parent() {
+                Some(p) if !p.as_os_str().is_empty() => p,
+                _ => Path::new("."),
+            };
+            let tmp = tempfile::Builder::new()
+                .prefix(".topomap-world-")
+                .tempdir_in(parent)
+                .with_context(|| format!("creating a folder in {}", parent.display()))?;
+            crate::demo::write_world(&world, &runs, tmp.path(), threads)?;
+            std::fs::rename(tmp.keep(), dir)
+                .with_context(|| format!("renaming the finished world to {}", dir.display()))?;
+            dir.clone()
+        }
+        None => {
+            let dir = scratch.path().join("world");
+            crate::demo::write_world(&world, &runs, &dir, threads)?;
+            dir
+        }
+    };
+    stages.lap("render world");
+    let total: usize = runs.iter().map(|r| r.poses.len()).sum();
+    status!(
+        "rendered {total} frames in {} runs to {}",
+        runs.len(),
+        world_dir.display()
+    );
+    if args.world_only {
+        return Ok(());
+    }
+
+    // Weights: pretrained if installed, else random ones written to the scratch folder.
+    let (weights, pretrained) = match &args.weights {
+        Some(w) => (w.clone(), true),
+        None if paths::default_weights().is_file() => (paths::default_weights(), true),
+        None => {
+            let path = scratch.path().join("random-googlenet.safetensors");
+            topomap_model::random_weights::write_googlenet_weights(&path, RANDOM_WEIGHTS_SEED)?;
+            (path, false)
+        }
+    };
+    let notice = (!pretrained).then(|| {
+        format!(
+            "no pretrained GoogLeNet weights at {} (run `topomap weights download`): using random weights, so the \
+             object names are meaningless, but places and localization still work",
+            paths::default_weights().display()
+        )
+    });
+    if let Some(n) = &notice {
+        status!("{n}");
+    }
+    let net = features::load_network(&weights)?;
+    let opts = ExtractOptions {
+        weights: weights.clone(),
+        batch: 8,
+        skip_bad: false,
+    };
+    let mut frames = Vec::new();
+    for run in &runs {
+        let data = dataset::read_cold(&world_dir.join(&run.name))?;
+        frames.push(features::extract(&net, &data, &opts)?);
+    }
+    stages.lap("extract features");
+
+    let mut map = Map::new(Params::default(), 2, frames[0].feature_dims).map_err(bad)?;
+    for f in &frames[..MAPPED_RUNS] {
+        map_cmd::feed(&mut map, f)?;
+    }
+    stages.lap("build map");
+
+    let (x, labels, m) = places::training_set(&frames[..1], "place")?;
+    let config = TrainConfig {
+        epochs: 500,
+        ..TrainConfig::default()
+    };
+    let bar = crate::progress::bar(config.epochs as u64, "training");
+    let model = PlaceModel::train_with_progress(&x, &labels, m, &config, &mut |_, _| bar.inc(1))
+        .map_err(bad)?;
+    bar.finish_and_clear();
+    stages.lap("train place MLP");
+
+    let held_out = frames.last().expect("three runs");
+    let nodes = places::classify_nodes(&map, &model)?;
+    let truth = node_truth(&map, &frames[..MAPPED_RUNS])?;
+    let node_accuracy = share(nodes.iter().zip(&truth).filter(|(n, t)| &n.class == *t).count(), nodes.len());
+    let images = places::classify_frames(held_out, &model)?;
+    let held_truth = held_out.label_column("place")?;
+    let image_accuracy = share(
+        images.iter().zip(held_truth).filter(|(r, t)| &r.class == *t).count(),
+        images.len(),
+    );
+    stages.lap("classify places");
+
+    let queries = localize::localize(&map, held_out, TOP_K, DEFAULT_SLOPE)?;
+    let acc = localize::accuracy(&queries, TOP_K);
+    stages.lap("localize");
+
+    let head = ObjectHead::load_fc(&weights).map_err(bad)?;
+    let c: Vec<f32> = (0..map.len()).flat_map(|j| map.node(j).c.iter().copied()).collect();
+    let c = Tensor::from_vec(c, (map.len(), map.feature_dims()), &Device::Cpu)?;
+    let names = imagenet_class_names();
+    let objects = head.top_k(&c, TOP_OBJECTS).map_err(bad)?;
+    stages.lap("objects");
+
+    let node_rows: Vec<NodeRow> = nodes
+        .iter()
+        .zip(&truth)
+        .zip(&objects)
+        .map(|((n, t), objs)| NodeRow {
+            predicted: n.class.clone(),
+            truth: t.clone(),
+            objects: objs.iter().map(|&(k, p)| (names[k].to_string(), p)).collect(),
+        })
+        .collect();
+    let examples = examples(&world_dir, &runs, held_out, &images, &queries);
+    let (categories, majority_baseline) = majority(&truth);
+    let summary = Summary {
+        seed: args.seed,
+        weights: if pretrained {
+            "pretrained".to_string()
+        } else {
+            format!("random (seed {RANDOM_WEIGHTS_SEED})")
+        },
+        runs: frames.iter().map(|f| (f.name(), f.len())).collect(),
+        frames: total,
+        mapped: frames[..MAPPED_RUNS].iter().map(Frames::name).collect(),
+        trained_on: frames[0].name(),
+        held_out: held_out.name(),
+        nodes: map.len(),
+        edges: map.edge_count(),
+        categories,
+        majority_baseline,
+        node_accuracy,
+        image_accuracy,
+        top1: acc.top1,
+        topk: acc.topk,
+        k: acc.k,
+        localized: acc.evaluated,
+        stages: stages.done,
+    };
+    let mut report = Report {
+        world: &world,
+        runs: &runs,
+        map: &map,
+        nodes: node_rows,
+        examples,
+        summary,
+        notice,
+    };
+    let report_start = Instant::now();
+    report::write(&report, &args.output)?;
+    // The report cannot hold its own writing time: only the printed summary has it.
+    report
+        .summary
+        .stages
+        .push(("write report".to_string(), report_start.elapsed().as_secs_f64()));
+    print_summary(&report.summary, &args.output)?;
+    Ok(())
+}
+
+fn share(count: usize, of: usize) -> f64 {
+    if of == 0 {
+        0.0
+    } else {
+        count as f64 / of as f64
+    }
+}
+
+/// The true place of every node: the category of the mapping frame nearest to it (a node stands where the
+/// frame that inserted it was taken, so that frame's room is the node's room).
+fn node_truth(map: &Map, mapped: &[Frames]) -> Result<Vec<String>> {
+    let mut truth = Vec::with_capacity(map.len());
+    for j in 0..map.len() {
+        let p = map.node(j).position;
+        let mut best: Option<(f64, &str)> = None;
+        for f in mapped {
+            let labels = f.label_column("place")?;
+            for (k, label) in labels.iter().enumerate() {
+                let q = f.position(k);
+                let d = (p[0] - q[0]).hypot(p[1] - q[1]);
+                if best.is_none_or(|(bd, _)| d < bd) {
+                    best = Some((d, label));
+                }
+            }
+        }
+        truth.push(best.map_or_else(String::new, |(_, l)| l.to_string()));
+    }
+    Ok(truth)
+}
+
+/// The number of categories and the share of the commonest one (the accuracy of always guessing it).
+fn majority(truth: &[String]) -> (usize, f64) {
+    let mut counts = std::collections::BTreeMap::new();
+    for t in truth {
+        *counts.entry(t.as_str()).or_insert(0usize) += 1;
+    }
+    let most = counts.values().copied().max().unwrap_or(0);
+    (counts.len(), share(most, truth.len()))
+}
+
+/// One held-out frame from the middle of its first stretch in each category, and one night frame.
+fn examples(
+    world_dir: &Path,
+    runs: &[crate::demo::world::Run],
+    held_out: &Frames,
+    images: &[places::Classified],
+    queries: &[localize::Query],
+) -> Vec<Example> {
+    let run = runs.last().expect("three runs");
+    let truth = held_out.label_column("place").unwrap_or_default();
+    let mut out = Vec::new();
+    for place in Place::ALL {
+        let stretch: Vec<usize> = (0..truth.len())
+            .skip_while(|&k| truth[k] != place.name())
+            .take_while(|&k| truth[k] == place.name())
+            .collect();
+        let Some(&k) = stretch.get(stretch.len() / 2) else {
+            continue;
+        };
+        let q = &queries[k];
+        let hit = q.top.first().is_some_and(|(j, _)| q.truth.contains(j));
+        out.push(Example {
+            image: world_dir.join(&run.name).join("std_cam").join(&held_out.images[k]),
+            caption: format!(
+                "{} ({}): the MLP says {}; localized at node {}{}",
+                place.name(),
+                run.rooms[k],
+                images[k].class,
+                q.top.first().map_or(0, |t| t.0),
+                if hit { " (within λ)" } else { " (not within λ)" }
+            ),
+        });
+    }
+    if let Some(night) = runs.iter().find(|r| r.lighting == crate::demo::world::Lighting::Night) {
+        let k = night.poses.len() / 3;
+        out.push(Example {
+            image: world_dir.join(&night.name).join("std_cam").join(night.poses[k].file_name()),
+            caption: format!("{} at night ({})", night.rooms[k], night.name),
+        });
+    }
+    out
+}
+
+fn print_summary(s: &Summary, output: &Path) -> Result<()> {
+    let stdout = std::io::stdout();
+    let mut out = stdout.lock();
+    let runs: Vec<String> = s.runs.iter().map(|(n, k)| format!("{n} {k}")).collect();
+    writeln!(out, "frames          {} ({})", s.frames, runs.join(", "))?;
+    writeln!(out, "map             {} nodes, {} edges (from {})", s.nodes, s.edges, s.mapped.join(" + "))?;
+    writeln!(
+        out,
+        "place accuracy  nodes {:.3}, images {:.3} ({} categories, majority guess {:.3})",
+        s.node_accuracy, s.image_accuracy, s.categories, s.majority_baseline
+    )?;
+    writeln!(
+        out,
+        "localization    TOP-1 {:.3}, TOP-{} {:.3} ({} frames of {})",
+        s.top1, s.k, s.topk, s.localized, s.held_out
+    )?;
+    let stages: Vec<String> = s.stages.iter().map(|(n, t)| format!("{n} {t:.1} s")).collect();
+    writeln!(out, "time            {}", stages.join(", "))?;
+    writeln!(out, "report          {}", output.join("index.html").display())?;
+    Ok(())
+}

@@ -1,0 +1,330 @@
+//! `demo-report/`: `index.html` (opens from disk, every path relative), `map.png` (the paper's Fig. 3: the map
+//! over the trajectories, nodes coloured by predicted place, rooms shaded by their true category), example
+//! frames in `frames/`, and the numbers in `summary.json`.
+//!
+//! The folder is built beside its destination and renamed into place once complete, so a failed run never
+//! leaves half a report (a previous report is replaced only by a finished one).
+
+use std::fmt::Write as _;
+use std::path::{Path, PathBuf};
+
+use anyhow::{Context, Result};
+use plotters::prelude::*;
+use serde::Serialize;
+use topomap_mapper::Map;
+
+use super::world::{Place, Run, World};
+use crate::commands::plot::register_font;
+
+/// Width of the map figure in pixels.
+const MAP_WIDTH: u32 = 1100;
+
+/// The numbers of one demo run.
+#[derive(Debug, Clone, Serialize)]
+pub struct Summary {
+    pub seed: u64,
+    /// `pretrained` or `random (seed N)`.
+    pub weights: String,
+    /// Frames per run, in order.
+    pub runs: Vec<(String, usize)>,
+    pub frames: usize,
+    /// The runs the map was built from, and the run localized on it.
+    pub mapped: Vec<String>,
+    pub trained_on: String,
+    pub held_out: String,
+    pub nodes: usize,
+    pub edges: usize,
+    /// Place categories in the world, and the accuracy of always guessing the commonest.
+    pub categories: usize,
+    pub majority_baseline: f64,
+    /// Nodes whose predicted place is the category of the room they stand in.
+    pub node_accuracy: f64,
+    /// Held-out frames whose predicted place (from their own features) is their room's category.
+    pub image_accuracy: f64,
+    /// Localization of the held-out run: TOP-1 and TOP-k over the frames with a node within λ.
+    pub top1: f64,
+    pub topk: f64,
+    pub k: usize,
+    pub localized: usize,
+    /// Seconds per stage, in order.
+    pub stages: Vec<(String, f64)>,
+}
+
+/// One node's row of the report.
+#[derive(Debug, Clone)]
+pub struct NodeRow {
+    pub predicted: String,
+    pub truth: String,
+    pub objects: Vec<(String, f32)>,
+}
+
+/// An example frame and what the pipeline made of it.
+#[derive(Debug, Clone)]
+pub struct Example {
+    pub image: PathBuf,
+    pub caption: String,
+}
+
+/// Everything the report shows.
+pub struct Report<'a> {
+    pub world: &'a World,
+    pub runs: &'a [Run],
+    pub map: &'a Map,
+    pub nodes: Vec<NodeRow>,
+    pub examples: Vec<Example>,
+    pub summary: Summary,
+    /// A line shown above everything (the random-weights notice), if any.
+    pub notice: Option<String>,
+}
+
+/// Writes the report folder `out` atomically.
+pub fn write(report: &Report, out: &Path) -> Result<()> {
+    let parent = match out.parent() {
+        Some(p) if !p.as_os_str().is_empty() => p,
+        _ => Path::new("."),
+    };
+    let tmp = tempfile::Builder::new()
+        .prefix(".topomap-report-")
+        .tempdir_in(parent)
+        .with_context(|| format!("creating a folder in {}", parent.display()))?;
+    let dir = tmp.path();
+    let (w, h) = draw_map(report, &dir.join("map.png"))?;
+    std::fs::create_dir(dir.join("frames"))?;
+    let mut frames = Vec::new();
+    for (i, ex) in report.examples.iter().enumerate() {
+        let name = format!("frames/{i:02}.jpeg");
+        std::fs::copy(&ex.image, dir.join(&name))
+            .with_context(|| format!("copying {}", ex.image.display()))?;
+        frames.push((name, ex.caption.as_str()));
+    }
+    std::fs::write(dir.join("index.html"), html(report, (w, h), &frames))?;
+    std::fs::write(
+        dir.join("summary.json"),
+        serde_json::to_string_pretty(&report.summary)? + "\n",
+    )?;
+    replace_dir(tmp.keep(), out)
+}
+
+/// Moves the finished folder `new` to `out`, replacing what was there only after `new` is in place.
+fn replace_dir(new: PathBuf, out: &Path) -> Result<()> {
+    let old = if out.exists() {
+        let old = new.with_extension("old");
+        std::fs::rename(out, &old).with_context(|| format!("moving the old {} aside", out.display()))?;
+        Some(old)
+    } else {
+        None
+    };
+    std::fs::rename(&new, out).with_context(|| format!("renaming the finished report to {}", out.display()))?;
+    if let Some(old) = old {
+        std::fs::remove_dir_all(&old).with_context(|| format!("removing {}", old.display()))?;
+    }
+    Ok(())
+}
+
+/// The fill colour of each place category, in [`Place::ALL`] order.
+fn colour(place: Place) -> RGBColor {
+    match place {
+        Place::Corridor => RGBColor(120, 120, 130),
+        Place::OnePersonOffice => RGBColor(230, 140, 20),
+        Place::TwoPersonOffice => RGBColor(150, 70, 190),
+        Place::Kitchen => RGBColor(40, 160, 60),
+        Place::Bathroom => RGBColor(20, 150, 210),
+        Place::PrinterArea => RGBColor(210, 40, 50),
+    }
+}
+
+fn place_named(name: &str) -> Option<Place> {
+    Place::ALL.into_iter().find(|p| p.name() == name)
+}
+
+/// Draws the map figure to `path` (PNG) and returns its size.
+fn draw_map(report: &Report, path: &Path) -> Result<(u32, u32)> {
+    register_font()?;
+    // Room for the legend east of the building.
+    let (xr, yr) = ((-0.5, 21.5), (-0.5, 10.9));
+    let plot_w = (MAP_WIDTH - 70) as f64;
+    let height = (plot_w * (yr.1 - yr.0) / (xr.1 - xr.0)) as u32 + 60;
+    let size = (MAP_WIDTH, height);
+    let mut rgb = vec![0u8; size.0 as usize * size.1 as usize * 3];
+    {
+        let root = BitMapBackend::with_buffer(&mut rgb, size).into_drawing_area();
+        root.fill(&WHITE).map_err(err)?;
+        let mut chart = ChartBuilder::on(&root)
+            .margin(10)
+            .x_label_area_size(35)
+            .y_label_area_size(35)
+            .build_cartesian_2d(xr.0..xr.1, yr.0..yr.1)
+            .map_err(err)?;
+        chart
+            .configure_mesh()
+            .x_desc("x (m)")
+            .y_desc("y (m)")
+            .disable_mesh()
+            .draw()
+            .map_err(err)?;
+        for room in &report.world.rooms {
+            let (a, b) = ((room.min[0], room.min[1]), (room.max[0], room.max[1]));
+            chart
+                .draw_series([
+                    Rectangle::new([a, b], colour(room.place).mix(0.18).filled()),
+                    Rectangle::new([a, b], RGBColor(90, 90, 90).stroke_width(2)),
+                ])
+                .map_err(err)?;
+            let label = (room.min[0] + 0.15, room.max[1] - 0.15);
+            chart
+                .draw_series([Text::new(room.id.clone(), label, ("sans-serif", 13).into_font())])
+                .map_err(err)?;
+        }
+        for (i, run) in report.runs.iter().enumerate() {
+            let grey = [150u8, 185, 110][i % 3];
+            let style = RGBColor(grey, grey, grey + 40).stroke_width(1);
+            chart
+                .draw_series(LineSeries::new(run.poses.iter().map(|p| (p.x, p.y)), style))
+                .map_err(err)?
+                .label(format!("{} ({} frames)", run.name, run.poses.len()))
+                .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 16, y)], style));
+        }
+        let map = report.map;
+        let at = |j: usize| (map.node(j).position[0], map.node(j).position[1]);
+        chart
+            .draw_series(map.edges().map(|(a, b)| PathElement::new(vec![at(a), at(b)], BLACK.stroke_width(1))))
+            .map_err(err)?;
+        for (j, node) in report.nodes.iter().enumerate() {
+            let fill = place_named(&node.predicted).map_or(BLACK, colour);
+            chart
+                .draw_series([
+                    Circle::new(at(j), 4, fill.filled()),
+                    Circle::new(at(j), 4, BLACK.stroke_width(1)),
+                ])
+                .map_err(err)?;
+        }
+        for place in Place::ALL {
+            chart
+                .draw_series(std::iter::empty::<Circle<(f64, f64), i32>>())
+                .map_err(err)?
+                .label(format!("node predicted: {}", place.name()))
+                .legend(move |(x, y)| Circle::new((x + 8, y), 5, colour(place).filled()));
+        }
+        chart
+            .configure_series_labels()
+            .position(SeriesLabelPosition::UpperRight)
+            .background_style(WHITE.mix(0.9))
+            .border_style(BLACK)
+            .label_font(("sans-serif", 13))
+            .draw()
+            .map_err(err)?;
+        root.present().map_err(err)?;
+    }
+    let img = image::RgbImage::from_raw(size.0, size.1, rgb).expect("buffer matches size");
+    img.save(path).with_context(|| format!("writing {}", path.display()))?;
+    Ok(size)
+}
+
+fn err(e: impl std::fmt::Debug) -> anyhow::Error {
+    anyhow::anyhow!("drawing the map: {e:?}")
+}
+
+fn esc(s: &str) -> String {
+    s.replace('&', "&amp;").replace('<', "&lt;").replace('>', "&gt;").replace('"', "&quot;")
+}
+
+fn pct(v: f64) -> String {
+    format!("{:.1} %", 100.0 * v)
+}
+
+fn html(report: &Report, map_size: (u32, u32), frames: &[(String, &str)]) -> String {
+    let s = &report.summary;
+    let mut h = String::new();
+    let _ = write!(
+        h,
+        r#"<!DOCTYPE html>
+<html lang="en"><head><meta charset="utf-8"><title>topomap demo</title>
+<style>
+body {{ font-family: sans-serif; margin: 2em; max-width: 1150px; color: #222; }}
+table {{ border-collapse: collapse; margin: 1em 0; }}
+td, th {{ border: 1px solid #bbb; padding: 0.25em 0.6em; text-align: left; }}
+.frames {{ display: flex; flex-wrap: wrap; gap: 1em; }}
+figure {{ margin: 0; width: 320px; }} figcaption {{ font-size: 0.85em; }}
+.notice {{ background: #fff3cd; padding: 0.5em 1em; border: 1px solid #e0c060; }}
+</style></head><body>
+<h1>topomap demo</h1>
+<p>A topological semantic map (Sousa &amp; Bassani) built by <code>topomap demo</code> from a procedural office
+building (seed {seed}): {frames} camera frames in {runs} runs, GoogLeNet features ({weights} weights).</p>
+"#,
+        seed = s.seed,
+        frames = s.frames,
+        runs = s.runs.len(),
+        weights = esc(&s.weights),
+    );
+    if let Some(notice) = &report.notice {
+        let _ = writeln!(h, "<p class=\"notice\">{}</p>", esc(notice));
+    }
+    let _ = write!(
+        h,
+        r#"<h2>Results</h2>
+<table>
+<tr><th>map</th><td>{nodes} nodes, {edges} edges, from {mapped}</td></tr>
+<tr><th>place of nodes</th><td>{node_acc} (place MLP trained on {trained}; {cats} categories, majority guess {base})</td></tr>
+<tr><th>place of images</th><td>{img_acc} (the same MLP on the frames of {held})</td></tr>
+<tr><th>localization of {held}</th><td>TOP-1 {top1}, TOP-{k} {topk} ({localized} frames with a node within λ)</td></tr>
+</table>
+<h2>The map</h2>
+<p>Rooms shaded by their true category, nodes coloured by the place the MLP reads off their consolidated
+features, edges in black, trajectories in grey.</p>
+<img id="map" src="map.png" width="{mw}" height="{mh}" alt="the topological map over the trajectories"
+ onload="this.setAttribute('data-loaded', this.naturalWidth)">
+<h2>Example frames ({held})</h2>
+<div class="frames">
+"#,
+        nodes = s.nodes,
+        edges = s.edges,
+        mapped = esc(&s.mapped.join(" + ")),
+        node_acc = pct(s.node_accuracy),
+        trained = esc(&s.trained_on),
+        cats = s.categories,
+        base = pct(s.majority_baseline),
+        img_acc = pct(s.image_accuracy),
+        held = esc(&s.held_out),
+        top1 = pct(s.top1),
+        k = s.k,
+        topk = pct(s.topk),
+        localized = s.localized,
+        mw = map_size.0,
+        mh = map_size.1,
+    );
+    for (src, caption) in frames {
+        let _ = writeln!(
+            h,
+            "<figure><img src=\"{}\" width=\"320\" height=\"240\" alt=\"\"><figcaption>{}</figcaption></figure>",
+            esc(src),
+            esc(caption)
+        );
+    }
+    h.push_str("</div>\n<h2>Time per stage</h2>\n<table>\n");
+    for (stage, secs) in &s.stages {
+        let _ = writeln!(h, "<tr><th>{}</th><td>{secs:.1} s</td></tr>", esc(stage));
+    }
+    h.push_str(
+        "</table>\n<h2>Nodes</h2>\n<table>\n<tr><th>node</th><th>position (m)</th><th>room category</th>\
+         <th>predicted place</th><th>top objects (GoogLeNet's fc layer on c<sub>j</sub>)</th></tr>\n",
+    );
+    for (j, node) in report.nodes.iter().enumerate() {
+        let p = report.map.node(j).position;
+        let objects: Vec<String> = node
+            .objects
+            .iter()
+            .map(|(name, prob)| format!("{} {prob:.2}", esc(name)))
+            .collect();
+        let _ = writeln!(
+            h,
+            "<tr><td>{j}</td><td>{:.1}, {:.1}</td><td>{}</td><td>{}</td><td>{}</td></tr>",
+            p[0],
+            p[1],
+            esc(&node.truth),
+            esc(&node.predicted),
+            objects.join("; ")
+        );
+    }
+    h.push_str("</table>\n</body></html>\n");
+    h
+}

@@ -1,0 +1,160 @@
+//! `topomap demo` end to end: the world is deterministic by seed and reads as COLD sequences, the pipeline at a
+//! reduced size gives sensible numbers, and a headless browser shows the report's map.
+
+mod common;
+
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+
+use common::{tempdir, topomap};
+use sha2::{Digest, Sha256};
+
+fn s(p: &Path) -> String {
+    p.to_str().unwrap().to_string()
+}
+
+/// SHA-256 of every file under `dir`, by relative path.
+fn hashes(dir: &Path) -> BTreeMap<String, String> {
+    fn walk(base: &Path, dir: &Path, out: &mut BTreeMap<String, String>) {
+        for entry in std::fs::read_dir(dir).unwrap() {
+            let path = entry.unwrap().path();
+            if path.is_dir() {
+                walk(base, &path, out);
+            } else {
+                let digest = Sha256::digest(std::fs::read(&path).unwrap());
+                let rel = path.strip_prefix(base).unwrap().display().to_string();
+                out.insert(rel, format!("{digest:x}"));
+            }
+        }
+    }
+    let mut out = BTreeMap::new();
+    walk(dir, dir, &mut out);
+    out
+}
+
+fn world(dir: &Path, name: &str, seed: &str) -> PathBuf {
+    let out = dir.join(name);
+    topomap([
+        "demo",
+        "--write-world",
+        &s(&out),
+        "--world-only",
+        "--frames",
+        "120",
+        "--seed",
+        seed,
+    ])
+    .ok();
+    out
+}
+
+#[test]
+fn the_world_is_deterministic_by_seed_and_reads_as_cold_sequences() {
+    let dir = tempdir();
+    let a = hashes(&world(dir.path(), "a", "1"));
+    let b = hashes(&world(dir.path(), "b", "1"));
+    let c = hashes(&world(dir.path(), "c", "2"));
+    // 120 frames in 3 runs, plus one places.lst per run.
+    assert_eq!(a.len(), 123, "{:?}", a.keys().take(5).collect::<Vec<_>>());
+    assert_eq!(a, b, "same seed, same files");
+    let same = a.iter().filter(|(k, v)| c.get(*k) == Some(v)).count();
+    assert!(same < a.len() / 10, "another seed shares {same} of {} files", a.len());
+
+    // Every other command reads a run as a dataset: room and place labels from places.lst.
+    let seq = dir.path().join("a/demo_seq2_cloudy1");
+    let lst = std::fs::read_to_string(seq.join("localization/places.lst")).unwrap();
+    for code in ["CR-A", "1PO-", "2PO-A", "KT-A", "TL-A", "PA-A"] {
+        assert!(lst.contains(code), "no {code} in places.lst");
+    }
+    let weights = dir.path().join("w.safetensors");
+    topomap(["weights", "random", "--seed", "1", "-o", &s(&weights)]).ok();
+    let map = dir.path().join("m.map");
+    let run = topomap(["map", "-i", &s(&seq), "--weights", &s(&weights), "-o", &s(&map)]);
+    assert!(run.stderr.contains("nodes"), "{}", run.stderr);
+    run.ok();
+
+    // A taken folder is refused before any work.
+    topomap(["demo", "--write-world", &s(&dir.path().join("a")), "--world-only"])
+        .bad_input(&["--write-world", "already exists"]);
+    topomap(["demo", "--frames", "20", "--write-world", &s(&dir.path().join("z")), "--world-only"])
+        .bad_input(&["--frames 20", "at least 90"]);
+}
+
+/// The headless browser, if installed.
+fn chromium() -> Option<PathBuf> {
+    std::env::var_os("PATH").and_then(|paths| {
+        std::env::split_paths(&paths)
+            .map(|d| d.join("chromium"))
+            .find(|p| p.is_file())
+    })
+}
+
+fn browser(exe: &Path, profile: &Path, extra: &[String], page: &Path) -> String {
+    let out = std::process::Command::new(exe)
+        .args([
+            "--headless",
+            "--no-sandbox",
+            "--disable-gpu",
+            "--disable-quic",
+            "--no-first-run",
+            "--disable-background-networking",
+            "--disable-component-update",
+            "--disable-sync",
+            &format!("--user-data-dir={}", profile.display()),
+            "--window-size=1200,1600",
+        ])
+        .args(extra)
+        .arg(format!("file://{}", page.display()))
+        .output()
+        .expect("run chromium");
+    assert!(out.status.success(), "chromium failed: {}", String::from_utf8_lossy(&out.stderr));
+    String::from_utf8_lossy(&out.stdout).into_owned()
+}
+
+#[test]
+fn the_demo_runs_at_a_reduced_size_with_sensible_numbers_and_a_report_that_opens() {
+    let dir = tempdir();
+    let report = dir.path().join("report");
+    let stdout = topomap(["demo", "--frames", "240", "--seed", "3", "--output", &s(&report)]).ok();
+    for line in ["frames", "map", "place accuracy", "localization", "time", "report"] {
+        assert!(stdout.contains(line), "no `{line}` line in:\n{stdout}");
+    }
+    let summary: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(report.join("summary.json")).unwrap()).unwrap();
+    let num = |k: &str| summary[k].as_f64().unwrap_or_else(|| panic!("{k} in {summary}"));
+    assert_eq!(num("frames"), 240.0);
+    assert_eq!(num("categories"), 6.0);
+    assert!(num("nodes") >= 20.0 && num("edges") >= num("nodes") - 1.0, "{summary}");
+    // Chance is 1/6 with six categories; the commonest (the corridor) is well under a half of the nodes.
+    let baseline = num("majority_baseline");
+    assert!(baseline < 0.5, "{summary}");
+    assert!(num("node_accuracy") > baseline + 0.2, "{summary}");
+    assert!(num("image_accuracy") > baseline + 0.2, "{summary}");
+    let (top1, topk) = (num("top1"), num("topk"));
+    assert!(top1 > 0.2 && top1 < 1.0, "{summary}");
+    assert!(topk > top1, "{summary}");
+    assert!(num("localized") > 60.0, "{summary}");
+    for f in ["index.html", "map.png", "frames/00.jpeg"] {
+        assert!(report.join(f).is_file(), "no {f}");
+    }
+    let map = image::open(report.join("map.png")).unwrap();
+
+    let Some(exe) = chromium() else {
+        eprintln!("skipped the browser check: chromium not installed (.ci/run installs it)");
+        return;
+    };
+    let page = report.join("index.html").canonicalize().unwrap();
+    let dom = browser(&exe, &dir.path().join("profile1"), &["--dump-dom".to_string()], &page);
+    let loaded = format!("data-loaded=\"{}\"", map.width());
+    assert!(dom.contains(&loaded), "the map image did not load: no {loaded} in the DOM:\n{dom}");
+    let shot = dir.path().join("shot.png");
+    browser(
+        &exe,
+        &dir.path().join("profile2"),
+        &[format!("--screenshot={}", shot.display())],
+        &page,
+    );
+    let shot = image::open(&shot).unwrap().to_rgb8();
+    let colours: std::collections::BTreeSet<[u8; 3]> = shot.pixels().map(|p| p.0).collect();
+    assert!(colours.len() > 50, "the screenshot is nearly blank: {} colours", colours.len());
+}
