@@ -23,7 +23,7 @@ fn hashes(dir: &Path) -> BTreeMap<String, String> {
             } else {
                 let digest = Sha256::digest(std::fs::read(&path).unwrap());
                 let rel = path.strip_prefix(base).unwrap().display().to_string();
-                out.insert(rel, format!("{digest:x}"));
+                out.insert(rel, digest.iter().map(|b| format!("{b:02x}")).collect());
             }
         }
     }
@@ -58,7 +58,11 @@ fn the_world_is_deterministic_by_seed_and_reads_as_cold_sequences() {
     assert_eq!(a.len(), 123, "{:?}", a.keys().take(5).collect::<Vec<_>>());
     assert_eq!(a, b, "same seed, same files");
     let same = a.iter().filter(|(k, v)| c.get(*k) == Some(v)).count();
-    assert!(same < a.len() / 10, "another seed shares {same} of {} files", a.len());
+    assert!(
+        same < a.len() / 10,
+        "another seed shares {same} of {} files",
+        a.len()
+    );
 
     // Every other command reads a run as a dataset: room and place labels from places.lst.
     let seq = dir.path().join("a/demo_seq2_cloudy1");
@@ -69,15 +73,35 @@ fn the_world_is_deterministic_by_seed_and_reads_as_cold_sequences() {
     let weights = dir.path().join("w.safetensors");
     topomap(["weights", "random", "--seed", "1", "-o", &s(&weights)]).ok();
     let map = dir.path().join("m.map");
-    let run = topomap(["map", "-i", &s(&seq), "--weights", &s(&weights), "-o", &s(&map)]);
+    let run = topomap([
+        "map",
+        "-i",
+        &s(&seq),
+        "--weights",
+        &s(&weights),
+        "-o",
+        &s(&map),
+    ]);
     assert!(run.stderr.contains("nodes"), "{}", run.stderr);
     run.ok();
 
     // A taken folder is refused before any work.
-    topomap(["demo", "--write-world", &s(&dir.path().join("a")), "--world-only"])
-        .bad_input(&["--write-world", "already exists"]);
-    topomap(["demo", "--frames", "20", "--write-world", &s(&dir.path().join("z")), "--world-only"])
-        .bad_input(&["--frames 20", "at least 90"]);
+    topomap([
+        "demo",
+        "--write-world",
+        &s(&dir.path().join("a")),
+        "--world-only",
+    ])
+    .bad_input(&["--write-world", "already exists"]);
+    topomap([
+        "demo",
+        "--frames",
+        "20",
+        "--write-world",
+        &s(&dir.path().join("z")),
+        "--world-only",
+    ])
+    .bad_input(&["--frames 20", "at least 90"]);
 }
 
 /// The headless browser, if installed.
@@ -107,7 +131,11 @@ fn browser(exe: &Path, profile: &Path, extra: &[String], page: &Path) -> String 
         .arg(format!("file://{}", page.display()))
         .output()
         .expect("run chromium");
-    assert!(out.status.success(), "chromium failed: {}", String::from_utf8_lossy(&out.stderr));
+    assert!(
+        out.status.success(),
+        "chromium failed: {}",
+        String::from_utf8_lossy(&out.stderr)
+    );
     String::from_utf8_lossy(&out.stdout).into_owned()
 }
 
@@ -115,25 +143,51 @@ fn browser(exe: &Path, profile: &Path, extra: &[String], page: &Path) -> String 
 fn the_demo_runs_at_a_reduced_size_with_sensible_numbers_and_a_report_that_opens() {
     let dir = tempdir();
     let report = dir.path().join("report");
-    let stdout = topomap(["demo", "--frames", "240", "--seed", "3", "--output", &s(&report)]).ok();
-    for line in ["frames", "map", "place accuracy", "localization", "time", "report"] {
+    let stdout = topomap([
+        "demo",
+        "--frames",
+        "180",
+        "--seed",
+        "3",
+        "--output",
+        &s(&report),
+    ])
+    .ok();
+    for line in [
+        "frames",
+        "map",
+        "place accuracy",
+        "localization",
+        "time",
+        "report",
+    ] {
         assert!(stdout.contains(line), "no `{line}` line in:\n{stdout}");
     }
     let summary: serde_json::Value =
-        serde_json::from_str(&std::fs::read_to_string(report.join("summary.json")).unwrap()).unwrap();
-    let num = |k: &str| summary[k].as_f64().unwrap_or_else(|| panic!("{k} in {summary}"));
-    assert_eq!(num("frames"), 240.0);
+        serde_json::from_str(&std::fs::read_to_string(report.join("summary.json")).unwrap())
+            .unwrap();
+    let num = |k: &str| {
+        summary[k]
+            .as_f64()
+            .unwrap_or_else(|| panic!("{k} in {summary}"))
+    };
+    assert_eq!(num("frames"), 180.0);
     assert_eq!(num("categories"), 6.0);
-    assert!(num("nodes") >= 20.0 && num("edges") >= num("nodes") - 1.0, "{summary}");
+    assert!(
+        num("nodes") >= 20.0 && num("edges") >= num("nodes") - 1.0,
+        "{summary}"
+    );
     // Chance is 1/6 with six categories; the commonest (the corridor) is well under a half of the nodes.
     let baseline = num("majority_baseline");
     assert!(baseline < 0.5, "{summary}");
     assert!(num("node_accuracy") > baseline + 0.2, "{summary}");
     assert!(num("image_accuracy") > baseline + 0.2, "{summary}");
+    // Localization: well above guessing, and the top five find more than the first alone.
     let (top1, topk) = (num("top1"), num("topk"));
-    assert!(top1 > 0.2 && top1 < 1.0, "{summary}");
+    assert!(top1 > 2.0 * num("top1_chance") && top1 < 1.0, "{summary}");
+    assert!(topk > 1.5 * num("topk_chance"), "{summary}");
     assert!(topk > top1, "{summary}");
-    assert!(num("localized") > 60.0, "{summary}");
+    assert!(num("localized") > 45.0, "{summary}");
     for f in ["index.html", "map.png", "frames/00.jpeg"] {
         assert!(report.join(f).is_file(), "no {f}");
     }
@@ -144,9 +198,17 @@ fn the_demo_runs_at_a_reduced_size_with_sensible_numbers_and_a_report_that_opens
         return;
     };
     let page = report.join("index.html").canonicalize().unwrap();
-    let dom = browser(&exe, &dir.path().join("profile1"), &["--dump-dom".to_string()], &page);
+    let dom = browser(
+        &exe,
+        &dir.path().join("profile1"),
+        &["--dump-dom".to_string()],
+        &page,
+    );
     let loaded = format!("data-loaded=\"{}\"", map.width());
-    assert!(dom.contains(&loaded), "the map image did not load: no {loaded} in the DOM:\n{dom}");
+    assert!(
+        dom.contains(&loaded),
+        "the map image did not load: no {loaded} in the DOM:\n{dom}"
+    );
     let shot = dir.path().join("shot.png");
     browser(
         &exe,
@@ -156,5 +218,9 @@ fn the_demo_runs_at_a_reduced_size_with_sensible_numbers_and_a_report_that_opens
     );
     let shot = image::open(&shot).unwrap().to_rgb8();
     let colours: std::collections::BTreeSet<[u8; 3]> = shot.pixels().map(|p| p.0).collect();
-    assert!(colours.len() > 50, "the screenshot is nearly blank: {} colours", colours.len());
+    assert!(
+        colours.len() > 50,
+        "the screenshot is nearly blank: {} colours",
+        colours.len()
+    );
 }

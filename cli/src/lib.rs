@@ -8,10 +8,10 @@ pub mod atomic;
 pub mod cold;
 /// One module per subcommand: its clap arguments and its `run`.
 pub mod commands;
-/// `topomap demo`'s procedural building, its rendered runs, and the report.
-pub mod demo;
 /// COLD image folders and CSV manifests: which image files make up a dataset.
 pub mod dataset;
+/// `topomap demo`'s procedural building, its rendered runs, and the report.
+pub mod demo;
 /// Bad input (exit code 2) versus other failures (exit code 1).
 pub mod error;
 /// Feature files (`topomap-features`) and the extraction pipeline that writes them.

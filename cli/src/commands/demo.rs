@@ -32,6 +32,8 @@ const MAPPED_RUNS: usize = 2;
 const TOP_K: usize = 5;
 /// Objects listed per node.
 const TOP_OBJECTS: usize = 3;
+/// The stage whose speed the summary reports.
+const EXTRACT_STAGE: &str = "extract features";
 /// Seed of the random GoogLeNet weights used when no pretrained ones are installed.
 const RANDOM_WEIGHTS_SEED: u64 = 0;
 
@@ -179,7 +181,7 @@ pub fn run(args: Args) -> Result<()> {
         let data = dataset::read_cold(&world_dir.join(&run.name))?;
         frames.push(features::extract(&net, &data, &opts)?);
     }
-    stages.lap("extract features");
+    stages.lap(EXTRACT_STAGE);
 
     let mut map = Map::new(Params::default(), 2, frames[0].feature_dims).map_err(bad)?;
     for f in &frames[..MAPPED_RUNS] {
@@ -201,21 +203,35 @@ pub fn run(args: Args) -> Result<()> {
     let held_out = frames.last().expect("three runs");
     let nodes = places::classify_nodes(&map, &model)?;
     let truth = node_truth(&map, &frames[..MAPPED_RUNS])?;
-    let node_accuracy = share(nodes.iter().zip(&truth).filter(|(n, t)| &n.class == *t).count(), nodes.len());
+    let node_accuracy = share(
+        nodes
+            .iter()
+            .zip(&truth)
+            .filter(|(n, t)| &n.class == *t)
+            .count(),
+        nodes.len(),
+    );
     let images = places::classify_frames(held_out, &model)?;
     let held_truth = held_out.label_column("place")?;
     let image_accuracy = share(
-        images.iter().zip(held_truth).filter(|(r, t)| &r.class == *t).count(),
+        images
+            .iter()
+            .zip(held_truth)
+            .filter(|(r, t)| &r.class == *t)
+            .count(),
         images.len(),
     );
     stages.lap("classify places");
 
     let queries = localize::localize(&map, held_out, TOP_K, DEFAULT_SLOPE)?;
     let acc = localize::accuracy(&queries, TOP_K);
+    let (chance1, chancek) = localization_chance(&queries, map.len(), TOP_K);
     stages.lap("localize");
 
     let head = ObjectHead::load_fc(&weights).map_err(bad)?;
-    let c: Vec<f32> = (0..map.len()).flat_map(|j| map.node(j).c.iter().copied()).collect();
+    let c: Vec<f32> = (0..map.len())
+        .flat_map(|j| map.node(j).c.iter().copied())
+        .collect();
     let c = Tensor::from_vec(c, (map.len(), map.feature_dims()), &Device::Cpu)?;
     let names = imagenet_class_names();
     let objects = head.top_k(&c, TOP_OBJECTS).map_err(bad)?;
@@ -228,7 +244,10 @@ pub fn run(args: Args) -> Result<()> {
         .map(|((n, t), objs)| NodeRow {
             predicted: n.class.clone(),
             truth: t.clone(),
-            objects: objs.iter().map(|&(k, p)| (names[k].to_string(), p)).collect(),
+            objects: objs
+                .iter()
+                .map(|&(k, p)| (names[k].to_string(), p))
+                .collect(),
         })
         .collect();
     let examples = examples(&world_dir, &runs, held_out, &images, &queries);
@@ -255,6 +274,8 @@ pub fn run(args: Args) -> Result<()> {
         topk: acc.topk,
         k: acc.k,
         localized: acc.evaluated,
+        top1_chance: chance1,
+        topk_chance: chancek,
         stages: stages.done,
     };
     let mut report = Report {
@@ -269,10 +290,10 @@ pub fn run(args: Args) -> Result<()> {
     let report_start = Instant::now();
     report::write(&report, &args.output)?;
     // The report cannot hold its own writing time: only the printed summary has it.
-    report
-        .summary
-        .stages
-        .push(("write report".to_string(), report_start.elapsed().as_secs_f64()));
+    report.summary.stages.push((
+        "write report".to_string(),
+        report_start.elapsed().as_secs_f64(),
+    ));
     print_summary(&report.summary, &args.output)?;
     Ok(())
 }
@@ -307,6 +328,25 @@ fn node_truth(map: &Map, mapped: &[Frames]) -> Result<Vec<String>> {
     Ok(truth)
 }
 
+/// TOP-1 and TOP-k accuracy of guessing: over the frames with a node within λ, the chance that k nodes drawn at
+/// random from n include one of the t right ones, 1 − C(n − t, k) / C(n, k) = 1 − Π_{i<k} (n − t − i) / (n − i).
+fn localization_chance(queries: &[localize::Query], n: usize, k: usize) -> (f64, f64) {
+    let evaluated: Vec<usize> = queries
+        .iter()
+        .map(|q| q.truth.len())
+        .filter(|&t| t > 0)
+        .collect();
+    let chance = |k: usize| {
+        let miss = |t: usize| {
+            (0..k.min(n))
+                .map(|i| n.saturating_sub(t + i) as f64 / (n - i) as f64)
+                .product::<f64>()
+        };
+        evaluated.iter().map(|&t| 1.0 - miss(t)).sum::<f64>() / evaluated.len().max(1) as f64
+    };
+    (chance(1), chance(k))
+}
+
 /// The number of categories and the share of the commonest one (the accuracy of always guessing it).
 fn majority(truth: &[String]) -> (usize, f64) {
     let mut counts = std::collections::BTreeMap::new();
@@ -339,21 +379,34 @@ fn examples(
         let q = &queries[k];
         let hit = q.top.first().is_some_and(|(j, _)| q.truth.contains(j));
         out.push(Example {
-            image: world_dir.join(&run.name).join("std_cam").join(&held_out.images[k]),
+            image: world_dir
+                .join(&run.name)
+                .join("std_cam")
+                .join(&held_out.images[k]),
             caption: format!(
                 "{} ({}): the MLP says {}; localized at node {}{}",
                 place.name(),
                 run.rooms[k],
                 images[k].class,
                 q.top.first().map_or(0, |t| t.0),
-                if hit { " (within λ)" } else { " (not within λ)" }
+                if hit {
+                    " (within λ)"
+                } else {
+                    " (not within λ)"
+                }
             ),
         });
     }
-    if let Some(night) = runs.iter().find(|r| r.lighting == crate::demo::world::Lighting::Night) {
+    if let Some(night) = runs
+        .iter()
+        .find(|r| r.lighting == crate::demo::world::Lighting::Night)
+    {
         let k = night.poses.len() / 3;
         out.push(Example {
-            image: world_dir.join(&night.name).join("std_cam").join(night.poses[k].file_name()),
+            image: world_dir
+                .join(&night.name)
+                .join("std_cam")
+                .join(night.poses[k].file_name()),
             caption: format!("{} at night ({})", night.rooms[k], night.name),
         });
     }
@@ -365,7 +418,13 @@ fn print_summary(s: &Summary, output: &Path) -> Result<()> {
     let mut out = stdout.lock();
     let runs: Vec<String> = s.runs.iter().map(|(n, k)| format!("{n} {k}")).collect();
     writeln!(out, "frames          {} ({})", s.frames, runs.join(", "))?;
-    writeln!(out, "map             {} nodes, {} edges (from {})", s.nodes, s.edges, s.mapped.join(" + "))?;
+    writeln!(
+        out,
+        "map             {} nodes, {} edges (from {})",
+        s.nodes,
+        s.edges,
+        s.mapped.join(" + ")
+    )?;
     writeln!(
         out,
         "place accuracy  nodes {:.3}, images {:.3} ({} categories, majority guess {:.3})",
@@ -373,11 +432,58 @@ fn print_summary(s: &Summary, output: &Path) -> Result<()> {
     )?;
     writeln!(
         out,
-        "localization    TOP-1 {:.3}, TOP-{} {:.3} ({} frames of {})",
-        s.top1, s.k, s.topk, s.localized, s.held_out
+        "localization    TOP-1 {:.3}, TOP-{} {:.3} ({} frames of {}; guessing: {:.3}, {:.3})",
+        s.top1, s.k, s.topk, s.localized, s.held_out, s.top1_chance, s.topk_chance
     )?;
-    let stages: Vec<String> = s.stages.iter().map(|(n, t)| format!("{n} {t:.1} s")).collect();
+    let stages: Vec<String> = s
+        .stages
+        .iter()
+        .map(|(n, t)| format!("{n} {t:.1} s"))
+        .collect();
+    if let Some((_, t)) = s.stages.iter().find(|(n, _)| n == EXTRACT_STAGE) {
+        writeln!(out, "GoogLeNet       {:.1} images/s", s.frames as f64 / t)?;
+    }
     writeln!(out, "time            {}", stages.join(", "))?;
-    writeln!(out, "report          {}", output.join("index.html").display())?;
+    writeln!(
+        out,
+        "report          {}",
+        output.join("index.html").display()
+    )?;
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn query(truth: Vec<usize>) -> localize::Query {
+        localize::Query {
+            frame: 0,
+            image: String::new(),
+            position: vec![0.0, 0.0],
+            top: Vec::new(),
+            truth,
+        }
+    }
+
+    #[test]
+    fn guessing_finds_one_of_t_right_nodes_among_n_with_the_hypergeometric_chance() {
+        // n = 4 nodes. One right node: TOP-1 1/4, TOP-2 1 − (3/4)(2/3) = 1/2. Two right nodes: TOP-1 2/4,
+        // TOP-2 1 − (2/4)(1/3) = 5/6. Frames without a right node are not counted. Mean: (1/4 + 2/4) / 2 = 3/8
+        // and (1/2 + 5/6) / 2 = 2/3.
+        let queries = [query(vec![1]), query(vec![0, 3]), query(vec![])];
+        let (c1, c2) = localization_chance(&queries, 4, 2);
+        approx::assert_relative_eq!(c1, 3.0 / 8.0, epsilon = 1e-12);
+        approx::assert_relative_eq!(c2, 2.0 / 3.0, epsilon = 1e-12);
+        // k ≥ n: every node is listed, a hit is certain.
+        assert_eq!(localization_chance(&queries, 4, 9).1, 1.0);
+    }
+
+    #[test]
+    fn the_majority_baseline_is_the_share_of_the_commonest_category() {
+        let truth = ["corridor", "kitchen", "corridor"].map(String::from);
+        let (categories, share) = majority(&truth);
+        assert_eq!(categories, 2);
+        approx::assert_relative_eq!(share, 2.0 / 3.0, epsilon = 1e-12);
+    }
 }

@@ -8,10 +8,10 @@ use std::sync::atomic::{AtomicUsize, Ordering};
 
 use anyhow::{Context, Result};
 
-/// The HTML report: the map over the trajectories, example frames, the numbers.
-pub mod report;
 /// Ray-cast camera images of the building.
 pub mod render;
+/// The HTML report: the map over the trajectories, example frames, the numbers.
+pub mod report;
 /// The floor plan, the furniture and the runs.
 pub mod world;
 
@@ -45,9 +45,12 @@ pub fn write_world(world: &World, runs: &[Run], dir: &Path, threads: usize) -> R
                             let file = std::fs::File::create(&path)
                                 .with_context(|| format!("creating {}", path.display()))?;
                             let mut out = std::io::BufWriter::new(file);
-                            image::codecs::jpeg::JpegEncoder::new_with_quality(&mut out, JPEG_QUALITY)
-                                .encode_image(&img)
-                                .with_context(|| format!("writing {}", path.display()))?;
+                            image::codecs::jpeg::JpegEncoder::new_with_quality(
+                                &mut out,
+                                JPEG_QUALITY,
+                            )
+                            .encode_image(&img)
+                            .with_context(|| format!("writing {}", path.display()))?;
                             out.flush()
                                 .with_context(|| format!("writing {}", path.display()))?;
                             bar.inc(1);

@@ -185,7 +185,14 @@ fn floor_colour(world: &World, p: [f64; 2]) -> Colour {
                 [150.0, 70.0, 55.0]
             }
         }
-        Place::Bathroom => tiles(p[0], p[1], 0.2, 0.012, [200.0, 210.0, 215.0], [120.0, 125.0, 130.0]),
+        Place::Bathroom => tiles(
+            p[0],
+            p[1],
+            0.2,
+            0.012,
+            [200.0, 210.0, 215.0],
+            [120.0, 125.0, 130.0],
+        ),
         Place::PrinterArea => [125.0, 125.0, 120.0],
     };
     [0, 1, 2].map(|k| c[k] * tint[k] + g)
@@ -200,11 +207,24 @@ fn ceiling_colour(p: [f64; 2], lighting: Lighting) -> Colour {
             Lighting::Night => [255.0, 240.0, 200.0],
         };
     }
-    tiles(p[0], p[1], 0.6, 0.01, [225.0, 225.0, 222.0], [170.0, 170.0, 168.0])
+    tiles(
+        p[0],
+        p[1],
+        0.6,
+        0.01,
+        [225.0, 225.0, 222.0],
+        [170.0, 170.0, 168.0],
+    )
 }
 
 /// The colour of a face at (along, z) and whether it glows.
-fn surface_colour(world: &World, face: &Face, u: f64, z: f64, lighting: Lighting) -> (Colour, bool) {
+fn surface_colour(
+    world: &World,
+    face: &Face,
+    u: f64,
+    z: f64,
+    lighting: Lighting,
+) -> (Colour, bool) {
     let g = grain(world.seed, u, z, 0.04) * 10.0 - 5.0;
     let plain = |c: Colour| (c.map(|v| v + g), false);
     match face.surface {
@@ -223,13 +243,17 @@ fn window(u: f64, z: f64, lighting: Lighting) -> Option<(Colour, bool)> {
     if !(0.9..2.2).contains(&z) || !(0.3..1.4).contains(&m) {
         return None;
     }
-    let frame = m < 0.36 || m > 1.34 || !(0.96..2.14).contains(&z) || (0.82..0.88).contains(&m);
+    let frame =
+        !(0.36..=1.34).contains(&m) || !(0.96..2.14).contains(&z) || (0.82..0.88).contains(&m);
     Some(if frame {
         ([235.0, 235.0, 235.0], false)
     } else {
         match lighting {
             // Overcast sky, brighter towards the top.
-            Lighting::Cloudy => ([175.0 + 20.0 * (z - 0.9), 195.0 + 20.0 * (z - 0.9), 215.0], true),
+            Lighting::Cloudy => (
+                [175.0 + 20.0 * (z - 0.9), 195.0 + 20.0 * (z - 0.9), 215.0],
+                true,
+            ),
             Lighting::Night => ([18.0, 22.0, 40.0], true),
         }
     })
@@ -274,7 +298,14 @@ fn wall_colour(place: Place, exterior: bool, u: f64, z: f64, lighting: Lighting)
         }
         Place::Kitchen => {
             if (0.9..1.5).contains(&z) {
-                tiles(u, z, 0.15, 0.008, [240.0, 240.0, 232.0], [150.0, 150.0, 140.0])
+                tiles(
+                    u,
+                    z,
+                    0.15,
+                    0.008,
+                    [240.0, 240.0, 232.0],
+                    [150.0, 150.0, 140.0],
+                )
             } else {
                 [232.0, 218.0, 120.0]
             }
@@ -285,7 +316,14 @@ fn wall_colour(place: Place, exterior: bool, u: f64, z: f64, lighting: Lighting)
             } else if (1.0..1.08).contains(&z) {
                 [40.0, 80.0, 160.0]
             } else {
-                tiles(u, z, 0.2, 0.01, [205.0, 225.0, 240.0], [140.0, 150.0, 160.0])
+                tiles(
+                    u,
+                    z,
+                    0.2,
+                    0.01,
+                    [205.0, 225.0, 240.0],
+                    [140.0, 150.0, 160.0],
+                )
             }
         }
         Place::PrinterArea => {
@@ -321,7 +359,14 @@ fn object_colour(kind: Object, u: f64, z: f64, g: f64, seed: u64) -> (Colour, bo
             let screen = (0.04..0.56).contains(&m) && (0.82..1.11).contains(&z);
             if screen {
                 let line = ((z * 40.0).floor() as i64).rem_euclid(3) == 0;
-                (if line { [60.0, 110.0, 190.0] } else { [90.0, 150.0, 225.0] }, true)
+                (
+                    if line {
+                        [60.0, 110.0, 190.0]
+                    } else {
+                        [90.0, 150.0, 225.0]
+                    },
+                    true,
+                )
             } else {
                 plain([30.0, 30.0, 32.0])
             }
@@ -415,7 +460,10 @@ fn object_colour(kind: Object, u: f64, z: f64, g: f64, seed: u64) -> (Colour, bo
             if z < 0.4 {
                 plain([150.0, 80.0, 50.0]) // pot
             } else {
-                plain(scale([40.0, 130.0, 50.0], 0.7 + 0.6 * grain(seed, u, z, 0.07)))
+                plain(scale(
+                    [40.0, 130.0, 50.0],
+                    0.7 + 0.6 * grain(seed, u, z, 0.07),
+                ))
             }
         }
         Object::Extinguisher => plain([200.0, 20.0, 20.0]),
@@ -464,7 +512,12 @@ mod tests {
         // p = f·1.0 / 119.5 = 2.1 m, the top row the ceiling at p = f·1.6 / 119.5 = 3.4 m; both lie in the
         // corridor, whose linoleum is darker than its ceiling tiles.
         let world = World::new(0);
-        let pose = Pose { t: 0.0, x: 1.0, y: 5.1, heading: 0.0 };
+        let pose = Pose {
+            t: 0.0,
+            x: 1.0,
+            y: 5.1,
+            heading: 0.0,
+        };
         let img = render(&world, &pose, Lighting::Cloudy, 0);
         assert_eq!(img.dimensions(), (WIDTH, HEIGHT));
         let sum = |p: &Rgb<u8>| p.0.iter().map(|&v| v as u32).sum::<u32>();
@@ -474,10 +527,17 @@ mod tests {
     #[test]
     fn night_is_darker_than_day() {
         let world = World::new(0);
-        let pose = Pose { t: 0.0, x: 10.0, y: 2.0, heading: -1.0 };
+        let pose = Pose {
+            t: 0.0,
+            x: 10.0,
+            y: 2.0,
+            heading: -1.0,
+        };
         let mean = |l| {
             let img = render(&world, &pose, l, 0);
-            img.pixels().map(|p| p.0.iter().map(|&v| v as f64).sum::<f64>()).sum::<f64>()
+            img.pixels()
+                .map(|p| p.0.iter().map(|&v| v as f64).sum::<f64>())
+                .sum::<f64>()
         };
         assert!(mean(Lighting::Night) < 0.8 * mean(Lighting::Cloudy));
     }

@@ -46,6 +46,9 @@ pub struct Summary {
     pub topk: f64,
     pub k: usize,
     pub localized: usize,
+    /// TOP-1 and TOP-k of guessing nodes at random, for comparison.
+    pub top1_chance: f64,
+    pub topk_chance: f64,
     /// Seconds per stage, in order.
     pub stages: Vec<(String, f64)>,
 }
@@ -109,12 +112,14 @@ pub fn write(report: &Report, out: &Path) -> Result<()> {
 fn replace_dir(new: PathBuf, out: &Path) -> Result<()> {
     let old = if out.exists() {
         let old = new.with_extension("old");
-        std::fs::rename(out, &old).with_context(|| format!("moving the old {} aside", out.display()))?;
+        std::fs::rename(out, &old)
+            .with_context(|| format!("moving the old {} aside", out.display()))?;
         Some(old)
     } else {
         None
     };
-    std::fs::rename(&new, out).with_context(|| format!("renaming the finished report to {}", out.display()))?;
+    std::fs::rename(&new, out)
+        .with_context(|| format!("renaming the finished report to {}", out.display()))?;
     if let Some(old) = old {
         std::fs::remove_dir_all(&old).with_context(|| format!("removing {}", old.display()))?;
     }
@@ -172,7 +177,11 @@ fn draw_map(report: &Report, path: &Path) -> Result<(u32, u32)> {
                 .map_err(err)?;
             let label = (room.min[0] + 0.15, room.max[1] - 0.15);
             chart
-                .draw_series([Text::new(room.id.clone(), label, ("sans-serif", 13).into_font())])
+                .draw_series([Text::new(
+                    room.id.clone(),
+                    label,
+                    ("sans-serif", 13).into_font(),
+                )])
                 .map_err(err)?;
         }
         for (i, run) in report.runs.iter().enumerate() {
@@ -187,7 +196,10 @@ fn draw_map(report: &Report, path: &Path) -> Result<(u32, u32)> {
         let map = report.map;
         let at = |j: usize| (map.node(j).position[0], map.node(j).position[1]);
         chart
-            .draw_series(map.edges().map(|(a, b)| PathElement::new(vec![at(a), at(b)], BLACK.stroke_width(1))))
+            .draw_series(
+                map.edges()
+                    .map(|(a, b)| PathElement::new(vec![at(a), at(b)], BLACK.stroke_width(1))),
+            )
             .map_err(err)?;
         for (j, node) in report.nodes.iter().enumerate() {
             let fill = place_named(&node.predicted).map_or(BLACK, colour);
@@ -216,7 +228,8 @@ fn draw_map(report: &Report, path: &Path) -> Result<(u32, u32)> {
         root.present().map_err(err)?;
     }
     let img = image::RgbImage::from_raw(size.0, size.1, rgb).expect("buffer matches size");
-    img.save(path).with_context(|| format!("writing {}", path.display()))?;
+    img.save(path)
+        .with_context(|| format!("writing {}", path.display()))?;
     Ok(size)
 }
 
@@ -225,7 +238,10 @@ fn err(e: impl std::fmt::Debug) -> anyhow::Error {
 }
 
 fn esc(s: &str) -> String {
-    s.replace('&', "&amp;").replace('<', "&lt;").replace('>', "&gt;").replace('"', "&quot;")
+    s.replace('&', "&amp;")
+        .replace('<', "&lt;")
+        .replace('>', "&gt;")
+        .replace('"', "&quot;")
 }
 
 fn pct(v: f64) -> String {
@@ -266,7 +282,7 @@ building (seed {seed}): {frames} camera frames in {runs} runs, GoogLeNet feature
 <tr><th>map</th><td>{nodes} nodes, {edges} edges, from {mapped}</td></tr>
 <tr><th>place of nodes</th><td>{node_acc} (place MLP trained on {trained}; {cats} categories, majority guess {base})</td></tr>
 <tr><th>place of images</th><td>{img_acc} (the same MLP on the frames of {held})</td></tr>
-<tr><th>localization of {held}</th><td>TOP-1 {top1}, TOP-{k} {topk} ({localized} frames with a node within λ)</td></tr>
+<tr><th>localization of {held}</th><td>TOP-1 {top1}, TOP-{k} {topk} ({localized} frames with a node within λ; guessing gives {c1}, {ck})</td></tr>
 </table>
 <h2>The map</h2>
 <p>Rooms shaded by their true category, nodes coloured by the place the MLP reads off their consolidated
@@ -289,6 +305,8 @@ features, edges in black, trajectories in grey.</p>
         k = s.k,
         topk = pct(s.topk),
         localized = s.localized,
+        c1 = pct(s.top1_chance),
+        ck = pct(s.topk_chance),
         mw = map_size.0,
         mh = map_size.1,
     );

@@ -263,13 +263,43 @@ impl World {
             room("1PO-B", Place::OnePersonOffice, [9.0, 6.2], [13.0, 10.4]),
         ];
         let doors = vec![
-            Door { room: 1, at: 4.0, x0: 2.6, x1: 3.5 },
-            Door { room: 2, at: 4.0, x0: 5.3, x1: 6.2 },
-            Door { room: 3, at: 4.0, x0: 8.2, x1: 9.4 },
-            Door { room: 4, at: 6.2, x0: 4.6, x1: 5.5 },
+            Door {
+                room: 1,
+                at: 4.0,
+                x0: 2.6,
+                x1: 3.5,
+            },
+            Door {
+                room: 2,
+                at: 4.0,
+                x0: 5.3,
+                x1: 6.2,
+            },
+            Door {
+                room: 3,
+                at: 4.0,
+                x0: 8.2,
+                x1: 9.4,
+            },
+            Door {
+                room: 4,
+                at: 6.2,
+                x0: 4.6,
+                x1: 5.5,
+            },
             // The printer area is an alcove: open to the corridor over most of its width.
-            Door { room: 5, at: 6.2, x0: 6.3, x1: 8.7 },
-            Door { room: 6, at: 6.2, x0: 9.6, x1: 10.5 },
+            Door {
+                room: 5,
+                at: 6.2,
+                x0: 6.3,
+                x1: 8.7,
+            },
+            Door {
+                room: 6,
+                at: 6.2,
+                x0: 9.6,
+                x1: 10.5,
+            },
         ];
         let tints = std::array::from_fn(|i| {
             std::array::from_fn(|c| 1.0 + 0.06 * unit(seed, &[1, i as u64, c as u64]))
@@ -362,7 +392,12 @@ impl World {
                 ],
                 Place::Kitchen => vec![
                     ([0.05, depth - 0.65, 3.5, depth - 0.05], 0.0, 0.9, Counter),
-                    ([0.05, depth - 0.4, 3.5, depth - 0.05], 1.5, 2.2, WallCabinet),
+                    (
+                        [0.05, depth - 0.4, 3.5, depth - 0.05],
+                        1.5,
+                        2.2,
+                        WallCabinet,
+                    ),
                     ([0.4, depth - 0.5, 0.95, depth - 0.1], 0.9, 1.2, Microwave),
                     ([3.7, depth - 0.75, 4.45, depth - 0.05], 0.0, 1.9, Fridge),
                     ([w - 1.1, 0.3, w - 0.1, 1.1], 0.0, 0.75, Table),
@@ -385,18 +420,16 @@ impl World {
             for (k, ([s0, d0, s1, d1], z0, z1, kind)) in layout.into_iter().enumerate() {
                 // Furniture against a wall keeps to it: only slide along the wall.
                 let js = jitter(k as u64);
-                let (s0, s1) = ((s0 + js).clamp(0.05, w - 0.05), (s1 + js).clamp(0.05, w - 0.05));
+                let (s0, s1) = (
+                    (s0 + js).clamp(0.05, w - 0.05),
+                    (s1 + js).clamp(0.05, w - 0.05),
+                );
                 let (ya, yb) = if door_on_top {
                     (room.max[1] - d1, room.max[1] - d0)
                 } else {
                     (room.min[1] + d0, room.min[1] + d1)
                 };
-                boxes.push((
-                    [room.min[0] + s0, ya, room.min[0] + s1, yb],
-                    z0,
-                    z1,
-                    kind,
-                ));
+                boxes.push(([room.min[0] + s0, ya, room.min[0] + s1, yb], z0, z1, kind));
             }
         }
         let dx = 0.3 * unit(self.seed, &[3]);
@@ -430,13 +463,21 @@ impl World {
     /// back out. `reverse` walks the loop the other way round.
     fn room_visit(&self, i: usize, reverse: bool) -> Vec<[f64; 2]> {
         let room = &self.rooms[i];
-        let door = self.doors.iter().find(|d| d.room == i).expect("every room has a door");
+        let door = self
+            .doors
+            .iter()
+            .find(|d| d.room == i)
+            .expect("every room has a door");
         let x = 0.5 * (door.x0 + door.x1);
-        let inward = if door.at <= room.min[1] + 1e-9 { 1.0 } else { -1.0 };
+        let inward = if door.at <= room.min[1] + 1e-9 {
+            1.0
+        } else {
+            -1.0
+        };
         let inside = [x, door.at + inward * 0.8];
         let (s0, s1) = (room.min[0] + 1.2, room.max[0] - 1.2);
         let (d0, d1) = (door.at + inward * 1.3, door.at + inward * 2.5);
-        let mut lp = vec![[s0, d0], [s0, d1], [s1, d1], [s1, d0]];
+        let mut lp = [[s0, d0], [s0, d1], [s1, d1], [s1, d0]];
         // Enter the loop at its corner nearest the door.
         let first = (0..4)
             .min_by(|&a, &b| dist(lp[a], inside).total_cmp(&dist(lp[b], inside)))
@@ -583,10 +624,13 @@ fn turn(from: f64, to: f64) -> f64 {
     d
 }
 
+/// A straight leg (start ≠ end, one heading) or a turn on the spot (start = end): start, end, heading at the
+/// start and at the end, and the length it counts for.
+type Move = ([f64; 2], [f64; 2], f64, f64, f64);
+
 /// A route as moves: straight legs and turns on the spot between them.
 struct Path {
-    /// (start, end, heading at start, heading at end, length counted).
-    moves: Vec<([f64; 2], [f64; 2], f64, f64, f64)>,
+    moves: Vec<Move>,
     /// Cumulative length at the start of each move.
     starts: Vec<f64>,
     length: f64,
@@ -692,9 +736,15 @@ mod tests {
 
     #[test]
     fn split_removes_the_gaps() {
-        assert_eq!(split(0.0, 10.0, &[(2.0, 3.0), (5.0, 6.0)]), vec![(0.0, 2.0), (3.0, 5.0), (6.0, 10.0)]);
+        assert_eq!(
+            split(0.0, 10.0, &[(2.0, 3.0), (5.0, 6.0)]),
+            vec![(0.0, 2.0), (3.0, 5.0), (6.0, 10.0)]
+        );
         assert_eq!(split(0.0, 10.0, &[]), vec![(0.0, 10.0)]);
-        assert_eq!(split(0.0, 10.0, &[(0.0, 1.0), (9.0, 10.0)]), vec![(1.0, 9.0)]);
+        assert_eq!(
+            split(0.0, 10.0, &[(0.0, 1.0), (9.0, 10.0)]),
+            vec![(1.0, 9.0)]
+        );
     }
 
     #[test]
@@ -725,19 +775,41 @@ mod tests {
         assert_eq!(runs.iter().map(|r| r.poses.len()).sum::<usize>(), 600);
         for run in &runs {
             for (p, room) in run.poses.iter().zip(&run.rooms) {
-                assert!(world.room_at([p.x, p.y]).is_some(), "{} {p:?} outside", run.name);
+                assert!(
+                    world.room_at([p.x, p.y]).is_some(),
+                    "{} {p:?} outside",
+                    run.name
+                );
                 assert!(!room.is_empty());
             }
         }
-        let places: std::collections::BTreeSet<&str> =
-            runs[0].rooms.iter().map(|r| r.split('-').next().unwrap()).collect();
-        assert_eq!(places.len(), 6, "the first run visits every category: {places:?}");
+        let places: std::collections::BTreeSet<&str> = runs[0]
+            .rooms
+            .iter()
+            .map(|r| r.split('-').next().unwrap())
+            .collect();
+        assert_eq!(
+            places.len(),
+            6,
+            "the first run visits every category: {places:?}"
+        );
         // The held-out run stands still for 4 % of its frames: identical poses one after the other (turns on
         // the spot keep the position but not the heading).
         let same = |a: &Pose, b: &Pose| (a.x, a.y, a.heading) == (b.x, b.y, b.heading);
-        let still = runs[2].poses.windows(2).filter(|w| same(&w[0], &w[1])).count();
+        let still = runs[2]
+            .poses
+            .windows(2)
+            .filter(|w| same(&w[0], &w[1]))
+            .count();
         assert_eq!(still, runs[2].poses.len() / 25 - 1);
-        assert_eq!(runs[0].poses.windows(2).filter(|w| same(&w[0], &w[1])).count(), 0);
+        assert_eq!(
+            runs[0]
+                .poses
+                .windows(2)
+                .filter(|w| same(&w[0], &w[1]))
+                .count(),
+            0
+        );
         assert!(World::new(0).runs(60).is_err());
     }
 }
