@@ -102,6 +102,10 @@ fn the_world_is_deterministic_by_seed_and_reads_as_cold_sequences() {
         "--world-only",
     ])
     .bad_input(&["--frames 20", "at least 90"]);
+    let file = common::write(dir.path(), "taken", "x");
+    topomap(["demo", "--output", &s(&file)]).bad_input(&["--output", "is a file"]);
+    topomap(["demo", "--output", &s(&dir.path().join("no/such/report"))])
+        .bad_input(&["--output", "does not exist"]);
 }
 
 /// The headless browser, if installed.

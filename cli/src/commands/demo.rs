@@ -112,6 +112,27 @@ pub fn run(args: Args) -> Result<()> {
             ));
         }
     }
+    if args.output.is_file() {
+        return Err(bad_input!(
+            "--output {}: is a file, expected a folder for the report",
+            args.output.display()
+        ));
+    }
+    let parent = match args.output.parent() {
+        Some(p) if !p.as_os_str().is_empty() => p,
+        _ => Path::new("."),
+    };
+    if !parent.is_dir() {
+        return Err(bad_input!(
+            "--output {}: the folder {} does not exist",
+            args.output.display(),
+            parent.display()
+        ));
+    }
+    // The report's figure needs the font: say so before minutes of work, not after.
+    if !args.world_only {
+        crate::commands::plot::register_font().map_err(bad)?;
+    }
     let world = World::new(args.seed);
     let runs = world.runs(args.frames)?;
     let mut stages = Stages::new();
