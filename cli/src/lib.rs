@@ -10,6 +10,8 @@ pub mod cold;
 pub mod commands;
 /// COLD image folders and CSV manifests: which image files make up a dataset.
 pub mod dataset;
+/// `topomap demo`'s procedural building, its rendered runs, and the report.
+pub mod demo;
 /// Bad input (exit code 2) versus other failures (exit code 1).
 pub mod error;
 /// Feature files (`topomap-features`) and the extraction pipeline that writes them.
