@@ -126,7 +126,7 @@ pub fn write_figure(figure: &Figure, output: &Path, width: u32) -> Result<()> {
     write_bytes_atomic(output, &bytes)
 }
 
-fn register_font() -> Result<()> {
+pub fn register_font() -> Result<()> {
     let bytes = FONT_PATHS.iter().find_map(|p| std::fs::read(p).ok()).ok_or_else(|| {
         anyhow::anyhow!("figures need the DejaVu Sans font: install it (Debian: apt-get install fonts-dejavu-core)")
     })?;

@@ -4,17 +4,26 @@ use anyhow::Result;
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 
+pub mod places;
+pub mod places_over_time;
+pub mod rooms;
 pub mod topology;
 
 /// Run one of the paper's experiments.
 #[derive(Debug, clap::Subcommand)]
 pub enum Eval {
     Topology(topology::Args),
+    Places(places::Args),
+    PlacesOverTime(places_over_time::Args),
+    Rooms(rooms::Args),
 }
 
 pub fn run(eval: Eval) -> Result<()> {
     match eval {
         Eval::Topology(args) => topology::run(args),
+        Eval::Places(args) => places::run(args),
+        Eval::PlacesOverTime(args) => places_over_time::run(args),
+        Eval::Rooms(args) => rooms::run(args),
     }
 }
 
