@@ -29,7 +29,9 @@ fn walk(from: i32, to: i32) -> String {
 
 /// A COLD-named folder: one area (`lab-paths1-2`) of three sequences. Path 1 walks 0–5.9 m (no kitchen), the
 /// two path-2 sequences walk 0–8.9 m (every place). With γ = 0 a new node starts from its first frame's
-/// features, and node boundaries (every 1 m from 0) fall on place boundaries (3 m, 6 m), so every node is pure.
+/// features, and with λ = 0.95 nodes sit at 0, 1, 2, … m, each winning the frames up to the next, so node
+/// boundaries fall on place boundaries (3 m, 6 m) and every node is pure. (At λ = 0.9 the inexact 0.1 m steps
+/// would insert some nodes a step early: 6.9 − 6.0 = 0.9000000000000004 > 0.9.)
 fn separable(dir: &Path, lab: &str) {
     write(dir, &format!("{lab}_seq1_cloudy1.csv"), &walk(0, 59));
     write(dir, &format!("{lab}_seq2_cloudy1.csv"), &walk(0, 89));
@@ -57,9 +59,11 @@ fn separable_places_are_all_right_for_nodes_and_images() {
         "2",
         "--gamma",
         "0",
-        "--json",
+        "--lambda",
+        "0.95",
     ];
     args.extend(MLP);
+    args.push("--json");
     let report = json(&args);
     assert_eq!(report["experiment"], "places");
     let settings = &report["settings"];
@@ -221,11 +225,13 @@ fn places_over_time_on_separable_data_stays_right_and_draws_fig_4() {
         "3",
         "--gamma",
         "0",
+        "--lambda",
+        "0.95",
         "--plot",
         s(&plot),
-        "--json",
     ];
     args.extend(MLP);
+    args.push("--json");
     let report = json(&args);
     assert_eq!(report["experiment"], "places-over-time");
     assert_eq!(report["plot"], s(&plot));
@@ -255,7 +261,8 @@ fn places_over_time_on_separable_data_stays_right_and_draws_fig_4() {
 
     let png = dir.path().join("fig4.png");
     args.pop();
-    args[9] = s(&png);
+    let at = args.iter().position(|a| *a == "--plot").unwrap() + 1;
+    args[at] = s(&png);
     let table = topomap(&args).ok();
     assert!(table.contains(&format!("]({})", s(&png))), "{table}");
     assert!(
@@ -278,9 +285,11 @@ fn rooms_uses_path_2_only_and_prints_the_paper_beside_ours() {
         "1",
         "--gamma",
         "0",
-        "--json",
+        "--lambda",
+        "0.95",
     ];
     args.extend(MLP);
+    args.push("--json");
     let report = json(&args);
     assert_eq!(report["experiment"], "rooms");
     assert_eq!(report["settings"]["label"], "room");

@@ -563,6 +563,11 @@ pub fn evaluate_areas(
     params: &Params,
     args: &CommonArgs,
 ) -> Result<BTreeMap<String, AreaReport>> {
+    // Every area's labels are checked before the first one runs, so bad input fails at once, on one line.
+    for area in areas {
+        area.need_sequences(2, "k-fold by sequence")?;
+        area.classes(label)?;
+    }
     areas
         .iter()
         .map(|area| {

@@ -83,6 +83,10 @@ pub fn run(args: Args) -> Result<()> {
         figure_format(plot)?;
     }
     let areas = places::load_areas(&args.common, Grouping::Areas)?;
+    // Every area is checked before the first one runs, so bad input fails at once, on one line.
+    for area in &areas {
+        trainers(area, &args.label)?;
+    }
     let results = areas
         .iter()
         .map(|area| {
@@ -119,20 +123,9 @@ pub fn evaluate(
     runs: u64,
     seed: u64,
 ) -> Result<AreaReport> {
-    area.need_sequences(2, "places-over-time (one to train, the others to map)")?;
+    let trainers = trainers(area, label)?;
     let classes = area.classes(label)?;
     let truth = area.class_indices(label, &classes)?;
-    let trainers: Vec<usize> = (0..area.sequences.len())
-        .filter(|&i| truth[i].iter().collect::<BTreeSet<_>>().len() == classes.len())
-        .collect();
-    if trainers.is_empty() {
-        return Err(bad_input!(
-            "area `{}`: no sequence holds all its {} `{label}` classes ({}), so none can train the MLP",
-            area.name,
-            classes.len(),
-            classes.join(", ")
-        ));
-    }
     status!(
         "{}: {} training sequence(s) × {runs} runs",
         area.name,
@@ -197,6 +190,25 @@ pub fn evaluate(
             .collect(),
         classes,
     })
+}
+
+/// The sequences that train the MLP: those holding every class of the area; an error when there are none.
+fn trainers(area: &Area, label: &str) -> Result<Vec<usize>> {
+    area.need_sequences(2, "places-over-time (one to train, the others to map)")?;
+    let classes = area.classes(label)?;
+    let truth = area.class_indices(label, &classes)?;
+    let trainers: Vec<usize> = (0..area.sequences.len())
+        .filter(|&i| truth[i].iter().collect::<BTreeSet<_>>().len() == classes.len())
+        .collect();
+    if trainers.is_empty() {
+        return Err(bad_input!(
+            "area `{}`: no sequence holds all its {} `{label}` classes ({}), so none can train the MLP",
+            area.name,
+            classes.len(),
+            classes.join(", ")
+        ));
+    }
+    Ok(trainers)
 }
 
 /// The markdown section of an `eval places-over-time` report: one table per area (rows: training sequences,
