@@ -373,9 +373,11 @@ fn bad_input_exits_2_with_one_line() {
 }
 
 #[test]
-fn cold_rooms_and_places_sanity() {
+fn cold_rooms_sanity() {
     let Some(cold) = cold_data() else { return };
-    // The room counts on path 2, and a classifier far above chance (1/9, 1/8) even with few epochs.
+    // The room counts on path 2 (Freiburg 9, Saarbrücken 8), and a classifier that beats always
+    // answering the most frequent room (the corridor: 0.44 and 0.37 of the nodes, 0.43 and 0.36 of the frames)
+    // even with few epochs; a release build measured 0.55/0.48 (nodes) and 0.49/0.46 (frames) here.
     let report = json(&[
         "eval",
         "rooms",
@@ -390,23 +392,29 @@ fn cold_rooms_and_places_sanity() {
         "--json",
     ]);
     let areas = &report["areas"];
+    let rooms = |area: &str| areas[area]["classes"].as_array().unwrap().len();
     assert_eq!(
-        areas["freiburg-path2"]["classes"].as_array().unwrap().len(),
-        9
-    );
-    assert_eq!(
-        areas["saarbrucken-path2"]["classes"]
-            .as_array()
-            .unwrap()
-            .len(),
-        8
+        (rooms("freiburg-path2"), rooms("saarbrucken-path2")),
+        (9, 8)
     );
     for area in ["freiburg-path2", "saarbrucken-path2"] {
-        let nodes = areas[area]["overall"]["nodes"]["mean"].as_f64().unwrap();
-        let images = areas[area]["overall"]["images"]["mean"].as_f64().unwrap();
+        let a = &areas[area];
+        let share = |count: &str| {
+            let most = a["categories"]
+                .as_object()
+                .unwrap()
+                .values()
+                .map(|c| c[count].as_u64().unwrap())
+                .max()
+                .unwrap();
+            most as f64 / a["overall"][count].as_u64().unwrap() as f64
+        };
+        let nodes = a["overall"]["nodes"]["mean"].as_f64().unwrap();
+        let images = a["overall"]["images"]["mean"].as_f64().unwrap();
+        assert!(nodes > share("node_count") + 0.03, "{area}: nodes {nodes}");
         assert!(
-            nodes > 0.4 && images > 0.4,
-            "{area}: nodes {nodes}, images {images}"
+            images > share("image_count") + 0.03,
+            "{area}: images {images}"
         );
     }
 }
