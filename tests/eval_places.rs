@@ -318,6 +318,7 @@ fn bad_input_exits_2_with_one_line() {
     let data = s(dir.path());
     let lone = write(dir.path(), "lone.csv", &walk(0, 9));
     let lone_spec = format!("solo={}", s(&lone));
+    let absent = dir.path().join("absent");
     let cases: Vec<(Vec<&str>, Vec<&str>)> = vec![
         (
             vec!["eval", "places", "--data", data, "--runs", "0"],
@@ -344,7 +345,7 @@ fn bad_input_exits_2_with_one_line() {
             vec!["alpha"],
         ),
         (
-            vec!["eval", "rooms", "--data", s(&dir.path().join("absent"))],
+            vec!["eval", "rooms", "--data", s(&absent)],
             vec!["absent", "cannot list"],
         ),
         (
