@@ -298,3 +298,34 @@ fn image_name(path: &Path) -> String {
         |n| n.to_string_lossy().into_owned(),
     )
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use topomap_model::random_weights::{input_batch, write_googlenet_weights};
+
+    /// The default network is the fast path, `--reference-cnn` the reference, and both give the same features
+    /// (per row, max |fast − reference| / max |reference| under 1e-4, the model crate's parity norm).
+    #[test]
+    fn the_fast_path_is_the_default_and_agrees_with_the_reference() {
+        let dir = tempfile::tempdir().unwrap();
+        let weights = dir.path().join("w.safetensors");
+        write_googlenet_weights(&weights, 3).unwrap();
+        let fast = load_network(&weights).unwrap();
+        let reference = load_network_with(&weights, true).unwrap();
+        assert!(matches!(fast, Network::Fast(_)));
+        assert!(matches!(reference, Network::Reference(_)));
+        let x = input_batch(3, 2, &Device::Cpu).unwrap();
+        let (a, b) = (fast.features(&x).unwrap(), reference.features(&x).unwrap());
+        let (a, b) = (a.to_vec2::<f32>().unwrap(), b.to_vec2::<f32>().unwrap());
+        for (ra, rb) in a.iter().zip(&b) {
+            let scale = rb.iter().fold(0f32, |m, v| m.max(v.abs()));
+            let err = ra
+                .iter()
+                .zip(rb)
+                .fold(0f32, |m, (x, y)| m.max((x - y).abs()))
+                / scale;
+            assert!(err < 1e-4, "{err}");
+        }
+    }
+}
