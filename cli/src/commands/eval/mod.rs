@@ -4,17 +4,30 @@ use anyhow::Result;
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 
+pub mod localization;
+pub mod objects;
+pub mod render;
+pub mod report;
 pub mod topology;
+pub mod tune;
 
 /// Run one of the paper's experiments.
 #[derive(Debug, clap::Subcommand)]
 pub enum Eval {
     Topology(topology::Args),
+    Objects(objects::Args),
+    Localization(localization::Args),
+    Tune(tune::Args),
+    Render(render::Args),
 }
 
 pub fn run(eval: Eval) -> Result<()> {
     match eval {
         Eval::Topology(args) => topology::run(args),
+        Eval::Objects(args) => objects::run(args),
+        Eval::Localization(args) => localization::run(args),
+        Eval::Tune(args) => tune::run(args),
+        Eval::Render(args) => render::run(args),
     }
 }
 

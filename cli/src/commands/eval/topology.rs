@@ -12,11 +12,11 @@ use rand::seq::SliceRandom;
 use serde::Serialize;
 use topomap_mapper::{Map, Params};
 
+use super::report::{self, ParamsJson, Settings};
 use super::{mean_std, run_rng};
 use crate::commands::map::{feed, ParamArgs};
 use crate::error::bad;
 use crate::frames::Frames;
-use crate::{cold, inputs};
 
 /// The paper's Table I: (area, mean, mean std, max, max std) with λ = 0.9 over 10 runs.
 pub const PAPER: [(&str, f64, f64, f64, f64); 3] = [
@@ -39,11 +39,21 @@ pub struct Args {
     /// Seed of the random orders.
     #[arg(long, default_value_t = 0)]
     pub seed: u64,
-    /// Print JSON (an object per area) instead of a table.
+    /// Print JSON (the results page's report: settings, an object per area, the paper's values) instead of a
+    /// table.
     #[arg(long)]
     pub json: bool,
     #[command(flatten)]
     pub params: ParamArgs,
+}
+
+/// A row of the paper's Table I.
+#[derive(Debug, Clone, Copy, Serialize)]
+struct PaperRow {
+    mean: f64,
+    mean_std: f64,
+    max: f64,
+    max_std: f64,
 }
 
 /// One area's result over all runs.
@@ -78,16 +88,35 @@ pub fn run(args: Args) -> Result<()> {
         return Err(crate::bad_input!("--runs must be at least 1"));
     }
     let params = args.params.apply(Params::default())?;
+    let areas = report::load_areas(&args.data)?;
     let mut results = BTreeMap::new();
-    for (area, files) in cold::areas(&args.data)? {
-        let sequences = files
-            .iter()
-            .map(|p| inputs::load(p))
-            .collect::<Result<Vec<Frames>>>()?;
-        results.insert(area, evaluate(&sequences, &params, args.runs, args.seed)?);
+    for area in &areas {
+        results.insert(
+            area.name.clone(),
+            evaluate(&area.sequences, &params, args.runs, args.seed)?,
+        );
     }
     if args.json {
-        println!("{}", serde_json::to_string_pretty(&results)?);
+        let paper: BTreeMap<&str, PaperRow> = PAPER
+            .iter()
+            .map(|&(area, mean, mean_std, max, max_std)| {
+                (area, PaperRow { mean, mean_std, max, max_std })
+            })
+            .collect();
+        let report = serde_json::json!({
+            "experiment": "topology",
+            "settings": Settings {
+                data: args.data.display().to_string(),
+                sequences: report::sequence_names(&areas),
+                runs: Some(args.runs),
+                seed: Some(args.seed),
+                params: ParamsJson::from(&params),
+                feature_dims: report::feature_dims(areas.iter().flat_map(|a| &a.sequences))?,
+            },
+            "areas": results,
+            "paper": paper,
+        });
+        println!("{}", serde_json::to_string_pretty(&report)?);
     } else {
         print_table(&results, &params);
     }
@@ -191,4 +220,39 @@ fn print_table(results: &BTreeMap<String, AreaResult>, params: &Params) {
             format!("{:.3}({:.3})", r.longest_edge, r.longest_edge_std),
         );
     }
+}
+
+/// The report as a markdown section in Table I's layout: ours beside the paper's.
+pub fn markdown(report: &serde_json::Value) -> Result<String> {
+    let lambda = report::number(report, &["settings", "params", "lambda"])?;
+    let mut md = format!(
+        "## Topology (Section IV-B, Table I)\n\n{}\nDistance from every input position to its nearest node \
+         (λ = {lambda}), mean(std) over runs.\n\n\
+         | area | mean distance | paper | max distance | paper | nodes | edges | longest edge |\n\
+         |---|---|---|---|---|---|---|---|\n",
+        report::settings_markdown(report)?
+    );
+    for (area, r) in report::object(report, &["areas"])? {
+        let n = |k: &str| report::number(r, &[k]).map_err(|e| e.context(format!("areas.{area}")));
+        let paper = |k: &str, s: &str| match report.get("paper").and_then(|p| p.get(area)) {
+            Some(p) => Ok::<_, anyhow::Error>(report::mean_std(
+                report::number(p, &[k])?,
+                report::number(p, &[s])?,
+                3,
+            )),
+            None => Ok("—".to_string()),
+        };
+        md.push_str(&format!(
+            "| {area} | {} | {} | {} | {} | {} | {} | {} |\n",
+            report::mean_std(n("mean")?, n("mean_std")?, 3),
+            paper("mean", "mean_std")?,
+            report::mean_std(n("max")?, n("max_std")?, 3),
+            paper("max", "max_std")?,
+            report::mean_std(n("nodes")?, n("nodes_std")?, 1),
+            report::mean_std(n("edges")?, n("edges_std")?, 1),
+            report::mean_std(n("longest_edge")?, n("longest_edge_std")?, 3),
+        ));
+    }
+    md.push('\n');
+    Ok(md)
 }
