@@ -263,7 +263,11 @@ pub fn evaluate(areas: &[Area], cfg: &Config) -> Result<Vec<Row>> {
     // how rayon schedules it.
     let plans: Vec<Vec<Plan>> = areas
         .iter()
-        .map(|area| (0..cfg.runs).map(|run| Plan::draw(area, cfg, run)).collect())
+        .map(|area| {
+            (0..cfg.runs)
+                .map(|run| Plan::draw(area, cfg, run))
+                .collect()
+        })
         .collect();
     let mut jobs = Vec::new();
     for (a, area) in areas.iter().enumerate() {
@@ -405,7 +409,12 @@ pub fn fold_map(area: &Area, plan: &Plan, fold: usize, ir: usize, params: Params
 }
 
 /// Feeds every frame to the map, each frame marked in `replicated` followed by `ir` copies of itself.
-pub fn feed_replicated(map: &mut Map, frames: &Frames, replicated: &[bool], ir: usize) -> Result<()> {
+pub fn feed_replicated(
+    map: &mut Map,
+    frames: &Frames,
+    replicated: &[bool],
+    ir: usize,
+) -> Result<()> {
     check_dims(map, frames)?;
     for k in 0..frames.len() {
         let copies = if replicated[k] { 1 + ir } else { 1 };
@@ -429,7 +438,11 @@ fn table(rows: &[Row], k: usize) -> String {
     }
     out.push('\n');
     for group in rows.chunk_by(|a, b| a.area == b.area && a.variant == b.variant) {
-        out.push_str(&format!("{:<22} {:<6}", group[0].area, group[0].variant.name()));
+        out.push_str(&format!(
+            "{:<22} {:<6}",
+            group[0].area,
+            group[0].variant.name()
+        ));
         for r in group {
             out.push_str(&format!(
                 " {:>15} {:>15}",
@@ -576,12 +589,19 @@ mod tests {
         };
         let area = Area {
             name: "a".into(),
-            sequences: vec![walk("s1", 40, 0.0), walk("s2", 40, 0.5), walk("s3", 40, 0.25)],
+            sequences: vec![
+                walk("s1", 40, 0.0),
+                walk("s2", 40, 0.5),
+                walk("s3", 40, 0.25),
+            ],
         };
         let cfg = config(params);
         let plan = Plan::draw(&area, &cfg, 0);
         assert_eq!(
-            plan.replicated.iter().map(|r| r.iter().filter(|&&b| b).count()).collect::<Vec<_>>(),
+            plan.replicated
+                .iter()
+                .map(|r| r.iter().filter(|&&b| b).count())
+                .collect::<Vec<_>>(),
             vec![20, 20, 20],
             "half of each sequence's frames"
         );
@@ -597,7 +617,11 @@ mod tests {
             let vh = Variant::PmVh.params(params);
             let still = fold_map(&area, &plan, fold, 0, vh).unwrap();
             let standing = fold_map(&area, &plan, fold, 20, vh).unwrap();
-            assert_ne!(values(&standing).1, values(&still).1, "fold {fold}: PM−VH moves c");
+            assert_ne!(
+                values(&standing).1,
+                values(&still).1,
+                "fold {fold}: PM−VH moves c"
+            );
         }
     }
 
@@ -632,7 +656,11 @@ mod tests {
     fn the_same_seed_gives_the_same_plan_and_another_seed_another() {
         let area = Area {
             name: "a".into(),
-            sequences: vec![walk("s1", 50, 0.0), walk("s2", 50, 0.5), walk("s3", 50, 0.1)],
+            sequences: vec![
+                walk("s1", 50, 0.0),
+                walk("s2", 50, 0.5),
+                walk("s3", 50, 0.1),
+            ],
         };
         let cfg = config(Params::default());
         let a = Plan::draw(&area, &cfg, 1);

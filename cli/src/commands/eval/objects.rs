@@ -114,7 +114,10 @@ pub fn err_mean(l1: f64, b: usize, k: usize) -> f64 {
 
 /// ‖a − b‖₁.
 pub fn l1_distance(a: &[f32], b: &[f64]) -> f64 {
-    a.iter().zip(b).map(|(&x, &y)| (f64::from(x) - y).abs()).sum()
+    a.iter()
+        .zip(b)
+        .map(|(&x, &y)| (f64::from(x) - y).abs())
+        .sum()
 }
 
 pub fn run(args: Args) -> Result<()> {
@@ -138,10 +141,19 @@ pub fn run(args: Args) -> Result<()> {
         ));
     }
     let head = load_head(&args.sources.weights)?;
-    let variants = [("PM", params), ("PM-VP", Params { persistence: false, ..params })]
-        .into_iter()
-        .map(|(name, p)| evaluate(name, &sequences, &head, p))
-        .collect::<Result<Vec<_>>>()?;
+    let variants = [
+        ("PM", params),
+        (
+            "PM-VP",
+            Params {
+                persistence: false,
+                ..params
+            },
+        ),
+    ]
+    .into_iter()
+    .map(|(name, p)| evaluate(name, &sequences, &head, p))
+    .collect::<Result<Vec<_>>>()?;
     if args.json {
         let report = serde_json::json!({
             "experiment": "objects",
@@ -160,7 +172,10 @@ pub fn run(args: Args) -> Result<()> {
         println!("{}", serde_json::to_string_pretty(&report)?);
     } else {
         println!("Objects (Sec. IV-C): image top-1 among node top-5, and err_mean over the paper's 13 classes");
-        println!("{:<6} {:>9} {:>10} {:>7} {:>8}", "method", "accuracy", "err_mean", "nodes", "pairs");
+        println!(
+            "{:<6} {:>9} {:>10} {:>7} {:>8}",
+            "method", "accuracy", "err_mean", "nodes", "pairs"
+        );
         for v in &variants {
             println!(
                 "{:<6} {:>9.4} {:>10.5} {:>7} {:>8}",
@@ -180,7 +195,10 @@ fn sequence_files(dir: &std::path::Path) -> Result<Vec<PathBuf>> {
         let path = entry
             .map_err(|e| bad_input!("{}: cannot list: {e}", dir.display()))?
             .path();
-        let ext = path.extension().and_then(|e| e.to_str()).map(str::to_ascii_lowercase);
+        let ext = path
+            .extension()
+            .and_then(|e| e.to_str())
+            .map(str::to_ascii_lowercase);
         if matches!(ext.as_deref(), Some("csv" | "safetensors")) {
             files.push(path);
         }
@@ -200,7 +218,8 @@ fn grouped(sequences: &[Frames]) -> std::collections::BTreeMap<String, Vec<Strin
     let mut out: std::collections::BTreeMap<String, Vec<String>> = Default::default();
     for f in sequences {
         let name = f.name();
-        let area = cold::SequenceName::parse(&name).map_or_else(|| "other".to_string(), |n| n.area());
+        let area =
+            cold::SequenceName::parse(&name).map_or_else(|| "other".to_string(), |n| n.area());
         out.entry(area).or_default().push(name);
     }
     out
@@ -257,22 +276,38 @@ pub fn sequence_sums(frames: &Frames, head: &ObjectHead, params: Params) -> Resu
     let mut winners = Vec::with_capacity(frames.len());
     let mut took = Vec::with_capacity(frames.len());
     for k in 0..frames.len() {
-        let step = map.step(frames.position(k), frames.feature(k)).map_err(bad)?;
+        let step = map
+            .step(frames.position(k), frames.feature(k))
+            .map_err(bad)?;
         winners.push(step.winner);
-        took.push(if step.inserted { vec![step.winner] } else { step.consolidated });
+        took.push(if step.inserted {
+            vec![step.winner]
+        } else {
+            step.consolidated
+        });
     }
     let images = tensor(&frames.features, frames.len(), frames.feature_dims)?;
-    let c: Vec<f32> = (0..map.len()).flat_map(|j| map.node(j).c.to_vec()).collect();
+    let c: Vec<f32> = (0..map.len())
+        .flat_map(|j| map.node(j).c.to_vec())
+        .collect();
     let nodes = tensor(&c, map.len(), map.feature_dims())?;
 
-    let image_top1: Vec<usize> = head.top_k(&images, 1).map_err(bad)?.iter().map(|t| t[0].0).collect();
+    let image_top1: Vec<usize> = head
+        .top_k(&images, 1)
+        .map_err(bad)?
+        .iter()
+        .map(|t| t[0].0)
+        .collect();
     let node_top5: Vec<Vec<usize>> = head
         .top_k(&nodes, 5)
         .map_err(bad)?
         .into_iter()
         .map(|t| t.into_iter().map(|(class, _)| class).collect())
         .collect();
-    let mut sums = Sums { nodes: map.len(), ..Sums::default() };
+    let mut sums = Sums {
+        nodes: map.len(),
+        ..Sums::default()
+    };
     for (k, took) in took.iter().enumerate() {
         for &j in took {
             sums.pairs += 1;
@@ -280,8 +315,12 @@ pub fn sequence_sums(frames: &Frames, head: &ObjectHead, params: Params) -> Resu
         }
     }
 
-    let o = head.subset_softmax(&nodes, &PAPER_OBJECT_INDICES).map_err(bad)?;
-    let image_o = head.subset_softmax(&images, &PAPER_OBJECT_INDICES).map_err(bad)?;
+    let o = head
+        .subset_softmax(&nodes, &PAPER_OBJECT_INDICES)
+        .map_err(bad)?;
+    let image_o = head
+        .subset_softmax(&images, &PAPER_OBJECT_INDICES)
+        .map_err(bad)?;
     let b = PAPER_OBJECT_INDICES.len();
     let mut m = vec![vec![0.0f64; b]; map.len()];
     let mut won = vec![0usize; map.len()];
@@ -301,7 +340,11 @@ pub fn sequence_sums(frames: &Frames, head: &ObjectHead, params: Params) -> Resu
 }
 
 fn tensor(values: &[f32], rows: usize, cols: usize) -> Result<Tensor> {
-    Ok(Tensor::from_vec(values.to_vec(), (rows, cols), &Device::Cpu)?)
+    Ok(Tensor::from_vec(
+        values.to_vec(),
+        (rows, cols),
+        &Device::Cpu,
+    )?)
 }
 
 /// The report as a markdown section.
@@ -318,7 +361,9 @@ pub fn markdown(report: &Value) -> Result<String> {
         let n = |k: &str| report::number(v, &[k]).map_err(ctx);
         md.push_str(&format!(
             "| {} | {:.4} | {:.5} | {} | {} |\n",
-            report::string(v, &["variant"]).map_err(ctx)?.replace('-', "−"),
+            report::string(v, &["variant"])
+                .map_err(ctx)?
+                .replace('-', "−"),
             n("accuracy")?,
             n("err_mean")?,
             n("nodes")?,
@@ -349,14 +394,22 @@ mod tests {
         w[PAPER_OBJECT_INDICES[0] * 2] = 10.0;
         w[PAPER_OBJECT_INDICES[1] * 2 + 1] = 10.0;
         let w = Tensor::from_vec(w, (1000, 2), &Device::Cpu).unwrap();
-        ObjectHead::from_tensors(w, Tensor::zeros(1000, candle_core::DType::F32, &Device::Cpu).unwrap())
-            .unwrap()
+        ObjectHead::from_tensors(
+            w,
+            Tensor::zeros(1000, candle_core::DType::F32, &Device::Cpu).unwrap(),
+        )
+        .unwrap()
     }
 
     /// Two places 3 m apart, five frames each, views (1, 0) then (0, 1).
     fn two_places() -> Frames {
         let rows: Vec<(f64, [f32; 2])> = (0..10)
-            .map(|k| (3.0 * (k / 5) as f64 + 0.01 * k as f64, if k < 5 { [1.0, 0.0] } else { [0.0, 1.0] }))
+            .map(|k| {
+                (
+                    3.0 * (k / 5) as f64 + 0.01 * k as f64,
+                    if k < 5 { [1.0, 0.0] } else { [0.0, 1.0] },
+                )
+            })
             .collect();
         Frames {
             source: PathBuf::from("walk.csv"),
@@ -372,7 +425,10 @@ mod tests {
 
     #[test]
     fn without_persistence_nodes_hold_their_images_objects_exactly() {
-        let p = Params { persistence: false, ..Params::default() };
+        let p = Params {
+            persistence: false,
+            ..Params::default()
+        };
         let s = sequence_sums(&two_places(), &head(), p).unwrap();
         // Per place: the first frame inserts the node, the second consolidates into it, the other three are
         // held back by habituation (D = 0 < τ): 4 pairs. Each node's c_j stays its place's view.
@@ -386,7 +442,10 @@ mod tests {
         // c = (0.5, 0.5) + 0.01 ((0, 1) − (0.5, 0.5)) = (0.495, 0.505); habituation holds back frames 7–9.
         // Logits 4.95 and 5.05 for the two classes, 0 for the 11 others; node 1 won frames 5–9, whose
         // 13-class vectors are (1, e^10, 1, …) / (e^10 + 12). Node 0 keeps c = (1, 0) exactly: no error.
-        let p = Params { gamma: 0.5, ..Params::default() };
+        let p = Params {
+            gamma: 0.5,
+            ..Params::default()
+        };
         let s = sequence_sums(&two_places(), &head(), p).unwrap();
         assert_eq!((s.nodes, s.pairs), (2, 4));
         let (a, b, e10) = (4.95f64.exp(), 5.05f64.exp(), 10f64.exp());

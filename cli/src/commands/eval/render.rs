@@ -1,7 +1,6 @@
 //! `topomap eval render`: experiment reports (`topomap eval … --json`) as markdown sections, in the paper's
 //! table layouts — what `scripts/results.sh` assembles into `docs/results.md`.
 
-use std::io::Write;
 use std::path::{Path, PathBuf};
 
 use anyhow::Result;
@@ -53,13 +52,8 @@ pub fn run(args: Args) -> Result<()> {
 pub fn section(path: &Path) -> Result<String> {
     let text = std::fs::read_to_string(path)
         .map_err(|e| bad_input!("{}: cannot read: {e}", path.display()))?;
-    let report: Value = serde_json::from_str(&text).map_err(|e| {
-        bad_input!(
-            "{}:{}: not JSON: {e}",
-            path.display(),
-            e.line()
-        )
-    })?;
+    let report: Value = serde_json::from_str(&text)
+        .map_err(|e| bad_input!("{}:{}: not JSON: {e}", path.display(), e.line()))?;
     let experiment = report
         .get("experiment")
         .and_then(Value::as_str)

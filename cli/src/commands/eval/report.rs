@@ -43,7 +43,12 @@ pub fn load_areas(data: &Path) -> Result<Vec<Area>> {
 pub fn sequence_names(areas: &[Area]) -> BTreeMap<String, Vec<String>> {
     areas
         .iter()
-        .map(|a| (a.name.clone(), a.sequences.iter().map(Frames::name).collect()))
+        .map(|a| {
+            (
+                a.name.clone(),
+                a.sequences.iter().map(Frames::name).collect(),
+            )
+        })
         .collect()
 }
 
@@ -138,10 +143,7 @@ pub fn string<'a>(report: &'a Value, path: &[&str]) -> Result<&'a str> {
 }
 
 /// The object at `path`, or an error naming the path.
-pub fn object<'a>(
-    report: &'a Value,
-    path: &[&str],
-) -> Result<&'a serde_json::Map<String, Value>> {
+pub fn object<'a>(report: &'a Value, path: &[&str]) -> Result<&'a serde_json::Map<String, Value>> {
     at(report, path)?
         .as_object()
         .ok_or_else(|| bad_input!("`{}` is not an object in the report", path.join(".")))
@@ -163,7 +165,9 @@ pub fn mean_std(mean: f64, std: f64, digits: usize) -> String {
 /// One markdown paragraph stating a report's settings: data, features, runs and seed, parameters.
 pub fn settings_markdown(report: &Value) -> Result<String> {
     let s = |k: &str| at(report, &["settings", k]);
-    let p = |k: &str| -> Result<String> { Ok(s("params")?.get(k).map_or("?".into(), |v| v.to_string())) };
+    let p = |k: &str| -> Result<String> {
+        Ok(s("params")?.get(k).map_or("?".into(), |v| v.to_string()))
+    };
     let mut text = format!(
         "Data `{}`, {}-d features",
         string(report, &["settings", "data"])?,
@@ -179,14 +183,27 @@ pub fn settings_markdown(report: &Value) -> Result<String> {
         p("tau")?,
         p("gamma")?,
         p("beta")?,
-        if p("persistence")? == "true" { "on" } else { "off" },
-        if p("habituation")? == "true" { "on" } else { "off" },
+        if p("persistence")? == "true" {
+            "on"
+        } else {
+            "off"
+        },
+        if p("habituation")? == "true" {
+            "on"
+        } else {
+            "off"
+        },
     ));
     let areas = object(report, &["settings", "sequences"])?;
     for (area, names) in areas {
         let names: Vec<String> = names
             .as_array()
-            .map(|a| a.iter().filter_map(Value::as_str).map(str::to_string).collect())
+            .map(|a| {
+                a.iter()
+                    .filter_map(Value::as_str)
+                    .map(str::to_string)
+                    .collect()
+            })
             .unwrap_or_default();
         text.push_str(&format!("\n- {area}: {}", names.join(", ")));
     }

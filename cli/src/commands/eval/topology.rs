@@ -100,7 +100,15 @@ pub fn run(args: Args) -> Result<()> {
         let paper: BTreeMap<&str, PaperRow> = PAPER
             .iter()
             .map(|&(area, mean, mean_std, max, max_std)| {
-                (area, PaperRow { mean, mean_std, max, max_std })
+                (
+                    area,
+                    PaperRow {
+                        mean,
+                        mean_std,
+                        max,
+                        max_std,
+                    },
+                )
             })
             .collect();
         let report = serde_json::json!({

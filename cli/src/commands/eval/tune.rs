@@ -425,7 +425,10 @@ pub fn markdown(report: &Value) -> Result<String> {
         report::number(report, &["settings", "ir"])?,
         report::number(report, &["settings", "params", "lambda"])?,
     );
-    for (i, d) in report::array(report, &["settings", "ranges"])?.iter().enumerate() {
+    for (i, d) in report::array(report, &["settings", "ranges"])?
+        .iter()
+        .enumerate()
+    {
         let ctx = |e: anyhow::Error| e.context(format!("settings.ranges.{i}"));
         let log = at_bool(d, "log").map_err(ctx)?;
         md.push_str(&format!(
@@ -494,11 +497,21 @@ mod tests {
 
     #[test]
     fn log_and_linear_scales_by_hand() {
-        let log = Dim { name: "tau", lo: 1.0, hi: 100.0, log: true };
+        let log = Dim {
+            name: "tau",
+            lo: 1.0,
+            hi: 100.0,
+            log: true,
+        };
         // exp(ln 1 + 0.5 (ln 100 − ln 1)) = √100 = 10.
         approx::assert_relative_eq!(log.value(0.5), 10.0, epsilon = 1e-12);
         assert_eq!((log.value(0.0), log.value(1.0)), (1.0, 100.0));
-        let lin = Dim { name: "gamma", lo: 0.001, hi: 0.999, log: false };
+        let lin = Dim {
+            name: "gamma",
+            lo: 0.001,
+            hi: 0.999,
+            log: false,
+        };
         // 0.001 + 0.25 × 0.998 = 0.2505.
         approx::assert_relative_eq!(lin.value(0.25), 0.2505, epsilon = 1e-12);
     }
@@ -508,7 +521,9 @@ mod tests {
         assert_eq!(parse_range("0.01:1"), Ok((0.01, 1.0)));
         assert!(parse_range("1:0.1").unwrap_err().contains("LO is above HI"));
         assert!(parse_range("0.1").unwrap_err().contains("expected LO:HI"));
-        assert!(parse_range("a:1").unwrap_err().contains("`a` is not a finite number"));
+        assert!(parse_range("a:1")
+            .unwrap_err()
+            .contains("`a` is not a finite number"));
     }
 
     proptest! {
@@ -546,11 +561,21 @@ mod tests {
 
     #[test]
     fn the_best_sample_is_the_highest_score_ties_to_the_lower_index() {
-        let s = Sample { alpha: 0.01, tau: 1.0, gamma: 0.5, beta: 0.1, slope: 0.01 };
+        let s = Sample {
+            alpha: 0.01,
+            tau: 1.0,
+            gamma: 0.5,
+            beta: 0.1,
+            slope: 0.01,
+        };
         let scored: Vec<Scored> = [0.5, 0.9, 0.9, 0.1]
             .iter()
             .enumerate()
-            .map(|(index, &score)| Scored { index, sample: s, score })
+            .map(|(index, &score)| Scored {
+                index,
+                sample: s,
+                score,
+            })
             .collect();
         assert_eq!(best(&scored).index, 1);
     }
