@@ -244,13 +244,17 @@ fn topology_on_cold_reproduces_the_paper() {
     ])
     .ok();
     let json: serde_json::Value = serde_json::from_str(&json).unwrap();
+    assert_eq!(json["experiment"], "topology");
+    assert_eq!(json["settings"]["runs"], 10);
+    assert_eq!(json["settings"]["feature_dims"], 18);
     let paper = [
         ("freiburg-paths1-2", 0.304),
         ("saarbrucken-paths1-2", 0.314),
         ("saarbrucken-paths3-4", 0.313),
     ];
     for (area, mean) in paper {
-        let r = &json[area];
+        assert_eq!(json["paper"][area]["mean"], mean, "{area}: the paper's value beside ours");
+        let r = &json["areas"][area];
         let (m, max) = (r["mean"].as_f64().unwrap(), r["max"].as_f64().unwrap());
         assert!((m - mean).abs() <= 0.02, "{area}: mean {m} vs paper {mean}");
         assert!(max < 0.9, "{area}: max {max} ≥ λ");
