@@ -92,10 +92,10 @@ pub struct Settings {
 #[derive(Debug, Clone, Copy, PartialEq, Serialize)]
 pub struct ParamsJson {
     pub lambda: f64,
-    pub alpha: f32,
-    pub tau: f32,
-    pub gamma: f32,
-    pub beta: f32,
+    pub alpha: f64,
+    pub tau: f64,
+    pub gamma: f64,
+    pub beta: f64,
     pub persistence: bool,
     pub habituation: bool,
 }
@@ -104,14 +104,20 @@ impl From<&Params> for ParamsJson {
     fn from(p: &Params) -> Self {
         ParamsJson {
             lambda: p.lambda,
-            alpha: p.alpha,
-            tau: p.tau,
-            gamma: p.gamma,
-            beta: p.beta,
+            alpha: shortest(p.alpha),
+            tau: shortest(p.tau),
+            gamma: shortest(p.gamma),
+            beta: shortest(p.beta),
             persistence: p.persistence,
             habituation: p.habituation,
         }
     }
+}
+
+/// The f64 whose shortest decimal form is the f32's (0.01f32 → 0.01, not 0.009999999776482582), so that
+/// reports show the values as they were given.
+fn shortest(x: f32) -> f64 {
+    x.to_string().parse().expect("an f32 prints as a number")
 }
 
 /// The value at `path` (object keys and array indices, e.g. `["areas", "fr", "mean"]`) of a report, or an
