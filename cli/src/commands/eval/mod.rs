@@ -7,7 +7,12 @@ use rand_chacha::ChaCha8Rng;
 pub mod places;
 pub mod places_over_time;
 pub mod rooms;
+pub mod localization;
+pub mod objects;
+pub mod render;
+pub mod report;
 pub mod topology;
+pub mod tune;
 
 /// Run one of the paper's experiments.
 ///
@@ -18,6 +23,10 @@ pub enum Eval {
     Places(places::Args),
     PlacesOverTime(places_over_time::Args),
     Rooms(rooms::Args),
+    Objects(objects::Args),
+    Localization(localization::Args),
+    Tune(tune::Args),
+    Render(render::Args),
 }
 
 pub fn run(eval: Eval) -> Result<()> {
@@ -26,6 +35,10 @@ pub fn run(eval: Eval) -> Result<()> {
         Eval::Places(args) => places::run(args),
         Eval::PlacesOverTime(args) => places_over_time::run(args),
         Eval::Rooms(args) => rooms::run(args),
+        Eval::Objects(args) => objects::run(args),
+        Eval::Localization(args) => localization::run(args),
+        Eval::Tune(args) => tune::run(args),
+        Eval::Render(args) => render::run(args),
     }
 }
 
