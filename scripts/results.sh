@@ -13,6 +13,8 @@ root=$(cd "$(dirname "$0")/.." && pwd)
 cd "$root"
 data=${1:-../shared/data/cold}
 [ -d "$data" ] || { echo "results.sh: $data: no such folder" >&2; exit 2; }
+# Absolute, because places-over-time runs inside docs/ so that its report links the figure relative to the page.
+data=$(cd "$data" && pwd)
 
 cargo build --release --quiet -p topomap-cli
 bin=${CARGO_TARGET_DIR:-$root/target}/release/topomap
@@ -41,6 +43,13 @@ for line in "${EXPERIMENTS[@]}"; do
   mv "$out/$name.json.tmp" "$out/$name.json"
   reports+=("$out/$name.json")
 done
+
+# Fig. 4: run inside docs/ so that the report (and the page) link the figure as results/fig4.svg.
+echo "results.sh: topomap eval places-over-time --data $data --runs 10 --seed 0 --plot results/fig4.svg" >&2
+(cd docs && "$bin" --quiet eval places-over-time --data "$data" --runs 10 --seed 0 --plot results/fig4.svg --json) \
+  > "$out/places-over-time.json.tmp"
+mv "$out/places-over-time.json.tmp" "$out/places-over-time.json"
+reports+=("$out/places-over-time.json")
 
 # Objects needs GoogLeNet's 1024-d features: on these tables the command refuses, and the page quotes it.
 set +e
@@ -84,6 +93,9 @@ What that changes:
 - **Parameters**: τ is a threshold on squared feature distances, whose scale depends on the features; the
   issue's τ range is for GoogLeNet features, so the search uses its own range (shown in its section). The other
   experiments use this implementation's defaults (listed in each section), not tuned values.
+- **Places and rooms**: the MLP learns place and room categories from the same 18 scores; many frames of
+  different rooms share a vector (all zeros, above all), so its accuracy on images is capped well below the
+  paper's, and the nodes' accuracy with it. Compare PM with IMAGES rather than with the paper's absolute values.
 - **Objects** reads object classes through GoogLeNet's own classification layer and so needs its 1024-d
   features and weights; on these tables the command refuses:
 

@@ -253,7 +253,10 @@ fn topology_on_cold_reproduces_the_paper() {
         ("saarbrucken-paths3-4", 0.313),
     ];
     for (area, mean) in paper {
-        assert_eq!(json["paper"][area]["mean"], mean, "{area}: the paper's value beside ours");
+        assert_eq!(
+            json["paper"][area]["mean"], mean,
+            "{area}: the paper's value beside ours"
+        );
         let r = &json["areas"][area];
         let (m, max) = (r["mean"].as_f64().unwrap(), r["max"].as_f64().unwrap());
         assert!((m - mean).abs() <= 0.02, "{area}: mean {m} vs paper {mean}");

@@ -416,8 +416,13 @@ pub fn feed_replicated(
     ir: usize,
 ) -> Result<()> {
     check_dims(map, frames)?;
-    for k in 0..frames.len() {
-        let copies = if replicated[k] { 1 + ir } else { 1 };
+    assert_eq!(
+        replicated.len(),
+        frames.len(),
+        "one replication mark per frame"
+    );
+    for (k, &repeat) in replicated.iter().enumerate() {
+        let copies = if repeat { 1 + ir } else { 1 };
         for _ in 0..copies {
             map.step(frames.position(k), frames.feature(k))
                 .map_err(bad)?;

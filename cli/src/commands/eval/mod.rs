@@ -4,13 +4,13 @@ use anyhow::Result;
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 
-pub mod places;
-pub mod places_over_time;
-pub mod rooms;
 pub mod localization;
 pub mod objects;
+pub mod places;
+pub mod places_over_time;
 pub mod render;
 pub mod report;
+pub mod rooms;
 pub mod topology;
 pub mod tune;
 

@@ -78,18 +78,25 @@ pub struct CommonArgs {
     pub sources: InputArgs,
 }
 
+/// The MLP's defaults in these experiments (see [`MlpArgs`]); `eval tune`'s places objective uses them too.
+pub const DEFAULT_EPOCHS: usize = 100;
+/// Hidden units of the place MLP by default.
+pub const DEFAULT_HIDDEN: usize = 20;
+/// Adam's learning rate by default.
+pub const DEFAULT_LR: f64 = 0.03;
+
 /// The place MLP's training settings, fixed for every run. The defaults converge on the COLD data's 18-d object
 /// scores: 100 epochs at 0.03 reach the training accuracy of 3,000 at 0.01 (within 0.005).
 #[derive(Debug, Clone, clap::Args)]
 pub struct MlpArgs {
     /// Training epochs per model (each one Adam step on the whole training set).
-    #[arg(long, default_value_t = 100)]
+    #[arg(long, default_value_t = DEFAULT_EPOCHS)]
     pub epochs: usize,
     /// Hidden units.
-    #[arg(long, default_value_t = 20)]
+    #[arg(long, default_value_t = DEFAULT_HIDDEN)]
     pub hidden: usize,
     /// Adam's learning rate.
-    #[arg(long, default_value_t = 0.03)]
+    #[arg(long, default_value_t = DEFAULT_LR)]
     pub lr: f64,
     /// Feed the raw features to the MLP instead of standardizing each dimension.
     #[arg(long)]
@@ -109,14 +116,8 @@ impl MlpArgs {
     }
 }
 
-/// The labelled sequences of one area.
-#[derive(Debug, Clone)]
-pub struct Area {
-    /// `freiburg-paths1-2`, or the name given to `--sequences`.
-    pub name: String,
-    /// The sequences, in name (or command-line) order.
-    pub sequences: Vec<Frames>,
-}
+/// The labelled sequences of one area (the same type every experiment reads).
+pub use super::report::Area;
 
 /// How `--data` groups its sequences into areas.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]

@@ -6,15 +6,21 @@ use std::path::{Path, PathBuf};
 use anyhow::Result;
 use serde_json::Value;
 
-use super::{localization, objects, topology, tune};
+use super::{localization, objects, places, places_over_time, rooms, topology, tune};
 use crate::atomic::write_atomic;
 use crate::bad_input;
 use crate::error::bad;
 
+/// Renders one experiment's report as a markdown section.
+type Renderer = fn(&Value) -> Result<String>;
+
 /// The experiments this build renders, by the `"experiment"` of their report.
-const RENDERERS: [(&str, fn(&Value) -> Result<String>); 4] = [
+const RENDERERS: [(&str, Renderer); 7] = [
     ("topology", topology::markdown),
     ("objects", objects::markdown),
+    ("places", places::markdown),
+    ("places-over-time", places_over_time::markdown),
+    ("rooms", rooms::markdown),
     ("localization", localization::markdown),
     ("tune", tune::markdown),
 ];

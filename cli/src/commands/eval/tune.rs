@@ -22,9 +22,11 @@ use rand_chacha::ChaCha8Rng;
 use rayon::prelude::*;
 use serde::Serialize;
 use serde_json::Value;
+use topomap_classifier::TrainConfig;
 use topomap_mapper::Params;
 
 use super::localization::{self, Variant};
+use super::places;
 use super::report::{self, Area, ParamsJson, Settings};
 use super::run_rng;
 use crate::commands::localize::DEFAULT_SLOPE;
@@ -99,6 +101,9 @@ pub enum Objective {
     LocalizationTop1,
     /// TOP-5 accuracy of `eval localization` (PM), averaged over the areas.
     LocalizationTop5,
+    /// Overall node accuracy of `eval places` (PM, the MLP at `eval places`' defaults), averaged over the
+    /// areas. The slope s does not enter it.
+    Places,
 }
 
 impl Objective {
@@ -127,6 +132,15 @@ impl Objective {
                     }
                 };
                 Ok(rows.iter().map(pick).sum::<f64>() / rows.len() as f64)
+            }
+            Objective::Places => {
+                let mlp = TrainConfig {
+                    hidden: places::DEFAULT_HIDDEN,
+                    lr: places::DEFAULT_LR,
+                    epochs: places::DEFAULT_EPOCHS,
+                    ..TrainConfig::default()
+                };
+                places::score(areas, "place", &params, &mlp, opts.runs, opts.seed)
             }
         }
     }
@@ -277,6 +291,9 @@ struct TuneSettings<'a> {
 pub fn run(args: Args) -> Result<()> {
     if args.samples == 0 {
         return Err(bad_input!("--samples must be at least 1"));
+    }
+    if args.objective == Objective::Places {
+        places::single_threaded_candle();
     }
     let defaults = Params::default();
     let base = Params {
