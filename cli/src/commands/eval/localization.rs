@@ -28,7 +28,7 @@ use crate::commands::localize::{localize, DEFAULT_SLOPE};
 use crate::commands::map::{check_dims, ParamArgs};
 use crate::error::bad;
 use crate::frames::Frames;
-use crate::{bad_input, status};
+use crate::{bad_input, progress, status};
 
 /// Localize every frame of each held-out sequence on a map of the area's other sequences (Table V).
 ///
@@ -281,14 +281,18 @@ pub fn evaluate(areas: &[Area], cfg: &Config) -> Result<Vec<Row>> {
             }
         }
     }
+    let bar = progress::bar(jobs.len() as u64, "localization folds");
     let counts = jobs
         .par_iter()
         .map(|&(a, variant, ir, run, fold)| {
             let area = &areas[a];
             let plan = &plans[a][run];
-            fold_counts(area, plan, fold, ir, variant.params(cfg.params), cfg)
+            let counts = fold_counts(area, plan, fold, ir, variant.params(cfg.params), cfg);
+            bar.inc(1);
+            counts
         })
         .collect::<Result<Vec<Counts>>>()?;
+    bar.finish_and_clear();
 
     let mut counts = counts.into_iter();
     let mut rows = Vec::new();

@@ -36,7 +36,7 @@ use crate::error::bad;
 use crate::frames::Frames;
 use crate::inputs::{self, InputArgs};
 use crate::mapfile::ParamsJson;
-use crate::{bad_input, status};
+use crate::{bad_input, progress, status};
 
 /// Place categories of the map's nodes (PM) and of the images (IMAGES), k-fold by sequence per area.
 ///
@@ -661,6 +661,7 @@ pub fn evaluate(
     // The runs × folds jobs are independent, so they are spread over the cores; candle's own matmul threads
     // would split matrices this small ([frames, m] × [m, hidden]) into slices too thin to pay for the
     // synchronisation.
+    let bar = progress::bar(jobs.len() as u64, &format!("{}: models", area.name));
     let results = jobs
         .into_par_iter()
         .map(|(run, fold, seed)| {
@@ -687,9 +688,11 @@ pub fn evaluate(
                 &fold.frame_truth,
                 &predicted(&classify_frames(frames, &model)?, &classes),
             );
+            bar.inc(1);
             Ok((run, nodes, images))
         })
         .collect::<Result<Vec<(usize, Tally, Tally)>>>()?;
+    bar.finish_and_clear();
     let mut per_run = vec![(Tally::new(classes.len()), Tally::new(classes.len())); runs as usize];
     for (run, nodes, images) in &results {
         per_run[*run].0.merge(nodes);

@@ -31,7 +31,7 @@ use super::report::{self, Area, ParamsJson, Settings};
 use super::run_rng;
 use crate::commands::localize::DEFAULT_SLOPE;
 use crate::error::bad;
-use crate::{bad_input, status};
+use crate::{bad_input, progress, status};
 
 /// Search the method's parameters by Latin hypercube sampling, scoring each sample by an experiment.
 ///
@@ -406,17 +406,25 @@ pub fn tune(
 ) -> Result<Vec<Scored>> {
     let samples = samples(dims, n, opts.seed);
     status!("tune: {n} samples, objective {objective:?}");
-    samples
+    let bar = progress::bar(n as u64, "tune samples");
+    // The experiments scored below would draw bars and status lines of their own, one per sample at once:
+    // this bar, made before, is the only one shown.
+    progress::set_quiet(true);
+    let scored = samples
         .into_par_iter()
         .enumerate()
         .map(|(index, sample)| {
+            let score = objective.score(areas, &sample, opts)?;
+            bar.inc(1);
             Ok(Scored {
                 index,
                 sample,
-                score: objective.score(areas, &sample, opts)?,
+                score,
             })
         })
-        .collect()
+        .collect();
+    bar.finish_and_clear();
+    scored
 }
 
 /// The best sample: highest score, ties to the lower index.
