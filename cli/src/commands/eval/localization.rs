@@ -187,6 +187,7 @@ pub fn run(args: Args) -> Result<()> {
     cfg.check()?;
     let areas = report::load_areas(&args.data)?;
     let feature_dims = report::feature_dims(areas.iter().flat_map(|a| &a.sequences))?;
+    check_areas(&areas)?;
     status!(
         "localization: {} areas, {} runs, IR {:?}",
         areas.len(),
@@ -247,9 +248,8 @@ impl Config {
     }
 }
 
-/// Runs the experiment on every area: one [`Row`] per area × variant × IR, in that order.
-pub fn evaluate(areas: &[Area], cfg: &Config) -> Result<Vec<Row>> {
-    cfg.check()?;
+/// Refuses areas that k-fold cannot split: each needs two sequences or more.
+fn check_areas(areas: &[Area]) -> Result<()> {
     for area in areas {
         if area.sequences.len() < 2 {
             return Err(bad_input!(
@@ -259,6 +259,13 @@ pub fn evaluate(areas: &[Area], cfg: &Config) -> Result<Vec<Row>> {
             ));
         }
     }
+    Ok(())
+}
+
+/// Runs the experiment on every area: one [`Row`] per area × variant × IR, in that order.
+pub fn evaluate(areas: &[Area], cfg: &Config) -> Result<Vec<Row>> {
+    cfg.check()?;
+    check_areas(areas)?;
     // Every random choice of a run is drawn here, before the parallel work, so the numbers do not depend on
     // how rayon schedules it.
     let plans: Vec<Vec<Plan>> = areas
@@ -651,7 +658,13 @@ mod tests {
             name: "a".into(),
             sequences: vec![seq("s1", 0.0), seq("s2", 0.05), seq("s3", 0.1)],
         };
-        let rows = evaluate(&[area], &config(Params::default())).unwrap();
+        // Persistence off: a new node's c starts from its own frame instead of blending in the node the robot
+        // came from, so each node's features are its place's view alone.
+        let params = Params {
+            persistence: false,
+            ..Params::default()
+        };
+        let rows = evaluate(&[area], &config(params)).unwrap();
         assert_eq!(rows.len(), 4, "2 variants × 2 IR");
         for r in &rows {
             assert_eq!((r.top1, r.topk, r.top1_std), (1.0, 1.0, 0.0), "{r:?}");
