@@ -44,7 +44,12 @@ pub fn run(args: Args) -> Result<()> {
         .iter()
         .map(|path| section(path))
         .collect::<Result<Vec<String>>>()?;
-    let text = sections.concat();
+    // Sections end with a table or a paragraph: a blank line between them keeps each heading a heading.
+    let text = sections
+        .iter()
+        .map(|section| format!("{}\n", section.trim_end()))
+        .collect::<Vec<_>>()
+        .join("\n");
     match &args.output {
         Some(path) => write_atomic(path, |out| Ok(out.write_all(text.as_bytes())?)),
         None => {
