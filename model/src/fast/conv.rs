@@ -10,16 +10,16 @@
 //! gathers them, in (ky, kx, c) order, which is the order [`Conv::new`] packs the weights in.
 
 use candle_core::Tensor;
-use gemm::Parallelism;
 
+use super::gemm::{gemm, Epilogue, Packed};
 use super::{par_rows, View};
 
 /// A convolution with its BatchNorm folded in, its weights packed once as the gemm's right-hand
 /// matrix.
 #[derive(Debug, Clone)]
 pub(crate) struct Conv {
-    /// `k·k·c_in` rows × `c_out` columns, row-major; row `(ky·k + kx)·c_in + c`.
-    weight: Vec<f32>,
+    /// `k·k·c_in` rows × `c_out` columns; row `(ky·k + kx)·c_in + c`.
+    weight: Packed,
     bias: Vec<f32>,
     pub(crate) c_in: usize,
     pub(crate) c_out: usize,
@@ -53,8 +53,9 @@ impl Conv {
         }
         let weight = Tensor::cat(&weights, 3)?;
         let c_out = bias.len();
+        let k = kernel * kernel * c_in;
         Ok(Self {
-            weight: weight.flatten_all()?.to_vec1()?,
+            weight: Packed::new(&weight.flatten_all()?.to_vec1()?, k, c_out),
             bias,
             c_in,
             c_out,
@@ -128,7 +129,7 @@ impl Conv {
         self.gemm(output.pixels(), patches, k, dst, output, threads);
     }
 
-    /// The gemm, then bias and ReLU in one pass over the freshly written (cache-warm) columns.
+    /// The gemm, with bias and ReLU applied as each block of the output is stored.
     fn gemm(
         &self,
         rows: usize,
@@ -138,60 +139,18 @@ impl Conv {
         output: View,
         threads: usize,
     ) {
-        let (k, n) = (self.kernel * self.kernel * self.c_in, self.c_out);
-        assert!(lhs.len() >= (rows - 1) * lhs_rs + k, "gemm lhs too short");
-        let dst = &mut dst[output.offset..output.offset + (rows - 1) * output.stride + n];
-        assert_eq!(self.weight.len(), k * n);
-        let parallelism = if threads > 1 {
-            Parallelism::Rayon(threads)
-        } else {
-            Parallelism::None
-        };
-        // SAFETY: the assert and the slicing above keep every element the gemm touches (rows × k
-        // of lhs at row stride lhs_rs, k × n of the weights, rows × n of dst at row stride
-        // output.stride) inside the slices; dst is borrowed mutably, so it overlaps neither
-        // operand.
-        unsafe {
-            gemm::gemm(
-                rows,
-                n,
-                k,
-                dst.as_mut_ptr(),
-                1,
-                output.stride as isize,
-                false,
-                lhs.as_ptr(),
-                1,
-                lhs_rs as isize,
-                self.weight.as_ptr(),
-                1,
-                n as isize,
-                0.0,
-                1.0,
-                false,
-                false,
-                false,
-                parallelism,
-            );
-        }
-        let stride = output.stride;
-        par_rows(threads, rows, stride, dst, |_, chunk| {
-            bias_relu(chunk, stride, &self.bias);
-        });
-    }
-}
-
-simd_dispatch! {
-    /// `row[..bias.len()] = max(row + bias, 0)` for each row of `stride` floats in `dst`.
-    fn bias_relu(dst: &mut [f32], stride: usize, bias: &[f32]) {
-        let n = bias.len();
-        let mut start = 0;
-        while start + n <= dst.len() {
-            for (v, b) in dst[start..start + n].iter_mut().zip(bias) {
-                *v = (*v + b).max(0.0);
-            }
-            start += stride;
-        }
+        let dst = &mut dst[output.offset..];
+        let epilogue = Epilogue::BiasRelu(&self.bias);
+        gemm(
+            rows,
+            lhs,
+            lhs_rs,
+            &self.weight,
+            dst,
+            output.stride,
+            epilogue,
+            threads,
+        );
     }
 }
 

@@ -66,6 +66,7 @@ macro_rules! simd_dispatch {
 }
 
 mod conv;
+mod gemm;
 mod pool;
 mod winograd;
 

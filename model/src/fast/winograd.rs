@@ -1,38 +1,54 @@
-//! 3×3, stride 1, padding 1 convolutions by Winograd's minimal filtering F(2×2, 3×3) (Lavin &
+//! 3×3, stride 1, padding 1 convolutions by Winograd's minimal filtering F(4×4, 3×3) (Lavin &
 //! Gray, "Fast Algorithms for Convolutional Neural Networks", CVPR 2016, arXiv:1509.09308):
-//! each 2×2 output tile comes from a 4×4 input tile with 16 multiplications per (c_in, c_out)
-//! pair instead of 36, which cuts the work of GoogLeNet's 3×3 convs (two thirds of its FLOPs)
-//! by 2.25× on full tiles.
+//! each 4×4 output tile comes from a 6×6 input tile with 36 multiplications per (c_in, c_out)
+//! pair instead of 144, which cuts the work of GoogLeNet's 3×3 convs (two thirds of its FLOPs)
+//! by 4× on full tiles (interpolation points 0, ±1, ±2 and ∞).
 //!
 //! ```text
-//! Y = Aᵀ [ (G g Gᵀ) ⊙ (Bᵀ d B) ] A          g: 3×3 kernel, d: 4×4 input tile, Y: 2×2 output
+//! Y = Aᵀ [ (G g Gᵀ) ⊙ (Bᵀ d B) ] A          g: 3×3 kernel, d: 6×6 input tile, Y: 4×4 output
 //!
-//! Bᵀ = | 1  0 −1  0 |     G = | 1    0    0 |     Aᵀ = | 1  1  1  0 |
-//!      | 0  1  1  0 |         | ½    ½    ½ |          | 0  1 −1 −1 |
-//!      | 0 −1  1  0 |         | ½   −½    ½ |
-//!      | 0  1  0 −1 |         | 0    0    1 |
+//! Bᵀ = | 4  0 −5  0  1  0 |     G = |  ¼     0     0  |     Aᵀ = | 1  1  1  1  1  0 |
+//!      | 0 −4 −4  1  1  0 |         | −⅙    −⅙    −⅙  |          | 0  1 −1  2 −2  0 |
+//!      | 0  4 −4 −1  1  0 |         | −⅙     ⅙    −⅙  |          | 0  1  1  4  4  0 |
+//!      | 0 −2 −1  2  1  0 |         | 1/24  1/12  ⅙  |          | 0  1 −1  8 −8  1 |
+//!      | 0  2 −1 −2  1  0 |         | 1/24 −1/12  ⅙  |
+//!      | 0  4  0 −5  0  1 |         |  0     0     1  |
 //! ```
 //!
-//! Summed over the input channels, the element-wise product is 16 gemms, one per position ξ of
-//! the 4×4 transformed tile: `M_ξ[tiles × c_out] = V_ξ[tiles × c_in] · U_ξ[c_in × c_out]`, with
-//! `U = G g Gᵀ` computed once at load. V and M are stored tile-major (`[tile][ξ][channel]`), so
-//! the transforms work on contiguous rows and split across threads by tiles.
+//! Summed over the input channels, the element-wise product is 36 gemms, one per position ξ of
+//! the 6×6 transformed tile: `M_ξ[tiles × c_out] = V_ξ[tiles × c_in] · U_ξ[c_in × c_out]`, with
+//! `U = G g Gᵀ` computed once at load (in f64, rounded once). V and M are stored position-major
+//! (`[ξ][tile][channel]`), so each gemm reads and writes dense matrices, and the 36 of them split
+//! across threads by position; the transforms split by tiles.
 
-use gemm::Parallelism;
+use rayon::prelude::*;
 
+use super::gemm::{gemm, Epilogue, Packed};
 use super::{par_rows, View};
 
+/// Output pixels along a tile's side.
+const M: usize = 4;
+/// Input pixels along a tile's side: `M + 3 − 1`.
+const T: usize = 6;
+/// Positions of a transformed tile.
+const XI: usize = T * T;
 /// Channels transformed together: one AVX-512 register of f32.
 const LANES: usize = 16;
 
 /// A 3×3 conv (stride 1, padding 1) with its BatchNorm folded in, its kernel transformed once.
 #[derive(Debug, Clone)]
 pub(crate) struct Winograd {
-    /// `U_ξ = (G g Gᵀ)_ξ` for ξ = 0..16, each `c_in × c_out` row-major, one after another.
-    u: Vec<f32>,
+    /// `U_ξ = (G g Gᵀ)_ξ` for ξ = 0..36, each `c_in × c_out`.
+    u: Vec<Packed>,
     bias: Vec<f32>,
     pub(crate) c_in: usize,
     pub(crate) c_out: usize,
+}
+
+/// Tiles of an `n`-image batch of `h` × `w` pixels: (tile rows, tile columns, all tiles).
+fn tiles(n: usize, h: usize, w: usize) -> (usize, usize, usize) {
+    let (th, tw) = (h.div_ceil(M), w.div_ceil(M));
+    (th, tw, n * th * tw)
 }
 
 impl Winograd {
@@ -41,14 +57,14 @@ impl Winograd {
         let (c_out, c_in, kh, kw) = conv.weight().dims4()?;
         let cfg = conv.config();
         if (kh, kw, cfg.stride, cfg.padding, cfg.dilation, cfg.groups) != (3, 3, 1, 1, 1, 1) {
-            candle_core::bail!("Winograd F(2x2, 3x3) needs a 3x3 conv with stride 1, padding 1");
+            candle_core::bail!("Winograd F(4x4, 3x3) needs a 3x3 conv with stride 1, padding 1");
         }
         let g = conv.weight().flatten_all()?.to_vec1::<f32>()?;
         let bias = match conv.bias() {
             Some(b) => b.to_vec1::<f32>()?,
             None => vec![0.0; c_out],
         };
-        let mut u = vec![0f32; 16 * c_in * c_out];
+        let mut u = vec![0f32; XI * c_in * c_out];
         for co in 0..c_out {
             for ci in 0..c_in {
                 let k = &g[(co * c_in + ci) * 9..][..9];
@@ -58,6 +74,10 @@ impl Winograd {
                 }
             }
         }
+        let u = u
+            .chunks_exact(c_in * c_out)
+            .map(|u| Packed::new(u, c_in, c_out))
+            .collect();
         Ok(Self {
             u,
             bias,
@@ -69,8 +89,8 @@ impl Winograd {
     /// Floats of the transformed input (V) and of the gemms' output (M) for `n` images of
     /// `h` × `w`.
     pub(crate) fn scratch_len(&self, n: usize, h: usize, w: usize) -> (usize, usize) {
-        let tiles = n * h.div_ceil(2) * w.div_ceil(2);
-        (16 * tiles * self.c_in, 16 * tiles * self.c_out)
+        let (_, _, tiles) = tiles(n, h, w);
+        (XI * tiles * self.c_in, XI * tiles * self.c_out)
     }
 
     /// `dst = relu(conv(src) + b)` on `output` (same size as `input`), with `v` and `m` as
@@ -94,18 +114,27 @@ impl Winograd {
     /// a conv may read from and write to columns of the same matrix.
     pub(crate) fn transform_input(&self, src: &[f32], input: View, v: &mut [f32], threads: usize) {
         assert_eq!(input.c, self.c_in, "Winograd input channels");
-        let (th, tw) = (input.h.div_ceil(2), input.w.div_ceil(2));
-        let tiles = input.n * th * tw;
+        let (th, tw, tiles) = tiles(input.n, input.h, input.w);
         let ci = self.c_in;
-        let v = &mut v[..16 * tiles * ci];
-        par_rows(threads, tiles, 16 * ci, v, |first, chunk| {
-            let zeros = vec![0f32; ci];
-            for (i, tile) in chunk.chunks_exact_mut(16 * ci).enumerate() {
-                let t = first + i;
+        // One band of tiles per thread; each band is a slice of every position's plane.
+        let band = tiles.div_ceil(threads.max(1));
+        let mut bands: Vec<Vec<&mut [f32]>> = Vec::new();
+        for plane in v[..XI * tiles * ci].chunks_exact_mut(tiles * ci) {
+            for (i, part) in plane.chunks_mut(band * ci).enumerate() {
+                if bands.len() <= i {
+                    bands.push(Vec::with_capacity(XI));
+                }
+                bands[i].push(part);
+            }
+        }
+        let zeros = vec![0f32; ci];
+        let transform = |(i, mut planes): (usize, Vec<&mut [f32]>)| {
+            for local in 0..planes[0].len() / ci {
+                let t = i * band + local;
                 let (b, ty, tx) = (t / (th * tw), t / tw % th, t % tw);
-                let rows: [[&[f32]; 4]; 4] = std::array::from_fn(|r| {
+                let pixels: [[&[f32]; T]; T] = std::array::from_fn(|r| {
                     std::array::from_fn(|c| {
-                        let (y, x) = ((2 * ty + r).wrapping_sub(1), (2 * tx + c).wrapping_sub(1));
+                        let (y, x) = ((M * ty + r).wrapping_sub(1), (M * tx + c).wrapping_sub(1));
                         if y < input.h && x < input.w {
                             let at = input.at(b, y, x);
                             &src[at..at + ci]
@@ -114,12 +143,17 @@ impl Winograd {
                         }
                     })
                 });
-                input_transform(&rows, tile, ci);
+                input_transform(&pixels, &mut planes, local * ci);
             }
-        });
+        };
+        if threads > 1 {
+            bands.into_par_iter().enumerate().for_each(transform);
+        } else {
+            bands.into_iter().enumerate().for_each(transform);
+        }
     }
 
-    /// The 16 gemms `M_ξ = V_ξ U_ξ`, then `Y = Aᵀ M A` + bias through ReLU into `output`.
+    /// The 36 gemms `M_ξ = V_ξ U_ξ`, then `Y = Aᵀ M A` + bias through ReLU into `output`.
     pub(crate) fn finish(
         &self,
         v: &[f32],
@@ -129,68 +163,46 @@ impl Winograd {
         threads: usize,
     ) {
         assert_eq!(output.c, self.c_out, "Winograd output channels");
-        let (th, tw) = (output.h.div_ceil(2), output.w.div_ceil(2));
-        let tiles = output.n * th * tw;
+        let (th, tw, tiles) = tiles(output.n, output.h, output.w);
         let (ci, co) = (self.c_in, self.c_out);
-        let m = &mut m[..16 * tiles * co];
-        let parallelism = if threads > 1 {
-            Parallelism::Rayon(threads)
-        } else {
-            Parallelism::None
+        let v = &v[..XI * tiles * ci];
+        let m = &mut m[..XI * tiles * co];
+        let product = |(xi, plane): (usize, &mut [f32])| {
+            let lhs = &v[xi * tiles * ci..][..tiles * ci];
+            gemm(tiles, lhs, ci, &self.u[xi], plane, co, Epilogue::None, 1);
         };
-        for xi in 0..16 {
-            let lhs = &v[xi * ci..];
-            let rhs = &self.u[xi * ci * co..(xi + 1) * ci * co];
-            let out = &mut m[xi * co..];
-            assert!(lhs.len() >= (tiles - 1) * 16 * ci + ci);
-            assert!(out.len() >= (tiles - 1) * 16 * co + co);
-            // SAFETY: the asserts keep the tiles × ci lhs (row stride 16·ci), the ci × co rhs
-            // and the tiles × co dst (row stride 16·co) inside their slices; dst is borrowed
-            // mutably, so it overlaps neither operand.
-            unsafe {
-                gemm::gemm(
-                    tiles,
-                    co,
-                    ci,
-                    out.as_mut_ptr(),
-                    1,
-                    (16 * co) as isize,
-                    false,
-                    lhs.as_ptr(),
-                    1,
-                    (16 * ci) as isize,
-                    rhs.as_ptr(),
-                    1,
-                    co as isize,
-                    0.0,
-                    1.0,
-                    false,
-                    false,
-                    false,
-                    parallelism,
-                );
-            }
+        // The products are independent: on several threads, each takes its share of them.
+        if threads > 1 {
+            m.par_chunks_mut(tiles * co)
+                .enumerate()
+                .with_min_len(XI / threads)
+                .for_each(product);
+        } else {
+            m.chunks_mut(tiles * co).enumerate().for_each(product);
         }
 
-        // Each image's output, in bands of tile rows (two image rows each).
+        // Each image's output, in bands of tile rows (M image rows each), written in place.
         let m = &*m;
         for b in 0..output.n {
             let start = output.at(b, 0, 0);
             let end = output.at(b, output.h - 1, output.w - 1) + co;
-            let band = 2 * output.w * output.stride;
+            let band = M * output.w * output.stride;
             par_rows(threads, th, band, &mut dst[start..end], |first, chunk| {
-                let mut y = vec![0f32; 4 * co];
-                for ty in first..(first + chunk.len().div_ceil(band)).min(th) {
+                let rows = chunk.len().div_ceil(band);
+                for ty in first..(first + rows).min(th) {
                     for tx in 0..tw {
                         let t = (b * th + ty) * tw + tx;
-                        output_transform(&m[t * 16 * co..(t + 1) * 16 * co], &self.bias, &mut y);
-                        for (p, yp) in y.chunks_exact(co).enumerate() {
-                            let (y, x) = (2 * ty + p / 2, 2 * tx + p % 2);
-                            if y < output.h && x < output.w {
-                                let at = ((y - 2 * first) * output.w + x) * output.stride;
-                                chunk[at..at + co].copy_from_slice(yp);
-                            }
-                        }
+                        let planes: [&[f32]; XI] =
+                            std::array::from_fn(|xi| &m[(xi * tiles + t) * co..][..co]);
+                        // Where each output pixel of the tile starts in `chunk`, if inside.
+                        let at: [[Option<usize>; M]; M] = std::array::from_fn(|dy| {
+                            std::array::from_fn(|dx| {
+                                let (y, x) = (M * ty + dy, M * tx + dx);
+                                (y < output.h && x < output.w)
+                                    .then(|| ((y - M * first) * output.w + x) * output.stride)
+                            })
+                        });
+                        output_transform(&planes, &self.bias, chunk, &at);
                     }
                 }
             });
@@ -221,63 +233,84 @@ fn store(dst: &mut [f32], lanes: &[f32; LANES]) {
 }
 
 /// `G g Gᵀ` for one 3×3 kernel (row-major), computed in f64 and rounded once.
-fn kernel_transform(g: &[f32; 9]) -> [f32; 16] {
-    const G: [[f64; 3]; 4] = [
-        [1.0, 0.0, 0.0],
-        [0.5, 0.5, 0.5],
-        [0.5, -0.5, 0.5],
+fn kernel_transform(g: &[f32; 9]) -> [f32; XI] {
+    const G: [[f64; 3]; T] = [
+        [1.0 / 4.0, 0.0, 0.0],
+        [-1.0 / 6.0, -1.0 / 6.0, -1.0 / 6.0],
+        [-1.0 / 6.0, 1.0 / 6.0, -1.0 / 6.0],
+        [1.0 / 24.0, 1.0 / 12.0, 1.0 / 6.0],
+        [1.0 / 24.0, -1.0 / 12.0, 1.0 / 6.0],
         [0.0, 0.0, 1.0],
     ];
-    let mut out = [0f32; 16];
-    for i in 0..4 {
-        for j in 0..4 {
+    let mut out = [0f32; XI];
+    for i in 0..T {
+        for j in 0..T {
             let mut s = 0f64;
             for a in 0..3 {
                 for b in 0..3 {
                     s += G[i][a] * f64::from(g[a * 3 + b]) * G[j][b];
                 }
             }
-            out[i * 4 + j] = s as f32;
+            out[i * T + j] = s as f32;
         }
     }
     out
 }
 
+/// `Bᵀ d` along one axis: six vectors to six.
+#[inline(always)]
+fn b_t(d: &[[f32; LANES]; T]) -> [[f32; LANES]; T] {
+    let mut t = [[0f32; LANES]; T];
+    for l in 0..LANES {
+        t[0][l] = 4.0 * d[0][l] - 5.0 * d[2][l] + d[4][l];
+        t[1][l] = -4.0 * (d[1][l] + d[2][l]) + d[3][l] + d[4][l];
+        t[2][l] = 4.0 * (d[1][l] - d[2][l]) - d[3][l] + d[4][l];
+        t[3][l] = 2.0 * (d[3][l] - d[1][l]) - d[2][l] + d[4][l];
+        t[4][l] = 2.0 * (d[1][l] - d[3][l]) - d[2][l] + d[4][l];
+        t[5][l] = 4.0 * d[1][l] - 5.0 * d[3][l] + d[5][l];
+    }
+    t
+}
+
+/// `Aᵀ m` along one axis: six vectors to four.
+#[inline(always)]
+fn a_t(m: &[[f32; LANES]; T]) -> [[f32; LANES]; M] {
+    let mut y = [[0f32; LANES]; M];
+    for l in 0..LANES {
+        let (p12, d12) = (m[1][l] + m[2][l], m[1][l] - m[2][l]);
+        let (p34, d34) = (m[3][l] + m[4][l], m[3][l] - m[4][l]);
+        y[0][l] = m[0][l] + p12 + p34;
+        y[1][l] = d12 + 2.0 * d34;
+        y[2][l] = p12 + 4.0 * p34;
+        y[3][l] = d12 + 8.0 * d34 + m[5][l];
+    }
+    y
+}
+
 simd_dispatch! {
-    /// `Bᵀ d B` of one 4×4 tile, for all `c` channels: `rows[r][col]` holds the channels of the
-    /// tile's pixel (r, col); `out` gets `[ξ][channel]`.
-    fn input_transform(rows: &[[&[f32]; 4]; 4], out: &mut [f32], c: usize) {
+    /// `Bᵀ d B` of one 6×6 tile, for all its channels: `pixels[r][col]` holds the channels of
+    /// the tile's pixel (r, col); position ξ goes to `planes[ξ][at ..]`.
+    fn input_transform(pixels: &[[&[f32]; T]; T], planes: &mut [&mut [f32]], at: usize) {
+        let c = pixels[0][0].len();
         let mut start = 0;
         while start < c {
             let len = LANES.min(c - start);
-            let mut d = [[[0f32; LANES]; 4]; 4];
-            for r in 0..4 {
-                for col in 0..4 {
-                    load(&mut d[r][col], &rows[r][col][start..start + len]);
+            // Bᵀ d: combine the rows of each column.
+            let mut t = [[[0f32; LANES]; T]; T];
+            for col in 0..T {
+                let mut d = [[0f32; LANES]; T];
+                for (r, d) in d.iter_mut().enumerate() {
+                    load(d, &pixels[r][col][start..start + len]);
+                }
+                for (r, v) in b_t(&d).into_iter().enumerate() {
+                    t[r][col] = v;
                 }
             }
-            // Bᵀ d: combine rows.
-            let mut t = [[[0f32; LANES]; 4]; 4];
-            for col in 0..4 {
-                for l in 0..LANES {
-                    t[0][col][l] = d[0][col][l] - d[2][col][l];
-                    t[1][col][l] = d[1][col][l] + d[2][col][l];
-                    t[2][col][l] = d[2][col][l] - d[1][col][l];
-                    t[3][col][l] = d[1][col][l] - d[3][col][l];
-                }
-            }
-            // (Bᵀ d) B: combine columns.
-            for (r, tr) in t.iter().enumerate() {
-                let mut v = [[0f32; LANES]; 4];
-                for l in 0..LANES {
-                    v[0][l] = tr[0][l] - tr[2][l];
-                    v[1][l] = tr[1][l] + tr[2][l];
-                    v[2][l] = tr[2][l] - tr[1][l];
-                    v[3][l] = tr[1][l] - tr[3][l];
-                }
-                for (j, vj) in v.iter().enumerate() {
-                    let at = (r * 4 + j) * c + start;
-                    store(&mut out[at..at + len], vj);
+            // (Bᵀ d) B: combine the columns of each row.
+            for (r, row) in t.iter().enumerate() {
+                for (j, v) in b_t(row).iter().enumerate() {
+                    let to = at + start;
+                    store(&mut planes[r * T + j][to..to + len], v);
                 }
             }
             start += len;
@@ -286,36 +319,42 @@ simd_dispatch! {
 }
 
 simd_dispatch! {
-    /// `Aᵀ M A` of one tile (`m` is `[ξ][channel]`), plus bias, through ReLU: the tile's four
-    /// output pixels `[(0,0), (0,1), (1,0), (1,1)][channel]` into `y`.
-    fn output_transform(m: &[f32], bias: &[f32], y: &mut [f32]) {
+    /// `Aᵀ M A` of one tile (`planes[ξ]` holds position ξ's channels), plus bias, through ReLU:
+    /// output pixel (dy, dx) of the tile goes to `dst[at[dy][dx] ..]` unless it is outside the
+    /// image.
+    fn output_transform(
+        planes: &[&[f32]; XI],
+        bias: &[f32],
+        dst: &mut [f32],
+        at: &[[Option<usize>; M]; M]
+    ) {
         let c = bias.len();
         let mut start = 0;
         while start < c {
             let len = LANES.min(c - start);
-            let mut mm = [[[0f32; LANES]; 4]; 4];
-            for (xi, row) in mm.iter_mut().flatten().enumerate() {
-                load(row, &m[xi * c + start..xi * c + start + len]);
-            }
-            // Aᵀ M: rows (1, 1, 1, 0) and (0, 1, −1, −1).
-            let mut s = [[[0f32; LANES]; 4]; 2];
-            for j in 0..4 {
-                for l in 0..LANES {
-                    s[0][j][l] = mm[0][j][l] + mm[1][j][l] + mm[2][j][l];
-                    s[1][j][l] = mm[1][j][l] - mm[2][j][l] - mm[3][j][l];
+            // Aᵀ M: combine the rows of each column.
+            let mut s = [[[0f32; LANES]; T]; M];
+            for col in 0..T {
+                let mut mm = [[0f32; LANES]; T];
+                for (r, mm) in mm.iter_mut().enumerate() {
+                    load(mm, &planes[r * T + col][start..start + len]);
+                }
+                for (r, v) in a_t(&mm).into_iter().enumerate() {
+                    s[r][col] = v;
                 }
             }
+            let mut b = [0f32; LANES];
+            load(&mut b, &bias[start..start + len]);
             // (Aᵀ M) A, + bias, ReLU.
-            for (dy, sr) in s.iter().enumerate() {
-                let mut out = [[0f32; LANES]; 2];
-                for l in 0..len {
-                    let b = bias[start + l];
-                    out[0][l] = (sr[0][l] + sr[1][l] + sr[2][l] + b).max(0.0);
-                    out[1][l] = (sr[1][l] - sr[2][l] - sr[3][l] + b).max(0.0);
-                }
-                for (dx, o) in out.iter().enumerate() {
-                    let at = (dy * 2 + dx) * c + start;
-                    store(&mut y[at..at + len], o);
+            for (dy, row) in s.iter().enumerate() {
+                for (dx, y) in a_t(row).iter().enumerate() {
+                    if let Some(at) = at[dy][dx] {
+                        let mut out = [0f32; LANES];
+                        for l in 0..LANES {
+                            out[l] = (y[l] + b[l]).max(0.0);
+                        }
+                        store(&mut dst[at + start..at + start + len], &out);
+                    }
                 }
             }
             start += len;
@@ -331,22 +370,25 @@ mod tests {
 
     #[test]
     fn kernel_transform_by_hand() {
-        // g = 1 2 3 / 4 5 6 / 7 8 9. Row 1 of G g is ½(g0 + g1 + g2) = (6, 7.5, 9); times
-        // column 1 of Gᵀ, ½(x0 + x1 + x2): ½·22.5 = 11.25. Row 0 × column 3: g[0][2] = 3.
-        // Row 2 ½(g0 − g1 + g2) = (2, 2.5, 3), column 2 ½(x0 − x1 + x2): ½·2.5 = 1.25.
+        // g = 1 2 3 / 4 5 6 / 7 8 9. Corners: G's first row picks ¼ g[0][·] and its last row
+        // g[2][·], so U[0][0] = ¼·¼·1 = 1/16, U[0][5] = ¼·3 = 0.75, U[5][5] = 9.
+        // U[1][1]: row 1 of G g is −⅙(g0 + g1 + g2) = (−2, −2.5, −3); times column 1 of Gᵀ,
+        // −⅙(x0 + x1 + x2): ⅙·7.5 = 1.25.
+        // U[3][5]: row 3 of G g is g0/24 + g1/12 + g2/6 = (1/24 + 4/12 + 7/6, …); its last
+        // entry (3/24 + 6/12 + 9/6) = 2.125 is what column 5 of Gᵀ picks.
         let u = kernel_transform(&[1.0, 2.0, 3.0, 4.0, 5.0, 6.0, 7.0, 8.0, 9.0]);
-        assert_eq!(u[5], 11.25);
-        assert_eq!(u[3], 3.0);
-        assert_eq!(u[10], 1.25);
-        assert_eq!(u[0], 1.0);
-        assert_eq!(u[15], 9.0);
+        assert_eq!(u[0], 1.0 / 16.0);
+        assert_eq!(u[5], 0.75);
+        assert_eq!(u[35], 9.0);
+        assert_eq!(u[T + 1], 1.25);
+        assert_eq!(u[3 * T + 5], 2.125);
     }
 
     #[test]
     fn matches_the_direct_convolution_on_odd_sizes_and_a_column_view() {
-        // A 5x3 image (odd, so the last tiles are partial), 3 channels in, 2 out, stored as
+        // A 9x6 image (the last tile row and column are partial), 3 channels in, 2 out, stored as
         // columns 1..4 of a 5-wide matrix; the conv by the definition beside it, in f64.
-        let (h, w, ci, co) = (5, 3, 3, 2);
+        let (h, w, ci, co) = (9, 6, 3, 2);
         let val = |i: usize| ((i * 7919 % 23) as f32 - 11.0) / 8.0;
         let kernel: Vec<f32> = (0..co * ci * 9).map(|i| val(i + 5)).collect();
         let bias = [0.25f32, -0.5];

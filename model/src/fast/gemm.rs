@@ -1,0 +1,584 @@
+//! The one matrix product every layer here reduces to: `C = A·B`, or `C = relu(A·B + bias)`,
+//! with B — a layer's weights — packed once, at load, into the layout the micro-kernel reads.
+//!
+//! - A is `rows × k` with row stride `lda`: an NHWC activation (or a column slice of one), a
+//!   patch matrix, or one position of the Winograd-transformed tiles. It is read in place.
+//! - B is `k × n`, cut into panels of [`NR`] = 32 columns (the last one zero-padded), each panel
+//!   stored row after row, 64-byte aligned: the kernel reads it as one contiguous stream.
+//! - C is `rows × n` with row stride `ldc`: typically a channel slice of a wider output, which
+//!   the kernel writes with masked stores, bias and ReLU applied on the way out.
+//!
+//! The micro-kernel holds an `MR × 32` block of C in registers (AVX-512: 12 rows × 2 zmm; AVX2:
+//! 6 rows × 2 ymm, over each half of a panel) and, for each `k`, broadcasts one element of each
+//! of its MR rows of A against row `k` of the panel: 24 FMAs per two loads of B. Panels are taken
+//! in groups that fit in L2, and every block of MR rows of A passes over the group while its rows
+//! sit in L1. With several threads, the rows (or, when rows are few, the panels) are split.
+//!
+//! The kernel is chosen at run time: AVX-512, else AVX2 + FMA, else a portable loop.
+
+use std::ops::Range;
+
+/// Columns of one panel of packed B.
+pub(crate) const NR: usize = 32;
+
+/// Bytes of packed B one group of panels may take, so that it stays in L2 while all of A's row
+/// blocks pass over it.
+const L2_BUDGET: usize = 512 * 1024;
+
+/// A `k × n` right-hand matrix in panels of [`NR`] columns: panel `p`, row `r` holds columns
+/// `p·NR .. p·NR + NR` of row `r` at `(p·k + r)·NR`.
+#[derive(Debug)]
+pub(crate) struct Packed {
+    buf: Vec<f32>,
+    /// Where the 64-byte aligned data starts in `buf`.
+    start: usize,
+    pub(crate) k: usize,
+    pub(crate) n: usize,
+}
+
+impl Packed {
+    /// Packs the row-major `k × n` matrix `b`.
+    pub(crate) fn new(b: &[f32], k: usize, n: usize) -> Self {
+        assert_eq!(b.len(), k * n, "packed matrix size");
+        let mut packed = Self::zeros(k, n);
+        let data = packed.data_mut();
+        for (r, row) in b.chunks_exact(n.max(1)).enumerate() {
+            for (p, cols) in row.chunks(NR).enumerate() {
+                data[(p * k + r) * NR..][..cols.len()].copy_from_slice(cols);
+            }
+        }
+        packed
+    }
+
+    fn zeros(k: usize, n: usize) -> Self {
+        let len = n.div_ceil(NR) * k * NR;
+        // 15 spare floats let the data start on a 64-byte boundary wherever the allocator put it.
+        let buf = vec![0f32; len + 15];
+        let start = buf.as_ptr().align_offset(64);
+        assert!(start < 16, "f32 data can always be 64-byte aligned");
+        Self { buf, start, k, n }
+    }
+
+    fn data(&self) -> &[f32] {
+        &self.buf[self.start..][..self.n.div_ceil(NR) * self.k * NR]
+    }
+
+    fn data_mut(&mut self) -> &mut [f32] {
+        let len = self.n.div_ceil(NR) * self.k * NR;
+        &mut self.buf[self.start..][..len]
+    }
+
+    fn panels(&self) -> usize {
+        self.n.div_ceil(NR)
+    }
+}
+
+impl Clone for Packed {
+    /// A fresh allocation has its own alignment, so the data is copied to its aligned start.
+    fn clone(&self) -> Self {
+        let mut copy = Self::zeros(self.k, self.n);
+        copy.data_mut().copy_from_slice(self.data());
+        copy
+    }
+}
+
+/// What happens to a block of `A·B` on its way to C.
+#[derive(Debug, Clone, Copy)]
+pub(crate) enum Epilogue<'a> {
+    /// Stored as is.
+    None,
+    /// `max(x + bias[column], 0)`.
+    BiasRelu(&'a [f32]),
+}
+
+/// `C = epilogue(A·B)`: `rows` rows of A (`k` floats each, row stride `lda`) times `b` into the
+/// first `b.n` columns of `rows` rows of C (row stride `ldc`), on `threads` threads.
+#[allow(clippy::too_many_arguments)]
+pub(crate) fn gemm(
+    rows: usize,
+    a: &[f32],
+    lda: usize,
+    b: &Packed,
+    c: &mut [f32],
+    ldc: usize,
+    epilogue: Epilogue,
+    threads: usize,
+) {
+    if rows == 0 {
+        return;
+    }
+    assert!(a.len() >= (rows - 1) * lda + b.k, "gemm: A too short");
+    assert!(c.len() >= (rows - 1) * ldc + b.n, "gemm: C too short");
+    assert!(lda >= b.k && ldc >= b.n, "gemm: row strides");
+    if let Epilogue::BiasRelu(bias) = epilogue {
+        assert_eq!(bias.len(), b.n, "gemm: bias length");
+    }
+    // SAFETY: the asserts keep rows × k of A at stride lda and rows × n of C at stride ldc
+    // inside the slices; C is borrowed mutably, so it overlaps neither A nor B.
+    unsafe {
+        gemm_raw(
+            rows,
+            a.as_ptr(),
+            lda,
+            b,
+            c.as_mut_ptr(),
+            ldc,
+            epilogue,
+            threads,
+        )
+    }
+}
+
+/// [`gemm`] on raw pointers, for callers whose threads write disjoint columns of one matrix.
+///
+/// # Safety
+/// `a` must be valid for reads of `rows` rows of `b.k` floats at stride `lda`, `c` for writes
+/// of `rows` rows of `b.n` floats at stride `ldc`, with no other access to those C elements
+/// during the call; `lda ≥ b.k`, `ldc ≥ b.n`; a bias holds `b.n` floats.
+#[allow(clippy::too_many_arguments)]
+pub(crate) unsafe fn gemm_raw(
+    rows: usize,
+    a: *const f32,
+    lda: usize,
+    b: &Packed,
+    c: *mut f32,
+    ldc: usize,
+    epilogue: Epilogue,
+    threads: usize,
+) {
+    let job = Job {
+        a: SharedPtr(a.cast_mut()),
+        lda,
+        b,
+        c: SharedPtr(c),
+        ldc,
+        epilogue,
+    };
+    let isa = Isa::detect();
+    let panels = b.panels();
+    let mr = isa.mr();
+    if threads <= 1 || rows * panels < 2 * mr {
+        // SAFETY: the caller's contract covers all rows and panels.
+        return unsafe { job.run(isa, 0..rows, 0..panels) };
+    }
+    // Split the rows into one band per thread when each gets a few row blocks, else the panels.
+    let row_blocks = rows.div_ceil(mr);
+    let job = &job;
+    rayon::scope(|s| {
+        if row_blocks >= 2 * threads || panels < threads {
+            let band = row_blocks.div_ceil(threads) * mr;
+            for start in (0..rows).step_by(band) {
+                let end = (start + band).min(rows);
+                // SAFETY: the bands are disjoint rows of C, within the caller's contract.
+                s.spawn(move |_| unsafe { job.run(isa, start..end, 0..panels) });
+            }
+        } else {
+            let group = panels.div_ceil(threads);
+            for start in (0..panels).step_by(group) {
+                let end = (start + group).min(panels);
+                // SAFETY: the groups are disjoint columns of C, within the caller's contract.
+                s.spawn(move |_| unsafe { job.run(isa, 0..rows, start..end) });
+            }
+        }
+    });
+}
+
+/// A pointer the threads of one product share; each writes its own part of C.
+#[derive(Clone, Copy)]
+struct SharedPtr(*mut f32);
+// SAFETY: only dereferenced inside `Job::run`, whose callers hand each thread disjoint parts of
+// C and only read A.
+unsafe impl Send for SharedPtr {}
+// SAFETY: as above.
+unsafe impl Sync for SharedPtr {}
+
+/// One product's operands.
+#[derive(Clone, Copy)]
+struct Job<'a> {
+    a: SharedPtr,
+    lda: usize,
+    b: &'a Packed,
+    c: SharedPtr,
+    ldc: usize,
+    epilogue: Epilogue<'a>,
+}
+
+/// The micro-kernel this CPU runs.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Isa {
+    #[cfg(target_arch = "x86_64")]
+    Avx512,
+    #[cfg(target_arch = "x86_64")]
+    Avx2,
+    Portable,
+}
+
+impl Isa {
+    fn detect() -> Self {
+        #[cfg(target_arch = "x86_64")]
+        {
+            if std::arch::is_x86_feature_detected!("avx512f") {
+                return Isa::Avx512;
+            }
+            if std::arch::is_x86_feature_detected!("avx2")
+                && std::arch::is_x86_feature_detected!("fma")
+            {
+                return Isa::Avx2;
+            }
+        }
+        Isa::Portable
+    }
+
+    /// Rows of C one call of the micro-kernel computes.
+    fn mr(self) -> usize {
+        match self {
+            #[cfg(target_arch = "x86_64")]
+            Isa::Avx512 => x86::MR_AVX512,
+            #[cfg(target_arch = "x86_64")]
+            Isa::Avx2 => x86::MR_AVX2,
+            Isa::Portable => 4,
+        }
+    }
+}
+
+/// One call of a micro-kernel: `rows ≤ MR` rows of C from `k` floats of MR rows of A (rows past
+/// `rows` are readable, their results dropped) and one panel of B, `cols ≤ NR` columns stored.
+#[derive(Clone, Copy)]
+struct Tile {
+    k: usize,
+    a: *const f32,
+    lda: usize,
+    panel: *const f32,
+    c: *mut f32,
+    ldc: usize,
+    rows: usize,
+    cols: usize,
+    bias: Option<*const f32>,
+}
+
+impl Job<'_> {
+    /// Computes rows `rows` × panels `panels` of C.
+    ///
+    /// # Safety
+    /// The pointers must satisfy [`gemm_raw`]'s contract for these rows and panels.
+    unsafe fn run(&self, isa: Isa, rows: Range<usize>, panels: Range<usize>) {
+        // SAFETY: forwarded.
+        unsafe {
+            match isa {
+                #[cfg(target_arch = "x86_64")]
+                Isa::Avx512 => x86::run_avx512(self, rows, panels),
+                #[cfg(target_arch = "x86_64")]
+                Isa::Avx2 => x86::run_avx2(self, rows, panels),
+                Isa::Portable => self.blocks(rows, panels, 4, |t| portable_tile(&t)),
+            }
+        }
+    }
+
+    /// Walks the blocks of `mr` rows × one panel, panel groups outermost; the last, short block
+    /// of rows is copied into a zero-padded buffer so that the kernel may read all `mr` rows.
+    ///
+    /// # Safety
+    /// As [`Job::run`]; `kernel` must compute exactly the [`Tile`] it is given.
+    #[inline(always)]
+    unsafe fn blocks(
+        &self,
+        rows: Range<usize>,
+        panels: Range<usize>,
+        mr: usize,
+        mut kernel: impl FnMut(Tile),
+    ) {
+        let (k, n) = (self.b.k, self.b.n);
+        let group = (L2_BUDGET / (k * NR * 4).max(1)).max(1);
+        let packed = self.b.data();
+        let mut tail = Vec::new();
+        for first in panels.clone().step_by(group) {
+            let group = first..(first + group).min(panels.end);
+            for r0 in rows.clone().step_by(mr) {
+                let count = mr.min(rows.end - r0);
+                // SAFETY: row r0 < rows.end is inside A by the contract.
+                let mut a = unsafe { self.a.0.add(r0 * self.lda) }.cast_const();
+                let mut lda = self.lda;
+                if count < mr {
+                    tail.clear();
+                    tail.resize(mr * k, 0.0);
+                    for (r, row) in tail.chunks_exact_mut(k.max(1)).take(count).enumerate() {
+                        // SAFETY: rows r0 .. r0 + count are inside A.
+                        let src = unsafe { std::slice::from_raw_parts(a.add(r * lda), k) };
+                        row.copy_from_slice(src);
+                    }
+                    (a, lda) = (tail.as_ptr(), k);
+                }
+                for p in group.clone() {
+                    let bias = match self.epilogue {
+                        Epilogue::None => None,
+                        Epilogue::BiasRelu(bias) => Some(bias[p * NR..].as_ptr()),
+                    };
+                    kernel(Tile {
+                        k,
+                        a,
+                        lda,
+                        panel: packed[p * k * NR..].as_ptr(),
+                        // SAFETY: row r0, column p·NR < n are inside C by the contract.
+                        c: unsafe { self.c.0.add(r0 * self.ldc + p * NR) },
+                        ldc: self.ldc,
+                        rows: count,
+                        cols: NR.min(n - p * NR),
+                        bias,
+                    });
+                }
+            }
+        }
+    }
+}
+
+/// The portable micro-kernel: the same tile, one float at a time.
+fn portable_tile(t: &Tile) {
+    for r in 0..t.rows {
+        let mut acc = [0f32; NR];
+        for kk in 0..t.k {
+            // SAFETY: the tile's rows of A and row kk of the panel are readable (Tile's contract).
+            let (x, b) = unsafe {
+                (
+                    *t.a.add(r * t.lda + kk),
+                    std::slice::from_raw_parts(t.panel.add(kk * NR), NR),
+                )
+            };
+            for (acc, b) in acc.iter_mut().zip(b) {
+                *acc += x * b;
+            }
+        }
+        for (j, &v) in acc.iter().enumerate().take(t.cols) {
+            let v = match t.bias {
+                // SAFETY: the bias holds one float per stored column.
+                Some(bias) => (v + unsafe { *bias.add(j) }).max(0.0),
+                None => v,
+            };
+            // SAFETY: the tile's rows × cols of C are writable.
+            unsafe { *t.c.add(r * t.ldc + j) = v };
+        }
+    }
+}
+
+#[cfg(target_arch = "x86_64")]
+mod x86 {
+    use std::arch::x86_64::*;
+    use std::ops::Range;
+
+    use super::{Job, Tile, NR};
+
+    pub(super) const MR_AVX512: usize = 12;
+    pub(super) const MR_AVX2: usize = 6;
+
+    /// [`Job::run`] with the AVX-512 kernel.
+    #[target_feature(enable = "avx512f")]
+    pub(super) unsafe fn run_avx512(job: &Job, rows: Range<usize>, panels: Range<usize>) {
+        // SAFETY: forwarded; the CPU has AVX-512F.
+        unsafe { job.blocks(rows, panels, MR_AVX512, |t| tile_avx512(&t)) }
+    }
+
+    /// [`Job::run`] with the AVX2 kernel.
+    #[target_feature(enable = "avx2,fma")]
+    pub(super) unsafe fn run_avx2(job: &Job, rows: Range<usize>, panels: Range<usize>) {
+        // SAFETY: forwarded; the CPU has AVX2 and FMA.
+        unsafe {
+            job.blocks(rows, panels, MR_AVX2, |t| {
+                tile_avx2(&t, 0);
+                if t.cols > 16 {
+                    tile_avx2(&t, 16);
+                }
+            })
+        }
+    }
+
+    /// 12 rows × 32 columns: 24 zmm accumulators.
+    #[inline(always)]
+    unsafe fn tile_avx512(t: &Tile) {
+        // SAFETY (whole body): the tile's 12 rows × k of A, k × 32 of the 64-byte aligned panel
+        // and its rows × cols of C are valid (Tile's contract); stores are masked to cols.
+        unsafe {
+            let mut acc = [[_mm512_setzero_ps(); 2]; MR_AVX512];
+            let (mut a, mut b) = (t.a, t.panel);
+            for _ in 0..t.k {
+                let b0 = _mm512_load_ps(b);
+                let b1 = _mm512_load_ps(b.add(16));
+                for (r, acc) in acc.iter_mut().enumerate() {
+                    let x = _mm512_set1_ps(*a.add(r * t.lda));
+                    acc[0] = _mm512_fmadd_ps(x, b0, acc[0]);
+                    acc[1] = _mm512_fmadd_ps(x, b1, acc[1]);
+                }
+                a = a.add(1);
+                b = b.add(NR);
+            }
+            let mask = |from: usize| -> __mmask16 {
+                let lanes = t.cols.saturating_sub(from).min(16);
+                ((1u32 << lanes) - 1) as __mmask16
+            };
+            let zero = _mm512_setzero_ps();
+            for (v, mask) in [mask(0), mask(16)].into_iter().enumerate() {
+                if mask == 0 {
+                    continue;
+                }
+                let bias = t.bias.map(|p| _mm512_maskz_loadu_ps(mask, p.add(16 * v)));
+                for (r, acc) in acc.iter().enumerate().take(t.rows) {
+                    let mut x = acc[v];
+                    if let Some(bias) = bias {
+                        x = _mm512_max_ps(_mm512_add_ps(x, bias), zero);
+                    }
+                    _mm512_mask_storeu_ps(t.c.add(r * t.ldc + 16 * v), mask, x);
+                }
+            }
+        }
+    }
+
+    /// 6 rows × columns `from .. from + 16` of the panel: 12 ymm accumulators.
+    #[inline(always)]
+    unsafe fn tile_avx2(t: &Tile, from: usize) {
+        // SAFETY (whole body): as tile_avx512, with 6 rows; the column masks keep the loads of
+        // the bias and the stores of C to the tile's cols.
+        unsafe {
+            let mut acc = [[_mm256_setzero_ps(); 2]; MR_AVX2];
+            let (mut a, mut b) = (t.a, t.panel.add(from));
+            for _ in 0..t.k {
+                let b0 = _mm256_load_ps(b);
+                let b1 = _mm256_load_ps(b.add(8));
+                for (r, acc) in acc.iter_mut().enumerate() {
+                    let x = _mm256_set1_ps(*a.add(r * t.lda));
+                    acc[0] = _mm256_fmadd_ps(x, b0, acc[0]);
+                    acc[1] = _mm256_fmadd_ps(x, b1, acc[1]);
+                }
+                a = a.add(1);
+                b = b.add(NR);
+            }
+            let zero = _mm256_setzero_ps();
+            for v in 0..2 {
+                let start = from + 8 * v;
+                let lanes = t.cols.saturating_sub(start).min(8);
+                if lanes == 0 {
+                    continue;
+                }
+                let mask = _mm256_setr_epi32(0, 1, 2, 3, 4, 5, 6, 7);
+                let mask = _mm256_cmpgt_epi32(_mm256_set1_epi32(lanes as i32), mask);
+                let bias = t.bias.map(|p| _mm256_maskload_ps(p.add(start), mask));
+                for (r, acc) in acc.iter().enumerate().take(t.rows) {
+                    let mut x = acc[v];
+                    if let Some(bias) = bias {
+                        x = _mm256_max_ps(_mm256_add_ps(x, bias), zero);
+                    }
+                    _mm256_maskstore_ps(t.c.add(r * t.ldc + start), mask, x);
+                }
+            }
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// C by the definition, in f64.
+    fn reference(rows: usize, a: &[f32], lda: usize, b: &[f32], k: usize, n: usize) -> Vec<f64> {
+        let mut c = vec![0f64; rows * n];
+        for r in 0..rows {
+            for j in 0..n {
+                c[r * n + j] = (0..k)
+                    .map(|i| f64::from(a[r * lda + i]) * f64::from(b[i * n + j]))
+                    .sum();
+            }
+        }
+        c
+    }
+
+    fn val(i: usize) -> f32 {
+        ((i * 7919 % 29) as f32 - 14.0) / 8.0
+    }
+
+    /// Every kernel the CPU has, on sizes that leave short row blocks and short panels, with
+    /// strided A and C, with and without the epilogue, on one and three threads.
+    #[test]
+    fn matches_the_definition_on_ragged_sizes_strides_and_threads() {
+        for (rows, k, n) in [
+            (1, 1, 1),
+            (13, 5, 33),
+            (25, 17, 48),
+            (7, 64, 100),
+            (40, 3, 8),
+        ] {
+            let (lda, ldc, offset) = (k + 3, n + 5, 2);
+            let a: Vec<f32> = (0..rows * lda).map(val).collect();
+            let b: Vec<f32> = (0..k * n).map(|i| val(i + 11)).collect();
+            let bias: Vec<f32> = (0..n).map(|j| val(j + 3)).collect();
+            let packed = Packed::new(&b, k, n);
+            let want = reference(rows, &a, lda, &b, k, n);
+            for threads in [1, 3] {
+                for relu in [false, true] {
+                    let mut c = vec![99f32; offset + rows * ldc];
+                    let epilogue = if relu {
+                        Epilogue::BiasRelu(&bias)
+                    } else {
+                        Epilogue::None
+                    };
+                    gemm(
+                        rows,
+                        &a,
+                        lda,
+                        &packed,
+                        &mut c[offset..],
+                        ldc,
+                        epilogue,
+                        threads,
+                    );
+                    for r in 0..rows {
+                        for j in 0..ldc {
+                            let got = c[offset + r * ldc + j];
+                            if j >= n {
+                                assert_eq!(got, 99.0, "wrote past n at ({r},{j})");
+                                continue;
+                            }
+                            let mut w = want[r * n + j];
+                            if relu {
+                                w = (w + f64::from(bias[j])).max(0.0);
+                            }
+                            let tol = 1e-5 * (1.0 + w.abs());
+                            assert!(
+                                (f64::from(got) - w).abs() < tol,
+                                "{rows}x{k}x{n} threads={threads} relu={relu} ({r},{j}): {got} vs {w}"
+                            );
+                        }
+                    }
+                    assert!(c[..offset].iter().all(|&v| v == 99.0), "wrote before C");
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn portable_kernel_matches_the_definition() {
+        // (2×3)·(3×2): [1 2 3; 4 5 6]·[1 0; 0 1; 1 1] = [4 5; 10 11]; with bias (−5, 0) and
+        // ReLU: [0 5; 5 11].
+        let a = [1.0, 2.0, 3.0, 4.0, 5.0, 6.0];
+        let b = Packed::new(&[1.0, 0.0, 0.0, 1.0, 1.0, 1.0], 3, 2);
+        let job = Job {
+            a: SharedPtr(a.as_ptr().cast_mut()),
+            lda: 3,
+            b: &b,
+            c: SharedPtr(std::ptr::null_mut()),
+            ldc: 2,
+            epilogue: Epilogue::None,
+        };
+        let bias = [-5.0, 0.0];
+        for (epilogue, want) in [
+            (Epilogue::None, [4.0, 5.0, 10.0, 11.0]),
+            (Epilogue::BiasRelu(&bias), [0.0, 5.0, 5.0, 11.0]),
+        ] {
+            let mut c = [f32::NAN; 4];
+            let job = Job {
+                c: SharedPtr(c.as_mut_ptr()),
+                epilogue,
+                ..job
+            };
+            // SAFETY: A is 2×3, C is 2×2, both as the job says.
+            unsafe { job.run(Isa::Portable, 0..2, 0..1) };
+            assert_eq!(c, want);
+        }
+    }
+}
