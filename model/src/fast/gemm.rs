@@ -241,8 +241,8 @@ impl Isa {
     }
 }
 
-/// One call of a micro-kernel: `rows ≤ MR` rows of C from `k` floats of MR rows of A (rows past
-/// `rows` are readable, their results dropped) and one panel of B, `cols ≤ NR` columns stored.
+/// One call of a micro-kernel: `rows ≤ MR` rows of C from as many rows of A (`k` floats each) and
+/// one panel of B, `cols ≤ NR` columns stored.
 #[derive(Clone, Copy)]
 struct Tile {
     k: usize,
@@ -274,8 +274,8 @@ impl Job<'_> {
         }
     }
 
-    /// Walks the blocks of `mr` rows × one panel, panel groups outermost; the last, short block
-    /// of rows is copied into a zero-padded buffer so that the kernel may read all `mr` rows.
+    /// Walks the blocks of `mr` rows × one panel, panel groups outermost; the last block of
+    /// rows may be shorter.
     ///
     /// # Safety
     /// As [`Job::run`]; `kernel` must compute exactly the [`Tile`] it is given.
@@ -290,24 +290,9 @@ impl Job<'_> {
         let (k, n) = (self.b.k, self.b.n);
         let group = (L2_BUDGET / (k * NR * 4).max(1)).max(1);
         let packed = self.b.data();
-        let mut tail = Vec::new();
         for first in panels.clone().step_by(group) {
             let group = first..(first + group).min(panels.end);
             for r0 in rows.clone().step_by(mr) {
-                let count = mr.min(rows.end - r0);
-                // SAFETY: row r0 < rows.end is inside A by the contract.
-                let mut a = unsafe { self.a.0.add(r0 * self.lda) }.cast_const();
-                let mut lda = self.lda;
-                if count < mr {
-                    tail.clear();
-                    tail.resize(mr * k, 0.0);
-                    for (r, row) in tail.chunks_exact_mut(k.max(1)).take(count).enumerate() {
-                        // SAFETY: rows r0 .. r0 + count are inside A.
-                        let src = unsafe { std::slice::from_raw_parts(a.add(r * lda), k) };
-                        row.copy_from_slice(src);
-                    }
-                    (a, lda) = (tail.as_ptr(), k);
-                }
                 for p in group.clone() {
                     let bias = match self.epilogue {
                         Epilogue::None => None,
@@ -315,13 +300,14 @@ impl Job<'_> {
                     };
                     kernel(Tile {
                         k,
-                        a,
-                        lda,
+                        // SAFETY: row r0 < rows.end is inside A by the contract.
+                        a: unsafe { self.a.0.add(r0 * self.lda) }.cast_const(),
+                        lda: self.lda,
                         panel: packed[p * k * NR..].as_ptr(),
                         // SAFETY: row r0, column p·NR < n are inside C by the contract.
                         c: unsafe { self.c.0.add(r0 * self.ldc + p * NR) },
                         ldc: self.ldc,
-                        rows: count,
+                        rows: mr.min(rows.end - r0),
                         cols: NR.min(n - p * NR),
                         bias,
                     });
@@ -373,7 +359,22 @@ mod x86 {
     #[target_feature(enable = "avx512f")]
     pub(super) unsafe fn run_avx512(job: &Job, rows: Range<usize>, panels: Range<usize>) {
         // SAFETY: forwarded; the CPU has AVX-512F.
-        unsafe { job.blocks(rows, panels, MR_AVX512, |t| tile_avx512(&t)) }
+        unsafe {
+            job.blocks(rows, panels, MR_AVX512, |t| match t.rows {
+                12 => tile_avx512::<12>(&t),
+                11 => tile_avx512::<11>(&t),
+                10 => tile_avx512::<10>(&t),
+                9 => tile_avx512::<9>(&t),
+                8 => tile_avx512::<8>(&t),
+                7 => tile_avx512::<7>(&t),
+                6 => tile_avx512::<6>(&t),
+                5 => tile_avx512::<5>(&t),
+                4 => tile_avx512::<4>(&t),
+                3 => tile_avx512::<3>(&t),
+                2 => tile_avx512::<2>(&t),
+                _ => tile_avx512::<1>(&t),
+            })
+        }
     }
 
     /// [`Job::run`] with the AVX2 kernel.
@@ -382,21 +383,29 @@ mod x86 {
         // SAFETY: forwarded; the CPU has AVX2 and FMA.
         unsafe {
             job.blocks(rows, panels, MR_AVX2, |t| {
-                tile_avx2(&t, 0);
+                let half = |from| match t.rows {
+                    6 => tile_avx2::<6>(&t, from),
+                    5 => tile_avx2::<5>(&t, from),
+                    4 => tile_avx2::<4>(&t, from),
+                    3 => tile_avx2::<3>(&t, from),
+                    2 => tile_avx2::<2>(&t, from),
+                    _ => tile_avx2::<1>(&t, from),
+                };
+                half(0);
                 if t.cols > 16 {
-                    tile_avx2(&t, 16);
+                    half(16);
                 }
             })
         }
     }
 
-    /// 12 rows × 32 columns: 24 zmm accumulators.
+    /// `R ≤ 12` rows × 32 columns: up to 24 zmm accumulators.
     #[inline(always)]
-    unsafe fn tile_avx512(t: &Tile) {
-        // SAFETY (whole body): the tile's 12 rows × k of A, k × 32 of the 64-byte aligned panel
+    unsafe fn tile_avx512<const R: usize>(t: &Tile) {
+        // SAFETY (whole body): the tile's R rows × k of A, k × 32 of the 64-byte aligned panel
         // and its rows × cols of C are valid (Tile's contract); stores are masked to cols.
         unsafe {
-            let mut acc = [[_mm512_setzero_ps(); 2]; MR_AVX512];
+            let mut acc = [[_mm512_setzero_ps(); 2]; R];
             let (mut a, mut b) = (t.a, t.panel);
             for _ in 0..t.k {
                 let b0 = _mm512_load_ps(b);
@@ -419,7 +428,7 @@ mod x86 {
                     continue;
                 }
                 let bias = t.bias.map(|p| _mm512_maskz_loadu_ps(mask, p.add(16 * v)));
-                for (r, acc) in acc.iter().enumerate().take(t.rows) {
+                for (r, acc) in acc.iter().enumerate() {
                     let mut x = acc[v];
                     if let Some(bias) = bias {
                         x = _mm512_max_ps(_mm512_add_ps(x, bias), zero);
@@ -430,13 +439,13 @@ mod x86 {
         }
     }
 
-    /// 6 rows × columns `from .. from + 16` of the panel: 12 ymm accumulators.
+    /// `R ≤ 6` rows × columns `from .. from + 16` of the panel: up to 12 ymm accumulators.
     #[inline(always)]
-    unsafe fn tile_avx2(t: &Tile, from: usize) {
-        // SAFETY (whole body): as tile_avx512, with 6 rows; the column masks keep the loads of
+    unsafe fn tile_avx2<const R: usize>(t: &Tile, from: usize) {
+        // SAFETY (whole body): as tile_avx512, with R ≤ 6 rows; the column masks keep the loads of
         // the bias and the stores of C to the tile's cols.
         unsafe {
-            let mut acc = [[_mm256_setzero_ps(); 2]; MR_AVX2];
+            let mut acc = [[_mm256_setzero_ps(); 2]; R];
             let (mut a, mut b) = (t.a, t.panel.add(from));
             for _ in 0..t.k {
                 let b0 = _mm256_load_ps(b);
@@ -459,7 +468,7 @@ mod x86 {
                 let mask = _mm256_setr_epi32(0, 1, 2, 3, 4, 5, 6, 7);
                 let mask = _mm256_cmpgt_epi32(_mm256_set1_epi32(lanes as i32), mask);
                 let bias = t.bias.map(|p| _mm256_maskload_ps(p.add(start), mask));
-                for (r, acc) in acc.iter().enumerate().take(t.rows) {
+                for (r, acc) in acc.iter().enumerate() {
                     let mut x = acc[v];
                     if let Some(bias) = bias {
                         x = _mm256_max_ps(_mm256_add_ps(x, bias), zero);
@@ -579,6 +588,26 @@ mod tests {
             // SAFETY: A is 2×3, C is 2×2, both as the job says.
             unsafe { job.run(Isa::Portable, 0..2, 0..1) };
             assert_eq!(c, want);
+        }
+    }
+}
+#[cfg(test)]
+mod probe {
+    use super::*;
+    #[test]
+    #[ignore]
+    fn probe_gflops() {
+        for (rows, k, n) in [(1200, 256, 256), (196, 480, 192), (3136, 64, 64), (3136, 64, 192), (49, 832, 384), (16, 160, 320), (4, 160, 320), (196, 144, 288), (12544, 147, 64)] {
+            let a = vec![1.0f32; rows * k];
+            let b = Packed::new(&vec![0.5f32; k * n], k, n);
+            let mut c = vec![0f32; rows * n];
+            let reps = (2e9 / (rows * k * n) as f64).max(1.0) as usize;
+            let t = std::time::Instant::now();
+            for _ in 0..reps {
+                gemm(rows, &a, k, &b, &mut c, n, Epilogue::None, 1);
+            }
+            let s = t.elapsed().as_secs_f64();
+            eprintln!("{rows}x{k}x{n}: {:.1} GFLOP/s", 2.0 * (rows * k * n * reps) as f64 / s / 1e9);
         }
     }
 }
