@@ -8,12 +8,15 @@
 //! ```
 //!
 //! `cargo bench -p topomap-model --bench extract [-- --threads 1,2 --batch 1,8 --seconds 5
-//! --nets candle,candle-folded,fast --peers ort]`
+//! --nets candle,candle-folded,fast --peers ort --rounds 1]`
 //!
 //! With `--peers LIST` (or `TOPOMAP_BENCH_PEERS=LIST`; LIST as peers.py's `--peers`, e.g.
 //! `ort` or `torch,torch_cl,ort`) the same run also runs peers.py for every thread count and
 //! batch, right after measuring ours on that configuration, and ends with a table of
-//! `topomap-fast / ort` ratios. peers.py is found at `../shared/bench/peers.py` beside the
+//! `topomap-fast / ort` ratios. With `--rounds R` ours and the peers take R turns on each
+//! configuration (the machines here are shared, and their speed drifts by tens of percent within
+//! minutes); the run then also prints each one's median rate, and each ratio is the median of
+//! the R rounds' ratios. peers.py is found at `../shared/bench/peers.py` beside the
 //! workspace and run by `~/.cache/topomap-peers/bin/python` (override with `TOPOMAP_PEERS_SCRIPT`
 //! and `TOPOMAP_PEERS_PYTHON`).
 //!
@@ -43,6 +46,7 @@ struct Args {
     seconds: f64,
     nets: Vec<String>,
     peers: Option<String>,
+    rounds: usize,
 }
 
 fn parse_args() -> Result<Args, String> {
@@ -54,6 +58,7 @@ fn parse_args() -> Result<Args, String> {
             .map(String::from)
             .to_vec(),
         peers: std::env::var("TOPOMAP_BENCH_PEERS").ok(),
+        rounds: 1,
     };
     let list = |v: Option<String>| -> Result<Vec<usize>, String> {
         let v = v.ok_or("missing value")?;
@@ -82,11 +87,29 @@ fn parse_args() -> Result<Args, String> {
                 }
             }
             "--peers" => args.peers = Some(it.next().ok_or("--peers needs a value")?),
+            "--rounds" => {
+                let v = it.next().ok_or("--rounds needs a value")?;
+                args.rounds = v.parse().map_err(|e| format!("--rounds {v:?}: {e}"))?;
+                if args.rounds == 0 {
+                    return Err("--rounds must be at least 1".into());
+                }
+            }
             "--bench" => {} // passed by `cargo bench`
             other => return Err(format!("unknown argument {other:?}")),
         }
     }
     Ok(args)
+}
+
+/// The median of `values` (not empty), sorting them.
+fn median(values: &mut [f64]) -> f64 {
+    values.sort_by(f64::total_cmp);
+    let n = values.len();
+    if n % 2 == 1 {
+        values[n / 2]
+    } else {
+        (values[n / 2 - 1] + values[n / 2]) / 2.0
+    }
 }
 
 /// Images per second: batch / median duration of `run`, timed as peers.py times its peers.
@@ -101,14 +124,7 @@ fn rate(batch: usize, seconds: f64, mut run: impl FnMut()) -> f64 {
         run();
         times.push(t.elapsed().as_secs_f64());
     }
-    times.sort_by(f64::total_cmp);
-    let n = times.len();
-    let median = if n % 2 == 1 {
-        times[n / 2]
-    } else {
-        (times[n / 2 - 1] + times[n / 2]) / 2.0
-    };
-    batch as f64 / median
+    batch as f64 / median(&mut times)
 }
 
 /// In a child process: every net of `args` at every batch, on `threads` threads.
@@ -149,12 +165,11 @@ fn measure(threads: usize, args: &Args) -> Result<(), String> {
     Ok(())
 }
 
+/// Each (peer, threads, batch)'s rate in every round, in order.
+type Rates = BTreeMap<(String, usize, usize), Vec<f64>>;
+
 /// Runs `cmd`, echoes its stdout and collects its `peer=… threads=… batch=… img_per_s=…` lines.
-fn run_and_collect(
-    mut cmd: Command,
-    what: &str,
-    rates: &mut BTreeMap<(String, usize, usize), f64>,
-) -> Result<(), String> {
+fn run_and_collect(mut cmd: Command, what: &str, rates: &mut Rates) -> Result<(), String> {
     let out = cmd
         .stderr(Stdio::inherit())
         .output()
@@ -175,7 +190,7 @@ fn run_and_collect(
             fields.get("batch").and_then(|b| b.parse().ok()),
             fields.get("img_per_s").and_then(|r| r.parse().ok()),
         ) {
-            rates.insert((p.to_string(), t, b), r);
+            rates.entry((p.to_string(), t, b)).or_default().push(r);
         }
     }
     Ok(())
@@ -194,43 +209,49 @@ fn parent(args: &Args) -> Result<(), String> {
         },
         PathBuf::from,
     );
-    let mut rates = BTreeMap::new();
+    let mut rates = Rates::new();
     for &t in &args.threads {
         for &b in &args.batches {
-            let mut ours = Command::new(&exe);
-            ours.args(std::env::args().skip(1))
-                .args(["--batch", &b.to_string()])
-                .env("RAYON_NUM_THREADS", t.to_string())
-                .env(CHILD_ENV, t.to_string());
-            run_and_collect(ours, &format!("the {t}-thread run"), &mut rates)?;
-            if let Some(peers) = &args.peers {
-                let mut theirs = Command::new(&python);
-                theirs.arg(&script).args([
-                    "--threads",
-                    &t.to_string(),
-                    "--batch",
-                    &b.to_string(),
-                    "--seconds",
-                    &args.seconds.to_string(),
-                    "--peers",
-                    peers,
-                ]);
-                run_and_collect(
-                    theirs,
-                    &format!("{} {}", python.display(), script.display()),
-                    &mut rates,
-                )?;
+            // Ours and the peers take turns, so that a slow spell of this shared machine falls
+            // on both sides of a ratio.
+            for _ in 0..args.rounds {
+                let mut ours = Command::new(&exe);
+                ours.args(std::env::args().skip(1))
+                    .args(["--batch", &b.to_string()])
+                    .env("RAYON_NUM_THREADS", t.to_string())
+                    .env(CHILD_ENV, t.to_string());
+                run_and_collect(ours, &format!("the {t}-thread run"), &mut rates)?;
+                if let Some(peers) = &args.peers {
+                    let mut theirs = Command::new(&python);
+                    theirs
+                        .arg(&script)
+                        .args(["--threads", &t.to_string(), "--batch", &b.to_string()])
+                        .args(["--seconds", &args.seconds.to_string(), "--peers", peers])
+                        // torch.onnx.export's deprecation notice, once per run
+                        .env("PYTHONWARNINGS", "ignore");
+                    let what = format!("{} {}", python.display(), script.display());
+                    run_and_collect(theirs, &what, &mut rates)?;
+                }
             }
         }
     }
+    if args.rounds > 1 {
+        println!("# medians over {} rounds", args.rounds);
+        for ((peer, t, b), r) in &rates {
+            let m = median(&mut r.clone());
+            println!("median peer={peer} threads={t} batch={b} img_per_s={m:.1}");
+        }
+    }
     if args.peers.is_some() {
-        println!("# same-run ratios: topomap-fast img/s over ort img/s");
+        println!("# topomap-fast img/s over ort img/s: the median of the rounds' ratios");
         for &t in &args.threads {
             for &b in &args.batches {
                 let fast = rates.get(&("topomap-fast".into(), t, b));
                 let ort = rates.get(&("ort".into(), t, b));
                 if let (Some(f), Some(o)) = (fast, ort) {
-                    println!("ratio=fast/ort threads={t} batch={b} value={:.2}", f / o);
+                    let mut ratios: Vec<f64> = f.iter().zip(o).map(|(f, o)| f / o).collect();
+                    let m = median(&mut ratios);
+                    println!("ratio=fast/ort threads={t} batch={b} value={m:.2}");
                 }
             }
         }
