@@ -18,6 +18,8 @@
 
 use std::ops::Range;
 
+use super::{team, SendPtr};
+
 /// Columns of one panel of packed B.
 pub(crate) const NR: usize = 32;
 
@@ -147,10 +149,10 @@ pub(crate) unsafe fn gemm_raw(
     threads: usize,
 ) {
     let job = Job {
-        a: SharedPtr(a.cast_mut()),
+        a: SendPtr(a.cast_mut()),
         lda,
         b,
-        c: SharedPtr(c),
+        c: SendPtr(c),
         ldc,
         epilogue,
     };
@@ -163,42 +165,30 @@ pub(crate) unsafe fn gemm_raw(
     }
     // Split the rows into one band per thread when each gets a few row blocks, else the panels.
     let row_blocks = rows.div_ceil(mr);
-    let job = &job;
-    rayon::scope(|s| {
-        if row_blocks >= 2 * threads || panels < threads {
-            let band = row_blocks.div_ceil(threads) * mr;
-            for start in (0..rows).step_by(band) {
-                let end = (start + band).min(rows);
-                // SAFETY: the bands are disjoint rows of C, within the caller's contract.
-                s.spawn(move |_| unsafe { job.run(isa, start..end, 0..panels) });
-            }
-        } else {
-            let group = panels.div_ceil(threads);
-            for start in (0..panels).step_by(group) {
-                let end = (start + group).min(panels);
-                // SAFETY: the groups are disjoint columns of C, within the caller's contract.
-                s.spawn(move |_| unsafe { job.run(isa, 0..rows, start..end) });
-            }
-        }
-    });
+    if row_blocks >= 2 * threads || panels < threads {
+        let band = row_blocks.div_ceil(threads) * mr;
+        team::run(threads, |i| {
+            let (start, end) = ((i * band).min(rows), ((i + 1) * band).min(rows));
+            // SAFETY: the bands are disjoint rows of C, within the caller's contract.
+            unsafe { job.run(isa, start..end, 0..panels) };
+        });
+    } else {
+        let group = panels.div_ceil(threads);
+        team::run(threads, |i| {
+            let (start, end) = ((i * group).min(panels), ((i + 1) * group).min(panels));
+            // SAFETY: the groups are disjoint columns of C, within the caller's contract.
+            unsafe { job.run(isa, 0..rows, start..end) };
+        });
+    }
 }
-
-/// A pointer the threads of one product share; each writes its own part of C.
-#[derive(Clone, Copy)]
-struct SharedPtr(*mut f32);
-// SAFETY: only dereferenced inside `Job::run`, whose callers hand each thread disjoint parts of
-// C and only read A.
-unsafe impl Send for SharedPtr {}
-// SAFETY: as above.
-unsafe impl Sync for SharedPtr {}
 
 /// One product's operands.
 #[derive(Clone, Copy)]
 struct Job<'a> {
-    a: SharedPtr,
+    a: SendPtr,
     lda: usize,
     b: &'a Packed,
-    c: SharedPtr,
+    c: SendPtr,
     ldc: usize,
     epilogue: Epilogue<'a>,
 }
@@ -567,10 +557,10 @@ mod tests {
         let a = [1.0, 2.0, 3.0, 4.0, 5.0, 6.0];
         let b = Packed::new(&[1.0, 0.0, 0.0, 1.0, 1.0, 1.0], 3, 2);
         let job = Job {
-            a: SharedPtr(a.as_ptr().cast_mut()),
+            a: SendPtr(a.as_ptr().cast_mut()),
             lda: 3,
             b: &b,
-            c: SharedPtr(std::ptr::null_mut()),
+            c: SendPtr(std::ptr::null_mut()),
             ldc: 2,
             epilogue: Epilogue::None,
         };
@@ -581,7 +571,7 @@ mod tests {
         ] {
             let mut c = [f32::NAN; 4];
             let job = Job {
-                c: SharedPtr(c.as_mut_ptr()),
+                c: SendPtr(c.as_mut_ptr()),
                 epilogue,
                 ..job
             };

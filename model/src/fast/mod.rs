@@ -68,6 +68,7 @@ macro_rules! simd_dispatch {
 mod conv;
 mod gemm;
 mod pool;
+mod team;
 mod winograd;
 
 use conv::Conv;
@@ -134,9 +135,32 @@ pub(crate) fn par_rows(
         return f(0, out);
     }
     let band = rows.div_ceil(threads);
-    out.par_chunks_mut(band * row_len)
-        .enumerate()
-        .for_each(|(i, chunk)| f(i * band, chunk));
+    let len = out.len();
+    let out = SendPtr(out.as_mut_ptr());
+    team::run(threads, |i| {
+        let (start, end) = ((i * band * row_len).min(len), ((i + 1) * band * row_len).min(len));
+        if start < end {
+            // SAFETY: the bands are disjoint parts of `out`, which is borrowed mutably for the
+            // whole call.
+            let chunk = unsafe { std::slice::from_raw_parts_mut(out.get().add(start), end - start) };
+            f(i * band, chunk);
+        }
+    });
+}
+
+/// A pointer into a buffer whose disjoint parts the threads of one step write.
+#[derive(Clone, Copy)]
+pub(crate) struct SendPtr(pub(crate) *mut f32);
+// SAFETY: every user hands each thread a disjoint part of the buffer (or only reads it).
+unsafe impl Send for SendPtr {}
+// SAFETY: as above.
+unsafe impl Sync for SendPtr {}
+
+impl SendPtr {
+    /// The pointer (a method, so that closures capture the whole `SendPtr`).
+    pub(crate) fn get(self) -> *mut f32 {
+        self.0
+    }
 }
 
 /// Grows `buf` to at least `len` floats (never shrinks, so a workspace allocates only until it

@@ -21,10 +21,10 @@
 //! (`[ξ][tile][channel]`), so each gemm reads and writes dense matrices, and the 36 of them split
 //! across threads by position; the transforms split by tiles.
 
-use rayon::prelude::*;
+use std::sync::Mutex;
 
 use super::gemm::{gemm, Epilogue, Packed};
-use super::{par_rows, View};
+use super::{par_rows, team, SendPtr, View};
 
 /// Output pixels along a tile's side.
 const M: usize = 4;
@@ -146,11 +146,11 @@ impl Winograd {
                 input_transform(&pixels, &mut planes, local * ci);
             }
         };
-        if threads > 1 {
-            bands.into_par_iter().enumerate().for_each(transform);
-        } else {
-            bands.into_iter().enumerate().for_each(transform);
-        }
+        let bands: Vec<Mutex<Vec<&mut [f32]>>> = bands.into_iter().map(Mutex::new).collect();
+        team::run(bands.len(), |i| {
+            let mut planes = bands[i].lock().expect("each band has one thread");
+            transform((i, std::mem::take(&mut *planes)));
+        });
     }
 
     /// The 36 gemms `M_ξ = V_ξ U_ξ`, then `Y = Aᵀ M A` + bias through ReLU into `output`.
@@ -167,19 +167,20 @@ impl Winograd {
         let (ci, co) = (self.c_in, self.c_out);
         let v = &v[..XI * tiles * ci];
         let m = &mut m[..XI * tiles * co];
-        let product = |(xi, plane): (usize, &mut [f32])| {
-            let lhs = &v[xi * tiles * ci..][..tiles * ci];
-            gemm(tiles, lhs, ci, &self.u[xi], plane, co, Epilogue::None, 1);
-        };
+        let planes = SendPtr(m.as_mut_ptr());
         // The products are independent: on several threads, each takes its share of them.
-        if threads > 1 {
-            m.par_chunks_mut(tiles * co)
-                .enumerate()
-                .with_min_len(XI / threads)
-                .for_each(product);
-        } else {
-            m.chunks_mut(tiles * co).enumerate().for_each(product);
-        }
+        let per = XI.div_ceil(threads.max(1));
+        team::run(threads.max(1), |i| {
+            for xi in (i * per..(i + 1) * per).take_while(|&xi| xi < XI) {
+                let lhs = &v[xi * tiles * ci..][..tiles * ci];
+                // SAFETY: position ξ's plane of M (inside `m`, whose length was checked above
+                // by slicing) is written by this thread only.
+                let plane = unsafe {
+                    std::slice::from_raw_parts_mut(planes.get().add(xi * tiles * co), tiles * co)
+                };
+                gemm(tiles, lhs, ci, &self.u[xi], plane, co, Epilogue::None, 1);
+            }
+        });
 
         // Each image's output, in bands of tile rows (M image rows each), written in place.
         let m = &*m;

@@ -1,0 +1,181 @@
+//! A team of threads that run each layer's work together when one image is split across them.
+//!
+//! One forward pass of a single image is about a hundred short parallel steps (a gemm, a
+//! transform, a pool), 50–500 µs each. A rayon scope costs 13 µs on these machines when its
+//! worker is awake and up to 100 µs when it has gone to sleep between two steps; this team's
+//! workers instead spin on a counter for a while after each step (`SPIN`), so that the next step
+//! starts within a microsecond or so, and only then sleep on a condition variable.
+//!
+//! `run(threads, f)` calls `f(0) .. f(threads − 1)` once each, `f(0)` on the caller's thread,
+//! and returns when all have returned. If the team is busy (another caller, or a call from
+//! inside a step) the calls run one after another on the caller's thread instead: the result
+//! is the same, since every step's parts are independent.
+
+use std::cell::UnsafeCell;
+use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
+use std::sync::{Arc, Condvar, Mutex, OnceLock};
+use std::time::{Duration, Instant};
+
+/// How long an idle worker spins before it sleeps.
+const SPIN: Duration = Duration::from_micros(200);
+
+/// One step's work as the workers see it: a pointer to the caller's closure, valid until every
+/// worker has reported back.
+#[derive(Clone, Copy)]
+struct Step(*const (dyn Fn(usize) + Sync));
+// SAFETY: the closure is `Sync`, and the caller keeps it alive while workers use it.
+unsafe impl Send for Step {}
+
+struct Shared {
+    /// Bumped by the caller for every step.
+    epoch: AtomicUsize,
+    /// The current step (written by the caller before it bumps `epoch`).
+    step: UnsafeCell<Option<Step>>,
+    /// Workers that have finished the current step.
+    done: AtomicUsize,
+    /// Workers waiting on `wake`.
+    sleepers: AtomicUsize,
+    lock: Mutex<()>,
+    wake: Condvar,
+    /// Whether a step panicked on a worker.
+    panicked: AtomicBool,
+}
+
+// SAFETY: `step` is written only by the one caller holding `Team::busy`, before it publishes
+// the step with a release increment of `epoch`, and read by workers only after an acquire load
+// sees that increment; it is not written again until all of them have reported in `done`.
+unsafe impl Sync for Shared {}
+
+/// The workers (threads − 1 of them; the caller is the first member).
+pub(crate) struct Team {
+    shared: Arc<Shared>,
+    workers: usize,
+    busy: Mutex<()>,
+}
+
+impl Team {
+    fn new(workers: usize) -> Self {
+        let shared = Arc::new(Shared {
+            epoch: AtomicUsize::new(0),
+            step: UnsafeCell::new(None),
+            done: AtomicUsize::new(0),
+            sleepers: AtomicUsize::new(0),
+            lock: Mutex::new(()),
+            wake: Condvar::new(),
+            panicked: AtomicBool::new(false),
+        });
+        for index in 1..=workers {
+            let shared = Arc::clone(&shared);
+            std::thread::Builder::new()
+                .name(format!("topomap-team-{index}"))
+                .spawn(move || worker(&shared, index))
+                .expect("spawning a worker thread");
+        }
+        Self {
+            shared,
+            workers,
+            busy: Mutex::new(()),
+        }
+    }
+}
+
+fn worker(shared: &Shared, index: usize) {
+    let mut seen = 0;
+    loop {
+        // Wait for the next step: spin first, then sleep.
+        let start = Instant::now();
+        let mut spins = 0u32;
+        while shared.epoch.load(Ordering::Acquire) == seen {
+            std::hint::spin_loop();
+            spins = spins.wrapping_add(1);
+            if spins % 256 == 0 && start.elapsed() > SPIN {
+                let mut guard = shared.lock.lock().unwrap_or_else(|e| e.into_inner());
+                shared.sleepers.fetch_add(1, Ordering::SeqCst);
+                while shared.epoch.load(Ordering::SeqCst) == seen {
+                    guard = shared.wake.wait(guard).unwrap_or_else(|e| e.into_inner());
+                }
+                shared.sleepers.fetch_sub(1, Ordering::SeqCst);
+            }
+        }
+        seen = shared.epoch.load(Ordering::Acquire);
+        // SAFETY: the acquire load above saw the caller publish this step (see `Shared`).
+        let step = unsafe { *shared.step.get() }.expect("a published step");
+        // SAFETY: the caller keeps the closure alive until this worker bumps `done`.
+        let f = unsafe { &*step.0 };
+        if std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| f(index))).is_err() {
+            shared.panicked.store(true, Ordering::Relaxed);
+        }
+        shared.done.fetch_add(1, Ordering::Release);
+    }
+}
+
+/// The team for `threads` threads, started on first use.
+fn team(threads: usize) -> Option<&'static Team> {
+    static TEAM: OnceLock<Team> = OnceLock::new();
+    let team = TEAM.get_or_init(|| Team::new(rayon::current_num_threads().max(1) - 1));
+    (threads <= team.workers + 1).then_some(team)
+}
+
+/// Calls `f(i)` for every `i` in `0..threads` and returns when all calls have: on the team's
+/// threads when it is free, else one after another on this thread.
+pub(crate) fn run(threads: usize, f: impl Fn(usize) + Sync) {
+    let serial = |f: &dyn Fn(usize)| (0..threads).for_each(f);
+    if threads <= 1 {
+        return serial(&f);
+    }
+    let Some(team) = team(threads) else {
+        return serial(&f);
+    };
+    let Ok(_busy) = team.busy.try_lock() else {
+        return serial(&f);
+    };
+    let shared = &*team.shared;
+    // Workers with an index ≥ threads take part in the step but do nothing.
+    let f = |i: usize| {
+        if i < threads {
+            f(i)
+        }
+    };
+    let step: &(dyn Fn(usize) + Sync) = &f;
+    // SAFETY: erasing the lifetime is sound because this function does not return (nor unwind,
+    // see below) before every worker has finished with the step.
+    let step = Step(unsafe {
+        std::mem::transmute::<&(dyn Fn(usize) + Sync), *const (dyn Fn(usize) + Sync)>(step)
+    });
+    shared.done.store(0, Ordering::Relaxed);
+    // SAFETY: we hold `busy`, and no worker reads `step` until the epoch moves (see `Shared`).
+    unsafe { *shared.step.get() = Some(step) };
+    shared.epoch.fetch_add(1, Ordering::SeqCst);
+    if shared.sleepers.load(Ordering::SeqCst) > 0 {
+        let _guard = shared.lock.lock().unwrap_or_else(|e| e.into_inner());
+        shared.wake.notify_all();
+    }
+    let mine = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| f(0)));
+    while shared.done.load(Ordering::Acquire) < team.workers {
+        std::hint::spin_loop();
+    }
+    if mine.is_err() || shared.panicked.swap(false, Ordering::Relaxed) {
+        panic!("a step of the fast GoogLeNet path panicked");
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn every_part_runs_once_per_step_and_nested_steps_run_serially() {
+        let hits: Vec<AtomicUsize> = (0..4).map(|_| AtomicUsize::new(0)).collect();
+        for _ in 0..1000 {
+            run(2, |i| {
+                hits[i].fetch_add(1, Ordering::Relaxed);
+                // A step inside a step finds the team busy and runs on this thread.
+                run(2, |j| {
+                    hits[2 + j].fetch_add(1, Ordering::Relaxed);
+                });
+            });
+        }
+        let counts: Vec<usize> = hits.iter().map(|h| h.load(Ordering::Relaxed)).collect();
+        assert_eq!(counts, [1000, 1000, 2000, 2000]);
+    }
+}
