@@ -807,23 +807,3 @@ mod tests {
         }
     }
 }
-#[cfg(test)]
-mod probe {
-    use super::*;
-    #[test]
-    #[ignore]
-    fn probe_gflops() {
-        for (rows, k, n) in [(1200, 256, 256), (196, 480, 192), (3136, 64, 64), (3136, 64, 192), (49, 832, 384), (16, 160, 320), (4, 160, 320), (196, 144, 288), (12544, 147, 64)] {
-            let a = vec![1.0f32; rows * k];
-            let b = Packed::new(&vec![0.5f32; k * n], k, n);
-            let mut c = vec![0f32; rows * n];
-            let reps = (2e9 / (rows * k * n) as f64).max(1.0) as usize;
-            let t = std::time::Instant::now();
-            for _ in 0..reps {
-                gemm(rows, &a, k, &b, &mut c, n, Epilogue::None, 1);
-            }
-            let s = t.elapsed().as_secs_f64();
-            eprintln!("{rows}x{k}x{n}: {:.1} GFLOP/s", 2.0 * (rows * k * n * reps) as f64 / s / 1e9);
-        }
-    }
-}

@@ -138,11 +138,15 @@ pub(crate) fn par_rows(
     let len = out.len();
     let out = SendPtr(out.as_mut_ptr());
     team::run(threads, |i| {
-        let (start, end) = ((i * band * row_len).min(len), ((i + 1) * band * row_len).min(len));
+        let (start, end) = (
+            (i * band * row_len).min(len),
+            ((i + 1) * band * row_len).min(len),
+        );
         if start < end {
             // SAFETY: the bands are disjoint parts of `out`, which is borrowed mutably for the
             // whole call.
-            let chunk = unsafe { std::slice::from_raw_parts_mut(out.get().add(start), end - start) };
+            let chunk =
+                unsafe { std::slice::from_raw_parts_mut(out.get().add(start), end - start) };
             f(i * band, chunk);
         }
     });
@@ -182,6 +186,8 @@ struct Workspace {
     col: Vec<f32>,
     /// The max-pooled input of inception branch4.
     pool: Vec<f32>,
+    /// The 14 × 14 activations of the whole chunk, where the batched layers start.
+    mid: Vec<f32>,
 }
 
 /// An inception block: the merged 1×1 gemm, the two 3×3 convs and branch4's pool projection.
@@ -398,34 +404,27 @@ impl FastGoogLeNet {
         out: &mut [f32],
         threads: usize,
     ) -> candle_core::Result<()> {
-        let Workspace { a, b, col, pool } = ws;
-        let (scale, shift) = &self.transform;
-        // N x 3 x 224 x 224 → N x 224 x 224 x 3, transform_input applied on the way
-        let v = View::dense(n, h, w, 3);
-        conv::nchw_to_nhwc(x, (scale, shift), v, grow(pool, v.len()), threads);
-        let v = self.conv(&self.conv1, pool, v, col, a, threads);
-        // N x 112 x 112 x 64
-        let v = self.max_pool(a, v, (3, 2, 0), b, threads)?;
-        // N x 56 x 56 x 64
-        let v = self.conv(&self.conv2, b, v, col, a, threads);
-        // N x 56 x 56 x 64
-        let c3 = &self.conv3;
-        let (vl, ml) = c3.scratch_len(v.n, v.h, v.w);
-        let c3_out = View::dense(v.n, v.h, v.w, c3.c_out);
-        let (vs, ms) = (grow(col, vl), grow(pool, ml));
-        c3.forward(a, v, vs, ms, grow(b, c3_out.len()), c3_out, threads);
-        let v = c3_out;
-        // N x 56 x 56 x 192
-        let mut v = self.max_pool(b, v, (3, 2, 0), a, threads)?;
-        // N x 28 x 28 x 192
-        let [i3a, i3b, i4a, i4b, i4c, i4d, i4e, i5a, i5b] = &self.inception;
-        v = i3a.forward(a, v, b, col, pool, threads)?;
-        // N x 28 x 28 x 256
-        v = i3b.forward(b, v, a, col, pool, threads)?;
-        // N x 28 x 28 x 480
-        v = self.max_pool(a, v, (3, 2, 0), b, threads)?;
-        // N x 14 x 14 x 480
-        v = i4a.forward(b, v, a, col, pool, threads)?;
+        let Workspace {
+            a,
+            b,
+            col,
+            pool,
+            mid,
+        } = ws;
+        // The layers at 28 × 28 and above run one image at a time: their gemms have rows to
+        // spare, and a batch's Winograd scratch at 56 × 56 would spill from the caches to memory
+        // (tens of MB). From 14 × 14 on, the images run together, so that the gemms of the small
+        // layers get enough rows.
+        let image = 3 * h * w;
+        let mut v = View::dense(0, 0, 0, 0);
+        for (i, x) in x.chunks_exact(image).take(n).enumerate() {
+            let one = self.head(x, (h, w), a, b, col, pool, threads)?;
+            let len = one.len();
+            grow(mid, n * len)[i * len..][..len].copy_from_slice(&a[..len]);
+            v = View { n, ..one };
+        }
+        let [_, _, i4a, i4b, i4c, i4d, i4e, i5a, i5b] = &self.inception;
+        v = i4a.forward(mid, v, a, col, pool, threads)?;
         // N x 14 x 14 x 512
         v = i4b.forward(a, v, b, col, pool, threads)?;
         // N x 14 x 14 x 512
@@ -443,6 +442,50 @@ impl FastGoogLeNet {
         // N x 7 x 7 x 1024 → AdaptiveAvgPool2d((1, 1)) and flatten: N x 1024
         pool::global_avg_pool(b, v, out);
         Ok(())
+    }
+
+    /// The layers up to inception 3b and the pool after it, for one image: its dense
+    /// 14 × 14 × 480 activation ends in `a`.
+    #[allow(clippy::too_many_arguments)]
+    fn head(
+        &self,
+        x: &[f32],
+        (h, w): (usize, usize),
+        a: &mut Vec<f32>,
+        b: &mut Vec<f32>,
+        col: &mut Vec<f32>,
+        pool: &mut Vec<f32>,
+        threads: usize,
+    ) -> candle_core::Result<View> {
+        let (scale, shift) = &self.transform;
+        // 1 x 3 x 224 x 224 → 1 x 224 x 224 x 3, transform_input applied on the way
+        let v = View::dense(1, h, w, 3);
+        conv::nchw_to_nhwc(x, (scale, shift), v, grow(pool, v.len()), threads);
+        let v = self.conv(&self.conv1, pool, v, col, a, threads);
+        // 1 x 112 x 112 x 64
+        let v = self.max_pool(a, v, (3, 2, 0), b, threads)?;
+        // 1 x 56 x 56 x 64
+        let v = self.conv(&self.conv2, b, v, col, a, threads);
+        // 1 x 56 x 56 x 64
+        let c3 = &self.conv3;
+        let (vl, ml) = c3.scratch_len(v.n, v.h, v.w);
+        let c3_out = View::dense(v.n, v.h, v.w, c3.c_out);
+        let (vs, ms) = (grow(col, vl), grow(pool, ml));
+        c3.forward(a, v, vs, ms, grow(b, c3_out.len()), c3_out, threads);
+        let v = c3_out;
+        // 1 x 56 x 56 x 192
+        let mut v = self.max_pool(b, v, (3, 2, 0), a, threads)?;
+        // 1 x 28 x 28 x 192
+        let [i3a, i3b, ..] = &self.inception;
+        v = i3a.forward(a, v, b, col, pool, threads)?;
+        // 1 x 28 x 28 x 256
+        v = i3b.forward(b, v, a, col, pool, threads)?;
+        // 1 x 28 x 28 x 480
+        self.max_pool(a, v, (3, 2, 0), b, threads)?;
+        // 1 x 14 x 14 x 480, dense, in b: moved to a for the caller
+        let v = pool::max_pool_view(v, 3, 2, 0)?;
+        std::mem::swap(a, b);
+        Ok(v)
     }
 
     fn conv(
