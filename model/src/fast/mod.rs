@@ -167,6 +167,31 @@ impl SendPtr {
     }
 }
 
+/// Channels the element-wise loops take at a time: one AVX-512 register of f32.
+pub(crate) const LANES: usize = 16;
+
+/// `lanes[..src.len()] = src`; a full register's worth as one fixed-size move, since a
+/// variable-length copy becomes a call to memcpy.
+#[inline(always)]
+pub(crate) fn load(lanes: &mut [f32; LANES], src: &[f32]) {
+    match <&[f32; LANES]>::try_from(src) {
+        Ok(full) => *lanes = *full,
+        Err(_) => lanes[..src.len()].copy_from_slice(src),
+    }
+}
+
+/// `dst = lanes[..dst.len()]`, as [`load`].
+#[inline(always)]
+pub(crate) fn store(dst: &mut [f32], lanes: &[f32; LANES]) {
+    match <&mut [f32; LANES]>::try_from(&mut *dst) {
+        Ok(full) => *full = *lanes,
+        Err(_) => {
+            let n = dst.len();
+            dst.copy_from_slice(&lanes[..n]);
+        }
+    }
+}
+
 /// Grows `buf` to at least `len` floats (never shrinks, so a workspace allocates only until it
 /// has seen its largest batch) and returns its first `len`.
 fn grow(buf: &mut Vec<f32>, len: usize) -> &mut [f32] {

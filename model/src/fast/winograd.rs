@@ -24,7 +24,7 @@
 use std::sync::Mutex;
 
 use super::gemm::{gemm, Epilogue, Packed};
-use super::{par_rows, team, SendPtr, View};
+use super::{load, par_rows, store, team, SendPtr, View, LANES};
 
 /// Output pixels along a tile's side.
 const M: usize = 4;
@@ -32,8 +32,6 @@ const M: usize = 4;
 const T: usize = 6;
 /// Positions of a transformed tile.
 const XI: usize = T * T;
-/// Channels transformed together: one AVX-512 register of f32.
-const LANES: usize = 16;
 
 /// A 3×3 conv (stride 1, padding 1) with its BatchNorm folded in, its kernel transformed once.
 #[derive(Debug, Clone)]
@@ -211,28 +209,6 @@ impl Winograd {
     }
 }
 
-/// `lanes[..src.len()] = src`; a full register's worth as one fixed-size move, since a
-/// variable-length copy becomes a call to memcpy.
-#[inline(always)]
-fn load(lanes: &mut [f32; LANES], src: &[f32]) {
-    match <&[f32; LANES]>::try_from(src) {
-        Ok(full) => *lanes = *full,
-        Err(_) => lanes[..src.len()].copy_from_slice(src),
-    }
-}
-
-/// `dst = lanes[..dst.len()]`, as [`load`].
-#[inline(always)]
-fn store(dst: &mut [f32], lanes: &[f32; LANES]) {
-    match <&mut [f32; LANES]>::try_from(&mut *dst) {
-        Ok(full) => *full = *lanes,
-        Err(_) => {
-            let n = dst.len();
-            dst.copy_from_slice(&lanes[..n]);
-        }
-    }
-}
-
 /// `G g Gᵀ` for one 3×3 kernel (row-major), computed in f64 and rounded once.
 fn kernel_transform(g: &[f32; 9]) -> [f32; XI] {
     const G: [[f64; 3]; T] = [
@@ -288,6 +264,14 @@ fn a_t(m: &[[f32; LANES]; T]) -> [[f32; LANES]; M] {
     y
 }
 
+/// Sixteen channels of `src` from `start`, zero past its end.
+#[inline(always)]
+fn lanes(src: &[f32], start: usize, len: usize) -> [f32; LANES] {
+    let mut v = [0f32; LANES];
+    load(&mut v, &src[start..start + len]);
+    v
+}
+
 simd_dispatch! {
     /// `Bᵀ d B` of one 6×6 tile, for all its channels: `pixels[r][col]` holds the channels of
     /// the tile's pixel (r, col); position ξ goes to `planes[ξ][at ..]`.
@@ -296,20 +280,23 @@ simd_dispatch! {
         let mut start = 0;
         while start < c {
             let len = LANES.min(c - start);
-            // Bᵀ d: combine the rows of each column.
-            let mut t = [[[0f32; LANES]; T]; T];
-            for col in 0..T {
+            // Bᵀ d, column by column (the arrays are built whole: no zeroing pass).
+            let mut columns = [[[0f32; LANES]; T]; T];
+            for (col, column) in columns.iter_mut().enumerate() {
                 let mut d = [[0f32; LANES]; T];
                 for (r, d) in d.iter_mut().enumerate() {
-                    load(d, &pixels[r][col][start..start + len]);
+                    *d = lanes(pixels[r][col], start, len);
                 }
-                for (r, v) in b_t(&d).into_iter().enumerate() {
-                    t[r][col] = v;
-                }
+                *column = b_t(&d);
             }
             // (Bᵀ d) B: combine the columns of each row.
-            for (r, row) in t.iter().enumerate() {
-                for (j, v) in b_t(row).iter().enumerate() {
+            for r in 0..T {
+                let mut row = [[0f32; LANES]; T];
+                for (col, v) in row.iter_mut().enumerate() {
+                    *v = columns[col][r];
+                }
+                let row = b_t(&row);
+                for (j, v) in row.iter().enumerate() {
                     let to = at + start;
                     store(&mut planes[r * T + j][to..to + len], v);
                 }
@@ -333,22 +320,23 @@ simd_dispatch! {
         let mut start = 0;
         while start < c {
             let len = LANES.min(c - start);
-            // Aᵀ M: combine the rows of each column.
-            let mut s = [[[0f32; LANES]; T]; M];
-            for col in 0..T {
-                let mut mm = [[0f32; LANES]; T];
-                for (r, mm) in mm.iter_mut().enumerate() {
-                    load(mm, &planes[r * T + col][start..start + len]);
+            // Aᵀ M, column by column.
+            let mut columns = [[[0f32; LANES]; M]; T];
+            for (col, column) in columns.iter_mut().enumerate() {
+                let mut m = [[0f32; LANES]; T];
+                for (r, m) in m.iter_mut().enumerate() {
+                    *m = lanes(planes[r * T + col], start, len);
                 }
-                for (r, v) in a_t(&mm).into_iter().enumerate() {
-                    s[r][col] = v;
-                }
+                *column = a_t(&m);
             }
-            let mut b = [0f32; LANES];
-            load(&mut b, &bias[start..start + len]);
+            let b = lanes(bias, start, len);
             // (Aᵀ M) A, + bias, ReLU.
-            for (dy, row) in s.iter().enumerate() {
-                for (dx, y) in a_t(row).iter().enumerate() {
+            for dy in 0..M {
+                let mut row = [[0f32; LANES]; T];
+                for (col, v) in row.iter_mut().enumerate() {
+                    *v = columns[col][dy];
+                }
+                for (dx, y) in a_t(&row).iter().enumerate() {
                     if let Some(at) = at[dy][dx] {
                         let mut out = [0f32; LANES];
                         for l in 0..LANES {
