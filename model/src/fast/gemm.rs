@@ -163,9 +163,11 @@ pub(crate) unsafe fn gemm_raw(
         // SAFETY: the caller's contract covers all rows and panels.
         return unsafe { job.run(isa, 0..rows, 0..panels) };
     }
-    // Split the rows into one band per thread when each gets a few row blocks, else the panels.
+    // Split whichever of row blocks and panels divides more evenly among the threads (the
+    // slowest thread sets the pace); rows on a tie, since then the threads share B's panels.
     let row_blocks = rows.div_ceil(mr);
-    if row_blocks >= 2 * threads || panels < threads {
+    let slowest = |parts: usize| parts.div_ceil(threads) as f64 / (parts as f64 / threads as f64);
+    if slowest(row_blocks) <= slowest(panels) {
         let band = row_blocks.div_ceil(threads) * mr;
         team::run(threads, |i| {
             let (start, end) = ((i * band).min(rows), ((i + 1) * band).min(rows));
