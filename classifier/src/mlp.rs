@@ -202,7 +202,7 @@ impl PlaceModel {
     /// Class and probabilities of each of the `n` feature vectors stored row-major in `features`.
     pub fn predict(&self, features: &[f32], n: usize) -> Result<Vec<Prediction>, Error> {
         let m = self.input_dim();
-        if n == 0 || features.len() % n != 0 {
+        if n == 0 || !features.len().is_multiple_of(n) {
             if n == 0 && features.is_empty() {
                 return Ok(Vec::new());
             }

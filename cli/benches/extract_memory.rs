@@ -6,6 +6,7 @@
 //! features (plus the image name) per image.
 //!
 //!     cargo bench -p topomap-cli --bench extract_memory -- [--images 1000,10000] [--batch 8] [--threads 2]
+//!         [--size 640x480]
 
 use std::fs;
 use std::os::unix::process::ExitStatusExt;
@@ -22,6 +23,8 @@ struct Options {
     images: Vec<usize>,
     batch: usize,
     threads: usize,
+    /// Width and height of the JPEGs.
+    size: (u32, u32),
 }
 
 fn parse_options() -> Options {
@@ -29,6 +32,7 @@ fn parse_options() -> Options {
         images: vec![1000, 10_000],
         batch: 8,
         threads: 2,
+        size: (640, 480),
     };
     let mut args = std::env::args().skip(1);
     while let Some(arg) = args.next() {
@@ -45,6 +49,14 @@ fn parse_options() -> Options {
             }
             "--batch" => opts.batch = value().parse().expect("--batch takes a number"),
             "--threads" => opts.threads = value().parse().expect("--threads takes a number"),
+            "--size" => {
+                let v = value();
+                let (w, h) = v.split_once('x').expect("--size takes WIDTHxHEIGHT");
+                opts.size = (
+                    w.parse().expect("--size takes WIDTHxHEIGHT"),
+                    h.parse().expect("--size takes WIDTHxHEIGHT"),
+                );
+            }
             // `cargo bench` passes --bench; anything else is a mistake worth stopping on.
             "--bench" => {}
             other => panic!("unknown argument {other}"),
@@ -53,9 +65,9 @@ fn parse_options() -> Options {
     opts
 }
 
-/// A smooth, seeded 640×480 picture: JPEG decoding costs what a camera frame costs.
-fn write_image(path: &Path, seed: u32) {
-    let img = RgbImage::from_fn(640, 480, |x, y| {
+/// A smooth, seeded picture: JPEG decoding costs what a camera frame costs.
+fn write_image(path: &Path, seed: u32, (width, height): (u32, u32)) {
+    let img = RgbImage::from_fn(width, height, |x, y| {
         let v = |k: u32| ((x * (k + seed) + y * (2 * k + 1) + seed * 37) % 256) as u8;
         Rgb([v(1), v(2), v(3)])
     });
@@ -100,7 +112,11 @@ fn main() {
     let exe = env!("CARGO_BIN_EXE_topomap");
     let dir = tempfile::tempdir().expect("temporary directory");
     for k in 0..DISTINCT_IMAGES {
-        write_image(&dir.path().join(format!("img{k}.jpeg")), k as u32);
+        write_image(
+            &dir.path().join(format!("img{k}.jpeg")),
+            k as u32,
+            opts.size,
+        );
     }
     let weights = dir.path().join("weights.safetensors");
     let status = Command::new(exe)

@@ -7,7 +7,6 @@
 
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
-use std::sync::mpsc;
 
 use anyhow::{Context, Result};
 use candle_core::{Device, Tensor};
@@ -175,6 +174,17 @@ pub enum Network {
 }
 
 impl Network {
+    /// The `n` × 1024 features of `n` normalized 3 × 224 × 224 images laid out one after another.
+    pub fn features_nchw(&self, pixels: &[f32], n: usize) -> Result<Vec<f32>> {
+        Ok(match self {
+            Self::Fast(net) => net.features_nchw(pixels, (n, 224, 224))?,
+            Self::Reference(net) => {
+                let x = Tensor::from_slice(pixels, (n, 3, 224, 224), &Device::Cpu)?;
+                net.features(&x)?.flatten_all()?.to_vec1::<f32>()?
+            }
+        })
+    }
+
     /// The N×1024 features of an N×3×224×224 normalized batch.
     pub fn features(&self, x: &Tensor) -> Result<Tensor, topomap_model::Error> {
         match self {
@@ -202,59 +212,67 @@ pub fn load_network_with(weights: &Path, reference: bool) -> Result<Network> {
 
 /// GoogLeNet features of every image of `dataset`, with its positions and labels.
 ///
-/// Decoding and preprocessing run on a thread of their own, a batch ahead of the network, so the two overlap.
-/// Memory stays bounded by two batches of images whatever the dataset's size (plus the features themselves,
-/// 4 KiB per image).
+/// The next batch is decoded and preprocessed while the network runs on this one: both are tasks
+/// of the same thread pool, so whichever core is free takes the next piece of either, and no core
+/// idles while the other still has images to decode or to run. Memory stays bounded by two
+/// batches of images whatever the dataset's size (plus the features themselves, 4 KiB per image).
 pub fn extract(net: &Network, dataset: &Dataset, opts: &ExtractOptions) -> Result<Frames> {
+    use rayon::prelude::*;
     let batch = opts.batch.max(1);
     let bar = progress::bar(dataset.images.len() as u64, "extracting");
-    let (tx, rx) = mpsc::sync_channel::<Vec<(usize, Result<Vec<f32>, preprocess::Error>)>>(1);
     let mut features = Vec::with_capacity(dataset.images.len() * FEATURE_DIM);
     let mut kept = Vec::with_capacity(dataset.images.len());
     let mut skipped = Vec::new();
-    std::thread::scope(|scope| -> Result<()> {
-        // The producer owns `tx`: when it is done (or the network side hung up), the channel closes.
-        scope.spawn(move || {
-            for (start, chunk) in dataset.images.chunks(batch).enumerate() {
-                let items = chunk
-                    .iter()
-                    .enumerate()
-                    .map(|(i, path)| {
-                        (
-                            start * batch + i,
-                            preprocess::load_rgb(path).map(|img| preprocess::preprocess(&img)),
-                        )
-                    })
-                    .collect();
-                if tx.send(items).is_err() {
-                    return; // the network side stopped on an error
-                }
-            }
-        });
-        for items in rx {
-            let count = items.len() as u64;
-            let mut pixels = Vec::with_capacity(items.len() * TENSOR_LEN);
-            let mut rows = Vec::with_capacity(items.len());
-            for (k, item) in items {
-                match item {
-                    Ok(x) => {
-                        pixels.extend_from_slice(&x);
-                        rows.push(k);
+    let chunks: Vec<&[PathBuf]> = dataset.images.chunks(batch).collect();
+    // A batch's pixels, decoded straight into their slots of the network's input, and what
+    // went wrong with each image.
+    type Decoded = (Vec<f32>, Vec<Result<(), preprocess::Error>>);
+    let decode = |c: usize| -> Decoded {
+        let Some(chunk) = chunks.get(c) else {
+            return (Vec::new(), Vec::new());
+        };
+        let mut pixels = vec![0f32; chunk.len() * TENSOR_LEN];
+        let results = pixels
+            .par_chunks_mut(TENSOR_LEN)
+            .zip(chunk.par_iter())
+            .map(|(out, path)| {
+                preprocess::load_rgb(path).map(|img| preprocess::preprocess_into(&img, out))
+            })
+            .collect();
+        (pixels, results)
+    };
+    let mut next = decode(0);
+    for c in 0..chunks.len() {
+        let (mut pixels, results) = std::mem::take(&mut next);
+        let count = results.len() as u64;
+        let mut rows = Vec::with_capacity(results.len());
+        for (i, result) in results.into_iter().enumerate() {
+            match result {
+                Ok(()) => {
+                    // Close the gaps left by skipped images.
+                    let to = rows.len() * TENSOR_LEN;
+                    if to != i * TENSOR_LEN {
+                        pixels.copy_within(i * TENSOR_LEN..(i + 1) * TENSOR_LEN, to);
                     }
-                    Err(e) if opts.skip_bad => skipped.push(format!("{e:#}")),
-                    Err(e) => return Err(bad(e)),
+                    rows.push(c * batch + i);
                 }
+                Err(e) if opts.skip_bad => skipped.push(format!("{e:#}")),
+                Err(e) => return Err(bad(e)),
             }
-            if !rows.is_empty() {
-                let x = Tensor::from_vec(pixels, (rows.len(), 3, 224, 224), &Device::Cpu)?;
-                let f = net.features(&x)?.flatten_all()?.to_vec1::<f32>()?;
-                features.extend_from_slice(&f);
-                kept.extend(rows);
-            }
-            bar.inc(count);
         }
-        Ok(())
-    })?;
+        pixels.truncate(rows.len() * TENSOR_LEN);
+        let run = || -> Result<Vec<f32>> {
+            if rows.is_empty() {
+                return Ok(Vec::new());
+            }
+            net.features_nchw(&pixels, rows.len())
+        };
+        let (f, decoded) = rayon::join(run, || decode(c + 1));
+        features.extend_from_slice(&f?);
+        kept.extend(rows);
+        next = decoded;
+        bar.inc(count);
+    }
     bar.finish_and_clear();
     if !skipped.is_empty() {
         status!(

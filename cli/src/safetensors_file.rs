@@ -33,7 +33,7 @@ pub fn serialize(tensors: &[Entry], metadata: &BTreeMap<String, String>) -> Vec<
         offset = end;
     }
     let mut text = serde_json::to_string(&Value::Object(header)).expect("header serializes");
-    while text.len() % 8 != 0 {
+    while !text.len().is_multiple_of(8) {
         text.push(' ');
     }
     let mut bytes = Vec::with_capacity(8 + text.len() + offset);

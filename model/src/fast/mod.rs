@@ -365,13 +365,31 @@ impl FastGoogLeNet {
         }
         let (n, _, h, w) = x.dims4()?;
         let pixels = x.flatten_all()?.to_vec1::<f32>()?;
+        let out = self.features_nchw(&pixels, (n, h, w))?;
+        Ok(Tensor::from_vec(out, (n, FEATURE_DIM), &Device::Cpu)?)
+    }
+
+    /// [`FastGoogLeNet::features`] on a plain buffer: `pixels` holds `n` images of 3 × `h` × `w`
+    /// floats (NCHW), the result `n` rows of 1024. Saves the tensor's copies when the caller
+    /// fills the buffer itself.
+    pub fn features_nchw(
+        &self,
+        pixels: &[f32],
+        (n, h, w): (usize, usize, usize),
+    ) -> Result<Vec<f32>, Error> {
+        if pixels.len() != n * 3 * h * w {
+            return Err(Error::InputShape {
+                shape: vec![pixels.len()],
+                dtype: DType::F32,
+            });
+        }
         let mut out = vec![0f32; n * FEATURE_DIM];
         let threads = rayon::current_num_threads().max(1);
         let image = 3 * h * w;
         if n >= threads && threads > 1 {
             // One chunk per thread, sizes differing by at most one image.
             let mut jobs = Vec::with_capacity(threads);
-            let (mut xs, mut outs) = (pixels.as_slice(), out.as_mut_slice());
+            let (mut xs, mut outs) = (pixels, out.as_mut_slice());
             for t in 0..threads {
                 let images = (n - t).div_ceil(threads);
                 let (x, rest) = xs.split_at(images * image);
@@ -382,9 +400,9 @@ impl FastGoogLeNet {
             jobs.into_par_iter()
                 .try_for_each(|(images, x, o)| self.run_chunk(x, (images, h, w), o, 1))?;
         } else {
-            self.run_chunk(&pixels, (n, h, w), &mut out, threads)?;
+            self.run_chunk(pixels, (n, h, w), &mut out, threads)?;
         }
-        Ok(Tensor::from_vec(out, (n, FEATURE_DIM), &Device::Cpu)?)
+        Ok(out)
     }
 
     /// The ImageNet logits (N×1000) of a batch laid out as for [`FastGoogLeNet::features`].

@@ -1,0 +1,163 @@
+//! End-to-end extraction against the network alone: the issue asks that `topomap extract` on JPEGs
+//! (decode + resize + crop + normalize + CNN) sustain ≥ 90 % of the CNN-only rate.
+//!
+//! In one process, with deterministic random weights and a dataset of N JPEGs (a handful of
+//! distinct seeded pictures, repeated), each round times
+//!
+//! - `cnn`: the network alone on the same N images, already preprocessed, in batches of `--batch`;
+//! - `end-to-end`: `features::extract` on the dataset, as `topomap extract` runs it;
+//!
+//! back to back, so that both see the same spell of this shared machine; the ratio is the median
+//! of the rounds' ratios.
+//!
+//!     cargo bench -p topomap-cli --bench extract_pipeline -- [--images 400] [--batch 8]
+//!         [--size 640x480] [--rounds 5]
+//!
+//! The thread count is the machine's (set `RAYON_NUM_THREADS` to change it).
+
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+use candle_core::{Device, Tensor};
+use image::{Rgb, RgbImage};
+use topomap_cli::dataset::Dataset;
+use topomap_cli::features::{self, ExtractOptions};
+use topomap_model::preprocess::{load_rgb, preprocess, TENSOR_LEN};
+use topomap_model::random_weights::write_googlenet_weights;
+
+const DISTINCT_IMAGES: usize = 16;
+
+struct Options {
+    images: usize,
+    batch: usize,
+    size: (u32, u32),
+    rounds: usize,
+}
+
+fn parse_options() -> Options {
+    let mut opts = Options {
+        images: 400,
+        batch: 8,
+        size: (640, 480),
+        rounds: 5,
+    };
+    let mut args = std::env::args().skip(1);
+    while let Some(arg) = args.next() {
+        let mut value = || args.next().unwrap_or_else(|| panic!("{arg} needs a value"));
+        match arg.as_str() {
+            "--images" => opts.images = value().parse().expect("--images takes a number"),
+            "--batch" => opts.batch = value().parse().expect("--batch takes a number"),
+            "--rounds" => opts.rounds = value().parse().expect("--rounds takes a number"),
+            "--size" => {
+                let v = value();
+                let parse = |s: &str| s.parse().expect("--size takes WIDTHxHEIGHT");
+                let (w, h) = v.split_once('x').expect("--size takes WIDTHxHEIGHT");
+                opts.size = (parse(w), parse(h));
+            }
+            "--bench" => {}
+            other => panic!("unknown argument {other}"),
+        }
+    }
+    assert!(
+        opts.images > 0 && opts.batch > 0 && opts.rounds > 0,
+        "counts must be positive"
+    );
+    opts
+}
+
+/// A smooth, seeded picture, as in extract_memory.rs: it decodes like a camera frame.
+fn write_image(path: &Path, seed: u32, (width, height): (u32, u32)) {
+    let img = RgbImage::from_fn(width, height, |x, y| {
+        let v = |k: u32| ((x * (k + seed) + y * (2 * k + 1) + seed * 37) % 256) as u8;
+        Rgb([v(1), v(2), v(3)])
+    });
+    img.save(path).expect("write a benchmark image");
+}
+
+fn median(mut v: Vec<f64>) -> f64 {
+    v.sort_by(f64::total_cmp);
+    let n = v.len();
+    if n % 2 == 1 {
+        v[n / 2]
+    } else {
+        (v[n / 2 - 1] + v[n / 2]) / 2.0
+    }
+}
+
+fn main() {
+    let opts = parse_options();
+    let dir = tempfile::tempdir().expect("temporary directory");
+    let distinct: Vec<PathBuf> = (0..DISTINCT_IMAGES)
+        .map(|k| {
+            let path = dir.path().join(format!("img{k}.jpeg"));
+            write_image(&path, k as u32, opts.size);
+            path
+        })
+        .collect();
+    let weights = dir.path().join("weights.safetensors");
+    write_googlenet_weights(&weights, 0).expect("write random weights");
+    let net = features::load_network(&weights).expect("load the network");
+    let images: Vec<PathBuf> = (0..opts.images)
+        .map(|k| distinct[k % DISTINCT_IMAGES].clone())
+        .collect();
+    let dataset = Dataset {
+        source: dir.path().to_owned(),
+        positions: (0..opts.images)
+            .flat_map(|k| [k as f64 * 0.1, 0.0])
+            .collect(),
+        position_dims: 2,
+        images,
+        labels: Default::default(),
+    };
+    let extract_opts = ExtractOptions {
+        weights,
+        batch: opts.batch,
+        skip_bad: false,
+    };
+    // The network's input for every batch, decoded once, outside the timing.
+    let pixels: Vec<f32> = dataset
+        .images
+        .iter()
+        .flat_map(|p| preprocess(&load_rgb(p).expect("decode a benchmark image")))
+        .collect();
+    let batches: Vec<Tensor> = pixels
+        .chunks(opts.batch * TENSOR_LEN)
+        .map(|c| {
+            let n = c.len() / TENSOR_LEN;
+            Tensor::from_slice(c, (n, 3, 224, 224), &Device::Cpu).expect("a batch tensor")
+        })
+        .collect();
+    let (w, h) = opts.size;
+    let threads = rayon::current_num_threads();
+    println!(
+        "# {} {w}x{h} JPEGs, batch {}, {threads} threads, {} rounds",
+        opts.images, opts.batch, opts.rounds
+    );
+    let (mut cnn, mut e2e, mut ratios) = (Vec::new(), Vec::new(), Vec::new());
+    // One untimed pass of each warms the buffers and the page cache.
+    features::extract(&net, &dataset, &extract_opts).expect("extract");
+    for round in 0..opts.rounds {
+        let t = Instant::now();
+        for x in &batches {
+            drop(net.features(x).expect("features"));
+        }
+        let c = opts.images as f64 / t.elapsed().as_secs_f64();
+        let t = Instant::now();
+        let frames = features::extract(&net, &dataset, &extract_opts).expect("extract");
+        let e = opts.images as f64 / t.elapsed().as_secs_f64();
+        assert_eq!(frames.len(), opts.images);
+        println!(
+            "round={round} cnn_img_per_s={c:.1} end_to_end_img_per_s={e:.1} ratio={:.3}",
+            e / c
+        );
+        cnn.push(c);
+        e2e.push(e);
+        ratios.push(e / c);
+    }
+    println!(
+        "median cnn_img_per_s={:.1} end_to_end_img_per_s={:.1} ratio={:.3}",
+        median(cnn),
+        median(e2e),
+        median(ratios)
+    );
+}
