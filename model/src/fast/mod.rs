@@ -1,25 +1,30 @@
 //! A layout-aware GoogLeNet inference path for the CPU: the same function as
-//! [`crate::googlenet`], computed with fewer passes over memory.
+//! [`crate::googlenet`], computed with fewer passes over memory and a quarter of the 3×3 work.
 //!
 //! - Activations stay NHWC across layers (a pixels × channels matrix), so a 1×1 conv is one gemm
 //!   on the activation itself, with no im2col and no layout change per call.
-//! - Each BatchNorm is folded into its conv at load time, and the weights are packed once as the
-//!   gemm's right-hand matrix; bias and ReLU are one pass over the gemm's fresh output.
+//! - Each BatchNorm is folded into its conv at load time, and the weights are packed once into
+//!   the panels the gemm's micro-kernel streams ([`gemm`]); bias and ReLU are applied as each
+//!   block of the output leaves the registers.
 //! - The three 1×1 convs of an inception block that read the block's input (branch1, and the
 //!   reductions of branch2 and branch3) are one gemm. Its output columns sit at the front of the
 //!   block's output matrix, laid out `[reduce2 | reduce3 | branch1 | branch2 | branch3 | branch4]`:
 //!   every branch writes straight into its channel slice (the gemm takes a row stride), so there
 //!   is no concatenation copy, and the next layer reads columns `reduce2 + reduce3 ..` in place.
-//! - The 3×3 convs (two thirds of the network's FLOPs) run as Winograd F(2×2, 3×3): 16 gemms
-//!   on transformed tiles, 2.25× fewer multiplications ([`winograd`]). The strided 7×7 conv1
+//! - The 3×3 convs (two thirds of the network's FLOPs) run as Winograd F(4×4, 3×3): 36 gemms
+//!   on transformed tiles, 4× fewer multiplications ([`winograd`]). The strided 7×7 conv1
 //!   gathers its patches (im2col: one copy per kernel row in NHWC) and runs one gemm.
 //! - The max-pools run across channels in SIMD lanes.
+//! - The layers down to inception 3b run one image at a time (their Winograd scratch for a
+//!   whole batch would spill to memory); from 14 × 14 on, the images of a chunk run together, so
+//!   that the small layers' gemms get enough rows.
 //! - Buffers live in a pool of workspaces that grow to the largest batch seen and are reused.
 //! - Threads: a batch of at least as many images as threads is split into one chunk per thread,
 //!   each run start to end on its own thread (no synchronisation inside the network); a smaller
-//!   batch runs as one chunk whose gemms and memory passes are split across the threads.
+//!   batch runs as one chunk whose gemms and memory passes are split across a team of spinning
+//!   threads ([`team`]), since a rayon scope per step costs more than many of the steps.
 //!
-//! The gemm is the `gemm` crate's, which picks its AVX-512, AVX2 or SSE kernels at run time; the
+//! The gemm's micro-kernels (AVX-512, AVX2 + FMA, portable) are chosen at run time; the
 //! element-wise loops here are compiled for AVX-512 and AVX2 as well and chosen the same way
 //! ([`simd_dispatch!`]), so the binary runs, and stays fast, on any x86-64 CPU.
 
