@@ -157,3 +157,16 @@ fn bad_inputs_are_rejected_with_their_shape() {
     let err = fast().classify_features(&f).unwrap_err();
     assert!(matches!(&err, Error::FeatureShape { .. }), "{err}");
 }
+
+#[test]
+fn an_empty_batch_has_no_features_and_a_short_buffer_is_refused() {
+    let x = Tensor::zeros((0, 3, 224, 224), DType::F32, &Device::Cpu).unwrap();
+    assert_eq!(fast().features(&x).unwrap().dims(), [0, FEATURE_DIM]);
+    // One image needs 3 · 224 · 224 floats; one short is an input-shape error naming the length.
+    let pixels = vec![0f32; 3 * 224 * 224 - 1];
+    let err = fast().features_nchw(&pixels, (1, 224, 224)).unwrap_err();
+    assert!(
+        matches!(&err, Error::InputShape { shape, .. } if shape == &[3 * 224 * 224 - 1]),
+        "{err}"
+    );
+}

@@ -389,6 +389,9 @@ impl FastGoogLeNet {
             });
         }
         let mut out = vec![0f32; n * FEATURE_DIM];
+        if n == 0 {
+            return Ok(out);
+        }
         let threads = rayon::current_num_threads().max(1);
         let image = 3 * h * w;
         if n >= threads && threads > 1 {
