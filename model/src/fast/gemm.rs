@@ -131,14 +131,14 @@ pub(crate) fn gemm(
     }
 }
 
-/// [`gemm`] on raw pointers, for callers whose threads write disjoint columns of one matrix.
+/// [`gemm`] on raw pointers.
 ///
 /// # Safety
 /// `a` must be valid for reads of `rows` rows of `b.k` floats at stride `lda`, `c` for writes
 /// of `rows` rows of `b.n` floats at stride `ldc`, with no other access to those C elements
 /// during the call; `lda ≥ b.k`, `ldc ≥ b.n`; a bias holds `b.n` floats.
 #[allow(clippy::too_many_arguments)]
-pub(crate) unsafe fn gemm_raw(
+unsafe fn gemm_raw(
     rows: usize,
     a: *const f32,
     lda: usize,
@@ -219,6 +219,25 @@ impl Isa {
             }
         }
         Isa::Portable
+    }
+
+    /// Every kernel this CPU can run, the best first.
+    #[cfg(test)]
+    fn available() -> Vec<Self> {
+        let mut all = Vec::new();
+        #[cfg(target_arch = "x86_64")]
+        {
+            if std::arch::is_x86_feature_detected!("avx512f") {
+                all.push(Isa::Avx512);
+            }
+            if std::arch::is_x86_feature_detected!("avx2")
+                && std::arch::is_x86_feature_detected!("fma")
+            {
+                all.push(Isa::Avx2);
+            }
+        }
+        all.push(Isa::Portable);
+        all
     }
 
     /// Rows of C one call of the micro-kernel computes.
@@ -729,6 +748,7 @@ mod tests {
             (25, 17, 48),
             (7, 64, 100),
             (40, 3, 8),
+            (24, 67, 40),
         ] {
             let (lda, ldc, offset) = (k + 3, n + 5, 2);
             let a: Vec<f32> = (0..rows * lda).map(val).collect();
@@ -736,7 +756,12 @@ mod tests {
             let bias: Vec<f32> = (0..n).map(|j| val(j + 3)).collect();
             let packed = Packed::new(&b, k, n);
             let want = reference(rows, &a, lda, &b, k, n);
-            for threads in [1, 3] {
+            // `gemm` as the network calls it (the kernel this CPU picks, on one and on two
+            // threads), then every kernel this CPU can run, one thread.
+            let runs = [(None, 1), (None, 2)]
+                .into_iter()
+                .chain(Isa::available().into_iter().map(|isa| (Some(isa), 1)));
+            for (isa, threads) in runs {
                 for relu in [false, true] {
                     let mut c = vec![99f32; offset + rows * ldc];
                     let epilogue = if relu {
@@ -744,16 +769,30 @@ mod tests {
                     } else {
                         Epilogue::None
                     };
-                    gemm(
-                        rows,
-                        &a,
-                        lda,
-                        &packed,
-                        &mut c[offset..],
-                        ldc,
-                        epilogue,
-                        threads,
-                    );
+                    match isa {
+                        None => gemm(
+                            rows,
+                            &a,
+                            lda,
+                            &packed,
+                            &mut c[offset..],
+                            ldc,
+                            epilogue,
+                            threads,
+                        ),
+                        Some(isa) => {
+                            let job = Job {
+                                a: SendPtr(a.as_ptr().cast_mut()),
+                                lda,
+                                b: &packed,
+                                c: SendPtr(c[offset..].as_mut_ptr()),
+                                ldc,
+                                epilogue,
+                            };
+                            // SAFETY: A and C hold rows × lda and rows × ldc floats.
+                            unsafe { job.run(isa, 0..rows, 0..packed.panels()) };
+                        }
+                    }
                     for r in 0..rows {
                         for j in 0..ldc {
                             let got = c[offset + r * ldc + j];
@@ -768,7 +807,7 @@ mod tests {
                             let tol = 1e-5 * (1.0 + w.abs());
                             assert!(
                                 (f64::from(got) - w).abs() < tol,
-                                "{rows}x{k}x{n} threads={threads} relu={relu} ({r},{j}): {got} vs {w}"
+                                "{rows}x{k}x{n} {isa:?} threads={threads} relu={relu} ({r},{j}): {got} vs {w}"
                             );
                         }
                     }
