@@ -14,9 +14,9 @@ use std::path::{Path, PathBuf};
 use std::process::{Command, ExitStatus};
 use std::time::Instant;
 
-use image::{Rgb, RgbImage};
+mod common;
 
-const DISTINCT_IMAGES: usize = 16;
+use common::{write_image, DISTINCT_IMAGES};
 const LIMIT_MIB: f64 = 1024.0;
 
 struct Options {
@@ -63,15 +63,6 @@ fn parse_options() -> Options {
         }
     }
     opts
-}
-
-/// A smooth, seeded picture: JPEG decoding costs what a camera frame costs.
-fn write_image(path: &Path, seed: u32, (width, height): (u32, u32)) {
-    let img = RgbImage::from_fn(width, height, |x, y| {
-        let v = |k: u32| ((x * (k + seed) + y * (2 * k + 1) + seed * 37) % 256) as u8;
-        Rgb([v(1), v(2), v(3)])
-    });
-    img.save(path).expect("write a benchmark image");
 }
 
 fn write_manifest(dir: &Path, images: usize) -> PathBuf {

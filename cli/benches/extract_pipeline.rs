@@ -15,17 +15,18 @@
 //!
 //! The thread count is the machine's (set `RAYON_NUM_THREADS` to change it).
 
-use std::path::{Path, PathBuf};
+use std::path::PathBuf;
 use std::time::Instant;
 
 use candle_core::{Device, Tensor};
-use image::{Rgb, RgbImage};
 use topomap_cli::dataset::Dataset;
 use topomap_cli::features::{self, ExtractOptions};
 use topomap_model::preprocess::{load_rgb, preprocess, TENSOR_LEN};
 use topomap_model::random_weights::write_googlenet_weights;
 
-const DISTINCT_IMAGES: usize = 16;
+mod common;
+
+use common::{write_image, DISTINCT_IMAGES};
 
 struct Options {
     images: usize,
@@ -63,15 +64,6 @@ fn parse_options() -> Options {
         "counts must be positive"
     );
     opts
-}
-
-/// A smooth, seeded picture, as in extract_memory.rs: it decodes like a camera frame.
-fn write_image(path: &Path, seed: u32, (width, height): (u32, u32)) {
-    let img = RgbImage::from_fn(width, height, |x, y| {
-        let v = |k: u32| ((x * (k + seed) + y * (2 * k + 1) + seed * 37) % 256) as u8;
-        Rgb([v(1), v(2), v(3)])
-    });
-    img.save(path).expect("write a benchmark image");
 }
 
 fn median(mut v: Vec<f64>) -> f64 {
