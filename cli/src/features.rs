@@ -158,7 +158,7 @@ pub fn from_bytes(path: &Path, bytes: &[u8]) -> Result<Frames> {
 pub struct ExtractOptions {
     /// GoogLeNet weights (safetensors with torchvision's keys).
     pub weights: PathBuf,
-    /// Images per forward pass.
+    /// Images per batch: each thread decodes and runs `batch / threads` of them (rounded up) at a time.
     pub batch: usize,
     /// Skip images that cannot be read or decoded (counted in the summary) instead of stopping.
     pub skip_bad: bool,
@@ -174,10 +174,11 @@ pub enum Network {
 }
 
 impl Network {
-    /// The `n` × 1024 features of `n` normalized 3 × 224 × 224 images laid out one after another.
-    pub fn features_nchw(&self, pixels: &[f32], n: usize) -> Result<Vec<f32>> {
+    /// The `n` × 1024 features of `n` normalized 3 × 224 × 224 images laid out one after another,
+    /// computed on the calling thread alone by the fast path (the reference uses candle's threads).
+    pub fn features_nchw_alone(&self, pixels: &[f32], n: usize) -> Result<Vec<f32>> {
         Ok(match self {
-            Self::Fast(net) => net.features_nchw(pixels, (n, 224, 224))?,
+            Self::Fast(net) => net.features_nchw_on(pixels, (n, 224, 224), 1)?,
             Self::Reference(net) => {
                 let x = Tensor::from_slice(pixels, (n, 3, 224, 224), &Device::Cpu)?;
                 net.features(&x)?.flatten_all()?.to_vec1::<f32>()?
@@ -212,66 +213,44 @@ pub fn load_network_with(weights: &Path, reference: bool) -> Result<Network> {
 
 /// GoogLeNet features of every image of `dataset`, with its positions and labels.
 ///
-/// The next batch is decoded and preprocessed while the network runs on this one: both are tasks
-/// of the same thread pool, so whichever core is free takes the next piece of either, and no core
-/// idles while the other still has images to decode or to run. Memory stays bounded by two
-/// batches of images whatever the dataset's size (plus the features themselves, 4 KiB per image).
+/// Each thread takes a share of a batch (`batch / threads` images, rounded up), decodes and
+/// preprocesses it, and runs the network on it alone, then takes the next share: decoding is
+/// never a serial step that a core waits on, and the cores only meet at the end. The first
+/// unreadable image in dataset order is the one reported, whatever the threads' timing: shares
+/// after a failed one are abandoned, those before it still run. Memory stays bounded by one
+/// share of pixels per thread whatever the dataset's size (plus the features, 4 KiB per image).
 pub fn extract(net: &Network, dataset: &Dataset, opts: &ExtractOptions) -> Result<Frames> {
     use rayon::prelude::*;
-    let batch = opts.batch.max(1);
+    use std::sync::atomic::{AtomicUsize, Ordering};
+    let threads = rayon::current_num_threads().max(1);
+    let share = opts.batch.max(1).div_ceil(threads);
     let bar = progress::bar(dataset.images.len() as u64, "extracting");
+    let first_failure = AtomicUsize::new(usize::MAX);
+    let shares: Vec<Option<Result<Share>>> = dataset
+        .images
+        .par_chunks(share)
+        .enumerate()
+        .map_init(Vec::new, |pixels, (s, paths)| {
+            if s > first_failure.load(Ordering::Relaxed) {
+                return None;
+            }
+            let done = run_share(net, paths, s * share, opts.skip_bad, pixels);
+            if done.is_err() {
+                first_failure.fetch_min(s, Ordering::Relaxed);
+            }
+            bar.inc(paths.len() as u64);
+            Some(done)
+        })
+        .collect();
     let mut features = Vec::with_capacity(dataset.images.len() * FEATURE_DIM);
     let mut kept = Vec::with_capacity(dataset.images.len());
     let mut skipped = Vec::new();
-    let chunks: Vec<&[PathBuf]> = dataset.images.chunks(batch).collect();
-    // A batch's pixels, decoded straight into their slots of the network's input, and what
-    // went wrong with each image.
-    type Decoded = (Vec<f32>, Vec<Result<(), preprocess::Error>>);
-    let decode = |c: usize| -> Decoded {
-        let Some(chunk) = chunks.get(c) else {
-            return (Vec::new(), Vec::new());
-        };
-        let mut pixels = vec![0f32; chunk.len() * TENSOR_LEN];
-        let results = pixels
-            .par_chunks_mut(TENSOR_LEN)
-            .zip(chunk.par_iter())
-            .map(|(out, path)| {
-                preprocess::load_rgb(path).map(|img| preprocess::preprocess_into(&img, out))
-            })
-            .collect();
-        (pixels, results)
-    };
-    let mut next = decode(0);
-    for c in 0..chunks.len() {
-        let (mut pixels, results) = std::mem::take(&mut next);
-        let count = results.len() as u64;
-        let mut rows = Vec::with_capacity(results.len());
-        for (i, result) in results.into_iter().enumerate() {
-            match result {
-                Ok(()) => {
-                    // Close the gaps left by skipped images.
-                    let to = rows.len() * TENSOR_LEN;
-                    if to != i * TENSOR_LEN {
-                        pixels.copy_within(i * TENSOR_LEN..(i + 1) * TENSOR_LEN, to);
-                    }
-                    rows.push(c * batch + i);
-                }
-                Err(e) if opts.skip_bad => skipped.push(format!("{e:#}")),
-                Err(e) => return Err(bad(e)),
-            }
-        }
-        pixels.truncate(rows.len() * TENSOR_LEN);
-        let run = || -> Result<Vec<f32>> {
-            if rows.is_empty() {
-                return Ok(Vec::new());
-            }
-            net.features_nchw(&pixels, rows.len())
-        };
-        let (f, decoded) = rayon::join(run, || decode(c + 1));
-        features.extend_from_slice(&f?);
-        kept.extend(rows);
-        next = decoded;
-        bar.inc(count);
+    // Every share up to the first failure ran, so the first `None` comes after an error.
+    for done in shares.into_iter().map_while(|s| s) {
+        let done = done?;
+        features.extend_from_slice(&done.features);
+        kept.extend(done.rows);
+        skipped.extend(done.skipped);
     }
     bar.finish_and_clear();
     if !skipped.is_empty() {
@@ -310,6 +289,51 @@ pub fn extract(net: &Network, dataset: &Dataset, opts: &ExtractOptions) -> Resul
     })
 }
 
+/// What one thread made of its share of a batch.
+struct Share {
+    /// Dataset rows of the images that were read, in order.
+    rows: Vec<usize>,
+    /// Their features, a row of [`FEATURE_DIM`] each.
+    features: Vec<f32>,
+    /// Why each skipped image could not be read.
+    skipped: Vec<String>,
+}
+
+/// Decodes the images `paths` (dataset rows from `first` on) into `pixels` and runs the network
+/// on them on this thread; an unreadable image is skipped or fails the share.
+fn run_share(
+    net: &Network,
+    paths: &[PathBuf],
+    first: usize,
+    skip_bad: bool,
+    pixels: &mut Vec<f32>,
+) -> Result<Share> {
+    pixels.resize(paths.len() * TENSOR_LEN, 0.0);
+    let mut rows = Vec::with_capacity(paths.len());
+    let mut skipped = Vec::new();
+    for (i, path) in paths.iter().enumerate() {
+        match preprocess::load_rgb(path) {
+            Ok(img) => {
+                let slot = rows.len() * TENSOR_LEN;
+                preprocess::preprocess_into(&img, &mut pixels[slot..slot + TENSOR_LEN]);
+                rows.push(first + i);
+            }
+            Err(e) if skip_bad => skipped.push(format!("{e:#}")),
+            Err(e) => return Err(bad(e)),
+        }
+    }
+    let features = if rows.is_empty() {
+        Vec::new()
+    } else {
+        net.features_nchw_alone(&pixels[..rows.len() * TENSOR_LEN], rows.len())?
+    };
+    Ok(Share {
+        rows,
+        features,
+        skipped,
+    })
+}
+
 /// The name an image is known by in outputs: its file name.
 fn image_name(path: &Path) -> String {
     path.file_name().map_or_else(
@@ -345,6 +369,77 @@ mod tests {
                 .fold(0f32, |m, (x, y)| m.max((x - y).abs()))
                 / scale;
             assert!(err < 1e-4, "{err}");
+        }
+    }
+
+    /// On two threads with shares of one or a few images, the failure reported is the first
+    /// unreadable image in dataset order, every time; skipping keeps dataset order, and each
+    /// image's features do not depend on the share it ran in.
+    #[test]
+    fn parallel_shares_keep_dataset_order_and_report_the_first_failure() {
+        let dir = tempfile::tempdir().unwrap();
+        let weights = dir.path().join("w.safetensors");
+        write_googlenet_weights(&weights, 3).unwrap();
+        let net = load_network(&weights).unwrap();
+        let names: Vec<String> = (0..10).map(|k| format!("img{k}.png")).collect();
+        for (k, name) in names.iter().enumerate() {
+            let path = dir.path().join(name);
+            if k == 3 || k == 7 {
+                std::fs::write(&path, "not an image").unwrap();
+            } else {
+                image::RgbImage::from_fn(48, 36, |x, y| {
+                    image::Rgb([(x * k as u32) as u8, y as u8, 9])
+                })
+                .save(&path)
+                .unwrap();
+            }
+        }
+        let dataset = Dataset {
+            source: dir.path().to_owned(),
+            images: names.iter().map(|n| dir.path().join(n)).collect(),
+            position_dims: 2,
+            positions: (0..20).map(f64::from).collect(),
+            labels: BTreeMap::from([("room".to_string(), names.clone())]),
+        };
+        let options = |batch, skip_bad| ExtractOptions {
+            weights: weights.clone(),
+            batch,
+            skip_bad,
+        };
+        let pool = |threads| {
+            rayon::ThreadPoolBuilder::new()
+                .num_threads(threads)
+                .build()
+                .unwrap()
+        };
+        let (two, one) = (pool(2), pool(1));
+        for batch in [1, 2, 8] {
+            for _ in 0..3 {
+                let err = two
+                    .install(|| extract(&net, &dataset, &options(batch, false)))
+                    .unwrap_err();
+                assert!(
+                    format!("{err:#}").contains("img3.png"),
+                    "batch {batch}: {err:#}"
+                );
+            }
+        }
+        let kept = [0, 1, 2, 4, 5, 6, 8, 9];
+        let parallel = two
+            .install(|| extract(&net, &dataset, &options(1, true)))
+            .unwrap();
+        let serial = one
+            .install(|| extract(&net, &dataset, &options(8, true)))
+            .unwrap();
+        for frames in [&parallel, &serial] {
+            assert_eq!(frames.images, kept.map(|k| names[k].clone()));
+            assert_eq!(frames.labels["room"], frames.images);
+            let xs: Vec<f64> = frames.positions.chunks(2).map(|p| p[0]).collect();
+            assert_eq!(xs, kept.map(|k| 2.0 * k as f64));
+        }
+        let scale = serial.features.iter().fold(0f32, |m, v| m.max(v.abs()));
+        for (a, b) in parallel.features.iter().zip(&serial.features) {
+            assert!((a - b).abs() <= 1e-5 * scale, "{a} vs {b}");
         }
     }
 }

@@ -17,7 +17,7 @@ pub struct InputArgs {
     /// [default: the file `topomap weights download` writes, if present].
     #[arg(long, value_name = "FILE")]
     pub weights: Option<PathBuf>,
-    /// Images per GoogLeNet forward pass.
+    /// Images per GoogLeNet batch; each of the threads decodes and runs its share of it on its own.
     #[arg(long, default_value_t = 8)]
     pub batch: usize,
     /// Skip images that cannot be read or decoded (counted in a summary line) instead of stopping.

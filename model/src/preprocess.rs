@@ -220,10 +220,14 @@ pub fn normalize_into(img: &RgbImage, out: &mut [f32]) {
         img.height(),
         3 * plane
     );
-    let table = normalization_table();
     let (r, rest) = out.split_at_mut(plane);
     let (g, b) = rest.split_at_mut(plane);
-    for (((px, r), g), b) in img.pixels().zip(r).zip(g).zip(b) {
+    normalize_pixels(&normalization_table(), img.as_raw(), [r, g, b]);
+}
+
+/// `ToTensor` + `Normalize` of packed RGB `pixels` into the three channel planes.
+fn normalize_pixels(table: &[[f32; 256]; 3], pixels: &[u8], [r, g, b]: [&mut [f32]; 3]) {
+    for (((px, r), g), b) in pixels.chunks_exact(3).zip(r).zip(g).zip(b) {
         *r = table[0][usize::from(px[0])];
         *g = table[1][usize::from(px[1])];
         *b = table[2][usize::from(px[2])];
@@ -231,8 +235,8 @@ pub fn normalize_into(img: &RgbImage, out: &mut [f32]) {
 }
 
 /// The whole eval transform into `out` ([`TENSOR_LEN`] values, 3 × 224 × 224 CHW), e.g. one slot of
-/// a batch buffer. Only the pixels that survive the center crop are resampled; they equal
-/// `center_crop(&resize_shorter(img, RESIZE), CROP)`.
+/// a batch buffer. Only the pixels that survive the center crop are resampled, and each row is
+/// normalized as it leaves the resampler; they equal `center_crop(&resize_shorter(img, RESIZE), CROP)`.
 ///
 /// # Panics
 /// If `out.len() != TENSOR_LEN` or the image is empty.
@@ -246,8 +250,16 @@ pub fn preprocess_into(img: &RgbImage, out: &mut [f32]) {
     // The resized shorter side is RESIZE >= CROP, so the crop never pads.
     let x0 = crop_start(w, CROP) as u32;
     let y0 = crop_start(h, CROP) as u32;
-    let crop = resample::resize_window(img, w, h, x0..x0 + CROP, y0..y0 + CROP);
-    normalize_into(&crop, out);
+    let table = normalization_table();
+    let plane = (CROP * CROP) as usize;
+    let (r, rest) = out.split_at_mut(plane);
+    let (g, b) = rest.split_at_mut(plane);
+    let side = CROP as usize;
+    resample::resize_window_rows(img, w, h, x0..x0 + CROP, y0..y0 + CROP, |y, row| {
+        let span = y * side..(y + 1) * side;
+        let planes = [&mut r[span.clone()], &mut g[span.clone()], &mut b[span]];
+        normalize_pixels(&table, row, planes);
+    });
 }
 
 /// The whole eval transform: 3 × 224 × 224 normalized values, channel-major (CHW), what

@@ -376,11 +376,23 @@ impl FastGoogLeNet {
 
     /// [`FastGoogLeNet::features`] on a plain buffer: `pixels` holds `n` images of 3 × `h` × `w`
     /// floats (NCHW), the result `n` rows of 1024. Saves the tensor's copies when the caller
-    /// fills the buffer itself.
+    /// fills the buffer itself. Runs on all of rayon's threads.
     pub fn features_nchw(
         &self,
         pixels: &[f32],
+        size: (usize, usize, usize),
+    ) -> Result<Vec<f32>, Error> {
+        self.features_nchw_on(pixels, size, rayon::current_num_threads())
+    }
+
+    /// [`FastGoogLeNet::features_nchw`] on at most `threads` threads. With one, the whole pass
+    /// runs on the calling thread: what a caller wants that keeps every thread busy with images
+    /// of its own (each decoding and running its share), rather than splitting each step.
+    pub fn features_nchw_on(
+        &self,
+        pixels: &[f32],
         (n, h, w): (usize, usize, usize),
+        threads: usize,
     ) -> Result<Vec<f32>, Error> {
         if pixels.len() != n * 3 * h * w {
             return Err(Error::InputShape {
@@ -392,7 +404,7 @@ impl FastGoogLeNet {
         if n == 0 {
             return Ok(out);
         }
-        let threads = rayon::current_num_threads().max(1);
+        let threads = threads.clamp(1, rayon::current_num_threads().max(1));
         let image = 3 * h * w;
         if n >= threads && threads > 1 {
             // One chunk per thread, sizes differing by at most one image.

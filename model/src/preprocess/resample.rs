@@ -43,13 +43,17 @@ fn triangle(x: f64) -> f64 {
     }
 }
 
-/// Fixed-point filter taps for a contiguous range of output indices along one axis.
+/// Fixed-point filter taps for a contiguous range of output indices along one axis, padded to one
+/// length: each output reads `width` consecutive inputs from its start, the inputs outside its
+/// filter with a zero coefficient. Adding zeros leaves Pillow's integer sums unchanged, and a fixed
+/// length lets the passes run without a loop per output.
 #[derive(Debug, Clone)]
 struct Taps {
     /// First input index read by each output index.
     starts: Vec<usize>,
-    /// Coefficients of each output index, `ranges[i]` into `values`.
-    ranges: Vec<Range<usize>>,
+    /// Inputs read per output: the longest filter of the set.
+    width: usize,
+    /// `width` coefficients per output.
     values: Vec<i32>,
 }
 
@@ -64,11 +68,7 @@ impl Taps {
         let ss = 1.0 / filterscale;
         let one = f64::from(1u32 << PRECISION_BITS);
 
-        let mut taps = Taps {
-            starts: Vec::with_capacity(outputs.len()),
-            ranges: Vec::with_capacity(outputs.len()),
-            values: Vec::new(),
-        };
+        let mut filters = Vec::with_capacity(outputs.len());
         let mut weights = Vec::new();
         for i in outputs {
             let center = (f64::from(i) + 0.5) * scale;
@@ -81,17 +81,37 @@ impl Taps {
             );
             // Summed in index order, as Pillow does, so the normalized doubles round the same way.
             let ww: f64 = weights.iter().fold(0.0, |acc, w| acc + w);
-            let first = taps.values.len();
-            taps.values.extend(weights.iter().map(|&w| {
-                let k = if ww != 0.0 { w / ww } else { w };
-                if k < 0.0 {
-                    (-0.5 + k * one) as i32
-                } else {
-                    (0.5 + k * one) as i32
-                }
-            }));
-            taps.starts.push(xmin as usize);
-            taps.ranges.push(first..taps.values.len());
+            let coeffs: Vec<i32> = weights
+                .iter()
+                .map(|&w| {
+                    let k = if ww != 0.0 { w / ww } else { w };
+                    if k < 0.0 {
+                        (-0.5 + k * one) as i32
+                    } else {
+                        (0.5 + k * one) as i32
+                    }
+                })
+                .collect();
+            filters.push((xmin as usize, coeffs));
+        }
+
+        // A filter never reads more than the whole axis, so every padded window fits in it.
+        let width = filters
+            .iter()
+            .map(|(_, c)| c.len())
+            .max()
+            .unwrap_or(0)
+            .max(1);
+        let mut taps = Taps {
+            starts: Vec::with_capacity(filters.len()),
+            width,
+            values: vec![0; filters.len() * width],
+        };
+        for ((xmin, coeffs), row) in filters.iter().zip(taps.values.chunks_exact_mut(width)) {
+            let start = (*xmin).min(in_size as usize - width);
+            let offset = xmin - start;
+            row[offset..offset + coeffs.len()].copy_from_slice(coeffs);
+            taps.starts.push(start);
         }
         taps
     }
@@ -102,15 +122,16 @@ impl Taps {
 
     /// Input index range read by output `i` (relative to the first output of this set).
     fn input_range(&self, i: usize) -> Range<usize> {
-        self.starts[i]..self.starts[i] + self.ranges[i].len()
+        self.starts[i]..self.starts[i] + self.width
     }
 
     fn coeffs(&self, i: usize) -> &[i32] {
-        &self.values[self.ranges[i].clone()]
+        &self.values[i * self.width..(i + 1) * self.width]
     }
 }
 
 /// Pillow's `clip8`: drop the fractional bits and saturate to a byte.
+#[inline(always)]
 fn clip8(acc: i32) -> u8 {
     (acc >> PRECISION_BITS).clamp(0, 255) as u8
 }
@@ -134,6 +155,27 @@ pub fn resize_window(
     cols: Range<u32>,
     rows: Range<u32>,
 ) -> RgbImage {
+    let (out_w, out_h) = (cols.len(), rows.len());
+    let mut out = vec![0u8; out_h * out_w * 3];
+    resize_window_rows(img, width, height, cols, rows, |y, row| {
+        out[y * out_w * 3..(y + 1) * out_w * 3].copy_from_slice(row);
+    });
+    RgbImage::from_raw(out_w as u32, out_h as u32, out).expect("buffer sized for the window")
+}
+
+/// [`resize_window`], handing each output row (packed RGB, `cols.len()` pixels) to `emit` with
+/// its index in the window instead of building an image.
+///
+/// # Panics
+/// As [`resize_window`].
+pub fn resize_window_rows(
+    img: &RgbImage,
+    width: u32,
+    height: u32,
+    cols: Range<u32>,
+    rows: Range<u32>,
+    emit: impl FnMut(usize, &[u8]),
+) {
     let (in_w, in_h) = img.dimensions();
     assert!(
         in_w > 0 && in_h > 0,
@@ -143,70 +185,204 @@ pub fn resize_window(
         !cols.is_empty() && cols.end <= width && !rows.is_empty() && rows.end <= height,
         "window {cols:?} x {rows:?} is not inside a {width}x{height} resize"
     );
-    let out_w = cols.len();
-    let out_h = rows.len();
-
-    // Rows of the input that the output window needs (all of `rows` when height is unchanged).
+    let horizontal = (width != in_w).then(|| Taps::new(in_w, width, cols.clone()));
     let vertical = (height != in_h).then(|| Taps::new(in_h, height, rows.clone()));
-    let needed_rows = match &vertical {
-        Some(v) => v.input_range(0).start..v.input_range(v.len() - 1).end,
-        None => rows.start as usize..rows.end as usize,
+    let passes = Passes {
+        img,
+        cols,
+        rows,
+        horizontal,
+        vertical,
     };
+    #[cfg(target_arch = "x86_64")]
+    if std::arch::is_x86_feature_detected!("avx2") {
+        // SAFETY: the CPU has AVX2.
+        return unsafe { passes.run_avx2(emit) };
+    }
+    passes.run(emit, horizontal_row)
+}
 
-    // Horizontal pass on the needed rows only, into a packed RGB buffer `out_w` pixels wide.
-    let src = img.as_raw();
-    let in_stride = in_w as usize * 3;
-    let mid_stride = out_w * 3;
-    let mut mid = vec![0u8; needed_rows.len() * mid_stride];
-    if width != in_w {
-        let horizontal = Taps::new(in_w, width, cols.clone());
-        for (y, dst) in needed_rows.clone().zip(mid.chunks_exact_mut(mid_stride)) {
-            let src_row = &src[y * in_stride..(y + 1) * in_stride];
-            for (i, px) in dst.chunks_exact_mut(3).enumerate() {
-                let start = horizontal.starts[i];
-                let (mut r, mut g, mut b) = (HALF, HALF, HALF);
-                for (&k, s) in horizontal
-                    .coeffs(i)
-                    .iter()
-                    .zip(src_row[start * 3..].chunks_exact(3))
-                {
-                    r += i32::from(s[0]) * k;
-                    g += i32::from(s[1]) * k;
-                    b += i32::from(s[2]) * k;
-                }
-                px.copy_from_slice(&[clip8(r), clip8(g), clip8(b)]);
-            }
-        }
-    } else {
-        let x0 = cols.start as usize * 3;
-        for (y, dst) in needed_rows.clone().zip(mid.chunks_exact_mut(mid_stride)) {
-            dst.copy_from_slice(&src[y * in_stride + x0..y * in_stride + x0 + mid_stride]);
-        }
+/// The two passes of one window resize: the taps of each axis that changes size.
+struct Passes<'a> {
+    img: &'a RgbImage,
+    cols: Range<u32>,
+    rows: Range<u32>,
+    horizontal: Option<Taps>,
+    vertical: Option<Taps>,
+}
+
+impl Passes<'_> {
+    /// [`Passes::run`] compiled for AVX2: the vertical pass's 32-bit products are one instruction
+    /// per eight values, and the horizontal pass takes a pixel's three channels at once.
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2")]
+    unsafe fn run_avx2(&self, emit: impl FnMut(usize, &[u8])) {
+        self.run(emit, |src, taps, dst| horizontal_row_avx2(src, taps, dst))
     }
 
-    let Some(vertical) = vertical else {
-        return RgbImage::from_raw(out_w as u32, out_h as u32, mid)
-            .expect("buffer sized for the window");
-    };
+    /// Both passes, each output row handed to `emit`; `horizontal` computes one row of the
+    /// horizontal pass from an input row followed by at least one spare byte.
+    #[inline(always)]
+    fn run(
+        &self,
+        mut emit: impl FnMut(usize, &[u8]),
+        horizontal: impl Fn(&[u8], &Taps, &mut [u8]),
+    ) {
+        let out_w = self.cols.len();
+        let stride = out_w * 3;
+        // Rows of the input that the output window needs (all of `rows` when height is unchanged).
+        let needed = match &self.vertical {
+            Some(v) => v.starts[0]..v.input_range(v.len() - 1).end,
+            None => self.rows.start as usize..self.rows.end as usize,
+        };
 
-    // Vertical pass. Accumulating a whole row tap by tap reorders Pillow's sums, which is exact in
-    // integers and lets the inner loop run over contiguous memory.
-    let mut out = vec![0u8; out_h * mid_stride];
-    let mut acc = vec![0i32; mid_stride];
-    for (i, dst) in out.chunks_exact_mut(mid_stride).enumerate() {
-        acc.fill(HALF);
-        let first = vertical.starts[i] - needed_rows.start;
-        for (t, &k) in vertical.coeffs(i).iter().enumerate() {
-            let src_row = &mid[(first + t) * mid_stride..(first + t + 1) * mid_stride];
-            for (a, &s) in acc.iter_mut().zip(src_row) {
+        // Horizontal pass on the needed rows only, into a packed RGB buffer `out_w` pixels wide.
+        let src = self.img.as_raw();
+        let in_stride = self.img.width() as usize * 3;
+        let mut mid = vec![0u8; needed.len() * stride];
+        let mut last_row = Vec::new();
+        for (y, dst) in needed.clone().zip(mid.chunks_exact_mut(stride)) {
+            let src_row = &src[y * in_stride..(y + 1) * in_stride];
+            match &self.horizontal {
+                Some(h) => {
+                    // The row and the byte after it (the next row's first; a copy for the last).
+                    let padded = match src.get(y * in_stride..(y + 1) * in_stride + 1) {
+                        Some(row) => row,
+                        None => {
+                            last_row.clear();
+                            last_row.extend_from_slice(src_row);
+                            last_row.push(0);
+                            &last_row
+                        }
+                    };
+                    horizontal(padded, h, dst)
+                }
+                None => {
+                    let x0 = self.cols.start as usize * 3;
+                    dst.copy_from_slice(&src_row[x0..x0 + stride]);
+                }
+            }
+        }
+
+        let Some(vertical) = &self.vertical else {
+            for (y, row) in mid.chunks_exact(stride).enumerate() {
+                emit(y, row);
+            }
+            return;
+        };
+
+        // Vertical pass. Accumulating a whole row tap by tap reorders Pillow's sums, which is
+        // exact in integers and lets the inner loop run over contiguous memory.
+        let mut acc = vec![0i32; stride];
+        let mut row = vec![0u8; stride];
+        for i in 0..vertical.len() {
+            acc.fill(HALF);
+            let first = vertical.starts[i] - needed.start;
+            for (t, &k) in vertical.coeffs(i).iter().enumerate() {
+                if k == 0 {
+                    continue;
+                }
+                let src_row = &mid[(first + t) * stride..(first + t + 1) * stride];
+                for (a, &s) in acc.iter_mut().zip(src_row) {
+                    *a += i32::from(s) * k;
+                }
+            }
+            for (d, &a) in row.iter_mut().zip(&acc) {
+                *d = clip8(a);
+            }
+            emit(i, &row);
+        }
+    }
+}
+
+/// One row of the horizontal pass: `dst` (packed RGB) from the input row `src` (a spare byte
+/// after it is not read). The common tap counts get a loop of known length each.
+#[inline(always)]
+fn horizontal_row(src: &[u8], taps: &Taps, dst: &mut [u8]) {
+    match taps.width {
+        1 => horizontal_fixed(src, taps, dst, 1),
+        2 => horizontal_fixed(src, taps, dst, 2),
+        3 => horizontal_fixed(src, taps, dst, 3),
+        4 => horizontal_fixed(src, taps, dst, 4),
+        5 => horizontal_fixed(src, taps, dst, 5),
+        6 => horizontal_fixed(src, taps, dst, 6),
+        7 => horizontal_fixed(src, taps, dst, 7),
+        8 => horizontal_fixed(src, taps, dst, 8),
+        n => horizontal_fixed(src, taps, dst, n),
+    }
+}
+
+/// [`horizontal_row`] with a pixel's three channels in one vector: each tap loads four bytes
+/// (the pixel and the next one's red, whose lane is dropped), so `src` must have a spare byte
+/// after the row.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+fn horizontal_row_avx2(src: &[u8], taps: &Taps, dst: &mut [u8]) {
+    let last = taps.starts.last().map_or(0, |s| s + taps.width);
+    assert!(
+        last * 3 < src.len() && dst.len() <= taps.len() * 3,
+        "the taps read inside the padded row"
+    );
+    // SAFETY: AVX2 is enabled here, and every window read is inside `src` (asserted above).
+    unsafe {
+        match taps.width {
+            1 => horizontal_avx2(src, taps, dst, 1),
+            2 => horizontal_avx2(src, taps, dst, 2),
+            3 => horizontal_avx2(src, taps, dst, 3),
+            4 => horizontal_avx2(src, taps, dst, 4),
+            5 => horizontal_avx2(src, taps, dst, 5),
+            6 => horizontal_avx2(src, taps, dst, 6),
+            n => horizontal_avx2(src, taps, dst, n),
+        }
+    }
+}
+
+/// The body of [`horizontal_row_avx2`] for `width` taps, unrolled when `width` is a constant.
+///
+/// # Safety
+/// The CPU has AVX2, and `src` holds every window `taps` reads plus one byte.
+#[cfg(target_arch = "x86_64")]
+#[inline(always)]
+unsafe fn horizontal_avx2(src: &[u8], taps: &Taps, dst: &mut [u8], width: usize) {
+    use std::arch::x86_64::*;
+    // SAFETY: as the caller guarantees.
+    unsafe {
+        for ((px, &start), k) in dst
+            .chunks_exact_mut(3)
+            .zip(&taps.starts)
+            .zip(taps.values.chunks_exact(width))
+        {
+            let window = src.as_ptr().add(start * 3);
+            let mut acc = _mm_set1_epi32(HALF);
+            for (t, &k) in k.iter().enumerate() {
+                let s = _mm_cvtepu8_epi32(_mm_loadu_si32(window.add(t * 3)));
+                acc = _mm_add_epi32(acc, _mm_mullo_epi32(s, _mm_set1_epi32(k)));
+            }
+            // `clip8` on each lane: shift, then saturate to i16 and to u8.
+            let v = _mm_srai_epi32::<{ PRECISION_BITS as i32 }>(acc);
+            let v = _mm_packus_epi16(_mm_packs_epi32(v, v), v);
+            px.copy_from_slice(&_mm_cvtsi128_si32(v).to_le_bytes()[..3]);
+        }
+    }
+}
+
+/// [`horizontal_row`] for `width` taps; inlined with a constant `width`, its loops unroll.
+#[inline(always)]
+fn horizontal_fixed(src: &[u8], taps: &Taps, dst: &mut [u8], width: usize) {
+    for ((px, &start), k) in dst
+        .chunks_exact_mut(3)
+        .zip(&taps.starts)
+        .zip(taps.values.chunks_exact(width))
+    {
+        let window = &src[start * 3..(start + width) * 3];
+        let mut acc = [HALF; 3];
+        for (s, &k) in window.chunks_exact(3).zip(k) {
+            for (a, &s) in acc.iter_mut().zip(s) {
                 *a += i32::from(s) * k;
             }
         }
-        for (d, &a) in dst.iter_mut().zip(&acc) {
-            *d = clip8(a);
-        }
+        px.copy_from_slice(&acc.map(clip8));
     }
-    RgbImage::from_raw(out_w as u32, out_h as u32, out).expect("buffer sized for the window")
 }
 
 #[cfg(test)]
@@ -250,6 +426,44 @@ mod tests {
                 resize(&flat, w, h),
                 RgbImage::from_pixel(w, h, image::Rgb([200, 17, 255]))
             );
+        }
+    }
+
+    type HorizontalRow = dyn Fn(&[u8], &Taps, &mut [u8]);
+
+    /// Every image row through the portable pass and the AVX2 one (when the CPU has it), for
+    /// shrinking and growing filters of 1 to 9 taps, up to the image's last byte.
+    #[test]
+    fn portable_and_avx2_horizontal_passes_agree() {
+        let img = RgbImage::from_fn(61, 7, |x, y| {
+            image::Rgb([(x * 37 + y) as u8, (x * x * 3) as u8, (255 - x * 4) as u8])
+        });
+        for width in [15, 30, 45, 60, 61, 62, 100, 183] {
+            let passes = |h| Passes {
+                img: &img,
+                cols: 0..width,
+                rows: 0..7,
+                horizontal: Some(h),
+                vertical: None,
+            };
+            let taps = Taps::new(61, width, 0..width);
+            let run = |f: &HorizontalRow| {
+                let mut rows = Vec::new();
+                passes(taps.clone()).run(|_, row| rows.extend_from_slice(row), f);
+                rows
+            };
+            let portable = run(&horizontal_row);
+            assert_eq!(portable.len(), 7 * width as usize * 3);
+            #[cfg(target_arch = "x86_64")]
+            if std::arch::is_x86_feature_detected!("avx2") {
+                // SAFETY: the CPU has AVX2.
+                let avx2 = run(&|s, t, d| unsafe { horizontal_row_avx2(s, t, d) });
+                assert_eq!(
+                    avx2, portable,
+                    "61 -> {width} columns ({} taps)",
+                    taps.width
+                );
+            }
         }
     }
 
