@@ -16,7 +16,7 @@ use std::time::Instant;
 
 mod common;
 
-use common::{write_image, DISTINCT_IMAGES};
+use common::{write_image, DISTINCT_IMAGES, NOISE};
 const LIMIT_MIB: f64 = 1024.0;
 
 struct Options {
@@ -107,6 +107,7 @@ fn main() {
             &dir.path().join(format!("img{k}.jpeg")),
             k as u32,
             opts.size,
+            NOISE,
         );
     }
     let weights = dir.path().join("weights.safetensors");

@@ -8,10 +8,15 @@
 //! - `end-to-end`: `features::extract` on the dataset, as `topomap extract` runs it;
 //!
 //! back to back, so that both see the same spell of this shared machine; the ratio is the median
-//! of the rounds' ratios.
+//! of the rounds' ratios. Each round also times decode + preprocess alone, one image after another
+//! on one thread, and prints the ratio it allows: with every core busy, end to end can at best
+//! reach `cnn / (cnn + decode)` in CPU time per image.
 //!
 //!     cargo bench -p topomap-cli --bench extract_pipeline -- [--images 400] [--batch 8]
-//!         [--size 640x480] [--rounds 5]
+//!         [--size 640x480] [--rounds 5] [--noise 8]
+//!
+//! `--noise` is the seeded pictures' sensor noise in levels (see `common::write_image`): the more,
+//! the bigger the JPEGs and the dearer their decoding.
 //!
 //! The thread count is the machine's (set `RAYON_NUM_THREADS` to change it).
 
@@ -21,18 +26,19 @@ use std::time::Instant;
 use candle_core::{Device, Tensor};
 use topomap_cli::dataset::Dataset;
 use topomap_cli::features::{self, ExtractOptions};
-use topomap_model::preprocess::{load_rgb, preprocess, TENSOR_LEN};
+use topomap_model::preprocess::{load_rgb, preprocess, preprocess_into, TENSOR_LEN};
 use topomap_model::random_weights::write_googlenet_weights;
 
 mod common;
 
-use common::{write_image, DISTINCT_IMAGES};
+use common::{write_image, DISTINCT_IMAGES, NOISE};
 
 struct Options {
     images: usize,
     batch: usize,
     size: (u32, u32),
     rounds: usize,
+    noise: u32,
 }
 
 fn parse_options() -> Options {
@@ -41,6 +47,7 @@ fn parse_options() -> Options {
         batch: 8,
         size: (640, 480),
         rounds: 5,
+        noise: NOISE,
     };
     let mut args = std::env::args().skip(1);
     while let Some(arg) = args.next() {
@@ -49,6 +56,7 @@ fn parse_options() -> Options {
             "--images" => opts.images = value().parse().expect("--images takes a number"),
             "--batch" => opts.batch = value().parse().expect("--batch takes a number"),
             "--rounds" => opts.rounds = value().parse().expect("--rounds takes a number"),
+            "--noise" => opts.noise = value().parse().expect("--noise takes a number"),
             "--size" => {
                 let v = value();
                 let parse = |s: &str| s.parse().expect("--size takes WIDTHxHEIGHT");
@@ -82,7 +90,7 @@ fn main() {
     let distinct: Vec<PathBuf> = (0..DISTINCT_IMAGES)
         .map(|k| {
             let path = dir.path().join(format!("img{k}.jpeg"));
-            write_image(&path, k as u32, opts.size);
+            write_image(&path, k as u32, opts.size, opts.noise);
             path
         })
         .collect();
@@ -121,11 +129,18 @@ fn main() {
         .collect();
     let (w, h) = opts.size;
     let threads = rayon::current_num_threads();
+    let kib = distinct
+        .iter()
+        .map(|p| std::fs::metadata(p).expect("a bench image").len() as f64 / 1024.0)
+        .sum::<f64>()
+        / DISTINCT_IMAGES as f64;
     println!(
-        "# {} {w}x{h} JPEGs, batch {}, {threads} threads, {} rounds",
-        opts.images, opts.batch, opts.rounds
+        "# {} {w}x{h} JPEGs (noise {}, {kib:.0} KiB on average), batch {}, {threads} threads, {} rounds",
+        opts.images, opts.noise, opts.batch, opts.rounds
     );
-    let (mut cnn, mut e2e, mut ratios) = (Vec::new(), Vec::new(), Vec::new());
+    let (mut cnn, mut e2e, mut ratios, mut ceilings) =
+        (Vec::new(), Vec::new(), Vec::new(), Vec::new());
+    let mut slot = vec![0f32; TENSOR_LEN];
     // One untimed pass of each warms the buffers and the page cache.
     features::extract(&net, &dataset, &extract_opts).expect("extract");
     for round in 0..opts.rounds {
@@ -138,18 +153,28 @@ fn main() {
         let frames = features::extract(&net, &dataset, &extract_opts).expect("extract");
         let e = opts.images as f64 / t.elapsed().as_secs_f64();
         assert_eq!(frames.len(), opts.images);
+        let t = Instant::now();
+        for path in &dataset.images {
+            preprocess_into(&load_rgb(path).expect("decode"), &mut slot);
+        }
+        let decode_ms = t.elapsed().as_secs_f64() * 1e3 / opts.images as f64;
+        let cnn_ms = threads as f64 * 1e3 / c;
+        let ceiling = cnn_ms / (cnn_ms + decode_ms);
         println!(
-            "round={round} cnn_img_per_s={c:.1} end_to_end_img_per_s={e:.1} ratio={:.3}",
+            "round={round} cnn_img_per_s={c:.1} end_to_end_img_per_s={e:.1} ratio={:.3} \
+             decode_ms={decode_ms:.2} cnn_cpu_ms={cnn_ms:.1} ceiling={ceiling:.3}",
             e / c
         );
         cnn.push(c);
         e2e.push(e);
         ratios.push(e / c);
+        ceilings.push(ceiling);
     }
     println!(
-        "median cnn_img_per_s={:.1} end_to_end_img_per_s={:.1} ratio={:.3}",
+        "median cnn_img_per_s={:.1} end_to_end_img_per_s={:.1} ratio={:.3} ceiling={:.3}",
         median(cnn),
         median(e2e),
-        median(ratios)
+        median(ratios),
+        median(ceilings)
     );
 }
