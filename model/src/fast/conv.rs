@@ -6,13 +6,13 @@
 //! next layer reads it back without a copy.
 //!
 //! A k×k convolution is `dst[pixels × c_out] = patches[pixels × k·k·c_in] · W[k·k·c_in × c_out]`.
-//! For k = 1, stride 1, the patches are the input itself (no im2col); otherwise [`im2col`]
+//! For k = 1, stride 1, the patches are the input itself (no im2col); otherwise [`im2col_rows`]
 //! gathers them, in (ky, kx, c) order, which is the order [`Conv::new`] packs the weights in.
 
 use candle_core::Tensor;
 
 use super::gemm::{gemm, Epilogue, Packed};
-use super::{par_rows, View};
+use super::{par_rows, team, SendPtr, View};
 
 /// A convolution with its BatchNorm folded in, its weights packed once as the gemm's right-hand
 /// matrix.
@@ -76,13 +76,15 @@ impl Conv {
         self.kernel == 1 && self.stride == 1 && self.padding == 0
     }
 
-    /// Floats of the patch matrix for `n` images of `h` × `w` (0 when none is needed).
-    pub(crate) fn col_len(&self, n: usize, h: usize, w: usize) -> usize {
+    /// Floats of patch-matrix scratch for `n` images of `h` × `w` on `threads` threads (0 when
+    /// none is needed): a block of [`PATCH_BLOCK`] rows per thread.
+    pub(crate) fn col_len(&self, n: usize, h: usize, w: usize, threads: usize) -> usize {
         if self.is_pointwise() {
             return 0;
         }
         let (oh, ow) = self.out_size(h, w);
-        n * oh * ow * self.kernel * self.kernel * self.c_in
+        let (threads, block) = patch_blocks(n * oh * ow, threads);
+        threads * block * self.patch_len()
     }
 
     /// `dst = relu(src ∗ W + b)`: writes `dst`'s `c_out` columns from `src` (whose patches are
@@ -105,28 +107,55 @@ impl Conv {
             let lhs = &src[input.offset..];
             self.gemm(rows, lhs, input.stride, dst, output, threads);
         } else {
-            let col = &mut col[..rows * self.patch_len()];
-            let geometry = (self.kernel, self.stride, self.padding);
-            im2col(src, input, geometry, col, threads);
-            self.forward_patches(col, dst, output, threads);
+            self.forward_blocks(src, input, col, dst, output, threads);
         }
+    }
+
+    /// The patch matrix a block of [`PATCH_BLOCK`] output pixels at a time, each thread gathering
+    /// and multiplying its own blocks: the block is read back from the cache it was just written
+    /// to (the whole matrix of the 7 × 7 stem is 7 MB an image), and the layer is one parallel
+    /// step instead of two.
+    fn forward_blocks(
+        &self,
+        src: &[f32],
+        input: View,
+        col: &mut [f32],
+        dst: &mut [f32],
+        output: View,
+        threads: usize,
+    ) {
+        let rows = output.pixels();
+        let k = self.patch_len();
+        let (threads, block) = patch_blocks(rows, threads);
+        let blocks = rows.div_ceil(block);
+        let geometry = (self.kernel, self.stride, self.padding);
+        let dst = &mut dst[output.offset..];
+        let (dst_len, dst) = (dst.len(), SendPtr(dst.as_mut_ptr()));
+        let col = SendPtr(col[..threads * block * k].as_mut_ptr());
+        team::run(threads, |t| {
+            // SAFETY: thread `t` alone uses the `t`-th block of `col`.
+            let col =
+                unsafe { std::slice::from_raw_parts_mut(col.get().add(t * block * k), block * k) };
+            for b in (t * blocks / threads)..((t + 1) * blocks / threads) {
+                let first = b * block;
+                let n = block.min(rows - first);
+                let patches = &mut col[..n * k];
+                im2col_rows(src, input, geometry, first, patches);
+                let start = first * output.stride;
+                let end = ((first + n) * output.stride).min(dst_len);
+                // SAFETY: the blocks' output rows are disjoint, and `dst` is borrowed mutably for
+                // the whole call.
+                let out =
+                    unsafe { std::slice::from_raw_parts_mut(dst.get().add(start), end - start) };
+                let epilogue = Epilogue::BiasRelu(&self.bias);
+                gemm(n, patches, k, &self.weight, out, output.stride, epilogue, 1);
+            }
+        });
     }
 
     /// Floats of one pixel's patch: a row of the patch matrix.
     pub(crate) fn patch_len(&self) -> usize {
         self.kernel * self.kernel * self.c_in
-    }
-
-    /// `dst = relu(patches · W + b)` on patches [`im2col`] has gathered.
-    pub(crate) fn forward_patches(
-        &self,
-        patches: &[f32],
-        dst: &mut [f32],
-        output: View,
-        threads: usize,
-    ) {
-        let k = self.patch_len();
-        self.gemm(output.pixels(), patches, k, dst, output, threads);
     }
 
     /// The gemm, with bias and ReLU applied as each block of the output is stored.
@@ -154,51 +183,59 @@ impl Conv {
     }
 }
 
-/// Gathers the k×k patches of `src` (zero outside the image) into `col`, one row of `k·k·c`
-/// floats per output pixel, in (ky, kx, c) order. On a dense input the pixels of a kernel row
-/// are adjacent, so each kernel row is one copy.
-pub(crate) fn im2col(
+/// Output pixels per block of the patch matrix in [`Conv::forward`]: 24 of the AVX-512 kernel's
+/// 12-row tiles, 170 KB of patches for the 7 × 7 stem, which stay in the L2 cache.
+const PATCH_BLOCK: usize = 288;
+
+/// The threads that have blocks to work on, and the rows of a block, for `rows` output pixels.
+fn patch_blocks(rows: usize, threads: usize) -> (usize, usize) {
+    let block = PATCH_BLOCK.min(rows.max(1));
+    (threads.clamp(1, rows.div_ceil(block).max(1)), block)
+}
+
+/// Gathers the k×k patches of `src` (zero outside the image) for the output pixels `first..`
+/// into `chunk`, one row of `k·k·c` floats per pixel, in (ky, kx, c) order. On a dense input the
+/// pixels of a kernel row are adjacent, so each kernel row is one copy.
+fn im2col_rows(
     src: &[f32],
     input: View,
     (kernel, stride, padding): (usize, usize, usize),
-    col: &mut [f32],
-    threads: usize,
+    first: usize,
+    chunk: &mut [f32],
 ) {
     let out = |len: usize| (len + 2 * padding - kernel) / stride + 1;
     let (oh, ow) = (out(input.h), out(input.w));
     let c = input.c;
     let k = kernel * kernel * c;
     let dense = input.stride == c;
-    par_rows(threads, input.n * oh * ow, k, col, |first, chunk| {
-        for (i, patch) in chunk.chunks_exact_mut(k).enumerate() {
-            let p = first + i;
-            let (b, oy, ox) = (p / (oh * ow), p / ow % oh, p % ow);
-            // The kernel columns that land inside the image: kx0..kx1.
-            let left = ox * stride;
-            let kx0 = padding.saturating_sub(left);
-            let kx1 = (input.w + padding).saturating_sub(left).min(kernel);
-            for ky in 0..kernel {
-                let iy = (oy * stride + ky).wrapping_sub(padding);
-                let line = &mut patch[ky * kernel * c..(ky + 1) * kernel * c];
-                if iy >= input.h || kx0 >= kx1 {
-                    line.fill(0.0);
-                    continue;
-                }
-                line[..kx0 * c].fill(0.0);
-                line[kx1 * c..].fill(0.0);
-                let ix0 = left + kx0 - padding;
-                if dense {
-                    let at = input.at(b, iy, ix0);
-                    line[kx0 * c..kx1 * c].copy_from_slice(&src[at..at + (kx1 - kx0) * c]);
-                } else {
-                    for (j, to) in line[kx0 * c..kx1 * c].chunks_exact_mut(c).enumerate() {
-                        let at = input.at(b, iy, ix0 + j);
-                        to.copy_from_slice(&src[at..at + c]);
-                    }
+    for (i, patch) in chunk.chunks_exact_mut(k).enumerate() {
+        let p = first + i;
+        let (b, oy, ox) = (p / (oh * ow), p / ow % oh, p % ow);
+        // The kernel columns that land inside the image: kx0..kx1.
+        let left = ox * stride;
+        let kx0 = padding.saturating_sub(left);
+        let kx1 = (input.w + padding).saturating_sub(left).min(kernel);
+        for ky in 0..kernel {
+            let iy = (oy * stride + ky).wrapping_sub(padding);
+            let line = &mut patch[ky * kernel * c..(ky + 1) * kernel * c];
+            if iy >= input.h || kx0 >= kx1 {
+                line.fill(0.0);
+                continue;
+            }
+            line[..kx0 * c].fill(0.0);
+            line[kx1 * c..].fill(0.0);
+            let ix0 = left + kx0 - padding;
+            if dense {
+                let at = input.at(b, iy, ix0);
+                line[kx0 * c..kx1 * c].copy_from_slice(&src[at..at + (kx1 - kx0) * c]);
+            } else {
+                for (j, to) in line[kx0 * c..kx1 * c].chunks_exact_mut(c).enumerate() {
+                    let at = input.at(b, iy, ix0 + j);
+                    to.copy_from_slice(&src[at..at + c]);
                 }
             }
         }
-    });
+    }
 }
 
 /// An N×C×H×W (NCHW) batch to a dense NHWC one, applying the per-channel affine map
@@ -233,7 +270,7 @@ pub(crate) fn nchw_to_nhwc(
 #[cfg(test)]
 mod tests {
     use super::*;
-    use candle_core::Device;
+    use candle_core::{Device, Module};
     use candle_nn::{Conv2d, Conv2dConfig};
 
     fn conv2d(
@@ -251,13 +288,67 @@ mod tests {
         Conv2d::new(w, Some(b), config)
     }
 
+    /// A 7 × 7, stride-2 conv (the stem's shape) over more output pixels than one patch block,
+    /// on one thread and on two, against candle's conv2d + ReLU.
+    #[test]
+    fn blocked_patch_gemm_matches_candle_across_blocks_and_threads() {
+        let (c_in, c_out, k) = (3, 5, 7);
+        let wave = |i: usize, f: f32| (i as f32 * f).sin() * 0.5;
+        let weight: Vec<f32> = (0..c_out * c_in * k * k).map(|i| wave(i, 0.37)).collect();
+        let bias: Vec<f32> = (0..c_out).map(|i| wave(i, 1.3)).collect();
+        let w = Tensor::from_slice(&weight, (c_out, c_in, k, k), &Device::Cpu).unwrap();
+        let b = Tensor::from_slice(&bias, c_out, &Device::Cpu).unwrap();
+        let config = Conv2dConfig {
+            padding: 3,
+            stride: 2,
+            ..Default::default()
+        };
+        let candle = Conv2d::new(w, Some(b), config);
+        let conv = Conv::new(&[&candle]).unwrap();
+        let (n, h, wd) = (2, 45, 39);
+        let x_nchw: Vec<f32> = (0..n * c_in * h * wd).map(|i| wave(i, 0.071)).collect();
+        let x = Tensor::from_slice(&x_nchw, (n, c_in, h, wd), &Device::Cpu).unwrap();
+        let expected = candle.forward(&x).unwrap().relu().unwrap();
+        // N x C x H x W -> N x H x W x C, as the fast path stores both.
+        let nhwc = |t: &Tensor| {
+            t.permute((0, 2, 3, 1))
+                .unwrap()
+                .flatten_all()
+                .unwrap()
+                .to_vec1::<f32>()
+                .unwrap()
+        };
+        let (expected, x) = (nhwc(&expected), nhwc(&x));
+        let (oh, ow) = conv.out_size(h, wd);
+        assert!(n * oh * ow > 2 * PATCH_BLOCK, "several blocks");
+        let out = View::dense(n, oh, ow, c_out);
+        for threads in [1, 2] {
+            let mut col = vec![0.0; conv.col_len(n, h, wd, threads)];
+            let mut y = vec![f32::NAN; out.len()];
+            conv.forward(
+                &x,
+                View::dense(n, h, wd, c_in),
+                &mut col,
+                &mut y,
+                out,
+                threads,
+            );
+            for (i, (a, b)) in y.iter().zip(&expected).enumerate() {
+                assert!(
+                    (a - b).abs() < 1e-5,
+                    "{threads} threads, value {i}: {a} vs {b}"
+                );
+            }
+        }
+    }
+
     #[test]
     fn im2col_gathers_zero_padded_patches_in_ky_kx_c_order() {
         // One 2x2 image, 1 channel: a b / c d = 1 2 / 3 4; 3x3 kernel, padding 1.
         // Pixel (0,0): ky=0 is above the image; ky=1 → 0 a b; ky=2 → 0 c d.
         let x = [1.0, 2.0, 3.0, 4.0];
         let mut col = vec![f32::NAN; 4 * 9];
-        im2col(&x, View::dense(1, 2, 2, 1), (3, 1, 1), &mut col, 1);
+        im2col_rows(&x, View::dense(1, 2, 2, 1), (3, 1, 1), 0, &mut col);
         assert_eq!(&col[..9], [0.0, 0.0, 0.0, 0.0, 1.0, 2.0, 0.0, 3.0, 4.0]);
         // Pixel (1,1): ky=0 → a b 0; ky=1 → c d 0; ky=2 below the image.
         assert_eq!(&col[27..], [1.0, 2.0, 0.0, 3.0, 4.0, 0.0, 0.0, 0.0, 0.0]);
@@ -269,7 +360,7 @@ mod tests {
         // on input pixels (0,0), (0,2), (2,0), (2,2).
         let x: Vec<f32> = (1..=9).map(|v| v as f32).collect();
         let mut col = vec![f32::NAN; 4 * 9];
-        im2col(&x, View::dense(1, 3, 3, 1), (3, 2, 1), &mut col, 1);
+        im2col_rows(&x, View::dense(1, 3, 3, 1), (3, 2, 1), 0, &mut col);
         assert_eq!(&col[..9], [0.0, 0.0, 0.0, 0.0, 1.0, 2.0, 0.0, 4.0, 5.0]);
         assert_eq!(&col[9..18], [0.0, 0.0, 0.0, 2.0, 3.0, 0.0, 5.0, 6.0, 0.0]);
         assert_eq!(&col[27..], [5.0, 6.0, 0.0, 8.0, 9.0, 0.0, 0.0, 0.0, 0.0]);
@@ -303,7 +394,7 @@ mod tests {
         w.extend([-1.0; 9]);
         let conv = Conv::new(&[&conv2d(&w, (2, 1, 3, 3), &[-20.0, 0.0], 1)]).unwrap();
         let x = [1.0, 2.0, 3.0, 4.0];
-        let mut col = vec![0.0; conv.col_len(1, 2, 2)];
+        let mut col = vec![0.0; conv.col_len(1, 2, 2, 1)];
         let out = View::dense(1, 2, 2, 2);
         let mut y = vec![f32::NAN; out.len()];
         conv.forward(&x, View::dense(1, 2, 2, 1), &mut col, &mut y, out, 1);

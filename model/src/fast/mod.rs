@@ -562,7 +562,7 @@ impl FastGoogLeNet {
     ) -> View {
         let (oh, ow) = conv.out_size(input.h, input.w);
         let out = View::dense(input.n, oh, ow, conv.c_out);
-        let col = grow(col, conv.col_len(input.n, input.h, input.w));
+        let col = grow(col, conv.col_len(input.n, input.h, input.w, threads));
         conv.forward(src, input, col, grow(dst, out.len()), out, threads);
         out
     }
