@@ -6,14 +6,15 @@
 //!
 //! - `cnn`: the network alone on the same N images, already preprocessed, in batches of `--batch`;
 //! - `end-to-end`: `features::extract` on the dataset, as `topomap extract` runs it;
+//! - `decode`: decode + preprocess alone, one image after another on one thread.
 //!
-//! back to back, so that both see the same spell of this shared machine; the ratio is the median
-//! of the rounds' ratios. Each round also times decode + preprocess alone, one image after another
-//! on one thread, and prints the ratio it allows: with every core busy, end to end can at best
-//! reach `cnn / (cnn + decode)` in CPU time per image.
+//! The three take turns on slices of `--slice` images, so that all see the same spells of this
+//! shared machine, whose speed drifts by tens of percent within minutes; the ratio is the median
+//! of the rounds' ratios. With every core busy there is no spare one to hide decoding on, so end to end can at
+//! best reach `cnn / (cnn + decode)` in CPU time per image: printed as `ceiling`.
 //!
 //!     cargo bench -p topomap-cli --bench extract_pipeline -- [--images 400] [--batch 8]
-//!         [--size 640x480] [--rounds 5] [--noise 8]
+//!         [--size 640x480] [--rounds 5] [--noise 8] [--slice 48]
 //!
 //! `--noise` is the seeded pictures' sensor noise in levels (see `common::write_image`): the more,
 //! the bigger the JPEGs and the dearer their decoding.
@@ -39,6 +40,7 @@ struct Options {
     size: (u32, u32),
     rounds: usize,
     noise: u32,
+    slice: usize,
 }
 
 fn parse_options() -> Options {
@@ -48,6 +50,7 @@ fn parse_options() -> Options {
         size: (640, 480),
         rounds: 5,
         noise: NOISE,
+        slice: 48,
     };
     let mut args = std::env::args().skip(1);
     while let Some(arg) = args.next() {
@@ -57,6 +60,7 @@ fn parse_options() -> Options {
             "--batch" => opts.batch = value().parse().expect("--batch takes a number"),
             "--rounds" => opts.rounds = value().parse().expect("--rounds takes a number"),
             "--noise" => opts.noise = value().parse().expect("--noise takes a number"),
+            "--slice" => opts.slice = value().parse().expect("--slice takes a number"),
             "--size" => {
                 let v = value();
                 let parse = |s: &str| s.parse().expect("--size takes WIDTHxHEIGHT");
@@ -68,7 +72,7 @@ fn parse_options() -> Options {
         }
     }
     assert!(
-        opts.images > 0 && opts.batch > 0 && opts.rounds > 0,
+        opts.images > 0 && opts.batch > 0 && opts.rounds > 0 && opts.slice > 0,
         "counts must be positive"
     );
     opts
@@ -114,17 +118,30 @@ fn main() {
         batch: opts.batch,
         skip_bad: false,
     };
-    // The network's input for every batch, decoded once, outside the timing.
-    let pixels: Vec<f32> = dataset
-        .images
-        .iter()
-        .flat_map(|p| preprocess(&load_rgb(p).expect("decode a benchmark image")))
-        .collect();
-    let batches: Vec<Tensor> = pixels
-        .chunks(opts.batch * TENSOR_LEN)
-        .map(|c| {
-            let n = c.len() / TENSOR_LEN;
-            Tensor::from_slice(c, (n, 3, 224, 224), &Device::Cpu).expect("a batch tensor")
+    // The dataset in slices of whole batches; each slice's network input decoded once, outside
+    // the timing.
+    let slices: Vec<(Dataset, Vec<Tensor>)> = (0..opts.images)
+        .step_by(opts.slice)
+        .map(|first| {
+            let rows = first..(first + opts.slice).min(opts.images);
+            let part = Dataset {
+                images: dataset.images[rows.clone()].to_vec(),
+                positions: dataset.positions[2 * rows.start..2 * rows.end].to_vec(),
+                ..dataset.clone()
+            };
+            let pixels: Vec<f32> = part
+                .images
+                .iter()
+                .flat_map(|p| preprocess(&load_rgb(p).expect("decode a benchmark image")))
+                .collect();
+            let batches = pixels
+                .chunks(opts.batch * TENSOR_LEN)
+                .map(|c| {
+                    let n = c.len() / TENSOR_LEN;
+                    Tensor::from_slice(c, (n, 3, 224, 224), &Device::Cpu).expect("a batch tensor")
+                })
+                .collect();
+            (part, batches)
         })
         .collect();
     let (w, h) = opts.size;
@@ -144,20 +161,27 @@ fn main() {
     // One untimed pass of each warms the buffers and the page cache.
     features::extract(&net, &dataset, &extract_opts).expect("extract");
     for round in 0..opts.rounds {
-        let t = Instant::now();
-        for x in &batches {
-            drop(net.features(x).expect("features"));
+        // The three timings take turns slice by slice, so that all see the same spells of the
+        // machine's drifting speed.
+        let (mut cnn_s, mut e2e_s, mut decode_s) = (0.0, 0.0, 0.0);
+        for (part, batches) in &slices {
+            let t = Instant::now();
+            for x in batches {
+                drop(net.features(x).expect("features"));
+            }
+            cnn_s += t.elapsed().as_secs_f64();
+            let t = Instant::now();
+            let frames = features::extract(&net, part, &extract_opts).expect("extract");
+            e2e_s += t.elapsed().as_secs_f64();
+            assert_eq!(frames.len(), part.images.len());
+            let t = Instant::now();
+            for path in &part.images {
+                preprocess_into(&load_rgb(path).expect("decode"), &mut slot);
+            }
+            decode_s += t.elapsed().as_secs_f64();
         }
-        let c = opts.images as f64 / t.elapsed().as_secs_f64();
-        let t = Instant::now();
-        let frames = features::extract(&net, &dataset, &extract_opts).expect("extract");
-        let e = opts.images as f64 / t.elapsed().as_secs_f64();
-        assert_eq!(frames.len(), opts.images);
-        let t = Instant::now();
-        for path in &dataset.images {
-            preprocess_into(&load_rgb(path).expect("decode"), &mut slot);
-        }
-        let decode_ms = t.elapsed().as_secs_f64() * 1e3 / opts.images as f64;
+        let (c, e) = (opts.images as f64 / cnn_s, opts.images as f64 / e2e_s);
+        let decode_ms = decode_s * 1e3 / opts.images as f64;
         let cnn_ms = threads as f64 * 1e3 / c;
         let ceiling = cnn_ms / (cnn_ms + decode_ms);
         println!(
