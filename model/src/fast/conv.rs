@@ -158,6 +158,23 @@ impl Conv {
         self.kernel * self.kernel * self.c_in
     }
 
+    /// Gathers every patch of `input` (in `src`) into `col`, for [`Conv::multiply`]: the two
+    /// halves of [`Conv::forward`] for a conv whose input and output are columns of one matrix.
+    pub(crate) fn gather(&self, src: &[f32], input: View, col: &mut [f32], threads: usize) {
+        let (oh, ow) = self.out_size(input.h, input.w);
+        let (rows, k) = (input.n * oh * ow, self.patch_len());
+        let geometry = (self.kernel, self.stride, self.padding);
+        par_rows(threads, rows, k, &mut col[..rows * k], |first, chunk| {
+            im2col_rows(src, input, geometry, first, chunk)
+        });
+    }
+
+    /// `dst = relu(patches · W + b)` on the patches [`Conv::gather`] wrote.
+    pub(crate) fn multiply(&self, col: &[f32], dst: &mut [f32], output: View, threads: usize) {
+        let k = self.patch_len();
+        self.gemm(output.pixels(), col, k, dst, output, threads);
+    }
+
     /// The gemm, with bias and ReLU applied as each block of the output is stored.
     fn gemm(
         &self,

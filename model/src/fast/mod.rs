@@ -32,7 +32,7 @@ use std::path::Path;
 use std::sync::Mutex;
 
 use candle_core::{DType, Device, Tensor};
-use candle_nn::{Linear, Module, VarBuilder};
+use candle_nn::{Conv2d, Linear, Module, VarBuilder};
 use rayon::prelude::*;
 
 use crate::googlenet::{
@@ -225,29 +225,30 @@ struct Workspace {
 struct Block {
     /// branch2.0, branch3.0 and branch1, in that column order.
     reduce: Conv,
-    branch2: Winograd,
-    branch3: Winograd,
+    branch2: Branch3x3,
+    branch3: Branch3x3,
     branch4: Conv,
 }
 
 impl Block {
-    fn new(block: &crate::googlenet::Inception) -> candle_core::Result<Self> {
+    /// `at_7x7`: whether the block runs on 7 × 7 activations (inception 5a and 5b).
+    fn new(block: &crate::googlenet::Inception, at_7x7: bool) -> candle_core::Result<Self> {
         let conv = |c: &BasicConv2d| c.folded().cloned();
         let [b2_0, b2_1] = &block.branch2;
         let [b3_0, b3_1] = &block.branch3;
         Ok(Self {
             reduce: Conv::new(&[&conv(b2_0)?, &conv(b3_0)?, &conv(&block.branch1)?])?,
-            branch2: Winograd::new(&conv(b2_1)?)?,
-            branch3: Winograd::new(&conv(b3_1)?)?,
+            branch2: Branch3x3::new(&conv(b2_1)?, at_7x7)?,
+            branch3: Branch3x3::new(&conv(b3_1)?, at_7x7)?,
             branch4: Conv::new(&[&conv(&block.branch4)?])?,
         })
     }
 
     /// Channels of the block's output.
     fn c_out(&self) -> usize {
-        self.reduce.c_out - self.branch2.c_in - self.branch3.c_in
-            + self.branch2.c_out
-            + self.branch3.c_out
+        self.reduce.c_out - self.branch2.c_in() - self.branch3.c_in()
+            + self.branch2.c_out()
+            + self.branch3.c_out()
             + self.branch4.c_out
     }
 
@@ -261,7 +262,7 @@ impl Block {
         pooled: &mut Vec<f32>,
         threads: usize,
     ) -> candle_core::Result<View> {
-        let (r2, r3) = (self.branch2.c_in, self.branch3.c_in);
+        let (r2, r3) = (self.branch2.c_in(), self.branch3.c_in());
         let whole = View {
             stride: r2 + r3 + self.c_out(),
             ..View::dense(input.n, input.h, input.w, r2 + r3 + self.c_out())
@@ -279,15 +280,10 @@ impl Block {
         let mut at = self.reduce.c_out;
         // branch2, branch3: 3x3 convs (the paper's 5x5 is 3x3 in torchvision, issue #906)
         for (conv, reduced) in [(&self.branch2, 0), (&self.branch3, r2)] {
-            let out = whole.columns(at, conv.c_out);
-            let input = whole.columns(reduced, conv.c_in);
-            let (vl, ml) = conv.scratch_len(input.n, input.h, input.w);
-            let (v, m) = (grow(col, vl), grow(pooled, ml));
-            // Input and output are columns of the same matrix; the input is transformed into
-            // `v` before any output is written, so the two never alias.
-            conv.transform_input(dst, input, v, threads);
-            conv.finish(v, m, dst, out, threads);
-            at += conv.c_out;
+            let out = whole.columns(at, conv.c_out());
+            let input = whole.columns(reduced, conv.c_in());
+            conv.forward(dst, input, out, col, pooled, threads);
+            at += conv.c_out();
         }
         // branch4: MaxPool2d(3, stride=1, padding=1, ceil_mode=True), then a 1x1 conv
         let pool_view = pool::max_pool_view(input, 3, 1, 1)?;
@@ -297,6 +293,67 @@ impl Block {
         self.branch4
             .forward(pooled, pool_view, &mut [], dst, out, threads);
         Ok(whole.columns(r2 + r3, self.c_out()))
+    }
+}
+
+/// Winograd products with fewer rows than this (tiles of all the images) run as a direct conv.
+const DIRECT_BELOW_ROWS: usize = 12;
+
+/// The 3×3 conv of inception branch 2 or 3: Winograd F(4×4, 3×3), or a direct im2col gemm when
+/// the Winograd products would have fewer than [`DIRECT_BELOW_ROWS`] rows (7 × 7 activations of
+/// one or two images: 4 or 8 tiles). There each of the 36 products streams its share of
+/// weights four times the direct conv's for a handful of rows, and the direct gemm, with 49
+/// rows an image, is faster (+3 % a pass at batch 1 on one thread).
+#[derive(Debug, Clone)]
+struct Branch3x3 {
+    winograd: Winograd,
+    /// The same conv packed for the direct gemm, for the blocks that run at 7 × 7.
+    direct: Option<Conv>,
+}
+
+impl Branch3x3 {
+    fn new(conv: &Conv2d, with_direct: bool) -> candle_core::Result<Self> {
+        Ok(Self {
+            winograd: Winograd::new(conv)?,
+            direct: with_direct.then(|| Conv::new(&[conv])).transpose()?,
+        })
+    }
+
+    fn c_in(&self) -> usize {
+        self.winograd.c_in
+    }
+
+    fn c_out(&self) -> usize {
+        self.winograd.c_out
+    }
+
+    /// Reads `input` and writes `output`, two column ranges of `matrix`, with `col` and
+    /// `scratch` as scratch space.
+    fn forward(
+        &self,
+        matrix: &mut [f32],
+        input: View,
+        output: View,
+        col: &mut Vec<f32>,
+        scratch: &mut Vec<f32>,
+        threads: usize,
+    ) {
+        let rows = self.winograd.rows(input.n, input.h, input.w);
+        match &self.direct {
+            Some(direct) if rows < DIRECT_BELOW_ROWS => {
+                let col = grow(col, input.pixels() * direct.patch_len());
+                direct.gather(matrix, input, col, threads);
+                direct.multiply(col, matrix, output, threads);
+            }
+            _ => {
+                let (vl, ml) = self.winograd.scratch_len(input.n, input.h, input.w);
+                let (v, m) = (grow(col, vl), grow(scratch, ml));
+                // The input is transformed into `v` before any output is written, so the two
+                // column ranges are never borrowed at once.
+                self.winograd.transform_input(matrix, input, v, threads);
+                self.winograd.finish(v, m, matrix, output, threads);
+            }
+        }
     }
 }
 
@@ -339,7 +396,8 @@ impl FastGoogLeNet {
         let blocks = net
             .inception
             .iter()
-            .map(Block::new)
+            .enumerate()
+            .map(|(i, block)| Block::new(block, INCEPTION[i].0.starts_with("inception5")))
             .collect::<candle_core::Result<Vec<_>>>()?;
         debug_assert_eq!(blocks.len(), INCEPTION.len());
         Ok(Self {
@@ -579,5 +637,63 @@ impl FastGoogLeNet {
         let d = grow(dst, out.len());
         pool::max_pool(src, input, (kernel, stride, padding), d, out, threads);
         Ok(out)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use candle_nn::Conv2dConfig;
+
+    /// At 7 × 7 a branch's 3×3 conv runs directly for one or two images and by Winograd for
+    /// three; both read and write columns of one matrix, and agree with each other.
+    #[test]
+    fn branch_3x3_direct_and_winograd_agree_on_column_views() {
+        let (c_in, c_out) = (5, 6);
+        let wave = |i: usize, f: f32| (i as f32 * f).sin();
+        let w: Vec<f32> = (0..c_out * c_in * 9).map(|i| wave(i, 0.43) * 0.3).collect();
+        let b: Vec<f32> = (0..c_out).map(|i| wave(i, 2.1) * 0.1).collect();
+        let conv = Conv2d::new(
+            Tensor::from_slice(&w, (c_out, c_in, 3, 3), &Device::Cpu).unwrap(),
+            Some(Tensor::from_slice(&b, c_out, &Device::Cpu).unwrap()),
+            Conv2dConfig {
+                padding: 1,
+                ..Default::default()
+            },
+        );
+        let branch = Branch3x3::new(&conv, true).unwrap();
+        // Three 7x7 images; columns 1..6 hold the input and 6..12 the output of a 13-wide matrix.
+        let width = 13;
+        let whole = View {
+            stride: width,
+            ..View::dense(3, 7, 7, width)
+        };
+        let fill: Vec<f32> = (0..whole.len()).map(|i| wave(i, 0.017)).collect();
+        let run = |n: usize, direct: bool| {
+            let view = View { n, ..whole };
+            assert_eq!(branch.winograd.rows(n, 7, 7) < DIRECT_BELOW_ROWS, direct);
+            let mut matrix = fill[..view.len()].to_vec();
+            let (mut col, mut scratch) = (Vec::new(), Vec::new());
+            let (input, output) = (view.columns(1, c_in), view.columns(1 + c_in, c_out));
+            branch.forward(&mut matrix, input, output, &mut col, &mut scratch, 2);
+            matrix
+        };
+        let (winograd, one, two) = (run(3, false), run(1, true), run(2, true));
+        let image = 49 * width;
+        for (i, (a, b)) in one
+            .iter()
+            .chain(&two)
+            .zip(winograd[..image].iter().chain(&winograd[..2 * image]))
+            .enumerate()
+        {
+            assert!((a - b).abs() < 1e-5, "value {i}: {a} vs {b}");
+        }
+        // Column 0 and the input columns are left as they were.
+        for p in 0..3 * 49 {
+            assert_eq!(
+                winograd[p * width..p * width + 1 + c_in],
+                fill[p * width..p * width + 1 + c_in]
+            );
+        }
     }
 }
