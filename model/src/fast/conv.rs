@@ -239,8 +239,13 @@ fn im2col_rows(
                 line.fill(0.0);
                 continue;
             }
-            line[..kx0 * c].fill(0.0);
-            line[kx1 * c..].fill(0.0);
+            // Most kernel rows lie inside the image: no call to memset for nothing.
+            if kx0 > 0 {
+                line[..kx0 * c].fill(0.0);
+            }
+            if kx1 < kernel {
+                line[kx1 * c..].fill(0.0);
+            }
             let ix0 = left + kx0 - padding;
             if dense {
                 let at = input.at(b, iy, ix0);
