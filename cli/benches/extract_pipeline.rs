@@ -10,11 +10,16 @@
 //!
 //! The three take turns on slices of `--slice` images, so that all see the same spells of this
 //! shared machine, whose speed drifts by tens of percent within minutes; the ratio is the median
-//! of the rounds' ratios. With every core busy there is no spare one to hide decoding on, so end to end can at
-//! best reach `cnn / (cnn + decode)` in CPU time per image: printed as `ceiling`.
+//! of the rounds' ratios. Each slice is one `features::extract` call, whose threads meet at its
+//! end (a whole dataset in `topomap extract`), so small slices understate end to end.
+//!
+//! With every core busy there is no spare one to hide decoding on: were the network to run as in
+//! `cnn`, end to end could reach `cnn / (cnn + decode)` in CPU time per image, printed as
+//! `bound`. (It can pass it: `cnn` runs batch after batch, its threads meeting at the end of
+//! each; the threads of an extraction meet only at its end.)
 //!
 //!     cargo bench -p topomap-cli --bench extract_pipeline -- [--images 400] [--batch 8]
-//!         [--size 640x480] [--rounds 5] [--noise 8] [--slice 48]
+//!         [--size 640x480] [--rounds 5] [--noise 8] [--slice 200]
 //!
 //! `--noise` is the seeded pictures' sensor noise in levels (see `common::write_image`): the more,
 //! the bigger the JPEGs and the dearer their decoding.
@@ -50,7 +55,7 @@ fn parse_options() -> Options {
         size: (640, 480),
         rounds: 5,
         noise: NOISE,
-        slice: 48,
+        slice: 200,
     };
     let mut args = std::env::args().skip(1);
     while let Some(arg) = args.next() {
@@ -155,7 +160,7 @@ fn main() {
         "# {} {w}x{h} JPEGs (noise {}, {kib:.0} KiB on average), batch {}, {threads} threads, {} rounds",
         opts.images, opts.noise, opts.batch, opts.rounds
     );
-    let (mut cnn, mut e2e, mut ratios, mut ceilings) =
+    let (mut cnn, mut e2e, mut ratios, mut bounds) =
         (Vec::new(), Vec::new(), Vec::new(), Vec::new());
     let mut slot = vec![0f32; TENSOR_LEN];
     // One untimed pass of each warms the buffers and the page cache.
@@ -183,22 +188,22 @@ fn main() {
         let (c, e) = (opts.images as f64 / cnn_s, opts.images as f64 / e2e_s);
         let decode_ms = decode_s * 1e3 / opts.images as f64;
         let cnn_ms = threads as f64 * 1e3 / c;
-        let ceiling = cnn_ms / (cnn_ms + decode_ms);
+        let bound = cnn_ms / (cnn_ms + decode_ms);
         println!(
             "round={round} cnn_img_per_s={c:.1} end_to_end_img_per_s={e:.1} ratio={:.3} \
-             decode_ms={decode_ms:.2} cnn_cpu_ms={cnn_ms:.1} ceiling={ceiling:.3}",
+             decode_ms={decode_ms:.2} cnn_cpu_ms={cnn_ms:.1} bound={bound:.3}",
             e / c
         );
         cnn.push(c);
         e2e.push(e);
         ratios.push(e / c);
-        ceilings.push(ceiling);
+        bounds.push(bound);
     }
     println!(
-        "median cnn_img_per_s={:.1} end_to_end_img_per_s={:.1} ratio={:.3} ceiling={:.3}",
+        "median cnn_img_per_s={:.1} end_to_end_img_per_s={:.1} ratio={:.3} bound={:.3}",
         median(cnn),
         median(e2e),
         median(ratios),
-        median(ceilings)
+        median(bounds)
     );
 }
