@@ -226,15 +226,18 @@ pub fn extract(net: &Network, dataset: &Dataset, opts: &ExtractOptions) -> Resul
     let share = opts.batch.max(1).div_ceil(threads);
     let bar = progress::bar(dataset.images.len() as u64, "extracting");
     let first_failure = AtomicUsize::new(usize::MAX);
+    // Each share writes the features of the images it read to the start of its own slot.
+    let mut features = vec![0f32; dataset.images.len() * FEATURE_DIM];
     let shares: Vec<Option<Result<Share>>> = dataset
         .images
         .par_chunks(share)
+        .zip(features.par_chunks_mut(share * FEATURE_DIM))
         .enumerate()
-        .map_init(Vec::new, |pixels, (s, paths)| {
+        .map_init(Vec::new, |pixels, (s, (paths, out))| {
             if s > first_failure.load(Ordering::Relaxed) {
                 return None;
             }
-            let done = run_share(net, paths, s * share, opts.skip_bad, pixels);
+            let done = run_share(net, paths, s * share, opts.skip_bad, pixels, out);
             if done.is_err() {
                 first_failure.fetch_min(s, Ordering::Relaxed);
             }
@@ -242,16 +245,18 @@ pub fn extract(net: &Network, dataset: &Dataset, opts: &ExtractOptions) -> Resul
             Some(done)
         })
         .collect();
-    let mut features = Vec::with_capacity(dataset.images.len() * FEATURE_DIM);
     let mut kept = Vec::with_capacity(dataset.images.len());
     let mut skipped = Vec::new();
     // Every share up to the first failure ran, so the first `None` comes after an error.
-    for done in shares.into_iter().map_while(|s| s) {
+    for (s, done) in shares.into_iter().map_while(|s| s).enumerate() {
         let done = done?;
-        features.extend_from_slice(&done.features);
+        // Close the gaps that skipped images left.
+        let (from, to) = (s * share * FEATURE_DIM, kept.len() * FEATURE_DIM);
+        features.copy_within(from..from + done.rows.len() * FEATURE_DIM, to);
         kept.extend(done.rows);
         skipped.extend(done.skipped);
     }
+    features.truncate(kept.len() * FEATURE_DIM);
     bar.finish_and_clear();
     if !skipped.is_empty() {
         status!(
@@ -291,22 +296,23 @@ pub fn extract(net: &Network, dataset: &Dataset, opts: &ExtractOptions) -> Resul
 
 /// What one thread made of its share of a batch.
 struct Share {
-    /// Dataset rows of the images that were read, in order.
+    /// Dataset rows of the images that were read, in order; their features begin the share's
+    /// slot of the output.
     rows: Vec<usize>,
-    /// Their features, a row of [`FEATURE_DIM`] each.
-    features: Vec<f32>,
     /// Why each skipped image could not be read.
     skipped: Vec<String>,
 }
 
 /// Decodes the images `paths` (dataset rows from `first` on) into `pixels` and runs the network
-/// on them on this thread; an unreadable image is skipped or fails the share.
+/// on them on this thread, writing their features to the start of `out`; an unreadable image is
+/// skipped or fails the share.
 fn run_share(
     net: &Network,
     paths: &[PathBuf],
     first: usize,
     skip_bad: bool,
     pixels: &mut Vec<f32>,
+    out: &mut [f32],
 ) -> Result<Share> {
     pixels.resize(paths.len() * TENSOR_LEN, 0.0);
     let mut rows = Vec::with_capacity(paths.len());
@@ -322,16 +328,11 @@ fn run_share(
             Err(e) => return Err(bad(e)),
         }
     }
-    let features = if rows.is_empty() {
-        Vec::new()
-    } else {
-        net.features_nchw_alone(&pixels[..rows.len() * TENSOR_LEN], rows.len())?
-    };
-    Ok(Share {
-        rows,
-        features,
-        skipped,
-    })
+    if !rows.is_empty() {
+        let features = net.features_nchw_alone(&pixels[..rows.len() * TENSOR_LEN], rows.len())?;
+        out[..features.len()].copy_from_slice(&features);
+    }
+    Ok(Share { rows, skipped })
 }
 
 /// The name an image is known by in outputs: its file name.
