@@ -12,8 +12,10 @@
 //!   every branch writes straight into its channel slice (the gemm takes a row stride), so there
 //!   is no concatenation copy, and the next layer reads columns `reduce2 + reduce3 ..` in place.
 //! - The 3×3 convs (two thirds of the network's FLOPs) run as Winograd F(4×4, 3×3): 36 gemms
-//!   on transformed tiles, 4× fewer multiplications ([`winograd`]). The strided 7×7 conv1
-//!   gathers its patches (im2col: one copy per kernel row in NHWC) and runs one gemm.
+//!   on transformed tiles, 4× fewer multiplications ([`winograd`]); at 7 × 7 for one or two
+//!   images, where the products would have a handful of rows, they run as direct gemms
+//!   (`Branch3x3`). The strided 7×7 conv1 gathers its patches (im2col: one copy per kernel
+//!   row in NHWC) a cache-sized block at a time and multiplies each block as it is gathered.
 //! - The max-pools run across channels in SIMD lanes.
 //! - The layers down to inception 3b run one image at a time (their Winograd scratch for a
 //!   whole batch would spill to memory); from 14 × 14 on, the images of a chunk run together, so
