@@ -178,6 +178,15 @@ fn every_bad_input_exits_2_with_one_line_naming_the_file_and_leaves_nothing() {
     let cold_missing = d.join("cold_empty");
     std::fs::create_dir(&cold_missing).unwrap();
     let cold_missing = s(&cold_missing);
+    // Outputs that would destroy an input or a user's folder.
+    let hard_link = d.join("walk-link.csv");
+    std::fs::hard_link(&walk, &hard_link).unwrap();
+    let hard_link = s(&hard_link);
+    let dotted_walk = format!("{folder}/../walk.csv");
+    let victim = d.join("victim");
+    std::fs::create_dir(&victim).unwrap();
+    std::fs::write(victim.join("notes.txt"), "x").unwrap();
+    let victim = s(&victim);
 
     #[rustfmt::skip]
     let cases = vec![
@@ -256,6 +265,18 @@ fn every_bad_input_exits_2_with_one_line_naming_the_file_and_leaves_nothing() {
         case("eval topology with zero runs", &["eval", "topology", "--data", &folder, "--runs", "0"], &["--runs", "at least 1"]),
         case("eval topology on a missing folder", &["eval", "topology", "--data", &s(&d.join("nodata"))], &["nodata"]),
         case("eval topology on a folder without sequences", &["eval", "topology", "--data", &folder], &["folder"]),
+        // outputs that are inputs, or folders the project did not make
+        case("map output = input", &["map", "-i", &walk, "-o", &walk], &["--output", "walk.csv", "is the input"]),
+        case("map output = input by a hard link", &["map", "-i", &walk, "-o", &hard_link], &["walk-link.csv", "is the input"]),
+        case("map output = input by another path", &["map", "-i", &walk, "-o", &dotted_walk], &["is the input"]),
+        case("map output = the feature file read", &["map", "-i", &corrupt_features, "-o", &corrupt_features], &["corrupt.safetensors", "is the input"]),
+        case("extract output = manifest", &["extract", "-i", &text_image, "--weights", &weights, "-o", &text_image], &["images.csv", "is the input"]),
+        case("extract output = weights", &["extract", "-i", &text_image, "--weights", &weights, "-o", &weights], &["random-googlenet.safetensors", "is the input"]),
+        case("convert output = input", &["weights", "convert", &text_pth, "-o", &text_pth], &["text.pth", "is the input"]),
+        case("plot output = map", &["plot", "--map", &walk_map, "-o", &walk_map], &["walk.map", "is the input"]),
+        case("train-places output = input", &["train-places", "-i", &walk, "-o", &walk], &["walk.csv", "is the input"]),
+        case("demo into a folder that is not a report", &["demo", "--frames", "90", "--output", &victim], &["victim", "not a demo report", "--force"]),
+        case("demo into a file", &["demo", "--frames", "90", "--output", &walk], &["walk.csv", "is a file"]),
     ];
     assert!(cases.len() >= 30);
 
@@ -310,10 +331,95 @@ fn every_bad_input_exits_2_with_one_line_naming_the_file_and_leaves_nothing() {
         cases.len(),
         failures.join("\n")
     );
+    assert_eq!(
+        std::fs::read_to_string(Path::new(&victim).join("notes.txt")).unwrap(),
+        "x",
+        "the folder given to demo was touched"
+    );
+    assert_eq!(
+        std::fs::read_to_string(&walk).unwrap(),
+        WALK,
+        "an input was touched"
+    );
     let temps: Vec<_> = std::fs::read_dir(d)
         .unwrap()
         .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
         .filter(|n| n.ends_with(".tmp"))
         .collect();
     assert!(temps.is_empty(), "temporary files left: {temps:?}");
+}
+
+/// What the user named as an output is respected: a link is followed and kept, a device is written in place,
+/// `-` is standard output, new files get `0666 & !umask` and replaced ones keep their mode; a failed write to
+/// standard output is one line and exit code 1, a closed pipe a quiet end.
+#[test]
+fn outputs_follow_links_write_devices_in_place_and_respect_the_umask() {
+    use std::os::unix::fs::{FileTypeExt, PermissionsExt};
+    use std::process::Command;
+
+    let dir = tempdir();
+    let d = dir.path();
+    let walk = s(&write(d, "walk.csv", WALK));
+    let bin = env!("CARGO_BIN_EXE_topomap");
+    let sh = |script: &str| {
+        let out = Command::new("bash")
+            .arg("-c")
+            .arg(script)
+            .env("TOPOMAP", bin)
+            .current_dir(d)
+            .output()
+            .unwrap();
+        (
+            out.status.code().unwrap_or(-1),
+            String::from_utf8_lossy(&out.stderr).into_owned(),
+        )
+    };
+
+    // A dangling link: its target is created, the link stays a link.
+    std::os::unix::fs::symlink("real.map", d.join("link.map")).unwrap();
+    topomap(["map", "-i", &walk, "-o", &s(&d.join("link.map"))]).ok();
+    assert!(std::fs::symlink_metadata(d.join("link.map"))
+        .unwrap()
+        .file_type()
+        .is_symlink());
+    let real = std::fs::read(d.join("real.map")).unwrap();
+    assert!(mapfile::load(&d.join("real.map")).is_ok());
+
+    // `-o -`: the same bytes on standard output.
+    let out = Command::new(bin)
+        .args(["map", "-q", "-i", &walk, "-o", "-"])
+        .output()
+        .unwrap();
+    assert!(out.status.success());
+    assert_eq!(out.stdout, real);
+
+    // A device is written in place.
+    topomap(["map", "-i", &walk, "-o", "/dev/null"]).ok();
+    assert!(std::fs::metadata("/dev/null")
+        .unwrap()
+        .file_type()
+        .is_char_device());
+
+    // Modes: the umask decides a new file's, a replaced file keeps its own.
+    let (code, err) = sh(r#"umask 002 && "$TOPOMAP" map -q -i walk.csv -o mode.map"#);
+    assert_eq!(code, 0, "{err}");
+    let mode = |p: &str| std::fs::metadata(d.join(p)).unwrap().permissions().mode() & 0o777;
+    assert_eq!(mode("mode.map"), 0o664);
+    std::fs::set_permissions(d.join("mode.map"), std::fs::Permissions::from_mode(0o640)).unwrap();
+    let (code, err) = sh(r#"umask 077 && "$TOPOMAP" map -q -i walk.csv -o mode.map"#);
+    assert_eq!(code, 0, "{err}");
+    assert_eq!(mode("mode.map"), 0o640);
+
+    // A full standard output: exit code 1 and one line; a closed pipe: a quiet end.
+    let weights = s(googlenet_weights());
+    let (code, err) = sh(&format!(
+        r#""$TOPOMAP" weights inspect {weights} > /dev/full"#
+    ));
+    assert_eq!(code, 1, "{err}");
+    assert_eq!(err.trim_end().lines().count(), 1, "{err}");
+    assert!(err.contains("standard output"), "{err}");
+    let (code, err) = sh(&format!(
+        r#"set -o pipefail; "$TOPOMAP" weights inspect {weights} | head -c 10 > /dev/null"#
+    ));
+    assert_eq!((code, err.as_str()), (0, ""));
 }

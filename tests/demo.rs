@@ -195,6 +195,31 @@ fn the_demo_runs_at_a_reduced_size_with_sensible_numbers_and_a_report_that_opens
     for f in ["index.html", "map.png", "frames/00.jpeg"] {
         assert!(report.join(f).is_file(), "no {f}");
     }
+    assert!(report.join(".topomap-demo-report").is_file(), "no marker");
+
+    // An earlier report is replaced, by a run from the folder itself (`--output .`) too, and nothing is left
+    // beside it; a folder that is no report is refused (the bad-input catalogue).
+    let again = std::process::Command::new(env!("CARGO_BIN_EXE_topomap"))
+        .args([
+            "demo", "-q", "--frames", "90", "--seed", "3", "--output", ".",
+        ])
+        .current_dir(&report)
+        .output()
+        .unwrap();
+    assert!(
+        again.status.success(),
+        "{}",
+        String::from_utf8_lossy(&again.stderr)
+    );
+    let summary: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(report.join("summary.json")).unwrap())
+            .unwrap();
+    assert_eq!(summary["frames"], 90);
+    let beside: Vec<_> = std::fs::read_dir(dir.path())
+        .unwrap()
+        .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
+        .collect();
+    assert_eq!(beside, ["report"], "left beside the report");
     let map = image::open(report.join("map.png")).unwrap();
 
     let Some(exe) = chromium() else {

@@ -1,37 +1,149 @@
-//! Writing output files atomically: a temporary file in the same folder, renamed over the target only once it
-//! is complete and flushed, so a crash or a full disk never leaves a half-written file (and a previous file at
-//! that path stays intact).
+//! Writing output files without ever losing one: a regular file is written to a temporary file in the same
+//! folder and renamed over the target only once it is complete and flushed, so a crash or a full disk never
+//! leaves a half-written file (and a previous file at that path stays intact).
+//!
+//! What the user named is respected, never replaced by something else:
+//! - `-` is standard output;
+//! - a symbolic link (even a dangling one) is followed, and its target is replaced atomically, the link kept;
+//! - a device, FIFO or socket (`/dev/null`, `/dev/stdout`, a named pipe) is written to directly, never replaced;
+//! - a new file gets the mode `0666 & !umask`, like every Unix tool; a replaced file keeps its mode.
+//!
+//! A write also removes what an earlier, killed write of the same output left beside it (`.topomap-NAME.*.tmp`).
 
+use std::fs::{File, OpenOptions, Permissions};
 use std::io::{BufWriter, Write};
-use std::path::Path;
+use std::os::unix::fs::{MetadataExt, PermissionsExt};
+use std::path::{Path, PathBuf};
 
 use anyhow::{Context, Result};
 use tempfile::NamedTempFile;
 
-/// Writes `path` atomically with what `fill` writes into the buffered writer it is given.
-pub fn write_atomic(path: &Path, fill: impl FnOnce(&mut dyn Write) -> Result<()>) -> Result<()> {
-    let mut out = BufWriter::new(temp_beside(path)?);
-    fill(&mut out).with_context(|| format!("writing {}", path.display()))?;
-    let tmp = out
-        .into_inner()
-        .map_err(|e| e.into_error())
-        .with_context(|| format!("writing {}", path.display()))?;
-    tmp.as_file()
-        .sync_all()
-        .with_context(|| format!("writing {}", path.display()))?;
-    tmp.persist(path)
-        .with_context(|| format!("renaming the finished file to {}", path.display()))?;
-    Ok(())
+use crate::bad_input;
+
+/// How many symbolic links are followed before a path is called a loop (as Linux's `MAXSYMLINKS`).
+const MAX_LINKS: usize = 40;
+
+/// Where an output goes, once links are followed.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub enum Target {
+    /// `-`: standard output.
+    Stdout,
+    /// A device, FIFO or socket: opened and written in place.
+    Special(PathBuf),
+    /// A regular file, existing or new: replaced atomically.
+    File(PathBuf),
 }
 
-/// Writes `path` atomically with a writer that wants a path of its own: `write` fills a temporary path in the
-/// same folder, which is renamed over `path` once `write` succeeds (and removed otherwise).
+/// Follows `path` to what a write there would really change, and refuses folders and missing parents.
+pub fn resolve(path: &Path) -> Result<Target> {
+    if path.as_os_str() == "-" {
+        return Ok(Target::Stdout);
+    }
+    let mut target = path.to_path_buf();
+    for _ in 0..MAX_LINKS {
+        match std::fs::symlink_metadata(&target) {
+            Ok(meta) if meta.file_type().is_symlink() => {
+                let link = std::fs::read_link(&target)
+                    .with_context(|| format!("reading the link {}", target.display()))?;
+                target = match target.parent() {
+                    Some(dir) => dir.join(link),
+                    None => link,
+                };
+            }
+            Ok(meta) if meta.is_dir() => {
+                return Err(bad_input!(
+                    "{}: is a directory, expected a file path",
+                    path.display()
+                ))
+            }
+            Ok(meta) if meta.is_file() => return checked_file(path, target),
+            Ok(_) => return Ok(Target::Special(target)),
+            Err(_) => return checked_file(path, target),
+        }
+    }
+    Err(bad_input!(
+        "{}: too many levels of symbolic links",
+        path.display()
+    ))
+}
+
+/// A regular (or new) file target, once its folder is known to exist.
+fn checked_file(named: &Path, target: PathBuf) -> Result<Target> {
+    let dir = folder_of(&target);
+    if !dir.is_dir() {
+        let what = if dir.exists() {
+            "is not a folder"
+        } else {
+            "does not exist"
+        };
+        return Err(bad_input!(
+            "{}: cannot write there: {} {what}",
+            named.display(),
+            dir.display()
+        ));
+    }
+    Ok(Target::File(target))
+}
+
+/// Writes `path` with what `fill` writes into the buffered writer it is given (atomically for regular files).
+pub fn write_atomic(path: &Path, fill: impl FnOnce(&mut dyn Write) -> Result<()>) -> Result<()> {
+    let context = || format!("writing {}", path.display());
+    match resolve(path)? {
+        Target::Stdout => {
+            let mut out = BufWriter::new(std::io::stdout().lock());
+            fill(&mut out).with_context(context)?;
+            out.flush().with_context(context)
+        }
+        Target::Special(target) => {
+            let file = OpenOptions::new()
+                .write(true)
+                .open(&target)
+                .with_context(context)?;
+            let mut out = BufWriter::new(file);
+            fill(&mut out).with_context(context)?;
+            out.flush().with_context(context)
+        }
+        Target::File(target) => {
+            let mut out = BufWriter::new(temp_beside(path, &target)?);
+            fill(&mut out).with_context(context)?;
+            let tmp = out
+                .into_inner()
+                .map_err(|e| e.into_error())
+                .with_context(context)?;
+            tmp.as_file().sync_all().with_context(context)?;
+            tmp.persist(&target)
+                .with_context(|| format!("renaming the finished file to {}", path.display()))?;
+            remove_stale_temps(&target);
+            Ok(())
+        }
+    }
+}
+
+/// Writes `path` with a writer that wants a path of its own: `write` fills a temporary path in the same folder,
+/// which is renamed over `path` once `write` succeeds (and removed otherwise). For standard output and special
+/// files the temporary file is copied there instead.
 pub fn write_atomic_with(path: &Path, write: impl FnOnce(&Path) -> Result<()>) -> Result<()> {
-    let tmp = temp_beside(path)?.into_temp_path();
-    write(&tmp).with_context(|| format!("writing {}", path.display()))?;
-    tmp.persist(path)
-        .with_context(|| format!("renaming the finished file to {}", path.display()))?;
-    Ok(())
+    match resolve(path)? {
+        Target::File(target) => {
+            let tmp = temp_beside(path, &target)?.into_temp_path();
+            write(&tmp).with_context(|| format!("writing {}", path.display()))?;
+            tmp.persist(&target)
+                .with_context(|| format!("renaming the finished file to {}", path.display()))?;
+            remove_stale_temps(&target);
+            Ok(())
+        }
+        Target::Stdout | Target::Special(_) => {
+            let tmp = tempfile::NamedTempFile::new()
+                .context("creating a temporary file")?
+                .into_temp_path();
+            write(&tmp).with_context(|| format!("writing {}", path.display()))?;
+            let mut file = File::open(&tmp).context("reading back a temporary file")?;
+            write_atomic(path, |out| {
+                std::io::copy(&mut file, out)?;
+                Ok(())
+            })
+        }
+    }
 }
 
 /// Writes `bytes` to `path` atomically.
@@ -42,42 +154,208 @@ pub fn write_bytes_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
 /// Fails early, before hours of work, when `path` cannot be written: it is a folder, or its folder is missing
 /// or not writable. Leaves nothing behind.
 pub fn check_writable(path: &Path) -> Result<()> {
-    temp_beside(path).map(drop)
+    match resolve(path)? {
+        Target::File(target) => temp_beside(path, &target).map(drop),
+        Target::Stdout | Target::Special(_) => Ok(()),
+    }
 }
 
-/// A temporary file in the folder of `path` (so the final rename stays on one file system).
-fn temp_beside(path: &Path) -> Result<NamedTempFile> {
-    if path.is_dir() {
-        return Err(crate::bad_input!(
-            "{}: is a directory, expected a file path",
-            path.display()
-        ));
+/// Refuses an output that is one of the inputs (same device and inode, or same path once links are followed),
+/// before any work: writing it would destroy the input. `flag` names the output in the message.
+pub fn check_not_an_input(output: &Path, flag: &str, inputs: &[&Path]) -> Result<()> {
+    let Target::File(target) = resolve(output)? else {
+        return Ok(());
+    };
+    let out_meta = std::fs::metadata(&target).ok();
+    let out_canonical = canonical(&target);
+    for input in inputs {
+        let same_inode = match (&out_meta, std::fs::metadata(input)) {
+            (Some(o), Ok(i)) => o.dev() == i.dev() && o.ino() == i.ino(),
+            _ => false,
+        };
+        let same_path = out_canonical.is_some() && out_canonical == canonical(input);
+        if same_inode || same_path {
+            return Err(bad_input!(
+                "{flag} {}: is the input {}; writing it would destroy the input, give another file",
+                output.display(),
+                input.display()
+            ));
+        }
     }
-    let dir = match path.parent() {
+    Ok(())
+}
+
+/// `path` with links and `..` resolved; for a file that does not exist yet, its folder's canonical path joined
+/// with its name.
+fn canonical(path: &Path) -> Option<PathBuf> {
+    std::fs::canonicalize(path).ok().or_else(|| {
+        let name = path.file_name()?;
+        Some(std::fs::canonicalize(folder_of(path)).ok()?.join(name))
+    })
+}
+
+fn folder_of(path: &Path) -> &Path {
+    match path.parent() {
         Some(p) if !p.as_os_str().is_empty() => p,
         _ => Path::new("."),
-    };
-    if !dir.is_dir() {
-        let what = if dir.exists() {
-            "is not a folder"
-        } else {
-            "does not exist"
-        };
-        return Err(crate::bad_input!(
-            "{}: cannot write there: {} {what}",
-            path.display(),
-            dir.display()
-        ));
     }
-    tempfile::Builder::new()
-        .prefix(".topomap-")
+}
+
+/// The name stem of the temporary files written for `target`: `.topomap-NAME.`.
+fn temp_prefix(target: &Path) -> String {
+    let name = target
+        .file_name()
+        .map(|n| n.to_string_lossy().into_owned())
+        .unwrap_or_default();
+    format!(".topomap-{name}.")
+}
+
+/// A temporary file in the folder of `target` (so the final rename stays on one file system), created with
+/// the mode of the file it replaces, else `0666 & !umask`.
+fn temp_beside(named: &Path, target: &Path) -> Result<NamedTempFile> {
+    let dir = folder_of(target);
+    let tmp = tempfile::Builder::new()
+        .prefix(&temp_prefix(target))
         .suffix(".tmp")
+        .permissions(Permissions::from_mode(0o666))
         .tempfile_in(dir)
         .with_context(|| {
             format!(
                 "{}: cannot create a file in {}",
-                path.display(),
+                named.display(),
                 dir.display()
             )
-        })
+        })?;
+    if let Ok(existing) = std::fs::metadata(target) {
+        let mode = existing.permissions().mode() & 0o7777;
+        tmp.as_file()
+            .set_permissions(Permissions::from_mode(mode))
+            .with_context(|| format!("{}: setting the file mode", named.display()))?;
+    }
+    Ok(tmp)
+}
+
+/// Removes the temporary files that killed writes of `target` left beside it. Best effort: a file that cannot be
+/// removed is left alone.
+fn remove_stale_temps(target: &Path) {
+    let prefix = temp_prefix(target);
+    let Ok(entries) = std::fs::read_dir(folder_of(target)) else {
+        return;
+    };
+    for entry in entries.flatten() {
+        let name = entry.file_name();
+        let name = name.to_string_lossy();
+        if name.starts_with(&prefix) && name.ends_with(".tmp") {
+            std::fs::remove_file(entry.path()).ok();
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use std::os::unix::fs::FileTypeExt;
+
+    fn umask() -> u32 {
+        // SAFETY: umask only swaps the process's mask; it is set back at once.
+        unsafe {
+            let old = libc::umask(0o022);
+            libc::umask(old);
+            old
+        }
+    }
+
+    #[test]
+    fn a_new_file_gets_0666_less_the_umask_and_a_replaced_file_keeps_its_mode() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("new.txt");
+        write_bytes_atomic(&path, b"a").unwrap();
+        let mode = std::fs::metadata(&path).unwrap().permissions().mode() & 0o777;
+        assert_eq!(mode, 0o666 & !umask());
+        std::fs::set_permissions(&path, Permissions::from_mode(0o640)).unwrap();
+        write_bytes_atomic(&path, b"b").unwrap();
+        let mode = std::fs::metadata(&path).unwrap().permissions().mode() & 0o777;
+        assert_eq!(mode, 0o640);
+        assert_eq!(std::fs::read(&path).unwrap(), b"b");
+    }
+
+    #[test]
+    fn a_link_is_kept_and_its_target_replaced_even_when_dangling() {
+        let dir = tempfile::tempdir().unwrap();
+        let target = dir.path().join("target.txt");
+        let link = dir.path().join("link.txt");
+        std::os::unix::fs::symlink("target.txt", &link).unwrap();
+        write_bytes_atomic(&link, b"first").unwrap();
+        assert!(std::fs::symlink_metadata(&link)
+            .unwrap()
+            .file_type()
+            .is_symlink());
+        assert_eq!(std::fs::read(&target).unwrap(), b"first");
+        write_bytes_atomic(&link, b"second").unwrap();
+        assert_eq!(std::fs::read(&target).unwrap(), b"second");
+    }
+
+    #[test]
+    fn a_device_is_written_in_place_never_replaced() {
+        assert_eq!(
+            resolve(Path::new("/dev/null")).unwrap(),
+            Target::Special("/dev/null".into())
+        );
+        write_bytes_atomic(Path::new("/dev/null"), b"gone").unwrap();
+        let meta = std::fs::metadata("/dev/null").unwrap();
+        assert!(meta.file_type().is_char_device());
+    }
+
+    #[test]
+    fn a_fifo_is_written_in_place() {
+        let dir = tempfile::tempdir().unwrap();
+        let fifo = dir.path().join("pipe");
+        let c = std::ffi::CString::new(fifo.to_str().unwrap()).unwrap();
+        // SAFETY: a valid NUL-terminated path.
+        assert_eq!(unsafe { libc::mkfifo(c.as_ptr(), 0o600) }, 0);
+        let reader = {
+            let fifo = fifo.clone();
+            std::thread::spawn(move || std::fs::read(fifo).unwrap())
+        };
+        write_bytes_atomic(&fifo, b"through the pipe").unwrap();
+        assert_eq!(reader.join().unwrap(), b"through the pipe");
+        assert!(std::fs::symlink_metadata(&fifo)
+            .unwrap()
+            .file_type()
+            .is_fifo());
+    }
+
+    #[test]
+    fn an_output_that_is_an_input_is_refused_by_inode_and_by_path() {
+        let dir = tempfile::tempdir().unwrap();
+        let input = dir.path().join("in.csv");
+        std::fs::write(&input, "x").unwrap();
+        let hard = dir.path().join("hard.csv");
+        std::fs::hard_link(&input, &hard).unwrap();
+        let sub = dir.path().join("sub");
+        std::fs::create_dir(&sub).unwrap();
+        let dotted = sub.join("../in.csv");
+        for out in [&input, &hard, &dotted] {
+            let err = check_not_an_input(out, "--output", &[&input]).unwrap_err();
+            assert!(crate::error::is_bad_input(&err), "{err:#}");
+            assert!(format!("{err:#}").contains("is the input"), "{err:#}");
+        }
+        check_not_an_input(&dir.path().join("other.csv"), "--output", &[&input]).unwrap();
+    }
+
+    #[test]
+    fn a_write_removes_what_killed_writes_of_the_same_output_left() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("a.map");
+        let stale = dir.path().join(".topomap-a.map.XyZ123.tmp");
+        let other = dir.path().join(".topomap-b.map.XyZ123.tmp");
+        std::fs::write(&stale, "half").unwrap();
+        std::fs::write(&other, "half").unwrap();
+        write_bytes_atomic(&path, b"whole").unwrap();
+        assert!(!stale.exists());
+        assert!(
+            other.exists(),
+            "another output's temporary file is not ours"
+        );
+    }
 }

@@ -30,3 +30,5 @@ pub mod progress;
 pub mod safetensors_file;
 /// Ctrl-C as a request to stop and save; file-size limits as write errors.
 pub mod signals;
+/// Results on standard output: a failed write is an error, a closed pipe a quiet end.
+pub mod stdout;

@@ -6,7 +6,7 @@
 use std::process::ExitCode;
 
 use clap::{Parser, Subcommand};
-use topomap_cli::{commands, error, progress, signals};
+use topomap_cli::{commands, error, progress, signals, stdout};
 
 /// Topological semantic maps from a robot's camera images, after Sousa & Bassani, "Topological Semantic Mapping
 /// by Consolidation of Deep Visual Features".
@@ -58,6 +58,7 @@ fn main() -> ExitCode {
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,
+        Err(err) if stdout::is_broken_pipe(&err) => ExitCode::SUCCESS,
         Err(err) => {
             eprintln!("topomap: {err:#}");
             if signals::is_interrupted(&err) {

@@ -53,9 +53,12 @@ pub struct Args {
     /// Seed of the world: furniture, colours, routes, sensor noise.
     #[arg(long, default_value_t = 0)]
     pub seed: u64,
-    /// The report folder (replaced atomically).
+    /// The report folder: a new folder, or an earlier report, which is replaced atomically.
     #[arg(long, short, default_value = "demo-report", value_name = "DIR")]
     pub output: PathBuf,
+    /// Replace the --output folder even when it is not an earlier report, with everything in it.
+    #[arg(long)]
+    pub force: bool,
     /// Keep the rendered world: its runs as COLD sequence folders in DIR (a new folder).
     #[arg(long, value_name = "DIR")]
     pub write_world: Option<PathBuf>,
@@ -112,20 +115,15 @@ pub fn run(args: Args) -> Result<()> {
             ));
         }
     }
-    if args.output.is_file() {
-        return Err(bad_input!(
-            "--output {}: is a file, expected a folder for the report",
-            args.output.display()
-        ));
-    }
-    let parent = match args.output.parent() {
+    let output = report::check_output(&args.output, args.force)?;
+    let parent = match output.parent() {
         Some(p) if !p.as_os_str().is_empty() => p,
         _ => Path::new("."),
     };
     if !parent.is_dir() {
         return Err(bad_input!(
             "--output {}: the folder {} does not exist",
-            args.output.display(),
+            output.display(),
             parent.display()
         ));
     }
@@ -147,11 +145,14 @@ pub fn run(args: Args) -> Result<()> {
             };
             let tmp = tempfile::Builder::new()
                 .prefix(".topomap-world-")
+                .permissions(std::os::unix::fs::PermissionsExt::from_mode(0o777))
                 .tempdir_in(parent)
                 .with_context(|| format!("creating a folder in {}", parent.display()))?;
             crate::demo::write_world(&world, &runs, tmp.path(), threads)?;
-            std::fs::rename(tmp.keep(), dir)
+            std::fs::rename(tmp.path(), dir)
                 .with_context(|| format!("renaming the finished world to {}", dir.display()))?;
+            // The folder now lives at `dir`: nothing is left for the guard to remove.
+            let _ = tmp.keep();
             dir.clone()
         }
         None => {
@@ -309,13 +310,13 @@ pub fn run(args: Args) -> Result<()> {
         notice,
     };
     let report_start = Instant::now();
-    report::write(&report, &args.output)?;
+    report::write(&report, &output)?;
     // The report cannot hold its own writing time: only the printed summary has it.
     report.summary.stages.push((
         "write report".to_string(),
         report_start.elapsed().as_secs_f64(),
     ));
-    print_summary(&report.summary, &args.output)?;
+    print_summary(&report.summary, &output)?;
     Ok(())
 }
 

@@ -39,6 +39,10 @@ pub fn run(args: Args) -> Result<()> {
             args.input.display()
         ));
     }
+    let mut inputs: Vec<&std::path::Path> = vec![&args.input];
+    inputs.extend(args.inputs.weights.as_deref());
+    crate::atomic::check_not_an_input(&args.output, "--output", &inputs)?;
+    crate::atomic::check_writable(&args.output)?;
     let start = std::time::Instant::now();
     let frames = inputs::load_all(std::slice::from_ref(&args.input), &args.inputs)?.remove(0);
     features::save(&frames, &args.output)?;

@@ -125,6 +125,10 @@ pub fn run(args: Args) -> Result<()> {
         Some(map) => *map.params(),
         None => args.params.apply(Params::default())?,
     };
+    let mut sources: Vec<&std::path::Path> = args.inputs.iter().map(|p| p.as_path()).collect();
+    sources.extend(args.sources.weights.as_deref());
+    // `--resume` may name the output: the map is read whole before anything is written.
+    atomic::check_not_an_input(&args.output, "--output", &sources)?;
     atomic::check_writable(&args.output)?;
     // Read every input before mapping, so that a bad file fails before any work.
     let inputs = inputs::load_all(&args.inputs, &args.sources)?;

@@ -91,6 +91,10 @@ pub fn train(args: TrainArgs) -> Result<()> {
     if !(args.lr.is_finite() && args.lr > 0.0) {
         return Err(bad_input!("--lr {}: expected a finite number > 0", args.lr));
     }
+    let mut sources: Vec<&std::path::Path> = args.inputs.iter().map(|p| p.as_path()).collect();
+    sources.extend(args.sources.weights.as_deref());
+    crate::atomic::check_not_an_input(&args.output, "--output", &sources)?;
+    crate::atomic::check_writable(&args.output)?;
     let inputs = inputs::load_all(&args.inputs, &args.sources)?;
     let (features, labels, m) = training_set(&inputs, &args.label)?;
     let config = TrainConfig {

@@ -50,6 +50,10 @@ pub fn run(args: Args) -> Result<()> {
             WIDTHS.end()
         ));
     }
+    let mut sources: Vec<&std::path::Path> = args.inputs.iter().map(|p| p.as_path()).collect();
+    sources.push(&args.map);
+    crate::atomic::check_not_an_input(&args.output, "--output", &sources)?;
+    crate::atomic::check_writable(&args.output)?;
     let map = mapfile::load(&args.map)?;
     let trajectories = args
         .inputs

@@ -5,7 +5,7 @@ use std::path::PathBuf;
 use anyhow::Result;
 use topomap_weights::{convert, download, inspect, GOOGLENET_SHA256_PREFIX, GOOGLENET_URL};
 
-use crate::atomic::write_atomic_with;
+use crate::atomic::{check_not_an_input, write_atomic_with};
 use crate::error::bad;
 use crate::{paths, progress, status};
 
@@ -86,6 +86,7 @@ pub struct DownloadArgs {
 pub fn run(cmd: Weights) -> Result<()> {
     match cmd {
         Weights::Convert(args) => {
+            check_not_an_input(&args.output, "--output", &[&args.input])?;
             let summary = convert(&args.input, &args.output, &args.drop).map_err(bad)?;
             for prefix in &summary.unmatched_prefixes {
                 status!("warning: --drop {prefix} matched no key");
@@ -106,10 +107,10 @@ pub fn run(cmd: Weights) -> Result<()> {
                     .iter()
                     .map(|t| serde_json::json!({"name": t.name, "dtype": format!("{:?}", t.dtype), "shape": t.shape}))
                     .collect();
-                println!("{}", serde_json::to_string_pretty(&rows)?);
+                crate::outln!("{}", serde_json::to_string_pretty(&rows)?);
             } else {
                 for t in &tensors {
-                    println!("{}\t{:?}\t{:?}", t.name, t.dtype, t.shape);
+                    crate::outln!("{}\t{:?}\t{:?}", t.name, t.dtype, t.shape);
                 }
             }
         }

@@ -3,7 +3,9 @@
 //! frames in `frames/`, and the numbers in `summary.json`.
 //!
 //! The folder is built beside its destination and renamed into place once complete, so a failed run never
-//! leaves half a report (a previous report is replaced only by a finished one).
+//! leaves half a report (a previous report is replaced only by a finished one). A report carries the marker
+//! file [`MARKER`]; an existing folder is replaced only when it is an earlier report (or holds nothing but what
+//! a report holds), or when the user says `--force`.
 
 use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
@@ -15,6 +17,54 @@ use topomap_mapper::Map;
 
 use super::world::{Place, Run, World};
 use crate::commands::plot::register_font;
+
+/// The file that marks a folder as a demo report, which a later demo may replace.
+pub const MARKER: &str = ".topomap-demo-report";
+
+/// What a report folder holds: a folder holding only these (or nothing) may be replaced without `--force`.
+const REPORT_ENTRIES: [&str; 5] = [MARKER, "index.html", "map.png", "frames", "summary.json"];
+
+/// Checks `--output` before any work and returns the folder to write: refuses a file, and a folder that is not
+/// an earlier report unless `force`. An existing folder is returned as its canonical path, so that `.` or `..`
+/// name a folder that can be renamed.
+pub fn check_output(out: &Path, force: bool) -> Result<PathBuf> {
+    let Ok(meta) = std::fs::metadata(out) else {
+        return Ok(out.to_path_buf());
+    };
+    if !meta.is_dir() {
+        return Err(crate::bad_input!(
+            "--output {}: is a file, expected a folder for the report",
+            out.display()
+        ));
+    }
+    let canonical = std::fs::canonicalize(out)
+        .with_context(|| format!("--output {}: resolving the folder", out.display()))?;
+    if canonical.parent().is_none() {
+        return Err(crate::bad_input!(
+            "--output {}: the root folder cannot be replaced by a report",
+            out.display()
+        ));
+    }
+    if force || out.join(MARKER).is_file() {
+        return Ok(canonical);
+    }
+    let entries = std::fs::read_dir(out)
+        .with_context(|| format!("--output {}: listing the folder", out.display()))?;
+    for entry in entries {
+        let entry =
+            entry.with_context(|| format!("--output {}: listing the folder", out.display()))?;
+        let name = entry.file_name();
+        if !REPORT_ENTRIES.iter().any(|r| name == *r) {
+            return Err(crate::bad_input!(
+                "--output {}: an existing folder that is not a demo report (it holds {:?}); give a new folder, \
+                 or --force to replace it with everything in it",
+                out.display(),
+                name
+            ));
+        }
+    }
+    Ok(canonical)
+}
 
 /// Width of the map figure in pixels.
 const MAP_WIDTH: u32 = 1100;
@@ -88,6 +138,7 @@ pub fn write(report: &Report, out: &Path) -> Result<()> {
     };
     let tmp = tempfile::Builder::new()
         .prefix(".topomap-report-")
+        .permissions(std::os::unix::fs::PermissionsExt::from_mode(0o777))
         .tempdir_in(parent)
         .with_context(|| format!("creating a folder in {}", parent.display()))?;
     let dir = tmp.path();
@@ -105,21 +156,33 @@ pub fn write(report: &Report, out: &Path) -> Result<()> {
         dir.join("summary.json"),
         serde_json::to_string_pretty(&report.summary)? + "\n",
     )?;
-    replace_dir(tmp.keep(), out)
+    std::fs::write(
+        dir.join(MARKER),
+        "written by topomap demo; a later demo may replace this folder\n",
+    )?;
+    replace_dir(tmp, out)
 }
 
-/// Moves the finished folder `new` to `out`, replacing what was there only after `new` is in place.
-fn replace_dir(new: PathBuf, out: &Path) -> Result<()> {
+/// Moves the finished folder `new` to `out`, replacing what was there only after `new` is in place. On failure
+/// `new` is removed and `out` is left as it was.
+fn replace_dir(new: tempfile::TempDir, out: &Path) -> Result<()> {
     let old = if out.exists() {
-        let old = new.with_extension("old");
+        let old = new.path().with_extension("old");
         std::fs::rename(out, &old)
             .with_context(|| format!("moving the old {} aside", out.display()))?;
         Some(old)
     } else {
         None
     };
-    std::fs::rename(&new, out)
-        .with_context(|| format!("renaming the finished report to {}", out.display()))?;
+    if let Err(err) = std::fs::rename(new.path(), out) {
+        if let Some(old) = &old {
+            std::fs::rename(old, out).ok();
+        }
+        return Err(err)
+            .with_context(|| format!("renaming the finished report to {}", out.display()));
+    }
+    // The folder now lives at `out`: nothing is left for the guard to remove.
+    let _ = new.keep();
     if let Some(old) = old {
         std::fs::remove_dir_all(&old).with_context(|| format!("removing {}", old.display()))?;
     }

@@ -215,9 +215,9 @@ pub fn run(args: Args) -> Result<()> {
             rows: &rows,
             paper: None,
         };
-        println!("{}", serde_json::to_string_pretty(&report)?);
+        crate::outln!("{}", serde_json::to_string_pretty(&report)?);
     } else {
-        print!("{}", table(&rows, cfg.top));
+        crate::out!("{}", table(&rows, cfg.top));
     }
     Ok(())
 }

@@ -169,17 +169,25 @@ pub fn run(args: Args) -> Result<()> {
             "variants": variants,
             "paper": Value::Null,
         });
-        println!("{}", serde_json::to_string_pretty(&report)?);
+        crate::outln!("{}", serde_json::to_string_pretty(&report)?);
     } else {
-        println!("Objects (Sec. IV-C): image top-1 among node top-5, and err_mean over the paper's 13 classes");
-        println!(
+        crate::outln!("Objects (Sec. IV-C): image top-1 among node top-5, and err_mean over the paper's 13 classes");
+        crate::outln!(
             "{:<6} {:>9} {:>10} {:>7} {:>8}",
-            "method", "accuracy", "err_mean", "nodes", "pairs"
+            "method",
+            "accuracy",
+            "err_mean",
+            "nodes",
+            "pairs"
         );
         for v in &variants {
-            println!(
+            crate::outln!(
                 "{:<6} {:>9.4} {:>10.5} {:>7} {:>8}",
-                v.variant, v.accuracy, v.err_mean, v.nodes, v.pairs
+                v.variant,
+                v.accuracy,
+                v.err_mean,
+                v.nodes,
+                v.pairs
             );
         }
     }

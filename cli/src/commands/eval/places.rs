@@ -598,9 +598,9 @@ pub fn print(
     markdown: fn(&serde_json::Value) -> Result<String>,
 ) -> Result<()> {
     if json {
-        println!("{}", serde_json::to_string_pretty(report)?);
+        crate::outln!("{}", serde_json::to_string_pretty(report)?);
     } else {
-        print!("{}", markdown(report)?);
+        crate::out!("{}", markdown(report)?);
     }
     Ok(())
 }

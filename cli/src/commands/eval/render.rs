@@ -53,7 +53,7 @@ pub fn run(args: Args) -> Result<()> {
     match &args.output {
         Some(path) => write_atomic(path, |out| Ok(out.write_all(text.as_bytes())?)),
         None => {
-            print!("{text}");
+            crate::out!("{text}");
             Ok(())
         }
     }

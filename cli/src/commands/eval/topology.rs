@@ -124,9 +124,9 @@ pub fn run(args: Args) -> Result<()> {
             "areas": results,
             "paper": paper,
         });
-        println!("{}", serde_json::to_string_pretty(&report)?);
+        crate::outln!("{}", serde_json::to_string_pretty(&report)?);
     } else {
-        print_table(&results, &params);
+        print_table(&results, &params)?;
     }
     Ok(())
 }
@@ -202,14 +202,20 @@ fn distance(a: &[f64], b: &[f64]) -> f64 {
         .sqrt()
 }
 
-fn print_table(results: &BTreeMap<String, AreaResult>, params: &Params) {
-    println!(
+fn print_table(results: &BTreeMap<String, AreaResult>, params: &Params) -> Result<()> {
+    crate::outln!(
         "Topology (λ = {}), mean(std) over runs; paper in brackets",
         params.lambda
     );
-    println!(
+    crate::outln!(
         "{:<22} {:>4} {:>26} {:>26} {:>14} {:>14} {:>13}",
-        "area", "runs", "mean distance", "max distance", "nodes", "edges", "longest edge"
+        "area",
+        "runs",
+        "mean distance",
+        "max distance",
+        "nodes",
+        "edges",
+        "longest edge"
     );
     for (area, r) in results {
         let paper = PAPER.iter().find(|p| p.0 == area);
@@ -217,7 +223,7 @@ fn print_table(results: &BTreeMap<String, AreaResult>, params: &Params) {
             Some((pv, ps)) => format!("{v:.3}({s:.3}) [{pv:.3}({ps:.3})]"),
             None => format!("{v:.3}({s:.3})"),
         };
-        println!(
+        crate::outln!(
             "{:<22} {:>4} {:>26} {:>26} {:>14} {:>14} {:>13}",
             area,
             r.runs,
@@ -228,6 +234,7 @@ fn print_table(results: &BTreeMap<String, AreaResult>, params: &Params) {
             format!("{:.3}({:.3})", r.longest_edge, r.longest_edge_std),
         );
     }
+    Ok(())
 }
 
 /// The report as a markdown section in Table I's layout: ours beside the paper's.

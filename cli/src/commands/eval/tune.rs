@@ -344,16 +344,22 @@ pub fn run(args: Args) -> Result<()> {
             samples: &scored,
             best,
         };
-        println!("{}", serde_json::to_string_pretty(&report)?);
+        crate::outln!("{}", serde_json::to_string_pretty(&report)?);
     } else {
-        println!(
+        crate::outln!(
             "{:>5} {:>10} {:>10} {:>8} {:>8} {:>10} {:>8}",
-            "index", "alpha", "tau", "gamma", "beta", "slope", "score"
+            "index",
+            "alpha",
+            "tau",
+            "gamma",
+            "beta",
+            "slope",
+            "score"
         );
         for s in &scored {
-            println!("{}", table_row(s));
+            crate::outln!("{}", table_row(s));
         }
-        println!("best ({:?}):\n{}", args.objective, table_row(best));
+        crate::outln!("best ({:?}):\n{}", args.objective, table_row(best));
     }
     Ok(())
 }

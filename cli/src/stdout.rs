@@ -1,0 +1,41 @@
+//! Results on standard output, where a failed write is an error, not a panic: a closed pipe (`| head`) ends the
+//! program quietly, any other failure (`> /dev/full`) exits with code 1 and one line.
+
+use std::io::Write;
+
+use anyhow::{Context, Result};
+
+/// Writes `args` to standard output.
+pub fn write(args: std::fmt::Arguments) -> Result<()> {
+    let mut out = std::io::stdout().lock();
+    out.write_fmt(args)
+        .and_then(|()| out.flush())
+        .context("writing to standard output")
+}
+
+/// Whether `err` is a write to a pipe whose reader has gone: the reader wanted no more, nothing failed.
+pub fn is_broken_pipe(err: &anyhow::Error) -> bool {
+    err.chain().any(|e| {
+        e.downcast_ref::<std::io::Error>()
+            .is_some_and(|e| e.kind() == std::io::ErrorKind::BrokenPipe)
+    })
+}
+
+/// `print!` that returns the write's error instead of panicking.
+#[macro_export]
+macro_rules! out {
+    ($($arg:tt)*) => {
+        $crate::stdout::write(format_args!($($arg)*))?
+    };
+}
+
+/// `println!` that returns the write's error instead of panicking.
+#[macro_export]
+macro_rules! outln {
+    () => {
+        $crate::stdout::write(format_args!("\n"))?
+    };
+    ($fmt:literal $($arg:tt)*) => {
+        $crate::stdout::write(format_args!(concat!($fmt, "\n") $($arg)*))?
+    };
+}
