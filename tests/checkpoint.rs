@@ -12,8 +12,8 @@ use std::time::{Duration, Instant};
 use common::tempdir;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
-use topomap_cli::frames::Frames;
-use topomap_cli::{features, mapfile};
+use topomap_io::frames::Frames;
+use topomap_io::{features, mapfile};
 
 /// Frames per input of the fixture; two inputs, so a run crosses from one file to the next.
 const FRAMES: [usize; 2] = [3000, 2000];

@@ -212,7 +212,7 @@ fn a_wide_header_of_short_names_stays_within_the_table_bound() {
     );
     let _one = one_at_a_time();
     let (frames, peak) = readers::peak_heap(|| {
-        topomap_cli::frames::read_table_from(Path::new("wide.csv"), text.as_bytes()).unwrap()
+        topomap_io::frames::read_table_from(Path::new("wide.csv"), text.as_bytes()).unwrap()
     });
     assert_eq!((frames.len(), frames.feature_dims), (1, 3000));
     assert!(

@@ -30,8 +30,8 @@ use std::path::PathBuf;
 use std::time::Instant;
 
 use candle_core::{Device, Tensor};
-use topomap_cli::dataset::Dataset;
-use topomap_cli::features::{self, ExtractOptions};
+use topomap_io::dataset::Dataset;
+use topomap_io::features::{self, ExtractOptions};
 use topomap_model::preprocess::{load_rgb, preprocess, preprocess_into, TENSOR_LEN};
 use topomap_model::random_weights::write_googlenet_weights;
 
@@ -105,7 +105,7 @@ fn main() {
         .collect();
     let weights = dir.path().join("weights.safetensors");
     write_googlenet_weights(&weights, 0).expect("write random weights");
-    let net = features::load_network(&weights).expect("load the network");
+    let net = features::load_extractor(&weights, false).expect("load the network");
     let images: Vec<PathBuf> = (0..opts.images)
         .map(|k| distinct[k % DISTINCT_IMAGES].clone())
         .collect();
@@ -119,7 +119,6 @@ fn main() {
         labels: Default::default(),
     };
     let extract_opts = ExtractOptions {
-        weights,
         batch: opts.batch,
         skip_bad: false,
     };

@@ -6,9 +6,9 @@ use std::path::{Path, PathBuf};
 
 use anyhow::Result;
 
-use crate::features::{self, ExtractOptions};
-use crate::frames::{self, Frames};
-use crate::{bad_input, dataset, paths};
+use topomap_io::features::{self, ExtractOptions};
+use topomap_io::frames::{self, Frames};
+use topomap_io::{bad_input, dataset, paths};
 
 /// Flags of every command that reads inputs: how to get features out of image datasets.
 #[derive(Debug, Clone, clap::Args)]
@@ -30,8 +30,8 @@ pub struct InputArgs {
 }
 
 impl InputArgs {
-    /// The extraction options, or a clear error when no weights can be found.
-    pub fn extract_options(&self, dataset: &Path) -> Result<ExtractOptions> {
+    /// The weights and extraction options, or a clear error when no weights can be found.
+    pub fn extract_options(&self, dataset: &Path) -> Result<(PathBuf, ExtractOptions)> {
         if self.batch == 0 {
             return Err(bad_input!("--batch must be at least 1"));
         }
@@ -49,11 +49,13 @@ impl InputArgs {
                 default
             }
         };
-        Ok(ExtractOptions {
+        Ok((
             weights,
-            batch: self.batch,
-            skip_bad: self.skip_bad,
-        })
+            ExtractOptions {
+                batch: self.batch,
+                skip_bad: self.skip_bad,
+            },
+        ))
     }
 }
 
@@ -67,12 +69,9 @@ pub fn load_all(paths: &[PathBuf], args: &InputArgs) -> Result<Vec<Frames>> {
                 return load(path);
             }
             let data = dataset::read(path)?;
-            let opts = args.extract_options(path)?;
+            let (weights, opts) = args.extract_options(path)?;
             if net.is_none() {
-                net = Some(features::load_network_with(
-                    &opts.weights,
-                    args.reference_cnn,
-                )?);
+                net = Some(features::load_extractor(&weights, args.reference_cnn)?);
             }
             features::extract(net.as_ref().expect("loaded above"), &data, &opts)
         })

@@ -6,7 +6,8 @@
 use std::process::ExitCode;
 
 use clap::{Parser, Subcommand};
-use topomap_cli::{commands, error, progress, signals, stdout};
+use topomap_cli::{commands, stdout};
+use topomap_io::{error, progress, signals};
 
 /// Topological semantic maps from a robot's camera images, after Sousa & Bassani, "Topological Semantic Mapping
 /// by Consolidation of Deep Visual Features".

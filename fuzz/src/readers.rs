@@ -53,27 +53,27 @@ fn read(target: &str, data: &[u8]) {
             }
         }
         "mapfile" => {
-            if let Ok(map) = topomap_cli::mapfile::from_bytes(data) {
+            if let Ok(map) = topomap_io::mapfile::from_bytes(data) {
                 // What was read writes back to a file that reads back to the same bytes.
-                let bytes = topomap_cli::mapfile::to_bytes(&map).expect("a map read serializes");
-                let again = topomap_cli::mapfile::from_bytes(&bytes).expect("a written map reads");
-                let again = topomap_cli::mapfile::to_bytes(&again).expect("serializes");
+                let bytes = topomap_io::mapfile::to_bytes(&map).expect("a map read serializes");
+                let again = topomap_io::mapfile::from_bytes(&bytes).expect("a written map reads");
+                let again = topomap_io::mapfile::to_bytes(&again).expect("serializes");
                 assert!(bytes == again, "map file round trip changed the bytes");
             }
         }
         "features" => {
-            if let Ok(f) = topomap_cli::features::from_bytes(Path::new("fuzz.safetensors"), data) {
+            if let Ok(f) = topomap_io::features::from_bytes(Path::new("fuzz.safetensors"), data) {
                 check_frames(&f);
             }
         }
         "table" => {
-            if let Ok(f) = topomap_cli::frames::read_table_from(Path::new("fuzz.csv"), data) {
+            if let Ok(f) = topomap_io::frames::read_table_from(Path::new("fuzz.csv"), data) {
                 check_frames(&f);
             }
         }
         "cold_name" => {
             if let Ok(name) = std::str::from_utf8(data) {
-                if let Some((t, x, y, a)) = topomap_cli::dataset::parse_cold_name(name) {
+                if let Some((t, x, y, a)) = topomap_io::dataset::parse_cold_name(name) {
                     assert!([t, x, y, a].iter().all(|v| v.is_finite()), "{name:?}");
                 }
             }
@@ -81,7 +81,7 @@ fn read(target: &str, data: &[u8]) {
         "places_lst" => {
             if let Ok(text) = std::str::from_utf8(data) {
                 let path = Path::new("places.lst");
-                if let Ok(rooms) = topomap_cli::dataset::parse_places_lst(path, text) {
+                if let Ok(rooms) = topomap_io::dataset::parse_places_lst(path, text) {
                     for (name, room) in &rooms {
                         for field in [name, room] {
                             assert!(!field.is_empty() && !field.contains(char::is_whitespace));
@@ -94,7 +94,7 @@ fn read(target: &str, data: &[u8]) {
     }
 }
 
-fn check_frames(f: &topomap_cli::frames::Frames) {
+fn check_frames(f: &topomap_io::frames::Frames) {
     let n = f.len();
     assert!(n > 0, "frames without rows");
     assert!(

@@ -15,6 +15,6 @@ mod matmul;
 pub mod params;
 
 pub use error::Error;
-pub use localize::Localizer;
+pub use localize::{Localizer, DEFAULT_EPS, DEFAULT_SLOPE};
 pub use map::{Map, MapParts, NodeRef, Step};
 pub use params::Params;

@@ -33,6 +33,10 @@ use crate::{Error, Map};
 /// so ε only needs to be negligible next to it.
 pub const DEFAULT_EPS: f32 = 1e-6;
 
+/// The slope s of Eq. (8) when none is given: the middle, on a log scale, of the range [0.001, 0.1] the
+/// paper searched (it reports no single value).
+pub const DEFAULT_SLOPE: f32 = 0.01;
+
 /// Eq. (8): the relevance ω_j of each feature component of a node with average feature distance
 /// `delta`, for slope `slope` > 0. Components lie in ]0, 1] (an underflow is raised to the smallest
 /// positive f32, so that no component is ever dropped entirely).

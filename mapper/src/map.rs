@@ -260,6 +260,21 @@ impl Map {
         &self.params
     }
 
+    /// Every node's position p_j, node-major: `len() × position_dims()`.
+    pub fn positions(&self) -> &[f64] {
+        &self.positions
+    }
+
+    /// Every node's consolidated features c_j, node-major: `len() × feature_dims()`.
+    pub fn c(&self) -> &[f32] {
+        &self.c
+    }
+
+    /// Every node's average feature distance δ_j, node-major: `len() × feature_dims()`.
+    pub fn delta(&self) -> &[f32] {
+        &self.delta
+    }
+
     /// n, the number of position coordinates (2 or 3).
     pub fn position_dims(&self) -> usize {
         self.n

@@ -8,6 +8,8 @@ use crate::Error;
 /// per experiment by Latin hypercube sampling and does not fix them; the defaults below are a reasonable
 /// starting point chosen for this implementation (not taken from the paper) and every one can be overridden.
 #[derive(Debug, Clone, Copy, PartialEq)]
+#[cfg_attr(feature = "serde", derive(serde::Serialize, serde::Deserialize))]
+#[cfg_attr(feature = "serde", serde(deny_unknown_fields))]
 pub struct Params {
     /// λ: spatial threshold in position units (metres). A node consolidates an input whose position lies
     /// within λ of it; an input farther than λ from every node inserts a new node. Default 0.9 (the paper).

@@ -48,6 +48,9 @@ pub enum Error {
     /// A tensor operation failed.
     #[error(transparent)]
     Candle(#[from] candle_core::Error),
+    /// An image could not be read or decoded.
+    #[error(transparent)]
+    Image(#[from] crate::preprocess::Error),
 }
 
 /// The keys a weights source lacks and the keys whose shape is wrong.

@@ -4,6 +4,8 @@
 
 /// The crate's error type.
 pub mod error;
+/// The extraction pipeline behind one type: image files → decode → preprocess → features, a share per thread.
+pub mod extract;
 /// The fast CPU inference path: the same GoogLeNet on NHWC activations with merged, packed gemms.
 pub mod fast;
 /// GoogLeNet: 1024-d pooled features and ImageNet logits, loaded from torchvision's `state_dict` keys.
@@ -14,5 +16,6 @@ pub mod preprocess;
 pub mod random_weights;
 
 pub use error::Error;
+pub use extract::{ExtractOptions, Extracted, Extractor, WeightsSource};
 pub use fast::FastGoogLeNet;
 pub use googlenet::{GoogLeNet, FEATURE_DIM, INPUT_SIZE, NUM_CLASSES};

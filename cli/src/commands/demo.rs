@@ -19,10 +19,10 @@ use crate::commands::localize::{self, DEFAULT_SLOPE};
 use crate::commands::{map as map_cmd, places};
 use crate::demo::report::{self, Example, NodeRow, Report, Summary};
 use crate::demo::world::{Place, World};
-use crate::error::bad;
-use crate::features::{self, ExtractOptions};
-use crate::frames::Frames;
-use crate::{bad_input, dataset, paths, status};
+use topomap_io::error::bad;
+use topomap_io::features::{self, ExtractOptions};
+use topomap_io::frames::Frames;
+use topomap_io::{bad_input, dataset, paths, status};
 
 /// Frames over all runs by default: about 0.1 m apart.
 pub const DEFAULT_FRAMES: usize = 2500;
@@ -192,12 +192,8 @@ pub fn run(args: Args) -> Result<()> {
     if let Some(n) = &notice {
         status!("{n}");
     }
-    let net = features::load_network(&weights)?;
-    let opts = ExtractOptions {
-        weights: weights.clone(),
-        batch: 8,
-        skip_bad: false,
-    };
+    let net = features::load_extractor(&weights, false)?;
+    let opts = ExtractOptions::default();
     let mut frames = Vec::new();
     for run in &runs {
         let data = dataset::read_cold(&world_dir.join(&run.name))?;
@@ -216,7 +212,7 @@ pub fn run(args: Args) -> Result<()> {
         epochs: 500,
         ..TrainConfig::default()
     };
-    let bar = crate::progress::bar(config.epochs as u64, "training");
+    let bar = topomap_io::progress::bar(config.epochs as u64, "training");
     let model = PlaceModel::train_with_progress(&x, &labels, m, &config, &mut |_, _| bar.inc(1))
         .map_err(bad)?;
     bar.finish_and_clear();

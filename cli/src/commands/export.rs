@@ -7,7 +7,8 @@ use anyhow::Result;
 use serde::Serialize;
 use topomap_mapper::Map;
 
-use crate::mapfile::{self, ParamsJson};
+use topomap_io::mapfile;
+use topomap_mapper::Params;
 
 /// Print a saved map as JSON (params, nodes, edges) or CSV (one row per node).
 ///
@@ -32,7 +33,7 @@ pub enum Format {
 
 #[derive(Serialize)]
 struct ExportJson<'a> {
-    params: ParamsJson,
+    params: Params,
     nodes: Vec<NodeJson<'a>>,
     edges: Vec<[usize; 2]>,
 }
@@ -71,7 +72,7 @@ pub fn write_json(map: &Map, out: &mut dyn Write) -> Result<()> {
         })
         .collect();
     let export = ExportJson {
-        params: ParamsJson::from(map.params()),
+        params: *map.params(),
         nodes,
         edges: map.edges().map(|(a, b)| [a, b]).collect(),
     };

@@ -5,7 +5,7 @@ use std::path::PathBuf;
 use anyhow::Result;
 
 use crate::inputs::{self, InputArgs};
-use crate::{bad_input, dataset, features, status};
+use topomap_io::{bad_input, dataset, features, status};
 
 /// Extract GoogLeNet's 1024-d features of every image of a dataset.
 ///
@@ -41,8 +41,8 @@ pub fn run(args: Args) -> Result<()> {
     }
     let mut inputs: Vec<&std::path::Path> = vec![&args.input];
     inputs.extend(args.inputs.weights.as_deref());
-    crate::atomic::check_not_an_input(&args.output, "--output", &inputs)?;
-    crate::atomic::check_writable(&args.output)?;
+    topomap_io::atomic::check_not_an_input(&args.output, "--output", &inputs)?;
+    topomap_io::atomic::check_writable(&args.output)?;
     let start = std::time::Instant::now();
     let frames = inputs::load_all(std::slice::from_ref(&args.input), &args.inputs)?.remove(0);
     features::save(&frames, &args.output)?;

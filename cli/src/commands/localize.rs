@@ -9,10 +9,11 @@ use serde::Serialize;
 use topomap_mapper::{Localizer, Map};
 
 use crate::commands::map::check_dims;
-use crate::error::bad;
-use crate::frames::Frames;
+use topomap_io::error::bad;
+use topomap_io::frames::Frames;
 use crate::inputs::InputArgs;
-use crate::{bad_input, inputs, mapfile};
+use crate::inputs;
+use topomap_io::{bad_input, mapfile};
 
 /// The slope s of Eq. (8) when none is given: the middle, on a log scale, of the range [0.001, 0.1] the
 /// paper searched (it reports no single value).

@@ -5,11 +5,12 @@ use std::path::{Path, PathBuf};
 use anyhow::{Context, Result};
 use topomap_mapper::{Map, Params};
 
-use crate::error::bad;
-use crate::frames::Frames;
+use topomap_io::error::bad;
+use topomap_io::frames::Frames;
 use crate::inputs::InputArgs;
-use crate::mapfile::{Checkpoint, CheckpointInput};
-use crate::{atomic, bad_input, inputs, mapfile, progress, signals, status};
+use topomap_io::mapfile::{Checkpoint, CheckpointInput};
+use crate::inputs;
+use topomap_io::{atomic, bad_input, mapfile, progress, signals, status};
 
 /// Build a topological map from inputs fed in the order given.
 ///

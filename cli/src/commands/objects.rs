@@ -11,8 +11,8 @@ use topomap_classifier::imagenet::{imagenet_class_names, resolve_classes};
 use topomap_classifier::objects::ObjectHead;
 use topomap_mapper::Map;
 
-use crate::error::bad;
-use crate::{bad_input, mapfile, paths};
+use topomap_io::error::bad;
+use topomap_io::{bad_input, mapfile, paths};
 
 /// List the objects seen around every node of a map (softmax of GoogLeNet's fc layer on c_j).
 ///

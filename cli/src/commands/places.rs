@@ -9,10 +9,10 @@ use serde::Serialize;
 use topomap_classifier::mlp::{PlaceModel, TrainConfig};
 use topomap_mapper::Map;
 
-use crate::error::bad;
-use crate::frames::Frames;
+use topomap_io::error::bad;
+use topomap_io::frames::Frames;
 use crate::inputs::{self, InputArgs};
-use crate::{bad_input, mapfile, status};
+use topomap_io::{bad_input, mapfile, status};
 
 /// Train the place-category MLP on per-image features with labels.
 ///
@@ -93,8 +93,8 @@ pub fn train(args: TrainArgs) -> Result<()> {
     }
     let mut sources: Vec<&std::path::Path> = args.inputs.iter().map(|p| p.as_path()).collect();
     sources.extend(args.sources.weights.as_deref());
-    crate::atomic::check_not_an_input(&args.output, "--output", &sources)?;
-    crate::atomic::check_writable(&args.output)?;
+    topomap_io::atomic::check_not_an_input(&args.output, "--output", &sources)?;
+    topomap_io::atomic::check_writable(&args.output)?;
     let inputs = inputs::load_all(&args.inputs, &args.sources)?;
     let (features, labels, m) = training_set(&inputs, &args.label)?;
     let config = TrainConfig {
@@ -104,7 +104,7 @@ pub fn train(args: TrainArgs) -> Result<()> {
         seed: args.seed,
         standardize: true,
     };
-    let bar = crate::progress::bar(args.epochs as u64, "training");
+    let bar = topomap_io::progress::bar(args.epochs as u64, "training");
     let sources = || {
         let names: Vec<String> = args
             .inputs

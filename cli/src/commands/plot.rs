@@ -8,9 +8,10 @@ use plotters::coord::Shift;
 use plotters::prelude::*;
 use topomap_mapper::Map;
 
-use crate::atomic::write_bytes_atomic;
-use crate::frames::Frames;
-use crate::{bad_input, dataset, inputs, mapfile, status};
+use topomap_io::atomic::write_bytes_atomic;
+use topomap_io::frames::Frames;
+use crate::inputs;
+use topomap_io::{bad_input, dataset, mapfile, status};
 
 /// Draw a map over the trajectories it was built from (SVG or PNG, by the output's extension).
 ///
@@ -52,8 +53,8 @@ pub fn run(args: Args) -> Result<()> {
     }
     let mut sources: Vec<&std::path::Path> = args.inputs.iter().map(|p| p.as_path()).collect();
     sources.push(&args.map);
-    crate::atomic::check_not_an_input(&args.output, "--output", &sources)?;
-    crate::atomic::check_writable(&args.output)?;
+    topomap_io::atomic::check_not_an_input(&args.output, "--output", &sources)?;
+    topomap_io::atomic::check_writable(&args.output)?;
     let map = mapfile::load(&args.map)?;
     let trajectories = args
         .inputs

@@ -5,9 +5,9 @@ use std::path::PathBuf;
 use anyhow::Result;
 use topomap_weights::{convert, download, inspect, GOOGLENET_SHA256_PREFIX, GOOGLENET_URL};
 
-use crate::atomic::{check_not_an_input, write_atomic_with};
-use crate::error::bad;
-use crate::{paths, progress, status};
+use topomap_io::atomic::{check_not_an_input, write_atomic_with};
+use topomap_io::error::bad;
+use topomap_io::{paths, progress, status};
 
 /// Convert, inspect or download model weights.
 ///

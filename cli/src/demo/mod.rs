@@ -24,7 +24,7 @@ const JPEG_QUALITY: u8 = 90;
 /// rendering on `threads` threads.
 pub fn write_world(world: &World, runs: &[Run], dir: &Path, threads: usize) -> Result<()> {
     let total: usize = runs.iter().map(|r| r.poses.len()).sum();
-    let bar = crate::progress::bar(total as u64, "rendering");
+    let bar = topomap_io::progress::bar(total as u64, "rendering");
     for run in runs {
         let seq = dir.join(&run.name);
         let cam = seq.join("std_cam");

@@ -32,7 +32,7 @@ pub fn check_output(out: &Path, force: bool) -> Result<PathBuf> {
         return Ok(out.to_path_buf());
     };
     if !meta.is_dir() {
-        return Err(crate::bad_input!(
+        return Err(topomap_io::bad_input!(
             "--output {}: is a file, expected a folder for the report",
             out.display()
         ));
@@ -40,7 +40,7 @@ pub fn check_output(out: &Path, force: bool) -> Result<PathBuf> {
     let canonical = std::fs::canonicalize(out)
         .with_context(|| format!("--output {}: resolving the folder", out.display()))?;
     if canonical.parent().is_none() {
-        return Err(crate::bad_input!(
+        return Err(topomap_io::bad_input!(
             "--output {}: the root folder cannot be replaced by a report",
             out.display()
         ));
@@ -55,7 +55,7 @@ pub fn check_output(out: &Path, force: bool) -> Result<PathBuf> {
             entry.with_context(|| format!("--output {}: listing the folder", out.display()))?;
         let name = entry.file_name();
         if !REPORT_ENTRIES.iter().any(|r| name == *r) {
-            return Err(crate::bad_input!(
+            return Err(topomap_io::bad_input!(
                 "--output {}: an existing folder that is not a demo report (it holds {:?}); give a new folder, \
                  or --force to replace it with everything in it",
                 out.display(),

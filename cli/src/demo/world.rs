@@ -20,7 +20,7 @@ use std::f64::consts::PI;
 
 use anyhow::Result;
 
-use crate::bad_input;
+use topomap_io::bad_input;
 
 /// Height of every wall, in metres.
 pub const WALL_HEIGHT: f64 = 2.6;
@@ -36,7 +36,7 @@ const FRAME_SECONDS: f64 = 0.2;
 /// The fewest frames a run may have: below that a room is crossed in one or two frames.
 pub const MIN_FRAMES_PER_RUN: usize = 30;
 
-/// The place categories of the demo building, with COLD's room codes (see [`crate::dataset::COLD_PLACES`]).
+/// The place categories of the demo building, with COLD's room codes (see [`topomap_io::dataset::COLD_PLACES`]).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord)]
 pub enum Place {
     /// `CR`.
@@ -78,7 +78,7 @@ impl Place {
 
     /// The category name the dataset reader gives this room code (`corridor`, `kitchen`, …).
     pub fn name(self) -> &'static str {
-        crate::dataset::COLD_PLACES
+        topomap_io::dataset::COLD_PLACES
             .iter()
             .find(|(code, _)| *code == self.code())
             .map(|(_, name)| *name)

@@ -22,13 +22,13 @@ use serde::Serialize;
 use serde_json::Value;
 use topomap_mapper::{Map, Params};
 
-use super::report::{self, Area, ParamsJson, Settings};
+use super::report::{self, Area, Settings};
 use super::{mean_std, run_rng};
 use crate::commands::localize::{localize, DEFAULT_SLOPE};
 use crate::commands::map::{check_dims, ParamArgs};
-use crate::error::bad;
-use crate::frames::Frames;
-use crate::{bad_input, progress, status};
+use topomap_io::error::bad;
+use topomap_io::frames::Frames;
+use topomap_io::{bad_input, progress, status};
 
 /// Localize every frame of each held-out sequence on a map of the area's other sequences (Table V).
 ///
@@ -204,7 +204,7 @@ pub fn run(args: Args) -> Result<()> {
                     sequences: report::sequence_names(&areas),
                     runs: Some(cfg.runs),
                     seed: Some(cfg.seed),
-                    params: ParamsJson::from(&cfg.params),
+                    params: cfg.params,
                     feature_dims,
                 },
                 slope: cfg.slope,

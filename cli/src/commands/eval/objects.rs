@@ -26,12 +26,12 @@ use topomap_classifier::objects::GOOGLENET_FEATURE_DIM;
 use topomap_classifier::ObjectHead;
 use topomap_mapper::{Map, Params};
 
-use super::report::{self, ParamsJson, Settings};
+use super::report::{self, Settings};
 use crate::commands::map::{check_dims, ParamArgs};
-use crate::error::bad;
-use crate::frames::Frames;
+use topomap_io::error::bad;
+use topomap_io::frames::Frames;
 use crate::inputs::{self, InputArgs};
-use crate::{bad_input, cold, paths};
+use topomap_io::{bad_input, cold, paths};
 
 /// Labels of the nodes against labels of their images (Sec. IV-C), for PM and PM−VP.
 ///
@@ -162,7 +162,7 @@ pub fn run(args: Args) -> Result<()> {
                 sequences: grouped(&sequences),
                 runs: None,
                 seed: None,
-                params: ParamsJson::from(&params),
+                params,
                 feature_dims,
             },
             "classes": PAPER_OBJECTS,

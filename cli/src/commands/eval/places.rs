@@ -29,14 +29,13 @@ use topomap_classifier::mlp::{PlaceModel, TrainConfig};
 use topomap_mapper::{Map, Params};
 
 use super::run_rng;
-use crate::cold::SequenceName;
+use topomap_io::cold::SequenceName;
 use crate::commands::map::{check_dims, ParamArgs};
 use crate::commands::places::{classify_frames, classify_nodes, training_set, Classified};
-use crate::error::bad;
-use crate::frames::Frames;
+use topomap_io::error::bad;
+use topomap_io::frames::Frames;
 use crate::inputs::{self, InputArgs};
-use crate::mapfile::ParamsJson;
-use crate::{bad_input, progress, status};
+use topomap_io::{bad_input, progress, status};
 
 /// Place categories of the map's nodes (PM) and of the images (IMAGES), k-fold by sequence per area.
 ///
@@ -460,7 +459,7 @@ pub struct Settings {
     pub label: String,
     pub runs: u64,
     pub seed: u64,
-    pub params: ParamsJson,
+    pub params: Params,
     pub epochs: usize,
     pub hidden: usize,
     pub lr: f64,
@@ -476,7 +475,7 @@ impl Settings {
             label: label.to_string(),
             runs: args.runs,
             seed: args.seed,
-            params: params.into(),
+            params: *params,
             epochs: args.mlp.epochs,
             hidden: args.mlp.hidden,
             lr: args.mlp.lr,
@@ -822,7 +821,7 @@ mod tests {
         assert_eq!(groups["b"], [PathBuf::from("/data/z.csv")]);
         for bad in ["a", "=x.csv", "a=", "a=x.csv,"] {
             let err = parse_sequences(&[bad.to_string()], None).unwrap_err();
-            assert!(crate::error::is_bad_input(&err), "{bad}");
+            assert!(topomap_io::error::is_bad_input(&err), "{bad}");
         }
         let twice = ["a=x.csv".to_string(), "a=y.csv".to_string()];
         assert!(format!("{:#}", parse_sequences(&twice, None).unwrap_err()).contains("twice"));

@@ -25,11 +25,11 @@ use super::places::{
     self, feed_counting, majority, predicted, Area, CommonArgs, Grouping, MeanStd, Settings,
 };
 use super::run_rng;
-use crate::atomic::write_bytes_atomic;
+use topomap_io::atomic::write_bytes_atomic;
 use crate::commands::places::{classify_nodes, training_set};
 use crate::commands::plot::register_font;
-use crate::error::bad;
-use crate::{bad_input, status};
+use topomap_io::error::bad;
+use topomap_io::{bad_input, status};
 
 /// Node accuracy after each sequence fed to one map, for each training sequence (the paper's Fig. 4).
 ///

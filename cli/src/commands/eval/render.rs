@@ -7,9 +7,9 @@ use anyhow::Result;
 use serde_json::Value;
 
 use super::{localization, objects, places, places_over_time, rooms, topology, tune};
-use crate::atomic::write_atomic;
-use crate::bad_input;
-use crate::error::bad;
+use topomap_io::atomic::write_atomic;
+use topomap_io::bad_input;
+use topomap_io::error::bad;
 
 /// Renders one experiment's report as a markdown section.
 type Renderer = fn(&Value) -> Result<String>;

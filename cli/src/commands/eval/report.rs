@@ -13,8 +13,9 @@ use serde::Serialize;
 use serde_json::Value;
 use topomap_mapper::Params;
 
-use crate::frames::Frames;
-use crate::{bad_input, cold, inputs};
+use topomap_io::frames::Frames;
+use crate::inputs;
+use topomap_io::{bad_input, cold};
 
 /// The sequences of one area, loaded.
 #[derive(Debug, Clone)]
@@ -83,41 +84,9 @@ pub struct Settings {
     #[serde(skip_serializing_if = "Option::is_none")]
     pub seed: Option<u64>,
     /// The mapper's parameters.
-    pub params: ParamsJson,
+    pub params: Params,
     /// The dimension of the feature vectors the maps were built from.
     pub feature_dims: usize,
-}
-
-/// [`Params`] as JSON (the mapper crate has no serde).
-#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
-pub struct ParamsJson {
-    pub lambda: f64,
-    pub alpha: f64,
-    pub tau: f64,
-    pub gamma: f64,
-    pub beta: f64,
-    pub persistence: bool,
-    pub habituation: bool,
-}
-
-impl From<&Params> for ParamsJson {
-    fn from(p: &Params) -> Self {
-        ParamsJson {
-            lambda: p.lambda,
-            alpha: shortest(p.alpha),
-            tau: shortest(p.tau),
-            gamma: shortest(p.gamma),
-            beta: shortest(p.beta),
-            persistence: p.persistence,
-            habituation: p.habituation,
-        }
-    }
-}
-
-/// The f64 whose shortest decimal form is the f32's (0.01f32 → 0.01, not 0.009999999776482582), so that
-/// reports show the values as they were given.
-fn shortest(x: f32) -> f64 {
-    x.to_string().parse().expect("an f32 prints as a number")
 }
 
 /// The value at `path` (object keys and array indices, e.g. `["areas", "fr", "mean"]`) of a report, or an

@@ -12,11 +12,11 @@ use rand::seq::SliceRandom;
 use serde::Serialize;
 use topomap_mapper::{Map, Params};
 
-use super::report::{self, ParamsJson, Settings};
+use super::report::{self, Settings};
 use super::{mean_std, run_rng};
 use crate::commands::map::{feed, ParamArgs};
-use crate::error::bad;
-use crate::frames::Frames;
+use topomap_io::error::bad;
+use topomap_io::frames::Frames;
 
 /// The paper's Table I: (area, mean, mean std, max, max std) with λ = 0.9 over 10 runs.
 pub const PAPER: [(&str, f64, f64, f64, f64); 3] = [
@@ -85,7 +85,7 @@ pub struct Coverage {
 
 pub fn run(args: Args) -> Result<()> {
     if args.runs == 0 {
-        return Err(crate::bad_input!("--runs must be at least 1"));
+        return Err(topomap_io::bad_input!("--runs must be at least 1"));
     }
     let params = args.params.apply(Params::default())?;
     let areas = report::load_areas(&args.data)?;
@@ -118,7 +118,7 @@ pub fn run(args: Args) -> Result<()> {
                 sequences: report::sequence_names(&areas),
                 runs: Some(args.runs),
                 seed: Some(args.seed),
-                params: ParamsJson::from(&params),
+                params,
                 feature_dims: report::feature_dims(areas.iter().flat_map(|a| &a.sequences))?,
             },
             "areas": results,

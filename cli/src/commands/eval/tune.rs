@@ -27,11 +27,11 @@ use topomap_mapper::Params;
 
 use super::localization::{self, Variant};
 use super::places;
-use super::report::{self, Area, ParamsJson, Settings};
+use super::report::{self, Area, Settings};
 use super::run_rng;
 use crate::commands::localize::DEFAULT_SLOPE;
-use crate::error::bad;
-use crate::{bad_input, progress, status};
+use topomap_io::error::bad;
+use topomap_io::{bad_input, progress, status};
 
 /// Search the method's parameters by Latin hypercube sampling, scoring each sample by an experiment.
 ///
@@ -332,7 +332,7 @@ pub fn run(args: Args) -> Result<()> {
                     sequences: report::sequence_names(&areas),
                     runs: Some(args.runs),
                     seed: Some(args.seed),
-                    params: ParamsJson::from(&base),
+                    params: base,
                     feature_dims,
                 },
                 objective: args.objective,

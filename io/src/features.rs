@@ -1,18 +1,16 @@
-//! Extracted feature files and the extraction itself: GoogLeNet's 1024-d pooled features of every image of a
-//! dataset, streamed in batches.
+//! Extracted feature files, and the extraction of a dataset into frames: GoogLeNet's 1024-d pooled features of
+//! every image, by `topomap_model`'s [`Extractor`].
 //!
 //! A feature file is one safetensors file: `features` (f32, n × m) and `positions` (f64, n × d), with metadata
 //! `format` = `topomap-features`, `version`, `images` (JSON list of image names), `labels` (JSON object of label
 //! columns) and `feature_names` (JSON list, empty for GoogLeNet features).
 
 use std::collections::BTreeMap;
-use std::path::{Path, PathBuf};
+use std::path::Path;
 
 use anyhow::{Context, Result};
-use candle_core::{Device, Tensor};
 use safetensors::{Dtype, SafeTensors};
-use topomap_model::preprocess::{self, TENSOR_LEN};
-use topomap_model::{FastGoogLeNet, GoogLeNet, FEATURE_DIM};
+pub use topomap_model::{ExtractOptions, Extractor};
 
 use crate::atomic::write_bytes_atomic;
 use crate::dataset::Dataset;
@@ -153,125 +151,29 @@ pub fn from_bytes(path: &Path, bytes: &[u8]) -> Result<Frames> {
     })
 }
 
-/// How to run the extraction.
-#[derive(Debug, Clone)]
-pub struct ExtractOptions {
-    /// GoogLeNet weights (safetensors with torchvision's keys).
-    pub weights: PathBuf,
-    /// Images per batch: each thread decodes and runs `batch / threads` of them (rounded up) at a time.
-    pub batch: usize,
-    /// Skip images that cannot be read or decoded (counted in the summary) instead of stopping.
-    pub skip_bad: bool,
-}
-
-/// GoogLeNet as extraction runs it: the fast path, or the plain candle reference it is tested against.
-#[derive(Debug)]
-pub enum Network {
-    /// `topomap_model::fast`: NHWC, merged and packed gemms; the default.
-    Fast(Box<FastGoogLeNet>),
-    /// `topomap_model::googlenet`, BatchNorm evaluated as PyTorch does (`--reference-cnn`).
-    Reference(Box<GoogLeNet>),
-}
-
-impl Network {
-    /// The `n` × 1024 features of `n` normalized 3 × 224 × 224 images laid out one after another,
-    /// computed on the calling thread alone by the fast path (the reference uses candle's threads).
-    pub fn features_nchw_alone(&self, pixels: &[f32], n: usize) -> Result<Vec<f32>> {
-        Ok(match self {
-            Self::Fast(net) => net.features_nchw_on(pixels, (n, 224, 224), 1)?,
-            Self::Reference(net) => {
-                let x = Tensor::from_slice(pixels, (n, 3, 224, 224), &Device::Cpu)?;
-                net.features(&x)?.flatten_all()?.to_vec1::<f32>()?
-            }
-        })
-    }
-
-    /// The N×1024 features of an N×3×224×224 normalized batch.
-    pub fn features(&self, x: &Tensor) -> Result<Tensor, topomap_model::Error> {
-        match self {
-            Self::Fast(net) => net.features(x),
-            Self::Reference(net) => net.features(x),
-        }
-    }
-}
-
-/// Loads GoogLeNet's fast path from `weights`; a bad file is bad input.
-pub fn load_network(weights: &Path) -> Result<Network> {
-    load_network_with(weights, false)
-}
-
-/// Loads GoogLeNet from `weights`, the plain candle reference if `reference`; a bad file is bad input.
-pub fn load_network_with(weights: &Path, reference: bool) -> Result<Network> {
-    Ok(if reference {
-        Network::Reference(Box::new(
-            GoogLeNet::load(weights, &Device::Cpu).map_err(bad)?,
-        ))
-    } else {
-        Network::Fast(Box::new(FastGoogLeNet::load(weights).map_err(bad)?))
-    })
-}
-
-/// GoogLeNet features of every image of `dataset`, with its positions and labels.
-///
-/// Each thread takes a share of a batch (`batch / threads` images, rounded up), decodes and
-/// preprocesses it, and runs the network on it alone, then takes the next share: decoding is
-/// never a serial step that a core waits on, and the cores only meet at the end. The first
-/// unreadable image in dataset order is the one reported, whatever the threads' timing: shares
-/// after a failed one are abandoned, those before it still run. Memory stays bounded by one
-/// share of pixels per thread whatever the dataset's size (plus the features, 4 KiB per image).
-pub fn extract(net: &Network, dataset: &Dataset, opts: &ExtractOptions) -> Result<Frames> {
-    use rayon::prelude::*;
-    use std::sync::atomic::{AtomicUsize, Ordering};
-    let threads = rayon::current_num_threads().max(1);
-    let share = opts.batch.max(1).div_ceil(threads);
+/// GoogLeNet features of every image of `dataset`, with its positions and labels: [`Extractor::extract_files`]
+/// with a progress bar; skipped images are counted in one status line. An unreadable image is bad input.
+pub fn extract(net: &Extractor, dataset: &Dataset, opts: &ExtractOptions) -> Result<Frames> {
     let bar = progress::bar(dataset.images.len() as u64, "extracting");
-    let first_failure = AtomicUsize::new(usize::MAX);
-    // Each share writes the features of the images it read to the start of its own slot.
-    let mut features = vec![0f32; dataset.images.len() * FEATURE_DIM];
-    let shares: Vec<Option<Result<Share>>> = dataset
-        .images
-        .par_chunks(share)
-        .zip(features.par_chunks_mut(share * FEATURE_DIM))
-        .enumerate()
-        .map_init(Vec::new, |pixels, (s, (paths, out))| {
-            if s > first_failure.load(Ordering::Relaxed) {
-                return None;
-            }
-            let done = run_share(net, paths, s * share, opts.skip_bad, pixels, out);
-            if done.is_err() {
-                first_failure.fetch_min(s, Ordering::Relaxed);
-            }
-            bar.inc(paths.len() as u64);
-            Some(done)
-        })
-        .collect();
-    let mut kept = Vec::with_capacity(dataset.images.len());
-    let mut skipped = Vec::new();
-    // Every share up to the first failure ran, so the first `None` comes after an error.
-    for (s, done) in shares.into_iter().map_while(|s| s).enumerate() {
-        let done = done?;
-        // Close the gaps that skipped images left.
-        let (from, to) = (s * share * FEATURE_DIM, kept.len() * FEATURE_DIM);
-        features.copy_within(from..from + done.rows.len() * FEATURE_DIM, to);
-        kept.extend(done.rows);
-        skipped.extend(done.skipped);
-    }
-    features.truncate(kept.len() * FEATURE_DIM);
+    let done = net
+        .extract_files(&dataset.images, opts, &|n| bar.inc(n as u64))
+        .map_err(bad)?;
     bar.finish_and_clear();
-    if !skipped.is_empty() {
+    if !done.skipped.is_empty() {
         status!(
             "skipped {} unreadable images, the first: {}",
-            skipped.len(),
-            skipped[0]
+            done.skipped.len(),
+            done.skipped[0]
         );
     }
-    if kept.is_empty() {
+    if done.rows.is_empty() {
         return Err(bad_input!(
             "{}: no image could be read",
             dataset.source.display()
         ));
     }
     let d = dataset.position_dims;
+    let kept = &done.rows;
     Ok(Frames {
         source: dataset.source.clone(),
         position_dims: d,
@@ -279,8 +181,8 @@ pub fn extract(net: &Network, dataset: &Dataset, opts: &ExtractOptions) -> Resul
             .iter()
             .flat_map(|&k| dataset.positions[k * d..(k + 1) * d].iter().copied())
             .collect(),
-        feature_dims: FEATURE_DIM,
-        features,
+        feature_dims: net.dim(),
+        features: done.features,
         feature_names: Vec::new(),
         labels: dataset
             .labels
@@ -294,45 +196,14 @@ pub fn extract(net: &Network, dataset: &Dataset, opts: &ExtractOptions) -> Resul
     })
 }
 
-/// What one thread made of its share of a batch.
-struct Share {
-    /// Dataset rows of the images that were read, in order; their features begin the share's
-    /// slot of the output.
-    rows: Vec<usize>,
-    /// Why each skipped image could not be read.
-    skipped: Vec<String>,
-}
-
-/// Decodes the images `paths` (dataset rows from `first` on) into `pixels` and runs the network
-/// on them on this thread, writing their features to the start of `out`; an unreadable image is
-/// skipped or fails the share.
-fn run_share(
-    net: &Network,
-    paths: &[PathBuf],
-    first: usize,
-    skip_bad: bool,
-    pixels: &mut Vec<f32>,
-    out: &mut [f32],
-) -> Result<Share> {
-    pixels.resize(paths.len() * TENSOR_LEN, 0.0);
-    let mut rows = Vec::with_capacity(paths.len());
-    let mut skipped = Vec::new();
-    for (i, path) in paths.iter().enumerate() {
-        match preprocess::load_rgb(path) {
-            Ok(img) => {
-                let slot = rows.len() * TENSOR_LEN;
-                preprocess::preprocess_into(&img, &mut pixels[slot..slot + TENSOR_LEN]);
-                rows.push(first + i);
-            }
-            Err(e) if skip_bad => skipped.push(format!("{e:#}")),
-            Err(e) => return Err(bad(e)),
-        }
-    }
-    if !rows.is_empty() {
-        let features = net.features_nchw_alone(&pixels[..rows.len() * TENSOR_LEN], rows.len())?;
-        out[..features.len()].copy_from_slice(&features);
-    }
-    Ok(Share { rows, skipped })
+/// Loads GoogLeNet from `weights` (the plain candle reference if `reference`); a bad file is bad input.
+pub fn load_extractor(weights: &Path, reference: bool) -> Result<Extractor> {
+    let net = if reference {
+        Extractor::load_reference(weights)
+    } else {
+        Extractor::load(weights)
+    };
+    net.map_err(bad)
 }
 
 /// The name an image is known by in outputs: its file name.
@@ -346,6 +217,7 @@ fn image_name(path: &Path) -> String {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use candle_core::Device;
     use topomap_model::random_weights::{input_batch, write_googlenet_weights};
 
     /// The default network is the fast path, `--reference-cnn` the reference, and both give the same features
@@ -355,10 +227,10 @@ mod tests {
         let dir = tempfile::tempdir().unwrap();
         let weights = dir.path().join("w.safetensors");
         write_googlenet_weights(&weights, 3).unwrap();
-        let fast = load_network(&weights).unwrap();
-        let reference = load_network_with(&weights, true).unwrap();
-        assert!(matches!(fast, Network::Fast(_)));
-        assert!(matches!(reference, Network::Reference(_)));
+        let fast = load_extractor(&weights, false).unwrap();
+        let reference = load_extractor(&weights, true).unwrap();
+        assert!(!fast.is_reference());
+        assert!(reference.is_reference());
         let x = input_batch(3, 2, &Device::Cpu).unwrap();
         let (a, b) = (fast.features(&x).unwrap(), reference.features(&x).unwrap());
         let (a, b) = (a.to_vec2::<f32>().unwrap(), b.to_vec2::<f32>().unwrap());
@@ -381,7 +253,7 @@ mod tests {
         let dir = tempfile::tempdir().unwrap();
         let weights = dir.path().join("w.safetensors");
         write_googlenet_weights(&weights, 3).unwrap();
-        let net = load_network(&weights).unwrap();
+        let net = load_extractor(&weights, false).unwrap();
         let names: Vec<String> = (0..10).map(|k| format!("img{k}.png")).collect();
         for (k, name) in names.iter().enumerate() {
             let path = dir.path().join(name);
@@ -402,11 +274,7 @@ mod tests {
             positions: (0..20).map(f64::from).collect(),
             labels: BTreeMap::from([("room".to_string(), names.clone())]),
         };
-        let options = |batch, skip_bad| ExtractOptions {
-            weights: weights.clone(),
-            batch,
-            skip_bad,
-        };
+        let options = |batch, skip_bad| ExtractOptions { batch, skip_bad };
         let pool = |threads| {
             rayon::ThreadPoolBuilder::new()
                 .num_threads(threads)

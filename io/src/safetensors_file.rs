@@ -12,9 +12,13 @@ use serde_json::{json, Value};
 
 /// One tensor to write: name, dtype, shape and little-endian bytes.
 pub struct Entry<'a> {
+    /// The tensor's key.
     pub name: &'a str,
+    /// Its element type.
     pub dtype: Dtype,
+    /// Its shape.
     pub shape: Vec<usize>,
+    /// Its elements, little-endian, row-major.
     pub data: &'a [u8],
 }
 

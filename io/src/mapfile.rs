@@ -72,47 +72,6 @@ impl Checkpoint {
     }
 }
 
-/// The method's parameters as stored in a map file and printed by `export`.
-#[derive(Debug, Clone, Copy, Serialize, Deserialize)]
-#[serde(deny_unknown_fields)]
-pub struct ParamsJson {
-    pub lambda: f64,
-    pub alpha: f32,
-    pub tau: f32,
-    pub gamma: f32,
-    pub beta: f32,
-    pub persistence: bool,
-    pub habituation: bool,
-}
-
-impl From<&Params> for ParamsJson {
-    fn from(p: &Params) -> Self {
-        ParamsJson {
-            lambda: p.lambda,
-            alpha: p.alpha,
-            tau: p.tau,
-            gamma: p.gamma,
-            beta: p.beta,
-            persistence: p.persistence,
-            habituation: p.habituation,
-        }
-    }
-}
-
-impl From<ParamsJson> for Params {
-    fn from(p: ParamsJson) -> Self {
-        Params {
-            lambda: p.lambda,
-            alpha: p.alpha,
-            tau: p.tau,
-            gamma: p.gamma,
-            beta: p.beta,
-            persistence: p.persistence,
-            habituation: p.habituation,
-        }
-    }
-}
-
 /// Writes `map` to `path` atomically.
 pub fn save(map: &Map, path: &Path) -> Result<()> {
     save_checkpoint(map, None, path)
@@ -183,7 +142,7 @@ pub fn to_bytes_checkpoint(map: &Map, checkpoint: Option<&Checkpoint>) -> Result
         ("version".to_string(), version.to_string()),
         (
             "params".to_string(),
-            serde_json::to_string(&ParamsJson::from(&parts.params))?,
+            serde_json::to_string(&parts.params)?,
         ),
         (
             "last_visited".to_string(),
@@ -232,7 +191,7 @@ pub fn from_bytes_checkpoint(bytes: &[u8]) -> Result<(Map, Option<Checkpoint>)> 
     if version > VERSION {
         anyhow::bail!("map format version {version} is newer than this topomap reads ({VERSION}); upgrade topomap");
     }
-    let params: ParamsJson =
+    let params: Params =
         serde_json::from_str(get("params")?).context("metadata key `params`")?;
     let last_visited: Option<usize> =
         serde_json::from_str(get("last_visited")?).context("metadata key `last_visited`")?;
@@ -291,7 +250,7 @@ pub fn from_bytes_checkpoint(bytes: &[u8]) -> Result<(Map, Option<Checkpoint>)> 
         })
         .collect::<Result<Vec<_>>>()?;
     let parts = MapParts {
-        params: params.into(),
+        params,
         position_dims: d,
         feature_dims: m,
         positions: from_le(positions.data(), f64::from_le_bytes),

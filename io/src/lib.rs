@@ -1,0 +1,32 @@
+//! topomap's files and datasets: everything that reads or writes what the project stores, so that a robot's own
+//! code can save and load maps and feature files without the command line.
+//!
+//! Errors are `anyhow` errors; those the user can fix by changing an input carry [`error::BadInput`] (see
+//! [`error::is_bad_input`]), which the command line turns into exit code 2.
+#![warn(missing_docs)]
+
+/// Atomic file writes: a temporary file beside the target, fsync, rename; links, devices and `-` respected.
+pub mod atomic;
+/// COLD sequence names and the areas the paper groups them into.
+pub mod cold;
+/// COLD image folders and CSV manifests: which image files make up a dataset.
+pub mod dataset;
+/// Bad input (exit code 2) versus other failures (exit code 1).
+pub mod error;
+/// Feature files (`topomap-features`) and the extraction pipeline that writes them.
+pub mod features;
+/// Frames: positions, features and labels read from feature tables or feature files.
+pub mod frames;
+/// Map files (`topomap-map`): one safetensors file with a JSON header.
+pub mod mapfile;
+/// Where topomap keeps its data (weights) on this machine.
+pub mod paths;
+/// Progress bars and status lines on stderr, only on a terminal.
+pub mod progress;
+/// A deterministic safetensors writer (sorted header, byte-identical for equal inputs).
+pub mod safetensors_file;
+/// Ctrl-C as a request to stop and save; file-size limits as write errors.
+pub mod signals;
+
+pub use error::{is_bad_input, BadInput};
+pub use frames::Frames;
