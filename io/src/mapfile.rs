@@ -140,10 +140,7 @@ pub fn to_bytes_checkpoint(map: &Map, checkpoint: Option<&Checkpoint>) -> Result
     let mut metadata = BTreeMap::from([
         ("format".to_string(), FORMAT.to_string()),
         ("version".to_string(), version.to_string()),
-        (
-            "params".to_string(),
-            serde_json::to_string(&parts.params)?,
-        ),
+        ("params".to_string(), serde_json::to_string(&parts.params)?),
         (
             "last_visited".to_string(),
             serde_json::to_string(&parts.last_visited)?,
@@ -191,8 +188,7 @@ pub fn from_bytes_checkpoint(bytes: &[u8]) -> Result<(Map, Option<Checkpoint>)> 
     if version > VERSION {
         anyhow::bail!("map format version {version} is newer than this topomap reads ({VERSION}); upgrade topomap");
     }
-    let params: Params =
-        serde_json::from_str(get("params")?).context("metadata key `params`")?;
+    let params: Params = serde_json::from_str(get("params")?).context("metadata key `params`")?;
     let last_visited: Option<usize> =
         serde_json::from_str(get("last_visited")?).context("metadata key `last_visited`")?;
     let steps: u64 = get("steps")?

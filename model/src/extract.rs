@@ -19,7 +19,6 @@ use crate::googlenet::{FEATURE_DIM, INPUT_SIZE};
 use crate::preprocess::TENSOR_LEN;
 use crate::{preprocess, random_weights, Error, FastGoogLeNet, GoogLeNet};
 
-
 /// Where an extractor's weights came from: what made its features.
 #[derive(Debug, Clone, PartialEq, Eq)]
 pub enum WeightsSource {
@@ -102,7 +101,9 @@ impl Extractor {
     /// The fast path with deterministic random weights for `seed` ([`random_weights`]): the features still
     /// separate what images show, the object names are meaningless.
     pub fn random(seed: u64) -> Result<Self, Error> {
-        let tensors = random_weights::googlenet_weights(seed)?.into_iter().collect();
+        let tensors = random_weights::googlenet_weights(seed)?
+            .into_iter()
+            .collect();
         let vb = VarBuilder::from_tensors(tensors, DType::F32, &Device::Cpu);
         Ok(Self {
             net: Network::Fast(Box::new(FastGoogLeNet::new(vb)?)),
@@ -140,7 +141,8 @@ impl Extractor {
     }
 
     /// [`Extractor::features_of_image`] on the calling thread alone, as each thread of
-    /// [`Extractor::extract_files`] runs its share: the same numbers, bit for bit.
+    /// [`Extractor::extract_files`] runs its share. The fast path's features do not depend on the batch or the
+    /// thread count: the same bits either way.
     pub fn features_of_image_alone(&self, image: &RgbImage) -> Result<Vec<f32>, Error> {
         let mut pixels = vec![0f32; TENSOR_LEN];
         preprocess::preprocess_into(image, &mut pixels);
@@ -168,9 +170,16 @@ impl Extractor {
 
     /// The features of `n` normalized 3 × 224 × 224 images laid out one after another, on at most `threads`
     /// threads (the reference network uses candle's).
-    pub fn features_nchw(&self, pixels: &[f32], n: usize, threads: usize) -> Result<Vec<f32>, Error> {
+    pub fn features_nchw(
+        &self,
+        pixels: &[f32],
+        n: usize,
+        threads: usize,
+    ) -> Result<Vec<f32>, Error> {
         match &self.net {
-            Network::Fast(net) => net.features_nchw_on(pixels, (n, INPUT_SIZE, INPUT_SIZE), threads),
+            Network::Fast(net) => {
+                net.features_nchw_on(pixels, (n, INPUT_SIZE, INPUT_SIZE), threads)
+            }
             Network::Reference(net) => {
                 let x = Tensor::from_slice(pixels, (n, 3, INPUT_SIZE, INPUT_SIZE), &Device::Cpu)?;
                 Ok(net.features(&x)?.flatten_all()?.to_vec1::<f32>()?)

@@ -9,15 +9,13 @@ use serde::Serialize;
 use topomap_mapper::{Localizer, Map};
 
 use crate::commands::map::check_dims;
+use crate::inputs;
+use crate::inputs::InputArgs;
 use topomap_io::error::bad;
 use topomap_io::frames::Frames;
-use crate::inputs::InputArgs;
-use crate::inputs;
 use topomap_io::{bad_input, mapfile};
 
-/// The slope s of Eq. (8) when none is given: the middle, on a log scale, of the range [0.001, 0.1] the
-/// paper searched (it reports no single value).
-pub const DEFAULT_SLOPE: f32 = 0.01;
+pub use topomap_mapper::DEFAULT_SLOPE;
 
 /// Localize every frame of an input on a map: its top-k nodes by activation (Eqs. 7–10).
 ///

@@ -5,11 +5,11 @@ use std::path::{Path, PathBuf};
 use anyhow::{Context, Result};
 use topomap_mapper::{Map, Params};
 
+use crate::inputs;
+use crate::inputs::InputArgs;
 use topomap_io::error::bad;
 use topomap_io::frames::Frames;
-use crate::inputs::InputArgs;
 use topomap_io::mapfile::{Checkpoint, CheckpointInput};
-use crate::inputs;
 use topomap_io::{atomic, bad_input, mapfile, progress, signals, status};
 
 /// Build a topological map from inputs fed in the order given.

@@ -9,9 +9,9 @@ use serde::Serialize;
 use topomap_classifier::mlp::{PlaceModel, TrainConfig};
 use topomap_mapper::Map;
 
+use crate::inputs::{self, InputArgs};
 use topomap_io::error::bad;
 use topomap_io::frames::Frames;
-use crate::inputs::{self, InputArgs};
 use topomap_io::{bad_input, mapfile, status};
 
 /// Train the place-category MLP on per-image features with labels.

@@ -8,9 +8,9 @@ use plotters::coord::Shift;
 use plotters::prelude::*;
 use topomap_mapper::Map;
 
+use crate::inputs;
 use topomap_io::atomic::write_bytes_atomic;
 use topomap_io::frames::Frames;
-use crate::inputs;
 use topomap_io::{bad_input, dataset, mapfile, status};
 
 /// Draw a map over the trajectories it was built from (SVG or PNG, by the output's extension).

@@ -12,9 +12,9 @@
 //!   every branch writes straight into its channel slice (the gemm takes a row stride), so there
 //!   is no concatenation copy, and the next layer reads columns `reduce2 + reduce3 ..` in place.
 //! - The 3×3 convs (two thirds of the network's FLOPs) run as Winograd F(4×4, 3×3): 36 gemms
-//!   on transformed tiles, 4× fewer multiplications ([`winograd`]); at 7 × 7 for one or two
-//!   images, where the products would have a handful of rows, they run as direct gemms
-//!   (`Branch3x3`). The strided 7×7 conv1 gathers its patches (im2col: one copy per kernel
+//!   on transformed tiles, 4× fewer multiplications ([`winograd`]); at 7 × 7 (inception 5a,
+//!   5b), where an image has only four tiles, they run as direct gemms at every batch size, so
+//!   that an image's features are the same bits whatever batch it ran in (`Branch3x3`). The strided 7×7 conv1 gathers its patches (im2col: one copy per kernel
 //!   row in NHWC) a cache-sized block at a time and multiplies each block as it is gathered.
 //! - The max-pools run across channels in SIMD lanes.
 //! - The layers down to inception 3b run one image at a time (their Winograd scratch for a
@@ -298,18 +298,18 @@ impl Block {
     }
 }
 
-/// Winograd products with fewer rows than this (tiles of all the images) run as a direct conv.
-const DIRECT_BELOW_ROWS: usize = 12;
-
-/// The 3×3 conv of inception branch 2 or 3: Winograd F(4×4, 3×3), or a direct im2col gemm when
-/// the Winograd products would have fewer than [`DIRECT_BELOW_ROWS`] rows (7 × 7 activations of
-/// one or two images: 4 or 8 tiles). There each of the 36 products streams its share of
-/// weights four times the direct conv's for a handful of rows, and the direct gemm, with 49
-/// rows an image, is faster (+3 % a pass at batch 1 on one thread).
+/// The 3×3 conv of inception branch 2 or 3: Winograd F(4×4, 3×3), or, at 7 × 7 (inception 5a and
+/// 5b), a direct im2col gemm whatever the batch. At 7 × 7 an image has only 4 Winograd tiles, so at
+/// batch 1 or 2 each of the 36 products streams its share of weights four times the direct conv's
+/// for a handful of rows, and the direct gemm, with 49 rows an image, is faster (+3 % a pass at
+/// batch 1 on one thread); at larger batches Winograd would save ~2 % of a pass, but the two round
+/// differently, and one algorithm for every batch keeps an image's features independent, bit for
+/// bit, of the batch and the thread count it ran with (so a map built image by image equals one
+/// built from batched extraction).
 #[derive(Debug, Clone)]
 struct Branch3x3 {
     winograd: Winograd,
-    /// The same conv packed for the direct gemm, for the blocks that run at 7 × 7.
+    /// The same conv packed for the direct gemm, for the blocks that run at 7 × 7: used instead.
     direct: Option<Conv>,
 }
 
@@ -340,9 +340,8 @@ impl Branch3x3 {
         scratch: &mut Vec<f32>,
         threads: usize,
     ) {
-        let rows = self.winograd.rows(input.n, input.h, input.w);
         match &self.direct {
-            Some(direct) if rows < DIRECT_BELOW_ROWS => {
+            Some(direct) => {
                 let col = grow(col, input.pixels() * direct.patch_len());
                 direct.gather(matrix, input, col, threads);
                 direct.multiply(col, matrix, output, threads);
@@ -647,8 +646,8 @@ mod tests {
     use super::*;
     use candle_nn::Conv2dConfig;
 
-    /// At 7 × 7 a branch's 3×3 conv runs directly for one or two images and by Winograd for
-    /// three; both read and write columns of one matrix, and agree with each other.
+    /// At 7 × 7 a branch's 3×3 conv runs directly, for any number of images, and agrees with the
+    /// Winograd conv it replaces; both read and write columns of one matrix.
     #[test]
     fn branch_3x3_direct_and_winograd_agree_on_column_views() {
         let (c_in, c_out) = (5, 6);
@@ -663,7 +662,10 @@ mod tests {
                 ..Default::default()
             },
         );
-        let branch = Branch3x3::new(&conv, true).unwrap();
+        let (direct, winograd) = (
+            Branch3x3::new(&conv, true).unwrap(),
+            Branch3x3::new(&conv, false).unwrap(),
+        );
         // Three 7x7 images; columns 1..6 hold the input and 6..12 the output of a 13-wide matrix.
         let width = 13;
         let whole = View {
@@ -671,16 +673,21 @@ mod tests {
             ..View::dense(3, 7, 7, width)
         };
         let fill: Vec<f32> = (0..whole.len()).map(|i| wave(i, 0.017)).collect();
-        let run = |n: usize, direct: bool| {
+        let run = |n: usize, branch: &Branch3x3| {
             let view = View { n, ..whole };
-            assert_eq!(branch.winograd.rows(n, 7, 7) < DIRECT_BELOW_ROWS, direct);
             let mut matrix = fill[..view.len()].to_vec();
             let (mut col, mut scratch) = (Vec::new(), Vec::new());
             let (input, output) = (view.columns(1, c_in), view.columns(1 + c_in, c_out));
             branch.forward(&mut matrix, input, output, &mut col, &mut scratch, 2);
             matrix
         };
-        let (winograd, one, two) = (run(3, false), run(1, true), run(2, true));
+        let (winograd, one, two) = (run(3, &winograd), run(1, &direct), run(2, &direct));
+        let three = run(3, &direct);
+        assert_eq!(
+            three[..2 * 49 * width],
+            two[..],
+            "the direct conv of an image depends on the batch"
+        );
         let image = 49 * width;
         for (i, (a, b)) in one
             .iter()

@@ -86,11 +86,6 @@ impl Winograd {
 
     /// Floats of the transformed input (V) and of the gemms' output (M) for `n` images of
     /// `h` × `w`.
-    /// Rows of each of the 36 products for `n` images of `h` × `w`: their tiles.
-    pub(crate) fn rows(&self, n: usize, h: usize, w: usize) -> usize {
-        tiles(n, h, w).2
-    }
-
     pub(crate) fn scratch_len(&self, n: usize, h: usize, w: usize) -> (usize, usize) {
         let (_, _, tiles) = tiles(n, h, w);
         (XI * tiles * self.c_in, XI * tiles * self.c_out)

@@ -28,9 +28,9 @@ use topomap_mapper::{Map, Params};
 
 use super::report::{self, Settings};
 use crate::commands::map::{check_dims, ParamArgs};
+use crate::inputs::{self, InputArgs};
 use topomap_io::error::bad;
 use topomap_io::frames::Frames;
-use crate::inputs::{self, InputArgs};
 use topomap_io::{bad_input, cold, paths};
 
 /// Labels of the nodes against labels of their images (Sec. IV-C), for PM and PM−VP.

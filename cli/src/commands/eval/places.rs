@@ -29,12 +29,12 @@ use topomap_classifier::mlp::{PlaceModel, TrainConfig};
 use topomap_mapper::{Map, Params};
 
 use super::run_rng;
-use topomap_io::cold::SequenceName;
 use crate::commands::map::{check_dims, ParamArgs};
 use crate::commands::places::{classify_frames, classify_nodes, training_set, Classified};
+use crate::inputs::{self, InputArgs};
+use topomap_io::cold::SequenceName;
 use topomap_io::error::bad;
 use topomap_io::frames::Frames;
-use crate::inputs::{self, InputArgs};
 use topomap_io::{bad_input, progress, status};
 
 /// Place categories of the map's nodes (PM) and of the images (IMAGES), k-fold by sequence per area.

@@ -25,9 +25,9 @@ use super::places::{
     self, feed_counting, majority, predicted, Area, CommonArgs, Grouping, MeanStd, Settings,
 };
 use super::run_rng;
-use topomap_io::atomic::write_bytes_atomic;
 use crate::commands::places::{classify_nodes, training_set};
 use crate::commands::plot::register_font;
+use topomap_io::atomic::write_bytes_atomic;
 use topomap_io::error::bad;
 use topomap_io::{bad_input, status};
 

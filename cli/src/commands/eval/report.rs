@@ -13,8 +13,8 @@ use serde::Serialize;
 use serde_json::Value;
 use topomap_mapper::Params;
 
-use topomap_io::frames::Frames;
 use crate::inputs;
+use topomap_io::frames::Frames;
 use topomap_io::{bad_input, cold};
 
 /// The sequences of one area, loaded.
