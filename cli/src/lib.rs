@@ -5,8 +5,8 @@
 
 /// One module per subcommand: its clap arguments and its `run`.
 pub mod commands;
-/// `topomap demo`'s procedural building, its rendered runs, and the report.
-pub mod demo;
+/// `topomap demo`'s report: the map over the trajectories, example frames, the numbers.
+pub mod report;
 /// The `--input` arguments shared by commands that read frames.
 pub mod inputs;
 /// Results on standard output: a failed write is an error, a closed pipe a quiet end.

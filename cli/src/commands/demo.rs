@@ -17,8 +17,8 @@ use topomap_mapper::{Map, Params};
 
 use crate::commands::localize::{self, DEFAULT_SLOPE};
 use crate::commands::{map as map_cmd, places};
-use crate::demo::report::{self, Example, NodeRow, Report, Summary};
-use crate::demo::world::{Place, World};
+use crate::report::{self, Example, NodeRow, Report, Summary};
+use topomap_sim::world::{Place, World};
 use topomap_io::error::bad;
 use topomap_io::features::{self, ExtractOptions};
 use topomap_io::frames::Frames;
@@ -148,7 +148,7 @@ pub fn run(args: Args) -> Result<()> {
                 .permissions(std::os::unix::fs::PermissionsExt::from_mode(0o777))
                 .tempdir_in(parent)
                 .with_context(|| format!("creating a folder in {}", parent.display()))?;
-            crate::demo::write_world(&world, &runs, tmp.path(), threads)?;
+            topomap_sim::write_world(&world, &runs, tmp.path(), threads)?;
             std::fs::rename(tmp.path(), dir)
                 .with_context(|| format!("renaming the finished world to {}", dir.display()))?;
             // The folder now lives at `dir`: nothing is left for the guard to remove.
@@ -157,7 +157,7 @@ pub fn run(args: Args) -> Result<()> {
         }
         None => {
             let dir = scratch.path().join("world");
-            crate::demo::write_world(&world, &runs, &dir, threads)?;
+            topomap_sim::write_world(&world, &runs, &dir, threads)?;
             dir
         }
     };
@@ -378,7 +378,7 @@ fn majority(truth: &[String]) -> (usize, f64) {
 /// One held-out frame from the middle of its first stretch in each category, and one night frame.
 fn examples(
     world_dir: &Path,
-    runs: &[crate::demo::world::Run],
+    runs: &[topomap_sim::world::Run],
     held_out: &Frames,
     images: &[places::Classified],
     queries: &[localize::Query],
@@ -417,7 +417,7 @@ fn examples(
     }
     if let Some(night) = runs
         .iter()
-        .find(|r| r.lighting == crate::demo::world::Lighting::Night)
+        .find(|r| r.lighting == topomap_sim::world::Lighting::Night)
     {
         let k = night.poses.len() / 3;
         out.push(Example {

@@ -113,33 +113,58 @@ impl Room {
 /// The furniture and fittings the renderer draws, each with its own look.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Object {
+    /// A desk.
     Desk,
+    /// A monitor.
     Monitor,
+    /// A chair.
     Chair,
+    /// A bookshelf.
     Bookshelf,
+    /// A cabinet.
     Cabinet,
+    /// A counter.
     Counter,
+    /// A wall cabinet.
     WallCabinet,
+    /// A fridge.
     Fridge,
+    /// A microwave.
     Microwave,
+    /// A table.
     Table,
+    /// A sink.
     Sink,
+    /// A partition.
     Partition,
+    /// A toilet.
     Toilet,
+    /// A printer.
     Printer,
+    /// A paper shelf.
     PaperShelf,
+    /// A bin.
     Bin,
+    /// A plant.
     Plant,
+    /// A extinguisher.
     Extinguisher,
+    /// A bench.
     Bench,
+    /// A vending machine.
     VendingMachine,
 }
 
 /// What a vertical face is made of.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub enum Surface {
-    /// A room's wall face; `exterior` walls have windows.
-    Wall { place: Place, exterior: bool },
+    /// A room's wall face.
+    Wall {
+        /// The category of the room it faces.
+        place: Place,
+        /// Exterior walls have windows.
+        exterior: bool,
+    },
     /// The frame of a door gap.
     Jamb,
     /// A face of a piece of furniture.
@@ -149,10 +174,15 @@ pub enum Surface {
 /// A vertical rectangle standing on the segment a–b, from height z0 to z1.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Face {
+    /// One end of the segment (x, y), metres.
     pub a: [f64; 2],
+    /// The other end.
     pub b: [f64; 2],
+    /// The bottom height.
     pub z0: f64,
+    /// The top height.
     pub z1: f64,
+    /// What it is made of.
     pub surface: Surface,
     /// Walls stop a ray; furniture is drawn in front of them.
     pub opaque: bool,
@@ -180,9 +210,13 @@ impl Lighting {
 /// One robot pose: capture time, position and heading (radians, counter-clockwise from +x).
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Pose {
+    /// Capture time, seconds.
     pub t: f64,
+    /// x, metres.
     pub x: f64,
+    /// y, metres.
     pub y: f64,
+    /// Heading, radians.
     pub heading: f64,
 }
 
@@ -201,7 +235,9 @@ impl Pose {
 pub struct Run {
     /// COLD sequence name `<lab>_seq<N>_<condition><k>`.
     pub name: String,
+    /// Its lighting.
     pub lighting: Lighting,
+    /// The robot's poses, one per frame, in time order.
     pub poses: Vec<Pose>,
     /// The room id of every pose.
     pub rooms: Vec<String>,

@@ -1,6 +1,6 @@
-//! `topomap demo`'s built-in world: a procedural, seeded office building, the robot's runs through it, camera
-//! images ray-cast from every pose, written as COLD sequences so that every command reads them; and the
-//! report the demo leaves.
+//! `topomap demo`'s built-in world: a procedural, seeded office building, the robot's runs through it, and
+//! camera images ray-cast from every pose, written as COLD sequences so that every command reads them.
+#![warn(missing_docs)]
 
 use std::io::Write;
 use std::path::Path;
@@ -10,8 +10,6 @@ use anyhow::{Context, Result};
 
 /// Ray-cast camera images of the building.
 pub mod render;
-/// The HTML report: the map over the trajectories, example frames, the numbers.
-pub mod report;
 /// The floor plan, the furniture and the runs.
 pub mod world;
 
