@@ -1,1 +1,659 @@
-//! robot
+//! Robot data as a stream of posed camera frames.
+//!
+//! [`open`] reads any of these and yields [`Frame`]s (stamp, position, yaw, name, image) one at a time:
+//! - a ROS 2 bag: a folder with `metadata.yaml` and its `.mcap` or `.db3` files (split bags in order),
+//!   or a single `.mcap` / `.db3` file; messages in CDR, MCAP chunks zstd- or lz4-compressed;
+//! - a ROS 1 bag (`.bag`, format 2.0; chunks uncompressed, bz2 or lz4);
+//! - a TUM RGB-D folder (`rgb.txt` + `groundtruth.txt`, or an explicit trajectory file);
+//! - a KITTI odometry sequence (`image_2/` or `image_0/`, `times.txt`, `poses.txt`);
+//! - a folder of images named by their timestamp, with a TUM trajectory file.
+//!
+//! Images are placed on the poses by the rule of [`trajectory`]: each image's `header.stamp` (not the
+//! log time) is interpolated between the two pose samples around it; images outside the poses or in a
+//! gap wider than [`Options::max_pose_gap`] are skipped and counted in [`Skipped`].
+//!
+//! A bag is read in passes, none holding it in memory: the topics and their counts (SQL for `.db3`),
+//! then the poses of the chosen pose source (small), then the image topic, one message at a time.
+//! Frames come in file order, which is stamp order for bags as recorders write them.
+
+mod bag;
+mod datasets;
+mod error;
+mod mcap_file;
+mod msgs;
+mod ros1;
+mod ros2;
+mod tf;
+pub mod trajectory;
+mod wire;
+
+use std::collections::HashSet;
+use std::path::{Path, PathBuf};
+
+use image::RgbImage;
+
+pub use datasets::stamp_of_file_name;
+pub use error::{MessageAt, RobotError, TopicInfo, TopicList};
+pub use trajectory::{
+    read_kitti_poses, read_tum_trajectory, Pose, PoseSample, SkipReason, Trajectory,
+};
+pub use wire::Wire;
+
+use bag::{Bag, MessageIter, Storage, TopicStats};
+use datasets::ImageFiles;
+use msgs::Kind;
+use tf::TfTree;
+
+/// How to read robot data.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Options {
+    /// The image topic of a bag; when `None`, the one topic of an image type.
+    pub image_topic: Option<String>,
+    /// The pose topic of a bag (`/tf` to use the transforms); when `None`, the one topic of a pose
+    /// type (Odometry, PoseStamped, PoseWithCovarianceStamped), else `/tf` if the bag has it.
+    pub pose_topic: Option<String>,
+    /// With `/tf`: the pose of `tf_frames.1` (child) in `tf_frames.0` (parent).
+    pub tf_frames: (String, String),
+    /// Images whose two bracketing pose samples are further apart than this (seconds) are skipped.
+    pub max_pose_gap: f64,
+    /// Skip and count messages that do not decode, instead of failing on the first.
+    pub skip_bad: bool,
+    /// The trajectory file (TUM format, or KITTI poses for a KITTI sequence) when it is not the
+    /// dataset's own (`groundtruth.txt`, `poses.txt`); needed for a folder of timestamp-named images.
+    pub trajectory: Option<PathBuf>,
+}
+
+impl Default for Options {
+    fn default() -> Self {
+        Options {
+            image_topic: None,
+            pose_topic: None,
+            tf_frames: ("odom".into(), "base_link".into()),
+            max_pose_gap: 0.5,
+            skip_bad: false,
+            trajectory: None,
+        }
+    }
+}
+
+/// A frame's image: decoded from a bag, or a file to be decoded later by the extraction pipeline.
+#[derive(Debug, Clone, PartialEq)]
+pub enum FrameImage {
+    /// Pixels decoded from a bag message.
+    Decoded(RgbImage),
+    /// An image file of a dataset.
+    File(PathBuf),
+}
+
+/// A camera image with the robot's pose at its stamp.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Frame {
+    /// The image's stamp in seconds (`header.stamp`, or the dataset's timestamp).
+    pub stamp: f64,
+    /// Position `[x, y, z]` in metres, interpolated at `stamp`.
+    pub position: [f64; 3],
+    /// Rotation about z in radians, interpolated at `stamp` on the shortest arc.
+    pub yaw: f64,
+    /// `<topic>#<index>` for a bag message (index among the topic's messages, from 0), the file
+    /// name as the dataset lists it otherwise.
+    pub name: String,
+    /// The image.
+    pub image: FrameImage,
+}
+
+/// Images left out, by reason.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct Skipped {
+    /// Stamped before the first pose sample.
+    pub before_first: u64,
+    /// Stamped after the last pose sample.
+    pub after_last: u64,
+    /// In a gap between pose samples wider than `max_pose_gap`.
+    pub gap: u64,
+    /// Messages that did not decode, skipped under `skip_bad` (image and pose messages).
+    pub bad: u64,
+}
+
+impl Skipped {
+    fn count(&mut self, reason: SkipReason) {
+        match reason {
+            SkipReason::BeforeFirst => self.before_first += 1,
+            SkipReason::AfterLast => self.after_last += 1,
+            SkipReason::Gap => self.gap += 1,
+        }
+    }
+
+    /// All images left out.
+    pub fn total(&self) -> u64 {
+        self.before_first + self.after_last + self.gap + self.bad
+    }
+}
+
+/// What a path holds.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum SourceKind {
+    /// A ROS 1 `.bag`.
+    Ros1Bag,
+    /// A ROS 2 bag (folder or single file) in MCAP storage.
+    Ros2Mcap,
+    /// A ROS 2 bag (folder or single file) in SQLite storage.
+    Ros2Sqlite,
+    /// A TUM RGB-D folder.
+    Tum,
+    /// A KITTI odometry sequence.
+    Kitti,
+    /// A folder of timestamp-named images with a trajectory file.
+    ImageFolder,
+}
+
+/// What `ros2 bag info` shows, and what [`open`] would use.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Info {
+    /// The kind of data.
+    pub kind: SourceKind,
+    /// The files read, in order.
+    pub files: Vec<PathBuf>,
+    /// For a bag: every topic with its type and message count. For a dataset: `images` and `poses`.
+    pub topics: Vec<TopicInfo>,
+    /// First and last time in seconds: log times of a bag, image stamps of a dataset.
+    pub time_range: Option<(f64, f64)>,
+    /// The image topic [`open`] would read (`None` for datasets, or when it cannot choose).
+    pub image_topic: Option<String>,
+    /// The pose source [`open`] would use: a topic, or `/tf odom -> base_link`.
+    pub pose_source: Option<String>,
+    /// Why a topic could not be chosen, if it could not.
+    pub problems: Vec<String>,
+}
+
+enum Source {
+    Bag(SourceKind, Bag),
+    Files(SourceKind, PathBuf),
+}
+
+fn detect(path: &Path, opts: &Options) -> Result<Source, RobotError> {
+    if let Some(bag) = bag::open_bag(path)? {
+        let kind = match bag.files.first().map(|f| f.0) {
+            Some(Storage::Ros1) => SourceKind::Ros1Bag,
+            Some(Storage::Sqlite) => SourceKind::Ros2Sqlite,
+            _ => SourceKind::Ros2Mcap,
+        };
+        return Ok(Source::Bag(kind, bag));
+    }
+    if !path.exists() {
+        let e = std::io::Error::new(std::io::ErrorKind::NotFound, "no such file or folder");
+        return Err(RobotError::io(path, e));
+    }
+    let kind = if !path.is_dir() {
+        return Err(RobotError::UnknownLayout {
+            path: path.to_path_buf(),
+            what: "not a .bag, .mcap or .db3 file".into(),
+        });
+    } else if path.join("rgb.txt").is_file() {
+        SourceKind::Tum
+    } else if datasets::kitti_image_dir(path).is_some() {
+        SourceKind::Kitti
+    } else if opts.trajectory.is_some() {
+        SourceKind::ImageFolder
+    } else {
+        return Err(RobotError::UnknownLayout {
+            path: path.to_path_buf(),
+            what: "not a ROS 2 bag (metadata.yaml), TUM (rgb.txt) or KITTI (times.txt, image_2/) folder; \
+                   a folder of timestamp-named images needs a trajectory file"
+                .into(),
+        });
+    };
+    Ok(Source::Files(kind, path.to_path_buf()))
+}
+
+fn read_files(kind: SourceKind, dir: &Path, opts: &Options) -> Result<ImageFiles, RobotError> {
+    let traj = opts.trajectory.as_deref();
+    match (kind, traj) {
+        (SourceKind::Tum, _) => datasets::tum(dir, traj),
+        (SourceKind::Kitti, _) => datasets::kitti(dir, traj),
+        (_, Some(t)) => datasets::stamped_folder(dir, t),
+        (_, None) => unreachable!("detect() gives ImageFolder only with a trajectory"),
+    }
+}
+
+/// The pose source chosen for a bag.
+enum PoseSource {
+    Topic(String, Kind),
+    Tf,
+}
+
+fn topic_list(stats: &[TopicStats], keep: impl Fn(&TopicStats) -> bool) -> TopicList {
+    TopicList(
+        stats
+            .iter()
+            .filter(|s| keep(s))
+            .map(|s| TopicInfo {
+                name: s.name.clone(),
+                type_name: s.type_name.clone(),
+                count: s.count,
+            })
+            .collect(),
+    )
+}
+
+fn kind_of(s: &TopicStats) -> Option<Kind> {
+    Kind::of(&s.type_name)
+}
+
+fn choose_image_topic(
+    path: &Path,
+    stats: &[TopicStats],
+    opts: &Options,
+) -> Result<(String, Kind), RobotError> {
+    if let Some(t) = &opts.image_topic {
+        return match stats.iter().find(|s| &s.name == t).and_then(kind_of) {
+            Some(k) if k.is_image() => Ok((t.clone(), k)),
+            _ => Err(RobotError::UnusableTopic {
+                path: path.to_path_buf(),
+                topic: t.clone(),
+                kind: "image",
+                topics: topic_list(stats, |_| true),
+            }),
+        };
+    }
+    let candidates: Vec<_> = stats
+        .iter()
+        .filter(|s| kind_of(s).is_some_and(Kind::is_image))
+        .collect();
+    match candidates.as_slice() {
+        [one] => Ok((one.name.clone(), kind_of(one).unwrap_or(Kind::Image))),
+        [] => Err(RobotError::NoTopic {
+            path: path.to_path_buf(),
+            kind: "image",
+            topics: topic_list(stats, |_| true),
+        }),
+        _ => Err(RobotError::AmbiguousTopic {
+            path: path.to_path_buf(),
+            kind: "image",
+            candidates: topic_list(stats, |s| kind_of(s).is_some_and(Kind::is_image)),
+        }),
+    }
+}
+
+fn choose_pose_source(
+    path: &Path,
+    stats: &[TopicStats],
+    opts: &Options,
+) -> Result<PoseSource, RobotError> {
+    let has_tf = stats
+        .iter()
+        .any(|s| s.name == "/tf" && kind_of(s) == Some(Kind::Tf));
+    if let Some(t) = &opts.pose_topic {
+        if t == "/tf" && has_tf {
+            return Ok(PoseSource::Tf);
+        }
+        return match stats.iter().find(|s| &s.name == t).and_then(kind_of) {
+            Some(k) if k.is_pose() => Ok(PoseSource::Topic(t.clone(), k)),
+            _ => Err(RobotError::UnusableTopic {
+                path: path.to_path_buf(),
+                topic: t.clone(),
+                kind: "pose",
+                topics: topic_list(stats, |_| true),
+            }),
+        };
+    }
+    let is_pose = |s: &TopicStats| kind_of(s).is_some_and(Kind::is_pose);
+    let candidates: Vec<_> = stats.iter().filter(|s| is_pose(s)).collect();
+    match candidates.as_slice() {
+        [one] => Ok(PoseSource::Topic(
+            one.name.clone(),
+            kind_of(one).unwrap_or(Kind::Odometry),
+        )),
+        [] if has_tf => Ok(PoseSource::Tf),
+        [] => Err(RobotError::NoTopic {
+            path: path.to_path_buf(),
+            kind: "pose",
+            topics: topic_list(stats, |_| true),
+        }),
+        _ => Err(RobotError::AmbiguousTopic {
+            path: path.to_path_buf(),
+            kind: "pose",
+            candidates: topic_list(stats, is_pose),
+        }),
+    }
+}
+
+fn describe_pose(source: &PoseSource, opts: &Options) -> String {
+    match source {
+        PoseSource::Topic(t, _) => t.clone(),
+        PoseSource::Tf => format!("/tf {} -> {}", opts.tf_frames.0, opts.tf_frames.1),
+    }
+}
+
+/// What the data at `path` holds (kind, topics, counts, time range) and which topics [`open`] would use.
+pub fn describe(path: &Path, opts: &Options) -> Result<Info, RobotError> {
+    match detect(path, opts)? {
+        Source::Bag(kind, bag) => {
+            let stats = bag.stats()?;
+            let mut problems = Vec::new();
+            let image_topic = choose_image_topic(path, &stats, opts)
+                .map_err(|e| problems.push(e.to_string()))
+                .ok()
+                .map(|(t, _)| t);
+            let pose_source = choose_pose_source(path, &stats, opts)
+                .map_err(|e| problems.push(e.to_string()))
+                .ok()
+                .map(|p| describe_pose(&p, opts));
+            let range =
+                stats
+                    .iter()
+                    .filter_map(|s| s.log_range)
+                    .fold(None, |acc, (a, b)| match acc {
+                        None => Some((a, b)),
+                        Some((x, y)) => Some((a.min(x), b.max(y))),
+                    });
+            Ok(Info {
+                kind,
+                files: bag.files.iter().map(|f| f.1.clone()).collect(),
+                topics: topic_list(&stats, |_| true).0,
+                time_range: range.map(|(a, b)| (a as f64 * 1e-9, b as f64 * 1e-9)),
+                image_topic,
+                pose_source,
+                problems,
+            })
+        }
+        Source::Files(kind, dir) => {
+            let files = read_files(kind, &dir, opts)?;
+            let stamps = files.images.iter().map(|i| i.0);
+            let range = stamps.clone().reduce(f64::min).zip(stamps.reduce(f64::max));
+            Ok(Info {
+                kind,
+                files: vec![dir],
+                topics: vec![
+                    TopicInfo {
+                        name: "images".into(),
+                        type_name: "image files".into(),
+                        count: files.images.len() as u64,
+                    },
+                    TopicInfo {
+                        name: "poses".into(),
+                        type_name: "trajectory".into(),
+                        count: files.trajectory.samples().len() as u64,
+                    },
+                ],
+                time_range: range,
+                image_topic: None,
+                pose_source: opts.trajectory.as_ref().map(|t| t.display().to_string()),
+                problems: Vec::new(),
+            })
+        }
+    }
+}
+
+/// The frames of the data at `path`, as a stream; see the module docs.
+pub fn open(path: &Path, opts: &Options) -> Result<Frames, RobotError> {
+    let inner = match detect(path, opts)? {
+        Source::Bag(_, bag) => Inner::Bag(BagFrames::new(path, bag, opts)?),
+        Source::Files(kind, dir) => {
+            let files = read_files(kind, &dir, opts)?;
+            Inner::Files {
+                images: files.images.into_iter(),
+                trajectory: files.trajectory,
+            }
+        }
+    };
+    Ok(Frames {
+        inner,
+        max_pose_gap: opts.max_pose_gap,
+        skipped: Skipped::default(),
+    })
+}
+
+/// The trajectory a bag's pose source gives; bad messages skipped and counted under `skip_bad`.
+fn read_poses(
+    bag_path: &Path,
+    bag: &Bag,
+    source: &PoseSource,
+    opts: &Options,
+    skipped: &mut Skipped,
+) -> Result<Trajectory, RobotError> {
+    let topics: HashSet<String> = match source {
+        PoseSource::Topic(t, _) => [t.clone()].into(),
+        PoseSource::Tf => ["/tf".to_string(), "/tf_static".to_string()].into(),
+    };
+    let mut samples = Vec::new();
+    let mut tree = TfTree::default();
+    let mut index: std::collections::HashMap<String, u64> = Default::default();
+    for m in bag.messages(Some(topics)) {
+        let m = m?;
+        let i = index.entry(m.topic.to_string()).or_default();
+        let idx = *i;
+        *i += 1;
+        let decoded = match (source, Kind::of(&m.type_name)) {
+            (PoseSource::Topic(_, kind), _) => {
+                msgs::decode_pose(*kind, &m.data, m.wire).map(|(stamp, pose)| {
+                    samples.push(PoseSample {
+                        stamp,
+                        position: pose.translation,
+                        yaw: pose.yaw(),
+                    });
+                })
+            }
+            (PoseSource::Tf, Some(Kind::Tf)) => msgs::decode_tf(&m.data, m.wire).map(|ts| {
+                let is_static = &*m.topic == "/tf_static";
+                ts.into_iter().for_each(|t| tree.add(t, is_static));
+            }),
+            (PoseSource::Tf, _) => Ok(()),
+        };
+        if let Err(e) = decoded {
+            if !opts.skip_bad {
+                return Err(e.locate(message_file(bag, bag_path), &m.topic, idx));
+            }
+            skipped.bad += 1;
+        }
+    }
+    match source {
+        PoseSource::Topic(..) => Ok(Trajectory::new(samples)),
+        PoseSource::Tf => {
+            let (parent, child) = &opts.tf_frames;
+            tree.trajectory(parent, child, opts.max_pose_gap)
+                .map_err(|what| RobotError::bad_file(bag_path, what))
+        }
+    }
+}
+
+/// The file named in a message's error: the bag file itself, or the bag folder of a split bag.
+fn message_file<'a>(bag: &'a Bag, bag_path: &'a Path) -> &'a Path {
+    match bag.files.as_slice() {
+        [(_, one)] => one,
+        _ => bag_path,
+    }
+}
+
+struct BagFrames {
+    path: PathBuf,
+    topic: String,
+    kind: Kind,
+    messages: MessageIter,
+    trajectory: Trajectory,
+    skip_bad: bool,
+    index: u64,
+    done: bool,
+    /// Bad pose messages skipped while reading the poses.
+    skipped_poses: u64,
+}
+
+impl BagFrames {
+    fn new(path: &Path, bag: Bag, opts: &Options) -> Result<Self, RobotError> {
+        // A named image topic and pose topic need no first pass.
+        let stats = if opts.image_topic.is_some() && opts.pose_topic.is_some() {
+            None
+        } else {
+            Some(bag.stats()?)
+        };
+        let (topic, kind, source) = match &stats {
+            Some(stats) => {
+                let (t, k) = choose_image_topic(path, stats, opts)?;
+                (t, k, choose_pose_source(path, stats, opts)?)
+            }
+            None => {
+                let t = opts.image_topic.clone().unwrap_or_default();
+                let p = opts.pose_topic.clone().unwrap_or_default();
+                named_sources(path, &bag, t, p)?
+            }
+        };
+        let mut skipped = Skipped::default();
+        let trajectory = read_poses(path, &bag, &source, opts, &mut skipped)?;
+        let file = message_file(&bag, path).to_path_buf();
+        let messages = bag.messages(Some([topic.clone()].into()));
+        Ok(BagFrames {
+            path: file,
+            topic,
+            kind,
+            messages,
+            trajectory,
+            skip_bad: opts.skip_bad,
+            index: 0,
+            done: false,
+            skipped_poses: skipped.bad,
+        })
+    }
+}
+
+/// The kinds of named topics, from the first message of each (no pass over the whole bag).
+fn named_sources(
+    path: &Path,
+    bag: &Bag,
+    image: String,
+    pose: String,
+) -> Result<(String, Kind, PoseSource), RobotError> {
+    let type_of = |topic: &str| -> Result<Option<Kind>, RobotError> {
+        let mut it = bag.messages(Some([topic.to_string()].into()));
+        Ok(match it.next().transpose()? {
+            Some(m) => Kind::of(&m.type_name),
+            None => None,
+        })
+    };
+    let unusable = |topic: String, kind| -> Result<_, RobotError> {
+        Err(RobotError::UnusableTopic {
+            path: path.to_path_buf(),
+            topic,
+            kind,
+            topics: topic_list(&bag.stats()?, |_| true),
+        })
+    };
+    let image_kind = match type_of(&image)? {
+        Some(k) if k.is_image() => k,
+        _ => return unusable(image, "image"),
+    };
+    let source = match type_of(&pose)? {
+        Some(Kind::Tf) if pose == "/tf" => PoseSource::Tf,
+        Some(k) if k.is_pose() => PoseSource::Topic(pose, k),
+        _ => return unusable(pose, "pose"),
+    };
+    Ok((image, image_kind, source))
+}
+
+enum Inner {
+    Bag(BagFrames),
+    Files {
+        images: std::vec::IntoIter<(f64, String, PathBuf)>,
+        trajectory: Trajectory,
+    },
+}
+
+/// The stream of frames [`open`] gives, in file order; [`Frames::skipped`] counts what it left out.
+pub struct Frames {
+    inner: Inner,
+    max_pose_gap: f64,
+    skipped: Skipped,
+}
+
+impl Frames {
+    /// The images left out so far, by reason (complete once the stream has ended).
+    pub fn skipped(&self) -> Skipped {
+        let mut s = self.skipped;
+        if let Inner::Bag(b) = &self.inner {
+            s.bad += b.skipped_poses;
+        }
+        s
+    }
+
+    /// The trajectory the images are placed on.
+    pub fn trajectory(&self) -> &Trajectory {
+        match &self.inner {
+            Inner::Bag(b) => &b.trajectory,
+            Inner::Files { trajectory, .. } => trajectory,
+        }
+    }
+}
+
+impl Iterator for Frames {
+    type Item = Result<Frame, RobotError>;
+
+    fn next(&mut self) -> Option<Self::Item> {
+        let gap = self.max_pose_gap;
+        match &mut self.inner {
+            Inner::Files { images, trajectory } => {
+                for (stamp, name, file) in images.by_ref() {
+                    match trajectory.interpolate(stamp, gap) {
+                        Ok((position, yaw)) => {
+                            return Some(Ok(Frame {
+                                stamp,
+                                position,
+                                yaw,
+                                name,
+                                image: FrameImage::File(file),
+                            }))
+                        }
+                        Err(reason) => self.skipped.count(reason),
+                    }
+                }
+                None
+            }
+            Inner::Bag(b) => {
+                if b.done {
+                    return None;
+                }
+                let next = b.next_frame(gap, &mut self.skipped);
+                if !matches!(next, Some(Ok(_))) {
+                    b.done = true;
+                }
+                next
+            }
+        }
+    }
+}
+
+impl BagFrames {
+    fn next_frame(&mut self, gap: f64, skipped: &mut Skipped) -> Option<Result<Frame, RobotError>> {
+        loop {
+            let m = match self.messages.next()? {
+                Ok(m) => m,
+                Err(e) => return Some(Err(e)),
+            };
+            let index = self.index;
+            self.index += 1;
+            // The stamp first: an image without a pose is not decoded at all.
+            let placed = msgs::image_stamp(&m.data, m.wire)
+                .map(|s| (s, self.trajectory.interpolate(s, gap)));
+            let decoded = match placed {
+                Ok((_, Err(reason))) => {
+                    skipped.count(reason);
+                    continue;
+                }
+                Ok((_, Ok(pose))) => {
+                    msgs::decode_image(self.kind, &m.data, m.wire).map(|d| (d, pose))
+                }
+                Err(e) => Err(e),
+            };
+            match decoded {
+                Ok(((stamp, img), (position, yaw))) => {
+                    return Some(Ok(Frame {
+                        stamp,
+                        position,
+                        yaw,
+                        name: format!("{}#{index}", self.topic),
+                        image: FrameImage::Decoded(img),
+                    }))
+                }
+                Err(_) if self.skip_bad => skipped.bad += 1,
+                Err(e) => return Some(Err(e.locate(&self.path, &self.topic, index))),
+            }
+        }
+    }
+}

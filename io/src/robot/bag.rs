@@ -1,0 +1,136 @@
+//! A bag of any kind as one sequence of raw messages, over its files in order.
+
+use std::collections::{BTreeMap, HashSet};
+use std::path::{Path, PathBuf};
+use std::rc::Rc;
+
+use super::error::RobotError;
+use super::wire::Wire;
+use super::{mcap_file, ros1, ros2};
+
+/// One serialized message, with its topic resolved.
+pub(crate) struct RawMessage {
+    pub topic: Rc<str>,
+    pub type_name: Rc<str>,
+    pub wire: Wire,
+    /// The time the recorder logged it, in nanoseconds (not the header stamp).
+    pub log_time: u64,
+    pub data: Vec<u8>,
+}
+
+pub(crate) type MessageIter = Box<dyn Iterator<Item = Result<RawMessage, RobotError>>>;
+
+/// A topic's message count and log-time range (nanoseconds).
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub(crate) struct TopicStats {
+    pub name: String,
+    pub type_name: String,
+    pub count: u64,
+    pub log_range: Option<(u64, u64)>,
+}
+
+/// The storage of one file of a bag.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub(crate) enum Storage {
+    Ros1,
+    Mcap,
+    Sqlite,
+}
+
+/// A bag: its files in order.
+pub(crate) struct Bag {
+    pub files: Vec<(Storage, PathBuf)>,
+}
+
+impl Bag {
+    /// All messages of the `want` topics (all topics if `None`), file after file.
+    pub(crate) fn messages(&self, want: Option<HashSet<String>>) -> MessageIter {
+        let files = self.files.clone();
+        Box::new(files.into_iter().flat_map(move |(storage, path)| {
+            let opened = match storage {
+                Storage::Ros1 => ros1::messages(&path, want.clone()),
+                Storage::Mcap => mcap_file::messages(&path, want.clone()),
+                Storage::Sqlite => ros2::db3_messages(&path, want.clone()),
+            };
+            match opened {
+                Ok(it) => it,
+                Err(e) => Box::new(std::iter::once(Err(e))),
+            }
+        }))
+    }
+
+    /// Every topic with its type, count and log-time range (by SQL for .db3, else by a pass over the messages).
+    pub(crate) fn stats(&self) -> Result<Vec<TopicStats>, RobotError> {
+        let mut by_topic: BTreeMap<String, TopicStats> = BTreeMap::new();
+        let mut add = |s: TopicStats| {
+            let e = by_topic
+                .entry(s.name.clone())
+                .or_insert_with(|| TopicStats {
+                    name: s.name.clone(),
+                    type_name: s.type_name.clone(),
+                    count: 0,
+                    log_range: None,
+                });
+            e.count += s.count;
+            e.log_range = match (e.log_range, s.log_range) {
+                (Some((a, b)), Some((c, d))) => Some((a.min(c), b.max(d))),
+                (x, y) => x.or(y),
+            };
+        };
+        for (storage, path) in &self.files {
+            if *storage == Storage::Sqlite {
+                ros2::db3_stats(path)?.into_iter().for_each(&mut add);
+                continue;
+            }
+            let one = Bag {
+                files: vec![(*storage, path.clone())],
+            };
+            for m in one.messages(None) {
+                let m = m?;
+                add(TopicStats {
+                    name: m.topic.to_string(),
+                    type_name: m.type_name.to_string(),
+                    count: 1,
+                    log_range: Some((m.log_time, m.log_time)),
+                });
+            }
+        }
+        Ok(by_topic.into_values().collect())
+    }
+}
+
+/// The bag at `path`: a `.bag`, `.mcap` or `.db3` file, or a ROS 2 bag folder; `None` if it is neither.
+pub(crate) fn open_bag(path: &Path) -> Result<Option<Bag>, RobotError> {
+    let ext = path.extension().and_then(|e| e.to_str()).unwrap_or("");
+    if path.is_file() {
+        let storage = match ext {
+            "bag" => Storage::Ros1,
+            "mcap" => Storage::Mcap,
+            "db3" => Storage::Sqlite,
+            _ if path.file_name().is_some_and(|n| n == "metadata.yaml") => {
+                return open_bag(path.parent().unwrap_or(Path::new(".")));
+            }
+            _ => return Ok(None),
+        };
+        return Ok(Some(Bag {
+            files: vec![(storage, path.to_path_buf())],
+        }));
+    }
+    if !path.join("metadata.yaml").is_file() {
+        return Ok(None);
+    }
+    let meta = ros2::read_metadata(path)?;
+    let storage = match meta.storage.as_str() {
+        "mcap" => Storage::Mcap,
+        "sqlite3" => Storage::Sqlite,
+        other => {
+            return Err(RobotError::bad_file(
+                path.join("metadata.yaml"),
+                format!("storage {other:?} is not supported (sqlite3 and mcap are)"),
+            ))
+        }
+    };
+    Ok(Some(Bag {
+        files: meta.files.into_iter().map(|f| (storage, f)).collect(),
+    }))
+}

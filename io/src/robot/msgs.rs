@@ -1,0 +1,201 @@
+//! The message types the readers understand, decoded from either wire format.
+//!
+//! Field order (the same in ROS 1 and ROS 2; only `Header` differs, see [`super::wire`]):
+//! ```text
+//! sensor_msgs/Image            header, height u32, width u32, encoding string, is_bigendian u8, step u32, data u8[]
+//! sensor_msgs/CompressedImage  header, format string, data u8[]
+//! geometry_msgs/Pose           position (3 f64), orientation (4 f64: x y z w)
+//! geometry_msgs/PoseStamped    header, pose
+//! .../PoseWithCovarianceStamped header, pose, covariance 36 f64
+//! nav_msgs/Odometry            header, child_frame_id string, pose, covariance, twist...
+//! tf2_msgs/TFMessage           TransformStamped[]: header, child_frame_id, translation (3 f64), rotation (4 f64)
+//! ```
+
+use image::RgbImage;
+
+use super::error::DecodeError;
+use super::trajectory::Pose;
+use super::wire::{Reader, Wire};
+
+/// What a topic's messages can serve as.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub(crate) enum Kind {
+    Image,
+    CompressedImage,
+    Odometry,
+    PoseStamped,
+    PoseWithCovarianceStamped,
+    Tf,
+}
+
+impl Kind {
+    /// The kind of a message type, spelled `pkg/msg/Name` (ROS 2) or `pkg/Name` (ROS 1).
+    pub(crate) fn of(type_name: &str) -> Option<Kind> {
+        let (pkg, name) = type_name.split_once('/')?;
+        let name = name.strip_prefix("msg/").unwrap_or(name);
+        Some(match (pkg, name) {
+            ("sensor_msgs", "Image") => Kind::Image,
+            ("sensor_msgs", "CompressedImage") => Kind::CompressedImage,
+            ("nav_msgs", "Odometry") => Kind::Odometry,
+            ("geometry_msgs", "PoseStamped") => Kind::PoseStamped,
+            ("geometry_msgs", "PoseWithCovarianceStamped") => Kind::PoseWithCovarianceStamped,
+            ("tf2_msgs", "TFMessage") | ("tf", "tfMessage") => Kind::Tf,
+            _ => return None,
+        })
+    }
+
+    pub(crate) fn is_image(self) -> bool {
+        matches!(self, Kind::Image | Kind::CompressedImage)
+    }
+
+    /// A topic of its own that gives poses (TF is chosen by frame pair, not as a topic).
+    pub(crate) fn is_pose(self) -> bool {
+        matches!(
+            self,
+            Kind::Odometry | Kind::PoseStamped | Kind::PoseWithCovarianceStamped
+        )
+    }
+}
+
+type Result<T> = std::result::Result<T, DecodeError>;
+
+fn pose(r: &mut Reader) -> Result<Pose> {
+    Ok(Pose {
+        translation: r.vec3()?,
+        rotation: r.quat()?,
+    })
+}
+
+/// A stamped pose from a pose-kind message.
+pub(crate) fn decode_pose(kind: Kind, data: &[u8], wire: Wire) -> Result<(f64, Pose)> {
+    let mut r = Reader::new(data, wire)?;
+    let (stamp, _) = r.header()?;
+    let at = |e: DecodeError| e.at(stamp);
+    if kind == Kind::Odometry {
+        r.string().map_err(at)?;
+    }
+    let p = pose(&mut r).map_err(at)?;
+    if kind != Kind::PoseStamped {
+        r.skip_f64(36).map_err(at)?;
+    }
+    Ok((stamp, p))
+}
+
+/// One transform of a `TFMessage`.
+#[derive(Debug, Clone, PartialEq)]
+pub(crate) struct Transform {
+    pub stamp: f64,
+    pub parent: String,
+    pub child: String,
+    pub pose: Pose,
+}
+
+pub(crate) fn decode_tf(data: &[u8], wire: Wire) -> Result<Vec<Transform>> {
+    let mut r = Reader::new(data, wire)?;
+    // A TransformStamped is at least 7 f64 + header: 56 bytes bounds the count.
+    let n = r.seq_len(56)?;
+    let mut out = Vec::with_capacity(n);
+    for _ in 0..n {
+        let (stamp, parent) = r.header()?;
+        let child = r.string()?;
+        let pose = pose(&mut r).map_err(|e| e.at(stamp))?;
+        out.push(Transform {
+            stamp,
+            parent: strip_slash(parent),
+            child: strip_slash(child),
+            pose,
+        });
+    }
+    Ok(out)
+}
+
+/// tf2 ignores a leading `/` on frame ids (ROS 1 bags often have them).
+pub(crate) fn strip_slash(frame: String) -> String {
+    match frame.strip_prefix('/') {
+        Some(s) => s.to_string(),
+        None => frame,
+    }
+}
+
+/// The `header.stamp` of an image message, without decoding its pixels.
+pub(crate) fn image_stamp(data: &[u8], wire: Wire) -> Result<f64> {
+    let mut r = Reader::new(data, wire)?;
+    Ok(r.header()?.0)
+}
+
+/// An image message decoded to RGB, with its stamp.
+pub(crate) fn decode_image(kind: Kind, data: &[u8], wire: Wire) -> Result<(f64, RgbImage)> {
+    let mut r = Reader::new(data, wire)?;
+    let (stamp, _) = r.header()?;
+    let img = match kind {
+        Kind::CompressedImage => compressed(&mut r),
+        _ => raw(&mut r),
+    };
+    img.map(|i| (stamp, i)).map_err(|e| e.at(stamp))
+}
+
+fn compressed(r: &mut Reader) -> Result<RgbImage> {
+    let format = r.string()?;
+    let data = r.bytes()?;
+    let f = format.to_ascii_lowercase();
+    let fmt = if f.contains("jpeg") || f.contains("jpg") {
+        image::ImageFormat::Jpeg
+    } else if f.contains("png") {
+        image::ImageFormat::Png
+    } else {
+        return Err(DecodeError::new(format!(
+            "compressed image format {format:?} is neither jpeg nor png"
+        )));
+    };
+    let mut reader = image::ImageReader::with_format(std::io::Cursor::new(data), fmt);
+    // The default limits bound what a corrupt header can make the decoder allocate.
+    reader.limits(image::Limits::default());
+    let img = reader
+        .decode()
+        .map_err(|e| DecodeError::new(format!("{format} image does not decode: {e}")))?;
+    Ok(img.to_rgb8())
+}
+
+fn raw(r: &mut Reader) -> Result<RgbImage> {
+    let height = r.u32()?;
+    let width = r.u32()?;
+    let encoding = r.string()?;
+    r.u8()?; // is_bigendian: irrelevant for 8-bit channels
+    let step = r.u32()?;
+    let data = r.bytes()?;
+    // (channels, index of red, green, blue in a pixel)
+    let (ch, order): (usize, [usize; 3]) = match encoding.as_str() {
+        "rgb8" => (3, [0, 1, 2]),
+        "bgr8" => (3, [2, 1, 0]),
+        "rgba8" => (4, [0, 1, 2]),
+        "bgra8" => (4, [2, 1, 0]),
+        "mono8" | "8UC1" => (1, [0, 0, 0]),
+        _ => {
+            return Err(DecodeError::new(format!(
+                "image encoding {encoding:?} is not supported (rgb8, bgr8, rgba8, bgra8, mono8 are)"
+            )))
+        }
+    };
+    let (w, h, step) = (width as usize, height as usize, step as usize);
+    let row = w.saturating_mul(ch);
+    if w == 0 || h == 0 {
+        return Err(DecodeError::new(format!("empty {width}x{height} image")));
+    }
+    if step < row || step.checked_mul(h) != Some(data.len()) {
+        return Err(DecodeError::new(format!(
+            "{width}x{height} {encoding} image with step {step} needs {} bytes (rows of at least {row}), has {}",
+            step.saturating_mul(h),
+            data.len()
+        )));
+    }
+    // Bounded by data.len(): w * h * 3 <= 3 * step * h.
+    let mut out = Vec::with_capacity(w * h * 3);
+    for y in 0..h {
+        let line = &data[y * step..y * step + row];
+        for px in line.chunks_exact(ch) {
+            out.extend(order.map(|i| px[i]));
+        }
+    }
+    RgbImage::from_raw(width, height, out)
+        .ok_or_else(|| DecodeError::new("image buffer of the wrong size"))
+}

@@ -1,0 +1,255 @@
+//! ROS 2 bags: the folder's `metadata.yaml`, and the SQLite (`.db3`) storage.
+//!
+//! ```text
+//! metadata.yaml (the part read here):
+//!   rosbag2_bagfile_information:
+//!     storage_identifier: sqlite3 | mcap
+//!     relative_file_paths: [- file]*        the split files, in order
+//!     compression_mode: '' | file | message (only '' is read: MCAP chunk compression is inside the file)
+//! .db3: topics(id, name, type, serialization_format), messages(id, topic_id, timestamp, data)
+//! ```
+
+use std::collections::{HashMap, HashSet};
+use std::path::{Path, PathBuf};
+use std::rc::Rc;
+
+use rusqlite::{Connection, OpenFlags};
+
+use super::bag::{MessageIter, RawMessage, TopicStats};
+use super::error::RobotError;
+use super::wire::Wire;
+
+/// What `metadata.yaml` says about the bag's files.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub(crate) struct Metadata {
+    pub storage: String,
+    pub files: Vec<PathBuf>,
+}
+
+/// Reads the few keys needed from a bag folder's `metadata.yaml` (a line-based subset of YAML:
+/// `key: value` and `- item` lines, which is all rosbag2 writes for these keys).
+pub(crate) fn read_metadata(dir: &Path) -> Result<Metadata, RobotError> {
+    let path = dir.join("metadata.yaml");
+    let bytes = std::fs::read(&path).map_err(|e| RobotError::io(&path, e))?;
+    let text = String::from_utf8(bytes).map_err(|_| RobotError::bad_file(&path, "not UTF-8"))?;
+    let mut storage = None;
+    let mut files = Vec::new();
+    let mut in_files: Option<usize> = None;
+    for line in text.lines() {
+        let indent = line.len() - line.trim_start().len();
+        let t = line.trim();
+        if let Some(ind) = in_files {
+            if let Some(item) = t.strip_prefix("- ") {
+                if indent >= ind {
+                    files.push(dir.join(unquote(item)));
+                    continue;
+                }
+            }
+            in_files = None;
+        }
+        let Some((key, value)) = t.split_once(':') else {
+            continue;
+        };
+        let value = unquote(value.trim());
+        match key {
+            "storage_identifier" => storage = Some(value.to_string()),
+            "relative_file_paths" => in_files = Some(indent),
+            "compression_mode" if !value.is_empty() => {
+                return Err(RobotError::bad_file(
+                    &path,
+                    format!("compression mode {value:?} is not supported (record with storage compression instead)"),
+                ));
+            }
+            _ => {}
+        }
+    }
+    let storage = storage.ok_or_else(|| RobotError::bad_file(&path, "no storage_identifier"))?;
+    if files.is_empty() {
+        return Err(RobotError::bad_file(&path, "no relative_file_paths"));
+    }
+    Ok(Metadata { storage, files })
+}
+
+fn unquote(s: &str) -> &str {
+    let s = s.trim();
+    s.strip_prefix('\'')
+        .and_then(|s| s.strip_suffix('\''))
+        .or_else(|| s.strip_prefix('"').and_then(|s| s.strip_suffix('"')))
+        .unwrap_or(s)
+}
+
+fn open_db(path: &Path) -> Result<Connection, RobotError> {
+    if !path.is_file() {
+        let e = std::io::Error::new(std::io::ErrorKind::NotFound, "no such file");
+        return Err(RobotError::io(path, e));
+    }
+    Connection::open_with_flags(
+        path,
+        OpenFlags::SQLITE_OPEN_READ_ONLY | OpenFlags::SQLITE_OPEN_NO_MUTEX,
+    )
+    .map_err(|e| sql_error(path, e))
+}
+
+fn sql_error(path: &Path, e: rusqlite::Error) -> RobotError {
+    RobotError::bad_file(path, format!("not a readable rosbag2 SQLite file: {e}"))
+}
+
+struct Topic {
+    name: Rc<str>,
+    type_name: Rc<str>,
+    wire: Option<Wire>,
+    format: String,
+}
+
+fn topics(path: &Path, db: &Connection) -> Result<HashMap<i64, Topic>, RobotError> {
+    let mut st = db
+        .prepare("SELECT id, name, type, serialization_format FROM topics")
+        .map_err(|e| sql_error(path, e))?;
+    let rows = st
+        .query_map([], |r| {
+            Ok((
+                r.get::<_, i64>(0)?,
+                r.get::<_, String>(1)?,
+                r.get::<_, String>(2)?,
+                r.get::<_, String>(3)?,
+            ))
+        })
+        .map_err(|e| sql_error(path, e))?;
+    let mut out = HashMap::new();
+    for row in rows {
+        let (id, name, type_name, format) = row.map_err(|e| sql_error(path, e))?;
+        let wire = match format.as_str() {
+            "cdr" => Some(Wire::Cdr),
+            "ros1" => Some(Wire::Ros1),
+            _ => None,
+        };
+        out.insert(
+            id,
+            Topic {
+                name: name.into(),
+                type_name: type_name.into(),
+                wire,
+                format,
+            },
+        );
+    }
+    Ok(out)
+}
+
+/// Topics, counts and log-time range of a `.db3` file, from SQL alone.
+pub(crate) fn db3_stats(path: &Path) -> Result<Vec<TopicStats>, RobotError> {
+    let db = open_db(path)?;
+    let topics = topics(path, &db)?;
+    let mut st = db
+        .prepare("SELECT topic_id, COUNT(*), MIN(timestamp), MAX(timestamp) FROM messages GROUP BY topic_id")
+        .map_err(|e| sql_error(path, e))?;
+    let rows = st
+        .query_map([], |r| {
+            Ok((
+                r.get::<_, i64>(0)?,
+                r.get::<_, i64>(1)?,
+                r.get::<_, i64>(2)?,
+                r.get::<_, i64>(3)?,
+            ))
+        })
+        .map_err(|e| sql_error(path, e))?;
+    let mut counts = HashMap::new();
+    for row in rows {
+        let (id, n, lo, hi) = row.map_err(|e| sql_error(path, e))?;
+        counts.insert(id, (n, lo, hi));
+    }
+    let mut ids: Vec<_> = topics.keys().copied().collect();
+    ids.sort_unstable();
+    Ok(ids
+        .into_iter()
+        .map(|id| {
+            let t = &topics[&id];
+            let (n, lo, hi) = counts.get(&id).copied().unwrap_or((0, 0, 0));
+            TopicStats {
+                name: t.name.to_string(),
+                type_name: t.type_name.to_string(),
+                count: n.max(0) as u64,
+                log_range: (n > 0).then_some((lo.max(0) as u64, hi.max(0) as u64)),
+            }
+        })
+        .collect())
+}
+
+/// The messages of the `want` topics (all, if `None`) of a `.db3` file, by timestamp: the ids
+/// first (8 bytes a message), then one row at a time, so only one message is held at once.
+pub(crate) fn db3_messages(
+    path: &Path,
+    want: Option<HashSet<String>>,
+) -> Result<MessageIter, RobotError> {
+    let db = open_db(path)?;
+    let topics = topics(path, &db)?;
+    let keep: HashSet<i64> = topics
+        .iter()
+        .filter(|(_, t)| want.as_ref().is_none_or(|w| w.contains(&*t.name)))
+        .map(|(id, _)| *id)
+        .collect();
+    let mut ids = Vec::new();
+    {
+        let mut st = db
+            .prepare("SELECT id, topic_id FROM messages ORDER BY timestamp, id")
+            .map_err(|e| sql_error(path, e))?;
+        let rows = st
+            .query_map([], |r| Ok((r.get::<_, i64>(0)?, r.get::<_, i64>(1)?)))
+            .map_err(|e| sql_error(path, e))?;
+        for row in rows {
+            let (id, topic) = row.map_err(|e| sql_error(path, e))?;
+            if keep.contains(&topic) {
+                ids.push(id);
+            }
+        }
+    }
+    let path = path.to_path_buf();
+    let mut next = 0;
+    let mut done = false;
+    Ok(Box::new(std::iter::from_fn(move || {
+        if done || next >= ids.len() {
+            return None;
+        }
+        let id = ids[next];
+        next += 1;
+        let row = db
+            .query_row(
+                "SELECT topic_id, timestamp, data FROM messages WHERE id = ?1",
+                [id],
+                |r| {
+                    Ok((
+                        r.get::<_, i64>(0)?,
+                        r.get::<_, i64>(1)?,
+                        r.get::<_, Vec<u8>>(2)?,
+                    ))
+                },
+            )
+            .map_err(|e| sql_error(&path, e));
+        let msg = row.and_then(|(topic_id, ts, data)| {
+            let t = topics.get(&topic_id).ok_or_else(|| {
+                RobotError::bad_file(
+                    &path,
+                    format!("message {id} of topic id {topic_id}, not in topics"),
+                )
+            })?;
+            let wire = t.wire.ok_or_else(|| {
+                RobotError::bad_file(
+                    &path,
+                    format!(
+                        "topic {} has serialization format {:?} (cdr and ros1 are known)",
+                        t.name, t.format
+                    ),
+                )
+            })?;
+            Ok(RawMessage {
+                topic: t.name.clone(),
+                type_name: t.type_name.clone(),
+                wire,
+                log_time: ts.max(0) as u64,
+                data,
+            })
+        });
+        done = msg.is_err();
+        Some(msg)
+    })))
+}
