@@ -99,8 +99,11 @@ fn split_u32(b: &[u8]) -> Option<(u32, &[u8])> {
     Some((u32::from_le_bytes(*n), rest))
 }
 
-/// One record (header and data) from a slice, and what follows it.
-fn record_in(buf: &[u8]) -> Result<((&[u8], &[u8]), &[u8]), String> {
+/// A record's header and data, borrowed from a chunk.
+type RecordRef<'a> = (&'a [u8], &'a [u8]);
+
+/// One record from a slice, and what follows it.
+fn record_in(buf: &[u8]) -> Result<(RecordRef<'_>, &[u8]), String> {
     let (hlen, rest) = split_u32(buf).ok_or("record header length cut short")?;
     let header = rest
         .get(..hlen as usize)
