@@ -5,6 +5,7 @@
 //!   a   = (s - t_k) / (t_{k+1} - t_k)
 //!   p   = p_k + a (p_{k+1} - p_k)
 //!   yaw = wrap(yaw_k + a wrap(yaw_{k+1} - yaw_k))      (the shortest arc; wrap into [-pi, pi))
+//! s = t_k exactly: sample k itself.
 //! skipped: s < t_0 (before first), s > t_last (after last), t_{k+1} - t_k > max_pose_gap (gap).
 //! yaw of a quaternion (x, y, z, w) = atan2(2 (w z + x y), 1 - 2 (y^2 + z^2)).
 //! ```
@@ -173,6 +174,9 @@ impl Trajectory {
             return Ok((last.position, last.yaw));
         }
         let (s0, s1) = (&self.samples[j - 1], &self.samples[j]);
+        if s0.stamp == stamp {
+            return Ok((s0.position, s0.yaw));
+        }
         let dt = s1.stamp - s0.stamp;
         if dt > max_pose_gap {
             return Err(SkipReason::Gap);
