@@ -243,6 +243,24 @@ fn a_pose_topic_the_bag_lacks_is_refused() {
 }
 
 #[test]
+fn a_bag_without_poses_says_so_and_lists_its_topics() {
+    let err = read_all(&fixtures().join("images_only.mcap"), &Options::default()).unwrap_err();
+    assert!(
+        matches!(err, RobotError::NoTopic { kind: "pose", .. }),
+        "{err}"
+    );
+    assert!(
+        err.to_string()
+            .contains("no pose topic; the bag has /camera/rgb (sensor_msgs/msg/Image, 3 messages)"),
+        "{err}"
+    );
+    let info = describe(&fixtures().join("images_only.mcap"), &Options::default()).unwrap();
+    assert_eq!(info.kind, SourceKind::Ros2Mcap);
+    assert_eq!(info.image_topic.as_deref(), Some("/camera/rgb"));
+    assert!(info.pose_source.is_none() && info.problems[0].contains("no pose topic"));
+}
+
+#[test]
 fn the_tf_chain_needs_every_link() {
     let o = Options {
         tf_frames: ("odom".into(), "camera".into()),
