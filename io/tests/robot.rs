@@ -154,6 +154,29 @@ fn each_encoding_decodes_to_the_source_pixels() {
 }
 
 #[test]
+fn big_endian_cdr_decodes() {
+    let (frames, _) = read_all(
+        &fixtures().join("ros2_bad"),
+        &opts("/camera/big_endian", "/pose"),
+    )
+    .unwrap();
+    assert_eq!(frames.len(), 3);
+    for f in &frames {
+        assert!(*decoded(f) == pixels(index_of(f)), "{}", f.name);
+    }
+    let exp = expected();
+    let mut want = exp["bad_short"].clone();
+    for f in want["frames"].as_array_mut().unwrap() {
+        let name = f["name"]
+            .as_str()
+            .unwrap()
+            .replace("/camera/short", "/camera/big_endian");
+        f["name"] = name.into();
+    }
+    check_frames(&frames, &want);
+}
+
+#[test]
 fn compressed_and_split_bags_choose_their_only_topics() {
     let exp = expected();
     let want = &exp["bags"]["/camera/rgb /odom"];
@@ -324,6 +347,7 @@ fn describe_shows_kind_topics_counts_and_time_range() {
     let info = describe(&fixtures().join("tum"), &Options::default()).unwrap();
     assert_eq!(info.kind, SourceKind::Tum);
     assert_eq!(info.topics[0].count, 12);
+    assert!(info.pose_source.unwrap().ends_with("groundtruth.txt"));
 }
 
 #[test]
@@ -542,7 +566,7 @@ fn truncations_and_byte_flips_never_panic() {
     let dir = tempfile::tempdir().unwrap();
     for (src, name) in files {
         let good = std::fs::read(fixtures().join(src)).unwrap();
-        for round in 0..24 {
+        for round in 0..48 {
             let mut bytes = good.clone();
             if round % 3 == 0 {
                 bytes.truncate(rng.below(bytes.len()));

@@ -16,6 +16,8 @@ pub(crate) struct RawMessage {
     /// The time the recorder logged it, in nanoseconds (not the header stamp).
     pub log_time: u64,
     pub data: Vec<u8>,
+    /// The file it came from (one of a split bag's).
+    pub file: Rc<Path>,
 }
 
 pub(crate) type MessageIter = Box<dyn Iterator<Item = Result<RawMessage, RobotError>>>;

@@ -17,6 +17,8 @@ use super::trajectory::{
 pub(crate) struct ImageFiles {
     pub images: Vec<(f64, String, PathBuf)>,
     pub trajectory: Trajectory,
+    /// The file the trajectory was read from.
+    pub trajectory_file: PathBuf,
 }
 
 fn read_text(path: &Path) -> Result<String, RobotError> {
@@ -24,9 +26,17 @@ fn read_text(path: &Path) -> Result<String, RobotError> {
     String::from_utf8(bytes).map_err(|_| RobotError::bad_file(path, "not UTF-8 text"))
 }
 
-fn sorted(mut images: Vec<(f64, String, PathBuf)>, trajectory: Trajectory) -> ImageFiles {
+fn sorted(
+    mut images: Vec<(f64, String, PathBuf)>,
+    trajectory: Trajectory,
+    trajectory_file: PathBuf,
+) -> ImageFiles {
     images.sort_by(|a, b| a.0.total_cmp(&b.0));
-    ImageFiles { images, trajectory }
+    ImageFiles {
+        images,
+        trajectory,
+        trajectory_file,
+    }
 }
 
 /// A TUM RGB-D folder; the trajectory is `trajectory` if given, else the folder's `groundtruth.txt`.
@@ -52,7 +62,8 @@ pub(crate) fn tum(dir: &Path, trajectory: Option<&Path>) -> Result<ImageFiles, R
         images.push((stamp, name.to_string(), dir.join(name)));
     }
     let traj = trajectory.map_or_else(|| dir.join("groundtruth.txt"), Path::to_path_buf);
-    Ok(sorted(images, read_tum_trajectory(&traj)?))
+    let trajectory = read_tum_trajectory(&traj)?;
+    Ok(sorted(images, trajectory, traj))
 }
 
 /// The image folder of a KITTI odometry sequence, if `dir` is one.
@@ -91,7 +102,8 @@ pub(crate) fn kitti(dir: &Path, trajectory: Option<&Path>) -> Result<ImageFiles,
         images.push((t, name, file));
     }
     let poses = trajectory.map_or_else(|| dir.join("poses.txt"), Path::to_path_buf);
-    Ok(sorted(images, read_kitti_poses(&poses, &times)?))
+    let trajectory = read_kitti_poses(&poses, &times)?;
+    Ok(sorted(images, trajectory, poses))
 }
 
 /// The stamp an image file's name gives, e.g. `1305031102.175304.png` -> 1305031102.175304.
@@ -127,5 +139,6 @@ pub(crate) fn stamped_folder(dir: &Path, trajectory: &Path) -> Result<ImageFiles
             what: "no images named by their timestamp (e.g. 1305031102.175304.png)".into(),
         });
     }
-    Ok(sorted(images, read_tum_trajectory(trajectory)?))
+    let traj = read_tum_trajectory(trajectory)?;
+    Ok(sorted(images, traj, trajectory.to_path_buf()))
 }

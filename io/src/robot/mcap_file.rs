@@ -32,6 +32,7 @@ struct Channel {
 
 struct Scan {
     path: PathBuf,
+    file_rc: Rc<Path>,
     file: File,
     remaining: u64,
     reader: LinearReader,
@@ -53,6 +54,7 @@ pub(crate) fn messages(
         .with_validate_chunk_crcs(true);
     let mut scan = Scan {
         path: path.to_path_buf(),
+        file_rc: path.into(),
         file,
         remaining,
         reader: LinearReader::new_with_options(options),
@@ -154,6 +156,7 @@ impl Scan {
                         wire,
                         log_time: header.log_time,
                         data: data.into_owned(),
+                        file: self.file_rc.clone(),
                     }));
                 }
                 _ => {}

@@ -377,7 +377,7 @@ pub fn describe(path: &Path, opts: &Options) -> Result<Info, RobotError> {
                 ],
                 time_range: range,
                 image_topic: None,
-                pose_source: opts.trajectory.as_ref().map(|t| t.display().to_string()),
+                pose_source: Some(files.trajectory_file.display().to_string()),
                 problems: Vec::new(),
             })
         }
@@ -441,7 +441,7 @@ fn read_poses(
         };
         if let Err(e) = decoded {
             if !opts.skip_bad {
-                return Err(e.locate(message_file(bag, bag_path), &m.topic, idx));
+                return Err(e.locate(&m.file, &m.topic, idx));
             }
             skipped.bad += 1;
         }
@@ -456,16 +456,7 @@ fn read_poses(
     }
 }
 
-/// The file named in a message's error: the bag file itself, or the bag folder of a split bag.
-fn message_file<'a>(bag: &'a Bag, bag_path: &'a Path) -> &'a Path {
-    match bag.files.as_slice() {
-        [(_, one)] => one,
-        _ => bag_path,
-    }
-}
-
 struct BagFrames {
-    path: PathBuf,
     topic: String,
     kind: Kind,
     messages: MessageIter,
@@ -498,10 +489,8 @@ impl BagFrames {
         };
         let mut skipped = Skipped::default();
         let trajectory = read_poses(path, &bag, &source, opts, &mut skipped)?;
-        let file = message_file(&bag, path).to_path_buf();
         let messages = bag.messages(Some([topic.clone()].into()));
         Ok(BagFrames {
-            path: file,
             topic,
             kind,
             messages,
@@ -652,7 +641,7 @@ impl BagFrames {
                     }))
                 }
                 Err(_) if self.skip_bad => skipped.bad += 1,
-                Err(e) => return Some(Err(e.locate(&self.path, &self.topic, index))),
+                Err(e) => return Some(Err(e.locate(&m.file, &self.topic, index))),
             }
         }
     }

@@ -199,3 +199,67 @@ fn raw(r: &mut Reader) -> Result<RgbImage> {
     RgbImage::from_raw(width, height, out)
         .ok_or_else(|| DecodeError::new("image buffer of the wrong size"))
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use proptest::prelude::*;
+
+    const KINDS: [Kind; 6] = [
+        Kind::Image,
+        Kind::CompressedImage,
+        Kind::Odometry,
+        Kind::PoseStamped,
+        Kind::PoseWithCovarianceStamped,
+        Kind::Tf,
+    ];
+
+    #[test]
+    fn ros1_and_ros2_type_names() {
+        assert_eq!(Kind::of("sensor_msgs/Image"), Some(Kind::Image));
+        assert_eq!(Kind::of("sensor_msgs/msg/Image"), Some(Kind::Image));
+        assert_eq!(Kind::of("tf2_msgs/msg/TFMessage"), Some(Kind::Tf));
+        assert_eq!(Kind::of("sensor_msgs/msg/Imu"), None);
+    }
+
+    /// A ROS 1 image: header (seq, secs, nsecs, frame_id ""), then the image fields.
+    fn ros1_image(w: u32, h: u32, enc: &str, step: u32, data: &[u8]) -> Vec<u8> {
+        let mut m = Vec::new();
+        for v in [1u32, 5, 500_000_000, 0, h, w, enc.len() as u32] {
+            m.extend(v.to_le_bytes());
+        }
+        m.extend(enc.as_bytes());
+        m.push(0);
+        m.extend(step.to_le_bytes());
+        m.extend((data.len() as u32).to_le_bytes());
+        m.extend(data);
+        m
+    }
+
+    #[test]
+    fn bgra_swaps_and_drops_alpha_and_step_padding_is_skipped() {
+        // 1x2 bgra8 with 2 bytes of row padding: (b, g, r, a) = (1, 2, 3, 9).
+        let m = ros1_image(1, 2, "bgra8", 6, &[1, 2, 3, 9, 0, 0, 4, 5, 6, 9, 0, 0]);
+        let (stamp, img) = decode_image(Kind::Image, &m, Wire::Ros1).unwrap();
+        assert_eq!(stamp, 5.5);
+        assert_eq!(img.as_raw(), &[3, 2, 1, 6, 5, 4]);
+        let short = ros1_image(1, 2, "bgra8", 6, &[0; 11]);
+        let err = decode_image(Kind::Image, &short, Wire::Ros1).unwrap_err();
+        assert_eq!(err.stamp, Some(5.5));
+        assert!(err.what.contains("needs 12 bytes"), "{}", err.what);
+    }
+
+    proptest! {
+        #[test]
+        fn arbitrary_messages_never_panic(data in prop::collection::vec(any::<u8>(), 0..300), cdr in any::<bool>()) {
+            let wire = if cdr { Wire::Cdr } else { Wire::Ros1 };
+            for kind in KINDS {
+                let _ = match kind {
+                    Kind::Tf => decode_tf(&data, wire).map(drop),
+                    k if k.is_image() => decode_image(k, &data, wire).map(drop),
+                    k => decode_pose(k, &data, wire).map(drop),
+                };
+            }
+        }
+    }
+}

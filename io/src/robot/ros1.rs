@@ -121,6 +121,7 @@ type Conn = (Rc<str>, Rc<str>);
 /// A pass over a bag's messages, chunk by chunk.
 struct Scan {
     path: PathBuf,
+    file_rc: Rc<Path>,
     file: BufReader<File>,
     /// Bytes of the file not read yet.
     remaining: u64,
@@ -147,6 +148,7 @@ pub(crate) fn messages(
     let len = file.metadata().map_err(|e| RobotError::io(path, e))?.len();
     let mut scan = Scan {
         path: path.to_path_buf(),
+        file_rc: path.into(),
         file: BufReader::with_capacity(1 << 16, file),
         remaining: len,
         offset: 0,
@@ -335,6 +337,7 @@ impl Scan {
                     wire: Wire::Ros1,
                     log_time,
                     data: data.to_vec(),
+                    file: self.file_rc.clone(),
                 }))
             }
             _ => Ok(None),

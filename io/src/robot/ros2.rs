@@ -204,6 +204,7 @@ pub(crate) fn db3_messages(
         }
     }
     let path = path.to_path_buf();
+    let file: Rc<Path> = path.as_path().into();
     let mut next = 0;
     let mut done = false;
     Ok(Box::new(std::iter::from_fn(move || {
@@ -247,6 +248,7 @@ pub(crate) fn db3_messages(
                 wire,
                 log_time: ts.max(0) as u64,
                 data,
+                file: file.clone(),
             })
         });
         done = msg.is_err();
