@@ -211,7 +211,10 @@ fn read_files(kind: SourceKind, dir: &Path, opts: &Options) -> Result<ImageFiles
         (SourceKind::Tum, _) => datasets::tum(dir, traj),
         (SourceKind::Kitti, _) => datasets::kitti(dir, traj),
         (_, Some(t)) => datasets::stamped_folder(dir, t),
-        (_, None) => unreachable!("detect() gives ImageFolder only with a trajectory"),
+        (_, None) => Err(RobotError::UnknownLayout {
+            path: dir.to_path_buf(),
+            what: "a folder of timestamp-named images needs a trajectory file".into(),
+        }),
     }
 }
 
@@ -449,7 +452,9 @@ fn read_poses(
     match source {
         PoseSource::Topic(..) => Ok(Trajectory::new(samples)),
         PoseSource::Tf => {
-            let (parent, child) = &opts.tf_frames;
+            // tf2 ignores a leading '/', as the transforms' frame ids have lost theirs.
+            let parent = opts.tf_frames.0.trim_start_matches('/');
+            let child = opts.tf_frames.1.trim_start_matches('/');
             tree.trajectory(parent, child, opts.max_pose_gap)
                 .map_err(|what| RobotError::bad_file(bag_path, what))
         }
