@@ -535,6 +535,15 @@ fn an_unknown_chunk_compression_is_named() {
     assert!(err.to_string().contains("lzx"), "{err}");
 }
 
+#[test]
+fn a_corrupt_lz4_mcap_chunk_found_by_the_loop_below_ends() {
+    // Round 883 of a longer run of the loop below: the mcap crate's own chunk decompression spun
+    // forever on it, the reason chunks are decompressed here.
+    let path = fixtures().join("regressions/lz4_chunk_loop.mcap");
+    let err = read_all(&path, &Options::default()).unwrap_err();
+    assert!(err.is_bad_input(), "{err}");
+}
+
 /// xorshift64*: the fuzz-like loops' seeded randomness.
 struct Rng(u64);
 
@@ -563,10 +572,15 @@ fn truncations_and_byte_flips_never_panic() {
         ("lz4.mcap", "a.mcap"),
         ("ros2_db3/ros2_db3.db3", "a.db3"),
     ];
+    // TOPOMAP_FUZZ_ROUNDS=2000 for a longer run.
+    let rounds: usize = std::env::var("TOPOMAP_FUZZ_ROUNDS")
+        .ok()
+        .and_then(|v| v.parse().ok())
+        .unwrap_or(48);
     let dir = tempfile::tempdir().unwrap();
     for (src, name) in files {
         let good = std::fs::read(fixtures().join(src)).unwrap();
-        for round in 0..48 {
+        for round in 0..rounds {
             let mut bytes = good.clone();
             if round % 3 == 0 {
                 bytes.truncate(rng.below(bytes.len()));
@@ -575,7 +589,14 @@ fn truncations_and_byte_flips_never_panic() {
                 if bytes.is_empty() {
                     break;
                 }
-                let at = rng.below(bytes.len());
+                // Half the flips land in the first or last 4 KiB, where the headers, the first
+                // chunk's and the index records are, rather than in image pixels.
+                let n = bytes.len();
+                let at = match rng.below(4) {
+                    0 => rng.below(n.min(4096)),
+                    1 => n - 1 - rng.below(n.min(4096)),
+                    _ => rng.below(n),
+                };
                 bytes[at] ^= 1 << rng.below(8);
             }
             let path = dir.path().join(format!("{round}-{name}"));

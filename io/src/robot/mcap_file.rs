@@ -1,7 +1,15 @@
-//! MCAP files (rosbag2's default storage since Iron), streamed by the `mcap` crate's sans-io reader.
+//! MCAP files (rosbag2's default storage since Iron), streamed record by record.
 //!
-//! The reader decompresses chunks (zstd, lz4) as it goes and yields schema, channel and message
-//! records in file order; this module feeds it the file in bounded reads and keeps the channel table.
+//! ```text
+//! file   = magic record* magic;  record = opcode u8, length u64, body
+//! Chunk  = start u64, end u64, uncompressed_size u64, crc u32, compression string, records (u64 + bytes)
+//! inside a chunk: the same records (Schema, Channel, Message) one after another
+//! ```
+//!
+//! The `mcap` crate's sans-io reader splits the file into records, fed in reads this module bounds
+//! by the bytes the file has left. It yields chunks whole (its own chunk decompression loops
+//! forever on some corrupt lz4 chunks): [`super::chunk`] decompresses them, and `mcap::parse_record`
+//! parses the records inside. One chunk (rosbag2 writes about 1 MiB) is held at a time.
 
 use std::collections::{HashMap, HashSet};
 use std::fs::File;
@@ -9,15 +17,16 @@ use std::io::Read;
 use std::path::{Path, PathBuf};
 use std::rc::Rc;
 
-use mcap::records::Record;
+use mcap::records::{op, Record};
 use mcap::sans_io::{LinearReadEvent, LinearReader, LinearReaderOptions};
 
 use super::bag::{MessageIter, RawMessage};
+use super::chunk;
 use super::error::RobotError;
 use super::wire::Wire;
 
-/// The largest record accepted, compressed or not: well above any camera image (a 4K bgra8 frame is
-/// 33 MB) and a bound on what a corrupt length can make the reader reserve.
+/// The largest record accepted: well above any camera image (a 4K bgra8 frame is 33 MB) and a bound
+/// on what a corrupt length can make the reader reserve.
 const RECORD_LIMIT: usize = 256 << 20;
 
 /// Reads from the file in pieces of at least this size.
@@ -30,15 +39,23 @@ struct Channel {
     encoding: String,
 }
 
-struct Scan {
+/// What the records so far declared, and which topics are wanted.
+struct Tables {
     path: PathBuf,
     file_rc: Rc<Path>,
-    file: File,
-    remaining: u64,
-    reader: LinearReader,
     want: Option<HashSet<String>>,
     schemas: HashMap<u16, Rc<str>>,
     channels: HashMap<u16, Channel>,
+}
+
+struct Scan {
+    tables: Tables,
+    file: File,
+    remaining: u64,
+    reader: LinearReader,
+    /// The current chunk's decompressed records, and the position in them.
+    chunk: Vec<u8>,
+    chunk_pos: usize,
     done: bool,
 }
 
@@ -51,16 +68,20 @@ pub(crate) fn messages(
     let remaining = file.metadata().map_err(|e| RobotError::io(path, e))?.len();
     let options = LinearReaderOptions::default()
         .with_record_length_limit(RECORD_LIMIT)
-        .with_validate_chunk_crcs(true);
+        .with_emit_chunks(true);
     let mut scan = Scan {
-        path: path.to_path_buf(),
-        file_rc: path.into(),
+        tables: Tables {
+            path: path.to_path_buf(),
+            file_rc: path.into(),
+            want,
+            schemas: HashMap::new(),
+            channels: HashMap::new(),
+        },
         file,
         remaining,
         reader: LinearReader::new_with_options(options),
-        want,
-        schemas: HashMap::new(),
-        channels: HashMap::new(),
+        chunk: Vec::new(),
+        chunk_pos: 0,
         done: false,
     };
     Ok(Box::new(std::iter::from_fn(move || {
@@ -75,26 +96,37 @@ pub(crate) fn messages(
     })))
 }
 
-impl Scan {
+impl Tables {
     fn bad(&self, what: impl std::fmt::Display) -> RobotError {
         RobotError::bad_file(&self.path, format!("not a readable MCAP file: {what}"))
     }
+}
 
+impl Scan {
     fn next_message(&mut self) -> Option<Result<RawMessage, RobotError>> {
         loop {
+            if self.chunk_pos < self.chunk.len() {
+                let chunk = std::mem::take(&mut self.chunk);
+                let next = self.chunk_record(&chunk);
+                self.chunk = chunk;
+                match next {
+                    Ok(Some(m)) => return Some(Ok(m)),
+                    Ok(None) => continue,
+                    Err(e) => return Some(Err(e)),
+                }
+            }
             let event = match self.reader.next_event()? {
                 Ok(e) => e,
-                Err(e) => return Some(Err(self.bad(e))),
+                Err(e) => return Some(Err(self.tables.bad(e))),
             };
             let (opcode, data) = match event {
                 LinearReadEvent::ReadRequest(need) => {
                     // The hint comes from lengths in the file: never reserve more than it has left.
                     let left = usize::try_from(self.remaining).unwrap_or(usize::MAX);
-                    let n = need.max(READ_SIZE).min(left);
-                    let buf = self.reader.insert(n);
+                    let buf = self.reader.insert(need.max(READ_SIZE).min(left));
                     let read = match self.file.read(buf) {
                         Ok(r) => r,
-                        Err(e) => return Some(Err(RobotError::io(&self.path, e))),
+                        Err(e) => return Some(Err(RobotError::io(&self.tables.path, e))),
                     };
                     self.remaining = self.remaining.saturating_sub(read as u64);
                     self.reader.notify_read(read);
@@ -104,63 +136,105 @@ impl Scan {
             };
             let record = match mcap::parse_record(opcode, data) {
                 Ok(r) => r,
-                Err(e) => return Some(Err(self.bad(e))),
+                Err(e) => return Some(Err(self.tables.bad(e))),
             };
-            match record {
-                Record::Schema { header, .. } => {
-                    self.schemas.insert(header.id, header.name.into());
-                }
-                Record::Channel(c) => {
-                    let type_name = self
-                        .schemas
-                        .get(&c.schema_id)
-                        .cloned()
-                        .unwrap_or_else(|| "".into());
-                    let wire = match c.message_encoding.as_str() {
-                        "cdr" => Some(Wire::Cdr),
-                        "ros1" => Some(Wire::Ros1),
-                        _ => None,
-                    };
-                    self.channels.insert(
-                        c.id,
-                        Channel {
-                            topic: c.topic.into(),
-                            type_name,
-                            wire,
-                            encoding: c.message_encoding,
-                        },
-                    );
-                }
-                Record::Message { header, data } => {
-                    let Some(ch) = self.channels.get(&header.channel_id) else {
-                        return Some(Err(self.bad(format!(
-                            "message on channel {}, never declared",
-                            header.channel_id
-                        ))));
-                    };
-                    if self.want.as_ref().is_some_and(|w| !w.contains(&*ch.topic)) {
-                        continue;
+            if let Record::Chunk { header, data } = record {
+                match chunk::decompress(&header.compression, &data, header.uncompressed_size) {
+                    Ok(records) => {
+                        self.chunk = records;
+                        self.chunk_pos = 0;
                     }
-                    let Some(wire) = ch.wire else {
-                        return Some(Err(RobotError::bad_file(
-                            &self.path,
-                            format!(
-                                "topic {} has message encoding {:?} (cdr and ros1 are known)",
-                                ch.topic, ch.encoding
-                            ),
-                        )));
-                    };
-                    return Some(Ok(RawMessage {
-                        topic: ch.topic.clone(),
-                        type_name: ch.type_name.clone(),
-                        wire,
-                        log_time: header.log_time,
-                        data: data.into_owned(),
-                        file: self.file_rc.clone(),
-                    }));
+                    Err(e) => return Some(Err(self.tables.bad(format!("chunk: {e}")))),
                 }
-                _ => {}
+                continue;
+            }
+            match self.tables.record(record) {
+                Ok(Some(m)) => return Some(Ok(m)),
+                Ok(None) => {}
+                Err(e) => return Some(Err(e)),
             }
         }
+    }
+
+    /// The next record of the current chunk: a message (if its topic is wanted) or nothing.
+    fn chunk_record(&mut self, chunk: &[u8]) -> Result<Option<RawMessage>, RobotError> {
+        let at = self.chunk_pos;
+        let rest = &chunk[at..];
+        let parsed = rest.split_first().and_then(|(&opcode, rest)| {
+            let (len, rest) = rest.split_first_chunk::<8>()?;
+            let len = usize::try_from(u64::from_le_bytes(*len)).ok()?;
+            Some((opcode, rest.get(..len)?))
+        });
+        let Some((opcode, body)) = parsed else {
+            self.chunk_pos = chunk.len();
+            let what = format!("chunk: record at {at} of its data is cut short");
+            return Err(self.tables.bad(what));
+        };
+        self.chunk_pos = at + 9 + body.len();
+        if opcode == op::CHUNK {
+            return Err(self.tables.bad("chunk inside a chunk"));
+        }
+        let record = mcap::parse_record(opcode, body).map_err(|e| self.tables.bad(e))?;
+        self.tables.record(record)
+    }
+}
+
+impl Tables {
+    /// Keeps schemas and channels; a message of a wanted topic is returned.
+    fn record(&mut self, record: Record) -> Result<Option<RawMessage>, RobotError> {
+        match record {
+            Record::Schema { header, .. } => {
+                self.schemas.insert(header.id, header.name.into());
+            }
+            Record::Channel(c) => {
+                let type_name = self
+                    .schemas
+                    .get(&c.schema_id)
+                    .cloned()
+                    .unwrap_or_else(|| "".into());
+                let wire = match c.message_encoding.as_str() {
+                    "cdr" => Some(Wire::Cdr),
+                    "ros1" => Some(Wire::Ros1),
+                    _ => None,
+                };
+                let channel = Channel {
+                    topic: c.topic.into(),
+                    type_name,
+                    wire,
+                    encoding: c.message_encoding,
+                };
+                self.channels.insert(c.id, channel);
+            }
+            Record::Message { header, data } => {
+                let Some(ch) = self.channels.get(&header.channel_id) else {
+                    return Err(self.bad(format!(
+                        "message on channel {}, never declared",
+                        header.channel_id
+                    )));
+                };
+                if self.want.as_ref().is_some_and(|w| !w.contains(&*ch.topic)) {
+                    return Ok(None);
+                }
+                let Some(wire) = ch.wire else {
+                    return Err(RobotError::bad_file(
+                        &self.path,
+                        format!(
+                            "topic {} has message encoding {:?} (cdr and ros1 are known)",
+                            ch.topic, ch.encoding
+                        ),
+                    ));
+                };
+                return Ok(Some(RawMessage {
+                    topic: ch.topic.clone(),
+                    type_name: ch.type_name.clone(),
+                    wire,
+                    log_time: header.log_time,
+                    data: data.into_owned(),
+                    file: self.file_rc.clone(),
+                }));
+            }
+            _ => {}
+        }
+        Ok(None)
     }
 }

@@ -17,6 +17,7 @@
 //! Frames come in file order, which is stamp order for bags as recorders write them.
 
 mod bag;
+mod chunk;
 mod datasets;
 mod error;
 mod mcap_file;

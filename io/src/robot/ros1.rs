@@ -22,6 +22,7 @@ use std::path::{Path, PathBuf};
 use std::rc::Rc;
 
 use super::bag::{MessageIter, RawMessage};
+use super::chunk;
 use super::error::RobotError;
 use super::wire::Wire;
 
@@ -264,7 +265,7 @@ impl Scan {
                 self.chunks_seen += 1;
                 let compression = fields.string("compression").map_err(|e| self.bad(e))?;
                 let size = fields.u32("size").map_err(|e| self.bad(e))?;
-                self.chunk = decompress(&compression, data, size)
+                self.chunk = chunk::decompress(&compression, &data, u64::from(size))
                     .map_err(|e| self.bad(format!("chunk at offset {at}: {e}")))?;
                 self.chunk_pos = 0;
                 self.chunk_offset = at;
@@ -343,37 +344,4 @@ impl Scan {
             _ => Ok(None),
         }
     }
-}
-
-/// A chunk's records, decompressed; `size` is the uncompressed size its header states.
-fn decompress(compression: &str, data: Vec<u8>, size: u32) -> Result<Vec<u8>, String> {
-    let out = match compression {
-        "none" => data,
-        "bz2" => read_bounded(bzip2::read::BzDecoder::new(&data[..]), size)?,
-        "lz4" => {
-            let d = lz4::Decoder::new(&data[..]).map_err(|e| format!("lz4: {e}"))?;
-            read_bounded(d, size)?
-        }
-        other => {
-            return Err(format!(
-                "unknown compression {other:?} (none, bz2, lz4 are known)"
-            ))
-        }
-    };
-    if out.len() != size as usize {
-        return Err(format!(
-            "{compression} data is {} bytes, the header says {size}",
-            out.len()
-        ));
-    }
-    Ok(out)
-}
-
-/// Reads at most `size + 1` bytes, so a lying header cannot make it read without end.
-fn read_bounded(r: impl Read, size: u32) -> Result<Vec<u8>, String> {
-    let mut out = Vec::new();
-    r.take(u64::from(size) + 1)
-        .read_to_end(&mut out)
-        .map_err(|e| format!("does not decompress: {e}"))?;
-    Ok(out)
 }
