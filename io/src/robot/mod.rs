@@ -17,6 +17,7 @@
 //! Frames come in file order, which is stamp order for bags as recorders write them.
 
 mod bag;
+mod bag_frames;
 mod chunk;
 mod datasets;
 mod error;
@@ -24,11 +25,11 @@ mod mcap_file;
 mod msgs;
 mod ros1;
 mod ros2;
+mod select;
 mod tf;
 pub mod trajectory;
 mod wire;
 
-use std::collections::HashSet;
 use std::path::{Path, PathBuf};
 
 use image::RgbImage;
@@ -40,10 +41,10 @@ pub use trajectory::{
 };
 pub use wire::Wire;
 
-use bag::{Bag, MessageIter, Storage, TopicStats};
+use bag::{Bag, Storage};
+use bag_frames::BagFrames;
 use datasets::ImageFiles;
-use msgs::Kind;
-use tf::TfTree;
+use select::{choose_image_topic, choose_pose_source, describe_pose, topic_list};
 
 /// How to read robot data.
 #[derive(Debug, Clone, PartialEq)]
@@ -219,115 +220,6 @@ fn read_files(kind: SourceKind, dir: &Path, opts: &Options) -> Result<ImageFiles
     }
 }
 
-/// The pose source chosen for a bag.
-enum PoseSource {
-    Topic(String, Kind),
-    Tf,
-}
-
-fn topic_list(stats: &[TopicStats], keep: impl Fn(&TopicStats) -> bool) -> TopicList {
-    TopicList(
-        stats
-            .iter()
-            .filter(|s| keep(s))
-            .map(|s| TopicInfo {
-                name: s.name.clone(),
-                type_name: s.type_name.clone(),
-                count: s.count,
-            })
-            .collect(),
-    )
-}
-
-fn kind_of(s: &TopicStats) -> Option<Kind> {
-    Kind::of(&s.type_name)
-}
-
-fn choose_image_topic(
-    path: &Path,
-    stats: &[TopicStats],
-    opts: &Options,
-) -> Result<(String, Kind), RobotError> {
-    if let Some(t) = &opts.image_topic {
-        return match stats.iter().find(|s| &s.name == t).and_then(kind_of) {
-            Some(k) if k.is_image() => Ok((t.clone(), k)),
-            _ => Err(RobotError::UnusableTopic {
-                path: path.to_path_buf(),
-                topic: t.clone(),
-                kind: "image",
-                topics: topic_list(stats, |_| true),
-            }),
-        };
-    }
-    let candidates: Vec<_> = stats
-        .iter()
-        .filter(|s| kind_of(s).is_some_and(Kind::is_image))
-        .collect();
-    match candidates.as_slice() {
-        [one] => Ok((one.name.clone(), kind_of(one).unwrap_or(Kind::Image))),
-        [] => Err(RobotError::NoTopic {
-            path: path.to_path_buf(),
-            kind: "image",
-            topics: topic_list(stats, |_| true),
-        }),
-        _ => Err(RobotError::AmbiguousTopic {
-            path: path.to_path_buf(),
-            kind: "image",
-            candidates: topic_list(stats, |s| kind_of(s).is_some_and(Kind::is_image)),
-        }),
-    }
-}
-
-fn choose_pose_source(
-    path: &Path,
-    stats: &[TopicStats],
-    opts: &Options,
-) -> Result<PoseSource, RobotError> {
-    let has_tf = stats
-        .iter()
-        .any(|s| s.name == "/tf" && kind_of(s) == Some(Kind::Tf));
-    if let Some(t) = &opts.pose_topic {
-        if t == "/tf" && has_tf {
-            return Ok(PoseSource::Tf);
-        }
-        return match stats.iter().find(|s| &s.name == t).and_then(kind_of) {
-            Some(k) if k.is_pose() => Ok(PoseSource::Topic(t.clone(), k)),
-            _ => Err(RobotError::UnusableTopic {
-                path: path.to_path_buf(),
-                topic: t.clone(),
-                kind: "pose",
-                topics: topic_list(stats, |_| true),
-            }),
-        };
-    }
-    let is_pose = |s: &TopicStats| kind_of(s).is_some_and(Kind::is_pose);
-    let candidates: Vec<_> = stats.iter().filter(|s| is_pose(s)).collect();
-    match candidates.as_slice() {
-        [one] => Ok(PoseSource::Topic(
-            one.name.clone(),
-            kind_of(one).unwrap_or(Kind::Odometry),
-        )),
-        [] if has_tf => Ok(PoseSource::Tf),
-        [] => Err(RobotError::NoTopic {
-            path: path.to_path_buf(),
-            kind: "pose",
-            topics: topic_list(stats, |_| true),
-        }),
-        _ => Err(RobotError::AmbiguousTopic {
-            path: path.to_path_buf(),
-            kind: "pose",
-            candidates: topic_list(stats, is_pose),
-        }),
-    }
-}
-
-fn describe_pose(source: &PoseSource, opts: &Options) -> String {
-    match source {
-        PoseSource::Topic(t, _) => t.clone(),
-        PoseSource::Tf => format!("/tf {} -> {}", opts.tf_frames.0, opts.tf_frames.1),
-    }
-}
-
 /// What the data at `path` holds (kind, topics, counts, time range) and which topics [`open`] would use.
 pub fn describe(path: &Path, opts: &Options) -> Result<Info, RobotError> {
     match detect(path, opts)? {
@@ -407,142 +299,6 @@ pub fn open(path: &Path, opts: &Options) -> Result<Frames, RobotError> {
     })
 }
 
-/// The trajectory a bag's pose source gives; bad messages skipped and counted under `skip_bad`.
-fn read_poses(
-    bag_path: &Path,
-    bag: &Bag,
-    source: &PoseSource,
-    opts: &Options,
-    skipped: &mut Skipped,
-) -> Result<Trajectory, RobotError> {
-    let topics: HashSet<String> = match source {
-        PoseSource::Topic(t, _) => [t.clone()].into(),
-        PoseSource::Tf => ["/tf".to_string(), "/tf_static".to_string()].into(),
-    };
-    let mut samples = Vec::new();
-    let mut tree = TfTree::default();
-    let mut index: std::collections::HashMap<String, u64> = Default::default();
-    for m in bag.messages(Some(topics)) {
-        let m = m?;
-        let i = index.entry(m.topic.to_string()).or_default();
-        let idx = *i;
-        *i += 1;
-        let decoded = match (source, Kind::of(&m.type_name)) {
-            (PoseSource::Topic(_, kind), _) => {
-                msgs::decode_pose(*kind, &m.data, m.wire).map(|(stamp, pose)| {
-                    samples.push(PoseSample {
-                        stamp,
-                        position: pose.translation,
-                        yaw: pose.yaw(),
-                    });
-                })
-            }
-            (PoseSource::Tf, Some(Kind::Tf)) => msgs::decode_tf(&m.data, m.wire).map(|ts| {
-                let is_static = &*m.topic == "/tf_static";
-                ts.into_iter().for_each(|t| tree.add(t, is_static));
-            }),
-            (PoseSource::Tf, _) => Ok(()),
-        };
-        if let Err(e) = decoded {
-            if !opts.skip_bad {
-                return Err(e.locate(&m.file, &m.topic, idx));
-            }
-            skipped.bad += 1;
-        }
-    }
-    match source {
-        PoseSource::Topic(..) => Ok(Trajectory::new(samples)),
-        PoseSource::Tf => {
-            // tf2 ignores a leading '/', as the transforms' frame ids have lost theirs.
-            let parent = opts.tf_frames.0.trim_start_matches('/');
-            let child = opts.tf_frames.1.trim_start_matches('/');
-            tree.trajectory(parent, child, opts.max_pose_gap)
-                .map_err(|what| RobotError::bad_file(bag_path, what))
-        }
-    }
-}
-
-struct BagFrames {
-    topic: String,
-    kind: Kind,
-    messages: MessageIter,
-    trajectory: Trajectory,
-    skip_bad: bool,
-    index: u64,
-    done: bool,
-    /// Bad pose messages skipped while reading the poses.
-    skipped_poses: u64,
-}
-
-impl BagFrames {
-    fn new(path: &Path, bag: Bag, opts: &Options) -> Result<Self, RobotError> {
-        // A named image topic and pose topic need no first pass.
-        let stats = if opts.image_topic.is_some() && opts.pose_topic.is_some() {
-            None
-        } else {
-            Some(bag.stats()?)
-        };
-        let (topic, kind, source) = match &stats {
-            Some(stats) => {
-                let (t, k) = choose_image_topic(path, stats, opts)?;
-                (t, k, choose_pose_source(path, stats, opts)?)
-            }
-            None => {
-                let t = opts.image_topic.clone().unwrap_or_default();
-                let p = opts.pose_topic.clone().unwrap_or_default();
-                named_sources(path, &bag, t, p)?
-            }
-        };
-        let mut skipped = Skipped::default();
-        let trajectory = read_poses(path, &bag, &source, opts, &mut skipped)?;
-        let messages = bag.messages(Some([topic.clone()].into()));
-        Ok(BagFrames {
-            topic,
-            kind,
-            messages,
-            trajectory,
-            skip_bad: opts.skip_bad,
-            index: 0,
-            done: false,
-            skipped_poses: skipped.bad,
-        })
-    }
-}
-
-/// The kinds of named topics, from the first message of each (no pass over the whole bag).
-fn named_sources(
-    path: &Path,
-    bag: &Bag,
-    image: String,
-    pose: String,
-) -> Result<(String, Kind, PoseSource), RobotError> {
-    let type_of = |topic: &str| -> Result<Option<Kind>, RobotError> {
-        let mut it = bag.messages(Some([topic.to_string()].into()));
-        Ok(match it.next().transpose()? {
-            Some(m) => Kind::of(&m.type_name),
-            None => None,
-        })
-    };
-    let unusable = |topic: String, kind| -> Result<_, RobotError> {
-        Err(RobotError::UnusableTopic {
-            path: path.to_path_buf(),
-            topic,
-            kind,
-            topics: topic_list(&bag.stats()?, |_| true),
-        })
-    };
-    let image_kind = match type_of(&image)? {
-        Some(k) if k.is_image() => k,
-        _ => return unusable(image, "image"),
-    };
-    let source = match type_of(&pose)? {
-        Some(Kind::Tf) if pose == "/tf" => PoseSource::Tf,
-        Some(k) if k.is_pose() => PoseSource::Topic(pose, k),
-        _ => return unusable(pose, "pose"),
-    };
-    Ok((image, image_kind, source))
-}
-
 enum Inner {
     Bag(BagFrames),
     Files {
@@ -609,45 +365,6 @@ impl Iterator for Frames {
                     b.done = true;
                 }
                 next
-            }
-        }
-    }
-}
-
-impl BagFrames {
-    fn next_frame(&mut self, gap: f64, skipped: &mut Skipped) -> Option<Result<Frame, RobotError>> {
-        loop {
-            let m = match self.messages.next()? {
-                Ok(m) => m,
-                Err(e) => return Some(Err(e)),
-            };
-            let index = self.index;
-            self.index += 1;
-            // The stamp first: an image without a pose is not decoded at all.
-            let placed = msgs::image_stamp(&m.data, m.wire)
-                .map(|s| (s, self.trajectory.interpolate(s, gap)));
-            let decoded = match placed {
-                Ok((_, Err(reason))) => {
-                    skipped.count(reason);
-                    continue;
-                }
-                Ok((_, Ok(pose))) => {
-                    msgs::decode_image(self.kind, &m.data, m.wire).map(|d| (d, pose))
-                }
-                Err(e) => Err(e),
-            };
-            match decoded {
-                Ok(((stamp, img), (position, yaw))) => {
-                    return Some(Ok(Frame {
-                        stamp,
-                        position,
-                        yaw,
-                        name: format!("{}#{index}", self.topic),
-                        image: FrameImage::Decoded(img),
-                    }))
-                }
-                Err(_) if self.skip_bad => skipped.bad += 1,
-                Err(e) => return Some(Err(e.locate(&m.file, &self.topic, index))),
             }
         }
     }

@@ -1,0 +1,158 @@
+//! The frames of a bag: the poses read first, then the image topic streamed message by message.
+
+use std::collections::{HashMap, HashSet};
+use std::path::Path;
+
+use super::bag::{Bag, MessageIter};
+use super::error::RobotError;
+use super::msgs::{self, Kind};
+use super::select::{choose_image_topic, choose_pose_source, named_sources, PoseSource};
+use super::tf::TfTree;
+use super::trajectory::{PoseSample, Trajectory};
+use super::{Frame, FrameImage, Options, Skipped};
+
+/// The trajectory a bag's pose source gives; bad messages skipped and counted under `skip_bad`.
+fn read_poses(
+    bag_path: &Path,
+    bag: &Bag,
+    source: &PoseSource,
+    opts: &Options,
+    skipped: &mut Skipped,
+) -> Result<Trajectory, RobotError> {
+    let topics: HashSet<String> = match source {
+        PoseSource::Topic(t, _) => [t.clone()].into(),
+        PoseSource::Tf => ["/tf".to_string(), "/tf_static".to_string()].into(),
+    };
+    let mut samples = Vec::new();
+    let mut tree = TfTree::default();
+    let mut index: HashMap<String, u64> = HashMap::new();
+    for m in bag.messages(Some(topics)) {
+        let m = m?;
+        let i = index.entry(m.topic.to_string()).or_default();
+        let idx = *i;
+        *i += 1;
+        let decoded = match (source, Kind::of(&m.type_name)) {
+            (PoseSource::Topic(_, kind), _) => {
+                msgs::decode_pose(*kind, &m.data, m.wire).map(|(stamp, pose)| {
+                    samples.push(PoseSample {
+                        stamp,
+                        position: pose.translation,
+                        yaw: pose.yaw(),
+                    });
+                })
+            }
+            (PoseSource::Tf, Some(Kind::Tf)) => msgs::decode_tf(&m.data, m.wire).map(|ts| {
+                let is_static = &*m.topic == "/tf_static";
+                ts.into_iter().for_each(|t| tree.add(t, is_static));
+            }),
+            (PoseSource::Tf, _) => Ok(()),
+        };
+        if let Err(e) = decoded {
+            if !opts.skip_bad {
+                return Err(e.locate(&m.file, &m.topic, idx));
+            }
+            skipped.bad += 1;
+        }
+    }
+    match source {
+        PoseSource::Topic(..) => Ok(Trajectory::new(samples)),
+        PoseSource::Tf => {
+            // tf2 ignores a leading '/', as the transforms' frame ids have lost theirs.
+            let parent = opts.tf_frames.0.trim_start_matches('/');
+            let child = opts.tf_frames.1.trim_start_matches('/');
+            tree.trajectory(parent, child, opts.max_pose_gap)
+                .map_err(|what| RobotError::bad_file(bag_path, what))
+        }
+    }
+}
+
+pub(super) struct BagFrames {
+    topic: String,
+    kind: Kind,
+    messages: MessageIter,
+    pub(super) trajectory: Trajectory,
+    skip_bad: bool,
+    index: u64,
+    /// Set once the stream has ended or failed.
+    pub(super) done: bool,
+    /// Bad pose messages skipped while reading the poses.
+    pub(super) skipped_poses: u64,
+}
+
+impl BagFrames {
+    pub(super) fn new(path: &Path, bag: Bag, opts: &Options) -> Result<Self, RobotError> {
+        // A named image topic and pose topic need no first pass.
+        let stats = if opts.image_topic.is_some() && opts.pose_topic.is_some() {
+            None
+        } else {
+            Some(bag.stats()?)
+        };
+        let (topic, kind, source) = match &stats {
+            Some(stats) => {
+                let (t, k) = choose_image_topic(path, stats, opts)?;
+                (t, k, choose_pose_source(path, stats, opts)?)
+            }
+            None => {
+                let t = opts.image_topic.clone().unwrap_or_default();
+                let p = opts.pose_topic.clone().unwrap_or_default();
+                named_sources(path, &bag, t, p)?
+            }
+        };
+        let mut skipped = Skipped::default();
+        let trajectory = read_poses(path, &bag, &source, opts, &mut skipped)?;
+        let messages = bag.messages(Some([topic.clone()].into()));
+        Ok(BagFrames {
+            topic,
+            kind,
+            messages,
+            trajectory,
+            skip_bad: opts.skip_bad,
+            index: 0,
+            done: false,
+            skipped_poses: skipped.bad,
+        })
+    }
+}
+
+impl BagFrames {
+    pub(super) fn next_frame(
+        &mut self,
+        gap: f64,
+        skipped: &mut Skipped,
+    ) -> Option<Result<Frame, RobotError>> {
+        loop {
+            let m = match self.messages.next()? {
+                Ok(m) => m,
+                Err(e) => return Some(Err(e)),
+            };
+            let index = self.index;
+            self.index += 1;
+            // The stamp first: an image without a pose is not decoded at all.
+            let placed = msgs::image_stamp(&m.data, m.wire)
+                .map(|s| (s, self.trajectory.interpolate(s, gap)));
+            let decoded = match placed {
+                Ok((_, Err(reason))) => {
+                    skipped.count(reason);
+                    continue;
+                }
+                Ok((_, Ok(pose))) => {
+                    msgs::decode_image(self.kind, &m.data, m.wire).map(|d| (d, pose))
+                }
+                Err(e) => Err(e),
+            };
+            match decoded {
+                Ok(((stamp, img), (position, yaw))) => {
+                    return Some(Ok(Frame {
+                        stamp,
+                        position,
+                        yaw,
+                        name: format!("{}#{index}", self.topic),
+                        image: FrameImage::Decoded(img),
+                    }))
+                }
+                Err(_) if self.skip_bad => skipped.bad += 1,
+                Err(e) => return Some(Err(e.locate(&m.file, &self.topic, index))),
+            }
+        }
+    }
+}

@@ -1,0 +1,157 @@
+//! Which topics of a bag give the images and the poses: the named ones, else the only one of a
+//! suitable type; several or none is an error listing the candidates or the bag's topics.
+//!
+//! Pose topics are Odometry, PoseStamped and PoseWithCovarianceStamped; `/tf` is used when none
+//! exists (a bag with odometry nearly always has `/tf` too, which would make every choice ambiguous).
+
+use std::path::Path;
+
+use super::bag::{Bag, TopicStats};
+use super::error::{RobotError, TopicInfo, TopicList};
+use super::msgs::Kind;
+use super::Options;
+
+/// The pose source chosen for a bag.
+pub(super) enum PoseSource {
+    /// A pose topic and its kind.
+    Topic(String, Kind),
+    /// `/tf` and `/tf_static`, composed between `Options::tf_frames`.
+    Tf,
+}
+
+pub(super) fn topic_list(stats: &[TopicStats], keep: impl Fn(&TopicStats) -> bool) -> TopicList {
+    TopicList(
+        stats
+            .iter()
+            .filter(|s| keep(s))
+            .map(|s| TopicInfo {
+                name: s.name.clone(),
+                type_name: s.type_name.clone(),
+                count: s.count,
+            })
+            .collect(),
+    )
+}
+
+pub(super) fn kind_of(s: &TopicStats) -> Option<Kind> {
+    Kind::of(&s.type_name)
+}
+
+pub(super) fn choose_image_topic(
+    path: &Path,
+    stats: &[TopicStats],
+    opts: &Options,
+) -> Result<(String, Kind), RobotError> {
+    if let Some(t) = &opts.image_topic {
+        return match stats.iter().find(|s| &s.name == t).and_then(kind_of) {
+            Some(k) if k.is_image() => Ok((t.clone(), k)),
+            _ => Err(RobotError::UnusableTopic {
+                path: path.to_path_buf(),
+                topic: t.clone(),
+                kind: "image",
+                topics: topic_list(stats, |_| true),
+            }),
+        };
+    }
+    let candidates: Vec<_> = stats
+        .iter()
+        .filter(|s| kind_of(s).is_some_and(Kind::is_image))
+        .collect();
+    match candidates.as_slice() {
+        [one] => Ok((one.name.clone(), kind_of(one).unwrap_or(Kind::Image))),
+        [] => Err(RobotError::NoTopic {
+            path: path.to_path_buf(),
+            kind: "image",
+            topics: topic_list(stats, |_| true),
+        }),
+        _ => Err(RobotError::AmbiguousTopic {
+            path: path.to_path_buf(),
+            kind: "image",
+            candidates: topic_list(stats, |s| kind_of(s).is_some_and(Kind::is_image)),
+        }),
+    }
+}
+
+pub(super) fn choose_pose_source(
+    path: &Path,
+    stats: &[TopicStats],
+    opts: &Options,
+) -> Result<PoseSource, RobotError> {
+    let has_tf = stats
+        .iter()
+        .any(|s| s.name == "/tf" && kind_of(s) == Some(Kind::Tf));
+    if let Some(t) = &opts.pose_topic {
+        if t == "/tf" && has_tf {
+            return Ok(PoseSource::Tf);
+        }
+        return match stats.iter().find(|s| &s.name == t).and_then(kind_of) {
+            Some(k) if k.is_pose() => Ok(PoseSource::Topic(t.clone(), k)),
+            _ => Err(RobotError::UnusableTopic {
+                path: path.to_path_buf(),
+                topic: t.clone(),
+                kind: "pose",
+                topics: topic_list(stats, |_| true),
+            }),
+        };
+    }
+    let is_pose = |s: &TopicStats| kind_of(s).is_some_and(Kind::is_pose);
+    let candidates: Vec<_> = stats.iter().filter(|s| is_pose(s)).collect();
+    match candidates.as_slice() {
+        [one] => Ok(PoseSource::Topic(
+            one.name.clone(),
+            kind_of(one).unwrap_or(Kind::Odometry),
+        )),
+        [] if has_tf => Ok(PoseSource::Tf),
+        [] => Err(RobotError::NoTopic {
+            path: path.to_path_buf(),
+            kind: "pose",
+            topics: topic_list(stats, |_| true),
+        }),
+        _ => Err(RobotError::AmbiguousTopic {
+            path: path.to_path_buf(),
+            kind: "pose",
+            candidates: topic_list(stats, is_pose),
+        }),
+    }
+}
+
+pub(super) fn describe_pose(source: &PoseSource, opts: &Options) -> String {
+    match source {
+        PoseSource::Topic(t, _) => t.clone(),
+        PoseSource::Tf => format!("/tf {} -> {}", opts.tf_frames.0, opts.tf_frames.1),
+    }
+}
+
+/// The kinds of named topics, from the first message of each (no pass over the whole bag).
+pub(super) fn named_sources(
+    path: &Path,
+    bag: &Bag,
+    image: String,
+    pose: String,
+) -> Result<(String, Kind, PoseSource), RobotError> {
+    let type_of = |topic: &str| -> Result<Option<Kind>, RobotError> {
+        let mut it = bag.messages(Some([topic.to_string()].into()));
+        Ok(match it.next().transpose()? {
+            Some(m) => Kind::of(&m.type_name),
+            None => None,
+        })
+    };
+    let unusable = |topic: String, kind| -> Result<_, RobotError> {
+        Err(RobotError::UnusableTopic {
+            path: path.to_path_buf(),
+            topic,
+            kind,
+            topics: topic_list(&bag.stats()?, |_| true),
+        })
+    };
+    let image_kind = match type_of(&image)? {
+        Some(k) if k.is_image() => k,
+        _ => return unusable(image, "image"),
+    };
+    let source = match type_of(&pose)? {
+        Some(Kind::Tf) if pose == "/tf" => PoseSource::Tf,
+        Some(k) if k.is_pose() => PoseSource::Topic(pose, k),
+        _ => return unusable(pose, "pose"),
+    };
+    Ok((image, image_kind, source))
+}
