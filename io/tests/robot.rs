@@ -431,6 +431,27 @@ fn an_image_smaller_than_its_encoding_needs_is_refused_or_skipped() {
 }
 
 #[test]
+fn frames_stream_before_a_bad_message_is_reached() {
+    // The stream decodes one message at a time: frame #0 comes out before #1 fails.
+    let bad = fixtures().join("ros2_bad");
+    let mut frames = open(&bad, &opts("/camera/short", "/pose")).unwrap();
+    assert_eq!(frames.next().unwrap().unwrap().name, "/camera/short#0");
+    assert!(frames.next().unwrap().is_err());
+    assert!(frames.next().is_none());
+}
+
+#[test]
+fn a_truncated_db3_is_bad_input() {
+    let bytes = std::fs::read(fixtures().join("ros2_db3/ros2_db3.db3")).unwrap();
+    for cut in [100, bytes.len() / 2] {
+        let (_dir, path) = temp_copy("cut.db3", &bytes[..cut]);
+        let err = read_all(&path, &opts("/camera/rgb", "/odom")).unwrap_err();
+        assert!(err.is_bad_input(), "cut at {cut}: {err}");
+        assert_eq!(file_error(&err).0, path);
+    }
+}
+
+#[test]
 fn a_message_that_does_not_decode_is_refused_or_skipped() {
     let bad = fixtures().join("ros2_bad");
     let err = read_all(&bad, &opts("/camera/garbage", "/pose")).unwrap_err();
