@@ -341,6 +341,15 @@ fn describe_shows_kind_topics_counts_and_time_range() {
     assert_eq!(info.kind, SourceKind::Ros1Bag);
     assert_eq!(info.image_topic.as_deref(), Some("/camera/bgr"));
     assert_eq!(info.pose_source.as_deref(), Some("/tf odom -> base_link"));
+    // The same topics and counts from the SQL tables and passes over the messages (rosbags writes
+    // no MCAP Statistics record; the `mcap` package's files, lz4.mcap and images_only.mcap, are
+    // counted from their summary).
+    let counts = |bag: &str| -> Vec<(String, u64)> {
+        let info = describe(&fixtures().join(bag), &Options::default()).unwrap();
+        info.topics.into_iter().map(|t| (t.name, t.count)).collect()
+    };
+    assert_eq!(counts("ros2_mcap"), counts("ros2_db3"));
+    assert_eq!(counts("ros1.bag"), counts("ros2_db3"));
     let info = describe(&fixtures().join("ros2_split"), &Options::default()).unwrap();
     assert_eq!(info.files.len(), 2);
     assert_eq!(info.topics.iter().map(|t| t.count).sum::<u64>(), 27);

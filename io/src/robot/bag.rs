@@ -61,7 +61,8 @@ impl Bag {
         }))
     }
 
-    /// Every topic with its type, count and log-time range (by SQL for .db3, else by a pass over the messages).
+    /// Every topic with its type, count and log-time range: by SQL for .db3, from the summary for
+    /// .mcap when it has one, else by a pass over the messages.
     pub(crate) fn stats(&self) -> Result<Vec<TopicStats>, RobotError> {
         let mut by_topic: BTreeMap<String, TopicStats> = BTreeMap::new();
         let mut add = |s: TopicStats| {
@@ -83,6 +84,12 @@ impl Bag {
             if *storage == Storage::Sqlite {
                 ros2::db3_stats(path)?.into_iter().for_each(&mut add);
                 continue;
+            }
+            if *storage == Storage::Mcap {
+                if let Some(stats) = mcap_file::summary_stats(path)? {
+                    stats.into_iter().for_each(&mut add);
+                    continue;
+                }
             }
             let one = Bag {
                 files: vec![(*storage, path.clone())],

@@ -10,17 +10,20 @@
 //! by the bytes the file has left. It yields chunks whole (its own chunk decompression loops
 //! forever on some corrupt lz4 chunks): [`super::chunk`] decompresses them, and `mcap::parse_record`
 //! parses the records inside. One chunk (rosbag2 writes about 1 MiB) is held at a time.
+//!
+//! The topics and counts come from the summary section (its Channel and Statistics records, found
+//! through the footer) when the file has one, so describing a bag does not read its messages.
 
 use std::collections::{HashMap, HashSet};
 use std::fs::File;
-use std::io::Read;
+use std::io::{Read, Seek, SeekFrom};
 use std::path::{Path, PathBuf};
 use std::rc::Rc;
 
 use mcap::records::{op, Record};
 use mcap::sans_io::{LinearReadEvent, LinearReader, LinearReaderOptions};
 
-use super::bag::{MessageIter, RawMessage};
+use super::bag::{MessageIter, RawMessage, TopicStats};
 use super::chunk;
 use super::error::RobotError;
 use super::wire::Wire;
@@ -237,4 +240,80 @@ impl Tables {
         }
         Ok(None)
     }
+}
+
+/// The records of `buf` (opcode, body), until the first one that does not fit.
+fn records(mut buf: &[u8]) -> impl Iterator<Item = (u8, &[u8])> {
+    std::iter::from_fn(move || {
+        let (&opcode, rest) = buf.split_first()?;
+        let (len, rest) = rest.split_first_chunk::<8>()?;
+        let len = usize::try_from(u64::from_le_bytes(*len)).ok()?;
+        let body = rest.get(..len)?;
+        buf = &rest[len..];
+        Some((opcode, body))
+    })
+}
+
+/// Topics, counts and the log-time range from the summary section; `None` when the file has no
+/// usable summary (then the caller counts messages in a pass).
+pub(crate) fn summary_stats(path: &Path) -> Result<Option<Vec<TopicStats>>, RobotError> {
+    // Footer record (opcode, length 20, summary_start, summary_offset_start, crc) + end magic.
+    const TAIL: u64 = 1 + 8 + 20 + 8;
+    let mut file = File::open(path).map_err(|e| RobotError::io(path, e))?;
+    let len = file.metadata().map_err(|e| RobotError::io(path, e))?.len();
+    if len < TAIL + 8 {
+        return Ok(None);
+    }
+    let mut read_at = |from: u64, n: u64| -> Result<Vec<u8>, RobotError> {
+        let mut buf = vec![0; n as usize];
+        file.seek(SeekFrom::Start(from))
+            .and_then(|_| file.read_exact(&mut buf))
+            .map_err(|e| RobotError::io(path, e))?;
+        Ok(buf)
+    };
+    let tail = read_at(len - TAIL, TAIL)?;
+    if tail[0] != op::FOOTER || tail[1..9] != 20u64.to_le_bytes() || tail[29..] != *mcap::MAGIC {
+        return Ok(None);
+    }
+    let summary_start = u64::from_le_bytes(tail[9..17].try_into().unwrap_or_default());
+    if summary_start == 0 || summary_start >= len - TAIL {
+        return Ok(None);
+    }
+    let summary = read_at(summary_start, len - TAIL - summary_start)?;
+    let mut schemas = HashMap::new();
+    let mut channels = Vec::new();
+    let mut stats = None;
+    for (opcode, body) in records(&summary) {
+        match mcap::parse_record(opcode, body) {
+            Ok(Record::Schema { header, .. }) => {
+                schemas.insert(header.id, header.name);
+            }
+            Ok(Record::Channel(c)) => channels.push(c),
+            Ok(Record::Statistics(s)) => stats = Some(s),
+            Ok(_) => {}
+            Err(_) => return Ok(None),
+        }
+    }
+    let Some(stats) = stats else {
+        return Ok(None);
+    };
+    let range = (stats.message_start_time, stats.message_end_time);
+    Ok(Some(
+        channels
+            .into_iter()
+            .map(|c| {
+                let count = stats
+                    .channel_message_counts
+                    .get(&c.id)
+                    .copied()
+                    .unwrap_or(0);
+                TopicStats {
+                    name: c.topic,
+                    type_name: schemas.get(&c.schema_id).cloned().unwrap_or_default(),
+                    count,
+                    log_range: (count > 0).then_some(range),
+                }
+            })
+            .collect(),
+    ))
 }
