@@ -350,6 +350,7 @@ fn describe_shows_kind_topics_counts_and_time_range() {
     };
     assert_eq!(counts("ros2_mcap"), counts("ros2_db3"));
     assert_eq!(counts("ros1.bag"), counts("ros2_db3"));
+    assert_eq!(counts("lz4.mcap"), counts("ros2_split"));
     let info = describe(&fixtures().join("ros2_split"), &Options::default()).unwrap();
     assert_eq!(info.files.len(), 2);
     assert_eq!(info.topics.iter().map(|t| t.count).sum::<u64>(), 27);
