@@ -39,7 +39,6 @@ pub use error::{MessageAt, RobotError, TopicInfo, TopicList};
 pub use trajectory::{
     read_kitti_poses, read_tum_trajectory, Pose, PoseSample, SkipReason, Trajectory,
 };
-pub use wire::Wire;
 
 use bag::{Bag, Storage};
 use bag_frames::BagFrames;
