@@ -23,6 +23,8 @@ pub mod mapfile;
 pub mod paths;
 /// Progress bars and status lines on stderr, only on a terminal.
 pub mod progress;
+/// Robot data as streams of posed camera frames: ROS 1 and ROS 2 bags, TUM RGB-D, KITTI, trajectories.
+pub mod robot;
 /// A deterministic safetensors writer (sorted header, byte-identical for equal inputs).
 pub mod safetensors_file;
 /// Ctrl-C as a request to stop and save; file-size limits as write errors.

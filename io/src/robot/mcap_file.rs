@@ -1,0 +1,319 @@
+//! MCAP files (rosbag2's default storage since Iron), streamed record by record.
+//!
+//! ```text
+//! file   = magic record* magic;  record = opcode u8, length u64, body
+//! Chunk  = start u64, end u64, uncompressed_size u64, crc u32, compression string, records (u64 + bytes)
+//! inside a chunk: the same records (Schema, Channel, Message) one after another
+//! ```
+//!
+//! The `mcap` crate's sans-io reader splits the file into records, fed in reads this module bounds
+//! by the bytes the file has left. It yields chunks whole (its own chunk decompression loops
+//! forever on some corrupt lz4 chunks): [`super::chunk`] decompresses them, and `mcap::parse_record`
+//! parses the records inside. One chunk (rosbag2 writes about 1 MiB) is held at a time.
+//!
+//! The topics and counts come from the summary section (its Channel and Statistics records, found
+//! through the footer) when the file has one, so describing a bag does not read its messages.
+
+use std::collections::{HashMap, HashSet};
+use std::fs::File;
+use std::io::{Read, Seek, SeekFrom};
+use std::path::{Path, PathBuf};
+use std::rc::Rc;
+
+use mcap::records::{op, Record};
+use mcap::sans_io::{LinearReadEvent, LinearReader, LinearReaderOptions};
+
+use super::bag::{MessageIter, RawMessage, TopicStats};
+use super::chunk;
+use super::error::RobotError;
+use super::wire::Wire;
+
+/// The largest record accepted: well above any camera image (a 4K bgra8 frame is 33 MB) and a bound
+/// on what a corrupt length can make the reader reserve.
+const RECORD_LIMIT: usize = 256 << 20;
+
+/// Reads from the file in pieces of at least this size.
+const READ_SIZE: usize = 1 << 16;
+
+struct Channel {
+    topic: Rc<str>,
+    type_name: Rc<str>,
+    wire: Option<Wire>,
+    encoding: String,
+}
+
+/// What the records so far declared, and which topics are wanted.
+struct Tables {
+    path: PathBuf,
+    file_rc: Rc<Path>,
+    want: Option<HashSet<String>>,
+    schemas: HashMap<u16, Rc<str>>,
+    channels: HashMap<u16, Channel>,
+}
+
+struct Scan {
+    tables: Tables,
+    file: File,
+    remaining: u64,
+    reader: LinearReader,
+    /// The current chunk's decompressed records, and the position in them.
+    chunk: Vec<u8>,
+    chunk_pos: usize,
+    done: bool,
+}
+
+/// All messages of the MCAP file at `path` (those of the `want` topics only, if given), in file order.
+pub(crate) fn messages(
+    path: &Path,
+    want: Option<HashSet<String>>,
+) -> Result<MessageIter, RobotError> {
+    let file = File::open(path).map_err(|e| RobotError::io(path, e))?;
+    let remaining = file.metadata().map_err(|e| RobotError::io(path, e))?.len();
+    let options = LinearReaderOptions::default()
+        .with_record_length_limit(RECORD_LIMIT)
+        .with_emit_chunks(true);
+    let mut scan = Scan {
+        tables: Tables {
+            path: path.to_path_buf(),
+            file_rc: path.into(),
+            want,
+            schemas: HashMap::new(),
+            channels: HashMap::new(),
+        },
+        file,
+        remaining,
+        reader: LinearReader::new_with_options(options),
+        chunk: Vec::new(),
+        chunk_pos: 0,
+        done: false,
+    };
+    Ok(Box::new(std::iter::from_fn(move || {
+        if scan.done {
+            return None;
+        }
+        let next = scan.next_message();
+        if !matches!(next, Some(Ok(_))) {
+            scan.done = true;
+        }
+        next
+    })))
+}
+
+impl Tables {
+    fn bad(&self, what: impl std::fmt::Display) -> RobotError {
+        RobotError::bad_file(&self.path, format!("not a readable MCAP file: {what}"))
+    }
+}
+
+impl Scan {
+    fn next_message(&mut self) -> Option<Result<RawMessage, RobotError>> {
+        loop {
+            if self.chunk_pos < self.chunk.len() {
+                let chunk = std::mem::take(&mut self.chunk);
+                let next = self.chunk_record(&chunk);
+                self.chunk = chunk;
+                match next {
+                    Ok(Some(m)) => return Some(Ok(m)),
+                    Ok(None) => continue,
+                    Err(e) => return Some(Err(e)),
+                }
+            }
+            let event = match self.reader.next_event()? {
+                Ok(e) => e,
+                Err(e) => return Some(Err(self.tables.bad(e))),
+            };
+            let (opcode, data) = match event {
+                LinearReadEvent::ReadRequest(need) => {
+                    // The hint comes from lengths in the file: never reserve more than it has left.
+                    let left = usize::try_from(self.remaining).unwrap_or(usize::MAX);
+                    let buf = self.reader.insert(need.max(READ_SIZE).min(left));
+                    let read = match self.file.read(buf) {
+                        Ok(r) => r,
+                        Err(e) => return Some(Err(RobotError::io(&self.tables.path, e))),
+                    };
+                    self.remaining = self.remaining.saturating_sub(read as u64);
+                    self.reader.notify_read(read);
+                    continue;
+                }
+                LinearReadEvent::Record { opcode, data } => (opcode, data),
+            };
+            let record = match mcap::parse_record(opcode, data) {
+                Ok(r) => r,
+                Err(e) => return Some(Err(self.tables.bad(e))),
+            };
+            if let Record::Chunk { header, data } = record {
+                match chunk::decompress(&header.compression, &data, header.uncompressed_size) {
+                    Ok(records) => {
+                        self.chunk = records;
+                        self.chunk_pos = 0;
+                    }
+                    Err(e) => return Some(Err(self.tables.bad(format!("chunk: {e}")))),
+                }
+                continue;
+            }
+            match self.tables.record(record) {
+                Ok(Some(m)) => return Some(Ok(m)),
+                Ok(None) => {}
+                Err(e) => return Some(Err(e)),
+            }
+        }
+    }
+
+    /// The next record of the current chunk: a message (if its topic is wanted) or nothing.
+    fn chunk_record(&mut self, chunk: &[u8]) -> Result<Option<RawMessage>, RobotError> {
+        let at = self.chunk_pos;
+        let rest = &chunk[at..];
+        let parsed = rest.split_first().and_then(|(&opcode, rest)| {
+            let (len, rest) = rest.split_first_chunk::<8>()?;
+            let len = usize::try_from(u64::from_le_bytes(*len)).ok()?;
+            Some((opcode, rest.get(..len)?))
+        });
+        let Some((opcode, body)) = parsed else {
+            self.chunk_pos = chunk.len();
+            let what = format!("chunk: record at {at} of its data is cut short");
+            return Err(self.tables.bad(what));
+        };
+        self.chunk_pos = at + 9 + body.len();
+        if opcode == op::CHUNK {
+            return Err(self.tables.bad("chunk inside a chunk"));
+        }
+        let record = mcap::parse_record(opcode, body).map_err(|e| self.tables.bad(e))?;
+        self.tables.record(record)
+    }
+}
+
+impl Tables {
+    /// Keeps schemas and channels; a message of a wanted topic is returned.
+    fn record(&mut self, record: Record) -> Result<Option<RawMessage>, RobotError> {
+        match record {
+            Record::Schema { header, .. } => {
+                self.schemas.insert(header.id, header.name.into());
+            }
+            Record::Channel(c) => {
+                let type_name = self
+                    .schemas
+                    .get(&c.schema_id)
+                    .cloned()
+                    .unwrap_or_else(|| "".into());
+                let wire = match c.message_encoding.as_str() {
+                    "cdr" => Some(Wire::Cdr),
+                    "ros1" => Some(Wire::Ros1),
+                    _ => None,
+                };
+                let channel = Channel {
+                    topic: c.topic.into(),
+                    type_name,
+                    wire,
+                    encoding: c.message_encoding,
+                };
+                self.channels.insert(c.id, channel);
+            }
+            Record::Message { header, data } => {
+                let Some(ch) = self.channels.get(&header.channel_id) else {
+                    return Err(self.bad(format!(
+                        "message on channel {}, never declared",
+                        header.channel_id
+                    )));
+                };
+                if self.want.as_ref().is_some_and(|w| !w.contains(&*ch.topic)) {
+                    return Ok(None);
+                }
+                let Some(wire) = ch.wire else {
+                    return Err(RobotError::bad_file(
+                        &self.path,
+                        format!(
+                            "topic {} has message encoding {:?} (cdr and ros1 are known)",
+                            ch.topic, ch.encoding
+                        ),
+                    ));
+                };
+                return Ok(Some(RawMessage {
+                    topic: ch.topic.clone(),
+                    type_name: ch.type_name.clone(),
+                    wire,
+                    log_time: header.log_time,
+                    data: data.into_owned(),
+                    file: self.file_rc.clone(),
+                }));
+            }
+            _ => {}
+        }
+        Ok(None)
+    }
+}
+
+/// The records of `buf` (opcode, body), until the first one that does not fit.
+fn records(mut buf: &[u8]) -> impl Iterator<Item = (u8, &[u8])> {
+    std::iter::from_fn(move || {
+        let (&opcode, rest) = buf.split_first()?;
+        let (len, rest) = rest.split_first_chunk::<8>()?;
+        let len = usize::try_from(u64::from_le_bytes(*len)).ok()?;
+        let body = rest.get(..len)?;
+        buf = &rest[len..];
+        Some((opcode, body))
+    })
+}
+
+/// Topics, counts and the log-time range from the summary section; `None` when the file has no
+/// usable summary (then the caller counts messages in a pass).
+pub(crate) fn summary_stats(path: &Path) -> Result<Option<Vec<TopicStats>>, RobotError> {
+    // Footer record (opcode, length 20, summary_start, summary_offset_start, crc) + end magic.
+    const TAIL: u64 = 1 + 8 + 20 + 8;
+    let mut file = File::open(path).map_err(|e| RobotError::io(path, e))?;
+    let len = file.metadata().map_err(|e| RobotError::io(path, e))?.len();
+    if len < TAIL + 8 {
+        return Ok(None);
+    }
+    let mut read_at = |from: u64, n: u64| -> Result<Vec<u8>, RobotError> {
+        let mut buf = vec![0; n as usize];
+        file.seek(SeekFrom::Start(from))
+            .and_then(|_| file.read_exact(&mut buf))
+            .map_err(|e| RobotError::io(path, e))?;
+        Ok(buf)
+    };
+    let tail = read_at(len - TAIL, TAIL)?;
+    if tail[0] != op::FOOTER || tail[1..9] != 20u64.to_le_bytes() || tail[29..] != *mcap::MAGIC {
+        return Ok(None);
+    }
+    let summary_start = u64::from_le_bytes(tail[9..17].try_into().unwrap_or_default());
+    if summary_start == 0 || summary_start >= len - TAIL {
+        return Ok(None);
+    }
+    let summary = read_at(summary_start, len - TAIL - summary_start)?;
+    let mut schemas = HashMap::new();
+    let mut channels = Vec::new();
+    let mut stats = None;
+    for (opcode, body) in records(&summary) {
+        match mcap::parse_record(opcode, body) {
+            Ok(Record::Schema { header, .. }) => {
+                schemas.insert(header.id, header.name);
+            }
+            Ok(Record::Channel(c)) => channels.push(c),
+            Ok(Record::Statistics(s)) => stats = Some(s),
+            Ok(_) => {}
+            Err(_) => return Ok(None),
+        }
+    }
+    let Some(stats) = stats else {
+        return Ok(None);
+    };
+    let range = (stats.message_start_time, stats.message_end_time);
+    Ok(Some(
+        channels
+            .into_iter()
+            .map(|c| {
+                let count = stats
+                    .channel_message_counts
+                    .get(&c.id)
+                    .copied()
+                    .unwrap_or(0);
+                TopicStats {
+                    name: c.topic,
+                    type_name: schemas.get(&c.schema_id).cloned().unwrap_or_default(),
+                    count,
+                    log_range: (count > 0).then_some(range),
+                }
+            })
+            .collect(),
+    ))
+}
