@@ -25,6 +25,13 @@
 //!
 //! The winner search uses a uniform grid of cell side λ (see `grid.rs`), so a step costs the same
 //! whatever the map's size.
+//!
+//! Every stored value stays finite for any finite input. Eqs. (3), (4) and (6) are computed in f32,
+//! which overflows only for features near f32::MAX (|v − c| can reach 2 · f32::MAX ≈ 6.8e38). A
+//! component whose f32 result is not finite is recomputed in f64, where these sums cannot overflow,
+//! and saturated to ±f32::MAX, the nearest finite value; every other component keeps its f32 result
+//! bit for bit. An overflowing D in Eq. (5) is +∞, which is ≥ τ as the true D is, so habituation
+//! still decides correctly.
 
 use crate::grid::Grid;
 use crate::{Error, Params};
@@ -131,7 +138,8 @@ impl Map {
 
     /// One mapping step with input position `s` (n coordinates) and features `v` (m components):
     /// Eqs. (1)–(6), see the module docs. A wrong length or a non-finite value is an error and leaves
-    /// the map unchanged.
+    /// the map unchanged. Any finite input is accepted and keeps c and δ finite: a component whose
+    /// Eq. (3), (4) or (6) would overflow f32 (features near ±f32::MAX) saturates at ±f32::MAX.
     pub fn step(&mut self, s: &[f64], v: &[f32]) -> Result<Step, Error> {
         check_input("input position", s, self.n)?;
         check_input("input features", v, self.m)?;
@@ -201,7 +209,13 @@ impl Map {
                 self.c.reserve(m);
                 for (i, &x) in v.iter().enumerate() {
                     let cl = self.c[l * m + i];
-                    self.c.push(g * cl + (1.0 - g) * x);
+                    let c = g * cl + (1.0 - g) * x;
+                    self.c.push(if c.is_finite() {
+                        c
+                    } else {
+                        // Rounding can push a blend of two values near f32::MAX past it.
+                        saturate(f64::from(g) * f64::from(cl) + f64::from(1.0 - g) * f64::from(x))
+                    });
                 }
             }
             _ => self.c.extend_from_slice(v),
@@ -238,8 +252,13 @@ impl Map {
         let delta = &mut self.delta[range];
         for (((c, d), u), &x) in c.iter_mut().zip(delta).zip(u).zip(v) {
             let diff = x - *c; // v − c_j(k), before Eq. (4) moves c_j
-            *c += alpha * diff; // Eq. (4)
-            *d += rate * (diff.abs() - *d); // Eq. (6)
+            let next_c = *c + alpha * diff; // Eq. (4)
+            let next_d = *d + rate * (diff.abs() - *d); // Eq. (6)
+            (*c, *d) = if next_c.is_finite() && next_d.is_finite() {
+                (next_c, next_d)
+            } else {
+                consolidate_wide(*c, *d, x, alpha, rate)
+            };
             *u = x;
         }
         self.has_last[j] = true;
@@ -531,6 +550,23 @@ fn check_parts_values<T: Copy + Into<f64>>(
         }
     }
     Ok(())
+}
+
+/// Eqs. (4) and (6) for one component in f64, for when f32 overflows: |v − c| ≤ 2 · f32::MAX and the
+/// sums stay far below f64::MAX. Returns (c_j(k+1), δ_j(k+1)) saturated to the finite f32 range.
+fn consolidate_wide(c: f32, d: f32, x: f32, alpha: f32, rate: f32) -> (f32, f32) {
+    let (c, d, x) = (f64::from(c), f64::from(d), f64::from(x));
+    let diff = x - c;
+    (
+        saturate(c + f64::from(alpha) * diff),
+        saturate(d + f64::from(rate) * (diff.abs() - d)),
+    )
+}
+
+/// The f32 nearest to `x` within the finite range: ±f32::MAX beyond it.
+fn saturate(x: f64) -> f32 {
+    let max = f64::from(f32::MAX);
+    x.clamp(-max, max) as f32
 }
 
 /// Eq. (1): Euclidean distance between positions.
