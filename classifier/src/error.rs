@@ -128,6 +128,19 @@ pub enum Error {
     #[error("invalid training configuration: {0}")]
     Config(String),
 
+    /// Training produced a non-finite loss: the learning rate is too high for the data (or the features'
+    /// scale); nothing was kept.
+    #[error("training diverged at epoch {epoch} (loss {loss}); try a lower --lr than {lr}")]
+    Diverged {
+        /// The epoch (from 0) whose starting parameters give the non-finite loss; the number of epochs when
+        /// it is the parameters after the last epoch.
+        epoch: usize,
+        /// The loss, NaN or infinite.
+        loss: f32,
+        /// The learning rate used.
+        lr: f64,
+    },
+
     /// A file could not be read or written.
     #[error("{action} {path:?}: {source}")]
     Io {
@@ -146,6 +159,19 @@ pub enum Error {
         path: PathBuf,
         /// What the safetensors parser said.
         source: safetensors::SafeTensorError,
+    },
+
+    /// A tensor in a file holds a NaN or an infinity, as a model whose training diverged would.
+    #[error("{path:?}: tensor {key:?} holds the non-finite value {value} at index {index}")]
+    NonFiniteTensor {
+        /// The file.
+        path: PathBuf,
+        /// The tensor name.
+        key: String,
+        /// Index of the first non-finite value in the flattened tensor.
+        index: usize,
+        /// The value.
+        value: f32,
     },
 
     /// A safetensors file without a tensor that must be there.

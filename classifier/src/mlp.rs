@@ -144,7 +144,9 @@ impl PlaceModel {
     }
 
     /// [`PlaceModel::train`], calling `on_epoch(epoch, loss)` after each epoch with the training loss of the
-    /// parameters that epoch started from (epochs count from 0).
+    /// parameters that epoch started from (epochs count from 0). Training whose loss becomes NaN or infinite
+    /// (or whose final parameters are not finite) stops with [`Error::Diverged`]: a model that diverged is
+    /// never returned.
     pub fn train_with_progress<S: AsRef<str>>(
         features: &[f32],
         labels: &[S],
@@ -190,8 +192,7 @@ impl PlaceModel {
             Some(s) => s.apply(features),
             None => features.to_vec(),
         };
-        let mlp = fit(&inputs, &targets, m, classes.len(), config, on_epoch)
-            .during("training the place MLP")?;
+        let mlp = fit(&inputs, &targets, m, classes.len(), config, on_epoch)?;
         Ok(Self {
             mlp,
             classes,
@@ -289,18 +290,6 @@ impl PlaceModel {
             tensors.push(("standardize.mean", vec![s.mean.len()], f32_bytes(&s.mean)));
             tensors.push(("standardize.std", vec![s.std.len()], f32_bytes(&s.std)));
         }
-        let views = tensors
-            .iter()
-            .map(|(name, shape, bytes)| {
-                let view = safetensors::tensor::TensorView::new(
-                    safetensors::Dtype::F32,
-                    shape.clone(),
-                    bytes,
-                )
-                .expect("shape and byte count agree by construction");
-                (*name, view)
-            })
-            .collect::<Vec<_>>();
         let metadata = [
             ("format", FORMAT.to_string()),
             ("format_version", FORMAT_VERSION.to_string()),
@@ -315,6 +304,18 @@ impl PlaceModel {
         .into_iter()
         .map(|(k, v)| (k.to_string(), v))
         .collect();
+        let views = tensors
+            .iter()
+            .map(|(name, shape, bytes)| {
+                let view = safetensors::tensor::TensorView::new(
+                    safetensors::Dtype::F32,
+                    shape.clone(),
+                    bytes,
+                )
+                .expect("shape and byte count agree by construction");
+                (*name, view)
+            })
+            .collect::<Vec<_>>();
         let bytes =
             safetensors::serialize(views, Some(metadata)).map_err(|source| Error::SafeTensors {
                 path: path.to_path_buf(),
@@ -475,7 +476,7 @@ impl Standardization {
     }
 }
 
-/// Initializes and trains the network on prepared inputs.
+/// Initializes and trains the network on prepared inputs; [`Error::Diverged`] as soon as a loss is not finite.
 fn fit(
     inputs: &[f32],
     targets: &[u32],
@@ -483,7 +484,53 @@ fn fit(
     classes: usize,
     config: &TrainConfig,
     on_epoch: &mut dyn FnMut(usize, f32),
-) -> candle_core::Result<Mlp> {
+) -> Result<Mlp, Error> {
+    let diverged = |epoch, loss| Error::Diverged {
+        epoch,
+        loss,
+        lr: config.lr,
+    };
+    let during = "training the place MLP";
+    let (mlp, x, y, mut optimizer) = setup(inputs, targets, m, classes, config).during(during)?;
+    let loss_of = |mlp: &Mlp| candle_nn::loss::cross_entropy(&mlp.forward(&x)?, &y);
+    for epoch in 0..config.epochs {
+        let loss = loss_of(&mlp).during(during)?;
+        let value = loss.to_scalar::<f32>().during(during)?;
+        if !value.is_finite() {
+            return Err(diverged(epoch, value));
+        }
+        optimizer.backward_step(&loss).during(during)?;
+        on_epoch(epoch, value);
+    }
+    // The last step's parameters have no loss yet. An infinite weight can still leave the loss finite (a
+    // bias of −∞), so the weights are checked too.
+    let loss = loss_of(&mlp)
+        .and_then(|l| l.to_scalar::<f32>())
+        .during(during)?;
+    let weights_finite = mlp.tensors().iter().try_fold(true, |ok, (_, t)| {
+        let values = t.flatten_all()?.to_vec1::<f32>()?;
+        candle_core::Result::Ok(ok && values.iter().all(|v| v.is_finite()))
+    });
+    if !(loss.is_finite() && weights_finite.during(during)?) {
+        return Err(diverged(config.epochs, loss));
+    }
+    // The trained tensors still belong to the optimizer's variables; detach them from the autograd graph.
+    let detach = |l: &Linear| Linear::new(l.weight().detach(), l.bias().map(Tensor::detach));
+    Ok(Mlp {
+        hidden: detach(&mlp.hidden),
+        output: detach(&mlp.output),
+    })
+}
+
+/// The initial network (its tensors are the optimizer's variables), the inputs and targets as tensors, and
+/// the optimizer.
+fn setup(
+    inputs: &[f32],
+    targets: &[u32],
+    m: usize,
+    classes: usize,
+    config: &TrainConfig,
+) -> candle_core::Result<(Mlp, Tensor, Tensor, AdamW)> {
     let device = Device::Cpu;
     let n = targets.len();
     let mut rng = SplitMix64(config.seed);
@@ -501,20 +548,10 @@ fn fit(
         weight_decay: 0.0,
         ..ParamsAdamW::default()
     };
-    let mut optimizer = AdamW::new(vec![w1, b1, w2, b2], params)?;
+    let optimizer = AdamW::new(vec![w1, b1, w2, b2], params)?;
     let x = Tensor::from_slice(inputs, (n, m), &device)?;
     let y = Tensor::from_slice(targets, n, &device)?;
-    for epoch in 0..config.epochs {
-        let loss = candle_nn::loss::cross_entropy(&mlp.forward(&x)?, &y)?;
-        optimizer.backward_step(&loss)?;
-        on_epoch(epoch, loss.to_scalar::<f32>()?);
-    }
-    // The trained tensors still belong to the optimizer's variables; detach them from the autograd graph.
-    let detach = |l: &Linear| Linear::new(l.weight().detach(), l.bias().map(Tensor::detach));
-    Ok(Mlp {
-        hidden: detach(&mlp.hidden),
-        output: detach(&mlp.output),
-    })
+    Ok((mlp, x, y, optimizer))
 }
 
 /// SplitMix64 (Steele, Lea & Flood 2014): a tiny generator whose stream is fixed by its seed alone, so the
@@ -929,6 +966,77 @@ mod tests {
         assert_eq!(model.class_index("b").unwrap(), 1);
         let err = model.class_index("kitchen").unwrap_err().to_string();
         assert!(err.contains("kitchen") && err.contains("\"a\""), "{err}");
+    }
+
+    #[test]
+    fn diverged_training_is_an_error_naming_the_epoch() {
+        let (features, labels) = blobs(1);
+        for epochs in [1, 300] {
+            let config = TrainConfig {
+                lr: 1e30,
+                epochs,
+                ..config(0)
+            };
+            let mut last = None;
+            let err =
+                PlaceModel::train_with_progress(&features, &labels, 5, &config, &mut |e, _| {
+                    last = Some(e)
+                })
+                .unwrap_err();
+            let Error::Diverged { epoch, loss, lr } = err else {
+                panic!("{err}");
+            };
+            assert!(!loss.is_finite() && lr == 1e30, "{err}");
+            // Every epoch before the diverged one was reported; with one epoch, the parameters after it
+            // (epoch 1) are the ones that diverged.
+            assert_eq!(last.map_or(0, |e| e + 1), epoch, "{err}");
+            assert!(epoch <= epochs);
+            let text = err.to_string();
+            assert!(
+                text.contains(&format!("diverged at epoch {epoch} (loss {loss})"))
+                    && text.contains("lower --lr"),
+                "{text}"
+            );
+        }
+    }
+
+    #[test]
+    fn load_refuses_non_finite_tensors() {
+        let dir = tempfile::tempdir().unwrap();
+        let (features, labels) = blobs(1);
+        let model = PlaceModel::train(&features, &labels, 5, &config(0)).unwrap();
+        let output = model.mlp.output.weight();
+        let mut values = output.flatten_all().unwrap().to_vec1::<f32>().unwrap();
+        values[4] = f32::NAN;
+        let weight = Tensor::from_vec(values, output.dims(), &Device::Cpu).unwrap();
+        let nan_weight = PlaceModel {
+            mlp: Mlp {
+                hidden: model.mlp.hidden.clone(),
+                output: Linear::new(weight, model.mlp.output.bias().cloned()),
+            },
+            ..model.clone()
+        };
+        let mut mean = model.normalization.clone().unwrap();
+        mean.mean[2] = f32::INFINITY;
+        let inf_mean = PlaceModel {
+            normalization: Some(mean),
+            ..model.clone()
+        };
+        for (model, key, index, name) in [
+            (nan_weight, "output.weight", 4, "nan.safetensors"),
+            (inf_mean, "standardize.mean", 2, "inf.safetensors"),
+        ] {
+            let path = dir.path().join(name);
+            model.save(&path).unwrap();
+            let err = PlaceModel::load(&path).unwrap_err();
+            assert!(
+                matches!(&err, Error::NonFiniteTensor { path: p, key: k, index: i, .. }
+                    if p == &path && k == key && *i == index),
+                "{err}"
+            );
+            let text = err.to_string();
+            assert!(text.contains(name) && text.contains(key), "{text}");
+        }
     }
 
     #[test]

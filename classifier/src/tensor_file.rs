@@ -50,7 +50,21 @@ pub(crate) fn load_float(
             got: format!("{:?} {:?}", view.dtype(), view.shape()),
         });
     }
-    view.load(&Device::Cpu)
+    let tensor = view
+        .load(&Device::Cpu)
         .and_then(|t| t.to_dtype(DType::F32))
-        .during("loading a tensor")
+        .during("loading a tensor")?;
+    let values = tensor
+        .flatten_all()
+        .and_then(|t| t.to_vec1::<f32>())
+        .during("loading a tensor")?;
+    if let Some(index) = values.iter().position(|v| !v.is_finite()) {
+        return Err(Error::NonFiniteTensor {
+            path: path.to_path_buf(),
+            key: key.to_string(),
+            index,
+            value: values[index],
+        });
+    }
+    Ok(tensor)
 }
