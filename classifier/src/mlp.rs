@@ -16,7 +16,7 @@
 //! U(−1/√fan_in, 1/√fan_in), by a SplitMix64 generator seeded from [`TrainConfig::seed`], so a seed and a
 //! training set fix the model bit for bit. Classes are the distinct labels in sorted order.
 
-use std::collections::BTreeSet;
+use std::collections::{BTreeMap, BTreeSet};
 use std::io::Write;
 use std::path::{Path, PathBuf};
 
@@ -271,8 +271,8 @@ impl PlaceModel {
 
     /// Writes the model as one safetensors file: the layers under PyTorch-style names (`hidden.weight`, …),
     /// the standardization as `standardize.mean`/`standardize.std`, and in the header's `__metadata__` the
-    /// format tag and version, class names (a JSON array), and dimensions. The file is written next to `path`
-    /// and renamed over it, so a reader never sees half a model.
+    /// format tag and version, class names (a JSON array), and dimensions. The same model always gives the same
+    /// bytes. The file is written next to `path` and renamed over it, so a reader never sees half a model.
     pub fn save(&self, path: &Path) -> Result<(), Error> {
         let mut tensors: Vec<(&str, Vec<usize>, Vec<u8>)> = Vec::new();
         let mut push = |name: &'static str, t: &Tensor| -> Result<(), Error> {
@@ -290,7 +290,7 @@ impl PlaceModel {
             tensors.push(("standardize.mean", vec![s.mean.len()], f32_bytes(&s.mean)));
             tensors.push(("standardize.std", vec![s.std.len()], f32_bytes(&s.std)));
         }
-        let metadata = [
+        let metadata: BTreeMap<String, String> = [
             ("format", FORMAT.to_string()),
             ("format_version", FORMAT_VERSION.to_string()),
             (
@@ -304,23 +304,7 @@ impl PlaceModel {
         .into_iter()
         .map(|(k, v)| (k.to_string(), v))
         .collect();
-        let views = tensors
-            .iter()
-            .map(|(name, shape, bytes)| {
-                let view = safetensors::tensor::TensorView::new(
-                    safetensors::Dtype::F32,
-                    shape.clone(),
-                    bytes,
-                )
-                .expect("shape and byte count agree by construction");
-                (*name, view)
-            })
-            .collect::<Vec<_>>();
-        let bytes =
-            safetensors::serialize(views, Some(metadata)).map_err(|source| Error::SafeTensors {
-                path: path.to_path_buf(),
-                source,
-            })?;
+        let bytes = tensor_file::serialize(&tensors, &metadata);
         write_atomically(path, &bytes)
     }
 
@@ -1037,6 +1021,28 @@ mod tests {
             let text = err.to_string();
             assert!(text.contains(name) && text.contains(key), "{text}");
         }
+    }
+
+    #[test]
+    fn saving_is_deterministic() {
+        let dir = tempfile::tempdir().unwrap();
+        let (features, labels) = blobs(1);
+        let a = PlaceModel::train(&features, &labels, 5, &config(3)).unwrap();
+        let b = PlaceModel::train(&features, &labels, 5, &config(3)).unwrap();
+        let paths: Vec<PathBuf> = ["a1", "a2", "b"]
+            .iter()
+            .map(|n| dir.path().join(format!("{n}.safetensors")))
+            .collect();
+        a.save(&paths[0]).unwrap();
+        a.save(&paths[1]).unwrap();
+        b.save(&paths[2]).unwrap();
+        let bytes: Vec<Vec<u8>> = paths.iter().map(|p| std::fs::read(p).unwrap()).collect();
+        // `assert!` rather than `assert_eq!`: a failure would print two files' bytes.
+        assert!(bytes[0] == bytes[1], "the same model saved twice differs");
+        assert!(
+            bytes[0] == bytes[2],
+            "two trainings with the same seed differ"
+        );
     }
 
     #[test]
