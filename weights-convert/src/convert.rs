@@ -4,6 +4,7 @@ use std::fs::File;
 use std::path::Path;
 
 use crate::pth::{looks_like_pth, read_pth_with_format, read_up_to, PthFormat};
+use crate::safetensors_io::check_key;
 use crate::{read_safetensors_info, write_safetensors, Error, TensorInfo};
 
 /// What [`convert`] did.
@@ -30,7 +31,8 @@ pub fn matches_prefix(key: &str, prefix: &str) -> bool {
 }
 
 /// Converts a `.pth` state_dict to safetensors with its keys unchanged, leaving out the keys under any of the
-/// `drop` prefixes (see [`matches_prefix`]). The output is written atomically.
+/// `drop` prefixes (see [`matches_prefix`]). The output is written atomically. A kept key that safetensors
+/// reserves (`__metadata__`) is refused with [`Error::ReservedKey`] naming `input`; dropping it is allowed.
 pub fn convert(input: &Path, output: &Path, drop: &[String]) -> Result<ConvertSummary, Error> {
     let (tensors, format) = read_pth_with_format(input)?;
     let (dropped, kept): (Vec<_>, Vec<_>) = tensors
@@ -41,6 +43,10 @@ pub fn convert(input: &Path, output: &Path, drop: &[String]) -> Result<ConvertSu
         .filter(|p| !dropped.iter().any(|t| matches_prefix(&t.name, p)))
         .cloned()
         .collect();
+    // Checked here too so that the error names the checkpoint the key comes from.
+    for t in &kept {
+        check_key(&t.name, input)?;
+    }
     write_safetensors(&kept, output)?;
     let bytes = std::fs::metadata(output)
         .map_err(|e| Error::io(output, "reading metadata of", e))?

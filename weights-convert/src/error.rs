@@ -87,6 +87,18 @@ pub enum Error {
         /// The underlying error.
         source: zip::result::ZipError,
     },
+    /// A state_dict key that a safetensors file cannot hold as a tensor name: `__metadata__` is the header's
+    /// metadata entry, and Python's `safetensors` refuses a file where it names a tensor.
+    #[error(
+        "{path:?}: key {key:?} is reserved by the safetensors format (its header's metadata entry) and \
+         cannot name a tensor; leave it out with --drop {key}"
+    )]
+    ReservedKey {
+        /// The file the key comes from (the `.pth` input, or the output for [`crate::write_safetensors`]).
+        path: PathBuf,
+        /// The key.
+        key: String,
+    },
     /// A safetensors file is malformed, or a tensor cannot be written to one.
     #[error("{path:?}: safetensors: {reason}")]
     Safetensors {

@@ -98,11 +98,27 @@ pub fn read_safetensors_info(path: &Path) -> Result<Vec<TensorInfo>, Error> {
     Ok(infos.into_iter().map(|(_, info)| info).collect())
 }
 
+/// The header key of a safetensors file's metadata, which no tensor may be named.
+const METADATA_KEY: &str = "__metadata__";
+
+/// Refuses a tensor name that a safetensors header reserves, naming `path`, the file it comes from.
+pub(crate) fn check_key(name: &str, path: &Path) -> Result<(), Error> {
+    if name == METADATA_KEY {
+        return Err(Error::ReservedKey {
+            path: path.into(),
+            key: name.into(),
+        });
+    }
+    Ok(())
+}
+
 /// Writes the tensors to a safetensors file: to a temporary file in the output's folder, flushed to disk, then
-/// renamed over `output`, so that `output` is either absent, its previous content, or complete.
+/// renamed over `output`, so that `output` is either absent, its previous content, or complete. A tensor named
+/// `__metadata__` is refused ([`Error::ReservedKey`]): the format reserves that key.
 pub fn write_safetensors(tensors: &[TensorData], output: &Path) -> Result<(), Error> {
     let mut names = std::collections::HashSet::new();
     for t in tensors {
+        check_key(&t.name, output)?;
         if !names.insert(t.name.as_str()) {
             return Err(Error::Safetensors {
                 path: output.into(),

@@ -8,7 +8,7 @@ use std::path::{Path, PathBuf};
 use std::alloc::{GlobalAlloc, Layout, System};
 use std::sync::atomic::{AtomicUsize, Ordering};
 
-use topomap_weights::{read_pth, read_pth_bytes, Error};
+use topomap_weights::{convert, read_pth, read_pth_bytes, Error};
 
 /// Records the largest single allocation of this test binary, so the tests can show that no count read from a
 /// hostile file turned into an allocation.
@@ -197,6 +197,36 @@ fn the_hand_built_files_are_valid() {
         assert_eq!(t[0].data, floats(&[2.0, 4.0]), "{name}");
     }
     assert_no_large_allocation();
+}
+
+#[test]
+fn a_reserved_safetensors_key_is_refused() {
+    // `__metadata__` is the safetensors header's metadata entry: written as a tensor name, it makes a file
+    // that Python's safetensors refuses to open.
+    let dir = tempfile::tempdir().unwrap();
+    let main = state_dict_pickle("__metadata__", 2, 0, &[2], &[1]);
+    let data = floats(&[1.0, 2.0]);
+    for (name, bytes) in [
+        ("l.pth", legacy(&main, 2, &data)),
+        ("z.pth", zip(&main, &[("0", &data)])),
+    ] {
+        let input = write(dir.path(), name, &bytes);
+        let output = dir.path().join(format!("{name}.safetensors"));
+        let err = convert(&input, &output, &[]).unwrap_err();
+        assert!(
+            matches!(&err, Error::ReservedKey { path, key } if path == &input && key == "__metadata__"),
+            "{name}: {err}"
+        );
+        let text = err.to_string();
+        assert!(
+            text.contains(name) && text.contains("\"__metadata__\" is reserved"),
+            "{text}"
+        );
+        assert!(!output.exists(), "{name}: nothing written");
+        // Dropping the key converts the rest (here: nothing).
+        let summary = convert(&input, &output, &["__metadata__".to_string()]).unwrap();
+        assert_eq!((summary.written, summary.dropped.len()), (0, 1));
+    }
 }
 
 #[test]

@@ -86,6 +86,19 @@ fn inconsistent_tensors_are_not_written() {
 }
 
 #[test]
+fn a_reserved_key_is_not_written() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("t.safetensors");
+    let reserved = [tensor("__metadata__", Dtype::U8, &[1], vec![1])];
+    let err = write_safetensors(&reserved, &out).unwrap_err();
+    assert!(
+        matches!(&err, Error::ReservedKey { key, .. } if key == "__metadata__"),
+        "{err}"
+    );
+    assert_eq!(std::fs::read_dir(dir.path()).unwrap().count(), 0);
+}
+
+#[test]
 fn malformed_headers_are_errors() {
     let dir = tempfile::tempdir().unwrap();
     let f32_entry = |offsets: &str| {
