@@ -130,6 +130,39 @@ pub enum Error {
 }
 
 impl Error {
+    /// Whether the error is a problem of the input's content (its format, structure or values: the user's
+    /// file is wrong, exit 2) rather than a failure of the environment (exit 1): an operating-system error
+    /// reading or writing (full disk, `ulimit -f`, read-only or missing folder, permissions), or a failed
+    /// download. An [`Error::Io`] or an [`Error::Zip`] I/O error counts as bad input only when its kind is
+    /// `InvalidData` or `UnexpectedEof`: reading a corrupt or truncated input (e.g. a zip entry whose deflate
+    /// stream is broken) reports it that way.
+    pub fn is_bad_input(&self) -> bool {
+        let corrupt = |e: &std::io::Error| {
+            matches!(
+                e.kind(),
+                std::io::ErrorKind::InvalidData | std::io::ErrorKind::UnexpectedEof
+            )
+        };
+        match self {
+            Error::Io { source, .. } => corrupt(source),
+            Error::Zip {
+                source: zip::result::ZipError::Io(e),
+                ..
+            } => corrupt(e),
+            Error::Format { .. }
+            | Error::Pickle { .. }
+            | Error::ForbiddenGlobal { .. }
+            | Error::Limit { .. }
+            | Error::Structure { .. }
+            | Error::Storage { .. }
+            | Error::Zip { .. }
+            | Error::ReservedKey { .. }
+            | Error::Safetensors { .. } => true,
+            // The server's or network's failure, or a checksum that does not match what was received.
+            Error::Download { .. } | Error::Checksum { .. } => false,
+        }
+    }
+
     pub(crate) fn io(
         path: impl Into<PathBuf>,
         action: &'static str,
@@ -139,6 +172,70 @@ impl Error {
             path: path.into(),
             action,
             source,
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use std::io::ErrorKind;
+
+    use super::Error;
+
+    #[test]
+    fn io_failures_are_not_bad_input() {
+        for kind in [
+            ErrorKind::StorageFull,
+            ErrorKind::FileTooLarge,
+            ErrorKind::ReadOnlyFilesystem,
+            ErrorKind::PermissionDenied,
+            ErrorKind::NotFound,
+            ErrorKind::Interrupted,
+        ] {
+            let err = Error::io("out.safetensors", "writing", kind.into());
+            assert!(!err.is_bad_input(), "{kind:?}: {err}");
+            let zip = Error::Zip {
+                path: "in.pth".into(),
+                source: zip::result::ZipError::Io(kind.into()),
+            };
+            assert!(!zip.is_bad_input(), "{kind:?}: {zip}");
+        }
+        let download = Error::Download {
+            url: "https://example.org/w.pth".into(),
+            reason: "status 503".into(),
+        };
+        assert!(!download.is_bad_input());
+    }
+
+    #[test]
+    fn content_problems_are_bad_input() {
+        let path = || "in.pth".into();
+        for err in [
+            Error::Format {
+                path: path(),
+                reason: "empty file".into(),
+            },
+            Error::Structure {
+                path: path(),
+                key: "w".into(),
+                reason: "not a tensor".into(),
+            },
+            Error::ReservedKey {
+                path: path(),
+                key: "__metadata__".into(),
+            },
+            Error::Zip {
+                path: path(),
+                source: zip::result::ZipError::InvalidArchive("no end of central directory".into()),
+            },
+            Error::io(path(), "reading data.pkl of", ErrorKind::InvalidData.into()),
+            Error::io(
+                path(),
+                "reading a storage of",
+                ErrorKind::UnexpectedEof.into(),
+            ),
+        ] {
+            assert!(err.is_bad_input(), "{err}");
         }
     }
 }

@@ -217,6 +217,7 @@ fn a_reserved_safetensors_key_is_refused() {
             matches!(&err, Error::ReservedKey { path, key } if path == &input && key == "__metadata__"),
             "{name}: {err}"
         );
+        assert!(err.is_bad_input(), "{err}");
         let text = err.to_string();
         assert!(
             text.contains(name) && text.contains("\"__metadata__\" is reserved"),

@@ -95,7 +95,24 @@ fn a_reserved_key_is_not_written() {
         matches!(&err, Error::ReservedKey { key, .. } if key == "__metadata__"),
         "{err}"
     );
+    assert!(err.is_bad_input());
     assert_eq!(std::fs::read_dir(dir.path()).unwrap().count(), 0);
+}
+
+#[test]
+fn output_failures_are_io_errors_not_bad_input() {
+    // A folder that is a regular file fails like a read-only or missing one would, even for root.
+    let dir = tempfile::tempdir().unwrap();
+    let not_a_folder = dir.path().join("file");
+    std::fs::write(&not_a_folder, b"").unwrap();
+    let out = not_a_folder.join("t.safetensors");
+    let err = write_safetensors(&[tensor("w", Dtype::U8, &[1], vec![1])], &out).unwrap_err();
+    assert!(matches!(err, Error::Io { .. }), "{err}");
+    assert!(!err.is_bad_input(), "{err}");
+    // A file that is not safetensors is bad input.
+    let bad = header_file(dir.path(), "[]", 0);
+    let err = read_safetensors_info(&bad).unwrap_err();
+    assert!(err.is_bad_input(), "{err}");
 }
 
 #[test]
