@@ -27,10 +27,10 @@
 //! whatever the map's size.
 //!
 //! Every stored value stays finite for any finite input. Eqs. (3), (4) and (6) are computed in f32,
-//! which overflows only for features near f32::MAX (|v − c| can reach 2 · f32::MAX ≈ 6.8e38). A
-//! component whose f32 result is not finite is recomputed in f64, where these sums cannot overflow,
-//! and saturated to ±f32::MAX, the nearest finite value; every other component keeps its f32 result
-//! bit for bit. An overflowing D in Eq. (5) is +∞, which is ≥ τ as the true D is, so habituation
+//! which overflows only for features near f32::MAX (|v − c| can reach 2 · f32::MAX ≈ 6.8e38; below
+//! f32::MAX / 4 ≈ 8.5e37 in every |v_i| and |c_ji| it cannot). A component whose f32 result is not
+//! finite is recomputed in f64, where these sums cannot overflow, and saturated to ±f32::MAX, the
+//! nearest finite value; every other component keeps its f32 result bit for bit. An overflowing D in Eq. (5) is +∞, which is ≥ τ as the true D is, so habituation
 //! still decides correctly.
 
 use crate::grid::Grid;
@@ -56,6 +56,11 @@ pub struct Map {
     grid: Grid,
     /// Scratch list of (node, distance) within λ, kept to avoid an allocation per step.
     near: Vec<(usize, f64)>,
+    /// Whether some input or loaded c held a component beyond [`NO_OVERFLOW`]; from then on Eqs. (4) and
+    /// (6) check for overflow. Until then every c_j component lies within it (c_j is a blend of inputs),
+    /// so the plain f32 loop cannot overflow. Both loops give the same values wherever f32 does not
+    /// overflow, so the flag changes only the speed, never a result.
+    wide: bool,
 }
 
 /// What one step did.
@@ -133,6 +138,7 @@ impl Map {
             steps: 0,
             grid: Grid::new(params.lambda, position_dims),
             near: Vec::new(),
+            wide: false,
         })
     }
 
@@ -144,6 +150,7 @@ impl Map {
         check_input("input position", s, self.n)?;
         check_input("input features", v, self.m)?;
         self.steps += 1;
+        self.wide |= beyond_no_overflow(v);
 
         let mut near = std::mem::take(&mut self.near);
         self.within_lambda(s, &mut near);
@@ -250,16 +257,25 @@ impl Map {
         let rate = alpha * beta;
         let c = &mut self.c[range.clone()];
         let delta = &mut self.delta[range];
-        for (((c, d), u), &x) in c.iter_mut().zip(delta).zip(u).zip(v) {
-            let diff = x - *c; // v − c_j(k), before Eq. (4) moves c_j
-            let next_c = *c + alpha * diff; // Eq. (4)
-            let next_d = *d + rate * (diff.abs() - *d); // Eq. (6)
-            (*c, *d) = if next_c.is_finite() && next_d.is_finite() {
-                (next_c, next_d)
-            } else {
-                consolidate_wide(*c, *d, x, alpha, rate)
-            };
-            *u = x;
+        if self.wide {
+            for (((c, d), u), &x) in c.iter_mut().zip(delta).zip(u).zip(v) {
+                let diff = x - *c;
+                let next_c = *c + alpha * diff;
+                let next_d = *d + rate * (diff.abs() - *d);
+                (*c, *d) = if next_c.is_finite() && next_d.is_finite() {
+                    (next_c, next_d)
+                } else {
+                    consolidate_wide(*c, *d, x, alpha, rate)
+                };
+                *u = x;
+            }
+        } else {
+            for (((c, d), u), &x) in c.iter_mut().zip(delta).zip(u).zip(v) {
+                let diff = x - *c; // v − c_j(k), before Eq. (4) moves c_j
+                *c += alpha * diff; // Eq. (4)
+                *d += rate * (diff.abs() - *d); // Eq. (6)
+                *u = x;
+            }
         }
         self.has_last[j] = true;
         true
@@ -499,6 +515,7 @@ impl Map {
         map.edge_count = edges.len();
         map.last_visited = last_visited;
         map.steps = steps;
+        map.wide = beyond_no_overflow(&map.c);
         Ok(map)
     }
 }
@@ -550,6 +567,15 @@ fn check_parts_values<T: Copy + Into<f64>>(
         }
     }
     Ok(())
+}
+
+/// While every |v_i| and |c_ji| is at most this, Eqs. (4) and (6) cannot overflow f32: |v − c| ≤ f32::MAX / 2,
+/// c_j moves between c_j and v, and δ_j between δ_j (≤ f32::MAX) and |v − c|.
+const NO_OVERFLOW: f32 = f32::MAX / 4.0;
+
+/// Whether some |x_i| exceeds [`NO_OVERFLOW`]; branchless, so that it vectorizes.
+fn beyond_no_overflow(x: &[f32]) -> bool {
+    x.iter().fold(false, |big, x| big | (x.abs() > NO_OVERFLOW))
 }
 
 /// Eqs. (4) and (6) for one component in f64, for when f32 overflows: |v − c| ≤ 2 · f32::MAX and the
