@@ -16,7 +16,7 @@
 //! U(−1/√fan_in, 1/√fan_in), by a SplitMix64 generator seeded from [`TrainConfig::seed`], so a seed and a
 //! training set fix the model bit for bit. Classes are the distinct labels in sorted order.
 
-use std::collections::BTreeSet;
+use std::collections::{BTreeMap, BTreeSet};
 use std::io::Write;
 use std::path::{Path, PathBuf};
 
@@ -144,7 +144,9 @@ impl PlaceModel {
     }
 
     /// [`PlaceModel::train`], calling `on_epoch(epoch, loss)` after each epoch with the training loss of the
-    /// parameters that epoch started from (epochs count from 0).
+    /// parameters that epoch started from (epochs count from 0). Training whose loss becomes NaN or infinite
+    /// (or whose final parameters are not finite) stops with [`Error::Diverged`]: a model that diverged is
+    /// never returned.
     pub fn train_with_progress<S: AsRef<str>>(
         features: &[f32],
         labels: &[S],
@@ -190,8 +192,7 @@ impl PlaceModel {
             Some(s) => s.apply(features),
             None => features.to_vec(),
         };
-        let mlp = fit(&inputs, &targets, m, classes.len(), config, on_epoch)
-            .during("training the place MLP")?;
+        let mlp = fit(&inputs, &targets, m, classes.len(), config, on_epoch)?;
         Ok(Self {
             mlp,
             classes,
@@ -270,8 +271,8 @@ impl PlaceModel {
 
     /// Writes the model as one safetensors file: the layers under PyTorch-style names (`hidden.weight`, …),
     /// the standardization as `standardize.mean`/`standardize.std`, and in the header's `__metadata__` the
-    /// format tag and version, class names (a JSON array), and dimensions. The file is written next to `path`
-    /// and renamed over it, so a reader never sees half a model.
+    /// format tag and version, class names (a JSON array), and dimensions. The same model always gives the same
+    /// bytes. The file is written next to `path` and renamed over it, so a reader never sees half a model.
     pub fn save(&self, path: &Path) -> Result<(), Error> {
         let mut tensors: Vec<(&str, Vec<usize>, Vec<u8>)> = Vec::new();
         let mut push = |name: &'static str, t: &Tensor| -> Result<(), Error> {
@@ -289,19 +290,7 @@ impl PlaceModel {
             tensors.push(("standardize.mean", vec![s.mean.len()], f32_bytes(&s.mean)));
             tensors.push(("standardize.std", vec![s.std.len()], f32_bytes(&s.std)));
         }
-        let views = tensors
-            .iter()
-            .map(|(name, shape, bytes)| {
-                let view = safetensors::tensor::TensorView::new(
-                    safetensors::Dtype::F32,
-                    shape.clone(),
-                    bytes,
-                )
-                .expect("shape and byte count agree by construction");
-                (*name, view)
-            })
-            .collect::<Vec<_>>();
-        let metadata = [
+        let metadata: BTreeMap<String, String> = [
             ("format", FORMAT.to_string()),
             ("format_version", FORMAT_VERSION.to_string()),
             (
@@ -315,11 +304,7 @@ impl PlaceModel {
         .into_iter()
         .map(|(k, v)| (k.to_string(), v))
         .collect();
-        let bytes =
-            safetensors::serialize(views, Some(metadata)).map_err(|source| Error::SafeTensors {
-                path: path.to_path_buf(),
-                source,
-            })?;
+        let bytes = tensor_file::serialize(&tensors, &metadata);
         write_atomically(path, &bytes)
     }
 
@@ -475,7 +460,7 @@ impl Standardization {
     }
 }
 
-/// Initializes and trains the network on prepared inputs.
+/// Initializes and trains the network on prepared inputs; [`Error::Diverged`] as soon as a loss is not finite.
 fn fit(
     inputs: &[f32],
     targets: &[u32],
@@ -483,7 +468,53 @@ fn fit(
     classes: usize,
     config: &TrainConfig,
     on_epoch: &mut dyn FnMut(usize, f32),
-) -> candle_core::Result<Mlp> {
+) -> Result<Mlp, Error> {
+    let diverged = |epoch, loss| Error::Diverged {
+        epoch,
+        loss,
+        lr: config.lr,
+    };
+    let during = "training the place MLP";
+    let (mlp, x, y, mut optimizer) = setup(inputs, targets, m, classes, config).during(during)?;
+    let loss_of = |mlp: &Mlp| candle_nn::loss::cross_entropy(&mlp.forward(&x)?, &y);
+    for epoch in 0..config.epochs {
+        let loss = loss_of(&mlp).during(during)?;
+        let value = loss.to_scalar::<f32>().during(during)?;
+        if !value.is_finite() {
+            return Err(diverged(epoch, value));
+        }
+        optimizer.backward_step(&loss).during(during)?;
+        on_epoch(epoch, value);
+    }
+    // The last step's parameters have no loss yet. An infinite weight can still leave the loss finite (a
+    // bias of −∞), so the weights are checked too.
+    let loss = loss_of(&mlp)
+        .and_then(|l| l.to_scalar::<f32>())
+        .during(during)?;
+    let weights_finite = mlp.tensors().iter().try_fold(true, |ok, (_, t)| {
+        let values = t.flatten_all()?.to_vec1::<f32>()?;
+        candle_core::Result::Ok(ok && values.iter().all(|v| v.is_finite()))
+    });
+    if !(loss.is_finite() && weights_finite.during(during)?) {
+        return Err(diverged(config.epochs, loss));
+    }
+    // The trained tensors still belong to the optimizer's variables; detach them from the autograd graph.
+    let detach = |l: &Linear| Linear::new(l.weight().detach(), l.bias().map(Tensor::detach));
+    Ok(Mlp {
+        hidden: detach(&mlp.hidden),
+        output: detach(&mlp.output),
+    })
+}
+
+/// The initial network (its tensors are the optimizer's variables), the inputs and targets as tensors, and
+/// the optimizer.
+fn setup(
+    inputs: &[f32],
+    targets: &[u32],
+    m: usize,
+    classes: usize,
+    config: &TrainConfig,
+) -> candle_core::Result<(Mlp, Tensor, Tensor, AdamW)> {
     let device = Device::Cpu;
     let n = targets.len();
     let mut rng = SplitMix64(config.seed);
@@ -501,20 +532,10 @@ fn fit(
         weight_decay: 0.0,
         ..ParamsAdamW::default()
     };
-    let mut optimizer = AdamW::new(vec![w1, b1, w2, b2], params)?;
+    let optimizer = AdamW::new(vec![w1, b1, w2, b2], params)?;
     let x = Tensor::from_slice(inputs, (n, m), &device)?;
     let y = Tensor::from_slice(targets, n, &device)?;
-    for epoch in 0..config.epochs {
-        let loss = candle_nn::loss::cross_entropy(&mlp.forward(&x)?, &y)?;
-        optimizer.backward_step(&loss)?;
-        on_epoch(epoch, loss.to_scalar::<f32>()?);
-    }
-    // The trained tensors still belong to the optimizer's variables; detach them from the autograd graph.
-    let detach = |l: &Linear| Linear::new(l.weight().detach(), l.bias().map(Tensor::detach));
-    Ok(Mlp {
-        hidden: detach(&mlp.hidden),
-        output: detach(&mlp.output),
-    })
+    Ok((mlp, x, y, optimizer))
 }
 
 /// SplitMix64 (Steele, Lea & Flood 2014): a tiny generator whose stream is fixed by its seed alone, so the
@@ -929,6 +950,99 @@ mod tests {
         assert_eq!(model.class_index("b").unwrap(), 1);
         let err = model.class_index("kitchen").unwrap_err().to_string();
         assert!(err.contains("kitchen") && err.contains("\"a\""), "{err}");
+    }
+
+    #[test]
+    fn diverged_training_is_an_error_naming_the_epoch() {
+        let (features, labels) = blobs(1);
+        for epochs in [1, 300] {
+            let config = TrainConfig {
+                lr: 1e30,
+                epochs,
+                ..config(0)
+            };
+            let mut last = None;
+            let err =
+                PlaceModel::train_with_progress(&features, &labels, 5, &config, &mut |e, _| {
+                    last = Some(e)
+                })
+                .unwrap_err();
+            let Error::Diverged { epoch, loss, lr } = err else {
+                panic!("{err}");
+            };
+            assert!(!loss.is_finite() && lr == 1e30, "{err}");
+            // Every epoch before the diverged one was reported; with one epoch, the parameters after it
+            // (epoch 1) are the ones that diverged.
+            assert_eq!(last.map_or(0, |e| e + 1), epoch, "{err}");
+            assert!(epoch <= epochs);
+            let text = err.to_string();
+            assert!(
+                text.contains(&format!("diverged at epoch {epoch} (loss {loss})"))
+                    && text.contains("lower --lr"),
+                "{text}"
+            );
+        }
+    }
+
+    #[test]
+    fn load_refuses_non_finite_tensors() {
+        let dir = tempfile::tempdir().unwrap();
+        let (features, labels) = blobs(1);
+        let model = PlaceModel::train(&features, &labels, 5, &config(0)).unwrap();
+        let output = model.mlp.output.weight();
+        let mut values = output.flatten_all().unwrap().to_vec1::<f32>().unwrap();
+        values[4] = f32::NAN;
+        let weight = Tensor::from_vec(values, output.dims(), &Device::Cpu).unwrap();
+        let nan_weight = PlaceModel {
+            mlp: Mlp {
+                hidden: model.mlp.hidden.clone(),
+                output: Linear::new(weight, model.mlp.output.bias().cloned()),
+            },
+            ..model.clone()
+        };
+        let mut mean = model.normalization.clone().unwrap();
+        mean.mean[2] = f32::INFINITY;
+        let inf_mean = PlaceModel {
+            normalization: Some(mean),
+            ..model.clone()
+        };
+        for (model, key, index, name) in [
+            (nan_weight, "output.weight", 4, "nan.safetensors"),
+            (inf_mean, "standardize.mean", 2, "inf.safetensors"),
+        ] {
+            let path = dir.path().join(name);
+            model.save(&path).unwrap();
+            let err = PlaceModel::load(&path).unwrap_err();
+            assert!(
+                matches!(&err, Error::NonFiniteTensor { path: p, key: k, index: i, .. }
+                    if p == &path && k == key && *i == index),
+                "{err}"
+            );
+            let text = err.to_string();
+            assert!(text.contains(name) && text.contains(key), "{text}");
+        }
+    }
+
+    #[test]
+    fn saving_is_deterministic() {
+        let dir = tempfile::tempdir().unwrap();
+        let (features, labels) = blobs(1);
+        let a = PlaceModel::train(&features, &labels, 5, &config(3)).unwrap();
+        let b = PlaceModel::train(&features, &labels, 5, &config(3)).unwrap();
+        let paths: Vec<PathBuf> = ["a1", "a2", "b"]
+            .iter()
+            .map(|n| dir.path().join(format!("{n}.safetensors")))
+            .collect();
+        a.save(&paths[0]).unwrap();
+        a.save(&paths[1]).unwrap();
+        b.save(&paths[2]).unwrap();
+        let bytes: Vec<Vec<u8>> = paths.iter().map(|p| std::fs::read(p).unwrap()).collect();
+        // `assert!` rather than `assert_eq!`: a failure would print two files' bytes.
+        assert!(bytes[0] == bytes[1], "the same model saved twice differs");
+        assert!(
+            bytes[0] == bytes[2],
+            "two trainings with the same seed differ"
+        );
     }
 
     #[test]
