@@ -187,6 +187,24 @@ fn every_bad_input_exits_2_with_one_line_naming_the_file_and_leaves_nothing() {
     std::fs::create_dir(&victim).unwrap();
     std::fs::write(victim.join("notes.txt"), "x").unwrap();
     let victim = s(&victim);
+    let zero_rows = s(&safetensors(
+        &d.join("zero.safetensors"),
+        &[("features", &[0, 2]), ("positions", &[0, 2])],
+        &[
+            ("format", "topomap-features"),
+            ("version", "1"),
+            ("images", "[]"),
+            ("labels", "{}"),
+            ("feature_names", "[]"),
+        ],
+    ));
+    let huge = s(&write(
+        d,
+        "huge.csv",
+        "x,y,f0\n9e307,0,1\n-9e307,0,1\n0,0,2\n",
+    ));
+    let huge_map = s(&d.join("huge.map"));
+    topomap(["map", "-i", &huge, "-o", &huge_map]).ok();
 
     #[rustfmt::skip]
     let cases = vec![
@@ -234,8 +252,8 @@ fn every_bad_input_exits_2_with_one_line_naming_the_file_and_leaves_nothing() {
         case("unknown label column", &["train-places", "-i", &walk, "--label", "room", "-o", &out("p.model")], &["walk.csv", "no `room` labels", "place"]),
         case("no label columns at all", &["train-places", "-i", &no_labels, "-o", &out("p.model")], &["nolabels.csv", "no `place` labels", "none"]),
         case("a single class", &["train-places", "-i", &one_class, "-o", &out("p.model")], &["oneclass.csv", "`place` labels", "\"office\"", "two classes"]),
-        case("zero epochs", &["train-places", "-i", &walk, "--epochs", "0", "-o", &out("p.model")], &["--epochs must be at least 1"]),
-        case("zero hidden units", &["train-places", "-i", &walk, "--hidden", "0", "-o", &out("p.model")], &["--hidden must be at least 1"]),
+        case("zero epochs", &["train-places", "-i", &walk, "--epochs", "0", "-o", &out("p.model")], &["--epochs 0", "at least 1"]),
+        case("zero hidden units", &["train-places", "-i", &walk, "--hidden", "0", "-o", &out("p.model")], &["--hidden 0", "at least 1"]),
         case("negative learning rate", &["train-places", "-i", &walk, "--lr=-0.1", "-o", &out("p.model")], &["--lr -0.1", "> 0"]),
         case("classify with a text model", &["classify", "--map", &walk_map, "--model", &text_input], &["notes.txt"]),
         case("classify with a map as the model", &["classify", "--map", &walk_map, "--model", &walk_map], &["walk.map"]),
@@ -265,6 +283,15 @@ fn every_bad_input_exits_2_with_one_line_naming_the_file_and_leaves_nothing() {
         case("eval topology with zero runs", &["eval", "topology", "--data", &folder, "--runs", "0"], &["--runs", "at least 1"]),
         case("eval topology on a missing folder", &["eval", "topology", "--data", &s(&d.join("nodata"))], &["nodata"]),
         case("eval topology on a folder without sequences", &["eval", "topology", "--data", &folder], &["folder"]),
+        // numeric flags beyond their ranges: no panic, abort or unbounded memory
+        case("a batch of 2^63", &["extract", "-i", &text_image, "--weights", &weights, "--batch", "9223372036854775808", "-o", &out("f.safetensors")], &["--batch 9223372036854775808", "at most 1024"]),
+        case("2^64-1 threads", &["extract", "-i", &text_image, "--weights", &weights, "--threads", "18446744073709551615", "-o", &out("f.safetensors")], &["--threads", "at most 256"]),
+        case("100000 threads", &["extract", "-i", &text_image, "--weights", &weights, "--threads", "100000", "-o", &out("f.safetensors")], &["--threads 100000", "at most 256"]),
+        case("10^8 hidden units", &["train-places", "-i", &walk, "--hidden", "100000000", "-o", &out("p.model")], &["--hidden 100000000", "at most 10000"]),
+        case("a demo of 10^9 frames", &["demo", "--frames", "1000000000", "--output", &out("report")], &["--frames 1000000000", "at most 20000"]),
+        case("localize top 10^6", &["localize", "--map", &walk_map, "-i", &walk, "--top", "1000000"], &["--top 1000000", "at most 1000"]),
+        case("a feature file of 0 frames", &["map", "-i", &zero_rows, "-o", &out("a.map")], &["zero.safetensors", "no frames"]),
+        case("plot positions at ±9e307", &["plot", "--map", &huge_map, "-o", &out("fig.svg")], &["fig.svg", "9.0e307", "1e9"]),
         // outputs that are inputs, or folders the project did not make
         case("map output = input", &["map", "-i", &walk, "-o", &walk], &["--output", "walk.csv", "is the input"]),
         case("map output = input by a hard link", &["map", "-i", &walk, "-o", &hard_link], &["walk-link.csv", "is the input"]),
@@ -422,4 +449,16 @@ fn outputs_follow_links_write_devices_in_place_and_respect_the_umask() {
         r#"set -o pipefail; "$TOPOMAP" weights inspect {weights} | head -c 10 > /dev/null"#
     ));
     assert_eq!((code, err.as_str()), (0, ""));
+}
+
+/// A map with no node (the library can write one) is drawn, not a hang.
+#[test]
+fn plot_draws_a_map_without_nodes() {
+    let dir = tempdir();
+    let empty = dir.path().join("empty.map");
+    let map = topomap_mapper::Map::new(topomap_mapper::Params::default(), 2, 3).unwrap();
+    mapfile::save(&map, &empty).unwrap();
+    let fig = dir.path().join("empty.svg");
+    topomap(["plot", "--map", &s(&empty), "-o", &s(&fig)]).ok();
+    assert!(std::fs::read_to_string(&fig).unwrap().starts_with("<svg"));
 }

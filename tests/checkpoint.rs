@@ -185,6 +185,12 @@ fn killed_at_seeded_random_points_then_resumed_equals_an_uninterrupted_run() {
         kills >= 3,
         "only {kills} of 5 kills landed before the run ended"
     );
+    // The last run may have finished before its kill landed (on a loaded machine): then the map is whole
+    // already, and resuming a finished map would feed its inputs again.
+    if header(&map).unwrap() == (total, None) {
+        assert!(std::fs::read(&map).unwrap() == f.whole);
+        return;
+    }
     let out = map_command(
         &f.inputs,
         &map,
@@ -426,4 +432,52 @@ fn a_checkpoint_at_the_end_of_its_inputs_resumes_to_the_finished_map() {
         String::from_utf8_lossy(&out.stderr)
     );
     assert!(std::fs::read(&resumed).unwrap() == std::fs::read(&finished).unwrap());
+}
+
+/// A command with nothing to save stops at the first Ctrl-C, within a second, with code 130 — even when its
+/// shell started it with SIGINT ignored, as shells start background jobs — and leaves no output behind.
+#[test]
+fn ctrl_c_ends_a_command_without_a_save_point_at_once_even_when_started_ignoring_it() {
+    let dir = common::tempdir();
+    let world = dir.path().join("world");
+    let mut cmd = Command::new(env!("CARGO_BIN_EXE_topomap"));
+    cmd.args(["demo", "--frames", "20000", "--world-only", "--write-world"])
+        .arg(&world)
+        .stderr(std::process::Stdio::piped());
+    // SAFETY: signal(2) is async-signal-safe, and the closure allocates nothing.
+    unsafe {
+        cmd.pre_exec(|| {
+            libc::signal(libc::SIGINT, libc::SIG_IGN);
+            Ok(())
+        });
+    }
+    let mut child = cmd.spawn().unwrap();
+    std::thread::sleep(std::time::Duration::from_millis(1500));
+    assert!(
+        child.try_wait().unwrap().is_none(),
+        "the demo ended before Ctrl-C"
+    );
+    let sent = std::time::Instant::now();
+    // SAFETY: kill(2) on our own child's pid.
+    assert_eq!(unsafe { libc::kill(child.id() as i32, libc::SIGINT) }, 0);
+    let status = loop {
+        if let Some(status) = child.try_wait().unwrap() {
+            break status;
+        }
+        assert!(
+            sent.elapsed().as_secs_f64() < 5.0,
+            "still running 5 s after Ctrl-C"
+        );
+        std::thread::sleep(std::time::Duration::from_millis(20));
+    };
+    assert!(
+        sent.elapsed().as_secs_f64() < 1.0,
+        "took {:?}",
+        sent.elapsed()
+    );
+    assert_eq!(status.code(), Some(130));
+    assert!(
+        !world.exists(),
+        "a half-rendered world was left at the output"
+    );
 }

@@ -17,7 +17,7 @@ pub struct InputArgs {
     /// [default: the file `topomap weights download` writes, if present].
     #[arg(long, value_name = "FILE")]
     pub weights: Option<PathBuf>,
-    /// Images per GoogLeNet batch; each of the threads decodes and runs its share of it on its own.
+    /// Images per GoogLeNet batch, 1 to 1024; each of the threads decodes and runs its share of it on its own.
     #[arg(long, default_value_t = 8)]
     pub batch: usize,
     /// Skip images that cannot be read or decoded (counted in a summary line) instead of stopping.
@@ -32,9 +32,7 @@ pub struct InputArgs {
 impl InputArgs {
     /// The weights and extraction options, or a clear error when no weights can be found.
     pub fn extract_options(&self, dataset: &Path) -> Result<(PathBuf, ExtractOptions)> {
-        if self.batch == 0 {
-            return Err(bad_input!("--batch must be at least 1"));
-        }
+        crate::limits::check("--batch", self.batch, crate::limits::BATCH)?;
         let weights = match &self.weights {
             Some(w) => w.clone(),
             None => {

@@ -41,6 +41,10 @@ enum Command {
 
 fn main() -> ExitCode {
     signals::ignore_file_size_limit_signal();
+    if let Err(err) = signals::handle_ctrl_c() {
+        eprintln!("topomap: {err:#}");
+        return ExitCode::from(1);
+    }
     let cli = Cli::parse();
     progress::set_quiet(cli.quiet);
     let result = match cli.command {

@@ -110,6 +110,9 @@ pub fn from_bytes(path: &Path, bytes: &[u8]) -> Result<Frames> {
             anyhow::bail!("tensor `features` is {dtype:?} {shape:?}, expected F32 of rank 2")
         }
     };
+    if n == 0 {
+        anyhow::bail!("no frames in it (0 rows)");
+    }
     let d = match (positions.dtype(), positions.shape()) {
         (Dtype::F64, &[pn, d]) if pn == n && (2..=3).contains(&d) => d,
         (dtype, shape) => {

@@ -1,10 +1,11 @@
 //! Signals a long run must survive: Ctrl-C (SIGINT) asks a command to stop at a safe point and save its work,
 //! and a file-size limit (SIGXFSZ) becomes an ordinary write error.
 //!
-//! Ctrl-C is only caught where a command polls [`interrupted`] (the mapping loop); elsewhere it kills the
-//! process as usual, which is safe because every output is written atomically. A second Ctrl-C while the first
-//! is being honoured (for instance during a long write) exits at once with code 130, leaving the previous
-//! output intact.
+//! [`handle_ctrl_c`], at the start of the program, makes Ctrl-C end it at once with code 130 (even when the
+//! shell started it with SIGINT ignored, as it does for background jobs); that is safe because every output
+//! is written atomically. A stage that can save its work calls [`catch_ctrl_c`]: from then on the first Ctrl-C
+//! only sets the flag [`interrupted`] reads (the mapping loop polls it, saves and stops), and a second one
+//! exits at once, leaving the previous output intact.
 
 use std::fmt;
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -15,32 +16,61 @@ use anyhow::{Context, Result};
 /// The exit code of a run stopped by Ctrl-C (128 + SIGINT, as shells report it).
 pub const EXIT_INTERRUPTED: u8 = 130;
 
-static FLAG: OnceLock<Arc<AtomicBool>> = OnceLock::new();
+/// The handler's two flags: whether the next Ctrl-C exits at once, and whether one was pressed.
+struct Flags {
+    exit: Arc<AtomicBool>,
+    pressed: Arc<AtomicBool>,
+}
 
-/// Makes Ctrl-C set the flag [`interrupted`] reads instead of killing the process. Idempotent.
+static FLAGS: OnceLock<Flags> = OnceLock::new();
+
+/// Makes Ctrl-C exit at once with code 130, until a stage that saves its work calls [`catch_ctrl_c`].
+/// Idempotent.
+pub fn handle_ctrl_c() -> Result<()> {
+    flags().map(drop)
+}
+
+/// From now on the first Ctrl-C sets the flag [`interrupted`] reads instead of ending the program; a second
+/// one exits at once.
 pub fn catch_ctrl_c() -> Result<()> {
-    if FLAG.get().is_some() {
-        return Ok(());
+    let flags = flags()?;
+    if !flags.pressed.load(Ordering::SeqCst) {
+        flags.exit.store(false, Ordering::SeqCst);
     }
-    let flag = Arc::new(AtomicBool::new(false));
-    use signal_hook::consts::SIGINT;
-    // Registered first, so it sees the flag as it was before this signal: it exits only on the second Ctrl-C.
-    signal_hook::flag::register_conditional_shutdown(
-        SIGINT,
-        i32::from(EXIT_INTERRUPTED),
-        Arc::clone(&flag),
-    )
-    .context("installing the Ctrl-C handler")?;
-    signal_hook::flag::register(SIGINT, Arc::clone(&flag))
-        .context("installing the Ctrl-C handler")?;
-    // A racing second call loses the `set` but its handlers share nothing with ours: harmless.
-    let _ = FLAG.set(flag);
     Ok(())
 }
 
-/// Whether Ctrl-C was pressed since [`catch_ctrl_c`].
+fn flags() -> Result<&'static Flags> {
+    if let Some(flags) = FLAGS.get() {
+        return Ok(flags);
+    }
+    use signal_hook::consts::SIGINT;
+    let flags = Flags {
+        exit: Arc::new(AtomicBool::new(true)),
+        pressed: Arc::new(AtomicBool::new(false)),
+    };
+    // Registered first, so it sees `exit` as it was before this signal: after `catch_ctrl_c` it exits only on
+    // the second Ctrl-C.
+    signal_hook::flag::register_conditional_shutdown(
+        SIGINT,
+        i32::from(EXIT_INTERRUPTED),
+        Arc::clone(&flags.exit),
+    )
+    .context("installing the Ctrl-C handler")?;
+    signal_hook::flag::register(SIGINT, Arc::clone(&flags.exit))
+        .context("installing the Ctrl-C handler")?;
+    signal_hook::flag::register(SIGINT, Arc::clone(&flags.pressed))
+        .context("installing the Ctrl-C handler")?;
+    // A racing second call loses the `set` and its handlers stay registered: both only set flags or exit.
+    let _ = FLAGS.set(flags);
+    Ok(FLAGS.get().expect("set above"))
+}
+
+/// Whether Ctrl-C was pressed.
 pub fn interrupted() -> bool {
-    FLAG.get().is_some_and(|f| f.load(Ordering::Relaxed))
+    FLAGS
+        .get()
+        .is_some_and(|f| f.pressed.load(Ordering::Relaxed))
 }
 
 /// Makes exceeding a file-size limit (`ulimit -f`) an `EFBIG` write error, handled like a full disk (the

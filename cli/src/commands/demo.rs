@@ -18,11 +18,11 @@ use topomap_mapper::{Map, Params};
 use crate::commands::localize::{self, DEFAULT_SLOPE};
 use crate::commands::{map as map_cmd, places};
 use crate::report::{self, Example, NodeRow, Report, Summary};
-use topomap_sim::world::{Place, World};
 use topomap_io::error::bad;
 use topomap_io::features::{self, ExtractOptions};
 use topomap_io::frames::Frames;
 use topomap_io::{bad_input, dataset, paths, status};
+use topomap_sim::world::{Place, World};
 
 /// Frames over all runs by default: about 0.1 m apart.
 pub const DEFAULT_FRAMES: usize = 2500;
@@ -47,7 +47,7 @@ const RANDOM_WEIGHTS_SEED: u64 = 0;
 /// Example: topomap demo --frames 600 --output demo-report
 #[derive(Debug, clap::Args)]
 pub struct Args {
-    /// Frames over all runs (≈ 0.1 m apart at the default; fewer frames are spread farther apart).
+    /// Frames over all runs, 90 to 20,000 (≈ 0.1 m apart at the default; fewer frames are spread farther apart).
     #[arg(long, default_value_t = DEFAULT_FRAMES)]
     pub frames: usize,
     /// Seed of the world: furniture, colours, routes, sensor noise.
@@ -68,7 +68,7 @@ pub struct Args {
     /// GoogLeNet weights [default: the file `topomap weights download` writes, else random weights].
     #[arg(long, value_name = "FILE")]
     pub weights: Option<PathBuf>,
-    /// Threads for rendering and the network [default: all cores].
+    /// Threads for rendering and the network, 1 to 256 [default: all cores].
     #[arg(long)]
     pub threads: Option<usize>,
 }
@@ -96,6 +96,7 @@ impl Stages {
 }
 
 pub fn run(args: Args) -> Result<()> {
+    crate::limits::check("--frames", args.frames, crate::limits::DEMO_FRAMES)?;
     if let Some(t) = args.threads {
         crate::commands::extract::set_threads(t)?;
     }

@@ -22,7 +22,7 @@ pub struct Args {
     /// The feature file to write (atomically).
     #[arg(long, short, value_name = "FILE")]
     pub output: PathBuf,
-    /// Threads for the network [default: all cores].
+    /// Threads for the network, 1 to 256 [default: all cores].
     #[arg(long)]
     pub threads: Option<usize>,
     #[command(flatten)]
@@ -58,9 +58,7 @@ pub fn run(args: Args) -> Result<()> {
 
 /// Sets the network's thread count; candle's CPU kernels read `RAYON_NUM_THREADS`.
 pub fn set_threads(threads: usize) -> Result<()> {
-    if threads == 0 {
-        return Err(bad_input!("--threads must be at least 1"));
-    }
+    crate::limits::check("--threads", threads, crate::limits::THREADS)?;
     // Set before any of our threads starts; candle reads it whenever it splits work.
     std::env::set_var("RAYON_NUM_THREADS", threads.to_string());
     Ok(())

@@ -13,7 +13,7 @@ use crate::inputs;
 use crate::inputs::InputArgs;
 use topomap_io::error::bad;
 use topomap_io::frames::Frames;
-use topomap_io::{bad_input, mapfile};
+use topomap_io::mapfile;
 
 pub use topomap_mapper::DEFAULT_SLOPE;
 
@@ -31,7 +31,7 @@ pub struct Args {
     /// The frames to localize: a feature table, a feature file, or an image dataset (with --weights).
     #[arg(long, short, value_name = "FILE")]
     pub input: PathBuf,
-    /// How many nodes to list per frame.
+    /// How many nodes to list per frame, 1 to 1000.
     #[arg(long, default_value_t = 5)]
     pub top: usize,
     /// The slope s of the relevance weights, Eq. (8); > 0.
@@ -74,9 +74,7 @@ struct Report<'a> {
 }
 
 pub fn run(args: Args) -> Result<()> {
-    if args.top == 0 {
-        return Err(bad_input!("--top must be at least 1"));
-    }
+    crate::limits::check("--top", args.top, crate::limits::TOP)?;
     let map = mapfile::load(&args.map)?;
     let frames = inputs::load_all(std::slice::from_ref(&args.input), &args.sources)?.remove(0);
     let queries = localize(&map, &frames, args.top, args.slope)?;

@@ -27,7 +27,7 @@ pub struct ObjectsArgs {
     /// GoogLeNet weights (its `fc` layer is used) [default: the file `topomap weights download` writes].
     #[arg(long, value_name = "FILE")]
     pub weights: Option<PathBuf>,
-    /// How many classes to list per node.
+    /// How many classes to list per node, 1 to 1000.
     #[arg(long, default_value_t = 5)]
     pub top: usize,
     /// Restrict to these ImageNet classes (comma-separated names; `paper` = the paper's 13 objects).
@@ -52,7 +52,7 @@ pub struct FindArgs {
     /// The ImageNet class name.
     #[arg(long)]
     pub class: String,
-    /// How many nodes to list.
+    /// How many nodes to list, 1 to 1000.
     #[arg(long, default_value_t = 10)]
     pub top: usize,
     /// Print JSON instead of text.
@@ -99,9 +99,7 @@ fn node_features(map: &Map, head: &ObjectHead, source: &std::path::Path) -> Resu
 }
 
 pub fn objects(args: ObjectsArgs) -> Result<()> {
-    if args.top == 0 {
-        return Err(bad_input!("--top must be at least 1"));
-    }
+    crate::limits::check("--top", args.top, crate::limits::TOP)?;
     let map = mapfile::load(&args.map)?;
     let head = head(&args.weights)?;
     let c = node_features(&map, &head, &args.map)?;
@@ -161,9 +159,7 @@ fn top_of(pairs: impl Iterator<Item = (usize, f32)>, k: usize) -> Vec<(usize, f3
 }
 
 pub fn find(args: FindArgs) -> Result<()> {
-    if args.top == 0 {
-        return Err(bad_input!("--top must be at least 1"));
-    }
+    crate::limits::check("--top", args.top, crate::limits::TOP)?;
     let map = mapfile::load(&args.map)?;
     let head = head(&args.weights)?;
     let class = resolve_classes(std::slice::from_ref(&args.class)).map_err(bad)?[0];

@@ -25,10 +25,10 @@ pub struct TrainArgs {
     /// Which label column to learn.
     #[arg(long, default_value = "place")]
     pub label: String,
-    /// Training epochs (each sees every training vector once, in one batch).
+    /// Training epochs, 1 to 1,000,000 (each sees every training vector once, in one batch).
     #[arg(long, default_value_t = 500)]
     pub epochs: usize,
-    /// Hidden units.
+    /// Hidden units, 1 to 10,000.
     #[arg(long, default_value_t = 20)]
     pub hidden: usize,
     /// Adam's learning rate.
@@ -84,10 +84,8 @@ pub struct Classified {
 
 pub fn train(args: TrainArgs) -> Result<()> {
     // Checked before the inputs are read (which can take minutes for image datasets).
-    if args.epochs == 0 || args.hidden == 0 {
-        let flag = if args.epochs == 0 { "epochs" } else { "hidden" };
-        return Err(bad_input!("--{flag} must be at least 1"));
-    }
+    crate::limits::check("--epochs", args.epochs, crate::limits::EPOCHS)?;
+    crate::limits::check("--hidden", args.hidden, crate::limits::HIDDEN)?;
     if !(args.lr.is_finite() && args.lr > 0.0) {
         return Err(bad_input!("--lr {}: expected a finite number > 0", args.lr));
     }

@@ -98,12 +98,23 @@ pub struct Figure<'a> {
     pub trajectories: &'a [Frames],
 }
 
+/// The farthest from the origin, in metres, a figure draws: beyond, the axes' ticks lose all precision (and at
+/// ±1e308 the plotting library never finishes).
+const MAX_EXTENT: f64 = 1e9;
+
 /// Renders `figure` to `output` (SVG or PNG by extension), atomically.
 pub fn write_figure(figure: &Figure, output: &Path, width: u32) -> Result<()> {
     let ext = output
         .extension()
         .and_then(|e| e.to_str())
         .map(str::to_ascii_lowercase);
+    let far = figure.farthest();
+    if far > MAX_EXTENT {
+        return Err(bad_input!(
+            "cannot draw {}: positions reach {far:.1e} m, a figure shows positions within {MAX_EXTENT:e} m of the origin",
+            output.display()
+        ));
+    }
     let (xr, yr) = figure.bounds();
     let plot_w = width.saturating_sub(90).max(100) as f64;
     let height = ((plot_w * (yr.1 - yr.0) / (xr.1 - xr.0)) as u32 + 70).clamp(200, 4 * width);
@@ -156,6 +167,21 @@ pub fn register_font() -> Result<()> {
 
 impl Figure<'_> {
     /// The x and y ranges of everything drawn, with a margin, as an equal-aspect box.
+    /// The largest |x| or |y| of the nodes and trajectories (0 when there is none).
+    fn farthest(&self) -> f64 {
+        let nodes = (0..self.map.len()).map(|j| self.map.node(j).position);
+        let frames = self
+            .trajectories
+            .iter()
+            .flat_map(|t| (0..t.len()).map(move |k| t.position(k)));
+        nodes
+            .chain(frames)
+            .flat_map(|p| [p[0].abs(), p[1].abs()])
+            .fold(0.0, f64::max)
+    }
+
+    /// The x and y ranges to draw: every node and trajectory point with a margin, or a 2 m square around the
+    /// origin when there is none.
     fn bounds(&self) -> ((f64, f64), (f64, f64)) {
         let mut lo = [f64::INFINITY; 2];
         let mut hi = [f64::NEG_INFINITY; 2];
@@ -168,6 +194,9 @@ impl Figure<'_> {
         (0..self.map.len()).for_each(|j| take(self.map.node(j).position));
         for t in self.trajectories {
             (0..t.len()).for_each(|k| take(t.position(k)));
+        }
+        if lo[0] > hi[0] {
+            return ((-1.0, 1.0), (-1.0, 1.0));
         }
         let margin = 0.05 * (hi[0] - lo[0]).max(hi[1] - lo[1]).max(1.0);
         (

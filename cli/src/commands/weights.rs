@@ -87,7 +87,7 @@ pub fn run(cmd: Weights) -> Result<()> {
     match cmd {
         Weights::Convert(args) => {
             check_not_an_input(&args.output, "--output", &[&args.input])?;
-            let summary = convert(&args.input, &args.output, &args.drop).map_err(bad)?;
+            let summary = convert(&args.input, &args.output, &args.drop).map_err(by_kind)?;
             for prefix in &summary.unmatched_prefixes {
                 status!("warning: --drop {prefix} matched no key");
             }
@@ -101,7 +101,7 @@ pub fn run(cmd: Weights) -> Result<()> {
             );
         }
         Weights::Inspect(args) => {
-            let tensors = inspect(&args.file).map_err(bad)?;
+            let tensors = inspect(&args.file).map_err(by_kind)?;
             if args.json {
                 let rows: Vec<_> = tensors
                     .iter()
@@ -141,4 +141,14 @@ pub fn run(cmd: Weights) -> Result<()> {
         }
     }
     Ok(())
+}
+
+/// A weights error as the exit code should see it: bad input (2) for what is wrong with the input file, a
+/// failure (1) for the machine's I/O (a full disk, a file-size limit, a read-only folder).
+fn by_kind(err: topomap_weights::Error) -> anyhow::Error {
+    if err.is_bad_input() {
+        bad(err)
+    } else {
+        err.into()
+    }
 }

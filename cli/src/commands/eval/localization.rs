@@ -41,7 +41,7 @@ pub struct Args {
     /// Folder of sequences named <lab>_seq<N>_<condition><k>.csv (feature tables).
     #[arg(long, value_name = "DIR")]
     pub data: PathBuf,
-    /// Runs per area, each with its own random order of the sequences and its own replicated frames.
+    /// Runs per area, 1 to 1000, each with its own random order of the sequences and its own replicated frames.
     #[arg(long, default_value_t = 10)]
     pub runs: u64,
     /// Seed of the random orders and replicated frames.
@@ -53,7 +53,7 @@ pub struct Args {
     /// The share of each map-building sequence's frames that is replicated, in [0, 1].
     #[arg(long, default_value_t = 0.1)]
     pub replicated: f64,
-    /// k of TOP-k (TOP-1 is always reported).
+    /// k of TOP-k, 1 to 1000 (TOP-1 is always reported).
     #[arg(long, default_value_t = 5)]
     pub top: usize,
     /// The slope s of the relevance weights, Eq. (8); > 0.
@@ -225,12 +225,8 @@ pub fn run(args: Args) -> Result<()> {
 impl Config {
     /// Refuses settings that cannot run.
     pub fn check(&self) -> Result<()> {
-        if self.runs == 0 {
-            return Err(bad_input!("--runs must be at least 1"));
-        }
-        if self.top == 0 {
-            return Err(bad_input!("--top must be at least 1"));
-        }
+        crate::limits::check("--runs", self.runs, crate::limits::RUNS)?;
+        crate::limits::check("--top", self.top, crate::limits::TOP)?;
         if !(0.0..=1.0).contains(&self.replicated) {
             return Err(bad_input!(
                 "--replicated {}: must be a share in [0, 1]",

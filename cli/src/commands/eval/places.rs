@@ -60,7 +60,7 @@ pub struct CommonArgs {
     /// repeat for several areas. Replaces the grouping by name.
     #[arg(long, value_name = "AREA=FILES")]
     pub sequences: Vec<String>,
-    /// Runs, each with its own seeds.
+    /// Runs, 1 to 1000, each with its own seeds.
     #[arg(long, default_value_t = 10)]
     pub runs: u64,
     /// Seed of the runs.
@@ -544,12 +544,9 @@ pub fn single_threaded_candle() {
 /// The validated mapper parameters, after checking the run count and the MLP's settings by their flags.
 pub fn check(args: &CommonArgs) -> Result<Params> {
     let mlp = &args.mlp;
-    if args.runs == 0 {
-        return Err(bad_input!("--runs must be at least 1"));
-    }
-    if mlp.epochs == 0 || mlp.hidden == 0 {
-        return Err(bad_input!("--epochs and --hidden must be at least 1"));
-    }
+    crate::limits::check("--runs", args.runs, crate::limits::RUNS)?;
+    crate::limits::check("--epochs", mlp.epochs, crate::limits::EPOCHS)?;
+    crate::limits::check("--hidden", mlp.hidden, crate::limits::HIDDEN)?;
     if !(mlp.lr.is_finite() && mlp.lr > 0.0) {
         return Err(bad_input!("--lr {}: must be a positive number", mlp.lr));
     }

@@ -33,7 +33,7 @@ pub struct Args {
     /// Folder of sequences named <lab>_seq<N>_<condition><k>.csv (feature tables).
     #[arg(long, value_name = "DIR")]
     pub data: PathBuf,
-    /// Runs per area, each with its own random order of the sequences.
+    /// Runs per area, 1 to 1000, each with its own random order of the sequences.
     #[arg(long, default_value_t = 10)]
     pub runs: u64,
     /// Seed of the random orders.
@@ -84,9 +84,7 @@ pub struct Coverage {
 }
 
 pub fn run(args: Args) -> Result<()> {
-    if args.runs == 0 {
-        return Err(topomap_io::bad_input!("--runs must be at least 1"));
-    }
+    crate::limits::check("--runs", args.runs, crate::limits::RUNS)?;
     let params = args.params.apply(Params::default())?;
     let areas = report::load_areas(&args.data)?;
     let mut results = BTreeMap::new();

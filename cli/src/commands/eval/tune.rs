@@ -45,7 +45,7 @@ pub struct Args {
     /// Folder of sequences named <lab>_seq<N>_<condition><k>.csv (feature tables).
     #[arg(long, value_name = "DIR")]
     pub data: PathBuf,
-    /// N, the number of samples (and of strata per parameter).
+    /// N, the number of samples (and of strata per parameter), 1 to 10,000.
     #[arg(long, default_value_t = 20)]
     pub samples: usize,
     /// What to maximize.
@@ -54,7 +54,7 @@ pub struct Args {
     /// Seed of the samples and of the experiment's random choices (the same for every sample).
     #[arg(long, default_value_t = 0)]
     pub seed: u64,
-    /// Runs of the experiment per sample.
+    /// Runs of the experiment per sample, 1 to 1000.
     #[arg(long, default_value_t = 1)]
     pub runs: u64,
     /// Range of α, log scale.
@@ -289,9 +289,8 @@ struct TuneSettings<'a> {
 }
 
 pub fn run(args: Args) -> Result<()> {
-    if args.samples == 0 {
-        return Err(bad_input!("--samples must be at least 1"));
-    }
+    crate::limits::check("--samples", args.samples, crate::limits::SAMPLES)?;
+    crate::limits::check("--runs", args.runs, crate::limits::RUNS)?;
     if args.objective == Objective::Places {
         places::single_threaded_candle();
     }
