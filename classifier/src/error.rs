@@ -196,7 +196,7 @@ pub enum Error {
         got: String,
     },
 
-    /// A safetensors file that is not a place model written by [`crate::mlp::PlaceModel::save`].
+    /// A safetensors file that is not a place model written by [`crate::mlp::PlaceModel::to_bytes`].
     #[error(
         "{path:?} is not a topomap place model (its metadata has no \"format\": \"{format}\")"
     )]

@@ -17,8 +17,7 @@
 //! training set fix the model bit for bit. Classes are the distinct labels in sorted order.
 
 use std::collections::{BTreeMap, BTreeSet};
-use std::io::Write;
-use std::path::{Path, PathBuf};
+use std::path::Path;
 
 use candle_core::{DType, Device, Tensor, Var};
 use candle_nn::optim::{AdamW, Optimizer, ParamsAdamW};
@@ -269,11 +268,11 @@ impl PlaceModel {
         self.normalization.as_ref()
     }
 
-    /// Writes the model as one safetensors file: the layers under PyTorch-style names (`hidden.weight`, …),
-    /// the standardization as `standardize.mean`/`standardize.std`, and in the header's `__metadata__` the
-    /// format tag and version, class names (a JSON array), and dimensions. The same model always gives the same
-    /// bytes. The file is written next to `path` and renamed over it, so a reader never sees half a model.
-    pub fn save(&self, path: &Path) -> Result<(), Error> {
+    /// The model as the bytes of one safetensors file: the layers under PyTorch-style names
+    /// (`hidden.weight`, …), the standardization as `standardize.mean`/`standardize.std`, and in the header's
+    /// `__metadata__` the format tag and version, class names (a JSON array), and dimensions. The same model
+    /// always gives the same bytes. `topomap_io::placemodel::save` writes them atomically.
+    pub fn to_bytes(&self) -> Result<Vec<u8>, Error> {
         let mut tensors: Vec<(&str, Vec<usize>, Vec<u8>)> = Vec::new();
         let mut push = |name: &'static str, t: &Tensor| -> Result<(), Error> {
             let values = t
@@ -304,11 +303,10 @@ impl PlaceModel {
         .into_iter()
         .map(|(k, v)| (k.to_string(), v))
         .collect();
-        let bytes = tensor_file::serialize(&tensors, &metadata);
-        write_atomically(path, &bytes)
+        Ok(tensor_file::serialize(&tensors, &metadata))
     }
 
-    /// Reads a model written by [`PlaceModel::save`].
+    /// Reads a model file (the bytes of [`PlaceModel::to_bytes`]).
     pub fn load(path: &Path) -> Result<Self, Error> {
         let bytes = tensor_file::read(path)?;
         let file = tensor_file::parse(path, &bytes)?;
@@ -628,30 +626,6 @@ fn f32_bytes(values: &[f32]) -> Vec<u8> {
     values.iter().flat_map(|v| v.to_le_bytes()).collect()
 }
 
-/// Writes `bytes` to a temporary file beside `path`, then renames it over `path`.
-fn write_atomically(path: &Path, bytes: &[u8]) -> Result<(), Error> {
-    let io_error = |path: &Path| {
-        let path: PathBuf = path.to_path_buf();
-        move |source| Error::Io {
-            action: "writing",
-            path,
-            source,
-        }
-    };
-    let mut tmp_name = path.file_name().unwrap_or_default().to_os_string();
-    tmp_name.push(format!(".tmp-{}", std::process::id()));
-    let tmp = path.with_file_name(tmp_name);
-    let result = std::fs::File::create(&tmp)
-        .and_then(|mut f| f.write_all(bytes).and_then(|()| f.sync_all()))
-        .map_err(io_error(&tmp))
-        .and_then(|()| std::fs::rename(&tmp, path).map_err(io_error(path)));
-    if result.is_err() {
-        // Best effort: a failed write must not leave its temporary file behind.
-        let _ = std::fs::remove_file(&tmp);
-    }
-    result
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -827,7 +801,7 @@ mod tests {
             };
             let model = PlaceModel::train(&features, &labels, 5, &config).unwrap();
             let path = dir.path().join(format!("places-{standardize}.safetensors"));
-            model.save(&path).unwrap();
+            std::fs::write(&path, model.to_bytes().unwrap()).unwrap();
             let loaded = PlaceModel::load(&path).unwrap();
             assert_eq!(loaded.classes(), model.classes());
             assert_eq!(loaded.normalization(), model.normalization());
@@ -841,7 +815,7 @@ mod tests {
         // Saving over an existing model replaces it and leaves no temporary file.
         let path = dir.path().join("places-true.safetensors");
         let model = PlaceModel::train(&features, &labels, 5, &config(6)).unwrap();
-        model.save(&path).unwrap();
+        std::fs::write(&path, model.to_bytes().unwrap()).unwrap();
         assert_eq!(weights(&PlaceModel::load(&path).unwrap()), weights(&model));
         assert_eq!(std::fs::read_dir(dir.path()).unwrap().count(), 2);
     }
@@ -1011,7 +985,7 @@ mod tests {
             (inf_mean, "standardize.mean", 2, "inf.safetensors"),
         ] {
             let path = dir.path().join(name);
-            model.save(&path).unwrap();
+            std::fs::write(&path, model.to_bytes().unwrap()).unwrap();
             let err = PlaceModel::load(&path).unwrap_err();
             assert!(
                 matches!(&err, Error::NonFiniteTensor { path: p, key: k, index: i, .. }
@@ -1029,13 +1003,13 @@ mod tests {
         let (features, labels) = blobs(1);
         let a = PlaceModel::train(&features, &labels, 5, &config(3)).unwrap();
         let b = PlaceModel::train(&features, &labels, 5, &config(3)).unwrap();
-        let paths: Vec<PathBuf> = ["a1", "a2", "b"]
+        let paths: Vec<std::path::PathBuf> = ["a1", "a2", "b"]
             .iter()
             .map(|n| dir.path().join(format!("{n}.safetensors")))
             .collect();
-        a.save(&paths[0]).unwrap();
-        a.save(&paths[1]).unwrap();
-        b.save(&paths[2]).unwrap();
+        std::fs::write(&paths[0], a.to_bytes().unwrap()).unwrap();
+        std::fs::write(&paths[1], a.to_bytes().unwrap()).unwrap();
+        std::fs::write(&paths[2], b.to_bytes().unwrap()).unwrap();
         let bytes: Vec<Vec<u8>> = paths.iter().map(|p| std::fs::read(p).unwrap()).collect();
         // `assert!` rather than `assert_eq!`: a failure would print two files' bytes.
         assert!(bytes[0] == bytes[1], "the same model saved twice differs");
@@ -1060,7 +1034,7 @@ mod tests {
         )
         .unwrap();
         let good = dir.path().join("good.safetensors");
-        model.save(&good).unwrap();
+        std::fs::write(&good, model.to_bytes().unwrap()).unwrap();
         let bytes = std::fs::read(&good).unwrap();
         let file = safetensors::SafeTensors::deserialize(&bytes).unwrap();
         let (_, header) = safetensors::SafeTensors::read_metadata(&bytes).unwrap();

@@ -21,6 +21,8 @@ pub mod frames;
 pub mod mapfile;
 /// Where topomap keeps its data (weights) on this machine.
 pub mod paths;
+/// Place-model files (the place MLP of `train-places`), written atomically.
+pub mod placemodel;
 /// Progress bars and status lines on stderr, only on a terminal.
 pub mod progress;
 /// Robot data as streams of posed camera frames: ROS 1 and ROS 2 bags, TUM RGB-D, KITTI, trajectories.

@@ -121,7 +121,7 @@ pub fn train(args: TrainArgs) -> Result<()> {
         .zip(&labels)
         .filter(|(p, l)| &model.classes()[p.class] == *l)
         .count();
-    model.save(&args.output)?;
+    topomap_io::placemodel::save(&model, &args.output)?;
     status!(
         "{} frames, {} classes, training accuracy {:.4} -> {}",
         labels.len(),
