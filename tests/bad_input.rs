@@ -204,6 +204,9 @@ fn every_bad_input_exits_2_with_one_line_naming_the_file_and_leaves_nothing() {
         "x,y,f0\n9e307,0,1\n-9e307,0,1\n0,0,2\n",
     ));
     let huge_map = s(&d.join("huge.map"));
+    let pickled = d.join("googlenet.pth");
+    std::fs::write(&pickled, b"\x80\x02}q\x00.").unwrap();
+    let pickled = s(&pickled);
     topomap(["map", "-i", &huge, "-o", &huge_map]).ok();
 
     #[rustfmt::skip]
@@ -290,6 +293,7 @@ fn every_bad_input_exits_2_with_one_line_naming_the_file_and_leaves_nothing() {
         case("10^8 hidden units", &["train-places", "-i", &walk, "--hidden", "100000000", "-o", &out("p.model")], &["--hidden 100000000", "at most 10000"]),
         case("a demo of 10^9 frames", &["demo", "--frames", "1000000000", "--output", &out("report")], &["--frames 1000000000", "at most 20000"]),
         case("localize top 10^6", &["localize", "--map", &walk_map, "-i", &walk, "--top", "1000000"], &["--top 1000000", "at most 1000"]),
+        case("a .pth given as --weights", &["extract", "-i", &text_image, "--weights", &pickled, "-o", &out("f.safetensors")], &["googlenet.pth", "PyTorch checkpoint", "topomap weights convert"]),
         case("a feature file of 0 frames", &["map", "-i", &zero_rows, "-o", &out("a.map")], &["zero.safetensors", "no frames"]),
         case("plot positions at ±9e307", &["plot", "--map", &huge_map, "-o", &out("fig.svg")], &["fig.svg", "9.0e307", "1e9"]),
         // outputs that are inputs, or folders the project did not make

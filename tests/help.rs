@@ -60,3 +60,31 @@ fn help_goes_to_stdout_and_errors_to_stderr_once() {
     assert_eq!(run.code, 2);
     assert!(run.stdout.is_empty() && run.stderr.contains("--no-such-flag"));
 }
+
+/// The defaults `map --help` states are the mapper's own (they are written in the help text, so a change to
+/// `Params::default()` must show here).
+#[test]
+fn map_help_states_the_mapper_defaults() {
+    let help = topomap(["map", "--help"]).ok();
+    let p = topomap_mapper::Params::default();
+    let flat = help.split_whitespace().collect::<Vec<_>>().join(" ");
+    for (flag, value) in [
+        ("--lambda", p.lambda.to_string()),
+        ("--alpha", p.alpha.to_string()),
+        ("--tau", p.tau.to_string()),
+        ("--gamma", p.gamma.to_string()),
+        ("--beta", p.beta.to_string()),
+    ] {
+        let at = flat
+            .find(flag)
+            .unwrap_or_else(|| panic!("no {flag} in:\n{help}"));
+        let next = flat[at + 2..]
+            .find(" --")
+            .map_or(flat.len(), |i| at + 2 + i);
+        assert!(
+            flat[at..next].contains(&format!("[default: {value}]")),
+            "{flag}: no [default: {value}] in {:?}",
+            &flat[at..next]
+        );
+    }
+}

@@ -312,3 +312,50 @@ fn localize_finds_the_node_of_each_frame() {
         "{text}"
     );
 }
+
+/// Most frames with one identical feature vector (as the COLD tables' all-zero object scores) get one warning
+/// line; varied features get none.
+#[test]
+fn identical_features_are_warned_about_once() {
+    let dir = common::tempdir();
+    let mut same = String::from("x,y,f0,f1\n");
+    let mut varied = String::from("x,y,f0,f1\n");
+    for k in 0..12 {
+        let f = if k < 9 {
+            "0,0".to_string()
+        } else {
+            format!("{k},1")
+        };
+        same.push_str(&format!("{},0,{f}\n", k as f64 * 0.3));
+        varied.push_str(&format!("{},0,{k},{}\n", k as f64 * 0.3, k % 3));
+    }
+    let same = common::write(dir.path(), "same.csv", &same);
+    let varied = common::write(dir.path(), "varied.csv", &varied);
+    let out = dir.path().join("a.map");
+    let run = common::topomap([
+        "map",
+        "-i",
+        same.to_str().unwrap(),
+        "-o",
+        out.to_str().unwrap(),
+    ]);
+    let warnings: Vec<&str> = run
+        .stderr
+        .lines()
+        .filter(|l| l.contains("warning"))
+        .collect();
+    assert_eq!(warnings.len(), 1, "{}", run.stderr);
+    assert!(
+        warnings[0].contains("9 of 12 frames") && warnings[0].contains("same.csv"),
+        "{}",
+        warnings[0]
+    );
+    let run = common::topomap([
+        "map",
+        "-i",
+        varied.to_str().unwrap(),
+        "-o",
+        out.to_str().unwrap(),
+    ]);
+    assert!(!run.stderr.contains("warning"), "{}", run.stderr);
+}

@@ -199,8 +199,22 @@ pub fn extract(net: &Extractor, dataset: &Dataset, opts: &ExtractOptions) -> Res
     })
 }
 
-/// Loads GoogLeNet from `weights` (the plain candle reference if `reference`); a bad file is bad input.
+/// Loads GoogLeNet from `weights` (the plain candle reference if `reference`); a bad file is bad input, and a
+/// PyTorch checkpoint is named as one, with the command that converts it.
 pub fn load_extractor(weights: &Path, reference: bool) -> Result<Extractor> {
+    let mut head = [0u8; 4];
+    if let Ok(mut file) = std::fs::File::open(weights) {
+        use std::io::Read;
+        let n = file.read(&mut head).unwrap_or(0);
+        if topomap_weights::pth::looks_like_pth(&head[..n]) {
+            return Err(bad_input!(
+                "{}: a PyTorch checkpoint, not safetensors weights; convert it first: topomap weights convert {} -o {}",
+                weights.display(),
+                weights.display(),
+                weights.with_extension("safetensors").display()
+            ));
+        }
+    }
     let net = if reference {
         Extractor::load_reference(weights)
     } else {

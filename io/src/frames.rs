@@ -54,6 +54,34 @@ impl Frames {
         &self.positions[k * self.position_dims..(k + 1) * self.position_dims]
     }
 
+    /// How many frames share the commonest feature vector (bit for bit), e.g. all-zero object scores.
+    pub fn identical_features(&self) -> usize {
+        use std::hash::{Hash, Hasher};
+        let mut counts = std::collections::HashMap::new();
+        for k in 0..self.len() {
+            let mut h = std::collections::hash_map::DefaultHasher::new();
+            for v in self.feature(k) {
+                v.to_bits().hash(&mut h);
+            }
+            *counts.entry(h.finish()).or_insert(0usize) += 1;
+        }
+        counts.into_values().max().unwrap_or(0)
+    }
+
+    /// A warning line on stderr when most frames have identical features: localizing or classifying among
+    /// identical vectors is chance, and the user should know why results look so.
+    pub fn warn_if_degenerate(&self) {
+        let same = self.identical_features();
+        if self.len() >= 10 && 2 * same > self.len() {
+            crate::status!(
+                "warning: {same} of {} frames of {} ({:.0} %) have identical features; among them localization and classification are chance",
+                self.len(),
+                self.source.display(),
+                100.0 * same as f64 / self.len() as f64
+            );
+        }
+    }
+
     /// Feature vector of frame `k`.
     pub fn feature(&self, k: usize) -> &[f32] {
         &self.features[k * self.feature_dims..(k + 1) * self.feature_dims]

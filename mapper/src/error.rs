@@ -82,4 +82,7 @@ pub enum Error {
         /// The map's feature dimension.
         m: usize,
     },
+    /// The step counter is at its maximum (a map read with a counter near 2^64): no step can be counted.
+    #[error("the map has counted {0} steps, the most its counter holds")]
+    StepCount(u64),
 }

@@ -145,11 +145,15 @@ impl Map {
     /// One mapping step with input position `s` (n coordinates) and features `v` (m components):
     /// Eqs. (1)–(6), see the module docs. A wrong length or a non-finite value is an error and leaves
     /// the map unchanged. Any finite input is accepted and keeps c and δ finite: a component whose
-    /// Eq. (3), (4) or (6) would overflow f32 (features near ±f32::MAX) saturates at ±f32::MAX.
+    /// Eq. (3), (4) or (6) would overflow f32 (features near ±f32::MAX) saturates at ±f32::MAX. A map whose
+    /// step counter is at `u64::MAX` refuses further steps.
     pub fn step(&mut self, s: &[f64], v: &[f32]) -> Result<Step, Error> {
         check_input("input position", s, self.n)?;
         check_input("input features", v, self.m)?;
-        self.steps += 1;
+        self.steps = self
+            .steps
+            .checked_add(1)
+            .ok_or(Error::StepCount(self.steps))?;
         self.wide |= beyond_no_overflow(v);
 
         let mut near = std::mem::take(&mut self.near);

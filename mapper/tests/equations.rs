@@ -492,3 +492,13 @@ fn from_parts_rejects_inconsistent_parts() {
     check(&|p| p.position_dims = 4, "position dimension 4");
     check(&|p| p.params.beta = 2.0, "beta = 2");
 }
+
+#[test]
+fn a_step_counter_at_its_maximum_refuses_the_step_and_leaves_the_map_unchanged() {
+    let mut parts = map_at(Params::default(), &[[0.0, 0.0]], 2).to_parts();
+    parts.steps = u64::MAX;
+    let mut map = Map::from_parts(parts.clone()).unwrap();
+    let err = map.step(&[0.1, 0.0], &[1.0, 1.0]).unwrap_err();
+    assert!(err.to_string().contains("most its counter holds"), "{err}");
+    assert_eq!(map.to_parts(), parts);
+}

@@ -101,7 +101,7 @@ fn detect(path: &Path, head: &[u8]) -> Result<PthFormat, Error> {
 }
 
 /// True if the first bytes look like a `.pth` (zip or pickle) rather than a safetensors file.
-pub(crate) fn looks_like_pth(head: &[u8]) -> bool {
+pub fn looks_like_pth(head: &[u8]) -> bool {
     head.starts_with(b"PK\x03\x04") || head.first() == Some(&0x80)
 }
 

@@ -77,6 +77,7 @@ pub fn run(args: Args) -> Result<()> {
     crate::limits::check("--top", args.top, crate::limits::TOP)?;
     let map = mapfile::load(&args.map)?;
     let frames = inputs::load_all(std::slice::from_ref(&args.input), &args.sources)?.remove(0);
+    frames.warn_if_degenerate();
     let queries = localize(&map, &frames, args.top, args.slope)?;
     let acc = accuracy(&queries, args.top);
     let stdout = std::io::stdout();

@@ -45,19 +45,20 @@ pub struct Args {
 /// The method's parameters as flags; unset flags keep the defaults (the paper's values).
 #[derive(Debug, Clone, Default, clap::Args)]
 pub struct ParamArgs {
-    /// λ: spatial threshold in metres (a new node is inserted farther than this from every node).
+    /// λ: spatial threshold in metres (a new node is inserted farther than this from every node)
+    /// [default: 0.9].
     #[arg(long)]
     pub lambda: Option<f64>,
-    /// α: learning rate of the consolidated features, in ]0, 1[.
+    /// α: learning rate of the consolidated features, in ]0, 1[ [default: 0.01].
     #[arg(long)]
     pub alpha: Option<f32>,
-    /// τ: habituation threshold on the squared distance to the last consolidated vector, ≥ 0.
+    /// τ: habituation threshold on the squared distance to the last consolidated vector, ≥ 0 [default: 1].
     #[arg(long)]
     pub tau: Option<f32>,
-    /// γ: persistence of the last visited node's features in a new node, in [0, 1].
+    /// γ: persistence of the last visited node's features in a new node, in [0, 1] [default: 0.5].
     #[arg(long)]
     pub gamma: Option<f32>,
-    /// β: relative rate of the average distance vector δ, in ]0, 1[.
+    /// β: relative rate of the average distance vector δ, in ]0, 1[ [default: 0.1].
     #[arg(long)]
     pub beta: Option<f32>,
     /// Ablation PM−VP: a new node starts from the input's features alone.
@@ -133,6 +134,7 @@ pub fn run(args: Args) -> Result<()> {
     atomic::check_writable(&args.output)?;
     // Read every input before mapping, so that a bad file fails before any work.
     let inputs = inputs::load_all(&args.inputs, &args.sources)?;
+    inputs.iter().for_each(Frames::warn_if_degenerate);
     let run_inputs: Vec<CheckpointInput> = args
         .inputs
         .iter()
