@@ -359,3 +359,50 @@ fn identical_features_are_warned_about_once() {
     ]);
     assert!(!run.stderr.contains("warning"), "{}", run.stderr);
 }
+
+/// Frames of a class the model never saw are classified anyway, counted in one line, and left out of the
+/// accuracy (which is over the classes the model knows).
+#[test]
+fn classify_scores_the_known_classes_and_counts_the_unknown_ones() {
+    let dir = tempdir();
+    let d = dir.path();
+    let train = write(
+        d,
+        "train.csv",
+        "x,y,place,f0,f1\n0,0,corridor,1,0\n1,0,corridor,0.9,0.1\n2,0,office,0,1\n3,0,office,0.1,0.9\n",
+    );
+    let test = write(
+        d,
+        "test.csv",
+        "x,y,place,f0,f1\n0,0,corridor,1,0\n2,0,office,0,1\n4,0,kitchen,0.5,0.5\n5,0,kitchen,0.4,0.6\n",
+    );
+    let model = d.join("p.model");
+    let s = |p: &Path| p.to_str().unwrap().to_string();
+    topomap([
+        "train-places",
+        "-i",
+        &s(&train),
+        "--epochs",
+        "300",
+        "--lr",
+        "0.05",
+        "-o",
+        &s(&model),
+    ])
+    .ok();
+    let run = topomap(["classify", "-i", &s(&test), "--model", &s(&model)]);
+    assert_eq!(run.code, 0, "{}", run.stderr);
+    assert_eq!(run.stdout.lines().count(), 1 + 4 + 1, "{}", run.stdout);
+    assert!(
+        run.stdout
+            .trim_end()
+            .ends_with("against `place` (2 frames)"),
+        "{}",
+        run.stdout
+    );
+    assert!(
+        run.stderr.contains("2 of 4 frames") && run.stderr.contains("kitchen (2)"),
+        "{}",
+        run.stderr
+    );
+}

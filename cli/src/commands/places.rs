@@ -159,7 +159,7 @@ pub fn classify(args: ClassifyArgs) -> Result<()> {
             let frames = inputs::load_all(std::slice::from_ref(input), &args.sources)?.remove(0);
             let results = classify_frames(&frames, &model)?;
             let accuracy = match frames.labels.get(&args.label) {
-                Some(truth) => Some(accuracy_against(&results, truth, &model, &frames)?),
+                Some(truth) => accuracy_against(&results, truth, &model, &frames)?,
                 None => None,
             };
             (results, accuracy)
@@ -169,7 +169,12 @@ pub fn classify(args: ClassifyArgs) -> Result<()> {
     let stdout = std::io::stdout();
     let mut out = std::io::BufWriter::new(stdout.lock());
     if args.json {
-        let json = serde_json::json!({ "classes": model.classes(), "results": results, "accuracy": accuracy });
+        let json = serde_json::json!({
+            "classes": model.classes(),
+            "results": results,
+            "accuracy": accuracy.map(|a| a.0),
+            "scored": accuracy.map(|a| a.1),
+        });
         serde_json::to_writer(&mut out, &json)?;
         writeln!(out)?;
     } else {
@@ -179,12 +184,11 @@ pub fn classify(args: ClassifyArgs) -> Result<()> {
             let pos: Vec<String> = r.position.iter().map(|v| format!("{v:.3}")).collect();
             writeln!(out, "{}\t{}\t{}\t{p:.4}", r.id, pos.join(","), r.class)?;
         }
-        if let Some(acc) = accuracy {
+        if let Some((acc, scored)) = accuracy {
             writeln!(
                 out,
-                "accuracy {acc:.4} against `{}` ({} frames)",
-                args.label,
-                results.len()
+                "accuracy {acc:.4} against `{}` ({scored} frames)",
+                args.label
             )?;
         }
     }
@@ -242,23 +246,33 @@ fn check_model_dims(model: &PlaceModel, dims: usize, what: &str) -> Result<()> {
 }
 
 /// The share of results whose class equals the truth; a true class the model never saw is an error.
+/// The accuracy over the frames whose true class the model knows, and how many those are; frames of classes
+/// it never saw are counted in one status line (they cannot be right, and are left out of the accuracy).
 fn accuracy_against(
     results: &[Classified],
     truth: &[String],
     model: &PlaceModel,
     frames: &Frames,
-) -> Result<f64> {
-    if let Some(unseen) = truth.iter().find(|t| model.class_index(t).is_err()) {
-        return Err(bad_input!(
-            "{}: class `{unseen}` was never seen by the model (its classes: {})",
-            frames.source.display(),
-            model.classes().join(", ")
-        ));
+) -> Result<Option<(f64, usize)>> {
+    let mut unknown: std::collections::BTreeMap<&str, usize> = Default::default();
+    let (mut scored, mut correct) = (0, 0);
+    for (r, t) in results.iter().zip(truth) {
+        if model.class_index(t).is_err() {
+            *unknown.entry(t.as_str()).or_default() += 1;
+            continue;
+        }
+        scored += 1;
+        correct += usize::from(&r.class == t);
     }
-    let correct = results
-        .iter()
-        .zip(truth)
-        .filter(|(r, t)| &r.class == *t)
-        .count();
-    Ok(correct as f64 / results.len() as f64)
+    if !unknown.is_empty() {
+        let list: Vec<String> = unknown.iter().map(|(c, n)| format!("{c} ({n})")).collect();
+        status!(
+            "{} of {} frames of {} are of classes the model never saw, left out of the accuracy: {}",
+            unknown.values().sum::<usize>(),
+            results.len(),
+            frames.source.display(),
+            list.join(", ")
+        );
+    }
+    Ok((scored > 0).then(|| (correct as f64 / scored as f64, scored)))
 }
