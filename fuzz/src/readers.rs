@@ -10,13 +10,17 @@ use std::path::Path;
 use std::sync::atomic::{AtomicUsize, Ordering};
 
 /// Every fuzz target, by the name of its binary in `fuzz/fuzz_targets/` and its corpus folder.
-pub const TARGETS: [&str; 6] = [
+pub const TARGETS: [&str; 10] = [
     "pth",
     "mapfile",
     "features",
     "table",
     "cold_name",
     "places_lst",
+    "ros1_bag",
+    "mcap",
+    "tum_trajectory",
+    "kitti_poses",
 ];
 
 /// Bytes the heap may grow by while `target` reads an input of `len` bytes: 64 × the input plus a constant.
@@ -25,9 +29,40 @@ pub const TARGETS: [&str; 6] = [
 /// arena value, a three-byte CSV column name about 130 bytes of parsed header. A `.pth` may also expand (a
 /// storage shared by two tensors is copied into each) within the reader's own budget of 8 × the file + 1 MiB,
 /// hence its larger constant.
+///
+/// A bag's chunks are decompressed whole (bounded by the size their header states), and a compressed chunk can
+/// be far smaller than what it holds: the bag targets may grow by 1024 × the input plus 4 MiB.
 pub fn allowed_bytes(target: &str, len: usize) -> usize {
-    let slack = if target == "pth" { 2 << 20 } else { 256 << 10 };
-    len.saturating_mul(64).saturating_add(slack)
+    let (factor, slack) = match target {
+        "pth" => (64, 2 << 20),
+        "ros1_bag" | "mcap" => (1024, 4 << 20),
+        _ => (64, 256 << 10),
+    };
+    len.saturating_mul(factor).saturating_add(slack)
+}
+
+/// Writes `data` to a file named `name` in a folder of this process's own, for the readers that take a path.
+fn as_file(name: &str, data: &[u8]) -> std::path::PathBuf {
+    let dir = std::env::temp_dir().join(format!("topomap-fuzz-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).expect("a temporary folder");
+    let path = dir.join(name);
+    std::fs::write(&path, data).expect("a temporary file");
+    path
+}
+
+/// Reads every frame of a recording, checking what each one holds.
+fn read_recording(path: &Path) {
+    let opts = topomap_io::robot::Options {
+        skip_bad: true,
+        ..Default::default()
+    };
+    let _ = topomap_io::robot::describe(path, &opts);
+    if let Ok(frames) = topomap_io::robot::open(path, &opts) {
+        for frame in frames.flatten() {
+            assert!(frame.stamp.is_finite() && frame.yaw.is_finite(), "{}", frame.name);
+            assert!(frame.position.iter().all(|v| v.is_finite()), "{}", frame.name);
+        }
+    }
 }
 
 /// Runs `target`'s reader on `data`, panicking if a result breaks the reader's invariants or the heap grows
@@ -90,7 +125,31 @@ fn read(target: &str, data: &[u8]) {
                 }
             }
         }
+        "ros1_bag" => read_recording(&as_file("fuzz.bag", data)),
+        "mcap" => read_recording(&as_file("fuzz.mcap", data)),
+        "tum_trajectory" => {
+            if let Ok(t) = topomap_io::robot::read_tum_trajectory(&as_file("fuzz.txt", data)) {
+                check_trajectory(&t);
+            }
+        }
+        "kitti_poses" => {
+            let times: Vec<f64> = (0..64).map(|k| 0.1 * f64::from(k)).collect();
+            if let Ok(t) = topomap_io::robot::read_kitti_poses(&as_file("poses.txt", data), &times) {
+                check_trajectory(&t);
+            }
+        }
         other => panic!("no fuzz target {other:?}; the targets are {TARGETS:?}"),
+    }
+}
+
+fn check_trajectory(t: &topomap_io::robot::Trajectory) {
+    for s in t.samples() {
+        assert!(s.stamp.is_finite() && s.position.iter().all(|v| v.is_finite()), "{s:?}");
+    }
+    if let (Some(first), Some(last)) = (t.samples().first(), t.samples().last()) {
+        if let Ok((p, yaw)) = t.interpolate(0.5 * (first.stamp + last.stamp), f64::INFINITY) {
+            assert!(p.iter().all(|v| v.is_finite()) && yaw.is_finite());
+        }
     }
 }
 
