@@ -207,6 +207,10 @@ fn every_bad_input_exits_2_with_one_line_naming_the_file_and_leaves_nothing() {
     let pickled = d.join("googlenet.pth");
     std::fs::write(&pickled, b"\x80\x02}q\x00.").unwrap();
     let pickled = s(&pickled);
+    std::os::unix::fs::symlink("/dev/zero", d.join("zero.csv")).unwrap();
+    let zero_csv = s(&d.join("zero.csv"));
+    let dev_image = s(&write(d, "devzero.csv", "image,x,y\n/dev/zero,0,0\n"));
+    let long_line = s(&write(d, "long.csv", &"x".repeat(17 << 20)));
     topomap(["map", "-i", &huge, "-o", &huge_map]).ok();
 
     #[rustfmt::skip]
@@ -219,7 +223,7 @@ fn every_bad_input_exits_2_with_one_line_naming_the_file_and_leaves_nothing() {
         case("duplicate CSV header", &["map", "-i", &dup, "-o", &out("a.map")], &["dup.csv:1", "duplicate column `f0`"]),
         case("ragged row", &["map", "-i", &ragged, "-o", &out("a.map")], &["ragged.csv:3", "2 fields", "3 columns"]),
         case("no y column", &["map", "-i", &no_y, "-o", &out("a.map")], &["noy.csv:1", "no `y` column"]),
-        case("missing input", &["map", "-i", &missing, "-o", &out("a.map")], &["missing.csv", "cannot open"]),
+        case("missing input", &["map", "-i", &missing, "-o", &out("a.map")], &["missing.csv", "cannot read"]),
         case("unknown input kind", &["map", "-i", &text_input, "-o", &out("a.map")], &["notes.txt", "unknown input kind"]),
         case("a folder that is no dataset", &["map", "-i", &folder, "-o", &out("a.map")], &["folder", "not a COLD sequence folder"]),
         case("mismatched feature dims between inputs", &["map", "-i", &walk, "-i", &three_features, "-o", &out("a.map")], &["three.csv", "3-d features", "2-d"]),
@@ -294,6 +298,9 @@ fn every_bad_input_exits_2_with_one_line_naming_the_file_and_leaves_nothing() {
         case("a demo of 10^9 frames", &["demo", "--frames", "1000000000", "--output", &out("report")], &["--frames 1000000000", "at most 20000"]),
         case("localize top 10^6", &["localize", "--map", &walk_map, "-i", &walk, "--top", "1000000"], &["--top 1000000", "at most 1000"]),
         case("a .pth given as --weights", &["extract", "-i", &text_image, "--weights", &pickled, "-o", &out("f.safetensors")], &["googlenet.pth", "PyTorch checkpoint", "topomap weights convert"]),
+        case("a device as a feature table", &["map", "-i", &zero_csv, "-o", &out("a.map")], &["zero.csv", "not a regular file"]),
+        case("a device as an image", &["extract", "-i", &dev_image, "--weights", &weights, "-o", &out("f.safetensors")], &["/dev/zero", "not a regular file"]),
+        case("a CSV of one endless line", &["map", "-i", &long_line, "-o", &out("a.map")], &["long.csv", "line 1 is longer than"]),
         case("a feature file of 0 frames", &["map", "-i", &zero_rows, "-o", &out("a.map")], &["zero.safetensors", "no frames"]),
         case("plot positions at ±9e307", &["plot", "--map", &huge_map, "-o", &out("fig.svg")], &["fig.svg", "9.0e307", "1e9"]),
         // outputs that are inputs, or folders the project did not make

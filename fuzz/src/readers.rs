@@ -59,8 +59,16 @@ fn read_recording(path: &Path) {
     let _ = topomap_io::robot::describe(path, &opts);
     if let Ok(frames) = topomap_io::robot::open(path, &opts) {
         for frame in frames.flatten() {
-            assert!(frame.stamp.is_finite() && frame.yaw.is_finite(), "{}", frame.name);
-            assert!(frame.position.iter().all(|v| v.is_finite()), "{}", frame.name);
+            assert!(
+                frame.stamp.is_finite() && frame.yaw.is_finite(),
+                "{}",
+                frame.name
+            );
+            assert!(
+                frame.position.iter().all(|v| v.is_finite()),
+                "{}",
+                frame.name
+            );
         }
     }
 }
@@ -134,7 +142,8 @@ fn read(target: &str, data: &[u8]) {
         }
         "kitti_poses" => {
             let times: Vec<f64> = (0..64).map(|k| 0.1 * f64::from(k)).collect();
-            if let Ok(t) = topomap_io::robot::read_kitti_poses(&as_file("poses.txt", data), &times) {
+            if let Ok(t) = topomap_io::robot::read_kitti_poses(&as_file("poses.txt", data), &times)
+            {
                 check_trajectory(&t);
             }
         }
@@ -144,7 +153,10 @@ fn read(target: &str, data: &[u8]) {
 
 fn check_trajectory(t: &topomap_io::robot::Trajectory) {
     for s in t.samples() {
-        assert!(s.stamp.is_finite() && s.position.iter().all(|v| v.is_finite()), "{s:?}");
+        assert!(
+            s.stamp.is_finite() && s.position.iter().all(|v| v.is_finite()),
+            "{s:?}"
+        );
     }
     if let (Some(first), Some(last)) = (t.samples().first(), t.samples().last()) {
         if let Ok((p, yaw)) = t.interpolate(0.5 * (first.stamp + last.stamp), f64::INFINITY) {

@@ -51,6 +51,7 @@ pub const COLD_PLACES: [(&str, &str); 13] = [
 pub fn is_dataset(path: &Path) -> bool {
     path.is_dir()
         || has_extension(path, "csv")
+            && path.is_file()
             && manifest_header(path).is_some_and(|h| h.contains(&"image".into()))
 }
 
@@ -62,7 +63,9 @@ fn has_extension(path: &Path, ext: &str) -> bool {
 
 /// The header of a CSV manifest, if it is one: it has an `image` column and no feature columns.
 fn manifest_header(path: &Path) -> Option<Vec<String>> {
-    let mut reader = csv::ReaderBuilder::new().from_path(path).ok()?;
+    let file = std::fs::File::open(path).ok()?;
+    let limited = crate::input::LineLimit::new(file, crate::input::MAX_LINE_BYTES);
+    let mut reader = csv::ReaderBuilder::new().from_reader(limited);
     let header: Vec<String> = reader
         .headers()
         .ok()?

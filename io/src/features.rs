@@ -63,8 +63,7 @@ pub fn save(frames: &Frames, path: &Path) -> Result<()> {
 
 /// Reads a feature file; every problem is bad input naming the file.
 pub fn load(path: &Path) -> Result<Frames> {
-    let bytes =
-        std::fs::read(path).map_err(|e| bad_input!("{}: cannot read: {e}", path.display()))?;
+    let bytes = crate::input::read_regular_file(path, "feature file")?;
     from_bytes(path, &bytes).map_err(|e| bad_input!("{}: {e:#}", path.display()))
 }
 

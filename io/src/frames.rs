@@ -122,9 +122,11 @@ pub fn sequence_name(path: &Path) -> String {
 
 /// Reads a feature table (CSV with a header).
 pub fn read_table(path: &Path) -> Result<Frames> {
+    crate::input::check_regular_file(path, "feature table")?;
     let file = std::fs::File::open(path)
         .map_err(|e| bad_input!("{}: cannot open: {e}", path.display()))?;
     let len = file.metadata().map_or(0, |m| m.len());
+    let file = crate::input::LineLimit::new(file, crate::input::MAX_LINE_BYTES);
     read_table_from(path, crate::progress::reading(file, len, "reading"))
 }
 

@@ -17,6 +17,8 @@ pub mod error;
 pub mod features;
 /// Frames: positions, features and labels read from feature tables or feature files.
 pub mod frames;
+/// Reading inputs within bounds: regular files only, lines of limited length.
+pub mod input;
 /// Map files (`topomap-map`): one safetensors file with a JSON header.
 pub mod mapfile;
 /// Where topomap keeps its data (weights) on this machine.

@@ -160,6 +160,7 @@ pub fn load(path: &Path) -> Result<Map> {
 
 /// Reads a map file and, if it is a checkpoint, where its run stopped.
 pub fn load_checkpoint(path: &Path) -> Result<(Map, Option<Checkpoint>)> {
+    crate::input::check_regular_file(path, "map")?;
     let bytes = std::fs::read(path)
         .map_err(|e| bad_input!("{}: cannot read the map: {e}", path.display()))?;
     from_bytes_checkpoint(&bytes).map_err(|e| bad_input!("{}: {e:#}", path.display()))

@@ -47,6 +47,20 @@ pub enum Error {
         /// What the operating system reported.
         source: std::io::Error,
     },
+    /// The path is a folder, device, FIFO or socket, not a regular file.
+    #[error("image {} is not a regular file", path.display())]
+    NotAFile {
+        /// The path.
+        path: PathBuf,
+    },
+    /// The file is larger than any camera image ([`MAX_IMAGE_BYTES`]).
+    #[error("image {} is {bytes} bytes, more than the {MAX_IMAGE_BYTES} an image may have", path.display())]
+    TooLarge {
+        /// The image file.
+        path: PathBuf,
+        /// Its size.
+        bytes: u64,
+    },
     /// The JPEG data stops before the end-of-image marker: the file was cut short.
     #[error("image {} is truncated: its JPEG data ends before the end-of-image marker", path.display())]
     Truncated {
@@ -63,15 +77,33 @@ pub enum Error {
     },
 }
 
+/// The largest image file read: 256 MiB, far above any camera frame (a 24-megapixel PNG is ≈ 70 MB).
+pub const MAX_IMAGE_BYTES: u64 = 256 << 20;
+
 /// Decode a JPEG or PNG file (format from its contents, not its name) to 8-bit RGB, like PIL's
 /// `Image.open(path).convert("RGB")`: grey is replicated, alpha dropped, EXIF orientation ignored.
 /// A JPEG that ends before its end-of-image marker is an error, as in PIL (the `image` crate's
 /// decoder would fill the missing part with grey).
 pub fn load_rgb(path: &Path) -> Result<RgbImage, Error> {
-    let bytes = std::fs::read(path).map_err(|source| Error::Read {
+    let read_error = |source| Error::Read {
         path: path.to_owned(),
         source,
-    })?;
+    };
+    // A device, FIFO or huge file is refused before anything is read: `/dev/zero` would never end, a FIFO
+    // would wait for a writer.
+    let meta = std::fs::metadata(path).map_err(read_error)?;
+    if !meta.is_file() {
+        return Err(Error::NotAFile {
+            path: path.to_owned(),
+        });
+    }
+    if meta.len() > MAX_IMAGE_BYTES {
+        return Err(Error::TooLarge {
+            path: path.to_owned(),
+            bytes: meta.len(),
+        });
+    }
+    let bytes = std::fs::read(path).map_err(read_error)?;
     let decode_error = |source| Error::Decode {
         path: path.to_owned(),
         source,
