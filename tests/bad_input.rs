@@ -210,6 +210,11 @@ fn every_bad_input_exits_2_with_one_line_naming_the_file_and_leaves_nothing() {
     std::os::unix::fs::symlink("/dev/zero", d.join("zero.csv")).unwrap();
     let zero_csv = s(&d.join("zero.csv"));
     let dev_image = s(&write(d, "devzero.csv", "image,x,y\n/dev/zero,0,0\n"));
+    let big_field = s(&write(
+        d,
+        "big.csv",
+        &format!("x,y,f0\n0,0,\x1b[31m{}\n", "9".repeat(1 << 20)),
+    ));
     let long_line = s(&write(d, "long.csv", &"x".repeat(17 << 20)));
     topomap(["map", "-i", &huge, "-o", &huge_map]).ok();
 
@@ -301,6 +306,7 @@ fn every_bad_input_exits_2_with_one_line_naming_the_file_and_leaves_nothing() {
         case("a device as a feature table", &["map", "-i", &zero_csv, "-o", &out("a.map")], &["zero.csv", "not a regular file"]),
         case("a device as an image", &["extract", "-i", &dev_image, "--weights", &weights, "-o", &out("f.safetensors")], &["/dev/zero", "not a regular file"]),
         case("a CSV of one endless line", &["map", "-i", &long_line, "-o", &out("a.map")], &["long.csv", "line 1 is longer than"]),
+        case("a 1 MB field with terminal escapes", &["map", "-i", &big_field, "-o", &out("a.map")], &["big.csv:2", "is not a number", "\\u{1b}", "…"]),
         case("a feature file of 0 frames", &["map", "-i", &zero_rows, "-o", &out("a.map")], &["zero.safetensors", "no frames"]),
         case("plot positions at ±9e307", &["plot", "--map", &huge_map, "-o", &out("fig.svg")], &["fig.svg", "9.0e307", "1e9"]),
         // outputs that are inputs, or folders the project did not make

@@ -38,3 +38,37 @@ pub fn bad(err: impl Into<anyhow::Error>) -> anyhow::Error {
 pub fn is_bad_input(err: &anyhow::Error) -> bool {
     err.chain().any(|e| e.is::<BadInput>())
 }
+
+/// Input text as an error message shows it: at most [`QUOTE_CHARS`] characters (then `…`), control characters
+/// escaped (`\u{0}`, `\u{1b}`), so that a 10 MB field or a terminal escape never reaches the user's terminal whole.
+pub fn quote(text: &str) -> String {
+    let mut out = String::new();
+    for (i, c) in text.chars().enumerate() {
+        if i == QUOTE_CHARS {
+            out.push('…');
+            break;
+        }
+        if c.is_control() {
+            out.extend(c.escape_default());
+        } else {
+            out.push(c);
+        }
+    }
+    out
+}
+
+/// How many characters of an input [`quote`] shows.
+pub const QUOTE_CHARS: usize = 80;
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn quotes_are_short_and_escape_control_characters() {
+        assert_eq!(quote("inf"), "inf");
+        assert_eq!(quote("a\0b\x1b[31m"), "a\\u{0}b\\u{1b}[31m");
+        let long = "x".repeat(10_000);
+        assert_eq!(quote(&long), format!("{}…", "x".repeat(QUOTE_CHARS)));
+    }
+}

@@ -11,6 +11,7 @@ use std::path::{Path, PathBuf};
 use anyhow::Result;
 
 use crate::bad_input;
+use crate::error::quote;
 
 /// Columns that hold metadata rather than features.
 const META_COLUMNS: [&str; 3] = ["frame", "image", "t"];
@@ -157,7 +158,7 @@ pub fn read_table_from(path: &Path, reader: impl std::io::Read) -> Result<Frames
             return Err(bad_input!("{}: column {} has an empty name", at(1), i + 1));
         }
         if column.insert(name, i).is_some() {
-            return Err(bad_input!("{}: duplicate column `{name}`", at(1)));
+            return Err(bad_input!("{}: duplicate column `{}`", at(1), quote(name)));
         }
     }
     let x = *column
@@ -263,13 +264,20 @@ fn parse_cell<T: std::str::FromStr + Into<f64> + Copy>(
     at: impl Fn() -> String,
 ) -> Result<T> {
     let cell = cell.trim();
-    let value: T = cell
-        .parse()
-        .map_err(|_| bad_input!("{}: column `{column}`: `{cell}` is not a number", at()))?;
+    let value: T = cell.parse().map_err(|_| {
+        bad_input!(
+            "{}: column `{}`: `{}` is not a number",
+            at(),
+            quote(column),
+            quote(cell)
+        )
+    })?;
     if !value.into().is_finite() {
         return Err(bad_input!(
-            "{}: column `{column}`: `{cell}` is not a finite number",
-            at()
+            "{}: column `{}`: `{}` is not a finite number",
+            at(),
+            quote(column),
+            quote(cell)
         ));
     }
     Ok(value)
