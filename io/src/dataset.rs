@@ -47,41 +47,205 @@ pub const COLD_PLACES: [(&str, &str); 13] = [
     ("RL", "robotics_lab"),
 ];
 
-/// Whether `path` looks like an image dataset rather than a feature file.
-pub fn is_dataset(path: &Path) -> bool {
-    path.is_dir()
-        || has_extension(path, "csv")
-            && manifest_header(path).is_some_and(|h| h.contains(&"image".into()))
+/// What an input path is: the one place the command line decides how to read an `--input`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum InputKind {
+    /// A CSV with feature columns (`x`, `y`[, `z`], metadata, labels, features).
+    FeatureTable,
+    /// A feature file written by `topomap extract` (`.safetensors`).
+    FeatureFile,
+    /// A COLD sequence folder (`std_cam/`).
+    ColdFolder,
+    /// A CSV manifest of images (an `image` column and no feature columns).
+    Manifest,
+    /// A ROS 1 bag (`.bag`).
+    Ros1Bag,
+    /// A ROS 2 bag: a folder with `metadata.yaml`, or one `.mcap` or `.db3` file.
+    Ros2Bag,
+    /// A TUM RGB-D folder (`rgb.txt`).
+    Tum,
+    /// A KITTI odometry sequence (`image_2/` or `image_0/`, `times.txt`).
+    Kitti,
+    /// A folder of timestamp-named images, placed on a `--trajectory` file.
+    ImageFolder,
 }
 
-fn has_extension(path: &Path, ext: &str) -> bool {
-    path.extension()
+impl InputKind {
+    /// Whether the input holds images, whose features need GoogLeNet weights.
+    pub fn has_images(self) -> bool {
+        !matches!(self, InputKind::FeatureTable | InputKind::FeatureFile)
+    }
+
+    /// Whether the input is robot data read by [`crate::robot`] (a bag or a posed image folder).
+    pub fn is_robot(self) -> bool {
+        matches!(
+            self,
+            InputKind::Ros1Bag
+                | InputKind::Ros2Bag
+                | InputKind::Tum
+                | InputKind::Kitti
+                | InputKind::ImageFolder
+        )
+    }
+
+    /// How messages and `topomap info` name the kind.
+    pub fn name(self) -> &'static str {
+        match self {
+            InputKind::FeatureTable => "feature table",
+            InputKind::FeatureFile => "feature file",
+            InputKind::ColdFolder => "COLD sequence folder",
+            InputKind::Manifest => "image manifest",
+            InputKind::Ros1Bag => "ROS 1 bag",
+            InputKind::Ros2Bag => "ROS 2 bag",
+            InputKind::Tum => "TUM RGB-D folder",
+            InputKind::Kitti => "KITTI sequence",
+            InputKind::ImageFolder => "image folder",
+        }
+    }
+}
+
+/// What `path` is, from its extension, its header (CSV) or the files it holds (folder); `has_trajectory`:
+/// whether a `--trajectory` file was given, which makes any other folder a folder of timestamp-named images.
+///
+/// A CSV with an `image` column is a manifest when all its columns are manifest columns, or when it has a
+/// column only a manifest has (`yaw`, `qx`…`qw`) — then any other column is an error naming it. With other
+/// columns and none of those it is a feature table that names its images (as the COLD feature tables do).
+pub fn detect(path: &Path, has_trajectory: bool) -> Result<InputKind> {
+    if path.is_dir() {
+        let has = |name: &str| path.join(name).is_file();
+        let kind = if has("metadata.yaml") {
+            InputKind::Ros2Bag
+        } else if has("rgb.txt") {
+            InputKind::Tum
+        } else if (path.join("image_2").is_dir() || path.join("image_0").is_dir())
+            && has("times.txt")
+        {
+            InputKind::Kitti
+        } else if path.join("std_cam").is_dir() {
+            InputKind::ColdFolder
+        } else if has_trajectory {
+            InputKind::ImageFolder
+        } else {
+            return Err(bad_input!(
+                "{}: not a COLD sequence folder (no std_cam/), a ROS 2 bag (metadata.yaml), a TUM RGB-D folder \
+                 (rgb.txt) or a KITTI sequence (image_2/ or image_0/ and times.txt); a folder of timestamp-named \
+                 images needs --trajectory FILE",
+                path.display()
+            ));
+        };
+        return Ok(kind);
+    }
+    let ext = path
+        .extension()
         .and_then(|e| e.to_str())
-        .is_some_and(|e| e.eq_ignore_ascii_case(ext))
+        .map(str::to_ascii_lowercase);
+    match ext.as_deref() {
+        Some("bag") => Ok(InputKind::Ros1Bag),
+        Some("mcap" | "db3") => Ok(InputKind::Ros2Bag),
+        Some("safetensors") => Ok(InputKind::FeatureFile),
+        // An unreadable CSV is left to the table reader, whose message names the problem.
+        Some("csv") => match csv_header(path) {
+            Some(header) if header.iter().any(|h| h == "image") => {
+                let unknown = unknown_manifest_columns(&header);
+                if unknown.is_empty() || header.iter().any(|h| MANIFEST_ONLY.contains(&h.as_str())) {
+                    Ok(InputKind::Manifest)
+                } else {
+                    Ok(InputKind::FeatureTable)
+                }
+            }
+            _ => Ok(InputKind::FeatureTable),
+        },
+        _ => Err(bad_input!(
+            "{}: unknown input kind, expected a feature table (.csv), a feature file (.safetensors), an image \
+             dataset (a COLD folder or a CSV manifest) or robot data (.bag, .mcap, .db3, a ROS 2 bag, TUM or KITTI \
+             folder, or a folder of images with --trajectory)",
+            path.display()
+        )),
+    }
 }
 
-/// The header of a CSV manifest, if it is one: it has an `image` column and no feature columns.
-fn manifest_header(path: &Path) -> Option<Vec<String>> {
-    let mut reader = csv::ReaderBuilder::new().from_path(path).ok()?;
-    let header: Vec<String> = reader
-        .headers()
-        .ok()?
+/// Whether `path` holds images (an image dataset or robot data) rather than features.
+pub fn is_dataset(path: &Path) -> bool {
+    detect(path, false).is_ok_and(InputKind::has_images)
+}
+
+/// Columns a manifest may have besides the label columns.
+const MANIFEST_COLUMNS: [&str; 11] = [
+    "image", "frame", "x", "y", "z", "t", "yaw", "qx", "qy", "qz", "qw",
+];
+/// Columns only a manifest has: in a feature table they would be read as features.
+const MANIFEST_ONLY: [&str; 5] = ["yaw", "qx", "qy", "qz", "qw"];
+
+fn unknown_manifest_columns(header: &[String]) -> Vec<&str> {
+    header
         .iter()
-        .map(|h| h.trim().to_string())
-        .collect();
-    let known = |h: &String| {
-        ["image", "x", "y", "z", "frame", "t"].contains(&h.as_str())
-            || LABEL_COLUMNS.contains(&h.as_str())
-    };
-    header.iter().all(known).then_some(header)
+        .map(String::as_str)
+        .filter(|h| !MANIFEST_COLUMNS.contains(h) && !LABEL_COLUMNS.contains(h))
+        .collect()
+}
+
+/// The trimmed header of a CSV file, if it can be read.
+fn csv_header(path: &Path) -> Option<Vec<String>> {
+    let mut reader = csv::ReaderBuilder::new().from_path(path).ok()?;
+    Some(
+        reader
+            .headers()
+            .ok()?
+            .iter()
+            .map(|h| h.trim().to_string())
+            .collect(),
+    )
+}
+
+/// How to read a manifest whose positions are not in it, and which position dimensions to keep.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ReadOptions {
+    /// A TUM trajectory placing the rows of a manifest with a `t` column and no `x`, `y`.
+    pub trajectory: Option<PathBuf>,
+    /// Rows whose two bracketing pose samples are further apart than this (seconds) are skipped.
+    pub max_pose_gap: f64,
+    /// Position dimensions, 2 or 3; `None`: a manifest's own columns decide (`z` makes 3), 2 otherwise.
+    pub dims: Option<usize>,
+}
+
+impl Default for ReadOptions {
+    fn default() -> Self {
+        ReadOptions {
+            trajectory: None,
+            max_pose_gap: 0.5,
+            dims: None,
+        }
+    }
 }
 
 /// Reads a dataset: a COLD sequence folder or a CSV manifest.
 pub fn read(path: &Path) -> Result<Dataset> {
-    if path.is_dir() {
-        read_cold(path)
+    read_with(path, &ReadOptions::default())
+}
+
+/// Reads a dataset with options: a COLD sequence folder, or a CSV manifest (placed on `opts.trajectory` when
+/// it has `t` and no positions).
+pub fn read_with(path: &Path, opts: &ReadOptions) -> Result<Dataset> {
+    let data = if path.is_dir() {
+        read_cold(path)?
     } else {
-        read_manifest(path)
+        read_manifest_with(path, opts)?
+    };
+    match (opts.dims, data.position_dims) {
+        (None, _) | (Some(2), 2) | (Some(3), 3) => Ok(data),
+        (Some(2), 3) => Ok(Dataset {
+            positions: data
+                .positions
+                .chunks(3)
+                .flat_map(|p| [p[0], p[1]])
+                .collect(),
+            position_dims: 2,
+            ..data
+        }),
+        (Some(d), have) => Err(bad_input!(
+            "{}: --dims {d}, but its positions have {have} dimensions (a `z` column makes 3)",
+            path.display()
+        )),
     }
 }
 
@@ -203,6 +367,13 @@ pub fn parse_places_lst(path: &Path, text: &str) -> Result<BTreeMap<String, Stri
 
 /// Reads a CSV manifest `image,x,y[,z][,labels]`.
 pub fn read_manifest(path: &Path) -> Result<Dataset> {
+    read_manifest_with(path, &ReadOptions::default())
+}
+
+/// Reads a CSV manifest: `image`, the position `x`, `y`[, `z`] (or `t` and `opts.trajectory`), optionally
+/// `t`, `yaw` or the orientation `qx`, `qy`, `qz`, `qw`, `frame`, and labels. `t` and `yaw` (from the
+/// quaternion or the trajectory if not given) become label-like columns, so that they reach feature files.
+pub fn read_manifest_with(path: &Path, opts: &ReadOptions) -> Result<Dataset> {
     let base = path.parent().unwrap_or(Path::new("."));
     let mut reader = csv::ReaderBuilder::new()
         .flexible(true)
@@ -214,33 +385,75 @@ pub fn read_manifest(path: &Path) -> Result<Dataset> {
         .iter()
         .map(|h| h.trim().to_string())
         .collect();
+    if let Some(c) = unknown_manifest_columns(&header).first() {
+        return Err(bad_input!(
+            "{}:1: unknown column `{c}` in an image manifest (a CSV with an `image` column); its columns are \
+             image, x, y, z, t, yaw, qx, qy, qz, qw, frame and the labels room, place, label",
+            path.display()
+        ));
+    }
     let col = |name: &str| header.iter().position(|h| h == name);
     let image =
         col("image").ok_or_else(|| bad_input!("{}:1: no `image` column", path.display()))?;
-    let (x, y) = match (col("x"), col("y")) {
-        (Some(x), Some(y)) => (x, y),
+    let stamp = col("t");
+    let quaternion = match (col("qx"), col("qy"), col("qz"), col("qw")) {
+        (Some(x), Some(y), Some(z), Some(w)) => Some([x, y, z, w]),
+        (None, None, None, None) => None,
         _ => {
             return Err(bad_input!(
-                "{}:1: no `x` and `y` columns (position)",
+                "{}:1: an orientation needs all of `qx`, `qy`, `qz`, `qw`",
                 path.display()
             ))
         }
     };
-    let pos: Vec<usize> = [Some(x), Some(y), col("z")].into_iter().flatten().collect();
+    let trajectory = match (col("x"), col("y"), stamp, &opts.trajectory) {
+        (Some(_), Some(_), ..) => None,
+        (_, _, Some(_), Some(file)) => Some(
+            crate::robot::read_tum_trajectory(file).map_err(crate::error::bad)?,
+        ),
+        _ => {
+            return Err(bad_input!(
+                "{}:1: no `x` and `y` columns (position); a manifest with a `t` column can take them from \
+                 --trajectory FILE",
+                path.display()
+            ))
+        }
+    };
+    let pos: Vec<usize> = match trajectory {
+        Some(_) => Vec::new(),
+        None => [col("x"), col("y"), col("z")]
+            .into_iter()
+            .flatten()
+            .collect(),
+    };
     let label_cols: Vec<(String, usize)> = LABEL_COLUMNS
         .iter()
         .filter_map(|&n| col(n).map(|i| (n.to_string(), i)))
         .collect();
+    let position_dims = match &trajectory {
+        Some(_) => opts.dims.unwrap_or(2),
+        None => pos.len(),
+    };
+    let mut labels: BTreeMap<String, Vec<String>> = label_cols
+        .iter()
+        .map(|(n, _)| (n.clone(), Vec::new()))
+        .collect();
+    let yaw_col = col("yaw");
+    let has_yaw = yaw_col.is_some() || quaternion.is_some() || trajectory.is_some();
+    if stamp.is_some() {
+        labels.insert("t".into(), Vec::new());
+    }
+    if has_yaw {
+        labels.insert("yaw".into(), Vec::new());
+    }
     let mut data = Dataset {
         source: path.to_path_buf(),
         images: Vec::new(),
-        position_dims: pos.len(),
+        position_dims,
         positions: Vec::new(),
-        labels: label_cols
-            .iter()
-            .map(|(n, _)| (n.clone(), Vec::new()))
-            .collect(),
+        labels,
     };
+    let mut skipped = crate::robot::Skipped::default();
     for record in reader.records() {
         let record = record.map_err(|e| bad_input!("{}: {e}", path.display()))?;
         let line = record.position().map_or(0, |p| p.line());
@@ -252,13 +465,8 @@ pub fn read_manifest(path: &Path) -> Result<Dataset> {
                 header.len()
             ));
         }
-        let file = record[image].trim();
-        if file.is_empty() {
-            return Err(bad_input!("{at}: empty `image`"));
-        }
-        data.images.push(base.join(file));
-        for &i in &pos {
-            let v: f64 = record[i]
+        let number = |i: usize| -> Result<f64> {
+            record[i]
                 .trim()
                 .parse()
                 .ok()
@@ -269,8 +477,56 @@ pub fn read_manifest(path: &Path) -> Result<Dataset> {
                         header[i],
                         &record[i]
                     )
-                })?;
-            data.positions.push(v);
+                })
+        };
+        let file = record[image].trim();
+        if file.is_empty() {
+            return Err(bad_input!("{at}: empty `image`"));
+        }
+        let t = stamp.map(number).transpose()?;
+        let mut yaw = yaw_col.map(number).transpose()?;
+        if let (None, Some(q)) = (yaw, quaternion) {
+            let rotation = [number(q[0])?, number(q[1])?, number(q[2])?, number(q[3])?];
+            yaw = Some(
+                crate::robot::Pose {
+                    translation: [0.0; 3],
+                    rotation,
+                }
+                .yaw(),
+            );
+        }
+        match &trajectory {
+            Some(traj) => {
+                let t = t.expect("a trajectory needs `t`");
+                match traj.interpolate(t, opts.max_pose_gap) {
+                    Ok((p, y)) => {
+                        data.positions.extend_from_slice(&p[..position_dims]);
+                        yaw = yaw.or(Some(y));
+                    }
+                    Err(reason) => {
+                        skipped.count(reason);
+                        continue;
+                    }
+                }
+            }
+            None => {
+                for &i in &pos {
+                    data.positions.push(number(i)?);
+                }
+            }
+        }
+        data.images.push(base.join(file));
+        if let Some(t) = t {
+            data.labels
+                .get_mut("t")
+                .expect("registered")
+                .push(t.to_string());
+        }
+        if let Some(yaw) = yaw {
+            data.labels
+                .get_mut("yaw")
+                .expect("registered")
+                .push(yaw.to_string());
         }
         for (name, i) in &label_cols {
             data.labels
@@ -278,6 +534,9 @@ pub fn read_manifest(path: &Path) -> Result<Dataset> {
                 .expect("registered")
                 .push(record[*i].trim().to_string());
         }
+    }
+    if skipped.total() > 0 {
+        crate::status!("{}: {}", path.display(), skipped.summary(opts.max_pose_gap));
     }
     if data.images.is_empty() {
         return Err(bad_input!("{}: no rows after the header", path.display()));

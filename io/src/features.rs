@@ -6,9 +6,10 @@
 //! columns) and `feature_names` (JSON list, empty for GoogLeNet features).
 
 use std::collections::BTreeMap;
-use std::path::Path;
+use std::path::{Path, PathBuf};
 
 use anyhow::{Context, Result};
+use image::RgbImage;
 use safetensors::{Dtype, SafeTensors};
 pub use topomap_model::{ExtractOptions, Extractor};
 
@@ -16,6 +17,7 @@ use crate::atomic::write_bytes_atomic;
 use crate::dataset::Dataset;
 use crate::error::bad;
 use crate::frames::Frames;
+use crate::robot::{self, FrameImage};
 use crate::safetensors_file::{self, Entry};
 use crate::{bad_input, progress, status};
 
@@ -194,6 +196,159 @@ pub fn extract(net: &Extractor, dataset: &Dataset, opts: &ExtractOptions) -> Res
             .map(|&k| image_name(&dataset.images[k]))
             .collect(),
     })
+}
+
+/// GoogLeNet features of the frames of robot data at `path` (see [`crate::robot::open`]), with their
+/// positions (the first `dims` of x, y, z), names, and stamps and yaws as the label-like columns `t` and
+/// `yaw`. The frames are read and run through the network a chunk at a time, so that memory holds one chunk
+/// of images besides the features. Frames left out are counted in one status line.
+pub fn extract_robot(
+    net: &Extractor,
+    path: &Path,
+    robot_opts: &robot::Options,
+    opts: &ExtractOptions,
+    dims: usize,
+) -> Result<Frames> {
+    if !(2..=3).contains(&dims) {
+        return Err(bad_input!("--dims must be 2 or 3, not {dims}"));
+    }
+    let mut stream = robot::open(path, robot_opts).map_err(robot_error)?;
+    // Chunks of whole shares, as [`Extractor::extract_files`] cuts them, so that each image runs in the
+    // same company, and so gives the same features, as it would from a manifest of the same images.
+    let threads = rayon::current_num_threads().max(1);
+    let share = opts.batch.max(1).div_ceil(threads);
+    let chunk_len = share * threads;
+    let mut frames = Frames {
+        source: path.to_path_buf(),
+        position_dims: dims,
+        positions: Vec::new(),
+        feature_dims: net.dim(),
+        features: Vec::new(),
+        feature_names: Vec::new(),
+        labels: BTreeMap::from([
+            ("t".to_string(), Vec::new()),
+            ("yaw".to_string(), Vec::new()),
+        ]),
+        images: Vec::new(),
+    };
+    let bar = progress::bar(0, "extracting");
+    let mut undecodable = 0u64;
+    let mut chunk: Vec<robot::Frame> = Vec::with_capacity(chunk_len);
+    loop {
+        chunk.clear();
+        for frame in stream.by_ref().take(chunk_len) {
+            chunk.push(frame.map_err(robot_error)?);
+        }
+        if chunk.is_empty() {
+            break;
+        }
+        bar.inc_length(chunk.len() as u64);
+        let same_kind = |a: &robot::Frame, b: &robot::Frame| {
+            matches!(
+                (&a.image, &b.image),
+                (FrameImage::Decoded(_), FrameImage::Decoded(_))
+                    | (FrameImage::File(_), FrameImage::File(_))
+            )
+        };
+        for run in chunk.chunk_by(same_kind) {
+            let (features, kept): (Vec<f32>, Vec<usize>) = match &run[0].image {
+                FrameImage::Decoded(_) => {
+                    let images: Vec<&RgbImage> = run
+                        .iter()
+                        .map(|f| match &f.image {
+                            FrameImage::Decoded(img) => img,
+                            FrameImage::File(_) => unreachable!("runs are of one kind"),
+                        })
+                        .collect();
+                    let features = features_of_decoded(net, &images, share).map_err(bad)?;
+                    bar.inc(run.len() as u64);
+                    (features, (0..run.len()).collect())
+                }
+                FrameImage::File(_) => {
+                    let files: Vec<PathBuf> = run
+                        .iter()
+                        .map(|f| match &f.image {
+                            FrameImage::File(file) => file.clone(),
+                            FrameImage::Decoded(_) => unreachable!("runs are of one kind"),
+                        })
+                        .collect();
+                    let done = net
+                        .extract_files(&files, opts, &|n| bar.inc(n as u64))
+                        .map_err(bad)?;
+                    undecodable += done.skipped.len() as u64;
+                    (done.features, done.rows)
+                }
+            };
+            frames.features.extend_from_slice(&features);
+            for k in kept {
+                let f = &run[k];
+                frames.positions.extend_from_slice(&f.position[..dims]);
+                frames.images.push(f.name.clone());
+                let labels = &mut frames.labels;
+                labels
+                    .get_mut("t")
+                    .expect("registered")
+                    .push(f.stamp.to_string());
+                labels
+                    .get_mut("yaw")
+                    .expect("registered")
+                    .push(f.yaw.to_string());
+            }
+        }
+    }
+    bar.finish_and_clear();
+    let mut skipped = stream.skipped();
+    skipped.bad += undecodable;
+    if skipped.total() > 0 {
+        status!(
+            "{}: {}",
+            path.display(),
+            skipped.summary(robot_opts.max_pose_gap)
+        );
+    }
+    if frames.is_empty() {
+        return Err(bad_input!(
+            "{}: no frame has a pose ({})",
+            path.display(),
+            skipped.summary(robot_opts.max_pose_gap)
+        ));
+    }
+    Ok(frames)
+}
+
+/// The features of decoded images, one share of `share` images per thread at a time, each share run on its
+/// thread alone: the same computation [`Extractor::extract_files`] makes of image files.
+pub fn features_of_decoded(
+    net: &Extractor,
+    images: &[&RgbImage],
+    share: usize,
+) -> Result<Vec<f32>, topomap_model::Error> {
+    use rayon::prelude::*;
+    let len = 3 * topomap_model::INPUT_SIZE * topomap_model::INPUT_SIZE;
+    let shares: Vec<Result<Vec<f32>, topomap_model::Error>> = images
+        .par_chunks(share.max(1))
+        .map_init(Vec::new, |pixels: &mut Vec<f32>, images| {
+            pixels.resize(images.len() * len, 0.0);
+            for (img, out) in images.iter().zip(pixels.chunks_mut(len)) {
+                topomap_model::preprocess::preprocess_into(img, out);
+            }
+            net.features_nchw(pixels, images.len(), 1)
+        })
+        .collect();
+    let mut features = Vec::with_capacity(images.len() * net.dim());
+    for share in shares {
+        features.extend(share?);
+    }
+    Ok(features)
+}
+
+/// A robot reader's error as the command line reports it: bad input (exit code 2) unless the system failed.
+pub fn robot_error(err: robot::RobotError) -> anyhow::Error {
+    if err.is_bad_input() {
+        bad(err)
+    } else {
+        anyhow::Error::new(err)
+    }
 }
 
 /// Loads GoogLeNet from `weights` (the plain candle reference if `reference`); a bad file is bad input.

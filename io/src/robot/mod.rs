@@ -116,7 +116,8 @@ pub struct Skipped {
 }
 
 impl Skipped {
-    fn count(&mut self, reason: SkipReason) {
+    /// Counts one image left out for `reason`.
+    pub fn count(&mut self, reason: SkipReason) {
         match reason {
             SkipReason::BeforeFirst => self.before_first += 1,
             SkipReason::AfterLast => self.after_last += 1,
@@ -127,6 +128,19 @@ impl Skipped {
     /// All images left out.
     pub fn total(&self) -> u64 {
         self.before_first + self.after_last + self.gap + self.bad
+    }
+
+    /// One line for a status message: `skipped N frames: a before the first pose, b after the last, c in
+    /// gaps over 0.5 s, d undecodable`.
+    pub fn summary(&self, max_pose_gap: f64) -> String {
+        format!(
+            "skipped {} frames: {} before the first pose, {} after the last, {} in gaps over {max_pose_gap} s, {} undecodable",
+            self.total(),
+            self.before_first,
+            self.after_last,
+            self.gap,
+            self.bad
+        )
     }
 }
 
