@@ -1,14 +1,17 @@
-//! Reading any input the command line accepts into [`Frames`], chosen by what the path is: a feature table
-//! (CSV with feature columns), an extracted feature file (`.safetensors`), or an image dataset (a COLD sequence
-//! folder or a CSV manifest of images), whose features are extracted on the fly with `--weights`.
+//! Reading any input the command line accepts into [`Frames`], chosen by what the path is
+//! ([`dataset::detect`]): a feature table (CSV with feature columns), an extracted feature file
+//! (`.safetensors`), an image dataset (a COLD sequence folder or a CSV manifest of images), or robot data (a
+//! ROS 1 or ROS 2 bag, a TUM RGB-D or KITTI folder, a folder of images with `--trajectory`), whose features
+//! are extracted on the fly with `--weights`.
 
 use std::path::{Path, PathBuf};
 
 use anyhow::Result;
 
-use topomap_io::features::{self, ExtractOptions};
+use topomap_io::dataset::{self, InputKind, ReadOptions};
+use topomap_io::features::{self, ExtractOptions, Extractor};
 use topomap_io::frames::{self, Frames};
-use topomap_io::{bad_input, dataset, paths};
+use topomap_io::{bad_input, paths, robot};
 
 /// Flags of every command that reads inputs: how to get features out of image datasets.
 #[derive(Debug, Clone, clap::Args)]
@@ -27,6 +30,28 @@ pub struct InputArgs {
     /// fast path; same features within float rounding, several times slower.
     #[arg(long)]
     pub reference_cnn: bool,
+    /// The image topic of a bag [default: its one topic of an image type].
+    #[arg(long, value_name = "TOPIC")]
+    pub image_topic: Option<String>,
+    /// The pose topic of a bag, or `/tf` for the transforms [default: its one topic of a pose type
+    /// (Odometry, PoseStamped, PoseWithCovarianceStamped), else /tf if it has it].
+    #[arg(long, value_name = "TOPIC")]
+    pub pose_topic: Option<String>,
+    /// With /tf: the robot's pose is that of frame CHILD in frame PARENT.
+    #[arg(long, value_name = "PARENT,CHILD", default_value = "odom,base_link")]
+    pub pose_frames: String,
+    /// Skip images whose two bracketing pose samples are more than this many seconds apart.
+    #[arg(long, value_name = "SECONDS", default_value_t = 0.5)]
+    pub max_pose_gap: f64,
+    /// A TUM trajectory file (`t tx ty tz qx qy qz qw` lines; KITTI poses for a KITTI sequence) placing the
+    /// images of a folder of timestamp-named images, of a manifest with a `t` column and no `x`, `y`, or
+    /// replacing a dataset's own (groundtruth.txt, poses.txt).
+    #[arg(long, value_name = "FILE")]
+    pub trajectory: Option<PathBuf>,
+    /// Position dimensions: 2 for (x, y), 3 for (x, y, z) [default: 2; a manifest with x, y columns: 3 if it
+    /// has a `z` column].
+    #[arg(long, value_name = "2|3", value_parser = clap::value_parser!(u8).range(2..=3))]
+    pub dims: Option<u8>,
 }
 
 impl InputArgs {
@@ -59,39 +84,107 @@ impl InputArgs {
     }
 }
 
-/// Reads every input in order. The network is loaded once, and only when an image dataset needs it.
+impl InputArgs {
+    /// What `path` is, given these flags.
+    pub fn kind(&self, path: &Path) -> Result<InputKind> {
+        dataset::detect(path, self.trajectory.is_some())
+    }
+
+    /// The robot readers' options from the flags.
+    pub fn robot_options(&self) -> Result<robot::Options> {
+        if !(self.max_pose_gap.is_finite() && self.max_pose_gap > 0.0) {
+            return Err(bad_input!(
+                "--max-pose-gap must be a positive number of seconds, not {}",
+                self.max_pose_gap
+            ));
+        }
+        let frames = match self
+            .pose_frames
+            .split(',')
+            .map(str::trim)
+            .collect::<Vec<_>>()[..]
+        {
+            [parent, child] if !parent.is_empty() && !child.is_empty() => {
+                (parent.to_string(), child.to_string())
+            }
+            _ => {
+                return Err(bad_input!(
+                    "--pose-frames must be PARENT,CHILD (e.g. odom,base_link), not {:?}",
+                    self.pose_frames
+                ))
+            }
+        };
+        Ok(robot::Options {
+            image_topic: self.image_topic.clone(),
+            pose_topic: self.pose_topic.clone(),
+            tf_frames: frames,
+            max_pose_gap: self.max_pose_gap,
+            skip_bad: self.skip_bad,
+            trajectory: self.trajectory.clone(),
+        })
+    }
+
+    /// How to read an image dataset (a manifest placed on `--trajectory`, `--dims`).
+    pub fn read_options(&self) -> Result<ReadOptions> {
+        let robot = self.robot_options()?;
+        Ok(ReadOptions {
+            trajectory: robot.trajectory,
+            max_pose_gap: robot.max_pose_gap,
+            dims: self.dims.map(usize::from),
+        })
+    }
+}
+
+/// Reads every input in order. The network is loaded once, and only when an input of images needs it.
 pub fn load_all(paths: &[PathBuf], args: &InputArgs) -> Result<Vec<Frames>> {
-    let mut net = None;
+    let mut net: Option<Extractor> = None;
     paths
         .iter()
         .map(|path| {
-            if !dataset::is_dataset(path) {
-                return load(path);
+            let kind = args.kind(path)?;
+            if !kind.has_images() {
+                return read_features(path, kind);
             }
-            let data = dataset::read(path)?;
+            // Flags and layout first: a bad flag or a folder that is no dataset fails before the network loads.
+            let robot_opts = args.robot_options()?;
+            let data = match kind {
+                InputKind::ColdFolder | InputKind::Manifest => {
+                    Some(dataset::read_with(path, &args.read_options()?)?)
+                }
+                _ => None,
+            };
             let (weights, opts) = args.extract_options(path)?;
             if net.is_none() {
                 net = Some(features::load_extractor(&weights, args.reference_cnn)?);
             }
-            features::extract(net.as_ref().expect("loaded above"), &data, &opts)
+            let net = net.as_ref().expect("loaded above");
+            match data {
+                Some(data) => features::extract(net, &data, &opts),
+                None => {
+                    let dims = args.dims.map_or(2, usize::from);
+                    features::extract_robot(net, path, &robot_opts, &opts, dims)
+                }
+            }
         })
         .collect()
 }
 
 /// Reads frames from a feature table (`.csv`) or a feature file (`.safetensors`).
 pub fn load(path: &Path) -> Result<Frames> {
-    if path.is_dir() {
+    let kind = dataset::detect(path, false)?;
+    if kind.has_images() {
         return Err(bad_input!(
-            "{}: is a folder; image datasets need GoogLeNet features (--weights)",
-            path.display()
+            "{}: is a {}; its images need GoogLeNet features (--weights)",
+            path.display(),
+            kind.name()
         ));
     }
-    match path.extension().and_then(|e| e.to_str()).map(str::to_ascii_lowercase).as_deref() {
-        Some("csv") => frames::read_table(path),
-        Some("safetensors") => features::load(path),
-        _ => Err(bad_input!(
-            "{}: unknown input kind, expected a feature table (.csv), a feature file (.safetensors) or an image dataset",
-            path.display()
-        )),
+    read_features(path, kind)
+}
+
+fn read_features(path: &Path, kind: InputKind) -> Result<Frames> {
+    match kind {
+        InputKind::FeatureFile => features::load(path),
+        _ => frames::read_table(path),
     }
 }

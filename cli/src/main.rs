@@ -25,6 +25,7 @@ struct Cli {
 enum Command {
     Demo(commands::demo::Args),
     Extract(commands::extract::Args),
+    Info(commands::info::Args),
     Map(commands::map::Args),
     Export(commands::export::Args),
     Plot(commands::plot::Args),
@@ -46,6 +47,7 @@ fn main() -> ExitCode {
     let result = match cli.command {
         Command::Demo(args) => commands::demo::run(args),
         Command::Extract(args) => commands::extract::run(args),
+        Command::Info(args) => commands::info::run(args),
         Command::Map(args) => commands::map::run(args),
         Command::Export(args) => commands::export::run(args),
         Command::Plot(args) => commands::plot::run(args),

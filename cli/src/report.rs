@@ -15,8 +15,8 @@ use plotters::prelude::*;
 use serde::Serialize;
 use topomap_mapper::Map;
 
-use topomap_sim::world::{Place, Run, World};
 use crate::commands::plot::register_font;
+use topomap_sim::world::{Place, Run, World};
 
 /// The file that marks a folder as a demo report, which a later demo may replace.
 pub const MARKER: &str = ".topomap-demo-report";

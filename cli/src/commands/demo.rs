@@ -18,11 +18,11 @@ use topomap_mapper::{Map, Params};
 use crate::commands::localize::{self, DEFAULT_SLOPE};
 use crate::commands::{map as map_cmd, places};
 use crate::report::{self, Example, NodeRow, Report, Summary};
-use topomap_sim::world::{Place, World};
 use topomap_io::error::bad;
 use topomap_io::features::{self, ExtractOptions};
 use topomap_io::frames::Frames;
 use topomap_io::{bad_input, dataset, paths, status};
+use topomap_sim::world::{Place, World};
 
 /// Frames over all runs by default: about 0.1 m apart.
 pub const DEFAULT_FRAMES: usize = 2500;

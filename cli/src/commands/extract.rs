@@ -5,13 +5,18 @@ use std::path::PathBuf;
 use anyhow::Result;
 
 use crate::inputs::{self, InputArgs};
-use topomap_io::{bad_input, dataset, features, status};
+use topomap_io::{bad_input, features, status};
 
-/// Extract GoogLeNet's 1024-d features of every image of a dataset.
+/// Extract GoogLeNet's 1024-d features of every image of a dataset or robot recording.
 ///
 /// DATASET is a COLD sequence folder (std_cam/*.jpeg, positions from the file names, labels from
-/// localization/places.lst when present) or a CSV manifest `image,x,y[,z][,room|place|label]` with image paths
-/// relative to it. The output holds features, positions, labels and image names; `topomap map --input` reads it.
+/// localization/places.lst when present), a CSV manifest `image,x,y[,z][,t][,yaw][,room|place|label]` with image
+/// paths relative to it (or `image,t` with --trajectory FILE), or robot data: a ROS 1 `.bag`, a ROS 2 bag
+/// (folder with metadata.yaml, or one `.mcap` / `.db3` file), a TUM RGB-D folder, a KITTI sequence, or a folder
+/// of timestamp-named images with --trajectory FILE. Each image of robot data is placed at its stamp on the
+/// poses (interpolated); `topomap info DATASET` shows which topics are used. The output holds features,
+/// positions, labels and image names (stamps and yaws as the columns `t`, `yaw`); `topomap map --input` reads
+/// it.
 ///
 /// Example: topomap extract --input COLD/freiburg/seq1_cloudy1 --weights googlenet.safetensors -o fr1.safetensors
 #[derive(Debug, clap::Args)]
@@ -33,14 +38,15 @@ pub fn run(args: Args) -> Result<()> {
     if let Some(t) = args.threads {
         set_threads(t)?;
     }
-    if !dataset::is_dataset(&args.input) {
+    if !args.inputs.kind(&args.input)?.has_images() {
         return Err(bad_input!(
-            "{}: not an image dataset (a COLD sequence folder or a CSV manifest with an `image` column)",
+            "{}: not an image dataset (a COLD sequence folder, a CSV manifest with an `image` column, or robot data)",
             args.input.display()
         ));
     }
     let mut inputs: Vec<&std::path::Path> = vec![&args.input];
     inputs.extend(args.inputs.weights.as_deref());
+    inputs.extend(args.inputs.trajectory.as_deref());
     topomap_io::atomic::check_not_an_input(&args.output, "--output", &inputs)?;
     topomap_io::atomic::check_writable(&args.output)?;
     let start = std::time::Instant::now();

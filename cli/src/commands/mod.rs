@@ -4,6 +4,7 @@ pub mod demo;
 pub mod eval;
 pub mod export;
 pub mod extract;
+pub mod info;
 pub mod localize;
 pub mod map;
 pub mod objects;
