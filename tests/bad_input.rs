@@ -187,6 +187,18 @@ fn every_bad_input_exits_2_with_one_line_naming_the_file_and_leaves_nothing() {
     std::fs::create_dir(&victim).unwrap();
     std::fs::write(victim.join("notes.txt"), "x").unwrap();
     let victim = s(&victim);
+    // Robot data: a bag cut in half, an image encoding the readers refuse, a manifest with a stray column.
+    let robot = common::workspace().join("io/tests/fixtures/robot");
+    let bag = std::fs::read(robot.join("ros1.bag")).unwrap();
+    let cut_bag = d.join("cut.bag");
+    std::fs::write(&cut_bag, &bag[..bag.len() / 2]).unwrap();
+    let cut_bag = s(&cut_bag);
+    let bad_bag = s(&robot.join("ros2_bad"));
+    let stray_column = s(&write(
+        d,
+        "stray.csv",
+        "image,x,y,yaw,heading\nreadme.jpg,0,0,0,1\n",
+    ));
 
     #[rustfmt::skip]
     let cases = vec![
@@ -277,6 +289,13 @@ fn every_bad_input_exits_2_with_one_line_naming_the_file_and_leaves_nothing() {
         case("train-places output = input", &["train-places", "-i", &walk, "-o", &walk], &["walk.csv", "is the input"]),
         case("demo into a folder that is not a report", &["demo", "--frames", "90", "--output", &victim], &["victim", "not a demo report", "--force"]),
         case("demo into a file", &["demo", "--frames", "90", "--output", &walk], &["walk.csv", "is a file"]),
+        // robot data
+        case("a truncated bag", &["extract", "-i", &cut_bag, "--image-topic", "/camera/rgb", "--pose-topic", "/odom", "--weights", &weights, "-o", &out("f.safetensors")], &["cut.bag", "truncated"]),
+        case("an unknown image encoding", &["extract", "-i", &bad_bag, "--image-topic", "/camera/depth", "--pose-topic", "/pose", "--weights", &weights, "-o", &out("f.safetensors")], &["ros2_bad.mcap", "/camera/depth", "16UC1"]),
+        case("a manifest with an unknown column", &["map", "-i", &stray_column, "--weights", &weights, "-o", &out("a.map")], &["stray.csv", "unknown column `heading`"]),
+        case("a bag without weights", &["map", "-i", &cut_bag, "-o", &out("a.map")], &["cut.bag"]),
+        case("a zero pose gap", &["map", "-i", &bad_bag, "--max-pose-gap", "0", "--weights", &weights, "-o", &out("a.map")], &["--max-pose-gap"]),
+        case("pose frames without a child", &["map", "-i", &bad_bag, "--pose-frames", "odom", "--weights", &weights, "-o", &out("a.map")], &["--pose-frames", "PARENT,CHILD"]),
     ];
     assert!(cases.len() >= 30);
 

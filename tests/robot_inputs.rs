@@ -1,0 +1,306 @@
+//! Robot data on the command line: bags, TUM and KITTI folders, image folders and manifests placed on a
+//! trajectory, read by the real binary, against the readers' fixtures (io/tests/fixtures/robot, written by
+//! rosbags; expected.json holds the frames each must give). Random GoogLeNet weights keep it quick.
+
+mod common;
+
+use std::path::{Path, PathBuf};
+use std::sync::OnceLock;
+
+use approx::assert_abs_diff_eq;
+use common::{tempdir, topomap, write};
+use serde_json::Value;
+use topomap_io::robot::{self, FrameImage};
+
+/// Positions agree with numpy's to this (a few f64 operations apart).
+const EPS: f64 = 1e-9;
+
+fn fixtures() -> PathBuf {
+    common::workspace().join("io/tests/fixtures/robot")
+}
+
+fn expected() -> Value {
+    let text = std::fs::read_to_string(fixtures().join("expected.json")).unwrap();
+    serde_json::from_str(&text).unwrap()
+}
+
+fn s(p: &Path) -> String {
+    p.display().to_string()
+}
+
+/// Random GoogLeNet weights, written once per run of this test binary (`topomap weights random`).
+fn weights() -> String {
+    static WEIGHTS: OnceLock<PathBuf> = OnceLock::new();
+    let path = WEIGHTS.get_or_init(|| {
+        let dir = Path::new(env!("CARGO_TARGET_TMPDIR")).join("robot_inputs");
+        std::fs::create_dir_all(&dir).unwrap();
+        let path = dir.join("random-googlenet.safetensors");
+        topomap(["weights", "random", "--seed", "1", "-o", &s(&path)]).ok();
+        path
+    });
+    s(path)
+}
+
+/// `topomap extract` of `input` with `flags`, read back.
+fn extract(dir: &Path, input: &Path, flags: &[&str]) -> topomap_io::Frames {
+    let out = dir.join("f.safetensors");
+    let mut args = vec![
+        "extract".to_string(),
+        "-i".into(),
+        s(input),
+        "--weights".into(),
+        weights(),
+        "-o".into(),
+        s(&out),
+    ];
+    args.extend(flags.iter().map(|f| f.to_string()));
+    topomap(&args).ok();
+    topomap_io::features::load(&out).unwrap()
+}
+
+/// The frames against expected.json's: names, positions (the first `dims`), stamps.
+fn check(frames: &topomap_io::Frames, want: &Value, dims: usize) {
+    let want = want["frames"].as_array().unwrap();
+    let names: Vec<&str> = want.iter().map(|f| f["name"].as_str().unwrap()).collect();
+    assert_eq!(frames.images, names, "{}", frames.source.display());
+    assert_eq!(frames.position_dims, dims);
+    assert_eq!(frames.feature_dims, 1024);
+    for (k, w) in want.iter().enumerate() {
+        for (i, p) in frames.position(k).iter().enumerate() {
+            assert_abs_diff_eq!(*p, w["position"][i].as_f64().unwrap(), epsilon = EPS);
+        }
+        let t: f64 = frames.labels["t"][k].parse().unwrap();
+        assert_abs_diff_eq!(t, w["stamp"].as_f64().unwrap(), epsilon = EPS);
+        let yaw: f64 = frames.labels["yaw"][k].parse().unwrap();
+        let dyaw = robot::trajectory::wrap_angle(yaw - w["yaw"].as_f64().unwrap());
+        assert_abs_diff_eq!(dyaw, 0.0, epsilon = 1e-6);
+    }
+}
+
+const TOPICS: [&str; 4] = ["--image-topic", "/camera/rgb", "--pose-topic", "/odom"];
+
+#[test]
+fn extract_reads_bags_tum_kitti_and_image_folders() {
+    let dir = tempdir();
+    let exp = expected();
+    for bag in [
+        "ros1.bag",
+        "ros2_mcap",
+        "ros2_db3",
+        "ros2_mcap/ros2_mcap.mcap",
+    ] {
+        let frames = extract(dir.path(), &fixtures().join(bag), &TOPICS);
+        check(&frames, &exp["bags"]["/camera/rgb /odom"], 2);
+    }
+    // One image topic and one pose topic: chosen without flags.
+    let frames = extract(dir.path(), &fixtures().join("lz4.mcap"), &[]);
+    check(&frames, &exp["bags"]["/camera/rgb /odom"], 2);
+    let frames = extract(dir.path(), &fixtures().join("tum"), &[]);
+    check(&frames, &exp["tum"], 2);
+    let frames = extract(dir.path(), &fixtures().join("kitti"), &["--dims", "3"]);
+    check(&frames, &exp["kitti"], 3);
+    let trajectory = s(&fixtures().join("stamped_trajectory.txt"));
+    let frames = extract(
+        dir.path(),
+        &fixtures().join("stamped"),
+        &["--trajectory", &trajectory],
+    );
+    check(&frames, &exp["stamped"], 2);
+}
+
+/// `topomap map` of `input` (with `flags`), as bytes.
+fn map_bytes(dir: &Path, input: &Path, flags: &[&str]) -> Vec<u8> {
+    let out = dir.join("m.map");
+    let mut args = vec![
+        "map".to_string(),
+        "-i".into(),
+        s(input),
+        "--weights".into(),
+        weights(),
+        "-o".into(),
+        s(&out),
+    ];
+    args.extend(flags.iter().map(|f| f.to_string()));
+    topomap(&args).ok();
+    std::fs::read(out).unwrap()
+}
+
+/// The central property: a bag maps exactly as a manifest of its images (written as PNGs, lossless) at the
+/// positions the reader interpolated does — the same features bit for bit, so the same map byte for byte.
+#[test]
+fn a_bag_maps_byte_identically_to_a_manifest_of_its_images() {
+    let dir = tempdir();
+    let d = dir.path();
+    let bag = fixtures().join("ros2_mcap");
+    let opts = robot::Options {
+        image_topic: Some("/camera/rgb".into()),
+        pose_topic: Some("/odom".into()),
+        ..robot::Options::default()
+    };
+    let mut manifest = String::from("image,x,y\n");
+    for (k, frame) in robot::open(&bag, &opts).unwrap().enumerate() {
+        let frame = frame.unwrap();
+        let FrameImage::Decoded(image) = &frame.image else {
+            panic!("a bag's images are decoded");
+        };
+        let name = format!("frame{k}.png");
+        image.save(d.join(&name)).unwrap();
+        let [x, y, _] = frame.position;
+        // `{}` prints the shortest text that parses back to the same f64.
+        manifest.push_str(&format!("{name},{x},{y}\n"));
+    }
+    let manifest = write(d, "frames.csv", &manifest);
+    for batch in ["8", "3"] {
+        let from_bag = map_bytes(d, &bag, &[&TOPICS[..], &["--batch", batch]].concat());
+        let from_manifest = map_bytes(d, &manifest, &["--batch", batch]);
+        assert!(
+            from_bag == from_manifest,
+            "--batch {batch}: the maps differ"
+        );
+    }
+}
+
+/// A manifest `image,t` placed on a TUM trajectory maps as the TUM folder itself does.
+#[test]
+fn a_manifest_with_stamps_takes_its_positions_from_a_trajectory() {
+    let dir = tempdir();
+    let d = dir.path();
+    let tum = fixtures().join("tum");
+    let mut manifest = String::from("image,t\n");
+    for line in std::fs::read_to_string(tum.join("rgb.txt"))
+        .unwrap()
+        .lines()
+    {
+        if let [t, file] = line.split_whitespace().collect::<Vec<_>>()[..] {
+            if !t.starts_with('#') {
+                manifest.push_str(&format!("{},{t}\n", s(&tum.join(file))));
+            }
+        }
+    }
+    let manifest = write(d, "stamps.csv", &manifest);
+    let trajectory = s(&tum.join("groundtruth.txt"));
+    let from_manifest = map_bytes(d, &manifest, &["--trajectory", &trajectory]);
+    assert!(from_manifest == map_bytes(d, &tum, &[]));
+    let frames = extract(d, &manifest, &["--trajectory", &trajectory]);
+    let exp = expected();
+    let want = exp["tum"]["frames"].as_array().unwrap();
+    assert_eq!(frames.len(), want.len());
+    for (k, w) in want.iter().enumerate() {
+        assert_abs_diff_eq!(
+            frames.position(k)[0],
+            w["position"][0].as_f64().unwrap(),
+            epsilon = EPS
+        );
+    }
+}
+
+#[test]
+fn info_lists_a_bags_topics_and_the_ones_it_would_use() {
+    let out = topomap(["info", &s(&fixtures().join("ros2_split"))]).ok();
+    for part in [
+        "ROS 2 bag",
+        "split_0.mcap",
+        "split_1.mcap",
+        "/camera/rgb",
+        "sensor_msgs/msg/Image",
+        "<- images",
+        "/odom",
+        "<- poses",
+        "Frames:         12",
+    ] {
+        assert!(out.contains(part), "no {part:?} in\n{out}");
+    }
+    let json = topomap([
+        "info",
+        &s(&fixtures().join("ros1.bag")),
+        "--image-topic",
+        "/camera/bgr",
+        "--pose-topic",
+        "/tf",
+        "--json",
+    ])
+    .ok();
+    let info: Value = serde_json::from_str(&json).unwrap();
+    assert_eq!(info["kind"], "ROS 1 bag");
+    assert_eq!(info["image_topic"], "/camera/bgr");
+    assert_eq!(info["pose_source"], "/tf odom -> base_link");
+    assert_eq!(info["frames"], 12);
+    assert_eq!(info["topics"].as_array().unwrap().len(), 12);
+    // Without topic flags the full bag's several image topics are a problem to show, not an error.
+    let json = topomap(["info", &s(&fixtures().join("ros1.bag")), "--json"]).ok();
+    let info: Value = serde_json::from_str(&json).unwrap();
+    assert!(info["image_topic"].is_null());
+    assert!(info["problems"][0]
+        .as_str()
+        .unwrap()
+        .contains("several image topics"));
+    // Non-robot inputs: kind, frames, extent, feature dims and labels.
+    let dir = tempdir();
+    let table = write(
+        dir.path(),
+        "walk.csv",
+        "x,y,place,f0,f1\n0,0,office,1,0\n2,1,kitchen,0,1\n",
+    );
+    let info: Value = serde_json::from_str(&topomap(["info", &s(&table), "--json"]).ok()).unwrap();
+    assert_eq!(info["kind"], "feature table");
+    assert_eq!(info["frames"], 2);
+    assert_eq!(info["feature_dims"], 2);
+    assert_eq!(info["position_extent"]["x"], serde_json::json!([0.0, 2.0]));
+    assert_eq!(info["labels"]["place"]["office"], 1);
+}
+
+#[test]
+fn ambiguous_topics_exit_2_listing_the_candidates() {
+    let dir = tempdir();
+    let run = topomap([
+        "extract",
+        "-i",
+        &s(&fixtures().join("ros1.bag")),
+        "--pose-topic",
+        "/odom",
+        "--weights",
+        &weights(),
+        "-o",
+        &s(&dir.path().join("f.safetensors")),
+    ]);
+    run.bad_input(&[
+        "ros1.bag",
+        "several image topics",
+        "/camera/bgr",
+        "/camera/rgb",
+        "/camera/jpeg",
+    ]);
+    assert!(!dir.path().join("f.safetensors").exists());
+}
+
+#[test]
+fn a_csv_with_an_image_column_and_a_yaw_is_a_manifest() {
+    let dir = tempdir();
+    let d = dir.path();
+    image::RgbImage::from_fn(32, 24, |x, y| image::Rgb([x as u8 * 8, y as u8 * 10, 7]))
+        .save(d.join("a.png"))
+        .unwrap();
+    // Once read as a feature table with `yaw` as its one feature; now a manifest of one image.
+    let manifest = write(
+        d,
+        "posed.csv",
+        "image,x,y,yaw\na.png,1,2,0.5\na.png,3,2,0.7\n",
+    );
+    let info: Value =
+        serde_json::from_str(&topomap(["info", &s(&manifest), "--json"]).ok()).unwrap();
+    assert_eq!(info["kind"], "image manifest");
+    let frames = extract(d, &manifest, &[]);
+    assert_eq!(frames.feature_dims, 1024);
+    assert_eq!(frames.labels["yaw"], ["0.5", "0.7"]);
+    let stray = write(d, "stray.csv", "image,x,y,yaw,heading\na.png,1,2,0.5,9\n");
+    topomap([
+        "map",
+        "-i",
+        &s(&stray),
+        "--weights",
+        &weights(),
+        "-o",
+        &s(&d.join("a.map")),
+    ])
+    .bad_input(&["stray.csv", "unknown column `heading`"]);
+}
