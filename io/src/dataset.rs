@@ -226,6 +226,14 @@ pub fn read(path: &Path) -> Result<Dataset> {
 /// Reads a dataset with options: a COLD sequence folder, or a CSV manifest (placed on `opts.trajectory` when
 /// it has `t` and no positions).
 pub fn read_with(path: &Path, opts: &ReadOptions) -> Result<Dataset> {
+    let kind = detect(path, opts.trajectory.is_some())?;
+    if kind.is_robot() {
+        return Err(bad_input!(
+            "{}: is a {}, read frame by frame with its features (`topomap extract` it first)",
+            path.display(),
+            kind.name()
+        ));
+    }
     let data = if path.is_dir() {
         read_cold(path)?
     } else {
@@ -565,6 +573,57 @@ mod tests {
         ] {
             assert_eq!(parse_cold_name(bad), None, "{bad}");
         }
+    }
+
+    /// The header decides: an `image` column with only manifest columns, or with a column only a manifest
+    /// has, is a manifest; with other columns alone it is a feature table that names its images.
+    #[test]
+    fn csv_kinds_follow_the_manifest_rule() {
+        let dir = tempfile::tempdir().unwrap();
+        let kind = |header: &str| {
+            let path = dir.path().join("t.csv");
+            std::fs::write(&path, format!("{header}\n")).unwrap();
+            detect(&path, false).unwrap()
+        };
+        assert_eq!(kind("image,x,y"), InputKind::Manifest);
+        assert_eq!(kind("image,x,y,yaw"), InputKind::Manifest);
+        assert_eq!(kind("image,t,room"), InputKind::Manifest);
+        assert_eq!(kind("image,x,y,yaw,heading"), InputKind::Manifest);
+        assert_eq!(
+            kind("frame,image,x,y,room,place,desk,monitor"),
+            InputKind::FeatureTable
+        );
+        assert_eq!(kind("x,y,yaw"), InputKind::FeatureTable);
+        assert_eq!(
+            detect(Path::new("a.BAG"), false).unwrap(),
+            InputKind::Ros1Bag
+        );
+        assert_eq!(
+            detect(Path::new("a.db3"), false).unwrap(),
+            InputKind::Ros2Bag
+        );
+    }
+
+    #[test]
+    fn manifests_refuse_unknown_columns_and_half_quaternions() {
+        let dir = tempfile::tempdir().unwrap();
+        let read = |text: &str| {
+            let path = dir.path().join("m.csv");
+            std::fs::write(&path, text).unwrap();
+            read_manifest(&path).map_err(|e| format!("{e:#}"))
+        };
+        let err = read("image,x,y,yaw,heading\na.png,0,0,0,1\n").unwrap_err();
+        assert!(err.contains("m.csv:1: unknown column `heading`"), "{err}");
+        let err = read("image,x,y,qz,qw\na.png,0,0,0,1\n").unwrap_err();
+        assert!(err.contains("needs all of `qx`"), "{err}");
+        let err = read("image,t\na.png,1\n").unwrap_err();
+        assert!(err.contains("--trajectory"), "{err}");
+        // A quarter turn about z: yaw = atan2(2 w z, 1 - 2 z^2) = atan2(1, 0) = pi / 2.
+        let h = std::f64::consts::FRAC_1_SQRT_2;
+        let data = read(&format!("image,x,y,qx,qy,qz,qw\na.png,1,2,0,0,{h},{h}\n")).unwrap();
+        let yaw: f64 = data.labels["yaw"][0].parse().unwrap();
+        assert!((yaw - std::f64::consts::FRAC_PI_2).abs() < 1e-12, "{yaw}");
+        assert_eq!(data.positions, [1.0, 2.0]);
     }
 
     #[test]
