@@ -3,7 +3,7 @@
 //!
 //! A feature file is one safetensors file: `features` (f32, n × m) and `positions` (f64, n × d), with metadata
 //! `format` = `topomap-features`, `version`, `images` (JSON list of image names), `labels` (JSON object of label
-//! columns) and `feature_names` (JSON list, empty for GoogLeNet features).
+//! columns; frames of robot data and manifests with stamps also carry `t` and `yaw` there, as text) and `feature_names` (JSON list, empty for GoogLeNet features).
 
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};

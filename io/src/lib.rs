@@ -9,7 +9,7 @@
 pub mod atomic;
 /// COLD sequence names and the areas the paper groups them into.
 pub mod cold;
-/// COLD image folders and CSV manifests: which image files make up a dataset.
+/// What an input is ([`dataset::detect`]), COLD image folders and CSV manifests: which image files make up a dataset.
 pub mod dataset;
 /// Bad input (exit code 2) versus other failures (exit code 1).
 pub mod error;
