@@ -12,10 +12,12 @@ use crate::bad_input;
 /// The longest line a CSV input may have: 16 MiB, a thousand times a row of 1024 features.
 pub const MAX_LINE_BYTES: usize = 16 << 20;
 
-/// Refuses `path` unless it is a regular file (links followed); `what` names it in the message.
+/// Refuses `path` if it exists and is not a regular file (links followed); `what` names it in the message. A
+/// missing file passes: opening it says so in the caller's own words.
 pub fn check_regular_file(path: &Path, what: &str) -> Result<()> {
-    let meta = std::fs::metadata(path)
-        .map_err(|e| bad_input!("{}: cannot read the {what}: {e}", path.display()))?;
+    let Ok(meta) = std::fs::metadata(path) else {
+        return Ok(());
+    };
     if meta.is_file() {
         return Ok(());
     }
