@@ -204,6 +204,23 @@ fn every_bad_input_exits_2_with_one_line_naming_the_file_and_leaves_nothing() {
         "x,y,f0\n9e307,0,1\n-9e307,0,1\n0,0,2\n",
     ));
     let huge_map = s(&d.join("huge.map"));
+    let cold = |name: &str| {
+        let dir = d.join(name);
+        std::fs::create_dir_all(dir.join("std_cam")).unwrap();
+        std::fs::create_dir_all(dir.join("localization")).unwrap();
+        std::fs::write(dir.join("std_cam/t1.0_x0.0_y0.0_a0.0.jpeg"), b"").unwrap();
+        dir
+    };
+    let lst_folder = cold("seq_lst_folder");
+    std::fs::create_dir(lst_folder.join("localization/places.lst")).unwrap();
+    let lst_folder = s(&lst_folder);
+    let lst_conflict = cold("seq_lst_conflict");
+    std::fs::write(
+        lst_conflict.join("localization/places.lst"),
+        "t1.0_x0.0_y0.0_a0.0.jpeg CR-A\nt1.0_x0.0_y0.0_a0.0.jpeg KT-A\n",
+    )
+    .unwrap();
+    let lst_conflict = s(&lst_conflict);
     let pickled = d.join("googlenet.pth");
     std::fs::write(&pickled, b"\x80\x02}q\x00.").unwrap();
     let pickled = s(&pickled);
@@ -319,6 +336,8 @@ fn every_bad_input_exits_2_with_one_line_naming_the_file_and_leaves_nothing() {
         case("a device as an image", &["extract", "-i", &dev_image, "--weights", &weights, "-o", &out("f.safetensors")], &["/dev/zero", "not a regular file"]),
         case("a CSV of one endless line", &["map", "-i", &long_line, "-o", &out("a.map")], &["long.csv", "line 1 is longer than"]),
         case("a 1 MB field with terminal escapes", &["map", "-i", &big_field, "-o", &out("a.map")], &["big.csv:2", "is not a number", "\\u{1b}", "…"]),
+        case("places.lst as a folder", &["extract", "-i", &lst_folder, "--weights", &weights, "-o", &out("f.safetensors")], &["places.lst", "is not a file"]),
+        case("places.lst with conflicting lines", &["extract", "-i", &lst_conflict, "--weights", &weights, "-o", &out("f.safetensors")], &["places.lst:2", "labelled KT-A here and CR-A"]),
         case("a feature file of 0 frames", &["map", "-i", &zero_rows, "-o", &out("a.map")], &["zero.safetensors", "no frames"]),
         case("plot positions at ±9e307", &["plot", "--map", &huge_map, "-o", &out("fig.svg")], &["fig.svg", "9.0e307", "1e9"]),
         // outputs that are inputs, or folders the project did not make

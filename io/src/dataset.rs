@@ -315,6 +315,12 @@ pub fn read_cold(dir: &Path) -> Result<Dataset> {
 
     let mut labels = BTreeMap::new();
     let places = dir.join("localization/places.lst");
+    if places.exists() && !places.is_file() {
+        return Err(bad_input!(
+            "{}: is not a file; expected lines `<file name> <room code>`",
+            places.display()
+        ));
+    }
     if places.is_file() {
         let rooms = read_places_lst(&places)?;
         let mut room_col = Vec::with_capacity(frames.len());
@@ -350,6 +356,7 @@ fn room_code(room: &str) -> &str {
 
 /// Reads `places.lst`: lines `<file name> <room code>`.
 pub fn read_places_lst(path: &Path) -> Result<BTreeMap<String, String>> {
+    crate::input::check_regular_file(path, "places.lst")?;
     let text = std::fs::read_to_string(path)
         .map_err(|e| bad_input!("{}: cannot read: {e}", path.display()))?;
     parse_places_lst(path, &text)
@@ -366,7 +373,17 @@ pub fn parse_places_lst(path: &Path, text: &str) -> Result<BTreeMap<String, Stri
         let mut fields = line.split_whitespace();
         match (fields.next(), fields.next(), fields.next()) {
             (Some(name), Some(room), None) => {
-                rooms.insert(name.to_string(), room.to_string());
+                if let Some(earlier) = rooms.insert(name.to_string(), room.to_string()) {
+                    if earlier != room {
+                        return Err(bad_input!(
+                            "{}:{}: {} is labelled {} here and {earlier} on an earlier line",
+                            path.display(),
+                            i + 1,
+                            crate::error::quote(name),
+                            crate::error::quote(room)
+                        ));
+                    }
+                }
             }
             _ => {
                 return Err(bad_input!(
