@@ -245,6 +245,42 @@ fn parse_cell<T: std::str::FromStr + Into<f64> + Copy>(
     Ok(value)
 }
 
+/// Feeds every frame to `map` in capture order (Eqs. (1)–(6) per frame), checking first that the dimensions
+/// agree.
+///
+/// It lives here, beside [`Frames`], because it is the one bridge from what the readers return to the mapper:
+/// `topomap map` and the experiments of `topomap-eval` both feed frames, and io is the lowest crate that knows
+/// both types.
+pub fn feed(map: &mut topomap_mapper::Map, frames: &Frames) -> Result<()> {
+    check_dims(map, frames)?;
+    for k in 0..frames.len() {
+        map.step(frames.position(k), frames.feature(k))
+            .map_err(crate::error::bad)?;
+    }
+    Ok(())
+}
+
+/// A clear error (bad input) when the frames' dimensions differ from the map's.
+pub fn check_dims(map: &topomap_mapper::Map, frames: &Frames) -> Result<()> {
+    if frames.feature_dims != map.feature_dims() {
+        return Err(bad_input!(
+            "{}: {}-d features, but the map holds {}-d features",
+            frames.source.display(),
+            frames.feature_dims,
+            map.feature_dims()
+        ));
+    }
+    if frames.position_dims != map.position_dims() {
+        return Err(bad_input!(
+            "{}: {}-d positions, but the map holds {}-d positions",
+            frames.source.display(),
+            frames.position_dims,
+            map.position_dims()
+        ));
+    }
+    Ok(())
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

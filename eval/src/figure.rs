@@ -1,0 +1,87 @@
+//! Figures drawn with plotters: the font it measures and draws text with, and a figure written as SVG or PNG
+//! (by the file's extension), atomically. `topomap plot` (Fig. 2) and `eval places-over-time` (Fig. 4) use them.
+
+use std::path::Path;
+
+use anyhow::Result;
+use plotters::coord::Shift;
+use plotters::prelude::*;
+use topomap_io::atomic::write_bytes_atomic;
+use topomap_io::bad_input;
+
+/// Where plotters finds its font: it measures and draws text with it, in SVG and PNG alike.
+const FONT_PATHS: [&str; 2] = [
+    "/usr/share/fonts/truetype/dejavu/DejaVuSans.ttf",
+    "/usr/share/fonts/TTF/DejaVuSans.ttf",
+];
+
+/// Registers the DejaVu Sans font with plotters, or says how to install it.
+pub fn register_font() -> Result<()> {
+    let bytes = FONT_PATHS.iter().find_map(|p| std::fs::read(p).ok()).ok_or_else(|| {
+        anyhow::anyhow!("figures need the DejaVu Sans font: install it (Debian: apt-get install fonts-dejavu-core)")
+    })?;
+    let font: &'static [u8] = Box::leak(bytes.into_boxed_slice());
+    plotters::style::register_font("sans-serif", FontStyle::Normal, font)
+        .map_err(|_| anyhow::anyhow!("cannot load the DejaVu Sans font"))?;
+    Ok(())
+}
+
+/// A figure's file format.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Format {
+    /// `.svg`.
+    Svg,
+    /// `.png`.
+    Png,
+}
+
+impl Format {
+    /// The format of `path` by its extension; `None` unless `.svg` or `.png`.
+    pub fn of(path: &Path) -> Option<Format> {
+        match path
+            .extension()
+            .and_then(|e| e.to_str())
+            .map(str::to_ascii_lowercase)
+            .as_deref()
+        {
+            Some("svg") => Some(Format::Svg),
+            Some("png") => Some(Format::Png),
+            _ => None,
+        }
+    }
+}
+
+/// Something that draws itself on any plotters backend.
+pub trait Draw {
+    /// Draws on `root`.
+    fn draw<DB: DrawingBackend>(&self, root: DrawingArea<DB, Shift>) -> Result<()>;
+}
+
+/// Draws `figure` at `size` pixels and writes it to `path` (SVG or PNG by extension), atomically.
+pub fn write(figure: &impl Draw, size: (u32, u32), path: &Path) -> Result<()> {
+    let format = Format::of(path)
+        .ok_or_else(|| bad_input!("{}: the figure must be .svg or .png", path.display()))?;
+    register_font()?;
+    let bytes = match format {
+        Format::Svg => {
+            let mut svg = String::new();
+            figure.draw(SVGBackend::with_string(&mut svg, size).into_drawing_area())?;
+            svg.into_bytes()
+        }
+        Format::Png => {
+            let mut rgb = vec![0u8; size.0 as usize * size.1 as usize * 3];
+            figure.draw(BitMapBackend::with_buffer(&mut rgb, size).into_drawing_area())?;
+            let img = image::RgbImage::from_raw(size.0, size.1, rgb).expect("buffer matches size");
+            let mut png = Vec::new();
+            img.write_to(&mut std::io::Cursor::new(&mut png), image::ImageFormat::Png)?;
+            png
+        }
+    };
+    write_bytes_atomic(path, &bytes)
+}
+
+/// One colour per series, from plotters' palette.
+pub fn colour(i: usize) -> RGBColor {
+    let (r, g, b) = Palette99::pick(i).rgb();
+    RGBColor(r, g, b)
+}
