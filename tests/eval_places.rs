@@ -102,12 +102,12 @@ fn separable_places_are_all_right_for_nodes_and_images() {
     // The kitchen (x ≥ 6 m) is on the path-2 walks only: nodes at 6, 7, 8 m, twice.
     assert_eq!(area["categories"]["kitchen"]["node_count"], 6);
 
-    // The table is the default output: every area and category, ours beside the paper's (not restated).
+    // The table is the default output: every area and category, ours beside the paper's (— for an area the paper does not have).
     args.pop();
     let table = topomap(&args).ok();
     assert!(table.contains("## Place categories (Table III)"), "{table}");
     assert!(
-        table.contains("| kitchen | 1.000(0.000) n=6 | 1.000(0.000) n=60 | not restated |"),
+        table.contains("| kitchen | 1.000(0.000) n=6 | 1.000(0.000) n=60 | — |"),
         "{table}"
     );
 }

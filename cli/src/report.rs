@@ -15,7 +15,7 @@ use plotters::prelude::*;
 use serde::Serialize;
 use topomap_mapper::Map;
 
-use crate::commands::plot::register_font;
+use topomap_eval::figure::register_font;
 use topomap_sim::world::{Place, Run, World};
 
 /// The file that marks a folder as a demo report, which a later demo may replace.

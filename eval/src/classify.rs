@@ -103,3 +103,14 @@ fn check_model_dims(model: &PlaceModel, dims: usize, what: &str) -> Result<()> {
     }
     Ok(())
 }
+
+/// Keeps candle's element-wise thread pool to one thread, unless `CANDLE_NUM_THREADS` says otherwise; call it
+/// before any candle op, while the process has one thread (the variable is read once, when candle starts its
+/// pool). The experiments spread their independent models over the cores instead: training the place MLP on
+/// 4,741 COLD frames for 300 epochs took 5.3 s of CPU with candle's pool at 2 threads and 1.1 s at 1 (gemm's own
+/// rayon split costs nothing extra), as candle's workers spin on arrays this small.
+pub fn single_threaded_candle() {
+    if std::env::var_os("CANDLE_NUM_THREADS").is_none() {
+        std::env::set_var("CANDLE_NUM_THREADS", "1");
+    }
+}

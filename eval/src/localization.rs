@@ -20,7 +20,7 @@ use serde::Serialize;
 use serde_json::Value;
 use topomap_io::error::bad;
 use topomap_io::frames::{check_dims, Frames};
-use topomap_io::{bad_input, progress};
+use topomap_io::{bad_input, progress, status};
 use topomap_mapper::{Map, Params};
 
 use crate::harness::{k_fold, mean_std, need_two_sequences, run_rng, Area};
@@ -163,6 +163,14 @@ pub struct LocalizationSettings {
 
 /// Runs the experiment on every area and makes its report.
 pub fn run(areas: &[Area], cfg: &Config) -> Result<Report> {
+    cfg.check()?;
+    need_two_sequences(areas, "k-fold localization")?;
+    status!(
+        "localization: {} areas, {} runs, IR {:?}",
+        areas.len(),
+        cfg.runs,
+        cfg.irs
+    );
     let rows = evaluate(areas, cfg)?;
     Ok(Report {
         experiment: "localization",

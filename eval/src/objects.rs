@@ -132,8 +132,8 @@ pub fn l1_distance(a: &[f32], b: &[f64]) -> f64 {
         .sum()
 }
 
-/// Runs the experiment on `sequences` (GoogLeNet's 1024-d features) with the classification layer `head`.
-pub fn run(sequences: &[Frames], head: &ObjectHead, cfg: &Config) -> Result<Report> {
+/// The feature dimension of `sequences`, or bad input unless they are GoogLeNet's 1024-d features.
+pub fn check_features(sequences: &[Frames]) -> Result<usize> {
     let feature_dims = same_dims(sequences.iter())?;
     if feature_dims != GOOGLENET_FEATURE_DIM {
         return Err(bad_input!(
@@ -143,6 +143,12 @@ pub fn run(sequences: &[Frames], head: &ObjectHead, cfg: &Config) -> Result<Repo
             sequences[0].source.display()
         ));
     }
+    Ok(feature_dims)
+}
+
+/// Runs the experiment on `sequences` (GoogLeNet's 1024-d features) with the classification layer `head`.
+pub fn run(sequences: &[Frames], head: &ObjectHead, cfg: &Config) -> Result<Report> {
+    let feature_dims = check_features(sequences)?;
     let params = cfg.params;
     let variants = [
         ("PM", params),

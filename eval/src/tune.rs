@@ -210,25 +210,6 @@ pub fn samples(dims: &[Dim; 5], n: usize, seed: u64) -> Vec<Sample> {
         .collect()
 }
 
-/// Parses `LO:HI`.
-pub fn parse_range(text: &str) -> Result<(f64, f64), String> {
-    let (lo, hi) = text
-        .split_once(':')
-        .ok_or_else(|| format!("`{text}`: expected LO:HI, e.g. 0.001:0.1"))?;
-    let num = |s: &str| {
-        s.trim()
-            .parse::<f64>()
-            .ok()
-            .filter(|v| v.is_finite())
-            .ok_or_else(|| format!("`{text}`: `{s}` is not a finite number"))
-    };
-    let (lo, hi) = (num(lo)?, num(hi)?);
-    if lo > hi {
-        return Err(format!("`{text}`: LO is above HI"));
-    }
-    Ok((lo, hi))
-}
-
 /// One scored sample.
 #[derive(Debug, Clone, Serialize)]
 pub struct Scored {
@@ -527,16 +508,6 @@ mod tests {
         };
         // 0.001 + 0.25 × 0.998 = 0.2505.
         approx::assert_relative_eq!(lin.value(0.25), 0.2505, epsilon = 1e-12);
-    }
-
-    #[test]
-    fn ranges_parse_and_bad_ones_say_why() {
-        assert_eq!(parse_range("0.01:1"), Ok((0.01, 1.0)));
-        assert!(parse_range("1:0.1").unwrap_err().contains("LO is above HI"));
-        assert!(parse_range("0.1").unwrap_err().contains("expected LO:HI"));
-        assert!(parse_range("a:1")
-            .unwrap_err()
-            .contains("`a` is not a finite number"));
     }
 
     proptest! {

@@ -15,13 +15,14 @@ use topomap_classifier::mlp::{PlaceModel, TrainConfig};
 use topomap_classifier::objects::ObjectHead;
 use topomap_mapper::{Map, Params};
 
-use crate::commands::localize::{self, DEFAULT_SLOPE};
-use crate::commands::{map as map_cmd, places};
 use crate::report::{self, Example, NodeRow, Report, Summary};
+use topomap_eval::classify as places;
+use topomap_eval::localize;
 use topomap_io::error::bad;
 use topomap_io::features::{self, ExtractOptions};
 use topomap_io::frames::Frames;
 use topomap_io::{bad_input, dataset, paths, status};
+use topomap_mapper::DEFAULT_SLOPE;
 use topomap_sim::world::{Place, World};
 
 /// Frames over all runs by default: about 0.1 m apart.
@@ -130,7 +131,7 @@ pub fn run(args: Args) -> Result<()> {
     }
     // The report's figure needs the font: say so before minutes of work, not after.
     if !args.world_only {
-        crate::commands::plot::register_font().map_err(bad)?;
+        topomap_eval::figure::register_font().map_err(bad)?;
     }
     let world = World::new(args.seed);
     let runs = world.runs(args.frames)?;
@@ -204,7 +205,7 @@ pub fn run(args: Args) -> Result<()> {
 
     let mut map = Map::new(Params::default(), 2, frames[0].feature_dims).map_err(bad)?;
     for f in &frames[..MAPPED_RUNS] {
-        map_cmd::feed(&mut map, f)?;
+        topomap_io::frames::feed(&mut map, f)?;
     }
     stages.lap("build map");
 

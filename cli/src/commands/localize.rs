@@ -6,13 +6,10 @@ use std::path::PathBuf;
 
 use anyhow::Result;
 use serde::Serialize;
-use topomap_mapper::{Localizer, Map};
+use topomap_eval::localize::{accuracy, localize, Accuracy, Query};
 
-use crate::commands::map::check_dims;
 use crate::inputs;
 use crate::inputs::InputArgs;
-use topomap_io::error::bad;
-use topomap_io::frames::Frames;
 use topomap_io::mapfile;
 
 pub use topomap_mapper::DEFAULT_SLOPE;
@@ -42,29 +39,6 @@ pub struct Args {
     pub json: bool,
     #[command(flatten)]
     pub sources: InputArgs,
-}
-
-/// One frame's answer.
-#[derive(Debug, Serialize)]
-pub struct Query {
-    pub frame: usize,
-    pub image: String,
-    pub position: Vec<f64>,
-    /// Top nodes as (node, activation), best first.
-    pub top: Vec<(usize, f32)>,
-    /// The nodes within λ of the frame's position: the right answers.
-    pub truth: Vec<usize>,
-}
-
-/// TOP-1 and TOP-k accuracy over the frames that have a node within λ.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
-pub struct Accuracy {
-    pub top1: f64,
-    pub topk: f64,
-    pub k: usize,
-    /// Frames with a node within λ (the others cannot be localized correctly and are not counted).
-    pub evaluated: usize,
-    pub frames: usize,
 }
 
 #[derive(Serialize)]
@@ -104,46 +78,4 @@ pub fn run(args: Args) -> Result<()> {
     }
     out.flush()?;
     Ok(())
-}
-
-/// Localizes every frame on `map`.
-pub fn localize(map: &Map, frames: &Frames, k: usize, slope: f32) -> Result<Vec<Query>> {
-    check_dims(map, frames)?;
-    let localizer = Localizer::new(map, slope).map_err(bad)?;
-    let tops = localizer.top_k(&frames.features, k).map_err(bad)?;
-    Ok(tops
-        .into_iter()
-        .enumerate()
-        .map(|(frame, top)| Query {
-            frame,
-            image: frames.images[frame].clone(),
-            position: frames.position(frame).to_vec(),
-            top,
-            truth: map
-                .nodes_within_lambda(frames.position(frame))
-                .into_iter()
-                .map(|(j, _)| j)
-                .collect(),
-        })
-        .collect())
-}
-
-/// TOP-1 and TOP-k accuracy of `queries`.
-pub fn accuracy(queries: &[Query], k: usize) -> Accuracy {
-    let evaluated: Vec<&Query> = queries.iter().filter(|q| !q.truth.is_empty()).collect();
-    let hit = |q: &&Query, n: usize| q.top.iter().take(n).any(|(j, _)| q.truth.contains(j));
-    let rate = |n: usize| {
-        if evaluated.is_empty() {
-            0.0
-        } else {
-            evaluated.iter().filter(|q| hit(q, n)).count() as f64 / evaluated.len() as f64
-        }
-    };
-    Accuracy {
-        top1: rate(1),
-        topk: rate(k),
-        k,
-        evaluated: evaluated.len(),
-        frames: queries.len(),
-    }
 }

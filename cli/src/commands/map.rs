@@ -8,7 +8,7 @@ use topomap_mapper::{Map, Params};
 use crate::inputs;
 use crate::inputs::InputArgs;
 use topomap_io::error::bad;
-use topomap_io::frames::Frames;
+use topomap_io::frames::{check_dims, Frames};
 use topomap_io::mapfile::{Checkpoint, CheckpointInput};
 use topomap_io::{atomic, bad_input, mapfile, progress, signals, status};
 
@@ -251,35 +251,4 @@ fn resume_position(
         ));
     }
     Ok((checkpoint.input, checkpoint.frame))
-}
-
-/// Feeds every frame to the map, checking first that the dimensions agree.
-pub fn feed(map: &mut Map, frames: &Frames) -> Result<()> {
-    check_dims(map, frames)?;
-    for k in 0..frames.len() {
-        map.step(frames.position(k), frames.feature(k))
-            .map_err(bad)?;
-    }
-    Ok(())
-}
-
-/// A clear error when the frames' dimensions differ from the map's.
-pub fn check_dims(map: &Map, frames: &Frames) -> Result<()> {
-    if frames.feature_dims != map.feature_dims() {
-        return Err(bad_input!(
-            "{}: {}-d features, but the map holds {}-d features",
-            frames.source.display(),
-            frames.feature_dims,
-            map.feature_dims()
-        ));
-    }
-    if frames.position_dims != map.position_dims() {
-        return Err(bad_input!(
-            "{}: {}-d positions, but the map holds {}-d positions",
-            frames.source.display(),
-            frames.position_dims,
-            map.position_dims()
-        ));
-    }
-    Ok(())
 }

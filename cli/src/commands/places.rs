@@ -5,9 +5,8 @@ use std::io::Write;
 use std::path::PathBuf;
 
 use anyhow::Result;
-use serde::Serialize;
 use topomap_classifier::mlp::{PlaceModel, TrainConfig};
-use topomap_mapper::Map;
+use topomap_eval::classify::{classify_frames, classify_nodes, training_set, Classified};
 
 use crate::inputs::{self, InputArgs};
 use topomap_io::error::bad;
@@ -73,15 +72,6 @@ pub struct ClassifyArgs {
     pub sources: InputArgs,
 }
 
-/// One classified vector: a node or a frame.
-#[derive(Debug, Serialize)]
-pub struct Classified {
-    pub id: usize,
-    pub position: Vec<f64>,
-    pub class: String,
-    pub probabilities: Vec<f32>,
-}
-
 pub fn train(args: TrainArgs) -> Result<()> {
     // Checked before the inputs are read (which can take minutes for image datasets).
     crate::limits::check("--epochs", args.epochs, crate::limits::EPOCHS)?;
@@ -132,25 +122,6 @@ pub fn train(args: TrainArgs) -> Result<()> {
     Ok(())
 }
 
-/// Stacks the features and `label` column of every input; dimensions must agree.
-pub fn training_set(inputs: &[Frames], label: &str) -> Result<(Vec<f32>, Vec<String>, usize)> {
-    let m = inputs[0].feature_dims;
-    let (mut features, mut labels) = (Vec::new(), Vec::new());
-    for frames in inputs {
-        if frames.feature_dims != m {
-            return Err(bad_input!(
-                "{}: {}-d features, but {} has {m}-d",
-                frames.source.display(),
-                frames.feature_dims,
-                inputs[0].source.display()
-            ));
-        }
-        features.extend_from_slice(&frames.features);
-        labels.extend_from_slice(frames.label_column(label)?);
-    }
-    Ok((features, labels, m))
-}
-
 pub fn classify(args: ClassifyArgs) -> Result<()> {
     let model = PlaceModel::load(&args.model).map_err(bad)?;
     let (results, accuracy) = match (&args.map, &args.input) {
@@ -189,55 +160,6 @@ pub fn classify(args: ClassifyArgs) -> Result<()> {
         }
     }
     out.flush()?;
-    Ok(())
-}
-
-/// Every node's class from its consolidated features.
-pub fn classify_nodes(map: &Map, model: &PlaceModel) -> Result<Vec<Classified>> {
-    check_model_dims(model, map.feature_dims(), "the map")?;
-    let c: Vec<f32> = (0..map.len())
-        .flat_map(|j| map.node(j).c.iter().copied())
-        .collect();
-    let predictions = model.predict(&c, map.len()).map_err(bad)?;
-    Ok(predictions
-        .into_iter()
-        .enumerate()
-        .map(|(id, p)| Classified {
-            id,
-            position: map.node(id).position.to_vec(),
-            class: model.classes()[p.class].clone(),
-            probabilities: p.probs,
-        })
-        .collect())
-}
-
-/// Every frame's class from its own features.
-pub fn classify_frames(frames: &Frames, model: &PlaceModel) -> Result<Vec<Classified>> {
-    check_model_dims(
-        model,
-        frames.feature_dims,
-        &frames.source.display().to_string(),
-    )?;
-    let predictions = model.predict(&frames.features, frames.len()).map_err(bad)?;
-    Ok(predictions
-        .into_iter()
-        .enumerate()
-        .map(|(id, p)| Classified {
-            id,
-            position: frames.position(id).to_vec(),
-            class: model.classes()[p.class].clone(),
-            probabilities: p.probs,
-        })
-        .collect())
-}
-
-fn check_model_dims(model: &PlaceModel, dims: usize, what: &str) -> Result<()> {
-    if model.input_dim() != dims {
-        return Err(bad_input!(
-            "{what} holds {dims}-d features, but the place model takes {}-d",
-            model.input_dim()
-        ));
-    }
     Ok(())
 }
 

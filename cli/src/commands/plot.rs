@@ -6,6 +6,7 @@ use std::path::{Path, PathBuf};
 use anyhow::Result;
 use plotters::coord::Shift;
 use plotters::prelude::*;
+use topomap_eval::figure::register_font;
 use topomap_mapper::Map;
 
 use crate::inputs;
@@ -31,12 +32,6 @@ pub struct Args {
     #[arg(long, default_value_t = 1000)]
     pub width: u32,
 }
-
-/// Where plotters finds its font: it measures and draws text with it, in SVG and PNG alike.
-const FONT_PATHS: [&str; 2] = [
-    "/usr/share/fonts/truetype/dejavu/DejaVuSans.ttf",
-    "/usr/share/fonts/TTF/DejaVuSans.ttf",
-];
 
 /// Figure widths accepted: narrower leaves no room for the axes; the height can reach 4 × the width, so wider
 /// would take gigabytes for a PNG.
@@ -152,17 +147,6 @@ pub fn write_figure(figure: &Figure, output: &Path, width: u32) -> Result<()> {
         }
     };
     write_bytes_atomic(output, &bytes)
-}
-
-/// Registers the DejaVu Sans font with plotters, or says how to install it.
-pub fn register_font() -> Result<()> {
-    let bytes = FONT_PATHS.iter().find_map(|p| std::fs::read(p).ok()).ok_or_else(|| {
-        anyhow::anyhow!("figures need the DejaVu Sans font: install it (Debian: apt-get install fonts-dejavu-core)")
-    })?;
-    let font: &'static [u8] = Box::leak(bytes.into_boxed_slice());
-    plotters::style::register_font("sans-serif", FontStyle::Normal, font)
-        .map_err(|_| anyhow::anyhow!("cannot load the DejaVu Sans font"))?;
-    Ok(())
 }
 
 impl Figure<'_> {

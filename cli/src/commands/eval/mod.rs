@@ -1,15 +1,18 @@
-//! `topomap eval …`: the paper's experiments (Section IV) on any dataset the project reads.
+//! `topomap eval …`: the paper's experiments (Section IV) on any dataset the project reads. Each subcommand
+//! turns its flags into a `topomap_eval` config, runs the experiment and prints or writes its report.
+
+use std::path::{Path, PathBuf};
 
 use anyhow::Result;
-use rand::SeedableRng;
-use rand_chacha::ChaCha8Rng;
+use topomap_eval::harness::{self, Area, Grouping};
+
+use crate::inputs;
 
 pub mod localization;
 pub mod objects;
 pub mod places;
 pub mod places_over_time;
 pub mod render;
-pub mod report;
 pub mod rooms;
 pub mod topology;
 pub mod tune;
@@ -42,33 +45,24 @@ pub fn run(eval: Eval) -> Result<()> {
     }
 }
 
-/// The random generator of run `run` of an experiment seeded with `seed`: independent streams per run, so a
-/// run's numbers do not depend on how many runs come before it.
-pub fn run_rng(seed: u64, run: u64) -> ChaCha8Rng {
-    let mut rng = ChaCha8Rng::seed_from_u64(seed);
-    rng.set_stream(run);
-    rng
+/// The paper's areas of the COLD-named feature tables and feature files in `data`.
+pub fn folder_areas(data: &Path) -> Result<Vec<Area>> {
+    harness::load_areas(
+        harness::group(data, Grouping::Areas)?,
+        |files: &[PathBuf]| files.iter().map(|p| inputs::load(p)).collect(),
+    )
 }
 
-/// Mean and sample standard deviation (0 for fewer than two values).
-pub fn mean_std(values: &[f64]) -> (f64, f64) {
-    let n = values.len() as f64;
-    let mean = values.iter().sum::<f64>() / n;
-    if values.len() < 2 {
-        return (mean, 0.0);
+/// Prints a report: its JSON, or its human-readable form.
+pub fn print(
+    json: bool,
+    report: &impl serde::Serialize,
+    text: impl FnOnce() -> Result<String>,
+) -> Result<()> {
+    if json {
+        crate::outln!("{}", topomap_eval::report::json(report)?);
+    } else {
+        crate::out!("{}", text()?);
     }
-    let var = values.iter().map(|v| (v - mean).powi(2)).sum::<f64>() / (n - 1.0);
-    (mean, var.sqrt())
-}
-
-#[cfg(test)]
-mod tests {
-    use super::*;
-
-    #[test]
-    fn mean_std_is_the_sample_standard_deviation() {
-        // mean = 2; squared deviations 1, 0, 1 → var = 2 / (3 − 1) = 1.
-        assert_eq!(mean_std(&[1.0, 2.0, 3.0]), (2.0, 1.0));
-        assert_eq!(mean_std(&[5.0]), (5.0, 0.0));
-    }
+    Ok(())
 }

@@ -1,37 +1,12 @@
-//! `topomap eval tune`: Latin hypercube sampling of the method's parameters, scored by one of the experiments.
-//!
-//! The paper tuned α, τ, γ, β and the slope s per experiment by Latin hypercube sampling (LHS). With N samples
-//! every parameter's range is cut into N strata of equal width — on a log scale for α, τ and s, whose ranges
-//! span two orders of magnitude and whose effect is multiplicative, linearly for γ and β, which are shares in
-//! ]0, 1[ — and each stratum of each parameter holds exactly one sample: sample i takes stratum π_d(i) of
-//! parameter d, with an independent random permutation π_d per parameter and a uniform position inside the
-//! stratum. All draws come from the seed.
-//!
-//! Every sample is scored by the objective (higher is better) on the same data, runs and seed, in parallel
-//! over the cores; the best sample (ties: the lower index) is printed with the whole sample table.
-//!
-//! The topology experiment is not an objective: where nodes go depends on the positions and λ only, none of
-//! the sampled parameters, so every sample would score the same.
+//! `topomap eval tune`: Latin hypercube sampling of the method's parameters, scored by one of the experiments
+//! (see [`topomap_eval::tune`]).
 
 use std::path::PathBuf;
 
 use anyhow::Result;
-use rand::seq::SliceRandom;
-use rand::Rng;
-use rand_chacha::ChaCha8Rng;
-use rayon::prelude::*;
-use serde::Serialize;
-use serde_json::Value;
-use topomap_classifier::TrainConfig;
+use topomap_eval::classify::single_threaded_candle;
+use topomap_eval::tune::{self, Config, Dim, Objective, Options};
 use topomap_mapper::Params;
-
-use super::localization::{self, Variant};
-use super::places;
-use super::report::{self, Area, Settings};
-use super::run_rng;
-use crate::commands::localize::DEFAULT_SLOPE;
-use topomap_io::error::bad;
-use topomap_io::{bad_input, progress, status};
 
 /// Search the method's parameters by Latin hypercube sampling, scoring each sample by an experiment.
 ///
@@ -49,8 +24,8 @@ pub struct Args {
     #[arg(long, default_value_t = 20)]
     pub samples: usize,
     /// What to maximize.
-    #[arg(long, value_enum, default_value_t = Objective::LocalizationTop1)]
-    pub objective: Objective,
+    #[arg(long, value_enum, default_value_t = ObjectiveArg::LocalizationTop1)]
+    pub objective: ObjectiveArg,
     /// Seed of the samples and of the experiment's random choices (the same for every sample).
     #[arg(long, default_value_t = 0)]
     pub seed: u64,
@@ -92,11 +67,9 @@ pub struct Args {
     pub json: bool,
 }
 
-/// What a sample is scored by; higher is better. Adding an experiment is one variant and one arm of
-/// [`Objective::score`].
-#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum, Serialize)]
-#[serde(rename_all = "kebab-case")]
-pub enum Objective {
+/// What a sample is scored by; higher is better. Each value is one [`Objective`] of the eval crate.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum ObjectiveArg {
     /// TOP-1 accuracy of `eval localization` (PM), averaged over the areas.
     LocalizationTop1,
     /// TOP-5 accuracy of `eval localization` (PM), averaged over the areas.
@@ -106,139 +79,14 @@ pub enum Objective {
     Places,
 }
 
-impl Objective {
-    /// The score of `sample` on `areas`.
-    pub fn score(self, areas: &[Area], sample: &Sample, opts: &Options) -> Result<f64> {
-        let params = sample.params(opts.base)?;
-        match self {
-            Objective::LocalizationTop1 | Objective::LocalizationTop5 => {
-                let cfg = localization::Config {
-                    params,
-                    slope: sample.slope as f32,
-                    top: 5,
-                    replicated: opts.replicated,
-                    irs: vec![opts.ir],
-                    // habituation comes from `params`; Pm keeps it as it is there.
-                    variants: vec![Variant::Pm],
-                    runs: opts.runs,
-                    seed: opts.seed,
-                };
-                let rows = localization::evaluate(areas, &cfg)?;
-                let pick = |r: &localization::Row| {
-                    if self == Objective::LocalizationTop1 {
-                        r.top1
-                    } else {
-                        r.topk
-                    }
-                };
-                Ok(rows.iter().map(pick).sum::<f64>() / rows.len() as f64)
-            }
-            Objective::Places => {
-                let mlp = TrainConfig {
-                    hidden: places::DEFAULT_HIDDEN,
-                    lr: places::DEFAULT_LR,
-                    epochs: places::DEFAULT_EPOCHS,
-                    ..TrainConfig::default()
-                };
-                places::score(areas, "place", &params, &mlp, opts.runs, opts.seed)
-            }
+impl From<ObjectiveArg> for Objective {
+    fn from(arg: ObjectiveArg) -> Objective {
+        match arg {
+            ObjectiveArg::LocalizationTop1 => Objective::LocalizationTop1,
+            ObjectiveArg::LocalizationTop5 => Objective::LocalizationTop5,
+            ObjectiveArg::Places => Objective::Places,
         }
     }
-}
-
-/// The settings every sample is scored with.
-#[derive(Debug, Clone)]
-pub struct Options {
-    /// λ and the switches; α, τ, γ, β come from the sample.
-    pub base: Params,
-    pub runs: u64,
-    pub seed: u64,
-    pub ir: usize,
-    pub replicated: f64,
-}
-
-/// One sampled parameter: its range and scale.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
-pub struct Dim {
-    pub name: &'static str,
-    pub lo: f64,
-    pub hi: f64,
-    pub log: bool,
-}
-
-impl Dim {
-    /// The value at `u` ∈ [0, 1] along the range, linearly or on a log scale.
-    pub fn value(&self, u: f64) -> f64 {
-        if self.log {
-            (self.lo.ln() + u * (self.hi.ln() - self.lo.ln())).exp()
-        } else {
-            self.lo + u * (self.hi - self.lo)
-        }
-        .clamp(self.lo, self.hi)
-    }
-}
-
-/// One sample: a value per parameter.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
-pub struct Sample {
-    pub alpha: f64,
-    pub tau: f64,
-    pub gamma: f64,
-    pub beta: f64,
-    pub slope: f64,
-}
-
-impl Sample {
-    fn from_values(v: &[f64]) -> Sample {
-        Sample {
-            alpha: v[0],
-            tau: v[1],
-            gamma: v[2],
-            beta: v[3],
-            slope: v[4],
-        }
-    }
-
-    /// `base` with this sample's α, τ, γ, β, validated.
-    pub fn params(&self, base: Params) -> Result<Params> {
-        let p = Params {
-            alpha: self.alpha as f32,
-            tau: self.tau as f32,
-            gamma: self.gamma as f32,
-            beta: self.beta as f32,
-            ..base
-        };
-        p.validate().map_err(bad)?;
-        Ok(p)
-    }
-}
-
-/// `n` points of a Latin hypercube in [0, 1]^`dims`: row i, column d lies in stratum π_d(i) of [0, 1] cut
-/// into `n` equal strata, with π_d a random permutation per column.
-pub fn latin_hypercube(n: usize, dims: usize, rng: &mut ChaCha8Rng) -> Vec<Vec<f64>> {
-    let mut points = vec![vec![0.0; dims]; n];
-    for d in 0..dims {
-        let mut strata: Vec<usize> = (0..n).collect();
-        strata.shuffle(rng);
-        for (point, &s) in points.iter_mut().zip(&strata) {
-            let u: f64 = rng.random();
-            point[d] = (s as f64 + u) / n as f64;
-        }
-    }
-    points
-}
-
-/// `n` samples of `dims` by Latin hypercube sampling seeded with `seed`.
-pub fn samples(dims: &[Dim; 5], n: usize, seed: u64) -> Vec<Sample> {
-    // Stream u64::MAX: the experiment's runs use streams 0, 1, …
-    let mut rng = run_rng(seed, u64::MAX);
-    latin_hypercube(n, dims.len(), &mut rng)
-        .iter()
-        .map(|u| {
-            let v: Vec<f64> = dims.iter().zip(u).map(|(d, &u)| d.value(u)).collect();
-            Sample::from_values(&v)
-        })
-        .collect()
 }
 
 /// Parses `LO:HI`.
@@ -260,39 +108,12 @@ pub fn parse_range(text: &str) -> Result<(f64, f64), String> {
     Ok((lo, hi))
 }
 
-/// One scored sample.
-#[derive(Debug, Clone, Serialize)]
-pub struct Scored {
-    pub index: usize,
-    #[serde(flatten)]
-    pub sample: Sample,
-    pub score: f64,
-}
-
-#[derive(Serialize)]
-struct Report<'a> {
-    experiment: &'static str,
-    settings: TuneSettings<'a>,
-    samples: &'a [Scored],
-    best: &'a Scored,
-}
-
-#[derive(Serialize)]
-struct TuneSettings<'a> {
-    #[serde(flatten)]
-    common: Settings,
-    objective: Objective,
-    samples: usize,
-    ranges: &'a [Dim; 5],
-    ir: usize,
-    replicated: f64,
-}
-
 pub fn run(args: Args) -> Result<()> {
     crate::limits::check("--samples", args.samples, crate::limits::SAMPLES)?;
     crate::limits::check("--runs", args.runs, crate::limits::RUNS)?;
-    if args.objective == Objective::Places {
-        places::single_threaded_candle();
+    let objective = Objective::from(args.objective);
+    if objective == Objective::Places {
+        single_threaded_candle();
     }
     let defaults = Params::default();
     let base = Params {
@@ -301,7 +122,6 @@ pub fn run(args: Args) -> Result<()> {
         habituation: !args.no_habituation,
         ..defaults
     };
-    base.validate().map_err(bad)?;
     let dims = [
         ("alpha", args.alpha, true),
         ("tau", args.tau, true),
@@ -310,241 +130,32 @@ pub fn run(args: Args) -> Result<()> {
         ("slope", args.slope, true),
     ]
     .map(|(name, (lo, hi), log)| Dim { name, lo, hi, log });
-    check_ranges(&dims, base)?;
-    let opts = Options {
-        base,
-        runs: args.runs,
-        seed: args.seed,
-        ir: args.ir,
-        replicated: args.replicated,
+    let cfg = Config {
+        data: Some(args.data.display().to_string()),
+        dims,
+        samples: args.samples,
+        objective,
+        options: Options {
+            base,
+            runs: args.runs,
+            seed: args.seed,
+            ir: args.ir,
+            replicated: args.replicated,
+        },
     };
-    let areas = report::load_areas(&args.data)?;
-    let feature_dims = report::feature_dims(areas.iter().flat_map(|a| &a.sequences))?;
-    let scored = tune(&areas, &dims, args.samples, args.objective, &opts)?;
-    let best = best(&scored);
-    if args.json {
-        let report = Report {
-            experiment: "tune",
-            settings: TuneSettings {
-                common: Settings {
-                    data: args.data.display().to_string(),
-                    sequences: report::sequence_names(&areas),
-                    runs: Some(args.runs),
-                    seed: Some(args.seed),
-                    params: base,
-                    feature_dims,
-                },
-                objective: args.objective,
-                samples: args.samples,
-                ranges: &dims,
-                ir: args.ir,
-                replicated: args.replicated,
-            },
-            samples: &scored,
-            best,
-        };
-        crate::outln!("{}", serde_json::to_string_pretty(&report)?);
-    } else {
-        crate::outln!(
-            "{:>5} {:>10} {:>10} {:>8} {:>8} {:>10} {:>8}",
-            "index",
-            "alpha",
-            "tau",
-            "gamma",
-            "beta",
-            "slope",
-            "score"
-        );
-        for s in &scored {
-            crate::outln!("{}", table_row(s));
-        }
-        crate::outln!("best ({:?}):\n{}", args.objective, table_row(best));
-    }
-    Ok(())
-}
-
-fn table_row(s: &Scored) -> String {
-    let p = &s.sample;
-    format!(
-        "{:>5} {:>10.5} {:>10.4} {:>8.4} {:>8.4} {:>10.5} {:>8.4}",
-        s.index, p.alpha, p.tau, p.gamma, p.beta, p.slope, s.score
-    )
-}
-
-/// Refuses a range whose ends are not valid parameters, and log-scale ranges that do not start above 0.
-fn check_ranges(dims: &[Dim; 5], base: Params) -> Result<()> {
-    for d in dims {
-        if d.log && d.lo <= 0.0 {
-            return Err(bad_input!(
-                "--{} {}:{}: sampled on a log scale, so LO must be > 0",
-                d.name,
-                d.lo,
-                d.hi
-            ));
-        }
-        for end in [d.lo, d.hi] {
-            let mut v = [0.01, 1.0, 0.5, 0.1, DEFAULT_SLOPE as f64];
-            v[dims.iter().position(|x| x.name == d.name).expect("own dim")] = end;
-            let sample = Sample::from_values(&v);
-            let valid = sample.params(base).is_ok() && (d.name != "slope" || end > 0.0);
-            if !valid {
-                return Err(bad_input!(
-                    "--{} {}:{}: {end} is not a valid {}",
-                    d.name,
-                    d.lo,
-                    d.hi,
-                    d.name
-                ));
-            }
-        }
-    }
-    Ok(())
-}
-
-/// Scores `n` Latin hypercube samples of `dims` in parallel, in sample order.
-pub fn tune(
-    areas: &[Area],
-    dims: &[Dim; 5],
-    n: usize,
-    objective: Objective,
-    opts: &Options,
-) -> Result<Vec<Scored>> {
-    let samples = samples(dims, n, opts.seed);
-    status!("tune: {n} samples, objective {objective:?}");
-    let bar = progress::bar(n as u64, "tune samples");
-    // The experiments scored below would draw bars and status lines of their own, one per sample at once:
-    // this bar, made before, is the only one shown.
-    progress::set_quiet(true);
-    let scored = samples
-        .into_par_iter()
-        .enumerate()
-        .map(|(index, sample)| {
-            let score = objective.score(areas, &sample, opts)?;
-            bar.inc(1);
-            Ok(Scored {
-                index,
-                sample,
-                score,
-            })
-        })
-        .collect();
-    bar.finish_and_clear();
-    scored
-}
-
-/// The best sample: highest score, ties to the lower index.
-pub fn best(scored: &[Scored]) -> &Scored {
-    scored
-        .iter()
-        .reduce(|a, b| if b.score > a.score { b } else { a })
-        .expect("at least one sample")
-}
-
-/// The report as a markdown section: the ranges, the best sample and the ten best.
-pub fn markdown(report: &Value) -> Result<String> {
-    let objective = report::string(report, &["settings", "objective"])?;
-    let mut md = format!(
-        "## Parameter search (Latin hypercube sampling)\n\n\
-         Data `{}`, {}-d features, {} samples scored by `{objective}` ({} runs, seed {}, IR = {}), λ = {}.\n\n\
-         | parameter | range | scale |\n|---|---|---|\n",
-        report::string(report, &["settings", "data"])?,
-        report::number(report, &["settings", "feature_dims"])?,
-        report::number(report, &["settings", "samples"])?,
-        report::number(report, &["settings", "runs"])?,
-        report::number(report, &["settings", "seed"])?,
-        report::number(report, &["settings", "ir"])?,
-        report::number(report, &["settings", "params", "lambda"])?,
-    );
-    for (i, d) in report::array(report, &["settings", "ranges"])?
-        .iter()
-        .enumerate()
-    {
-        let ctx = |e: anyhow::Error| e.context(format!("settings.ranges.{i}"));
-        let log = at_bool(d, "log").map_err(ctx)?;
-        md.push_str(&format!(
-            "| {} | [{}, {}] | {} |\n",
-            report::string(d, &["name"]).map_err(ctx)?,
-            report::number(d, &["lo"]).map_err(ctx)?,
-            report::number(d, &["hi"]).map_err(ctx)?,
-            if log { "log" } else { "linear" }
-        ));
-    }
-    let mut samples: Vec<&Value> = report::array(report, &["samples"])?.iter().collect();
-    for (i, s) in samples.iter().enumerate() {
-        report::number(s, &["score"]).map_err(|e| e.context(format!("samples.{i}")))?;
-    }
-    samples.sort_by(|a, b| {
-        let score = |v: &Value| v["score"].as_f64().unwrap_or(f64::NEG_INFINITY);
-        score(b).total_cmp(&score(a))
-    });
-    md.push_str("\nThe best samples, best first:\n\n| sample | α | τ | γ | β | s | score |\n|---|---|---|---|---|---|---|\n");
-    for s in samples.iter().take(10) {
-        let n = |k: &str| report::number(s, &[k]);
-        md.push_str(&format!(
-            "| {} | {:.5} | {:.4} | {:.3} | {:.3} | {:.5} | {:.4} |\n",
-            n("index")?,
-            n("alpha")?,
-            n("tau")?,
-            n("gamma")?,
-            n("beta")?,
-            n("slope")?,
-            n("score")?
-        ));
-    }
-    md.push('\n');
-    Ok(md)
-}
-
-fn at_bool(v: &Value, key: &str) -> Result<bool> {
-    report::at(v, &[key])?
-        .as_bool()
-        .ok_or_else(|| bad_input!("`{key}` is not true or false in the report"))
+    // Ranges are checked before the data is read, so a typo fails at once.
+    base.validate().map_err(topomap_io::error::bad)?;
+    tune::check_ranges(&cfg.dims, base)?;
+    let areas = super::folder_areas(&args.data)?;
+    let report = tune::run(&areas, &cfg)?;
+    super::print(args.json, &report, || Ok(report.table()))
 }
 
 #[cfg(test)]
 mod tests {
-    use proptest::prelude::*;
+    use clap::ValueEnum;
 
     use super::*;
-
-    fn default_dims() -> [Dim; 5] {
-        [
-            ("alpha", (0.001, 0.1), true),
-            ("tau", (1.0, 100.0), true),
-            ("gamma", (0.001, 0.999), false),
-            ("beta", (0.001, 0.999), false),
-            ("slope", (0.001, 0.1), true),
-        ]
-        .map(|(name, (lo, hi), log)| Dim { name, lo, hi, log })
-    }
-
-    fn column(samples: &[Sample], d: usize) -> Vec<f64> {
-        samples
-            .iter()
-            .map(|s| [s.alpha, s.tau, s.gamma, s.beta, s.slope][d])
-            .collect()
-    }
-
-    #[test]
-    fn log_and_linear_scales_by_hand() {
-        let log = Dim {
-            name: "tau",
-            lo: 1.0,
-            hi: 100.0,
-            log: true,
-        };
-        // exp(ln 1 + 0.5 (ln 100 − ln 1)) = √100 = 10.
-        approx::assert_relative_eq!(log.value(0.5), 10.0, epsilon = 1e-12);
-        assert_eq!((log.value(0.0), log.value(1.0)), (1.0, 100.0));
-        let lin = Dim {
-            name: "gamma",
-            lo: 0.001,
-            hi: 0.999,
-            log: false,
-        };
-        // 0.001 + 0.25 × 0.998 = 0.2505.
-        approx::assert_relative_eq!(lin.value(0.25), 0.2505, epsilon = 1e-12);
-    }
 
     #[test]
     fn ranges_parse_and_bad_ones_say_why() {
@@ -556,57 +167,12 @@ mod tests {
             .contains("`a` is not a finite number"));
     }
 
-    proptest! {
-        /// Each parameter's range, cut into n strata of equal width on its scale, holds exactly one sample per
-        /// stratum: the i-th smallest value lies in stratum i. Every value lies within its range.
-        #[test]
-        fn every_stratum_of_every_parameter_holds_exactly_one_sample(n in 1usize..60, seed in any::<u64>()) {
-            let dims = default_dims();
-            let samples = samples(&dims, n, seed);
-            prop_assert_eq!(samples.len(), n);
-            for (d, dim) in dims.iter().enumerate() {
-                let mut values = column(&samples, d);
-                values.sort_by(f64::total_cmp);
-                for (i, &v) in values.iter().enumerate() {
-                    let (lo, hi) = (dim.value(i as f64 / n as f64), dim.value((i + 1) as f64 / n as f64));
-                    let tol = 1e-12 * dim.hi;
-                    prop_assert!(v >= lo - tol && v <= hi + tol, "{}: value {} of rank {} outside [{}, {}]", dim.name, v, i, lo, hi);
-                    prop_assert!(v >= dim.lo && v <= dim.hi);
-                }
-            }
-        }
-
-        #[test]
-        fn the_same_seed_gives_the_same_samples(n in 1usize..30, seed in any::<u64>()) {
-            let dims = default_dims();
-            prop_assert_eq!(samples(&dims, n, seed), samples(&dims, n, seed));
-        }
-    }
-
+    /// The names users type are the names the eval crate prints and reports.
     #[test]
-    fn another_seed_gives_other_samples() {
-        let dims = default_dims();
-        assert_ne!(samples(&dims, 8, 1), samples(&dims, 8, 2));
-    }
-
-    #[test]
-    fn the_best_sample_is_the_highest_score_ties_to_the_lower_index() {
-        let s = Sample {
-            alpha: 0.01,
-            tau: 1.0,
-            gamma: 0.5,
-            beta: 0.1,
-            slope: 0.01,
-        };
-        let scored: Vec<Scored> = [0.5, 0.9, 0.9, 0.1]
-            .iter()
-            .enumerate()
-            .map(|(index, &score)| Scored {
-                index,
-                sample: s,
-                score,
-            })
-            .collect();
-        assert_eq!(best(&scored).index, 1);
+    fn objective_flags_are_the_objectives_names() {
+        for arg in ObjectiveArg::value_variants() {
+            let typed = arg.to_possible_value().unwrap();
+            assert_eq!(typed.get_name(), Objective::from(*arg).name());
+        }
     }
 }
