@@ -1,15 +1,8 @@
-//! COLD sequence names and the areas the paper groups them into.
+//! COLD sequence names and the area of the paper each belongs to.
 //!
 //! A sequence file is named `<lab>_seq<N>_<condition><k>` (`freiburg_seq2_cloudy1.csv`). Paths 1 and 2 cover one
 //! area of a lab, paths 3 and 4 another (path 1 is a sub-part of path 2, path 3 of path 4), so the area of path N
 //! is `(N + 1) / 2`.
-
-use std::collections::BTreeMap;
-use std::path::{Path, PathBuf};
-
-use anyhow::Result;
-
-use crate::bad_input;
 
 /// A parsed COLD sequence name.
 #[derive(Debug, Clone, PartialEq, Eq)]
@@ -43,38 +36,6 @@ impl SequenceName {
         let first = 2 * self.path.div_ceil(2) - 1;
         format!("{}-paths{}-{}", self.lab, first, first + 1)
     }
-}
-
-/// The sequences of `dir` (`*.csv` with COLD names), grouped by area; areas and their files in name order.
-pub fn areas(dir: &Path) -> Result<BTreeMap<String, Vec<PathBuf>>> {
-    let entries =
-        std::fs::read_dir(dir).map_err(|e| bad_input!("{}: cannot list: {e}", dir.display()))?;
-    let mut areas: BTreeMap<String, Vec<PathBuf>> = BTreeMap::new();
-    for entry in entries {
-        let path = entry
-            .map_err(|e| bad_input!("{}: cannot list: {e}", dir.display()))?
-            .path();
-        if path.extension().and_then(|e| e.to_str()) != Some("csv") {
-            continue;
-        }
-        let stem = path
-            .file_stem()
-            .and_then(|s| s.to_str())
-            .unwrap_or_default();
-        if let Some(name) = SequenceName::parse(stem) {
-            areas.entry(name.area()).or_default().push(path);
-        }
-    }
-    if areas.is_empty() {
-        return Err(bad_input!(
-            "{}: no sequences named <lab>_seq<N>_<condition><k>.csv in this folder",
-            dir.display()
-        ));
-    }
-    for files in areas.values_mut() {
-        files.sort();
-    }
-    Ok(areas)
 }
 
 #[cfg(test)]
