@@ -1,92 +1,120 @@
-//! What every experiment's `--json` shares — the contract `topomap eval render` and the results page rely on —
-//! and the pieces its markdown renderers use.
+//! What every experiment's report shares — the contract `topomap eval render` and the results page rely on —
+//! and the report writer: JSON, and markdown in the paper's table layouts.
 //!
 //! Every report is ONE JSON object: `"experiment"` (the subcommand's name), `"settings"` ([`Settings`]: data,
-//! sequences per area, runs, seed, the method's parameters, feature dimensions) and the experiment's results,
-//! with the paper's values beside them where the paper's numbers are known.
+//! sequences per area, runs, seed, the method's parameters, feature dimensions), the experiment's results, and
+//! the paper's values beside them (`"paper"`, from [`crate::paper`]).
 
 use std::collections::BTreeMap;
 use std::path::Path;
 
 use anyhow::Result;
-use serde::Serialize;
+use serde::{Deserialize, Serialize};
 use serde_json::Value;
+use topomap_io::bad_input;
+use topomap_io::error::bad;
 use topomap_mapper::Params;
 
-use crate::inputs;
-use topomap_io::frames::Frames;
-use topomap_io::{bad_input, cold};
+use crate::harness::{self, Area};
+use crate::{localization, objects, places, places_over_time, rooms, topology, tune};
 
-/// The sequences of one area, loaded.
-#[derive(Debug, Clone)]
-pub struct Area {
-    /// `freiburg-paths1-2`, from [`cold::SequenceName::area`].
-    pub name: String,
-    /// The area's sequences in name order.
-    pub sequences: Vec<Frames>,
-}
-
-/// Reads every sequence of `data`, grouped into areas by name (see [`cold::areas`]).
-pub fn load_areas(data: &Path) -> Result<Vec<Area>> {
-    cold::areas(data)?
-        .into_iter()
-        .map(|(name, files)| {
-            let sequences = files
-                .iter()
-                .map(|p| inputs::load(p))
-                .collect::<Result<Vec<Frames>>>()?;
-            Ok(Area { name, sequences })
-        })
-        .collect()
-}
-
-/// The sequence names per area, for [`Settings::sequences`].
-pub fn sequence_names(areas: &[Area]) -> BTreeMap<String, Vec<String>> {
-    areas
-        .iter()
-        .map(|a| {
-            (
-                a.name.clone(),
-                a.sequences.iter().map(Frames::name).collect(),
-            )
-        })
-        .collect()
-}
-
-/// The feature dimension shared by all sequences, or a clear error naming the first that differs.
-pub fn feature_dims<'a>(mut frames: impl Iterator<Item = &'a Frames>) -> Result<usize> {
-    let first = frames.next().ok_or_else(|| bad_input!("no sequences"))?;
-    for f in frames {
-        if f.feature_dims != first.feature_dims {
-            return Err(bad_input!(
-                "{}: {}-d features, but {} has {}-d features",
-                f.source.display(),
-                f.feature_dims,
-                first.source.display(),
-                first.feature_dims
-            ));
-        }
-    }
-    Ok(first.feature_dims)
-}
-
-/// The `"settings"` of a report.
-#[derive(Debug, Clone, Serialize)]
+/// The `"settings"` every report holds.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct Settings {
-    /// The `--data` folder as given.
-    pub data: String,
+    /// The data folder as given; `null` when the sequences were given one by one.
+    pub data: Option<String>,
     /// Sequence names per area.
     pub sequences: BTreeMap<String, Vec<String>>,
     /// Runs per area; absent for experiments without random choices.
-    #[serde(skip_serializing_if = "Option::is_none")]
+    #[serde(default, skip_serializing_if = "Option::is_none")]
     pub runs: Option<u64>,
     /// The seed; absent for experiments without random choices.
-    #[serde(skip_serializing_if = "Option::is_none")]
+    #[serde(default, skip_serializing_if = "Option::is_none")]
     pub seed: Option<u64>,
     /// The mapper's parameters.
     pub params: Params,
     /// The dimension of the feature vectors the maps were built from.
     pub feature_dims: usize,
+}
+
+impl Settings {
+    /// The settings of a run over `areas`.
+    pub fn new(
+        data: Option<&str>,
+        areas: &[Area],
+        runs: Option<u64>,
+        seed: Option<u64>,
+        params: Params,
+    ) -> Result<Settings> {
+        Ok(Settings {
+            data: data.map(str::to_string),
+            sequences: harness::sequence_names(areas),
+            runs,
+            seed,
+            params,
+            feature_dims: harness::feature_dims(areas)?,
+        })
+    }
+}
+
+/// A report as the JSON `--json` prints: one pretty-printed object.
+pub fn json(report: &impl Serialize) -> Result<String> {
+    Ok(serde_json::to_string_pretty(report)?)
+}
+
+/// Renders one experiment's report as a markdown section.
+pub type Renderer = fn(&Value) -> Result<String>;
+
+/// The experiments this build renders, by the `"experiment"` of their report.
+pub const RENDERERS: [(&str, Renderer); 7] = [
+    ("topology", topology::markdown),
+    ("objects", objects::markdown),
+    ("places", places::markdown),
+    ("places-over-time", places_over_time::markdown),
+    ("rooms", rooms::markdown),
+    ("localization", localization::markdown),
+    ("tune", tune::markdown),
+];
+
+/// One report file as its markdown section; every problem is bad input naming the file (and the key).
+pub fn section(path: &Path) -> Result<String> {
+    let text = std::fs::read_to_string(path)
+        .map_err(|e| bad_input!("{}: cannot read: {e}", path.display()))?;
+    let report: Value = serde_json::from_str(&text)
+        .map_err(|e| bad_input!("{}:{}: not JSON: {e}", path.display(), e.line()))?;
+    let experiment = report
+        .get("experiment")
+        .and_then(Value::as_str)
+        .ok_or_else(|| {
+            bad_input!(
+                "{}: no string `experiment` at the top level: not a report of `topomap eval … --json`",
+                path.display()
+            )
+        })?;
+    let Some((_, render)) = RENDERERS.iter().find(|(name, _)| *name == experiment) else {
+        let known: Vec<&str> = RENDERERS.iter().map(|(name, _)| *name).collect();
+        return Err(bad_input!(
+            "{}: no renderer for experiment `{experiment}` in this build (it renders: {})",
+            path.display(),
+            known.join(", ")
+        ));
+    };
+    render(&report).map_err(|e| bad(e.context(path.display().to_string())))
+}
+
+/// Sections joined into one page: a blank line between them keeps each heading a heading.
+pub fn join_sections(sections: &[String]) -> String {
+    sections
+        .iter()
+        .map(|section| format!("{}\n", section.trim_end()))
+        .collect::<Vec<_>>()
+        .join("\n")
+}
+
+/// A typed report read back from its JSON, or an error naming the experiment.
+pub fn typed<T: serde::de::DeserializeOwned>(report: &Value, experiment: &str) -> Result<T> {
+    serde_json::from_value(report.clone())
+        .map_err(|e| anyhow::anyhow!("not an `eval {experiment}` report: {e}"))
 }
 
 /// The value at `path` (object keys and array indices, e.g. `["areas", "fr", "mean"]`) of a report, or an
@@ -143,14 +171,18 @@ pub fn settings_markdown(report: &Value) -> Result<String> {
     let p = |k: &str| -> Result<String> {
         Ok(s("params")?.get(k).map_or("?".into(), |v| v.to_string()))
     };
+    let data = match s("data")? {
+        Value::Null => "the sequences given".to_string(),
+        _ => format!("`{}`", string(report, &["settings", "data"])?),
+    };
     let mut text = format!(
-        "Data `{}`, {}-d features",
-        string(report, &["settings", "data"])?,
+        "Data {data}, {}-d features",
         number(report, &["settings", "feature_dims"])?
     );
     if let (Ok(runs), Ok(seed)) = (s("runs"), s("seed")) {
         text.push_str(&format!(", {runs} runs, seed {seed}"));
     }
+    let on = |b: String| if b == "true" { "on" } else { "off" };
     text.push_str(&format!(
         "; λ = {}, α = {}, τ = {}, γ = {}, β = {}, persistence {}, habituation {}.",
         p("lambda")?,
@@ -158,16 +190,8 @@ pub fn settings_markdown(report: &Value) -> Result<String> {
         p("tau")?,
         p("gamma")?,
         p("beta")?,
-        if p("persistence")? == "true" {
-            "on"
-        } else {
-            "off"
-        },
-        if p("habituation")? == "true" {
-            "on"
-        } else {
-            "off"
-        },
+        on(p("persistence")?),
+        on(p("habituation")?),
     ));
     let areas = object(report, &["settings", "sequences"])?;
     for (area, names) in areas {
