@@ -5,6 +5,8 @@
 
 /// One module per subcommand: its clap arguments and its `run`.
 pub mod commands;
+/// Flags several commands share: the mapper's parameters, the thread count.
+pub mod flags;
 /// The `--input` arguments shared by commands that read frames.
 pub mod inputs;
 /// The range of every numeric flag.

@@ -99,7 +99,7 @@ impl Stages {
 pub fn run(args: Args) -> Result<()> {
     crate::limits::check("--frames", args.frames, crate::limits::DEMO_FRAMES)?;
     if let Some(t) = args.threads {
-        crate::commands::extract::set_threads(t)?;
+        crate::flags::set_threads(t)?;
     }
     let threads = args.threads.unwrap_or_else(|| {
         std::thread::available_parallelism().map_or(1, std::num::NonZeroUsize::get)

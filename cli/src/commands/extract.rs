@@ -36,7 +36,7 @@ pub struct Args {
 
 pub fn run(args: Args) -> Result<()> {
     if let Some(t) = args.threads {
-        set_threads(t)?;
+        crate::flags::set_threads(t)?;
     }
     if !args.inputs.kind(&args.input)?.has_images() {
         return Err(bad_input!(
@@ -59,13 +59,5 @@ pub fn run(args: Args) -> Result<()> {
         frames.len() as f64 / secs,
         args.output.display()
     );
-    Ok(())
-}
-
-/// Sets the network's thread count; candle's CPU kernels read `RAYON_NUM_THREADS`.
-pub fn set_threads(threads: usize) -> Result<()> {
-    crate::limits::check("--threads", threads, crate::limits::THREADS)?;
-    // Set before any of our threads starts; candle reads it whenever it splits work.
-    std::env::set_var("RAYON_NUM_THREADS", threads.to_string());
     Ok(())
 }

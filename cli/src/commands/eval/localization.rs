@@ -7,7 +7,7 @@ use topomap_eval::localization::{self, Config, Variant};
 use topomap_io::bad_input;
 use topomap_mapper::{Params, DEFAULT_SLOPE};
 
-use crate::commands::map::ParamArgs;
+use crate::flags::ParamArgs;
 
 /// Localize every frame of each held-out sequence on a map of the area's other sequences (Table V).
 ///

@@ -10,7 +10,7 @@ use topomap_io::error::bad;
 use topomap_io::{bad_input, paths};
 use topomap_mapper::Params;
 
-use crate::commands::map::ParamArgs;
+use crate::flags::ParamArgs;
 use crate::inputs::{self, InputArgs};
 
 /// Labels of the nodes against labels of their images (Sec. IV-C), for PM and PM−VP.

@@ -11,7 +11,7 @@ use topomap_eval::places::{self, Config, DEFAULT_EPOCHS, DEFAULT_HIDDEN, DEFAULT
 use topomap_io::bad_input;
 use topomap_mapper::Params;
 
-use crate::commands::map::ParamArgs;
+use crate::flags::ParamArgs;
 use crate::inputs::{self, InputArgs};
 
 /// Place categories of the map's nodes (PM) and of the images (IMAGES), k-fold by sequence per area.

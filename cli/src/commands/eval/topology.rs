@@ -7,7 +7,7 @@ use anyhow::Result;
 use topomap_eval::topology::{self, Config};
 use topomap_mapper::Params;
 
-use crate::commands::map::ParamArgs;
+use crate::flags::ParamArgs;
 
 /// How well a map's nodes cover its input positions (the paper's Section IV-B), per area.
 ///
