@@ -22,6 +22,22 @@ pub(crate) struct RawMessage {
 
 pub(crate) type MessageIter = Box<dyn Iterator<Item = Result<RawMessage, RobotError>>>;
 
+/// The messages `next` yields, up to its end or its first error, which is yielded and ends the iteration: a
+/// storage reader cannot go on past a record it could not read.
+pub(crate) fn until_first_error(
+    mut next: impl FnMut() -> Option<Result<RawMessage, RobotError>> + 'static,
+) -> MessageIter {
+    let mut done = false;
+    Box::new(std::iter::from_fn(move || {
+        if done {
+            return None;
+        }
+        let item = next();
+        done = !matches!(item, Some(Ok(_)));
+        item
+    }))
+}
+
 /// A topic's message count and log-time range (nanoseconds).
 #[derive(Debug, Clone, PartialEq, Eq)]
 pub(crate) struct TopicStats {

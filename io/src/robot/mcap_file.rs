@@ -59,7 +59,6 @@ struct Scan {
     /// The current chunk's decompressed records, and the position in them.
     chunk: Vec<u8>,
     chunk_pos: usize,
-    done: bool,
 }
 
 /// All messages of the MCAP file at `path` (those of the `want` topics only, if given), in file order.
@@ -85,18 +84,10 @@ pub(crate) fn messages(
         reader: LinearReader::new_with_options(options),
         chunk: Vec::new(),
         chunk_pos: 0,
-        done: false,
     };
-    Ok(Box::new(std::iter::from_fn(move || {
-        if scan.done {
-            return None;
-        }
-        let next = scan.next_message();
-        if !matches!(next, Some(Ok(_))) {
-            scan.done = true;
-        }
-        next
-    })))
+    Ok(crate::robot::bag::until_first_error(move || {
+        scan.next_message()
+    }))
 }
 
 impl Tables {

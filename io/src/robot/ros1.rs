@@ -137,7 +137,6 @@ struct Scan {
     index_pos: u64,
     chunks_expected: u32,
     chunks_seen: u32,
-    done: bool,
 }
 
 /// All messages of the bag at `path` (those of the `want` topics only, if given), in file order.
@@ -161,7 +160,6 @@ pub(crate) fn messages(
         index_pos: 0,
         chunks_expected: 0,
         chunks_seen: 0,
-        done: false,
     };
     let magic = scan.read_exact(MAGIC.len() as u64)?;
     if magic != MAGIC {
@@ -170,16 +168,9 @@ pub(crate) fn messages(
             "not a ROS 1 bag of format 2.0 (no \"#ROSBAG V2.0\" line)",
         ));
     }
-    Ok(Box::new(std::iter::from_fn(move || {
-        if scan.done {
-            return None;
-        }
-        let next = scan.next_message();
-        if !matches!(next, Some(Ok(_))) {
-            scan.done = true;
-        }
-        next
-    })))
+    Ok(crate::robot::bag::until_first_error(move || {
+        scan.next_message()
+    }))
 }
 
 impl Scan {

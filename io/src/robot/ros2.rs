@@ -206,9 +206,8 @@ pub(crate) fn db3_messages(
     let path = path.to_path_buf();
     let file: Rc<Path> = path.as_path().into();
     let mut next = 0;
-    let mut done = false;
-    Ok(Box::new(std::iter::from_fn(move || {
-        if done || next >= ids.len() {
+    Ok(crate::robot::bag::until_first_error(move || {
+        if next >= ids.len() {
             return None;
         }
         let id = ids[next];
@@ -251,7 +250,6 @@ pub(crate) fn db3_messages(
                 file: file.clone(),
             })
         });
-        done = msg.is_err();
         Some(msg)
-    })))
+    }))
 }
