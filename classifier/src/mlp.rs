@@ -24,6 +24,7 @@ use candle_nn::optim::{AdamW, Optimizer, ParamsAdamW};
 use candle_nn::{Linear, Module};
 
 use crate::error::During;
+use crate::objects::softmax;
 use crate::tensor_file;
 use crate::Error;
 
@@ -605,13 +606,6 @@ fn check_features(features: &[f32], n: usize, m: usize) -> Result<(), Error> {
         });
     }
     Ok(())
-}
-
-fn softmax(logits: &[f32]) -> Vec<f32> {
-    let max = logits.iter().copied().fold(f32::NEG_INFINITY, f32::max);
-    let exps: Vec<f64> = logits.iter().map(|&z| f64::from(z - max).exp()).collect();
-    let sum: f64 = exps.iter().sum();
-    exps.iter().map(|&e| (e / sum) as f32).collect()
 }
 
 /// Index of the largest value, the lower index on ties.

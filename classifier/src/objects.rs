@@ -131,12 +131,7 @@ impl ObjectHead {
         Ok(self
             .probabilities(features)?
             .into_iter()
-            .map(|p| {
-                let mut ranked: Vec<(usize, f32)> = p.into_iter().enumerate().collect();
-                ranked.sort_by(|a, b| b.1.total_cmp(&a.1).then(a.0.cmp(&b.0)));
-                ranked.truncate(k);
-                ranked
-            })
+            .map(|p| top_classes(&p, k))
             .collect())
     }
 
@@ -175,8 +170,16 @@ impl ObjectHead {
     }
 }
 
+/// The `k` largest of `probabilities` as `(class index, probability)`, largest first, ties to the lower index.
+pub fn top_classes(probabilities: &[f32], k: usize) -> Vec<(usize, f32)> {
+    let mut ranked: Vec<(usize, f32)> = probabilities.iter().copied().enumerate().collect();
+    ranked.sort_by(|a, b| b.1.total_cmp(&a.1).then(a.0.cmp(&b.0)));
+    ranked.truncate(k);
+    ranked
+}
+
 /// Numerically stable softmax, accumulated in f64 so that 1000 terms still sum to 1 within f32 rounding.
-fn softmax(logits: &[f32]) -> Vec<f32> {
+pub fn softmax(logits: &[f32]) -> Vec<f32> {
     let max = logits.iter().copied().fold(f32::NEG_INFINITY, f32::max);
     let exps: Vec<f64> = logits.iter().map(|&z| f64::from(z - max).exp()).collect();
     let sum: f64 = exps.iter().sum();

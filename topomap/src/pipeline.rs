@@ -8,6 +8,7 @@ use std::path::Path;
 
 use image::RgbImage;
 use topomap_classifier::imagenet::imagenet_class_names;
+use topomap_classifier::objects::{softmax, top_classes};
 use topomap_io::mapfile;
 use topomap_mapper::{Localizer, Map, Params, Step, DEFAULT_SLOPE};
 use topomap_model::Extractor;
@@ -85,18 +86,8 @@ impl Pipeline {
             });
         }
         let logits = self.extractor.logits_of_features(self.map.node(j).c)?;
-        let top = logits.iter().fold(f32::NEG_INFINITY, |m, &z| m.max(z));
-        let exp: Vec<f64> = logits.iter().map(|&z| f64::from(z - top).exp()).collect();
-        let sum: f64 = exp.iter().sum();
-        let mut ranked: Vec<(usize, f32)> = exp
-            .iter()
-            .enumerate()
-            .map(|(i, &e)| (i, (e / sum) as f32))
-            .collect();
-        ranked.sort_by(|a, b| b.1.total_cmp(&a.1).then(a.0.cmp(&b.0)));
-        ranked.truncate(k);
         let names = imagenet_class_names();
-        Ok(ranked
+        Ok(top_classes(&softmax(&logits), k)
             .into_iter()
             .map(|(i, p)| (names[i].to_string(), p))
             .collect())
