@@ -58,6 +58,9 @@ struct Fixture {
     inputs: Vec<PathBuf>,
     /// The map of one uninterrupted run over the inputs.
     whole: Vec<u8>,
+    /// The map of one uninterrupted run with `--checkpoint-every`: the same map, with the record of its
+    /// finished run.
+    checkpointed: Vec<u8>,
 }
 
 fn fixture() -> Fixture {
@@ -79,8 +82,18 @@ fn fixture() -> Fixture {
         "{}",
         String::from_utf8_lossy(&out.stderr)
     );
+    let checkpointed = d.join("checkpointed.map");
+    let every = EVERY.to_string();
+    let out = map_command(&inputs, &checkpointed, &["--checkpoint-every", &every])
+        .output()
+        .unwrap();
+    assert!(out.status.success());
+    let (map, record) = mapfile::load_checkpoint(&checkpointed).unwrap();
+    assert_eq!(mapfile::to_bytes(&map).unwrap(), std::fs::read(&whole).unwrap());
+    assert_eq!(record.map(|c| (c.input, c.frame)), Some((2, 0)), "a finished run's record");
     Fixture {
         whole: std::fs::read(&whole).unwrap(),
+        checkpointed: std::fs::read(&checkpointed).unwrap(),
         _dir: dir,
         dir: d,
         inputs,
@@ -111,6 +124,22 @@ fn header(path: &Path) -> Option<(u64, Option<String>)> {
         meta["steps"].as_str()?.parse().ok()?,
         meta["checkpoint"].as_str().map(str::to_string),
     ))
+}
+
+/// The `checkpoint` of a run that fed all the fixture's inputs.
+fn finished_record() -> String {
+    let inputs: Vec<String> = FRAMES
+        .iter()
+        .enumerate()
+        .map(|(i, n)| format!("{{\"file\":\"PATH/part{i}.safetensors\",\"frames\":{n}}}"))
+        .collect();
+    format!("{{\"inputs\":[{}],\"input\":2,\"frame\":0}}", inputs.join(","))
+}
+
+/// Whether the map at `path` is the finished map of a run over the fixture's inputs in `dir`.
+fn is_finished(path: &Path, dir: &Path, total: u64) -> bool {
+    let record = finished_record().replace("PATH", &dir.display().to_string());
+    header(path) == Some((total, Some(record)))
 }
 
 /// Polls until the child has checkpointed at least `steps` steps; `false` when it exited first.
@@ -186,9 +215,9 @@ fn killed_at_seeded_random_points_then_resumed_equals_an_uninterrupted_run() {
         "only {kills} of 5 kills landed before the run ended"
     );
     // The last run may have finished before its kill landed (on a loaded machine): then the map is whole
-    // already, and resuming a finished map would feed its inputs again.
-    if header(&map).unwrap() == (total, None) {
-        assert!(std::fs::read(&map).unwrap() == f.whole);
+    // already, and resuming it is refused rather than feeding its inputs again.
+    if is_finished(&map, &f.dir, total) {
+        assert!(std::fs::read(&map).unwrap() == f.checkpointed);
         return;
     }
     let out = map_command(
@@ -209,10 +238,10 @@ fn killed_at_seeded_random_points_then_resumed_equals_an_uninterrupted_run() {
         String::from_utf8_lossy(&out.stderr)
     );
     assert!(
-        std::fs::read(&map).unwrap() == f.whole,
+        std::fs::read(&map).unwrap() == f.checkpointed,
         "the resumed map differs from the uninterrupted one"
     );
-    assert_eq!(header(&map).unwrap(), (total, None), "a finished map");
+    assert!(is_finished(&map, &f.dir, total), "a finished map");
 }
 
 #[test]
@@ -242,7 +271,7 @@ fn ctrl_c_finishes_the_step_writes_the_map_and_exits_130() {
         .output()
         .unwrap();
     assert!(out.status.success());
-    assert!(std::fs::read(&map).unwrap() == f.whole);
+    assert!(std::fs::read(&map).unwrap() == f.checkpointed);
 }
 
 /// Runs `cmd` with its largest writable file limited to `bytes` (RLIMIT_FSIZE): writes past it fail with
@@ -305,7 +334,7 @@ fn a_full_disk_fails_and_leaves_the_previous_map_intact() {
         .output()
         .unwrap();
     assert!(out.status.success());
-    assert!(std::fs::read(&map).unwrap() == f.whole);
+    assert!(std::fs::read(&map).unwrap() == f.checkpointed);
 }
 
 #[test]
@@ -399,39 +428,36 @@ fn map_draws_a_progress_bar_on_a_terminal_only() {
     assert_eq!(quiet, "", "--quiet prints nothing");
 }
 
+/// The recovery command of a run that had finished (`--resume` with the inputs it fed) is refused, so that
+/// its inputs are not mapped twice; the finished map goes on with new inputs as any map does.
 #[test]
-fn a_checkpoint_at_the_end_of_its_inputs_resumes_to_the_finished_map() {
+fn a_finished_run_refuses_its_inputs_again_and_takes_new_ones() {
     let dir = tempdir();
     let walk = common::write(dir.path(), "walk.csv", "x,y,f0\n0,0,1\n0.5,0,2\n2,0,3\n");
-    let finished = dir.path().join("walk.map");
-    let out = map_command(std::slice::from_ref(&walk), &finished, &[])
-        .output()
-        .unwrap();
-    assert!(out.status.success());
-    let end = dir.path().join("end.map");
-    let checkpoint = mapfile::Checkpoint {
-        inputs: vec![mapfile::CheckpointInput {
-            file: walk.display().to_string(),
-            frames: 3,
-        }],
-        input: 1,
-        frame: 0,
-    };
-    mapfile::save_checkpoint(&mapfile::load(&finished).unwrap(), Some(&checkpoint), &end).unwrap();
-    let resumed = dir.path().join("resumed.map");
-    let out = map_command(
-        std::slice::from_ref(&walk),
-        &resumed,
-        &["--resume", end.to_str().unwrap()],
-    )
-    .output()
-    .unwrap();
+    let more = common::write(dir.path(), "more.csv", "x,y,f0\n2.5,0,4\n4,0,5\n");
+    let map = dir.path().join("walk.map");
+    let run = |inputs: &[PathBuf], extra: &[&str]| map_command(inputs, &map, extra).output().unwrap();
+    assert!(run(std::slice::from_ref(&walk), &["--checkpoint-every", "2"]).status.success());
+    let finished = std::fs::read(&map).unwrap();
+    let resume = ["--resume", map.to_str().unwrap()];
+
+    let out = run(std::slice::from_ref(&walk), &resume);
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(2), "{stderr}");
+    assert_eq!(stderr.lines().count(), 1, "{stderr}");
     assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
+        stderr.contains("the map already holds every frame of ")
+            && stderr.contains("walk.csv (3 items): its run finished"),
+        "{stderr}"
     );
-    assert!(std::fs::read(&resumed).unwrap() == std::fs::read(&finished).unwrap());
+    assert!(std::fs::read(&map).unwrap() == finished, "map untouched");
+
+    assert!(run(std::slice::from_ref(&more), &resume).status.success());
+    let plain = dir.path().join("plain.map");
+    let out = map_command(&[walk, more], &plain, &[]).output().unwrap();
+    assert!(out.status.success());
+    let continued = mapfile::load(&map).unwrap();
+    assert_eq!(mapfile::to_bytes(&continued).unwrap(), std::fs::read(&plain).unwrap());
 }
 
 /// A command with nothing to save stops at the first Ctrl-C, within a second, with code 130 — even when its
@@ -480,4 +506,121 @@ fn ctrl_c_ends_a_command_without_a_save_point_at_once_even_when_started_ignoring
         !world.exists(),
         "a half-rendered world was left at the output"
     );
+}
+
+/// A manifest of `n` distinct 64 × 48 images 0.3 m apart, and random weights for them.
+fn image_walk(dir: &Path, n: usize) -> (PathBuf, PathBuf) {
+    let mut rows = String::from("image,x,y\n");
+    for k in 0..n {
+        let name = format!("img{k:03}.png");
+        image::RgbImage::from_fn(64, 48, |x, y| {
+            image::Rgb([(x * 4) as u8 ^ (k * 7) as u8, (y * 5) as u8, (k * 13) as u8])
+        })
+        .save(dir.join(&name))
+        .unwrap();
+        rows.push_str(&format!("{name},{:.1},0\n", 0.3 * k as f64));
+    }
+    let manifest = common::write(dir, "images.csv", &rows);
+    let weights = dir.join("w.safetensors");
+    common::topomap(["weights", "random", "--seed", "0", "-o", weights.to_str().unwrap()]).ok();
+    (manifest, weights)
+}
+
+/// Overwrites the images before `item` with bytes that are no image: a run that reads them again fails.
+fn spoil_images_before(dir: &Path, item: usize) {
+    for k in 0..item {
+        std::fs::write(dir.join(format!("img{k:03}.png")), "not an image any more").unwrap();
+    }
+}
+
+/// The `frame` a checkpoint reached in its input (one input here).
+fn reached(map: &Path) -> usize {
+    let (_, checkpoint) = mapfile::load_checkpoint(map).unwrap();
+    let c = checkpoint.expect("a checkpoint");
+    assert_eq!(c.input, 0);
+    c.frame
+}
+
+/// `map` over images, killed after a checkpoint and resumed, neither extracts the frames already mapped
+/// again (they are spoilt before the resumed run) nor maps anything differently.
+#[test]
+fn map_on_images_killed_then_resumed_skips_the_mapped_images_and_equals_an_uninterrupted_run() {
+    let dir = tempdir();
+    let (manifest, weights) = image_walk(dir.path(), 60);
+    let inputs = [manifest];
+    let flags = ["--weights", weights.to_str().unwrap(), "--checkpoint-every", "4"];
+    let whole = dir.path().join("whole.map");
+    assert!(map_command(&inputs, &whole, &flags).output().unwrap().status.success());
+
+    let map = dir.path().join("run.map");
+    let mut child = map_command(&inputs, &map, &flags).spawn().unwrap();
+    assert!(wait_for_checkpoint(&mut child, &map, 8), "the run ended before a checkpoint");
+    child.kill().unwrap();
+    child.wait().unwrap();
+    let at = reached(&map);
+    assert!((8..60).contains(&at), "{at}");
+    spoil_images_before(dir.path(), at);
+    let mut resume = flags.to_vec();
+    resume.extend(["--resume", map.to_str().unwrap()]);
+    let out = map_command(&inputs, &map, &resume).output().unwrap();
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(out.status.success(), "{stderr}");
+    assert!(stderr.contains(&format!("resuming after frame {at} of ")), "{stderr}");
+    assert!(std::fs::read(&map).unwrap() == std::fs::read(&whole).unwrap());
+}
+
+/// `extract` stopped by Ctrl-C writes the features so far, which no other command takes for finished ones;
+/// `--resume` continues without reading those images again and ends in the uninterrupted file.
+#[test]
+fn extract_stopped_by_ctrl_c_keeps_its_features_and_resume_finishes_them() {
+    let dir = tempdir();
+    let (manifest, weights) = image_walk(dir.path(), 120);
+    let extract = |out: &Path, extra: &[&str]| {
+        let mut cmd = Command::new(env!("CARGO_BIN_EXE_topomap"));
+        cmd.arg("extract").arg("--input").arg(&manifest).arg("--weights").arg(&weights);
+        cmd.arg("--batch").arg("2").arg("--output").arg(out).args(extra);
+        cmd.stdout(Stdio::null()).stderr(Stdio::piped());
+        cmd
+    };
+    let whole = dir.path().join("whole.safetensors");
+    assert!(extract(&whole, &[]).output().unwrap().status.success());
+
+    let part = dir.path().join("part.safetensors");
+    // Ctrl-C once the network is running (the weights load first); later on a loaded machine.
+    let mut stopped = None;
+    for delay_ms in [1500, 3000, 6000] {
+        let child = extract(&part, &[]).spawn().unwrap();
+        std::thread::sleep(Duration::from_millis(delay_ms));
+        // SAFETY: kill(2) on our own child's pid.
+        assert_eq!(unsafe { libc::kill(child.id() as i32, libc::SIGINT) }, 0);
+        let (status, stderr) = stderr_of(child);
+        if status.code() == Some(130) && part.exists() {
+            stopped = Some(stderr);
+            break;
+        }
+        assert!(status.success() || status.code() == Some(130), "{stderr}");
+        let _ = std::fs::remove_file(&part);
+    }
+    let stderr = stopped.expect("no Ctrl-C landed while extracting");
+    assert_eq!(stderr.trim_end().lines().count(), 1, "{stderr}");
+    assert!(stderr.contains("interrupted after ") && stderr.contains("--resume"), "{stderr}");
+    let (frames, partial) = features::load_partial(&part).unwrap();
+    let partial = partial.expect("an unfinished extraction");
+    assert_eq!(partial.items, 120);
+    assert!(partial.reached < 120 && frames.len() == partial.reached);
+
+    // Taken for finished features nowhere else.
+    let out = map_command(std::slice::from_ref(&part), &dir.path().join("m.map"), &[])
+        .output()
+        .unwrap();
+    let refused = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(2), "{refused}");
+    assert!(refused.contains("an unfinished extraction") && refused.contains("--resume"), "{refused}");
+
+    spoil_images_before(dir.path(), partial.reached);
+    let out = extract(&part, &["--resume", part.to_str().unwrap()]).output().unwrap();
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    assert!(std::fs::read(&part).unwrap() == std::fs::read(&whole).unwrap());
+    let out = extract(&part, &["--resume", part.to_str().unwrap()]).output().unwrap();
+    assert_eq!(out.status.code(), Some(2), "a finished file has nothing to continue");
 }

@@ -11,7 +11,8 @@ use anyhow::Result;
 use topomap_io::dataset::{self, InputKind, ReadOptions};
 use topomap_io::features::{self, ExtractOptions, Extractor};
 use topomap_io::frames::{self, Frames};
-use topomap_io::{bad_input, paths, robot};
+use topomap_io::source::Source;
+use topomap_io::{bad_input, paths, progress, robot};
 
 /// Flags of every command that reads inputs: how to get features out of image datasets.
 #[derive(Debug, Clone, clap::Args)]
@@ -23,6 +24,9 @@ pub struct InputArgs {
     /// Images per GoogLeNet batch, 1 to 1024; each of the threads decodes and runs its share of it on its own.
     #[arg(long, default_value_t = 8)]
     pub batch: usize,
+    /// Threads for the network, 1 to 256 [default: all cores].
+    #[arg(long)]
+    pub threads: Option<usize>,
     /// Skip images that cannot be read or decoded (counted in a summary line) instead of stopping.
     #[arg(long)]
     pub skip_bad: bool,
@@ -133,15 +137,33 @@ impl InputArgs {
     }
 }
 
-/// Reads every input in order. The network is loaded once, and only when an input of images needs it.
-pub fn load_all(paths: &[PathBuf], args: &InputArgs) -> Result<Vec<Frames>> {
-    let mut net: Option<Extractor> = None;
+/// The network an input of images needs, loaded once for all inputs of a command.
+#[derive(Default)]
+pub struct Network(std::cell::OnceCell<Extractor>);
+
+impl Network {
+    fn get(&self, weights: &Path, reference: bool) -> Result<&Extractor> {
+        if self.0.get().is_none() {
+            let net = features::load_extractor(weights, reference)?;
+            let _ = self.0.set(net);
+        }
+        Ok(self.0.get().expect("set above"))
+    }
+}
+
+/// Opens every input in order, as streams: feature tables and files are read whole, image datasets and robot
+/// data are listed (and a bag's poses read) so that a bad file fails before any work; their images are read
+/// and extracted as the streams are. The network is loaded into `net` only when an input of images needs it.
+pub fn open_all<'a>(paths: &[PathBuf], args: &InputArgs, net: &'a Network) -> Result<Vec<Source<'a>>> {
+    if let Some(t) = args.threads {
+        crate::flags::set_threads(t)?;
+    }
     paths
         .iter()
         .map(|path| {
             let kind = args.kind(path)?;
             if !kind.has_images() {
-                return read_features(path, kind);
+                return Ok(Source::loaded(read_features(path, kind)?));
             }
             // Flags and layout first: a bad flag or a folder that is no dataset fails before the network loads.
             let robot_opts = args.robot_options()?;
@@ -152,19 +174,40 @@ pub fn load_all(paths: &[PathBuf], args: &InputArgs) -> Result<Vec<Frames>> {
                 _ => None,
             };
             let (weights, opts) = args.extract_options(path)?;
-            if net.is_none() {
-                net = Some(features::load_extractor(&weights, args.reference_cnn)?);
-            }
-            let net = net.as_ref().expect("loaded above");
+            let net = net.get(&weights, args.reference_cnn)?;
             match data {
-                Some(data) => features::extract(net, &data, &opts),
+                Some(data) => Ok(Source::dataset(net, data, opts)),
                 None => {
                     let dims = args.dims.map_or(2, usize::from);
-                    features::extract_robot(net, path, &robot_opts, &opts, dims)
+                    Source::robot(net, path, &robot_opts, opts, dims)
                 }
             }
         })
         .collect()
+}
+
+/// Reads every input in order, whole (see [`open_all`]), with a progress bar over the images extracted.
+pub fn load_all(paths: &[PathBuf], args: &InputArgs) -> Result<Vec<Frames>> {
+    let net = Network::default();
+    let sources = open_all(paths, args, &net)?;
+    let images: usize = sources.iter().filter(|s| s.extracts()).map(Source::items).sum();
+    let bar = progress::bar(images as u64, "extracting");
+    let mut done = 0;
+    let mut all = Vec::with_capacity(sources.len());
+    for source in sources {
+        let extracts = source.extracts();
+        let items = source.items();
+        all.push(source.collect(&|at| {
+            if extracts {
+                bar.set_position((done + at) as u64)
+            }
+        })?);
+        if extracts {
+            done += items;
+        }
+    }
+    bar.finish_and_clear();
+    Ok(all)
 }
 
 /// Reads frames from a feature table (`.csv`) or a feature file (`.safetensors`).

@@ -185,6 +185,21 @@ pub fn load_areas(
     Ok(areas)
 }
 
+/// A warning line on stderr when most frames of the areas have identical features (as 78 % of the COLD tables'
+/// object scores are all zero): localization and classification among identical vectors are chance, and the
+/// user should know why results look so.
+pub fn warn_if_degenerate(areas: &[Area]) {
+    let sequences = || areas.iter().flat_map(|a| &a.sequences);
+    let total: usize = sequences().map(Frames::len).sum();
+    let same: usize = sequences().map(Frames::identical_features).sum();
+    if total >= 10 && 2 * same > total {
+        topomap_io::status!(
+            "warning: {same} of {total} frames ({:.0} %) have features identical to others of their sequence; among them localization and classification are chance",
+            100.0 * same as f64 / total as f64
+        );
+    }
+}
+
 /// The feature dimension shared by all sequences, or bad input naming the first whose feature or position
 /// dimension differs from the first sequence's.
 pub fn same_dims<'a>(mut frames: impl Iterator<Item = &'a Frames>) -> Result<usize> {

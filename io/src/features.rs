@@ -6,7 +6,7 @@
 //! columns; frames of robot data and manifests with stamps also carry `t` and `yaw` there, as text) and `feature_names` (JSON list, empty for GoogLeNet features).
 
 use std::collections::BTreeMap;
-use std::path::{Path, PathBuf};
+use std::path::Path;
 
 use anyhow::{Context, Result};
 use image::RgbImage;
@@ -17,15 +17,38 @@ use crate::atomic::write_bytes_atomic;
 use crate::dataset::Dataset;
 use crate::error::bad;
 use crate::frames::Frames;
-use crate::robot::{self, FrameImage};
+use crate::robot;
+use crate::source::Source;
 use crate::safetensors_file::{self, Entry};
-use crate::{bad_input, progress, status};
+use crate::{bad_input, progress};
 
 const FORMAT: &str = "topomap-features";
-const VERSION: u32 = 1;
+/// The newest version this build reads (and writes, for unfinished extractions).
+const VERSION: u32 = 2;
+/// The version of a finished feature file, which has no `partial` key.
+const VERSION_FINISHED: u32 = 1;
+
+/// Where an unfinished extraction (`extract` stopped by Ctrl-C) stopped: the frames of the dataset's items
+/// `0..reached` are in the file. Such a file has the metadata key `partial` and version 2, so that a version-1
+/// reader refuses it, and only `extract --resume` reads it.
+#[derive(Debug, Clone, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Partial {
+    /// The dataset's path as given on the command line.
+    pub input: String,
+    /// Its number of items (images).
+    pub items: usize,
+    /// The items extracted (or passed over) so far.
+    pub reached: usize,
+}
 
 /// Writes `frames` as a feature file, atomically.
 pub fn save(frames: &Frames, path: &Path) -> Result<()> {
+    save_partial(frames, None, path)
+}
+
+/// Writes `frames` as a feature file, atomically; as an unfinished extraction when `partial` is given.
+pub fn save_partial(frames: &Frames, partial: Option<&Partial>, path: &Path) -> Result<()> {
     let features: Vec<u8> = frames
         .features
         .iter()
@@ -50,9 +73,14 @@ pub fn save(frames: &Frames, path: &Path) -> Result<()> {
             data: &positions,
         },
     ];
-    let metadata = BTreeMap::from([
+    let version = if partial.is_some() {
+        VERSION
+    } else {
+        VERSION_FINISHED
+    };
+    let mut metadata = BTreeMap::from([
         ("format".to_string(), FORMAT.to_string()),
-        ("version".to_string(), VERSION.to_string()),
+        ("version".to_string(), version.to_string()),
         ("images".to_string(), serde_json::to_string(&frames.images)?),
         ("labels".to_string(), serde_json::to_string(&frames.labels)?),
         (
@@ -60,17 +88,46 @@ pub fn save(frames: &Frames, path: &Path) -> Result<()> {
             serde_json::to_string(&frames.feature_names)?,
         ),
     ]);
+    if let Some(partial) = partial {
+        metadata.insert("partial".into(), serde_json::to_string(partial)?);
+    }
     write_bytes_atomic(path, &safetensors_file::serialize(&tensors, &metadata))
 }
 
-/// Reads a feature file; every problem is bad input naming the file.
+/// Reads a feature file; every problem is bad input naming the file. An unfinished extraction is refused,
+/// with the command that finishes it.
 pub fn load(path: &Path) -> Result<Frames> {
-    let bytes = crate::input::read_regular_file(path, "feature file")?;
-    from_bytes(path, &bytes).map_err(|e| bad_input!("{}: {e:#}", path.display()))
+    match load_partial(path)? {
+        (frames, None) => Ok(frames),
+        (_, Some(p)) => Err(bad_input!(
+            "{}: an unfinished extraction ({} of {} images of {}); finish it with: topomap extract --input {} --resume {} --output {}",
+            path.display(),
+            p.reached,
+            p.items,
+            p.input,
+            p.input,
+            path.display(),
+            path.display()
+        )),
+    }
 }
 
-/// Parses the bytes of a feature file; `path` only becomes the frames' source.
+/// Reads a feature file, finished or not, and where its extraction stopped if it did not finish.
+pub fn load_partial(path: &Path) -> Result<(Frames, Option<Partial>)> {
+    let bytes = crate::input::read_regular_file(path, "feature file")?;
+    from_bytes_partial(path, &bytes).map_err(|e| bad_input!("{}: {e:#}", path.display()))
+}
+
+/// Parses the bytes of a finished feature file; `path` only becomes the frames' source.
 pub fn from_bytes(path: &Path, bytes: &[u8]) -> Result<Frames> {
+    match from_bytes_partial(path, bytes)? {
+        (frames, None) => Ok(frames),
+        (_, Some(_)) => anyhow::bail!("an unfinished extraction (metadata key `partial`)"),
+    }
+}
+
+/// Parses the bytes of a feature file, finished or not.
+pub fn from_bytes_partial(path: &Path, bytes: &[u8]) -> Result<(Frames, Option<Partial>)> {
     let (_, header) = SafeTensors::read_metadata(bytes)
         .map_err(|e| anyhow::anyhow!("not a feature file (safetensors header: {e})"))?;
     let meta = header.metadata().clone().unwrap_or_default();
@@ -111,7 +168,17 @@ pub fn from_bytes(path: &Path, bytes: &[u8]) -> Result<Frames> {
             anyhow::bail!("tensor `features` is {dtype:?} {shape:?}, expected F32 of rank 2")
         }
     };
-    if n == 0 {
+    let partial: Option<Partial> = match meta.get("partial") {
+        Some(p) => {
+            let p: Partial = serde_json::from_str(p).context("metadata key `partial`")?;
+            if p.reached > p.items {
+                anyhow::bail!("metadata key `partial`: {} of {} items", p.reached, p.items);
+            }
+            Some(p)
+        }
+        None => None,
+    };
+    if n == 0 && partial.is_none() {
         anyhow::bail!("no frames in it (0 rows)");
     }
     let d = match (positions.dtype(), positions.shape()) {
@@ -143,7 +210,7 @@ pub fn from_bytes(path: &Path, bytes: &[u8]) -> Result<Frames> {
     if let Some(i) = positions.iter().position(|v| !v.is_finite()) {
         anyhow::bail!("row {}: position is not finite", i / d);
     }
-    Ok(Frames {
+    let frames = Frames {
         source: path.to_path_buf(),
         position_dims: d,
         positions,
@@ -152,56 +219,16 @@ pub fn from_bytes(path: &Path, bytes: &[u8]) -> Result<Frames> {
         feature_names,
         labels,
         images,
-    })
+    };
+    Ok((frames, partial))
 }
 
-/// GoogLeNet features of every image of `dataset`, with its positions and labels: [`Extractor::extract_files`]
+/// GoogLeNet features of every image of `dataset`, with its positions and labels: a [`Source`] read whole,
 /// with a progress bar; skipped images are counted in one status line. An unreadable image is bad input.
 pub fn extract(net: &Extractor, dataset: &Dataset, opts: &ExtractOptions) -> Result<Frames> {
-    let bar = progress::bar(dataset.images.len() as u64, "extracting");
-    let done = net
-        .extract_files(&dataset.images, opts, &|n| bar.inc(n as u64))
-        .map_err(bad)?;
-    bar.finish_and_clear();
-    if !done.skipped.is_empty() {
-        status!(
-            "skipped {} unreadable images, the first: {}",
-            done.skipped.len(),
-            done.skipped[0]
-        );
-    }
-    if done.rows.is_empty() {
-        return Err(bad_input!(
-            "{}: no image could be read",
-            dataset.source.display()
-        ));
-    }
-    let d = dataset.position_dims;
-    let kept = &done.rows;
-    Ok(Frames {
-        source: dataset.source.clone(),
-        position_dims: d,
-        positions: kept
-            .iter()
-            .flat_map(|&k| dataset.positions[k * d..(k + 1) * d].iter().copied())
-            .collect(),
-        feature_dims: net.dim(),
-        features: done.features,
-        feature_names: Vec::new(),
-        labels: dataset
-            .labels
-            .iter()
-            .map(|(name, col)| (name.clone(), kept.iter().map(|&k| col[k].clone()).collect()))
-            .collect(),
-        images: kept
-            .iter()
-            .map(|&k| image_name(&dataset.images[k]))
-            .collect(),
-    })
+    collect_with_bar(Source::dataset(net, dataset.clone(), *opts))
 }
 
-/// Loads GoogLeNet from `weights` (the plain candle reference if `reference`); a bad file is bad input, and a
-/// PyTorch checkpoint is named as one, with the command that converts it.
 /// GoogLeNet features of the frames of robot data at `path` (see [`crate::robot::open`]), with their
 /// positions (the first `dims` of x, y, z), names, and stamps and yaws as the label-like columns `t` and
 /// `yaw`. The frames are read and run through the network a chunk at a time, so that memory holds one chunk
@@ -213,110 +240,13 @@ pub fn extract_robot(
     opts: &ExtractOptions,
     dims: usize,
 ) -> Result<Frames> {
-    if !(2..=3).contains(&dims) {
-        return Err(bad_input!("--dims must be 2 or 3, not {dims}"));
-    }
-    let mut stream = robot::open(path, robot_opts).map_err(robot_error)?;
-    // Chunks of whole shares, as [`Extractor::extract_files`] cuts them, so that each image runs in the
-    // same company, and so gives the same features, as it would from a manifest of the same images.
-    let threads = rayon::current_num_threads().max(1);
-    let share = opts.batch.max(1).div_ceil(threads);
-    let chunk_len = share * threads;
-    let mut frames = Frames {
-        source: path.to_path_buf(),
-        position_dims: dims,
-        positions: Vec::new(),
-        feature_dims: net.dim(),
-        features: Vec::new(),
-        feature_names: Vec::new(),
-        labels: BTreeMap::from([
-            ("t".to_string(), Vec::new()),
-            ("yaw".to_string(), Vec::new()),
-        ]),
-        images: Vec::new(),
-    };
-    let bar = progress::bar(0, "extracting");
-    let mut undecodable = 0u64;
-    let mut chunk: Vec<robot::Frame> = Vec::with_capacity(chunk_len);
-    loop {
-        chunk.clear();
-        for frame in stream.by_ref().take(chunk_len) {
-            chunk.push(frame.map_err(robot_error)?);
-        }
-        if chunk.is_empty() {
-            break;
-        }
-        bar.inc_length(chunk.len() as u64);
-        let same_kind = |a: &robot::Frame, b: &robot::Frame| {
-            matches!(
-                (&a.image, &b.image),
-                (FrameImage::Decoded(_), FrameImage::Decoded(_))
-                    | (FrameImage::File(_), FrameImage::File(_))
-            )
-        };
-        for run in chunk.chunk_by(same_kind) {
-            let (features, kept): (Vec<f32>, Vec<usize>) = match &run[0].image {
-                FrameImage::Decoded(_) => {
-                    let images: Vec<&RgbImage> = run
-                        .iter()
-                        .map(|f| match &f.image {
-                            FrameImage::Decoded(img) => img,
-                            FrameImage::File(_) => unreachable!("runs are of one kind"),
-                        })
-                        .collect();
-                    let features = features_of_decoded(net, &images, share).map_err(bad)?;
-                    bar.inc(run.len() as u64);
-                    (features, (0..run.len()).collect())
-                }
-                FrameImage::File(_) => {
-                    let files: Vec<PathBuf> = run
-                        .iter()
-                        .map(|f| match &f.image {
-                            FrameImage::File(file) => file.clone(),
-                            FrameImage::Decoded(_) => unreachable!("runs are of one kind"),
-                        })
-                        .collect();
-                    let done = net
-                        .extract_files(&files, opts, &|n| bar.inc(n as u64))
-                        .map_err(bad)?;
-                    undecodable += done.skipped.len() as u64;
-                    (done.features, done.rows)
-                }
-            };
-            frames.features.extend_from_slice(&features);
-            for k in kept {
-                let f = &run[k];
-                frames.positions.extend_from_slice(&f.position[..dims]);
-                frames.images.push(f.name.clone());
-                let labels = &mut frames.labels;
-                labels
-                    .get_mut("t")
-                    .expect("registered")
-                    .push(f.stamp.to_string());
-                labels
-                    .get_mut("yaw")
-                    .expect("registered")
-                    .push(f.yaw.to_string());
-            }
-        }
-    }
+    collect_with_bar(Source::robot(net, path, robot_opts, *opts, dims)?)
+}
+
+fn collect_with_bar(source: Source<'_>) -> Result<Frames> {
+    let bar = progress::bar(source.items() as u64, "extracting");
+    let frames = source.collect(&|at| bar.set_position(at as u64))?;
     bar.finish_and_clear();
-    let mut skipped = stream.skipped();
-    skipped.bad += undecodable;
-    if skipped.total() > 0 {
-        status!(
-            "{}: {}",
-            path.display(),
-            skipped.summary(robot_opts.max_pose_gap)
-        );
-    }
-    if frames.is_empty() {
-        return Err(bad_input!(
-            "{}: no frame has a pose ({})",
-            path.display(),
-            skipped.summary(robot_opts.max_pose_gap)
-        ));
-    }
     Ok(frames)
 }
 
@@ -379,7 +309,7 @@ pub fn load_extractor(weights: &Path, reference: bool) -> Result<Extractor> {
 }
 
 /// The name an image is known by in outputs: its file name.
-fn image_name(path: &Path) -> String {
+pub(crate) fn image_name(path: &Path) -> String {
     path.file_name().map_or_else(
         || path.display().to_string(),
         |n| n.to_string_lossy().into_owned(),

@@ -83,6 +83,37 @@ impl Frames {
         }
     }
 
+    /// The frames `rows`, as frames of the same source.
+    pub fn rows(&self, rows: std::ops::Range<usize>) -> Frames {
+        let (d, m) = (self.position_dims, self.feature_dims);
+        Frames {
+            source: self.source.clone(),
+            position_dims: d,
+            positions: self.positions[rows.start * d..rows.end * d].to_vec(),
+            feature_dims: m,
+            features: self.features[rows.start * m..rows.end * m].to_vec(),
+            feature_names: self.feature_names.clone(),
+            labels: self
+                .labels
+                .iter()
+                .map(|(name, col)| (name.clone(), col[rows.clone()].to_vec()))
+                .collect(),
+            images: self.images[rows].to_vec(),
+        }
+    }
+
+    /// Appends `more`, frames of the same kind (dimensions and label columns).
+    pub fn append(&mut self, more: Frames) {
+        debug_assert_eq!(self.position_dims, more.position_dims);
+        debug_assert_eq!(self.feature_dims, more.feature_dims);
+        self.positions.extend(more.positions);
+        self.features.extend(more.features);
+        for (name, col) in more.labels {
+            self.labels.entry(name).or_default().extend(col);
+        }
+        self.images.extend(more.images);
+    }
+
     /// Feature vector of frame `k`.
     pub fn feature(&self, k: usize) -> &[f32] {
         &self.features[k * self.feature_dims..(k + 1) * self.feature_dims]

@@ -7,9 +7,11 @@
 //!
 //! A *checkpoint* — the map of a run that has not fed all its inputs yet (`map --checkpoint-every`, Ctrl-C, a
 //! failed final write) — also has the key `checkpoint`: the run's inputs (file name and frame count) and the
-//! position it reached ([`Checkpoint`]). Version 2 is version 1 plus that key; a file is written with the
-//! lowest version that can read it, so finished maps stay version 1 and a version-1 reader refuses a
-//! checkpoint rather than continuing it from the wrong place.
+//! position it reached ([`Checkpoint`]). A run that can be continued (`--checkpoint-every`, or itself resumed)
+//! keeps the key once finished, with the position past its last input, so that its recovery command run
+//! again is refused instead of feeding the inputs twice. Version 2 is version 1 plus that key; a file is
+//! written with the lowest version that can read it, so maps without the key stay version 1 and a version-1
+//! reader refuses a checkpoint rather than continuing it from the wrong place.
 
 use std::collections::BTreeMap;
 use std::path::Path;
@@ -39,7 +41,7 @@ pub struct Checkpoint {
     pub inputs: Vec<CheckpointInput>,
     /// The input the run reached (`inputs.len()` once every input was fed).
     pub input: usize,
-    /// Frames of that input already fed.
+    /// Items of that input already passed (rows, images or image messages: see [`crate::source`]).
     pub frame: usize,
 }
 
@@ -49,7 +51,7 @@ pub struct Checkpoint {
 pub struct CheckpointInput {
     /// The path as given on the command line.
     pub file: String,
-    /// Its number of frames.
+    /// Its number of items (rows, images or image messages: see [`crate::source`]).
     pub frames: usize,
 }
 

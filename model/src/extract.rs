@@ -22,16 +22,48 @@ use crate::{preprocess, random_weights, Error, FastGoogLeNet, GoogLeNet};
 /// Where an extractor's weights came from: what made its features.
 #[derive(Debug, Clone, PartialEq, Eq)]
 pub enum WeightsSource {
-    /// A safetensors file.
-    File(PathBuf),
+    /// A safetensors file, with the SHA-256 of its bytes (lower-case hex) as it was read.
+    File {
+        /// The file.
+        path: PathBuf,
+        /// Its SHA-256.
+        sha256: String,
+    },
     /// [`random_weights`] for this seed.
     Random(u64),
+}
+
+impl WeightsSource {
+    /// The weights file at `path`, hashed.
+    fn of_file(path: &Path) -> Result<Self, Error> {
+        use sha2::Digest;
+        use std::io::Read;
+        let failed = |e: std::io::Error| Error::ReadWeights {
+            path: path.to_owned(),
+            source: e.into(),
+        };
+        let mut file = std::fs::File::open(path).map_err(failed)?;
+        let mut hasher = sha2::Sha256::new();
+        let mut buf = vec![0u8; 1 << 20];
+        loop {
+            let n = file.read(&mut buf).map_err(failed)?;
+            if n == 0 {
+                break;
+            }
+            hasher.update(&buf[..n]);
+        }
+        let sha256 = hasher.finalize().iter().map(|b| format!("{b:02x}")).collect();
+        Ok(Self::File {
+            path: path.to_owned(),
+            sha256,
+        })
+    }
 }
 
 impl std::fmt::Display for WeightsSource {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         match self {
-            Self::File(path) => write!(f, "{}", path.display()),
+            Self::File { path, .. } => write!(f, "{}", path.display()),
             Self::Random(seed) => write!(f, "random seed {seed}"),
         }
     }
@@ -85,7 +117,7 @@ impl Extractor {
         let path = weights.as_ref();
         Ok(Self {
             net: Network::Fast(Box::new(FastGoogLeNet::load(path)?)),
-            source: WeightsSource::File(path.to_owned()),
+            source: WeightsSource::of_file(path)?,
         })
     }
 
@@ -94,7 +126,7 @@ impl Extractor {
         let path = weights.as_ref();
         Ok(Self {
             net: Network::Reference(Box::new(GoogLeNet::load(path, &Device::Cpu)?)),
-            source: WeightsSource::File(path.to_owned()),
+            source: WeightsSource::of_file(path)?,
         })
     }
 

@@ -11,6 +11,7 @@ use crate::inputs::InputArgs;
 use topomap_io::error::bad;
 use topomap_io::frames::{check_dims, Frames};
 use topomap_io::mapfile::{Checkpoint, CheckpointInput};
+use topomap_io::source::Source;
 use topomap_io::{atomic, bad_input, mapfile, progress, signals, status};
 
 /// Build a topological map from inputs fed in the order given.
@@ -69,28 +70,40 @@ pub fn run(args: Args) -> Result<()> {
     // `--resume` may name the output: the map is read whole before anything is written.
     atomic::check_not_an_input(&args.output, "--output", &sources)?;
     atomic::check_writable(&args.output)?;
-    // Read every input before mapping, so that a bad file fails before any work.
-    let inputs = inputs::load_all(&args.inputs, &args.sources)?;
-    inputs.iter().for_each(Frames::warn_if_degenerate);
+    // Open every input before mapping, so that a bad file fails before any work; images are extracted as
+    // they are mapped, a chunk at a time.
+    let net = inputs::Network::default();
+    let sources = inputs::open_all(&args.inputs, &args.sources, &net)?;
+    sources
+        .iter()
+        .filter_map(Source::loaded_frames)
+        .for_each(Frames::warn_if_degenerate);
     let run_inputs: Vec<CheckpointInput> = args
         .inputs
         .iter()
-        .zip(&inputs)
-        .map(|(path, frames)| CheckpointInput {
+        .zip(&sources)
+        .map(|(path, source)| CheckpointInput {
             file: path.display().to_string(),
-            frames: frames.len(),
+            frames: source.items(),
         })
         .collect();
     let start = match (&checkpoint, &args.resume) {
+        (Some(c), Some(path)) if c.input == c.inputs.len() => {
+            refuse_inputs_fed(c, &run_inputs, path)?;
+            (0, 0)
+        }
         (Some(c), Some(path)) => resume_position(c, &run_inputs, path)?,
         _ => (0, 0),
     };
-    let to_feed = inputs.iter().map(Frames::len).sum::<usize>()
-        - inputs[..start.0].iter().map(Frames::len).sum::<usize>()
+    // A run that can be continued records, once finished, what it fed, so that running its recovery command
+    // after it finished does not feed the inputs twice.
+    let record_inputs = args.checkpoint_every.is_some() || checkpoint.is_some();
+    let to_feed = sources.iter().map(Source::items).sum::<usize>()
+        - sources[..start.0].iter().map(Source::items).sum::<usize>()
         - start.1;
     if let (Some(_), Some(path)) = (&checkpoint, args.inputs.get(start.0)) {
         status!(
-            "resuming after frame {} of {} ({to_feed} frames to go)",
+            "resuming after frame {} of {} ({to_feed} to go)",
             start.1,
             path.display()
         );
@@ -106,53 +119,103 @@ pub fn run(args: Args) -> Result<()> {
         };
         mapfile::save_checkpoint(map, Some(&checkpoint), &args.output)
     };
-    for (i, frames) in inputs.iter().enumerate().skip(start.0) {
-        let map = match &mut map {
-            Some(map) => map,
-            None => map
-                .insert(Map::new(params, frames.position_dims, frames.feature_dims).map_err(bad)?),
-        };
-        check_dims(map, frames)?;
+    let n_inputs = sources.len();
+    let mut fed = 0usize;
+    for (i, mut source) in sources.into_iter().enumerate().skip(start.0) {
         let first = if i == start.0 { start.1 } else { 0 };
-        for k in first..frames.len() {
-            map.step(frames.position(k), frames.feature(k))
-                .map_err(bad)?;
-            bar.inc(1);
-            let reached = if k + 1 == frames.len() {
-                (i + 1, 0)
-            } else {
-                (i, k + 1)
+        source.skip_to(first)?;
+        let mut passed = first;
+        while let Some(chunk) = source.next_chunk()? {
+            let frames = &chunk.frames;
+            if frames.is_empty() {
+                bar.inc((chunk.end - passed) as u64);
+                passed = chunk.end;
+                continue;
+            }
+            let map = match &mut map {
+                Some(map) => map,
+                None => map.insert(
+                    Map::new(params, frames.position_dims, frames.feature_dims).map_err(bad)?,
+                ),
             };
-            if reached.0 == inputs.len() {
-                break; // the final map follows
+            check_dims(map, frames)?;
+            for (k, &item) in chunk.items.iter().enumerate() {
+                map.step(frames.position(k), frames.feature(k))
+                    .map_err(bad)?;
+                fed += 1;
+                bar.inc((item + 1 - passed) as u64);
+                passed = item + 1;
+                let reached = if item + 1 == source.items() {
+                    (i + 1, 0)
+                } else {
+                    (i, item + 1)
+                };
+                if reached.0 == n_inputs {
+                    break; // the final map follows
+                }
+                if signals::interrupted() {
+                    bar.finish_and_clear();
+                    checkpoint_at(map, reached)?;
+                    return Err(anyhow::Error::new(signals::Interrupted(format!(
+                        "interrupted after frame {} of {}: the map so far is in {}; continue with the same command and --resume {}",
+                        item + 1,
+                        source.path().display(),
+                        args.output.display(),
+                        args.output.display()
+                    ))));
+                }
+                if args.checkpoint_every.is_some_and(|n| map.steps() % n == 0) {
+                    checkpoint_at(map, reached)
+                        .with_context(|| format!("checkpoint after {} steps", map.steps()))?;
+                }
             }
-            if signals::interrupted() {
-                bar.finish_and_clear();
-                checkpoint_at(map, reached)?;
-                return Err(anyhow::Error::new(signals::Interrupted(format!(
-                    "interrupted after frame {} of {}: the map so far is in {}; continue with the same command and --resume {}",
-                    k + 1,
-                    frames.source.display(),
-                    args.output.display(),
-                    args.output.display()
-                ))));
-            }
-            if args.checkpoint_every.is_some_and(|n| map.steps() % n == 0) {
-                checkpoint_at(map, reached)
-                    .with_context(|| format!("checkpoint after {} steps", map.steps()))?;
-            }
+            bar.inc((chunk.end - passed) as u64);
+            passed = chunk.end;
         }
+        source.finish(first)?;
     }
     bar.finish_and_clear();
-    let map = map.expect("at least one input");
-    mapfile::save(&map, &args.output)?;
+    let Some(map) = map else {
+        return Err(bad_input!("no frames in the inputs: nothing to map"));
+    };
+    if record_inputs {
+        checkpoint_at(&map, (n_inputs, 0))?;
+    } else {
+        mapfile::save(&map, &args.output)?;
+    }
     status!(
-        "{to_feed} frames -> {} nodes, {} edges: {}",
+        "{fed} frames -> {} nodes, {} edges: {}",
         map.len(),
         map.edge_count(),
         args.output.display()
     );
     Ok(())
+}
+
+/// Refuses inputs that the finished run `checkpoint` already fed (the same file name and item count).
+fn refuse_inputs_fed(
+    checkpoint: &Checkpoint,
+    inputs: &[CheckpointInput],
+    map_path: &Path,
+) -> Result<()> {
+    let fed = inputs
+        .iter()
+        .find(|i| checkpoint.inputs.iter().any(|c| same_input(c, i)));
+    match fed {
+        Some(input) => Err(bad_input!(
+            "--resume {}: the map already holds every frame of {} ({} items): its run finished, and feeding them again would map them twice",
+            map_path.display(),
+            input.file,
+            input.frames
+        )),
+        None => Ok(()),
+    }
+}
+
+/// Whether two runs' inputs are the same: by file name (paths may be spelled differently) and item count.
+fn same_input(a: &CheckpointInput, b: &CheckpointInput) -> bool {
+    let name = |file: &str| Path::new(file).file_name().map(|n| n.to_os_string());
+    name(&a.file) == name(&b.file) && a.frames == b.frames
 }
 
 /// Where to continue the run `checkpoint` stopped, given this run's inputs: the same files (by name, as paths
@@ -162,18 +225,12 @@ fn resume_position(
     inputs: &[CheckpointInput],
     map_path: &Path,
 ) -> Result<(usize, usize)> {
-    let name = |file: &str| {
-        Path::new(file)
-            .file_name()
-            .map(|n| n.to_os_string())
-            .unwrap_or_default()
-    };
     let same = checkpoint.inputs.len() == inputs.len()
         && checkpoint
             .inputs
             .iter()
             .zip(inputs)
-            .all(|(a, b)| name(&a.file) == name(&b.file) && a.frames == b.frames);
+            .all(|(a, b)| same_input(a, b));
     if !same {
         let list = |inputs: &[CheckpointInput]| {
             inputs

@@ -77,27 +77,27 @@ pub(super) struct BagFrames {
     pub(super) done: bool,
     /// Bad pose messages skipped while reading the poses.
     pub(super) skipped_poses: u64,
+    /// The image topic's message count.
+    pub(super) items: u64,
 }
 
 impl BagFrames {
     pub(super) fn new(path: &Path, bag: Bag, opts: &Options) -> Result<Self, RobotError> {
-        // A named image topic and pose topic need no first pass.
-        let stats = if opts.image_topic.is_some() && opts.pose_topic.is_some() {
-            None
+        // The stats give the image topic's message count, and the topics when they are not named.
+        let stats = bag.stats()?;
+        let (topic, kind, source) = if opts.image_topic.is_some() && opts.pose_topic.is_some() {
+            let t = opts.image_topic.clone().unwrap_or_default();
+            let p = opts.pose_topic.clone().unwrap_or_default();
+            named_sources(path, &bag, t, p)?
         } else {
-            Some(bag.stats()?)
+            let (t, k) = choose_image_topic(path, &stats, opts)?;
+            (t, k, choose_pose_source(path, &stats, opts)?)
         };
-        let (topic, kind, source) = match &stats {
-            Some(stats) => {
-                let (t, k) = choose_image_topic(path, stats, opts)?;
-                (t, k, choose_pose_source(path, stats, opts)?)
-            }
-            None => {
-                let t = opts.image_topic.clone().unwrap_or_default();
-                let p = opts.pose_topic.clone().unwrap_or_default();
-                named_sources(path, &bag, t, p)?
-            }
-        };
+        let items = stats
+            .iter()
+            .filter(|s| s.name == topic)
+            .map(|s| s.count)
+            .sum();
         let mut skipped = Skipped::default();
         let trajectory = read_poses(path, &bag, &source, opts, &mut skipped)?;
         let messages = bag.messages(Some([topic.clone()].into()));
@@ -110,11 +110,24 @@ impl BagFrames {
             index: 0,
             done: false,
             skipped_poses: skipped.bad,
+            items,
         })
     }
 }
 
 impl BagFrames {
+    /// Passes over the image messages before the `item`-th without reading them.
+    pub(super) fn skip_to(&mut self, item: u64) -> Result<(), RobotError> {
+        while self.index < item {
+            match self.messages.next() {
+                Some(Ok(_)) => self.index += 1,
+                Some(Err(e)) => return Err(e),
+                None => break,
+            }
+        }
+        Ok(())
+    }
+
     pub(super) fn next_frame(
         &mut self,
         gap: f64,
@@ -147,6 +160,7 @@ impl BagFrames {
                         position,
                         yaw,
                         name: format!("{}#{index}", self.topic),
+                        item: index,
                         image: FrameImage::Decoded(img),
                     }))
                 }

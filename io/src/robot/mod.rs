@@ -100,6 +100,9 @@ pub struct Frame {
     pub name: String,
     /// The image.
     pub image: FrameImage,
+    /// The frame's place among the input's images (image messages of the topic, or listed files), from 0,
+    /// counting those left out: where a resumed run continues.
+    pub item: u64,
 }
 
 /// Images left out, by reason.
@@ -300,7 +303,8 @@ pub fn open(path: &Path, opts: &Options) -> Result<Frames, RobotError> {
         Source::Files(kind, dir) => {
             let files = read_files(kind, &dir, opts)?;
             Inner::Files {
-                images: files.images.into_iter(),
+                items: files.images.len() as u64,
+                images: files.images.into_iter().enumerate(),
                 trajectory: files.trajectory,
             }
         }
@@ -315,7 +319,8 @@ pub fn open(path: &Path, opts: &Options) -> Result<Frames, RobotError> {
 enum Inner {
     Bag(BagFrames),
     Files {
-        images: std::vec::IntoIter<(f64, String, PathBuf)>,
+        images: std::iter::Enumerate<std::vec::IntoIter<(f64, String, PathBuf)>>,
+        items: u64,
         trajectory: Trajectory,
     },
 }
@@ -337,6 +342,29 @@ impl Frames {
         s
     }
 
+    /// The input's images, those to be left out included: [`Frame::item`] runs below it.
+    pub fn items(&self) -> u64 {
+        match &self.inner {
+            Inner::Bag(b) => b.items,
+            Inner::Files { items, .. } => *items,
+        }
+    }
+
+    /// Passes over the images before the `item`-th without reading or decoding them, so that the next frame
+    /// is the first from `item` on.
+    pub fn skip_to(&mut self, item: u64) -> Result<(), RobotError> {
+        match &mut self.inner {
+            Inner::Bag(b) => b.skip_to(item),
+            Inner::Files { images, items, .. } => {
+                let at = *items - images.len() as u64;
+                if item > at {
+                    images.nth((item - at - 1) as usize);
+                }
+                Ok(())
+            }
+        }
+    }
+
     /// The trajectory the images are placed on.
     pub fn trajectory(&self) -> &Trajectory {
         match &self.inner {
@@ -352,8 +380,10 @@ impl Iterator for Frames {
     fn next(&mut self) -> Option<Self::Item> {
         let gap = self.max_pose_gap;
         match &mut self.inner {
-            Inner::Files { images, trajectory } => {
-                for (stamp, name, file) in images.by_ref() {
+            Inner::Files {
+                images, trajectory, ..
+            } => {
+                for (item, (stamp, name, file)) in images.by_ref() {
                     match trajectory.interpolate(stamp, gap) {
                         Ok((position, yaw)) => {
                             return Some(Ok(Frame {
@@ -362,6 +392,7 @@ impl Iterator for Frames {
                                 yaw,
                                 name,
                                 image: FrameImage::File(file),
+                                item: item as u64,
                             }))
                         }
                         Err(reason) => self.skipped.count(reason),

@@ -3,6 +3,7 @@
 use std::path::PathBuf;
 
 use anyhow::Result;
+use topomap_eval::harness;
 use topomap_eval::localization::{self, Config, Variant};
 use topomap_io::bad_input;
 use topomap_mapper::{Params, DEFAULT_SLOPE};
@@ -67,5 +68,6 @@ pub fn run(args: Args) -> Result<()> {
     cfg.check()?;
     let areas = super::folder_areas(&args.data)?;
     let report = localization::run(&areas, &cfg)?;
+    harness::warn_if_degenerate(&areas);
     super::print(args.json, &report, || Ok(report.table()))
 }

@@ -128,6 +128,7 @@ pub fn run(args: Args) -> Result<()> {
     let cfg = args.common.config(&args.label)?;
     let areas = args.common.areas(Grouping::Areas)?;
     let report = places::run(&areas, &cfg)?;
+    harness::warn_if_degenerate(&areas);
     super::print(args.common.json, &report, || {
         places::markdown(&serde_json::to_value(&report)?)
     })

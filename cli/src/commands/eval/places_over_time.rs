@@ -4,6 +4,7 @@
 use std::path::PathBuf;
 
 use anyhow::Result;
+use topomap_eval::harness;
 use topomap_eval::classify::single_threaded_candle;
 use topomap_eval::figure::Format;
 use topomap_eval::{places_over_time, Grouping};
@@ -40,6 +41,7 @@ pub fn run(args: Args) -> Result<()> {
     let areas = args.common.areas(Grouping::Areas)?;
     let plot_name = args.plot.as_ref().map(|p| p.display().to_string());
     let report = places_over_time::run(&areas, &cfg, plot_name)?;
+    harness::warn_if_degenerate(&areas);
     if let Some(plot) = &args.plot {
         places_over_time::write_plot(&report, plot)?;
         status!("wrote {}", plot.display());

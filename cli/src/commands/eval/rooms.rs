@@ -2,6 +2,7 @@
 //! (see [`topomap_eval::rooms`]).
 
 use anyhow::Result;
+use topomap_eval::harness;
 use topomap_eval::classify::single_threaded_candle;
 use topomap_eval::{rooms, Grouping};
 
@@ -24,6 +25,7 @@ pub fn run(args: Args) -> Result<()> {
     let cfg = args.common.config(&args.label)?;
     let areas = args.common.areas(Grouping::PathTwo)?;
     let report = rooms::run(&areas, &cfg)?;
+    harness::warn_if_degenerate(&areas);
     super::print(args.common.json, &report, || {
         rooms::markdown(&serde_json::to_value(&report)?)
     })

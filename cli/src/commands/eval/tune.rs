@@ -4,6 +4,7 @@
 use std::path::PathBuf;
 
 use anyhow::Result;
+use topomap_eval::harness;
 use topomap_eval::classify::single_threaded_candle;
 use topomap_eval::tune::{self, Config, Dim, Objective, Options};
 use topomap_mapper::Params;
@@ -148,6 +149,7 @@ pub fn run(args: Args) -> Result<()> {
     tune::check_ranges(&cfg.dims, base)?;
     let areas = super::folder_areas(&args.data)?;
     let report = tune::run(&areas, &cfg)?;
+    harness::warn_if_degenerate(&areas);
     super::print(args.json, &report, || Ok(report.table()))
 }
 

@@ -1,0 +1,427 @@
+//! Inputs as streams: the frames of a feature file, a feature table, an image dataset or robot data, a chunk
+//! at a time, so that `map` steps through an hour of camera frames holding one chunk of images, and `extract`
+//! and `map` can stop and continue where they were.
+//!
+//! An input is a list of *items*: the rows of a feature table or file, the images of a dataset, the image
+//! messages or files of robot data. A [`Source`] yields frames in [`Chunk`]s, each frame tagged with its item.
+//! An item that gives no frame (an unreadable image under `--skip-bad`, an image without a pose) is passed
+//! over all the same, so "after item k" names the same place in every run: checkpoints and `--resume` count
+//! items, and [`Source::skip_to`] passes over items without extracting them.
+
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+
+use anyhow::Result;
+use image::RgbImage;
+
+use crate::dataset::Dataset;
+use crate::error::bad;
+use crate::features::{features_of_decoded, image_name, robot_error, ExtractOptions, Extractor};
+use crate::frames::Frames;
+use crate::robot::{self, FrameImage};
+use crate::{bad_input, status};
+
+/// Frames of consecutive items of one input.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Chunk {
+    /// The frames.
+    pub frames: Frames,
+    /// Each frame's item, ascending.
+    pub items: Vec<usize>,
+    /// The items passed once this chunk is: its frames' and those left out before the next chunk's first.
+    pub end: usize,
+}
+
+/// One input, read a chunk at a time; see the module docs.
+pub struct Source<'a> {
+    inner: Inner<'a>,
+    source: PathBuf,
+    items: usize,
+    /// Items passed so far.
+    position: usize,
+    /// Frames yielded so far.
+    yielded: usize,
+}
+
+enum Inner<'a> {
+    /// Frames already in memory (feature tables and files), yielded whole.
+    Loaded(Option<Frames>),
+    /// An image dataset, extracted `chunk_len` images at a time.
+    Dataset {
+        net: &'a Extractor,
+        dataset: Dataset,
+        opts: ExtractOptions,
+        /// Unreadable images passed over under `--skip-bad`.
+        skipped: Vec<String>,
+    },
+    /// Robot data, extracted as its stream gives frames.
+    Robot {
+        net: &'a Extractor,
+        stream: Box<robot::Frames>,
+        robot_opts: robot::Options,
+        opts: ExtractOptions,
+        dims: usize,
+        /// Image files that did not decode, passed over under `--skip-bad`.
+        undecodable: u64,
+    },
+}
+
+/// Images per chunk: whole shares, as [`Extractor::extract_files`] cuts them, so that each image runs in the
+/// same company, and so gives the same features, however the input is read.
+fn chunk_len(opts: &ExtractOptions) -> (usize, usize) {
+    let threads = rayon::current_num_threads().max(1);
+    let share = opts.batch.max(1).div_ceil(threads);
+    (share, share * threads)
+}
+
+impl<'a> Source<'a> {
+    /// Frames already read (a feature table or feature file): one item per frame.
+    pub fn loaded(frames: Frames) -> Source<'a> {
+        Source {
+            source: frames.source.clone(),
+            items: frames.len(),
+            inner: Inner::Loaded(Some(frames)),
+            position: 0,
+            yielded: 0,
+        }
+    }
+
+    /// The images of `dataset` through `net`: one item per image.
+    pub fn dataset(net: &'a Extractor, dataset: Dataset, opts: ExtractOptions) -> Source<'a> {
+        Source {
+            source: dataset.source.clone(),
+            items: dataset.images.len(),
+            inner: Inner::Dataset {
+                net,
+                dataset,
+                opts,
+                skipped: Vec::new(),
+            },
+            position: 0,
+            yielded: 0,
+        }
+    }
+
+    /// The frames of robot data at `path` (see [`robot::open`]) through `net`, with positions of `dims` (2 or
+    /// 3) of x, y, z, and stamps and yaws as the label-like columns `t` and `yaw`: one item per image.
+    pub fn robot(
+        net: &'a Extractor,
+        path: &Path,
+        robot_opts: &robot::Options,
+        opts: ExtractOptions,
+        dims: usize,
+    ) -> Result<Source<'a>> {
+        if !(2..=3).contains(&dims) {
+            return Err(bad_input!("--dims must be 2 or 3, not {dims}"));
+        }
+        let stream = robot::open(path, robot_opts).map_err(robot_error)?;
+        Ok(Source {
+            source: path.to_path_buf(),
+            items: stream.items() as usize,
+            inner: Inner::Robot {
+                net,
+                stream: Box::new(stream),
+                robot_opts: robot_opts.clone(),
+                opts,
+                dims,
+                undecodable: 0,
+            },
+            position: 0,
+            yielded: 0,
+        })
+    }
+
+    /// The input's path.
+    pub fn path(&self) -> &Path {
+        &self.source
+    }
+
+    /// The input's items, those that give no frame included.
+    pub fn items(&self) -> usize {
+        self.items
+    }
+
+    /// The items passed so far: where a run that stops now continues.
+    pub fn position(&self) -> usize {
+        self.position
+    }
+
+    /// The frames, when they were read whole (feature tables and files).
+    pub fn loaded_frames(&self) -> Option<&Frames> {
+        match &self.inner {
+            Inner::Loaded(frames) => frames.as_ref(),
+            _ => None,
+        }
+    }
+
+    /// Whether the frames come out of the network (their features are extracted as they are read).
+    pub fn extracts(&self) -> bool {
+        !matches!(self.inner, Inner::Loaded(_))
+    }
+
+    /// Passes over the items before `item` without extracting them: the next chunk starts there.
+    pub fn skip_to(&mut self, item: usize) -> Result<()> {
+        if item < self.position || item > self.items {
+            return Err(bad_input!(
+                "{}: cannot continue at item {item}: it has {} items and {} were read",
+                self.source.display(),
+                self.items,
+                self.position
+            ));
+        }
+        if let Inner::Robot { stream, .. } = &mut self.inner {
+            stream.skip_to(item as u64).map_err(robot_error)?;
+        }
+        if let Inner::Loaded(Some(frames)) = &mut self.inner {
+            *frames = frames.rows(item..frames.len());
+        }
+        self.position = item;
+        Ok(())
+    }
+
+    /// The next chunk of frames, `None` once every item was passed. A chunk may hold no frame (every image
+    /// of it was left out).
+    pub fn next_chunk(&mut self) -> Result<Option<Chunk>> {
+        if self.position >= self.items && !matches!(self.inner, Inner::Robot { .. }) {
+            return Ok(None);
+        }
+        let first = self.position;
+        let chunk = match &mut self.inner {
+            Inner::Loaded(frames) => frames.take().map(|frames| Chunk {
+                items: (first..first + frames.len()).collect(),
+                end: first + frames.len(),
+                frames,
+            }),
+            Inner::Dataset {
+                net,
+                dataset,
+                opts,
+                skipped,
+            } => {
+                let end = (first + chunk_len(opts).1).min(dataset.images.len());
+                let done = net
+                    .extract_files(&dataset.images[first..end], opts, &|_| {})
+                    .map_err(bad)?;
+                skipped.extend(done.skipped);
+                let items: Vec<usize> = done.rows.iter().map(|r| first + r).collect();
+                let frames = dataset_frames(net.dim(), dataset, &items, done.features);
+                Some(Chunk { frames, items, end })
+            }
+            Inner::Robot {
+                net,
+                stream,
+                opts,
+                dims,
+                undecodable,
+                ..
+            } => robot_chunk(net, stream, opts, *dims, undecodable, &self.source)?,
+        };
+        match &chunk {
+            Some(c) => {
+                self.yielded += c.frames.len();
+                self.position = c.end;
+            }
+            None => self.position = self.items,
+        }
+        Ok(chunk)
+    }
+
+    /// Ends the input: what was left out, in one status line; an input that gave no frame at all (read from
+    /// its start) is bad input.
+    pub fn finish(self, started_at: usize) -> Result<()> {
+        let path = self.source.display();
+        match &self.inner {
+            Inner::Loaded(_) => Ok(()),
+            Inner::Dataset { skipped, .. } => {
+                if !skipped.is_empty() {
+                    status!(
+                        "skipped {} unreadable images, the first: {}",
+                        skipped.len(),
+                        skipped[0]
+                    );
+                }
+                if self.yielded == 0 && started_at == 0 {
+                    return Err(bad_input!("{path}: no image could be read"));
+                }
+                Ok(())
+            }
+            Inner::Robot {
+                stream,
+                robot_opts,
+                undecodable,
+                ..
+            } => {
+                let mut skipped = stream.skipped();
+                skipped.bad += undecodable;
+                if skipped.total() > 0 {
+                    status!("{path}: {}", skipped.summary(robot_opts.max_pose_gap));
+                }
+                if self.yielded == 0 && started_at == 0 {
+                    return Err(bad_input!(
+                        "{path}: no frame has a pose ({})",
+                        skipped.summary(robot_opts.max_pose_gap)
+                    ));
+                }
+                Ok(())
+            }
+        }
+    }
+
+    /// Every remaining frame, in one [`Frames`]; `progress` is told of the items passed.
+    pub fn collect(mut self, progress: &dyn Fn(usize)) -> Result<Frames> {
+        let started_at = self.position;
+        let mut all = self.empty_frames();
+        while let Some(chunk) = self.next_chunk()? {
+            all.append(chunk.frames);
+            progress(self.position);
+        }
+        self.finish(started_at)?;
+        Ok(all)
+    }
+
+    /// No frames, with this input's source, dimensions and label columns: what chunks are appended to.
+    pub fn empty_frames(&self) -> Frames {
+        let (dims, feature_dims, labels, names) = match &self.inner {
+            Inner::Loaded(Some(f)) => (
+                f.position_dims,
+                f.feature_dims,
+                f.labels.keys().cloned().collect(),
+                f.feature_names.clone(),
+            ),
+            Inner::Loaded(None) => (2, 0, Vec::new(), Vec::new()),
+            Inner::Dataset { net, dataset, .. } => (
+                dataset.position_dims,
+                net.dim(),
+                dataset.labels.keys().cloned().collect(),
+                Vec::new(),
+            ),
+            Inner::Robot { net, dims, .. } => (
+                *dims,
+                net.dim(),
+                vec!["t".to_string(), "yaw".to_string()],
+                Vec::new(),
+            ),
+        };
+        Frames {
+            source: self.source.clone(),
+            position_dims: dims,
+            positions: Vec::new(),
+            feature_dims,
+            features: Vec::new(),
+            feature_names: names,
+            labels: labels.into_iter().map(|l| (l, Vec::new())).collect(),
+            images: Vec::new(),
+        }
+    }
+}
+
+/// The frames of the dataset's images `items`, whose features are `features`.
+fn dataset_frames(
+    feature_dims: usize,
+    dataset: &Dataset,
+    items: &[usize],
+    features: Vec<f32>,
+) -> Frames {
+    let d = dataset.position_dims;
+    Frames {
+        source: dataset.source.clone(),
+        position_dims: d,
+        positions: items
+            .iter()
+            .flat_map(|&k| dataset.positions[k * d..(k + 1) * d].iter().copied())
+            .collect(),
+        feature_dims,
+        features,
+        feature_names: Vec::new(),
+        labels: dataset
+            .labels
+            .iter()
+            .map(|(name, col)| {
+                (
+                    name.clone(),
+                    items.iter().map(|&k| col[k].clone()).collect(),
+                )
+            })
+            .collect(),
+        images: items
+            .iter()
+            .map(|&k| image_name(&dataset.images[k]))
+            .collect(),
+    }
+}
+
+/// The next chunk of a robot stream's frames through the network, `None` at its end.
+fn robot_chunk(
+    net: &Extractor,
+    stream: &mut robot::Frames,
+    opts: &ExtractOptions,
+    dims: usize,
+    undecodable: &mut u64,
+    path: &Path,
+) -> Result<Option<Chunk>> {
+    let (share, len) = chunk_len(opts);
+    let mut chunk: Vec<robot::Frame> = Vec::with_capacity(len);
+    for frame in stream.by_ref().take(len) {
+        chunk.push(frame.map_err(robot_error)?);
+    }
+    if chunk.is_empty() {
+        return Ok(None);
+    }
+    let mut frames = Frames {
+        source: path.to_path_buf(),
+        position_dims: dims,
+        positions: Vec::new(),
+        feature_dims: net.dim(),
+        features: Vec::new(),
+        feature_names: Vec::new(),
+        labels: BTreeMap::from([("t".to_string(), Vec::new()), ("yaw".to_string(), Vec::new())]),
+        images: Vec::new(),
+    };
+    let mut items = Vec::new();
+    let same_kind = |a: &robot::Frame, b: &robot::Frame| {
+        matches!(
+            (&a.image, &b.image),
+            (FrameImage::Decoded(_), FrameImage::Decoded(_))
+                | (FrameImage::File(_), FrameImage::File(_))
+        )
+    };
+    for run in chunk.chunk_by(same_kind) {
+        let (features, kept): (Vec<f32>, Vec<usize>) = match &run[0].image {
+            FrameImage::Decoded(_) => {
+                let images: Vec<&RgbImage> = run
+                    .iter()
+                    .map(|f| match &f.image {
+                        FrameImage::Decoded(img) => img,
+                        FrameImage::File(_) => unreachable!("runs are of one kind"),
+                    })
+                    .collect();
+                let features = features_of_decoded(net, &images, share).map_err(bad)?;
+                (features, (0..run.len()).collect())
+            }
+            FrameImage::File(_) => {
+                let files: Vec<PathBuf> = run
+                    .iter()
+                    .map(|f| match &f.image {
+                        FrameImage::File(file) => file.clone(),
+                        FrameImage::Decoded(_) => unreachable!("runs are of one kind"),
+                    })
+                    .collect();
+                let done = net.extract_files(&files, opts, &|_| {}).map_err(bad)?;
+                *undecodable += done.skipped.len() as u64;
+                (done.features, done.rows)
+            }
+        };
+        frames.features.extend_from_slice(&features);
+        for k in kept {
+            let f = &run[k];
+            frames.positions.extend_from_slice(&f.position[..dims]);
+            frames.images.push(f.name.clone());
+            let labels = &mut frames.labels;
+            labels.get_mut("t").expect("registered").push(f.stamp.to_string());
+            labels.get_mut("yaw").expect("registered").push(f.yaw.to_string());
+            items.push(f.item as usize);
+        }
+    }
+    let end = chunk.last().map_or(0, |f| f.item as usize + 1);
+    Ok(Some(Chunk { frames, items, end }))
+}
