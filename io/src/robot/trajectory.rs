@@ -245,7 +245,10 @@ pub fn read_tum_trajectory(path: &Path) -> Result<Trajectory, RobotError> {
     Ok(Trajectory::new(samples))
 }
 
-/// Reads a KITTI pose file (a 3x4 `[R | t]` a line, the pose of frame i) stamped by `times`.
+/// Reads a KITTI pose file (a 3x4 `[R | t]` a line, the pose of frame i) stamped by `times`. KITTI's poses are
+/// the left camera's in the first camera's frame (x right, y down, z forward); they are turned into the
+/// robot's frame (x forward, y left, z up), so that the car drives in the (x, y) plane and its heading is the
+/// yaw about z: position `(t_z, −t_x, −t_y)`, yaw `atan2(−R₀₂, R₂₂)`.
 pub fn read_kitti_poses(path: &Path, times: &[f64]) -> Result<Trajectory, RobotError> {
     let text = read_text(path)?;
     let mut samples = Vec::new();
@@ -263,8 +266,8 @@ pub fn read_kitti_poses(path: &Path, times: &[f64]) -> Result<Trajectory, RobotE
         };
         samples.push(PoseSample {
             stamp,
-            position: [m[3], m[7], m[11]],
-            yaw: m[4].atan2(m[0]),
+            position: [m[11], -m[3], -m[7]],
+            yaw: (-m[2]).atan2(m[10]),
         });
     }
     Ok(Trajectory::new(samples))
