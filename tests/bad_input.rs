@@ -9,6 +9,7 @@ use std::sync::OnceLock;
 
 use common::{tempdir, topomap, write};
 use topomap_io::mapfile::{self, Checkpoint, CheckpointInput};
+use topomap_io::provenance::Provenance;
 use topomap_io::safetensors_file::{serialize, Entry};
 
 /// A walk with 2-d features and place labels (three nodes at λ = 0.9).
@@ -94,6 +95,21 @@ fn every_bad_input_exits_2_with_one_line_naming_the_file_and_leaves_nothing() {
     let model = s(&d.join("places.model"));
     topomap(["train-places", "-i", &walk, "--epochs", "5", "-o", &model]).ok();
     let weights = s(googlenet_weights());
+    // Network features of two seeds of weights (2-d, to stay small), and a map of the first.
+    let net_features = |name: &str, seed: u64| {
+        let mut frames = topomap_io::frames::read_table(&write(d, &format!("{name}.csv"), WALK)).unwrap();
+        frames.provenance = Some(Provenance {
+            dims: 2,
+            ..Provenance::of_extractor(&topomap_model::Extractor::random(seed).unwrap())
+        });
+        let path = d.join(format!("{name}.safetensors"));
+        topomap_io::features::save(&frames, &path).unwrap();
+        s(&path)
+    };
+    let seed1 = net_features("seed1", 1);
+    let seed2 = net_features("seed2", 2);
+    let seed1_map = s(&d.join("seed1.map"));
+    topomap(["map", "-i", &seed1, "-o", &seed1_map]).ok();
 
     let empty_csv = s(&write(d, "empty.csv", ""));
     let header_only = s(&write(d, "header.csv", "x,y,f0\n"));
@@ -260,6 +276,10 @@ fn every_bad_input_exits_2_with_one_line_naming_the_file_and_leaves_nothing() {
         case("missing input", &["map", "-i", &missing, "-o", &out("a.map")], &["missing.csv", "cannot open"]),
         case("unknown input kind", &["map", "-i", &text_input, "-o", &out("a.map")], &["notes.txt", "unknown input kind"]),
         case("a folder that is no dataset", &["map", "-i", &folder, "-o", &out("a.map")], &["folder", "not a COLD sequence folder"]),
+        case("inputs whose features other weights made", &["map", "-i", &seed1, "-i", &seed2, "-o", &out("a.map")], &["--input ", "seed1.safetensors holds 2-d googlenet features (weights random seed 1)", "seed2.safetensors holds 2-d googlenet features (weights random seed 2)"]),
+        case("a map and queries made by other weights", &["localize", "--map", &seed1_map, "-i", &seed2], &["--map ", "seed1.map holds", "random seed 1", "seed2.safetensors holds", "random seed 2"]),
+        case("a map continued with other weights' features", &["map", "-i", &seed2, "--resume", &seed1_map, "-o", &out("a.map")], &["--resume ", "random seed 1", "random seed 2"]),
+        case("a place model of table columns on network features", &["classify", "--model", &model, "-i", &seed1], &["--model ", "places.model holds 2-d features (table columns f0, f1)", "random seed 1"]),
         case("mismatched feature dims between inputs", &["map", "-i", &walk, "-i", &three_features, "-o", &out("a.map")], &["three.csv", "3-d features", "2-d"]),
         case("mismatched feature dims between map and input", &["map", "-i", &three_features, "--resume", &walk_map, "-o", &out("a.map")], &["three.csv", "3-d features, but the map holds 2-d"]),
         case("corrupt feature file", &["map", "-i", &corrupt_features, "-o", &out("a.map")], &["corrupt.safetensors", "not a feature file"]),

@@ -48,6 +48,7 @@ fn walk(path: &Path, n: usize, seed: u64) {
         feature_names: Vec::new(),
         labels: Default::default(),
         images: (0..n).map(|k| format!("frame{k}")).collect(),
+        provenance: None,
     };
     features::save(&frames, path).expect("write the fixture");
 }
@@ -88,8 +89,9 @@ fn fixture() -> Fixture {
         .output()
         .unwrap();
     assert!(out.status.success());
-    let (map, record) = mapfile::load_checkpoint(&checkpointed).unwrap();
-    assert_eq!(mapfile::to_bytes(&map).unwrap(), std::fs::read(&whole).unwrap());
+    let (map, mut extras) = mapfile::load_with(&checkpointed).unwrap();
+    let record = extras.checkpoint.take();
+    assert!(mapfile::to_bytes_with(&map, &extras).unwrap() == std::fs::read(&whole).unwrap());
     assert_eq!(record.map(|c| (c.input, c.frame)), Some((2, 0)), "a finished run's record");
     Fixture {
         whole: std::fs::read(&whole).unwrap(),
@@ -456,8 +458,11 @@ fn a_finished_run_refuses_its_inputs_again_and_takes_new_ones() {
     let plain = dir.path().join("plain.map");
     let out = map_command(&[walk, more], &plain, &[]).output().unwrap();
     assert!(out.status.success());
-    let continued = mapfile::load(&map).unwrap();
-    assert_eq!(mapfile::to_bytes(&continued).unwrap(), std::fs::read(&plain).unwrap());
+    // The same map as a plain run of both, besides the record of the run that fed `more`.
+    let (continued, mut extras) = mapfile::load_with(&map).unwrap();
+    assert_eq!(extras.checkpoint.take().map(|c| c.inputs.len()), Some(1));
+    let bytes = mapfile::to_bytes_with(&continued, &extras).unwrap();
+    assert!(bytes == std::fs::read(&plain).unwrap());
 }
 
 /// A command with nothing to save stops at the first Ctrl-C, within a second, with code 130 — even when its

@@ -52,7 +52,8 @@ fn map_then_export_has_exactly_the_documented_keys() {
     assert_eq!(nodes[2]["position"], serde_json::json!([2.0, 0.0]));
     let csv = topomap(["export", "--map", out.to_str().unwrap(), "--format", "csv"]).ok();
     let mut lines = csv.lines();
-    assert_eq!(lines.next(), Some("id,x,y,c_0,c_1,delta_0,delta_1"));
+    // The map records the table's feature columns, and the CSV names its columns after them.
+    assert_eq!(lines.next(), Some("id,x,y,c_f0,c_f1,delta_f0,delta_f1"));
     assert_eq!(lines.count(), 3);
 }
 

@@ -130,6 +130,9 @@ pub struct PlaceModel {
     mlp: Mlp,
     classes: Vec<String>,
     normalization: Option<Standardization>,
+    /// What made the features it was trained on, as the caller recorded it (opaque JSON; metadata key
+    /// `provenance`), where known.
+    provenance: Option<String>,
 }
 
 impl PlaceModel {
@@ -197,6 +200,7 @@ impl PlaceModel {
             mlp,
             classes,
             normalization,
+            provenance: None,
         })
     }
 
@@ -302,6 +306,7 @@ impl PlaceModel {
             ("standardize", self.normalization.is_some().to_string()),
         ]
         .into_iter()
+        .chain(self.provenance.clone().map(|p| ("provenance", p)))
         .map(|(k, v)| (k.to_string(), v))
         .collect();
         Ok(tensor_file::serialize(&tensors, &metadata))
@@ -409,7 +414,18 @@ impl PlaceModel {
             mlp,
             classes,
             normalization,
+            provenance: meta.get("provenance").cloned(),
         })
+    }
+
+    /// What made the features the model was trained on, as recorded with [`PlaceModel::set_provenance`].
+    pub fn provenance(&self) -> Option<&str> {
+        self.provenance.as_deref()
+    }
+
+    /// Records what made the features the model was trained on (any JSON text; written with the model).
+    pub fn set_provenance(&mut self, provenance: Option<String>) {
+        self.provenance = provenance;
     }
 }
 
@@ -717,6 +733,7 @@ mod tests {
             },
             classes: vec!["x".into(), "y".into()],
             normalization: None,
+            provenance: None,
         };
         let p = model.predict(&[1., 2.], 1).unwrap();
         assert_eq!(p[0].class, 1);

@@ -536,6 +536,7 @@ mod tests {
             feature_names: vec!["a".into(), "b".into()],
             labels: BTreeMap::new(),
             images: vec![String::new(); rows.len()],
+            provenance: None,
         }
     }
 

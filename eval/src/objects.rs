@@ -445,6 +445,7 @@ mod tests {
             feature_names: vec![],
             labels: Default::default(),
             images: vec![String::new(); rows.len()],
+            provenance: None,
         }
     }
 

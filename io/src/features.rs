@@ -3,7 +3,9 @@
 //!
 //! A feature file is one safetensors file: `features` (f32, n × m) and `positions` (f64, n × d), with metadata
 //! `format` = `topomap-features`, `version`, `images` (JSON list of image names), `labels` (JSON object of label
-//! columns; frames of robot data and manifests with stamps also carry `t` and `yaw` there, as text) and `feature_names` (JSON list, empty for GoogLeNet features).
+//! columns; frames of robot data and manifests with stamps also carry `t` and `yaw` there, as text),
+//! `feature_names` (JSON list, empty for GoogLeNet features) and `provenance` (what made the features, see
+//! [`crate::provenance`]; absent in files written before it was recorded).
 
 use std::collections::BTreeMap;
 use std::path::Path;
@@ -17,6 +19,7 @@ use crate::atomic::write_bytes_atomic;
 use crate::dataset::Dataset;
 use crate::error::bad;
 use crate::frames::Frames;
+use crate::provenance::Provenance;
 use crate::robot;
 use crate::source::Source;
 use crate::safetensors_file::{self, Entry};
@@ -90,6 +93,9 @@ pub fn save_partial(frames: &Frames, partial: Option<&Partial>, path: &Path) -> 
     ]);
     if let Some(partial) = partial {
         metadata.insert("partial".into(), serde_json::to_string(partial)?);
+    }
+    if let Some(p) = &frames.provenance {
+        metadata.insert("provenance".into(), p.to_json());
     }
     write_bytes_atomic(path, &safetensors_file::serialize(&tensors, &metadata))
 }
@@ -168,6 +174,10 @@ pub fn from_bytes_partial(path: &Path, bytes: &[u8]) -> Result<(Frames, Option<P
             anyhow::bail!("tensor `features` is {dtype:?} {shape:?}, expected F32 of rank 2")
         }
     };
+    let provenance = meta
+        .get("provenance")
+        .map(|p| Provenance::from_json(p))
+        .transpose()?;
     let partial: Option<Partial> = match meta.get("partial") {
         Some(p) => {
             let p: Partial = serde_json::from_str(p).context("metadata key `partial`")?;
@@ -219,6 +229,7 @@ pub fn from_bytes_partial(path: &Path, bytes: &[u8]) -> Result<(Frames, Option<P
         feature_names,
         labels,
         images,
+        provenance,
     };
     Ok((frames, partial))
 }

@@ -12,6 +12,7 @@ use anyhow::Result;
 
 use crate::bad_input;
 use crate::error::quote;
+use crate::provenance::Provenance;
 
 /// Columns that hold metadata rather than features.
 const META_COLUMNS: [&str; 3] = ["frame", "image", "t"];
@@ -37,6 +38,8 @@ pub struct Frames {
     pub labels: BTreeMap<String, Vec<String>>,
     /// Image file name per frame, where known (may be empty strings).
     pub images: Vec<String>,
+    /// What made the features, where known.
+    pub provenance: Option<Provenance>,
 }
 
 impl Frames {
@@ -99,6 +102,7 @@ impl Frames {
                 .map(|(name, col)| (name.clone(), col[rows.clone()].to_vec()))
                 .collect(),
             images: self.images[rows].to_vec(),
+            provenance: self.provenance.clone(),
         }
     }
 
@@ -218,7 +222,7 @@ pub fn read_table_from(path: &Path, reader: impl std::io::Read) -> Result<Frames
         .filter(|(_, n)| is_feature(n.trim()))
         .map(|(i, _)| i)
         .collect();
-    let feature_names = feature_cols
+    let feature_names: Vec<String> = feature_cols
         .iter()
         .map(|&i| header[i].trim().to_string())
         .collect();
@@ -229,12 +233,13 @@ pub fn read_table_from(path: &Path, reader: impl std::io::Read) -> Result<Frames
         positions: Vec::new(),
         feature_dims: feature_cols.len(),
         features: Vec::new(),
-        feature_names,
         labels: label_cols
             .iter()
             .map(|(n, _)| (n.clone(), Vec::new()))
             .collect(),
         images: Vec::new(),
+        provenance: Some(Provenance::of_table(&feature_names)),
+        feature_names,
     };
     let mut record = csv::StringRecord::new();
     loop {

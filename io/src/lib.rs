@@ -27,6 +27,8 @@ pub mod paths;
 pub mod placemodel;
 /// Progress bars and status lines on stderr, only on a terminal.
 pub mod progress;
+/// What made a file's features (weights, preprocessing, table columns), so that unlike features are not combined.
+pub mod provenance;
 /// Robot data as streams of posed camera frames: ROS 1 and ROS 2 bags, TUM RGB-D, KITTI, trajectories.
 pub mod robot;
 /// Inputs as streams of frames a chunk at a time, counted in items so that runs can stop and continue.

@@ -2,7 +2,9 @@
 //!
 //! Vectors are tensors — `positions` (f64, n × d), `c` and `delta` (f32, n × m), `last` (f32, n × m) with
 //! `has_last` (u8, n) marking which rows hold a last consolidated vector, `edges` (i64, e × 2). The metadata
-//! header holds JSON strings: `format` = `topomap-map`, `version`, `params`, `last_visited`, `steps`.
+//! header holds JSON strings: `format` = `topomap-map`, `version`, `params`, `last_visited`, `steps`, and where
+//! known `provenance`, what made the features the map consolidated ([`crate::provenance`]; a file without it
+//! combines with any features).
 //! Files are written atomically, so a crash never leaves a half-written map.
 //!
 //! A *checkpoint* — the map of a run that has not fed all its inputs yet (`map --checkpoint-every`, Ctrl-C, a
@@ -24,6 +26,7 @@ use topomap_mapper::{Map, MapParts, Params};
 
 use crate::atomic::write_bytes_atomic;
 use crate::bad_input;
+use crate::provenance::Provenance;
 use crate::safetensors_file::{self, Entry};
 
 /// The `format` value that marks a topomap map file.
@@ -74,23 +77,51 @@ impl Checkpoint {
     }
 }
 
+/// What a map file holds besides the map.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct Extras {
+    /// What made the features the map consolidated (metadata key `provenance`), where known.
+    pub provenance: Option<Provenance>,
+    /// Where its run stopped, for a checkpoint.
+    pub checkpoint: Option<Checkpoint>,
+}
+
 /// Writes `map` to `path` atomically.
 pub fn save(map: &Map, path: &Path) -> Result<()> {
-    save_checkpoint(map, None, path)
+    save_with(map, &Extras::default(), path)
 }
 
 /// Writes `map` to `path` atomically, as a checkpoint when `checkpoint` is given.
 pub fn save_checkpoint(map: &Map, checkpoint: Option<&Checkpoint>, path: &Path) -> Result<()> {
-    write_bytes_atomic(path, &to_bytes_checkpoint(map, checkpoint)?)
+    let extras = Extras {
+        provenance: None,
+        checkpoint: checkpoint.cloned(),
+    };
+    save_with(map, &extras, path)
+}
+
+/// Writes `map` with `extras` to `path` atomically.
+pub fn save_with(map: &Map, extras: &Extras, path: &Path) -> Result<()> {
+    write_bytes_atomic(path, &to_bytes_with(map, extras)?)
 }
 
 /// The bytes of a map file.
 pub fn to_bytes(map: &Map) -> Result<Vec<u8>> {
-    to_bytes_checkpoint(map, None)
+    to_bytes_with(map, &Extras::default())
 }
 
 /// The bytes of a map file, a checkpoint when `checkpoint` is given.
 pub fn to_bytes_checkpoint(map: &Map, checkpoint: Option<&Checkpoint>) -> Result<Vec<u8>> {
+    let extras = Extras {
+        provenance: None,
+        checkpoint: checkpoint.cloned(),
+    };
+    to_bytes_with(map, &extras)
+}
+
+/// The bytes of a map file with `extras`.
+pub fn to_bytes_with(map: &Map, extras: &Extras) -> Result<Vec<u8>> {
+    let checkpoint = extras.checkpoint.as_ref();
     let parts = map.to_parts();
     let (n, d, m) = (
         parts.positions.len() / parts.position_dims.max(1),
@@ -152,6 +183,9 @@ pub fn to_bytes_checkpoint(map: &Map, checkpoint: Option<&Checkpoint>) -> Result
     if let Some(checkpoint) = checkpoint {
         metadata.insert("checkpoint".into(), serde_json::to_string(checkpoint)?);
     }
+    if let Some(p) = &extras.provenance {
+        metadata.insert("provenance".into(), p.to_json());
+    }
     Ok(safetensors_file::serialize(&tensors, &metadata))
 }
 
@@ -162,10 +196,16 @@ pub fn load(path: &Path) -> Result<Map> {
 
 /// Reads a map file and, if it is a checkpoint, where its run stopped.
 pub fn load_checkpoint(path: &Path) -> Result<(Map, Option<Checkpoint>)> {
+    let (map, extras) = load_with(path)?;
+    Ok((map, extras.checkpoint))
+}
+
+/// Reads a map file with what it holds besides the map.
+pub fn load_with(path: &Path) -> Result<(Map, Extras)> {
     crate::input::check_regular_file(path, "map")?;
     let bytes = std::fs::read(path)
         .map_err(|e| bad_input!("{}: cannot read the map: {e}", path.display()))?;
-    from_bytes_checkpoint(&bytes).map_err(|e| bad_input!("{}: {e:#}", path.display()))
+    from_bytes_with(&bytes).map_err(|e| bad_input!("{}: {e:#}", path.display()))
 }
 
 /// Parses the bytes of a map file.
@@ -175,6 +215,12 @@ pub fn from_bytes(bytes: &[u8]) -> Result<Map> {
 
 /// Parses the bytes of a map file, with its checkpoint if it has one.
 pub fn from_bytes_checkpoint(bytes: &[u8]) -> Result<(Map, Option<Checkpoint>)> {
+    let (map, extras) = from_bytes_with(bytes)?;
+    Ok((map, extras.checkpoint))
+}
+
+/// Parses the bytes of a map file, with what it holds besides the map.
+pub fn from_bytes_with(bytes: &[u8]) -> Result<(Map, Extras)> {
     let (_, header) = SafeTensors::read_metadata(bytes)
         .map_err(|e| anyhow::anyhow!("not a topomap map file (safetensors header: {e})"))?;
     let meta = header.metadata().clone().unwrap_or_default();
@@ -204,6 +250,10 @@ pub fn from_bytes_checkpoint(bytes: &[u8]) -> Result<(Map, Option<Checkpoint>)> 
     if let Some(c) = &checkpoint {
         c.validate()?;
     }
+    let provenance = meta
+        .get("provenance")
+        .map(|p| Provenance::from_json(p))
+        .transpose()?;
 
     let tensors =
         SafeTensors::deserialize(bytes).map_err(|e| anyhow::anyhow!("corrupt map file: {e}"))?;
@@ -260,7 +310,21 @@ pub fn from_bytes_checkpoint(bytes: &[u8]) -> Result<(Map, Option<Checkpoint>)> 
         last_visited,
         steps,
     };
-    Ok((Map::from_parts(parts)?, checkpoint))
+    let map = Map::from_parts(parts)?;
+    if let Some(p) = provenance.as_ref().filter(|p| p.dims != map.feature_dims()) {
+        anyhow::bail!(
+            "metadata key `provenance` says {}, but the map holds {}-d features",
+            p.describe(),
+            map.feature_dims()
+        );
+    }
+    Ok((
+        map,
+        Extras {
+            provenance,
+            checkpoint,
+        },
+    ))
 }
 
 /// The tensor `name`, checked for dtype and rank.

@@ -18,6 +18,7 @@ use crate::dataset::Dataset;
 use crate::error::bad;
 use crate::features::{features_of_decoded, image_name, robot_error, ExtractOptions, Extractor};
 use crate::frames::Frames;
+use crate::provenance::Provenance;
 use crate::robot::{self, FrameImage};
 use crate::{bad_input, status};
 
@@ -154,6 +155,16 @@ impl<'a> Source<'a> {
         }
     }
 
+    /// What made the frames' features, where known.
+    pub fn provenance(&self) -> Option<Provenance> {
+        match &self.inner {
+            Inner::Loaded(frames) => frames.as_ref().and_then(|f| f.provenance.clone()),
+            Inner::Dataset { net, .. } | Inner::Robot { net, .. } => {
+                Some(Provenance::of_extractor(net))
+            }
+        }
+    }
+
     /// Whether the frames come out of the network (their features are extracted as they are read).
     pub fn extracts(&self) -> bool {
         !matches!(self.inner, Inner::Loaded(_))
@@ -204,7 +215,7 @@ impl<'a> Source<'a> {
                     .map_err(bad)?;
                 skipped.extend(done.skipped);
                 let items: Vec<usize> = done.rows.iter().map(|r| first + r).collect();
-                let frames = dataset_frames(net.dim(), dataset, &items, done.features);
+                let frames = dataset_frames(net, dataset, &items, done.features);
                 Some(Chunk { frames, items, end })
             }
             Inner::Robot {
@@ -311,13 +322,14 @@ impl<'a> Source<'a> {
             feature_names: names,
             labels: labels.into_iter().map(|l| (l, Vec::new())).collect(),
             images: Vec::new(),
+            provenance: self.provenance(),
         }
     }
 }
 
-/// The frames of the dataset's images `items`, whose features are `features`.
+/// The frames of the dataset's images `items`, whose features `net` made as `features`.
 fn dataset_frames(
-    feature_dims: usize,
+    net: &Extractor,
     dataset: &Dataset,
     items: &[usize],
     features: Vec<f32>,
@@ -330,7 +342,7 @@ fn dataset_frames(
             .iter()
             .flat_map(|&k| dataset.positions[k * d..(k + 1) * d].iter().copied())
             .collect(),
-        feature_dims,
+        feature_dims: net.dim(),
         features,
         feature_names: Vec::new(),
         labels: dataset
@@ -347,6 +359,7 @@ fn dataset_frames(
             .iter()
             .map(|&k| image_name(&dataset.images[k]))
             .collect(),
+        provenance: Some(Provenance::of_extractor(net)),
     }
 }
 
@@ -376,6 +389,7 @@ fn robot_chunk(
         feature_names: Vec::new(),
         labels: BTreeMap::from([("t".to_string(), Vec::new()), ("yaw".to_string(), Vec::new())]),
         images: Vec::new(),
+        provenance: Some(Provenance::of_extractor(net)),
     };
     let mut items = Vec::new();
     let same_kind = |a: &robot::Frame, b: &robot::Frame| {

@@ -35,7 +35,7 @@ pub enum WeightsSource {
 
 impl WeightsSource {
     /// The weights file at `path`, hashed.
-    fn of_file(path: &Path) -> Result<Self, Error> {
+    pub fn of_file(path: &Path) -> Result<Self, Error> {
         use sha2::Digest;
         use std::io::Read;
         let failed = |e: std::io::Error| Error::ReadWeights {

@@ -10,6 +10,7 @@ use image::RgbImage;
 use topomap_classifier::imagenet::imagenet_class_names;
 use topomap_classifier::objects::{softmax, top_classes};
 use topomap_io::mapfile;
+use topomap_io::provenance::Provenance;
 use topomap_mapper::{Localizer, Map, Params, Step, DEFAULT_SLOPE};
 use topomap_model::Extractor;
 
@@ -95,15 +96,26 @@ impl Pipeline {
 
     /// Writes the map to `path` atomically: exactly the file `topomap map` writes.
     pub fn save(&self, path: impl AsRef<Path>) -> Result<(), Error> {
-        mapfile::save(&self.map, path.as_ref()).map_err(Error::File)
+        let extras = mapfile::Extras {
+            provenance: Some(Provenance::of_extractor(&self.extractor)),
+            checkpoint: None,
+        };
+        mapfile::save_with(&self.map, &extras, path.as_ref()).map_err(Error::File)
     }
 
     /// Reads a map file written by [`Pipeline::save`] or `topomap map`, to go on with `extractor`. A map whose
-    /// feature dimension is not the extractor's is refused. (Map files do not record which weights made their
-    /// features yet, so a map of the same dimension made by other weights is not detected.)
+    /// features another extractor made (other weights, or a feature table), or of another feature dimension,
+    /// is refused; a map that does not record what made its features is taken on trust.
     pub fn load(path: impl AsRef<Path>, extractor: Extractor) -> Result<Self, Error> {
         let path = path.as_ref();
-        let map = mapfile::load(path).map_err(Error::File)?;
+        let (map, extras) = mapfile::load_with(path).map_err(Error::File)?;
+        topomap_io::provenance::check_same(
+            &path.display().to_string(),
+            extras.provenance.as_ref(),
+            "the extractor",
+            Some(&Provenance::of_extractor(&extractor)),
+        )
+        .map_err(Error::File)?;
         if map.feature_dims() != extractor.dim() {
             return Err(Error::Extractor {
                 path: path.display().to_string(),

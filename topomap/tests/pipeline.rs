@@ -60,7 +60,12 @@ fn a_map_pushed_image_by_image_equals_the_batched_extraction_and_mapping_byte_fo
     for k in 0..frames.len() {
         map.step(frames.position(k), frames.feature(k)).unwrap();
     }
-    let batched = mapfile::to_bytes(&map).unwrap();
+    // and the features' provenance recorded as `map` records it.
+    let extras = mapfile::Extras {
+        provenance: frames.provenance.clone(),
+        checkpoint: None,
+    };
+    let batched = mapfile::to_bytes_with(&map, &extras).unwrap();
 
     let mut p = Pipeline::new(Extractor::random(5).unwrap(), Params::default()).unwrap();
     for k in 0..n as usize {
@@ -91,6 +96,15 @@ fn a_map_pushed_image_by_image_equals_the_batched_extraction_and_mapping_byte_fo
         again.node_objects(map.len(), 5),
         Err(topomap::Error::NoSuchNode { .. })
     ));
+
+    // Other weights made other features: their extractor cannot go on with this map.
+    let err = Pipeline::load(&out, Extractor::random(6).unwrap()).unwrap_err();
+    assert!(err.is_bad_input());
+    let msg = err.to_string();
+    assert!(
+        msg.contains("(weights random seed 5)") && msg.contains("the extractor holds") && msg.contains("random seed 6"),
+        "{msg}"
+    );
 }
 
 #[test]

@@ -27,7 +27,8 @@ pub struct Args {
 pub enum Format {
     /// `{"params": {...}, "nodes": [{"id", "position", "c", "delta"}], "edges": [[i, j], ...]}`.
     Json,
-    /// One row per node: id, position (x, y[, z]), c_0…c_{m-1}, delta_0…delta_{m-1}.
+    /// One row per node: id, position (x, y[, z]), c_…, delta_… named after the feature table's columns when
+    /// the map records them (c_f0, delta_f0, …), by index otherwise (c_0…c_{m-1}, delta_0…delta_{m-1}).
     Csv,
 }
 
@@ -47,12 +48,13 @@ struct NodeJson<'a> {
 }
 
 pub fn run(args: Args) -> Result<()> {
-    let map = mapfile::load(&args.map)?;
+    let (map, extras) = mapfile::load_with(&args.map)?;
     let stdout = std::io::stdout();
     let mut out = std::io::BufWriter::new(stdout.lock());
+    let columns = extras.provenance.map(|p| p.columns).unwrap_or_default();
     match args.format {
         Format::Json => write_json(&map, &mut out)?,
-        Format::Csv => write_csv(&map, &mut out)?,
+        Format::Csv => write_csv(&map, &columns, &mut out)?,
     }
     out.flush()?;
     Ok(())
@@ -81,8 +83,9 @@ pub fn write_json(map: &Map, out: &mut dyn Write) -> Result<()> {
     Ok(())
 }
 
-/// The CSV export of a map: one row per node.
-pub fn write_csv(map: &Map, out: &mut dyn Write) -> Result<()> {
+/// The CSV export of a map: one row per node; the features' columns are named after `columns` (a feature
+/// table's column names, as the map records them) when there is one per feature, by index otherwise.
+pub fn write_csv(map: &Map, columns: &[String], out: &mut dyn Write) -> Result<()> {
     let mut csv = csv::Writer::from_writer(out);
     let mut header = vec!["id".to_string()];
     header.extend(
@@ -91,8 +94,13 @@ pub fn write_csv(map: &Map, out: &mut dyn Write) -> Result<()> {
             .take(map.position_dims())
             .map(|s| s.to_string()),
     );
-    header.extend((0..map.feature_dims()).map(|i| format!("c_{i}")));
-    header.extend((0..map.feature_dims()).map(|i| format!("delta_{i}")));
+    let names: Vec<String> = if columns.len() == map.feature_dims() {
+        columns.to_vec()
+    } else {
+        (0..map.feature_dims()).map(|i| i.to_string()).collect()
+    };
+    header.extend(names.iter().map(|n| format!("c_{n}")));
+    header.extend(names.iter().map(|n| format!("delta_{n}")));
     csv.write_record(&header)?;
     for id in 0..map.len() {
         let node = map.node(id);

@@ -49,8 +49,14 @@ struct Report<'a> {
 
 pub fn run(args: Args) -> Result<()> {
     crate::limits::check("--top", args.top, crate::limits::TOP)?;
-    let map = mapfile::load(&args.map)?;
+    let (map, extras) = mapfile::load_with(&args.map)?;
     let frames = inputs::load_all(std::slice::from_ref(&args.input), &args.sources)?.remove(0);
+    topomap_io::provenance::check_same(
+        &format!("--map {}", args.map.display()),
+        extras.provenance.as_ref(),
+        &format!("--input {}", args.input.display()),
+        frames.provenance.as_ref(),
+    )?;
     frames.warn_if_degenerate();
     let queries = localize(&map, &frames, args.top, args.slope)?;
     let acc = accuracy(&queries, args.top);

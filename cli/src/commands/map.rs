@@ -12,7 +12,7 @@ use topomap_io::error::bad;
 use topomap_io::frames::{check_dims, Frames};
 use topomap_io::mapfile::{Checkpoint, CheckpointInput};
 use topomap_io::source::Source;
-use topomap_io::{atomic, bad_input, mapfile, progress, signals, status};
+use topomap_io::{atomic, bad_input, mapfile, progress, provenance, signals, status};
 
 /// Build a topological map from inputs fed in the order given.
 ///
@@ -48,18 +48,18 @@ pub fn run(args: Args) -> Result<()> {
     if args.checkpoint_every == Some(0) {
         return Err(bad_input!("--checkpoint-every must be at least 1"));
     }
-    let (mut map, checkpoint) = match &args.resume {
+    let (mut map, checkpoint, resumed_provenance) = match &args.resume {
         Some(path) => {
-            let (map, checkpoint) = mapfile::load_checkpoint(path)?;
+            let (map, extras) = mapfile::load_with(path)?;
             if args.params.any() && args.params.apply(*map.params())? != *map.params() {
                 return Err(bad_input!(
                     "--resume {}: the map keeps its own parameters; drop the parameter flags that differ",
                     path.display()
                 ));
             }
-            (Some(map), checkpoint)
+            (Some(map), extras.checkpoint, extras.provenance)
         }
-        None => (None, None),
+        None => (None, None, None),
     };
     let params = match &map {
         Some(map) => *map.params(),
@@ -78,6 +78,19 @@ pub fn run(args: Args) -> Result<()> {
         .iter()
         .filter_map(Source::loaded_frames)
         .for_each(Frames::warn_if_degenerate);
+    let named = |path: &Path| format!("--input {}", path.display());
+    let inputs_provenance = provenance::common(
+        args.inputs.iter().zip(&sources).map(|(p, s)| (named(p), s.provenance())),
+    )?;
+    if let Some(path) = &args.resume {
+        provenance::check_same(
+            &format!("--resume {}", path.display()),
+            resumed_provenance.as_ref(),
+            "the inputs",
+            inputs_provenance.as_ref(),
+        )?;
+    }
+    let provenance = resumed_provenance.or(inputs_provenance);
     let run_inputs: Vec<CheckpointInput> = args
         .inputs
         .iter()
@@ -112,12 +125,15 @@ pub fn run(args: Args) -> Result<()> {
     signals::catch_ctrl_c()?;
     let bar = progress::bar(to_feed as u64, "mapping");
     let checkpoint_at = |map: &Map, (input, frame)| {
-        let checkpoint = Checkpoint {
-            inputs: run_inputs.clone(),
-            input,
-            frame,
+        let extras = mapfile::Extras {
+            provenance: provenance.clone(),
+            checkpoint: Some(Checkpoint {
+                inputs: run_inputs.clone(),
+                input,
+                frame,
+            }),
         };
-        mapfile::save_checkpoint(map, Some(&checkpoint), &args.output)
+        mapfile::save_with(map, &extras, &args.output)
     };
     let n_inputs = sources.len();
     let mut fed = 0usize;
@@ -181,7 +197,11 @@ pub fn run(args: Args) -> Result<()> {
     if record_inputs {
         checkpoint_at(&map, (n_inputs, 0))?;
     } else {
-        mapfile::save(&map, &args.output)?;
+        let extras = mapfile::Extras {
+            provenance: provenance.clone(),
+            checkpoint: None,
+        };
+        mapfile::save_with(&map, &extras, &args.output)?;
     }
     status!(
         "{fed} frames -> {} nodes, {} edges: {}",

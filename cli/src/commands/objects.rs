@@ -2,7 +2,7 @@
 //! own classification layer from the node's consolidated features (no retraining), and the reverse query.
 
 use std::io::Write;
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 
 use anyhow::Result;
 use candle_core::{Device, Tensor};
@@ -12,7 +12,7 @@ use topomap_classifier::objects::ObjectHead;
 use topomap_mapper::Map;
 
 use topomap_io::error::bad;
-use topomap_io::{bad_input, mapfile, paths};
+use topomap_io::{bad_input, mapfile, paths, provenance};
 
 /// List the objects seen around every node of a map (softmax of GoogLeNet's fc layer on c_j).
 ///
@@ -67,7 +67,10 @@ struct NodeObjects {
     objects: Vec<(String, f32)>,
 }
 
-fn head(weights: &Option<PathBuf>) -> Result<ObjectHead> {
+/// The map at `map_path` and GoogLeNet's fc layer of `weights`, refused when the map records features made
+/// with other weights (or no network at all).
+fn map_and_head(map_path: &Path, weights: &Option<PathBuf>) -> Result<(Map, ObjectHead)> {
+    let (map, extras) = mapfile::load_with(map_path)?;
     let path = weights.clone().unwrap_or_else(paths::default_weights);
     if weights.is_none() && !path.is_file() {
         return Err(bad_input!(
@@ -75,7 +78,16 @@ fn head(weights: &Option<PathBuf>) -> Result<ObjectHead> {
             path.display()
         ));
     }
-    ObjectHead::load_fc(&path).map_err(bad)
+    let head = ObjectHead::load_fc(&path).map_err(bad)?;
+    if extras.provenance.is_some() {
+        provenance::check_same(
+            &format!("--map {}", map_path.display()),
+            extras.provenance.as_ref(),
+            &format!("--weights {}", path.display()),
+            Some(&provenance::of_weights_file(&path)?),
+        )?;
+    }
+    Ok((map, head))
 }
 
 /// The consolidated features of every node as an n × m tensor.
@@ -100,8 +112,7 @@ fn node_features(map: &Map, head: &ObjectHead, source: &std::path::Path) -> Resu
 
 pub fn objects(args: ObjectsArgs) -> Result<()> {
     crate::limits::check("--top", args.top, crate::limits::TOP)?;
-    let map = mapfile::load(&args.map)?;
-    let head = head(&args.weights)?;
+    let (map, head) = map_and_head(&args.map, &args.weights)?;
     let c = node_features(&map, &head, &args.map)?;
     let names = imagenet_class_names();
     let rows: Vec<Vec<(usize, f32)>> = if args.classes.is_empty() {
@@ -160,8 +171,7 @@ fn top_of(pairs: impl Iterator<Item = (usize, f32)>, k: usize) -> Vec<(usize, f3
 
 pub fn find(args: FindArgs) -> Result<()> {
     crate::limits::check("--top", args.top, crate::limits::TOP)?;
-    let map = mapfile::load(&args.map)?;
-    let head = head(&args.weights)?;
+    let (map, head) = map_and_head(&args.map, &args.weights)?;
     let class = resolve_classes(std::slice::from_ref(&args.class)).map_err(bad)?[0];
     let c = node_features(&map, &head, &args.map)?;
     let probs = head.probabilities(&c).map_err(bad)?;

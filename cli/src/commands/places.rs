@@ -11,6 +11,7 @@ use topomap_eval::classify::{classify_frames, classify_nodes, training_set, Clas
 use crate::inputs::{self, InputArgs};
 use topomap_io::error::bad;
 use topomap_io::frames::Frames;
+use topomap_io::provenance::{self, Provenance};
 use topomap_io::{bad_input, mapfile, status};
 
 /// Train the place-category MLP on per-image features with labels.
@@ -84,6 +85,12 @@ pub fn train(args: TrainArgs) -> Result<()> {
     topomap_io::atomic::check_not_an_input(&args.output, "--output", &sources)?;
     topomap_io::atomic::check_writable(&args.output)?;
     let inputs = inputs::load_all(&args.inputs, &args.sources)?;
+    let provenance = provenance::common(
+        args.inputs
+            .iter()
+            .zip(&inputs)
+            .map(|(p, f)| (format!("--input {}", p.display()), f.provenance.clone())),
+    )?;
     let (features, labels, m) = training_set(&inputs, &args.label)?;
     let config = TrainConfig {
         hidden: args.hidden,
@@ -101,9 +108,10 @@ pub fn train(args: TrainArgs) -> Result<()> {
             .collect();
         names.join(", ")
     };
-    let model =
+    let mut model =
         PlaceModel::train_with_progress(&features, &labels, m, &config, &mut |_, _| bar.inc(1))
             .map_err(|e| bad_input!("{}: `{}` labels: {e}", sources(), args.label))?;
+    model.set_provenance(provenance.as_ref().map(Provenance::to_json));
     bar.finish_and_clear();
     let predictions = model.predict(&features, labels.len()).map_err(bad)?;
     let correct = predictions
@@ -124,10 +132,28 @@ pub fn train(args: TrainArgs) -> Result<()> {
 
 pub fn classify(args: ClassifyArgs) -> Result<()> {
     let model = PlaceModel::load(&args.model).map_err(bad)?;
+    let model_provenance = model
+        .provenance()
+        .map(Provenance::from_json)
+        .transpose()
+        .map_err(|e| bad_input!("{}: {e:#}", args.model.display()))?;
+    let same_features = |what: String, p: Option<&Provenance>| {
+        provenance::check_same(
+            &format!("--model {}", args.model.display()),
+            model_provenance.as_ref(),
+            &what,
+            p,
+        )
+    };
     let (results, accuracy) = match (&args.map, &args.input) {
-        (Some(map), _) => (classify_nodes(&mapfile::load(map)?, &model)?, None),
+        (Some(map), _) => {
+            let (map_data, extras) = mapfile::load_with(map)?;
+            same_features(format!("--map {}", map.display()), extras.provenance.as_ref())?;
+            (classify_nodes(&map_data, &model)?, None)
+        }
         (None, Some(input)) => {
             let frames = inputs::load_all(std::slice::from_ref(input), &args.sources)?.remove(0);
+            same_features(format!("--input {}", input.display()), frames.provenance.as_ref())?;
             let results = classify_frames(&frames, &model)?;
             let accuracy = match frames.labels.get(&args.label) {
                 Some(truth) => accuracy_against(&results, truth, &model, &frames)?,

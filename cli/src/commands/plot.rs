@@ -78,6 +78,7 @@ fn trajectory(path: &Path) -> Result<Frames> {
         feature_dims: 0,
         features: Vec::new(),
         feature_names: Vec::new(),
+        provenance: None,
         labels: data.labels,
         images: data
             .images

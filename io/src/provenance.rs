@@ -1,0 +1,182 @@
+//! What made a file's features, recorded beside them (metadata key `provenance` of feature files, map files and
+//! place models), so that files whose features were made differently — a map built with weights A and queries
+//! extracted with weights B, a place model trained on COLD's 18 object scores applied to GoogLeNet features —
+//! are refused instead of combined. Files without the key (written before it existed, or by code that does not
+//! know) combine with anything.
+
+use serde::{Deserialize, Serialize};
+use topomap_model::{Extractor, WeightsSource};
+
+use crate::bad_input;
+
+/// The backbone of extracted features: torchvision's GoogLeNet up to its 1024-d average pool.
+pub const GOOGLENET: &str = "googlenet";
+/// The "backbone" of a feature table's columns.
+pub const TABLE: &str = "table";
+/// torchvision's eval transform, which the extractor reproduces.
+pub const TORCHVISION_EVAL: &str =
+    "Resize(256, bilinear, antialias) CenterCrop(224) Normalize(ImageNet mean, std)";
+
+/// What made a set of features.
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Provenance {
+    /// [`GOOGLENET`] for extracted features, [`TABLE`] for the feature columns of a table.
+    pub backbone: String,
+    /// The network's weights: `sha256:<hex>` of the weights file, or `random seed N`.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub weights: Option<String>,
+    /// The preprocessing of the images ([`TORCHVISION_EVAL`]).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub preprocess: Option<String>,
+    /// The feature dimension.
+    pub dims: usize,
+    /// A table's feature column names.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub columns: Vec<String>,
+}
+
+impl Provenance {
+    /// The features `net` extracts.
+    pub fn of_extractor(net: &Extractor) -> Provenance {
+        let weights = match net.weights() {
+            WeightsSource::File { sha256, .. } => format!("sha256:{sha256}"),
+            WeightsSource::Random(seed) => format!("random seed {seed}"),
+        };
+        Provenance {
+            backbone: GOOGLENET.into(),
+            weights: Some(weights),
+            preprocess: Some(TORCHVISION_EVAL.into()),
+            dims: net.dim(),
+            columns: Vec::new(),
+        }
+    }
+
+    /// The feature columns `columns` of a table.
+    pub fn of_table(columns: &[String]) -> Provenance {
+        Provenance {
+            backbone: TABLE.into(),
+            weights: None,
+            preprocess: None,
+            dims: columns.len(),
+            columns: columns.to_vec(),
+        }
+    }
+
+    /// One phrase for messages: `1024-d googlenet features (weights sha256:ab12…)`, `18-d features (table
+    /// columns a, b, c, …)`.
+    pub fn describe(&self) -> String {
+        match (self.backbone.as_str(), &self.weights) {
+            (TABLE, _) => {
+                let mut names = self.columns.iter().take(3).cloned().collect::<Vec<_>>().join(", ");
+                if self.columns.len() > 3 {
+                    names.push_str(", …");
+                }
+                format!("{}-d features (table columns {names})", self.dims)
+            }
+            (backbone, Some(w)) => {
+                let w = match w.strip_prefix("sha256:") {
+                    Some(hex) => format!("sha256:{}…", &hex[..hex.len().min(12)]),
+                    None => w.clone(),
+                };
+                format!("{}-d {backbone} features (weights {w})", self.dims)
+            }
+            (backbone, None) => format!("{}-d {backbone} features", self.dims),
+        }
+    }
+
+    /// Reads the metadata value `json`.
+    pub fn from_json(json: &str) -> anyhow::Result<Provenance> {
+        serde_json::from_str(json).map_err(|e| anyhow::anyhow!("metadata key `provenance`: {e}"))
+    }
+
+    /// The metadata value.
+    pub fn to_json(&self) -> String {
+        serde_json::to_string(self).expect("plain data")
+    }
+}
+
+/// Bad input unless `a` (of `what_a`) and `b` (of `what_b`) could be the same features: equal, or either
+/// unknown. Features of different dimensions pass: every reader checks dimensions, and says so better.
+pub fn check_same(
+    what_a: &str,
+    a: Option<&Provenance>,
+    what_b: &str,
+    b: Option<&Provenance>,
+) -> anyhow::Result<()> {
+    match (a, b) {
+        (Some(a), Some(b)) if a != b && a.dims == b.dims => Err(bad_input!(
+            "{what_a} holds {}, but {what_b} holds {}: features made differently cannot be combined",
+            a.describe(),
+            b.describe()
+        )),
+        _ => Ok(()),
+    }
+}
+
+/// The provenance shared by `items` (name, provenance), or bad input naming the first two that differ;
+/// unknown ones are passed over.
+pub fn common(
+    items: impl IntoIterator<Item = (String, Option<Provenance>)>,
+) -> anyhow::Result<Option<Provenance>> {
+    let mut first: Option<(String, Provenance)> = None;
+    for (name, p) in items {
+        let Some(p) = p else { continue };
+        match &first {
+            None => first = Some((name, p)),
+            Some((first_name, q)) => check_same(first_name, Some(q), &name, Some(&p))?,
+        }
+    }
+    Ok(first.map(|(_, p)| p))
+}
+
+/// The features GoogLeNet extracts with the weights file at `weights`.
+pub fn of_weights_file(weights: &std::path::Path) -> anyhow::Result<Provenance> {
+    let source = WeightsSource::of_file(weights).map_err(crate::error::bad)?;
+    let WeightsSource::File { sha256, .. } = source else {
+        unreachable!("a file's source")
+    };
+    Ok(Provenance {
+        backbone: GOOGLENET.into(),
+        weights: Some(format!("sha256:{sha256}")),
+        preprocess: Some(TORCHVISION_EVAL.into()),
+        dims: topomap_model::FEATURE_DIM,
+        columns: Vec::new(),
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn tables_and_networks_are_told_apart_and_unknown_combines_with_anything() {
+        let cols: Vec<String> = (0..18).map(|k| format!("o{k}")).collect();
+        let table = Provenance::of_table(&cols);
+        let net = Provenance::of_extractor(&Extractor::random(0).unwrap());
+        assert_eq!(net.weights.as_deref(), Some("random seed 0"));
+        let wide = Provenance {
+            dims: 1024,
+            columns: (0..1024).map(|k| format!("o{k}")).collect(),
+            ..table.clone()
+        };
+        let err = check_same("a.map", Some(&net), "q.csv", Some(&wide)).unwrap_err();
+        let msg = format!("{err:#}");
+        assert!(crate::is_bad_input(&err));
+        assert!(msg.contains("a.map holds 1024-d googlenet features (weights random seed 0)"), "{msg}");
+        assert!(msg.contains("q.csv holds 1024-d features (table columns o0, o1, o2, …)"), "{msg}");
+        // Other dimensions are left to the dimension checks.
+        check_same("a", Some(&net), "b", Some(&table)).unwrap();
+        check_same("a", None, "b", Some(&table)).unwrap();
+        check_same("a", Some(&table), "b", Some(&table)).unwrap();
+        let both = common([
+            ("x".into(), None),
+            ("y".into(), Some(table.clone())),
+            ("z".into(), Some(table.clone())),
+        ]);
+        assert_eq!(both.unwrap(), Some(table.clone()));
+        let err = common([("y".into(), Some(wide.clone())), ("z".into(), Some(net.clone()))]).unwrap_err();
+        assert!(format!("{err:#}").starts_with("y holds 1024-d features (table"), "{err:#}");
+        assert_eq!(Provenance::from_json(&net.to_json()).unwrap(), net);
+    }
+}
