@@ -29,7 +29,8 @@
 //! ```
 //!
 //! The parts are public too: [`io`] reads and writes every file the command line does (frames, feature files,
-//! map files, COLD folders, manifests), [`mapper`] is the map's maths, [`model`] the network.
+//! map files, COLD folders, manifests), [`mapper`] is the map's maths, [`model`] the network, [`classifier`] the
+//! place MLP and the object head.
 #![warn(missing_docs)]
 
 /// The error of every [`Pipeline`] call.
@@ -39,6 +40,7 @@ pub mod pipeline;
 
 pub use error::Error;
 pub use pipeline::Pipeline;
+pub use topomap_classifier as classifier;
 pub use topomap_io as io;
 pub use topomap_mapper as mapper;
 pub use topomap_mapper::{Localizer, Map, Params, Step, DEFAULT_SLOPE};
