@@ -1,0 +1,192 @@
+//! `topomap.Extractor`: the extraction pipeline of `topomap extract` (decode, torchvision's eval transform,
+//! GoogLeNet up to its 1024-d average pool) on image files or on pixel arrays.
+
+use std::path::PathBuf;
+
+use image::RgbImage;
+use numpy::{PyArray2, PyArrayDescrMethods, PyUntypedArray, PyUntypedArrayMethods};
+use pyo3::exceptions::PyTypeError;
+use pyo3::prelude::*;
+use topomap::io::features::{features_of_decoded, load_extractor};
+use topomap::model::preprocess::load_rgb;
+use topomap::model::{Error as ModelError, FEATURE_DIM};
+use topomap::{ExtractOptions, Extractor};
+
+use crate::arrays::{owned, shape_text, Input};
+use crate::errors::{from_anyhow, from_error, readable, value_error};
+
+/// GoogLeNet (torchvision's, Inception v1) as a feature extractor: images in, 1024-d features out.
+///
+/// `Extractor("googlenet.safetensors")` loads weights in torchvision's layout (`topomap weights download` or
+/// `topomap weights convert` write them); `Extractor.random(seed=0)` builds the deterministic random
+/// weights of `topomap weights random`, whose features still tell places apart (object names read from
+/// them are meaningless). `reference=True` runs the plain candle network instead of the fast path (same
+/// features within float rounding, several times slower).
+#[pyclass(module = "topomap", name = "Extractor", frozen)]
+pub struct PyExtractor {
+    net: Extractor,
+}
+
+/// One image of a `features` call.
+enum Image {
+    File(PathBuf),
+    Pixels(RgbImage),
+}
+
+#[pymethods]
+impl PyExtractor {
+    /// Loads GoogLeNet weights from a safetensors file; a PyTorch checkpoint or a file of other weights
+    /// raises ValueError saying so.
+    #[new]
+    #[pyo3(signature = (weights, reference = false))]
+    fn new(py: Python<'_>, weights: PathBuf, reference: bool) -> PyResult<Self> {
+        readable(&weights)?;
+        py.detach(|| load_extractor(&weights, reference))
+            .map(|net| Self { net })
+            .map_err(from_anyhow)
+    }
+
+    /// The fast path with the deterministic random weights of `topomap weights random --seed SEED`.
+    #[staticmethod]
+    #[pyo3(signature = (seed = 0))]
+    fn random(py: Python<'_>, seed: u64) -> PyResult<Self> {
+        py.detach(|| Extractor::random(seed))
+            .map(|net| Self { net })
+            .map_err(from_error)
+    }
+
+    /// The features of `images`: a list of image paths (JPEG or PNG) and/or H×W×3 uint8 RGB arrays of any
+    /// size, or one N×H×W×3 uint8 array. Returns (N, 1024) float32, in order: the numbers `topomap extract`
+    /// writes for the same files, whatever the batch or thread count. An unreadable file raises OSError, an
+    /// undecodable one ValueError. Releases the GIL.
+    fn features<'py>(
+        &self,
+        py: Python<'py>,
+        images: &Bound<'py, PyAny>,
+    ) -> PyResult<Bound<'py, PyArray2<f32>>> {
+        let images = image_list(images)?;
+        let n = images.len();
+        let net = &self.net;
+        let features = py.detach(|| features_of(net, images)).map_err(from_error)?;
+        Ok(owned(py, features, n, FEATURE_DIM))
+    }
+
+    /// The feature dimension: 1024.
+    #[getter]
+    fn dim(&self) -> usize {
+        self.net.dim()
+    }
+
+    /// Where the weights came from: the file, or "random seed N".
+    #[getter]
+    fn weights(&self) -> String {
+        self.net.weights().to_string()
+    }
+
+    /// Whether this is the plain candle reference network.
+    #[getter]
+    fn reference(&self) -> bool {
+        self.net.is_reference()
+    }
+
+    fn __repr__(&self) -> String {
+        format!(
+            "Extractor(weights={:?}, reference={})",
+            self.weights(),
+            if self.reference() { "True" } else { "False" }
+        )
+    }
+}
+
+/// The features of `images` in order: files alone go through `Extractor::extract_files` as `topomap extract`
+/// runs them; with pixel arrays, every image is decoded first and the shares run by `features_of_decoded`
+/// (the same computation, so the same bits).
+fn features_of(net: &Extractor, images: Vec<Image>) -> Result<Vec<f32>, ModelError> {
+    let opts = ExtractOptions::default();
+    if images.iter().all(|i| matches!(i, Image::File(_))) {
+        let paths: Vec<PathBuf> = images
+            .into_iter()
+            .filter_map(|i| match i {
+                Image::File(p) => Some(p),
+                Image::Pixels(_) => None,
+            })
+            .collect();
+        return Ok(net.extract_files(&paths, &opts, &|_| {})?.features);
+    }
+    let decoded: Vec<RgbImage> = images
+        .into_iter()
+        .map(|i| match i {
+            Image::File(p) => load_rgb(&p).map_err(ModelError::from),
+            Image::Pixels(img) => Ok(img),
+        })
+        .collect::<Result<_, _>>()?;
+    let refs: Vec<&RgbImage> = decoded.iter().collect();
+    let share = opts.batch.div_ceil(rayon::current_num_threads().max(1));
+    features_of_decoded(net, &refs, share)
+}
+
+/// The images of a `features` argument, pixels copied out of their arrays.
+fn image_list(images: &Bound<'_, PyAny>) -> PyResult<Vec<Image>> {
+    if is_path(images)? {
+        return Err(PyTypeError::new_err(
+            "images must be a list of images; for one image pass [image]",
+        ));
+    }
+    if let Ok(array) = images.cast::<PyUntypedArray>() {
+        if array.ndim() != 4 {
+            return Err(value_error(format!(
+                "images must be a list of images or an N×H×W×3 uint8 array, got an array of shape {}; for one image pass [image]",
+                shape_text(array.shape())
+            )));
+        }
+    }
+    images
+        .try_iter()?
+        .enumerate()
+        .map(|(k, item)| {
+            let item = item?;
+            if is_path(&item)? {
+                return Ok(Image::File(item.extract()?));
+            }
+            if item.cast::<PyUntypedArray>().is_err() {
+                return Err(PyTypeError::new_err(format!(
+                    "image {k}: expected a path or an H×W×3 uint8 array, got {}",
+                    item.get_type().name()?
+                )));
+            }
+            pixels(&item, k).map(Image::Pixels)
+        })
+        .collect()
+}
+
+/// Whether `obj` names a file: a str or an os.PathLike.
+fn is_path(obj: &Bound<'_, PyAny>) -> PyResult<bool> {
+    Ok(obj.is_instance_of::<pyo3::types::PyString>() || obj.hasattr("__fspath__")?)
+}
+
+/// An H×W×3 uint8 array as an RGB image.
+fn pixels(item: &Bound<'_, PyAny>, k: usize) -> PyResult<RgbImage> {
+    let array = item.cast::<PyUntypedArray>()?;
+    let dtype_ok = array.dtype().is_equiv_to(&numpy::dtype::<u8>(item.py()));
+    let shape = array.shape().to_vec();
+    let fits = matches!(shape[..], [h, w, 3] if h > 0 && w > 0);
+    if !(dtype_ok && fits) {
+        return Err(value_error(format!(
+            "image {k}: expected an H×W×3 uint8 array, got shape {} and dtype {}",
+            shape_text(&shape),
+            array.dtype()
+        )));
+    }
+    let input = Input::<u8>::new(item)?;
+    let (h, w) = (shape[0], shape[1]);
+    let too_big = || {
+        value_error(format!(
+            "image {k}: {w}×{h} pixels is more than an image may have"
+        ))
+    };
+    let (w, h) = (
+        u32::try_from(w).map_err(|_| too_big())?,
+        u32::try_from(h).map_err(|_| too_big())?,
+    );
+    Ok(RgbImage::from_raw(w, h, input.values().to_vec()).expect("h × w × 3 values"))
+}

@@ -1,0 +1,161 @@
+"""Topological semantic maps from a robot's camera images (Sousa & Bassani), numpy in and out."""
+
+import os
+from typing import Dict, List, Optional, Sequence, Tuple, TypedDict, Union
+
+import numpy as np
+import numpy.typing as npt
+
+__version__: str
+
+DEFAULT_SLOPE: float
+"""The slope s of Eq. 8 when none is given (`topomap localize --slope`): 0.01."""
+
+FEATURE_DIM: int
+"""GoogLeNet's feature dimension: 1024."""
+
+_Path = Union[str, "os.PathLike[str]"]
+_Image = Union[_Path, npt.NDArray[np.uint8]]
+
+class Step:
+    """What one step did (Eqs. 1-6)."""
+
+    @property
+    def winner(self) -> int:
+        """The winner of Eq. 2, or the inserted node."""
+    @property
+    def inserted(self) -> bool:
+        """Whether the step inserted a node (then `winner` is the new node)."""
+    @property
+    def consolidated(self) -> List[int]:
+        """The nodes that consolidated the input (Eqs. 4 and 6), ascending; empty when a node was inserted."""
+
+class Map:
+    """A topological map (Sousa & Bassani, Eqs. 1-10).
+
+    Nodes are numbered 0, 1, ... in the order they were inserted, each with a position, consolidated
+    features c and average feature distance delta. The defaults are those of `topomap map`.
+    """
+
+    def __init__(
+        self,
+        dims: int = 2,
+        features: int = 1024,
+        lambda_: float = 0.9,
+        alpha: float = 0.01,
+        tau: float = 1.0,
+        gamma: float = 0.5,
+        beta: float = 0.1,
+        persistence: bool = True,
+        habituation: bool = True,
+    ) -> None:
+        """An empty map of `dims`-D positions (2 or 3) and `features`-D feature vectors."""
+    def step(self, position: npt.ArrayLike, features: npt.ArrayLike) -> Step:
+        """One frame: position (dims,) and features (m,), Eqs. 1-6."""
+    def step_many(self, positions: npt.ArrayLike, features: npt.ArrayLike) -> npt.NDArray[np.int64]:
+        """Many frames in order: positions (N, dims), features (N, m) -> (N,) winners. Releases the GIL."""
+    def localize(
+        self, queries: npt.ArrayLike, top: int = 5, slope: float = 0.01
+    ) -> Tuple[npt.NDArray[np.int64], npt.NDArray[np.float32]]:
+        """Eqs. 7-10: queries (Q, m) -> ids (Q, k) int64, activations (Q, k) float32, k = min(top, len(map))."""
+    def __len__(self) -> int:
+        """The number of nodes."""
+    @property
+    def positions(self) -> npt.NDArray[np.float64]:
+        """Every node's position: (nodes, dims) float64."""
+    @property
+    def c(self) -> npt.NDArray[np.float32]:
+        """Every node's consolidated features: (nodes, m) float32."""
+    @property
+    def delta(self) -> npt.NDArray[np.float32]:
+        """Every node's average feature distance: (nodes, m) float32."""
+    @property
+    def edges(self) -> npt.NDArray[np.int64]:
+        """Every undirected edge once: (E, 2) int64, each row lo < hi, rows ascending."""
+    @property
+    def dims(self) -> int:
+        """The number of position coordinates, 2 or 3."""
+    @property
+    def features(self) -> int:
+        """The number of feature components m."""
+    @property
+    def steps(self) -> int:
+        """The number of steps taken since the map was created, across saves and loads."""
+    @property
+    def last_visited(self) -> Optional[int]:
+        """The last visited node, or None for an empty map."""
+    @property
+    def params(self) -> Dict[str, Union[float, bool]]:
+        """lambda, alpha, tau, gamma, beta, persistence, habituation."""
+    def save(self, path: _Path) -> None:
+        """Writes the map file `topomap map` writes (atomically)."""
+    @staticmethod
+    def load(path: _Path) -> "Map":
+        """Reads a map file of `topomap map` (or of `save`)."""
+    def to_bytes(self) -> bytes:
+        """The bytes of the map file."""
+    @staticmethod
+    def from_bytes(data: bytes) -> "Map":
+        """A map from the bytes of a map file."""
+
+class Extractor:
+    """GoogLeNet as a feature extractor: images in, 1024-d features out, as `topomap extract`."""
+
+    def __init__(self, weights: _Path, reference: bool = False) -> None:
+        """Loads GoogLeNet weights from a safetensors file in torchvision's layout."""
+    @staticmethod
+    def random(seed: int = 0) -> "Extractor":
+        """The deterministic random weights of `topomap weights random --seed SEED`."""
+    def features(self, images: Union[Sequence[_Image], npt.NDArray[np.uint8]]) -> npt.NDArray[np.float32]:
+        """Paths and/or HxWx3 uint8 arrays (or one NxHxWx3 array) -> (N, 1024) float32. Releases the GIL."""
+    @property
+    def dim(self) -> int:
+        """The feature dimension: 1024."""
+    @property
+    def weights(self) -> str:
+        """Where the weights came from: the file, or "random seed N"."""
+    @property
+    def reference(self) -> bool:
+        """Whether this is the plain candle reference network."""
+
+class PlaceModel:
+    """The place-category MLP of `topomap train-places` and `topomap classify`."""
+
+    @staticmethod
+    def train(
+        features: npt.ArrayLike,
+        labels: Sequence[str],
+        hidden: int = 20,
+        epochs: int = 500,
+        lr: float = 1e-3,
+        seed: int = 0,
+        standardize: bool = True,
+    ) -> "PlaceModel":
+        """Trains on the rows of features (N, m) with one label each. Releases the GIL."""
+    def predict(self, features: npt.ArrayLike) -> List[str]:
+        """The most probable class of each row of features (N, m)."""
+    def predict_proba(self, features: npt.ArrayLike) -> npt.NDArray[np.float32]:
+        """(N, classes) float32 softmax probabilities, columns in the order of `classes`."""
+    @property
+    def classes(self) -> List[str]:
+        """The class names, sorted."""
+    @property
+    def features(self) -> int:
+        """The input feature dimension m."""
+    def save(self, path: _Path) -> None:
+        """Writes the model file `topomap train-places` writes (atomically)."""
+    @staticmethod
+    def load(path: _Path) -> "PlaceModel":
+        """Reads a model file of `topomap train-places` (or of `save`)."""
+
+class _Features(TypedDict):
+    """What `read_features` returns."""
+
+    features: npt.NDArray[np.float32]
+    positions: npt.NDArray[np.float64]
+    images: List[str]
+    labels: Dict[str, List[str]]
+    feature_names: List[str]
+
+def read_features(path: _Path) -> _Features:
+    """The frames of a feature file (.safetensors) or a feature table (.csv)."""
