@@ -1,0 +1,146 @@
+"""The module and the `topomap` binary agree: the same map files byte for byte, the same localization, the same
+features, the same place models, the same defaults."""
+
+import inspect
+import json
+import re
+
+import numpy as np
+import topomap
+
+
+def map_in_python(tables, path, **params):
+    """Feeds the tables to one map in order with step_many and saves it."""
+    frames = [topomap.read_features(t) for t in tables]
+    m = topomap.Map(dims=frames[0]["positions"].shape[1], features=frames[0]["features"].shape[1], **params)
+    for f in frames:
+        winners = m.step_many(f["positions"], f["features"])
+        assert winners.shape == (len(f["positions"]),)
+    m.save(path)
+    return m
+
+
+def test_synthetic_map_is_the_file_topomap_map_writes(topomap_bin, synthetic_table, tmp_path):
+    topomap_bin("map", "-i", synthetic_table, "-o", tmp_path / "cli.map", "--alpha", "0.05", "--no-habituation")
+    map_in_python([synthetic_table], tmp_path / "py.map", alpha=0.05, habituation=False)
+    assert (tmp_path / "py.map").read_bytes() == (tmp_path / "cli.map").read_bytes()
+
+
+def test_cold_map_is_the_file_topomap_map_writes(topomap_bin, cold, tmp_path):
+    tables = [cold / "freiburg_seq1_cloudy1.csv", cold / "freiburg_seq2_cloudy1.csv"]
+    topomap_bin("map", "-i", tables[0], "-i", tables[1], "-o", tmp_path / "cli.map")
+    m = map_in_python(tables, tmp_path / "py.map")
+    assert (tmp_path / "py.map").read_bytes() == (tmp_path / "cli.map").read_bytes()
+    assert len(m) > 50
+
+    # Map.load of the command's file gives the same arrays, and the JSON export the same numbers.
+    loaded = topomap.Map.load(tmp_path / "cli.map")
+    for name in ("positions", "c", "delta", "edges"):
+        assert np.array_equal(getattr(loaded, name), getattr(m, name)), name
+    assert (loaded.steps, loaded.last_visited, loaded.params) == (m.steps, m.last_visited, m.params)
+    exported = json.loads(topomap_bin("export", "--map", tmp_path / "cli.map", "--format", "json"))
+    assert [n["id"] for n in exported["nodes"]] == list(range(len(m)))
+    assert np.array_equal(np.array([n["position"] for n in exported["nodes"]]), m.positions)
+    assert np.array_equal(np.array([n["c"] for n in exported["nodes"]], dtype=np.float32), m.c)
+    assert np.array_equal(np.array(exported["edges"]), m.edges)
+
+
+def localize_both(topomap_bin, map_path, queries_table, top, slope):
+    out = json.loads(
+        topomap_bin("localize", "--map", map_path, "--input", queries_table, "--top", top, "--slope", slope, "--json")
+    )
+    m = topomap.Map.load(map_path)
+    ids, scores = m.localize(topomap.read_features(queries_table)["features"], top=top, slope=slope)
+    want_ids = np.array([[j for j, _ in q["top"]] for q in out["queries"]])
+    want_scores = np.array([[a for _, a in q["top"]] for q in out["queries"]], dtype=np.float32)
+    assert np.array_equal(ids, want_ids)
+    assert np.array_equal(scores, want_scores)
+
+
+def test_synthetic_localize_equals_topomap_localize(topomap_bin, synthetic_table, tmp_path):
+    topomap_bin("map", "-i", synthetic_table, "-o", tmp_path / "walk.map")
+    localize_both(topomap_bin, tmp_path / "walk.map", synthetic_table, 5, 0.05)
+
+
+def test_cold_localize_equals_topomap_localize(topomap_bin, cold, tmp_path):
+    topomap_bin("map", "-i", cold / "freiburg_seq1_cloudy1.csv", "-o", tmp_path / "fr.map")
+    localize_both(topomap_bin, tmp_path / "fr.map", cold / "freiburg_seq2_cloudy2.csv", 5, topomap.DEFAULT_SLOPE)
+
+
+def test_random_extractor_features_equal_topomap_extract(topomap_bin, images, tmp_path):
+    paths, pixels = images
+    weights = tmp_path / "random.safetensors"
+    topomap_bin("weights", "random", "--seed", "0", "-o", weights)
+    manifest = tmp_path / "frames.csv"
+    manifest.write_text("image,x,y\n" + "".join(f"{p},{k}.0,0.0\n" for k, p in enumerate(paths)))
+    topomap_bin("extract", "--input", manifest, "--weights", weights, "-o", tmp_path / "frames.safetensors")
+    want = topomap.read_features(tmp_path / "frames.safetensors")
+    assert want["images"] == [p.name for p in paths]
+
+    random = topomap.Extractor.random(seed=0)
+    got = random.features(paths)
+    assert got.shape == (3, 1024) and got.dtype == np.float32
+    np.testing.assert_allclose(got, want["features"], rtol=0, atol=1e-5)
+    # The same weights from the file, and the same images as pixel arrays (PNG is lossless), in any mix.
+    from_file = topomap.Extractor(weights)
+    assert np.array_equal(from_file.features([str(p) for p in paths]), got)
+    assert np.array_equal(random.features(pixels), got)
+    assert np.array_equal(random.features([pixels[0], paths[1], pixels[2]]), got)
+    assert np.array_equal(random.features(np.stack([pixels[0], pixels[0]])), got[[0, 0]])
+    assert random.features([]).shape == (0, 1024)
+    assert (random.dim, random.weights, random.reference) == (1024, "random seed 0", False)
+
+
+def test_place_model_is_the_file_topomap_train_places_writes(topomap_bin, synthetic_table, tmp_path):
+    topomap_bin("train-places", "-i", synthetic_table, "--epochs", "60", "-o", tmp_path / "cli.model")
+    f = topomap.read_features(synthetic_table)
+    pm = topomap.PlaceModel.train(f["features"], f["labels"]["place"], epochs=60)
+    pm.save(tmp_path / "py.model")
+    assert (tmp_path / "py.model").read_bytes() == (tmp_path / "cli.model").read_bytes()
+
+    out = json.loads(topomap_bin("classify", "--input", synthetic_table, "--model", tmp_path / "cli.model", "--json"))
+    assert pm.classes == out["classes"] == ["corridor", "office"]
+    assert pm.predict(f["features"]) == [r["class"] for r in out["results"]]
+    want = np.array([r["probabilities"] for r in out["results"]], dtype=np.float32)
+    assert np.array_equal(pm.predict_proba(f["features"]), want)
+    # A map's nodes, as `topomap classify --map`.
+    topomap_bin("map", "-i", synthetic_table, "-o", tmp_path / "walk.map")
+    out = json.loads(topomap_bin("classify", "--map", tmp_path / "walk.map", "--model", tmp_path / "cli.model", "--json"))
+    assert pm.predict(topomap.Map.load(tmp_path / "walk.map").c) == [r["class"] for r in out["results"]]
+
+
+def cli_defaults(topomap_bin, command):
+    """`--flag` → its `[default: X]` in the command's --help."""
+    text = topomap_bin(*command.split(), "--help")
+    found = {}
+    for flag, body in re.findall(r"--([a-z-]+)(?: <[A-Z]+>)?\n((?:\s{10,}.*\n?)+)", text):
+        default = re.search(r"\[default: ([^\]]+)\]", " ".join(body.split()))
+        if default:
+            found[flag] = default.group(1)
+    return found
+
+
+def defaults(function):
+    return {name: p.default for name, p in inspect.signature(function).parameters.items()}
+
+
+def test_defaults_are_the_command_lines(topomap_bin):
+    mapping = cli_defaults(topomap_bin, "map")
+    m = defaults(topomap.Map)
+    for flag, name in [("lambda", "lambda_"), ("alpha", "alpha"), ("tau", "tau"), ("gamma", "gamma"), ("beta", "beta")]:
+        assert float(mapping[flag]) == m[name], flag
+    assert (m["persistence"], m["habituation"]) == (True, True)
+    assert topomap.Map().params == {
+        "lambda": m["lambda_"], "alpha": m["alpha"], "tau": m["tau"], "gamma": m["gamma"], "beta": m["beta"],
+        "persistence": True, "habituation": True,
+    }
+
+    localize = cli_defaults(topomap_bin, "localize")
+    assert int(localize["top"]) == defaults(topomap.Map.localize)["top"]
+    assert float(localize["slope"]) == topomap.DEFAULT_SLOPE == defaults(topomap.Map.localize)["slope"]
+
+    train = cli_defaults(topomap_bin, "train-places")
+    t = defaults(topomap.PlaceModel.train)
+    for flag in ("epochs", "hidden", "seed"):
+        assert int(train[flag]) == t[flag], flag
+    assert float(train["lr"]) == t["lr"]
