@@ -15,8 +15,9 @@ use crate::errors::{from_anyhow, readable, value_error};
 /// [, `z`] and feature columns), as a dict: `features` (N, m) float32, `positions` (N, dims) float64,
 /// `images` (list of N names, empty strings where unknown), `labels` ({column: list of N str}: `room`,
 /// `place`, `label` where the input has them; also `t` and `yaw` for robot data) and `feature_names`
-/// (a table's feature columns; empty for GoogLeNet features). Image datasets need
-/// `Extractor.features` first.
+/// (a table's feature columns; empty for GoogLeNet features), and `provenance` (what made the features, as
+/// JSON text, or None where the file does not say; give it to `Map` and `PlaceModel.train` so that their
+/// files record it as the command line's do). Image datasets need `Extractor.features` first.
 #[pyfunction]
 pub fn read_features(py: Python<'_>, path: PathBuf) -> PyResult<Bound<'_, PyDict>> {
     readable(&path)?;
@@ -44,5 +45,6 @@ pub fn read_features(py: Python<'_>, path: PathBuf) -> PyResult<Bound<'_, PyDict
     d.set_item("images", f.images)?;
     d.set_item("labels", f.labels)?;
     d.set_item("feature_names", f.feature_names)?;
+    d.set_item("provenance", f.provenance.map(|p| p.to_json()))?;
     Ok(d)
 }

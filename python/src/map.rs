@@ -7,6 +7,7 @@ use numpy::{PyArray1, PyArray2};
 use pyo3::prelude::*;
 use pyo3::types::{PyBytes, PyDict};
 use topomap::io::mapfile;
+use topomap::io::provenance::Provenance;
 use topomap::mapper::Error as MapError;
 use topomap::{Localizer, Map, Params, Step, DEFAULT_SLOPE};
 
@@ -34,6 +35,8 @@ type Ranked<'py> = (Bound<'py, PyArray2<i64>>, Bound<'py, PyArray2<f32>>);
 #[pyclass(module = "topomap", name = "Map")]
 pub struct PyMap {
     map: Map,
+    /// What made the features, recorded in the map's file.
+    provenance: Option<Provenance>,
     /// The localizer of the last `localize`, kept current as steps change nodes.
     localizer: Option<Cached>,
 }
@@ -46,10 +49,19 @@ struct Cached {
 }
 
 impl PyMap {
-    fn wrap(map: Map) -> Self {
+    fn wrap(map: Map, provenance: Option<Provenance>) -> Self {
         Self {
             map,
+            provenance,
             localizer: None,
+        }
+    }
+
+    /// What the map's file holds besides the map.
+    fn extras(&self) -> mapfile::Extras {
+        mapfile::Extras {
+            provenance: self.provenance.clone(),
+            checkpoint: None,
         }
     }
 
@@ -64,9 +76,11 @@ impl PyMap {
 #[pymethods]
 impl PyMap {
     /// An empty map of `dims`-D positions (2 or 3) and `features`-D feature vectors, with the mapper's
-    /// parameters; a parameter out of its range raises ValueError naming it.
+    /// parameters; a parameter out of its range raises ValueError naming it. `provenance` records what made
+    /// the features (the JSON text `read_features` gives), so that the saved file is the one `topomap map`
+    /// writes from the same input and the command line refuses to combine it with other features.
     #[new]
-    #[pyo3(signature = (dims = 2, features = 1024, lambda_ = 0.9, alpha = 0.01, tau = 1.0, gamma = 0.5, beta = 0.1, persistence = true, habituation = true))]
+    #[pyo3(signature = (dims = 2, features = 1024, lambda_ = 0.9, alpha = 0.01, tau = 1.0, gamma = 0.5, beta = 0.1, persistence = true, habituation = true, provenance = None))]
     #[allow(clippy::too_many_arguments)]
     fn new(
         dims: usize,
@@ -78,7 +92,18 @@ impl PyMap {
         beta: f32,
         persistence: bool,
         habituation: bool,
+        provenance: Option<String>,
     ) -> PyResult<Self> {
+        let provenance = provenance
+            .map(|p| Provenance::from_json(&p))
+            .transpose()
+            .map_err(|e| value_error(format!("provenance: {e:#}")))?;
+        if let Some(p) = provenance.as_ref().filter(|p| p.dims != features) {
+            return Err(value_error(format!(
+                "provenance says {}, but the map has {features}-d features",
+                p.describe()
+            )));
+        }
         let params = Params {
             lambda: lambda_,
             alpha,
@@ -89,7 +114,7 @@ impl PyMap {
             habituation,
         };
         Map::new(params, dims, features)
-            .map(Self::wrap)
+            .map(|map| Self::wrap(map, provenance))
             .map_err(from_error)
     }
 
@@ -296,11 +321,18 @@ impl PyMap {
         Ok(d)
     }
 
+    /// What made the features, as JSON text (see `read_features`), or None where unknown.
+    #[getter]
+    fn provenance(&self) -> Option<String> {
+        self.provenance.as_ref().map(Provenance::to_json)
+    }
+
     /// Writes the map file `topomap map` writes (atomically: a failure leaves any earlier file intact).
     fn save(&self, py: Python<'_>, path: PathBuf) -> PyResult<()> {
         let path = writable(&path)?;
-        let map = &self.map;
-        py.detach(|| mapfile::save(map, &path)).map_err(from_anyhow)
+        let (map, extras) = (&self.map, self.extras());
+        py.detach(|| mapfile::save_with(map, &extras, &path))
+            .map_err(from_anyhow)
     }
 
     /// Reads a map file of `topomap map` (or of `save`); a file that is not one, is corrupt, or is of a newer
@@ -308,22 +340,22 @@ impl PyMap {
     #[staticmethod]
     fn load(py: Python<'_>, path: PathBuf) -> PyResult<Self> {
         readable(&path)?;
-        py.detach(|| mapfile::load(&path))
-            .map(Self::wrap)
+        py.detach(|| mapfile::load_with(&path))
+            .map(|(map, extras)| Self::wrap(map, extras.provenance))
             .map_err(from_anyhow)
     }
 
     /// The bytes of the map file.
     fn to_bytes<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyBytes>> {
-        let bytes = mapfile::to_bytes(&self.map).map_err(from_anyhow)?;
+        let bytes = mapfile::to_bytes_with(&self.map, &self.extras()).map_err(from_anyhow)?;
         Ok(PyBytes::new(py, &bytes))
     }
 
     /// A map from the bytes of a map file.
     #[staticmethod]
     fn from_bytes(data: &[u8]) -> PyResult<Self> {
-        mapfile::from_bytes(data)
-            .map(Self::wrap)
+        mapfile::from_bytes_with(data)
+            .map(|(map, extras)| Self::wrap(map, extras.provenance))
             .map_err(from_anyhow)
     }
 

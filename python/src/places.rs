@@ -34,9 +34,10 @@ impl PyPlaceModel {
 
 #[pymethods]
 impl PyPlaceModel {
-    /// Trains on the rows of `features` (N, m) with one label (str) each. Releases the GIL.
+    /// Trains on the rows of `features` (N, m) with one label (str) each; `provenance` records what made the
+    /// features (the JSON text `read_features` gives), as `topomap train-places` does. Releases the GIL.
     #[staticmethod]
-    #[pyo3(signature = (features, labels, hidden = 20, epochs = 500, lr = 1e-3, seed = 0, standardize = true))]
+    #[pyo3(signature = (features, labels, hidden = 20, epochs = 500, lr = 1e-3, seed = 0, standardize = true, provenance = None))]
     #[allow(clippy::too_many_arguments)]
     fn train(
         py: Python<'_>,
@@ -47,7 +48,12 @@ impl PyPlaceModel {
         lr: f64,
         seed: u64,
         standardize: bool,
+        provenance: Option<String>,
     ) -> PyResult<Self> {
+        if let Some(p) = &provenance {
+            topomap::io::provenance::Provenance::from_json(p)
+                .map_err(|e| value_error(format!("provenance: {e:#}")))?;
+        }
         let x: Input<f32> = matrix(features, "features", "(N, m)")?;
         if x.shape()[0] != labels.len() {
             return Err(value_error(format!(
@@ -64,9 +70,10 @@ impl PyPlaceModel {
             standardize,
         };
         let (values, m) = (x.values(), x.shape()[1]);
-        py.detach(|| PlaceModel::train(values, &labels, m, &config))
-            .map(|model| Self { model })
-            .map_err(from_error)
+        let mut model =
+            py.detach(|| PlaceModel::train(values, &labels, m, &config)).map_err(from_error)?;
+        model.set_provenance(provenance);
+        Ok(Self { model })
     }
 
     /// The most probable class of each row of `features` (N, m), ties to the first class.

@@ -12,7 +12,13 @@ import topomap
 def map_in_python(tables, path, **params):
     """Feeds the tables to one map in order with step_many and saves it."""
     frames = [topomap.read_features(t) for t in tables]
-    m = topomap.Map(dims=frames[0]["positions"].shape[1], features=frames[0]["features"].shape[1], **params)
+    first = frames[0]
+    m = topomap.Map(
+        dims=first["positions"].shape[1],
+        features=first["features"].shape[1],
+        provenance=first["provenance"],
+        **params,
+    )
     for f in frames:
         winners = m.step_many(f["positions"], f["features"])
         assert winners.shape == (len(f["positions"]),)
@@ -38,6 +44,9 @@ def test_cold_map_is_the_file_topomap_map_writes(topomap_bin, cold, tmp_path):
     for name in ("positions", "c", "delta", "edges"):
         assert np.array_equal(getattr(loaded, name), getattr(m, name)), name
     assert (loaded.steps, loaded.last_visited, loaded.params) == (m.steps, m.last_visited, m.params)
+    # Both record the table's columns as what made the features.
+    assert loaded.provenance == m.provenance
+    assert json.loads(m.provenance)["columns"][:2] == topomap.read_features(tables[0])["feature_names"][:2]
     exported = json.loads(topomap_bin("export", "--map", tmp_path / "cli.map", "--format", "json"))
     assert [n["id"] for n in exported["nodes"]] == list(range(len(m)))
     assert np.array_equal(np.array([n["position"] for n in exported["nodes"]]), m.positions)
@@ -94,7 +103,7 @@ def test_random_extractor_features_equal_topomap_extract(topomap_bin, images, tm
 def test_place_model_is_the_file_topomap_train_places_writes(topomap_bin, synthetic_table, tmp_path):
     topomap_bin("train-places", "-i", synthetic_table, "--epochs", "60", "-o", tmp_path / "cli.model")
     f = topomap.read_features(synthetic_table)
-    pm = topomap.PlaceModel.train(f["features"], f["labels"]["place"], epochs=60)
+    pm = topomap.PlaceModel.train(f["features"], f["labels"]["place"], epochs=60, provenance=f["provenance"])
     pm.save(tmp_path / "py.model")
     assert (tmp_path / "py.model").read_bytes() == (tmp_path / "cli.model").read_bytes()
 

@@ -48,8 +48,13 @@ class Map:
         beta: float = 0.1,
         persistence: bool = True,
         habituation: bool = True,
+        provenance: Optional[str] = None,
     ) -> None:
-        """An empty map of `dims`-D positions (2 or 3) and `features`-D feature vectors."""
+        """An empty map of `dims`-D positions (2 or 3) and `features`-D feature vectors; `provenance` (the JSON
+        text `read_features` gives) records what made them."""
+    @property
+    def provenance(self) -> Optional[str]:
+        """What made the features, as JSON text, or None where unknown."""
     def step(self, position: npt.ArrayLike, features: npt.ArrayLike) -> Step:
         """One frame: position (dims,) and features (m,), Eqs. 1-6."""
     def step_many(self, positions: npt.ArrayLike, features: npt.ArrayLike) -> npt.NDArray[np.int64]:
@@ -130,6 +135,7 @@ class PlaceModel:
         lr: float = 1e-3,
         seed: int = 0,
         standardize: bool = True,
+        provenance: Optional[str] = None,
     ) -> "PlaceModel":
         """Trains on the rows of features (N, m) with one label each. Releases the GIL."""
     def predict(self, features: npt.ArrayLike) -> List[str]:
@@ -156,6 +162,7 @@ class _Features(TypedDict):
     images: List[str]
     labels: Dict[str, List[str]]
     feature_names: List[str]
+    provenance: Optional[str]
 
 def read_features(path: _Path) -> _Features:
     """The frames of a feature file (.safetensors) or a feature table (.csv)."""
