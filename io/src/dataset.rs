@@ -13,7 +13,7 @@ use std::path::{Path, PathBuf};
 use anyhow::Result;
 
 use crate::bad_input;
-use crate::frames::LABEL_COLUMNS;
+use crate::frames::{Frames, LABEL_COLUMNS};
 
 /// The images of a dataset with their positions and labels, in capture order.
 #[derive(Debug, Clone, PartialEq)]
@@ -261,6 +261,33 @@ pub fn read_with(path: &Path, opts: &ReadOptions) -> Result<Dataset> {
             "{}: --dims {d}, but its positions have {have} dimensions (a `z` column makes 3)",
             path.display()
         )),
+    }
+}
+
+/// The positions, labels and image names of any input that has them without the network: a feature table or
+/// feature file as read, an image dataset with no features (`feature_dims` 0) and its image files as paths
+/// (so that they can be opened). What `plot` and `view` draw trajectories from.
+pub fn trajectory(path: &Path) -> Result<Frames> {
+    match detect(path, false)? {
+        InputKind::FeatureFile => crate::features::load(path),
+        InputKind::FeatureTable => crate::frames::read_table(path),
+        _ => {
+            let data = read(path)?;
+            Ok(Frames {
+                source: data.source,
+                position_dims: data.position_dims,
+                positions: data.positions,
+                feature_dims: 0,
+                features: Vec::new(),
+                feature_names: Vec::new(),
+                labels: data.labels,
+                images: data
+                    .images
+                    .iter()
+                    .map(|p| p.display().to_string())
+                    .collect(),
+            })
+        }
     }
 }
 

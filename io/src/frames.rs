@@ -110,15 +110,32 @@ impl Frames {
     }
 }
 
-/// The sequence name of an input path: its file stem, or its folder name.
+/// The sequence name of an input path: its file stem, or its folder name; a COLD folder kept under its lab
+/// (`freiburg/seq1_cloudy1`) is named in full, `freiburg_seq1_cloudy1`, as COLD's tables are.
 pub fn sequence_name(path: &Path) -> String {
     let p = if path.is_dir() {
         path.file_name()
     } else {
         path.file_stem()
     };
-    p.map(|s| s.to_string_lossy().into_owned())
-        .unwrap_or_else(|| path.display().to_string())
+    let name = p
+        .map(|s| s.to_string_lossy().into_owned())
+        .unwrap_or_else(|| path.display().to_string());
+    let lab = path
+        .parent()
+        .and_then(Path::file_name)
+        .map(|l| l.to_string_lossy());
+    match lab {
+        Some(lab) if crate::cold::SequenceName::parse(&name).is_none() => {
+            let full = format!("{lab}_{name}");
+            if crate::cold::SequenceName::parse(&full).is_some() {
+                full
+            } else {
+                name
+            }
+        }
+        _ => name,
+    }
 }
 
 /// Reads a feature table (CSV with a header).
@@ -325,6 +342,23 @@ mod tests {
 
     fn table(text: &str) -> Result<Frames> {
         read_table_from(Path::new("t.csv"), text.as_bytes())
+    }
+
+    #[test]
+    fn sequence_names_are_cold_names_in_full_where_the_path_spells_one() {
+        let dir = tempfile::tempdir().unwrap();
+        let seq = dir.path().join("freiburg/seq1_cloudy1");
+        std::fs::create_dir_all(&seq).unwrap();
+        assert_eq!(sequence_name(&seq), "freiburg_seq1_cloudy1");
+        assert_eq!(
+            sequence_name(Path::new("data/freiburg_seq2_night1.csv")),
+            "freiburg_seq2_night1"
+        );
+        assert_eq!(sequence_name(Path::new("runs/walk.safetensors")), "walk");
+        assert_eq!(
+            sequence_name(dir.path()),
+            dir.path().file_name().unwrap().to_string_lossy()
+        );
     }
 
     #[test]

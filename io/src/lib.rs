@@ -17,6 +17,8 @@ pub mod error;
 pub mod features;
 /// Frames: positions, features and labels read from feature tables or feature files.
 pub mod frames;
+/// A map as a graph for other tools: JSON, CSV (nodes and edges), GraphML and networkx's node-link JSON.
+pub mod graph;
 /// Reading inputs within bounds: regular files only, lines of limited length.
 pub mod input;
 /// Map files (`topomap-map`): one safetensors file with a JSON header.
