@@ -6,6 +6,8 @@ use std::path::Path;
 use anyhow::Result;
 use plotters::coord::Shift;
 use plotters::prelude::*;
+/// The colour type of figures, for crates that colour things the same way without drawing with plotters.
+pub use plotters::style::RGBColor;
 use topomap_io::atomic::write_bytes_atomic;
 use topomap_io::bad_input;
 
@@ -83,5 +85,28 @@ pub fn write(figure: &impl Draw, size: (u32, u32), path: &Path) -> Result<()> {
 /// One colour per series, from plotters' palette.
 pub fn colour(i: usize) -> RGBColor {
     let (r, g, b) = Palette99::pick(i).rgb();
+    RGBColor(r, g, b)
+}
+
+/// The colours of classes (places, labels) wherever nodes are coloured by class — `plot --color-by` and
+/// `topomap view` — so that a class looks the same in both: Tableau's ten, then olive and cyan, cycled.
+pub const CLASS_COLOURS: [(u8, u8, u8); 12] = [
+    (78, 121, 167),
+    (242, 142, 43),
+    (225, 87, 89),
+    (118, 183, 178),
+    (89, 161, 79),
+    (237, 201, 72),
+    (176, 122, 161),
+    (255, 157, 167),
+    (156, 117, 95),
+    (186, 176, 172),
+    (188, 189, 34),
+    (23, 190, 207),
+];
+
+/// The colour of class `i` of a sorted class list.
+pub fn class_colour(i: usize) -> RGBColor {
+    let (r, g, b) = CLASS_COLOURS[i % CLASS_COLOURS.len()];
     RGBColor(r, g, b)
 }

@@ -16,6 +16,9 @@ pub mod figure;
 pub mod harness;
 /// Localizing frames on a map (Eqs. (7)–(10)) and scoring the answers against positions: TOP-1 and TOP-k.
 pub mod localize;
+/// What can be read off each node: frames won and their majority label, predicted place, objects, the
+/// nodes one object class ranks first.
+pub mod nodes;
 /// The paper's published values, from `data/paper-tables.json`.
 pub mod paper;
 /// What every report shares: its settings, JSON output, and the markdown renderers of `topomap eval render`.

@@ -23,10 +23,24 @@ pub struct Query {
     pub image: String,
     /// Its capture position.
     pub position: Vec<f64>,
-    /// Top nodes as (node, activation), best first.
+    /// Top nodes as (node, activation), best first; in JSON `{"node", "activation"}` objects.
+    #[serde(serialize_with = "node_activations")]
     pub top: Vec<(usize, f32)>,
     /// The nodes within λ of the frame's position: the right answers.
     pub truth: Vec<usize>,
+}
+
+/// `(node, activation)` pairs as `{"node", "activation"}` objects, the JSON shape of every node list.
+fn node_activations<S: serde::Serializer>(top: &[(usize, f32)], s: S) -> Result<S::Ok, S::Error> {
+    #[derive(Serialize)]
+    struct NodeActivation {
+        node: usize,
+        activation: f32,
+    }
+    s.collect_seq(
+        top.iter()
+            .map(|&(node, activation)| NodeActivation { node, activation }),
+    )
 }
 
 impl Query {
