@@ -1,0 +1,84 @@
+//! Thumbnails: a few of the frames a node wins, scaled to [`WIDTH`] pixels wide and embedded in the page as
+//! JPEG data URIs, so that the page needs no file beside it.
+
+use std::path::Path;
+
+use anyhow::Result;
+use base64::Engine as _;
+use image::codecs::jpeg::JpegEncoder;
+use image::imageops::FilterType;
+use rayon::prelude::*;
+use topomap_io::bad_input;
+
+/// Thumbnail width in pixels (the height keeps the image's aspect).
+pub const WIDTH: u32 = 96;
+/// JPEG quality of a thumbnail: small files; faces and furniture still read at this size.
+const QUALITY: u8 = 70;
+/// Frames shown per node.
+pub const PER_NODE: usize = 6;
+
+/// Up to [`PER_NODE`] of `won` spread evenly over it: the middle of each of that many equal stretches.
+pub fn pick<T: Copy>(won: &[T]) -> Vec<T> {
+    let n = won.len().min(PER_NODE);
+    (0..n)
+        .map(|i| won[(2 * i + 1) * won.len() / (2 * n)])
+        .collect()
+}
+
+/// The thumbnail of the image at `path` as a `data:image/jpeg;base64,…` URI; an unreadable image is bad input.
+pub fn data_uri(path: &Path) -> Result<String> {
+    let img = image::open(path).map_err(|e| {
+        bad_input!(
+            "{}: cannot read the image for its thumbnail: {e}",
+            path.display()
+        )
+    })?;
+    let height =
+        (u64::from(WIDTH) * u64::from(img.height()) / u64::from(img.width().max(1))).max(1);
+    let small = img
+        .resize_exact(WIDTH, height as u32, FilterType::Triangle)
+        .to_rgb8();
+    let mut jpeg = Vec::new();
+    JpegEncoder::new_with_quality(&mut jpeg, QUALITY).encode_image(&small)?;
+    Ok(format!(
+        "data:image/jpeg;base64,{}",
+        base64::engine::general_purpose::STANDARD.encode(jpeg)
+    ))
+}
+
+/// The thumbnails of `paths`, in order, decoded on every core.
+pub fn data_uris(paths: &[&Path]) -> Result<Vec<String>> {
+    paths.par_iter().map(|p| data_uri(p)).collect()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn picks_the_middles_of_equal_stretches() {
+        assert_eq!(pick(&[7]), [7]);
+        assert_eq!(pick(&(0..12).collect::<Vec<_>>()), [1, 3, 5, 7, 9, 11]);
+        assert_eq!(pick(&(0..3).collect::<Vec<_>>()), [0, 1, 2]);
+        assert!(pick::<u8>(&[]).is_empty());
+    }
+
+    #[test]
+    fn a_thumbnail_is_a_small_jpeg_data_uri_and_the_same_every_time() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("frame.png");
+        image::RgbImage::from_fn(320, 240, |x, y| image::Rgb([x as u8, y as u8, 90]))
+            .save(&path)
+            .unwrap();
+        let uri = data_uri(&path).unwrap();
+        assert!(
+            uri.starts_with("data:image/jpeg;base64,/9j/"),
+            "{}",
+            &uri[..40]
+        );
+        assert!(uri.len() < 6000, "{} bytes", uri.len());
+        assert_eq!(uri, data_uri(&path).unwrap());
+        let err = data_uri(&dir.path().join("missing.jpeg")).unwrap_err();
+        assert!(topomap_io::is_bad_input(&err));
+    }
+}
