@@ -4,6 +4,8 @@
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
 
+pub mod browser;
+
 /// The result of one run of the binary.
 pub struct Run {
     pub code: i32,

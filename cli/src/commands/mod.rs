@@ -10,4 +10,5 @@ pub mod map;
 pub mod objects;
 pub mod places;
 pub mod plot;
+pub mod view;
 pub mod weights;

@@ -1,0 +1,127 @@
+//! `topomap view`: a map as one interactive HTML page that opens from disk ([`topomap_view`]).
+
+use std::path::{Path, PathBuf};
+
+use anyhow::Result;
+use topomap_classifier::PlaceModel;
+use topomap_io::error::bad;
+use topomap_io::{dataset, mapfile, status};
+use topomap_view::{Run, View};
+
+use crate::inputs::{self, InputArgs};
+
+/// Write a map as one self-contained HTML page to explore in a browser, offline.
+///
+/// The map to scale with its edges and the trajectories of the inputs; pan by dragging, zoom with the wheel or
+/// a pinch. Nodes are coloured by predicted place (--model) or by the majority label of the frames they win;
+/// clicking one shows its position, frames won, true and predicted place, top objects (with --weights) and
+/// thumbnails of its frames (inputs that are image datasets). With --weights, a search box highlights the
+/// nodes `topomap find` ranks first for an ImageNet class; with --localize, a list of frames shows where each
+/// was taken and its top 5 nodes. Everything is inline: the page loads nothing from anywhere.
+///
+/// Example: topomap view --map fr.map --input fr1.csv --input fr2.csv --model places.model -o fr.html
+#[derive(Debug, clap::Args)]
+pub struct Args {
+    /// The map file.
+    #[arg(long, value_name = "MAP")]
+    pub map: PathBuf,
+    /// Runs to draw and whose frames the nodes win (feature tables, feature files, image datasets; no
+    /// network is run for these); repeat for several.
+    #[arg(long = "input", short, value_name = "FILE")]
+    pub inputs: Vec<PathBuf>,
+    /// A place model from `train-places`: every node's predicted place and its probabilities.
+    #[arg(long, value_name = "MODEL")]
+    pub model: Option<PathBuf>,
+    /// The label column whose majority over the frames a node wins is its true class [default: place, when
+    /// the inputs have it].
+    #[arg(long, value_name = "COLUMN")]
+    pub label: Option<String>,
+    /// Frames to localize on the map, listed in the page (a feature table, a feature file, or an image
+    /// dataset with --weights).
+    #[arg(long, value_name = "FILE")]
+    pub localize: Option<PathBuf>,
+    /// Leave out the thumbnails of the frames each node wins.
+    #[arg(long)]
+    pub no_thumbs: bool,
+    /// The page (`.html`; `-` for standard output).
+    #[arg(long, short, value_name = "FILE")]
+    pub output: PathBuf,
+    #[command(flatten)]
+    pub sources: InputArgs,
+}
+
+/// The label column counted when `--label` is not given.
+const DEFAULT_LABEL: &str = "place";
+
+pub fn run(args: Args) -> Result<()> {
+    let mut sources: Vec<&Path> = args.inputs.iter().map(PathBuf::as_path).collect();
+    sources.extend(
+        [
+            Some(args.map.as_path()),
+            args.model.as_deref(),
+            args.localize.as_deref(),
+        ]
+        .into_iter()
+        .flatten(),
+    );
+    topomap_io::atomic::check_not_an_input(&args.output, "--output", &sources)?;
+    topomap_io::atomic::check_writable(&args.output)?;
+    let map = mapfile::load(&args.map)?;
+    let frames = args
+        .inputs
+        .iter()
+        .map(|p| dataset::trajectory(p))
+        .collect::<Result<Vec<_>>>()?;
+    if let Some(label) = &args.label {
+        for f in &frames {
+            f.label_column(label)?;
+        }
+    }
+    let model = args
+        .model
+        .as_deref()
+        .map(|m| PlaceModel::load(m).map_err(bad))
+        .transpose()?;
+    let head = args
+        .sources
+        .weights
+        .as_deref()
+        .map(|w| topomap_eval::nodes::load_head(Some(w), "`topomap view`"))
+        .transpose()?;
+    let queries = match &args.localize {
+        Some(path) => Some(inputs::load_all(std::slice::from_ref(path), &args.sources)?.remove(0)),
+        None => None,
+    };
+    // Image datasets name their images by full path: they can be opened for thumbnails.
+    let runs: Vec<Run> = frames
+        .iter()
+        .zip(&args.inputs)
+        .map(|(f, path)| Run {
+            frames: f,
+            images: dataset::is_dataset(path).then_some(Path::new("")),
+        })
+        .collect();
+    let title = args.map.file_name().map_or_else(
+        || args.map.display().to_string(),
+        |n| n.to_string_lossy().into_owned(),
+    );
+    let page = topomap_view::html(&View {
+        title: &title,
+        map: &map,
+        source: &args.map,
+        runs: &runs,
+        label: args.label.as_deref().unwrap_or(DEFAULT_LABEL),
+        model: model.as_ref(),
+        head: head.as_ref(),
+        queries: queries.as_ref(),
+        thumbs: !args.no_thumbs,
+    })?;
+    topomap_io::atomic::write_bytes_atomic(&args.output, page.as_bytes())?;
+    status!(
+        "wrote {} ({} nodes, {:.1} MB)",
+        args.output.display(),
+        map.len(),
+        page.len() as f64 / 1e6
+    );
+    Ok(())
+}
