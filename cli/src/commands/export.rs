@@ -1,18 +1,21 @@
-//! `topomap export`: a saved map as JSON or CSV on stdout.
+//! `topomap export`: a saved map as JSON, CSV, GraphML or networkx's node-link JSON on stdout
+//! ([`topomap_io::graph`]).
 
 use std::io::Write;
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 
 use anyhow::Result;
-use serde::Serialize;
-use topomap_mapper::Map;
+use topomap_classifier::PlaceModel;
+use topomap_eval::nodes::{self, Wins};
+use topomap_io::error::bad;
+use topomap_io::{bad_input, dataset, graph, mapfile};
 
-use topomap_io::mapfile;
-use topomap_mapper::Params;
-
-/// Print a saved map as JSON (params, nodes, edges) or CSV (one row per node).
+/// Print a saved map as JSON, CSV, GraphML or node-link JSON (networkx, Gephi and d3 read the last two).
 ///
-/// Example: topomap export --map fr.map --format json > fr.json
+/// With --input, every node also carries the frames it wins and their majority label; with --model, its
+/// predicted place. The schemas are in docs/formats.md.
+///
+/// Example: topomap export --map fr.map --format graphml --input fr1.csv --model places.model > fr.graphml
 #[derive(Debug, clap::Args)]
 pub struct Args {
     /// The map file.
@@ -21,86 +24,81 @@ pub struct Args {
     /// Output format.
     #[arg(long, value_enum, default_value_t = Format::Json)]
     pub format: Format,
+    /// With --format csv: also write the edges, one row each (`source,target,length`), to this file.
+    #[arg(long, value_name = "FILE")]
+    pub edges: Option<PathBuf>,
+    /// Frames whose winners give every node its frames won and majority label (feature tables, feature files,
+    /// image datasets; only positions and labels are read); repeat for several.
+    #[arg(long = "input", short, value_name = "FILE")]
+    pub inputs: Vec<PathBuf>,
+    /// The label column counted over the frames a node wins [default: place, when the inputs have it].
+    #[arg(long, value_name = "COLUMN")]
+    pub label: Option<String>,
+    /// A place model from `train-places`: every node's predicted place.
+    #[arg(long, value_name = "MODEL")]
+    pub model: Option<PathBuf>,
 }
 
-#[derive(Debug, Clone, Copy, clap::ValueEnum)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
 pub enum Format {
-    /// `{"params": {...}, "nodes": [{"id", "position", "c", "delta"}], "edges": [[i, j], ...]}`.
+    /// `{"params", "nodes": [{"node", "position", "c", "delta", …}], "edges": [[a, b], …]}`.
     Json,
-    /// One row per node: id, position (x, y[, z]), c_0…c_{m-1}, delta_0…delta_{m-1}.
+    /// One row per node: node, x, y[, z], facts, c_0…c_{m-1}, delta_0…delta_{m-1}.
     Csv,
-}
-
-#[derive(Serialize)]
-struct ExportJson<'a> {
-    params: Params,
-    nodes: Vec<NodeJson<'a>>,
-    edges: Vec<[usize; 2]>,
-}
-
-#[derive(Serialize)]
-struct NodeJson<'a> {
-    id: usize,
-    position: &'a [f64],
-    c: &'a [f32],
-    delta: &'a [f32],
+    /// GraphML: node attributes x, y[, z] and the facts, edge attribute length.
+    Graphml,
+    /// networkx's node_link_data JSON: nodes with id and the GraphML attributes, edges with source and target.
+    NodeLink,
 }
 
 pub fn run(args: Args) -> Result<()> {
+    if args.edges.is_some() && args.format != Format::Csv {
+        return Err(bad_input!(
+            "--edges: an edges file goes with --format csv (the other formats hold the edges)"
+        ));
+    }
+    if let Some(edges) = &args.edges {
+        let mut sources: Vec<&Path> = args.inputs.iter().map(PathBuf::as_path).collect();
+        sources.extend(
+            [Some(args.map.as_path()), args.model.as_deref()]
+                .into_iter()
+                .flatten(),
+        );
+        topomap_io::atomic::check_not_an_input(edges, "--edges", &sources)?;
+        topomap_io::atomic::check_writable(edges)?;
+    }
     let map = mapfile::load(&args.map)?;
+    let frames = args
+        .inputs
+        .iter()
+        .map(|p| dataset::trajectory(p))
+        .collect::<Result<Vec<_>>>()?;
+    if let Some(label) = &args.label {
+        for f in &frames {
+            f.label_column(label)?;
+        }
+    }
+    let wins = (!frames.is_empty())
+        .then(|| Wins::of(&map, &frames, args.label.as_deref().unwrap_or("place")));
+    let model = args
+        .model
+        .as_deref()
+        .map(|m| PlaceModel::load(m).map_err(bad))
+        .transpose()?;
+    let places = nodes::places(&map, model.as_ref())?;
+    let facts = nodes::facts(&map, wins.as_ref(), places.as_deref());
+
     let stdout = std::io::stdout();
     let mut out = std::io::BufWriter::new(stdout.lock());
     match args.format {
-        Format::Json => write_json(&map, &mut out)?,
-        Format::Csv => write_csv(&map, &mut out)?,
+        Format::Json => graph::write_json(&map, &facts, &mut out)?,
+        Format::Csv => graph::write_csv(&map, &facts, &mut out)?,
+        Format::Graphml => graph::write_graphml(&map, &facts, &mut out)?,
+        Format::NodeLink => graph::write_node_link(&map, &facts, &mut out)?,
     }
     out.flush()?;
-    Ok(())
-}
-
-/// The JSON export of a map.
-pub fn write_json(map: &Map, out: &mut dyn Write) -> Result<()> {
-    let nodes = (0..map.len())
-        .map(|id| {
-            let node = map.node(id);
-            NodeJson {
-                id,
-                position: node.position,
-                c: node.c,
-                delta: node.delta,
-            }
-        })
-        .collect();
-    let export = ExportJson {
-        params: *map.params(),
-        nodes,
-        edges: map.edges().map(|(a, b)| [a, b]).collect(),
-    };
-    serde_json::to_writer(&mut *out, &export)?;
-    writeln!(out)?;
-    Ok(())
-}
-
-/// The CSV export of a map: one row per node.
-pub fn write_csv(map: &Map, out: &mut dyn Write) -> Result<()> {
-    let mut csv = csv::Writer::from_writer(out);
-    let mut header = vec!["id".to_string()];
-    header.extend(
-        ["x", "y", "z"]
-            .iter()
-            .take(map.position_dims())
-            .map(|s| s.to_string()),
-    );
-    header.extend((0..map.feature_dims()).map(|i| format!("c_{i}")));
-    header.extend((0..map.feature_dims()).map(|i| format!("delta_{i}")));
-    csv.write_record(&header)?;
-    for id in 0..map.len() {
-        let node = map.node(id);
-        let mut row = vec![id.to_string()];
-        row.extend(node.position.iter().map(f64::to_string));
-        row.extend(node.c.iter().chain(node.delta).map(f32::to_string));
-        csv.write_record(&row)?;
+    if let Some(edges) = &args.edges {
+        topomap_io::atomic::write_atomic(edges, |w| graph::write_edges_csv(&map, w))?;
     }
-    csv.flush()?;
     Ok(())
 }
