@@ -47,12 +47,12 @@ fn map_then_export_has_exactly_the_documented_keys() {
         .keys()
         .map(String::as_str)
         .collect();
-    assert_eq!(node_keys, ["c", "delta", "id", "position"]);
+    assert_eq!(node_keys, ["c", "delta", "node", "position"]);
     assert_eq!(json["edges"], serde_json::json!([[0, 1], [1, 2]]));
     assert_eq!(nodes[2]["position"], serde_json::json!([2.0, 0.0]));
     let csv = topomap(["export", "--map", out.to_str().unwrap(), "--format", "csv"]).ok();
     let mut lines = csv.lines();
-    assert_eq!(lines.next(), Some("id,x,y,c_0,c_1,delta_0,delta_1"));
+    assert_eq!(lines.next(), Some("node,x,y,c_0,c_1,delta_0,delta_1"));
     assert_eq!(lines.count(), 3);
 }
 
@@ -300,7 +300,7 @@ fn localize_finds_the_node_of_each_frame() {
     assert_eq!(json["accuracy"]["top1"], 1.0);
     assert_eq!(json["accuracy"]["evaluated"], 30);
     assert_eq!(
-        json["queries"][25]["top"][0][0], 2,
+        json["queries"][25]["top"][0]["node"], 2,
         "frame 25 was taken at the third node"
     );
     let text = topomap(["localize", "--map", &s(&map), "-i", &s(&frames)]).ok();

@@ -136,8 +136,8 @@ fn images_to_map_to_places_and_objects() {
         .ok(),
     )
     .unwrap();
-    assert_eq!(nodes["results"][0]["class"], "corridor");
-    assert_eq!(nodes["results"][2]["class"], "kitchen");
+    assert_eq!(nodes["nodes"][0]["class"], "corridor");
+    assert_eq!(nodes["nodes"][2]["class"], "kitchen");
 
     let objects: serde_json::Value = serde_json::from_str(
         &topomap([
@@ -159,7 +159,7 @@ fn images_to_map_to_places_and_objects() {
         .as_array()
         .unwrap()
         .iter()
-        .map(|o| o[1].as_f64().unwrap())
+        .map(|o| o["probability"].as_f64().unwrap())
         .sum();
     assert!(
         (probs - 1.0).abs() < 1e-4,

@@ -5,14 +5,13 @@ use std::io::Write;
 use std::path::PathBuf;
 
 use anyhow::Result;
-use candle_core::{Device, Tensor};
 use serde::Serialize;
 use topomap_classifier::imagenet::{imagenet_class_names, resolve_classes};
-use topomap_classifier::objects::ObjectHead;
-use topomap_mapper::Map;
+use topomap_classifier::objects::top_classes;
+use topomap_eval::nodes::{load_head, node_features, rank_by_class};
 
 use topomap_io::error::bad;
-use topomap_io::{bad_input, mapfile, paths};
+use topomap_io::mapfile;
 
 /// List the objects seen around every node of a map (softmax of GoogLeNet's fc layer on c_j).
 ///
@@ -62,46 +61,21 @@ pub struct FindArgs {
 
 #[derive(Debug, Serialize)]
 struct NodeObjects {
-    id: usize,
+    node: usize,
     position: Vec<f64>,
-    objects: Vec<(String, f32)>,
+    objects: Vec<Object>,
 }
 
-fn head(weights: &Option<PathBuf>) -> Result<ObjectHead> {
-    let path = weights.clone().unwrap_or_else(paths::default_weights);
-    if weights.is_none() && !path.is_file() {
-        return Err(bad_input!(
-            "objects need GoogLeNet weights: give --weights FILE, or run `topomap weights download` (it writes {})",
-            path.display()
-        ));
-    }
-    ObjectHead::load_fc(&path).map_err(bad)
-}
-
-/// The consolidated features of every node as an n × m tensor.
-fn node_features(map: &Map, head: &ObjectHead, source: &std::path::Path) -> Result<Tensor> {
-    if map.feature_dims() != head.feature_dim() {
-        return Err(bad_input!(
-            "{}: the map holds {}-d features, but GoogLeNet's fc layer takes {}-d",
-            source.display(),
-            map.feature_dims(),
-            head.feature_dim()
-        ));
-    }
-    let c: Vec<f32> = (0..map.len())
-        .flat_map(|j| map.node(j).c.iter().copied())
-        .collect();
-    Ok(Tensor::from_vec(
-        c,
-        (map.len(), map.feature_dims()),
-        &Device::Cpu,
-    )?)
+#[derive(Debug, Serialize)]
+struct Object {
+    class: String,
+    probability: f32,
 }
 
 pub fn objects(args: ObjectsArgs) -> Result<()> {
     crate::limits::check("--top", args.top, crate::limits::TOP)?;
     let map = mapfile::load(&args.map)?;
-    let head = head(&args.weights)?;
+    let head = load_head(args.weights.as_deref(), "`topomap objects`")?;
     let c = node_features(&map, &head, &args.map)?;
     let names = imagenet_class_names();
     let rows: Vec<Vec<(usize, f32)>> = if args.classes.is_empty() {
@@ -115,18 +89,26 @@ pub fn objects(args: ObjectsArgs) -> Result<()> {
         head.subset_softmax(&c, &classes)
             .map_err(bad)?
             .into_iter()
-            .map(|p| top_of(classes.iter().copied().zip(p), args.top))
+            .map(|p| {
+                top_classes(&p, args.top)
+                    .into_iter()
+                    .map(|(i, p)| (classes[i], p))
+                    .collect()
+            })
             .collect()
     };
     let nodes: Vec<NodeObjects> = rows
         .into_iter()
         .enumerate()
-        .map(|(id, top)| NodeObjects {
-            id,
-            position: map.node(id).position.to_vec(),
+        .map(|(node, top)| NodeObjects {
+            node,
+            position: map.node(node).position.to_vec(),
             objects: top
                 .into_iter()
-                .map(|(k, p)| (names[k].to_string(), p))
+                .map(|(k, probability)| Object {
+                    class: names[k].to_string(),
+                    probability,
+                })
                 .collect(),
         })
         .collect();
@@ -140,41 +122,37 @@ pub fn objects(args: ObjectsArgs) -> Result<()> {
             let objs: Vec<String> = n
                 .objects
                 .iter()
-                .map(|(name, p)| format!("{name} {p:.3}"))
+                .map(|o| format!("{} {:.3}", o.class, o.probability))
                 .collect();
             let pos: Vec<String> = n.position.iter().map(|v| format!("{v:.2}")).collect();
-            writeln!(out, "{}\t{}\t{}", n.id, pos.join(","), objs.join("; "))?;
+            writeln!(out, "{}\t{}\t{}", n.node, pos.join(","), objs.join("; "))?;
         }
     }
     out.flush()?;
     Ok(())
 }
 
-/// The `k` most probable (class, probability) pairs, ties to the lower class index.
-fn top_of(pairs: impl Iterator<Item = (usize, f32)>, k: usize) -> Vec<(usize, f32)> {
-    let mut all: Vec<(usize, f32)> = pairs.collect();
-    all.sort_by(|a, b| b.1.total_cmp(&a.1).then(a.0.cmp(&b.0)));
-    all.truncate(k);
-    all
-}
-
 pub fn find(args: FindArgs) -> Result<()> {
     crate::limits::check("--top", args.top, crate::limits::TOP)?;
     let map = mapfile::load(&args.map)?;
-    let head = head(&args.weights)?;
+    let head = load_head(args.weights.as_deref(), "`topomap find`")?;
     let class = resolve_classes(std::slice::from_ref(&args.class)).map_err(bad)?[0];
     let c = node_features(&map, &head, &args.map)?;
     let probs = head.probabilities(&c).map_err(bad)?;
-    let ranked = top_of(
-        probs.iter().enumerate().map(|(j, p)| (j, p[class])),
-        args.top,
-    );
+    let ranked = rank_by_class(&probs, class, args.top);
     let stdout = std::io::stdout();
     let mut out = std::io::BufWriter::new(stdout.lock());
     if args.json {
         let rows: Vec<_> = ranked
             .iter()
-            .map(|&(j, p)| serde_json::json!({"id": j, "position": map.node(j).position, "probability": p}))
+            .map(|&(j, p)| {
+                serde_json::json!({
+                    "node": j,
+                    "position": map.node(j).position,
+                    "class": imagenet_class_names()[class],
+                    "probability": p,
+                })
+            })
             .collect();
         serde_json::to_writer(&mut out, &rows)?;
         writeln!(out)?;

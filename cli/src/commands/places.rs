@@ -140,16 +140,38 @@ pub fn classify(args: ClassifyArgs) -> Result<()> {
     let stdout = std::io::stdout();
     let mut out = std::io::BufWriter::new(stdout.lock());
     if args.json {
+        // Nodes and frames named as in every other output: `node` and `frame`; accuracy in the shape of
+        // `localize --json`'s.
+        let (list, key) = if args.map.is_some() {
+            ("nodes", "node")
+        } else {
+            ("frames", "frame")
+        };
+        let rows: Vec<serde_json::Value> = results
+            .iter()
+            .map(|r| {
+                serde_json::json!({
+                    key: r.id,
+                    "position": r.position,
+                    "class": r.class,
+                    "probabilities": r.probabilities,
+                })
+            })
+            .collect();
         let json = serde_json::json!({
             "classes": model.classes(),
-            "results": results,
-            "accuracy": accuracy.map(|a| a.0),
-            "scored": accuracy.map(|a| a.1),
+            list: rows,
+            "accuracy": accuracy.map(|(top1, evaluated)| serde_json::json!({
+                "top1": top1,
+                "evaluated": evaluated,
+                "frames": results.len(),
+            })),
         });
         serde_json::to_writer(&mut out, &json)?;
         writeln!(out)?;
     } else {
-        writeln!(out, "id\tposition\tclass\tprobability")?;
+        let key = if args.map.is_some() { "node" } else { "frame" };
+        writeln!(out, "{key}\tposition\tclass\tprobability")?;
         for r in &results {
             let p = r.probabilities.iter().copied().fold(0.0f32, f32::max);
             let pos: Vec<String> = r.position.iter().map(|v| format!("{v:.3}")).collect();

@@ -4,10 +4,8 @@
 use std::path::PathBuf;
 
 use anyhow::Result;
-use topomap_classifier::ObjectHead;
 use topomap_eval::objects::{self, Config};
-use topomap_io::error::bad;
-use topomap_io::{bad_input, paths};
+use topomap_io::bad_input;
 use topomap_mapper::Params;
 
 use crate::flags::ParamArgs;
@@ -52,18 +50,7 @@ pub fn run(args: Args) -> Result<()> {
     let sequences = inputs::load_all(&paths, &args.sources)?;
     // The features are checked before the weights are read: a wrong input fails without them.
     objects::check_features(&sequences)?;
-    let head = load_head(&args.sources.weights)?;
+    let head = topomap_eval::nodes::load_head(args.sources.weights.as_deref(), "eval objects")?;
     let report = objects::run(&sequences, &head, &cfg)?;
     super::print(args.json, &report, || Ok(report.table()))
-}
-
-fn load_head(weights: &Option<PathBuf>) -> Result<ObjectHead> {
-    let path = weights.clone().unwrap_or_else(paths::default_weights);
-    if weights.is_none() && !path.is_file() {
-        return Err(bad_input!(
-            "eval objects needs GoogLeNet weights: give --weights FILE, or run `topomap weights download` (it writes {})",
-            path.display()
-        ));
-    }
-    ObjectHead::load_fc(&path).map_err(bad)
 }
