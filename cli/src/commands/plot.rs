@@ -1,16 +1,19 @@
 //! `topomap plot`: the paper's Fig. 2 — input trajectories, one colour per sequence, with the map's nodes and
-//! edges in black on top; axes in metres with equal aspect.
+//! edges on top (nodes black, or coloured by place or label as in `topomap view`); axes in metres with equal
+//! aspect, the legend beside the plot.
 
 use std::path::{Path, PathBuf};
 
 use anyhow::Result;
 use plotters::coord::Shift;
 use plotters::prelude::*;
-use topomap_eval::figure::register_font;
+use topomap_classifier::PlaceModel;
+use topomap_eval::figure::{class_colour, colour, register_font};
+use topomap_eval::nodes::{self, Wins};
 use topomap_mapper::Map;
 
-use crate::inputs;
 use topomap_io::atomic::write_bytes_atomic;
+use topomap_io::error::bad;
 use topomap_io::frames::Frames;
 use topomap_io::{bad_input, dataset, mapfile, status};
 
@@ -28,9 +31,30 @@ pub struct Args {
     /// The figure: `.svg` or `.png`.
     #[arg(long, short, value_name = "FILE")]
     pub output: PathBuf,
-    /// Width of the figure in pixels (the height follows from the map's aspect).
+    /// Width of the figure in pixels, legend included (the height follows from the map's aspect).
     #[arg(long, default_value_t = 1000)]
     pub width: u32,
+    /// Colour the nodes by predicted place (needs --model), by the majority label of the frames they win
+    /// among the inputs (--label), or not at all; the colours are `topomap view`'s.
+    #[arg(long, value_enum, default_value_t = ColorBy::None)]
+    pub color_by: ColorBy,
+    /// A place model from `train-places`, for --color-by place.
+    #[arg(long, value_name = "MODEL")]
+    pub model: Option<PathBuf>,
+    /// The label column of --color-by label.
+    #[arg(long, value_name = "COLUMN", default_value = "place")]
+    pub label: String,
+}
+
+/// What colours the nodes.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum ColorBy {
+    /// The place the model predicts from the node's consolidated features.
+    Place,
+    /// The majority label of the frames the node wins.
+    Label,
+    /// Black.
+    None,
 }
 
 /// Figure widths accepted: narrower leaves no room for the axes; the height can reach 4 × the width, so wider
@@ -54,44 +78,102 @@ pub fn run(args: Args) -> Result<()> {
     let trajectories = args
         .inputs
         .iter()
-        .map(|p| trajectory(p))
+        .map(|p| dataset::trajectory(p))
         .collect::<Result<Vec<_>>>()?;
+    let (node_colours, classes) = node_colours(&args, &map, &trajectories)?;
     let figure = Figure {
         map: &map,
         trajectories: &trajectories,
+        node_colours,
+        classes,
     };
     write_figure(&figure, &args.output, args.width)?;
     status!("wrote {}", args.output.display());
     Ok(())
 }
 
-/// The positions of an input; image datasets need no network for that.
-fn trajectory(path: &Path) -> Result<Frames> {
-    if !dataset::is_dataset(path) {
-        return inputs::load(path);
-    }
-    let data = dataset::read(path)?;
-    Ok(Frames {
-        source: data.source,
-        position_dims: data.position_dims,
-        positions: data.positions,
-        feature_dims: 0,
-        features: Vec::new(),
-        feature_names: Vec::new(),
-        labels: data.labels,
-        images: data
-            .images
+/// Every node's colour and the legend of classes, by `--color-by`, in `topomap view`'s colours.
+fn node_colours(
+    args: &Args,
+    map: &Map,
+    trajectories: &[Frames],
+) -> Result<(Vec<RGBColor>, Vec<(String, RGBColor)>)> {
+    let classes_of = |names: Vec<Option<String>>, all: Vec<String>| {
+        let colour_of = |name: &str| {
+            class_colour(
+                all.binary_search_by(|c| c.as_str().cmp(name))
+                    .expect("listed"),
+            )
+        };
+        let used: std::collections::BTreeSet<&str> =
+            names.iter().flatten().map(String::as_str).collect();
+        let legend = used
             .iter()
-            .map(|p| p.display().to_string())
-            .collect(),
-    })
+            .map(|&c| (c.to_string(), colour_of(c)))
+            .collect();
+        let colours = names
+            .iter()
+            .map(|n| n.as_deref().map_or(WHITE, colour_of))
+            .collect();
+        (colours, legend)
+    };
+    match args.color_by {
+        ColorBy::None => Ok((vec![BLACK; map.len()], Vec::new())),
+        ColorBy::Place => {
+            let Some(path) = &args.model else {
+                return Err(bad_input!(
+                    "--color-by place needs --model (a place model from `train-places`)"
+                ));
+            };
+            let model = PlaceModel::load(path).map_err(bad)?;
+            let wins = labelled_wins(map, trajectories, &args.label);
+            let places = nodes::places(map, Some(&model))?.expect("a model");
+            let all = nodes::class_list(wins.as_ref(), Some(&model));
+            Ok(classes_of(
+                places.into_iter().map(|p| Some(p.class)).collect(),
+                all,
+            ))
+        }
+        ColorBy::Label => {
+            if trajectories.is_empty() {
+                return Err(bad_input!(
+                    "--color-by label needs --input: the frames whose labels the nodes take"
+                ));
+            }
+            for t in trajectories {
+                t.label_column(&args.label)?;
+            }
+            let wins = Wins::of(map, trajectories, &args.label);
+            let names = wins
+                .truth()
+                .into_iter()
+                .map(|t| t.map(str::to_string))
+                .collect();
+            Ok(classes_of(names, nodes::class_list(Some(&wins), None)))
+        }
+    }
+}
+
+/// The winners of the frames, when every input has the label column (its classes join the colour list, so
+/// that a class has the same colour with and without labels, as in `topomap view`).
+fn labelled_wins(map: &Map, trajectories: &[Frames], label: &str) -> Option<Wins> {
+    let all = !trajectories.is_empty() && trajectories.iter().all(|t| t.labels.contains_key(label));
+    all.then(|| Wins::of(map, trajectories, label))
 }
 
 /// What one figure shows.
 pub struct Figure<'a> {
     pub map: &'a Map,
     pub trajectories: &'a [Frames],
+    /// Every node's fill.
+    pub node_colours: Vec<RGBColor>,
+    /// The classes the node colours stand for, in legend order.
+    pub classes: Vec<(String, RGBColor)>,
 }
+
+/// Legend text size, and the width one character takes at that size (DejaVu Sans averages under 0.6 em).
+const LEGEND_FONT: u32 = 13;
+const LEGEND_CHAR: u32 = 8;
 
 /// The farthest from the origin, in metres, a figure draws: beyond, the axes' ticks lose all precision (and at
 /// ±1e308 the plotting library never finishes).
@@ -111,7 +193,8 @@ pub fn write_figure(figure: &Figure, output: &Path, width: u32) -> Result<()> {
         ));
     }
     let (xr, yr) = figure.bounds();
-    let plot_w = width.saturating_sub(90).max(100) as f64;
+    let legend_w = figure.legend_width(width);
+    let plot_w = width.saturating_sub(90 + legend_w).max(100) as f64;
     let height = ((plot_w * (yr.1 - yr.0) / (xr.1 - xr.0)) as u32 + 70).clamp(200, 4 * width);
     let size = (width.max(190), height);
     register_font()?;
@@ -150,7 +233,24 @@ pub fn write_figure(figure: &Figure, output: &Path, width: u32) -> Result<()> {
 }
 
 impl Figure<'_> {
-    /// The x and y ranges of everything drawn, with a margin, as an equal-aspect box.
+    /// The legend's entries: one line per run, one dot per class.
+    fn legend_entries(&self) -> Vec<String> {
+        let runs = self.trajectories.iter().map(Frames::name);
+        runs.chain(self.classes.iter().map(|(c, _)| c.clone()))
+            .collect()
+    }
+
+    /// The width of the legend beside the plot: its longest entry, at most a third of the figure; none
+    /// without entries.
+    fn legend_width(&self, width: u32) -> u32 {
+        let longest = self
+            .legend_entries()
+            .iter()
+            .map(|e| e.chars().count())
+            .max();
+        longest.map_or(0, |n| (n as u32 * LEGEND_CHAR + 50).min(width / 3))
+    }
+
     /// The largest |x| or |y| of the nodes and trajectories (0 when there is none).
     fn farthest(&self) -> f64 {
         let nodes = (0..self.map.len()).map(|j| self.map.node(j).position);
@@ -190,12 +290,6 @@ impl Figure<'_> {
     }
 }
 
-/// One colour per sequence, from plotters' palette.
-fn colour(i: usize) -> RGBColor {
-    let (r, g, b) = Palette99::pick(i).rgb();
-    RGBColor(r, g, b)
-}
-
 fn draw<DB: DrawingBackend>(
     root: DrawingArea<DB, Shift>,
     figure: &Figure,
@@ -204,7 +298,9 @@ fn draw<DB: DrawingBackend>(
 ) -> Result<()> {
     let err = |e: DrawingAreaErrorKind<DB::ErrorType>| anyhow::anyhow!("drawing the figure: {e:?}");
     root.fill(&WHITE).map_err(err)?;
-    let mut chart = ChartBuilder::on(&root)
+    let width = root.dim_in_pixel().0;
+    let (plot, legend) = root.split_horizontally(width - figure.legend_width(width));
+    let mut chart = ChartBuilder::on(&plot)
         .margin(10)
         .x_label_area_size(40)
         .y_label_area_size(50)
@@ -221,9 +317,7 @@ fn draw<DB: DrawingBackend>(
         let points = (0..t.len()).map(|k| (t.position(k)[0], t.position(k)[1]));
         chart
             .draw_series(LineSeries::new(points, colour(i).stroke_width(1)))
-            .map_err(err)?
-            .label(t.name())
-            .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 16, y)], colour(i)));
+            .map_err(err)?;
     }
     let map = figure.map;
     let at = |j: usize| (map.node(j).position[0], map.node(j).position[1]);
@@ -233,17 +327,52 @@ fn draw<DB: DrawingBackend>(
                 .map(|(a, b)| PathElement::new(vec![at(a), at(b)], BLACK.stroke_width(1))),
         )
         .map_err(err)?;
+    let radius = if figure.classes.is_empty() { 3 } else { 4 };
     chart
-        .draw_series((0..map.len()).map(|j| Circle::new(at(j), 3, BLACK.filled())))
+        .draw_series((0..map.len()).flat_map(|j| {
+            [
+                Circle::new(at(j), radius, figure.node_colours[j].filled()),
+                Circle::new(at(j), radius, BLACK.stroke_width(1)),
+            ]
+        }))
         .map_err(err)?;
-    if !figure.trajectories.is_empty() {
-        chart
-            .configure_series_labels()
-            .background_style(WHITE.mix(0.8))
-            .border_style(BLACK)
-            .draw()
-            .map_err(err)?;
-    }
+    draw_legend(&legend, figure).map_err(err)?;
     root.present().map_err(err)?;
+    Ok(())
+}
+
+/// The legend in its own area beside the plot: the runs by sequence name, then the node classes.
+fn draw_legend<DB: DrawingBackend>(
+    area: &DrawingArea<DB, Shift>,
+    figure: &Figure,
+) -> Result<(), DrawingAreaErrorKind<DB::ErrorType>> {
+    let font = ("sans-serif", LEGEND_FONT).into_font();
+    let line = LEGEND_FONT as i32 + 7;
+    let mut y = 20;
+    for (i, t) in figure.trajectories.iter().enumerate() {
+        area.draw(&PathElement::new(
+            vec![(4, y), (24, y)],
+            colour(i).stroke_width(2),
+        ))?;
+        area.draw(&Text::new(
+            t.name(),
+            (30, y - LEGEND_FONT as i32 / 2 - 1),
+            font.clone(),
+        ))?;
+        y += line;
+    }
+    if !figure.classes.is_empty() {
+        y += line / 2;
+    }
+    for (name, c) in &figure.classes {
+        area.draw(&Circle::new((14, y), 5, c.filled()))?;
+        area.draw(&Circle::new((14, y), 5, BLACK.stroke_width(1)))?;
+        area.draw(&Text::new(
+            name.clone(),
+            (30, y - LEGEND_FONT as i32 / 2 - 1),
+            font.clone(),
+        ))?;
+        y += line;
+    }
     Ok(())
 }
