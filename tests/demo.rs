@@ -1,11 +1,12 @@
 //! `topomap demo` end to end: the world is deterministic by seed and reads as COLD sequences, the pipeline at a
-//! reduced size gives sensible numbers, and a headless browser shows the report's map.
+//! reduced size gives sensible numbers, and a headless browser shows the report's map and its viewer.
 
 mod common;
 
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 
+use common::browser::Browser;
 use common::{tempdir, topomap};
 use sha2::{Digest, Sha256};
 
@@ -108,41 +109,6 @@ fn the_world_is_deterministic_by_seed_and_reads_as_cold_sequences() {
         .bad_input(&["--output", "does not exist"]);
 }
 
-/// The headless browser, if installed.
-fn chromium() -> Option<PathBuf> {
-    std::env::var_os("PATH").and_then(|paths| {
-        std::env::split_paths(&paths)
-            .map(|d| d.join("chromium"))
-            .find(|p| p.is_file())
-    })
-}
-
-fn browser(exe: &Path, profile: &Path, extra: &[String], page: &Path) -> String {
-    let out = std::process::Command::new(exe)
-        .args([
-            "--headless",
-            "--no-sandbox",
-            "--disable-gpu",
-            "--disable-quic",
-            "--no-first-run",
-            "--disable-background-networking",
-            "--disable-component-update",
-            "--disable-sync",
-            &format!("--user-data-dir={}", profile.display()),
-            "--window-size=1200,1600",
-        ])
-        .args(extra)
-        .arg(format!("file://{}", page.display()))
-        .output()
-        .expect("run chromium");
-    assert!(
-        out.status.success(),
-        "chromium failed: {}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-    String::from_utf8_lossy(&out.stdout).into_owned()
-}
-
 #[test]
 fn the_demo_runs_at_a_reduced_size_with_sensible_numbers_and_a_report_that_opens() {
     let dir = tempdir();
@@ -192,7 +158,7 @@ fn the_demo_runs_at_a_reduced_size_with_sensible_numbers_and_a_report_that_opens
     assert!(topk > 1.5 * num("topk_chance"), "{summary}");
     assert!(topk > top1, "{summary}");
     assert!(num("localized") > 45.0, "{summary}");
-    for f in ["index.html", "map.png", "frames/00.jpeg"] {
+    for f in ["index.html", "map.html", "map.png", "frames/00.jpeg"] {
         assert!(report.join(f).is_file(), "no {f}");
     }
     assert!(report.join(".topomap-demo-report").is_file(), "no marker");
@@ -222,34 +188,41 @@ fn the_demo_runs_at_a_reduced_size_with_sensible_numbers_and_a_report_that_opens
     assert_eq!(beside, ["report"], "left beside the report");
     let map = image::open(report.join("map.png")).unwrap();
 
-    let Some(exe) = chromium() else {
-        eprintln!("skipped the browser check: chromium not installed (.ci/run installs it)");
+    // In a real browser, offline: the report shows the static figure and the viewer, whose page holds every
+    // node of the map.
+    let Some(mut browser) = Browser::launch() else {
         return;
     };
-    let page = report.join("index.html").canonicalize().unwrap();
-    let dom = browser(
-        &exe,
-        &dir.path().join("profile1"),
-        &["--dump-dom".to_string()],
-        &page,
+    let mut page = browser.page(1200, 1600);
+    page.open(&report.join("index.html"));
+    assert_eq!(
+        page.wait_for("document.getElementById('map').getAttribute('data-loaded')"),
+        map.width().to_string(),
+        "the map image did not load"
     );
-    let loaded = format!("data-loaded=\"{}\"", map.width());
-    assert!(
-        dom.contains(&loaded),
-        "the map image did not load: no {loaded} in the DOM:\n{dom}"
-    );
-    let shot = dir.path().join("shot.png");
-    browser(
-        &exe,
-        &dir.path().join("profile2"),
-        &[format!("--screenshot={}", shot.display())],
-        &page,
-    );
-    let shot = image::open(&shot).unwrap().to_rgb8();
+    page.wait_for("document.getElementById('viewer').getAttribute('data-loaded')");
+    let shot = image::load_from_memory(&page.screenshot())
+        .unwrap()
+        .to_rgb8();
     let colours: std::collections::BTreeSet<[u8; 3]> = shot.pixels().map(|p| p.0).collect();
     assert!(
         colours.len() > 50,
         "the screenshot is nearly blank: {} colours",
         colours.len()
     );
+    let errors = page.errors();
+    assert!(errors.is_empty(), "console errors: {errors:#?}");
+    let mut viewer = browser.page(1200, 800);
+    viewer.open(&report.join("map.html"));
+    viewer.wait_for("document.body.getAttribute('data-ready')");
+    assert_eq!(
+        viewer.eval("document.querySelectorAll('[data-node]').length"),
+        summary["nodes"]
+    );
+    assert_eq!(
+        viewer.eval("document.querySelectorAll('[data-edge]').length"),
+        summary["edges"]
+    );
+    let errors = viewer.errors();
+    assert!(errors.is_empty(), "console errors: {errors:#?}");
 }

@@ -1,4 +1,5 @@
-//! `demo-report/`: `index.html` (opens from disk, every path relative), `map.png` (the paper's Fig. 3: the map
+//! `demo-report/`: `index.html` (opens from disk, every path relative) showing `map.html` (the map in `topomap
+//! view`'s page), `map.png` (the paper's Fig. 3: the map
 //! over the trajectories, nodes coloured by predicted place, rooms shaded by their true category), example
 //! frames in `frames/`, and the numbers in `summary.json`.
 //!
@@ -22,7 +23,14 @@ use topomap_sim::world::{Place, Run, World};
 pub const MARKER: &str = ".topomap-demo-report";
 
 /// What a report folder holds: a folder holding only these (or nothing) may be replaced without `--force`.
-const REPORT_ENTRIES: [&str; 5] = [MARKER, "index.html", "map.png", "frames", "summary.json"];
+const REPORT_ENTRIES: [&str; 6] = [
+    MARKER,
+    "index.html",
+    "map.html",
+    "map.png",
+    "frames",
+    "summary.json",
+];
 
 /// Checks `--output` before any work and returns the folder to write: refuses a file, and a folder that is not
 /// an earlier report unless `force`. An existing folder is returned as its canonical path, so that `.` or `..`
@@ -87,7 +95,7 @@ pub struct Summary {
     /// Place categories in the world, and the accuracy of always guessing the commonest.
     pub categories: usize,
     pub majority_baseline: f64,
-    /// Nodes whose predicted place is the category of the room they stand in.
+    /// Nodes whose predicted place is the majority place of the frames they win (the one rule of `eval places`).
     pub node_accuracy: f64,
     /// Held-out frames whose predicted place (from their own features) is their room's category.
     pub image_accuracy: f64,
@@ -107,6 +115,7 @@ pub struct Summary {
 #[derive(Debug, Clone)]
 pub struct NodeRow {
     pub predicted: String,
+    /// The majority place of the frames the node wins.
     pub truth: String,
     pub objects: Vec<(String, f32)>,
 }
@@ -128,6 +137,8 @@ pub struct Report<'a> {
     pub summary: Summary,
     /// A line shown above everything (the random-weights notice), if any.
     pub notice: Option<String>,
+    /// The map in the viewer: `topomap view`'s page, written as `map.html` and shown in `index.html`.
+    pub viewer: String,
 }
 
 /// Writes the report folder `out` atomically.
@@ -151,6 +162,7 @@ pub fn write(report: &Report, out: &Path) -> Result<()> {
             .with_context(|| format!("copying {}", ex.image.display()))?;
         frames.push((name, ex.caption.as_str()));
     }
+    std::fs::write(dir.join("map.html"), &report.viewer)?;
     std::fs::write(dir.join("index.html"), html(report, (w, h), &frames))?;
     std::fs::write(
         dir.join("summary.json"),
@@ -325,6 +337,9 @@ td, th {{ border: 1px solid #bbb; padding: 0.25em 0.6em; text-align: left; }}
 .frames {{ display: flex; flex-wrap: wrap; gap: 1em; }}
 figure {{ margin: 0; width: 320px; }} figcaption {{ font-size: 0.85em; }}
 .notice {{ background: #fff3cd; padding: 0.5em 1em; border: 1px solid #e0c060; }}
+#viewer {{ width: 100%; height: 720px; border: 1px solid #bbb; }}
+#map {{ max-width: 100%; height: auto; }}
+@media print {{ #viewer {{ display: none; }} }}
 </style></head><body>
 <h1>topomap demo</h1>
 <p>A topological semantic map (Sousa &amp; Bassani) built by <code>topomap demo</code> from a procedural office
@@ -348,8 +363,11 @@ building (seed {seed}): {frames} camera frames in {runs} runs, GoogLeNet feature
 <tr><th>localization of {held}</th><td>TOP-1 {top1}, TOP-{k} {topk} ({localized} frames with a node within λ; guessing gives {c1}, {ck})</td></tr>
 </table>
 <h2>The map</h2>
-<p>Rooms shaded by their true category, nodes coloured by the place the MLP reads off their consolidated
-features, edges in black, trajectories in grey.</p>
+<p>Nodes coloured by the place the MLP reads off their consolidated features, edges in black, the two mapped
+runs as faint lines. Click a node for what it holds (its place, objects and frames), search an object class, or
+pick a frame of {held} to see where it was localized (<a href="map.html">open the map on its own</a>).</p>
+<iframe id="viewer" src="map.html" title="the interactive map" onload="this.setAttribute('data-loaded', '1')"></iframe>
+<p>The same map as a static figure (<code>map.png</code>), rooms shaded by their true category:</p>
 <img id="map" src="map.png" width="{mw}" height="{mh}" alt="the topological map over the trajectories"
  onload="this.setAttribute('data-loaded', this.naturalWidth)">
 <h2>Example frames ({held})</h2>
@@ -386,7 +404,7 @@ features, edges in black, trajectories in grey.</p>
         let _ = writeln!(h, "<tr><th>{}</th><td>{secs:.1} s</td></tr>", esc(stage));
     }
     h.push_str(
-        "</table>\n<h2>Nodes</h2>\n<table>\n<tr><th>node</th><th>position (m)</th><th>room category</th>\
+        "</table>\n<h2>Nodes</h2>\n<table>\n<tr><th>node</th><th>position (m)</th><th>true place (most frames won)</th>\
          <th>predicted place</th><th>top objects (GoogLeNet's fc layer on c<sub>j</sub>)</th></tr>\n",
     );
     for (j, node) in report.nodes.iter().enumerate() {

@@ -2,14 +2,13 @@
 //!
 //! Renders the world's runs as COLD sequences, extracts GoogLeNet features, builds a map from two runs, trains
 //! the place MLP on one of them, classifies the nodes, localizes the held-out run, lists each node's objects,
-//! prints a summary and writes `demo-report/`.
+//! prints a summary and writes `demo-report/` with the map in the viewer (`topomap view`'s page).
 
 use std::io::Write;
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
 use anyhow::{Context, Result};
-use candle_core::{Device, Tensor};
 use topomap_classifier::imagenet::imagenet_class_names;
 use topomap_classifier::mlp::{PlaceModel, TrainConfig};
 use topomap_classifier::objects::ObjectHead;
@@ -18,12 +17,14 @@ use topomap_mapper::{Map, Params};
 use crate::report::{self, Example, NodeRow, Report, Summary};
 use topomap_eval::classify as places;
 use topomap_eval::localize;
+use topomap_eval::nodes::{node_features, Wins};
 use topomap_io::error::bad;
 use topomap_io::features::{self, ExtractOptions};
 use topomap_io::frames::Frames;
 use topomap_io::{bad_input, dataset, paths, status};
 use topomap_mapper::DEFAULT_SLOPE;
 use topomap_sim::world::{Place, World};
+use topomap_view::{Run as ViewRun, View};
 
 /// Frames over all runs by default: about 0.1 m apart.
 pub const DEFAULT_FRAMES: usize = 2500;
@@ -222,7 +223,12 @@ pub fn run(args: Args) -> Result<()> {
 
     let held_out = frames.last().expect("three runs");
     let nodes = places::classify_nodes(&map, &model)?;
-    let truth = node_truth(&map, &frames[..MAPPED_RUNS])?;
+    let wins = Wins::of(&map, &frames[..MAPPED_RUNS], "place");
+    let truth: Vec<String> = wins
+        .truth()
+        .into_iter()
+        .map(|t| t.unwrap_or_default().to_string())
+        .collect();
     let node_accuracy = share(
         nodes
             .iter()
@@ -249,10 +255,7 @@ pub fn run(args: Args) -> Result<()> {
     stages.lap("localize");
 
     let head = ObjectHead::load_fc(&weights).map_err(bad)?;
-    let c: Vec<f32> = (0..map.len())
-        .flat_map(|j| map.node(j).c.iter().copied())
-        .collect();
-    let c = Tensor::from_vec(c, (map.len(), map.feature_dims()), &Device::Cpu)?;
+    let c = node_features(&map, &head, &weights)?;
     let names = imagenet_class_names();
     let objects = head.top_k(&c, TOP_OBJECTS).map_err(bad)?;
     stages.lap("objects");
@@ -271,6 +274,30 @@ pub fn run(args: Args) -> Result<()> {
         })
         .collect();
     let examples = examples(&world_dir, &runs, held_out, &images, &queries);
+    let image_dirs: Vec<PathBuf> = runs
+        .iter()
+        .map(|r| world_dir.join(&r.name).join("std_cam"))
+        .collect();
+    let mapped: Vec<ViewRun> = frames[..MAPPED_RUNS]
+        .iter()
+        .zip(&image_dirs)
+        .map(|(f, dir)| ViewRun {
+            frames: f,
+            images: Some(dir),
+        })
+        .collect();
+    let viewer = topomap_view::html(&View {
+        title: "demo map",
+        map: &map,
+        source: Path::new("the demo's map"),
+        runs: &mapped,
+        label: "place",
+        model: Some(&model),
+        head: Some(&head),
+        queries: Some(held_out),
+        thumbs: true,
+    })?;
+    stages.lap("viewer");
     let (categories, majority_baseline) = majority(&truth);
     let summary = Summary {
         seed: args.seed,
@@ -306,6 +333,7 @@ pub fn run(args: Args) -> Result<()> {
         examples,
         summary,
         notice,
+        viewer,
     };
     let report_start = Instant::now();
     report::write(&report, &output)?;
@@ -324,28 +352,6 @@ fn share(count: usize, of: usize) -> f64 {
     } else {
         count as f64 / of as f64
     }
-}
-
-/// The true place of every node: the category of the mapping frame nearest to it (a node stands where the
-/// frame that inserted it was taken, so that frame's room is the node's room).
-fn node_truth(map: &Map, mapped: &[Frames]) -> Result<Vec<String>> {
-    let mut truth = Vec::with_capacity(map.len());
-    for j in 0..map.len() {
-        let p = map.node(j).position;
-        let mut best: Option<(f64, &str)> = None;
-        for f in mapped {
-            let labels = f.label_column("place")?;
-            for (k, label) in labels.iter().enumerate() {
-                let q = f.position(k);
-                let d = (p[0] - q[0]).hypot(p[1] - q[1]);
-                if best.is_none_or(|(bd, _)| d < bd) {
-                    best = Some((d, label));
-                }
-            }
-        }
-        truth.push(best.map_or_else(String::new, |(_, l)| l.to_string()));
-    }
-    Ok(truth)
 }
 
 /// TOP-1 and TOP-k accuracy of guessing: over the frames with a node within λ, the chance that k nodes drawn at
