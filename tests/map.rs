@@ -226,6 +226,53 @@ fn plot_writes_svg_and_png_figures() {
             assert_eq!(&bytes[..8], b"\x89PNG\r\n\x1a\n");
         }
     }
+
+    // Nodes coloured by the majority label of the frames they win, in the viewer's colours (the sorted
+    // classes corridor, office take the first two), the legend beside the plot with the run and the classes.
+    let fig = dir.path().join("label.svg");
+    let s = |p: &Path| p.to_str().unwrap().to_string();
+    topomap([
+        "plot",
+        "--map",
+        &s(&map),
+        "-i",
+        &s(&walk),
+        "--color-by",
+        "label",
+        "-o",
+        &s(&fig),
+    ])
+    .ok();
+    let svg = std::fs::read_to_string(&fig).unwrap();
+    for text in ["\nwalk\n", "\ncorridor\n", "\noffice\n"] {
+        assert!(svg.contains(text), "no {text} in the legend");
+    }
+    let fills = |colour: &str| svg.matches(&format!("fill=\"{colour}\"")).count();
+    assert_eq!(
+        fills("#4E79A7") + fills("#F28E2B"),
+        3 + 2,
+        "three nodes and two legend dots"
+    );
+    topomap([
+        "plot",
+        "--map",
+        &s(&map),
+        "--color-by",
+        "place",
+        "-o",
+        &s(&fig),
+    ])
+    .bad_input(&["--color-by place", "--model"]);
+    topomap([
+        "plot",
+        "--map",
+        &s(&map),
+        "--color-by",
+        "label",
+        "-o",
+        &s(&fig),
+    ])
+    .bad_input(&["--color-by label", "--input"]);
 }
 
 /// The paper's Section IV-B on the real COLD positions: each area's mean distance from an input position to

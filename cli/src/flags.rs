@@ -1,4 +1,5 @@
-//! Flags that several commands share: the mapper's parameters and the thread count.
+//! Flags that several commands share: the mapper's parameters, the thread count, and what says what each node
+//! is (runs, label column, place model).
 
 use anyhow::Result;
 use topomap_io::error::bad;
@@ -74,4 +75,66 @@ pub fn set_threads(threads: usize) -> Result<()> {
     // Set before any of our threads starts; candle reads it whenever it splits work.
     std::env::set_var("RAYON_NUM_THREADS", threads.to_string());
     Ok(())
+}
+
+/// What says what each node is, for `view`, `export` and `plot`: runs whose frames the nodes win, the label
+/// column counted over them, and a place model.
+#[derive(Debug, Clone, Default, clap::Args)]
+pub struct NodeArgs {
+    /// Runs whose frames the nodes win (how many, and their majority label); `view` and `plot` also draw
+    /// them. Feature tables, feature files or image datasets: only positions and labels are read, no network
+    /// runs. Repeat for several.
+    #[arg(long = "input", short, value_name = "FILE")]
+    pub inputs: Vec<std::path::PathBuf>,
+    /// The label column whose majority over the frames a node wins is its true class [default: place, when
+    /// the inputs have it].
+    #[arg(long, value_name = "COLUMN")]
+    pub label: Option<String>,
+    /// A place model from `train-places`: every node's predicted place and its probabilities.
+    #[arg(long, value_name = "MODEL")]
+    pub model: Option<std::path::PathBuf>,
+}
+
+/// The label column counted when `--label` is not given.
+const DEFAULT_LABEL: &str = "place";
+
+/// The runs and the place model `NodeArgs` name, read.
+pub struct NodeSources {
+    /// Every `--input`'s frames (positions, labels, image paths for datasets).
+    pub runs: Vec<topomap_io::Frames>,
+    /// The `--model`.
+    pub model: Option<topomap_classifier::PlaceModel>,
+}
+
+impl NodeArgs {
+    /// The files these flags read, to keep an output from replacing one.
+    pub fn files(&self) -> Vec<&std::path::Path> {
+        let inputs = self.inputs.iter().map(std::path::PathBuf::as_path);
+        inputs.chain(self.model.as_deref()).collect()
+    }
+
+    /// The label column to count.
+    pub fn label(&self) -> &str {
+        self.label.as_deref().unwrap_or(DEFAULT_LABEL)
+    }
+
+    /// Reads the inputs (a `--label` given must be in every one) and the model.
+    pub fn read(&self) -> Result<NodeSources> {
+        let runs = self
+            .inputs
+            .iter()
+            .map(|p| topomap_io::dataset::trajectory(p))
+            .collect::<Result<Vec<_>>>()?;
+        if let Some(label) = &self.label {
+            for run in &runs {
+                run.label_column(label)?;
+            }
+        }
+        let model = self
+            .model
+            .as_deref()
+            .map(|m| topomap_classifier::PlaceModel::load(m).map_err(bad))
+            .transpose()?;
+        Ok(NodeSources { runs, model })
+    }
 }

@@ -5,7 +5,7 @@
 
 /// One module per subcommand: its clap arguments and its `run`.
 pub mod commands;
-/// Flags several commands share: the mapper's parameters, the thread count.
+/// Flags several commands share: the mapper's parameters, the thread count, the runs and model of nodes.
 pub mod flags;
 /// The `--input` arguments shared by commands that read frames.
 pub mod inputs;

@@ -139,20 +139,30 @@ impl Browser {
         let mut bytes = serde_json::to_vec(&msg).unwrap();
         bytes.push(0);
         self.to.write_all(&bytes).expect("write to the browser");
+        let reply = self.receive_until(&format!("reply to {method}"), |m| m["id"] == id);
+        if let Some(err) = reply.get("error") {
+            panic!("{method} failed: {err}");
+        }
+        reply["result"].clone()
+    }
+
+    /// Receives messages, keeping them as events, until one is `wanted`, which it returns (and keeps too
+    /// unless it is a reply); fails the test after [`REPLY_TIMEOUT`].
+    fn receive_until(&mut self, what: &str, wanted: impl Fn(&Value) -> bool) -> Value {
         let deadline = Instant::now() + REPLY_TIMEOUT;
         loop {
             let left = deadline.saturating_duration_since(Instant::now());
-            let reply = self
+            let msg = self
                 .from
                 .recv_timeout(left)
-                .unwrap_or_else(|_| panic!("no reply to {method} within {REPLY_TIMEOUT:?}"));
-            if reply["id"] == id {
-                if let Some(err) = reply.get("error") {
-                    panic!("{method} failed: {err}");
-                }
-                return reply["result"].clone();
+                .unwrap_or_else(|_| panic!("no {what} within {REPLY_TIMEOUT:?}"));
+            let found = wanted(&msg);
+            if msg.get("id").is_none() {
+                self.events.push(msg.clone());
             }
-            self.events.push(reply);
+            if found {
+                return msg;
+            }
         }
     }
 
@@ -162,18 +172,7 @@ impl Browser {
         if let Some(e) = self.events.iter().find(|e| seen(e)) {
             return e.clone();
         }
-        let deadline = Instant::now() + REPLY_TIMEOUT;
-        loop {
-            let left = deadline.saturating_duration_since(Instant::now());
-            let e = self
-                .from
-                .recv_timeout(left)
-                .unwrap_or_else(|_| panic!("no {method} within {REPLY_TIMEOUT:?}"));
-            self.events.push(e.clone());
-            if seen(&e) {
-                return e;
-            }
-        }
+        self.receive_until(method, seen)
     }
 
     /// A new tab of `width` × `height` CSS pixels, offline, with console, log and network events kept.

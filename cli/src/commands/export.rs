@@ -2,13 +2,13 @@
 //! ([`topomap_io::graph`]).
 
 use std::io::Write;
-use std::path::{Path, PathBuf};
+use std::path::PathBuf;
 
 use anyhow::Result;
-use topomap_classifier::PlaceModel;
 use topomap_eval::nodes::{self, Wins};
-use topomap_io::error::bad;
-use topomap_io::{bad_input, dataset, graph, mapfile};
+use topomap_io::{bad_input, graph, mapfile};
+
+use crate::flags::{NodeArgs, NodeSources};
 
 /// Print a saved map as JSON, CSV, GraphML or node-link JSON (networkx, Gephi and d3 read the last two).
 ///
@@ -27,16 +27,8 @@ pub struct Args {
     /// With --format csv: also write the edges, one row each (`source,target,length`), to this file.
     #[arg(long, value_name = "FILE")]
     pub edges: Option<PathBuf>,
-    /// Frames whose winners give every node its frames won and majority label (feature tables, feature files,
-    /// image datasets; only positions and labels are read); repeat for several.
-    #[arg(long = "input", short, value_name = "FILE")]
-    pub inputs: Vec<PathBuf>,
-    /// The label column counted over the frames a node wins [default: place, when the inputs have it].
-    #[arg(long, value_name = "COLUMN")]
-    pub label: Option<String>,
-    /// A place model from `train-places`: every node's predicted place.
-    #[arg(long, value_name = "MODEL")]
-    pub model: Option<PathBuf>,
+    #[command(flatten)]
+    pub nodes: NodeArgs,
 }
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
@@ -58,33 +50,14 @@ pub fn run(args: Args) -> Result<()> {
         ));
     }
     if let Some(edges) = &args.edges {
-        let mut sources: Vec<&Path> = args.inputs.iter().map(PathBuf::as_path).collect();
-        sources.extend(
-            [Some(args.map.as_path()), args.model.as_deref()]
-                .into_iter()
-                .flatten(),
-        );
+        let mut sources = args.nodes.files();
+        sources.push(&args.map);
         topomap_io::atomic::check_not_an_input(edges, "--edges", &sources)?;
         topomap_io::atomic::check_writable(edges)?;
     }
     let map = mapfile::load(&args.map)?;
-    let frames = args
-        .inputs
-        .iter()
-        .map(|p| dataset::trajectory(p))
-        .collect::<Result<Vec<_>>>()?;
-    if let Some(label) = &args.label {
-        for f in &frames {
-            f.label_column(label)?;
-        }
-    }
-    let wins = (!frames.is_empty())
-        .then(|| Wins::of(&map, &frames, args.label.as_deref().unwrap_or("place")));
-    let model = args
-        .model
-        .as_deref()
-        .map(|m| PlaceModel::load(m).map_err(bad))
-        .transpose()?;
+    let NodeSources { runs, model } = args.nodes.read()?;
+    let wins = (!runs.is_empty()).then(|| Wins::of(&map, &runs, args.nodes.label()));
     let places = nodes::places(&map, model.as_ref())?;
     let facts = nodes::facts(&map, wins.as_ref(), places.as_deref());
 

@@ -13,9 +13,10 @@ use topomap_eval::nodes::{self, Wins};
 use topomap_mapper::Map;
 
 use topomap_io::atomic::write_bytes_atomic;
-use topomap_io::error::bad;
 use topomap_io::frames::Frames;
-use topomap_io::{bad_input, dataset, mapfile, status};
+use topomap_io::{bad_input, mapfile, status};
+
+use crate::flags::{NodeArgs, NodeSources};
 
 /// Draw a map over the trajectories it was built from (SVG or PNG, by the output's extension).
 ///
@@ -25,9 +26,6 @@ pub struct Args {
     /// The map file.
     #[arg(long, value_name = "MAP")]
     pub map: PathBuf,
-    /// Trajectories to draw under the map (any input `map` reads; only positions are used); repeat for several.
-    #[arg(long = "input", short, value_name = "FILE")]
-    pub inputs: Vec<PathBuf>,
     /// The figure: `.svg` or `.png`.
     #[arg(long, short, value_name = "FILE")]
     pub output: PathBuf,
@@ -38,12 +36,9 @@ pub struct Args {
     /// among the inputs (--label), or not at all; the colours are `topomap view`'s.
     #[arg(long, value_enum, default_value_t = ColorBy::None)]
     pub color_by: ColorBy,
-    /// A place model from `train-places`, for --color-by place.
-    #[arg(long, value_name = "MODEL")]
-    pub model: Option<PathBuf>,
-    /// The label column of --color-by label.
-    #[arg(long, value_name = "COLUMN", default_value = "place")]
-    pub label: String,
+    /// The trajectories to draw (only positions and labels are used), the label and the model.
+    #[command(flatten)]
+    pub nodes: NodeArgs,
 }
 
 /// What colours the nodes.
@@ -70,17 +65,16 @@ pub fn run(args: Args) -> Result<()> {
             WIDTHS.end()
         ));
     }
-    let mut sources: Vec<&std::path::Path> = args.inputs.iter().map(|p| p.as_path()).collect();
+    let mut sources = args.nodes.files();
     sources.push(&args.map);
     topomap_io::atomic::check_not_an_input(&args.output, "--output", &sources)?;
     topomap_io::atomic::check_writable(&args.output)?;
     let map = mapfile::load(&args.map)?;
-    let trajectories = args
-        .inputs
-        .iter()
-        .map(|p| dataset::trajectory(p))
-        .collect::<Result<Vec<_>>>()?;
-    let (node_colours, classes) = node_colours(&args, &map, &trajectories)?;
+    let NodeSources {
+        runs: trajectories,
+        model,
+    } = args.nodes.read()?;
+    let (node_colours, classes) = node_colours(&args, &map, &trajectories, model.as_ref())?;
     let figure = Figure {
         map: &map,
         trajectories: &trajectories,
@@ -97,7 +91,9 @@ fn node_colours(
     args: &Args,
     map: &Map,
     trajectories: &[Frames],
+    model: Option<&PlaceModel>,
 ) -> Result<(Vec<RGBColor>, Vec<(String, RGBColor)>)> {
+    let label = args.nodes.label();
     let classes_of = |names: Vec<Option<String>>, all: Vec<String>| {
         let colour_of = |name: &str| {
             class_colour(
@@ -120,15 +116,14 @@ fn node_colours(
     match args.color_by {
         ColorBy::None => Ok((vec![BLACK; map.len()], Vec::new())),
         ColorBy::Place => {
-            let Some(path) = &args.model else {
+            let Some(model) = model else {
                 return Err(bad_input!(
                     "--color-by place needs --model (a place model from `train-places`)"
                 ));
             };
-            let model = PlaceModel::load(path).map_err(bad)?;
-            let wins = labelled_wins(map, trajectories, &args.label);
-            let places = nodes::places(map, Some(&model))?.expect("a model");
-            let all = nodes::class_list(wins.as_ref(), Some(&model));
+            let wins = labelled_wins(map, trajectories, label);
+            let places = nodes::places(map, Some(model))?.expect("a model");
+            let all = nodes::class_list(wins.as_ref(), Some(model));
             Ok(classes_of(
                 places.into_iter().map(|p| Some(p.class)).collect(),
                 all,
@@ -141,9 +136,9 @@ fn node_colours(
                 ));
             }
             for t in trajectories {
-                t.label_column(&args.label)?;
+                t.label_column(label)?;
             }
-            let wins = Wins::of(map, trajectories, &args.label);
+            let wins = Wins::of(map, trajectories, label);
             let names = wins
                 .truth()
                 .into_iter()
@@ -327,15 +322,21 @@ fn draw<DB: DrawingBackend>(
                 .map(|(a, b)| PathElement::new(vec![at(a), at(b)], BLACK.stroke_width(1))),
         )
         .map_err(err)?;
-    let radius = if figure.classes.is_empty() { 3 } else { 4 };
-    chart
-        .draw_series((0..map.len()).flat_map(|j| {
-            [
-                Circle::new(at(j), radius, figure.node_colours[j].filled()),
-                Circle::new(at(j), radius, BLACK.stroke_width(1)),
-            ]
-        }))
-        .map_err(err)?;
+    if figure.classes.is_empty() {
+        chart
+            .draw_series((0..map.len()).map(|j| Circle::new(at(j), 3, BLACK.filled())))
+            .map_err(err)?;
+    } else {
+        // Coloured nodes get a black ring, so that pale classes stand out from the white.
+        chart
+            .draw_series((0..map.len()).flat_map(|j| {
+                [
+                    Circle::new(at(j), 4, figure.node_colours[j].filled()),
+                    Circle::new(at(j), 4, BLACK.stroke_width(1)),
+                ]
+            }))
+            .map_err(err)?;
+    }
     draw_legend(&legend, figure).map_err(err)?;
     root.present().map_err(err)?;
     Ok(())
@@ -348,30 +349,27 @@ fn draw_legend<DB: DrawingBackend>(
 ) -> Result<(), DrawingAreaErrorKind<DB::ErrorType>> {
     let font = ("sans-serif", LEGEND_FONT).into_font();
     let line = LEGEND_FONT as i32 + 7;
+    let text = |name: &str, y: i32| {
+        Text::new(
+            name.to_string(),
+            (30, y - LEGEND_FONT as i32 / 2 - 1),
+            font.clone(),
+        )
+    };
     let mut y = 20;
     for (i, t) in figure.trajectories.iter().enumerate() {
         area.draw(&PathElement::new(
             vec![(4, y), (24, y)],
             colour(i).stroke_width(2),
         ))?;
-        area.draw(&Text::new(
-            t.name(),
-            (30, y - LEGEND_FONT as i32 / 2 - 1),
-            font.clone(),
-        ))?;
+        area.draw(&text(&t.name(), y))?;
         y += line;
     }
-    if !figure.classes.is_empty() {
-        y += line / 2;
-    }
+    y += line / 2;
     for (name, c) in &figure.classes {
         area.draw(&Circle::new((14, y), 5, c.filled()))?;
         area.draw(&Circle::new((14, y), 5, BLACK.stroke_width(1)))?;
-        area.draw(&Text::new(
-            name.clone(),
-            (30, y - LEGEND_FONT as i32 / 2 - 1),
-            font.clone(),
-        ))?;
+        area.draw(&text(name, y))?;
         y += line;
     }
     Ok(())

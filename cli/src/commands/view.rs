@@ -3,11 +3,10 @@
 use std::path::{Path, PathBuf};
 
 use anyhow::Result;
-use topomap_classifier::PlaceModel;
-use topomap_io::error::bad;
 use topomap_io::{dataset, mapfile, status};
 use topomap_view::{Run, View};
 
+use crate::flags::{NodeArgs, NodeSources};
 use crate::inputs::{self, InputArgs};
 
 /// Write a map as one self-contained HTML page to explore in a browser, offline.
@@ -25,17 +24,8 @@ pub struct Args {
     /// The map file.
     #[arg(long, value_name = "MAP")]
     pub map: PathBuf,
-    /// Runs to draw and whose frames the nodes win (feature tables, feature files, image datasets; no
-    /// network is run for these); repeat for several.
-    #[arg(long = "input", short, value_name = "FILE")]
-    pub inputs: Vec<PathBuf>,
-    /// A place model from `train-places`: every node's predicted place and its probabilities.
-    #[arg(long, value_name = "MODEL")]
-    pub model: Option<PathBuf>,
-    /// The label column whose majority over the frames a node wins is its true class [default: place, when
-    /// the inputs have it].
-    #[arg(long, value_name = "COLUMN")]
-    pub label: Option<String>,
+    #[command(flatten)]
+    pub nodes: NodeArgs,
     /// Frames to localize on the map, listed in the page (a feature table, a feature file, or an image
     /// dataset with --weights).
     #[arg(long, value_name = "FILE")]
@@ -50,38 +40,20 @@ pub struct Args {
     pub sources: InputArgs,
 }
 
-/// The label column counted when `--label` is not given.
-const DEFAULT_LABEL: &str = "place";
-
 pub fn run(args: Args) -> Result<()> {
-    let mut sources: Vec<&Path> = args.inputs.iter().map(PathBuf::as_path).collect();
+    let mut sources = args.nodes.files();
     sources.extend(
-        [
-            Some(args.map.as_path()),
-            args.model.as_deref(),
-            args.localize.as_deref(),
-        ]
-        .into_iter()
-        .flatten(),
+        [Some(args.map.as_path()), args.localize.as_deref()]
+            .into_iter()
+            .flatten(),
     );
     topomap_io::atomic::check_not_an_input(&args.output, "--output", &sources)?;
     topomap_io::atomic::check_writable(&args.output)?;
     let map = mapfile::load(&args.map)?;
-    let frames = args
-        .inputs
-        .iter()
-        .map(|p| dataset::trajectory(p))
-        .collect::<Result<Vec<_>>>()?;
-    if let Some(label) = &args.label {
-        for f in &frames {
-            f.label_column(label)?;
-        }
-    }
-    let model = args
-        .model
-        .as_deref()
-        .map(|m| PlaceModel::load(m).map_err(bad))
-        .transpose()?;
+    let NodeSources {
+        runs: frames,
+        model,
+    } = args.nodes.read()?;
     let head = args
         .sources
         .weights
@@ -95,7 +67,7 @@ pub fn run(args: Args) -> Result<()> {
     // Image datasets name their images by full path: they can be opened for thumbnails.
     let runs: Vec<Run> = frames
         .iter()
-        .zip(&args.inputs)
+        .zip(&args.nodes.inputs)
         .map(|(f, path)| Run {
             frames: f,
             images: dataset::is_dataset(path).then_some(Path::new("")),
@@ -110,7 +82,7 @@ pub fn run(args: Args) -> Result<()> {
         map: &map,
         source: &args.map,
         runs: &runs,
-        label: args.label.as_deref().unwrap_or(DEFAULT_LABEL),
+        label: args.nodes.label(),
         model: model.as_ref(),
         head: head.as_ref(),
         queries: queries.as_ref(),
