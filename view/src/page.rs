@@ -221,12 +221,7 @@ fn gather<'a>(view: &View<'a>) -> Result<Data<'a>> {
     };
 
     let labelled = wins.as_ref().filter(|w| w.label.is_some());
-    let truth = labelled.map(|w| {
-        w.truth()
-            .into_iter()
-            .map(|t| t.map(|name| index(name)))
-            .collect()
-    });
+    let truth = labelled.map(|w| w.truth().into_iter().map(|t| t.map(index)).collect());
     let counts = labelled.map(|w| {
         w.counts
             .iter()

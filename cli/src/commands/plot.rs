@@ -86,13 +86,16 @@ pub fn run(args: Args) -> Result<()> {
     Ok(())
 }
 
+/// The classes node colours stand for and their colours, in legend order.
+type Legend = Vec<(String, RGBColor)>;
+
 /// Every node's colour and the legend of classes, by `--color-by`, in `topomap view`'s colours.
 fn node_colours(
     args: &Args,
     map: &Map,
     trajectories: &[Frames],
     model: Option<&PlaceModel>,
-) -> Result<(Vec<RGBColor>, Vec<(String, RGBColor)>)> {
+) -> Result<(Vec<RGBColor>, Legend)> {
     let label = args.nodes.label();
     let classes_of = |names: Vec<Option<String>>, all: Vec<String>| {
         let colour_of = |name: &str| {
@@ -163,7 +166,7 @@ pub struct Figure<'a> {
     /// Every node's fill.
     pub node_colours: Vec<RGBColor>,
     /// The classes the node colours stand for, in legend order.
-    pub classes: Vec<(String, RGBColor)>,
+    pub classes: Legend,
 }
 
 /// Legend text size, and the width one character takes at that size (DejaVu Sans averages under 0.6 em).
