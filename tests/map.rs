@@ -47,13 +47,13 @@ fn map_then_export_has_exactly_the_documented_keys() {
         .keys()
         .map(String::as_str)
         .collect();
-    assert_eq!(node_keys, ["c", "delta", "id", "position"]);
+    assert_eq!(node_keys, ["c", "delta", "node", "position"]);
     assert_eq!(json["edges"], serde_json::json!([[0, 1], [1, 2]]));
     assert_eq!(nodes[2]["position"], serde_json::json!([2.0, 0.0]));
     let csv = topomap(["export", "--map", out.to_str().unwrap(), "--format", "csv"]).ok();
     let mut lines = csv.lines();
     // The map records the table's feature columns, and the CSV names its columns after them.
-    assert_eq!(lines.next(), Some("id,x,y,c_f0,c_f1,delta_f0,delta_f1"));
+    assert_eq!(lines.next(), Some("node,x,y,c_f0,c_f1,delta_f0,delta_f1"));
     assert_eq!(lines.count(), 3);
 }
 
@@ -227,6 +227,53 @@ fn plot_writes_svg_and_png_figures() {
             assert_eq!(&bytes[..8], b"\x89PNG\r\n\x1a\n");
         }
     }
+
+    // Nodes coloured by the majority label of the frames they win, in the viewer's colours (the sorted
+    // classes corridor, office take the first two), the legend beside the plot with the run and the classes.
+    let fig = dir.path().join("label.svg");
+    let s = |p: &Path| p.to_str().unwrap().to_string();
+    topomap([
+        "plot",
+        "--map",
+        &s(&map),
+        "-i",
+        &s(&walk),
+        "--color-by",
+        "label",
+        "-o",
+        &s(&fig),
+    ])
+    .ok();
+    let svg = std::fs::read_to_string(&fig).unwrap();
+    for text in ["\nwalk\n", "\ncorridor\n", "\noffice\n"] {
+        assert!(svg.contains(text), "no {text} in the legend");
+    }
+    let fills = |colour: &str| svg.matches(&format!("fill=\"{colour}\"")).count();
+    assert_eq!(
+        fills("#4E79A7") + fills("#F28E2B"),
+        3 + 2,
+        "three nodes and two legend dots"
+    );
+    topomap([
+        "plot",
+        "--map",
+        &s(&map),
+        "--color-by",
+        "place",
+        "-o",
+        &s(&fig),
+    ])
+    .bad_input(&["--color-by place", "--model"]);
+    topomap([
+        "plot",
+        "--map",
+        &s(&map),
+        "--color-by",
+        "label",
+        "-o",
+        &s(&fig),
+    ])
+    .bad_input(&["--color-by label", "--input"]);
 }
 
 /// The paper's Section IV-B on the real COLD positions: each area's mean distance from an input position to
@@ -301,7 +348,7 @@ fn localize_finds_the_node_of_each_frame() {
     assert_eq!(json["accuracy"]["top1"], 1.0);
     assert_eq!(json["accuracy"]["evaluated"], 30);
     assert_eq!(
-        json["queries"][25]["top"][0][0], 2,
+        json["queries"][25]["top"][0]["node"], 2,
         "frame 25 was taken at the third node"
     );
     let text = topomap(["localize", "--map", &s(&map), "-i", &s(&frames)]).ok();

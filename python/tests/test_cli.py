@@ -48,7 +48,7 @@ def test_cold_map_is_the_file_topomap_map_writes(topomap_bin, cold, tmp_path):
     assert loaded.provenance == m.provenance
     assert json.loads(m.provenance)["columns"][:2] == topomap.read_features(tables[0])["feature_names"][:2]
     exported = json.loads(topomap_bin("export", "--map", tmp_path / "cli.map", "--format", "json"))
-    assert [n["id"] for n in exported["nodes"]] == list(range(len(m)))
+    assert [n["node"] for n in exported["nodes"]] == list(range(len(m)))
     assert np.array_equal(np.array([n["position"] for n in exported["nodes"]]), m.positions)
     assert np.array_equal(np.array([n["c"] for n in exported["nodes"]], dtype=np.float32), m.c)
     assert np.array_equal(np.array(exported["edges"]), m.edges)
@@ -60,8 +60,8 @@ def localize_both(topomap_bin, map_path, queries_table, top, slope):
     )
     m = topomap.Map.load(map_path)
     ids, scores = m.localize(topomap.read_features(queries_table)["features"], top=top, slope=slope)
-    want_ids = np.array([[j for j, _ in q["top"]] for q in out["queries"]])
-    want_scores = np.array([[a for _, a in q["top"]] for q in out["queries"]], dtype=np.float32)
+    want_ids = np.array([[t["node"] for t in q["top"]] for q in out["queries"]])
+    want_scores = np.array([[t["activation"] for t in q["top"]] for q in out["queries"]], dtype=np.float32)
     assert np.array_equal(ids, want_ids)
     assert np.array_equal(scores, want_scores)
 
@@ -109,13 +109,13 @@ def test_place_model_is_the_file_topomap_train_places_writes(topomap_bin, synthe
 
     out = json.loads(topomap_bin("classify", "--input", synthetic_table, "--model", tmp_path / "cli.model", "--json"))
     assert pm.classes == out["classes"] == ["corridor", "office"]
-    assert pm.predict(f["features"]) == [r["class"] for r in out["results"]]
-    want = np.array([r["probabilities"] for r in out["results"]], dtype=np.float32)
+    assert pm.predict(f["features"]) == [r["class"] for r in out["frames"]]
+    want = np.array([r["probabilities"] for r in out["frames"]], dtype=np.float32)
     assert np.array_equal(pm.predict_proba(f["features"]), want)
     # A map's nodes, as `topomap classify --map`.
     topomap_bin("map", "-i", synthetic_table, "-o", tmp_path / "walk.map")
     out = json.loads(topomap_bin("classify", "--map", tmp_path / "walk.map", "--model", tmp_path / "cli.model", "--json"))
-    assert pm.predict(topomap.Map.load(tmp_path / "walk.map").c) == [r["class"] for r in out["results"]]
+    assert pm.predict(topomap.Map.load(tmp_path / "walk.map").c) == [r["class"] for r in out["nodes"]]
 
 
 def cli_defaults(topomap_bin, command):
