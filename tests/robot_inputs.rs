@@ -304,3 +304,46 @@ fn a_csv_with_an_image_column_and_a_yaw_is_a_manifest() {
     ])
     .bad_input(&["stray.csv", "unknown column `heading`"]);
 }
+
+/// `plot`, `export` and `view` read a bag's and a KITTI sequence's trajectories with no network and no image
+/// decoded: the frames a node wins are the bag's frames with a pose, as `map` counts them.
+#[test]
+fn plot_export_and_view_read_robot_trajectories() {
+    let dir = tempdir();
+    let d = dir.path();
+    let bag = s(&fixtures().join("ros1.bag"));
+    let topics = ["--image-topic", "/camera/rgb", "--pose-topic", "/odom"];
+    let map = s(&d.join("bag.map"));
+    let w = weights();
+    let mut args = vec!["map", "-i", &bag, "--weights", &w, "-o", &map];
+    args.extend(topics);
+    let run = topomap(args);
+    assert!(run.stderr.contains("8 frames -> "), "{}", run.stderr);
+
+    let png = s(&d.join("bag.png"));
+    let mut args = vec!["plot", "--map", &map, "--input", &bag, "-o", &png];
+    args.extend(topics);
+    topomap(args).ok();
+    assert!(std::fs::metadata(&png).unwrap().len() > 1000);
+
+    let mut args = vec!["export", "--map", &map, "--format", "csv", "--input", &bag];
+    args.extend(topics);
+    let csv = topomap(args).ok();
+    let header: Vec<&str> = csv.lines().next().unwrap().split(',').collect();
+    let col = header.iter().position(|&c| c == "frames").expect("a frames column");
+    let won: usize = csv
+        .lines()
+        .skip(1)
+        .map(|l| l.split(',').nth(col).unwrap().parse::<usize>().unwrap())
+        .sum();
+    assert!(won > 0 && won <= 8, "{won} frames won");
+
+    let html = s(&d.join("bag.html"));
+    let mut args = vec!["view", "--map", &map, "--input", &bag, "-o", &html];
+    args.extend(topics);
+    topomap(args).ok();
+    assert!(!std::fs::read_to_string(&html).unwrap().contains("data:image/jpeg"), "no thumbnails of messages");
+
+    let kitti = s(&fixtures().join("kitti"));
+    topomap(["plot", "--map", &map, "--input", &kitti, "-o", &png]).ok();
+}

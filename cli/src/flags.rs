@@ -82,8 +82,8 @@ pub fn set_threads(threads: usize) -> Result<()> {
 #[derive(Debug, Clone, Default, clap::Args)]
 pub struct NodeArgs {
     /// Runs whose frames the nodes win (how many, and their majority label); `view` and `plot` also draw
-    /// them. Feature tables, feature files or image datasets: only positions and labels are read, no network
-    /// runs. Repeat for several.
+    /// them. Feature tables, feature files, image datasets or robot data: only positions and labels are read,
+    /// no network runs (a bag's images are not even decoded). Repeat for several.
     #[arg(long = "input", short, value_name = "FILE")]
     pub inputs: Vec<std::path::PathBuf>,
     /// The label column whose majority over the frames a node wins is its true class [default: place, when
@@ -118,12 +118,14 @@ impl NodeArgs {
         self.label.as_deref().unwrap_or(DEFAULT_LABEL)
     }
 
-    /// Reads the inputs (a `--label` given must be in every one) and the model.
-    pub fn read(&self) -> Result<NodeSources> {
+    /// Reads the inputs (robot data as `robot` says; a `--label` given must be in every one) and the model.
+    pub fn read(&self, robot: &crate::inputs::RobotArgs) -> Result<NodeSources> {
+        let opts = robot.robot_options(false)?;
+        let dims = robot.dims.map(usize::from);
         let runs = self
             .inputs
             .iter()
-            .map(|p| topomap_io::dataset::trajectory(p))
+            .map(|p| topomap_io::dataset::trajectory_with(p, &opts, dims))
             .collect::<Result<Vec<_>>>()?;
         if let Some(label) = &self.label {
             for run in &runs {

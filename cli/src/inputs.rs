@@ -34,28 +34,8 @@ pub struct InputArgs {
     /// fast path; same features within float rounding, several times slower.
     #[arg(long)]
     pub reference_cnn: bool,
-    /// The image topic of a bag [default: its one topic of an image type].
-    #[arg(long, value_name = "TOPIC")]
-    pub image_topic: Option<String>,
-    /// The pose topic of a bag, or `/tf` for the transforms [default: its one topic of a pose type
-    /// (Odometry, PoseStamped, PoseWithCovarianceStamped), else /tf if it has it].
-    #[arg(long, value_name = "TOPIC")]
-    pub pose_topic: Option<String>,
-    /// With /tf: the robot's pose is that of frame CHILD in frame PARENT.
-    #[arg(long, value_name = "PARENT,CHILD", default_value = "odom,base_link")]
-    pub pose_frames: String,
-    /// Skip images whose two bracketing pose samples are more than this many seconds apart.
-    #[arg(long, value_name = "SECONDS", default_value_t = 0.5)]
-    pub max_pose_gap: f64,
-    /// A TUM trajectory file (`t tx ty tz qx qy qz qw` lines; KITTI poses for a KITTI sequence) placing the
-    /// images of a folder of timestamp-named images, of a manifest with a `t` column and no `x`, `y`, or
-    /// replacing a dataset's own (groundtruth.txt, poses.txt).
-    #[arg(long, value_name = "FILE")]
-    pub trajectory: Option<PathBuf>,
-    /// Position dimensions: 2 for (x, y), 3 for (x, y, z) [default: 2; a manifest with x, y columns: 3 if it
-    /// has a `z` column].
-    #[arg(long, value_name = "2|3", value_parser = clap::value_parser!(u8).range(2..=3))]
-    pub dims: Option<u8>,
+    #[command(flatten)]
+    pub robot: RobotArgs,
 }
 
 impl InputArgs {
@@ -86,14 +66,58 @@ impl InputArgs {
     }
 }
 
+/// Flags of every command that reads robot data: which topics, how images are placed on the poses.
+#[derive(Debug, Clone, clap::Args)]
+pub struct RobotArgs {
+    /// The image topic of a bag [default: its one topic of an image type].
+    #[arg(long, value_name = "TOPIC")]
+    pub image_topic: Option<String>,
+    /// The pose topic of a bag, or `/tf` for the transforms [default: its one topic of a pose type
+    /// (Odometry, PoseStamped, PoseWithCovarianceStamped), else /tf if it has it].
+    #[arg(long, value_name = "TOPIC")]
+    pub pose_topic: Option<String>,
+    /// With /tf: the robot's pose is that of frame CHILD in frame PARENT.
+    #[arg(long, value_name = "PARENT,CHILD", default_value = "odom,base_link")]
+    pub pose_frames: String,
+    /// Skip images whose two bracketing pose samples are more than this many seconds apart.
+    #[arg(long, value_name = "SECONDS", default_value_t = 0.5)]
+    pub max_pose_gap: f64,
+    /// A TUM trajectory file (`t tx ty tz qx qy qz qw` lines; KITTI poses for a KITTI sequence) placing the
+    /// images of a folder of timestamp-named images, of a manifest with a `t` column and no `x`, `y`, or
+    /// replacing a dataset's own (groundtruth.txt, poses.txt).
+    #[arg(long, value_name = "FILE")]
+    pub trajectory: Option<PathBuf>,
+    /// Position dimensions: 2 for (x, y), 3 for (x, y, z) [default: 2; a manifest with x, y columns: 3 if it
+    /// has a `z` column].
+    #[arg(long, value_name = "2|3", value_parser = clap::value_parser!(u8).range(2..=3))]
+    pub dims: Option<u8>,
+}
+
 impl InputArgs {
+    /// What `path` is, given these flags.
+    pub fn kind(&self, path: &Path) -> Result<InputKind> {
+        self.robot.kind(path)
+    }
+
+    /// The robot readers' options from the flags.
+    pub fn robot_options(&self) -> Result<robot::Options> {
+        self.robot.robot_options(self.skip_bad)
+    }
+
+    /// How to read an image dataset (a manifest placed on `--trajectory`, `--dims`).
+    pub fn read_options(&self) -> Result<ReadOptions> {
+        self.robot.read_options()
+    }
+}
+
+impl RobotArgs {
     /// What `path` is, given these flags.
     pub fn kind(&self, path: &Path) -> Result<InputKind> {
         dataset::detect(path, self.trajectory.is_some())
     }
 
-    /// The robot readers' options from the flags.
-    pub fn robot_options(&self) -> Result<robot::Options> {
+    /// The robot readers' options from the flags; bad messages are skipped and counted with `skip_bad`.
+    pub fn robot_options(&self, skip_bad: bool) -> Result<robot::Options> {
         if !(self.max_pose_gap.is_finite() && self.max_pose_gap > 0.0) {
             return Err(bad_input!(
                 "--max-pose-gap must be a positive number of seconds, not {}",
@@ -121,14 +145,14 @@ impl InputArgs {
             pose_topic: self.pose_topic.clone(),
             tf_frames: frames,
             max_pose_gap: self.max_pose_gap,
-            skip_bad: self.skip_bad,
+            skip_bad,
             trajectory: self.trajectory.clone(),
         })
     }
 
     /// How to read an image dataset (a manifest placed on `--trajectory`, `--dims`).
     pub fn read_options(&self) -> Result<ReadOptions> {
-        let robot = self.robot_options()?;
+        let robot = self.robot_options(false)?;
         Ok(ReadOptions {
             trajectory: robot.trajectory,
             max_pose_gap: robot.max_pose_gap,
@@ -178,7 +202,7 @@ pub fn open_all<'a>(paths: &[PathBuf], args: &InputArgs, net: &'a Network) -> Re
             match data {
                 Some(data) => Ok(Source::dataset(net, data, opts)),
                 None => {
-                    let dims = args.dims.map_or(2, usize::from);
+                    let dims = args.robot.dims.map_or(2, usize::from);
                     Source::robot(net, path, &robot_opts, opts, dims)
                 }
             }

@@ -268,11 +268,25 @@ pub fn read_with(path: &Path, opts: &ReadOptions) -> Result<Dataset> {
 /// feature file as read, an image dataset with no features (`feature_dims` 0) and its image files as paths
 /// (so that they can be opened). What `plot` and `view` draw trajectories from.
 pub fn trajectory(path: &Path) -> Result<Frames> {
-    match detect(path, false)? {
+    trajectory_with(path, &crate::robot::Options::default(), None)
+}
+
+/// [`trajectory`] of any input, robot data included: a bag's or posed folder's frames placed on their poses
+/// by `robot` (as [`crate::source::Source::robot`] places them, positions of `dims` coordinates (default 2),
+/// stamps and yaws as the columns `t` and `yaw`), its images left undecoded; image files are named by their
+/// paths. A manifest is placed on `robot.trajectory` when it has no positions of its own.
+pub fn trajectory_with(path: &Path, robot: &crate::robot::Options, dims: Option<usize>) -> Result<Frames> {
+    match detect(path, robot.trajectory.is_some())? {
         InputKind::FeatureFile => crate::features::load(path),
         InputKind::FeatureTable => crate::frames::read_table(path),
+        kind if kind.is_robot() => robot_trajectory(path, robot, dims.unwrap_or(2)),
         _ => {
-            let data = read(path)?;
+            let opts = ReadOptions {
+                trajectory: robot.trajectory.clone(),
+                max_pose_gap: robot.max_pose_gap,
+                dims,
+            };
+            let data = read_with(path, &opts)?;
             Ok(Frames {
                 source: data.source,
                 position_dims: data.position_dims,
@@ -290,6 +304,40 @@ pub fn trajectory(path: &Path) -> Result<Frames> {
             })
         }
     }
+}
+
+fn robot_trajectory(path: &Path, opts: &crate::robot::Options, dims: usize) -> Result<Frames> {
+    use crate::robot::{self, FrameImage};
+    use crate::features::robot_error;
+    if !(2..=3).contains(&dims) {
+        return Err(bad_input!("--dims must be 2 or 3, not {dims}"));
+    }
+    let stream = robot::open(path, opts).map_err(robot_error)?.without_images();
+    let (mut positions, mut images, mut stamps, mut yaws) = (vec![], vec![], vec![], vec![]);
+    for frame in stream {
+        let frame = frame.map_err(robot_error)?;
+        positions.extend_from_slice(&frame.position[..dims]);
+        images.push(match &frame.image {
+            FrameImage::File(file) => file.display().to_string(),
+            _ => frame.name.clone(),
+        });
+        stamps.push(frame.stamp.to_string());
+        yaws.push(frame.yaw.to_string());
+    }
+    if images.is_empty() {
+        return Err(bad_input!("{}: no frame has a pose", path.display()));
+    }
+    Ok(Frames {
+        source: path.to_path_buf(),
+        position_dims: dims,
+        positions,
+        feature_dims: 0,
+        features: Vec::new(),
+        feature_names: Vec::new(),
+        labels: BTreeMap::from([("t".to_string(), stamps), ("yaw".to_string(), yaws)]),
+        images,
+        provenance: None,
+    })
 }
 
 /// Parses a COLD image name `t<time>_x<m>_y<m>_a<rad>.jpeg` into (time, x, y, heading).

@@ -406,18 +406,19 @@ fn robot_chunk(
                     .iter()
                     .map(|f| match &f.image {
                         FrameImage::Decoded(img) => img,
-                        FrameImage::File(_) => unreachable!("runs are of one kind"),
+                        _ => unreachable!("runs are of one kind"),
                     })
                     .collect();
                 let features = features_of_decoded(net, &images, share).map_err(bad)?;
                 (features, (0..run.len()).collect())
             }
+            FrameImage::NotRead => unreachable!("a source reads its stream with images"),
             FrameImage::File(_) => {
                 let files: Vec<PathBuf> = run
                     .iter()
                     .map(|f| match &f.image {
                         FrameImage::File(file) => file.clone(),
-                        FrameImage::Decoded(_) => unreachable!("runs are of one kind"),
+                        _ => unreachable!("runs are of one kind"),
                     })
                     .collect();
                 let done = net.extract_files(&files, opts, &|_| {}).map_err(bad)?;

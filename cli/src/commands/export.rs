@@ -29,6 +29,8 @@ pub struct Args {
     pub edges: Option<PathBuf>,
     #[command(flatten)]
     pub nodes: NodeArgs,
+    #[command(flatten)]
+    pub robot: crate::inputs::RobotArgs,
 }
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
@@ -58,7 +60,7 @@ pub fn run(args: Args) -> Result<()> {
     }
     let (map, extras) = mapfile::load_with(&args.map)?;
     let feature_names = extras.provenance.map(|p| p.columns).unwrap_or_default();
-    let NodeSources { runs, model } = args.nodes.read()?;
+    let NodeSources { runs, model } = args.nodes.read(&args.robot)?;
     let wins = (!runs.is_empty()).then(|| Wins::of(&map, &runs, args.nodes.label()));
     let places = nodes::places(&map, model.as_ref())?;
     let facts = nodes::facts(&map, wins.as_ref(), places.as_deref());

@@ -50,7 +50,7 @@ pub fn run(args: Args) -> Result<()> {
     }
     let mut inputs: Vec<&Path> = vec![&args.input];
     inputs.extend(args.inputs.weights.as_deref());
-    inputs.extend(args.inputs.trajectory.as_deref());
+    inputs.extend(args.inputs.robot.trajectory.as_deref());
     topomap_io::atomic::check_not_an_input(&args.output, "--output", &inputs)?;
     topomap_io::atomic::check_writable(&args.output)?;
     let resumed = match &args.resume {

@@ -39,6 +39,8 @@ pub struct Args {
     /// The trajectories to draw (only positions and labels are used), the label and the model.
     #[command(flatten)]
     pub nodes: NodeArgs,
+    #[command(flatten)]
+    pub robot: crate::inputs::RobotArgs,
 }
 
 /// What colours the nodes.
@@ -73,7 +75,7 @@ pub fn run(args: Args) -> Result<()> {
     let NodeSources {
         runs: trajectories,
         model,
-    } = args.nodes.read()?;
+    } = args.nodes.read(&args.robot)?;
     let (node_colours, classes) = node_colours(&args, &map, &trajectories, model.as_ref())?;
     let figure = Figure {
         map: &map,

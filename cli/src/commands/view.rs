@@ -3,7 +3,8 @@
 use std::path::{Path, PathBuf};
 
 use anyhow::Result;
-use topomap_io::{dataset, mapfile, status};
+use topomap_io::dataset::InputKind;
+use topomap_io::{mapfile, status};
 use topomap_view::{Run, View};
 
 use crate::flags::{NodeArgs, NodeSources};
@@ -53,7 +54,7 @@ pub fn run(args: Args) -> Result<()> {
     let NodeSources {
         runs: frames,
         model,
-    } = args.nodes.read()?;
+    } = args.nodes.read(&args.sources.robot)?;
     let head = args
         .sources
         .weights
@@ -64,13 +65,18 @@ pub fn run(args: Args) -> Result<()> {
         Some(path) => Some(inputs::load_all(std::slice::from_ref(path), &args.sources)?.remove(0)),
         None => None,
     };
-    // Image datasets name their images by full path: they can be opened for thumbnails.
+    // Image datasets and posed image folders name their images by full path: they can be opened for
+    // thumbnails (a bag's images are messages, which its trajectory does not keep).
     let runs: Vec<Run> = frames
         .iter()
         .zip(&args.nodes.inputs)
         .map(|(f, path)| Run {
             frames: f,
-            images: dataset::is_dataset(path).then_some(Path::new("")),
+            images: args
+                .sources
+                .kind(path)
+                .is_ok_and(|k| k.has_images() && !matches!(k, InputKind::Ros1Bag | InputKind::Ros2Bag))
+                .then_some(Path::new("")),
         })
         .collect();
     let title = args.map.file_name().map_or_else(

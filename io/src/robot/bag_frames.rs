@@ -79,6 +79,8 @@ pub(super) struct BagFrames {
     pub(super) skipped_poses: u64,
     /// The image topic's message count.
     pub(super) items: u64,
+    /// Whether images are decoded (else they come as `FrameImage::NotRead`).
+    pub(super) decode: bool,
 }
 
 impl BagFrames {
@@ -111,6 +113,7 @@ impl BagFrames {
             done: false,
             skipped_poses: skipped.bad,
             items,
+            decode: true,
         })
     }
 }
@@ -148,9 +151,9 @@ impl BagFrames {
                     skipped.count(reason);
                     continue;
                 }
-                Ok((_, Ok(pose))) => {
-                    msgs::decode_image(self.kind, &m.data, m.wire).map(|d| (d, pose))
-                }
+                Ok((stamp, Ok(pose))) if !self.decode => Ok(((stamp, None), pose)),
+                Ok((_, Ok(pose))) => msgs::decode_image(self.kind, &m.data, m.wire)
+                    .map(|(stamp, img)| ((stamp, Some(img)), pose)),
                 Err(e) => Err(e),
             };
             match decoded {
@@ -161,7 +164,7 @@ impl BagFrames {
                         yaw,
                         name: format!("{}#{index}", self.topic),
                         item: index,
-                        image: FrameImage::Decoded(img),
+                        image: img.map_or(FrameImage::NotRead, FrameImage::Decoded),
                     }))
                 }
                 Err(_) if self.skip_bad => skipped.bad += 1,

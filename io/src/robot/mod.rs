@@ -84,6 +84,8 @@ pub enum FrameImage {
     Decoded(RgbImage),
     /// An image file of a dataset.
     File(PathBuf),
+    /// A bag's image, left undecoded: the stream was asked for poses only ([`Frames::without_images`]).
+    NotRead,
 }
 
 /// A camera image with the robot's pose at its stamp.
@@ -363,6 +365,15 @@ impl Frames {
                 Ok(())
             }
         }
+    }
+
+    /// The same stream without decoding a bag's images (they come as [`FrameImage::NotRead`]): for what
+    /// needs only where and when each frame was taken. Images that would not decode are then not found out.
+    pub fn without_images(mut self) -> Frames {
+        if let Inner::Bag(b) = &mut self.inner {
+            b.decode = false;
+        }
+        self
     }
 
     /// The trajectory the images are placed on.
