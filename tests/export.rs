@@ -174,7 +174,7 @@ fn csv_writes_nodes_to_stdout_and_edges_to_a_file() {
     ])
     .ok();
     assert!(
-        csv.starts_with("node,x,y,frames,label,c_0,c_1,delta_0,delta_1\n0,0,0,"),
+        csv.starts_with("node,x,y,frames,label,c_f0,c_f1,delta_f0,delta_f1\n0,0,0,"),
         "{csv}"
     );
     assert_eq!(csv.lines().count(), 5);

@@ -9,14 +9,13 @@
 //!         [--size 640x480]
 
 use std::fs;
-use std::os::unix::process::ExitStatusExt;
 use std::path::{Path, PathBuf};
-use std::process::{Command, ExitStatus};
+use std::process::Command;
 use std::time::Instant;
 
 mod common;
 
-use common::{write_image, DISTINCT_IMAGES, NOISE};
+use common::{run_measured, write_image, DISTINCT_IMAGES, NOISE};
 const LIMIT_MIB: f64 = 1024.0;
 
 struct Options {
@@ -78,24 +77,6 @@ fn write_manifest(dir: &Path, images: usize) -> PathBuf {
     }
     fs::write(&path, csv).expect("write the manifest");
     path
-}
-
-/// Runs `cmd` to completion and returns its exit status and peak resident set size in MiB.
-// wait4 reaps the child itself (std's wait does not report rusage), which clippy cannot see.
-#[allow(clippy::zombie_processes)]
-fn run_measured(cmd: &mut Command) -> (ExitStatus, f64) {
-    let child = cmd.spawn().expect("start topomap");
-    let mut status = 0;
-    // SAFETY: an all-zero rusage is a valid value for wait4 to overwrite.
-    let mut usage: libc::rusage = unsafe { std::mem::zeroed() };
-    // SAFETY: `child` is our own unwaited child; status and usage are valid for writes.
-    let pid = unsafe { libc::wait4(child.id() as libc::pid_t, &mut status, 0, &mut usage) };
-    assert_eq!(pid, child.id() as libc::pid_t, "wait4 failed");
-    // Linux reports ru_maxrss in KiB.
-    (
-        ExitStatus::from_raw(status),
-        usage.ru_maxrss as f64 / 1024.0,
-    )
 }
 
 fn main() {

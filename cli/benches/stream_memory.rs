@@ -12,14 +12,13 @@
 
 use std::collections::BTreeMap;
 use std::fs;
-use std::os::unix::process::ExitStatusExt;
 use std::path::Path;
-use std::process::{Command, ExitStatus};
+use std::process::Command;
 use std::time::Instant;
 
 mod common;
 
-use common::{write_image, DISTINCT_IMAGES, NOISE};
+use common::{run_measured, write_image, DISTINCT_IMAGES, NOISE};
 
 /// The peaks of the longest and the shortest bag may differ by this factor.
 const TARGET_RATIO: f64 = 1.2;
@@ -141,21 +140,6 @@ fn write_bag(path: &Path, frames: usize, jpegs: &[Vec<u8>]) {
         }
     }
     bag.finish().expect("finish the bag");
-}
-
-/// Runs `cmd` to completion and returns its exit status and peak resident set size in MiB.
-// wait4 reaps the child itself (std's wait does not report rusage), which clippy cannot see.
-#[allow(clippy::zombie_processes)]
-fn run_measured(cmd: &mut Command) -> (ExitStatus, f64) {
-    let child = cmd.spawn().expect("start topomap");
-    let mut status = 0;
-    // SAFETY: an all-zero rusage is a valid value for wait4 to overwrite.
-    let mut usage: libc::rusage = unsafe { std::mem::zeroed() };
-    // SAFETY: `child` is our own unwaited child; status and usage are valid for writes.
-    let pid = unsafe { libc::wait4(child.id() as libc::pid_t, &mut status, 0, &mut usage) };
-    assert_eq!(pid, child.id() as libc::pid_t, "wait4 failed");
-    // Linux reports ru_maxrss in KiB.
-    (ExitStatus::from_raw(status), usage.ru_maxrss as f64 / 1024.0)
 }
 
 fn main() {

@@ -1,6 +1,8 @@
-//! What the extraction benches share: the seeded JPEGs they run on.
+//! What the extraction benches share: the seeded JPEGs they run on, and a child's peak memory.
 
+use std::os::unix::process::ExitStatusExt;
 use std::path::Path;
+use std::process::{Command, ExitStatus};
 
 use image::{Rgb, RgbImage};
 
@@ -63,4 +65,20 @@ pub fn write_image(path: &Path, seed: u32, (width, height): (u32, u32), noise: u
         Rgb([0, 1, 2].map(|c| (px[c as usize] + jitter(c)).clamp(0, 255) as u8))
     });
     img.save(path).expect("write a benchmark image");
+}
+
+/// Runs `cmd` to completion and returns its exit status and peak resident set size in MiB.
+// wait4 reaps the child itself (std's wait does not report rusage), which clippy cannot see. Not every bench
+// that shares this module measures memory.
+#[allow(clippy::zombie_processes, dead_code)]
+pub fn run_measured(cmd: &mut Command) -> (ExitStatus, f64) {
+    let child = cmd.spawn().expect("start topomap");
+    let mut status = 0;
+    // SAFETY: an all-zero rusage is a valid value for wait4 to overwrite.
+    let mut usage: libc::rusage = unsafe { std::mem::zeroed() };
+    // SAFETY: `child` is our own unwaited child; status and usage are valid for writes.
+    let pid = unsafe { libc::wait4(child.id() as libc::pid_t, &mut status, 0, &mut usage) };
+    assert_eq!(pid, child.id() as libc::pid_t, "wait4 failed");
+    // Linux reports ru_maxrss in KiB.
+    (ExitStatus::from_raw(status), usage.ru_maxrss as f64 / 1024.0)
 }
