@@ -96,6 +96,82 @@ impl Tables {
     }
 }
 
+/// The records this reader uses (schemas, channels, messages, chunks, statistics), parsed; `None` for any other. The length
+/// prefixes of their strings, maps and byte arrays are checked against the record first: the `mcap` crate
+/// reserves what a prefix says before reading it, so a corrupt 2 GB string length would be a 2 GB allocation.
+fn parse_record(opcode: u8, body: &[u8]) -> Result<Option<Record<'_>>, String> {
+    let mut at = Lengths { body, at: 0 };
+    match opcode {
+        op::SCHEMA => {
+            at.skip(2)?;
+            at.string()?;
+            at.string()?;
+            at.prefixed(4)?;
+        }
+        op::CHANNEL => {
+            at.skip(4)?;
+            at.string()?;
+            at.string()?;
+            let map = at.prefixed(4)?;
+            let mut entries = Lengths { body: map, at: 0 };
+            while entries.at < map.len() {
+                entries.string()?;
+                entries.string()?;
+            }
+        }
+        op::CHUNK => {
+            at.skip(8 + 8 + 8 + 4)?;
+            at.string()?;
+            at.prefixed(8)?;
+        }
+        op::STATISTICS => {
+            at.skip(8 + 2 + 4 + 4 + 4 + 4 + 8 + 8)?;
+            at.prefixed(4)?;
+        }
+        op::MESSAGE => {}
+        _ => return Ok(None),
+    }
+    mcap::parse_record(opcode, body)
+        .map(Some)
+        .map_err(|e| e.to_string())
+}
+
+/// A walk over a record's fields that checks each length prefix against what is left.
+struct Lengths<'a> {
+    body: &'a [u8],
+    at: usize,
+}
+
+impl<'a> Lengths<'a> {
+    fn skip(&mut self, n: usize) -> Result<(), String> {
+        if self.body.len() - self.at < n {
+            return Err(format!("record of {} bytes is cut short", self.body.len()));
+        }
+        self.at += n;
+        Ok(())
+    }
+
+    /// A `width`-byte little-endian length and that many bytes.
+    fn prefixed(&mut self, width: usize) -> Result<&'a [u8], String> {
+        let start = self.at;
+        self.skip(width)?;
+        let mut len = [0u8; 8];
+        len[..width].copy_from_slice(&self.body[start..start + width]);
+        let len = u64::from_le_bytes(len);
+        let left = (self.body.len() - self.at) as u64;
+        if len > left {
+            return Err(format!("a length of {len} bytes with {left} left in the record"));
+        }
+        let bytes = &self.body[self.at..self.at + len as usize];
+        self.at += len as usize;
+        Ok(bytes)
+    }
+
+    fn string(&mut self) -> Result<(), String> {
+        self.prefixed(4).map(|_| ())
+    }
+}
+
 impl Scan {
     fn next_message(&mut self) -> Option<Result<RawMessage, RobotError>> {
         loop {
@@ -128,8 +204,9 @@ impl Scan {
                 }
                 LinearReadEvent::Record { opcode, data } => (opcode, data),
             };
-            let record = match mcap::parse_record(opcode, data) {
-                Ok(r) => r,
+            let record = match parse_record(opcode, data) {
+                Ok(Some(r)) => r,
+                Ok(None) => continue,
                 Err(e) => return Some(Err(self.tables.bad(e))),
             };
             if let Record::Chunk { header, data } = record {
@@ -168,8 +245,10 @@ impl Scan {
         if opcode == op::CHUNK {
             return Err(self.tables.bad("chunk inside a chunk"));
         }
-        let record = mcap::parse_record(opcode, body).map_err(|e| self.tables.bad(e))?;
-        self.tables.record(record)
+        match parse_record(opcode, body).map_err(|e| self.tables.bad(e))? {
+            Some(record) => self.tables.record(record),
+            None => Ok(None),
+        }
     }
 }
 
@@ -275,12 +354,12 @@ pub(crate) fn summary_stats(path: &Path) -> Result<Option<Vec<TopicStats>>, Robo
     let mut channels = Vec::new();
     let mut stats = None;
     for (opcode, body) in records(&summary) {
-        match mcap::parse_record(opcode, body) {
-            Ok(Record::Schema { header, .. }) => {
+        match parse_record(opcode, body) {
+            Ok(Some(Record::Schema { header, .. })) => {
                 schemas.insert(header.id, header.name);
             }
-            Ok(Record::Channel(c)) => channels.push(c),
-            Ok(Record::Statistics(s)) => stats = Some(s),
+            Ok(Some(Record::Channel(c))) => channels.push(c),
+            Ok(Some(Record::Statistics(s))) => stats = Some(s),
             Ok(_) => {}
             Err(_) => return Ok(None),
         }
