@@ -10,12 +10,11 @@
 
 use std::fs;
 use std::path::{Path, PathBuf};
-use std::process::Command;
 use std::time::Instant;
 
 mod common;
 
-use common::{run_measured, write_image, DISTINCT_IMAGES, NOISE};
+use common::{random_weights, run_topomap_measured, write_image, DISTINCT_IMAGES, NOISE};
 const LIMIT_MIB: f64 = 1024.0;
 
 struct Options {
@@ -91,29 +90,19 @@ fn main() {
             NOISE,
         );
     }
-    let weights = dir.path().join("weights.safetensors");
-    let status = Command::new(exe)
-        .args(["--quiet", "weights", "random", "--seed", "0", "-o"])
-        .arg(&weights)
-        .status()
-        .expect("run topomap weights random");
-    assert!(status.success(), "topomap weights random failed");
+    let weights = random_weights(exe, dir.path());
 
     let mut measured = Vec::new();
     for &images in &opts.images {
         let manifest = write_manifest(dir.path(), images);
         let output = dir.path().join("features.safetensors");
         let start = Instant::now();
-        let (status, peak_mib) = run_measured(
-            Command::new(exe)
-                .args(["--quiet", "extract", "--input"])
-                .arg(&manifest)
-                .arg("--weights")
-                .arg(&weights)
-                .arg("--output")
-                .arg(&output)
-                .args(["--batch", &opts.batch.to_string()])
-                .args(["--threads", &opts.threads.to_string()]),
+        let (status, peak_mib) = run_topomap_measured(
+            exe,
+            "extract",
+            [&manifest, &weights, &output],
+            opts.batch,
+            opts.threads,
         );
         let seconds = start.elapsed().as_secs_f64();
         assert!(

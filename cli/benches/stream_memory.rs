@@ -13,12 +13,11 @@
 use std::collections::BTreeMap;
 use std::fs;
 use std::path::Path;
-use std::process::Command;
 use std::time::Instant;
 
 mod common;
 
-use common::{run_measured, write_image, DISTINCT_IMAGES, NOISE};
+use common::{random_weights, run_topomap_measured, write_image, DISTINCT_IMAGES, NOISE};
 
 /// The peaks of the longest and the shortest bag may differ by this factor.
 const TARGET_RATIO: f64 = 1.2;
@@ -153,13 +152,7 @@ fn main() {
             fs::read(&path).expect("read the JPEG back")
         })
         .collect();
-    let weights = dir.path().join("weights.safetensors");
-    let status = Command::new(exe)
-        .args(["--quiet", "weights", "random", "--seed", "0", "-o"])
-        .arg(&weights)
-        .status()
-        .expect("run topomap weights random");
-    assert!(status.success(), "topomap weights random failed");
+    let weights = random_weights(exe, dir.path());
 
     let mut peaks: BTreeMap<&str, Vec<(usize, f64)>> = BTreeMap::new();
     for &frames in &opts.frames {
@@ -169,16 +162,12 @@ fn main() {
         for command in ["extract", "map"] {
             let output = dir.path().join(format!("out-{command}"));
             let start = Instant::now();
-            let (status, peak_mib) = run_measured(
-                Command::new(exe)
-                    .args(["--quiet", command, "--input"])
-                    .arg(&bag)
-                    .arg("--weights")
-                    .arg(&weights)
-                    .arg("--output")
-                    .arg(&output)
-                    .args(["--batch", &opts.batch.to_string()])
-                    .args(["--threads", &opts.threads.to_string()]),
+            let (status, peak_mib) = run_topomap_measured(
+                exe,
+                command,
+                [&bag, &weights, &output],
+                opts.batch,
+                opts.threads,
             );
             let seconds = start.elapsed().as_secs_f64();
             assert!(status.success(), "topomap {command} failed on {frames} frames");

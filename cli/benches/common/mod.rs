@@ -67,6 +67,42 @@ pub fn write_image(path: &Path, seed: u32, (width, height): (u32, u32), noise: u
     img.save(path).expect("write a benchmark image");
 }
 
+/// Deterministic random GoogLeNet weights (`topomap weights random --seed 0`) in `dir`.
+#[allow(dead_code)]
+pub fn random_weights(exe: &str, dir: &Path) -> std::path::PathBuf {
+    let weights = dir.join("weights.safetensors");
+    let status = Command::new(exe)
+        .args(["--quiet", "weights", "random", "--seed", "0", "-o"])
+        .arg(&weights)
+        .status()
+        .expect("run topomap weights random");
+    assert!(status.success(), "topomap weights random failed");
+    weights
+}
+
+/// `topomap COMMAND --input INPUT --weights W --output OUTPUT --batch B --threads T`, run to completion: its
+/// exit status and peak resident set size in MiB ([`run_measured`]).
+#[allow(dead_code)]
+pub fn run_topomap_measured(
+    exe: &str,
+    command: &str,
+    [input, weights, output]: [&Path; 3],
+    batch: usize,
+    threads: usize,
+) -> (ExitStatus, f64) {
+    run_measured(
+        Command::new(exe)
+            .args(["--quiet", command, "--input"])
+            .arg(input)
+            .arg("--weights")
+            .arg(weights)
+            .arg("--output")
+            .arg(output)
+            .args(["--batch", &batch.to_string()])
+            .args(["--threads", &threads.to_string()]),
+    )
+}
+
 /// Runs `cmd` to completion and returns its exit status and peak resident set size in MiB.
 // wait4 reaps the child itself (std's wait does not report rusage), which clippy cannot see. Not every bench
 // that shares this module measures memory.
