@@ -20,6 +20,12 @@
 //! workspace and run by `~/.cache/topomap-peers/bin/python` (override with `TOPOMAP_PEERS_SCRIPT`
 //! and `TOPOMAP_PEERS_PYTHON`).
 //!
+//! With `--profile`, the fast path is also timed stage by stage (`FastGoogLeNet::profile`) over
+//! as many passes as its rate was measured with, and each stage's median printed as
+//! `stage=<layer>.<part> threads=<t> batch=<b> ms_per_image=<m> share=<percent of the pass>`,
+//! largest first, after the rate lines, then the stages summed by kind
+//! (`kind=<1x1|3x3|7x7|pool|other> … share=…`).
+//!
 //! Timing follows peers.py: 3 warm-up runs, then runs until at least 5 were timed and `--seconds`
 //! have passed; the rate is batch / median run time. Weights are the seeded random ones (the same
 //! compute as the pretrained network). candle's CPU backend, the fast path and gemm size their
@@ -33,6 +39,7 @@ use std::time::{Duration, Instant};
 
 use candle_core::{DType, Device, Tensor};
 use candle_nn::VarBuilder;
+use topomap_model::fast::StageTime;
 use topomap_model::googlenet::BatchNormMode;
 use topomap_model::random_weights::{googlenet_weights, input_batch};
 use topomap_model::{FastGoogLeNet, GoogLeNet};
@@ -47,6 +54,7 @@ struct Args {
     nets: Vec<String>,
     peers: Option<String>,
     rounds: usize,
+    profile: bool,
 }
 
 fn parse_args() -> Result<Args, String> {
@@ -59,6 +67,7 @@ fn parse_args() -> Result<Args, String> {
             .to_vec(),
         peers: std::env::var("TOPOMAP_BENCH_PEERS").ok(),
         rounds: 1,
+        profile: false,
     };
     let list = |v: Option<String>| -> Result<Vec<usize>, String> {
         let v = v.ok_or("missing value")?;
@@ -94,6 +103,7 @@ fn parse_args() -> Result<Args, String> {
                     return Err("--rounds must be at least 1".into());
                 }
             }
+            "--profile" => args.profile = true,
             "--bench" => {} // passed by `cargo bench`
             other => return Err(format!("unknown argument {other:?}")),
         }
@@ -153,7 +163,29 @@ fn measure(threads: usize, args: &Args) -> Result<(), String> {
             }
             _ => {
                 let net = FastGoogLeNet::new(vb()).map_err(err)?;
-                Box::new(move |x| drop(net.features(x).expect("the bench input fits")))
+                for &batch in &args.batches {
+                    let x = input_batch(0, batch, &device).map_err(err)?;
+                    let pixels = x.flatten_all().and_then(|x| x.to_vec1::<f32>());
+                    let pixels = pixels.map_err(|e| e.to_string())?;
+                    let size = (batch, 224, 224);
+                    let mut passes = 0;
+                    let run = || drop(net.features_nchw(&pixels, size).expect("input fits"));
+                    let r = rate(batch, args.seconds, || {
+                        passes += 1;
+                        run()
+                    });
+                    println!(
+                        "peer=topomap-{name} threads={threads} batch={batch} img_per_s={r:.1}"
+                    );
+                    if args.profile {
+                        let profile = (0..passes.max(5))
+                            .map(|_| net.profile(&pixels, size, threads).map(|(_, s)| s))
+                            .collect::<Result<Vec<_>, _>>()
+                            .map_err(err)?;
+                        print_profile(&profile, threads, batch);
+                    }
+                }
+                continue;
             }
         };
         for &batch in &args.batches {
@@ -163,6 +195,51 @@ fn measure(threads: usize, args: &Args) -> Result<(), String> {
         }
     }
     Ok(())
+}
+
+/// Prints each stage's median time over the passes of `profile`, largest first, then the
+/// stages summed by the kind of work they do.
+fn print_profile(profile: &[Vec<StageTime>], threads: usize, batch: usize) {
+    let stages: Vec<(String, f64)> = profile[0]
+        .iter()
+        .enumerate()
+        .map(|(i, s)| {
+            let mut times: Vec<f64> = profile.iter().map(|p| p[i].seconds).collect();
+            (format!("{}.{}", s.layer, s.part), median(&mut times))
+        })
+        .collect();
+    let total: f64 = stages.iter().map(|(_, t)| t).sum();
+    let mut sorted = stages.clone();
+    sorted.sort_by(|a, b| b.1.total_cmp(&a.1));
+    let per_image = |t: f64| t * 1e3 / batch as f64;
+    let line = |what: &str, t: f64| {
+        let (ms, share) = (per_image(t), 100.0 * t / total);
+        println!("{what} threads={threads} batch={batch} ms_per_image={ms:.3} share={share:.1}");
+    };
+    for (name, t) in &sorted {
+        line(&format!("stage={name}"), *t);
+    }
+    let mut kinds: BTreeMap<&str, f64> = BTreeMap::new();
+    for (name, t) in &stages {
+        *kinds.entry(stage_kind(name)).or_default() += t;
+    }
+    for (kind, t) in kinds {
+        line(&format!("kind={kind}"), t);
+    }
+    line("kind=total", total);
+}
+
+/// The kind of work a stage (`layer.part`) does: 1×1 gemms, 3×3 convs, conv1's 7×7, pools, or
+/// the rest (layout changes and copies).
+fn stage_kind(stage: &str) -> &'static str {
+    let (layer, part) = stage.split_once('.').unwrap_or((stage, ""));
+    match (layer, part) {
+        ("conv1", _) => "7x7",
+        ("conv2", _) | (_, "reduce" | "branch4") => "1x1",
+        ("conv3", _) | (_, "branch2" | "branch3") => "3x3",
+        (_, "pool" | "pool4") => "pool",
+        _ => "other",
+    }
 }
 
 /// Each (peer, threads, batch)'s rate in every round, in order.

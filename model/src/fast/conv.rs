@@ -132,24 +132,21 @@ impl Conv {
         let dst = &mut dst[output.offset..];
         let (dst_len, dst) = (dst.len(), SendPtr(dst.as_mut_ptr()));
         let col = SendPtr(col[..threads * block * k].as_mut_ptr());
-        team::run(threads, |t| {
-            // SAFETY: thread `t` alone uses the `t`-th block of `col`.
+        team::run_parts(threads, blocks, |t, b| {
+            // SAFETY: member `t` alone uses the `t`-th block of `col`.
             let col =
                 unsafe { std::slice::from_raw_parts_mut(col.get().add(t * block * k), block * k) };
-            for b in (t * blocks / threads)..((t + 1) * blocks / threads) {
-                let first = b * block;
-                let n = block.min(rows - first);
-                let patches = &mut col[..n * k];
-                im2col_rows(src, input, geometry, first, patches);
-                let start = first * output.stride;
-                let end = ((first + n) * output.stride).min(dst_len);
-                // SAFETY: the blocks' output rows are disjoint, and `dst` is borrowed mutably for
-                // the whole call.
-                let out =
-                    unsafe { std::slice::from_raw_parts_mut(dst.get().add(start), end - start) };
-                let epilogue = Epilogue::BiasRelu(&self.bias);
-                gemm(n, patches, k, &self.weight, out, output.stride, epilogue, 1);
-            }
+            let first = b * block;
+            let n = block.min(rows - first);
+            let patches = &mut col[..n * k];
+            im2col_rows(src, input, geometry, first, patches);
+            let start = first * output.stride;
+            let end = ((first + n) * output.stride).min(dst_len);
+            // SAFETY: the blocks' output rows are disjoint, and `dst` is borrowed mutably for
+            // the whole call.
+            let out = unsafe { std::slice::from_raw_parts_mut(dst.get().add(start), end - start) };
+            let epilogue = Epilogue::BiasRelu(&self.bias);
+            gemm(n, patches, k, &self.weight, out, output.stride, epilogue, 1);
         });
     }
 

@@ -10,9 +10,13 @@
 //!
 //! The micro-kernel holds an `MR × 32` block of C in registers (AVX-512: 12 rows × 2 zmm; AVX2:
 //! 6 rows × 2 ymm, over each half of a panel) and, for each `k`, broadcasts one element of each
-//! of its MR rows of A against row `k` of the panel: 24 FMAs per two loads of B. Panels are taken
-//! in groups that fit in L2, and every block of MR rows of A passes over the group while its rows
-//! sit in L1. With several threads, the rows (or, when rows are few, the panels) are split.
+//! of its MR rows of A against row `k` of the panel: 24 FMAs per two loads of B. With AVX-512,
+//! panels are taken in groups that fit in L2, and every block of MR rows of A passes over the
+//! group while its rows sit in L1; with AVX2, whose L1-resident block of C is half as wide, `k`
+//! is cut into slabs and each half panel of a slab stays in L1 while a band of rows passes over
+//! it (the order that keeps the loads of B in L1 on AMD's cores). With several threads, the rows
+//! (or, when rows are few, the panels) are cut into a few parts per thread, which the threads
+//! take as they come free.
 //!
 //! The kernel is chosen at run time: AVX-512, else AVX2 + FMA, else a portable loop.
 
@@ -26,6 +30,9 @@ pub(crate) const NR: usize = 32;
 /// Bytes of packed B one group of panels may take, so that it stays in L2 while all of A's row
 /// blocks pass over it.
 const L2_BUDGET: usize = 512 * 1024;
+
+/// Fewest blocks of MR rows a part of a row-split product takes: each part streams all of B.
+const ROW_BLOCKS_PER_PART: usize = 4;
 
 /// A `k × n` right-hand matrix in panels of [`NR`] columns: panel `p`, row `r` holds columns
 /// `p·NR .. p·NR + NR` of row `r` at `(p·k + r)·NR`.
@@ -163,21 +170,21 @@ unsafe fn gemm_raw(
         // SAFETY: the caller's contract covers all rows and panels.
         return unsafe { job.run(isa, 0..rows, 0..panels) };
     }
-    // Split whichever of row blocks and panels divides more evenly among the threads (the
-    // slowest thread sets the pace); rows on a tie, since then the threads share B's panels.
+    // Split the rows when there are enough for every part to keep B's panels busy, else the
+    // panels; either way into a few parts per thread, taken as the threads come free.
     let row_blocks = rows.div_ceil(mr);
-    let slowest = |parts: usize| parts.div_ceil(threads) as f64 / (parts as f64 / threads as f64);
-    if slowest(row_blocks) <= slowest(panels) {
-        let band = row_blocks.div_ceil(threads) * mr;
-        team::run(threads, |i| {
-            let (start, end) = ((i * band).min(rows), ((i + 1) * band).min(rows));
+    if row_blocks >= ROW_BLOCKS_PER_PART * threads || row_blocks >= panels {
+        let parts = team::parts_for(row_blocks.div_ceil(ROW_BLOCKS_PER_PART), threads);
+        let band = row_blocks.div_ceil(parts) * mr;
+        team::run_parts(threads, rows.div_ceil(band), |_, i| {
+            let (start, end) = (i * band, ((i + 1) * band).min(rows));
             // SAFETY: the bands are disjoint rows of C, within the caller's contract.
             unsafe { job.run(isa, start..end, 0..panels) };
         });
     } else {
-        let group = panels.div_ceil(threads);
-        team::run(threads, |i| {
-            let (start, end) = ((i * group).min(panels), ((i + 1) * group).min(panels));
+        let group = panels.div_ceil(team::parts_for(panels, threads));
+        team::run_parts(threads, panels.div_ceil(group), |_, i| {
+            let (start, end) = (i * group, ((i + 1) * group).min(panels));
             // SAFETY: the groups are disjoint columns of C, within the caller's contract.
             unsafe { job.run(isa, 0..rows, start..end) };
         });
@@ -361,10 +368,14 @@ mod x86 {
     use std::arch::x86_64::*;
     use std::ops::Range;
 
-    use super::{Job, Tile, NR};
+    use super::{Epilogue, Job, Tile, NR};
 
     pub(super) const MR_AVX512: usize = 12;
     pub(super) const MR_AVX2: usize = 6;
+    /// Rows of k in one slab of the AVX2 kernel: a half panel of it is 16 KiB.
+    const KC_AVX2: usize = 256;
+    /// Rows of A that pass over one half panel of a slab: 96 KiB of A at most.
+    const MC_AVX2: usize = 16 * MR_AVX2;
 
     /// [`Job::run`] with the AVX-512 kernel.
     #[target_feature(enable = "avx512f")]
@@ -388,25 +399,58 @@ mod x86 {
         }
     }
 
-    /// [`Job::run`] with the AVX2 kernel.
+    /// [`Job::run`] with the AVX2 kernel, blocked for its caches: `k` in slabs of [`KC_AVX2`], and
+    /// each 16-column half of a panel's slab (16 KiB, in L1) is multiplied by [`MC_AVX2`] rows of
+    /// A (in L2) one block of [`MR_AVX2`] after another, before the next half is read. Partial
+    /// sums of a slab wait in C (stored and reloaded exactly, so the result is the same as one
+    /// pass over `k`), and the epilogue is applied after the last slab.
     #[target_feature(enable = "avx2,fma")]
     pub(super) unsafe fn run_avx2(job: &Job, rows: Range<usize>, panels: Range<usize>) {
-        // SAFETY: forwarded; the CPU has AVX2 and FMA.
-        unsafe {
-            job.blocks(rows, panels, MR_AVX2, |t| {
-                let half = |from| match t.rows {
-                    6 => tile_avx2::<6>(&t, from),
-                    5 => tile_avx2::<5>(&t, from),
-                    4 => tile_avx2::<4>(&t, from),
-                    3 => tile_avx2::<3>(&t, from),
-                    2 => tile_avx2::<2>(&t, from),
-                    _ => tile_avx2::<1>(&t, from),
-                };
-                half(0);
-                if t.cols > 16 {
-                    half(16);
+        let (k, n) = (job.b.k, job.b.n);
+        let packed = job.b.data();
+        for k0 in (0..k).step_by(KC_AVX2) {
+            let kc = KC_AVX2.min(k - k0);
+            let last = k0 + kc == k;
+            for m0 in rows.clone().step_by(MC_AVX2) {
+                let m1 = (m0 + MC_AVX2).min(rows.end);
+                for p in panels.clone() {
+                    let cols = NR.min(n - p * NR);
+                    let bias = match job.epilogue {
+                        Epilogue::BiasRelu(bias) if last => Some(bias[p * NR..].as_ptr()),
+                        _ => None,
+                    };
+                    for from in [0, 16].into_iter().filter(|&from| from < cols) {
+                        for r0 in (m0..m1).step_by(MR_AVX2) {
+                            let t = Tile {
+                                k: kc,
+                                // SAFETY: row r0 < rows.end, column k0 < k are inside A by the
+                                // contract.
+                                a: unsafe { job.a.0.add(r0 * job.lda + k0) }.cast_const(),
+                                lda: job.lda,
+                                panel: packed[(p * k + k0) * NR..].as_ptr(),
+                                // SAFETY: row r0, column p·NR < n are inside C by the contract.
+                                c: unsafe { job.c.0.add(r0 * job.ldc + p * NR) },
+                                ldc: job.ldc,
+                                rows: MR_AVX2.min(m1 - r0),
+                                cols,
+                                bias,
+                            };
+                            let acc = k0 > 0;
+                            // SAFETY: forwarded; the CPU has AVX2 and FMA.
+                            unsafe {
+                                match t.rows {
+                                    6 => tile_avx2::<6>(&t, from, acc),
+                                    5 => tile_avx2::<5>(&t, from, acc),
+                                    4 => tile_avx2::<4>(&t, from, acc),
+                                    3 => tile_avx2::<3>(&t, from, acc),
+                                    2 => tile_avx2::<2>(&t, from, acc),
+                                    _ => tile_avx2::<1>(&t, from, acc),
+                                }
+                            }
+                        }
+                    }
                 }
-            })
+            }
         }
     }
 
@@ -676,13 +720,34 @@ mod x86 {
         }
     }
 
-    /// `R ≤ 6` rows × columns `from .. from + 16` of the panel: up to 12 ymm accumulators.
+    /// `R ≤ 6` rows × columns `from .. from + 16` of the panel: up to 12 ymm accumulators,
+    /// starting from zero, or with `accumulate` from what C holds. Only the vectors at the ragged
+    /// edge of C are loaded and stored masked: on AMD's cores a masked store costs several times
+    /// a plain one, which at small `k` is a fifth of the tile's time.
     #[inline(always)]
-    unsafe fn tile_avx2<const R: usize>(t: &Tile, from: usize) {
+    unsafe fn tile_avx2<const R: usize>(t: &Tile, from: usize, accumulate: bool) {
         // SAFETY (whole body): as tile_avx512, with R ≤ 6 rows; the column masks keep the loads of
-        // the bias and the stores of C to the tile's cols.
+        // the bias and of C, and the stores of C, to the tile's cols.
         unsafe {
+            // Columns of C each of the two vectors covers: 8 is a plain load or store.
+            let lanes: [usize; 2] =
+                std::array::from_fn(|v| t.cols.saturating_sub(from + 8 * v).min(8));
+            let masks: [__m256i; 2] = lanes.map(|lanes| {
+                let lane = _mm256_setr_epi32(0, 1, 2, 3, 4, 5, 6, 7);
+                _mm256_cmpgt_epi32(_mm256_set1_epi32(lanes as i32), lane)
+            });
+            let read = |p: *const f32, v: usize| match lanes[v] {
+                8 => _mm256_loadu_ps(p),
+                _ => _mm256_maskload_ps(p, masks[v]),
+            };
             let mut acc = [[_mm256_setzero_ps(); 2]; R];
+            if accumulate {
+                for (r, acc) in acc.iter_mut().enumerate() {
+                    for (v, acc) in acc.iter_mut().enumerate() {
+                        *acc = read(t.c.add(r * t.ldc + from + 8 * v), v);
+                    }
+                }
+            }
             let (mut a, mut b) = (t.a, t.panel.add(from));
             for _ in 0..t.k {
                 let b0 = _mm256_load_ps(b);
@@ -698,19 +763,20 @@ mod x86 {
             let zero = _mm256_setzero_ps();
             for v in 0..2 {
                 let start = from + 8 * v;
-                let lanes = t.cols.saturating_sub(start).min(8);
-                if lanes == 0 {
+                if lanes[v] == 0 {
                     continue;
                 }
-                let mask = _mm256_setr_epi32(0, 1, 2, 3, 4, 5, 6, 7);
-                let mask = _mm256_cmpgt_epi32(_mm256_set1_epi32(lanes as i32), mask);
-                let bias = t.bias.map(|p| _mm256_maskload_ps(p.add(start), mask));
+                let bias = t.bias.map(|p| read(p.add(start), v));
                 for (r, acc) in acc.iter().enumerate() {
                     let mut x = acc[v];
                     if let Some(bias) = bias {
                         x = _mm256_max_ps(_mm256_add_ps(x, bias), zero);
                     }
-                    _mm256_maskstore_ps(t.c.add(r * t.ldc + start), mask, x);
+                    let c = t.c.add(r * t.ldc + start);
+                    match lanes[v] {
+                        8 => _mm256_storeu_ps(c, x),
+                        _ => _mm256_maskstore_ps(c, masks[v], x),
+                    }
                 }
             }
         }
@@ -739,7 +805,7 @@ mod tests {
     }
 
     /// Every kernel the CPU has, on sizes that leave short row blocks and short panels, with
-    /// strided A and C, with and without the epilogue, on one and three threads.
+    /// strided A and C, with k and the rows longer than a kernel's blocks, with and without the epilogue, on one and three threads.
     #[test]
     fn matches_the_definition_on_ragged_sizes_strides_and_threads() {
         for (rows, k, n) in [
@@ -749,6 +815,8 @@ mod tests {
             (7, 64, 100),
             (40, 3, 8),
             (24, 67, 40),
+            // more than one slab of k for the kernels that block k, and more rows than one pass
+            (110, 600, 50),
         ] {
             let (lda, ldc, offset) = (k + 3, n + 5, 2);
             let a: Vec<f32> = (0..rows * lda).map(val).collect();

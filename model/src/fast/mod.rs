@@ -21,10 +21,13 @@
 //!   whole batch would spill to memory); from 14 × 14 on, the images of a chunk run together, so
 //!   that the small layers' gemms get enough rows.
 //! - Buffers live in a pool of workspaces that grow to the largest batch seen and are reused.
-//! - Threads: a batch of at least as many images as threads is split into one chunk per thread,
-//!   each run start to end on its own thread (no synchronisation inside the network); a smaller
-//!   batch runs as one chunk whose gemms and memory passes are split across a team of spinning
-//!   threads ([`team`]), since a rayon scope per step costs more than many of the steps.
+//! - Threads: a batch of at least as many images as threads is split into chunks, two per thread
+//!   where the batch allows, each run start to end by whichever thread is free (no
+//!   synchronisation inside the network); a smaller batch runs as one chunk whose gemms and
+//!   memory passes are cut into a few parts per thread, taken by a team of spinning threads as
+//!   each comes free ([`team`]), since a rayon scope per step costs more than many of the steps.
+//!   On a machine shared with other tenants the threads run at different speeds from moment to
+//!   moment, and an even split would make every step wait for the slower one.
 //!
 //! The gemm's micro-kernels (AVX-512, AVX2 + FMA, portable) are chosen at run time; the
 //! element-wise loops here are compiled for AVX-512 and AVX2 as well and chosen the same way
@@ -75,10 +78,13 @@ macro_rules! simd_dispatch {
 mod conv;
 mod gemm;
 mod pool;
+mod profile;
 mod team;
 mod winograd;
 
 use conv::Conv;
+use profile::Clock;
+pub use profile::StageTime;
 use winograd::Winograd;
 
 /// Where an NHWC activation sits in a buffer: pixel `(b, y, x)` has its `c` channels at
@@ -130,7 +136,8 @@ impl View {
 }
 
 /// Runs `f(first_row, rows)` on `out`, a matrix of `rows` rows of `row_len` floats (the last row
-/// may be cut short), split into one band of rows per thread.
+/// may be cut short), cut into a few bands of rows per thread that the threads take as they come
+/// free.
 pub(crate) fn par_rows(
     threads: usize,
     rows: usize,
@@ -141,10 +148,10 @@ pub(crate) fn par_rows(
     if threads <= 1 || rows < 2 {
         return f(0, out);
     }
-    let band = rows.div_ceil(threads);
+    let band = rows.div_ceil(team::parts_for(rows, threads));
     let len = out.len();
     let out = SendPtr(out.as_mut_ptr());
-    team::run(threads, |i| {
+    team::run_parts(threads, rows.div_ceil(band), |_, i| {
         let (start, end) = (
             (i * band * row_len).min(len),
             ((i + 1) * band * row_len).min(len),
@@ -173,6 +180,9 @@ impl SendPtr {
         self.0
     }
 }
+
+/// Chunks per thread a batch of at least as many images as threads is split into.
+const CHUNKS_PER_THREAD: usize = 2;
 
 /// Channels the element-wise loops take at a time: one AVX-512 register of f32.
 pub(crate) const LANES: usize = 16;
@@ -225,6 +235,8 @@ struct Workspace {
 /// An inception block: the merged 1×1 gemm, the two 3×3 convs and branch4's pool projection.
 #[derive(Debug, Clone)]
 struct Block {
+    /// torchvision's name of the block, `inception3a` … `inception5b`.
+    name: &'static str,
     /// branch2.0, branch3.0 and branch1, in that column order.
     reduce: Conv,
     branch2: Branch3x3,
@@ -234,11 +246,16 @@ struct Block {
 
 impl Block {
     /// `at_7x7`: whether the block runs on 7 × 7 activations (inception 5a and 5b).
-    fn new(block: &crate::googlenet::Inception, at_7x7: bool) -> candle_core::Result<Self> {
+    fn new(
+        name: &'static str,
+        block: &crate::googlenet::Inception,
+        at_7x7: bool,
+    ) -> candle_core::Result<Self> {
         let conv = |c: &BasicConv2d| c.folded().cloned();
         let [b2_0, b2_1] = &block.branch2;
         let [b3_0, b3_1] = &block.branch3;
         Ok(Self {
+            name,
             reduce: Conv::new(&[&conv(b2_0)?, &conv(b3_0)?, &conv(&block.branch1)?])?,
             branch2: Branch3x3::new(&conv(b2_1)?, at_7x7)?,
             branch3: Branch3x3::new(&conv(b3_1)?, at_7x7)?,
@@ -255,6 +272,7 @@ impl Block {
     }
 
     /// Runs the block on `input` (in `src`), writing `dst`; returns the view of its output.
+    #[allow(clippy::too_many_arguments)]
     fn forward(
         &self,
         src: &[f32],
@@ -263,6 +281,7 @@ impl Block {
         col: &mut Vec<f32>,
         pooled: &mut Vec<f32>,
         threads: usize,
+        clock: &mut Clock,
     ) -> candle_core::Result<View> {
         let (r2, r3) = (self.branch2.c_in(), self.branch3.c_in());
         let whole = View {
@@ -279,21 +298,28 @@ impl Block {
             whole.columns(0, self.reduce.c_out),
             threads,
         );
+        clock.lap(self.name, "reduce");
         let mut at = self.reduce.c_out;
         // branch2, branch3: 3x3 convs (the paper's 5x5 is 3x3 in torchvision, issue #906)
-        for (conv, reduced) in [(&self.branch2, 0), (&self.branch3, r2)] {
+        for (conv, reduced, part) in [
+            (&self.branch2, 0, "branch2"),
+            (&self.branch3, r2, "branch3"),
+        ] {
             let out = whole.columns(at, conv.c_out());
             let input = whole.columns(reduced, conv.c_in());
             conv.forward(dst, input, out, col, pooled, threads);
+            clock.lap(self.name, part);
             at += conv.c_out();
         }
         // branch4: MaxPool2d(3, stride=1, padding=1, ceil_mode=True), then a 1x1 conv
         let pool_view = pool::max_pool_view(input, 3, 1, 1)?;
         let pooled = grow(pooled, pool_view.len());
         pool::max_pool(src, input, (3, 1, 1), pooled, pool_view, threads);
+        clock.lap(self.name, "pool4");
         let out = whole.columns(at, self.branch4.c_out);
         self.branch4
             .forward(pooled, pool_view, &mut [], dst, out, threads);
+        clock.lap(self.name, "branch4");
         Ok(whole.columns(r2 + r3, self.c_out()))
     }
 }
@@ -398,7 +424,10 @@ impl FastGoogLeNet {
             .inception
             .iter()
             .enumerate()
-            .map(|(i, block)| Block::new(block, INCEPTION[i].0.starts_with("inception5")))
+            .map(|(i, block)| {
+                let name = INCEPTION[i].0;
+                Block::new(name, block, name.starts_with("inception5"))
+            })
             .collect::<candle_core::Result<Vec<_>>>()?;
         debug_assert_eq!(blocks.len(), INCEPTION.len());
         Ok(Self {
@@ -453,6 +482,32 @@ impl FastGoogLeNet {
         (n, h, w): (usize, usize, usize),
         threads: usize,
     ) -> Result<Vec<f32>, Error> {
+        Ok(self.run(pixels, (n, h, w), threads, Clock::off)?.0)
+    }
+
+    /// [`FastGoogLeNet::features_nchw_on`], timing each stage of the pass: the features, and
+    /// the wall time of each stage in the order they ran. When the batch is split into chunks
+    /// that the threads run side by side, a stage's time is its time in all chunks divided by
+    /// the number of threads, so that the stages still sum to about the wall time of the call.
+    pub fn profile(
+        &self,
+        pixels: &[f32],
+        size: (usize, usize, usize),
+        threads: usize,
+    ) -> Result<(Vec<f32>, Vec<StageTime>), Error> {
+        let (out, clock, chunks) = self.run(pixels, size, threads, Clock::on)?;
+        Ok((out, clock.stages(chunks)))
+    }
+
+    /// The features, the laps of the clocks `clock()` made (one per chunk, merged) and the
+    /// number of threads the chunks ran on side by side.
+    fn run(
+        &self,
+        pixels: &[f32],
+        (n, h, w): (usize, usize, usize),
+        threads: usize,
+        clock: impl Fn() -> Clock + Sync,
+    ) -> Result<(Vec<f32>, Clock, usize), Error> {
         if pixels.len() != n * 3 * h * w {
             return Err(Error::InputShape {
                 shape: vec![pixels.len()],
@@ -460,28 +515,40 @@ impl FastGoogLeNet {
             });
         }
         let mut out = vec![0f32; n * FEATURE_DIM];
+        let mut laps = clock();
         if n == 0 {
-            return Ok(out);
+            return Ok((out, laps, 1));
         }
         let threads = threads.clamp(1, rayon::current_num_threads().max(1));
         let image = 3 * h * w;
         if n >= threads && threads > 1 {
-            // One chunk per thread, sizes differing by at most one image.
-            let mut jobs = Vec::with_capacity(threads);
+            // Two chunks per thread where the batch allows, sizes differing by at most one
+            // image, each taken by the next free thread.
+            let chunks = n.min(CHUNKS_PER_THREAD * threads);
+            let mut jobs = Vec::with_capacity(chunks);
             let (mut xs, mut outs) = (pixels, out.as_mut_slice());
-            for t in 0..threads {
-                let images = (n - t).div_ceil(threads);
+            for t in 0..chunks {
+                let images = (n - t).div_ceil(chunks);
                 let (x, rest) = xs.split_at(images * image);
                 let (o, rest_out) = outs.split_at_mut(images * FEATURE_DIM);
                 jobs.push((images, x, o));
                 (xs, outs) = (rest, rest_out);
             }
-            jobs.into_par_iter()
-                .try_for_each(|(images, x, o)| self.run_chunk(x, (images, h, w), o, 1))?;
+            let clocks = jobs
+                .into_par_iter()
+                .with_max_len(1)
+                .map(|(images, x, o)| {
+                    let mut laps = clock();
+                    self.run_chunk(x, (images, h, w), o, 1, &mut laps)?;
+                    Ok(laps)
+                })
+                .collect::<Result<Vec<Clock>, Error>>()?;
+            clocks.into_iter().for_each(|c| laps.merge(c));
+            Ok((out, laps, threads))
         } else {
-            self.run_chunk(pixels, (n, h, w), &mut out, threads)?;
+            self.run_chunk(pixels, (n, h, w), &mut out, threads, &mut laps)?;
+            Ok((out, laps, 1))
         }
-        Ok(out)
     }
 
     /// The ImageNet logits (N×1000) of a batch laid out as for [`FastGoogLeNet::features`].
@@ -507,10 +574,12 @@ impl FastGoogLeNet {
         size: (usize, usize, usize),
         out: &mut [f32],
         threads: usize,
+        clock: &mut Clock,
     ) -> Result<(), Error> {
         let taken = self.workspaces.lock().expect("no panics while held").pop();
         let mut ws = taken.unwrap_or_default();
-        let result = self.forward(x, size, &mut ws, out, threads);
+        clock.restart();
+        let result = self.forward(x, size, &mut ws, out, threads, clock);
         self.workspaces
             .lock()
             .expect("no panics while held")
@@ -525,6 +594,7 @@ impl FastGoogLeNet {
         ws: &mut Workspace,
         out: &mut [f32],
         threads: usize,
+        clock: &mut Clock,
     ) -> candle_core::Result<()> {
         let Workspace {
             a,
@@ -540,29 +610,32 @@ impl FastGoogLeNet {
         let image = 3 * h * w;
         let mut v = View::dense(0, 0, 0, 0);
         for (i, x) in x.chunks_exact(image).take(n).enumerate() {
-            let one = self.head(x, (h, w), a, b, col, pool, threads)?;
+            let one = self.head(x, (h, w), a, b, col, pool, threads, clock)?;
             let len = one.len();
             grow(mid, n * len)[i * len..][..len].copy_from_slice(&a[..len]);
+            clock.lap("pool3", "gather");
             v = View { n, ..one };
         }
         let [_, _, i4a, i4b, i4c, i4d, i4e, i5a, i5b] = &self.inception;
-        v = i4a.forward(mid, v, a, col, pool, threads)?;
+        v = i4a.forward(mid, v, a, col, pool, threads, clock)?;
         // N x 14 x 14 x 512
-        v = i4b.forward(a, v, b, col, pool, threads)?;
+        v = i4b.forward(a, v, b, col, pool, threads, clock)?;
         // N x 14 x 14 x 512
-        v = i4c.forward(b, v, a, col, pool, threads)?;
+        v = i4c.forward(b, v, a, col, pool, threads, clock)?;
         // N x 14 x 14 x 512
-        v = i4d.forward(a, v, b, col, pool, threads)?;
+        v = i4d.forward(a, v, b, col, pool, threads, clock)?;
         // N x 14 x 14 x 528
-        v = i4e.forward(b, v, a, col, pool, threads)?;
+        v = i4e.forward(b, v, a, col, pool, threads, clock)?;
         // N x 14 x 14 x 832
         v = self.max_pool(a, v, (2, 2, 0), b, threads)?;
+        clock.lap("pool4", "pool");
         // N x 7 x 7 x 832
-        v = i5a.forward(b, v, a, col, pool, threads)?;
+        v = i5a.forward(b, v, a, col, pool, threads, clock)?;
         // N x 7 x 7 x 832
-        v = i5b.forward(a, v, b, col, pool, threads)?;
+        v = i5b.forward(a, v, b, col, pool, threads, clock)?;
         // N x 7 x 7 x 1024 → AdaptiveAvgPool2d((1, 1)) and flatten: N x 1024
         pool::global_avg_pool(b, v, out);
+        clock.lap("avgpool", "pool");
         Ok(())
     }
 
@@ -578,32 +651,40 @@ impl FastGoogLeNet {
         col: &mut Vec<f32>,
         pool: &mut Vec<f32>,
         threads: usize,
+        clock: &mut Clock,
     ) -> candle_core::Result<View> {
         let (scale, shift) = &self.transform;
         // 1 x 3 x 224 x 224 → 1 x 224 x 224 x 3, transform_input applied on the way
         let v = View::dense(1, h, w, 3);
         conv::nchw_to_nhwc(x, (scale, shift), v, grow(pool, v.len()), threads);
+        clock.lap("input", "layout");
         let v = self.conv(&self.conv1, pool, v, col, a, threads);
+        clock.lap("conv1", "conv");
         // 1 x 112 x 112 x 64
         let v = self.max_pool(a, v, (3, 2, 0), b, threads)?;
+        clock.lap("pool1", "pool");
         // 1 x 56 x 56 x 64
         let v = self.conv(&self.conv2, b, v, col, a, threads);
+        clock.lap("conv2", "conv");
         // 1 x 56 x 56 x 64
         let c3 = &self.conv3;
         let (vl, ml) = c3.scratch_len(v.n, v.h, v.w);
         let c3_out = View::dense(v.n, v.h, v.w, c3.c_out);
         let (vs, ms) = (grow(col, vl), grow(pool, ml));
         c3.forward(a, v, vs, ms, grow(b, c3_out.len()), c3_out, threads);
+        clock.lap("conv3", "conv");
         let v = c3_out;
         // 1 x 56 x 56 x 192
         let mut v = self.max_pool(b, v, (3, 2, 0), a, threads)?;
+        clock.lap("pool2", "pool");
         // 1 x 28 x 28 x 192
         let [i3a, i3b, ..] = &self.inception;
-        v = i3a.forward(a, v, b, col, pool, threads)?;
+        v = i3a.forward(a, v, b, col, pool, threads, clock)?;
         // 1 x 28 x 28 x 256
-        v = i3b.forward(b, v, a, col, pool, threads)?;
+        v = i3b.forward(b, v, a, col, pool, threads, clock)?;
         // 1 x 28 x 28 x 480
         self.max_pool(a, v, (3, 2, 0), b, threads)?;
+        clock.lap("pool3", "pool");
         // 1 x 14 x 14 x 480, dense, in b: moved to a for the caller
         let v = pool::max_pool_view(v, 3, 2, 0)?;
         std::mem::swap(a, b);

@@ -159,6 +159,30 @@ pub(crate) fn run(threads: usize, f: impl Fn(usize) + Sync) {
     }
 }
 
+/// Calls `f(member, part)` for every `part` in `0..parts`, the team's `threads` members taking
+/// the next part as each finishes one, and returns when all parts have run. A member slowed by
+/// its neighbours on a shared machine then takes fewer parts, where an even split would make
+/// every step wait for it. `member < threads` tells a part whose scratch space it may use.
+pub(crate) fn run_parts(threads: usize, parts: usize, f: impl Fn(usize, usize) + Sync) {
+    let next = AtomicUsize::new(0);
+    run(threads.min(parts), |member| loop {
+        let part = next.fetch_add(1, Ordering::Relaxed);
+        if part >= parts {
+            break;
+        }
+        f(member, part);
+    });
+}
+
+/// How many parts to cut a step of `units` independent pieces of work into for `threads`
+/// threads: a few per thread, so that the parts balance out between threads running at
+/// different speeds, and none smaller than one unit.
+pub(crate) fn parts_for(units: usize, threads: usize) -> usize {
+    /// Parts per thread.
+    const PER_THREAD: usize = 4;
+    units.min(threads * PER_THREAD).max(1)
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -177,5 +201,20 @@ mod tests {
         }
         let counts: Vec<usize> = hits.iter().map(|h| h.load(Ordering::Relaxed)).collect();
         assert_eq!(counts, [1000, 1000, 2000, 2000]);
+    }
+
+    #[test]
+    fn every_part_runs_once_on_a_member_below_the_thread_count() {
+        for (threads, parts) in [(1, 5), (2, 1), (2, 9), (3, 64)] {
+            let hits: Vec<AtomicUsize> = (0..parts).map(|_| AtomicUsize::new(0)).collect();
+            run_parts(threads, parts, |member, part| {
+                assert!(member < threads, "member {member} of {threads}");
+                hits[part].fetch_add(1, Ordering::Relaxed);
+            });
+            assert!(hits.iter().all(|h| h.load(Ordering::Relaxed) == 1));
+        }
+        assert_eq!(parts_for(3, 2), 3);
+        assert_eq!(parts_for(100, 2), 8);
+        assert_eq!(parts_for(0, 2), 1);
     }
 }

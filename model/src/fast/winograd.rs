@@ -114,8 +114,8 @@ impl Winograd {
         assert_eq!(input.c, self.c_in, "Winograd input channels");
         let (th, tw, tiles) = tiles(input.n, input.h, input.w);
         let ci = self.c_in;
-        // One band of tiles per thread; each band is a slice of every position's plane.
-        let band = tiles.div_ceil(threads.max(1));
+        // A few bands of tiles per thread; each band is a slice of every position's plane.
+        let band = tiles.div_ceil(team::parts_for(tiles, threads.max(1)));
         let mut bands: Vec<Vec<&mut [f32]>> = Vec::new();
         for plane in v[..XI * tiles * ci].chunks_exact_mut(tiles * ci) {
             for (i, part) in plane.chunks_mut(band * ci).enumerate() {
@@ -145,7 +145,7 @@ impl Winograd {
             }
         };
         let bands: Vec<Mutex<Vec<&mut [f32]>>> = bands.into_iter().map(Mutex::new).collect();
-        team::run(bands.len(), |i| {
+        team::run_parts(threads.max(1), bands.len(), |_, i| {
             let mut planes = bands[i].lock().expect("each band has one thread");
             transform((i, std::mem::take(&mut *planes)));
         });
@@ -166,18 +166,15 @@ impl Winograd {
         let v = &v[..XI * tiles * ci];
         let m = &mut m[..XI * tiles * co];
         let planes = SendPtr(m.as_mut_ptr());
-        // The products are independent: on several threads, each takes its share of them.
-        let per = XI.div_ceil(threads.max(1));
-        team::run(threads.max(1), |i| {
-            for xi in (i * per..(i + 1) * per).take_while(|&xi| xi < XI) {
-                let lhs = &v[xi * tiles * ci..][..tiles * ci];
-                // SAFETY: position ξ's plane of M (inside `m`, whose length was checked above
-                // by slicing) is written by this thread only.
-                let plane = unsafe {
-                    std::slice::from_raw_parts_mut(planes.get().add(xi * tiles * co), tiles * co)
-                };
-                gemm(tiles, lhs, ci, &self.u[xi], plane, co, Epilogue::None, 1);
-            }
+        // The products are independent: on several threads, each takes the next as it finishes one.
+        team::run_parts(threads.max(1), XI, |_, xi| {
+            let lhs = &v[xi * tiles * ci..][..tiles * ci];
+            // SAFETY: position ξ's plane of M (inside `m`, whose length was checked above
+            // by slicing) is written by this thread only.
+            let plane = unsafe {
+                std::slice::from_raw_parts_mut(planes.get().add(xi * tiles * co), tiles * co)
+            };
+            gemm(tiles, lhs, ci, &self.u[xi], plane, co, Epilogue::None, 1);
         });
 
         // Each image's output, in bands of tile rows (M image rows each), written in place.
