@@ -14,9 +14,9 @@
 //! panels are taken in groups that fit in L2, and every block of MR rows of A passes over the
 //! group while its rows sit in L1; with AVX2, whose L1-resident block of C is half as wide, `k`
 //! is cut into slabs and each half panel of a slab stays in L1 while a band of rows passes over
-//! it (the order that keeps the loads of B in L1 on AMD's cores). With several threads, the rows
-//! (or, when rows are few, the panels) are cut into a few parts per thread, which the threads
-//! take as they come free.
+//! it (the order that keeps the loads of B in L1 on AMD's cores). With several threads, the
+//! product is cut into a grid of row bands × panel groups, a few parts per thread, which the
+//! threads take as they come free ([`grid`]).
 //!
 //! The kernel is chosen at run time: AVX-512, else AVX2 + FMA, else a portable loop.
 
@@ -30,9 +30,6 @@ pub(crate) const NR: usize = 32;
 /// Bytes of packed B one group of panels may take, so that it stays in L2 while all of A's row
 /// blocks pass over it.
 const L2_BUDGET: usize = 512 * 1024;
-
-/// Fewest blocks of MR rows a part of a row-split product takes: each part streams all of B.
-const ROW_BLOCKS_PER_PART: usize = 4;
 
 /// A `k × n` right-hand matrix in panels of [`NR`] columns: panel `p`, row `r` holds columns
 /// `p·NR .. p·NR + NR` of row `r` at `(p·k + r)·NR`.
@@ -170,25 +167,36 @@ unsafe fn gemm_raw(
         // SAFETY: the caller's contract covers all rows and panels.
         return unsafe { job.run(isa, 0..rows, 0..panels) };
     }
-    // Split the rows when there are enough for every part to keep B's panels busy, else the
-    // panels; either way into a few parts per thread, taken as the threads come free.
+    // A grid of row bands × panel groups, a few parts per thread, taken as the threads come
+    // free; the sizes of the bands (and of the groups) differ by at most one block.
     let row_blocks = rows.div_ceil(mr);
-    if row_blocks >= ROW_BLOCKS_PER_PART * threads || row_blocks >= panels {
-        let parts = team::parts_for(row_blocks.div_ceil(ROW_BLOCKS_PER_PART), threads);
-        let band = row_blocks.div_ceil(parts) * mr;
-        team::run_parts(threads, rows.div_ceil(band), |_, i| {
-            let (start, end) = (i * band, ((i + 1) * band).min(rows));
-            // SAFETY: the bands are disjoint rows of C, within the caller's contract.
-            unsafe { job.run(isa, start..end, 0..panels) };
-        });
-    } else {
-        let group = panels.div_ceil(team::parts_for(panels, threads));
-        team::run_parts(threads, panels.div_ceil(group), |_, i| {
-            let (start, end) = (i * group, ((i + 1) * group).min(panels));
-            // SAFETY: the groups are disjoint columns of C, within the caller's contract.
-            unsafe { job.run(isa, 0..rows, start..end) };
-        });
-    }
+    let (bands, groups) = grid(row_blocks, panels, rows, b.n, threads);
+    let even =
+        |i: usize, parts: usize, units: usize| (i * units / parts)..((i + 1) * units / parts);
+    team::run_parts(threads, bands * groups, |_, part| {
+        let blocks = even(part / groups, bands, row_blocks);
+        let rows = (blocks.start * mr)..(blocks.end * mr).min(rows);
+        // SAFETY: the parts are disjoint blocks of C, within the caller's contract.
+        unsafe { job.run(isa, rows, even(part % groups, groups, panels)) };
+    });
+}
+
+/// How to cut a product of `row_blocks` blocks of rows (`rows` rows) by `panels` panels (`n`
+/// columns) for `threads` threads: into (row bands, panel groups), about
+/// [`team::parts_for`] parts in all. Each band reads all of its panels' B and each group all
+/// of its bands' A, so of the cuts into a multiple of `threads` parts (where there is one) this
+/// takes the one that reads the least: bands × n + groups × rows. A tall product (a 28 × 28 activation) is cut by rows, a short, wide
+/// one (7 × 7) by panels.
+fn grid(row_blocks: usize, panels: usize, rows: usize, n: usize, threads: usize) -> (usize, usize) {
+    let want = team::parts_for(row_blocks * panels, threads);
+    (1..=row_blocks.min(want))
+        .map(|bands| (bands, (want / bands).min(panels)))
+        .filter(|&(bands, groups)| 2 * bands * groups > want)
+        .min_by_key(|&(bands, groups)| {
+            let uneven = (bands * groups) % threads != 0;
+            (uneven, bands * n + groups * rows)
+        })
+        .unwrap_or((1, 1))
 }
 
 /// One product's operands.
@@ -883,6 +891,22 @@ mod tests {
                 }
             }
         }
+    }
+
+    /// The cuts of GoogLeNet's products at batch 1 on two threads (8 parts): 7 × 7 by panels,
+    /// 14 × 14 in a 2 × 4 grid, 28 × 28 in 3 × 2; traffic `bands·n + groups·rows` by hand:
+    /// 49 × 624: (1, 8) → 624 + 392 = 1016 beats (2, 4) → 1248 + 196 = 1444;
+    /// 196 × 448: (2, 4) → 896 + 784 = 1680 beats (1, 8) → 2016 and (4, 2) → 2184;
+    /// 784 × 288: (3, 2) → 864 + 1568 = 2432 beats (4, 2) → 2720 and (8, 1) → 3088; (5, 1)
+    /// → 2224 reads less, but 5 parts do not share out evenly between 2 threads.
+    #[test]
+    fn grid_cuts_short_products_by_panels_and_tall_ones_by_rows() {
+        assert_eq!(grid(9, 20, 49, 624, 2), (1, 8));
+        assert_eq!(grid(33, 14, 196, 448, 2), (2, 4));
+        assert_eq!(grid(131, 9, 784, 288, 2), (3, 2));
+        // Fewer blocks than parts: every block its own part.
+        assert_eq!(grid(1, 3, 5, 70, 2), (1, 3));
+        assert_eq!(grid(1, 1, 5, 20, 4), (1, 1));
     }
 
     #[test]
