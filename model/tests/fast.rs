@@ -170,3 +170,45 @@ fn an_empty_batch_has_no_features_and_a_short_buffer_is_refused() {
         "{err}"
     );
 }
+
+/// `profile` computes the same features as `features_nchw_on`, bit for bit, and times every layer
+/// once, in order: a batch split into chunks (3 images on 2 threads) and one that splits each
+/// step (1 image on 2 threads).
+#[test]
+fn a_profile_times_every_stage_and_changes_no_feature() {
+    let pool = rayon::ThreadPoolBuilder::new()
+        .num_threads(2)
+        .build()
+        .unwrap();
+    for n in [1, 3] {
+        let x = input_batch(SEED, n, &Device::Cpu).unwrap();
+        let pixels = x.flatten_all().unwrap().to_vec1::<f32>().unwrap();
+        let size = (n, 224, 224);
+        let (plain, (profiled, stages)) = pool.install(|| {
+            let plain = fast().features_nchw_on(&pixels, size, 2).unwrap();
+            let start = std::time::Instant::now();
+            let profile = fast().profile(&pixels, size, 2).unwrap();
+            let wall = start.elapsed().as_secs_f64();
+            let total: f64 = profile.1.iter().map(|s| s.seconds).sum();
+            assert!(total <= wall * 1.05, "n={n}: stages sum to {total} s of {wall} s");
+            (plain, profile)
+        });
+        assert_eq!(plain, profiled, "n={n}: the profile changed the features");
+        let layers: Vec<&str> = stages.iter().map(|s| s.layer).collect();
+        let mut distinct = layers.clone();
+        distinct.dedup();
+        let want = [
+            "input", "conv1", "pool1", "conv2", "conv3", "pool2", "inception3a", "inception3b",
+            "pool3", "inception4a", "inception4b", "inception4c", "inception4d", "inception4e",
+            "pool4", "inception5a", "inception5b", "avgpool",
+        ];
+        assert_eq!(distinct, want, "n={n}");
+        let parts: Vec<&str> = stages
+            .iter()
+            .filter(|s| s.layer == "inception4e")
+            .map(|s| s.part)
+            .collect();
+        assert_eq!(parts, ["reduce", "branch2", "branch3", "pool4", "branch4"]);
+        assert!(stages.iter().all(|s| s.seconds >= 0.0));
+    }
+}
