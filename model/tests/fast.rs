@@ -1,7 +1,6 @@
 //! The fast path against the reference path and against torchvision's fixture (see parity.rs
-//! for how `make_fixtures.py` made it), at batch 1 and batch 3, on one and on several threads —
-//! which are different code paths: a batch of at least as many images as threads is split into
-//! per-thread chunks, a smaller one splits each layer's work.
+//! for how `make_fixtures.py` made it), at batch 1 and batch 3, on one and on several threads
+//! (which split each step of the pass into parts).
 //!
 //! Error norm as in parity.rs: per row, max_j |ours_j − theirs_j| / max_j |theirs_j|, worst row.
 
@@ -110,7 +109,7 @@ fn batch_3_one_thread_matches_reference_and_torchvision() {
 }
 
 #[test]
-fn batch_3_two_threads_uneven_chunks_match() {
+fn batch_3_two_threads_matches() {
     check(3, 2);
 }
 
@@ -172,8 +171,7 @@ fn an_empty_batch_has_no_features_and_a_short_buffer_is_refused() {
 }
 
 /// `profile` computes the same features as `features_nchw_on`, bit for bit, and times every layer
-/// once, in order: a batch split into chunks (3 images on 2 threads) and one that splits each
-/// step (1 image on 2 threads).
+/// in order, for one image and for a batch of three, on two threads.
 #[test]
 fn a_profile_times_every_stage_and_changes_no_feature() {
     let pool = rayon::ThreadPoolBuilder::new()
@@ -190,7 +188,10 @@ fn a_profile_times_every_stage_and_changes_no_feature() {
             let profile = fast().profile(&pixels, size, 2).unwrap();
             let wall = start.elapsed().as_secs_f64();
             let total: f64 = profile.1.iter().map(|s| s.seconds).sum();
-            assert!(total <= wall * 1.05, "n={n}: stages sum to {total} s of {wall} s");
+            assert!(
+                total <= wall * 1.05,
+                "n={n}: stages sum to {total} s of {wall} s"
+            );
             (plain, profile)
         });
         assert_eq!(plain, profiled, "n={n}: the profile changed the features");
@@ -198,9 +199,24 @@ fn a_profile_times_every_stage_and_changes_no_feature() {
         let mut distinct = layers.clone();
         distinct.dedup();
         let want = [
-            "input", "conv1", "pool1", "conv2", "conv3", "pool2", "inception3a", "inception3b",
-            "pool3", "inception4a", "inception4b", "inception4c", "inception4d", "inception4e",
-            "pool4", "inception5a", "inception5b", "avgpool",
+            "input",
+            "conv1",
+            "pool1",
+            "conv2",
+            "conv3",
+            "pool2",
+            "inception3a",
+            "inception3b",
+            "pool3",
+            "inception4a",
+            "inception4b",
+            "inception4c",
+            "inception4d",
+            "inception4e",
+            "pool4",
+            "inception5a",
+            "inception5b",
+            "avgpool",
         ];
         assert_eq!(distinct, want, "n={n}");
         let parts: Vec<&str> = stages

@@ -18,16 +18,17 @@
 //!   row in NHWC) a cache-sized block at a time and multiplies each block as it is gathered.
 //! - The max-pools run across channels in SIMD lanes.
 //! - The layers down to inception 3b run one image at a time (their Winograd scratch for a
-//!   whole batch would spill to memory); from 14 × 14 on, the images of a chunk run together, so
+//!   whole batch would spill to memory); from 14 × 14 on, the images of a batch run together, so
 //!   that the small layers' gemms get enough rows.
 //! - Buffers live in a pool of workspaces that grow to the largest batch seen and are reused.
-//! - Threads: a batch of at least as many images as threads is split into chunks, two per thread
-//!   where the batch allows, each run start to end by whichever thread is free (no
-//!   synchronisation inside the network); a smaller batch runs as one chunk whose gemms and
-//!   memory passes are cut into a few parts per thread, taken by a team of spinning threads as
-//!   each comes free ([`team`]), since a rayon scope per step costs more than many of the steps.
-//!   On a machine shared with other tenants the threads run at different speeds from moment to
-//!   moment, and an even split would make every step wait for the slower one.
+//! - Threads: every step — a gemm, a transform, a pool — is cut into a few parts per thread,
+//!   which a team of spinning threads ([`team`]) takes as each comes free, since a rayon scope
+//!   per step costs more than many of the steps. A batch runs as one, so that its images
+//!   share each layer's pass over the weights (running a chunk of the batch on each thread
+//!   instead streams every weight once per chunk, and was slower at batch 8 on two threads:
+//!   median pass 22–23 ms an image against 23–27 ms). On a machine shared with other tenants
+//!   the threads run at different speeds from moment to moment, and an even split would make
+//!   every step wait for the slower one.
 //!
 //! The gemm's micro-kernels (AVX-512, AVX2 + FMA, portable) are chosen at run time; the
 //! element-wise loops here are compiled for AVX-512 and AVX2 as well and chosen the same way
@@ -38,7 +39,6 @@ use std::sync::Mutex;
 
 use candle_core::{DType, Device, Tensor};
 use candle_nn::{Conv2d, Linear, Module, VarBuilder};
-use rayon::prelude::*;
 
 use crate::googlenet::{
     BasicConv2d, BatchNormMode, GoogLeNet, IMAGENET_MEAN, IMAGENET_STD, INCEPTION,
@@ -181,9 +181,6 @@ impl SendPtr {
     }
 }
 
-/// Chunks per thread a batch of at least as many images as threads is split into.
-const CHUNKS_PER_THREAD: usize = 2;
-
 /// Channels the element-wise loops take at a time: one AVX-512 register of f32.
 pub(crate) const LANES: usize = 16;
 
@@ -218,7 +215,7 @@ fn grow(buf: &mut Vec<f32>, len: usize) -> &mut [f32] {
     &mut buf[..len]
 }
 
-/// The buffers one chunk of a batch runs in.
+/// The buffers one batch runs in.
 #[derive(Debug, Default)]
 struct Workspace {
     /// Activations ping-pong between these two.
@@ -228,7 +225,7 @@ struct Workspace {
     col: Vec<f32>,
     /// The max-pooled input of inception branch4.
     pool: Vec<f32>,
-    /// The 14 × 14 activations of the whole chunk, where the batched layers start.
+    /// The 14 × 14 activations of the whole batch, where the batched layers start.
     mid: Vec<f32>,
 }
 
@@ -482,32 +479,30 @@ impl FastGoogLeNet {
         (n, h, w): (usize, usize, usize),
         threads: usize,
     ) -> Result<Vec<f32>, Error> {
-        Ok(self.run(pixels, (n, h, w), threads, Clock::off)?.0)
+        Ok(self.run(pixels, (n, h, w), threads, Clock::off())?.0)
     }
 
     /// [`FastGoogLeNet::features_nchw_on`], timing each stage of the pass: the features, and
-    /// the wall time of each stage in the order they ran. When the batch is split into chunks
-    /// that the threads run side by side, a stage's time is its time in all chunks divided by
-    /// the number of threads, so that the stages still sum to about the wall time of the call.
+    /// the wall time of each stage, summed over the images that ran it, in the order the stages
+    /// first ran.
     pub fn profile(
         &self,
         pixels: &[f32],
         size: (usize, usize, usize),
         threads: usize,
     ) -> Result<(Vec<f32>, Vec<StageTime>), Error> {
-        let (out, clock, chunks) = self.run(pixels, size, threads, Clock::on)?;
-        Ok((out, clock.stages(chunks)))
+        let (out, clock) = self.run(pixels, size, threads, Clock::on())?;
+        Ok((out, clock.stages()))
     }
 
-    /// The features, the laps of the clocks `clock()` made (one per chunk, merged) and the
-    /// number of threads the chunks ran on side by side.
+    /// The features, and `clock` with the laps of the pass.
     fn run(
         &self,
         pixels: &[f32],
         (n, h, w): (usize, usize, usize),
         threads: usize,
-        clock: impl Fn() -> Clock + Sync,
-    ) -> Result<(Vec<f32>, Clock, usize), Error> {
+        mut clock: Clock,
+    ) -> Result<(Vec<f32>, Clock), Error> {
         if pixels.len() != n * 3 * h * w {
             return Err(Error::InputShape {
                 shape: vec![pixels.len()],
@@ -515,40 +510,11 @@ impl FastGoogLeNet {
             });
         }
         let mut out = vec![0f32; n * FEATURE_DIM];
-        let mut laps = clock();
-        if n == 0 {
-            return Ok((out, laps, 1));
+        if n > 0 {
+            let threads = threads.clamp(1, rayon::current_num_threads().max(1));
+            self.run_batch(pixels, (n, h, w), &mut out, threads, &mut clock)?;
         }
-        let threads = threads.clamp(1, rayon::current_num_threads().max(1));
-        let image = 3 * h * w;
-        if n >= threads && threads > 1 {
-            // Two chunks per thread where the batch allows, sizes differing by at most one
-            // image, each taken by the next free thread.
-            let chunks = n.min(CHUNKS_PER_THREAD * threads);
-            let mut jobs = Vec::with_capacity(chunks);
-            let (mut xs, mut outs) = (pixels, out.as_mut_slice());
-            for t in 0..chunks {
-                let images = (n - t).div_ceil(chunks);
-                let (x, rest) = xs.split_at(images * image);
-                let (o, rest_out) = outs.split_at_mut(images * FEATURE_DIM);
-                jobs.push((images, x, o));
-                (xs, outs) = (rest, rest_out);
-            }
-            let clocks = jobs
-                .into_par_iter()
-                .with_max_len(1)
-                .map(|(images, x, o)| {
-                    let mut laps = clock();
-                    self.run_chunk(x, (images, h, w), o, 1, &mut laps)?;
-                    Ok(laps)
-                })
-                .collect::<Result<Vec<Clock>, Error>>()?;
-            clocks.into_iter().for_each(|c| laps.merge(c));
-            Ok((out, laps, threads))
-        } else {
-            self.run_chunk(pixels, (n, h, w), &mut out, threads, &mut laps)?;
-            Ok((out, laps, 1))
-        }
+        Ok((out, clock))
     }
 
     /// The ImageNet logits (N×1000) of a batch laid out as for [`FastGoogLeNet::features`].
@@ -568,7 +534,7 @@ impl FastGoogLeNet {
     }
 
     /// Runs `n` images with a workspace from the pool (a new one if all are in use).
-    fn run_chunk(
+    fn run_batch(
         &self,
         x: &[f32],
         size: (usize, usize, usize),

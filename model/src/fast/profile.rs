@@ -56,12 +56,11 @@ impl Clock {
         }
     }
 
-    /// The stages in the order they first ran, each stage's laps summed, then divided by
-    /// `share` (the number of threads whose clocks were merged into this one).
-    pub(crate) fn stages(&self, share: usize) -> Vec<StageTime> {
+    /// The stages in the order they first ran, each stage's laps summed.
+    pub(crate) fn stages(&self) -> Vec<StageTime> {
         let mut out: Vec<StageTime> = Vec::new();
         for &(layer, part, time) in &self.stages {
-            let seconds = time.as_secs_f64() / share.max(1) as f64;
+            let seconds = time.as_secs_f64();
             match out.iter_mut().find(|s| s.layer == layer && s.part == part) {
                 Some(s) => s.seconds += seconds,
                 None => out.push(StageTime {
@@ -73,11 +72,6 @@ impl Clock {
         }
         out
     }
-
-    /// Adds the laps of `other` to this clock's.
-    pub(crate) fn merge(&mut self, other: Clock) {
-        self.stages.extend(other.stages);
-    }
 }
 
 #[cfg(test)]
@@ -88,7 +82,7 @@ mod tests {
     fn laps_of_a_stage_add_up_and_an_off_clock_records_nothing() {
         let mut off = Clock::off();
         off.lap("conv1", "conv");
-        assert!(off.stages(1).is_empty());
+        assert!(off.stages().is_empty());
 
         let mut clock = Clock::on();
         let ms = Duration::from_millis(1);
@@ -97,13 +91,10 @@ mod tests {
             ("pool1", "pool", 2 * ms),
             ("conv1", "conv", 3 * ms),
         ];
-        let mut other = Clock::on();
-        other.stages = vec![("pool1", "pool", 4 * ms)];
-        clock.merge(other);
-        let got = clock.stages(2);
+        let got = clock.stages();
         assert_eq!(got.len(), 2);
         assert_eq!((got[0].layer, got[0].part), ("conv1", "conv"));
-        assert!((got[0].seconds - 0.002).abs() < 1e-12, "{got:?}");
-        assert!((got[1].seconds - 0.003).abs() < 1e-12, "{got:?}");
+        assert!((got[0].seconds - 0.004).abs() < 1e-12, "{got:?}");
+        assert!((got[1].seconds - 0.002).abs() < 1e-12, "{got:?}");
     }
 }
