@@ -228,3 +228,31 @@ fn a_profile_times_every_stage_and_changes_no_feature() {
         assert!(stages.iter().all(|s| s.seconds >= 0.0));
     }
 }
+
+/// However many threads split each step and however many images share the batch, an image's
+/// features are the same bits (the parts of a step change which thread computes an output, never
+/// how), so a map built frame by frame equals one built from batched extraction.
+#[test]
+fn features_are_the_same_bits_on_any_thread_count_and_batch() {
+    let x = input_batch(SEED, 3, &Device::Cpu).unwrap();
+    let pixels = x.flatten_all().unwrap().to_vec1::<f32>().unwrap();
+    let on = |threads: usize, pixels: &[f32], n: usize| {
+        let pool = rayon::ThreadPoolBuilder::new()
+            .num_threads(threads)
+            .build()
+            .unwrap();
+        pool.install(|| {
+            fast()
+                .features_nchw_on(pixels, (n, 224, 224), threads)
+                .unwrap()
+        })
+    };
+    let one_thread = on(1, &pixels, 3);
+    assert_eq!(on(2, &pixels, 3), one_thread);
+    assert_eq!(on(3, &pixels, 3), one_thread);
+    let image = 3 * 224 * 224;
+    for i in 0..3 {
+        let alone = on(2, &pixels[i * image..][..image], 1);
+        assert_eq!(alone, one_thread[i * FEATURE_DIM..][..FEATURE_DIM], "image {i}");
+    }
+}
