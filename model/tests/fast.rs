@@ -253,6 +253,10 @@ fn features_are_the_same_bits_on_any_thread_count_and_batch() {
     let image = 3 * 224 * 224;
     for i in 0..3 {
         let alone = on(2, &pixels[i * image..][..image], 1);
-        assert_eq!(alone, one_thread[i * FEATURE_DIM..][..FEATURE_DIM], "image {i}");
+        assert_eq!(
+            alone,
+            one_thread[i * FEATURE_DIM..][..FEATURE_DIM],
+            "image {i}"
+        );
     }
 }

@@ -182,11 +182,11 @@ unsafe fn gemm_raw(
 }
 
 /// How to cut a product of `row_blocks` blocks of rows (`rows` rows) by `panels` panels (`n`
-/// columns) for `threads` threads: into (row bands, panel groups), about
-/// [`team::parts_for`] parts in all. Each band reads all of its panels' B and each group all
-/// of its bands' A, so of the cuts into a multiple of `threads` parts (where there is one) this
-/// takes the one that reads the least: bands × n + groups × rows. A tall product (a 28 × 28 activation) is cut by rows, a short, wide
-/// one (7 × 7) by panels.
+/// columns) for `threads` threads: into (row bands, panel groups), about [`team::parts_for`]
+/// parts in all. Each band reads all of its panels' B and each group all of its bands' A, so of
+/// the cuts into a multiple of `threads` parts (where there is one) this takes the one that
+/// reads the least: bands × n + groups × rows. A tall product (a 28 × 28 activation) is cut by
+/// rows, a short, wide one (7 × 7) by panels.
 fn grid(row_blocks: usize, panels: usize, rows: usize, n: usize, threads: usize) -> (usize, usize) {
     let want = team::parts_for(row_blocks * panels, threads);
     (1..=row_blocks.min(want))
@@ -443,18 +443,8 @@ mod x86 {
                                 cols,
                                 bias,
                             };
-                            let acc = k0 > 0;
                             // SAFETY: forwarded; the CPU has AVX2 and FMA.
-                            unsafe {
-                                match t.rows {
-                                    6 => tile_avx2::<6>(&t, from, acc),
-                                    5 => tile_avx2::<5>(&t, from, acc),
-                                    4 => tile_avx2::<4>(&t, from, acc),
-                                    3 => tile_avx2::<3>(&t, from, acc),
-                                    2 => tile_avx2::<2>(&t, from, acc),
-                                    _ => tile_avx2::<1>(&t, from, acc),
-                                }
-                            }
+                            unsafe { tile_avx2_rows(&t, from, k0 > 0) };
                         }
                     }
                 }
@@ -728,6 +718,22 @@ mod x86 {
         }
     }
 
+    /// [`tile_avx2`] for the tile's number of rows.
+    #[inline(always)]
+    unsafe fn tile_avx2_rows(t: &Tile, from: usize, accumulate: bool) {
+        // SAFETY: forwarded.
+        unsafe {
+            match t.rows {
+                6 => tile_avx2::<6>(t, from, accumulate),
+                5 => tile_avx2::<5>(t, from, accumulate),
+                4 => tile_avx2::<4>(t, from, accumulate),
+                3 => tile_avx2::<3>(t, from, accumulate),
+                2 => tile_avx2::<2>(t, from, accumulate),
+                _ => tile_avx2::<1>(t, from, accumulate),
+            }
+        }
+    }
+
     /// `R ≤ 6` rows × columns `from .. from + 16` of the panel: up to 12 ymm accumulators,
     /// starting from zero, or with `accumulate` from what C holds. Only the vectors at the ragged
     /// edge of C are loaded and stored masked: on AMD's cores a masked store costs several times
@@ -813,7 +819,8 @@ mod tests {
     }
 
     /// Every kernel the CPU has, on sizes that leave short row blocks and short panels, with
-    /// strided A and C, with k and the rows longer than a kernel's blocks, with and without the epilogue, on one and three threads.
+    /// strided A and C, with k and the rows longer than a kernel's blocks, with and without the
+    /// epilogue, on one and three threads.
     #[test]
     fn matches_the_definition_on_ragged_sizes_strides_and_threads() {
         for (rows, k, n) in [
