@@ -14,9 +14,10 @@
 //! `ort` or `torch,torch_cl,ort`) the same run also runs peers.py for every thread count and
 //! batch, right after measuring ours on that configuration, and ends with a table of
 //! `topomap-fast / ort` ratios. With `--rounds R` ours and the peers take R turns on each
-//! configuration (the machines here are shared, and their speed drifts by tens of percent within
-//! minutes); the run then also prints each one's median rate, and each ratio is the median of
-//! the R rounds' ratios. peers.py is found at `../shared/bench/peers.py` beside the
+//! configuration, and ours one more after the peers' last (a shared machine's speed drifts by tens
+//! of percent within minutes); each peer's turn is set against the mean of ours just before and
+//! just after it, the run prints each one's median rate, and each ratio is the median of the R
+//! rounds' ratios. peers.py is found at `../shared/bench/peers.py` beside the
 //! workspace and run by `~/.cache/topomap-peers/bin/python` (override with `TOPOMAP_PEERS_SCRIPT`
 //! and `TOPOMAP_PEERS_PYTHON`).
 //!
@@ -291,13 +292,16 @@ fn parent(args: &Args) -> Result<(), String> {
         for &b in &args.batches {
             // Ours and the peers take turns, so that a slow spell of this shared machine falls
             // on both sides of a ratio.
-            for _ in 0..args.rounds {
+            let ours = |rates: &mut Rates| {
                 let mut ours = Command::new(&exe);
                 ours.args(std::env::args().skip(1))
                     .args(["--batch", &b.to_string()])
                     .env("RAYON_NUM_THREADS", t.to_string())
                     .env(CHILD_ENV, t.to_string());
-                run_and_collect(ours, &format!("the {t}-thread run"), &mut rates)?;
+                run_and_collect(ours, &format!("the {t}-thread run"), rates)
+            };
+            for _ in 0..args.rounds {
+                ours(&mut rates)?;
                 if let Some(peers) = &args.peers {
                     let mut theirs = Command::new(&python);
                     theirs
@@ -310,6 +314,11 @@ fn parent(args: &Args) -> Result<(), String> {
                     run_and_collect(theirs, &what, &mut rates)?;
                 }
             }
+            // Ours once more after the peers' last turn, so that each of their turns has one of
+            // ours on either side.
+            if args.peers.is_some() {
+                ours(&mut rates)?;
+            }
         }
     }
     if args.rounds > 1 {
@@ -320,13 +329,17 @@ fn parent(args: &Args) -> Result<(), String> {
         }
     }
     if args.peers.is_some() {
-        println!("# topomap-fast img/s over ort img/s: the median of the rounds' ratios");
+        println!(
+            "# topomap-fast img/s (the mean of its turns before and after) over ort img/s: \
+             the median of the rounds' ratios"
+        );
         for &t in &args.threads {
             for &b in &args.batches {
                 let fast = rates.get(&("topomap-fast".into(), t, b));
                 let ort = rates.get(&("ort".into(), t, b));
                 if let (Some(f), Some(o)) = (fast, ort) {
-                    let mut ratios: Vec<f64> = f.iter().zip(o).map(|(f, o)| f / o).collect();
+                    let around = f.windows(2).map(|w| (w[0] + w[1]) / 2.0);
+                    let mut ratios: Vec<f64> = around.zip(o).map(|(f, o)| f / o).collect();
                     let m = median(&mut ratios);
                     println!("ratio=fast/ort threads={t} batch={b} value={m:.2}");
                 }
