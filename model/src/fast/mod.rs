@@ -330,26 +330,32 @@ impl Block {
 /// bit, of the batch and the thread count it ran with (so a map built image by image equals one
 /// built from batched extraction).
 #[derive(Debug, Clone)]
-struct Branch3x3 {
-    winograd: Winograd,
-    /// The same conv packed for the direct gemm, for the blocks that run at 7 × 7: used instead.
-    direct: Option<Conv>,
+enum Branch3x3 {
+    Winograd(Winograd),
+    /// Packed for the direct gemm: the blocks that run at 7 × 7.
+    Direct(Conv),
 }
 
 impl Branch3x3 {
-    fn new(conv: &Conv2d, with_direct: bool) -> candle_core::Result<Self> {
-        Ok(Self {
-            winograd: Winograd::new(conv)?,
-            direct: with_direct.then(|| Conv::new(&[conv])).transpose()?,
+    fn new(conv: &Conv2d, direct: bool) -> candle_core::Result<Self> {
+        Ok(match direct {
+            true => Self::Direct(Conv::new(&[conv])?),
+            false => Self::Winograd(Winograd::new(conv)?),
         })
     }
 
     fn c_in(&self) -> usize {
-        self.winograd.c_in
+        match self {
+            Self::Winograd(conv) => conv.c_in,
+            Self::Direct(conv) => conv.c_in,
+        }
     }
 
     fn c_out(&self) -> usize {
-        self.winograd.c_out
+        match self {
+            Self::Winograd(conv) => conv.c_out,
+            Self::Direct(conv) => conv.c_out,
+        }
     }
 
     /// Reads `input` and writes `output`, two column ranges of `matrix`, with `col` and
@@ -363,19 +369,19 @@ impl Branch3x3 {
         scratch: &mut Vec<f32>,
         threads: usize,
     ) {
-        match &self.direct {
-            Some(direct) => {
+        match self {
+            Self::Direct(direct) => {
                 let col = grow(col, input.pixels() * direct.patch_len());
                 direct.gather(matrix, input, col, threads);
                 direct.multiply(col, matrix, output, threads);
             }
-            _ => {
-                let (vl, ml) = self.winograd.scratch_len(input.n, input.h, input.w);
+            Self::Winograd(winograd) => {
+                let (vl, ml) = winograd.scratch_len(input.n, input.h, input.w);
                 let (v, m) = (grow(col, vl), grow(scratch, ml));
                 // The input is transformed into `v` before any output is written, so the two
                 // column ranges are never borrowed at once.
-                self.winograd.transform_input(matrix, input, v, threads);
-                self.winograd.finish(v, m, matrix, output, threads);
+                winograd.transform_input(matrix, input, v, threads);
+                winograd.finish(v, m, matrix, output, threads);
             }
         }
     }
