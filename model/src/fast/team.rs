@@ -1,4 +1,4 @@
-//! A team of threads that run each layer's work together when one image is split across them.
+//! A team of threads that run each layer's work together, every step split across them.
 //!
 //! One forward pass of a single image is about a hundred short parallel steps (a gemm, a
 //! transform, a pool), 50–500 µs each. A rayon scope costs 13 µs on these machines when its
@@ -9,7 +9,9 @@
 //! `run(threads, f)` calls `f(0) .. f(threads − 1)` once each, `f(0)` on the caller's thread,
 //! and returns when all have returned. If the team is busy (another caller, or a call from
 //! inside a step) the calls run one after another on the caller's thread instead: the result
-//! is the same, since every step's parts are independent.
+//! is the same, since every step's parts are independent. `run_parts(threads, parts, f)` runs
+//! `parts` pieces of a step on the members as each comes free, which is how the network's steps
+//! use the team.
 
 use std::cell::UnsafeCell;
 use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
