@@ -5,15 +5,18 @@
 //! peer=topomap-candle threads=<t> batch=<b> img_per_s=<median>          reference, BatchNorm separate
 //! peer=topomap-candle-folded threads=<t> batch=<b> img_per_s=<median>   reference, BatchNorm folded
 //! peer=topomap-fast threads=<t> batch=<b> img_per_s=<median>            the fast path (what `topomap extract` runs)
+//! peer=topomap-fast-bf16 threads=<t> batch=<b> img_per_s=<median>       the fast path, weights in bf16 (`--precision bf16`)
 //! ```
 //!
 //! `cargo bench -p topomap-model --bench extract [-- --threads 1,2 --batch 1,8 --seconds 5
-//! --nets candle,candle-folded,fast --peers ort --rounds 1]`
+//! --nets candle,candle-folded,fast,fast-bf16 --peers ort --rounds 1]` (default nets: all but
+//! fast-bf16)
 //!
 //! With `--peers LIST` (or `TOPOMAP_BENCH_PEERS=LIST`; LIST as peers.py's `--peers`, e.g.
 //! `ort` or `torch,torch_cl,ort`) the same run also runs peers.py for every thread count and
-//! batch, right after measuring ours on that configuration, and ends with a table of
-//! `topomap-fast / ort` ratios. With `--rounds R` ours and the peers take R turns on each
+//! batch, right after measuring ours on that configuration, and ends with the ratios
+//! `ratio=fast/ort threads=<t> batch=<b> value=<v>` (and `ratio=fast-bf16/ort …` when that net
+//! ran). With `--rounds R` ours and the peers take R turns on each
 //! configuration, and ours one more after the peers' last (a shared machine's speed drifts by tens
 //! of percent within minutes); each peer's turn is set against the mean of ours just before and
 //! just after it, the run prints each one's median rate, and each ratio is the median of the R
@@ -43,7 +46,10 @@ use candle_nn::VarBuilder;
 use topomap_model::fast::StageTime;
 use topomap_model::googlenet::BatchNormMode;
 use topomap_model::random_weights::{googlenet_weights, input_batch};
-use topomap_model::{FastGoogLeNet, GoogLeNet};
+use topomap_model::{FastGoogLeNet, GoogLeNet, Precision};
+
+/// The nets `--nets` may name.
+const NETS: [&str; 4] = ["candle", "candle-folded", "fast", "fast-bf16"];
 
 /// Set in a child process: the thread count it measures.
 const CHILD_ENV: &str = "TOPOMAP_BENCH_THREADS";
@@ -88,11 +94,7 @@ fn parse_args() -> Result<Args, String> {
             "--nets" => {
                 let v = it.next().ok_or("--nets needs a value")?;
                 args.nets = v.split(',').map(String::from).collect();
-                if let Some(bad) = args
-                    .nets
-                    .iter()
-                    .find(|n| !["candle", "candle-folded", "fast"].contains(&n.as_str()))
-                {
+                if let Some(bad) = args.nets.iter().find(|n| !NETS.contains(&n.as_str())) {
                     return Err(format!("--nets: unknown net {bad:?}"));
                 }
             }
@@ -163,7 +165,11 @@ fn measure(threads: usize, args: &Args) -> Result<(), String> {
                 Box::new(move |x| drop(net.features(x).expect("the bench input fits")))
             }
             _ => {
-                let net = FastGoogLeNet::new(vb()).map_err(err)?;
+                let precision = match name.as_str() {
+                    "fast-bf16" => Precision::Bf16,
+                    _ => Precision::F32,
+                };
+                let net = FastGoogLeNet::new_in(vb(), precision).map_err(err)?;
                 for &batch in &args.batches {
                     let x = input_batch(0, batch, &device).map_err(err)?;
                     let pixels = x.flatten_all().and_then(|x| x.to_vec1::<f32>());
@@ -330,18 +336,20 @@ fn parent(args: &Args) -> Result<(), String> {
     }
     if args.peers.is_some() {
         println!(
-            "# topomap-fast img/s (the mean of its turns before and after) over ort img/s: \
+            "# topomap-<net> img/s (the mean of its turns before and after) over ort img/s: \
              the median of the rounds' ratios"
         );
-        for &t in &args.threads {
-            for &b in &args.batches {
-                let fast = rates.get(&("topomap-fast".into(), t, b));
-                let ort = rates.get(&("ort".into(), t, b));
-                if let (Some(f), Some(o)) = (fast, ort) {
-                    let around = f.windows(2).map(|w| (w[0] + w[1]) / 2.0);
-                    let mut ratios: Vec<f64> = around.zip(o).map(|(f, o)| f / o).collect();
-                    let m = median(&mut ratios);
-                    println!("ratio=fast/ort threads={t} batch={b} value={m:.2}");
+        for net in ["fast", "fast-bf16"] {
+            for &t in &args.threads {
+                for &b in &args.batches {
+                    let ours = rates.get(&(format!("topomap-{net}"), t, b));
+                    let ort = rates.get(&("ort".into(), t, b));
+                    if let (Some(f), Some(o)) = (ours, ort) {
+                        let around = f.windows(2).map(|w| (w[0] + w[1]) / 2.0);
+                        let mut ratios: Vec<f64> = around.zip(o).map(|(f, o)| f / o).collect();
+                        let m = median(&mut ratios);
+                        println!("ratio={net}/ort threads={t} batch={b} value={m:.2}");
+                    }
                 }
             }
         }

@@ -10,6 +10,8 @@ pub mod extract;
 pub mod fast;
 /// GoogLeNet: 1024-d pooled features and ImageNet logits, loaded from torchvision's `state_dict` keys.
 pub mod googlenet;
+/// The number format the fast path stores its weights in: f32, or bf16.
+pub mod precision;
 /// torchvision's ImageNet eval preprocessing (decode, Resize(256), CenterCrop(224), Normalize).
 pub mod preprocess;
 /// Seeded, counter-based random weights in torchvision's key layout, reproducible from Python.
@@ -19,3 +21,4 @@ pub use error::Error;
 pub use extract::{ExtractOptions, Extracted, Extractor, WeightsSource};
 pub use fast::FastGoogLeNet;
 pub use googlenet::{GoogLeNet, FEATURE_DIM, INPUT_SIZE, NUM_CLASSES};
+pub use precision::Precision;

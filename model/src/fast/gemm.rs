@@ -23,6 +23,7 @@
 use std::ops::Range;
 
 use super::{team, SendPtr};
+use crate::Precision;
 
 /// Columns of one panel of packed B.
 pub(crate) const NR: usize = 32;
@@ -32,58 +33,113 @@ pub(crate) const NR: usize = 32;
 const L2_BUDGET: usize = 512 * 1024;
 
 /// A `k × n` right-hand matrix in panels of [`NR`] columns: panel `p`, row `r` holds columns
-/// `p·NR .. p·NR + NR` of row `r` at `(p·k + r)·NR`.
-#[derive(Debug)]
+/// `p·NR .. p·NR + NR` of row `r` at `(p·k + r)·NR`, as f32 or as bf16 ([`Panels`]).
+#[derive(Debug, Clone)]
 pub(crate) struct Packed {
-    buf: Vec<f32>,
-    /// Where the 64-byte aligned data starts in `buf`.
-    start: usize,
+    panels: Panels,
     pub(crate) k: usize,
     pub(crate) n: usize,
 }
 
+/// The elements of a [`Packed`] matrix.
+#[derive(Debug, Clone)]
+enum Panels {
+    F32(Aligned<f32>),
+    /// The upper 16 bits of each f32, rounded to nearest even: half the bytes to stream, 8
+    /// significant bits instead of 24. Within each 16-column half of a panel row the columns
+    /// are stored in the order [`bf16_slot`] gives, the order AVX2 widens them in.
+    Bf16(Aligned<u16>),
+}
+
 impl Packed {
-    /// Packs the row-major `k × n` matrix `b`.
-    pub(crate) fn new(b: &[f32], k: usize, n: usize) -> Self {
+    /// Packs the row-major `k × n` matrix `b`, its elements stored in `precision`.
+    pub(crate) fn new(b: &[f32], k: usize, n: usize, precision: Precision) -> Self {
         assert_eq!(b.len(), k * n, "packed matrix size");
-        let mut packed = Self::zeros(k, n);
-        let data = packed.data_mut();
-        for (r, row) in b.chunks_exact(n.max(1)).enumerate() {
-            for (p, cols) in row.chunks(NR).enumerate() {
-                data[(p * k + r) * NR..][..cols.len()].copy_from_slice(cols);
-            }
-        }
-        packed
-    }
-
-    fn zeros(k: usize, n: usize) -> Self {
         let len = n.div_ceil(NR) * k * NR;
-        // 15 spare floats let the data start on a 64-byte boundary wherever the allocator put it.
-        let buf = vec![0f32; len + 15];
-        let start = buf.as_ptr().align_offset(64);
-        assert!(start < 16, "f32 data can always be 64-byte aligned");
-        Self { buf, start, k, n }
-    }
-
-    fn data(&self) -> &[f32] {
-        &self.buf[self.start..][..self.n.div_ceil(NR) * self.k * NR]
-    }
-
-    fn data_mut(&mut self) -> &mut [f32] {
-        let len = self.n.div_ceil(NR) * self.k * NR;
-        &mut self.buf[self.start..][..len]
+        let panels = match precision {
+            Precision::F32 => Panels::F32(pack(b, k, n, Aligned::zeros(len), |j| j, |x| x)),
+            Precision::Bf16 => Panels::Bf16(pack(b, k, n, Aligned::zeros(len), bf16_slot, |x| {
+                half::bf16::from_f32(x).to_bits()
+            })),
+        };
+        Self { panels, k, n }
     }
 
     fn panels(&self) -> usize {
         self.n.div_ceil(NR)
     }
+
+    /// What the panels are stored in.
+    pub(crate) fn precision(&self) -> Precision {
+        match self.panels {
+            Panels::F32(_) => Precision::F32,
+            Panels::Bf16(_) => Precision::Bf16,
+        }
+    }
 }
 
-impl Clone for Packed {
+/// `b` (row-major, `k × n`) into panels of `out`: column `j` of a panel at slot `slot(j)`, each
+/// element converted by `convert`.
+fn pack<T: Copy + Default>(
+    b: &[f32],
+    k: usize,
+    n: usize,
+    mut out: Aligned<T>,
+    slot: impl Fn(usize) -> usize,
+    convert: impl Fn(f32) -> T,
+) -> Aligned<T> {
+    let data = out.as_mut_slice();
+    for (r, row) in b.chunks_exact(n.max(1)).enumerate() {
+        for (p, cols) in row.chunks(NR).enumerate() {
+            let panel_row = &mut data[(p * k + r) * NR..][..NR];
+            for (j, &x) in cols.iter().enumerate() {
+                panel_row[slot(j)] = convert(x);
+            }
+        }
+    }
+    out
+}
+
+/// Where column `j` (of [`NR`]) of a bf16 panel row is stored: within each half of 16 columns,
+/// columns 4–7 and 8–11 trade places (bits 2 and 3 of `j` swap), so that AVX2's in-lane unpacks
+/// of the half's 16 values give columns 0–7 and then 8–15 in order.
+pub(crate) fn bf16_slot(j: usize) -> usize {
+    (j & !0b1100) | ((j & 0b0100) << 1) | ((j & 0b1000) >> 1)
+}
+
+/// A zeroed buffer whose data starts on a 64-byte boundary.
+#[derive(Debug)]
+struct Aligned<T> {
+    buf: Vec<T>,
+    /// Where the aligned data starts in `buf`.
+    start: usize,
+    len: usize,
+}
+
+impl<T: Copy + Default> Aligned<T> {
+    fn zeros(len: usize) -> Self {
+        // Enough spare elements to start on a 64-byte boundary wherever the allocator put it.
+        let spare = 64 / std::mem::size_of::<T>() - 1;
+        let buf = vec![T::default(); len + spare];
+        let start = buf.as_ptr().align_offset(64);
+        assert!(start <= spare, "data can always be 64-byte aligned");
+        Self { buf, start, len }
+    }
+
+    fn as_slice(&self) -> &[T] {
+        &self.buf[self.start..][..self.len]
+    }
+
+    fn as_mut_slice(&mut self) -> &mut [T] {
+        &mut self.buf[self.start..][..self.len]
+    }
+}
+
+impl<T: Copy + Default> Clone for Aligned<T> {
     /// A fresh allocation has its own alignment, so the data is copied to its aligned start.
     fn clone(&self) -> Self {
-        let mut copy = Self::zeros(self.k, self.n);
-        copy.data_mut().copy_from_slice(self.data());
+        let mut copy = Self::zeros(self.len);
+        copy.as_mut_slice().copy_from_slice(self.as_slice());
         copy
     }
 }
@@ -160,7 +216,7 @@ unsafe fn gemm_raw(
         ldc,
         epilogue,
     };
-    let isa = Isa::detect();
+    let isa = Isa::detect(b.precision());
     let panels = b.panels();
     let mr = isa.mr();
     if threads <= 1 || rows * panels < 2 * mr {
@@ -221,10 +277,12 @@ enum Isa {
 }
 
 impl Isa {
-    fn detect() -> Self {
+    /// The best kernel this CPU has for panels of `precision`: bf16 panels are widened to f32
+    /// by the AVX2 kernel, on AVX-512 CPUs too.
+    fn detect(precision: Precision) -> Self {
         #[cfg(target_arch = "x86_64")]
         {
-            if std::arch::is_x86_feature_detected!("avx512f") {
+            if precision == Precision::F32 && std::arch::is_x86_feature_detected!("avx512f") {
                 return Isa::Avx512;
             }
             if std::arch::is_x86_feature_detected!("avx2")
@@ -236,13 +294,13 @@ impl Isa {
         Isa::Portable
     }
 
-    /// Every kernel this CPU can run, the best first.
+    /// Every kernel this CPU can run on panels of `precision`, the best first.
     #[cfg(test)]
-    fn available() -> Vec<Self> {
+    fn available(precision: Precision) -> Vec<Self> {
         let mut all = Vec::new();
         #[cfg(target_arch = "x86_64")]
         {
-            if std::arch::is_x86_feature_detected!("avx512f") {
+            if precision == Precision::F32 && std::arch::is_x86_feature_detected!("avx512f") {
                 all.push(Isa::Avx512);
             }
             if std::arch::is_x86_feature_detected!("avx2")
@@ -268,13 +326,13 @@ impl Isa {
 }
 
 /// One call of a micro-kernel: `rows ≤ MR` rows of C from as many rows of A (`k` floats each) and
-/// one panel of B, `cols ≤ NR` columns stored.
+/// one panel of B (elements `E`: f32, or bf16 bits), `cols ≤ NR` columns stored.
 #[derive(Clone, Copy)]
-struct Tile {
+struct Tile<E> {
     k: usize,
     a: *const f32,
     lda: usize,
-    panel: *const f32,
+    panel: *const E,
     c: *mut f32,
     ldc: usize,
     rows: usize,
@@ -290,32 +348,41 @@ impl Job<'_> {
     unsafe fn run(&self, isa: Isa, rows: Range<usize>, panels: Range<usize>) {
         // SAFETY: forwarded.
         unsafe {
-            match isa {
+            match (isa, &self.b.panels) {
                 #[cfg(target_arch = "x86_64")]
-                Isa::Avx512 => x86::run_avx512(self, rows, panels),
+                (Isa::Avx512, Panels::F32(b)) => x86::run_avx512(self, b.as_slice(), rows, panels),
                 #[cfg(target_arch = "x86_64")]
-                Isa::Avx2 => x86::run_avx2(self, rows, panels),
-                Isa::Portable => self.blocks(rows, panels, 4, |t| portable_tile(&t)),
+                (Isa::Avx2, Panels::F32(b)) => x86::run_avx2(self, b.as_slice(), rows, panels),
+                #[cfg(target_arch = "x86_64")]
+                (Isa::Avx2, Panels::Bf16(b)) => x86::run_avx2(self, b.as_slice(), rows, panels),
+                (Isa::Portable, Panels::F32(b)) => {
+                    self.blocks(b.as_slice(), rows, panels, 4, |t| portable_tile(&t))
+                }
+                (Isa::Portable, Panels::Bf16(b)) => {
+                    self.blocks(b.as_slice(), rows, panels, 4, |t| portable_tile(&t))
+                }
+                #[cfg(target_arch = "x86_64")]
+                (Isa::Avx512, Panels::Bf16(_)) => unreachable!("bf16 panels run on AVX2"),
             }
         }
     }
 
-    /// Walks the blocks of `mr` rows × one panel, panel groups outermost; the last block of
-    /// rows may be shorter.
+    /// Walks the blocks of `mr` rows × one panel of `packed` (this job's B), panel groups
+    /// outermost; the last block of rows may be shorter.
     ///
     /// # Safety
     /// As [`Job::run`]; `kernel` must compute exactly the [`Tile`] it is given.
     #[inline(always)]
-    unsafe fn blocks(
+    unsafe fn blocks<E>(
         &self,
+        packed: &[E],
         rows: Range<usize>,
         panels: Range<usize>,
         mr: usize,
-        mut kernel: impl FnMut(Tile),
+        mut kernel: impl FnMut(Tile<E>),
     ) {
         let (k, n) = (self.b.k, self.b.n);
-        let group = (L2_BUDGET / (k * NR * 4).max(1)).max(1);
-        let packed = self.b.data();
+        let group = (L2_BUDGET / (k * NR * std::mem::size_of::<E>()).max(1)).max(1);
         for first in panels.clone().step_by(group) {
             let group = first..(first + group).min(panels.end);
             for r0 in rows.clone().step_by(mr) {
@@ -343,8 +410,27 @@ impl Job<'_> {
     }
 }
 
+/// An element of packed B as the portable kernel reads it.
+trait Element: Copy {
+    /// Column `j` of a panel row.
+    fn column(row: &[Self; NR], j: usize) -> f32;
+}
+
+impl Element for f32 {
+    fn column(row: &[f32; NR], j: usize) -> f32 {
+        row[j]
+    }
+}
+
+/// bf16 bits, stored at [`bf16_slot`].
+impl Element for u16 {
+    fn column(row: &[u16; NR], j: usize) -> f32 {
+        f32::from_bits(u32::from(row[bf16_slot(j)]) << 16)
+    }
+}
+
 /// The portable micro-kernel: the same tile, one float at a time.
-fn portable_tile(t: &Tile) {
+fn portable_tile<E: Element>(t: &Tile<E>) {
     for r in 0..t.rows {
         let mut acc = [0f32; NR];
         for kk in 0..t.k {
@@ -352,11 +438,11 @@ fn portable_tile(t: &Tile) {
             let (x, b) = unsafe {
                 (
                     *t.a.add(r * t.lda + kk),
-                    std::slice::from_raw_parts(t.panel.add(kk * NR), NR),
+                    &*t.panel.add(kk * NR).cast::<[E; NR]>(),
                 )
             };
-            for (acc, b) in acc.iter_mut().zip(b) {
-                *acc += x * b;
+            for (j, acc) in acc.iter_mut().enumerate() {
+                *acc += x * E::column(b, j);
             }
         }
         for (j, &v) in acc.iter().enumerate().take(t.cols) {
@@ -385,12 +471,17 @@ mod x86 {
     /// Rows of A that pass over one half panel of a slab: 96 KiB of A at most.
     const MC_AVX2: usize = 16 * MR_AVX2;
 
-    /// [`Job::run`] with the AVX-512 kernel.
+    /// [`Job::run`] with the AVX-512 kernel; `packed` is the job's B.
     #[target_feature(enable = "avx512f")]
-    pub(super) unsafe fn run_avx512(job: &Job, rows: Range<usize>, panels: Range<usize>) {
+    pub(super) unsafe fn run_avx512(
+        job: &Job,
+        packed: &[f32],
+        rows: Range<usize>,
+        panels: Range<usize>,
+    ) {
         // SAFETY: forwarded; the CPU has AVX-512F.
         unsafe {
-            job.blocks(rows, panels, MR_AVX512, |t| match t.rows {
+            job.blocks(packed, rows, panels, MR_AVX512, |t| match t.rows {
                 12 => tile_avx512::<12>(&t),
                 11 => tile_avx512::<11>(&t),
                 10 => tile_avx512::<10>(&t),
@@ -407,15 +498,54 @@ mod x86 {
         }
     }
 
-    /// [`Job::run`] with the AVX2 kernel, blocked for its caches: `k` in slabs of [`KC_AVX2`], and
-    /// each 16-column half of a panel's slab (16 KiB, in L1) is multiplied by [`MC_AVX2`] rows of
-    /// A (in L2) one block of [`MR_AVX2`] after another, before the next half is read. Partial
-    /// sums of a slab wait in C (stored and reloaded exactly, so the result is the same as one
-    /// pass over `k`), and the epilogue is applied after the last slab.
+    /// A row of a half panel (16 columns) of packed B, as the AVX2 kernel loads it.
+    pub(super) trait HalfRow: Copy {
+        /// Columns 0–7 and 8–15 of the half row at `p`, 32-byte aligned.
+        ///
+        /// # Safety
+        /// The CPU has AVX2; `p` points to a half row of a panel.
+        unsafe fn load(p: *const Self) -> [__m256; 2];
+    }
+
+    impl HalfRow for f32 {
+        #[inline(always)]
+        unsafe fn load(p: *const f32) -> [__m256; 2] {
+            // SAFETY: the caller's contract.
+            unsafe { [_mm256_load_ps(p), _mm256_load_ps(p.add(8))] }
+        }
+    }
+
+    /// bf16 bits: one load of the 16 values, widened to f32 by placing each above 16 zero bits;
+    /// the unpacks work within each 128-bit lane, which [`super::bf16_slot`]'s order undoes.
+    impl HalfRow for u16 {
+        #[inline(always)]
+        unsafe fn load(p: *const u16) -> [__m256; 2] {
+            // SAFETY: the caller's contract.
+            unsafe {
+                let bits = _mm256_load_si256(p.cast());
+                let zero = _mm256_setzero_si256();
+                [
+                    _mm256_castsi256_ps(_mm256_unpacklo_epi16(zero, bits)),
+                    _mm256_castsi256_ps(_mm256_unpackhi_epi16(zero, bits)),
+                ]
+            }
+        }
+    }
+
+    /// [`Job::run`] with the AVX2 kernel (`packed` is the job's B), blocked for its caches: `k`
+    /// in slabs of [`KC_AVX2`], and each 16-column half of a panel's slab (16 KiB of f32, in L1)
+    /// is multiplied by [`MC_AVX2`] rows of A (in L2) one block of [`MR_AVX2`] after another,
+    /// before the next half is read. Partial sums of a slab wait in C (stored and reloaded
+    /// exactly, so the result is the same as one pass over `k`), and the epilogue is applied
+    /// after the last slab.
     #[target_feature(enable = "avx2,fma")]
-    pub(super) unsafe fn run_avx2(job: &Job, rows: Range<usize>, panels: Range<usize>) {
+    pub(super) unsafe fn run_avx2<E: HalfRow>(
+        job: &Job,
+        packed: &[E],
+        rows: Range<usize>,
+        panels: Range<usize>,
+    ) {
         let (k, n) = (job.b.k, job.b.n);
-        let packed = job.b.data();
         for k0 in (0..k).step_by(KC_AVX2) {
             let kc = KC_AVX2.min(k - k0);
             let last = k0 + kc == k;
@@ -675,7 +805,7 @@ mod x86 {
 
     /// `R ≤ 12` rows × 32 columns: up to 24 zmm accumulators.
     #[inline(always)]
-    unsafe fn tile_avx512<const R: usize>(t: &Tile) {
+    unsafe fn tile_avx512<const R: usize>(t: &Tile<f32>) {
         // SAFETY (whole body): the tile's R rows × k of A, k × 32 of the 64-byte aligned panel
         // and its rows × cols of C are valid (Tile's contract); stores are masked to cols.
         unsafe {
@@ -720,16 +850,16 @@ mod x86 {
 
     /// [`tile_avx2`] for the tile's number of rows.
     #[inline(always)]
-    unsafe fn tile_avx2_rows(t: &Tile, from: usize, accumulate: bool) {
+    unsafe fn tile_avx2_rows<E: HalfRow>(t: &Tile<E>, from: usize, accumulate: bool) {
         // SAFETY: forwarded.
         unsafe {
             match t.rows {
-                6 => tile_avx2::<6>(t, from, accumulate),
-                5 => tile_avx2::<5>(t, from, accumulate),
-                4 => tile_avx2::<4>(t, from, accumulate),
-                3 => tile_avx2::<3>(t, from, accumulate),
-                2 => tile_avx2::<2>(t, from, accumulate),
-                _ => tile_avx2::<1>(t, from, accumulate),
+                6 => tile_avx2::<6, E>(t, from, accumulate),
+                5 => tile_avx2::<5, E>(t, from, accumulate),
+                4 => tile_avx2::<4, E>(t, from, accumulate),
+                3 => tile_avx2::<3, E>(t, from, accumulate),
+                2 => tile_avx2::<2, E>(t, from, accumulate),
+                _ => tile_avx2::<1, E>(t, from, accumulate),
             }
         }
     }
@@ -739,7 +869,7 @@ mod x86 {
     /// edge of C are loaded and stored masked: on AMD's cores a masked store costs several times
     /// a plain one, which at small `k` is a fifth of the tile's time.
     #[inline(always)]
-    unsafe fn tile_avx2<const R: usize>(t: &Tile, from: usize, accumulate: bool) {
+    unsafe fn tile_avx2<const R: usize, E: HalfRow>(t: &Tile<E>, from: usize, accumulate: bool) {
         // SAFETY (whole body): as tile_avx512, with R ≤ 6 rows; the column masks keep the loads of
         // the bias and of C, and the stores of C, to the tile's cols.
         unsafe {
@@ -764,8 +894,7 @@ mod x86 {
             }
             let (mut a, mut b) = (t.a, t.panel.add(from));
             for _ in 0..t.k {
-                let b0 = _mm256_load_ps(b);
-                let b1 = _mm256_load_ps(b.add(8));
+                let [b0, b1] = E::load(b);
                 for (r, acc) in acc.iter_mut().enumerate() {
                     let x = _mm256_set1_ps(*a.add(r * t.lda));
                     acc[0] = _mm256_fmadd_ps(x, b0, acc[0]);
@@ -818,11 +947,29 @@ mod tests {
         ((i * 7919 % 29) as f32 - 14.0) / 8.0
     }
 
-    /// Every kernel the CPU has, on sizes that leave short row blocks and short panels, with
-    /// strided A and C, with k and the rows longer than a kernel's blocks, with and without the
-    /// epilogue, on one and three threads.
+    /// B's elements as a precision stores them.
+    fn rounded(b: &[f32], precision: Precision) -> Vec<f32> {
+        match precision {
+            Precision::F32 => b.to_vec(),
+            Precision::Bf16 => b
+                .iter()
+                .map(|&x| half::bf16::from_f32(x).to_f32())
+                .collect(),
+        }
+    }
+
+    /// Every kernel the CPU has, for f32 and bf16 panels, on sizes that leave short row blocks
+    /// and short panels, with strided A and C, with k and the rows longer than a kernel's blocks,
+    /// with and without the epilogue, on one and two threads. B's elements are not all
+    /// representable in bf16, and the bf16 products must equal those of the rounded B.
     #[test]
     fn matches_the_definition_on_ragged_sizes_strides_and_threads() {
+        for precision in Precision::ALL {
+            matches_the_definition_in(precision);
+        }
+    }
+
+    fn matches_the_definition_in(precision: Precision) {
         for (rows, k, n) in [
             (1, 1, 1),
             (13, 5, 33),
@@ -835,15 +982,19 @@ mod tests {
         ] {
             let (lda, ldc, offset) = (k + 3, n + 5, 2);
             let a: Vec<f32> = (0..rows * lda).map(val).collect();
-            let b: Vec<f32> = (0..k * n).map(|i| val(i + 11)).collect();
+            let b: Vec<f32> = (0..k * n)
+                .map(|i| val(i + 11) + (i as f32 * 0.37).sin() / 64.0)
+                .collect();
             let bias: Vec<f32> = (0..n).map(|j| val(j + 3)).collect();
-            let packed = Packed::new(&b, k, n);
-            let want = reference(rows, &a, lda, &b, k, n);
+            let packed = Packed::new(&b, k, n, precision);
+            let want = reference(rows, &a, lda, &rounded(&b, precision), k, n);
             // `gemm` as the network calls it (the kernel this CPU picks, on one and on two
             // threads), then every kernel this CPU can run, one thread.
-            let runs = [(None, 1), (None, 2)]
-                .into_iter()
-                .chain(Isa::available().into_iter().map(|isa| (Some(isa), 1)));
+            let runs = [(None, 1), (None, 2)].into_iter().chain(
+                Isa::available(precision)
+                    .into_iter()
+                    .map(|isa| (Some(isa), 1)),
+            );
             for (isa, threads) in runs {
                 for relu in [false, true] {
                     let mut c = vec![99f32; offset + rows * ldc];
@@ -890,7 +1041,7 @@ mod tests {
                             let tol = 1e-5 * (1.0 + w.abs());
                             assert!(
                                 (f64::from(got) - w).abs() < tol,
-                                "{rows}x{k}x{n} {isa:?} threads={threads} relu={relu} ({r},{j}): {got} vs {w}"
+                                "{rows}x{k}x{n} {precision} {isa:?} threads={threads} relu={relu} ({r},{j}): {got} vs {w}"
                             );
                         }
                     }
@@ -916,12 +1067,40 @@ mod tests {
         assert_eq!(grid(1, 1, 5, 20, 4), (1, 1));
     }
 
+    /// A bf16 panel row of 32 columns: column j holds j + 1 + 1/256 (halfway between two bf16
+    /// values above 2, so rounded to the even one, j + 1 for j + 1 ≥ 2) at slot j with columns
+    /// 4–7 and 8–11 of each half swapped; 1 + 3/512 (over halfway) rounds up to 1 + 1/128.
+    #[test]
+    fn bf16_panels_round_to_nearest_even_in_the_widening_order() {
+        let mut row: Vec<f32> = (0..NR).map(|j| j as f32 + 1.0 + 1.0 / 256.0).collect();
+        row[0] = 1.0 + 3.0 / 512.0;
+        let packed = Packed::new(&row, 1, NR, Precision::Bf16);
+        let Panels::Bf16(bits) = &packed.panels else {
+            panic!("bf16 panels")
+        };
+        let stored: Vec<f32> = bits
+            .as_slice()
+            .iter()
+            .map(|&b| f32::from_bits(u32::from(b) << 16))
+            .collect();
+        let mut want: Vec<f32> = (0..NR).map(|j| (j + 1) as f32).collect();
+        want[0] = 1.0 + 1.0 / 128.0;
+        // Slot by slot: columns 0-3, 8-11, 4-7, 12-15, then the same for 16..32.
+        let order = [0, 1, 2, 3, 8, 9, 10, 11, 4, 5, 6, 7, 12, 13, 14, 15];
+        let slots: Vec<usize> = (0..2).flat_map(|h| order.map(|j| 16 * h + j)).collect();
+        for (slot, &column) in slots.iter().enumerate() {
+            assert_eq!(bf16_slot(column), slot);
+            assert_eq!(stored[slot], want[column], "column {column} at slot {slot}");
+        }
+        assert_eq!(packed.precision(), Precision::Bf16);
+    }
+
     #[test]
     fn portable_kernel_matches_the_definition() {
         // (2×3)·(3×2): [1 2 3; 4 5 6]·[1 0; 0 1; 1 1] = [4 5; 10 11]; with bias (−5, 0) and
         // ReLU: [0 5; 5 11].
         let a = [1.0, 2.0, 3.0, 4.0, 5.0, 6.0];
-        let b = Packed::new(&[1.0, 0.0, 0.0, 1.0, 1.0, 1.0], 3, 2);
+        let b = Packed::new(&[1.0, 0.0, 0.0, 1.0, 1.0, 1.0], 3, 2, Precision::F32);
         let job = Job {
             a: SendPtr(a.as_ptr().cast_mut()),
             lda: 3,

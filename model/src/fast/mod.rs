@@ -43,7 +43,7 @@ use candle_nn::{Conv2d, Linear, Module, VarBuilder};
 use crate::googlenet::{
     BasicConv2d, BatchNormMode, GoogLeNet, IMAGENET_MEAN, IMAGENET_STD, INCEPTION,
 };
-use crate::{Error, FEATURE_DIM};
+use crate::{Error, Precision, FEATURE_DIM};
 
 /// Compiles the body of an element-wise function three times — for AVX-512, for AVX2 + FMA and
 /// for the baseline — and calls the best one the running CPU supports.
@@ -247,16 +247,20 @@ impl Block {
         name: &'static str,
         block: &crate::googlenet::Inception,
         at_7x7: bool,
+        precision: Precision,
     ) -> candle_core::Result<Self> {
         let conv = |c: &BasicConv2d| c.folded().cloned();
         let [b2_0, b2_1] = &block.branch2;
         let [b3_0, b3_1] = &block.branch3;
         Ok(Self {
             name,
-            reduce: Conv::new(&[&conv(b2_0)?, &conv(b3_0)?, &conv(&block.branch1)?])?,
-            branch2: Branch3x3::new(&conv(b2_1)?, at_7x7)?,
-            branch3: Branch3x3::new(&conv(b3_1)?, at_7x7)?,
-            branch4: Conv::new(&[&conv(&block.branch4)?])?,
+            reduce: Conv::new(
+                &[&conv(b2_0)?, &conv(b3_0)?, &conv(&block.branch1)?],
+                precision,
+            )?,
+            branch2: Branch3x3::new(&conv(b2_1)?, at_7x7, precision)?,
+            branch3: Branch3x3::new(&conv(b3_1)?, at_7x7, precision)?,
+            branch4: Conv::new(&[&conv(&block.branch4)?], precision)?,
         })
     }
 
@@ -337,10 +341,10 @@ enum Branch3x3 {
 }
 
 impl Branch3x3 {
-    fn new(conv: &Conv2d, direct: bool) -> candle_core::Result<Self> {
+    fn new(conv: &Conv2d, direct: bool, precision: Precision) -> candle_core::Result<Self> {
         Ok(match direct {
-            true => Self::Direct(Conv::new(&[conv])?),
-            false => Self::Winograd(Winograd::new(conv)?),
+            true => Self::Direct(Conv::new(&[conv], precision)?),
+            false => Self::Winograd(Winograd::new(conv, precision)?),
         })
     }
 
@@ -389,9 +393,11 @@ impl Branch3x3 {
 
 /// GoogLeNet for CPU inference: the function of [`GoogLeNet`] (torchvision's network in eval
 /// mode), computed by the layout-aware path the module docs describe. Tests hold it to the
-/// reference and to torchvision within 1e-4 relative.
+/// reference and to torchvision within 1e-4 relative; with its weights in bf16
+/// ([`FastGoogLeNet::load_in`]), to cosine 0.999 of the f32 features.
 #[derive(Debug)]
 pub struct FastGoogLeNet {
+    precision: Precision,
     conv1: Conv,
     conv2: Conv,
     conv3: Winograd,
@@ -407,36 +413,52 @@ impl FastGoogLeNet {
     /// Loads a safetensors file of torchvision's `state_dict` (extra keys are ignored); a bad
     /// file fails as [`GoogLeNet::load`] does.
     pub fn load(path: &Path) -> Result<Self, Error> {
-        Self::from_reference(&GoogLeNet::load_with(
-            path,
-            &Device::Cpu,
-            BatchNormMode::Folded,
-        )?)
+        Self::load_in(path, Precision::F32)
+    }
+
+    /// [`FastGoogLeNet::load`], the weights of the convolutions stored in `precision` (each
+    /// BatchNorm folded in first, in f32; the fc layer stays f32).
+    pub fn load_in(path: &Path, precision: Precision) -> Result<Self, Error> {
+        let net = GoogLeNet::load_with(path, &Device::Cpu, BatchNormMode::Folded)?;
+        Self::from_reference(&net, precision)
     }
 
     /// Builds the network from a `VarBuilder` rooted at the `state_dict`'s top level.
     pub fn new(vb: VarBuilder) -> Result<Self, Error> {
-        Self::from_reference(&GoogLeNet::new_with(vb, BatchNormMode::Folded)?)
+        Self::new_in(vb, Precision::F32)
+    }
+
+    /// [`FastGoogLeNet::new`], the weights stored in `precision` as for
+    /// [`FastGoogLeNet::load_in`].
+    pub fn new_in(vb: VarBuilder, precision: Precision) -> Result<Self, Error> {
+        Self::from_reference(&GoogLeNet::new_with(vb, BatchNormMode::Folded)?, precision)
+    }
+
+    /// The format the convolutions' weights are stored in.
+    pub fn precision(&self) -> Precision {
+        self.precision
     }
 
     /// Packs the folded convolutions of a reference network built with
     /// [`BatchNormMode::Folded`], which has read and checked every weight.
-    fn from_reference(net: &GoogLeNet) -> Result<Self, Error> {
-        let single = |c: &BasicConv2d| -> candle_core::Result<Conv> { Conv::new(&[c.folded()?]) };
+    fn from_reference(net: &GoogLeNet, precision: Precision) -> Result<Self, Error> {
+        let single =
+            |c: &BasicConv2d| -> candle_core::Result<Conv> { Conv::new(&[c.folded()?], precision) };
         let blocks = net
             .inception
             .iter()
             .enumerate()
             .map(|(i, block)| {
                 let name = INCEPTION[i].0;
-                Block::new(name, block, name.starts_with("inception5"))
+                Block::new(name, block, name.starts_with("inception5"), precision)
             })
             .collect::<candle_core::Result<Vec<_>>>()?;
         debug_assert_eq!(blocks.len(), INCEPTION.len());
         Ok(Self {
+            precision,
             conv1: single(&net.conv1)?,
             conv2: single(&net.conv2)?,
-            conv3: Winograd::new(net.conv3.folded()?)?,
+            conv3: Winograd::new(net.conv3.folded()?, precision)?,
             inception: blocks
                 .try_into()
                 .expect("the reference network has nine inception blocks"),
@@ -716,8 +738,8 @@ mod tests {
             },
         );
         let (direct, winograd) = (
-            Branch3x3::new(&conv, true).unwrap(),
-            Branch3x3::new(&conv, false).unwrap(),
+            Branch3x3::new(&conv, true, Precision::F32).unwrap(),
+            Branch3x3::new(&conv, false, Precision::F32).unwrap(),
         );
         // Three 7x7 images; columns 1..6 hold the input and 6..12 the output of a 13-wide matrix.
         let width = 13;
