@@ -335,6 +335,7 @@ fn every_bad_input_exits_2_with_one_line_naming_the_file_and_leaves_nothing() {
         case("extract a feature table", &["extract", "-i", &walk, "--weights", &weights, "-o", &out("f.safetensors")], &["walk.csv", "not an image dataset"]),
         case("zero threads", &["extract", "-i", &text_image, "--weights", &weights, "--threads", "0", "-o", &out("f.safetensors")], &["--threads", "at least 1"]),
         case("zero batch", &["extract", "-i", &text_image, "--weights", &weights, "--batch", "0", "-o", &out("f.safetensors")], &["--batch", "at least 1"]),
+        case("bf16 on the reference network", &["extract", "-i", &text_image, "--weights", &weights, "--reference-cnn", "--precision", "bf16", "-o", &out("f.safetensors")], &["--precision bf16", "--reference-cnn", "f32 only"]),
         // weights
         case("convert a 0-byte .pth", &["weights", "convert", &empty_pth, "-o", &out("w.safetensors")], &["empty.pth"]),
         case("convert a text file posing as .pth", &["weights", "convert", &text_pth, "-o", &out("w.safetensors")], &["text.pth"]),

@@ -226,3 +226,33 @@ fn the_demo_runs_at_a_reduced_size_with_sensible_numbers_and_a_report_that_opens
     let errors = viewer.errors();
     assert!(errors.is_empty(), "console errors: {errors:#?}");
 }
+
+/// With GoogLeNet's weights in bf16 the demo keeps its results: the same world (1,000 frames, seed 0) gives
+/// localization TOP-1 and TOP-5 within 0.01 of fp32's, and place accuracies within 0.03 (the place MLP is
+/// retrained on features that differ in the fifth digit, and may classify a node or a few borderline images
+/// differently; measured: the same node accuracy, images 0.851 against 0.861).
+#[test]
+fn bf16_weights_keep_the_demo_s_place_accuracy_and_localization() {
+    let dir = tempdir();
+    let summary = |precision: &str| -> serde_json::Value {
+        let report = dir.path().join(precision);
+        let args = ["demo", "-q", "--frames", "1000", "--seed", "0", "--precision", precision];
+        topomap(args.into_iter().chain(["--output", &s(&report)])).ok();
+        let text = std::fs::read_to_string(report.join("summary.json")).unwrap();
+        serde_json::from_str(&text).unwrap()
+    };
+    let (f32, bf16) = (summary("fp32"), summary("bf16"));
+    assert_eq!((&f32["precision"], &bf16["precision"]), (&"fp32".into(), &"bf16".into()));
+    for (key, bound) in [
+        ("top1", 0.01),
+        ("topk", 0.01),
+        ("node_accuracy", 0.03),
+        ("image_accuracy", 0.03),
+    ] {
+        let (a, b) = (f32[key].as_f64().unwrap(), bf16[key].as_f64().unwrap());
+        eprintln!("{key}: fp32 {a:.4}, bf16 {b:.4}");
+        assert!((a - b).abs() <= bound, "{key}: fp32 {a}, bf16 {b}");
+    }
+    assert_eq!(f32["localized"], bf16["localized"]);
+    assert_eq!(f32["nodes"], bf16["nodes"]);
+}

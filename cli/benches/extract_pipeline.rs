@@ -19,7 +19,7 @@
 //! each; the threads of an extraction meet only at its end.)
 //!
 //!     cargo bench -p topomap-cli --bench extract_pipeline -- [--images 400] [--batch 8]
-//!         [--size 640x480] [--rounds 5] [--noise 8] [--slice 200]
+//!         [--size 640x480] [--rounds 5] [--noise 8] [--slice 200] [--precision fp32|bf16]
 //!
 //! `--noise` is the seeded pictures' sensor noise in levels (see `common::write_image`): the more,
 //! the bigger the JPEGs and the dearer their decoding.
@@ -31,7 +31,7 @@ use std::time::Instant;
 
 use candle_core::{Device, Tensor};
 use topomap_io::dataset::Dataset;
-use topomap_io::features::{self, ExtractOptions};
+use topomap_io::features::{self, ExtractOptions, Precision};
 use topomap_model::preprocess::{load_rgb, preprocess, preprocess_into, TENSOR_LEN};
 use topomap_model::random_weights::write_googlenet_weights;
 
@@ -46,6 +46,7 @@ struct Options {
     rounds: usize,
     noise: u32,
     slice: usize,
+    precision: Precision,
 }
 
 fn parse_options() -> Options {
@@ -56,6 +57,7 @@ fn parse_options() -> Options {
         rounds: 5,
         noise: NOISE,
         slice: 200,
+        precision: Precision::F32,
     };
     let mut args = std::env::args().skip(1);
     while let Some(arg) = args.next() {
@@ -66,6 +68,7 @@ fn parse_options() -> Options {
             "--rounds" => opts.rounds = value().parse().expect("--rounds takes a number"),
             "--noise" => opts.noise = value().parse().expect("--noise takes a number"),
             "--slice" => opts.slice = value().parse().expect("--slice takes a number"),
+            "--precision" => opts.precision = value().parse().expect("--precision fp32|bf16"),
             "--size" => {
                 let v = value();
                 let parse = |s: &str| s.parse().expect("--size takes WIDTHxHEIGHT");
@@ -105,7 +108,7 @@ fn main() {
         .collect();
     let weights = dir.path().join("weights.safetensors");
     write_googlenet_weights(&weights, 0).expect("write random weights");
-    let net = features::load_extractor(&weights, false).expect("load the network");
+    let net = features::load_extractor(&weights, false, opts.precision).expect("load the network");
     let images: Vec<PathBuf> = (0..opts.images)
         .map(|k| distinct[k % DISTINCT_IMAGES].clone())
         .collect();
@@ -156,8 +159,8 @@ fn main() {
         .sum::<f64>()
         / DISTINCT_IMAGES as f64;
     println!(
-        "# {} {w}x{h} JPEGs (noise {}, {kib:.0} KiB on average), batch {}, {threads} threads, {} rounds",
-        opts.images, opts.noise, opts.batch, opts.rounds
+        "# {} {w}x{h} JPEGs (noise {}, {kib:.0} KiB on average), batch {}, {threads} threads, {} rounds, {}",
+        opts.images, opts.noise, opts.batch, opts.rounds, opts.precision
     );
     let (mut cnn, mut e2e, mut ratios, mut bounds) =
         (Vec::new(), Vec::new(), Vec::new(), Vec::new());

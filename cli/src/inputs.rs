@@ -9,7 +9,7 @@ use std::path::{Path, PathBuf};
 use anyhow::Result;
 
 use topomap_io::dataset::{self, InputKind, ReadOptions};
-use topomap_io::features::{self, ExtractOptions, Extractor};
+use topomap_io::features::{self, ExtractOptions, Extractor, Precision};
 use topomap_io::frames::{self, Frames};
 use topomap_io::source::Source;
 use topomap_io::{bad_input, paths, progress, robot};
@@ -34,6 +34,10 @@ pub struct InputArgs {
     /// fast path; same features within float rounding, several times slower.
     #[arg(long)]
     pub reference_cnn: bool,
+    /// How the fast path stores GoogLeNet's convolution weights: fp32, or bf16 (half the memory and the
+    /// bytes each pass reads; features within a cosine of 0.999 of fp32's, which they combine with).
+    #[arg(long, value_name = "fp32|bf16", default_value = "fp32")]
+    pub precision: Precision,
     #[command(flatten)]
     pub robot: RobotArgs,
 }
@@ -166,9 +170,9 @@ impl RobotArgs {
 pub struct Network(std::cell::OnceCell<Extractor>);
 
 impl Network {
-    fn get(&self, weights: &Path, reference: bool) -> Result<&Extractor> {
+    fn get(&self, weights: &Path, args: &InputArgs) -> Result<&Extractor> {
         if self.0.get().is_none() {
-            let net = features::load_extractor(weights, reference)?;
+            let net = features::load_extractor(weights, args.reference_cnn, args.precision)?;
             let _ = self.0.set(net);
         }
         Ok(self.0.get().expect("set above"))
@@ -198,7 +202,7 @@ pub fn open_all<'a>(paths: &[PathBuf], args: &InputArgs, net: &'a Network) -> Re
                 _ => None,
             };
             let (weights, opts) = args.extract_options(path)?;
-            let net = net.get(&weights, args.reference_cnn)?;
+            let net = net.get(&weights, args)?;
             match data {
                 Some(data) => Ok(Source::dataset(net, data, opts)),
                 None => {

@@ -83,6 +83,8 @@ pub struct Summary {
     pub seed: u64,
     /// `pretrained` or `random (seed N)`.
     pub weights: String,
+    /// How the network's convolution weights were stored: `fp32` or `bf16`.
+    pub precision: String,
     /// Frames per run, in order.
     pub runs: Vec<(String, usize)>,
     pub frames: usize,
@@ -343,12 +345,13 @@ figure {{ margin: 0; width: 320px; }} figcaption {{ font-size: 0.85em; }}
 </style></head><body>
 <h1>topomap demo</h1>
 <p>A topological semantic map (Sousa &amp; Bassani) built by <code>topomap demo</code> from a procedural office
-building (seed {seed}): {frames} camera frames in {runs} runs, GoogLeNet features ({weights} weights).</p>
+building (seed {seed}): {frames} camera frames in {runs} runs, GoogLeNet features ({weights} weights, stored in {precision}).</p>
 "#,
         seed = s.seed,
         frames = s.frames,
         runs = s.runs.len(),
         weights = esc(&s.weights),
+        precision = esc(&s.precision),
     );
     if let Some(notice) = &report.notice {
         let _ = writeln!(h, "<p class=\"notice\">{}</p>", esc(notice));

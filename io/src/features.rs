@@ -13,7 +13,7 @@ use std::path::Path;
 use anyhow::{Context, Result};
 use image::RgbImage;
 use safetensors::{Dtype, SafeTensors};
-pub use topomap_model::{ExtractOptions, Extractor};
+pub use topomap_model::{ExtractOptions, Extractor, Precision};
 
 use crate::atomic::write_bytes_atomic;
 use crate::dataset::Dataset;
@@ -296,8 +296,14 @@ pub fn robot_error(err: robot::RobotError) -> anyhow::Error {
     }
 }
 
-/// Loads GoogLeNet from `weights` (the plain candle reference if `reference`); a bad file is bad input.
-pub fn load_extractor(weights: &Path, reference: bool) -> Result<Extractor> {
+/// Loads GoogLeNet from `weights` (the plain candle reference if `reference`, which is f32 only), its
+/// convolution weights stored in `precision`; a bad file is bad input.
+pub fn load_extractor(weights: &Path, reference: bool, precision: Precision) -> Result<Extractor> {
+    if reference && precision != Precision::F32 {
+        return Err(bad_input!(
+            "--precision {precision} runs on the fast path; the reference network (--reference-cnn) is f32 only"
+        ));
+    }
     let mut head = [0u8; 4];
     if let Ok(mut file) = std::fs::File::open(weights) {
         use std::io::Read;
@@ -314,7 +320,7 @@ pub fn load_extractor(weights: &Path, reference: bool) -> Result<Extractor> {
     let net = if reference {
         Extractor::load_reference(weights)
     } else {
-        Extractor::load(weights)
+        Extractor::load_in(weights, precision)
     };
     net.map_err(bad)
 }
@@ -340,8 +346,8 @@ mod tests {
         let dir = tempfile::tempdir().unwrap();
         let weights = dir.path().join("w.safetensors");
         write_googlenet_weights(&weights, 3).unwrap();
-        let fast = load_extractor(&weights, false).unwrap();
-        let reference = load_extractor(&weights, true).unwrap();
+        let fast = load_extractor(&weights, false, Precision::F32).unwrap();
+        let reference = load_extractor(&weights, true, Precision::F32).unwrap();
         assert!(!fast.is_reference());
         assert!(reference.is_reference());
         let x = input_batch(3, 2, &Device::Cpu).unwrap();
@@ -366,7 +372,7 @@ mod tests {
         let dir = tempfile::tempdir().unwrap();
         let weights = dir.path().join("w.safetensors");
         write_googlenet_weights(&weights, 3).unwrap();
-        let net = load_extractor(&weights, false).unwrap();
+        let net = load_extractor(&weights, false, Precision::F32).unwrap();
         let names: Vec<String> = (0..10).map(|k| format!("img{k}.png")).collect();
         for (k, name) in names.iter().enumerate() {
             let path = dir.path().join(name);

@@ -2,10 +2,11 @@
 //! place models), so that files whose features were made differently — a map built with weights A and queries
 //! extracted with weights B, a place model trained on COLD's 18 object scores applied to GoogLeNet features —
 //! are refused instead of combined. Files without the key (written before it existed, or by code that does not
-//! know) combine with anything.
+//! know) combine with anything. The precision of the network's weights is recorded but does not keep features
+//! apart: bf16 weights give features within a cosine of 0.999 of the f32 ones, made by the same network.
 
 use serde::{Deserialize, Serialize};
-use topomap_model::{Extractor, WeightsSource};
+use topomap_model::{Extractor, Precision, WeightsSource};
 
 use crate::bad_input;
 
@@ -29,6 +30,9 @@ pub struct Provenance {
     /// The preprocessing of the images ([`TORCHVISION_EVAL`]).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub preprocess: Option<String>,
+    /// `bf16` when the network's convolution weights were stored in bf16; absent for f32.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub precision: Option<String>,
     /// The feature dimension.
     pub dims: usize,
     /// A table's feature column names.
@@ -47,6 +51,7 @@ impl Provenance {
             backbone: GOOGLENET.into(),
             weights: Some(weights),
             preprocess: Some(TORCHVISION_EVAL.into()),
+            precision: (net.precision() != Precision::F32).then(|| net.precision().to_string()),
             dims: net.dim(),
             columns: Vec::new(),
         }
@@ -58,6 +63,7 @@ impl Provenance {
             backbone: TABLE.into(),
             weights: None,
             preprocess: None,
+            precision: None,
             dims: columns.len(),
             columns: columns.to_vec(),
         }
@@ -79,10 +85,20 @@ impl Provenance {
                     Some(hex) => format!("sha256:{}…", &hex[..hex.len().min(12)]),
                     None => w.clone(),
                 };
-                format!("{}-d {backbone} features (weights {w})", self.dims)
+                let precision = self.precision.as_ref().map_or(String::new(), |p| format!(", {p}"));
+                format!("{}-d {backbone} features (weights {w}{precision})", self.dims)
             }
             (backbone, None) => format!("{}-d {backbone} features", self.dims),
         }
+    }
+
+    /// Whether `self` and `other` describe the same features: equal but perhaps for the precision.
+    pub fn same_features(&self, other: &Provenance) -> bool {
+        let without = |p: &Provenance| Provenance {
+            precision: None,
+            ..p.clone()
+        };
+        without(self) == without(other)
     }
 
     /// Reads the metadata value `json`.
@@ -105,7 +121,7 @@ pub fn check_same(
     b: Option<&Provenance>,
 ) -> anyhow::Result<()> {
     match (a, b) {
-        (Some(a), Some(b)) if a != b && a.dims == b.dims => Err(bad_input!(
+        (Some(a), Some(b)) if !a.same_features(b) && a.dims == b.dims => Err(bad_input!(
             "{what_a} holds {}, but {what_b} holds {}: features made differently cannot be combined",
             a.describe(),
             b.describe()
@@ -140,6 +156,7 @@ pub fn of_weights_file(weights: &std::path::Path) -> anyhow::Result<Provenance> 
         backbone: GOOGLENET.into(),
         weights: Some(format!("sha256:{sha256}")),
         preprocess: Some(TORCHVISION_EVAL.into()),
+        precision: None,
         dims: topomap_model::FEATURE_DIM,
         columns: Vec::new(),
     })
@@ -178,5 +195,21 @@ mod tests {
         let err = common([("y".into(), Some(wide.clone())), ("z".into(), Some(net.clone()))]).unwrap_err();
         assert!(format!("{err:#}").starts_with("y holds 1024-d features (table"), "{err:#}");
         assert_eq!(Provenance::from_json(&net.to_json()).unwrap(), net);
+    }
+
+    /// bf16 weights are recorded (f32 files stay as they were) and combine with f32 features of the same
+    /// weights, not with other weights.
+    #[test]
+    fn the_precision_is_recorded_and_does_not_keep_features_apart() {
+        let f32 = Provenance::of_extractor(&Extractor::random(0).unwrap());
+        let bf16 = Provenance::of_extractor(&Extractor::random_in(0, Precision::Bf16).unwrap());
+        assert!(!f32.to_json().contains("precision"), "{}", f32.to_json());
+        assert!(bf16.to_json().contains(r#""precision":"bf16""#), "{}", bf16.to_json());
+        assert_eq!(Provenance::from_json(&bf16.to_json()).unwrap(), bf16);
+        assert_eq!(bf16.describe(), "1024-d googlenet features (weights random seed 0, bf16)");
+        check_same("a.map", Some(&f32), "q", Some(&bf16)).unwrap();
+        let other = Provenance::of_extractor(&Extractor::random_in(1, Precision::Bf16).unwrap());
+        let err = check_same("a.map", Some(&f32), "q", Some(&other)).unwrap_err();
+        assert!(format!("{err:#}").contains("q holds 1024-d googlenet features (weights random seed 1, bf16)"));
     }
 }

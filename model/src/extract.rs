@@ -17,7 +17,7 @@ use rayon::prelude::*;
 
 use crate::googlenet::{FEATURE_DIM, INPUT_SIZE};
 use crate::preprocess::TENSOR_LEN;
-use crate::{preprocess, random_weights, Error, FastGoogLeNet, GoogLeNet};
+use crate::{preprocess, random_weights, Error, FastGoogLeNet, GoogLeNet, Precision};
 
 /// Where an extractor's weights came from: what made its features.
 #[derive(Debug, Clone, PartialEq, Eq)]
@@ -52,7 +52,11 @@ impl WeightsSource {
             }
             hasher.update(&buf[..n]);
         }
-        let sha256 = hasher.finalize().iter().map(|b| format!("{b:02x}")).collect();
+        let sha256 = hasher
+            .finalize()
+            .iter()
+            .map(|b| format!("{b:02x}"))
+            .collect();
         Ok(Self::File {
             path: path.to_owned(),
             sha256,
@@ -114,9 +118,14 @@ pub struct Extracted {
 impl Extractor {
     /// The fast path with the weights of a safetensors file in torchvision's `state_dict` layout.
     pub fn load(weights: impl AsRef<Path>) -> Result<Self, Error> {
+        Self::load_in(weights, Precision::F32)
+    }
+
+    /// [`Extractor::load`] with the convolutions' weights stored in `precision` (see [`Precision`]).
+    pub fn load_in(weights: impl AsRef<Path>, precision: Precision) -> Result<Self, Error> {
         let path = weights.as_ref();
         Ok(Self {
-            net: Network::Fast(Box::new(FastGoogLeNet::load(path)?)),
+            net: Network::Fast(Box::new(FastGoogLeNet::load_in(path, precision)?)),
             source: WeightsSource::of_file(path)?,
         })
     }
@@ -133,12 +142,17 @@ impl Extractor {
     /// The fast path with deterministic random weights for `seed` ([`random_weights`]): the features still
     /// separate what images show, the object names are meaningless.
     pub fn random(seed: u64) -> Result<Self, Error> {
+        Self::random_in(seed, Precision::F32)
+    }
+
+    /// [`Extractor::random`] with the weights stored in `precision`.
+    pub fn random_in(seed: u64, precision: Precision) -> Result<Self, Error> {
         let tensors = random_weights::googlenet_weights(seed)?
             .into_iter()
             .collect();
         let vb = VarBuilder::from_tensors(tensors, DType::F32, &Device::Cpu);
         Ok(Self {
-            net: Network::Fast(Box::new(FastGoogLeNet::new(vb)?)),
+            net: Network::Fast(Box::new(FastGoogLeNet::new_in(vb, precision)?)),
             source: WeightsSource::Random(seed),
         })
     }
@@ -151,6 +165,14 @@ impl Extractor {
     /// Whether this is the plain candle reference network.
     pub fn is_reference(&self) -> bool {
         matches!(self.net, Network::Reference(_))
+    }
+
+    /// The format the network's convolution weights are stored in (the reference network's: f32).
+    pub fn precision(&self) -> Precision {
+        match &self.net {
+            Network::Fast(net) => net.precision(),
+            Network::Reference(_) => Precision::F32,
+        }
     }
 
     /// The feature dimension: 1024.

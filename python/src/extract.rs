@@ -10,7 +10,7 @@ use pyo3::prelude::*;
 use topomap::io::features::{features_of_decoded, load_extractor};
 use topomap::model::preprocess::load_rgb;
 use topomap::model::{Error as ModelError, FEATURE_DIM};
-use topomap::{ExtractOptions, Extractor};
+use topomap::{ExtractOptions, Extractor, Precision};
 
 use crate::arrays::{owned, shape_text, Input};
 use crate::errors::{from_anyhow, from_error, readable, value_error};
@@ -21,7 +21,8 @@ use crate::errors::{from_anyhow, from_error, readable, value_error};
 /// `topomap weights convert` write them); `Extractor.random(seed=0)` builds the deterministic random
 /// weights of `topomap weights random`, whose features still tell places apart (object names read from
 /// them are meaningless). `reference=True` runs the plain candle network instead of the fast path (same
-/// features within float rounding, several times slower).
+/// features within float rounding, several times slower). `precision="bf16"` stores the fast path's
+/// convolution weights in bf16 (half the memory; features within a cosine of 0.999 of "fp32"'s).
 #[pyclass(module = "topomap", name = "Extractor", frozen)]
 pub struct PyExtractor {
     net: Extractor,
@@ -38,19 +39,21 @@ impl PyExtractor {
     /// Loads GoogLeNet weights from a safetensors file; a PyTorch checkpoint or a file of other weights
     /// raises ValueError saying so.
     #[new]
-    #[pyo3(signature = (weights, reference = false))]
-    fn new(py: Python<'_>, weights: PathBuf, reference: bool) -> PyResult<Self> {
+    #[pyo3(signature = (weights, reference = false, precision = "fp32"))]
+    fn new(py: Python<'_>, weights: PathBuf, reference: bool, precision: &str) -> PyResult<Self> {
+        let precision = parse_precision(precision)?;
         readable(&weights)?;
-        py.detach(|| load_extractor(&weights, reference))
+        py.detach(|| load_extractor(&weights, reference, precision))
             .map(|net| Self { net })
             .map_err(from_anyhow)
     }
 
     /// The fast path with the deterministic random weights of `topomap weights random --seed SEED`.
     #[staticmethod]
-    #[pyo3(signature = (seed = 0))]
-    fn random(py: Python<'_>, seed: u64) -> PyResult<Self> {
-        py.detach(|| Extractor::random(seed))
+    #[pyo3(signature = (seed = 0, precision = "fp32"))]
+    fn random(py: Python<'_>, seed: u64, precision: &str) -> PyResult<Self> {
+        let precision = parse_precision(precision)?;
+        py.detach(|| Extractor::random_in(seed, precision))
             .map(|net| Self { net })
             .map_err(from_error)
     }
@@ -89,13 +92,25 @@ impl PyExtractor {
         self.net.is_reference()
     }
 
+    /// How the convolution weights are stored: "fp32" or "bf16".
+    #[getter]
+    fn precision(&self) -> &'static str {
+        self.net.precision().name()
+    }
+
     fn __repr__(&self) -> String {
         format!(
-            "Extractor(weights={:?}, reference={})",
+            "Extractor(weights={:?}, reference={}, precision={:?})",
             self.weights(),
-            if self.reference() { "True" } else { "False" }
+            if self.reference() { "True" } else { "False" },
+            self.precision()
         )
     }
+}
+
+/// "fp32" or "bf16", else ValueError.
+fn parse_precision(name: &str) -> PyResult<Precision> {
+    name.parse().map_err(|e: topomap::model::precision::UnknownPrecision| value_error(e.to_string()))
 }
 
 /// The features of `images` in order: files alone go through `Extractor::extract_files` as `topomap extract`

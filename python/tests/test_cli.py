@@ -6,6 +6,7 @@ import json
 import re
 
 import numpy as np
+import pytest
 import topomap
 
 
@@ -98,6 +99,31 @@ def test_random_extractor_features_equal_topomap_extract(topomap_bin, images, tm
     assert np.array_equal(random.features(np.stack([pixels[0], pixels[0]])), got[[0, 0]])
     assert random.features([]).shape == (0, 1024)
     assert (random.dim, random.weights, random.reference) == (1024, "random seed 0", False)
+    assert random.precision == "fp32"
+
+
+def test_bf16_extractor_equals_topomap_extract_precision_bf16_and_stays_close_to_fp32(topomap_bin, images, tmp_path):
+    paths, _ = images
+    weights = tmp_path / "random.safetensors"
+    topomap_bin("weights", "random", "--seed", "0", "-o", weights)
+    manifest = tmp_path / "frames.csv"
+    manifest.write_text("image,x,y\n" + "".join(f"{p},{k}.0,0.0\n" for k, p in enumerate(paths)))
+    out = tmp_path / "bf16.safetensors"
+    topomap_bin("extract", "--input", manifest, "--weights", weights, "--precision", "bf16", "-o", out)
+    want = topomap.read_features(out)
+    bf16 = topomap.Extractor(weights, precision="bf16")
+    assert bf16.precision == "bf16" and 'precision="bf16"' in repr(bf16)
+    rounded = bf16.features(paths)
+    assert np.array_equal(rounded, want["features"])
+    assert '"precision":"bf16"' in want["provenance"]
+    exact = topomap.Extractor(weights).features(paths)
+    assert not np.array_equal(rounded, exact)
+    cosine = (rounded * exact).sum(1) / np.linalg.norm(rounded, axis=1) / np.linalg.norm(exact, axis=1)
+    assert (cosine >= 0.999).all(), cosine
+    with pytest.raises(ValueError, match='unknown precision "fp16": expected fp32 or bf16'):
+        topomap.Extractor.random(precision="fp16")
+    with pytest.raises(ValueError, match="reference network"):
+        topomap.Extractor(weights, reference=True, precision="bf16")
 
 
 def test_place_model_is_the_file_topomap_train_places_writes(topomap_bin, synthetic_table, tmp_path):

@@ -106,10 +106,10 @@ class Map:
 class Extractor:
     """GoogLeNet as a feature extractor: images in, 1024-d features out, as `topomap extract`."""
 
-    def __init__(self, weights: _Path, reference: bool = False) -> None:
-        """Loads GoogLeNet weights from a safetensors file in torchvision's layout."""
+    def __init__(self, weights: _Path, reference: bool = False, precision: str = "fp32") -> None:
+        """Loads GoogLeNet weights from a safetensors file in torchvision's layout; precision "fp32" or "bf16"."""
     @staticmethod
-    def random(seed: int = 0) -> "Extractor":
+    def random(seed: int = 0, precision: str = "fp32") -> "Extractor":
         """The deterministic random weights of `topomap weights random --seed SEED`."""
     def features(self, images: Union[Sequence[_Image], npt.NDArray[np.uint8]]) -> npt.NDArray[np.float32]:
         """Paths and/or HxWx3 uint8 arrays (or one NxHxWx3 array) -> (N, 1024) float32. Releases the GIL."""
@@ -122,6 +122,9 @@ class Extractor:
     @property
     def reference(self) -> bool:
         """Whether this is the plain candle reference network."""
+    @property
+    def precision(self) -> str:
+        """How the convolution weights are stored: "fp32" or "bf16"."""
 
 class PlaceModel:
     """The place-category MLP of `topomap train-places` and `topomap classify`."""

@@ -19,7 +19,7 @@ use topomap_eval::classify as places;
 use topomap_eval::localize;
 use topomap_eval::nodes::{node_features, Wins};
 use topomap_io::error::bad;
-use topomap_io::features::{self, ExtractOptions};
+use topomap_io::features::{self, ExtractOptions, Precision};
 use topomap_io::frames::Frames;
 use topomap_io::{bad_input, dataset, paths, status};
 use topomap_mapper::DEFAULT_SLOPE;
@@ -73,6 +73,10 @@ pub struct Args {
     /// Threads for rendering and the network, 1 to 256 [default: all cores].
     #[arg(long)]
     pub threads: Option<usize>,
+    /// How GoogLeNet's convolution weights are stored: fp32, or bf16 (half the memory; features within a
+    /// cosine of 0.999 of fp32's).
+    #[arg(long, value_name = "fp32|bf16", default_value = "fp32")]
+    pub precision: Precision,
 }
 
 /// Wall-clock time of each stage.
@@ -195,7 +199,7 @@ pub fn run(args: Args) -> Result<()> {
     if let Some(n) = &notice {
         status!("{n}");
     }
-    let net = features::load_extractor(&weights, false)?;
+    let net = features::load_extractor(&weights, false, args.precision)?;
     let opts = ExtractOptions::default();
     let mut frames = Vec::new();
     for run in &runs {
@@ -306,6 +310,7 @@ pub fn run(args: Args) -> Result<()> {
         } else {
             format!("random (seed {RANDOM_WEIGHTS_SEED})")
         },
+        precision: args.precision.to_string(),
         runs: frames.iter().map(|f| (f.name(), f.len())).collect(),
         frames: total,
         mapped: frames[..MAPPED_RUNS].iter().map(Frames::name).collect(),
@@ -467,7 +472,8 @@ fn print_summary(s: &Summary, output: &Path) -> Result<()> {
         .map(|(n, t)| format!("{n} {t:.1} s"))
         .collect();
     if let Some((_, t)) = s.stages.iter().find(|(n, _)| n == EXTRACT_STAGE) {
-        writeln!(out, "GoogLeNet       {:.1} images/s", s.frames as f64 / t)?;
+        let rate = s.frames as f64 / t;
+        writeln!(out, "GoogLeNet       {rate:.1} images/s ({} weights)", s.precision)?;
     }
     writeln!(out, "time            {}", stages.join(", "))?;
     writeln!(
