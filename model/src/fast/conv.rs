@@ -11,9 +11,9 @@
 
 use candle_core::Tensor;
 
+use super::gemm::Format;
 use super::gemm::{gemm, Epilogue, Packed};
 use super::{par_rows, team, SendPtr, View};
-use crate::Precision;
 
 /// A convolution with its BatchNorm folded in, its weights packed once as the gemm's right-hand
 /// matrix.
@@ -31,11 +31,8 @@ pub(crate) struct Conv {
 
 impl Conv {
     /// Packs folded convolutions that read the same input side by side, as one with their
-    /// output channels concatenated in the order given, the weights stored in `precision`.
-    pub(crate) fn new(
-        convs: &[&candle_nn::Conv2d],
-        precision: Precision,
-    ) -> candle_core::Result<Self> {
+    /// output channels concatenated in the order given, the weights stored in `format`.
+    pub(crate) fn new(convs: &[&candle_nn::Conv2d], format: Format) -> candle_core::Result<Self> {
         let first = convs[0];
         let (_, c_in, kernel, _) = first.weight().dims4()?;
         let (stride, padding) = (first.config().stride, first.config().padding);
@@ -59,7 +56,7 @@ impl Conv {
         let c_out = bias.len();
         let k = kernel * kernel * c_in;
         Ok(Self {
-            weight: Packed::new(&weight.flatten_all()?.to_vec1()?, k, c_out, precision),
+            weight: Packed::new(&weight.flatten_all()?.to_vec1()?, k, c_out, format),
             bias,
             c_in,
             c_out,
@@ -327,7 +324,7 @@ mod tests {
             ..Default::default()
         };
         let candle = Conv2d::new(w, Some(b), config);
-        let conv = Conv::new(&[&candle], Precision::F32).unwrap();
+        let conv = Conv::new(&[&candle], Format::F32).unwrap();
         let (n, h, wd) = (2, 45, 39);
         let x_nchw: Vec<f32> = (0..n * c_in * h * wd).map(|i| wave(i, 0.071)).collect();
         let x = Tensor::from_slice(&x_nchw, (n, c_in, h, wd), &Device::Cpu).unwrap();
@@ -415,11 +412,7 @@ mod tests {
         // A second output channel, kernel all −1, bias 0: −10 everywhere → ReLU → 0.
         let mut w: Vec<f32> = (1..=9).map(|v| v as f32).collect();
         w.extend([-1.0; 9]);
-        let conv = Conv::new(
-            &[&conv2d(&w, (2, 1, 3, 3), &[-20.0, 0.0], 1)],
-            Precision::F32,
-        )
-        .unwrap();
+        let conv = Conv::new(&[&conv2d(&w, (2, 1, 3, 3), &[-20.0, 0.0], 1)], Format::F32).unwrap();
         let x = [1.0, 2.0, 3.0, 4.0];
         let mut col = vec![0.0; conv.col_len(1, 2, 2, 1)];
         let out = View::dense(1, 2, 2, 2);
@@ -435,7 +428,7 @@ mod tests {
         // their 7s. Pixel (1, 2): u = 6, v = 0 (ReLU of 0). Pixel (−1, 1): u = 2, v = max(−5, 0).
         let u = conv2d(&[1.0, 2.0], (1, 2, 1, 1), &[1.0], 0);
         let v = conv2d(&[3.0, -1.0], (1, 2, 1, 1), &[-1.0], 0);
-        let conv = Conv::new(&[&u, &v], Precision::F32).unwrap();
+        let conv = Conv::new(&[&u, &v], Format::F32).unwrap();
         assert_eq!(conv.c_out, 2);
         let x = [1.0, 2.0, -1.0, 1.0];
         let mut y = vec![7.0; 8];

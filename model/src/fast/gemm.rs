@@ -33,7 +33,8 @@ pub(crate) const NR: usize = 32;
 const L2_BUDGET: usize = 512 * 1024;
 
 /// A `k × n` right-hand matrix in panels of [`NR`] columns: panel `p`, row `r` holds columns
-/// `p·NR .. p·NR + NR` of row `r` at `(p·k + r)·NR`, as f32 or as bf16 ([`Panels`]).
+/// `p·NR .. p·NR + NR` of row `r` at `(p·k + r)·NR`, as f32 or as bf16 ([`Format`]); bf16 pairs
+/// hold rows `2q` and `2q + 1` in row `q`.
 #[derive(Debug, Clone)]
 pub(crate) struct Packed {
     panels: Panels,
@@ -41,26 +42,69 @@ pub(crate) struct Packed {
     pub(crate) n: usize,
 }
 
-/// The elements of a [`Packed`] matrix.
+/// How a [`Packed`] matrix stores its elements, which decides the kernels that read it.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub(crate) enum Format {
+    /// f32.
+    F32,
+    /// bf16 (the upper 16 bits of each f32, rounded to nearest even: half the bytes to stream, 8
+    /// significant bits instead of 24), each column within a 16-column half of a panel row at
+    /// [`bf16_slot`], the order AVX2 widens them in; the activations stay f32.
+    Bf16,
+    /// bf16 pairs: rows `2q` and `2q + 1` of a column in the low and high half of one u32 (a
+    /// zero pads an odd `k`), as AVX512_BF16's `vdpbf16ps` reads them. The activations are
+    /// rounded to bf16 too as they enter each product, and every product is of two bf16 (exact
+    /// in f32), summed in f32.
+    Bf16Pairs,
+}
+
+impl Format {
+    /// The format this CPU runs `precision` in best.
+    pub(crate) fn for_cpu(precision: Precision) -> Self {
+        match precision {
+            Precision::F32 => Format::F32,
+            Precision::Bf16 if has_avx512_bf16() => Format::Bf16Pairs,
+            Precision::Bf16 => Format::Bf16,
+        }
+    }
+}
+
+/// Whether this CPU has AVX-512F and AVX512_BF16.
+fn has_avx512_bf16() -> bool {
+    #[cfg(target_arch = "x86_64")]
+    {
+        std::arch::is_x86_feature_detected!("avx512f")
+            && std::arch::is_x86_feature_detected!("avx512bf16")
+    }
+    #[cfg(not(target_arch = "x86_64"))]
+    false
+}
+
+/// The elements of a [`Packed`] matrix, in its [`Format`].
 #[derive(Debug, Clone)]
 enum Panels {
     F32(Aligned<f32>),
-    /// The upper 16 bits of each f32, rounded to nearest even: half the bytes to stream, 8
-    /// significant bits instead of 24. Within each 16-column half of a panel row the columns
-    /// are stored in the order [`bf16_slot`] gives, the order AVX2 widens them in.
     Bf16(Aligned<u16>),
+    Bf16Pairs(Aligned<u32>),
+}
+
+fn bf16_bits(x: f32) -> u16 {
+    half::bf16::from_f32(x).to_bits()
+}
+
+fn widen(bits: u16) -> f32 {
+    f32::from_bits(u32::from(bits) << 16)
 }
 
 impl Packed {
-    /// Packs the row-major `k × n` matrix `b`, its elements stored in `precision`.
-    pub(crate) fn new(b: &[f32], k: usize, n: usize, precision: Precision) -> Self {
+    /// Packs the row-major `k × n` matrix `b`, its elements stored in `format`.
+    pub(crate) fn new(b: &[f32], k: usize, n: usize, format: Format) -> Self {
         assert_eq!(b.len(), k * n, "packed matrix size");
         let len = n.div_ceil(NR) * k * NR;
-        let panels = match precision {
-            Precision::F32 => Panels::F32(pack(b, k, n, Aligned::zeros(len), |j| j, |x| x)),
-            Precision::Bf16 => Panels::Bf16(pack(b, k, n, Aligned::zeros(len), bf16_slot, |x| {
-                half::bf16::from_f32(x).to_bits()
-            })),
+        let panels = match format {
+            Format::F32 => Panels::F32(pack(b, k, n, Aligned::zeros(len), |j| j, |x| x)),
+            Format::Bf16 => Panels::Bf16(pack(b, k, n, Aligned::zeros(len), bf16_slot, bf16_bits)),
+            Format::Bf16Pairs => Panels::Bf16Pairs(pack_pairs(b, k, n)),
         };
         Self { panels, k, n }
     }
@@ -69,13 +113,44 @@ impl Packed {
         self.n.div_ceil(NR)
     }
 
-    /// What the panels are stored in.
-    pub(crate) fn precision(&self) -> Precision {
-        match self.panels {
-            Panels::F32(_) => Precision::F32,
-            Panels::Bf16(_) => Precision::Bf16,
+    /// The address and bytes of the panels.
+    #[cfg(feature = "emulation")]
+    pub(crate) fn memory(&self) -> (usize, usize) {
+        fn of<T: Copy + Default>(a: &Aligned<T>) -> (usize, usize) {
+            (a.buf.as_ptr() as usize, std::mem::size_of_val(&a.buf[..]))
+        }
+        match &self.panels {
+            Panels::F32(a) => of(a),
+            Panels::Bf16(a) => of(a),
+            Panels::Bf16Pairs(a) => of(a),
         }
     }
+
+    /// How the panels are stored.
+    pub(crate) fn format(&self) -> Format {
+        match self.panels {
+            Panels::F32(_) => Format::F32,
+            Panels::Bf16(_) => Format::Bf16,
+            Panels::Bf16Pairs(_) => Format::Bf16Pairs,
+        }
+    }
+}
+
+/// `b` (row-major, `k × n`) as bf16 pairs of rows ([`Format::Bf16Pairs`]).
+fn pack_pairs(b: &[f32], k: usize, n: usize) -> Aligned<u32> {
+    let pairs = k.div_ceil(2);
+    let mut out = Aligned::zeros(n.div_ceil(NR) * pairs * NR);
+    let data = out.as_mut_slice();
+    for (r, row) in b.chunks_exact(n.max(1)).enumerate() {
+        let shift = 16 * (r % 2);
+        for (p, cols) in row.chunks(NR).enumerate() {
+            let panel_row = &mut data[(p * pairs + r / 2) * NR..][..NR];
+            for (slot, &x) in panel_row.iter_mut().zip(cols) {
+                *slot |= u32::from(bf16_bits(x)) << shift;
+            }
+        }
+    }
+    out
 }
 
 /// `b` (row-major, `k × n`) into panels of `out`: column `j` of a panel at slot `slot(j)`, each
@@ -216,7 +291,7 @@ unsafe fn gemm_raw(
         ldc,
         epilogue,
     };
-    let isa = Isa::detect(b.precision());
+    let isa = Isa::detect(b.format());
     let panels = b.panels();
     let mr = isa.mr();
     if threads <= 1 || rows * panels < 2 * mr {
@@ -257,59 +332,64 @@ fn grid(row_blocks: usize, panels: usize, rows: usize, n: usize, threads: usize)
 
 /// One product's operands.
 #[derive(Clone, Copy)]
-struct Job<'a> {
-    a: SendPtr,
-    lda: usize,
-    b: &'a Packed,
-    c: SendPtr,
-    ldc: usize,
-    epilogue: Epilogue<'a>,
+pub(crate) struct Job<'a> {
+    pub(crate) a: SendPtr,
+    pub(crate) lda: usize,
+    pub(crate) b: &'a Packed,
+    pub(crate) c: SendPtr,
+    pub(crate) ldc: usize,
+    pub(crate) epilogue: Epilogue<'a>,
 }
 
 /// The micro-kernel this CPU runs.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
-enum Isa {
+pub(crate) enum Isa {
     #[cfg(target_arch = "x86_64")]
     Avx512,
+    /// AVX-512 with `vdpbf16ps`, for [`Format::Bf16Pairs`].
+    #[cfg(target_arch = "x86_64")]
+    Avx512Bf16,
     #[cfg(target_arch = "x86_64")]
     Avx2,
     Portable,
 }
 
 impl Isa {
-    /// The best kernel this CPU has for panels of `precision`: bf16 panels are widened to f32
-    /// by the AVX2 kernel, on AVX-512 CPUs too.
-    fn detect(precision: Precision) -> Self {
+    /// The best kernel this CPU has for panels of `format`: f32 panels run on AVX-512 or AVX2,
+    /// bf16 ones on AVX2 (widened to f32, on AVX-512 CPUs too), bf16 pairs on AVX512_BF16.
+    fn detect(format: Format) -> Self {
         #[cfg(target_arch = "x86_64")]
         {
-            if precision == Precision::F32 && std::arch::is_x86_feature_detected!("avx512f") {
-                return Isa::Avx512;
-            }
-            if std::arch::is_x86_feature_detected!("avx2")
-                && std::arch::is_x86_feature_detected!("fma")
-            {
-                return Isa::Avx2;
+            let avx2 = || {
+                std::arch::is_x86_feature_detected!("avx2")
+                    && std::arch::is_x86_feature_detected!("fma")
+            };
+            match format {
+                Format::F32 if std::arch::is_x86_feature_detected!("avx512f") => {
+                    return Isa::Avx512
+                }
+                Format::F32 | Format::Bf16 if avx2() => return Isa::Avx2,
+                Format::Bf16Pairs if has_avx512_bf16() => return Isa::Avx512Bf16,
+                _ => {}
             }
         }
         Isa::Portable
     }
 
-    /// Every kernel this CPU can run on panels of `precision`, the best first.
+    /// Every kernel this CPU can run on panels of `format`, the best first.
     #[cfg(test)]
-    fn available(precision: Precision) -> Vec<Self> {
-        let mut all = Vec::new();
-        #[cfg(target_arch = "x86_64")]
-        {
-            if precision == Precision::F32 && std::arch::is_x86_feature_detected!("avx512f") {
-                all.push(Isa::Avx512);
-            }
-            if std::arch::is_x86_feature_detected!("avx2")
+    fn available(format: Format) -> Vec<Self> {
+        let mut all = vec![Self::detect(format)];
+        if all[0] != Isa::Portable {
+            #[cfg(target_arch = "x86_64")]
+            if all[0] == Isa::Avx512
+                && std::arch::is_x86_feature_detected!("avx2")
                 && std::arch::is_x86_feature_detected!("fma")
             {
                 all.push(Isa::Avx2);
             }
+            all.push(Isa::Portable);
         }
-        all.push(Isa::Portable);
         all
     }
 
@@ -317,7 +397,7 @@ impl Isa {
     fn mr(self) -> usize {
         match self {
             #[cfg(target_arch = "x86_64")]
-            Isa::Avx512 => x86::MR_AVX512,
+            Isa::Avx512 | Isa::Avx512Bf16 => x86::MR_AVX512,
             #[cfg(target_arch = "x86_64")]
             Isa::Avx2 => x86::MR_AVX2,
             Isa::Portable => 4,
@@ -345,7 +425,7 @@ impl Job<'_> {
     ///
     /// # Safety
     /// The pointers must satisfy [`gemm_raw`]'s contract for these rows and panels.
-    unsafe fn run(&self, isa: Isa, rows: Range<usize>, panels: Range<usize>) {
+    pub(crate) unsafe fn run(&self, isa: Isa, rows: Range<usize>, panels: Range<usize>) {
         // SAFETY: forwarded.
         unsafe {
             match (isa, &self.b.panels) {
@@ -362,7 +442,14 @@ impl Job<'_> {
                     self.blocks(b.as_slice(), rows, panels, 4, |t| portable_tile(&t))
                 }
                 #[cfg(target_arch = "x86_64")]
-                (Isa::Avx512, Panels::Bf16(_)) => unreachable!("bf16 panels run on AVX2"),
+                (Isa::Avx512Bf16, Panels::Bf16Pairs(b)) => {
+                    x86::run_avx512_bf16(self, b.as_slice(), rows, panels)
+                }
+                (Isa::Portable, Panels::Bf16Pairs(b)) => {
+                    self.blocks(b.as_slice(), rows, panels, 4, |t| portable_tile(&t))
+                }
+                #[allow(unreachable_patterns)]
+                (isa, panels) => unreachable!("{isa:?} does not read {panels:?} panels"),
             }
         }
     }
@@ -373,7 +460,7 @@ impl Job<'_> {
     /// # Safety
     /// As [`Job::run`]; `kernel` must compute exactly the [`Tile`] it is given.
     #[inline(always)]
-    unsafe fn blocks<E>(
+    unsafe fn blocks<E: Element>(
         &self,
         packed: &[E],
         rows: Range<usize>,
@@ -382,7 +469,8 @@ impl Job<'_> {
         mut kernel: impl FnMut(Tile<E>),
     ) {
         let (k, n) = (self.b.k, self.b.n);
-        let group = (L2_BUDGET / (k * NR * std::mem::size_of::<E>()).max(1)).max(1);
+        let stored = E::rows(k);
+        let group = (L2_BUDGET / (stored * NR * std::mem::size_of::<E>()).max(1)).max(1);
         for first in panels.clone().step_by(group) {
             let group = first..(first + group).min(panels.end);
             for r0 in rows.clone().step_by(mr) {
@@ -396,7 +484,7 @@ impl Job<'_> {
                         // SAFETY: row r0 < rows.end is inside A by the contract.
                         a: unsafe { self.a.0.add(r0 * self.lda) }.cast_const(),
                         lda: self.lda,
-                        panel: packed[p * k * NR..].as_ptr(),
+                        panel: packed[p * stored * NR..].as_ptr(),
                         // SAFETY: row r0, column p·NR < n are inside C by the contract.
                         c: unsafe { self.c.0.add(r0 * self.ldc + p * NR) },
                         ldc: self.ldc,
@@ -412,20 +500,52 @@ impl Job<'_> {
 
 /// An element of packed B as the portable kernel reads it.
 trait Element: Copy {
-    /// Column `j` of a panel row.
-    fn column(row: &[Self; NR], j: usize) -> f32;
+    /// Rows of a panel of a matrix of `k` rows.
+    fn rows(k: usize) -> usize {
+        k
+    }
+
+    /// Element `(kk, j)` of a panel.
+    ///
+    /// # Safety
+    /// `panel` points to a panel of at least `kk + 1` rows.
+    unsafe fn at(panel: *const Self, kk: usize, j: usize) -> f32;
+
+    /// An element of A as it enters a product.
+    fn activation(x: f32) -> f32 {
+        x
+    }
 }
 
 impl Element for f32 {
-    fn column(row: &[f32; NR], j: usize) -> f32 {
-        row[j]
+    unsafe fn at(panel: *const f32, kk: usize, j: usize) -> f32 {
+        // SAFETY: the caller's contract.
+        unsafe { *panel.add(kk * NR + j) }
     }
 }
 
 /// bf16 bits, stored at [`bf16_slot`].
 impl Element for u16 {
-    fn column(row: &[u16; NR], j: usize) -> f32 {
-        f32::from_bits(u32::from(row[bf16_slot(j)]) << 16)
+    unsafe fn at(panel: *const u16, kk: usize, j: usize) -> f32 {
+        // SAFETY: the caller's contract.
+        widen(unsafe { *panel.add(kk * NR + bf16_slot(j)) })
+    }
+}
+
+/// bf16 pairs of rows; the activations are rounded to bf16 as well.
+impl Element for u32 {
+    fn rows(k: usize) -> usize {
+        k.div_ceil(2)
+    }
+
+    unsafe fn at(panel: *const u32, kk: usize, j: usize) -> f32 {
+        // SAFETY: the caller's contract.
+        let pair = unsafe { *panel.add(kk / 2 * NR + j) };
+        widen((pair >> (16 * (kk % 2))) as u16)
+    }
+
+    fn activation(x: f32) -> f32 {
+        widen(bf16_bits(x))
     }
 }
 
@@ -434,15 +554,11 @@ fn portable_tile<E: Element>(t: &Tile<E>) {
     for r in 0..t.rows {
         let mut acc = [0f32; NR];
         for kk in 0..t.k {
-            // SAFETY: the tile's rows of A and row kk of the panel are readable (Tile's contract).
-            let (x, b) = unsafe {
-                (
-                    *t.a.add(r * t.lda + kk),
-                    &*t.panel.add(kk * NR).cast::<[E; NR]>(),
-                )
-            };
+            // SAFETY: the tile's rows of A are readable (Tile's contract).
+            let x = E::activation(unsafe { *t.a.add(r * t.lda + kk) });
             for (j, acc) in acc.iter_mut().enumerate() {
-                *acc += x * E::column(b, j);
+                // SAFETY: the panel has t.k rows (Tile's contract).
+                *acc += x * unsafe { E::at(t.panel, kk, j) };
             }
         }
         for (j, &v) in acc.iter().enumerate().take(t.cols) {
@@ -495,6 +611,165 @@ mod x86 {
                 2 => tile_avx512::<2>(&t),
                 _ => tile_avx512::<1>(&t),
             })
+        }
+    }
+
+    /// Pairs of k of A that the AVX512_BF16 kernel converts to bf16 at a time, for a block of
+    /// [`MR_AVX512`] rows: 48 KiB on the stack, enough for every product of GoogLeNet in one
+    /// slab (k ≤ 1,728).
+    const KP_AVX512_BF16: usize = 1024;
+
+    /// [`Job::run`] with the AVX512_BF16 kernel on bf16 pairs (`packed` is the job's B). For each
+    /// block of [`MR_AVX512`] rows, a slab of up to [`KP_AVX512_BF16`] pairs of A is rounded to
+    /// bf16 pairs on the stack once, and every panel of a group that fits in L2 is multiplied by
+    /// it; partial sums of a slab wait in C, as in the AVX2 kernel.
+    #[target_feature(enable = "avx512f,avx512bf16")]
+    pub(super) unsafe fn run_avx512_bf16(
+        job: &Job,
+        packed: &[u32],
+        rows: Range<usize>,
+        panels: Range<usize>,
+    ) {
+        let (k, n) = (job.b.k, job.b.n);
+        let pairs = k.div_ceil(2);
+        let group = (super::L2_BUDGET / (pairs * NR * 4).max(1)).max(1);
+        let mut a16 = [0u32; MR_AVX512 * KP_AVX512_BF16];
+        for first in panels.clone().step_by(group) {
+            let group = first..(first + group).min(panels.end);
+            for r0 in rows.clone().step_by(MR_AVX512) {
+                let rows_here = MR_AVX512.min(rows.end - r0);
+                for q0 in (0..pairs).step_by(KP_AVX512_BF16) {
+                    let qc = KP_AVX512_BF16.min(pairs - q0);
+                    let last = q0 + qc == pairs;
+                    for r in 0..rows_here {
+                        // SAFETY: row r0 + r < rows.end and columns 2·q0 .. k are inside A by
+                        // the contract.
+                        let row = unsafe { job.a.0.add((r0 + r) * job.lda + 2 * q0) };
+                        let floats = (2 * qc).min(k - 2 * q0);
+                        // SAFETY: the row has `floats` floats; its slot in a16 has qc pairs,
+                        // rounded up to 8 within KP_AVX512_BF16.
+                        unsafe { round_pairs(row, floats, a16[r * KP_AVX512_BF16..].as_mut_ptr()) };
+                    }
+                    for p in group.clone() {
+                        let bias = match job.epilogue {
+                            Epilogue::BiasRelu(bias) if last => Some(bias[p * NR..].as_ptr()),
+                            _ => None,
+                        };
+                        let t = Tile {
+                            k: qc,
+                            a: std::ptr::null(),
+                            lda: KP_AVX512_BF16,
+                            panel: packed[(p * pairs + q0) * NR..].as_ptr(),
+                            // SAFETY: row r0, column p·NR < n are inside C by the contract.
+                            c: unsafe { job.c.0.add(r0 * job.ldc + p * NR) },
+                            ldc: job.ldc,
+                            rows: rows_here,
+                            cols: NR.min(n - p * NR),
+                            bias,
+                        };
+                        // SAFETY: a16 holds the tile's rows × qc pairs at stride
+                        // KP_AVX512_BF16; the rest is forwarded.
+                        unsafe { tile_avx512_bf16_rows(&t, a16.as_ptr(), q0 > 0) };
+                    }
+                }
+            }
+        }
+    }
+
+    /// Rounds `floats` floats at `src` to bf16, pairs of consecutive ones into the u32s at `dst`
+    /// (the first in the low half), a zero padding an odd count, 8 pairs at a time.
+    ///
+    /// # Safety
+    /// The CPU has AVX-512F and AVX512_BF16; `src` holds `floats` floats, `dst` has room for
+    /// `floats / 2` pairs rounded up to a multiple of 8.
+    #[inline(always)]
+    unsafe fn round_pairs(src: *const f32, floats: usize, dst: *mut u32) {
+        // SAFETY: the caller's contract; loads are masked to the floats there are.
+        unsafe {
+            for at in (0..floats).step_by(16) {
+                let lanes = ((1u32 << (floats - at).min(16)) - 1) as __mmask16;
+                let x = _mm512_maskz_loadu_ps(lanes, src.add(at));
+                let bf16: __m256i = std::mem::transmute(_mm512_cvtneps_pbh(x));
+                _mm256_storeu_si256(dst.add(at / 2).cast(), bf16);
+            }
+        }
+    }
+
+    /// [`tile_avx512_bf16`] for the tile's number of rows.
+    #[inline(always)]
+    unsafe fn tile_avx512_bf16_rows(t: &Tile<u32>, a16: *const u32, accumulate: bool) {
+        // SAFETY: forwarded.
+        unsafe {
+            match t.rows {
+                12 => tile_avx512_bf16::<12>(t, a16, accumulate),
+                11 => tile_avx512_bf16::<11>(t, a16, accumulate),
+                10 => tile_avx512_bf16::<10>(t, a16, accumulate),
+                9 => tile_avx512_bf16::<9>(t, a16, accumulate),
+                8 => tile_avx512_bf16::<8>(t, a16, accumulate),
+                7 => tile_avx512_bf16::<7>(t, a16, accumulate),
+                6 => tile_avx512_bf16::<6>(t, a16, accumulate),
+                5 => tile_avx512_bf16::<5>(t, a16, accumulate),
+                4 => tile_avx512_bf16::<4>(t, a16, accumulate),
+                3 => tile_avx512_bf16::<3>(t, a16, accumulate),
+                2 => tile_avx512_bf16::<2>(t, a16, accumulate),
+                _ => tile_avx512_bf16::<1>(t, a16, accumulate),
+            }
+        }
+    }
+
+    /// `R ≤ 12` rows × 32 columns from `t.k` pairs of k: for each pair, one `vdpbf16ps` per row
+    /// and 16 columns adds both products to the f32 sums. Row `r` of A's bf16 pairs is at
+    /// `a16 + r·t.lda`; the sums start from zero, or with `accumulate` from what C holds.
+    #[inline(always)]
+    unsafe fn tile_avx512_bf16<const R: usize>(t: &Tile<u32>, a16: *const u32, accumulate: bool) {
+        // SAFETY (whole body): R rows × t.k pairs at a16, t.k pair rows of the 64-byte aligned
+        // panel and the tile's rows × cols of C are valid (Tile's contract and the caller's);
+        // the loads and stores of C and of the bias are masked to cols.
+        unsafe {
+            let mask = |from: usize| -> __mmask16 {
+                let lanes = t.cols.saturating_sub(from).min(16);
+                ((1u32 << lanes) - 1) as __mmask16
+            };
+            let masks = [mask(0), mask(16)];
+            let mut acc = [[_mm512_setzero_ps(); 2]; R];
+            if accumulate {
+                for (r, acc) in acc.iter_mut().enumerate() {
+                    for (v, acc) in acc.iter_mut().enumerate() {
+                        *acc = _mm512_maskz_loadu_ps(masks[v], t.c.add(r * t.ldc + 16 * v));
+                    }
+                }
+            }
+            let mut b = t.panel;
+            for q in 0..t.k {
+                // Loads the compiler cannot fold into `vdpbf16ps`: Bochs, which the emulated test
+                // runs this kernel on, scales the compressed displacement of its memory operand
+                // wrongly; the loads are separate micro-ops either way.
+                let b0: __m512bh =
+                    std::mem::transmute(std::ptr::read_volatile(b.cast::<__m512i>()));
+                let b1: __m512bh =
+                    std::mem::transmute(std::ptr::read_volatile(b.add(16).cast::<__m512i>()));
+                for (r, acc) in acc.iter_mut().enumerate() {
+                    let pair = *a16.add(r * t.lda + q);
+                    let x: __m512bh = std::mem::transmute(_mm512_set1_epi32(pair as i32));
+                    acc[0] = _mm512_dpbf16_ps(acc[0], x, b0);
+                    acc[1] = _mm512_dpbf16_ps(acc[1], x, b1);
+                }
+                b = b.add(NR);
+            }
+            let zero = _mm512_setzero_ps();
+            for (v, mask) in masks.into_iter().enumerate() {
+                if mask == 0 {
+                    continue;
+                }
+                let bias = t.bias.map(|p| _mm512_maskz_loadu_ps(mask, p.add(16 * v)));
+                for (r, acc) in acc.iter().enumerate() {
+                    let mut x = acc[v];
+                    if let Some(bias) = bias {
+                        x = _mm512_max_ps(_mm512_add_ps(x, bias), zero);
+                    }
+                    _mm512_mask_storeu_ps(t.c.add(r * t.ldc + 16 * v), mask, x);
+                }
+            }
         }
     }
 
@@ -948,28 +1223,23 @@ mod tests {
     }
 
     /// B's elements as a precision stores them.
-    fn rounded(b: &[f32], precision: Precision) -> Vec<f32> {
-        match precision {
-            Precision::F32 => b.to_vec(),
-            Precision::Bf16 => b
-                .iter()
-                .map(|&x| half::bf16::from_f32(x).to_f32())
-                .collect(),
-        }
+    fn rounded(x: &[f32]) -> Vec<f32> {
+        x.iter().map(|&x| widen(bf16_bits(x))).collect()
     }
 
-    /// Every kernel the CPU has, for f32 and bf16 panels, on sizes that leave short row blocks
-    /// and short panels, with strided A and C, with k and the rows longer than a kernel's blocks,
-    /// with and without the epilogue, on one and two threads. B's elements are not all
-    /// representable in bf16, and the bf16 products must equal those of the rounded B.
+    /// Every kernel the CPU has, for f32, bf16 and bf16-pair panels, on sizes that leave short
+    /// row blocks and short panels, an odd k, with strided A and C, with k and the rows longer than
+    /// a kernel's blocks, with and without the epilogue, on one and two threads. Neither A's nor
+    /// B's elements are all representable in bf16: bf16 products must equal those of the rounded
+    /// B, bf16-pair products those of the rounded A and B.
     #[test]
     fn matches_the_definition_on_ragged_sizes_strides_and_threads() {
-        for precision in Precision::ALL {
-            matches_the_definition_in(precision);
+        for format in [Format::F32, Format::Bf16, Format::Bf16Pairs] {
+            matches_the_definition_in(format);
         }
     }
 
-    fn matches_the_definition_in(precision: Precision) {
+    fn matches_the_definition_in(format: Format) {
         for (rows, k, n) in [
             (1, 1, 1),
             (13, 5, 33),
@@ -979,22 +1249,28 @@ mod tests {
             (24, 67, 40),
             // more than one slab of k for the kernels that block k, and more rows than one pass
             (110, 600, 50),
+            // more than one slab of bf16 pairs for the AVX512_BF16 kernel, an odd k
+            (13, 2101, 40),
         ] {
             let (lda, ldc, offset) = (k + 3, n + 5, 2);
-            let a: Vec<f32> = (0..rows * lda).map(val).collect();
+            let a: Vec<f32> = (0..rows * lda)
+                .map(|i| val(i) + (i as f32 * 0.91).sin() / 64.0)
+                .collect();
             let b: Vec<f32> = (0..k * n)
                 .map(|i| val(i + 11) + (i as f32 * 0.37).sin() / 64.0)
                 .collect();
             let bias: Vec<f32> = (0..n).map(|j| val(j + 3)).collect();
-            let packed = Packed::new(&b, k, n, precision);
-            let want = reference(rows, &a, lda, &rounded(&b, precision), k, n);
+            let packed = Packed::new(&b, k, n, format);
+            let want = match format {
+                Format::F32 => reference(rows, &a, lda, &b, k, n),
+                Format::Bf16 => reference(rows, &a, lda, &rounded(&b), k, n),
+                Format::Bf16Pairs => reference(rows, &rounded(&a), lda, &rounded(&b), k, n),
+            };
             // `gemm` as the network calls it (the kernel this CPU picks, on one and on two
             // threads), then every kernel this CPU can run, one thread.
-            let runs = [(None, 1), (None, 2)].into_iter().chain(
-                Isa::available(precision)
-                    .into_iter()
-                    .map(|isa| (Some(isa), 1)),
-            );
+            let runs = [(None, 1), (None, 2)]
+                .into_iter()
+                .chain(Isa::available(format).into_iter().map(|isa| (Some(isa), 1)));
             for (isa, threads) in runs {
                 for relu in [false, true] {
                     let mut c = vec![99f32; offset + rows * ldc];
@@ -1041,7 +1317,7 @@ mod tests {
                             let tol = 1e-5 * (1.0 + w.abs());
                             assert!(
                                 (f64::from(got) - w).abs() < tol,
-                                "{rows}x{k}x{n} {precision} {isa:?} threads={threads} relu={relu} ({r},{j}): {got} vs {w}"
+                                "{rows}x{k}x{n} {format:?} {isa:?} threads={threads} relu={relu} ({r},{j}): {got} vs {w}"
                             );
                         }
                     }
@@ -1074,7 +1350,7 @@ mod tests {
     fn bf16_panels_round_to_nearest_even_in_the_widening_order() {
         let mut row: Vec<f32> = (0..NR).map(|j| j as f32 + 1.0 + 1.0 / 256.0).collect();
         row[0] = 1.0 + 3.0 / 512.0;
-        let packed = Packed::new(&row, 1, NR, Precision::Bf16);
+        let packed = Packed::new(&row, 1, NR, Format::Bf16);
         let Panels::Bf16(bits) = &packed.panels else {
             panic!("bf16 panels")
         };
@@ -1092,7 +1368,23 @@ mod tests {
             assert_eq!(bf16_slot(column), slot);
             assert_eq!(stored[slot], want[column], "column {column} at slot {slot}");
         }
-        assert_eq!(packed.precision(), Precision::Bf16);
+        assert_eq!(packed.format(), Format::Bf16);
+    }
+
+    /// bf16 pairs of a 3 × 2 matrix [[1, 2], [3, 4], [5, 6]]: pair row 0 holds rows 0 (low half)
+    /// and 1 (high half), pair row 1 holds row 2 and a zero; bf16 bits of 1 … 6 are 0x3F80,
+    /// 0x4000, 0x4040, 0x4080, 0x40A0, 0x40C0.
+    #[test]
+    fn bf16_pairs_hold_two_rows_of_a_column_low_half_first() {
+        let packed = Packed::new(&[1.0, 2.0, 3.0, 4.0, 5.0, 6.0], 3, 2, Format::Bf16Pairs);
+        let Panels::Bf16Pairs(pairs) = &packed.panels else {
+            panic!("bf16 pairs")
+        };
+        let data = pairs.as_slice();
+        assert_eq!(data.len(), 2 * NR);
+        assert_eq!(data[..2], [0x4040_3F80, 0x4080_4000]);
+        assert_eq!(data[NR..NR + 2], [0x0000_40A0, 0x0000_40C0]);
+        assert!(data[2..NR].iter().chain(&data[NR + 2..]).all(|&x| x == 0));
     }
 
     #[test]
@@ -1100,7 +1392,7 @@ mod tests {
         // (2×3)·(3×2): [1 2 3; 4 5 6]·[1 0; 0 1; 1 1] = [4 5; 10 11]; with bias (−5, 0) and
         // ReLU: [0 5; 5 11].
         let a = [1.0, 2.0, 3.0, 4.0, 5.0, 6.0];
-        let b = Packed::new(&[1.0, 0.0, 0.0, 1.0, 1.0, 1.0], 3, 2, Precision::F32);
+        let b = Packed::new(&[1.0, 0.0, 0.0, 1.0, 1.0, 1.0], 3, 2, Format::F32);
         let job = Job {
             a: SendPtr(a.as_ptr().cast_mut()),
             lda: 3,

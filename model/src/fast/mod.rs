@@ -76,6 +76,9 @@ macro_rules! simd_dispatch {
 }
 
 mod conv;
+#[cfg(feature = "emulation")]
+#[doc(hidden)]
+pub mod emulation;
 mod gemm;
 mod pool;
 mod profile;
@@ -83,6 +86,7 @@ mod team;
 mod winograd;
 
 use conv::Conv;
+use gemm::Format;
 use profile::Clock;
 pub use profile::StageTime;
 use winograd::Winograd;
@@ -247,7 +251,7 @@ impl Block {
         name: &'static str,
         block: &crate::googlenet::Inception,
         at_7x7: bool,
-        precision: Precision,
+        format: Format,
     ) -> candle_core::Result<Self> {
         let conv = |c: &BasicConv2d| c.folded().cloned();
         let [b2_0, b2_1] = &block.branch2;
@@ -256,11 +260,11 @@ impl Block {
             name,
             reduce: Conv::new(
                 &[&conv(b2_0)?, &conv(b3_0)?, &conv(&block.branch1)?],
-                precision,
+                format,
             )?,
-            branch2: Branch3x3::new(&conv(b2_1)?, at_7x7, precision)?,
-            branch3: Branch3x3::new(&conv(b3_1)?, at_7x7, precision)?,
-            branch4: Conv::new(&[&conv(&block.branch4)?], precision)?,
+            branch2: Branch3x3::new(&conv(b2_1)?, at_7x7, format)?,
+            branch3: Branch3x3::new(&conv(b3_1)?, at_7x7, format)?,
+            branch4: Conv::new(&[&conv(&block.branch4)?], format)?,
         })
     }
 
@@ -341,10 +345,10 @@ enum Branch3x3 {
 }
 
 impl Branch3x3 {
-    fn new(conv: &Conv2d, direct: bool, precision: Precision) -> candle_core::Result<Self> {
+    fn new(conv: &Conv2d, direct: bool, format: Format) -> candle_core::Result<Self> {
         Ok(match direct {
-            true => Self::Direct(Conv::new(&[conv], precision)?),
-            false => Self::Winograd(Winograd::new(conv, precision)?),
+            true => Self::Direct(Conv::new(&[conv], format)?),
+            false => Self::Winograd(Winograd::new(conv, format)?),
         })
     }
 
@@ -442,15 +446,24 @@ impl FastGoogLeNet {
     /// Packs the folded convolutions of a reference network built with
     /// [`BatchNormMode::Folded`], which has read and checked every weight.
     fn from_reference(net: &GoogLeNet, precision: Precision) -> Result<Self, Error> {
+        Self::from_reference_as(net, precision, Format::for_cpu(precision))
+    }
+
+    /// [`FastGoogLeNet::from_reference`] with the weights packed in `format`.
+    fn from_reference_as(
+        net: &GoogLeNet,
+        precision: Precision,
+        format: Format,
+    ) -> Result<Self, Error> {
         let single =
-            |c: &BasicConv2d| -> candle_core::Result<Conv> { Conv::new(&[c.folded()?], precision) };
+            |c: &BasicConv2d| -> candle_core::Result<Conv> { Conv::new(&[c.folded()?], format) };
         let blocks = net
             .inception
             .iter()
             .enumerate()
             .map(|(i, block)| {
                 let name = INCEPTION[i].0;
-                Block::new(name, block, name.starts_with("inception5"), precision)
+                Block::new(name, block, name.starts_with("inception5"), format)
             })
             .collect::<candle_core::Result<Vec<_>>>()?;
         debug_assert_eq!(blocks.len(), INCEPTION.len());
@@ -458,7 +471,7 @@ impl FastGoogLeNet {
             precision,
             conv1: single(&net.conv1)?,
             conv2: single(&net.conv2)?,
-            conv3: Winograd::new(net.conv3.folded()?, precision)?,
+            conv3: Winograd::new(net.conv3.folded()?, format)?,
             inception: blocks
                 .try_into()
                 .expect("the reference network has nine inception blocks"),
@@ -721,6 +734,48 @@ mod tests {
     use super::*;
     use candle_nn::Conv2dConfig;
 
+    fn cosine(a: &[f32], b: &[f32]) -> f64 {
+        let dot: f64 = a
+            .iter()
+            .zip(b)
+            .map(|(&x, &y)| f64::from(x) * f64::from(y))
+            .sum();
+        let norm = |v: &[f32]| v.iter().map(|&x| f64::from(x).powi(2)).sum::<f64>().sqrt();
+        dot / (norm(a) * norm(b))
+    }
+
+    /// The bf16 formats, whichever this CPU runs (the portable kernel computes the same products
+    /// where it has not the instructions): features within cosine 0.999 of f32's on the parity
+    /// fixture's three inputs, with bf16 weights (activations f32) and with bf16 pairs (the
+    /// activations rounded to bf16 too, as AVX512_BF16 computes).
+    #[test]
+    fn both_bf16_formats_keep_a_cosine_of_0_999_to_f32() {
+        let weights = crate::random_weights::googlenet_weights(1).unwrap();
+        let vb = VarBuilder::from_tensors(weights.into_iter().collect(), DType::F32, &Device::Cpu);
+        let reference = GoogLeNet::new_with(vb, BatchNormMode::Folded).unwrap();
+        let x = crate::random_weights::input_batch(1, 3, &Device::Cpu).unwrap();
+        let pixels = x.flatten_all().unwrap().to_vec1::<f32>().unwrap();
+        let features = |format: Format| {
+            let net =
+                FastGoogLeNet::from_reference_as(&reference, Precision::Bf16, format).unwrap();
+            net.features_nchw_on(&pixels, (3, 224, 224), 2).unwrap()
+        };
+        let exact = features(Format::F32);
+        for format in [Format::Bf16, Format::Bf16Pairs] {
+            let rounded = features(format);
+            for (i, (a, b)) in rounded
+                .chunks(FEATURE_DIM)
+                .zip(exact.chunks(FEATURE_DIM))
+                .enumerate()
+            {
+                let cos = cosine(a, b);
+                eprintln!("{format:?}, input {i}: cosine {cos:.6} to f32");
+                assert!(cos >= 0.999, "{format:?}, input {i}: cosine {cos}");
+                assert_ne!(a, b, "{format:?} changed nothing");
+            }
+        }
+    }
+
     /// At 7 × 7 a branch's 3×3 conv runs directly, for any number of images, and agrees with the
     /// Winograd conv it replaces; both read and write columns of one matrix.
     #[test]
@@ -738,8 +793,8 @@ mod tests {
             },
         );
         let (direct, winograd) = (
-            Branch3x3::new(&conv, true, Precision::F32).unwrap(),
-            Branch3x3::new(&conv, false, Precision::F32).unwrap(),
+            Branch3x3::new(&conv, true, Format::F32).unwrap(),
+            Branch3x3::new(&conv, false, Format::F32).unwrap(),
         );
         // Three 7x7 images; columns 1..6 hold the input and 6..12 the output of a 13-wide matrix.
         let width = 13;

@@ -23,9 +23,9 @@
 
 use std::sync::Mutex;
 
+use super::gemm::Format;
 use super::gemm::{gemm, Epilogue, Packed};
 use super::{load, par_rows, store, team, SendPtr, View, LANES};
-use crate::Precision;
 
 /// Output pixels along a tile's side.
 const M: usize = 4;
@@ -51,9 +51,9 @@ fn tiles(n: usize, h: usize, w: usize) -> (usize, usize, usize) {
 }
 
 impl Winograd {
-    /// Transforms a folded conv's kernel, stored in `precision`; the conv must be 3×3 with
+    /// Transforms a folded conv's kernel, stored in `format`; the conv must be 3×3 with
     /// stride 1 and padding 1.
-    pub(crate) fn new(conv: &candle_nn::Conv2d, precision: Precision) -> candle_core::Result<Self> {
+    pub(crate) fn new(conv: &candle_nn::Conv2d, format: Format) -> candle_core::Result<Self> {
         let (c_out, c_in, kh, kw) = conv.weight().dims4()?;
         let cfg = conv.config();
         if (kh, kw, cfg.stride, cfg.padding, cfg.dilation, cfg.groups) != (3, 3, 1, 1, 1, 1) {
@@ -76,7 +76,7 @@ impl Winograd {
         }
         let u = u
             .chunks_exact(c_in * c_out)
-            .map(|u| Packed::new(u, c_in, c_out, precision))
+            .map(|u| Packed::new(u, c_in, c_out, format))
             .collect();
         Ok(Self {
             u,
@@ -386,7 +386,7 @@ mod tests {
             padding: 1,
             ..Default::default()
         };
-        let conv = Winograd::new(&Conv2d::new(weight, Some(b), config), Precision::F32).unwrap();
+        let conv = Winograd::new(&Conv2d::new(weight, Some(b), config), Format::F32).unwrap();
         let input = View {
             stride: 5,
             offset: 1,
