@@ -7,7 +7,8 @@ machine without those instructions, as the model crate's gemm test holds the ker
 The kernels run on this process's own memory: each page they touch (the library's code and data, the
 operands, a stack) is mapped one to one into the emulated CPU's page tables. The products are compared
 with a float64 reference of the same operands as the kernel's format rounds them (bf16 panels: B;
-bf16 pairs: A and B), within 1e-5 · (1 + |c|), as in model/src/fast/gemm.rs.
+bf16 pairs: A and B), within 1e-5 · (1 + |c|), as in model/src/fast/gemm.rs: the AVX-512 kernel on f32
+and on bf16 panels, and the AVX512_BF16 kernel on bf16 pairs.
 """
 
 import ctypes
@@ -222,7 +223,12 @@ def main():
     sizes = [(1, 1, 1), (13, 5, 33), (25, 17, 48), (7, 64, 100), (40, 3, 8), (24, 67, 40), (110, 600, 50),
              (13, 2101, 40)]
     runs = 0
-    for isa, fmt, name in [(AVX512, F32, "AVX-512, f32"), (AVX512_BF16, BF16_PAIRS, "AVX512_BF16, bf16 pairs")]:
+    kernels = [
+        (AVX512, F32, "AVX-512, f32"),
+        (AVX512, BF16, "AVX-512, bf16 widened to f32"),
+        (AVX512_BF16, BF16_PAIRS, "AVX512_BF16, bf16 pairs"),
+    ]
+    for isa, fmt, name in kernels:
         for rows, k, n in sizes:
             for relu in (False, True):
                 check(emulator, probe, isa, fmt, rows, k, n, relu)

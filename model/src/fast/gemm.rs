@@ -18,7 +18,7 @@
 //! product is cut into a grid of row bands × panel groups, a few parts per thread, which the
 //! threads take as they come free ([`grid`]).
 //!
-//! B's elements are f32, or bf16 ([`Format`]): widened to f32 as the AVX2 kernel loads them, or
+//! B's elements are f32, or bf16 ([`Format`]): widened to f32 as the AVX-512 or AVX2 kernel loads them, or
 //! taken as pairs of rows by AVX512_BF16's `vdpbf16ps`, which rounds the activations to bf16 too.
 //!
 //! The kernel is chosen at run time: AVX-512, else AVX2 + FMA, else a portable loop; for bf16
@@ -360,8 +360,8 @@ pub(crate) enum Isa {
 }
 
 impl Isa {
-    /// The best kernel this CPU has for panels of `format`: f32 panels run on AVX-512 or AVX2,
-    /// bf16 ones on AVX2 (widened to f32, on AVX-512 CPUs too), bf16 pairs on AVX512_BF16.
+    /// The best kernel this CPU has for panels of `format`: f32 and bf16 panels (widened to f32
+    /// as they are loaded) run on AVX-512 or AVX2, bf16 pairs on AVX512_BF16.
     fn detect(format: Format) -> Self {
         #[cfg(target_arch = "x86_64")]
         {
@@ -369,10 +369,11 @@ impl Isa {
                 std::arch::is_x86_feature_detected!("avx2")
                     && std::arch::is_x86_feature_detected!("fma")
             };
+            let avx512 = || std::arch::is_x86_feature_detected!("avx512f");
+            let bw = || std::arch::is_x86_feature_detected!("avx512bw");
             match format {
-                Format::F32 if std::arch::is_x86_feature_detected!("avx512f") => {
-                    return Isa::Avx512
-                }
+                Format::F32 if avx512() => return Isa::Avx512,
+                Format::Bf16 if avx512() && bw() => return Isa::Avx512,
                 Format::F32 | Format::Bf16 if avx2() => return Isa::Avx2,
                 Format::Bf16Pairs if has_avx512_bf16() => return Isa::Avx512Bf16,
                 _ => {}
@@ -440,6 +441,10 @@ impl Job<'_> {
                 (Isa::Avx2, Panels::F32(b)) => x86::run_avx2(self, b.as_slice(), rows, panels),
                 #[cfg(target_arch = "x86_64")]
                 (Isa::Avx2, Panels::Bf16(b)) => x86::run_avx2(self, b.as_slice(), rows, panels),
+                #[cfg(target_arch = "x86_64")]
+                (Isa::Avx512, Panels::Bf16(b)) => {
+                    x86::run_avx512_widen(self, b.as_slice(), rows, panels)
+                }
                 (Isa::Portable, Panels::F32(b)) => {
                     self.blocks(b.as_slice(), rows, panels, 4, |t| portable_tile(&t))
                 }
@@ -731,11 +736,7 @@ mod x86 {
         // panel and the tile's rows × cols of C are valid (Tile's contract and the caller's);
         // the loads and stores of C and of the bias are masked to cols.
         unsafe {
-            let mask = |from: usize| -> __mmask16 {
-                let lanes = t.cols.saturating_sub(from).min(16);
-                ((1u32 << lanes) - 1) as __mmask16
-            };
-            let masks = [mask(0), mask(16)];
+            let masks = masks_avx512(t);
             let mut acc = [[_mm512_setzero_ps(); 2]; R];
             if accumulate {
                 for (r, acc) in acc.iter_mut().enumerate() {
@@ -761,20 +762,7 @@ mod x86 {
                 }
                 b = b.add(NR);
             }
-            let zero = _mm512_setzero_ps();
-            for (v, mask) in masks.into_iter().enumerate() {
-                if mask == 0 {
-                    continue;
-                }
-                let bias = t.bias.map(|p| _mm512_maskz_loadu_ps(mask, p.add(16 * v)));
-                for (r, acc) in acc.iter().enumerate() {
-                    let mut x = acc[v];
-                    if let Some(bias) = bias {
-                        x = _mm512_max_ps(_mm512_add_ps(x, bias), zero);
-                    }
-                    _mm512_mask_storeu_ps(t.c.add(r * t.ldc + 16 * v), mask, x);
-                }
-            }
+            store_avx512(t, &acc);
         }
     }
 
@@ -1107,12 +1095,30 @@ mod x86 {
                 a = a.add(1);
                 b = b.add(NR);
             }
-            let mask = |from: usize| -> __mmask16 {
-                let lanes = t.cols.saturating_sub(from).min(16);
-                ((1u32 << lanes) - 1) as __mmask16
-            };
+            store_avx512(t, &acc);
+        }
+    }
+
+    /// The masks of a tile's two 16-column vectors of C: its `cols` columns.
+    #[inline(always)]
+    fn masks_avx512<E>(t: &Tile<E>) -> [__mmask16; 2] {
+        [0, 16].map(|from| {
+            let lanes = t.cols.saturating_sub(from).min(16);
+            ((1u32 << lanes) - 1) as __mmask16
+        })
+    }
+
+    /// Stores the `R` rows × 32 columns of `acc` into the tile's C, the epilogue applied, masked
+    /// to its columns.
+    ///
+    /// # Safety
+    /// The CPU has AVX-512F; the tile's rows × cols of C (and its bias) are valid.
+    #[inline(always)]
+    unsafe fn store_avx512<const R: usize, E>(t: &Tile<E>, acc: &[[__m512; 2]; R]) {
+        // SAFETY: the caller's contract; loads and stores are masked to the columns.
+        unsafe {
             let zero = _mm512_setzero_ps();
-            for (v, mask) in [mask(0), mask(16)].into_iter().enumerate() {
+            for (v, mask) in masks_avx512(t).into_iter().enumerate() {
                 if mask == 0 {
                     continue;
                 }
@@ -1125,6 +1131,68 @@ mod x86 {
                     _mm512_mask_storeu_ps(t.c.add(r * t.ldc + 16 * v), mask, x);
                 }
             }
+        }
+    }
+
+    /// [`Job::run`] with the AVX-512 kernel on bf16 panels ([`super::Format::Bf16`]), for CPUs
+    /// without AVX512_BF16; `packed` is the job's B.
+    #[target_feature(enable = "avx512f,avx512bw")]
+    pub(super) unsafe fn run_avx512_widen(
+        job: &Job,
+        packed: &[u16],
+        rows: Range<usize>,
+        panels: Range<usize>,
+    ) {
+        // SAFETY: forwarded; the CPU has AVX-512F and BW.
+        unsafe {
+            job.blocks(packed, rows, panels, MR_AVX512, |t| match t.rows {
+                12 => tile_avx512_widen::<12>(&t),
+                11 => tile_avx512_widen::<11>(&t),
+                10 => tile_avx512_widen::<10>(&t),
+                9 => tile_avx512_widen::<9>(&t),
+                8 => tile_avx512_widen::<8>(&t),
+                7 => tile_avx512_widen::<7>(&t),
+                6 => tile_avx512_widen::<6>(&t),
+                5 => tile_avx512_widen::<5>(&t),
+                4 => tile_avx512_widen::<4>(&t),
+                3 => tile_avx512_widen::<3>(&t),
+                2 => tile_avx512_widen::<2>(&t),
+                _ => tile_avx512_widen::<1>(&t),
+            })
+        }
+    }
+
+    /// `R ≤ 12` rows × 32 columns of bf16 panels: each panel row (64 bytes, in
+    /// [`super::bf16_slot`]'s order) is one load and two in-lane unpacks, which give columns
+    /// 0–7 and 16–23, then 8–15 and 24–31; the sums are kept in that order and put back in
+    /// column order once, before the store.
+    #[inline(always)]
+    unsafe fn tile_avx512_widen<const R: usize>(t: &Tile<u16>) {
+        // SAFETY (whole body): as tile_avx512, on a panel of k rows of 32 bf16.
+        unsafe {
+            let mut acc = [[_mm512_setzero_ps(); 2]; R];
+            let (mut a, mut b) = (t.a, t.panel);
+            let zero = _mm512_setzero_si512();
+            for _ in 0..t.k {
+                let bits = _mm512_load_si512(b.cast());
+                let b0 = _mm512_castsi512_ps(_mm512_unpacklo_epi16(zero, bits));
+                let b1 = _mm512_castsi512_ps(_mm512_unpackhi_epi16(zero, bits));
+                for (r, acc) in acc.iter_mut().enumerate() {
+                    let x = _mm512_set1_ps(*a.add(r * t.lda));
+                    acc[0] = _mm512_fmadd_ps(x, b0, acc[0]);
+                    acc[1] = _mm512_fmadd_ps(x, b1, acc[1]);
+                }
+                a = a.add(1);
+                b = b.add(NR);
+            }
+            // [0–7 | 16–23], [8–15 | 24–31] → [0–7 | 8–15], [16–23 | 24–31], by 256-bit halves
+            let acc = acc.map(|[lo, hi]| {
+                [
+                    _mm512_shuffle_f32x4::<0b01_00_01_00>(lo, hi),
+                    _mm512_shuffle_f32x4::<0b11_10_11_10>(lo, hi),
+                ]
+            });
+            store_avx512(t, &acc);
         }
     }
 
