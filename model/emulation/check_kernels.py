@@ -41,8 +41,8 @@ except ImportError as err:
     raise
 
 PAGE = bochscpu.memory.page_size()
-SAPPHIRE_RAPIDS = 30  # Bochs's cpu.model index: AVX-512, AVX512_BF16, AMX
-XCR0_AVX512 = 0xE7  # x87, SSE, AVX, opmask, ZMM_Hi256, Hi16_ZMM
+SAPPHIRE_RAPIDS = 30  # Bochs's cpu.model index: AVX-512 and AVX512_BF16 (this build of Bochs has no AMX)
+XCR0 = 0xE7  # x87, SSE, AVX, opmask, ZMM_Hi256, Hi16_ZMM
 
 # The kernels of topomap_probe_run and the panel formats of topomap_probe_pack.
 AVX512, AVX512_BF16 = 0, 1
@@ -110,7 +110,7 @@ class Emulator:
         bochscpu.cpu.set_long_mode(state)
         state.cr3 = pml4
         state.cr4 = state.cr4 | (1 << 9) | (1 << 10) | (1 << 18)  # OSFXSR, OSXMMEXCPT, OSXSAVE
-        state.xcr0 = XCR0_AVX512
+        state.xcr0 = XCR0
         state.mxcsr = 0x1F80  # every floating-point exception masked, round to nearest
         top = ctypes.addressof(self.stack) + len(self.stack) - 256
         rsp = top - top % 16 - 8  # as after a call: rsp + 8 aligned to 16
@@ -141,7 +141,8 @@ class Emulator:
         self.session.run([hook])
         if fault:
             vector, error, rip, cr2 = fault[0]
-            raise RuntimeError(f"exception {vector} (error {error}) at {rip:#x} (cr2 {cr2:#x})")
+            code = ctypes.string_at(rip, 8).hex() if (rip // PAGE * PAGE) in self.mapped else "?"
+            raise RuntimeError(f"exception {vector} (error {error}) at {rip:#x}: {code} (cr2 {cr2:#x})")
 
 
 def bf16(x):
