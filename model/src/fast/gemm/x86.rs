@@ -1,0 +1,690 @@
+//! The x86-64 micro-kernels of [`super`]: AVX-512 (f32, and bf16 widened to f32), AVX512_BF16
+//! (bf16 pairs), AVX2 + FMA (f32, and bf16 widened to f32). Each is compiled for its features and
+//! chosen at run time by `Isa::detect`; the ones this CPU lacks are tested on an emulated CPU
+//! (`model/emulation/`).
+
+use std::arch::x86_64::*;
+use std::ops::Range;
+
+use super::{Epilogue, Job, Tile, NR};
+
+pub(super) const MR_AVX512: usize = 12;
+pub(super) const MR_AVX2: usize = 6;
+/// Rows of k in one slab of the AVX2 kernel: a half panel of it is 16 KiB.
+const KC_AVX2: usize = 256;
+/// Rows of A that pass over one half panel of a slab: 96 KiB of A at most.
+const MC_AVX2: usize = 16 * MR_AVX2;
+
+/// [`Job::run`] with the AVX-512 kernel; `packed` is the job's B.
+#[target_feature(enable = "avx512f")]
+pub(super) unsafe fn run_avx512(
+    job: &Job,
+    packed: &[f32],
+    rows: Range<usize>,
+    panels: Range<usize>,
+) {
+    // SAFETY: forwarded; the CPU has AVX-512F.
+    unsafe {
+        job.blocks(packed, rows, panels, MR_AVX512, |t| match t.rows {
+            12 => tile_avx512::<12>(&t),
+            11 => tile_avx512::<11>(&t),
+            10 => tile_avx512::<10>(&t),
+            9 => tile_avx512::<9>(&t),
+            8 => tile_avx512::<8>(&t),
+            7 => tile_avx512::<7>(&t),
+            6 => tile_avx512::<6>(&t),
+            5 => tile_avx512::<5>(&t),
+            4 => tile_avx512::<4>(&t),
+            3 => tile_avx512::<3>(&t),
+            2 => tile_avx512::<2>(&t),
+            _ => tile_avx512::<1>(&t),
+        })
+    }
+}
+
+/// Pairs of k of A that the AVX512_BF16 kernel converts to bf16 at a time, for a block of
+/// [`MR_AVX512`] rows: 48 KiB on the stack, enough for every product of GoogLeNet in one
+/// slab (k ≤ 1,728).
+const KP_AVX512_BF16: usize = 1024;
+
+/// [`Job::run`] with the AVX512_BF16 kernel on bf16 pairs (`packed` is the job's B). For each
+/// block of [`MR_AVX512`] rows, a slab of up to [`KP_AVX512_BF16`] pairs of A is rounded to
+/// bf16 pairs on the stack once, and every panel of a group that fits in L2 is multiplied by
+/// it; partial sums of a slab wait in C, as in the AVX2 kernel.
+#[target_feature(enable = "avx512f,avx512bf16")]
+pub(super) unsafe fn run_avx512_bf16(
+    job: &Job,
+    packed: &[u32],
+    rows: Range<usize>,
+    panels: Range<usize>,
+) {
+    let (k, n) = (job.b.k, job.b.n);
+    let pairs = k.div_ceil(2);
+    let group = (super::L2_BUDGET / (pairs * NR * 4).max(1)).max(1);
+    let mut a16 = [0u32; MR_AVX512 * KP_AVX512_BF16];
+    for first in panels.clone().step_by(group) {
+        let group = first..(first + group).min(panels.end);
+        for r0 in rows.clone().step_by(MR_AVX512) {
+            let rows_here = MR_AVX512.min(rows.end - r0);
+            for q0 in (0..pairs).step_by(KP_AVX512_BF16) {
+                let qc = KP_AVX512_BF16.min(pairs - q0);
+                let last = q0 + qc == pairs;
+                for r in 0..rows_here {
+                    // SAFETY: row r0 + r < rows.end and columns 2·q0 .. k are inside A by
+                    // the contract.
+                    let row = unsafe { job.a.0.add((r0 + r) * job.lda + 2 * q0) };
+                    let floats = (2 * qc).min(k - 2 * q0);
+                    // SAFETY: the row has `floats` floats; its slot in a16 has qc pairs,
+                    // rounded up to 8 within KP_AVX512_BF16.
+                    unsafe { round_pairs(row, floats, a16[r * KP_AVX512_BF16..].as_mut_ptr()) };
+                }
+                for p in group.clone() {
+                    let bias = match job.epilogue {
+                        Epilogue::BiasRelu(bias) if last => Some(bias[p * NR..].as_ptr()),
+                        _ => None,
+                    };
+                    let t = Tile {
+                        k: qc,
+                        a: std::ptr::null(),
+                        lda: KP_AVX512_BF16,
+                        panel: packed[(p * pairs + q0) * NR..].as_ptr(),
+                        // SAFETY: row r0, column p·NR < n are inside C by the contract.
+                        c: unsafe { job.c.0.add(r0 * job.ldc + p * NR) },
+                        ldc: job.ldc,
+                        rows: rows_here,
+                        cols: NR.min(n - p * NR),
+                        bias,
+                    };
+                    // SAFETY: a16 holds the tile's rows × qc pairs at stride
+                    // KP_AVX512_BF16; the rest is forwarded.
+                    unsafe { tile_avx512_bf16_rows(&t, a16.as_ptr(), q0 > 0) };
+                }
+            }
+        }
+    }
+}
+
+/// Rounds `floats` floats at `src` to bf16, pairs of consecutive ones into the u32s at `dst`
+/// (the first in the low half), a zero padding an odd count, 8 pairs at a time.
+///
+/// # Safety
+/// The CPU has AVX-512F and AVX512_BF16; `src` holds `floats` floats, `dst` has room for
+/// `floats / 2` pairs rounded up to a multiple of 8.
+#[inline(always)]
+unsafe fn round_pairs(src: *const f32, floats: usize, dst: *mut u32) {
+    // SAFETY: the caller's contract; loads are masked to the floats there are.
+    unsafe {
+        for at in (0..floats).step_by(16) {
+            let lanes = ((1u32 << (floats - at).min(16)) - 1) as __mmask16;
+            let x = _mm512_maskz_loadu_ps(lanes, src.add(at));
+            let bf16: __m256i = std::mem::transmute(_mm512_cvtneps_pbh(x));
+            _mm256_storeu_si256(dst.add(at / 2).cast(), bf16);
+        }
+    }
+}
+
+/// [`tile_avx512_bf16`] for the tile's number of rows.
+#[inline(always)]
+unsafe fn tile_avx512_bf16_rows(t: &Tile<u32>, a16: *const u32, accumulate: bool) {
+    // SAFETY: forwarded.
+    unsafe {
+        match t.rows {
+            12 => tile_avx512_bf16::<12>(t, a16, accumulate),
+            11 => tile_avx512_bf16::<11>(t, a16, accumulate),
+            10 => tile_avx512_bf16::<10>(t, a16, accumulate),
+            9 => tile_avx512_bf16::<9>(t, a16, accumulate),
+            8 => tile_avx512_bf16::<8>(t, a16, accumulate),
+            7 => tile_avx512_bf16::<7>(t, a16, accumulate),
+            6 => tile_avx512_bf16::<6>(t, a16, accumulate),
+            5 => tile_avx512_bf16::<5>(t, a16, accumulate),
+            4 => tile_avx512_bf16::<4>(t, a16, accumulate),
+            3 => tile_avx512_bf16::<3>(t, a16, accumulate),
+            2 => tile_avx512_bf16::<2>(t, a16, accumulate),
+            _ => tile_avx512_bf16::<1>(t, a16, accumulate),
+        }
+    }
+}
+
+/// `R ≤ 12` rows × 32 columns from `t.k` pairs of k: for each pair, one `vdpbf16ps` per row
+/// and 16 columns adds both products to the f32 sums. Row `r` of A's bf16 pairs is at
+/// `a16 + r·t.lda`; the sums start from zero, or with `accumulate` from what C holds.
+#[inline(always)]
+unsafe fn tile_avx512_bf16<const R: usize>(t: &Tile<u32>, a16: *const u32, accumulate: bool) {
+    // SAFETY (whole body): R rows × t.k pairs at a16, t.k pair rows of the 64-byte aligned
+    // panel and the tile's rows × cols of C are valid (Tile's contract and the caller's);
+    // the loads and stores of C and of the bias are masked to cols.
+    unsafe {
+        let masks = masks_avx512(t);
+        let mut acc = [[_mm512_setzero_ps(); 2]; R];
+        if accumulate {
+            for (r, acc) in acc.iter_mut().enumerate() {
+                for (v, acc) in acc.iter_mut().enumerate() {
+                    *acc = _mm512_maskz_loadu_ps(masks[v], t.c.add(r * t.ldc + 16 * v));
+                }
+            }
+        }
+        let mut b = t.panel;
+        for q in 0..t.k {
+            // Loads the compiler cannot fold into `vdpbf16ps`: Bochs, which the emulated test
+            // runs this kernel on, scales the compressed displacement of its memory operand
+            // wrongly; the loads are separate micro-ops either way.
+            let b0: __m512bh = std::mem::transmute(std::ptr::read_volatile(b.cast::<__m512i>()));
+            let b1: __m512bh =
+                std::mem::transmute(std::ptr::read_volatile(b.add(16).cast::<__m512i>()));
+            for (r, acc) in acc.iter_mut().enumerate() {
+                let pair = *a16.add(r * t.lda + q);
+                let x: __m512bh = std::mem::transmute(_mm512_set1_epi32(pair as i32));
+                acc[0] = _mm512_dpbf16_ps(acc[0], x, b0);
+                acc[1] = _mm512_dpbf16_ps(acc[1], x, b1);
+            }
+            b = b.add(NR);
+        }
+        store_avx512(t, &acc);
+    }
+}
+
+/// A row of a half panel (16 columns) of packed B, as the AVX2 kernel loads it.
+pub(super) trait HalfRow: Copy {
+    /// Columns 0–7 and 8–15 of the half row at `p`, 32-byte aligned.
+    ///
+    /// # Safety
+    /// The CPU has AVX2; `p` points to a half row of a panel.
+    unsafe fn load(p: *const Self) -> [__m256; 2];
+}
+
+impl HalfRow for f32 {
+    #[inline(always)]
+    unsafe fn load(p: *const f32) -> [__m256; 2] {
+        // SAFETY: the caller's contract.
+        unsafe { [_mm256_load_ps(p), _mm256_load_ps(p.add(8))] }
+    }
+}
+
+/// bf16 bits: one load of the 16 values, widened to f32 by placing each above 16 zero bits;
+/// the unpacks work within each 128-bit lane, which [`super::bf16_slot`]'s order undoes.
+impl HalfRow for u16 {
+    #[inline(always)]
+    unsafe fn load(p: *const u16) -> [__m256; 2] {
+        // SAFETY: the caller's contract.
+        unsafe {
+            let bits = _mm256_load_si256(p.cast());
+            let zero = _mm256_setzero_si256();
+            [
+                _mm256_castsi256_ps(_mm256_unpacklo_epi16(zero, bits)),
+                _mm256_castsi256_ps(_mm256_unpackhi_epi16(zero, bits)),
+            ]
+        }
+    }
+}
+
+/// [`Job::run`] with the AVX2 kernel (`packed` is the job's B), blocked for its caches: `k`
+/// in slabs of [`KC_AVX2`], and each 16-column half of a panel's slab (16 KiB of f32, in L1)
+/// is multiplied by [`MC_AVX2`] rows of A (in L2) one block of [`MR_AVX2`] after another,
+/// before the next half is read. Partial sums of a slab wait in C (stored and reloaded
+/// exactly, so the result is the same as one pass over `k`), and the epilogue is applied
+/// after the last slab.
+#[target_feature(enable = "avx2,fma")]
+pub(super) unsafe fn run_avx2<E: HalfRow>(
+    job: &Job,
+    packed: &[E],
+    rows: Range<usize>,
+    panels: Range<usize>,
+) {
+    let (k, n) = (job.b.k, job.b.n);
+    for k0 in (0..k).step_by(KC_AVX2) {
+        let kc = KC_AVX2.min(k - k0);
+        let last = k0 + kc == k;
+        for m0 in rows.clone().step_by(MC_AVX2) {
+            let m1 = (m0 + MC_AVX2).min(rows.end);
+            for p in panels.clone() {
+                let cols = NR.min(n - p * NR);
+                let bias = match job.epilogue {
+                    Epilogue::BiasRelu(bias) if last => Some(bias[p * NR..].as_ptr()),
+                    _ => None,
+                };
+                for from in [0, 16].into_iter().filter(|&from| from < cols) {
+                    for r0 in (m0..m1).step_by(MR_AVX2) {
+                        let t = Tile {
+                            k: kc,
+                            // SAFETY: row r0 < rows.end, column k0 < k are inside A by the
+                            // contract.
+                            a: unsafe { job.a.0.add(r0 * job.lda + k0) }.cast_const(),
+                            lda: job.lda,
+                            panel: packed[(p * k + k0) * NR..].as_ptr(),
+                            // SAFETY: row r0, column p·NR < n are inside C by the contract.
+                            c: unsafe { job.c.0.add(r0 * job.ldc + p * NR) },
+                            ldc: job.ldc,
+                            rows: MR_AVX2.min(m1 - r0),
+                            cols,
+                            bias,
+                        };
+                        // SAFETY: forwarded; the CPU has AVX2 and FMA.
+                        unsafe { tile_avx2_rows(&t, from, k0 > 0) };
+                    }
+                }
+            }
+        }
+    }
+}
+
+/// `steps` groups of four steps of k of a full 12-row tile, written out as assembly: every
+/// way of writing this loop in Rust that the compiler's generic x86-64 scheduling sees lets
+/// it hoist the next steps' 36 broadcasts above the FMAs and spill them, which halves the
+/// speed; one step at a time in Rust runs 10–15 % slower than this.
+///
+/// Row `r` of A is read at `a + r·lda + i`, B's panel at `b + i·NR` for step `i`.
+///
+/// # Safety
+/// The CPU has AVX-512F; the 12 rows × `4·steps` floats of A and `4·steps` rows of the
+/// 64-byte aligned panel are readable; `steps ≥ 1`.
+#[target_feature(enable = "avx512f")]
+unsafe fn steps_12x32(
+    steps: usize,
+    a: *const f32,
+    lda: usize,
+    b: *const f32,
+    acc: &mut [[__m512; 2]; 12],
+) {
+    // SAFETY: the caller's contract; the assembly reads only the memory it names and
+    // writes only its register operands.
+    unsafe {
+        std::arch::asm!(
+            "2:",
+            "vmovaps {b0}, [{b} + 128*0]",
+            "vmovaps {b1}, [{b} + 128*0 + 64]",
+            "vbroadcastss {x}, dword ptr [{a0} + 4*0]",
+            "vfmadd231ps {c0}, {x}, {b0}",
+            "vfmadd231ps {c1}, {x}, {b1}",
+            "vbroadcastss {x}, dword ptr [{a0} + {l} + 4*0]",
+            "vfmadd231ps {c2}, {x}, {b0}",
+            "vfmadd231ps {c3}, {x}, {b1}",
+            "vbroadcastss {x}, dword ptr [{a0} + {l}*2 + 4*0]",
+            "vfmadd231ps {c4}, {x}, {b0}",
+            "vfmadd231ps {c5}, {x}, {b1}",
+            "vbroadcastss {x}, dword ptr [{a3} + 4*0]",
+            "vfmadd231ps {c6}, {x}, {b0}",
+            "vfmadd231ps {c7}, {x}, {b1}",
+            "vbroadcastss {x}, dword ptr [{a3} + {l} + 4*0]",
+            "vfmadd231ps {c8}, {x}, {b0}",
+            "vfmadd231ps {c9}, {x}, {b1}",
+            "vbroadcastss {x}, dword ptr [{a3} + {l}*2 + 4*0]",
+            "vfmadd231ps {c10}, {x}, {b0}",
+            "vfmadd231ps {c11}, {x}, {b1}",
+            "vbroadcastss {x}, dword ptr [{a6} + 4*0]",
+            "vfmadd231ps {c12}, {x}, {b0}",
+            "vfmadd231ps {c13}, {x}, {b1}",
+            "vbroadcastss {x}, dword ptr [{a6} + {l} + 4*0]",
+            "vfmadd231ps {c14}, {x}, {b0}",
+            "vfmadd231ps {c15}, {x}, {b1}",
+            "vbroadcastss {x}, dword ptr [{a6} + {l}*2 + 4*0]",
+            "vfmadd231ps {c16}, {x}, {b0}",
+            "vfmadd231ps {c17}, {x}, {b1}",
+            "vbroadcastss {x}, dword ptr [{a9} + 4*0]",
+            "vfmadd231ps {c18}, {x}, {b0}",
+            "vfmadd231ps {c19}, {x}, {b1}",
+            "vbroadcastss {x}, dword ptr [{a9} + {l} + 4*0]",
+            "vfmadd231ps {c20}, {x}, {b0}",
+            "vfmadd231ps {c21}, {x}, {b1}",
+            "vbroadcastss {x}, dword ptr [{a9} + {l}*2 + 4*0]",
+            "vfmadd231ps {c22}, {x}, {b0}",
+            "vfmadd231ps {c23}, {x}, {b1}",
+            "vmovaps {b0}, [{b} + 128*1]",
+            "vmovaps {b1}, [{b} + 128*1 + 64]",
+            "vbroadcastss {x}, dword ptr [{a0} + 4*1]",
+            "vfmadd231ps {c0}, {x}, {b0}",
+            "vfmadd231ps {c1}, {x}, {b1}",
+            "vbroadcastss {x}, dword ptr [{a0} + {l} + 4*1]",
+            "vfmadd231ps {c2}, {x}, {b0}",
+            "vfmadd231ps {c3}, {x}, {b1}",
+            "vbroadcastss {x}, dword ptr [{a0} + {l}*2 + 4*1]",
+            "vfmadd231ps {c4}, {x}, {b0}",
+            "vfmadd231ps {c5}, {x}, {b1}",
+            "vbroadcastss {x}, dword ptr [{a3} + 4*1]",
+            "vfmadd231ps {c6}, {x}, {b0}",
+            "vfmadd231ps {c7}, {x}, {b1}",
+            "vbroadcastss {x}, dword ptr [{a3} + {l} + 4*1]",
+            "vfmadd231ps {c8}, {x}, {b0}",
+            "vfmadd231ps {c9}, {x}, {b1}",
+            "vbroadcastss {x}, dword ptr [{a3} + {l}*2 + 4*1]",
+            "vfmadd231ps {c10}, {x}, {b0}",
+            "vfmadd231ps {c11}, {x}, {b1}",
+            "vbroadcastss {x}, dword ptr [{a6} + 4*1]",
+            "vfmadd231ps {c12}, {x}, {b0}",
+            "vfmadd231ps {c13}, {x}, {b1}",
+            "vbroadcastss {x}, dword ptr [{a6} + {l} + 4*1]",
+            "vfmadd231ps {c14}, {x}, {b0}",
+            "vfmadd231ps {c15}, {x}, {b1}",
+            "vbroadcastss {x}, dword ptr [{a6} + {l}*2 + 4*1]",
+            "vfmadd231ps {c16}, {x}, {b0}",
+            "vfmadd231ps {c17}, {x}, {b1}",
+            "vbroadcastss {x}, dword ptr [{a9} + 4*1]",
+            "vfmadd231ps {c18}, {x}, {b0}",
+            "vfmadd231ps {c19}, {x}, {b1}",
+            "vbroadcastss {x}, dword ptr [{a9} + {l} + 4*1]",
+            "vfmadd231ps {c20}, {x}, {b0}",
+            "vfmadd231ps {c21}, {x}, {b1}",
+            "vbroadcastss {x}, dword ptr [{a9} + {l}*2 + 4*1]",
+            "vfmadd231ps {c22}, {x}, {b0}",
+            "vfmadd231ps {c23}, {x}, {b1}",
+            "vmovaps {b0}, [{b} + 128*2]",
+            "vmovaps {b1}, [{b} + 128*2 + 64]",
+            "vbroadcastss {x}, dword ptr [{a0} + 4*2]",
+            "vfmadd231ps {c0}, {x}, {b0}",
+            "vfmadd231ps {c1}, {x}, {b1}",
+            "vbroadcastss {x}, dword ptr [{a0} + {l} + 4*2]",
+            "vfmadd231ps {c2}, {x}, {b0}",
+            "vfmadd231ps {c3}, {x}, {b1}",
+            "vbroadcastss {x}, dword ptr [{a0} + {l}*2 + 4*2]",
+            "vfmadd231ps {c4}, {x}, {b0}",
+            "vfmadd231ps {c5}, {x}, {b1}",
+            "vbroadcastss {x}, dword ptr [{a3} + 4*2]",
+            "vfmadd231ps {c6}, {x}, {b0}",
+            "vfmadd231ps {c7}, {x}, {b1}",
+            "vbroadcastss {x}, dword ptr [{a3} + {l} + 4*2]",
+            "vfmadd231ps {c8}, {x}, {b0}",
+            "vfmadd231ps {c9}, {x}, {b1}",
+            "vbroadcastss {x}, dword ptr [{a3} + {l}*2 + 4*2]",
+            "vfmadd231ps {c10}, {x}, {b0}",
+            "vfmadd231ps {c11}, {x}, {b1}",
+            "vbroadcastss {x}, dword ptr [{a6} + 4*2]",
+            "vfmadd231ps {c12}, {x}, {b0}",
+            "vfmadd231ps {c13}, {x}, {b1}",
+            "vbroadcastss {x}, dword ptr [{a6} + {l} + 4*2]",
+            "vfmadd231ps {c14}, {x}, {b0}",
+            "vfmadd231ps {c15}, {x}, {b1}",
+            "vbroadcastss {x}, dword ptr [{a6} + {l}*2 + 4*2]",
+            "vfmadd231ps {c16}, {x}, {b0}",
+            "vfmadd231ps {c17}, {x}, {b1}",
+            "vbroadcastss {x}, dword ptr [{a9} + 4*2]",
+            "vfmadd231ps {c18}, {x}, {b0}",
+            "vfmadd231ps {c19}, {x}, {b1}",
+            "vbroadcastss {x}, dword ptr [{a9} + {l} + 4*2]",
+            "vfmadd231ps {c20}, {x}, {b0}",
+            "vfmadd231ps {c21}, {x}, {b1}",
+            "vbroadcastss {x}, dword ptr [{a9} + {l}*2 + 4*2]",
+            "vfmadd231ps {c22}, {x}, {b0}",
+            "vfmadd231ps {c23}, {x}, {b1}",
+            "vmovaps {b0}, [{b} + 128*3]",
+            "vmovaps {b1}, [{b} + 128*3 + 64]",
+            "vbroadcastss {x}, dword ptr [{a0} + 4*3]",
+            "vfmadd231ps {c0}, {x}, {b0}",
+            "vfmadd231ps {c1}, {x}, {b1}",
+            "vbroadcastss {x}, dword ptr [{a0} + {l} + 4*3]",
+            "vfmadd231ps {c2}, {x}, {b0}",
+            "vfmadd231ps {c3}, {x}, {b1}",
+            "vbroadcastss {x}, dword ptr [{a0} + {l}*2 + 4*3]",
+            "vfmadd231ps {c4}, {x}, {b0}",
+            "vfmadd231ps {c5}, {x}, {b1}",
+            "vbroadcastss {x}, dword ptr [{a3} + 4*3]",
+            "vfmadd231ps {c6}, {x}, {b0}",
+            "vfmadd231ps {c7}, {x}, {b1}",
+            "vbroadcastss {x}, dword ptr [{a3} + {l} + 4*3]",
+            "vfmadd231ps {c8}, {x}, {b0}",
+            "vfmadd231ps {c9}, {x}, {b1}",
+            "vbroadcastss {x}, dword ptr [{a3} + {l}*2 + 4*3]",
+            "vfmadd231ps {c10}, {x}, {b0}",
+            "vfmadd231ps {c11}, {x}, {b1}",
+            "vbroadcastss {x}, dword ptr [{a6} + 4*3]",
+            "vfmadd231ps {c12}, {x}, {b0}",
+            "vfmadd231ps {c13}, {x}, {b1}",
+            "vbroadcastss {x}, dword ptr [{a6} + {l} + 4*3]",
+            "vfmadd231ps {c14}, {x}, {b0}",
+            "vfmadd231ps {c15}, {x}, {b1}",
+            "vbroadcastss {x}, dword ptr [{a6} + {l}*2 + 4*3]",
+            "vfmadd231ps {c16}, {x}, {b0}",
+            "vfmadd231ps {c17}, {x}, {b1}",
+            "vbroadcastss {x}, dword ptr [{a9} + 4*3]",
+            "vfmadd231ps {c18}, {x}, {b0}",
+            "vfmadd231ps {c19}, {x}, {b1}",
+            "vbroadcastss {x}, dword ptr [{a9} + {l} + 4*3]",
+            "vfmadd231ps {c20}, {x}, {b0}",
+            "vfmadd231ps {c21}, {x}, {b1}",
+            "vbroadcastss {x}, dword ptr [{a9} + {l}*2 + 4*3]",
+            "vfmadd231ps {c22}, {x}, {b0}",
+            "vfmadd231ps {c23}, {x}, {b1}",
+            "add {a0}, 16",
+            "add {a3}, 16",
+            "add {a6}, 16",
+            "add {a9}, 16",
+            "add {b}, 512",
+            "dec {n}",
+            "jnz 2b",
+            n = inout(reg) steps => _,
+            a0 = inout(reg) a => _,
+            a3 = inout(reg) a.add(3 * lda) => _,
+            a6 = inout(reg) a.add(6 * lda) => _,
+            a9 = inout(reg) a.add(9 * lda) => _,
+            l = in(reg) lda * 4,
+            b = inout(reg) b => _,
+            b0 = out(zmm_reg) _,
+            b1 = out(zmm_reg) _,
+            x = out(zmm_reg) _,
+            c0 = inout(zmm_reg) acc[0][0],
+            c1 = inout(zmm_reg) acc[0][1],
+            c2 = inout(zmm_reg) acc[1][0],
+            c3 = inout(zmm_reg) acc[1][1],
+            c4 = inout(zmm_reg) acc[2][0],
+            c5 = inout(zmm_reg) acc[2][1],
+            c6 = inout(zmm_reg) acc[3][0],
+            c7 = inout(zmm_reg) acc[3][1],
+            c8 = inout(zmm_reg) acc[4][0],
+            c9 = inout(zmm_reg) acc[4][1],
+            c10 = inout(zmm_reg) acc[5][0],
+            c11 = inout(zmm_reg) acc[5][1],
+            c12 = inout(zmm_reg) acc[6][0],
+            c13 = inout(zmm_reg) acc[6][1],
+            c14 = inout(zmm_reg) acc[7][0],
+            c15 = inout(zmm_reg) acc[7][1],
+            c16 = inout(zmm_reg) acc[8][0],
+            c17 = inout(zmm_reg) acc[8][1],
+            c18 = inout(zmm_reg) acc[9][0],
+            c19 = inout(zmm_reg) acc[9][1],
+            c20 = inout(zmm_reg) acc[10][0],
+            c21 = inout(zmm_reg) acc[10][1],
+            c22 = inout(zmm_reg) acc[11][0],
+            c23 = inout(zmm_reg) acc[11][1],
+            options(nostack),
+        );
+    }
+}
+
+/// `R ≤ 12` rows × 32 columns: up to 24 zmm accumulators.
+#[inline(always)]
+unsafe fn tile_avx512<const R: usize>(t: &Tile<f32>) {
+    // SAFETY (whole body): the tile's R rows × k of A, k × 32 of the 64-byte aligned panel
+    // and its rows × cols of C are valid (Tile's contract); stores are masked to cols.
+    unsafe {
+        let mut acc = [[_mm512_setzero_ps(); 2]; R];
+        let (mut a, mut b) = (t.a, t.panel);
+        let mut k = t.k;
+        if let (Ok(full), 4..) = (<&mut [_; 12]>::try_from(&mut acc[..]), k) {
+            steps_12x32(k / 4, a, t.lda, b, full);
+            (a, b, k) = (a.add(k / 4 * 4), b.add(k / 4 * 4 * NR), k % 4);
+        }
+        for _ in 0..k {
+            let b0 = _mm512_load_ps(b);
+            let b1 = _mm512_load_ps(b.add(16));
+            for (r, acc) in acc.iter_mut().enumerate() {
+                let x = _mm512_set1_ps(*a.add(r * t.lda));
+                acc[0] = _mm512_fmadd_ps(x, b0, acc[0]);
+                acc[1] = _mm512_fmadd_ps(x, b1, acc[1]);
+            }
+            a = a.add(1);
+            b = b.add(NR);
+        }
+        store_avx512(t, &acc);
+    }
+}
+
+/// The masks of a tile's two 16-column vectors of C: its `cols` columns.
+#[inline(always)]
+fn masks_avx512<E>(t: &Tile<E>) -> [__mmask16; 2] {
+    [0, 16].map(|from| {
+        let lanes = t.cols.saturating_sub(from).min(16);
+        ((1u32 << lanes) - 1) as __mmask16
+    })
+}
+
+/// Stores the `R` rows × 32 columns of `acc` into the tile's C, the epilogue applied, masked
+/// to its columns.
+///
+/// # Safety
+/// The CPU has AVX-512F; the tile's rows × cols of C (and its bias) are valid.
+#[inline(always)]
+unsafe fn store_avx512<const R: usize, E>(t: &Tile<E>, acc: &[[__m512; 2]; R]) {
+    // SAFETY: the caller's contract; loads and stores are masked to the columns.
+    unsafe {
+        let zero = _mm512_setzero_ps();
+        for (v, mask) in masks_avx512(t).into_iter().enumerate() {
+            if mask == 0 {
+                continue;
+            }
+            let bias = t.bias.map(|p| _mm512_maskz_loadu_ps(mask, p.add(16 * v)));
+            for (r, acc) in acc.iter().enumerate() {
+                let mut x = acc[v];
+                if let Some(bias) = bias {
+                    x = _mm512_max_ps(_mm512_add_ps(x, bias), zero);
+                }
+                _mm512_mask_storeu_ps(t.c.add(r * t.ldc + 16 * v), mask, x);
+            }
+        }
+    }
+}
+
+/// [`Job::run`] with the AVX-512 kernel on bf16 panels ([`super::Format::Bf16`]), for CPUs
+/// without AVX512_BF16; `packed` is the job's B.
+#[target_feature(enable = "avx512f,avx512bw")]
+pub(super) unsafe fn run_avx512_widen(
+    job: &Job,
+    packed: &[u16],
+    rows: Range<usize>,
+    panels: Range<usize>,
+) {
+    // SAFETY: forwarded; the CPU has AVX-512F and BW.
+    unsafe {
+        job.blocks(packed, rows, panels, MR_AVX512, |t| match t.rows {
+            12 => tile_avx512_widen::<12>(&t),
+            11 => tile_avx512_widen::<11>(&t),
+            10 => tile_avx512_widen::<10>(&t),
+            9 => tile_avx512_widen::<9>(&t),
+            8 => tile_avx512_widen::<8>(&t),
+            7 => tile_avx512_widen::<7>(&t),
+            6 => tile_avx512_widen::<6>(&t),
+            5 => tile_avx512_widen::<5>(&t),
+            4 => tile_avx512_widen::<4>(&t),
+            3 => tile_avx512_widen::<3>(&t),
+            2 => tile_avx512_widen::<2>(&t),
+            _ => tile_avx512_widen::<1>(&t),
+        })
+    }
+}
+
+/// `R ≤ 12` rows × 32 columns of bf16 panels: each panel row (64 bytes, in
+/// [`super::bf16_slot`]'s order) is one load and two in-lane unpacks, which give columns
+/// 0–7 and 16–23, then 8–15 and 24–31; the sums are kept in that order and put back in
+/// column order once, before the store.
+#[inline(always)]
+unsafe fn tile_avx512_widen<const R: usize>(t: &Tile<u16>) {
+    // SAFETY (whole body): as tile_avx512, on a panel of k rows of 32 bf16.
+    unsafe {
+        let mut acc = [[_mm512_setzero_ps(); 2]; R];
+        let (mut a, mut b) = (t.a, t.panel);
+        let zero = _mm512_setzero_si512();
+        for _ in 0..t.k {
+            let bits = _mm512_load_si512(b.cast());
+            let b0 = _mm512_castsi512_ps(_mm512_unpacklo_epi16(zero, bits));
+            let b1 = _mm512_castsi512_ps(_mm512_unpackhi_epi16(zero, bits));
+            for (r, acc) in acc.iter_mut().enumerate() {
+                let x = _mm512_set1_ps(*a.add(r * t.lda));
+                acc[0] = _mm512_fmadd_ps(x, b0, acc[0]);
+                acc[1] = _mm512_fmadd_ps(x, b1, acc[1]);
+            }
+            a = a.add(1);
+            b = b.add(NR);
+        }
+        // [0–7 | 16–23], [8–15 | 24–31] → [0–7 | 8–15], [16–23 | 24–31], by 256-bit halves
+        let acc = acc.map(|[lo, hi]| {
+            [
+                _mm512_shuffle_f32x4::<0b01_00_01_00>(lo, hi),
+                _mm512_shuffle_f32x4::<0b11_10_11_10>(lo, hi),
+            ]
+        });
+        store_avx512(t, &acc);
+    }
+}
+
+/// [`tile_avx2`] for the tile's number of rows.
+#[inline(always)]
+unsafe fn tile_avx2_rows<E: HalfRow>(t: &Tile<E>, from: usize, accumulate: bool) {
+    // SAFETY: forwarded.
+    unsafe {
+        match t.rows {
+            6 => tile_avx2::<6, E>(t, from, accumulate),
+            5 => tile_avx2::<5, E>(t, from, accumulate),
+            4 => tile_avx2::<4, E>(t, from, accumulate),
+            3 => tile_avx2::<3, E>(t, from, accumulate),
+            2 => tile_avx2::<2, E>(t, from, accumulate),
+            _ => tile_avx2::<1, E>(t, from, accumulate),
+        }
+    }
+}
+
+/// `R ≤ 6` rows × columns `from .. from + 16` of the panel: up to 12 ymm accumulators,
+/// starting from zero, or with `accumulate` from what C holds. Only the vectors at the ragged
+/// edge of C are loaded and stored masked: on AMD's cores a masked store costs several times
+/// a plain one, which at small `k` is a fifth of the tile's time.
+#[inline(always)]
+unsafe fn tile_avx2<const R: usize, E: HalfRow>(t: &Tile<E>, from: usize, accumulate: bool) {
+    // SAFETY (whole body): as tile_avx512, with R ≤ 6 rows; the column masks keep the loads of
+    // the bias and of C, and the stores of C, to the tile's cols.
+    unsafe {
+        // Columns of C each of the two vectors covers: 8 is a plain load or store.
+        let lanes: [usize; 2] = std::array::from_fn(|v| t.cols.saturating_sub(from + 8 * v).min(8));
+        let masks: [__m256i; 2] = lanes.map(|lanes| {
+            let lane = _mm256_setr_epi32(0, 1, 2, 3, 4, 5, 6, 7);
+            _mm256_cmpgt_epi32(_mm256_set1_epi32(lanes as i32), lane)
+        });
+        let read = |p: *const f32, v: usize| match lanes[v] {
+            8 => _mm256_loadu_ps(p),
+            _ => _mm256_maskload_ps(p, masks[v]),
+        };
+        let mut acc = [[_mm256_setzero_ps(); 2]; R];
+        if accumulate {
+            for (r, acc) in acc.iter_mut().enumerate() {
+                for (v, acc) in acc.iter_mut().enumerate() {
+                    *acc = read(t.c.add(r * t.ldc + from + 8 * v), v);
+                }
+            }
+        }
+        let (mut a, mut b) = (t.a, t.panel.add(from));
+        for _ in 0..t.k {
+            let [b0, b1] = E::load(b);
+            for (r, acc) in acc.iter_mut().enumerate() {
+                let x = _mm256_set1_ps(*a.add(r * t.lda));
+                acc[0] = _mm256_fmadd_ps(x, b0, acc[0]);
+                acc[1] = _mm256_fmadd_ps(x, b1, acc[1]);
+            }
+            a = a.add(1);
+            b = b.add(NR);
+        }
+        let zero = _mm256_setzero_ps();
+        for v in 0..2 {
+            let start = from + 8 * v;
+            if lanes[v] == 0 {
+                continue;
+            }
+            let bias = t.bias.map(|p| read(p.add(start), v));
+            for (r, acc) in acc.iter().enumerate() {
+                let mut x = acc[v];
+                if let Some(bias) = bias {
+                    x = _mm256_max_ps(_mm256_add_ps(x, bias), zero);
+                }
+                let c = t.c.add(r * t.ldc + start);
+                match lanes[v] {
+                    8 => _mm256_storeu_ps(c, x),
+                    _ => _mm256_maskstore_ps(c, masks[v], x),
+                }
+            }
+        }
+    }
+}
