@@ -8,6 +8,31 @@ use std::ops::Range;
 
 use super::{Epilogue, Job, Tile, NR};
 
+/// `kernel::<R, …>(args)` for `rows`, one of the row counts listed (`ROWS_AVX512`,
+/// `ROWS_AVX2`): the kernels are compiled once per row count, so that their accumulators stay in
+/// registers.
+macro_rules! by_rows {
+    ($rows:expr, ROWS_AVX512, $kernel:ident::<_ $(, $extra:ty)*> $args:tt) => {
+        by_rows!(@ $rows, [12, 11, 10, 9, 8, 7, 6, 5, 4, 3, 2, 1], $kernel, [$($extra),*], $args)
+    };
+    ($rows:expr, ROWS_AVX2, $kernel:ident::<_ $(, $extra:ty)*> $args:tt) => {
+        by_rows!(@ $rows, [6, 5, 4, 3, 2, 1], $kernel, [$($extra),*], $args)
+    };
+    (@ $rows:expr, [$r:literal $(, $rest:literal)*], $kernel:ident, $extra:tt, $args:tt) => {
+        if $rows == $r {
+            by_rows!(@call $kernel, $r, $extra, $args)
+        } else {
+            by_rows!(@ $rows, [$($rest),*], $kernel, $extra, $args)
+        }
+    };
+    (@ $rows:expr, [], $kernel:ident, $extra:tt, $args:tt) => {
+        unreachable!("a tile of {} rows", $rows)
+    };
+    (@call $kernel:ident, $r:literal, [$($extra:ty),*], ($($arg:expr),*)) => {
+        $kernel::<$r $(, $extra)*>($($arg),*)
+    };
+}
+
 pub(super) const MR_AVX512: usize = 12;
 pub(super) const MR_AVX2: usize = 6;
 /// Rows of k in one slab of the AVX2 kernel: a half panel of it is 16 KiB.
@@ -25,19 +50,8 @@ pub(super) unsafe fn run_avx512(
 ) {
     // SAFETY: forwarded; the CPU has AVX-512F.
     unsafe {
-        job.blocks(packed, rows, panels, MR_AVX512, |t| match t.rows {
-            12 => tile_avx512::<12>(&t),
-            11 => tile_avx512::<11>(&t),
-            10 => tile_avx512::<10>(&t),
-            9 => tile_avx512::<9>(&t),
-            8 => tile_avx512::<8>(&t),
-            7 => tile_avx512::<7>(&t),
-            6 => tile_avx512::<6>(&t),
-            5 => tile_avx512::<5>(&t),
-            4 => tile_avx512::<4>(&t),
-            3 => tile_avx512::<3>(&t),
-            2 => tile_avx512::<2>(&t),
-            _ => tile_avx512::<1>(&t),
+        job.blocks(packed, rows, panels, MR_AVX512, |t| {
+            by_rows!(t.rows, ROWS_AVX512, tile_avx512::<_>(&t))
         })
     }
 }
@@ -128,20 +142,11 @@ unsafe fn round_pairs(src: *const f32, floats: usize, dst: *mut u32) {
 unsafe fn tile_avx512_bf16_rows(t: &Tile<u32>, a16: *const u32, accumulate: bool) {
     // SAFETY: forwarded.
     unsafe {
-        match t.rows {
-            12 => tile_avx512_bf16::<12>(t, a16, accumulate),
-            11 => tile_avx512_bf16::<11>(t, a16, accumulate),
-            10 => tile_avx512_bf16::<10>(t, a16, accumulate),
-            9 => tile_avx512_bf16::<9>(t, a16, accumulate),
-            8 => tile_avx512_bf16::<8>(t, a16, accumulate),
-            7 => tile_avx512_bf16::<7>(t, a16, accumulate),
-            6 => tile_avx512_bf16::<6>(t, a16, accumulate),
-            5 => tile_avx512_bf16::<5>(t, a16, accumulate),
-            4 => tile_avx512_bf16::<4>(t, a16, accumulate),
-            3 => tile_avx512_bf16::<3>(t, a16, accumulate),
-            2 => tile_avx512_bf16::<2>(t, a16, accumulate),
-            _ => tile_avx512_bf16::<1>(t, a16, accumulate),
-        }
+        by_rows!(
+            t.rows,
+            ROWS_AVX512,
+            tile_avx512_bf16::<_>(t, a16, accumulate)
+        )
     }
 }
 
@@ -562,19 +567,8 @@ pub(super) unsafe fn run_avx512_widen(
 ) {
     // SAFETY: forwarded; the CPU has AVX-512F and BW.
     unsafe {
-        job.blocks(packed, rows, panels, MR_AVX512, |t| match t.rows {
-            12 => tile_avx512_widen::<12>(&t),
-            11 => tile_avx512_widen::<11>(&t),
-            10 => tile_avx512_widen::<10>(&t),
-            9 => tile_avx512_widen::<9>(&t),
-            8 => tile_avx512_widen::<8>(&t),
-            7 => tile_avx512_widen::<7>(&t),
-            6 => tile_avx512_widen::<6>(&t),
-            5 => tile_avx512_widen::<5>(&t),
-            4 => tile_avx512_widen::<4>(&t),
-            3 => tile_avx512_widen::<3>(&t),
-            2 => tile_avx512_widen::<2>(&t),
-            _ => tile_avx512_widen::<1>(&t),
+        job.blocks(packed, rows, panels, MR_AVX512, |t| {
+            by_rows!(t.rows, ROWS_AVX512, tile_avx512_widen::<_>(&t))
         })
     }
 }
@@ -617,16 +611,7 @@ unsafe fn tile_avx512_widen<const R: usize>(t: &Tile<u16>) {
 #[inline(always)]
 unsafe fn tile_avx2_rows<E: HalfRow>(t: &Tile<E>, from: usize, accumulate: bool) {
     // SAFETY: forwarded.
-    unsafe {
-        match t.rows {
-            6 => tile_avx2::<6, E>(t, from, accumulate),
-            5 => tile_avx2::<5, E>(t, from, accumulate),
-            4 => tile_avx2::<4, E>(t, from, accumulate),
-            3 => tile_avx2::<3, E>(t, from, accumulate),
-            2 => tile_avx2::<2, E>(t, from, accumulate),
-            _ => tile_avx2::<1, E>(t, from, accumulate),
-        }
-    }
+    unsafe { by_rows!(t.rows, ROWS_AVX2, tile_avx2::<_, E>(t, from, accumulate)) }
 }
 
 /// `R ≤ 6` rows × columns `from .. from + 16` of the panel: up to 12 ymm accumulators,
