@@ -1,7 +1,7 @@
 //! The fast path with its weights in bf16 (`Precision::Bf16`) against the same network in f32 and
 //! against torchvision: the features of the parity fixture's inputs (see parity.rs) and of the
-//! JPEG photos of `fixtures/preprocess` (see jpeg_parity.rs) keep a cosine of at least 0.999, and
-//! an image's features are still the same bits whatever the batch and the thread count.
+//! JPEG photos of `fixtures/preprocess` (see jpeg_parity.rs) keep a cosine of at least 0.999 (that
+//! they are the same bits whatever the batch and the thread count is tested in fast.rs).
 
 use std::collections::HashMap;
 use std::path::{Path, PathBuf};
@@ -10,7 +10,7 @@ use candle_core::{DType, Device, Tensor};
 use candle_nn::VarBuilder;
 use topomap_model::preprocess::{load_rgb, preprocess};
 use topomap_model::random_weights::{googlenet_weights, input_batch};
-use topomap_model::{FastGoogLeNet, Precision, FEATURE_DIM};
+use topomap_model::{FastGoogLeNet, Precision};
 
 /// The seed of the fixtures' weights.
 const SEED: u64 = 1;
@@ -81,32 +81,4 @@ fn bf16_features_keep_a_cosine_of_0_999_to_f32_and_to_torchvision() {
         worst = worst.min(to_f32);
     }
     eprintln!("least cosine of bf16 to f32 features: {worst:.6}");
-}
-
-#[test]
-fn bf16_features_are_the_same_bits_on_any_thread_count_and_batch() {
-    let net = net(Precision::Bf16);
-    let x = input_batch(SEED, 3, &Device::Cpu).unwrap();
-    let pixels = x.flatten_all().unwrap().to_vec1::<f32>().unwrap();
-    let on = |threads: usize, pixels: &[f32], n: usize| {
-        let pool = rayon::ThreadPoolBuilder::new()
-            .num_threads(threads)
-            .build()
-            .unwrap();
-        pool.install(|| {
-            net.features_nchw_on(pixels, (n, 224, 224), threads)
-                .unwrap()
-        })
-    };
-    let one_thread = on(1, &pixels, 3);
-    assert_eq!(on(2, &pixels, 3), one_thread);
-    let image = 3 * 224 * 224;
-    for i in 0..3 {
-        let alone = on(2, &pixels[i * image..][..image], 1);
-        assert_eq!(
-            alone,
-            one_thread[i * FEATURE_DIM..][..FEATURE_DIM],
-            "image {i}"
-        );
-    }
 }

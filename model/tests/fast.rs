@@ -12,7 +12,7 @@ use candle_core::{DType, Device, IndexOp, Tensor};
 use candle_nn::VarBuilder;
 use topomap_model::googlenet::BatchNormMode;
 use topomap_model::random_weights::{googlenet_weights, input_batch, write_googlenet_weights};
-use topomap_model::{Error, FastGoogLeNet, GoogLeNet, FEATURE_DIM, NUM_CLASSES};
+use topomap_model::{Error, FastGoogLeNet, GoogLeNet, Precision, FEATURE_DIM, NUM_CLASSES};
 
 /// The seed `make_fixtures.py` used.
 const SEED: u64 = 1;
@@ -231,9 +231,17 @@ fn a_profile_times_every_stage_and_changes_no_feature() {
 
 /// However many threads split each step and however many images share the batch, an image's
 /// features are the same bits (the parts of a step change which thread computes an output, never
-/// how), so a map built frame by frame equals one built from batched extraction.
+/// how), so a map built frame by frame equals one built from batched extraction; in both
+/// precisions.
 #[test]
 fn features_are_the_same_bits_on_any_thread_count_and_batch() {
+    let bf16 = FastGoogLeNet::new_in(vb(), Precision::Bf16).unwrap();
+    for net in [fast(), &bf16] {
+        same_bits_on_any_thread_count_and_batch(net);
+    }
+}
+
+fn same_bits_on_any_thread_count_and_batch(net: &FastGoogLeNet) {
     let x = input_batch(SEED, 3, &Device::Cpu).unwrap();
     let pixels = x.flatten_all().unwrap().to_vec1::<f32>().unwrap();
     let on = |threads: usize, pixels: &[f32], n: usize| {
@@ -242,8 +250,7 @@ fn features_are_the_same_bits_on_any_thread_count_and_batch() {
             .build()
             .unwrap();
         pool.install(|| {
-            fast()
-                .features_nchw_on(pixels, (n, 224, 224), threads)
+            net.features_nchw_on(pixels, (n, 224, 224), threads)
                 .unwrap()
         })
     };
@@ -256,7 +263,8 @@ fn features_are_the_same_bits_on_any_thread_count_and_batch() {
         assert_eq!(
             alone,
             one_thread[i * FEATURE_DIM..][..FEATURE_DIM],
-            "image {i}"
+            "{:?}, image {i}",
+            net.precision()
         );
     }
 }
