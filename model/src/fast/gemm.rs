@@ -18,8 +18,9 @@
 //! product is cut into a grid of row bands × panel groups, a few parts per thread, which the
 //! threads take as they come free ([`grid`]).
 //!
-//! B's elements are f32, or bf16 ([`Format`]): widened to f32 as the AVX-512 or AVX2 kernel loads them, or
-//! taken as pairs of rows by AVX512_BF16's `vdpbf16ps`, which rounds the activations to bf16 too.
+//! B's elements are f32, or bf16 ([`Format`]): widened to f32 as the AVX-512 or AVX2 kernel loads
+//! them, or taken as pairs of rows by AVX512_BF16's `vdpbf16ps`, which rounds the activations to
+//! bf16 too.
 //!
 //! The kernel is chosen at run time: AVX-512, else AVX2 + FMA, else a portable loop; for bf16
 //! pairs, AVX512_BF16, else the portable loop. The kernels this CPU lacks are tested on an

@@ -30,9 +30,10 @@
 //!   the threads run at different speeds from moment to moment, and an even split would make
 //!   every step wait for the slower one.
 //!
-//! The gemm's micro-kernels (AVX-512, AVX512_BF16, AVX2 + FMA, portable) are chosen at run time; the
-//! element-wise loops here are compiled for AVX-512 and AVX2 as well and chosen the same way
-//! ([`simd_dispatch!`]), so the binary runs, and stays fast, on any x86-64 CPU.
+//! The gemm's micro-kernels (AVX-512, AVX512_BF16, AVX2 + FMA, portable) are chosen at run time;
+//! the element-wise loops here are compiled for AVX-512 and AVX2 as well and chosen the same way
+//! ([`simd_dispatch!`]), so the binary runs, and stays fast, on any x86-64 CPU. With
+//! [`Precision::Bf16`] the weights are packed in the bf16 format the CPU's kernel reads.
 
 use std::path::Path;
 use std::sync::Mutex;
