@@ -3,8 +3,9 @@
 //! JPEG photos of `fixtures/preprocess` (see jpeg_parity.rs) keep a cosine of at least 0.999 (that
 //! they are the same bits whatever the batch and the thread count is tested in fast.rs).
 
+mod common;
+
 use std::collections::HashMap;
-use std::path::{Path, PathBuf};
 
 use candle_core::{DType, Device, Tensor};
 use candle_nn::VarBuilder;
@@ -12,29 +13,17 @@ use topomap_model::preprocess::{load_rgb, preprocess};
 use topomap_model::random_weights::{googlenet_weights, input_batch};
 use topomap_model::{FastGoogLeNet, Precision};
 
+use common::{cosine, fixtures};
+
 /// The seed of the fixtures' weights.
 const SEED: u64 = 1;
 /// Least cosine of bf16 features to f32 ones.
 const MIN_COSINE: f64 = 0.999;
 
-fn fixtures() -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR")).join("fixtures")
-}
-
 fn net(precision: Precision) -> FastGoogLeNet {
     let weights: HashMap<String, Tensor> = googlenet_weights(SEED).unwrap().into_iter().collect();
     let vb = VarBuilder::from_tensors(weights, DType::F32, &Device::Cpu);
     FastGoogLeNet::new_in(vb, precision).unwrap()
-}
-
-fn cosine(a: &[f32], b: &[f32]) -> f64 {
-    let dot: f64 = a
-        .iter()
-        .zip(b)
-        .map(|(&x, &y)| f64::from(x) * f64::from(y))
-        .sum();
-    let norm = |v: &[f32]| v.iter().map(|&x| f64::from(x).powi(2)).sum::<f64>().sqrt();
-    dot / (norm(a) * norm(b))
 }
 
 /// Each image's features by both precisions, and torchvision's where the fixture has them.

@@ -4,7 +4,7 @@
 //! The two JPEG decoders differ (the `image` crate's zune-jpeg rounds 4:2:0 chroma upsampling differently
 //! from libjpeg-turbo, a few levels at colour edges), so this is a cosine bound, not the 1e-4 of parity.rs.
 
-use std::path::{Path, PathBuf};
+mod common;
 
 use candle_core::{DType, Device, Tensor};
 use candle_nn::VarBuilder;
@@ -12,23 +12,11 @@ use topomap_model::preprocess::{load_rgb, preprocess};
 use topomap_model::random_weights::googlenet_weights;
 use topomap_model::GoogLeNet;
 
+use common::{cosine, fixtures};
+
 /// The bound on the cosine similarity of features computed from the same JPEG file.
 const MIN_COSINE: f64 = 0.9999;
 const SEED: u64 = 1;
-
-fn fixtures() -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR")).join("fixtures")
-}
-
-fn cosine(a: &[f32], b: &[f32]) -> f64 {
-    let dot: f64 = a
-        .iter()
-        .zip(b)
-        .map(|(&x, &y)| f64::from(x) * f64::from(y))
-        .sum();
-    let norm = |v: &[f32]| v.iter().map(|&x| f64::from(x).powi(2)).sum::<f64>().sqrt();
-    dot / (norm(a) * norm(b))
-}
 
 #[test]
 fn features_of_jpeg_files_match_torchvision() {

@@ -77,12 +77,18 @@ def test_cold_localize_equals_topomap_localize(topomap_bin, cold, tmp_path):
     localize_both(topomap_bin, tmp_path / "fr.map", cold / "freiburg_seq2_cloudy2.csv", 5, topomap.DEFAULT_SLOPE)
 
 
-def test_random_extractor_features_equal_topomap_extract(topomap_bin, images, tmp_path):
-    paths, pixels = images
+def random_weights_and_manifest(topomap_bin, paths, tmp_path):
+    """`topomap weights random --seed 0` and a manifest placing `paths` 1 m apart, in tmp_path."""
     weights = tmp_path / "random.safetensors"
     topomap_bin("weights", "random", "--seed", "0", "-o", weights)
     manifest = tmp_path / "frames.csv"
     manifest.write_text("image,x,y\n" + "".join(f"{p},{k}.0,0.0\n" for k, p in enumerate(paths)))
+    return weights, manifest
+
+
+def test_random_extractor_features_equal_topomap_extract(topomap_bin, images, tmp_path):
+    paths, pixels = images
+    weights, manifest = random_weights_and_manifest(topomap_bin, paths, tmp_path)
     topomap_bin("extract", "--input", manifest, "--weights", weights, "-o", tmp_path / "frames.safetensors")
     want = topomap.read_features(tmp_path / "frames.safetensors")
     assert want["images"] == [p.name for p in paths]
@@ -104,10 +110,7 @@ def test_random_extractor_features_equal_topomap_extract(topomap_bin, images, tm
 
 def test_bf16_extractor_equals_topomap_extract_precision_bf16_and_stays_close_to_fp32(topomap_bin, images, tmp_path):
     paths, _ = images
-    weights = tmp_path / "random.safetensors"
-    topomap_bin("weights", "random", "--seed", "0", "-o", weights)
-    manifest = tmp_path / "frames.csv"
-    manifest.write_text("image,x,y\n" + "".join(f"{p},{k}.0,0.0\n" for k, p in enumerate(paths)))
+    weights, manifest = random_weights_and_manifest(topomap_bin, paths, tmp_path)
     out = tmp_path / "bf16.safetensors"
     topomap_bin("extract", "--input", manifest, "--weights", weights, "--precision", "bf16", "-o", out)
     want = topomap.read_features(out)
