@@ -232,7 +232,8 @@ fn a_profile_times_every_stage_and_changes_no_feature() {
 /// However many threads split each step and however many images share the batch, an image's
 /// features are the same bits (the parts of a step change which thread computes an output, never
 /// how), so a map built frame by frame equals one built from batched extraction; in both
-/// precisions.
+/// precisions. Three images on two threads run two heads on a thread each and the third with
+/// its steps split.
 #[test]
 fn features_are_the_same_bits_on_any_thread_count_and_batch() {
     let bf16 = FastGoogLeNet::new_in(vb(), Precision::Bf16).unwrap();

@@ -17,18 +17,21 @@
 //!   that an image's features are the same bits whatever batch it ran in (`Branch3x3`). The strided 7×7 conv1 gathers its patches (im2col: one copy per kernel
 //!   row in NHWC) a cache-sized block at a time and multiplies each block as it is gathered.
 //! - The max-pools run across channels in SIMD lanes.
-//! - The layers down to inception 3b run one image at a time (their Winograd scratch for a
-//!   whole batch would spill to memory); from 14 × 14 on, the images of a batch run together, so
-//!   that the small layers' gemms get enough rows.
+//! - The layers down to inception 3b (the head) run one image at a time (their Winograd scratch
+//!   for a whole batch would spill to memory); from 14 × 14 on, the images of a batch run
+//!   together, so that the small layers' gemms get enough rows.
 //! - Buffers live in a pool of workspaces that grow to the largest batch seen and are reused.
 //! - Threads: every step — a gemm, a transform, a pool — is cut into a few parts per thread,
 //!   which a team of spinning threads ([`team`]) takes as each comes free, since a rayon scope
 //!   per step costs more than many of the steps. A batch runs as one, so that its images
 //!   share each layer's pass over the weights (running a chunk of the batch on each thread
 //!   instead streams every weight once per chunk, and was slower at batch 8 on two threads:
-//!   median pass 22–23 ms an image against 23–27 ms). On a machine shared with other tenants
-//!   the threads run at different speeds from moment to moment, and an even split would make
-//!   every step wait for the slower one.
+//!   median pass 22–23 ms an image against 23–27 ms). The head is the exception: it reads its
+//!   weights once per image anyway, so while a batch has an image left for every thread, each
+//!   thread runs the head of images of its own, in buffers of its own, with no step to wait at
+//!   (the head's hundred steps split across two threads scaled by only 1.1–1.4×). On a
+//!   machine shared with other tenants the threads run at different speeds from moment to
+//!   moment, and an even split would make every step wait for the slower one.
 //!
 //! The gemm's micro-kernels (AVX-512, AVX512_BF16, AVX2 + FMA, portable) are chosen at run time;
 //! the element-wise loops here are compiled for AVX-512 and AVX2 as well and chosen the same way
@@ -220,9 +223,9 @@ fn grow(buf: &mut Vec<f32>, len: usize) -> &mut [f32] {
     &mut buf[..len]
 }
 
-/// The buffers one batch runs in.
+/// The buffers a pass of one image or a whole batch runs its steps in.
 #[derive(Debug, Default)]
-struct Workspace {
+struct Buffers {
     /// Activations ping-pong between these two.
     a: Vec<f32>,
     b: Vec<f32>,
@@ -230,6 +233,15 @@ struct Workspace {
     col: Vec<f32>,
     /// The max-pooled input of inception branch4.
     pool: Vec<f32>,
+}
+
+/// The buffers one batch runs in.
+#[derive(Debug, Default)]
+struct Workspace {
+    /// What the steps split across the team run in.
+    shared: Buffers,
+    /// One set for each member of the team, where it runs the head of images of its own.
+    members: Vec<Buffers>,
     /// The 14 × 14 activations of the whole batch, where the batched layers start.
     mid: Vec<f32>,
 }
@@ -604,28 +616,32 @@ impl FastGoogLeNet {
         threads: usize,
         clock: &mut Clock,
     ) -> candle_core::Result<()> {
-        let Workspace {
-            a,
-            b,
-            col,
-            pool,
-            mid,
-        } = ws;
         // The layers at 28 × 28 and above run one image at a time: their gemms have rows to
         // spare, and a batch's Winograd scratch at 56 × 56 would spill from the caches to memory
         // (tens of MB). From 14 × 14 on, the images run together, so that the gemms of the small
         // layers get enough rows.
+        let Workspace {
+            shared,
+            members,
+            mid,
+        } = ws;
+        // Images of their own for each thread while a batch has a round of them for every thread,
+        // then the rest one at a time, each step split across the threads.
+        let own = if threads > 1 { n - n % threads } else { 0 };
         let image = 3 * h * w;
-        let mut v = View::dense(0, 0, 0, 0);
-        for (i, x) in x.chunks_exact(image).take(n).enumerate() {
-            let one = self.head(x, (h, w), a, b, col, pool, threads, clock)?;
+        let mut v =
+            self.heads_per_member(&x[..own * image], (n, h, w), members, mid, threads, clock)?;
+        for i in own..n {
+            let one = self.head(&x[i * image..][..image], (h, w), shared, threads, clock)?;
             let len = one.len();
-            grow(mid, n * len)[i * len..][..len].copy_from_slice(&a[..len]);
+            grow(mid, n * len)[i * len..][..len].copy_from_slice(&shared.a[..len]);
             clock.lap("pool3", "gather");
-            v = View { n, ..one };
+            v = Some(View { n, ..one });
         }
+        let v = v.expect("a batch of at least one image");
+        let Buffers { a, b, col, pool } = shared;
         let [_, _, i4a, i4b, i4c, i4d, i4e, i5a, i5b] = &self.inception;
-        v = i4a.forward(mid, v, a, col, pool, threads, clock)?;
+        let mut v = i4a.forward(mid, v, a, col, pool, threads, clock)?;
         // N x 14 x 14 x 512
         v = i4b.forward(a, v, b, col, pool, threads, clock)?;
         // N x 14 x 14 x 512
@@ -647,20 +663,69 @@ impl FastGoogLeNet {
         Ok(())
     }
 
+    /// The head of each image of `x` (`n` images are in the batch, its first ones in `x`), each
+    /// image on one member of the team, in the member's own buffers: at a batch of a few images
+    /// per thread this saves the head's hundred steps' synchronization and keeps each image's
+    /// activations in one core's caches; the weights are read once per image either way. Its
+    /// activations go to the image's slot of `mid`; returns the batch's view of them (`None`
+    /// when `x` is empty).
+    fn heads_per_member(
+        &self,
+        x: &[f32],
+        (n, h, w): (usize, usize, usize),
+        members: &mut Vec<Buffers>,
+        mid: &mut Vec<f32>,
+        threads: usize,
+        clock: &mut Clock,
+    ) -> candle_core::Result<Option<View>> {
+        let image = 3 * h * w;
+        let images = x.len() / image;
+        if images == 0 {
+            return Ok(None);
+        }
+        members.resize_with(members.len().max(threads), Buffers::default);
+        let members: Vec<_> = members
+            .iter_mut()
+            .map(|buffers| Mutex::new((buffers, clock.another())))
+            .collect();
+        let mid = Mutex::new((mid, None));
+        team::run_parts(threads, images, |member, i| {
+            let mut member = members[member].lock().expect("no panics while held");
+            let (buffers, clock) = &mut *member;
+            clock.restart();
+            let one = self.head(&x[i * image..][..image], (h, w), buffers, 1, clock);
+            let mut mid = mid.lock().expect("no panics while held");
+            let (mid, view) = &mut *mid;
+            match one {
+                Ok(one) => {
+                    let len = one.len();
+                    grow(mid, n * len)[i * len..][..len].copy_from_slice(&buffers.a[..len]);
+                    view.get_or_insert(Ok(View { n, ..one }));
+                }
+                Err(e) => *view = Some(Err(e)),
+            }
+            clock.lap("pool3", "gather");
+        });
+        for member in members {
+            let (_, theirs) = member.into_inner().expect("no panics while held");
+            clock.absorb(theirs, threads);
+        }
+        clock.restart();
+        let (_, view) = mid.into_inner().expect("no panics while held");
+        view.transpose()
+    }
+
     /// The layers up to inception 3b and the pool after it, for one image: its dense
-    /// 14 × 14 × 480 activation ends in `a`.
-    #[allow(clippy::too_many_arguments)]
+    /// 14 × 14 × 480 activation ends in `buffers.a`.
     fn head(
         &self,
         x: &[f32],
         (h, w): (usize, usize),
-        a: &mut Vec<f32>,
-        b: &mut Vec<f32>,
-        col: &mut Vec<f32>,
-        pool: &mut Vec<f32>,
+        buffers: &mut Buffers,
         threads: usize,
         clock: &mut Clock,
     ) -> candle_core::Result<View> {
+        let Buffers { a, b, col, pool } = buffers;
         let (scale, shift) = &self.transform;
         // 1 x 3 x 224 x 224 → 1 x 224 x 224 x 3, transform_input applied on the way
         let v = View::dense(1, h, w, 3);

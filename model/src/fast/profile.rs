@@ -3,7 +3,9 @@
 
 use std::time::{Duration, Instant};
 
-/// The wall time of one stage of a forward pass, summed over the images that ran it.
+/// The wall time of one stage of a forward pass, summed over the images that ran it. Where each
+/// of the team's threads ran images of its own (the layers up to inception 3b at a batch of a
+/// few images per thread), a stage's time on a thread counts divided by the threads.
 #[derive(Debug, Clone, PartialEq)]
 pub struct StageTime {
     /// The layer: `conv1`, `pool1`, … `inception5b`, `avgpool`, as torchvision names them.
@@ -47,6 +49,26 @@ impl Clock {
             self.stages.push((layer, part, now - since));
             self.since = Some(now);
         }
+    }
+
+    /// A clock for stages that run on another thread: on if this one is.
+    pub(crate) fn another(&self) -> Self {
+        match self.since {
+            Some(_) => Self::on(),
+            None => Self::off(),
+        }
+    }
+
+    /// Adds the laps of `other`, one of `threads` clocks whose threads ran side by side, each
+    /// divided by `threads`: their share of this clock's wall time, if they kept pace.
+    pub(crate) fn absorb(&mut self, other: Clock, threads: usize) {
+        let threads = u32::try_from(threads).unwrap_or(u32::MAX).max(1);
+        self.stages.extend(
+            other
+                .stages
+                .into_iter()
+                .map(|(layer, part, time)| (layer, part, time / threads)),
+        );
     }
 
     /// Restarts the running stage, leaving out the time since the last lap.
@@ -96,5 +118,25 @@ mod tests {
         assert_eq!((got[0].layer, got[0].part), ("conv1", "conv"));
         assert!((got[0].seconds - 0.004).abs() < 1e-12, "{got:?}");
         assert!((got[1].seconds - 0.002).abs() < 1e-12, "{got:?}");
+    }
+
+    #[test]
+    fn laps_of_threads_side_by_side_count_a_share_each() {
+        let ms = Duration::from_millis(1);
+        let mut clock = Clock::on();
+        clock.stages = vec![("conv1", "conv", ms)];
+        // Two threads' clocks: conv1 took 4 ms on one, 2 ms on the other; pool1 6 ms on one.
+        let mut first = clock.another();
+        first.stages = vec![("conv1", "conv", 4 * ms), ("pool1", "pool", 6 * ms)];
+        let mut second = clock.another();
+        second.stages = vec![("conv1", "conv", 2 * ms)];
+        clock.absorb(first, 2);
+        clock.absorb(second, 2);
+        // conv1: 1 + 4/2 + 2/2 = 4 ms; pool1: 6/2 = 3 ms.
+        let got = clock.stages();
+        assert_eq!(got.len(), 2);
+        assert!((got[0].seconds - 0.004).abs() < 1e-12, "{got:?}");
+        assert!((got[1].seconds - 0.003).abs() < 1e-12, "{got:?}");
+        assert!(Clock::off().another().since.is_none());
     }
 }
