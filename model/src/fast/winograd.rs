@@ -25,7 +25,7 @@ use std::sync::Mutex;
 
 use super::gemm::Format;
 use super::gemm::{gemm, Epilogue, Packed};
-use super::{load, par_rows, store, team, SendPtr, View, LANES};
+use super::{load, store, team, SendPtr, View, LANES};
 
 /// Output pixels along a tile's side.
 const M: usize = 4;
@@ -179,32 +179,48 @@ impl Winograd {
             gemm(tiles, lhs, ci, &self.u[xi], plane, co, Epilogue::None, 1);
         });
 
-        // Each image's output, in bands of tile rows (M image rows each), written in place.
+        // The output in bands of tile rows (M image rows each) across the batch's images, written
+        // in place: tile row r is row r % th of image r / th, and a band of them is one run of
+        // `dst`, from the first float of its first pixel to the next band's.
         let m = &*m;
-        for b in 0..output.n {
-            let start = output.at(b, 0, 0);
-            let end = output.at(b, output.h - 1, output.w - 1) + co;
-            let band = M * output.w * output.stride;
-            par_rows(threads, th, band, &mut dst[start..end], |first, chunk| {
-                let rows = chunk.len().div_ceil(band);
-                for ty in first..(first + rows).min(th) {
-                    for tx in 0..tw {
-                        let t = (b * th + ty) * tw + tx;
-                        let planes: [&[f32]; XI] =
-                            std::array::from_fn(|xi| &m[(xi * tiles + t) * co..][..co]);
-                        // Where each output pixel of the tile starts in `chunk`, if inside.
-                        let at: [[Option<usize>; M]; M] = std::array::from_fn(|dy| {
-                            std::array::from_fn(|dx| {
-                                let (y, x) = (M * ty + dy, M * tx + dx);
-                                (y < output.h && x < output.w)
-                                    .then(|| ((y - M * first) * output.w + x) * output.stride)
-                            })
-                        });
-                        output_transform(&planes, &self.bias, chunk, &at);
-                    }
-                }
-            });
+        let rows = output.n * th;
+        let band = rows.div_ceil(team::parts_for(rows, threads.max(1)));
+        let base = output.at(0, 0, 0);
+        let end = output.at(output.n - 1, output.h - 1, output.w - 1) + co;
+        let first_float = |r: usize| match r < rows {
+            true => output.at(r / th, M * (r % th), 0) - base,
+            false => end - base,
+        };
+        let mut rest = &mut dst[base..end];
+        let mut bands = Vec::new();
+        for first in (0..rows).step_by(band) {
+            let len = first_float((first + band).min(rows)) - first_float(first);
+            let (chunk, after) = std::mem::take(&mut rest).split_at_mut(len);
+            bands.push(Mutex::new((first, chunk)));
+            rest = after;
         }
+        team::run_parts(threads.max(1), bands.len(), |_, i| {
+            let mut band_i = bands[i].lock().expect("each band has one thread");
+            let (first, chunk) = &mut *band_i;
+            let origin = first_float(*first);
+            for r in *first..(*first + band).min(rows) {
+                let (b, ty) = (r / th, r % th);
+                for tx in 0..tw {
+                    let t = r * tw + tx;
+                    let planes: [&[f32]; XI] =
+                        std::array::from_fn(|xi| &m[(xi * tiles + t) * co..][..co]);
+                    // Where each output pixel of the tile starts in `chunk`, if inside.
+                    let at: [[Option<usize>; M]; M] = std::array::from_fn(|dy| {
+                        std::array::from_fn(|dx| {
+                            let (y, x) = (M * ty + dy, M * tx + dx);
+                            (y < output.h && x < output.w)
+                                .then(|| output.at(b, y, x) - base - origin)
+                        })
+                    });
+                    output_transform(&planes, &self.bias, chunk, &at);
+                }
+            }
+        });
     }
 }
 
@@ -373,10 +389,12 @@ mod tests {
     }
 
     #[test]
-    fn matches_the_direct_convolution_on_odd_sizes_and_a_column_view() {
-        // A 9x6 image (the last tile row and column are partial), 3 channels in, 2 out, stored as
-        // columns 1..4 of a 5-wide matrix; the conv by the definition beside it, in f64.
-        let (h, w, ci, co) = (9, 6, 3, 2);
+    fn matches_the_direct_convolution_on_odd_sizes_and_column_views() {
+        // Two 9x6 images (the last tile row and column are partial), 3 channels in, 2 out; the
+        // input is columns 1..4 of a 5-wide matrix, the output columns 1..3 of a 4-wide one; the
+        // conv by the definition beside it, in f64. On 1 thread the bands of tile rows (two
+        // each) cross from one image to the next; on 2 and 3, each band is one tile row.
+        let (n, h, w, ci, co) = (2, 9, 6, 3, 2);
         let val = |i: usize| ((i * 7919 % 23) as f32 - 11.0) / 8.0;
         let kernel: Vec<f32> = (0..co * ci * 9).map(|i| val(i + 5)).collect();
         let bias = [0.25f32, -0.5];
@@ -390,39 +408,61 @@ mod tests {
         let input = View {
             stride: 5,
             offset: 1,
-            ..View::dense(1, h, w, ci)
+            ..View::dense(n, h, w, ci)
         };
         let x: Vec<f32> = (0..input.len()).map(val).collect();
-        let (vl, ml) = conv.scratch_len(1, h, w);
-        let (mut v, mut m) = (vec![f32::NAN; vl], vec![f32::NAN; ml]);
-        let out = View::dense(1, h, w, co);
-        let mut y = vec![f32::NAN; out.len()];
-        conv.forward(&x, input, &mut v, &mut m, &mut y, out, 1);
-        for oy in 0..h {
-            for ox in 0..w {
-                for o in 0..co {
-                    let mut s = f64::from(bias[o]);
-                    for c in 0..ci {
-                        for ky in 0..3 {
-                            for kx in 0..3 {
-                                let (iy, ix) =
-                                    ((oy + ky).wrapping_sub(1), (ox + kx).wrapping_sub(1));
-                                if iy < h && ix < w {
-                                    let k = kernel[((o * ci + c) * 3 + ky) * 3 + kx];
-                                    s += f64::from(k) * f64::from(x[input.at(0, iy, ix) + c]);
+        let (vl, ml) = conv.scratch_len(n, h, w);
+        let out = View {
+            stride: 4,
+            offset: 1,
+            ..View::dense(n, h, w, co)
+        };
+        for threads in [1, 2, 3] {
+            let (mut v, mut m) = (vec![f32::NAN; vl], vec![f32::NAN; ml]);
+            let mut y = vec![f32::NAN; out.len()];
+            conv.forward(&x, input, &mut v, &mut m, &mut y, out, threads);
+            for b in 0..n {
+                for oy in 0..h {
+                    for ox in 0..w {
+                        for o in 0..co {
+                            let mut s = f64::from(bias[o]);
+                            for c in 0..ci {
+                                for ky in 0..3 {
+                                    for kx in 0..3 {
+                                        let (iy, ix) =
+                                            ((oy + ky).wrapping_sub(1), (ox + kx).wrapping_sub(1));
+                                        if iy < h && ix < w {
+                                            let k = kernel[((o * ci + c) * 3 + ky) * 3 + kx];
+                                            let at = input.at(b, iy, ix) + c;
+                                            s += f64::from(k) * f64::from(x[at]);
+                                        }
+                                    }
                                 }
                             }
+                            let got = y[out.at(b, oy, ox) + o];
+                            let want = s.max(0.0) as f32;
+                            assert!(
+                                (got - want).abs() < 1e-5,
+                                "{threads} threads, image {b} ({oy},{ox},{o}): {got} vs {want}"
+                            );
                         }
                     }
-                    let got = y[out.at(0, oy, ox) + o];
-                    let want = s.max(0.0) as f32;
+                }
+            }
+            // The columns beside the output's are left alone.
+            for p in 0..n * h * w {
+                assert!(
+                    y[p * 4].is_nan(),
+                    "{threads} threads: column 0 of pixel {p}"
+                );
+                if p * 4 + 3 < y.len() {
                     assert!(
-                        (got - want).abs() < 1e-5,
-                        "({oy},{ox},{o}): {got} vs {want}"
+                        y[p * 4 + 3].is_nan(),
+                        "{threads} threads: column 3 of pixel {p}"
                     );
                 }
             }
+            assert!(y.iter().any(|&v| v > 0.5), "ReLU left something to compare");
         }
-        assert!(y.iter().any(|&v| v > 0.5), "ReLU left something to compare");
     }
 }
