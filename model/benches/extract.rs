@@ -242,8 +242,11 @@ fn stage_kind(stage: &str) -> &'static str {
     let (layer, part) = stage.split_once('.').unwrap_or((stage, ""));
     match (layer, part) {
         ("conv1", _) => "7x7",
-        ("conv2", _) | (_, "reduce" | "branch4") => "1x1",
-        ("conv3", _) | (_, "branch2" | "branch3") => "3x3",
+        // On several threads the 1×1 convs share a step with branch4's pool, and the 3×3 convs
+        // theirs with branch4's 1×1 conv: counted as the bigger work.
+        ("conv2", _) | (_, "reduce" | "reduce+pool4" | "branch4") => "1x1",
+        ("conv3", _) | (_, "branch2" | "branch3" | "branch2+3 in" | "branch2+3+4") => "3x3",
+        (_, "branch2+3 out") => "3x3",
         (_, "pool" | "pool4") => "pool",
         _ => "other",
     }

@@ -171,7 +171,7 @@ fn an_empty_batch_has_no_features_and_a_short_buffer_is_refused() {
 }
 
 /// `profile` computes the same features as `features_nchw_on`, bit for bit, and times every layer
-/// in order, for one image and for a batch of three, on two threads.
+/// in order, for one image and for a batch of three, on two threads, and one image on one.
 #[test]
 fn a_profile_times_every_stage_and_changes_no_feature() {
     let pool = rayon::ThreadPoolBuilder::new()
@@ -195,9 +195,14 @@ fn a_profile_times_every_stage_and_changes_no_feature() {
             (plain, profile)
         });
         assert_eq!(plain, profiled, "n={n}: the profile changed the features");
-        let layers: Vec<&str> = stages.iter().map(|s| s.layer).collect();
-        let mut distinct = layers.clone();
-        distinct.dedup();
+        // Each layer where it first ran (at batch 3, the third image's 3a and 3b ran with their
+        // steps split after the first two ran them whole, one on each thread).
+        let mut distinct: Vec<&str> = Vec::new();
+        for s in &stages {
+            if !distinct.contains(&s.layer) {
+                distinct.push(s.layer);
+            }
+        }
         let want = [
             "input",
             "conv1",
@@ -219,14 +224,26 @@ fn a_profile_times_every_stage_and_changes_no_feature() {
             "avgpool",
         ];
         assert_eq!(distinct, want, "n={n}");
+        // On two threads a block's works run side by side in four steps.
         let parts: Vec<&str> = stages
             .iter()
             .filter(|s| s.layer == "inception4e")
             .map(|s| s.part)
             .collect();
-        assert_eq!(parts, ["reduce", "branch2", "branch3", "pool4", "branch4"]);
+        let four = ["reduce+pool4", "branch2+3 in", "branch2+3+4", "branch2+3 out"];
+        assert_eq!(parts, four, "n={n}");
         assert!(stages.iter().all(|s| s.seconds >= 0.0));
     }
+    // On one thread, one after another.
+    let x = input_batch(SEED, 1, &Device::Cpu).unwrap();
+    let pixels = x.flatten_all().unwrap().to_vec1::<f32>().unwrap();
+    let (_, stages) = fast().profile(&pixels, (1, 224, 224), 1).unwrap();
+    let parts: Vec<&str> = stages
+        .iter()
+        .filter(|s| s.layer == "inception4e")
+        .map(|s| s.part)
+        .collect();
+    assert_eq!(parts, ["reduce", "branch2", "branch3", "pool4", "branch4"]);
 }
 
 /// However many threads split each step and however many images share the batch, an image's

@@ -12,8 +12,9 @@
 use candle_core::Tensor;
 
 use super::gemm::Format;
-use super::gemm::{gemm, Epilogue, Packed};
-use super::{par_rows, team, SendPtr, View};
+use super::gemm::{gemm, Epilogue, GemmStep, Packed};
+use super::team::{self, Parts};
+use super::{par_rows, ColumnsMut, RowBands, SendPtr, View};
 
 /// A convolution with its BatchNorm folded in, its weights packed once as the gemm's right-hand
 /// matrix.
@@ -103,13 +104,28 @@ impl Conv {
         assert_eq!(output.c, self.c_out, "conv output channels");
         let (oh, ow) = self.out_size(input.h, input.w);
         assert_eq!((output.n, output.h, output.w), (input.n, oh, ow));
-        let rows = output.pixels();
         if self.is_pointwise() {
-            let lhs = &src[input.offset..];
-            self.gemm(rows, lhs, input.stride, dst, output, threads);
+            self.pointwise_step(src, input, ColumnsMut::of(dst, output), threads)
+                .run_alone(threads);
         } else {
             self.forward_blocks(src, input, col, dst, output, threads);
         }
+    }
+
+    /// [`Conv::forward`] of a pointwise conv into the columns `out`, as the parts of a step.
+    pub(crate) fn pointwise_step<'a>(
+        &'a self,
+        src: &'a [f32],
+        input: View,
+        out: ColumnsMut<'a>,
+        threads: usize,
+    ) -> GemmStep<'a> {
+        let output = out.view;
+        assert!(self.is_pointwise(), "a pointwise conv");
+        assert_eq!(input.c, self.c_in, "conv input channels");
+        assert_eq!((output.n, output.h, output.w), (input.n, input.h, input.w));
+        let (lhs, epilogue) = (&src[input.offset..], Epilogue::BiasRelu(&self.bias));
+        GemmStep::on_columns(lhs, input.stride, &self.weight, out, epilogue, threads)
     }
 
     /// The patch matrix a block of [`PATCH_BLOCK`] output pixels at a time, each thread gathering
@@ -156,45 +172,38 @@ impl Conv {
         self.kernel * self.kernel * self.c_in
     }
 
-    /// Gathers every patch of `input` (in `src`) into `col`, for [`Conv::multiply`]: the two
-    /// halves of [`Conv::forward`] for a conv whose input and output are columns of one matrix.
-    pub(crate) fn gather(&self, src: &[f32], input: View, col: &mut [f32], threads: usize) {
+    /// Gathers every patch of `input` (in `src`) into `col`, for [`Conv::multiply_step`], as the
+    /// parts of a step: the two halves of [`Conv::forward`] for a conv whose input and output are
+    /// columns of one matrix.
+    pub(crate) fn gather_step<'a>(
+        &self,
+        src: &'a [f32],
+        input: View,
+        col: &'a mut [f32],
+        threads: usize,
+    ) -> impl Parts + 'a {
         let (oh, ow) = self.out_size(input.h, input.w);
         let (rows, k) = (input.n * oh * ow, self.patch_len());
         let geometry = (self.kernel, self.stride, self.padding);
-        par_rows(threads, rows, k, &mut col[..rows * k], |first, chunk| {
-            im2col_rows(src, input, geometry, first, chunk)
-        });
-    }
-
-    /// `dst = relu(patches · W + b)` on the patches [`Conv::gather`] wrote.
-    pub(crate) fn multiply(&self, col: &[f32], dst: &mut [f32], output: View, threads: usize) {
-        let k = self.patch_len();
-        self.gemm(output.pixels(), col, k, dst, output, threads);
-    }
-
-    /// The gemm, with bias and ReLU applied as each block of the output is stored.
-    fn gemm(
-        &self,
-        rows: usize,
-        lhs: &[f32],
-        lhs_rs: usize,
-        dst: &mut [f32],
-        output: View,
-        threads: usize,
-    ) {
-        let dst = &mut dst[output.offset..];
-        let epilogue = Epilogue::BiasRelu(&self.bias);
-        gemm(
-            rows,
-            lhs,
-            lhs_rs,
-            &self.weight,
-            dst,
-            output.stride,
-            epilogue,
+        RowBands::new(
             threads,
-        );
+            rows,
+            k,
+            &mut col[..rows * k],
+            move |first, chunk| im2col_rows(src, input, geometry, first, chunk),
+        )
+    }
+
+    /// `out = relu(patches · W + b)` on the patches [`Conv::gather_step`] wrote, as the parts of
+    /// a step.
+    pub(crate) fn multiply_step<'a>(
+        &'a self,
+        col: &'a [f32],
+        out: ColumnsMut<'a>,
+        threads: usize,
+    ) -> GemmStep<'a> {
+        let epilogue = Epilogue::BiasRelu(&self.bias);
+        GemmStep::on_columns(col, self.patch_len(), &self.weight, out, epilogue, threads)
     }
 }
 

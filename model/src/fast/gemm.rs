@@ -26,9 +26,11 @@
 //! pairs, AVX512_BF16, else the portable loop. The kernels this CPU lacks are tested on an
 //! emulated one (`model/emulation/`).
 
+use std::marker::PhantomData;
 use std::ops::Range;
 
-use super::{team, SendPtr};
+use super::team::{self, Parts};
+use super::SendPtr;
 use crate::Precision;
 
 /// Columns of one panel of packed B.
@@ -247,75 +249,139 @@ pub(crate) fn gemm(
     epilogue: Epilogue,
     threads: usize,
 ) {
-    if rows == 0 {
-        return;
+    GemmStep::new(rows, a, lda, b, c, ldc, epilogue, threads).run_alone(threads);
+}
+
+/// A [`gemm`] as the parts of a step: a grid of row bands × panel groups, a few parts per thread
+/// (one part on one thread, or for a product too small to share), the sizes of the bands (and of
+/// the groups) differing by at most one block.
+pub(crate) struct GemmStep<'a> {
+    job: Job<'a>,
+    isa: Isa,
+    rows: usize,
+    row_blocks: usize,
+    panels: usize,
+    bands: usize,
+    groups: usize,
+    /// C is written through `job.c` while the step lives.
+    _c: PhantomData<&'a mut [f32]>,
+}
+
+impl<'a> GemmStep<'a> {
+    /// The step of [`gemm`] with these operands.
+    #[allow(clippy::too_many_arguments)]
+    pub(crate) fn new(
+        rows: usize,
+        a: &'a [f32],
+        lda: usize,
+        b: &'a Packed,
+        c: &'a mut [f32],
+        ldc: usize,
+        epilogue: Epilogue<'a>,
+        threads: usize,
+    ) -> Self {
+        // SAFETY: C is borrowed mutably for 'a, so it overlaps neither A nor B.
+        unsafe {
+            Self::from_raw(
+                rows,
+                a,
+                lda,
+                b,
+                (SendPtr(c.as_mut_ptr()), c.len()),
+                ldc,
+                epilogue,
+                threads,
+            )
+        }
     }
-    assert!(a.len() >= (rows - 1) * lda + b.k, "gemm: A too short");
-    assert!(c.len() >= (rows - 1) * ldc + b.n, "gemm: C too short");
-    assert!(lda >= b.k && ldc >= b.n, "gemm: row strides");
-    if let Epilogue::BiasRelu(bias) = epilogue {
-        assert_eq!(bias.len(), b.n, "gemm: bias length");
+
+    /// The step of a [`gemm`] into the columns `c` of a matrix (its rows, at its stride), which
+    /// other works of the same step may share by rows but not by columns.
+    pub(crate) fn on_columns(
+        a: &'a [f32],
+        lda: usize,
+        b: &'a Packed,
+        c: super::ColumnsMut<'a>,
+        epilogue: Epilogue<'a>,
+        threads: usize,
+    ) -> Self {
+        assert_eq!(c.view.c, b.n, "gemm: the columns of C");
+        let (rows, ldc) = (c.view.pixels(), c.view.stride);
+        // SAFETY: `ColumnsMut` holds the matrix's mutable borrow for 'a, these columns its own.
+        unsafe { Self::from_raw(rows, a, lda, b, c.raw(), ldc, epilogue, threads) }
     }
-    // SAFETY: the asserts keep rows × k of A at stride lda and rows × n of C at stride ldc
-    // inside the slices; C is borrowed mutably, so it overlaps neither A nor B.
-    unsafe {
-        gemm_raw(
-            rows,
-            a.as_ptr(),
+
+    /// # Safety
+    /// `c` (a pointer and the floats after it) must be valid for writes of the rows × `b.n`
+    /// columns at stride `ldc` for 'a, with no other access to those elements, and overlap
+    /// neither A nor B.
+    #[allow(clippy::too_many_arguments)]
+    unsafe fn from_raw(
+        rows: usize,
+        a: &'a [f32],
+        lda: usize,
+        b: &'a Packed,
+        (c, c_len): (SendPtr, usize),
+        ldc: usize,
+        epilogue: Epilogue<'a>,
+        threads: usize,
+    ) -> Self {
+        if rows > 0 {
+            assert!(a.len() >= (rows - 1) * lda + b.k, "gemm: A too short");
+            assert!(c_len >= (rows - 1) * ldc + b.n, "gemm: C too short");
+        }
+        assert!(lda >= b.k && ldc >= b.n, "gemm: row strides");
+        if let Epilogue::BiasRelu(bias) = epilogue {
+            assert_eq!(bias.len(), b.n, "gemm: bias length");
+        }
+        // SAFETY (of every `run`): the asserts keep rows × k of A at stride lda and rows × n of C
+        // at stride ldc inside their buffers, and the parts are disjoint blocks of C.
+        let job = Job {
+            a: SendPtr(a.as_ptr().cast_mut()),
             lda,
             b,
-            c.as_mut_ptr(),
+            c,
             ldc,
             epilogue,
-            threads,
-        )
+        };
+        let isa = Isa::detect(b.format());
+        let (panels, mr) = (b.panels(), isa.mr());
+        let row_blocks = rows.div_ceil(mr);
+        let (bands, groups) = match threads <= 1 || rows * panels < 2 * mr {
+            true => (1, 1),
+            false => grid(row_blocks, panels, rows, b.n, threads),
+        };
+        Self {
+            job,
+            isa,
+            rows,
+            row_blocks,
+            panels,
+            bands,
+            groups,
+            _c: PhantomData,
+        }
     }
 }
 
-/// [`gemm`] on raw pointers.
-///
-/// # Safety
-/// `a` must be valid for reads of `rows` rows of `b.k` floats at stride `lda`, `c` for writes
-/// of `rows` rows of `b.n` floats at stride `ldc`, with no other access to those C elements
-/// during the call; `lda ≥ b.k`, `ldc ≥ b.n`; a bias holds `b.n` floats.
-#[allow(clippy::too_many_arguments)]
-unsafe fn gemm_raw(
-    rows: usize,
-    a: *const f32,
-    lda: usize,
-    b: &Packed,
-    c: *mut f32,
-    ldc: usize,
-    epilogue: Epilogue,
-    threads: usize,
-) {
-    let job = Job {
-        a: SendPtr(a.cast_mut()),
-        lda,
-        b,
-        c: SendPtr(c),
-        ldc,
-        epilogue,
-    };
-    let isa = Isa::detect(b.format());
-    let panels = b.panels();
-    let mr = isa.mr();
-    if threads <= 1 || rows * panels < 2 * mr {
-        // SAFETY: the caller's contract covers all rows and panels.
-        return unsafe { job.run(isa, 0..rows, 0..panels) };
+impl team::Parts for GemmStep<'_> {
+    fn count(&self) -> usize {
+        match self.rows {
+            0 => 0,
+            _ => self.bands * self.groups,
+        }
     }
-    // A grid of row bands × panel groups, a few parts per thread, taken as the threads come
-    // free; the sizes of the bands (and of the groups) differ by at most one block.
-    let row_blocks = rows.div_ceil(mr);
-    let (bands, groups) = grid(row_blocks, panels, rows, b.n, threads);
-    let even =
-        |i: usize, parts: usize, units: usize| (i * units / parts)..((i + 1) * units / parts);
-    team::run_parts(threads, bands * groups, |_, part| {
-        let blocks = even(part / groups, bands, row_blocks);
-        let rows = (blocks.start * mr)..(blocks.end * mr).min(rows);
-        // SAFETY: the parts are disjoint blocks of C, within the caller's contract.
-        unsafe { job.run(isa, rows, even(part % groups, groups, panels)) };
-    });
+
+    fn run(&self, _member: usize, part: usize) {
+        let even =
+            |i: usize, parts: usize, units: usize| (i * units / parts)..((i + 1) * units / parts);
+        let blocks = even(part / self.groups, self.bands, self.row_blocks);
+        let mr = self.isa.mr();
+        let rows = (blocks.start * mr)..(blocks.end * mr).min(self.rows);
+        let panels = even(part % self.groups, self.groups, self.panels);
+        // SAFETY: see `new`; the parts are disjoint blocks of C.
+        unsafe { self.job.run(self.isa, rows, panels) };
+    }
 }
 
 /// How to cut a product of `row_blocks` blocks of rows (`rows` rows) by `panels` panels (`n`
@@ -431,7 +497,9 @@ impl Job<'_> {
     /// Computes rows `rows` × panels `panels` of C.
     ///
     /// # Safety
-    /// The pointers must satisfy [`gemm_raw`]'s contract for these rows and panels.
+    /// `a` must be valid for reads of these rows of `b.k` floats at stride `lda`, `c` for writes
+    /// of these rows × panels' columns at stride `ldc`, with no other access to those C elements
+    /// during the call (what [`GemmStep::new`] checks of its slices); a bias holds `b.n` floats.
     pub(crate) unsafe fn run(&self, isa: Isa, rows: Range<usize>, panels: Range<usize>) {
         // SAFETY: forwarded.
         unsafe {

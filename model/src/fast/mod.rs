@@ -29,7 +29,10 @@
 //!   median pass 22–23 ms an image against 23–27 ms). The head is the exception: it reads its
 //!   weights once per image anyway, so while a batch has an image left for every thread, each
 //!   thread runs the head of images of its own, in buffers of its own, with no step to wait at
-//!   (the head's hundred steps split across two threads scaled by only 1.1–1.4×). On a
+//!   (the head's hundred steps split across two threads scaled by only 1.3×). Within an
+//!   inception block, works that do not depend on each other run as one step, their parts taken
+//!   from one list ([`team::run_together`]): the 1×1 convs with branch4's pool, the two 3×3
+//!   convs' transforms, their products with branch4's conv, their output transforms. On a
 //!   machine shared with other tenants the threads run at different speeds from moment to
 //!   moment, and an even split would make every step wait for the slower one.
 //!
@@ -93,6 +96,7 @@ use conv::Conv;
 use gemm::Format;
 use profile::Clock;
 pub use profile::StageTime;
+use team::Parts;
 use winograd::Winograd;
 
 /// Where an NHWC activation sits in a buffer: pixel `(b, y, x)` has its `c` channels at
@@ -153,25 +157,134 @@ pub(crate) fn par_rows(
     out: &mut [f32],
     f: impl Fn(usize, &mut [f32]) + Sync,
 ) {
-    if threads <= 1 || rows < 2 {
-        return f(0, out);
-    }
-    let band = rows.div_ceil(team::parts_for(rows, threads));
-    let len = out.len();
-    let out = SendPtr(out.as_mut_ptr());
-    team::run_parts(threads, rows.div_ceil(band), |_, i| {
-        let (start, end) = (
-            (i * band * row_len).min(len),
-            ((i + 1) * band * row_len).min(len),
-        );
-        if start < end {
-            // SAFETY: the bands are disjoint parts of `out`, which is borrowed mutably for the
-            // whole call.
-            let chunk =
-                unsafe { std::slice::from_raw_parts_mut(out.get().add(start), end - start) };
-            f(i * band, chunk);
+    RowBands::new(threads, rows, row_len, out, f).run_alone(threads);
+}
+
+/// [`par_rows`] as the parts of a step: part `i` is band `i` of the rows (all of them when there
+/// is one thread or one row).
+pub(crate) struct RowBands<'a, F> {
+    band: usize,
+    row_len: usize,
+    parts: usize,
+    len: usize,
+    out: SendPtr,
+    f: F,
+    /// `out` is written through the pointer while the step lives.
+    _out: std::marker::PhantomData<&'a mut [f32]>,
+}
+
+impl<'a, F: Fn(usize, &mut [f32]) + Sync> RowBands<'a, F> {
+    pub(crate) fn new(
+        threads: usize,
+        rows: usize,
+        row_len: usize,
+        out: &'a mut [f32],
+        f: F,
+    ) -> Self {
+        let (band, parts) = match threads <= 1 || rows < 2 {
+            true => (rows.max(1), 1),
+            false => {
+                let band = rows.div_ceil(team::parts_for(rows, threads));
+                (band, rows.div_ceil(band))
+            }
+        };
+        Self {
+            band,
+            row_len,
+            parts,
+            len: out.len(),
+            out: SendPtr(out.as_mut_ptr()),
+            f,
+            _out: std::marker::PhantomData,
         }
-    });
+    }
+}
+
+impl<F: Fn(usize, &mut [f32]) + Sync> team::Parts for RowBands<'_, F> {
+    fn count(&self) -> usize {
+        self.parts
+    }
+
+    fn run(&self, _member: usize, i: usize) {
+        let floats = self.band * self.row_len;
+        let start = (i * floats).min(self.len);
+        let end = match i + 1 == self.parts {
+            true => self.len,
+            false => ((i + 1) * floats).min(self.len),
+        };
+        // SAFETY: the bands are disjoint parts of `out`, which is borrowed mutably while the
+        // step lives.
+        let chunk =
+            unsafe { std::slice::from_raw_parts_mut(self.out.get().add(start), end - start) };
+        (self.f)(i * self.band, chunk);
+    }
+}
+
+/// A column view of a matrix that one of the works of a step writes while others write other
+/// columns of the same rows ([`ColumnsMut::split`] borrows the matrix once for all of them).
+pub(crate) struct ColumnsMut<'a> {
+    matrix: SendPtr,
+    len: usize,
+    pub(crate) view: View,
+    _matrix: std::marker::PhantomData<&'a mut [f32]>,
+}
+
+impl<'a> ColumnsMut<'a> {
+    /// `views` of `matrix`: views of the same rows (one row stride) whose column ranges do not
+    /// overlap, each inside `matrix`.
+    pub(crate) fn split<const N: usize>(matrix: &'a mut [f32], views: [View; N]) -> [Self; N] {
+        for (i, a) in views.iter().enumerate() {
+            let end = a.offset + a.pixels().saturating_sub(1) * a.stride + a.c;
+            assert!(
+                end <= matrix.len() && a.offset + a.c <= a.stride,
+                "a view of the matrix"
+            );
+            for b in &views[i + 1..] {
+                assert_eq!(a.stride, b.stride, "views of one matrix");
+                let apart = a.offset + a.c <= b.offset || b.offset + b.c <= a.offset;
+                assert!(apart, "overlapping columns {a:?} and {b:?}");
+            }
+        }
+        let (len, ptr) = (matrix.len(), SendPtr(matrix.as_mut_ptr()));
+        views.map(|view| Self {
+            matrix: ptr,
+            len,
+            view,
+            _matrix: std::marker::PhantomData,
+        })
+    }
+
+    /// The whole of a view of `matrix` (checked as by [`ColumnsMut::split`]).
+    pub(crate) fn of(matrix: &'a mut [f32], view: View) -> Self {
+        let [one] = Self::split(matrix, [view]);
+        one
+    }
+
+    /// The channels of this view at pixel (b, y, x).
+    ///
+    /// # Safety
+    /// No other reference to them may live as long as the slice: each part of a step writes
+    /// pixels of its own.
+    #[allow(clippy::mut_from_ref)]
+    pub(crate) unsafe fn pixel(&self, b: usize, y: usize, x: usize) -> &mut [f32] {
+        let at = self.view.at(b, y, x);
+        assert!(
+            at + self.view.c <= self.len,
+            "pixel ({b}, {y}, {x}) outside the matrix"
+        );
+        // SAFETY: inside the matrix, which `split` borrowed mutably for 'a; no other view of the
+        // split has these columns, and the caller keeps its own parts apart.
+        unsafe { std::slice::from_raw_parts_mut(self.matrix.get().add(at), self.view.c) }
+    }
+
+    /// The pointer to element `at` of the matrix and the matrix's length after it, for a gemm
+    /// that writes this view's columns.
+    pub(crate) fn raw(&self) -> (SendPtr, usize) {
+        (
+            SendPtr(self.matrix.get().wrapping_add(self.view.offset)),
+            self.len - self.view.offset.min(self.len),
+        )
+    }
 }
 
 /// A pointer into a buffer whose disjoint parts the threads of one step write.
@@ -229,10 +342,26 @@ struct Buffers {
     /// Activations ping-pong between these two.
     a: Vec<f32>,
     b: Vec<f32>,
-    /// im2col patches.
-    col: Vec<f32>,
+    scratch: Scratch,
+}
+
+/// The steps' scratch space.
+#[derive(Debug, Default)]
+struct Scratch {
+    /// Of inception branch2 and branch3, which run side by side (the head's convs use the
+    /// first).
+    branches: [BranchScratch; 2],
     /// The max-pooled input of inception branch4.
-    pool: Vec<f32>,
+    pooled: Vec<f32>,
+}
+
+/// The scratch space of one conv.
+#[derive(Debug, Default)]
+struct BranchScratch {
+    /// im2col patches, or the Winograd transform of a 3×3 conv's input.
+    col: Vec<f32>,
+    /// The Winograd products of a 3×3 conv, or the network's input in NHWC.
+    products: Vec<f32>,
 }
 
 /// The buffers one batch runs in.
@@ -289,57 +418,184 @@ impl Block {
             + self.branch4.c_out
     }
 
-    /// Runs the block on `input` (in `src`), writing `dst`; returns the view of its output.
-    #[allow(clippy::too_many_arguments)]
-    fn forward(
-        &self,
-        src: &[f32],
-        input: View,
-        dst: &mut Vec<f32>,
-        col: &mut Vec<f32>,
-        pooled: &mut Vec<f32>,
-        threads: usize,
-        clock: &mut Clock,
-    ) -> candle_core::Result<View> {
+    /// Where the block's works read and write: the output matrix is laid out `[reduce2 |
+    /// reduce3 | branch1 | branch2 | branch3 | branch4]`, the pool of branch4 is a buffer of its
+    /// own.
+    fn layout(&self, input: View) -> candle_core::Result<Layout> {
         let (r2, r3) = (self.branch2.c_in(), self.branch3.c_in());
         let whole = View {
             stride: r2 + r3 + self.c_out(),
             ..View::dense(input.n, input.h, input.w, r2 + r3 + self.c_out())
         };
-        let dst = grow(dst, whole.len());
-        // [reduce2 | reduce3 | branch1]
-        self.reduce.forward(
-            src,
-            input,
-            &mut [],
-            dst,
-            whole.columns(0, self.reduce.c_out),
-            threads,
-        );
-        clock.lap(self.name, "reduce");
-        let mut at = self.reduce.c_out;
-        // branch2, branch3: 3x3 convs (the paper's 5x5 is 3x3 in torchvision, issue #906)
-        for (conv, reduced, part) in [
-            (&self.branch2, 0, "branch2"),
-            (&self.branch3, r2, "branch3"),
-        ] {
-            let out = whole.columns(at, conv.c_out());
-            let input = whole.columns(reduced, conv.c_in());
-            conv.forward(dst, input, out, col, pooled, threads);
-            clock.lap(self.name, part);
-            at += conv.c_out();
-        }
-        // branch4: MaxPool2d(3, stride=1, padding=1, ceil_mode=True), then a 1x1 conv
-        let pool_view = pool::max_pool_view(input, 3, 1, 1)?;
-        let pooled = grow(pooled, pool_view.len());
-        pool::max_pool(src, input, (3, 1, 1), pooled, pool_view, threads);
-        clock.lap(self.name, "pool4");
-        let out = whole.columns(at, self.branch4.c_out);
-        self.branch4
-            .forward(pooled, pool_view, &mut [], dst, out, threads);
-        clock.lap(self.name, "branch4");
-        Ok(whole.columns(r2 + r3, self.c_out()))
+        let reduce = whole.columns(0, self.reduce.c_out);
+        let out2 = whole.columns(reduce.c, self.branch2.c_out());
+        let out3 = whole.columns(out2.offset + out2.c, self.branch3.c_out());
+        Ok(Layout {
+            whole,
+            reduce,
+            in2: whole.columns(0, r2),
+            in3: whole.columns(r2, r3),
+            out2,
+            out3,
+            out4: whole.columns(out3.offset + out3.c, self.branch4.c_out),
+            // MaxPool2d(3, stride=1, padding=1, ceil_mode=True)
+            pooled: pool::max_pool_view(input, 3, 1, 1)?,
+            output: whole.columns(r2 + r3, self.c_out()),
+        })
     }
+
+    /// Runs the block on `input` (in `src`), writing `dst`; returns the view of its output.
+    fn forward(
+        &self,
+        src: &[f32],
+        input: View,
+        dst: &mut Vec<f32>,
+        scratch: &mut Scratch,
+        threads: usize,
+        clock: &mut Clock,
+    ) -> candle_core::Result<View> {
+        let layout = self.layout(input)?;
+        let dst = grow(dst, layout.whole.len());
+        let pooled = grow(&mut scratch.pooled, layout.pooled.len());
+        match threads {
+            0 | 1 => self.one_thread(
+                src,
+                input,
+                &layout,
+                dst,
+                pooled,
+                &mut scratch.branches[0],
+                clock,
+            ),
+            _ => self.side_by_side(
+                src,
+                input,
+                &layout,
+                dst,
+                pooled,
+                &mut scratch.branches,
+                threads,
+                clock,
+            ),
+        }
+        Ok(layout.output)
+    }
+
+    /// The block on one thread: each conv's steps back to back, so that each step reads what
+    /// the one before it wrote while it is still in the cache (branch4's pool right before its
+    /// conv, the two 3x3 convs in the same scratch space).
+    #[allow(clippy::too_many_arguments)]
+    fn one_thread(
+        &self,
+        src: &[f32],
+        input: View,
+        layout: &Layout,
+        dst: &mut [f32],
+        pooled: &mut [f32],
+        scratch: &mut BranchScratch,
+        clock: &mut Clock,
+    ) {
+        let reduce = ColumnsMut::of(dst, layout.reduce);
+        self.reduce
+            .pointwise_step(src, input, reduce, 1)
+            .run_alone(1);
+        clock.lap(self.name, "reduce");
+        // branch2, branch3: 3x3 convs (the paper's 5x5 is 3x3 in torchvision, issue #906)
+        for (branch, input, out, part) in [
+            (&self.branch2, layout.in2, layout.out2, "branch2"),
+            (&self.branch3, layout.in3, layout.out3, "branch3"),
+        ] {
+            branch.forward(dst, input, out, scratch, 1);
+            clock.lap(self.name, part);
+        }
+        pool::max_pool(src, input, (3, 1, 1), pooled, layout.pooled, 1);
+        clock.lap(self.name, "pool4");
+        let out4 = ColumnsMut::of(dst, layout.out4);
+        self.branch4
+            .pointwise_step(pooled, layout.pooled, out4, 1)
+            .run_alone(1);
+        clock.lap(self.name, "branch4");
+    }
+
+    /// The block on several threads: four steps, each running works that do not depend on each
+    /// other side by side, so that the small ones fill in where the big ones leave a thread
+    /// waiting (on two threads at batch 1, 4–5 % faster a pass than a step per work).
+    #[allow(clippy::too_many_arguments)]
+    fn side_by_side(
+        &self,
+        src: &[f32],
+        input: View,
+        layout: &Layout,
+        dst: &mut [f32],
+        pooled: &mut [f32],
+        [s2, s3]: &mut [BranchScratch; 2],
+        threads: usize,
+        clock: &mut Clock,
+    ) {
+        let Layout {
+            in2,
+            in3,
+            out2,
+            out3,
+            ..
+        } = *layout;
+        // 1. The three 1x1 convs of the input, and branch4's pool of it.
+        {
+            let reduce = ColumnsMut::of(dst, layout.reduce);
+            let reduce = self.reduce.pointwise_step(src, input, reduce, threads);
+            let pool = pool::max_pool_step(src, input, (3, 1, 1), pooled, layout.pooled, threads);
+            team::run_together(threads, &[&reduce, &pool]);
+        }
+        clock.lap(self.name, "reduce+pool4");
+        // 2. The 3x3 convs' input transforms (or patches) of the reduced columns.
+        {
+            let first2 = self.branch2.input_step(dst, in2, s2, threads);
+            let first3 = self.branch3.input_step(dst, in3, s3, threads);
+            team::run_together(threads, &[&*first2, &*first3]);
+        }
+        clock.lap(self.name, "branch2+3 in");
+        // 3. Their products (or direct gemms), and branch4's 1x1 conv of the pool.
+        {
+            let [o2, o3, o4] = ColumnsMut::split(dst, [out2, out3, layout.out4]);
+            let middle2 = self.branch2.middle_step(s2, in2, o2, threads);
+            let middle3 = self.branch3.middle_step(s3, in3, o3, threads);
+            let branch4 = self
+                .branch4
+                .pointwise_step(pooled, layout.pooled, o4, threads);
+            team::run_together(threads, &[&*middle2, &branch4, &*middle3]);
+        }
+        clock.lap(self.name, "branch2+3+4");
+        // 4. Their output transforms (the direct convs have none).
+        {
+            let [o2, o3] = ColumnsMut::split(dst, [out2, out3]);
+            let outputs = [
+                self.branch2.output_step(s2, o2, threads),
+                self.branch3.output_step(s3, o3, threads),
+            ];
+            let outputs: Vec<&dyn Parts> = outputs.iter().flatten().map(|o| &**o).collect();
+            team::run_together(threads, &outputs);
+        }
+        clock.lap(self.name, "branch2+3 out");
+    }
+}
+
+/// The views of an inception block's works (see [`Block::layout`]).
+struct Layout {
+    /// The block's output matrix.
+    whole: View,
+    /// The merged 1×1 convs' columns.
+    reduce: View,
+    /// The inputs of branch2 and branch3 (columns of `reduce`).
+    in2: View,
+    in3: View,
+    /// The outputs of the branches.
+    out2: View,
+    out3: View,
+    out4: View,
+    /// Branch4's pool of the block's input.
+    pooled: View,
+    /// The block's output: the channels after the reductions.
+    output: View,
 }
 
 /// The 3×3 conv of inception branch 2 or 3: Winograd F(4×4, 3×3), or, at 7 × 7 (inception 5a and
@@ -379,31 +635,81 @@ impl Branch3x3 {
         }
     }
 
-    /// Reads `input` and writes `output`, two column ranges of `matrix`, with `col` and
-    /// `scratch` as scratch space.
+    /// The first of the branch's steps: the Winograd transform of its input, or its patches,
+    /// from the columns `input` of `matrix` into `scratch`.
+    fn input_step<'a>(
+        &'a self,
+        matrix: &'a [f32],
+        input: View,
+        scratch: &'a mut BranchScratch,
+        threads: usize,
+    ) -> Box<dyn Parts + 'a> {
+        let BranchScratch { col, products } = scratch;
+        match self {
+            Self::Direct(direct) => {
+                let col = grow(col, input.pixels() * direct.patch_len());
+                Box::new(direct.gather_step(matrix, input, col, threads))
+            }
+            Self::Winograd(winograd) => {
+                let (vl, ml) = winograd.scratch_len(input.n, input.h, input.w);
+                grow(products, ml);
+                Box::new(winograd.input_step(matrix, input, grow(col, vl), threads))
+            }
+        }
+    }
+
+    /// The second: the Winograd products, or the direct gemm into `out`.
+    fn middle_step<'a>(
+        &'a self,
+        scratch: &'a mut BranchScratch,
+        input: View,
+        out: ColumnsMut<'a>,
+        threads: usize,
+    ) -> Box<dyn Parts + 'a> {
+        let BranchScratch { col, products } = scratch;
+        match self {
+            Self::Direct(direct) => Box::new(direct.multiply_step(col, out, threads)),
+            Self::Winograd(winograd) => {
+                Box::new(winograd.products_step(col, products, input, threads))
+            }
+        }
+    }
+
+    /// The third: the Winograd output transform into `out` (the direct conv has none).
+    fn output_step<'a>(
+        &'a self,
+        scratch: &'a BranchScratch,
+        out: ColumnsMut<'a>,
+        threads: usize,
+    ) -> Option<Box<dyn Parts + 'a>> {
+        match self {
+            Self::Direct(_) => None,
+            Self::Winograd(winograd) => Some(Box::new(winograd.output_step(
+                &scratch.products,
+                out,
+                threads,
+            ))),
+        }
+    }
+
+    /// Reads `input` and writes `output`, two column ranges of `matrix`: the three steps one
+    /// after another.
     fn forward(
         &self,
         matrix: &mut [f32],
         input: View,
         output: View,
-        col: &mut Vec<f32>,
-        scratch: &mut Vec<f32>,
+        scratch: &mut BranchScratch,
         threads: usize,
     ) {
-        match self {
-            Self::Direct(direct) => {
-                let col = grow(col, input.pixels() * direct.patch_len());
-                direct.gather(matrix, input, col, threads);
-                direct.multiply(col, matrix, output, threads);
-            }
-            Self::Winograd(winograd) => {
-                let (vl, ml) = winograd.scratch_len(input.n, input.h, input.w);
-                let (v, m) = (grow(col, vl), grow(scratch, ml));
-                // The input is transformed into `v` before any output is written, so the two
-                // column ranges are never borrowed at once.
-                winograd.transform_input(matrix, input, v, threads);
-                winograd.finish(v, m, matrix, output, threads);
-            }
+        self.input_step(matrix, input, scratch, threads)
+            .run_alone(threads);
+        let out = ColumnsMut::of(matrix, output);
+        self.middle_step(scratch, input, out, threads)
+            .run_alone(threads);
+        let out = ColumnsMut::of(matrix, output);
+        if let Some(step) = self.output_step(scratch, out, threads) {
+            step.run_alone(threads);
         }
     }
 }
@@ -639,24 +945,24 @@ impl FastGoogLeNet {
             v = Some(View { n, ..one });
         }
         let v = v.expect("a batch of at least one image");
-        let Buffers { a, b, col, pool } = shared;
+        let Buffers { a, b, scratch } = shared;
         let [_, _, i4a, i4b, i4c, i4d, i4e, i5a, i5b] = &self.inception;
-        let mut v = i4a.forward(mid, v, a, col, pool, threads, clock)?;
+        let mut v = i4a.forward(mid, v, a, scratch, threads, clock)?;
         // N x 14 x 14 x 512
-        v = i4b.forward(a, v, b, col, pool, threads, clock)?;
+        v = i4b.forward(a, v, b, scratch, threads, clock)?;
         // N x 14 x 14 x 512
-        v = i4c.forward(b, v, a, col, pool, threads, clock)?;
+        v = i4c.forward(b, v, a, scratch, threads, clock)?;
         // N x 14 x 14 x 512
-        v = i4d.forward(a, v, b, col, pool, threads, clock)?;
+        v = i4d.forward(a, v, b, scratch, threads, clock)?;
         // N x 14 x 14 x 528
-        v = i4e.forward(b, v, a, col, pool, threads, clock)?;
+        v = i4e.forward(b, v, a, scratch, threads, clock)?;
         // N x 14 x 14 x 832
         v = self.max_pool(a, v, (2, 2, 0), b, threads)?;
         clock.lap("pool4", "pool");
         // N x 7 x 7 x 832
-        v = i5a.forward(b, v, a, col, pool, threads, clock)?;
+        v = i5a.forward(b, v, a, scratch, threads, clock)?;
         // N x 7 x 7 x 832
-        v = i5b.forward(a, v, b, col, pool, threads, clock)?;
+        v = i5b.forward(a, v, b, scratch, threads, clock)?;
         // N x 7 x 7 x 1024 → AdaptiveAvgPool2d((1, 1)) and flatten: N x 1024
         pool::global_avg_pool(b, v, out);
         clock.lap("avgpool", "pool");
@@ -725,13 +1031,14 @@ impl FastGoogLeNet {
         threads: usize,
         clock: &mut Clock,
     ) -> candle_core::Result<View> {
-        let Buffers { a, b, col, pool } = buffers;
+        let Buffers { a, b, scratch } = buffers;
+        let BranchScratch { col, products } = &mut scratch.branches[0];
         let (scale, shift) = &self.transform;
         // 1 x 3 x 224 x 224 → 1 x 224 x 224 x 3, transform_input applied on the way
         let v = View::dense(1, h, w, 3);
-        conv::nchw_to_nhwc(x, (scale, shift), v, grow(pool, v.len()), threads);
+        conv::nchw_to_nhwc(x, (scale, shift), v, grow(products, v.len()), threads);
         clock.lap("input", "layout");
-        let v = self.conv(&self.conv1, pool, v, col, a, threads);
+        let v = self.conv(&self.conv1, products, v, col, a, threads);
         clock.lap("conv1", "conv");
         // 1 x 112 x 112 x 64
         let v = self.max_pool(a, v, (3, 2, 0), b, threads)?;
@@ -743,7 +1050,7 @@ impl FastGoogLeNet {
         let c3 = &self.conv3;
         let (vl, ml) = c3.scratch_len(v.n, v.h, v.w);
         let c3_out = View::dense(v.n, v.h, v.w, c3.c_out);
-        let (vs, ms) = (grow(col, vl), grow(pool, ml));
+        let (vs, ms) = (grow(col, vl), grow(products, ml));
         c3.forward(a, v, vs, ms, grow(b, c3_out.len()), c3_out, threads);
         clock.lap("conv3", "conv");
         let v = c3_out;
@@ -752,9 +1059,9 @@ impl FastGoogLeNet {
         clock.lap("pool2", "pool");
         // 1 x 28 x 28 x 192
         let [i3a, i3b, ..] = &self.inception;
-        v = i3a.forward(a, v, b, col, pool, threads, clock)?;
+        v = i3a.forward(a, v, b, scratch, threads, clock)?;
         // 1 x 28 x 28 x 256
-        v = i3b.forward(b, v, a, col, pool, threads, clock)?;
+        v = i3b.forward(b, v, a, scratch, threads, clock)?;
         // 1 x 28 x 28 x 480
         self.max_pool(a, v, (3, 2, 0), b, threads)?;
         clock.lap("pool3", "pool");
@@ -842,6 +1149,33 @@ mod tests {
         }
     }
 
+    #[test]
+    fn column_views_split_apart_and_overlapping_ones_are_refused() {
+        // Two pixels of a 6-wide matrix: columns 0..2 and 2..6 of each.
+        let mut m = vec![0f32; 12];
+        let whole = View {
+            stride: 6,
+            ..View::dense(1, 1, 2, 6)
+        };
+        let [left, right] = ColumnsMut::split(&mut m, [whole.columns(0, 2), whole.columns(2, 4)]);
+        // SAFETY: one slice at a time.
+        unsafe {
+            left.pixel(0, 0, 1).fill(1.0);
+            right.pixel(0, 0, 0).fill(2.0);
+        }
+        assert_eq!(m, [0., 0., 2., 2., 2., 2., 1., 1., 0., 0., 0., 0.]);
+        let overlap = std::panic::catch_unwind(move || {
+            let mut m = vec![0f32; 12];
+            ColumnsMut::split(&mut m, [whole.columns(0, 3), whole.columns(2, 4)]);
+        });
+        assert!(overlap.is_err(), "columns 0..3 and 2..6 overlap");
+        let outside = std::panic::catch_unwind(move || {
+            let mut m = vec![0f32; 11];
+            ColumnsMut::of(&mut m, whole.columns(2, 4));
+        });
+        assert!(outside.is_err(), "the last pixel's columns end past the matrix");
+    }
+
     /// At 7 × 7 a branch's 3×3 conv runs directly, for any number of images, and agrees with the
     /// Winograd conv it replaces; both read and write columns of one matrix.
     #[test]
@@ -872,9 +1206,9 @@ mod tests {
         let run = |n: usize, branch: &Branch3x3| {
             let view = View { n, ..whole };
             let mut matrix = fill[..view.len()].to_vec();
-            let (mut col, mut scratch) = (Vec::new(), Vec::new());
+            let mut scratch = BranchScratch::default();
             let (input, output) = (view.columns(1, c_in), view.columns(1 + c_in, c_out));
-            branch.forward(&mut matrix, input, output, &mut col, &mut scratch, 2);
+            branch.forward(&mut matrix, input, output, &mut scratch, 2);
             matrix
         };
         let (winograd, one, two) = (run(3, &winograd), run(1, &direct), run(2, &direct));

@@ -1,7 +1,8 @@
 //! Pooling on NHWC activations: every window is a handful of contiguous channel rows, so the
 //! max runs across channels in SIMD lanes.
 
-use super::{par_rows, View};
+use super::team::Parts;
+use super::{RowBands, View};
 use crate::googlenet::ceil_mode_output_len;
 
 /// The output view of [`max_pool`] on `input`: PyTorch's `MaxPool2d(kernel, stride, padding,
@@ -28,21 +29,31 @@ pub(crate) fn max_pool_view(
 pub(crate) fn max_pool(
     src: &[f32],
     input: View,
-    (kernel, stride, padding): (usize, usize, usize),
+    geometry: (usize, usize, usize),
     dst: &mut [f32],
     output: View,
     threads: usize,
 ) {
+    max_pool_step(src, input, geometry, dst, output, threads).run_alone(threads);
+}
+
+/// [`max_pool`] as the parts of a step.
+pub(crate) fn max_pool_step<'a>(
+    src: &'a [f32],
+    input: View,
+    geometry: (usize, usize, usize),
+    dst: &'a mut [f32],
+    output: View,
+    threads: usize,
+) -> impl Parts + 'a {
     let len = output.pixels() * input.c;
-    par_rows(
+    RowBands::new(
         threads,
         output.pixels(),
         input.c,
         &mut dst[..len],
-        |first, chunk| {
-            max_pool_band(src, input, (kernel, stride, padding), output, first, chunk);
-        },
-    );
+        move |first, chunk| max_pool_band(src, input, geometry, output, first, chunk),
+    )
 }
 
 simd_dispatch! {

@@ -10,8 +10,11 @@ use std::time::{Duration, Instant};
 pub struct StageTime {
     /// The layer: `conv1`, `pool1`, … `inception5b`, `avgpool`, as torchvision names them.
     pub layer: &'static str,
-    /// The part of the layer: `conv`, `pool`, or within an inception block `reduce` (its three
-    /// merged 1×1 convs), `branch2`, `branch3` (the 3×3 convs), `pool4` and `branch4`.
+    /// The part of the layer: `conv`, `pool`, or within an inception block on one thread
+    /// `reduce` (its three merged 1×1 convs), `branch2`, `branch3` (the 3×3 convs), `pool4` and
+    /// `branch4`; on several, the steps that run them side by side: `reduce+pool4`,
+    /// `branch2+3 in` (the 3×3 convs' input transforms or patches), `branch2+3+4` (their
+    /// products, and branch4's conv) and `branch2+3 out` (their output transforms).
     pub part: &'static str,
     /// Seconds.
     pub seconds: f64,

@@ -176,6 +176,52 @@ pub(crate) fn run_parts(threads: usize, parts: usize, f: impl Fn(usize, usize) +
     });
 }
 
+/// A step's work cut into parts that may run in any order, on any member of the team, at once;
+/// independent works run as one step with [`run_together`].
+pub(crate) trait Parts: Sync {
+    /// How many parts.
+    fn count(&self) -> usize;
+    /// Runs part `part` (below [`Parts::count`]) on member `member` (below the threads).
+    fn run(&self, member: usize, part: usize);
+
+    /// Runs this work as a step by itself (on the caller alone if it has one part).
+    fn run_alone(&self, threads: usize) {
+        match self.count() {
+            0 => {}
+            1 => self.run(0, 0),
+            parts => run_parts(threads, parts, |member, part| self.run(member, part)),
+        }
+    }
+}
+
+/// A work of `.0` parts that `.1(member, part)` runs.
+pub(crate) struct Work<F>(pub(crate) usize, pub(crate) F);
+
+impl<F: Fn(usize, usize) + Sync> Parts for Work<F> {
+    fn count(&self) -> usize {
+        self.0
+    }
+
+    fn run(&self, member: usize, part: usize) {
+        (self.1)(member, part)
+    }
+}
+
+/// Runs the parts of every one of `works` as one step, the members taking the next part as each
+/// finishes one, in the order of `works` (so a work with big parts goes first, and small ones
+/// fill in where the big ones leave a member waiting).
+pub(crate) fn run_together(threads: usize, works: &[&dyn Parts]) {
+    let counts: Vec<usize> = works.iter().map(|w| w.count()).collect();
+    run_parts(threads, counts.iter().sum(), |member, mut part| {
+        for (work, &count) in works.iter().zip(&counts) {
+            if part < count {
+                return work.run(member, part);
+            }
+            part -= count;
+        }
+    });
+}
+
 /// How many parts to cut a step of `units` independent pieces of work into for `threads`
 /// threads: a few per thread, so that the parts balance out between threads running at
 /// different speeds, and none smaller than one unit.
@@ -217,6 +263,25 @@ mod tests {
         }
         assert_eq!(parts_for(3, 2), 3);
         assert_eq!(parts_for(100, 2), 8);
+    }
+
+    #[test]
+    fn works_side_by_side_run_each_of_their_parts_once() {
+        let hits: Vec<AtomicUsize> = (0..10).map(|_| AtomicUsize::new(0)).collect();
+        // Parts 0..3 of the first work are hits 0..3, the empty second has none, the third's
+        // 0..7 are hits 3..10.
+        let first = Work(3, |_: usize, part: usize| {
+            hits[part].fetch_add(1, Ordering::Relaxed);
+        });
+        let none = Work(0, |_: usize, _: usize| panic!("a part of an empty work"));
+        let third = Work(7, |member: usize, part: usize| {
+            assert!(member < 2);
+            hits[3 + part].fetch_add(1, Ordering::Relaxed);
+        });
+        for threads in [1, 2] {
+            run_together(threads, &[&first, &none, &third]);
+        }
+        assert!(hits.iter().all(|h| h.load(Ordering::Relaxed) == 2));
         assert_eq!(parts_for(0, 2), 1);
     }
 }

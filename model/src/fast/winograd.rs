@@ -25,7 +25,8 @@ use std::sync::Mutex;
 
 use super::gemm::Format;
 use super::gemm::{gemm, Epilogue, Packed};
-use super::{load, store, team, SendPtr, View, LANES};
+use super::team::{self, Parts, Work};
+use super::{load, store, ColumnsMut, View, LANES};
 
 /// Output pixels along a tile's side.
 const M: usize = 4;
@@ -106,17 +107,24 @@ impl Winograd {
         output: View,
         threads: usize,
     ) {
-        self.transform_input(src, input, v, threads);
-        self.finish(v, m, dst, output, threads);
+        self.input_step(src, input, v, threads).run_alone(threads);
+        self.products_step(v, m, input, threads).run_alone(threads);
+        self.output_step(m, ColumnsMut::of(dst, output), threads)
+            .run_alone(threads);
     }
 
-    /// `V = Bᵀ d B` of every tile of `input` into `v`. Split from [`Winograd::finish`] so that
-    /// a conv may read from and write to columns of the same matrix.
-    pub(crate) fn transform_input(&self, src: &[f32], input: View, v: &mut [f32], threads: usize) {
+    /// `V = Bᵀ d B` of every tile of `input` into `v`, as the parts of a step: a few bands of
+    /// tiles per thread, each band a slice of every position's plane.
+    pub(crate) fn input_step<'a>(
+        &self,
+        src: &'a [f32],
+        input: View,
+        v: &'a mut [f32],
+        threads: usize,
+    ) -> impl Parts + 'a {
         assert_eq!(input.c, self.c_in, "Winograd input channels");
         let (th, tw, tiles) = tiles(input.n, input.h, input.w);
         let ci = self.c_in;
-        // A few bands of tiles per thread; each band is a slice of every position's plane.
         let band = tiles.div_ceil(team::parts_for(tiles, threads.max(1)));
         let mut bands: Vec<Vec<&mut [f32]>> = Vec::new();
         for plane in v[..XI * tiles * ci].chunks_exact_mut(tiles * ci) {
@@ -127,8 +135,10 @@ impl Winograd {
                 bands[i].push(part);
             }
         }
+        let bands: Vec<Mutex<Vec<&mut [f32]>>> = bands.into_iter().map(Mutex::new).collect();
         let zeros = vec![0f32; ci];
-        let transform = |(i, mut planes): (usize, Vec<&mut [f32]>)| {
+        Work(bands.len(), move |_: usize, i: usize| {
+            let mut planes = bands[i].lock().expect("each band has one thread");
             for local in 0..planes[0].len() / ci {
                 let t = i * band + local;
                 let (b, ty, tx) = (t / (th * tw), t / tw % th, t % tw);
@@ -145,82 +155,75 @@ impl Winograd {
                 });
                 input_transform(&pixels, &mut planes, local * ci);
             }
-        };
-        let bands: Vec<Mutex<Vec<&mut [f32]>>> = bands.into_iter().map(Mutex::new).collect();
-        team::run_parts(threads.max(1), bands.len(), |_, i| {
-            let mut planes = bands[i].lock().expect("each band has one thread");
-            transform((i, std::mem::take(&mut *planes)));
-        });
+        })
     }
 
-    /// The 36 gemms `M_ξ = V_ξ U_ξ`, then `Y = Aᵀ M A` + bias through ReLU into `output`.
-    pub(crate) fn finish(
-        &self,
-        v: &[f32],
-        m: &mut [f32],
-        dst: &mut [f32],
-        output: View,
-        threads: usize,
-    ) {
-        assert_eq!(output.c, self.c_out, "Winograd output channels");
-        let (th, tw, tiles) = tiles(output.n, output.h, output.w);
+    /// The 36 gemms `M_ξ = V_ξ U_ξ` of the tiles of `input` as the parts of a step: each thread
+    /// takes the next product as it finishes one.
+    pub(crate) fn products_step<'a>(
+        &'a self,
+        v: &'a [f32],
+        m: &'a mut [f32],
+        input: View,
+        _threads: usize,
+    ) -> impl Parts + 'a {
+        let (_, _, tiles) = tiles(input.n, input.h, input.w);
         let (ci, co) = (self.c_in, self.c_out);
         let v = &v[..XI * tiles * ci];
-        let m = &mut m[..XI * tiles * co];
-        let planes = SendPtr(m.as_mut_ptr());
-        // The products are independent: on several threads, each takes the next as it finishes one.
-        team::run_parts(threads.max(1), XI, |_, xi| {
+        let planes: Vec<Mutex<&mut [f32]>> = m[..XI * tiles * co]
+            .chunks_exact_mut(tiles * co)
+            .map(Mutex::new)
+            .collect();
+        Work(XI, move |_: usize, xi: usize| {
             let lhs = &v[xi * tiles * ci..][..tiles * ci];
-            // SAFETY: position ξ's plane of M (inside `m`, whose length was checked above
-            // by slicing) is written by this thread only.
-            let plane = unsafe {
-                std::slice::from_raw_parts_mut(planes.get().add(xi * tiles * co), tiles * co)
-            };
-            gemm(tiles, lhs, ci, &self.u[xi], plane, co, Epilogue::None, 1);
-        });
+            let mut plane = planes[xi].lock().expect("each product has one thread");
+            gemm(
+                tiles,
+                lhs,
+                ci,
+                &self.u[xi],
+                &mut plane,
+                co,
+                Epilogue::None,
+                1,
+            );
+        })
+    }
 
-        // The output in bands of tile rows (M image rows each) across the batch's images, written
-        // in place: tile row r is row r % th of image r / th, and a band of them is one run of
-        // `dst`, from the first float of its first pixel to the next band's.
-        let m = &*m;
+    /// `Y = Aᵀ M A` + bias through ReLU into the columns `out`, as the parts of a step: bands of
+    /// tile rows (M image rows each) across the batch's images, tile row r being row r % th of
+    /// image r / th.
+    pub(crate) fn output_step<'a>(
+        &'a self,
+        m: &'a [f32],
+        out: ColumnsMut<'a>,
+        threads: usize,
+    ) -> impl Parts + 'a {
+        let output = out.view;
+        assert_eq!(output.c, self.c_out, "Winograd output channels");
+        let (th, tw, tiles) = tiles(output.n, output.h, output.w);
+        let co = self.c_out;
+        let m = &m[..XI * tiles * co];
         let rows = output.n * th;
         let band = rows.div_ceil(team::parts_for(rows, threads.max(1)));
-        let base = output.at(0, 0, 0);
-        let end = output.at(output.n - 1, output.h - 1, output.w - 1) + co;
-        let first_float = |r: usize| match r < rows {
-            true => output.at(r / th, M * (r % th), 0) - base,
-            false => end - base,
-        };
-        let mut rest = &mut dst[base..end];
-        let mut bands = Vec::new();
-        for first in (0..rows).step_by(band) {
-            let len = first_float((first + band).min(rows)) - first_float(first);
-            let (chunk, after) = std::mem::take(&mut rest).split_at_mut(len);
-            bands.push(Mutex::new((first, chunk)));
-            rest = after;
-        }
-        team::run_parts(threads.max(1), bands.len(), |_, i| {
-            let mut band_i = bands[i].lock().expect("each band has one thread");
-            let (first, chunk) = &mut *band_i;
-            let origin = first_float(*first);
-            for r in *first..(*first + band).min(rows) {
+        Work(rows.div_ceil(band), move |_: usize, i: usize| {
+            for r in i * band..((i + 1) * band).min(rows) {
                 let (b, ty) = (r / th, r % th);
                 for tx in 0..tw {
                     let t = r * tw + tx;
                     let planes: [&[f32]; XI] =
                         std::array::from_fn(|xi| &m[(xi * tiles + t) * co..][..co]);
-                    // Where each output pixel of the tile starts in `chunk`, if inside.
-                    let at: [[Option<usize>; M]; M] = std::array::from_fn(|dy| {
+                    let mut pixels: [[Option<&mut [f32]>; M]; M] = std::array::from_fn(|dy| {
                         std::array::from_fn(|dx| {
                             let (y, x) = (M * ty + dy, M * tx + dx);
-                            (y < output.h && x < output.w)
-                                .then(|| output.at(b, y, x) - base - origin)
+                            // SAFETY: a band's tiles, and so their pixels, are its own.
+                            (y < output.h && x < output.w).then(|| unsafe { out.pixel(b, y, x) })
                         })
                     });
-                    output_transform(&planes, &self.bias, chunk, &at);
+                    output_transform(&planes, &self.bias, &mut pixels);
                 }
             }
-        });
+        })
     }
 }
 
@@ -323,13 +326,11 @@ simd_dispatch! {
 
 simd_dispatch! {
     /// `Aᵀ M A` of one tile (`planes[ξ]` holds position ξ's channels), plus bias, through ReLU:
-    /// output pixel (dy, dx) of the tile goes to `dst[at[dy][dx] ..]` unless it is outside the
-    /// image.
+    /// output pixel (dy, dx) of the tile goes to `pixels[dy][dx]` unless it is outside the image.
     fn output_transform(
         planes: &[&[f32]; XI],
         bias: &[f32],
-        dst: &mut [f32],
-        at: &[[Option<usize>; M]; M]
+        pixels: &mut [[Option<&mut [f32]>; M]; M]
     ) {
         let c = bias.len();
         let mut start = 0;
@@ -352,12 +353,12 @@ simd_dispatch! {
                     *v = columns[col][dy];
                 }
                 for (dx, y) in a_t(&row).iter().enumerate() {
-                    if let Some(at) = at[dy][dx] {
+                    if let Some(pixel) = &mut pixels[dy][dx] {
                         let mut out = [0f32; LANES];
                         for l in 0..LANES {
                             out[l] = (y[l] + b[l]).max(0.0);
                         }
-                        store(&mut dst[at + start..at + start + len], &out);
+                        store(&mut pixel[start..start + len], &out);
                     }
                 }
             }
