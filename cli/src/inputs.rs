@@ -21,7 +21,8 @@ pub struct InputArgs {
     /// [default: the file `topomap weights download` writes, if present].
     #[arg(long, value_name = "FILE")]
     pub weights: Option<PathBuf>,
-    /// Images per GoogLeNet batch, 1 to 1024; each of the threads decodes and runs its share of it on its own.
+    /// Images per GoogLeNet batch, 1 to 1024: the threads decode a batch's images side by side, then run the
+    /// network on it together.
     #[arg(long, default_value_t = 8)]
     pub batch: usize,
     /// Threads for the network, 1 to 256 [default: all cores].

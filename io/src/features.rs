@@ -261,28 +261,26 @@ fn collect_with_bar(source: Source<'_>) -> Result<Frames> {
     Ok(frames)
 }
 
-/// The features of decoded images, one share of `share` images per thread at a time, each share run on its
-/// thread alone: the same computation [`Extractor::extract_files`] makes of image files.
+/// The features of decoded images, a batch of `batch` at a time: the threads preprocess its images side by
+/// side, then run the network on it together — the same computation [`Extractor::extract_files`] makes of
+/// image files.
 pub fn features_of_decoded(
     net: &Extractor,
     images: &[&RgbImage],
-    share: usize,
+    batch: usize,
 ) -> Result<Vec<f32>, topomap_model::Error> {
     use rayon::prelude::*;
     let len = 3 * topomap_model::INPUT_SIZE * topomap_model::INPUT_SIZE;
-    let shares: Vec<Result<Vec<f32>, topomap_model::Error>> = images
-        .par_chunks(share.max(1))
-        .map_init(Vec::new, |pixels: &mut Vec<f32>, images| {
-            pixels.resize(images.len() * len, 0.0);
-            for (img, out) in images.iter().zip(pixels.chunks_mut(len)) {
-                topomap_model::preprocess::preprocess_into(img, out);
-            }
-            net.features_nchw(pixels, images.len(), 1)
-        })
-        .collect();
+    let (threads, batch) = (rayon::current_num_threads().max(1), batch.max(1));
+    let mut pixels = vec![0f32; batch.min(images.len()) * len];
     let mut features = Vec::with_capacity(images.len() * net.dim());
-    for share in shares {
-        features.extend(share?);
+    for images in images.chunks(batch) {
+        let pixels = &mut pixels[..images.len() * len];
+        pixels
+            .par_chunks_mut(len)
+            .zip(images.par_iter())
+            .for_each(|(out, img)| topomap_model::preprocess::preprocess_into(img, out));
+        features.extend(net.features_nchw(pixels, images.len(), threads)?);
     }
     Ok(features)
 }
@@ -364,11 +362,11 @@ mod tests {
         }
     }
 
-    /// On two threads with shares of one or a few images, the failure reported is the first
+    /// On two threads with batches of one or a few images, the failure reported is the first
     /// unreadable image in dataset order, every time; skipping keeps dataset order, and each
-    /// image's features do not depend on the share it ran in.
+    /// image's features do not depend on the batch it ran in.
     #[test]
-    fn parallel_shares_keep_dataset_order_and_report_the_first_failure() {
+    fn batches_keep_dataset_order_and_report_the_first_failure() {
         let dir = tempfile::tempdir().unwrap();
         let weights = dir.path().join("w.safetensors");
         write_googlenet_weights(&weights, 3).unwrap();

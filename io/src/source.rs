@@ -67,12 +67,10 @@ enum Inner<'a> {
     },
 }
 
-/// Images per chunk: whole shares, as [`Extractor::extract_files`] cuts them, so that each image runs in the
-/// same company, and so gives the same features, however the input is read.
-fn chunk_len(opts: &ExtractOptions) -> (usize, usize) {
-    let threads = rayon::current_num_threads().max(1);
-    let share = opts.batch.max(1).div_ceil(threads);
-    (share, share * threads)
+/// Images per chunk: one batch, as [`Extractor::extract_files`] cuts them, so that each image runs in the
+/// same company (which the reference network's bits depend on), however the input is read.
+fn chunk_len(opts: &ExtractOptions) -> usize {
+    opts.batch.max(1)
 }
 
 impl<'a> Source<'a> {
@@ -209,7 +207,7 @@ impl<'a> Source<'a> {
                 opts,
                 skipped,
             } => {
-                let end = (first + chunk_len(opts).1).min(dataset.images.len());
+                let end = (first + chunk_len(opts)).min(dataset.images.len());
                 let done = net
                     .extract_files(&dataset.images[first..end], opts, &|_| {})
                     .map_err(bad)?;
@@ -372,7 +370,7 @@ fn robot_chunk(
     undecodable: &mut u64,
     path: &Path,
 ) -> Result<Option<Chunk>> {
-    let (share, len) = chunk_len(opts);
+    let len = chunk_len(opts);
     let mut chunk: Vec<robot::Frame> = Vec::with_capacity(len);
     for frame in stream.by_ref().take(len) {
         chunk.push(frame.map_err(robot_error)?);
@@ -409,7 +407,7 @@ fn robot_chunk(
                         _ => unreachable!("runs are of one kind"),
                     })
                     .collect();
-                let features = features_of_decoded(net, &images, share).map_err(bad)?;
+                let features = features_of_decoded(net, &images, len).map_err(bad)?;
                 (features, (0..run.len()).collect())
             }
             FrameImage::NotRead => unreachable!("a source reads its stream with images"),

@@ -3,12 +3,11 @@
 //!
 //! An [`Extractor`] runs the fast path ([`FastGoogLeNet`]) unless built as the plain candle reference
 //! ([`GoogLeNet`], the readable network the fast path is tested against); both give the same features within
-//! float rounding. [`Extractor::extract_files`] gives each thread a share of a batch (`batch / threads`
-//! images, rounded up) to decode, preprocess and run on its own, so decoding is never a serial step a core
-//! waits on and the threads meet only at the end.
+//! float rounding. [`Extractor::extract_files`] decodes and preprocesses the images of a batch side by side
+//! on every thread, then runs the network on the whole batch with all of them, so that decoding is never a
+//! serial step a core waits on and the batch's images share each layer's pass over the weights.
 
 use std::path::{Path, PathBuf};
-use std::sync::atomic::{AtomicUsize, Ordering};
 
 use candle_core::{DType, Device, Tensor};
 use candle_nn::VarBuilder;
@@ -194,9 +193,8 @@ impl Extractor {
         self.features_of_images(std::slice::from_ref(image))
     }
 
-    /// [`Extractor::features_of_image`] on the calling thread alone, as each thread of
-    /// [`Extractor::extract_files`] runs its share. The fast path's features do not depend on the batch or the
-    /// thread count: the same bits either way.
+    /// [`Extractor::features_of_image`] on the calling thread alone. The fast path's features do not depend
+    /// on the batch or the thread count: the same bits as [`Extractor::extract_files`] makes of the image.
     pub fn features_of_image_alone(&self, image: &RgbImage) -> Result<Vec<f32>, Error> {
         let mut pixels = vec![0f32; TENSOR_LEN];
         preprocess::preprocess_into(image, &mut pixels);
@@ -243,11 +241,11 @@ impl Extractor {
 
     /// The features of every image file of `paths`, in order.
     ///
-    /// Each thread takes a share of a batch, decodes and preprocesses it, and runs the network on it alone,
-    /// then takes the next share. The first unreadable image in input order is the one reported, whatever
-    /// the threads' timing: shares after a failed one are abandoned, those before it still run. Memory stays
-    /// bounded by one share of pixels per thread whatever the number of images (plus the features, 4 KiB
-    /// per image). `progress` is told how many images each finished share held.
+    /// A batch of `opts.batch` images at a time: the threads decode and preprocess its images side by side,
+    /// then run the network on the whole batch together. The first unreadable image in input order is the one
+    /// reported (the batches before it have run). Memory stays bounded by one batch of pixels whatever the
+    /// number of images (plus the features, 4 KiB per image). `progress` is told how many images each
+    /// finished batch held.
     pub fn extract_files(
         &self,
         paths: &[PathBuf],
@@ -255,74 +253,41 @@ impl Extractor {
         progress: &(dyn Fn(usize) + Sync),
     ) -> Result<Extracted, Error> {
         let threads = rayon::current_num_threads().max(1);
-        let share = opts.batch.max(1).div_ceil(threads);
-        let first_failure = AtomicUsize::new(usize::MAX);
-        // Each share writes the features of the images it read to the start of its own slot.
-        let mut features = vec![0f32; paths.len() * FEATURE_DIM];
-        let shares: Vec<Option<Result<Share, Error>>> = paths
-            .par_chunks(share)
-            .zip(features.par_chunks_mut(share * FEATURE_DIM))
-            .enumerate()
-            .map_init(Vec::new, |pixels, (s, (paths, out))| {
-                if s > first_failure.load(Ordering::Relaxed) {
-                    return None;
+        let batch = opts.batch.max(1);
+        let mut pixels = vec![0f32; batch.min(paths.len()) * TENSOR_LEN];
+        let mut features = Vec::with_capacity(paths.len() * FEATURE_DIM);
+        let (mut rows, mut skipped) = (Vec::with_capacity(paths.len()), Vec::new());
+        for (b, paths) in paths.chunks(batch).enumerate() {
+            let read: Vec<Result<(), preprocess::Error>> = paths
+                .par_iter()
+                .zip(pixels.par_chunks_mut(TENSOR_LEN))
+                .map(|(path, out)| {
+                    preprocess::load_rgb(path).map(|img| preprocess::preprocess_into(&img, out))
+                })
+                .collect();
+            // The images read, moved up over the slots of those that could not be.
+            let mut kept = 0;
+            for (i, done) in read.into_iter().enumerate() {
+                match done {
+                    Ok(()) => {
+                        pixels.copy_within(i * TENSOR_LEN..(i + 1) * TENSOR_LEN, kept * TENSOR_LEN);
+                        rows.push(b * batch + i);
+                        kept += 1;
+                    }
+                    Err(e) if opts.skip_bad => skipped.push(with_causes(&e)),
+                    Err(e) => return Err(e.into()),
                 }
-                let done = self.run_share(paths, s * share, opts.skip_bad, pixels, out);
-                if done.is_err() {
-                    first_failure.fetch_min(s, Ordering::Relaxed);
-                }
-                progress(paths.len());
-                Some(done)
-            })
-            .collect();
-        let mut rows = Vec::with_capacity(paths.len());
-        let mut skipped = Vec::new();
-        // Every share up to the first failure ran, so the first `None` comes after an error.
-        for (s, done) in shares.into_iter().map_while(|s| s).enumerate() {
-            let done = done?;
-            // Close the gaps that skipped images left.
-            let (from, to) = (s * share * FEATURE_DIM, rows.len() * FEATURE_DIM);
-            features.copy_within(from..from + done.rows.len() * FEATURE_DIM, to);
-            rows.extend(done.rows);
-            skipped.extend(done.skipped);
+            }
+            if kept > 0 {
+                features.extend(self.features_nchw(&pixels[..kept * TENSOR_LEN], kept, threads)?);
+            }
+            progress(paths.len());
         }
-        features.truncate(rows.len() * FEATURE_DIM);
         Ok(Extracted {
             features,
             rows,
             skipped,
         })
-    }
-
-    /// Decodes the images `paths` (inputs from `first` on) into `pixels` and runs the network on them on this
-    /// thread, writing their features to the start of `out`; an unreadable image is skipped or fails the share.
-    fn run_share(
-        &self,
-        paths: &[PathBuf],
-        first: usize,
-        skip_bad: bool,
-        pixels: &mut Vec<f32>,
-        out: &mut [f32],
-    ) -> Result<Share, Error> {
-        pixels.resize(paths.len() * TENSOR_LEN, 0.0);
-        let mut rows = Vec::with_capacity(paths.len());
-        let mut skipped = Vec::new();
-        for (i, path) in paths.iter().enumerate() {
-            match preprocess::load_rgb(path) {
-                Ok(img) => {
-                    let slot = rows.len() * TENSOR_LEN;
-                    preprocess::preprocess_into(&img, &mut pixels[slot..slot + TENSOR_LEN]);
-                    rows.push(first + i);
-                }
-                Err(e) if skip_bad => skipped.push(with_causes(&e)),
-                Err(e) => return Err(e.into()),
-            }
-        }
-        if !rows.is_empty() {
-            let features = self.features_nchw(&pixels[..rows.len() * TENSOR_LEN], rows.len(), 1)?;
-            out[..features.len()].copy_from_slice(&features);
-        }
-        Ok(Share { rows, skipped })
     }
 }
 
@@ -335,12 +300,4 @@ fn with_causes(err: &dyn std::error::Error) -> String {
         source = e.source();
     }
     text
-}
-
-/// What one thread made of its share of a batch.
-struct Share {
-    /// Input indices of the images that were read, in order; their features begin the share's slot.
-    rows: Vec<usize>,
-    /// Why each skipped image could not be read.
-    skipped: Vec<String>,
 }

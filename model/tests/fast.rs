@@ -230,7 +230,12 @@ fn a_profile_times_every_stage_and_changes_no_feature() {
             .filter(|s| s.layer == "inception4e")
             .map(|s| s.part)
             .collect();
-        let four = ["reduce+pool4", "branch2+3 in", "branch2+3+4", "branch2+3 out"];
+        let four = [
+            "reduce+pool4",
+            "branch2+3 in",
+            "branch2+3+4",
+            "branch2+3 out",
+        ];
         assert_eq!(parts, four, "n={n}");
         assert!(stages.iter().all(|s| s.seconds >= 0.0));
     }

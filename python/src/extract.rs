@@ -114,7 +114,7 @@ fn parse_precision(name: &str) -> PyResult<Precision> {
 }
 
 /// The features of `images` in order: files alone go through `Extractor::extract_files` as `topomap extract`
-/// runs them; with pixel arrays, every image is decoded first and the shares run by `features_of_decoded`
+/// runs them; with pixel arrays, every image is decoded first and the batches run by `features_of_decoded`
 /// (the same computation, so the same bits).
 fn features_of(net: &Extractor, images: Vec<Image>) -> Result<Vec<f32>, ModelError> {
     let opts = ExtractOptions::default();
@@ -136,8 +136,7 @@ fn features_of(net: &Extractor, images: Vec<Image>) -> Result<Vec<f32>, ModelErr
         })
         .collect::<Result<_, _>>()?;
     let refs: Vec<&RgbImage> = decoded.iter().collect();
-    let share = opts.batch.div_ceil(rayon::current_num_threads().max(1));
-    features_of_decoded(net, &refs, share)
+    features_of_decoded(net, &refs, opts.batch)
 }
 
 /// The images of a `features` argument, pixels copied out of their arrays.

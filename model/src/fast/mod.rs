@@ -1173,7 +1173,10 @@ mod tests {
             let mut m = vec![0f32; 11];
             ColumnsMut::of(&mut m, whole.columns(2, 4));
         });
-        assert!(outside.is_err(), "the last pixel's columns end past the matrix");
+        assert!(
+            outside.is_err(),
+            "the last pixel's columns end past the matrix"
+        );
     }
 
     /// At 7 × 7 a branch's 3×3 conv runs directly, for any number of images, and agrees with the
