@@ -2,7 +2,7 @@
 //!
 //! Runs the real binary on CSV manifests of N images (a handful of distinct 640×480 JPEGs, the size of COLD's
 //! frames, repeated), with deterministic random weights, and reads each child's peak resident set size from
-//! `wait4`. Each thread holds the pixels of its share of one batch only, so the peak should grow only by the
+//! `wait4`. The pixels of one batch are held at a time, so the peak should grow only by the
 //! 4 KiB of features (plus the image name) per image.
 //!
 //!     cargo bench -p topomap-cli --bench extract_memory -- [--images 1000,10000] [--batch 8] [--threads 2]

@@ -832,7 +832,7 @@ impl FastGoogLeNet {
 
     /// [`FastGoogLeNet::features_nchw`] on at most `threads` threads. With one, the whole pass
     /// runs on the calling thread: what a caller wants that keeps every thread busy with images
-    /// of its own (each decoding and running its share), rather than splitting each step.
+    /// of its own, rather than sharing each step.
     pub fn features_nchw_on(
         &self,
         pixels: &[f32],
