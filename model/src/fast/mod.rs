@@ -277,8 +277,8 @@ impl<'a> ColumnsMut<'a> {
         unsafe { std::slice::from_raw_parts_mut(self.matrix.get().add(at), self.view.c) }
     }
 
-    /// The pointer to element `at` of the matrix and the matrix's length after it, for a gemm
-    /// that writes this view's columns.
+    /// A pointer to the view's first float (its offset into the matrix) and how many floats of
+    /// the matrix follow it, for a gemm that writes this view's columns.
     pub(crate) fn raw(&self) -> (SendPtr, usize) {
         (
             SendPtr(self.matrix.get().wrapping_add(self.view.offset)),
@@ -971,8 +971,8 @@ impl FastGoogLeNet {
 
     /// The head of each image of `x` (`n` images are in the batch, its first ones in `x`), each
     /// image on one member of the team, in the member's own buffers: at a batch of a few images
-    /// per thread this saves the head's hundred steps' synchronization and keeps each image's
-    /// activations in one core's caches; the weights are read once per image either way. Its
+    /// per thread this saves the wait at the end of each of the head's steps and keeps each
+    /// image's activations in one core's caches; the weights are read once per image either way. Its
     /// activations go to the image's slot of `mid`; returns the batch's view of them (`None`
     /// when `x` is empty).
     fn heads_per_member(
