@@ -270,7 +270,7 @@ pub fn features_of_decoded(
     batch: usize,
 ) -> Result<Vec<f32>, topomap_model::Error> {
     use rayon::prelude::*;
-    let len = 3 * topomap_model::INPUT_SIZE * topomap_model::INPUT_SIZE;
+    let len = topomap_model::preprocess::TENSOR_LEN;
     let (threads, batch) = (rayon::current_num_threads().max(1), batch.max(1));
     let mut pixels = vec![0f32; batch.min(images.len()) * len];
     let mut features = Vec::with_capacity(images.len() * net.dim());

@@ -336,6 +336,14 @@ fn grow(buf: &mut Vec<f32>, len: usize) -> &mut [f32] {
     &mut buf[..len]
 }
 
+/// Copies image `i`'s head output (`one`, at the start of `a`) to its slot in `mid`, where the
+/// batch of `n` images gathers; returns the batch's view of `mid`.
+fn to_slot(mid: &mut Vec<f32>, (n, i): (usize, usize), one: View, a: &[f32]) -> View {
+    let len = one.len();
+    grow(mid, n * len)[i * len..][..len].copy_from_slice(&a[..len]);
+    View { n, ..one }
+}
+
 /// The buffers a pass of one image or a whole batch runs its steps in.
 #[derive(Debug, Default)]
 struct Buffers {
@@ -644,15 +652,14 @@ impl Branch3x3 {
         scratch: &'a mut BranchScratch,
         threads: usize,
     ) -> Box<dyn Parts + 'a> {
-        let BranchScratch { col, products } = scratch;
+        let BranchScratch { col, .. } = scratch;
         match self {
             Self::Direct(direct) => {
                 let col = grow(col, input.pixels() * direct.patch_len());
                 Box::new(direct.gather_step(matrix, input, col, threads))
             }
             Self::Winograd(winograd) => {
-                let (vl, ml) = winograd.scratch_len(input.n, input.h, input.w);
-                grow(products, ml);
+                let (vl, _) = winograd.scratch_len(input.n, input.h, input.w);
                 Box::new(winograd.input_step(matrix, input, grow(col, vl), threads))
             }
         }
@@ -670,7 +677,8 @@ impl Branch3x3 {
         match self {
             Self::Direct(direct) => Box::new(direct.multiply_step(col, out, threads)),
             Self::Winograd(winograd) => {
-                Box::new(winograd.products_step(col, products, input, threads))
+                let (_, ml) = winograd.scratch_len(input.n, input.h, input.w);
+                Box::new(winograd.products_step(col, grow(products, ml), input))
             }
         }
     }
@@ -939,10 +947,8 @@ impl FastGoogLeNet {
             self.heads_per_member(&x[..own * image], (n, h, w), members, mid, threads, clock)?;
         for i in own..n {
             let one = self.head(&x[i * image..][..image], (h, w), shared, threads, clock)?;
-            let len = one.len();
-            grow(mid, n * len)[i * len..][..len].copy_from_slice(&shared.a[..len]);
+            v = Some(to_slot(mid, (n, i), one, &shared.a));
             clock.lap("pool3", "gather");
-            v = Some(View { n, ..one });
         }
         let v = v.expect("a batch of at least one image");
         let Buffers { a, b, scratch } = shared;
@@ -1004,9 +1010,7 @@ impl FastGoogLeNet {
             let (mid, view) = &mut *mid;
             match one {
                 Ok(one) => {
-                    let len = one.len();
-                    grow(mid, n * len)[i * len..][..len].copy_from_slice(&buffers.a[..len]);
-                    view.get_or_insert(Ok(View { n, ..one }));
+                    view.get_or_insert(Ok(to_slot(mid, (n, i), one, &buffers.a)));
                 }
                 Err(e) => *view = Some(Err(e)),
             }

@@ -263,6 +263,7 @@ mod tests {
         }
         assert_eq!(parts_for(3, 2), 3);
         assert_eq!(parts_for(100, 2), 8);
+        assert_eq!(parts_for(0, 2), 1);
     }
 
     #[test]
@@ -282,6 +283,5 @@ mod tests {
             run_together(threads, &[&first, &none, &third]);
         }
         assert!(hits.iter().all(|h| h.load(Ordering::Relaxed) == 2));
-        assert_eq!(parts_for(0, 2), 1);
     }
 }

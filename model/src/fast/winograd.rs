@@ -108,7 +108,7 @@ impl Winograd {
         threads: usize,
     ) {
         self.input_step(src, input, v, threads).run_alone(threads);
-        self.products_step(v, m, input, threads).run_alone(threads);
+        self.products_step(v, m, input).run_alone(threads);
         self.output_step(m, ColumnsMut::of(dst, output), threads)
             .run_alone(threads);
     }
@@ -165,7 +165,6 @@ impl Winograd {
         v: &'a [f32],
         m: &'a mut [f32],
         input: View,
-        _threads: usize,
     ) -> impl Parts + 'a {
         let (_, _, tiles) = tiles(input.n, input.h, input.w);
         let (ci, co) = (self.c_in, self.c_out);
