@@ -14,8 +14,11 @@
 //! - The 3×3 convs (two thirds of the network's FLOPs) run as Winograd F(4×4, 3×3): 36 gemms
 //!   on transformed tiles, 4× fewer multiplications ([`winograd`]); at 7 × 7 (inception 5a,
 //!   5b), where an image has only four tiles, they run as direct gemms at every batch size, so
-//!   that an image's features are the same bits whatever batch it ran in (`Branch3x3`). The strided 7×7 conv1 gathers its patches (im2col: one copy per kernel
-//!   row in NHWC) a cache-sized block at a time and multiplies each block as it is gathered.
+//!   that an image's features are the same bits whatever batch it ran in (`Branch3x3`). conv3,
+//!   at 56 × 56, runs its three phases a block of tiles at a time, so that its transformed tiles
+//!   stay in L2 (`Winograd::fused_step`). The strided 7×7 conv1 gathers its patches (im2col:
+//!   one copy per kernel row in NHWC) a cache-sized block at a time and multiplies each block as
+//!   it is gathered.
 //! - The max-pools run across channels in SIMD lanes.
 //! - The layers down to inception 3b (the head) run one image at a time (their Winograd scratch
 //!   for a whole batch would spill to memory); from 14 × 14 on, the images of a batch run
@@ -1051,11 +1054,16 @@ impl FastGoogLeNet {
         let v = self.conv(&self.conv2, b, v, col, a, threads);
         clock.lap("conv2", "conv");
         // 1 x 56 x 56 x 64
+        // conv3 runs block by block: at 56 × 56 its transformed input and products (7 MB an
+        // image) would pass through memory between the three steps, while its transformed kernel
+        // (1.8 MB), read once a block, stays in L3. The inception blocks' 3×3 convs keep the three
+        // steps: at 28 × 28 their scratch stays in L3 anyway and the blocks were no faster, at
+        // 14 × 14 their kernels are too large to read once a block.
         let c3 = &self.conv3;
-        let (vl, ml) = c3.scratch_len(v.n, v.h, v.w);
         let c3_out = View::dense(v.n, v.h, v.w, c3.c_out);
-        let (vs, ms) = (grow(col, vl), grow(products, ml));
-        c3.forward(a, v, vs, ms, grow(b, c3_out.len()), c3_out, threads);
+        let blocks = grow(col, threads.max(1) * c3.block_scratch_len());
+        let out = ColumnsMut::of(grow(b, c3_out.len()), c3_out);
+        c3.fused_step(a, v, out, blocks, threads).run_alone(threads);
         clock.lap("conv3", "conv");
         let v = c3_out;
         // 1 x 56 x 56 x 192

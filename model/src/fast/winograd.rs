@@ -20,6 +20,11 @@
 //! `U = G g Gᵀ` computed once at load (in f64, rounded once). V and M are stored position-major
 //! (`[ξ][tile][channel]`), so each gemm reads and writes dense matrices, and the 36 of them split
 //! across threads by position; the transforms split by tiles.
+//!
+//! A conv can also run as one step of blocks of [`BLOCK`] tiles ([`Winograd::fused_step`]): each
+//! block's input transform, 36 products and output transform back to back in a member's own
+//! scratch, which stays in L2; U is then read once a block instead of once. Both ways compute
+//! each tile's floats identically.
 
 use std::sync::Mutex;
 
@@ -34,6 +39,8 @@ const M: usize = 4;
 const T: usize = 6;
 /// Positions of a transformed tile.
 const XI: usize = T * T;
+/// Tiles a part of [`Winograd::fused_step`] takes.
+const BLOCK: usize = 12;
 
 /// A 3×3 conv (stride 1, padding 1) with its BatchNorm folded in, its kernel transformed once.
 #[derive(Debug, Clone)]
@@ -94,8 +101,9 @@ impl Winograd {
         (XI * tiles * self.c_in, XI * tiles * self.c_out)
     }
 
-    /// `dst = relu(conv(src) + b)` on `output` (same size as `input`), with `v` and `m` as
-    /// scratch of at least [`Winograd::scratch_len`] floats.
+    /// `dst = relu(conv(src) + b)` on `output` (same size as `input`) in its three steps, with
+    /// `v` and `m` as scratch of at least [`Winograd::scratch_len`] floats.
+    #[cfg(test)]
     #[allow(clippy::too_many_arguments)]
     pub(crate) fn forward(
         &self,
@@ -141,19 +149,8 @@ impl Winograd {
             let mut planes = bands[i].lock().expect("each band has one thread");
             for local in 0..planes[0].len() / ci {
                 let t = i * band + local;
-                let (b, ty, tx) = (t / (th * tw), t / tw % th, t % tw);
-                let pixels: [[&[f32]; T]; T] = std::array::from_fn(|r| {
-                    std::array::from_fn(|c| {
-                        let (y, x) = ((M * ty + r).wrapping_sub(1), (M * tx + c).wrapping_sub(1));
-                        if y < input.h && x < input.w {
-                            let at = input.at(b, y, x);
-                            &src[at..at + ci]
-                        } else {
-                            &zeros[..]
-                        }
-                    })
-                });
-                input_transform(&pixels, &mut planes, local * ci);
+                let tile = (t / (th * tw), t / tw % th, t % tw);
+                tile_in(src, input, &zeros, tile, &mut planes, local * ci);
             }
         })
     }
@@ -189,6 +186,78 @@ impl Winograd {
         })
     }
 
+    /// Floats of scratch each member of the team needs for [`Winograd::fused_step`].
+    pub(crate) fn block_scratch_len(&self) -> usize {
+        XI * BLOCK * (self.c_in + self.c_out)
+    }
+
+    /// The whole conv of `input` into the columns `out` as the parts of one step, a block of
+    /// [`BLOCK`] tiles a part: the block's input transform, its 36 products and its output
+    /// transform run back to back in the member's own `scratch` (a [`Winograd::block_scratch_len`]
+    /// slice of it for each of `threads` members), so that V and M stay in the core's L2 instead
+    /// of passing through memory; U is read once a block.
+    pub(crate) fn fused_step<'a>(
+        &'a self,
+        src: &'a [f32],
+        input: View,
+        out: ColumnsMut<'a>,
+        scratch: &'a mut [f32],
+        threads: usize,
+    ) -> impl Parts + 'a {
+        assert_eq!(input.c, self.c_in, "Winograd input channels");
+        let output = out.view;
+        assert_eq!(output.c, self.c_out, "Winograd output channels");
+        assert_eq!(
+            (output.n, output.h, output.w),
+            (input.n, input.h, input.w),
+            "Winograd sizes"
+        );
+        let (th, tw, tiles) = tiles(input.n, input.h, input.w);
+        let (ci, co) = (self.c_in, self.c_out);
+        let members: Vec<Mutex<&mut [f32]>> = scratch
+            .chunks_exact_mut(self.block_scratch_len())
+            .take(threads.max(1))
+            .map(Mutex::new)
+            .collect();
+        assert_eq!(
+            members.len(),
+            threads.max(1),
+            "Winograd: scratch for every member"
+        );
+        let zeros = vec![0f32; ci];
+        Work(tiles.div_ceil(BLOCK), move |member: usize, block: usize| {
+            let mut scratch = members[member]
+                .lock()
+                .expect("a member runs one part at a time");
+            let (v, m) = scratch.split_at_mut(XI * BLOCK * ci);
+            let first = block * BLOCK;
+            let count = BLOCK.min(tiles - first);
+            let locate = |t: usize| (t / (th * tw), t / tw % th, t % tw);
+            let mut planes: Vec<&mut [f32]> = v.chunks_exact_mut(BLOCK * ci).collect();
+            for local in 0..count {
+                tile_in(
+                    src,
+                    input,
+                    &zeros,
+                    locate(first + local),
+                    &mut planes,
+                    local * ci,
+                );
+            }
+            drop(planes);
+            for (xi, u) in self.u.iter().enumerate() {
+                let lhs = &v[xi * BLOCK * ci..][..count * ci];
+                let plane = &mut m[xi * BLOCK * co..][..count * co];
+                gemm(count, lhs, ci, u, plane, co, Epilogue::None, 1);
+            }
+            for local in 0..count {
+                let planes = std::array::from_fn(|xi| &m[(xi * BLOCK + local) * co..][..co]);
+                // SAFETY: a block's tiles, and so their pixels, are its own.
+                unsafe { tile_out(&planes, &self.bias, &out, locate(first + local)) };
+            }
+        })
+    }
+
     /// `Y = Aᵀ M A` + bias through ReLU into the columns `out`, as the parts of a step: bands of
     /// tile rows (M image rows each) across the batch's images, tile row r being row r % th of
     /// image r / th.
@@ -210,20 +279,59 @@ impl Winograd {
                 let (b, ty) = (r / th, r % th);
                 for tx in 0..tw {
                     let t = r * tw + tx;
-                    let planes: [&[f32]; XI] =
-                        std::array::from_fn(|xi| &m[(xi * tiles + t) * co..][..co]);
-                    let mut pixels: [[Option<&mut [f32]>; M]; M] = std::array::from_fn(|dy| {
-                        std::array::from_fn(|dx| {
-                            let (y, x) = (M * ty + dy, M * tx + dx);
-                            // SAFETY: a band's tiles, and so their pixels, are its own.
-                            (y < output.h && x < output.w).then(|| unsafe { out.pixel(b, y, x) })
-                        })
-                    });
-                    output_transform(&planes, &self.bias, &mut pixels);
+                    let planes = std::array::from_fn(|xi| &m[(xi * tiles + t) * co..][..co]);
+                    // SAFETY: a band's tiles, and so their pixels, are its own.
+                    unsafe { tile_out(&planes, &self.bias, &out, (b, ty, tx)) };
                 }
             }
         })
     }
+}
+
+/// `Bᵀ d B` of tile `(b, ty, tx)` of `input` (pixels outside it read as `zeros`) into
+/// `planes[ξ][at ..]`.
+fn tile_in(
+    src: &[f32],
+    input: View,
+    zeros: &[f32],
+    (b, ty, tx): (usize, usize, usize),
+    planes: &mut [&mut [f32]],
+    at: usize,
+) {
+    let pixels: [[&[f32]; T]; T] = std::array::from_fn(|r| {
+        std::array::from_fn(|c| {
+            let (y, x) = ((M * ty + r).wrapping_sub(1), (M * tx + c).wrapping_sub(1));
+            if y < input.h && x < input.w {
+                let at = input.at(b, y, x);
+                &src[at..at + input.c]
+            } else {
+                zeros
+            }
+        })
+    });
+    input_transform(&pixels, planes, at);
+}
+
+/// `Aᵀ M A` + bias through ReLU of tile `(b, ty, tx)` (`planes[ξ]`: position ξ's channels) into
+/// its pixels of `out` inside the image.
+///
+/// # Safety
+/// No other thread touches the tile's pixels of `out` meanwhile.
+unsafe fn tile_out(
+    planes: &[&[f32]; XI],
+    bias: &[f32],
+    out: &ColumnsMut,
+    (b, ty, tx): (usize, usize, usize),
+) {
+    let output = out.view;
+    let mut pixels: [[Option<&mut [f32]>; M]; M] = std::array::from_fn(|dy| {
+        std::array::from_fn(|dx| {
+            let (y, x) = (M * ty + dy, M * tx + dx);
+            // SAFETY: the caller's contract.
+            (y < output.h && x < output.w).then(|| unsafe { out.pixel(b, y, x) })
+        })
+    });
+    output_transform(planes, bias, &mut pixels);
 }
 
 /// `G g Gᵀ` for one 3×3 kernel (row-major), computed in f64 and rounded once.
@@ -390,11 +498,13 @@ mod tests {
 
     #[test]
     fn matches_the_direct_convolution_on_odd_sizes_and_column_views() {
-        // Two 9x6 images (the last tile row and column are partial), 3 channels in, 2 out; the
-        // input is columns 1..4 of a 5-wide matrix, the output columns 1..3 of a 4-wide one; the
-        // conv by the definition beside it, in f64. On 1 thread the bands of tile rows (two
-        // each) cross from one image to the next; on 2 and 3, each band is one tile row.
-        let (n, h, w, ci, co) = (2, 9, 6, 3, 2);
+        // Three 9x10 images (the last tile row and column are partial: 9 tiles an image), 3
+        // channels in, 2 out; the input is columns 1..4 of a 5-wide matrix, the output columns
+        // 1..3 of a 4-wide one; the conv by the definition beside it, in f64. On 1 thread the
+        // bands of tile rows of the three steps cross from one image to the next; on 2 and 3,
+        // each band is one tile row. The fused step's blocks of 12 tiles cross images too, and
+        // the last is short; it must give the three steps' floats bit for bit.
+        let (n, h, w, ci, co) = (3, 9, 10, 3, 2);
         let val = |i: usize| ((i * 7919 % 23) as f32 - 11.0) / 8.0;
         let kernel: Vec<f32> = (0..co * ci * 9).map(|i| val(i + 5)).collect();
         let bias = [0.25f32, -0.5];
@@ -405,6 +515,7 @@ mod tests {
             ..Default::default()
         };
         let conv = Winograd::new(&Conv2d::new(weight, Some(b), config), Format::F32).unwrap();
+        assert!(tiles(n, h, w).2 > 2 * BLOCK, "more than two blocks");
         let input = View {
             stride: 5,
             offset: 1,
@@ -421,6 +532,22 @@ mod tests {
             let (mut v, mut m) = (vec![f32::NAN; vl], vec![f32::NAN; ml]);
             let mut y = vec![f32::NAN; out.len()];
             conv.forward(&x, input, &mut v, &mut m, &mut y, out, threads);
+            let mut fused = vec![f32::NAN; out.len()];
+            let mut blocks = vec![f32::NAN; threads * conv.block_scratch_len()];
+            conv.fused_step(
+                &x,
+                input,
+                ColumnsMut::of(&mut fused, out),
+                &mut blocks,
+                threads,
+            )
+            .run_alone(threads);
+            let bits = |y: &[f32]| y.iter().map(|v| v.to_bits()).collect::<Vec<_>>();
+            assert_eq!(
+                bits(&fused),
+                bits(&y),
+                "{threads} threads: fused and three steps"
+            );
             for b in 0..n {
                 for oy in 0..h {
                     for ox in 0..w {
