@@ -254,8 +254,8 @@ fn a_profile_times_every_stage_and_changes_no_feature() {
 /// However many threads split each step and however many images share the batch, an image's
 /// features are the same bits (the parts of a step change which thread computes an output, never
 /// how), so a map built frame by frame equals one built from batched extraction; in both
-/// precisions. Three images on two threads run two heads on a thread each and the third with
-/// its steps split.
+/// precisions. Five images on two threads run two heads on each thread and the fifth with its
+/// steps split; on three threads, a head on each and two split.
 #[test]
 fn features_are_the_same_bits_on_any_thread_count_and_batch() {
     let bf16 = FastGoogLeNet::new_in(vb(), Precision::Bf16).unwrap();
@@ -265,7 +265,7 @@ fn features_are_the_same_bits_on_any_thread_count_and_batch() {
 }
 
 fn same_bits_on_any_thread_count_and_batch(net: &FastGoogLeNet) {
-    let x = input_batch(SEED, 3, &Device::Cpu).unwrap();
+    let x = input_batch(SEED, 5, &Device::Cpu).unwrap();
     let pixels = x.flatten_all().unwrap().to_vec1::<f32>().unwrap();
     let on = |threads: usize, pixels: &[f32], n: usize| {
         let pool = rayon::ThreadPoolBuilder::new()
@@ -277,11 +277,15 @@ fn same_bits_on_any_thread_count_and_batch(net: &FastGoogLeNet) {
                 .unwrap()
         })
     };
-    let one_thread = on(1, &pixels, 3);
-    assert_eq!(on(2, &pixels, 3), one_thread);
-    assert_eq!(on(3, &pixels, 3), one_thread);
+    let one_thread = on(1, &pixels, 5);
+    assert_eq!(on(2, &pixels, 5), one_thread);
+    assert_eq!(on(3, &pixels, 5), one_thread);
     let image = 3 * 224 * 224;
-    for i in 0..3 {
+    assert_eq!(
+        on(2, &pixels[..3 * image], 3),
+        one_thread[..3 * FEATURE_DIM]
+    );
+    for i in 0..5 {
         let alone = on(2, &pixels[i * image..][..image], 1);
         assert_eq!(
             alone,
