@@ -20,9 +20,9 @@
 //!   one copy per kernel row in NHWC) a cache-sized block at a time and multiplies each block as
 //!   it is gathered.
 //! - The max-pools run across channels in SIMD lanes.
-//! - The layers down to inception 3b (the head) run one image at a time (their Winograd scratch
-//!   for a whole batch would spill to memory); from 14 × 14 on, the images of a batch run
-//!   together, so that the small layers' gemms get enough rows.
+//! - The layers down to inception 3b (the head) run one image at a time (their activations and
+//!   Winograd scratch for several images would spill from the caches); from 14 × 14 on, the
+//!   images of a batch run together, so that the small layers' gemms get enough rows.
 //! - Buffers live in a pool of workspaces that grow to the largest batch seen and are reused.
 //! - Threads: every step — a gemm, a transform, a pool — is cut into a few parts per thread,
 //!   which a team of spinning threads ([`team`]) takes as each comes free, since a rayon scope
@@ -934,9 +934,10 @@ impl FastGoogLeNet {
         clock: &mut Clock,
     ) -> candle_core::Result<()> {
         // The layers at 28 × 28 and above run one image at a time: their gemms have rows to
-        // spare, and a batch's Winograd scratch at 56 × 56 would spill from the caches to memory
-        // (tens of MB). From 14 × 14 on, the images run together, so that the gemms of the small
-        // layers get enough rows.
+        // spare, and several images' activations and Winograd scratch would spill from the
+        // caches (two images at a time through each member's head, sharing its passes over the
+        // weights, ran batch 8 on two threads at 0.94 the speed in an A/B). From 14 × 14 on, the
+        // images run together, so that the gemms of the small layers get enough rows.
         let Workspace {
             shared,
             members,
