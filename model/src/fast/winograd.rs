@@ -149,8 +149,14 @@ impl Winograd {
             let mut planes = bands[i].lock().expect("each band has one thread");
             for local in 0..planes[0].len() / ci {
                 let t = i * band + local;
-                let tile = (t / (th * tw), t / tw % th, t % tw);
-                tile_in(src, input, &zeros, tile, &mut planes, local * ci);
+                tile_in(
+                    src,
+                    input,
+                    &zeros,
+                    locate(t, (th, tw)),
+                    &mut planes,
+                    local * ci,
+                );
             }
         })
     }
@@ -232,14 +238,13 @@ impl Winograd {
             let (v, m) = scratch.split_at_mut(XI * BLOCK * ci);
             let first = block * BLOCK;
             let count = BLOCK.min(tiles - first);
-            let locate = |t: usize| (t / (th * tw), t / tw % th, t % tw);
             let mut planes: Vec<&mut [f32]> = v.chunks_exact_mut(BLOCK * ci).collect();
             for local in 0..count {
                 tile_in(
                     src,
                     input,
                     &zeros,
-                    locate(first + local),
+                    locate(first + local, (th, tw)),
                     &mut planes,
                     local * ci,
                 );
@@ -253,7 +258,7 @@ impl Winograd {
             for local in 0..count {
                 let planes = std::array::from_fn(|xi| &m[(xi * BLOCK + local) * co..][..co]);
                 // SAFETY: a block's tiles, and so their pixels, are its own.
-                unsafe { tile_out(&planes, &self.bias, &out, locate(first + local)) };
+                unsafe { tile_out(&planes, &self.bias, &out, locate(first + local, (th, tw))) };
             }
         })
     }
@@ -286,6 +291,11 @@ impl Winograd {
             }
         })
     }
+}
+
+/// Tile `t` of a batch whose images have `th` × `tw` tiles: (image, tile row, tile column).
+fn locate(t: usize, (th, tw): (usize, usize)) -> (usize, usize, usize) {
+    (t / (th * tw), t / tw % th, t % tw)
 }
 
 /// `Bᵀ d B` of tile `(b, ty, tx)` of `input` (pixels outside it read as `zeros`) into
