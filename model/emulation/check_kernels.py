@@ -8,7 +8,8 @@ The kernels run on this process's own memory: each page they touch (the library'
 operands, a stack) is mapped one to one into the emulated CPU's page tables. The products are compared
 with a float64 reference of the same operands as the kernel's format rounds them (bf16 panels: B;
 bf16 pairs: A and B), within 1e-5 · (1 + |c|), as in model/src/fast/gemm.rs: the AVX-512 kernel on f32
-and on bf16 panels, and the AVX512_BF16 kernel on bf16 pairs.
+and on bf16 panels (also with rows of A in runs, as the stem reads them), and the AVX512_BF16 kernel on
+bf16 pairs.
 """
 
 import ctypes
@@ -156,10 +157,21 @@ def val(i):
     return ((i * 7919 % 29).astype(np.float32) - 14.0) / 8.0
 
 
-def check(emulator, probe, isa, fmt, rows, k, n, relu):
+def check(emulator, probe, isa, fmt, rows, k, n, relu, runs=None):
+    """One product; with `runs` = (length, stride, lda), A's rows are in runs, as the stem reads them."""
     lda, ldc, offset = k + 3, n + 5, 2
-    i = np.arange(rows * lda)
+    run_len, run_stride = 0, 0
+    span = k
+    if runs:
+        run_len, run_stride, lda = runs
+        span = (k - 1) // run_len * run_stride + (k - 1) % run_len + 1
+    i = np.arange((rows - 1) * lda + span)
     a = (val(i) + np.sin(i * 0.91).astype(np.float32) / 64).astype(np.float32)
+    # Row r's floats: a[r·lda + run·stride + within], run by run.
+    index = np.arange(rows)[:, None] * lda + np.arange(k)[None, :]
+    if runs:
+        kk = np.arange(k)
+        index = np.arange(rows)[:, None] * lda + (kk // run_len * run_stride + kk % run_len)[None, :]
     j = np.arange(k * n)
     b = (val(j + 11) + np.sin(j * 0.37).astype(np.float32) / 64).astype(np.float32)
     bias = val(np.arange(n) + 3)
@@ -173,15 +185,15 @@ def check(emulator, probe, isa, fmt, rows, k, n, relu):
         emulator.map(array.ctypes.data, array.nbytes)
     out = c.ctypes.data + 4 * offset
     emulator.call(probe.topomap_probe_run, isa, handle, rows, a.ctypes.data, lda, out, ldc,
-                  bias.ctypes.data if relu else 0)
+                  bias.ctypes.data if relu else 0, run_len, run_stride)
     probe.topomap_probe_free(handle)
 
-    ra = a.reshape(rows, lda)[:, :k].astype(np.float64)
+    ra = a[index].astype(np.float64)
     rb = b.reshape(k, n).astype(np.float64)
     if fmt != F32:
         rb = bf16(b).reshape(k, n).astype(np.float64)
     if fmt == BF16_PAIRS:
-        ra = bf16(a).reshape(rows, lda)[:, :k].astype(np.float64)
+        ra = bf16(a)[index].astype(np.float64)
     want = ra @ rb
     if relu:
         want = np.maximum(want + bias, 0.0)
@@ -235,6 +247,13 @@ def main():
                 check(emulator, probe, isa, fmt, rows, k, n, relu)
                 runs += 1
         print(f"{name}: {len(sizes) * 2} products match the definition")
+    # Rows in runs, as the stem reads its padded image: 7 runs of 21 floats (its k) 700 apart, rows
+    # 6 floats apart (so they overlap), on the kernels that read them.
+    for isa, fmt, name in kernels[:2]:
+        for rows, n in [(13, 70), (112, 64)]:
+            check(emulator, probe, isa, fmt, rows, 147, n, True, runs=(21, 700, 6))
+            runs += 1
+        print(f"{name}: 2 products of rows in runs match the definition")
     print(f"ok: {runs} products on an emulated Sapphire Rapids")
 
 

@@ -6,13 +6,15 @@
 //! next layer reads it back without a copy.
 //!
 //! A k×k convolution is `dst[pixels × c_out] = patches[pixels × k·k·c_in] · W[k·k·c_in × c_out]`.
-//! For k = 1, stride 1, the patches are the input itself (no im2col); otherwise [`im2col_rows`]
-//! gathers them, in (ky, kx, c) order, which is the order [`Conv::new`] packs the weights in.
+//! For k = 1, stride 1, the patches are the input itself (no im2col). The 7 × 7 stem reads them
+//! in place from its zero-padded input ([`Conv::forward_padded`]); elsewhere [`im2col_rows`]
+//! gathers them. Either way a patch is in (ky, kx, c) order, the order [`Conv::new`] packs the
+//! weights in.
 
 use candle_core::Tensor;
 
 use super::gemm::Format;
-use super::gemm::{gemm, Epilogue, GemmStep, Packed};
+use super::gemm::{gemm_runs, Epilogue, GemmStep, Packed, Runs};
 use super::team::{self, Parts};
 use super::{par_rows, ColumnsMut, RowBands, SendPtr, View};
 
@@ -78,38 +80,17 @@ impl Conv {
         self.kernel == 1 && self.stride == 1 && self.padding == 0
     }
 
-    /// Floats of patch-matrix scratch for `n` images of `h` × `w` on `threads` threads (0 when
-    /// none is needed): a block of [`PATCH_BLOCK`] rows per thread.
-    pub(crate) fn col_len(&self, n: usize, h: usize, w: usize, threads: usize) -> usize {
-        if self.is_pointwise() {
-            return 0;
-        }
-        let (oh, ow) = self.out_size(h, w);
-        let (threads, block) = patch_blocks(n * oh * ow, threads);
-        threads * block * self.patch_len()
-    }
-
-    /// `dst = relu(src ∗ W + b)`: writes `dst`'s `c_out` columns from `src` (whose patches are
-    /// gathered into `col` unless the conv is pointwise).
+    /// `dst = relu(src ∗ W + b)` for a pointwise conv: writes `dst`'s `c_out` columns.
     pub(crate) fn forward(
         &self,
         src: &[f32],
         input: View,
-        col: &mut [f32],
         dst: &mut [f32],
         output: View,
         threads: usize,
     ) {
-        assert_eq!(input.c, self.c_in, "conv input channels");
-        assert_eq!(output.c, self.c_out, "conv output channels");
-        let (oh, ow) = self.out_size(input.h, input.w);
-        assert_eq!((output.n, output.h, output.w), (input.n, oh, ow));
-        if self.is_pointwise() {
-            self.pointwise_step(src, input, ColumnsMut::of(dst, output), threads)
-                .run_alone(threads);
-        } else {
-            self.forward_blocks(src, input, col, dst, output, threads);
-        }
+        self.pointwise_step(src, input, ColumnsMut::of(dst, output), threads)
+            .run_alone(threads);
     }
 
     /// [`Conv::forward`] of a pointwise conv into the columns `out`, as the parts of a step.
@@ -128,42 +109,60 @@ impl Conv {
         GemmStep::on_columns(lhs, input.stride, &self.weight, out, epilogue, threads)
     }
 
-    /// The patch matrix a block of [`PATCH_BLOCK`] output pixels at a time, each thread gathering
-    /// and multiplying its own blocks: the block is read back from the cache it was just written
-    /// to (the whole matrix of the 7 × 7 stem is 7 MB an image), and the layer is one parallel
-    /// step instead of two.
-    fn forward_blocks(
+    /// `dst = relu(src ∗ W + b)` for a conv whose dense input `padded` already has its zero
+    /// border ([`nchw_to_nhwc`] writes one), `padding` pixels wide on every side. Each output
+    /// row is one gemm that reads its patches in place: the patch of pixel `x` is `kernel` runs
+    /// of `kernel · c_in` floats (a kernel row each), the padded image's row stride apart, and
+    /// the next pixel's starts `stride · c_in` floats on; no patch matrix is gathered, and each
+    /// pixel's sums are those of the gathered patch, in the same order. The rows are shared out
+    /// among the threads.
+    pub(crate) fn forward_padded(
         &self,
         src: &[f32],
-        input: View,
-        col: &mut [f32],
+        padded: View,
         dst: &mut [f32],
         output: View,
         threads: usize,
     ) {
-        let rows = output.pixels();
-        let k = self.patch_len();
-        let (threads, block) = patch_blocks(rows, threads);
-        let blocks = rows.div_ceil(block);
-        let geometry = (self.kernel, self.stride, self.padding);
-        let dst = &mut dst[output.offset..];
-        let (dst_len, dst) = (dst.len(), SendPtr(dst.as_mut_ptr()));
-        let col = SendPtr(col[..threads * block * k].as_mut_ptr());
-        team::run_parts(threads, blocks, |t, b| {
-            // SAFETY: member `t` alone uses the `t`-th block of `col`.
-            let col =
-                unsafe { std::slice::from_raw_parts_mut(col.get().add(t * block * k), block * k) };
-            let first = b * block;
-            let n = block.min(rows - first);
-            let patches = &mut col[..n * k];
-            im2col_rows(src, input, geometry, first, patches);
-            let start = first * output.stride;
-            let end = ((first + n) * output.stride).min(dst_len);
-            // SAFETY: the blocks' output rows are disjoint, and `dst` is borrowed mutably for
-            // the whole call.
-            let out = unsafe { std::slice::from_raw_parts_mut(dst.get().add(start), end - start) };
+        assert_eq!(
+            (padded.c, padded.stride),
+            (self.c_in, self.c_in),
+            "dense conv input"
+        );
+        let (h, w) = (padded.h - 2 * self.padding, padded.w - 2 * self.padding);
+        assert_eq!(
+            (output.n, output.h, output.w),
+            (padded.n, self.out_size(h, w).0, self.out_size(h, w).1)
+        );
+        assert_eq!(
+            (output.c, output.stride),
+            (self.c_out, self.c_out),
+            "dense conv output"
+        );
+        let runs = Runs {
+            len: self.kernel * self.c_in,
+            stride: padded.w * self.c_in,
+        };
+        let lda = self.stride * self.c_in;
+        let row = output.w * self.c_out;
+        let dst = SendPtr(dst[..output.len()].as_mut_ptr());
+        team::run_parts(threads, output.n * output.h, |_, r| {
+            let (b, y) = (r / output.h, r % output.h);
+            let a = &src[padded.at(b, y * self.stride, 0)..];
+            // SAFETY: the parts are the output's rows, each written by one part only, and `dst`
+            // is borrowed mutably for the whole call.
+            let c = unsafe { std::slice::from_raw_parts_mut(dst.get().add(r * row), row) };
             let epilogue = Epilogue::BiasRelu(&self.bias);
-            gemm(n, patches, k, &self.weight, out, output.stride, epilogue, 1);
+            gemm_runs(
+                output.w,
+                a,
+                lda,
+                runs,
+                &self.weight,
+                c,
+                self.c_out,
+                epilogue,
+            );
         });
     }
 
@@ -205,16 +204,6 @@ impl Conv {
         let epilogue = Epilogue::BiasRelu(&self.bias);
         GemmStep::on_columns(col, self.patch_len(), &self.weight, out, epilogue, threads)
     }
-}
-
-/// Output pixels per block of the patch matrix in [`Conv::forward`]: 24 of the AVX-512 kernel's
-/// 12-row tiles, 170 KB of patches for the 7 × 7 stem, which stay in the L2 cache.
-const PATCH_BLOCK: usize = 288;
-
-/// The threads that have blocks to work on, and the rows of a block, for `rows` output pixels.
-fn patch_blocks(rows: usize, threads: usize) -> (usize, usize) {
-    let block = PATCH_BLOCK.min(rows.max(1));
-    (threads.clamp(1, rows.div_ceil(block).max(1)), block)
 }
 
 /// Gathers the k×k patches of `src` (zero outside the image) for the output pixels `first..`
@@ -267,28 +256,38 @@ fn im2col_rows(
     }
 }
 
-/// An N×C×H×W (NCHW) batch to a dense NHWC one, applying the per-channel affine map
-/// `x·scale + shift` on the way (`transform_input`), so the first layer needs one pass for both.
+/// An N×C×H×W (NCHW) batch to a dense NHWC one with a zero border `padding` pixels wide (`out`
+/// is the bordered view: `h + 2·padding` rows of `w + 2·padding` pixels), applying the
+/// per-channel affine map `x·scale + shift` on the way (`transform_input`), so the first layer
+/// needs one pass for all three.
 pub(crate) fn nchw_to_nhwc(
     src: &[f32],
     (scale, shift): (&[f32], &[f32]),
     out: View,
+    padding: usize,
     dst: &mut [f32],
     threads: usize,
 ) {
-    let (h, w, c) = (out.h, out.w, out.c);
+    let (h, w, c) = (out.h - 2 * padding, out.w - 2 * padding, out.c);
     par_rows(
         threads,
-        out.n * h,
-        w * c,
+        out.n * out.h,
+        out.w * c,
         &mut dst[..out.len()],
         |first, chunk| {
-            for (i, row) in chunk.chunks_exact_mut(w * c).enumerate() {
-                let (b, y) = ((first + i) / h, (first + i) % h);
+            for (i, row) in chunk.chunks_exact_mut(out.w * c).enumerate() {
+                let (b, y) = ((first + i) / out.h, (first + i) % out.h);
+                let Some(y) = y.checked_sub(padding).filter(|&y| y < h) else {
+                    row.fill(0.0);
+                    continue;
+                };
+                row[..padding * c].fill(0.0);
+                row[(padding + w) * c..].fill(0.0);
+                let inside = &mut row[padding * c..(padding + w) * c];
                 for ch in 0..c {
                     let line = &src[((b * c + ch) * h + y) * w..][..w];
                     for (x, v) in line.iter().enumerate() {
-                        row[x * c + ch] = v * scale[ch] + shift[ch];
+                        inside[x * c + ch] = v * scale[ch] + shift[ch];
                     }
                 }
             }
@@ -317,11 +316,26 @@ mod tests {
         Conv2d::new(w, Some(b), config)
     }
 
-    /// A 7 × 7, stride-2 conv (the stem's shape) over more output pixels than one patch block,
-    /// on one thread and on two, against candle's conv2d + ReLU.
+    /// `x` (N×C×H×W) in NHWC with a zero border `padding` pixels wide, as the stem reads it.
+    fn padded(
+        x: &[f32],
+        (n, c, h, w): (usize, usize, usize, usize),
+        padding: usize,
+    ) -> (Vec<f32>, View) {
+        let view = View::dense(n, h + 2 * padding, w + 2 * padding, c);
+        let mut out = vec![f32::NAN; view.len()];
+        let (one, zero) = (vec![1.0; c], vec![0.0; c]);
+        nchw_to_nhwc(x, (&one, &zero), view, padding, &mut out, 1);
+        (out, view)
+    }
+
+    /// A 7 × 7, stride-2 conv (the stem's shape, with 70 output channels: two full panels and a
+    /// short one) on two images whose output rows are longer than a tile, on one thread and on
+    /// two: within 1e-5 of candle's conv2d + ReLU, and the same bits as the gemm of the gathered
+    /// patch matrix.
     #[test]
-    fn blocked_patch_gemm_matches_candle_across_blocks_and_threads() {
-        let (c_in, c_out, k) = (3, 5, 7);
+    fn the_padded_stem_matches_candle_and_the_gathered_patches_bit_for_bit() {
+        let (c_in, c_out, k) = (3, 70, 7);
         let wave = |i: usize, f: f32| (i as f32 * f).sin() * 0.5;
         let weight: Vec<f32> = (0..c_out * c_in * k * k).map(|i| wave(i, 0.37)).collect();
         let bias: Vec<f32> = (0..c_out).map(|i| wave(i, 1.3)).collect();
@@ -349,25 +363,37 @@ mod tests {
         };
         let (expected, x) = (nhwc(&expected), nhwc(&x));
         let (oh, ow) = conv.out_size(h, wd);
-        assert!(n * oh * ow > 2 * PATCH_BLOCK, "several blocks");
+        assert_eq!((oh, ow), (23, 20));
         let out = View::dense(n, oh, ow, c_out);
+        let input = View::dense(n, h, wd, c_in);
+        let mut patches = vec![0.0; out.pixels() * conv.patch_len()];
+        im2col_rows(&x, input, (k, 2, 3), 0, &mut patches);
+        let mut gathered = vec![f32::NAN; out.len()];
+        let epilogue = Epilogue::BiasRelu(&conv.bias);
+        let lda = conv.patch_len();
+        GemmStep::new(
+            out.pixels(),
+            &patches,
+            lda,
+            &conv.weight,
+            &mut gathered,
+            c_out,
+            epilogue,
+            1,
+        )
+        .run_alone(1);
+        let (src, view) = padded(&x_nchw, (n, c_in, h, wd), 3);
         for threads in [1, 2] {
-            let mut col = vec![0.0; conv.col_len(n, h, wd, threads)];
             let mut y = vec![f32::NAN; out.len()];
-            conv.forward(
-                &x,
-                View::dense(n, h, wd, c_in),
-                &mut col,
-                &mut y,
-                out,
-                threads,
-            );
+            conv.forward_padded(&src, view, &mut y, out, threads);
             for (i, (a, b)) in y.iter().zip(&expected).enumerate() {
                 assert!(
                     (a - b).abs() < 1e-5,
                     "{threads} threads, value {i}: {a} vs {b}"
                 );
             }
+            let bits = |y: &[f32]| y.iter().map(|v| v.to_bits()).collect::<Vec<_>>();
+            assert_eq!(bits(&y), bits(&gathered), "{threads} threads");
         }
     }
 
@@ -396,19 +422,21 @@ mod tests {
     }
 
     #[test]
-    fn nchw_to_nhwc_applies_the_per_channel_affine_map() {
+    fn nchw_to_nhwc_applies_the_per_channel_affine_map_inside_a_zero_border() {
         // Channels 1 2 / 3 4 and 5 6 / 7 8; scale (2, 1), shift (0, 10):
         // pixel (y, x) = (2·c0, c1 + 10).
         let x = [1.0, 2.0, 3.0, 4.0, 5.0, 6.0, 7.0, 8.0];
+        let affine: (&[f32], &[f32]) = (&[2.0, 1.0], &[0.0, 10.0]);
         let mut y = vec![f32::NAN; 8];
-        nchw_to_nhwc(
-            &x,
-            (&[2.0, 1.0], &[0.0, 10.0]),
-            View::dense(1, 2, 2, 2),
-            &mut y,
-            1,
-        );
+        nchw_to_nhwc(&x, affine, View::dense(1, 2, 2, 2), 0, &mut y, 1);
         assert_eq!(y, [2.0, 15.0, 4.0, 16.0, 6.0, 17.0, 8.0, 18.0]);
+        // The same inside a border of one pixel: 4 × 4 pixels, the middle 2 × 2 as above.
+        let mut y = vec![f32::NAN; 32];
+        nchw_to_nhwc(&x, affine, View::dense(1, 4, 4, 2), 1, &mut y, 2);
+        let mut want = [0.0; 32];
+        want[10..14].copy_from_slice(&[2.0, 15.0, 4.0, 16.0]);
+        want[18..22].copy_from_slice(&[6.0, 17.0, 8.0, 18.0]);
+        assert_eq!(y, want);
     }
 
     #[test]
@@ -422,11 +450,10 @@ mod tests {
         let mut w: Vec<f32> = (1..=9).map(|v| v as f32).collect();
         w.extend([-1.0; 9]);
         let conv = Conv::new(&[&conv2d(&w, (2, 1, 3, 3), &[-20.0, 0.0], 1)], Format::F32).unwrap();
-        let x = [1.0, 2.0, 3.0, 4.0];
-        let mut col = vec![0.0; conv.col_len(1, 2, 2, 1)];
+        let (x, input) = padded(&[1.0, 2.0, 3.0, 4.0], (1, 1, 2, 2), 1);
         let out = View::dense(1, 2, 2, 2);
         let mut y = vec![f32::NAN; out.len()];
-        conv.forward(&x, View::dense(1, 2, 2, 1), &mut col, &mut y, out, 1);
+        conv.forward_padded(&x, input, &mut y, out, 1);
         assert_eq!(y, [57.0, 0.0, 47.0, 0.0, 27.0, 0.0, 17.0, 0.0]);
     }
 
@@ -446,7 +473,7 @@ mod tests {
             ..View::dense(1, 1, 2, 4)
         }
         .columns(1, 2);
-        conv.forward(&x, View::dense(1, 1, 2, 2), &mut [], &mut y, out, 1);
+        conv.forward(&x, View::dense(1, 1, 2, 2), &mut y, out, 1);
         assert_eq!(y, [7.0, 6.0, 0.0, 7.0, 7.0, 2.0, 0.0, 7.0]);
     }
 }

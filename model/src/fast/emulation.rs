@@ -7,7 +7,7 @@
 //! call the emulator makes: it allocates nothing, takes no lock, detects nothing (the CPU
 //! feature cache holds the real CPU's answers), and reads only the memory it is given.
 
-use super::gemm::{Epilogue, Format, Isa, Job, Packed};
+use super::gemm::{Epilogue, Format, Isa, Job, Packed, Runs};
 use super::SendPtr;
 
 /// A packed matrix and where its panels lie, for the emulator to map.
@@ -53,12 +53,14 @@ pub unsafe extern "C" fn topomap_probe_memory(probe: *const Probe, out: *mut usi
 }
 
 /// `C = A·B` (or `relu(A·B + bias)` when `bias` is not null) on one thread with the kernel
-/// `isa`: 0 AVX-512, 1 AVX512_BF16, 2 AVX2, 3 portable.
+/// `isa`: 0 AVX-512, 1 AVX512_BF16, 2 AVX2, 3 portable. A row's `k` floats are consecutive
+/// when `run_len` is 0, else in runs of `run_len` floats, `run_stride` apart (as the stem reads
+/// its padded image).
 ///
 /// # Safety
-/// As the gemm's: `a` holds `rows` rows of `k` floats at stride `lda`, `c` rows of `n` at
-/// stride `ldc`, `bias` `n` floats; the CPU (real or emulated) has the kernel's features, and
-/// the kernel reads the probe's format.
+/// As the gemm's: `a` holds `rows` rows of `k` floats at stride `lda` (each laid out as the
+/// runs say), `c` rows of `n` at stride `ldc`, `bias` `n` floats; the CPU (real or emulated)
+/// has the kernel's features, and the kernel reads the probe's format (runs: f32 or bf16).
 #[no_mangle]
 pub unsafe extern "C" fn topomap_probe_run(
     isa: u32,
@@ -69,6 +71,8 @@ pub unsafe extern "C" fn topomap_probe_run(
     c: *mut f32,
     ldc: usize,
     bias: *const f32,
+    run_len: usize,
+    run_stride: usize,
 ) {
     // SAFETY: the caller's contract.
     let packed = unsafe { &(*probe).packed };
@@ -79,6 +83,13 @@ pub unsafe extern "C" fn topomap_probe_run(
     let job = Job {
         a: SendPtr(a.cast_mut()),
         lda,
+        runs: match run_len {
+            0 => Runs::PLAIN,
+            len => Runs {
+                len,
+                stride: run_stride,
+            },
+        },
         b: packed,
         c: SendPtr(c),
         ldc,

@@ -252,6 +252,29 @@ pub(crate) fn gemm(
     GemmStep::new(rows, a, lda, b, c, ldc, epilogue, threads).run_alone(threads);
 }
 
+/// [`gemm`] on the calling thread, each row of A laid out as `runs` says (its `b.k` floats span
+/// `runs.span(b.k)` from its start); rows may overlap. The panels must be f32 or bf16.
+#[allow(clippy::too_many_arguments)]
+pub(crate) fn gemm_runs(
+    rows: usize,
+    a: &[f32],
+    lda: usize,
+    runs: Runs,
+    b: &Packed,
+    c: &mut [f32],
+    ldc: usize,
+    epilogue: Epilogue,
+) {
+    assert_ne!(
+        b.format(),
+        Format::Bf16Pairs,
+        "gemm: runs of A on bf16 pairs"
+    );
+    let c = (SendPtr(c.as_mut_ptr()), c.len());
+    // SAFETY: C is borrowed mutably for the call, so it overlaps neither A nor B.
+    unsafe { GemmStep::from_raw(rows, (a, lda, runs), b, c, ldc, epilogue, 1) }.run_alone(1);
+}
+
 /// A [`gemm`] as the parts of a step: a grid of row bands × panel groups, a few parts per thread
 /// (one part on one thread, or for a product too small to share), the sizes of the bands (and of
 /// the groups) differing by at most one block.
@@ -284,8 +307,7 @@ impl<'a> GemmStep<'a> {
         unsafe {
             Self::from_raw(
                 rows,
-                a,
-                lda,
+                (a, lda, Runs::PLAIN),
                 b,
                 (SendPtr(c.as_mut_ptr()), c.len()),
                 ldc,
@@ -308,7 +330,17 @@ impl<'a> GemmStep<'a> {
         assert_eq!(c.view.c, b.n, "gemm: the columns of C");
         let (rows, ldc) = (c.view.pixels(), c.view.stride);
         // SAFETY: `ColumnsMut` holds the matrix's mutable borrow for 'a, these columns its own.
-        unsafe { Self::from_raw(rows, a, lda, b, c.raw(), ldc, epilogue, threads) }
+        unsafe {
+            Self::from_raw(
+                rows,
+                (a, lda, Runs::PLAIN),
+                b,
+                c.raw(),
+                ldc,
+                epilogue,
+                threads,
+            )
+        }
     }
 
     /// # Safety
@@ -318,8 +350,7 @@ impl<'a> GemmStep<'a> {
     #[allow(clippy::too_many_arguments)]
     unsafe fn from_raw(
         rows: usize,
-        a: &'a [f32],
-        lda: usize,
+        (a, lda, runs): (&'a [f32], usize, Runs),
         b: &'a Packed,
         (c, c_len): (SendPtr, usize),
         ldc: usize,
@@ -327,10 +358,14 @@ impl<'a> GemmStep<'a> {
         threads: usize,
     ) -> Self {
         if rows > 0 {
-            assert!(a.len() >= (rows - 1) * lda + b.k, "gemm: A too short");
+            assert!(
+                a.len() >= (rows - 1) * lda + runs.span(b.k),
+                "gemm: A too short"
+            );
             assert!(c_len >= (rows - 1) * ldc + b.n, "gemm: C too short");
         }
-        assert!(lda >= b.k && ldc >= b.n, "gemm: row strides");
+        assert!(runs != Runs::PLAIN || lda >= b.k, "gemm: row stride of A");
+        assert!(ldc >= b.n, "gemm: row stride of C");
         if let Epilogue::BiasRelu(bias) = epilogue {
             assert_eq!(bias.len(), b.n, "gemm: bias length");
         }
@@ -339,6 +374,7 @@ impl<'a> GemmStep<'a> {
         let job = Job {
             a: SendPtr(a.as_ptr().cast_mut()),
             lda,
+            runs,
             b,
             c,
             ldc,
@@ -402,11 +438,53 @@ fn grid(row_blocks: usize, panels: usize, rows: usize, n: usize, threads: usize)
         .unwrap_or((1, 1))
 }
 
+/// Where the `k` floats of a row of A lie, counted from the row's start: in runs of `len` floats,
+/// each `stride` floats after the one before. A plain row is one run ([`Runs::PLAIN`]); the 7 × 7
+/// stem reads its patches in place as seven runs, one per kernel row, of the zero-padded image
+/// (`Conv::forward_padded`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub(crate) struct Runs {
+    pub(crate) len: usize,
+    pub(crate) stride: usize,
+}
+
+impl Runs {
+    /// A row's `k` floats one after another.
+    pub(crate) const PLAIN: Self = Self {
+        len: usize::MAX,
+        stride: 0,
+    };
+
+    /// The floats from a row's start to the end of its `k`-th.
+    fn span(self, k: usize) -> usize {
+        match k {
+            0 => 0,
+            k => (k - 1) / self.len * self.stride + (k - 1) % self.len + 1,
+        }
+    }
+
+    /// Floats `first .. first + k` of a row as (offset from the row's start, length) pieces,
+    /// one for each run they touch, in order.
+    fn pieces(self, first: usize, k: usize) -> impl Iterator<Item = (usize, usize)> {
+        let (mut at, end) = (first, first + k);
+        std::iter::from_fn(move || {
+            (at < end).then(|| {
+                let (run, within) = (at / self.len, at % self.len);
+                let len = (self.len - within).min(end - at);
+                at += len;
+                (run * self.stride + within, len)
+            })
+        })
+    }
+}
+
 /// One product's operands.
 #[derive(Clone, Copy)]
 pub(crate) struct Job<'a> {
     pub(crate) a: SendPtr,
     pub(crate) lda: usize,
+    /// How a row's `b.k` floats lie from its start.
+    pub(crate) runs: Runs,
     pub(crate) b: &'a Packed,
     pub(crate) c: SendPtr,
     pub(crate) ldc: usize,
@@ -483,7 +561,11 @@ impl Isa {
 #[derive(Clone, Copy)]
 struct Tile<E> {
     k: usize,
+    /// The start of the tile's first row of A, whose floats `from .. from + k` (where `runs`
+    /// puts them) enter the product.
     a: *const f32,
+    from: usize,
+    runs: Runs,
     lda: usize,
     panel: *const E,
     c: *mut f32,
@@ -562,6 +644,8 @@ impl Job<'_> {
                         k,
                         // SAFETY: row r0 < rows.end is inside A by the contract.
                         a: unsafe { self.a.0.add(r0 * self.lda) }.cast_const(),
+                        from: 0,
+                        runs: self.runs,
                         lda: self.lda,
                         panel: packed[p * stored * NR..].as_ptr(),
                         // SAFETY: row r0, column p·NR < n are inside C by the contract.
@@ -632,12 +716,16 @@ impl Element for u32 {
 fn portable_tile<E: Element>(t: &Tile<E>) {
     for r in 0..t.rows {
         let mut acc = [0f32; NR];
-        for kk in 0..t.k {
-            // SAFETY: the tile's rows of A are readable (Tile's contract).
-            let x = E::activation(unsafe { *t.a.add(r * t.lda + kk) });
-            for (j, acc) in acc.iter_mut().enumerate() {
-                // SAFETY: the panel has t.k rows (Tile's contract).
-                *acc += x * unsafe { E::at(t.panel, kk, j) };
+        let mut kk = 0;
+        for (offset, len) in t.runs.pieces(t.from, t.k) {
+            for i in 0..len {
+                // SAFETY: the tile's rows of A are readable (Tile's contract).
+                let x = E::activation(unsafe { *t.a.add(r * t.lda + offset + i) });
+                for (j, acc) in acc.iter_mut().enumerate() {
+                    // SAFETY: the panel has t.k rows (Tile's contract).
+                    *acc += x * unsafe { E::at(t.panel, kk, j) };
+                }
+                kk += 1;
             }
         }
         for (j, &v) in acc.iter().enumerate().take(t.cols) {
@@ -748,6 +836,7 @@ mod tests {
                             let job = Job {
                                 a: SendPtr(a.as_ptr().cast_mut()),
                                 lda,
+                                runs: Runs::PLAIN,
                                 b: &packed,
                                 c: SendPtr(c[offset..].as_mut_ptr()),
                                 ldc,
@@ -776,6 +865,79 @@ mod tests {
                         }
                     }
                     assert!(c[..offset].iter().all(|&v| v == 99.0), "wrote before C");
+                }
+            }
+        }
+    }
+
+    /// Runs of 3 floats, 10 apart: floats 2 .. 9 of a row are 2 (run 0), 10 11 12 (run 1),
+    /// 20 21 22 (run 2), 30 (run 3); its first 7 floats (0 1 2, 10 11 12, 20) end at 21 from the
+    /// row's start.
+    #[test]
+    fn runs_cut_a_row_into_pieces_by_hand() {
+        let runs = Runs { len: 3, stride: 10 };
+        let pieces: Vec<_> = runs.pieces(2, 8).collect();
+        assert_eq!(pieces, [(2, 1), (10, 3), (20, 3), (30, 1)]);
+        assert_eq!(runs.span(7), 21);
+        assert_eq!(runs.span(0), 0);
+        assert_eq!(Runs::PLAIN.pieces(5, 4).collect::<Vec<_>>(), [(5, 4)]);
+        assert_eq!(Runs::PLAIN.span(9), 9);
+    }
+
+    /// Rows of A in runs, as the stem reads its padded image (runs of 21 floats, rows 6 floats
+    /// apart, so that they overlap), on every kernel this CPU has for f32 and bf16 panels: 7 runs
+    /// (the stem's k) and 14, whose k is more than one slab of the AVX2 kernel and cuts a run.
+    #[test]
+    fn runs_of_a_match_the_definition_on_every_kernel() {
+        for format in [Format::F32, Format::Bf16] {
+            for (rows, count, n) in [(13, 7, 70), (112, 7, 64), (9, 14, 33)] {
+                let (runs, lda) = (
+                    Runs {
+                        len: 21,
+                        stride: 700,
+                    },
+                    6,
+                );
+                let k = 21 * count;
+                let a: Vec<f32> = (0..(rows - 1) * lda + runs.span(k))
+                    .map(|i| val(i) + (i as f32 * 0.91).sin() / 64.0)
+                    .collect();
+                let dense: Vec<f32> = (0..rows)
+                    .flat_map(|r| {
+                        let row = &a[r * lda..];
+                        runs.pieces(0, k)
+                            .flat_map(move |(at, len)| &row[at..at + len])
+                    })
+                    .copied()
+                    .collect();
+                let b: Vec<f32> = (0..k * n).map(|i| val(i + 11)).collect();
+                let packed = Packed::new(&b, k, n, format);
+                let b = if format == Format::F32 {
+                    b
+                } else {
+                    rounded(&b)
+                };
+                let want = reference(rows, &dense, k, &b, k, n);
+                for isa in Isa::available(format) {
+                    let mut c = vec![f32::NAN; rows * n];
+                    let job = Job {
+                        a: SendPtr(a.as_ptr().cast_mut()),
+                        lda,
+                        runs,
+                        b: &packed,
+                        c: SendPtr(c.as_mut_ptr()),
+                        ldc: n,
+                        epilogue: Epilogue::None,
+                    };
+                    // SAFETY: A holds the rows' runs, C rows × n floats.
+                    unsafe { job.run(isa, 0..rows, 0..packed.panels()) };
+                    for (i, (&got, &w)) in c.iter().zip(&want).enumerate() {
+                        let tol = 1e-5 * (1.0 + w.abs());
+                        assert!(
+                            (f64::from(got) - w).abs() < tol,
+                            "{rows} rows, {count} runs, {format:?} {isa:?}, value {i}: {got} vs {w}"
+                        );
+                    }
                 }
             }
         }
@@ -850,6 +1012,7 @@ mod tests {
         let job = Job {
             a: SendPtr(a.as_ptr().cast_mut()),
             lda: 3,
+            runs: Runs::PLAIN,
             b: &b,
             c: SendPtr(std::ptr::null_mut()),
             ldc: 2,

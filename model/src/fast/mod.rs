@@ -16,9 +16,9 @@
 //!   5b), where an image has only four tiles, they run as direct gemms at every batch size, so
 //!   that an image's features are the same bits whatever batch it ran in (`Branch3x3`). conv3,
 //!   at 56 × 56, runs its three phases a block of tiles at a time, so that its transformed tiles
-//!   stay in L2 (`Winograd::fused_step`). The strided 7×7 conv1 gathers its patches (im2col:
-//!   one copy per kernel row in NHWC) a cache-sized block at a time and multiplies each block as
-//!   it is gathered.
+//!   stay in L2 (`Winograd::fused_step`). The strided 7×7 conv1 gathers no patches: its input
+//!   is laid out with its zero border, and each output row is a gemm whose rows of A are read in
+//!   place from the image (`Conv::forward_padded`).
 //! - The max-pools run across channels in SIMD lanes.
 //! - The layers down to inception 3b (the head) run one image at a time (their activations and
 //!   Winograd scratch for several images would spill from the caches); from 14 × 14 on, the
@@ -799,7 +799,9 @@ impl FastGoogLeNet {
         debug_assert_eq!(blocks.len(), INCEPTION.len());
         Ok(Self {
             precision,
-            conv1: single(&net.conv1)?,
+            // f32 in every precision: its 37 KB stay in the caches, and f32 panels let it read
+            // its patches in place (`Conv::forward_padded`).
+            conv1: Conv::new(&[net.conv1.folded()?], Format::F32)?,
             conv2: single(&net.conv2)?,
             conv3: Winograd::new(net.conv3.folded()?, format)?,
             inception: blocks
@@ -1042,17 +1044,26 @@ impl FastGoogLeNet {
         let Buffers { a, b, scratch } = buffers;
         let BranchScratch { col, products } = &mut scratch.branches[0];
         let (scale, shift) = &self.transform;
-        // 1 x 3 x 224 x 224 → 1 x 224 x 224 x 3, transform_input applied on the way
-        let v = View::dense(1, h, w, 3);
-        conv::nchw_to_nhwc(x, (scale, shift), v, grow(products, v.len()), threads);
+        // 1 x 3 x 224 x 224 → 1 x 230 x 230 x 3: transform_input applied on the way, and the
+        // zero border conv1 reads its patches from in place
+        let c1 = &self.conv1;
+        let v = View::dense(1, h + 2 * c1.padding, w + 2 * c1.padding, 3);
+        let padded = grow(products, v.len());
+        conv::nchw_to_nhwc(x, (scale, shift), v, c1.padding, padded, threads);
         clock.lap("input", "layout");
-        let v = self.conv(&self.conv1, products, v, col, a, threads);
+        let (oh, ow) = c1.out_size(h, w);
+        let out = View::dense(1, oh, ow, c1.c_out);
+        c1.forward_padded(padded, v, grow(a, out.len()), out, threads);
+        let v = out;
         clock.lap("conv1", "conv");
         // 1 x 112 x 112 x 64
         let v = self.max_pool(a, v, (3, 2, 0), b, threads)?;
         clock.lap("pool1", "pool");
         // 1 x 56 x 56 x 64
-        let v = self.conv(&self.conv2, b, v, col, a, threads);
+        let c2 = &self.conv2;
+        let out = View::dense(v.n, v.h, v.w, c2.c_out);
+        c2.forward(b, v, grow(a, out.len()), out, threads);
+        let v = out;
         clock.lap("conv2", "conv");
         // 1 x 56 x 56 x 64
         // conv3 runs block by block: at 56 × 56 its transformed input and products (7 MB an
@@ -1082,22 +1093,6 @@ impl FastGoogLeNet {
         let v = pool::max_pool_view(v, 3, 2, 0)?;
         std::mem::swap(a, b);
         Ok(v)
-    }
-
-    fn conv(
-        &self,
-        conv: &Conv,
-        src: &[f32],
-        input: View,
-        col: &mut Vec<f32>,
-        dst: &mut Vec<f32>,
-        threads: usize,
-    ) -> View {
-        let (oh, ow) = conv.out_size(input.h, input.w);
-        let out = View::dense(input.n, oh, ow, conv.c_out);
-        let col = grow(col, conv.col_len(input.n, input.h, input.w, threads));
-        conv.forward(src, input, col, grow(dst, out.len()), out, threads);
-        out
     }
 
     fn max_pool(

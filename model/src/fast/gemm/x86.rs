@@ -6,7 +6,7 @@
 use std::arch::x86_64::*;
 use std::ops::Range;
 
-use super::{Epilogue, Job, Tile, NR};
+use super::{Epilogue, Job, Runs, Tile, NR};
 
 /// `kernel::<R, …>(args)` for `rows`, one of the row counts listed (`ROWS_AVX512`,
 /// `ROWS_AVX2`): the kernels are compiled once per row count, so that their accumulators stay in
@@ -72,6 +72,11 @@ pub(super) unsafe fn run_avx512_bf16(
     rows: Range<usize>,
     panels: Range<usize>,
 ) {
+    assert_eq!(
+        job.runs,
+        Runs::PLAIN,
+        "the AVX512_BF16 kernel reads plain rows of A"
+    );
     let (k, n) = (job.b.k, job.b.n);
     let pairs = k.div_ceil(2);
     let group = (super::L2_BUDGET / (pairs * NR * 4).max(1)).max(1);
@@ -100,6 +105,8 @@ pub(super) unsafe fn run_avx512_bf16(
                     let t = Tile {
                         k: qc,
                         a: std::ptr::null(),
+                        from: 0,
+                        runs: Runs::PLAIN,
                         lda: KP_AVX512_BF16,
                         panel: packed[(p * pairs + q0) * NR..].as_ptr(),
                         // SAFETY: row r0, column p·NR < n are inside C by the contract.
@@ -251,9 +258,10 @@ pub(super) unsafe fn run_avx2<E: HalfRow>(
                     for r0 in (m0..m1).step_by(MR_AVX2) {
                         let t = Tile {
                             k: kc,
-                            // SAFETY: row r0 < rows.end, column k0 < k are inside A by the
-                            // contract.
-                            a: unsafe { job.a.0.add(r0 * job.lda + k0) }.cast_const(),
+                            // SAFETY: row r0 < rows.end is inside A by the contract.
+                            a: unsafe { job.a.0.add(r0 * job.lda) }.cast_const(),
+                            from: k0,
+                            runs: job.runs,
                             lda: job.lda,
                             panel: packed[(p * k + k0) * NR..].as_ptr(),
                             // SAFETY: row r0, column p·NR < n are inside C by the contract.
@@ -500,24 +508,52 @@ unsafe fn tile_avx512<const R: usize>(t: &Tile<f32>) {
     // and its rows × cols of C are valid (Tile's contract); stores are masked to cols.
     unsafe {
         let mut acc = [[_mm512_setzero_ps(); 2]; R];
-        let (mut a, mut b) = (t.a, t.panel);
-        let mut k = t.k;
+        // Plain rows, all but the stem's, take the path they took before runs existed.
+        if t.runs == Runs::PLAIN {
+            steps_avx512(&mut acc, t.a.add(t.from), t.lda, t.k, t.panel);
+        } else {
+            let mut b = t.panel;
+            for (offset, k) in t.runs.pieces(t.from, t.k) {
+                steps_avx512(&mut acc, t.a.add(offset), t.lda, k, b);
+                b = b.add(k * NR);
+            }
+        }
+        store_avx512(t, &acc);
+    }
+}
+
+/// Adds `k` steps of k to the sums of `R ≤ 12` rows × 32 columns: row `r` of A at `a + r·lda`,
+/// the panel's rows from `b`. A tile of plain rows makes one call for its whole k, a tile of rows
+/// in runs one call per run.
+///
+/// # Safety
+/// The CPU has AVX-512F; the R rows × k floats of A and k rows of the 64-byte aligned panel
+/// are readable.
+#[inline(always)]
+unsafe fn steps_avx512<const R: usize>(
+    acc: &mut [[__m512; 2]; R],
+    mut a: *const f32,
+    lda: usize,
+    mut k: usize,
+    mut b: *const f32,
+) {
+    // SAFETY: the caller's contract.
+    unsafe {
         if let (Ok(full), 4..) = (<&mut [_; 12]>::try_from(&mut acc[..]), k) {
-            steps_12x32(k / 4, a, t.lda, b, full);
+            steps_12x32(k / 4, a, lda, b, full);
             (a, b, k) = (a.add(k / 4 * 4), b.add(k / 4 * 4 * NR), k % 4);
         }
         for _ in 0..k {
             let b0 = _mm512_load_ps(b);
             let b1 = _mm512_load_ps(b.add(16));
             for (r, acc) in acc.iter_mut().enumerate() {
-                let x = _mm512_set1_ps(*a.add(r * t.lda));
+                let x = _mm512_set1_ps(*a.add(r * lda));
                 acc[0] = _mm512_fmadd_ps(x, b0, acc[0]);
                 acc[1] = _mm512_fmadd_ps(x, b1, acc[1]);
             }
             a = a.add(1);
             b = b.add(NR);
         }
-        store_avx512(t, &acc);
     }
 }
 
@@ -582,19 +618,22 @@ unsafe fn tile_avx512_widen<const R: usize>(t: &Tile<u16>) {
     // SAFETY (whole body): as tile_avx512, on a panel of k rows of 32 bf16.
     unsafe {
         let mut acc = [[_mm512_setzero_ps(); 2]; R];
-        let (mut a, mut b) = (t.a, t.panel);
+        let mut b = t.panel;
         let zero = _mm512_setzero_si512();
-        for _ in 0..t.k {
-            let bits = _mm512_load_si512(b.cast());
-            let b0 = _mm512_castsi512_ps(_mm512_unpacklo_epi16(zero, bits));
-            let b1 = _mm512_castsi512_ps(_mm512_unpackhi_epi16(zero, bits));
-            for (r, acc) in acc.iter_mut().enumerate() {
-                let x = _mm512_set1_ps(*a.add(r * t.lda));
-                acc[0] = _mm512_fmadd_ps(x, b0, acc[0]);
-                acc[1] = _mm512_fmadd_ps(x, b1, acc[1]);
+        for (offset, k) in t.runs.pieces(t.from, t.k) {
+            let mut a = t.a.add(offset);
+            for _ in 0..k {
+                let bits = _mm512_load_si512(b.cast());
+                let b0 = _mm512_castsi512_ps(_mm512_unpacklo_epi16(zero, bits));
+                let b1 = _mm512_castsi512_ps(_mm512_unpackhi_epi16(zero, bits));
+                for (r, acc) in acc.iter_mut().enumerate() {
+                    let x = _mm512_set1_ps(*a.add(r * t.lda));
+                    acc[0] = _mm512_fmadd_ps(x, b0, acc[0]);
+                    acc[1] = _mm512_fmadd_ps(x, b1, acc[1]);
+                }
+                a = a.add(1);
+                b = b.add(NR);
             }
-            a = a.add(1);
-            b = b.add(NR);
         }
         // [0–7 | 16–23], [8–15 | 24–31] → [0–7 | 8–15], [16–23 | 24–31], by 256-bit halves
         let acc = acc.map(|[lo, hi]| {
@@ -641,16 +680,19 @@ unsafe fn tile_avx2<const R: usize, E: HalfRow>(t: &Tile<E>, from: usize, accumu
                 }
             }
         }
-        let (mut a, mut b) = (t.a, t.panel.add(from));
-        for _ in 0..t.k {
-            let [b0, b1] = E::load(b);
-            for (r, acc) in acc.iter_mut().enumerate() {
-                let x = _mm256_set1_ps(*a.add(r * t.lda));
-                acc[0] = _mm256_fmadd_ps(x, b0, acc[0]);
-                acc[1] = _mm256_fmadd_ps(x, b1, acc[1]);
+        let mut b = t.panel.add(from);
+        for (offset, k) in t.runs.pieces(t.from, t.k) {
+            let mut a = t.a.add(offset);
+            for _ in 0..k {
+                let [b0, b1] = E::load(b);
+                for (r, acc) in acc.iter_mut().enumerate() {
+                    let x = _mm256_set1_ps(*a.add(r * t.lda));
+                    acc[0] = _mm256_fmadd_ps(x, b0, acc[0]);
+                    acc[1] = _mm256_fmadd_ps(x, b1, acc[1]);
+                }
+                a = a.add(1);
+                b = b.add(NR);
             }
-            a = a.add(1);
-            b = b.add(NR);
         }
         let zero = _mm256_setzero_ps();
         for v in 0..2 {
