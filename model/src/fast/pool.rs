@@ -56,6 +56,9 @@ pub(crate) fn max_pool_step<'a>(
     )
 }
 
+/// Channels [`max_pool_band`] keeps the max of in registers at a time: four AVX-512 registers.
+const BLOCK: usize = 64;
+
 simd_dispatch! {
     /// The output pixels `first ..` of [`max_pool`] that `chunk` holds.
     fn max_pool_band(
@@ -78,12 +81,30 @@ simd_dispatch! {
             let p = first + i;
             let (b, oy, ox) = (p / (oh * ow), p / ow % oh, p % ow);
             let (ys, xs) = (window(oy, input.h), window(ox, input.w));
-            let at = input.at(b, ys.start, xs.start);
-            out.copy_from_slice(&src[at..at + c]);
+            // 64 channels at a time, their max kept in registers over the window, then the rest
+            // in place.
+            let mut blocks = out.chunks_exact_mut(BLOCK);
+            for (j, out) in blocks.by_ref().enumerate() {
+                let mut max = [f32::NEG_INFINITY; BLOCK];
+                for y in ys.clone() {
+                    for x in xs.clone() {
+                        let at = input.at(b, y, x) + j * BLOCK;
+                        let v: &[f32; BLOCK] = src[at..at + BLOCK].try_into().expect("a block");
+                        for (m, v) in max.iter_mut().zip(v) {
+                            *m = m.max(*v);
+                        }
+                    }
+                }
+                out.copy_from_slice(&max);
+            }
+            let rest = blocks.into_remainder();
+            let (done, left) = (c - rest.len(), rest.len());
+            let at = input.at(b, ys.start, xs.start) + done;
+            rest.copy_from_slice(&src[at..at + left]);
             for y in ys {
                 for x in xs.clone() {
-                    let at = input.at(b, y, x);
-                    for (o, v) in out.iter_mut().zip(&src[at..at + c]) {
+                    let at = input.at(b, y, x) + done;
+                    for (o, v) in rest.iter_mut().zip(&src[at..at + left]) {
                         *o = o.max(*v);
                     }
                 }
