@@ -280,19 +280,22 @@ pub(super) unsafe fn run_avx2<E: HalfRow>(
     }
 }
 
-/// `steps` groups of four steps of k of a full 12-row tile, written out as assembly: every
-/// way of writing this loop in Rust that the compiler's generic x86-64 scheduling sees lets
-/// it hoist the next steps' 36 broadcasts above the FMAs and spill them, which halves the
-/// speed; one step at a time in Rust runs 10–15 % slower than this.
+/// `k` steps of k of a full 12-row tile, written out as assembly: groups of four, then the rest
+/// one at a time, so that the accumulators stay in registers from the first step to the last
+/// (a tile of rows in runs makes one call per run: the stem's seven of 21 steps). Every way of
+/// writing this loop in Rust that the compiler's generic x86-64 scheduling sees lets it hoist
+/// the next steps' 36 broadcasts above the FMAs and spill them, which halves the speed; one
+/// step at a time in Rust runs 10–15 % slower than this, and a Rust loop after the assembly
+/// made the compiler keep the accumulators on the stack in between.
 ///
 /// Row `r` of A is read at `a + r·lda + i`, B's panel at `b + i·NR` for step `i`.
 ///
 /// # Safety
-/// The CPU has AVX-512F; the 12 rows × `4·steps` floats of A and `4·steps` rows of the
-/// 64-byte aligned panel are readable; `steps ≥ 1`.
+/// The CPU has AVX-512F; the 12 rows × `k` floats of A and `k` rows of the 64-byte aligned
+/// panel are readable.
 #[target_feature(enable = "avx512f")]
 unsafe fn steps_12x32(
-    steps: usize,
+    k: usize,
     a: *const f32,
     lda: usize,
     b: *const f32,
@@ -302,6 +305,8 @@ unsafe fn steps_12x32(
     // writes only its register operands.
     unsafe {
         std::arch::asm!(
+            "test {n}, {n}",
+            "jz 3f",
             "2:",
             "vmovaps {b0}, [{b} + 128*0]",
             "vmovaps {b1}, [{b} + 128*0 + 64]",
@@ -462,7 +467,58 @@ unsafe fn steps_12x32(
             "add {b}, 512",
             "dec {n}",
             "jnz 2b",
-            n = inout(reg) steps => _,
+            "3:",
+            "test {m}, {m}",
+            "jz 5f",
+            "4:",
+            "vmovaps {b0}, [{b} + 128*0]",
+            "vmovaps {b1}, [{b} + 128*0 + 64]",
+            "vbroadcastss {x}, dword ptr [{a0} + 4*0]",
+            "vfmadd231ps {c0}, {x}, {b0}",
+            "vfmadd231ps {c1}, {x}, {b1}",
+            "vbroadcastss {x}, dword ptr [{a0} + {l} + 4*0]",
+            "vfmadd231ps {c2}, {x}, {b0}",
+            "vfmadd231ps {c3}, {x}, {b1}",
+            "vbroadcastss {x}, dword ptr [{a0} + {l}*2 + 4*0]",
+            "vfmadd231ps {c4}, {x}, {b0}",
+            "vfmadd231ps {c5}, {x}, {b1}",
+            "vbroadcastss {x}, dword ptr [{a3} + 4*0]",
+            "vfmadd231ps {c6}, {x}, {b0}",
+            "vfmadd231ps {c7}, {x}, {b1}",
+            "vbroadcastss {x}, dword ptr [{a3} + {l} + 4*0]",
+            "vfmadd231ps {c8}, {x}, {b0}",
+            "vfmadd231ps {c9}, {x}, {b1}",
+            "vbroadcastss {x}, dword ptr [{a3} + {l}*2 + 4*0]",
+            "vfmadd231ps {c10}, {x}, {b0}",
+            "vfmadd231ps {c11}, {x}, {b1}",
+            "vbroadcastss {x}, dword ptr [{a6} + 4*0]",
+            "vfmadd231ps {c12}, {x}, {b0}",
+            "vfmadd231ps {c13}, {x}, {b1}",
+            "vbroadcastss {x}, dword ptr [{a6} + {l} + 4*0]",
+            "vfmadd231ps {c14}, {x}, {b0}",
+            "vfmadd231ps {c15}, {x}, {b1}",
+            "vbroadcastss {x}, dword ptr [{a6} + {l}*2 + 4*0]",
+            "vfmadd231ps {c16}, {x}, {b0}",
+            "vfmadd231ps {c17}, {x}, {b1}",
+            "vbroadcastss {x}, dword ptr [{a9} + 4*0]",
+            "vfmadd231ps {c18}, {x}, {b0}",
+            "vfmadd231ps {c19}, {x}, {b1}",
+            "vbroadcastss {x}, dword ptr [{a9} + {l} + 4*0]",
+            "vfmadd231ps {c20}, {x}, {b0}",
+            "vfmadd231ps {c21}, {x}, {b1}",
+            "vbroadcastss {x}, dword ptr [{a9} + {l}*2 + 4*0]",
+            "vfmadd231ps {c22}, {x}, {b0}",
+            "vfmadd231ps {c23}, {x}, {b1}",
+            "add {a0}, 4",
+            "add {a3}, 4",
+            "add {a6}, 4",
+            "add {a9}, 4",
+            "add {b}, 128",
+            "dec {m}",
+            "jnz 4b",
+            "5:",
+            n = inout(reg) k / 4 => _,
+            m = inout(reg) k % 4 => _,
             a0 = inout(reg) a => _,
             a3 = inout(reg) a.add(3 * lda) => _,
             a6 = inout(reg) a.add(6 * lda) => _,
@@ -534,14 +590,13 @@ unsafe fn steps_avx512<const R: usize>(
     acc: &mut [[__m512; 2]; R],
     mut a: *const f32,
     lda: usize,
-    mut k: usize,
+    k: usize,
     mut b: *const f32,
 ) {
     // SAFETY: the caller's contract.
     unsafe {
-        if let (Ok(full), 4..) = (<&mut [_; 12]>::try_from(&mut acc[..]), k) {
-            steps_12x32(k / 4, a, lda, b, full);
-            (a, b, k) = (a.add(k / 4 * 4), b.add(k / 4 * 4 * NR), k % 4);
+        if let Ok(full) = <&mut [_; 12]>::try_from(&mut acc[..]) {
+            return steps_12x32(k, a, lda, b, full);
         }
         for _ in 0..k {
             let b0 = _mm512_load_ps(b);
