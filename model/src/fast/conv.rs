@@ -130,10 +130,8 @@ impl Conv {
             "dense conv input"
         );
         let (h, w) = (padded.h - 2 * self.padding, padded.w - 2 * self.padding);
-        assert_eq!(
-            (output.n, output.h, output.w),
-            (padded.n, self.out_size(h, w).0, self.out_size(h, w).1)
-        );
+        let (oh, ow) = self.out_size(h, w);
+        assert_eq!((output.n, output.h, output.w), (padded.n, oh, ow));
         assert_eq!(
             (output.c, output.stride),
             (self.c_out, self.c_out),
