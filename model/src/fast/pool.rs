@@ -77,9 +77,9 @@ simd_dispatch! {
             let end = (o * stride + kernel - padding).min(len);
             start..end
         };
-        for (i, out) in chunk.chunks_exact_mut(c).enumerate() {
-            let p = first + i;
-            let (b, oy, ox) = (p / (oh * ow), p / ow % oh, p % ow);
+        // The first pixel's place by division, the others' by counting on from it.
+        let (mut b, mut oy, mut ox) = (first / (oh * ow), first / ow % oh, first % ow);
+        for out in chunk.chunks_exact_mut(c) {
             let (ys, xs) = (window(oy, input.h), window(ox, input.w));
             // 64 channels at a time, their max kept in registers over the window, then the rest
             // in place.
@@ -90,8 +90,8 @@ simd_dispatch! {
                     for x in xs.clone() {
                         let at = input.at(b, y, x) + j * BLOCK;
                         let v: &[f32; BLOCK] = src[at..at + BLOCK].try_into().expect("a block");
-                        for (m, v) in max.iter_mut().zip(v) {
-                            *m = m.max(*v);
+                        for (m, &v) in max.iter_mut().zip(v) {
+                            *m = max_of(*m, v);
                         }
                     }
                 }
@@ -104,12 +104,31 @@ simd_dispatch! {
             for y in ys {
                 for x in xs.clone() {
                     let at = input.at(b, y, x) + done;
-                    for (o, v) in rest.iter_mut().zip(&src[at..at + left]) {
-                        *o = o.max(*v);
+                    for (o, &v) in rest.iter_mut().zip(&src[at..at + left]) {
+                        *o = max_of(*o, v);
                     }
                 }
             }
+            ox += 1;
+            if ox == ow {
+                (ox, oy) = (0, oy + 1);
+                if oy == oh {
+                    (oy, b) = (0, b + 1);
+                }
+            }
         }
+    }
+}
+
+/// The larger of `m` and `v`, as one `maxps`: `f32::max` also picks the number out of a NaN
+/// pair, which costs two more instructions a vector. No NaN reaches a pool: every one follows a
+/// ReLU, which maps NaN to 0.
+#[inline(always)]
+fn max_of(m: f32, v: f32) -> f32 {
+    if m > v {
+        m
+    } else {
+        v
     }
 }
 
