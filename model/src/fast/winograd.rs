@@ -415,15 +415,10 @@ simd_dispatch! {
         let mut start = 0;
         while start < c {
             let len = LANES.min(c - start);
-            // Bᵀ d, column by column (the arrays are built whole: no zeroing pass).
-            let mut columns = [[[0f32; LANES]; T]; T];
-            for (col, column) in columns.iter_mut().enumerate() {
-                let mut d = [[0f32; LANES]; T];
-                for (r, d) in d.iter_mut().enumerate() {
-                    *d = lanes(pixels[r][col], start, len);
-                }
-                *column = b_t(&d);
-            }
+            // Bᵀ d, column by column (built whole: a zeroed array to fill was a call to memset).
+            let columns: [[[f32; LANES]; T]; T] = std::array::from_fn(|col| {
+                b_t(&std::array::from_fn(|r| lanes(pixels[r][col], start, len)))
+            });
             // (Bᵀ d) B: combine the columns of each row.
             for r in 0..T {
                 let mut row = [[0f32; LANES]; T];
@@ -453,15 +448,10 @@ simd_dispatch! {
         let mut start = 0;
         while start < c {
             let len = LANES.min(c - start);
-            // Aᵀ M, column by column.
-            let mut columns = [[[0f32; LANES]; M]; T];
-            for (col, column) in columns.iter_mut().enumerate() {
-                let mut m = [[0f32; LANES]; T];
-                for (r, m) in m.iter_mut().enumerate() {
-                    *m = lanes(planes[r * T + col], start, len);
-                }
-                *column = a_t(&m);
-            }
+            // Aᵀ M, column by column (built whole, as in `input_transform`).
+            let columns: [[[f32; LANES]; M]; T] = std::array::from_fn(|col| {
+                a_t(&std::array::from_fn(|r| lanes(planes[r * T + col], start, len)))
+            });
             let b = lanes(bias, start, len);
             // (Aᵀ M) A, + bias, ReLU.
             for dy in 0..M {
