@@ -491,21 +491,27 @@ fn masks_avx512<E>(t: &Tile<E>) -> [__mmask16; 2] {
 /// The CPU has AVX-512F; the tile's rows × cols of C (and its bias) are valid.
 #[inline(always)]
 unsafe fn store_avx512<const R: usize, E>(t: &Tile<E>, acc: &[[__m512; 2]; R]) {
-    // SAFETY: the caller's contract; loads and stores are masked to the columns.
+    // SAFETY: the caller's contract; loads and stores are masked to the columns (a zero mask
+    // touches no memory).
     unsafe {
         let zero = _mm512_setzero_ps();
-        for (v, mask) in masks_avx512(t).into_iter().enumerate() {
-            if mask == 0 {
-                continue;
+        let [m0, m1] = masks_avx512(t);
+        let bias = t.bias.map(|p| {
+            [
+                _mm512_maskz_loadu_ps(m0, p),
+                _mm512_maskz_loadu_ps(m1, p.add(16)),
+            ]
+        });
+        // Both halves of a row in one iteration: a loop over the halves indexed the sums by a
+        // variable, which kept them in memory (zeroed by a call to memset before every tile).
+        for (r, &[mut lo, mut hi]) in acc.iter().enumerate() {
+            if let Some([b0, b1]) = bias {
+                lo = _mm512_max_ps(_mm512_add_ps(lo, b0), zero);
+                hi = _mm512_max_ps(_mm512_add_ps(hi, b1), zero);
             }
-            let bias = t.bias.map(|p| _mm512_maskz_loadu_ps(mask, p.add(16 * v)));
-            for (r, acc) in acc.iter().enumerate() {
-                let mut x = acc[v];
-                if let Some(bias) = bias {
-                    x = _mm512_max_ps(_mm512_add_ps(x, bias), zero);
-                }
-                _mm512_mask_storeu_ps(t.c.add(r * t.ldc + 16 * v), mask, x);
-            }
+            let c = t.c.add(r * t.ldc);
+            _mm512_mask_storeu_ps(c, m0, lo);
+            _mm512_mask_storeu_ps(c.add(16), m1, hi);
         }
     }
 }
