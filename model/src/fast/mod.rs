@@ -13,8 +13,9 @@
 //!   is no concatenation copy, and the next layer reads columns `reduce2 + reduce3 ..` in place.
 //! - The 3×3 convs (two thirds of the network's FLOPs) run as Winograd F(4×4, 3×3): 36 gemms
 //!   on transformed tiles, 4× fewer multiplications ([`winograd`]); at 7 × 7 (inception 5a,
-//!   5b), where an image has only four tiles, they run as direct gemms at every batch size, so
-//!   that an image's features are the same bits whatever batch it ran in (`Branch3x3`). conv3,
+//!   5b), where an image has only four tiles, and for the narrow branch3 at 14 × 14, they run as
+//!   direct gemms at every batch size, so that an image's features are the same bits whatever
+//!   batch it ran in (`Branch3x3`). conv3,
 //!   at 56 × 56, runs its three phases a block of tiles at a time, so that its transformed tiles
 //!   stay in L2 (`Winograd::fused_step`). The strided 7×7 conv1 gathers no patches: its input
 //!   is laid out with its zero border, and each output row is a gemm whose rows of A are read in
@@ -399,11 +400,12 @@ struct Block {
 }
 
 impl Block {
-    /// `at_7x7`: whether the block runs on 7 × 7 activations (inception 5a and 5b).
+    /// `side`: the height and width of the block's activations at 224 × 224 input (28, 14 or 7),
+    /// which decides how its 3×3 convs run ([`Branch3x3`]).
     fn new(
         name: &'static str,
         block: &crate::googlenet::Inception,
-        at_7x7: bool,
+        side: usize,
         format: Format,
     ) -> candle_core::Result<Self> {
         let conv = |c: &BasicConv2d| c.folded().cloned();
@@ -415,8 +417,8 @@ impl Block {
                 &[&conv(b2_0)?, &conv(b3_0)?, &conv(&block.branch1)?],
                 format,
             )?,
-            branch2: Branch3x3::new(&conv(b2_1)?, at_7x7, format)?,
-            branch3: Branch3x3::new(&conv(b3_1)?, at_7x7, format)?,
+            branch2: Branch3x3::new(&conv(b2_1)?, side <= 7, format)?,
+            branch3: Branch3x3::new(&conv(b3_1)?, side <= 14, format)?,
             branch4: Conv::new(&[&conv(&block.branch4)?], format)?,
         })
     }
@@ -590,6 +592,16 @@ impl Block {
     }
 }
 
+/// The side of the activations inception block `name` runs on at 224 × 224 input: 28 for
+/// 3a–3b, 14 for 4a–4e, 7 for 5a–5b.
+fn block_side(name: &str) -> usize {
+    match name.as_bytes()["inception".len()] {
+        b'3' => 28,
+        b'4' => 14,
+        _ => 7,
+    }
+}
+
 /// The views of an inception block's works (see [`Block::layout`]).
 struct Layout {
     /// The block's output matrix.
@@ -609,18 +621,22 @@ struct Layout {
     output: View,
 }
 
-/// The 3×3 conv of inception branch 2 or 3: Winograd F(4×4, 3×3), or, at 7 × 7 (inception 5a and
-/// 5b), a direct im2col gemm whatever the batch. At 7 × 7 an image has only 4 Winograd tiles, so at
-/// batch 1 or 2 each of the 36 products streams its share of weights four times the direct conv's
-/// for a handful of rows, and the direct gemm, with 49 rows an image, is faster (+3 % a pass at
-/// batch 1 on one thread); at larger batches Winograd would save ~2 % of a pass, but the two round
+/// The 3×3 conv of inception branch 2 or 3: Winograd F(4×4, 3×3), or a direct im2col gemm
+/// whatever the batch — for both branches at 7 × 7 (inception 5a and 5b), and for branch3 at
+/// 14 × 14 too (4a–4e). At 7 × 7 an image has only 4 Winograd tiles, so at batch 1 or 2 each of
+/// the 36 products streams its share of weights four times the direct conv's for a handful of
+/// rows, and the direct gemm, with 49 rows an image, is faster (+3 % a pass at batch 1 on one
+/// thread). Branch3 reads only 16–48 channels, so at 14 × 14 its 36 products of 16 tiles are too
+/// small to pay for the transforms: there the direct conv took 0.69–0.85× the time on one thread
+/// (an Intel Skylake-SP), while at 28 × 28, and for branch2's 96–160 channels at 14 × 14,
+/// Winograd stays ahead. At larger batches Winograd would save a little more, but the two round
 /// differently, and one algorithm for every batch keeps an image's features independent, bit for
 /// bit, of the batch and the thread count it ran with (so a map built image by image equals one
 /// built from batched extraction).
 #[derive(Debug, Clone)]
 enum Branch3x3 {
     Winograd(Winograd),
-    /// Packed for the direct gemm: the blocks that run at 7 × 7.
+    /// Packed for the direct gemm: both branches at 7 × 7, branch3 at 14 × 14.
     Direct(Conv),
 }
 
@@ -793,7 +809,7 @@ impl FastGoogLeNet {
             .enumerate()
             .map(|(i, block)| {
                 let name = INCEPTION[i].0;
-                Block::new(name, block, name.starts_with("inception5"), format)
+                Block::new(name, block, block_side(name), format)
             })
             .collect::<candle_core::Result<Vec<_>>>()?;
         debug_assert_eq!(blocks.len(), INCEPTION.len());
@@ -1187,8 +1203,8 @@ mod tests {
         );
     }
 
-    /// At 7 × 7 a branch's 3×3 conv runs directly, for any number of images, and agrees with the
-    /// Winograd conv it replaces; both read and write columns of one matrix.
+    /// A branch's direct 3×3 conv (at 7 × 7, and branch3's at 14 × 14) gives the same bits for any
+    /// number of images, and agrees with the Winograd conv; both read and write columns of one matrix.
     #[test]
     fn branch_3x3_direct_and_winograd_agree_on_column_views() {
         let (c_in, c_out) = (5, 6);
