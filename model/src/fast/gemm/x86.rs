@@ -51,7 +51,7 @@ pub(super) unsafe fn run_avx512(
     // SAFETY: forwarded; the CPU has AVX-512F.
     unsafe {
         job.blocks(packed, rows, panels, MR_AVX512, |t| {
-            by_rows!(t.rows, ROWS_AVX512, tile_avx512::<_>(&t))
+            by_rows!(t.rows, ROWS_AVX512, tile_avx512::<_, f32>(&t))
         })
     }
 }
@@ -281,13 +281,39 @@ pub(super) unsafe fn run_avx2<E: HalfRow>(
 }
 
 /// The assembly of step `$i` of a 12-row tile's group of steps in [`steps_12x32`]: two loads of
-/// the panel's row `$i`, then for each row of A a broadcast of its element `$i` and two FMAs.
+/// the panel's row `$i`, then [`fmas_12x32`].
 #[rustfmt::skip] // an instruction a line
 macro_rules! step_12x32 {
     ($i:literal) => {
         concat!(
             "vmovaps {b0}, [{b} + 128*", $i, "]\n",
             "vmovaps {b1}, [{b} + 128*", $i, " + 64]\n",
+            fmas_12x32!($i),
+        )
+    };
+}
+
+/// Step `$i` of [`steps_12x32_bf16`]: one load of the panel's row `$i` (32 bf16), widened to two
+/// vectors of f32 by placing each value above 16 zero bits (in [`super::bf16_slot`]'s order),
+/// then [`fmas_12x32`].
+#[rustfmt::skip] // an instruction a line
+macro_rules! step_12x32_bf16 {
+    ($i:literal) => {
+        concat!(
+            "vmovdqa64 {b1}, [{b} + 64*", $i, "]\n",
+            "vpunpcklwd {b0}, {z}, {b1}\n",
+            "vpunpckhwd {b1}, {z}, {b1}\n",
+            fmas_12x32!($i),
+        )
+    };
+}
+
+/// The FMAs of step `$i` of a 12-row tile, once the panel's row is in `b0` and `b1`: for each row
+/// of A, a broadcast of its element `$i` and two FMAs.
+#[rustfmt::skip] // an instruction a line
+macro_rules! fmas_12x32 {
+    ($i:literal) => {
+        concat!(
             "vbroadcastss {x}, dword ptr [{a0} + 4*", $i, "]\n",
             "vfmadd231ps {c0}, {x}, {b0}\n",
             "vfmadd231ps {c1}, {x}, {b1}\n",
@@ -328,6 +354,82 @@ macro_rules! step_12x32 {
     };
 }
 
+/// The assembly of [`steps_12x32`] and [`steps_12x32_bf16`]: `$step!(i)` writes step `i`, a
+/// panel row is `$row` bytes and four of them `$group`; `$extra` are further operands.
+macro_rules! steps_12x32_asm {
+    (
+        $step:ident, $row:literal, $group:literal,
+        $k:expr, $a:expr, $lda:expr, $b:expr, $acc:expr; $($extra:tt)*
+    ) => {
+        std::arch::asm!(
+            "test {n}, {n}",
+            "jz 3f",
+            "2:",
+            $step!(0),
+            $step!(1),
+            $step!(2),
+            $step!(3),
+            "add {a0}, 16",
+            "add {a3}, 16",
+            "add {a6}, 16",
+            "add {a9}, 16",
+            concat!("add {b}, ", $group),
+            "dec {n}",
+            "jnz 2b",
+            "3:",
+            "test {m}, {m}",
+            "jz 5f",
+            "4:",
+            $step!(0),
+            "add {a0}, 4",
+            "add {a3}, 4",
+            "add {a6}, 4",
+            "add {a9}, 4",
+            concat!("add {b}, ", $row),
+            "dec {m}",
+            "jnz 4b",
+            "5:",
+            n = inout(reg) $k / 4 => _,
+            m = inout(reg) $k % 4 => _,
+            a0 = inout(reg) $a => _,
+            a3 = inout(reg) $a.add(3 * $lda) => _,
+            a6 = inout(reg) $a.add(6 * $lda) => _,
+            a9 = inout(reg) $a.add(9 * $lda) => _,
+            l = in(reg) $lda * 4,
+            b = inout(reg) $b => _,
+            b0 = out(zmm_reg) _,
+            b1 = out(zmm_reg) _,
+            x = out(zmm_reg) _,
+            c0 = inout(zmm_reg) $acc[0][0],
+            c1 = inout(zmm_reg) $acc[0][1],
+            c2 = inout(zmm_reg) $acc[1][0],
+            c3 = inout(zmm_reg) $acc[1][1],
+            c4 = inout(zmm_reg) $acc[2][0],
+            c5 = inout(zmm_reg) $acc[2][1],
+            c6 = inout(zmm_reg) $acc[3][0],
+            c7 = inout(zmm_reg) $acc[3][1],
+            c8 = inout(zmm_reg) $acc[4][0],
+            c9 = inout(zmm_reg) $acc[4][1],
+            c10 = inout(zmm_reg) $acc[5][0],
+            c11 = inout(zmm_reg) $acc[5][1],
+            c12 = inout(zmm_reg) $acc[6][0],
+            c13 = inout(zmm_reg) $acc[6][1],
+            c14 = inout(zmm_reg) $acc[7][0],
+            c15 = inout(zmm_reg) $acc[7][1],
+            c16 = inout(zmm_reg) $acc[8][0],
+            c17 = inout(zmm_reg) $acc[8][1],
+            c18 = inout(zmm_reg) $acc[9][0],
+            c19 = inout(zmm_reg) $acc[9][1],
+            c20 = inout(zmm_reg) $acc[10][0],
+            c21 = inout(zmm_reg) $acc[10][1],
+            c22 = inout(zmm_reg) $acc[11][0],
+            c23 = inout(zmm_reg) $acc[11][1],
+            $($extra)*
+            options(nostack),
+        )
+    };
+}
+
 /// `k` steps of k of a full 12-row tile, written out as assembly: groups of four, then the rest
 /// one at a time, so that the accumulators stay in registers from the first step to the last
 /// (a tile of rows in runs makes one call per run: the stem's seven of 21 steps). Every way of
@@ -351,78 +453,135 @@ unsafe fn steps_12x32(
 ) {
     // SAFETY: the caller's contract; the assembly reads only the memory it names and
     // writes only its register operands.
+    unsafe { steps_12x32_asm!(step_12x32, "128", "512", k, a, lda, b, acc;) }
+}
+
+/// [`steps_12x32`] on a panel of bf16 ([`super::Format::Bf16`]), each row widened to f32 as it
+/// is loaded; the sums' columns are in [`super::bf16_slot`]'s order.
+///
+/// # Safety
+/// The CPU has AVX-512F and BW; the 12 rows × `k` floats of A and `k` rows of the 64-byte
+/// aligned panel are readable.
+#[target_feature(enable = "avx512f,avx512bw")]
+unsafe fn steps_12x32_bf16(
+    k: usize,
+    a: *const f32,
+    lda: usize,
+    b: *const u16,
+    acc: &mut [[__m512; 2]; 12],
+) {
+    // SAFETY: as steps_12x32.
     unsafe {
-        std::arch::asm!(
-            "test {n}, {n}",
-            "jz 3f",
-            "2:",
-            step_12x32!(0),
-            step_12x32!(1),
-            step_12x32!(2),
-            step_12x32!(3),
-            "add {a0}, 16",
-            "add {a3}, 16",
-            "add {a6}, 16",
-            "add {a9}, 16",
-            "add {b}, 512",
-            "dec {n}",
-            "jnz 2b",
-            "3:",
-            "test {m}, {m}",
-            "jz 5f",
-            "4:",
-            step_12x32!(0),
-            "add {a0}, 4",
-            "add {a3}, 4",
-            "add {a6}, 4",
-            "add {a9}, 4",
-            "add {b}, 128",
-            "dec {m}",
-            "jnz 4b",
-            "5:",
-            n = inout(reg) k / 4 => _,
-            m = inout(reg) k % 4 => _,
-            a0 = inout(reg) a => _,
-            a3 = inout(reg) a.add(3 * lda) => _,
-            a6 = inout(reg) a.add(6 * lda) => _,
-            a9 = inout(reg) a.add(9 * lda) => _,
-            l = in(reg) lda * 4,
-            b = inout(reg) b => _,
-            b0 = out(zmm_reg) _,
-            b1 = out(zmm_reg) _,
-            x = out(zmm_reg) _,
-            c0 = inout(zmm_reg) acc[0][0],
-            c1 = inout(zmm_reg) acc[0][1],
-            c2 = inout(zmm_reg) acc[1][0],
-            c3 = inout(zmm_reg) acc[1][1],
-            c4 = inout(zmm_reg) acc[2][0],
-            c5 = inout(zmm_reg) acc[2][1],
-            c6 = inout(zmm_reg) acc[3][0],
-            c7 = inout(zmm_reg) acc[3][1],
-            c8 = inout(zmm_reg) acc[4][0],
-            c9 = inout(zmm_reg) acc[4][1],
-            c10 = inout(zmm_reg) acc[5][0],
-            c11 = inout(zmm_reg) acc[5][1],
-            c12 = inout(zmm_reg) acc[6][0],
-            c13 = inout(zmm_reg) acc[6][1],
-            c14 = inout(zmm_reg) acc[7][0],
-            c15 = inout(zmm_reg) acc[7][1],
-            c16 = inout(zmm_reg) acc[8][0],
-            c17 = inout(zmm_reg) acc[8][1],
-            c18 = inout(zmm_reg) acc[9][0],
-            c19 = inout(zmm_reg) acc[9][1],
-            c20 = inout(zmm_reg) acc[10][0],
-            c21 = inout(zmm_reg) acc[10][1],
-            c22 = inout(zmm_reg) acc[11][0],
-            c23 = inout(zmm_reg) acc[11][1],
-            options(nostack),
-        );
+        let zero = _mm512_setzero_ps();
+        steps_12x32_asm!(step_12x32_bf16, "64", "256", k, a, lda, b, acc; z = in(zmm_reg) zero,)
+    }
+}
+
+/// A row of a panel of packed B (32 columns), as the AVX-512 kernel reads it: f32, or bf16
+/// widened to f32 as it is loaded.
+trait PanelRow: ColumnOrder + Copy {
+    /// The row at `p` as two vectors of f32 (bf16: in [`super::bf16_slot`]'s order).
+    ///
+    /// # Safety
+    /// The CPU has AVX-512F and BW; `p` points to a 64-byte aligned panel row.
+    unsafe fn load(p: *const Self) -> [__m512; 2];
+
+    /// `k` steps of a full 12-row tile in assembly ([`steps_12x32`]).
+    ///
+    /// # Safety
+    /// As [`steps_12x32`].
+    unsafe fn steps_12(
+        k: usize,
+        a: *const f32,
+        lda: usize,
+        b: *const Self,
+        acc: &mut [[__m512; 2]; 12],
+    );
+}
+
+impl PanelRow for f32 {
+    #[inline(always)]
+    unsafe fn load(p: *const f32) -> [__m512; 2] {
+        // SAFETY: the caller's contract.
+        unsafe { [_mm512_load_ps(p), _mm512_load_ps(p.add(16))] }
+    }
+
+    #[inline(always)]
+    unsafe fn steps_12(
+        k: usize,
+        a: *const f32,
+        lda: usize,
+        b: *const f32,
+        acc: &mut [[__m512; 2]; 12],
+    ) {
+        // SAFETY: forwarded.
+        unsafe { steps_12x32(k, a, lda, b, acc) }
+    }
+}
+
+/// bf16 bits: one load of the 32 values and two in-lane unpacks, which give columns 0–7 and
+/// 16–23, then 8–15 and 24–31.
+impl PanelRow for u16 {
+    #[inline(always)]
+    unsafe fn load(p: *const u16) -> [__m512; 2] {
+        // SAFETY: the caller's contract.
+        unsafe {
+            let bits = _mm512_load_si512(p.cast());
+            let zero = _mm512_setzero_si512();
+            [
+                _mm512_castsi512_ps(_mm512_unpacklo_epi16(zero, bits)),
+                _mm512_castsi512_ps(_mm512_unpackhi_epi16(zero, bits)),
+            ]
+        }
+    }
+
+    #[inline(always)]
+    unsafe fn steps_12(
+        k: usize,
+        a: *const f32,
+        lda: usize,
+        b: *const u16,
+        acc: &mut [[__m512; 2]; 12],
+    ) {
+        // SAFETY: forwarded.
+        unsafe { steps_12x32_bf16(k, a, lda, b, acc) }
+    }
+}
+
+/// The elements of packed B an AVX-512 kernel's sums come from, which decide the order of their
+/// columns.
+trait ColumnOrder {
+    /// A row's two vectors of sums, from the order the kernel computes the columns in to theirs.
+    ///
+    /// # Safety
+    /// The CPU has AVX-512F.
+    unsafe fn in_column_order(sums: [__m512; 2]) -> [__m512; 2] {
+        sums
+    }
+}
+
+impl ColumnOrder for f32 {}
+
+/// bf16 pairs: `vdpbf16ps` sums each column in its place.
+impl ColumnOrder for u32 {}
+
+impl ColumnOrder for u16 {
+    /// [0–7 | 16–23], [8–15 | 24–31] → [0–7 | 8–15], [16–23 | 24–31], by 256-bit halves.
+    #[inline(always)]
+    unsafe fn in_column_order([lo, hi]: [__m512; 2]) -> [__m512; 2] {
+        // SAFETY: the caller's contract.
+        unsafe {
+            [
+                _mm512_shuffle_f32x4::<0b01_00_01_00>(lo, hi),
+                _mm512_shuffle_f32x4::<0b11_10_11_10>(lo, hi),
+            ]
+        }
     }
 }
 
 /// `R ≤ 12` rows × 32 columns: up to 24 zmm accumulators.
 #[inline(always)]
-unsafe fn tile_avx512<const R: usize>(t: &Tile<f32>) {
+unsafe fn tile_avx512<const R: usize, E: PanelRow>(t: &Tile<E>) {
     // SAFETY (whole body): the tile's R rows × k of A, k × 32 of the 64-byte aligned panel
     // and its rows × cols of C are valid (Tile's contract); stores are masked to cols.
     unsafe {
@@ -446,24 +605,23 @@ unsafe fn tile_avx512<const R: usize>(t: &Tile<f32>) {
 /// in runs one call per run.
 ///
 /// # Safety
-/// The CPU has AVX-512F; the R rows × k floats of A and k rows of the 64-byte aligned panel
-/// are readable.
+/// The CPU has AVX-512F (and BW for bf16); the R rows × k floats of A and k rows of the 64-byte
+/// aligned panel are readable.
 #[inline(always)]
-unsafe fn steps_avx512<const R: usize>(
+unsafe fn steps_avx512<const R: usize, E: PanelRow>(
     acc: &mut [[__m512; 2]; R],
     mut a: *const f32,
     lda: usize,
     k: usize,
-    mut b: *const f32,
+    mut b: *const E,
 ) {
     // SAFETY: the caller's contract.
     unsafe {
         if let Ok(full) = <&mut [_; 12]>::try_from(&mut acc[..]) {
-            return steps_12x32(k, a, lda, b, full);
+            return E::steps_12(k, a, lda, b, full);
         }
         for _ in 0..k {
-            let b0 = _mm512_load_ps(b);
-            let b1 = _mm512_load_ps(b.add(16));
+            let [b0, b1] = E::load(b);
             for (r, acc) in acc.iter_mut().enumerate() {
                 let x = _mm512_set1_ps(*a.add(r * lda));
                 acc[0] = _mm512_fmadd_ps(x, b0, acc[0]);
@@ -484,13 +642,13 @@ fn masks_avx512<E>(t: &Tile<E>) -> [__mmask16; 2] {
     })
 }
 
-/// Stores the `R` rows × 32 columns of `acc` into the tile's C, the epilogue applied, masked
-/// to its columns.
+/// Stores the `R` rows × 32 columns of `acc` into the tile's C, put in column order, the epilogue
+/// applied, masked to its columns.
 ///
 /// # Safety
 /// The CPU has AVX-512F; the tile's rows × cols of C (and its bias) are valid.
 #[inline(always)]
-unsafe fn store_avx512<const R: usize, E>(t: &Tile<E>, acc: &[[__m512; 2]; R]) {
+unsafe fn store_avx512<const R: usize, E: ColumnOrder>(t: &Tile<E>, acc: &[[__m512; 2]; R]) {
     // SAFETY: the caller's contract; loads and stores are masked to the columns (a zero mask
     // touches no memory).
     unsafe {
@@ -504,7 +662,8 @@ unsafe fn store_avx512<const R: usize, E>(t: &Tile<E>, acc: &[[__m512; 2]; R]) {
         });
         // Both halves of a row in one iteration: a loop over the halves indexed the sums by a
         // variable, which kept them in memory (zeroed by a call to memset before every tile).
-        for (r, &[mut lo, mut hi]) in acc.iter().enumerate() {
+        for (r, &sums) in acc.iter().enumerate() {
+            let [mut lo, mut hi] = E::in_column_order(sums);
             if let Some([b0, b1]) = bias {
                 lo = _mm512_max_ps(_mm512_add_ps(lo, b0), zero);
                 hi = _mm512_max_ps(_mm512_add_ps(hi, b1), zero);
@@ -528,45 +687,8 @@ pub(super) unsafe fn run_avx512_widen(
     // SAFETY: forwarded; the CPU has AVX-512F and BW.
     unsafe {
         job.blocks(packed, rows, panels, MR_AVX512, |t| {
-            by_rows!(t.rows, ROWS_AVX512, tile_avx512_widen::<_>(&t))
+            by_rows!(t.rows, ROWS_AVX512, tile_avx512::<_, u16>(&t))
         })
-    }
-}
-
-/// `R ≤ 12` rows × 32 columns of bf16 panels: each panel row (64 bytes, in
-/// [`super::bf16_slot`]'s order) is one load and two in-lane unpacks, which give columns
-/// 0–7 and 16–23, then 8–15 and 24–31; the sums are kept in that order and put back in
-/// column order once, before the store.
-#[inline(always)]
-unsafe fn tile_avx512_widen<const R: usize>(t: &Tile<u16>) {
-    // SAFETY (whole body): as tile_avx512, on a panel of k rows of 32 bf16.
-    unsafe {
-        let mut acc = [[_mm512_setzero_ps(); 2]; R];
-        let mut b = t.panel;
-        let zero = _mm512_setzero_si512();
-        for (offset, k) in t.runs.pieces(t.from, t.k) {
-            let mut a = t.a.add(offset);
-            for _ in 0..k {
-                let bits = _mm512_load_si512(b.cast());
-                let b0 = _mm512_castsi512_ps(_mm512_unpacklo_epi16(zero, bits));
-                let b1 = _mm512_castsi512_ps(_mm512_unpackhi_epi16(zero, bits));
-                for (r, acc) in acc.iter_mut().enumerate() {
-                    let x = _mm512_set1_ps(*a.add(r * t.lda));
-                    acc[0] = _mm512_fmadd_ps(x, b0, acc[0]);
-                    acc[1] = _mm512_fmadd_ps(x, b1, acc[1]);
-                }
-                a = a.add(1);
-                b = b.add(NR);
-            }
-        }
-        // [0–7 | 16–23], [8–15 | 24–31] → [0–7 | 8–15], [16–23 | 24–31], by 256-bit halves
-        let acc = acc.map(|[lo, hi]| {
-            [
-                _mm512_shuffle_f32x4::<0b01_00_01_00>(lo, hi),
-                _mm512_shuffle_f32x4::<0b11_10_11_10>(lo, hi),
-            ]
-        });
-        store_avx512(t, &acc);
     }
 }
 
