@@ -407,6 +407,37 @@ fn lanes(src: &[f32], start: usize, len: usize) -> [f32; LANES] {
     v
 }
 
+/// [`lanes`] of the six pixels of column `col` of a tile (`pixels[r][col]`, r = 0..6).
+#[inline(always)]
+fn pixel_column(
+    pixels: &[[&[f32]; T]; T],
+    col: usize,
+    start: usize,
+    len: usize,
+) -> [[f32; LANES]; T] {
+    [
+        lanes(pixels[0][col], start, len),
+        lanes(pixels[1][col], start, len),
+        lanes(pixels[2][col], start, len),
+        lanes(pixels[3][col], start, len),
+        lanes(pixels[4][col], start, len),
+        lanes(pixels[5][col], start, len),
+    ]
+}
+
+/// [`lanes`] of the six positions of column `col` of a transformed tile (`planes[r·T + col]`).
+#[inline(always)]
+fn plane_column(planes: &[&[f32]; XI], col: usize, start: usize, len: usize) -> [[f32; LANES]; T] {
+    [
+        lanes(planes[col], start, len),
+        lanes(planes[T + col], start, len),
+        lanes(planes[2 * T + col], start, len),
+        lanes(planes[3 * T + col], start, len),
+        lanes(planes[4 * T + col], start, len),
+        lanes(planes[5 * T + col], start, len),
+    ]
+}
+
 simd_dispatch! {
     /// `Bᵀ d B` of one 6×6 tile, for all its channels: `pixels[r][col]` holds the channels of
     /// the tile's pixel (r, col); position ξ goes to `planes[ξ][at ..]`.
@@ -415,10 +446,11 @@ simd_dispatch! {
         let mut start = 0;
         while start < c {
             let len = LANES.min(c - start);
-            // Bᵀ d, column by column (built whole: a zeroed array to fill was a call to memset).
-            let columns: [[[f32; LANES]; T]; T] = std::array::from_fn(|col| {
-                b_t(&std::array::from_fn(|r| lanes(pixels[r][col], start, len)))
-            });
+            // Bᵀ d, column by column, the array built whole: a zeroed one filled in a loop was a
+            // call to memset, and std::array::from_fn's closures ran as calls, compiled without
+            // the SIMD features.
+            let column = |col| b_t(&pixel_column(pixels, col, start, len));
+            let columns = [column(0), column(1), column(2), column(3), column(4), column(5)];
             // (Bᵀ d) B: combine the columns of each row.
             for r in 0..T {
                 let mut row = [[0f32; LANES]; T];
@@ -448,10 +480,9 @@ simd_dispatch! {
         let mut start = 0;
         while start < c {
             let len = LANES.min(c - start);
-            // Aᵀ M, column by column (built whole, as in `input_transform`).
-            let columns: [[[f32; LANES]; M]; T] = std::array::from_fn(|col| {
-                a_t(&std::array::from_fn(|r| lanes(planes[r * T + col], start, len)))
-            });
+            // Aᵀ M, column by column, the array built whole (as in `input_transform`).
+            let column = |col| a_t(&plane_column(planes, col, start, len));
+            let columns = [column(0), column(1), column(2), column(3), column(4), column(5)];
             let b = lanes(bias, start, len);
             // (Aᵀ M) A, + bias, ReLU.
             for dy in 0..M {
