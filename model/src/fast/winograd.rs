@@ -256,7 +256,7 @@ impl Winograd {
                 gemm(count, lhs, ci, u, plane, co, Epilogue::None, 1);
             }
             for local in 0..count {
-                let planes = std::array::from_fn(|xi| &m[(xi * BLOCK + local) * co..][..co]);
+                let planes = positions(m, BLOCK * co, local * co, co);
                 // SAFETY: a block's tiles, and so their pixels, are its own.
                 unsafe { tile_out(&planes, &self.bias, &out, locate(first + local, (th, tw))) };
             }
@@ -284,13 +284,23 @@ impl Winograd {
                 let (b, ty) = (r / th, r % th);
                 for tx in 0..tw {
                     let t = r * tw + tx;
-                    let planes = std::array::from_fn(|xi| &m[(xi * tiles + t) * co..][..co]);
+                    let planes = positions(m, tiles * co, t * co, co);
                     // SAFETY: a band's tiles, and so their pixels, are its own.
                     unsafe { tile_out(&planes, &self.bias, &out, (b, ty, tx)) };
                 }
             }
         })
     }
+}
+
+/// The `len` values at `at` of each of the 36 position planes of `m`, `plane` values apart: one
+/// tile's transformed outputs.
+fn positions(m: &[f32], plane: usize, at: usize, len: usize) -> [&[f32]; XI] {
+    let mut planes: [&[f32]; XI] = [&[]; XI];
+    for (xi, p) in planes.iter_mut().enumerate() {
+        *p = &m[xi * plane + at..][..len];
+    }
+    planes
 }
 
 /// Tile `t` of a batch whose images have `th` × `tw` tiles: (image, tile row, tile column).
@@ -308,17 +318,21 @@ fn tile_in(
     planes: &mut [&mut [f32]],
     at: usize,
 ) {
-    let pixels: [[&[f32]; T]; T] = std::array::from_fn(|r| {
-        std::array::from_fn(|c| {
-            let (y, x) = ((M * ty + r).wrapping_sub(1), (M * tx + c).wrapping_sub(1));
-            if y < input.h && x < input.w {
+    // Loops over an array of `zeros`, not std::array::from_fn, whose closures ran as calls.
+    let mut pixels: [[&[f32]; T]; T] = [[zeros; T]; T];
+    for (r, row) in pixels.iter_mut().enumerate() {
+        let y = (M * ty + r).wrapping_sub(1);
+        if y >= input.h {
+            continue;
+        }
+        for (c, pixel) in row.iter_mut().enumerate() {
+            let x = (M * tx + c).wrapping_sub(1);
+            if x < input.w {
                 let at = input.at(b, y, x);
-                &src[at..at + input.c]
-            } else {
-                zeros
+                *pixel = &src[at..at + input.c];
             }
-        })
-    });
+        }
+    }
     input_transform(&pixels, planes, at);
 }
 
@@ -334,13 +348,17 @@ unsafe fn tile_out(
     (b, ty, tx): (usize, usize, usize),
 ) {
     let output = out.view;
-    let mut pixels: [[Option<&mut [f32]>; M]; M] = std::array::from_fn(|dy| {
-        std::array::from_fn(|dx| {
+    // Loops, not std::array::from_fn, as in `tile_in`.
+    let mut pixels: [[Option<&mut [f32]>; M]; M] = [const { [const { None }; M] }; M];
+    for (dy, row) in pixels.iter_mut().enumerate() {
+        for (dx, pixel) in row.iter_mut().enumerate() {
             let (y, x) = (M * ty + dy, M * tx + dx);
-            // SAFETY: the caller's contract.
-            (y < output.h && x < output.w).then(|| unsafe { out.pixel(b, y, x) })
-        })
-    });
+            if y < output.h && x < output.w {
+                // SAFETY: the caller's contract.
+                *pixel = Some(unsafe { out.pixel(b, y, x) });
+            }
+        }
+    }
     output_transform(planes, bias, &mut pixels);
 }
 
