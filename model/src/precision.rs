@@ -12,8 +12,10 @@ pub enum Precision {
     F32,
     /// bfloat16 (f32's 8 exponent bits and 7 of its 23 mantissa bits), each weight rounded to
     /// nearest once at load: half the memory, and half the bytes each pass streams. On x86-64
-    /// with AVX2 the kernel widens each weight back to f32 as it loads it (exact), so the
-    /// products and sums are those of f32 arithmetic on the rounded weights.
+    /// with AVX-512 or AVX2 the kernel widens each weight back to f32 as it loads it (exact), so
+    /// the products and sums are those of f32 arithmetic on the rounded weights; with
+    /// AVX512_BF16 the activations are rounded to bf16 too, and each product of two bf16
+    /// (`vdpbf16ps`) is exact in f32.
     Bf16,
 }
 
