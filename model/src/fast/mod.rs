@@ -15,11 +15,10 @@
 //!   on transformed tiles, 4× fewer multiplications ([`winograd`]); at 7 × 7 (inception 5a,
 //!   5b), where an image has only four tiles, and for the narrow branch3 at 14 × 14, they run as
 //!   direct gemms at every batch size, so that an image's features are the same bits whatever
-//!   batch it ran in (`Branch3x3`). conv3,
-//!   at 56 × 56, runs its three phases a block of tiles at a time, so that its transformed tiles
-//!   stay in L2 (`Winograd::fused_step`). The strided 7×7 conv1 gathers no patches: its input
-//!   is laid out with its zero border, and each output row is a gemm whose rows of A are read in
-//!   place from the image (`Conv::forward_padded`).
+//!   batch it ran in (`Branch3x3`). conv3, at 56 × 56, runs its three phases a block of tiles at
+//!   a time, so that its transformed tiles stay in L2 (`Winograd::fused_step`). The strided 7×7
+//!   conv1 gathers no patches: its input is laid out with its zero border, and each output row is
+//!   a gemm whose rows of A are read in place from the image (`Conv::forward_padded`).
 //! - The max-pools run across channels in SIMD lanes.
 //! - The layers down to inception 3b (the head) run one image at a time (their activations and
 //!   Winograd scratch for several images would spill from the caches); from 14 × 14 on, the
@@ -627,7 +626,7 @@ struct Layout {
 /// the 36 products streams its share of weights four times the direct conv's for a handful of
 /// rows, and the direct gemm, with 49 rows an image, is faster (+3 % a pass at batch 1 on one
 /// thread). Branch3 reads only 16–48 channels, so at 14 × 14 its 36 products of 16 tiles are too
-/// small to pay for the transforms: there the direct conv took 0.69–0.85× the time on one thread
+/// small to pay for the transforms: there the direct conv took 0.69–0.93× the time on one thread
 /// (an Intel Skylake-SP), while at 28 × 28, and for branch2's 96–160 channels at 14 × 14,
 /// Winograd stays ahead. At larger batches Winograd would save a little more, but the two round
 /// differently, and one algorithm for every batch keeps an image's features independent, bit for
@@ -1203,8 +1202,9 @@ mod tests {
         );
     }
 
-    /// A branch's direct 3×3 conv (at 7 × 7, and branch3's at 14 × 14) gives the same bits for any
-    /// number of images, and agrees with the Winograd conv; both read and write columns of one matrix.
+    /// A branch's direct 3×3 conv (at 7 × 7, and branch3's at 14 × 14) gives the same bits for
+    /// any number of images, and agrees with the Winograd conv; both read and write columns of one
+    /// matrix.
     #[test]
     fn branch_3x3_direct_and_winograd_agree_on_column_views() {
         let (c_in, c_out) = (5, 6);

@@ -465,8 +465,8 @@ simd_dispatch! {
         while start < c {
             let len = LANES.min(c - start);
             // Bᵀ d, column by column, the array built whole: a zeroed one filled in a loop was a
-            // call to memset, and std::array::from_fn's closures ran as calls, compiled without
-            // the SIMD features.
+            // call to memset, and std::array::from_fn ran its closures as out-of-line calls,
+            // compiled without the SIMD features (a closure called directly, as here, is inlined).
             let column = |col| b_t(&pixel_column(pixels, col, start, len));
             let columns = [column(0), column(1), column(2), column(3), column(4), column(5)];
             // (Bᵀ d) B: combine the columns of each row.
