@@ -281,13 +281,14 @@ pub(super) unsafe fn run_avx2<E: HalfRow>(
 }
 
 /// The assembly of step `$i` of a 12-row tile's group of steps in [`steps_12x32`]: two loads of
-/// the panel's row `$i`, then [`fmas_12x32`].
+/// the panel's row `$i` into zmm24 and zmm25, then [`fmas_12x32`] (the registers are
+/// [`steps_12x32_asm`]'s).
 #[rustfmt::skip] // an instruction a line
 macro_rules! step_12x32 {
     ($i:literal) => {
         concat!(
-            "vmovaps {b0}, [{b} + 128*", $i, "]\n",
-            "vmovaps {b1}, [{b} + 128*", $i, " + 64]\n",
+            "vmovaps zmm24, [{b} + 128*", $i, "]\n",
+            "vmovaps zmm25, [{b} + 128*", $i, " + 64]\n",
             fmas_12x32!($i),
         )
     };
@@ -300,62 +301,70 @@ macro_rules! step_12x32 {
 macro_rules! step_12x32_bf16 {
     ($i:literal) => {
         concat!(
-            "vmovdqa64 {b1}, [{b} + 64*", $i, "]\n",
-            "vpunpcklwd {b0}, {z}, {b1}\n",
-            "vpunpckhwd {b1}, {z}, {b1}\n",
+            "vmovdqa64 zmm25, [{b} + 64*", $i, "]\n",
+            "vpunpcklwd zmm24, zmm27, zmm25\n",
+            "vpunpckhwd zmm25, zmm27, zmm25\n",
             fmas_12x32!($i),
         )
     };
 }
 
-/// The FMAs of step `$i` of a 12-row tile, once the panel's row is in `b0` and `b1`: for each row
-/// of A, a broadcast of its element `$i` and two FMAs.
+/// The FMAs of step `$i` of a 12-row tile, once the panel's row is in zmm24 and zmm25: for each
+/// row `r` of A, a broadcast of its element `$i` into zmm26 and two FMAs into zmm(2r) and
+/// zmm(2r + 1).
 #[rustfmt::skip] // an instruction a line
 macro_rules! fmas_12x32 {
     ($i:literal) => {
         concat!(
-            "vbroadcastss {x}, dword ptr [{a0} + 4*", $i, "]\n",
-            "vfmadd231ps {c0}, {x}, {b0}\n",
-            "vfmadd231ps {c1}, {x}, {b1}\n",
-            "vbroadcastss {x}, dword ptr [{a0} + {l} + 4*", $i, "]\n",
-            "vfmadd231ps {c2}, {x}, {b0}\n",
-            "vfmadd231ps {c3}, {x}, {b1}\n",
-            "vbroadcastss {x}, dword ptr [{a0} + {l}*2 + 4*", $i, "]\n",
-            "vfmadd231ps {c4}, {x}, {b0}\n",
-            "vfmadd231ps {c5}, {x}, {b1}\n",
-            "vbroadcastss {x}, dword ptr [{a3} + 4*", $i, "]\n",
-            "vfmadd231ps {c6}, {x}, {b0}\n",
-            "vfmadd231ps {c7}, {x}, {b1}\n",
-            "vbroadcastss {x}, dword ptr [{a3} + {l} + 4*", $i, "]\n",
-            "vfmadd231ps {c8}, {x}, {b0}\n",
-            "vfmadd231ps {c9}, {x}, {b1}\n",
-            "vbroadcastss {x}, dword ptr [{a3} + {l}*2 + 4*", $i, "]\n",
-            "vfmadd231ps {c10}, {x}, {b0}\n",
-            "vfmadd231ps {c11}, {x}, {b1}\n",
-            "vbroadcastss {x}, dword ptr [{a6} + 4*", $i, "]\n",
-            "vfmadd231ps {c12}, {x}, {b0}\n",
-            "vfmadd231ps {c13}, {x}, {b1}\n",
-            "vbroadcastss {x}, dword ptr [{a6} + {l} + 4*", $i, "]\n",
-            "vfmadd231ps {c14}, {x}, {b0}\n",
-            "vfmadd231ps {c15}, {x}, {b1}\n",
-            "vbroadcastss {x}, dword ptr [{a6} + {l}*2 + 4*", $i, "]\n",
-            "vfmadd231ps {c16}, {x}, {b0}\n",
-            "vfmadd231ps {c17}, {x}, {b1}\n",
-            "vbroadcastss {x}, dword ptr [{a9} + 4*", $i, "]\n",
-            "vfmadd231ps {c18}, {x}, {b0}\n",
-            "vfmadd231ps {c19}, {x}, {b1}\n",
-            "vbroadcastss {x}, dword ptr [{a9} + {l} + 4*", $i, "]\n",
-            "vfmadd231ps {c20}, {x}, {b0}\n",
-            "vfmadd231ps {c21}, {x}, {b1}\n",
-            "vbroadcastss {x}, dword ptr [{a9} + {l}*2 + 4*", $i, "]\n",
-            "vfmadd231ps {c22}, {x}, {b0}\n",
-            "vfmadd231ps {c23}, {x}, {b1}\n",
+            "vbroadcastss zmm26, dword ptr [{a0} + 4*", $i, "]\n",
+            "vfmadd231ps zmm0, zmm26, zmm24\n",
+            "vfmadd231ps zmm1, zmm26, zmm25\n",
+            "vbroadcastss zmm26, dword ptr [{a0} + {l} + 4*", $i, "]\n",
+            "vfmadd231ps zmm2, zmm26, zmm24\n",
+            "vfmadd231ps zmm3, zmm26, zmm25\n",
+            "vbroadcastss zmm26, dword ptr [{a0} + {l}*2 + 4*", $i, "]\n",
+            "vfmadd231ps zmm4, zmm26, zmm24\n",
+            "vfmadd231ps zmm5, zmm26, zmm25\n",
+            "vbroadcastss zmm26, dword ptr [{a3} + 4*", $i, "]\n",
+            "vfmadd231ps zmm6, zmm26, zmm24\n",
+            "vfmadd231ps zmm7, zmm26, zmm25\n",
+            "vbroadcastss zmm26, dword ptr [{a3} + {l} + 4*", $i, "]\n",
+            "vfmadd231ps zmm8, zmm26, zmm24\n",
+            "vfmadd231ps zmm9, zmm26, zmm25\n",
+            "vbroadcastss zmm26, dword ptr [{a3} + {l}*2 + 4*", $i, "]\n",
+            "vfmadd231ps zmm10, zmm26, zmm24\n",
+            "vfmadd231ps zmm11, zmm26, zmm25\n",
+            "vbroadcastss zmm26, dword ptr [{a6} + 4*", $i, "]\n",
+            "vfmadd231ps zmm12, zmm26, zmm24\n",
+            "vfmadd231ps zmm13, zmm26, zmm25\n",
+            "vbroadcastss zmm26, dword ptr [{a6} + {l} + 4*", $i, "]\n",
+            "vfmadd231ps zmm14, zmm26, zmm24\n",
+            "vfmadd231ps zmm15, zmm26, zmm25\n",
+            "vbroadcastss zmm26, dword ptr [{a6} + {l}*2 + 4*", $i, "]\n",
+            "vfmadd231ps zmm16, zmm26, zmm24\n",
+            "vfmadd231ps zmm17, zmm26, zmm25\n",
+            "vbroadcastss zmm26, dword ptr [{a9} + 4*", $i, "]\n",
+            "vfmadd231ps zmm18, zmm26, zmm24\n",
+            "vfmadd231ps zmm19, zmm26, zmm25\n",
+            "vbroadcastss zmm26, dword ptr [{a9} + {l} + 4*", $i, "]\n",
+            "vfmadd231ps zmm20, zmm26, zmm24\n",
+            "vfmadd231ps zmm21, zmm26, zmm25\n",
+            "vbroadcastss zmm26, dword ptr [{a9} + {l}*2 + 4*", $i, "]\n",
+            "vfmadd231ps zmm22, zmm26, zmm24\n",
+            "vfmadd231ps zmm23, zmm26, zmm25\n",
         )
     };
 }
 
 /// The assembly of [`steps_12x32`] and [`steps_12x32_bf16`]: `$step!(i)` writes step `i`, a
 /// panel row is `$row` bytes and four of them `$group`; `$extra` are further operands.
+///
+/// The vector registers are named, not left to the compiler: the sum of row `r` and half `h` is
+/// in zmm(2r + h), the panel's row in zmm24 and zmm25, the broadcast element of A in zmm26 (and
+/// the bf16 step's zero in zmm27). Left to the register allocator, 27 or 28 of the 32 vector
+/// registers failed to be found ("inline assembly requires more registers than available") in
+/// builds where the crate's code happened to be split and inlined differently (a checkout at
+/// another path was enough); named registers leave it nothing to choose.
 macro_rules! steps_12x32_asm {
     (
         $step:ident, $row:literal, $group:literal,
@@ -397,33 +406,33 @@ macro_rules! steps_12x32_asm {
             a9 = inout(reg) $a.add(9 * $lda) => _,
             l = in(reg) $lda * 4,
             b = inout(reg) $b => _,
-            b0 = out(zmm_reg) _,
-            b1 = out(zmm_reg) _,
-            x = out(zmm_reg) _,
-            c0 = inout(zmm_reg) $acc[0][0],
-            c1 = inout(zmm_reg) $acc[0][1],
-            c2 = inout(zmm_reg) $acc[1][0],
-            c3 = inout(zmm_reg) $acc[1][1],
-            c4 = inout(zmm_reg) $acc[2][0],
-            c5 = inout(zmm_reg) $acc[2][1],
-            c6 = inout(zmm_reg) $acc[3][0],
-            c7 = inout(zmm_reg) $acc[3][1],
-            c8 = inout(zmm_reg) $acc[4][0],
-            c9 = inout(zmm_reg) $acc[4][1],
-            c10 = inout(zmm_reg) $acc[5][0],
-            c11 = inout(zmm_reg) $acc[5][1],
-            c12 = inout(zmm_reg) $acc[6][0],
-            c13 = inout(zmm_reg) $acc[6][1],
-            c14 = inout(zmm_reg) $acc[7][0],
-            c15 = inout(zmm_reg) $acc[7][1],
-            c16 = inout(zmm_reg) $acc[8][0],
-            c17 = inout(zmm_reg) $acc[8][1],
-            c18 = inout(zmm_reg) $acc[9][0],
-            c19 = inout(zmm_reg) $acc[9][1],
-            c20 = inout(zmm_reg) $acc[10][0],
-            c21 = inout(zmm_reg) $acc[10][1],
-            c22 = inout(zmm_reg) $acc[11][0],
-            c23 = inout(zmm_reg) $acc[11][1],
+            out("zmm24") _,
+            out("zmm25") _,
+            out("zmm26") _,
+            inout("zmm0") $acc[0][0],
+            inout("zmm1") $acc[0][1],
+            inout("zmm2") $acc[1][0],
+            inout("zmm3") $acc[1][1],
+            inout("zmm4") $acc[2][0],
+            inout("zmm5") $acc[2][1],
+            inout("zmm6") $acc[3][0],
+            inout("zmm7") $acc[3][1],
+            inout("zmm8") $acc[4][0],
+            inout("zmm9") $acc[4][1],
+            inout("zmm10") $acc[5][0],
+            inout("zmm11") $acc[5][1],
+            inout("zmm12") $acc[6][0],
+            inout("zmm13") $acc[6][1],
+            inout("zmm14") $acc[7][0],
+            inout("zmm15") $acc[7][1],
+            inout("zmm16") $acc[8][0],
+            inout("zmm17") $acc[8][1],
+            inout("zmm18") $acc[9][0],
+            inout("zmm19") $acc[9][1],
+            inout("zmm20") $acc[10][0],
+            inout("zmm21") $acc[10][1],
+            inout("zmm22") $acc[11][0],
+            inout("zmm23") $acc[11][1],
             $($extra)*
             options(nostack),
         )
@@ -473,7 +482,7 @@ unsafe fn steps_12x32_bf16(
     // SAFETY: as steps_12x32.
     unsafe {
         let zero = _mm512_setzero_ps();
-        steps_12x32_asm!(step_12x32_bf16, "64", "256", k, a, lda, b, acc; z = in(zmm_reg) zero,)
+        steps_12x32_asm!(step_12x32_bf16, "64", "256", k, a, lda, b, acc; in("zmm27") zero,)
     }
 }
 
