@@ -24,6 +24,8 @@
 //!   Winograd scratch for several images would spill from the caches); from 14 × 14 on, the
 //!   images of a batch run together, so that the small layers' gemms get enough rows.
 //! - Buffers live in a pool of workspaces that grow to the largest batch seen and are reused.
+//!   They start on a cache line ([`Floats`]): AVX-512 loads and stores that straddle two lines
+//!   made a pass 4–5 % slower.
 //! - Threads: every step — a gemm, a transform, a pool — is cut into a few parts per thread,
 //!   which a team of spinning threads ([`team`]) takes as each comes free, since a rayon scope
 //!   per step costs more than many of the steps. A batch runs as one, so that its images
@@ -330,20 +332,52 @@ pub(crate) fn store(dst: &mut [f32], lanes: &[f32; LANES]) {
     }
 }
 
-/// Grows `buf` to at least `len` floats (never shrinks, so a workspace allocates only until it
-/// has seen its largest batch) and returns its first `len`.
-fn grow(buf: &mut Vec<f32>, len: usize) -> &mut [f32] {
-    if buf.len() < len {
-        buf.resize(len, 0.0);
+/// A buffer of floats that starts on a 64-byte boundary, so that no AVX-512 load or store of
+/// the activations, whose pixels are multiples of 16 channels, straddles two cache lines (from
+/// `malloc` a large buffer starts 16 bytes past one). It derefs to its floats.
+#[derive(Debug, Default)]
+struct Floats {
+    buf: Vec<f32>,
+    /// Where the aligned floats start in `buf`.
+    start: usize,
+    len: usize,
+}
+
+impl Floats {
+    /// Grows to at least `len` floats, keeping the contents (it never shrinks, so a workspace
+    /// allocates only until it has seen its largest batch), and returns the first `len`.
+    fn grow(&mut self, len: usize) -> &mut [f32] {
+        if self.len < len {
+            const LINE: usize = 64 / std::mem::size_of::<f32>();
+            let mut buf = vec![0.0; len + LINE - 1];
+            let start = buf.as_ptr().align_offset(64);
+            assert!(start < LINE, "f32 data can always be 64-byte aligned");
+            buf[start..start + self.len].copy_from_slice(self);
+            *self = Self { buf, start, len };
+        }
+        &mut self[..len]
     }
-    &mut buf[..len]
+}
+
+impl std::ops::Deref for Floats {
+    type Target = [f32];
+
+    fn deref(&self) -> &[f32] {
+        &self.buf[self.start..self.start + self.len]
+    }
+}
+
+impl std::ops::DerefMut for Floats {
+    fn deref_mut(&mut self) -> &mut [f32] {
+        &mut self.buf[self.start..self.start + self.len]
+    }
 }
 
 /// Copies image `i`'s head output (`one`, at the start of `a`) to its slot in `mid`, where the
 /// batch of `n` images gathers; returns the batch's view of `mid`.
-fn to_slot(mid: &mut Vec<f32>, (n, i): (usize, usize), one: View, a: &[f32]) -> View {
+fn to_slot(mid: &mut Floats, (n, i): (usize, usize), one: View, a: &[f32]) -> View {
     let len = one.len();
-    grow(mid, n * len)[i * len..][..len].copy_from_slice(&a[..len]);
+    mid.grow(n * len)[i * len..][..len].copy_from_slice(&a[..len]);
     View { n, ..one }
 }
 
@@ -351,8 +385,8 @@ fn to_slot(mid: &mut Vec<f32>, (n, i): (usize, usize), one: View, a: &[f32]) -> 
 #[derive(Debug, Default)]
 struct Buffers {
     /// Activations ping-pong between these two.
-    a: Vec<f32>,
-    b: Vec<f32>,
+    a: Floats,
+    b: Floats,
     scratch: Scratch,
 }
 
@@ -363,16 +397,16 @@ struct Scratch {
     /// first).
     branches: [BranchScratch; 2],
     /// The max-pooled input of inception branch4.
-    pooled: Vec<f32>,
+    pooled: Floats,
 }
 
 /// The scratch space of one conv.
 #[derive(Debug, Default)]
 struct BranchScratch {
     /// im2col patches, or the Winograd transform of a 3×3 conv's input.
-    col: Vec<f32>,
+    col: Floats,
     /// The Winograd products of a 3×3 conv, or the network's input in NHWC.
-    products: Vec<f32>,
+    products: Floats,
 }
 
 /// The buffers one batch runs in.
@@ -383,7 +417,7 @@ struct Workspace {
     /// One set for each member of the team, where it runs the head of images of its own.
     members: Vec<Buffers>,
     /// The 14 × 14 activations of the whole batch, where the batched layers start.
-    mid: Vec<f32>,
+    mid: Floats,
 }
 
 /// An inception block: the merged 1×1 gemm, the two 3×3 convs and branch4's pool projection.
@@ -461,14 +495,14 @@ impl Block {
         &self,
         src: &[f32],
         input: View,
-        dst: &mut Vec<f32>,
+        dst: &mut Floats,
         scratch: &mut Scratch,
         threads: usize,
         clock: &mut Clock,
     ) -> candle_core::Result<View> {
         let layout = self.layout(input)?;
-        let dst = grow(dst, layout.whole.len());
-        let pooled = grow(&mut scratch.pooled, layout.pooled.len());
+        let dst = dst.grow(layout.whole.len());
+        let pooled = scratch.pooled.grow(layout.pooled.len());
         match threads {
             0 | 1 => self.one_thread(
                 src,
@@ -673,12 +707,12 @@ impl Branch3x3 {
         let BranchScratch { col, .. } = scratch;
         match self {
             Self::Direct(direct) => {
-                let col = grow(col, input.pixels() * direct.patch_len());
+                let col = col.grow(input.pixels() * direct.patch_len());
                 Box::new(direct.gather_step(matrix, input, col, threads))
             }
             Self::Winograd(winograd) => {
                 let (vl, _) = winograd.scratch_len(input.n, input.h, input.w);
-                Box::new(winograd.input_step(matrix, input, grow(col, vl), threads))
+                Box::new(winograd.input_step(matrix, input, col.grow(vl), threads))
             }
         }
     }
@@ -696,7 +730,7 @@ impl Branch3x3 {
             Self::Direct(direct) => Box::new(direct.multiply_step(col, out, threads)),
             Self::Winograd(winograd) => {
                 let (_, ml) = winograd.scratch_len(input.n, input.h, input.w);
-                Box::new(winograd.products_step(col, grow(products, ml), input))
+                Box::new(winograd.products_step(col, products.grow(ml), input))
             }
         }
     }
@@ -1007,7 +1041,7 @@ impl FastGoogLeNet {
         x: &[f32],
         (n, h, w): (usize, usize, usize),
         members: &mut Vec<Buffers>,
-        mid: &mut Vec<f32>,
+        mid: &mut Floats,
         threads: usize,
         clock: &mut Clock,
     ) -> candle_core::Result<Option<View>> {
@@ -1063,12 +1097,12 @@ impl FastGoogLeNet {
         // zero border conv1 reads its patches from in place
         let c1 = &self.conv1;
         let v = View::dense(1, h + 2 * c1.padding, w + 2 * c1.padding, 3);
-        let padded = grow(products, v.len());
+        let padded = products.grow(v.len());
         conv::nchw_to_nhwc(x, (scale, shift), v, c1.padding, padded, threads);
         clock.lap("input", "layout");
         let (oh, ow) = c1.out_size(h, w);
         let out = View::dense(1, oh, ow, c1.c_out);
-        c1.forward_padded(padded, v, grow(a, out.len()), out, threads);
+        c1.forward_padded(padded, v, a.grow(out.len()), out, threads);
         let v = out;
         clock.lap("conv1", "conv");
         // 1 x 112 x 112 x 64
@@ -1077,7 +1111,7 @@ impl FastGoogLeNet {
         // 1 x 56 x 56 x 64
         let c2 = &self.conv2;
         let out = View::dense(v.n, v.h, v.w, c2.c_out);
-        c2.forward(b, v, grow(a, out.len()), out, threads);
+        c2.forward(b, v, a.grow(out.len()), out, threads);
         let v = out;
         clock.lap("conv2", "conv");
         // 1 x 56 x 56 x 64
@@ -1088,8 +1122,8 @@ impl FastGoogLeNet {
         // 14 × 14 their kernels are too large to read once a block.
         let c3 = &self.conv3;
         let c3_out = View::dense(v.n, v.h, v.w, c3.c_out);
-        let blocks = grow(col, threads.max(1) * c3.block_scratch_len());
-        let out = ColumnsMut::of(grow(b, c3_out.len()), c3_out);
+        let blocks = col.grow(threads.max(1) * c3.block_scratch_len());
+        let out = ColumnsMut::of(b.grow(c3_out.len()), c3_out);
         c3.fused_step(a, v, out, blocks, threads).run_alone(threads);
         clock.lap("conv3", "conv");
         let v = c3_out;
@@ -1115,11 +1149,11 @@ impl FastGoogLeNet {
         src: &[f32],
         input: View,
         (kernel, stride, padding): (usize, usize, usize),
-        dst: &mut Vec<f32>,
+        dst: &mut Floats,
         threads: usize,
     ) -> candle_core::Result<View> {
         let out = pool::max_pool_view(input, kernel, stride, padding)?;
-        let d = grow(dst, out.len());
+        let d = dst.grow(out.len());
         pool::max_pool(src, input, (kernel, stride, padding), d, out, threads);
         Ok(out)
     }
@@ -1129,6 +1163,21 @@ impl FastGoogLeNet {
 mod tests {
     use super::*;
     use candle_nn::Conv2dConfig;
+
+    #[test]
+    fn floats_start_on_a_cache_line_and_keep_their_contents_as_they_grow() {
+        let mut buf = Floats::default();
+        assert!(buf.is_empty());
+        buf.grow(3).copy_from_slice(&[1.0, 2.0, 3.0]);
+        // Far larger, so that the allocator moves it: the first three floats come along.
+        let grown = buf.grow(1 << 20);
+        assert_eq!(grown.len(), 1 << 20);
+        assert_eq!(grown[..4], [1.0, 2.0, 3.0, 0.0]);
+        assert_eq!(grown.as_ptr() as usize % 64, 0);
+        // Asking for less returns a prefix and keeps the rest.
+        assert_eq!(buf.grow(2), [1.0, 2.0]);
+        assert_eq!(buf.len(), 1 << 20);
+    }
 
     fn cosine(a: &[f32], b: &[f32]) -> f64 {
         let dot: f64 = a
