@@ -29,6 +29,7 @@
 use std::marker::PhantomData;
 use std::ops::Range;
 
+use super::aligned::Aligned;
 use super::team::{self, Parts};
 use super::SendPtr;
 use crate::Precision;
@@ -125,7 +126,7 @@ impl Packed {
     #[cfg(feature = "emulation")]
     pub(crate) fn memory(&self) -> (usize, usize) {
         fn of<T: Copy + Default>(a: &Aligned<T>) -> (usize, usize) {
-            (a.buf.as_ptr() as usize, std::mem::size_of_val(&a.buf[..]))
+            (a.as_ptr() as usize, std::mem::size_of_val(&a[..]))
         }
         match &self.panels {
             Panels::F32(a) => of(a),
@@ -188,43 +189,6 @@ fn pack<T: Copy + Default>(
 /// of the half's 16 values give columns 0–7 and then 8–15 in order.
 pub(crate) fn bf16_slot(j: usize) -> usize {
     (j & !0b1100) | ((j & 0b0100) << 1) | ((j & 0b1000) >> 1)
-}
-
-/// A zeroed buffer whose data starts on a 64-byte boundary.
-#[derive(Debug)]
-struct Aligned<T> {
-    buf: Vec<T>,
-    /// Where the aligned data starts in `buf`.
-    start: usize,
-    len: usize,
-}
-
-impl<T: Copy + Default> Aligned<T> {
-    fn zeros(len: usize) -> Self {
-        // Enough spare elements to start on a 64-byte boundary wherever the allocator put it.
-        let spare = 64 / std::mem::size_of::<T>() - 1;
-        let buf = vec![T::default(); len + spare];
-        let start = buf.as_ptr().align_offset(64);
-        assert!(start <= spare, "data can always be 64-byte aligned");
-        Self { buf, start, len }
-    }
-
-    fn as_slice(&self) -> &[T] {
-        &self.buf[self.start..][..self.len]
-    }
-
-    fn as_mut_slice(&mut self) -> &mut [T] {
-        &mut self.buf[self.start..][..self.len]
-    }
-}
-
-impl<T: Copy + Default> Clone for Aligned<T> {
-    /// A fresh allocation has its own alignment, so the data is copied to its aligned start.
-    fn clone(&self) -> Self {
-        let mut copy = Self::zeros(self.len);
-        copy.as_mut_slice().copy_from_slice(self.as_slice());
-        copy
-    }
 }
 
 /// What happens to a block of `A·B` on its way to C.

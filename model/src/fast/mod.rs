@@ -87,6 +87,7 @@ macro_rules! simd_dispatch {
     };
 }
 
+mod aligned;
 mod conv;
 #[cfg(feature = "emulation")]
 #[doc(hidden)]
@@ -97,6 +98,7 @@ mod profile;
 mod team;
 mod winograd;
 
+use aligned::Aligned;
 use conv::Conv;
 use gemm::Format;
 use profile::Clock;
@@ -332,46 +334,10 @@ pub(crate) fn store(dst: &mut [f32], lanes: &[f32; LANES]) {
     }
 }
 
-/// A buffer of floats that starts on a 64-byte boundary, so that no AVX-512 load or store of
-/// the activations, whose pixels are multiples of 16 channels, straddles two cache lines (from
-/// `malloc` a large buffer starts 16 bytes past one). It derefs to its floats.
-#[derive(Debug, Default)]
-struct Floats {
-    buf: Vec<f32>,
-    /// Where the aligned floats start in `buf`.
-    start: usize,
-    len: usize,
-}
-
-impl Floats {
-    /// Grows to at least `len` floats, keeping the contents (it never shrinks, so a workspace
-    /// allocates only until it has seen its largest batch), and returns the first `len`.
-    fn grow(&mut self, len: usize) -> &mut [f32] {
-        if self.len < len {
-            const LINE: usize = 64 / std::mem::size_of::<f32>();
-            let mut buf = vec![0.0; len + LINE - 1];
-            let start = buf.as_ptr().align_offset(64);
-            assert!(start < LINE, "f32 data can always be 64-byte aligned");
-            buf[start..start + self.len].copy_from_slice(self);
-            *self = Self { buf, start, len };
-        }
-        &mut self[..len]
-    }
-}
-
-impl std::ops::Deref for Floats {
-    type Target = [f32];
-
-    fn deref(&self) -> &[f32] {
-        &self.buf[self.start..self.start + self.len]
-    }
-}
-
-impl std::ops::DerefMut for Floats {
-    fn deref_mut(&mut self) -> &mut [f32] {
-        &mut self.buf[self.start..self.start + self.len]
-    }
-}
+/// A buffer of floats that starts on a cache line, so that no AVX-512 load or store of the
+/// activations, whose pixels are multiples of 16 channels, straddles two lines (`malloc` starts
+/// a large buffer 16 bytes past one).
+type Floats = Aligned<f32>;
 
 /// Copies image `i`'s head output (`one`, at the start of `a`) to its slot in `mid`, where the
 /// batch of `n` images gathers; returns the batch's view of `mid`.
@@ -1163,21 +1129,6 @@ impl FastGoogLeNet {
 mod tests {
     use super::*;
     use candle_nn::Conv2dConfig;
-
-    #[test]
-    fn floats_start_on_a_cache_line_and_keep_their_contents_as_they_grow() {
-        let mut buf = Floats::default();
-        assert!(buf.is_empty());
-        buf.grow(3).copy_from_slice(&[1.0, 2.0, 3.0]);
-        // Far larger, so that the allocator moves it: the first three floats come along.
-        let grown = buf.grow(1 << 20);
-        assert_eq!(grown.len(), 1 << 20);
-        assert_eq!(grown[..4], [1.0, 2.0, 3.0, 0.0]);
-        assert_eq!(grown.as_ptr() as usize % 64, 0);
-        // Asking for less returns a prefix and keeps the rest.
-        assert_eq!(buf.grow(2), [1.0, 2.0]);
-        assert_eq!(buf.len(), 1 << 20);
-    }
 
     fn cosine(a: &[f32], b: &[f32]) -> f64 {
         let dot: f64 = a
