@@ -199,7 +199,7 @@ pub fn resize_window_rows(
         // SAFETY: the CPU has AVX2.
         return unsafe { passes.run_avx2(emit) };
     }
-    passes.run(emit, horizontal_row)
+    passes.run(emit, horizontal_rows)
 }
 
 /// The two passes of one window resize: the taps of each axis that changes size.
@@ -213,20 +213,24 @@ struct Passes<'a> {
 
 impl Passes<'_> {
     /// [`Passes::run`] compiled for AVX2: the vertical pass's 32-bit products are one instruction
-    /// per eight values, and the horizontal pass takes a pixel's three channels at once.
+    /// per eight values, and the horizontal pass weighs a pixel's three channels in two rows at
+    /// once ([`horizontal_rows_avx2`]).
     #[cfg(target_arch = "x86_64")]
     #[target_feature(enable = "avx2")]
     unsafe fn run_avx2(&self, emit: impl FnMut(usize, &[u8])) {
-        self.run(emit, |src, taps, dst| horizontal_row_avx2(src, taps, dst))
+        self.run(emit, |src, in_stride, rows, taps, mid| {
+            horizontal_rows_avx2(src, in_stride, rows, taps, mid)
+        })
     }
 
-    /// Both passes, each output row handed to `emit`; `horizontal` computes one row of the
-    /// horizontal pass from an input row followed by at least one spare byte.
+    /// Both passes, each output row handed to `emit`; `horizontal(src, in_stride, rows, taps,
+    /// mid)` computes the horizontal pass of `rows` of the packed RGB image `src` (`in_stride`
+    /// bytes a row) into `mid`, one packed row of `taps.len()` pixels after another.
     #[inline(always)]
     fn run(
         &self,
         mut emit: impl FnMut(usize, &[u8]),
-        horizontal: impl Fn(&[u8], &Taps, &mut [u8]),
+        horizontal: impl Fn(&[u8], usize, Range<usize>, &Taps, &mut [u8]),
     ) {
         let out_w = self.cols.len();
         let stride = out_w * 3;
@@ -240,26 +244,12 @@ impl Passes<'_> {
         let src = self.img.as_raw();
         let in_stride = self.img.width() as usize * 3;
         let mut mid = vec![0u8; needed.len() * stride];
-        let mut last_row = Vec::new();
-        for (y, dst) in needed.clone().zip(mid.chunks_exact_mut(stride)) {
-            let src_row = &src[y * in_stride..(y + 1) * in_stride];
-            match &self.horizontal {
-                Some(h) => {
-                    // The row and the byte after it (the next row's first; a copy for the last).
-                    let padded = match src.get(y * in_stride..(y + 1) * in_stride + 1) {
-                        Some(row) => row,
-                        None => {
-                            last_row.clear();
-                            last_row.extend_from_slice(src_row);
-                            last_row.push(0);
-                            &last_row
-                        }
-                    };
-                    horizontal(padded, h, dst)
-                }
-                None => {
-                    let x0 = self.cols.start as usize * 3;
-                    dst.copy_from_slice(&src_row[x0..x0 + stride]);
+        match &self.horizontal {
+            Some(h) => horizontal(src, in_stride, needed.clone(), h, &mut mid),
+            None => {
+                let x0 = self.cols.start as usize * 3;
+                for (y, dst) in needed.clone().zip(mid.chunks_exact_mut(stride)) {
+                    dst.copy_from_slice(&src[y * in_stride + x0..][..stride]);
                 }
             }
         }
@@ -295,8 +285,16 @@ impl Passes<'_> {
     }
 }
 
-/// One row of the horizontal pass: `dst` (packed RGB) from the input row `src` (a spare byte
-/// after it is not read). The common tap counts get a loop of known length each.
+/// The horizontal pass of `rows` of the packed RGB image `src` (`in_stride` bytes a row) into
+/// `mid`, row by row.
+fn horizontal_rows(src: &[u8], in_stride: usize, rows: Range<usize>, taps: &Taps, mid: &mut [u8]) {
+    for (y, dst) in rows.zip(mid.chunks_exact_mut(taps.len() * 3)) {
+        horizontal_row(&src[y * in_stride..(y + 1) * in_stride], taps, dst);
+    }
+}
+
+/// One row of the horizontal pass: `dst` (packed RGB) from the input row `src`. The common tap
+/// counts get a loop of known length each.
 #[inline(always)]
 fn horizontal_row(src: &[u8], taps: &Taps, dst: &mut [u8]) {
     match taps.width {
@@ -309,6 +307,138 @@ fn horizontal_row(src: &[u8], taps: &Taps, dst: &mut [u8]) {
         7 => horizontal_fixed(src, taps, dst, 7),
         8 => horizontal_fixed(src, taps, dst, 8),
         n => horizontal_fixed(src, taps, dst, n),
+    }
+}
+
+/// [`horizontal_rows`] for AVX2: two rows at a time, which share their taps, from a copy of
+/// the pair interleaved pixel by pixel ([`interleave_pair`]), so that one 256-bit multiply weighs
+/// one tap of a pixel of both rows; an odd last row goes alone ([`horizontal_row_avx2`]).
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+fn horizontal_rows_avx2(
+    src: &[u8],
+    in_stride: usize,
+    rows: Range<usize>,
+    taps: &Taps,
+    mid: &mut [u8],
+) {
+    let stride = taps.len() * 3;
+    let mut pair = vec![0u8; in_stride / 3 * 8];
+    for (y, dst) in rows.step_by(2).zip(mid.chunks_mut(2 * stride)) {
+        let row = |y: usize| &src[y * in_stride..(y + 1) * in_stride];
+        let Some((d0, d1)) = dst
+            .split_at_mut_checked(stride)
+            .filter(|(_, d1)| !d1.is_empty())
+        else {
+            // The last row, alone: its horizontal pass reads a byte past it (the next row's
+            // first, or a copy's spare one).
+            let copy;
+            let padded = match src.get(y * in_stride..(y + 1) * in_stride + 1) {
+                Some(padded) => padded,
+                None => {
+                    copy = [row(y), &[0]].concat();
+                    &copy
+                }
+            };
+            horizontal_row_avx2(padded, taps, dst);
+            break;
+        };
+        interleave_pair(row(y), row(y + 1), &mut pair);
+        // SAFETY: AVX2 is enabled here; `horizontal_pair_avx2` checks its reads.
+        unsafe {
+            match taps.width {
+                1 => horizontal_pair_avx2(&pair, taps, d0, d1, 1),
+                2 => horizontal_pair_avx2(&pair, taps, d0, d1, 2),
+                3 => horizontal_pair_avx2(&pair, taps, d0, d1, 3),
+                4 => horizontal_pair_avx2(&pair, taps, d0, d1, 4),
+                5 => horizontal_pair_avx2(&pair, taps, d0, d1, 5),
+                6 => horizontal_pair_avx2(&pair, taps, d0, d1, 6),
+                n => horizontal_pair_avx2(&pair, taps, d0, d1, n),
+            }
+        }
+    }
+}
+
+/// Two packed RGB rows of equal length into `pair`, 8 bytes a pixel: the pixel of `r0`, a zero,
+/// the pixel of `r1`, a zero.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+fn interleave_pair(r0: &[u8], r1: &[u8], pair: &mut [u8]) {
+    use std::arch::x86_64::*;
+    let width = r0.len() / 3;
+    assert!(
+        r1.len() == r0.len() && pair.len() == width * 8,
+        "rows and pair agree"
+    );
+    // Four pixels a step, read as 16 bytes (12 and 4 of the next pixels), while those are inside
+    // the row.
+    let steps = if r0.len() >= 16 {
+        (r0.len() - 16) / 12 + 1
+    } else {
+        0
+    };
+    // Each pixel's three bytes, then a zero (a set high bit makes `pshufb` write one).
+    let spread = _mm_setr_epi8(0, 1, 2, -1, 3, 4, 5, -1, 6, 7, 8, -1, 9, 10, 11, -1);
+    for i in 0..steps {
+        // SAFETY: pixels 4i .. 4i + 4 and the 4 bytes after them are inside both rows (`steps`),
+        // and their 32 bytes of output inside `pair` (asserted above).
+        unsafe {
+            let a = _mm_shuffle_epi8(_mm_loadu_si128(r0.as_ptr().add(12 * i).cast()), spread);
+            let b = _mm_shuffle_epi8(_mm_loadu_si128(r1.as_ptr().add(12 * i).cast()), spread);
+            let out = pair.as_mut_ptr().add(32 * i);
+            _mm_storeu_si128(out.cast(), _mm_unpacklo_epi32(a, b));
+            _mm_storeu_si128(out.add(16).cast(), _mm_unpackhi_epi32(a, b));
+        }
+    }
+    let done = 4 * steps;
+    let rest = r0[3 * done..]
+        .chunks_exact(3)
+        .zip(r1[3 * done..].chunks_exact(3));
+    for ((p0, p1), out) in rest.zip(pair[8 * done..].chunks_exact_mut(8)) {
+        out.copy_from_slice(&[p0[0], p0[1], p0[2], 0, p1[0], p1[1], p1[2], 0]);
+    }
+}
+
+/// The horizontal pass of two rows from their interleaved `pair` into `d0` and `d1`, for
+/// `width` taps, unrolled when `width` is a constant.
+///
+/// # Safety
+/// The CPU has AVX2.
+#[cfg(target_arch = "x86_64")]
+#[inline(always)]
+unsafe fn horizontal_pair_avx2(
+    pair: &[u8],
+    taps: &Taps,
+    d0: &mut [u8],
+    d1: &mut [u8],
+    width: usize,
+) {
+    use std::arch::x86_64::*;
+    let last = taps.starts.last().map_or(0, |s| s + width);
+    assert!(
+        last * 8 <= pair.len() && d0.len() == taps.len() * 3 && d1.len() == d0.len(),
+        "the taps read inside the pair"
+    );
+    let outputs = d0.chunks_exact_mut(3).zip(d1.chunks_exact_mut(3));
+    for (((p0, p1), &start), k) in outputs
+        .zip(&taps.starts)
+        .zip(taps.values.chunks_exact(width))
+    {
+        // SAFETY: AVX2 as the caller guarantees; every window is inside `pair` (asserted above).
+        unsafe {
+            let window = pair.as_ptr().add(start * 8);
+            let mut acc = _mm256_set1_epi32(HALF);
+            for (t, &k) in k.iter().enumerate() {
+                // The pixel of both rows: lanes 0–2 and 4–6.
+                let s = _mm256_cvtepu8_epi32(_mm_loadl_epi64(window.add(t * 8).cast()));
+                acc = _mm256_add_epi32(acc, _mm256_mullo_epi32(s, _mm256_set1_epi32(k)));
+            }
+            // `clip8` on each lane: shift, then saturate to i16 and to u8, within each half.
+            let v = _mm256_srai_epi32::<{ PRECISION_BITS as i32 }>(acc);
+            let v = _mm256_packus_epi16(_mm256_packs_epi32(v, v), v);
+            p0.copy_from_slice(&_mm256_cvtsi256_si32(v).to_le_bytes()[..3]);
+            p1.copy_from_slice(&_mm256_extract_epi32::<4>(v).to_le_bytes()[..3]);
+        }
     }
 }
 
@@ -429,40 +559,44 @@ mod tests {
         }
     }
 
-    type HorizontalRow = dyn Fn(&[u8], &Taps, &mut [u8]);
+    type HorizontalRows = dyn Fn(&[u8], usize, Range<usize>, &Taps, &mut [u8]);
 
-    /// Every image row through the portable pass and the AVX2 one (when the CPU has it), for
-    /// shrinking and growing filters of 1 to 9 taps, up to the image's last byte.
+    /// Image rows through the portable pass and the AVX2 one (when the CPU has it), for shrinking
+    /// and growing filters of 1 to 9 taps, in pairs and alone, up to the image's last byte.
     #[test]
     fn portable_and_avx2_horizontal_passes_agree() {
         let img = RgbImage::from_fn(61, 7, |x, y| {
             image::Rgb([(x * 37 + y) as u8, (x * x * 3) as u8, (255 - x * 4) as u8])
         });
         for width in [15, 30, 45, 60, 61, 62, 100, 183] {
-            let passes = |h| Passes {
-                img: &img,
-                cols: 0..width,
-                rows: 0..7,
-                horizontal: Some(h),
-                vertical: None,
-            };
-            let taps = Taps::new(61, width, 0..width);
-            let run = |f: &HorizontalRow| {
-                let mut rows = Vec::new();
-                passes(taps.clone()).run(|_, row| rows.extend_from_slice(row), f);
-                rows
-            };
-            let portable = run(&horizontal_row);
-            assert_eq!(portable.len(), 7 * width as usize * 3);
-            #[cfg(target_arch = "x86_64")]
-            if std::arch::is_x86_feature_detected!("avx2") {
-                // SAFETY: the CPU has AVX2.
-                let avx2 = run(&|s, t, d| unsafe { horizontal_row_avx2(s, t, d) });
-                assert_eq!(
-                    avx2, portable,
-                    "61 -> {width} columns ({} taps)",
-                    taps.width
-                );
+            // Seven rows (three pairs and the last row alone), six, and one inside the image.
+            for rows in [0..7, 1..7, 3..4] {
+                let passes = |h| Passes {
+                    img: &img,
+                    cols: 0..width,
+                    rows: rows.clone(),
+                    horizontal: Some(h),
+                    vertical: None,
+                };
+                let taps = Taps::new(61, width, 0..width);
+                let run = |f: &HorizontalRows| {
+                    let mut out = Vec::new();
+                    passes(taps.clone()).run(|_, row| out.extend_from_slice(row), f);
+                    out
+                };
+                let portable = run(&horizontal_rows);
+                assert_eq!(portable.len(), rows.len() * width as usize * 3);
+                #[cfg(target_arch = "x86_64")]
+                if std::arch::is_x86_feature_detected!("avx2") {
+                    // SAFETY: the CPU has AVX2.
+                    let avx2 =
+                        run(&|s, st, r, t, m| unsafe { horizontal_rows_avx2(s, st, r, t, m) });
+                    assert_eq!(
+                        avx2, portable,
+                        "61 -> {width} columns ({} taps), rows {rows:?}",
+                        taps.width
+                    );
+                }
             }
         }
     }
