@@ -565,37 +565,45 @@ mod tests {
     /// and growing filters of 1 to 9 taps, in pairs and alone, up to the image's last byte.
     #[test]
     fn portable_and_avx2_horizontal_passes_agree() {
-        let img = RgbImage::from_fn(61, 7, |x, y| {
-            image::Rgb([(x * 37 + y) as u8, (x * x * 3) as u8, (255 - x * 4) as u8])
-        });
-        for width in [15, 30, 45, 60, 61, 62, 100, 183] {
-            // Seven rows (three pairs and the last row alone), six, and one inside the image.
-            for rows in [0..7, 1..7, 3..4] {
-                let passes = |h| Passes {
-                    img: &img,
-                    cols: 0..width,
-                    rows: rows.clone(),
-                    horizontal: Some(h),
-                    vertical: None,
-                };
-                let taps = Taps::new(61, width, 0..width);
-                let run = |f: &HorizontalRows| {
-                    let mut out = Vec::new();
-                    passes(taps.clone()).run(|_, row| out.extend_from_slice(row), f);
-                    out
-                };
-                let portable = run(&horizontal_rows);
-                assert_eq!(portable.len(), rows.len() * width as usize * 3);
-                #[cfg(target_arch = "x86_64")]
-                if std::arch::is_x86_feature_detected!("avx2") {
-                    // SAFETY: the CPU has AVX2.
-                    let avx2 =
-                        run(&|s, st, r, t, m| unsafe { horizontal_rows_avx2(s, st, r, t, m) });
-                    assert_eq!(
-                        avx2, portable,
-                        "61 -> {width} columns ({} taps), rows {rows:?}",
-                        taps.width
-                    );
+        // 61 pixels wide, read 4 at a time by the pair's interleave, and images narrower than
+        // its first step of 16 bytes.
+        for (in_w, widths) in [
+            (61, &[15, 30, 45, 60, 61, 62, 100, 183][..]),
+            (5, &[1, 2, 4, 9][..]),
+            (1, &[1, 3][..]),
+        ] {
+            let img = RgbImage::from_fn(in_w, 7, |x, y| {
+                image::Rgb([(x * 37 + y) as u8, (x * x * 3) as u8, (255 - x * 4) as u8])
+            });
+            for &width in widths {
+                // Seven rows (three pairs and the last row alone), six, and one inside the image.
+                for rows in [0..7, 1..7, 3..4] {
+                    let passes = |h| Passes {
+                        img: &img,
+                        cols: 0..width,
+                        rows: rows.clone(),
+                        horizontal: Some(h),
+                        vertical: None,
+                    };
+                    let taps = Taps::new(in_w, width, 0..width);
+                    let run = |f: &HorizontalRows| {
+                        let mut out = Vec::new();
+                        passes(taps.clone()).run(|_, row| out.extend_from_slice(row), f);
+                        out
+                    };
+                    let portable = run(&horizontal_rows);
+                    assert_eq!(portable.len(), rows.len() * width as usize * 3);
+                    #[cfg(target_arch = "x86_64")]
+                    if std::arch::is_x86_feature_detected!("avx2") {
+                        // SAFETY: the CPU has AVX2.
+                        let avx2 =
+                            run(&|s, st, r, t, m| unsafe { horizontal_rows_avx2(s, st, r, t, m) });
+                        assert_eq!(
+                            avx2, portable,
+                            "{in_w} -> {width} columns ({} taps), rows {rows:?}",
+                            taps.width
+                        );
+                    }
                 }
             }
         }
