@@ -97,7 +97,8 @@ fn every_bad_input_exits_2_with_one_line_naming_the_file_and_leaves_nothing() {
     let weights = s(googlenet_weights());
     // Network features of two seeds of weights (2-d, to stay small), and a map of the first.
     let net_features = |name: &str, seed: u64| {
-        let mut frames = topomap_io::frames::read_table(&write(d, &format!("{name}.csv"), WALK)).unwrap();
+        let mut frames =
+            topomap_io::frames::read_table(&write(d, &format!("{name}.csv"), WALK)).unwrap();
         frames.provenance = Some(Provenance {
             dims: 2,
             ..Provenance::of_extractor(&topomap_model::Extractor::random(seed).unwrap())

@@ -92,7 +92,11 @@ fn fixture() -> Fixture {
     let (map, mut extras) = mapfile::load_with(&checkpointed).unwrap();
     let record = extras.checkpoint.take();
     assert!(mapfile::to_bytes_with(&map, &extras).unwrap() == std::fs::read(&whole).unwrap());
-    assert_eq!(record.map(|c| (c.input, c.frame)), Some((2, 0)), "a finished run's record");
+    assert_eq!(
+        record.map(|c| (c.input, c.frame)),
+        Some((2, 0)),
+        "a finished run's record"
+    );
     Fixture {
         whole: std::fs::read(&whole).unwrap(),
         checkpointed: std::fs::read(&checkpointed).unwrap(),
@@ -135,7 +139,10 @@ fn finished_record() -> String {
         .enumerate()
         .map(|(i, n)| format!("{{\"file\":\"PATH/part{i}.safetensors\",\"frames\":{n}}}"))
         .collect();
-    format!("{{\"inputs\":[{}],\"input\":2,\"frame\":0}}", inputs.join(","))
+    format!(
+        "{{\"inputs\":[{}],\"input\":2,\"frame\":0}}",
+        inputs.join(",")
+    )
 }
 
 /// Whether the map at `path` is the finished map of a run over the fixture's inputs in `dir`.
@@ -438,8 +445,13 @@ fn a_finished_run_refuses_its_inputs_again_and_takes_new_ones() {
     let walk = common::write(dir.path(), "walk.csv", "x,y,f0\n0,0,1\n0.5,0,2\n2,0,3\n");
     let more = common::write(dir.path(), "more.csv", "x,y,f0\n2.5,0,4\n4,0,5\n");
     let map = dir.path().join("walk.map");
-    let run = |inputs: &[PathBuf], extra: &[&str]| map_command(inputs, &map, extra).output().unwrap();
-    assert!(run(std::slice::from_ref(&walk), &["--checkpoint-every", "2"]).status.success());
+    let run =
+        |inputs: &[PathBuf], extra: &[&str]| map_command(inputs, &map, extra).output().unwrap();
+    assert!(
+        run(std::slice::from_ref(&walk), &["--checkpoint-every", "2"])
+            .status
+            .success()
+    );
     let finished = std::fs::read(&map).unwrap();
     let resume = ["--resume", map.to_str().unwrap()];
 
@@ -527,7 +539,15 @@ fn image_walk(dir: &Path, n: usize) -> (PathBuf, PathBuf) {
     }
     let manifest = common::write(dir, "images.csv", &rows);
     let weights = dir.join("w.safetensors");
-    common::topomap(["weights", "random", "--seed", "0", "-o", weights.to_str().unwrap()]).ok();
+    common::topomap([
+        "weights",
+        "random",
+        "--seed",
+        "0",
+        "-o",
+        weights.to_str().unwrap(),
+    ])
+    .ok();
     (manifest, weights)
 }
 
@@ -553,13 +573,25 @@ fn map_on_images_killed_then_resumed_skips_the_mapped_images_and_equals_an_unint
     let dir = tempdir();
     let (manifest, weights) = image_walk(dir.path(), 60);
     let inputs = [manifest];
-    let flags = ["--weights", weights.to_str().unwrap(), "--checkpoint-every", "4"];
+    let flags = [
+        "--weights",
+        weights.to_str().unwrap(),
+        "--checkpoint-every",
+        "4",
+    ];
     let whole = dir.path().join("whole.map");
-    assert!(map_command(&inputs, &whole, &flags).output().unwrap().status.success());
+    assert!(map_command(&inputs, &whole, &flags)
+        .output()
+        .unwrap()
+        .status
+        .success());
 
     let map = dir.path().join("run.map");
     let mut child = map_command(&inputs, &map, &flags).spawn().unwrap();
-    assert!(wait_for_checkpoint(&mut child, &map, 8), "the run ended before a checkpoint");
+    assert!(
+        wait_for_checkpoint(&mut child, &map, 8),
+        "the run ended before a checkpoint"
+    );
     child.kill().unwrap();
     child.wait().unwrap();
     let at = reached(&map);
@@ -570,7 +602,10 @@ fn map_on_images_killed_then_resumed_skips_the_mapped_images_and_equals_an_unint
     let out = map_command(&inputs, &map, &resume).output().unwrap();
     let stderr = String::from_utf8_lossy(&out.stderr);
     assert!(out.status.success(), "{stderr}");
-    assert!(stderr.contains(&format!("resuming after frame {at} of ")), "{stderr}");
+    assert!(
+        stderr.contains(&format!("resuming after frame {at} of ")),
+        "{stderr}"
+    );
     assert!(std::fs::read(&map).unwrap() == std::fs::read(&whole).unwrap());
 }
 
@@ -582,8 +617,16 @@ fn extract_stopped_by_ctrl_c_keeps_its_features_and_resume_finishes_them() {
     let (manifest, weights) = image_walk(dir.path(), 120);
     let extract = |out: &Path, extra: &[&str]| {
         let mut cmd = Command::new(env!("CARGO_BIN_EXE_topomap"));
-        cmd.arg("extract").arg("--input").arg(&manifest).arg("--weights").arg(&weights);
-        cmd.arg("--batch").arg("2").arg("--output").arg(out).args(extra);
+        cmd.arg("extract")
+            .arg("--input")
+            .arg(&manifest)
+            .arg("--weights")
+            .arg(&weights);
+        cmd.arg("--batch")
+            .arg("2")
+            .arg("--output")
+            .arg(out)
+            .args(extra);
         cmd.stdout(Stdio::null()).stderr(Stdio::piped());
         cmd
     };
@@ -608,7 +651,10 @@ fn extract_stopped_by_ctrl_c_keeps_its_features_and_resume_finishes_them() {
     }
     let stderr = stopped.expect("no Ctrl-C landed while extracting");
     assert_eq!(stderr.trim_end().lines().count(), 1, "{stderr}");
-    assert!(stderr.contains("interrupted after ") && stderr.contains("--resume"), "{stderr}");
+    assert!(
+        stderr.contains("interrupted after ") && stderr.contains("--resume"),
+        "{stderr}"
+    );
     let (frames, partial) = features::load_partial(&part).unwrap();
     let partial = partial.expect("an unfinished extraction");
     assert_eq!(partial.items, 120);
@@ -620,12 +666,27 @@ fn extract_stopped_by_ctrl_c_keeps_its_features_and_resume_finishes_them() {
         .unwrap();
     let refused = String::from_utf8_lossy(&out.stderr);
     assert_eq!(out.status.code(), Some(2), "{refused}");
-    assert!(refused.contains("an unfinished extraction") && refused.contains("--resume"), "{refused}");
+    assert!(
+        refused.contains("an unfinished extraction") && refused.contains("--resume"),
+        "{refused}"
+    );
 
     spoil_images_before(dir.path(), partial.reached);
-    let out = extract(&part, &["--resume", part.to_str().unwrap()]).output().unwrap();
-    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let out = extract(&part, &["--resume", part.to_str().unwrap()])
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
     assert!(std::fs::read(&part).unwrap() == std::fs::read(&whole).unwrap());
-    let out = extract(&part, &["--resume", part.to_str().unwrap()]).output().unwrap();
-    assert_eq!(out.status.code(), Some(2), "a finished file has nothing to continue");
+    let out = extract(&part, &["--resume", part.to_str().unwrap()])
+        .output()
+        .unwrap();
+    assert_eq!(
+        out.status.code(),
+        Some(2),
+        "a finished file has nothing to continue"
+    );
 }

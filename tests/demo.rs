@@ -236,13 +236,25 @@ fn bf16_weights_keep_the_demo_s_place_accuracy_and_localization() {
     let dir = tempdir();
     let summary = |precision: &str| -> serde_json::Value {
         let report = dir.path().join(precision);
-        let args = ["demo", "-q", "--frames", "1000", "--seed", "0", "--precision", precision];
+        let args = [
+            "demo",
+            "-q",
+            "--frames",
+            "1000",
+            "--seed",
+            "0",
+            "--precision",
+            precision,
+        ];
         topomap(args.into_iter().chain(["--output", &s(&report)])).ok();
         let text = std::fs::read_to_string(report.join("summary.json")).unwrap();
         serde_json::from_str(&text).unwrap()
     };
     let (f32, bf16) = (summary("fp32"), summary("bf16"));
-    assert_eq!((&f32["precision"], &bf16["precision"]), (&"fp32".into(), &"bf16".into()));
+    assert_eq!(
+        (&f32["precision"], &bf16["precision"]),
+        (&"fp32".into(), &"bf16".into())
+    );
     for (key, bound) in [
         ("top1", 0.01),
         ("topk", 0.01),

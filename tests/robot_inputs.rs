@@ -330,7 +330,10 @@ fn plot_export_and_view_read_robot_trajectories() {
     args.extend(topics);
     let csv = topomap(args).ok();
     let header: Vec<&str> = csv.lines().next().unwrap().split(',').collect();
-    let col = header.iter().position(|&c| c == "frames").expect("a frames column");
+    let col = header
+        .iter()
+        .position(|&c| c == "frames")
+        .expect("a frames column");
     let won: usize = csv
         .lines()
         .skip(1)
@@ -342,7 +345,12 @@ fn plot_export_and_view_read_robot_trajectories() {
     let mut args = vec!["view", "--map", &map, "--input", &bag, "-o", &html];
     args.extend(topics);
     topomap(args).ok();
-    assert!(!std::fs::read_to_string(&html).unwrap().contains("data:image/jpeg"), "no thumbnails of messages");
+    assert!(
+        !std::fs::read_to_string(&html)
+            .unwrap()
+            .contains("data:image/jpeg"),
+        "no thumbnails of messages"
+    );
 
     let kitti = s(&fixtures().join("kitti"));
     topomap(["plot", "--map", &map, "--input", &kitti, "-o", &png]).ok();

@@ -41,7 +41,10 @@ fn parse_options() -> Options {
             "--frames" => {
                 opts.frames = value()
                     .split(',')
-                    .map(|n| n.parse().expect("--frames takes a comma-separated list of counts"))
+                    .map(|n| {
+                        n.parse()
+                            .expect("--frames takes a comma-separated list of counts")
+                    })
                     .collect()
             }
             "--batch" => opts.batch = value().parse().expect("--batch takes a number"),
@@ -110,7 +113,9 @@ fn write_bag(path: &Path, frames: usize, jpegs: &[Vec<u8>]) {
     let images = bag
         .add_channel(image_schema, "/camera/image/compressed", "cdr", &none)
         .expect("channel");
-    let poses = bag.add_channel(pose_schema, "/pose", "cdr", &none).expect("channel");
+    let poses = bag
+        .add_channel(pose_schema, "/pose", "cdr", &none)
+        .expect("channel");
     let start = 1_700_000_000_000_000_000u64;
     let mut write = |channel, sequence, t, data: &[u8]| {
         let header = mcap::records::MessageHeader {
@@ -119,7 +124,8 @@ fn write_bag(path: &Path, frames: usize, jpegs: &[Vec<u8>]) {
             log_time: t,
             publish_time: t,
         };
-        bag.write_to_known_channel(&header, data).expect("write a message");
+        bag.write_to_known_channel(&header, data)
+            .expect("write a message");
     };
     for k in 0..2 * frames + 2 {
         let t = start + k as u64 * 50_000_000;
@@ -170,7 +176,10 @@ fn main() {
                 opts.threads,
             );
             let seconds = start.elapsed().as_secs_f64();
-            assert!(status.success(), "topomap {command} failed on {frames} frames");
+            assert!(
+                status.success(),
+                "topomap {command} failed on {frames} frames"
+            );
             println!(
                 "stream memory: command={command} frames={frames} bag_mib={bag_mib:.1} batch={} threads={} \
                  peak_rss_mib={peak_mib:.1} seconds={seconds:.1} frames_per_s={:.1}",

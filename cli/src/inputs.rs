@@ -183,7 +183,11 @@ impl Network {
 /// Opens every input in order, as streams: feature tables and files are read whole, image datasets and robot
 /// data are listed (and a bag's poses read) so that a bad file fails before any work; their images are read
 /// and extracted as the streams are. The network is loaded into `net` only when an input of images needs it.
-pub fn open_all<'a>(paths: &[PathBuf], args: &InputArgs, net: &'a Network) -> Result<Vec<Source<'a>>> {
+pub fn open_all<'a>(
+    paths: &[PathBuf],
+    args: &InputArgs,
+    net: &'a Network,
+) -> Result<Vec<Source<'a>>> {
     if let Some(t) = args.threads {
         crate::flags::set_threads(t)?;
     }
@@ -219,7 +223,11 @@ pub fn open_all<'a>(paths: &[PathBuf], args: &InputArgs, net: &'a Network) -> Re
 pub fn load_all(paths: &[PathBuf], args: &InputArgs) -> Result<Vec<Frames>> {
     let net = Network::default();
     let sources = open_all(paths, args, &net)?;
-    let images: usize = sources.iter().filter(|s| s.extracts()).map(Source::items).sum();
+    let images: usize = sources
+        .iter()
+        .filter(|s| s.extracts())
+        .map(Source::items)
+        .sum();
     let bar = progress::bar(images as u64, "extracting");
     let mut done = 0;
     let mut all = Vec::with_capacity(sources.len());

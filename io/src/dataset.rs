@@ -275,7 +275,11 @@ pub fn trajectory(path: &Path) -> Result<Frames> {
 /// by `robot` (as [`crate::source::Source::robot`] places them, positions of `dims` coordinates (default 2),
 /// stamps and yaws as the columns `t` and `yaw`), its images left undecoded; image files are named by their
 /// paths. A manifest is placed on `robot.trajectory` when it has no positions of its own.
-pub fn trajectory_with(path: &Path, robot: &crate::robot::Options, dims: Option<usize>) -> Result<Frames> {
+pub fn trajectory_with(
+    path: &Path,
+    robot: &crate::robot::Options,
+    dims: Option<usize>,
+) -> Result<Frames> {
     match detect(path, robot.trajectory.is_some())? {
         InputKind::FeatureFile => crate::features::load(path),
         InputKind::FeatureTable => crate::frames::read_table(path),
@@ -307,12 +311,14 @@ pub fn trajectory_with(path: &Path, robot: &crate::robot::Options, dims: Option<
 }
 
 fn robot_trajectory(path: &Path, opts: &crate::robot::Options, dims: usize) -> Result<Frames> {
-    use crate::robot::{self, FrameImage};
     use crate::features::robot_error;
+    use crate::robot::{self, FrameImage};
     if !(2..=3).contains(&dims) {
         return Err(bad_input!("--dims must be 2 or 3, not {dims}"));
     }
-    let stream = robot::open(path, opts).map_err(robot_error)?.without_images();
+    let stream = robot::open(path, opts)
+        .map_err(robot_error)?
+        .without_images();
     let (mut positions, mut images, mut stamps, mut yaws) = (vec![], vec![], vec![], vec![]);
     for frame in stream {
         let frame = frame.map_err(robot_error)?;

@@ -21,8 +21,8 @@ use crate::error::bad;
 use crate::frames::Frames;
 use crate::provenance::Provenance;
 use crate::robot;
-use crate::source::Source;
 use crate::safetensors_file::{self, Entry};
+use crate::source::Source;
 use crate::{bad_input, progress};
 
 const FORMAT: &str = "topomap-features";

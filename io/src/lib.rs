@@ -33,12 +33,12 @@ pub mod progress;
 pub mod provenance;
 /// Robot data as streams of posed camera frames: ROS 1 and ROS 2 bags, TUM RGB-D, KITTI, trajectories.
 pub mod robot;
-/// Inputs as streams of frames a chunk at a time, counted in items so that runs can stop and continue.
-pub mod source;
 /// A deterministic safetensors writer (sorted header, byte-identical for equal inputs).
 pub mod safetensors_file;
 /// Ctrl-C as a request to stop and save; file-size limits as write errors.
 pub mod signals;
+/// Inputs as streams of frames a chunk at a time, counted in items so that runs can stop and continue.
+pub mod source;
 
 pub use error::{is_bad_input, BadInput};
 pub use frames::Frames;

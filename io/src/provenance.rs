@@ -74,7 +74,13 @@ impl Provenance {
     pub fn describe(&self) -> String {
         match (self.backbone.as_str(), &self.weights) {
             (TABLE, _) => {
-                let mut names = self.columns.iter().take(3).cloned().collect::<Vec<_>>().join(", ");
+                let mut names = self
+                    .columns
+                    .iter()
+                    .take(3)
+                    .cloned()
+                    .collect::<Vec<_>>()
+                    .join(", ");
                 if self.columns.len() > 3 {
                     names.push_str(", …");
                 }
@@ -85,8 +91,14 @@ impl Provenance {
                     Some(hex) => format!("sha256:{}…", &hex[..hex.len().min(12)]),
                     None => w.clone(),
                 };
-                let precision = self.precision.as_ref().map_or(String::new(), |p| format!(", {p}"));
-                format!("{}-d {backbone} features (weights {w}{precision})", self.dims)
+                let precision = self
+                    .precision
+                    .as_ref()
+                    .map_or(String::new(), |p| format!(", {p}"));
+                format!(
+                    "{}-d {backbone} features (weights {w}{precision})",
+                    self.dims
+                )
             }
             (backbone, None) => format!("{}-d {backbone} features", self.dims),
         }
@@ -180,8 +192,14 @@ mod tests {
         let err = check_same("a.map", Some(&net), "q.csv", Some(&wide)).unwrap_err();
         let msg = format!("{err:#}");
         assert!(crate::is_bad_input(&err));
-        assert!(msg.contains("a.map holds 1024-d googlenet features (weights random seed 0)"), "{msg}");
-        assert!(msg.contains("q.csv holds 1024-d features (table columns o0, o1, o2, …)"), "{msg}");
+        assert!(
+            msg.contains("a.map holds 1024-d googlenet features (weights random seed 0)"),
+            "{msg}"
+        );
+        assert!(
+            msg.contains("q.csv holds 1024-d features (table columns o0, o1, o2, …)"),
+            "{msg}"
+        );
         // Other dimensions are left to the dimension checks.
         check_same("a", Some(&net), "b", Some(&table)).unwrap();
         check_same("a", None, "b", Some(&table)).unwrap();
@@ -192,8 +210,15 @@ mod tests {
             ("z".into(), Some(table.clone())),
         ]);
         assert_eq!(both.unwrap(), Some(table.clone()));
-        let err = common([("y".into(), Some(wide.clone())), ("z".into(), Some(net.clone()))]).unwrap_err();
-        assert!(format!("{err:#}").starts_with("y holds 1024-d features (table"), "{err:#}");
+        let err = common([
+            ("y".into(), Some(wide.clone())),
+            ("z".into(), Some(net.clone())),
+        ])
+        .unwrap_err();
+        assert!(
+            format!("{err:#}").starts_with("y holds 1024-d features (table"),
+            "{err:#}"
+        );
         assert_eq!(Provenance::from_json(&net.to_json()).unwrap(), net);
     }
 
@@ -204,12 +229,20 @@ mod tests {
         let f32 = Provenance::of_extractor(&Extractor::random(0).unwrap());
         let bf16 = Provenance::of_extractor(&Extractor::random_in(0, Precision::Bf16).unwrap());
         assert!(!f32.to_json().contains("precision"), "{}", f32.to_json());
-        assert!(bf16.to_json().contains(r#""precision":"bf16""#), "{}", bf16.to_json());
+        assert!(
+            bf16.to_json().contains(r#""precision":"bf16""#),
+            "{}",
+            bf16.to_json()
+        );
         assert_eq!(Provenance::from_json(&bf16.to_json()).unwrap(), bf16);
-        assert_eq!(bf16.describe(), "1024-d googlenet features (weights random seed 0, bf16)");
+        assert_eq!(
+            bf16.describe(),
+            "1024-d googlenet features (weights random seed 0, bf16)"
+        );
         check_same("a.map", Some(&f32), "q", Some(&bf16)).unwrap();
         let other = Provenance::of_extractor(&Extractor::random_in(1, Precision::Bf16).unwrap());
         let err = check_same("a.map", Some(&f32), "q", Some(&other)).unwrap_err();
-        assert!(format!("{err:#}").contains("q holds 1024-d googlenet features (weights random seed 1, bf16)"));
+        assert!(format!("{err:#}")
+            .contains("q holds 1024-d googlenet features (weights random seed 1, bf16)"));
     }
 }

@@ -385,7 +385,10 @@ fn robot_chunk(
         feature_dims: net.dim(),
         features: Vec::new(),
         feature_names: Vec::new(),
-        labels: BTreeMap::from([("t".to_string(), Vec::new()), ("yaw".to_string(), Vec::new())]),
+        labels: BTreeMap::from([
+            ("t".to_string(), Vec::new()),
+            ("yaw".to_string(), Vec::new()),
+        ]),
         images: Vec::new(),
         provenance: Some(Provenance::of_extractor(net)),
     };
@@ -430,8 +433,14 @@ fn robot_chunk(
             frames.positions.extend_from_slice(&f.position[..dims]);
             frames.images.push(f.name.clone());
             let labels = &mut frames.labels;
-            labels.get_mut("t").expect("registered").push(f.stamp.to_string());
-            labels.get_mut("yaw").expect("registered").push(f.yaw.to_string());
+            labels
+                .get_mut("t")
+                .expect("registered")
+                .push(f.stamp.to_string());
+            labels
+                .get_mut("yaw")
+                .expect("registered")
+                .push(f.yaw.to_string());
             items.push(f.item as usize);
         }
     }

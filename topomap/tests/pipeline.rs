@@ -102,7 +102,9 @@ fn a_map_pushed_image_by_image_equals_the_batched_extraction_and_mapping_byte_fo
     assert!(err.is_bad_input());
     let msg = err.to_string();
     assert!(
-        msg.contains("(weights random seed 5)") && msg.contains("the extractor holds") && msg.contains("random seed 6"),
+        msg.contains("(weights random seed 5)")
+            && msg.contains("the extractor holds")
+            && msg.contains("random seed 6"),
         "{msg}"
     );
 }

@@ -116,5 +116,8 @@ pub fn run_measured(cmd: &mut Command) -> (ExitStatus, f64) {
     let pid = unsafe { libc::wait4(child.id() as libc::pid_t, &mut status, 0, &mut usage) };
     assert_eq!(pid, child.id() as libc::pid_t, "wait4 failed");
     // Linux reports ru_maxrss in KiB.
-    (ExitStatus::from_raw(status), usage.ru_maxrss as f64 / 1024.0)
+    (
+        ExitStatus::from_raw(status),
+        usage.ru_maxrss as f64 / 1024.0,
+    )
 }

@@ -473,7 +473,11 @@ fn print_summary(s: &Summary, output: &Path) -> Result<()> {
         .collect();
     if let Some((_, t)) = s.stages.iter().find(|(n, _)| n == EXTRACT_STAGE) {
         let rate = s.frames as f64 / t;
-        writeln!(out, "GoogLeNet       {rate:.1} images/s ({} weights)", s.precision)?;
+        writeln!(
+            out,
+            "GoogLeNet       {rate:.1} images/s ({} weights)",
+            s.precision
+        )?;
     }
     writeln!(out, "time            {}", stages.join(", "))?;
     writeln!(

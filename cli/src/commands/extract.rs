@@ -59,7 +59,8 @@ pub fn run(args: Args) -> Result<()> {
     };
     let start = std::time::Instant::now();
     let net = inputs::Network::default();
-    let mut source = inputs::open_all(std::slice::from_ref(&args.input), &args.inputs, &net)?.remove(0);
+    let mut source =
+        inputs::open_all(std::slice::from_ref(&args.input), &args.inputs, &net)?.remove(0);
     let (mut frames, first) = match resumed {
         Some((frames, partial)) => {
             if partial.items != source.items() {

@@ -80,7 +80,10 @@ pub fn run(args: Args) -> Result<()> {
         .for_each(Frames::warn_if_degenerate);
     let named = |path: &Path| format!("--input {}", path.display());
     let inputs_provenance = provenance::common(
-        args.inputs.iter().zip(&sources).map(|(p, s)| (named(p), s.provenance())),
+        args.inputs
+            .iter()
+            .zip(&sources)
+            .map(|(p, s)| (named(p), s.provenance())),
     )?;
     if let Some(path) = &args.resume {
         provenance::check_same(

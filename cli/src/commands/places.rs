@@ -148,12 +148,18 @@ pub fn classify(args: ClassifyArgs) -> Result<()> {
     let (results, accuracy) = match (&args.map, &args.input) {
         (Some(map), _) => {
             let (map_data, extras) = mapfile::load_with(map)?;
-            same_features(format!("--map {}", map.display()), extras.provenance.as_ref())?;
+            same_features(
+                format!("--map {}", map.display()),
+                extras.provenance.as_ref(),
+            )?;
             (classify_nodes(&map_data, &model)?, None)
         }
         (None, Some(input)) => {
             let frames = inputs::load_all(std::slice::from_ref(input), &args.sources)?.remove(0);
-            same_features(format!("--input {}", input.display()), frames.provenance.as_ref())?;
+            same_features(
+                format!("--input {}", input.display()),
+                frames.provenance.as_ref(),
+            )?;
             let results = classify_frames(&frames, &model)?;
             let accuracy = match frames.labels.get(&args.label) {
                 Some(truth) => accuracy_against(&results, truth, &model, &frames)?,

@@ -75,7 +75,9 @@ pub fn run(args: Args) -> Result<()> {
             images: args
                 .sources
                 .kind(path)
-                .is_ok_and(|k| k.has_images() && !matches!(k, InputKind::Ros1Bag | InputKind::Ros2Bag))
+                .is_ok_and(|k| {
+                    k.has_images() && !matches!(k, InputKind::Ros1Bag | InputKind::Ros2Bag)
+                })
                 .then_some(Path::new("")),
         })
         .collect();

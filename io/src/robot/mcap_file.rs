@@ -160,7 +160,9 @@ impl<'a> Lengths<'a> {
         let len = u64::from_le_bytes(len);
         let left = (self.body.len() - self.at) as u64;
         if len > left {
-            return Err(format!("a length of {len} bytes with {left} left in the record"));
+            return Err(format!(
+                "a length of {len} bytes with {left} left in the record"
+            ));
         }
         let bytes = &self.body[self.at..self.at + len as usize];
         self.at += len as usize;

@@ -2,8 +2,8 @@
 //! (see [`topomap_eval::rooms`]).
 
 use anyhow::Result;
-use topomap_eval::harness;
 use topomap_eval::classify::single_threaded_candle;
+use topomap_eval::harness;
 use topomap_eval::{rooms, Grouping};
 
 use super::places::CommonArgs;
