@@ -202,6 +202,18 @@ pub(super) trait HalfRow: Copy {
     /// # Safety
     /// The CPU has AVX2; `p` points to a half row of a panel.
     unsafe fn load(p: *const Self) -> [__m256; 2];
+
+    /// `k` steps of a full 6-row tile in assembly ([`steps_6x16`]).
+    ///
+    /// # Safety
+    /// As [`steps_6x16`].
+    unsafe fn steps_6(
+        k: usize,
+        a: *const f32,
+        lda: usize,
+        b: *const Self,
+        acc: &mut [[__m256; 2]; 6],
+    );
 }
 
 impl HalfRow for f32 {
@@ -209,6 +221,18 @@ impl HalfRow for f32 {
     unsafe fn load(p: *const f32) -> [__m256; 2] {
         // SAFETY: the caller's contract.
         unsafe { [_mm256_load_ps(p), _mm256_load_ps(p.add(8))] }
+    }
+
+    #[inline(always)]
+    unsafe fn steps_6(
+        k: usize,
+        a: *const f32,
+        lda: usize,
+        b: *const f32,
+        acc: &mut [[__m256; 2]; 6],
+    ) {
+        // SAFETY: forwarded.
+        unsafe { steps_6x16(k, a, lda, b, acc) }
     }
 }
 
@@ -226,6 +250,18 @@ impl HalfRow for u16 {
                 _mm256_castsi256_ps(_mm256_unpackhi_epi16(zero, bits)),
             ]
         }
+    }
+
+    #[inline(always)]
+    unsafe fn steps_6(
+        k: usize,
+        a: *const f32,
+        lda: usize,
+        b: *const u16,
+        acc: &mut [[__m256; 2]; 6],
+    ) {
+        // SAFETY: forwarded.
+        unsafe { steps_6x16_bf16(k, a, lda, b, acc) }
     }
 }
 
@@ -709,64 +745,315 @@ unsafe fn tile_avx2_rows<E: HalfRow>(t: &Tile<E>, from: usize, accumulate: bool)
 }
 
 /// `R ≤ 6` rows × columns `from .. from + 16` of the panel: up to 12 ymm accumulators,
-/// starting from zero, or with `accumulate` from what C holds. Only the vectors at the ragged
-/// edge of C are loaded and stored masked: on AMD's cores a masked store costs several times
-/// a plain one, which at small `k` is a fifth of the tile's time.
+/// starting from zero, or with `accumulate` from what C holds.
 #[inline(always)]
 unsafe fn tile_avx2<const R: usize, E: HalfRow>(t: &Tile<E>, from: usize, accumulate: bool) {
-    // SAFETY (whole body): as tile_avx512, with R ≤ 6 rows; the column masks keep the loads of
-    // the bias and of C, and the stores of C, to the tile's cols.
+    // SAFETY (whole body): as tile_avx512, with R ≤ 6 rows; `Edge` keeps the loads of the bias
+    // and of C, and the stores of C, to the tile's cols.
     unsafe {
-        // Columns of C each of the two vectors covers: 8 is a plain load or store.
-        let lanes: [usize; 2] = std::array::from_fn(|v| t.cols.saturating_sub(from + 8 * v).min(8));
-        let masks: [__m256i; 2] = lanes.map(|lanes| {
-            let lane = _mm256_setr_epi32(0, 1, 2, 3, 4, 5, 6, 7);
-            _mm256_cmpgt_epi32(_mm256_set1_epi32(lanes as i32), lane)
-        });
-        let read = |p: *const f32, v: usize| match lanes[v] {
-            8 => _mm256_loadu_ps(p),
-            _ => _mm256_maskload_ps(p, masks[v]),
-        };
+        let edge = Edge::of(t.cols, from);
         let mut acc = [[_mm256_setzero_ps(); 2]; R];
         if accumulate {
             for (r, acc) in acc.iter_mut().enumerate() {
-                for (v, acc) in acc.iter_mut().enumerate() {
-                    *acc = read(t.c.add(r * t.ldc + from + 8 * v), v);
-                }
+                *acc = edge.load(t.c.add(r * t.ldc + from));
             }
         }
-        let mut b = t.panel.add(from);
-        for (offset, k) in t.runs.pieces(t.from, t.k) {
-            let mut a = t.a.add(offset);
-            for _ in 0..k {
-                let [b0, b1] = E::load(b);
-                for (r, acc) in acc.iter_mut().enumerate() {
-                    let x = _mm256_set1_ps(*a.add(r * t.lda));
-                    acc[0] = _mm256_fmadd_ps(x, b0, acc[0]);
-                    acc[1] = _mm256_fmadd_ps(x, b1, acc[1]);
-                }
-                a = a.add(1);
-                b = b.add(NR);
+        let b = t.panel.add(from);
+        // Plain rows, all but the stem's, make one call for their whole k.
+        if t.runs == Runs::PLAIN {
+            steps_avx2(&mut acc, t.a.add(t.from), t.lda, t.k, b);
+        } else {
+            let mut b = b;
+            for (offset, k) in t.runs.pieces(t.from, t.k) {
+                steps_avx2(&mut acc, t.a.add(offset), t.lda, k, b);
+                b = b.add(k * NR);
             }
         }
+        // Not `Option::map`: a closure is compiled without the caller's AVX2.
+        #[allow(clippy::manual_map)]
+        let bias = match t.bias {
+            Some(bias) => Some(edge.load(bias.add(from))),
+            None => None,
+        };
         let zero = _mm256_setzero_ps();
-        for v in 0..2 {
-            let start = from + 8 * v;
-            if lanes[v] == 0 {
-                continue;
+        // Both vectors of a row in one iteration: indexing the sums by a variable kept them in
+        // memory, stored after every FMA.
+        for (r, &[mut lo, mut hi]) in acc.iter().enumerate() {
+            if let Some([b0, b1]) = bias {
+                lo = _mm256_max_ps(_mm256_add_ps(lo, b0), zero);
+                hi = _mm256_max_ps(_mm256_add_ps(hi, b1), zero);
             }
-            let bias = t.bias.map(|p| read(p.add(start), v));
-            for (r, acc) in acc.iter().enumerate() {
-                let mut x = acc[v];
-                if let Some(bias) = bias {
-                    x = _mm256_max_ps(_mm256_add_ps(x, bias), zero);
-                }
-                let c = t.c.add(r * t.ldc + start);
-                match lanes[v] {
-                    8 => _mm256_storeu_ps(c, x),
-                    _ => _mm256_maskstore_ps(c, masks[v], x),
+            edge.store(t.c.add(r * t.ldc + from), [lo, hi]);
+        }
+    }
+}
+
+/// Adds `k` steps of k to the sums of `R ≤ 6` rows × 16 columns: row `r` of A at `a + r·lda`,
+/// the half panel's rows from `b`.
+///
+/// # Safety
+/// The CPU has AVX2 and FMA; the R rows × k floats of A and k rows of the half panel are
+/// readable.
+#[inline(always)]
+unsafe fn steps_avx2<const R: usize, E: HalfRow>(
+    acc: &mut [[__m256; 2]; R],
+    mut a: *const f32,
+    lda: usize,
+    k: usize,
+    mut b: *const E,
+) {
+    // SAFETY: the caller's contract.
+    unsafe {
+        if let Ok(full) = <&mut [_; 6]>::try_from(&mut acc[..]) {
+            return E::steps_6(k, a, lda, b, full);
+        }
+        for _ in 0..k {
+            let [b0, b1] = E::load(b);
+            for (r, acc) in acc.iter_mut().enumerate() {
+                let x = _mm256_set1_ps(*a.add(r * lda));
+                acc[0] = _mm256_fmadd_ps(x, b0, acc[0]);
+                acc[1] = _mm256_fmadd_ps(x, b1, acc[1]);
+            }
+            a = a.add(1);
+            b = b.add(NR);
+        }
+    }
+}
+
+/// The columns of C a tile's two 8-column vectors cover, from `from`: a vector of 8 is loaded
+/// and stored plainly, one at the ragged edge masked, and one of none not at all. On AMD's cores
+/// a masked store costs several times a plain one, which at small `k` is a fifth of a tile's
+/// time.
+#[derive(Clone, Copy)]
+struct Edge {
+    lanes: [usize; 2],
+    masks: [__m256i; 2],
+}
+
+impl Edge {
+    /// The edge of the columns `from .. from + 16` of a tile of `cols` columns.
+    ///
+    /// # Safety
+    /// The CPU has AVX2.
+    #[inline(always)]
+    unsafe fn of(cols: usize, from: usize) -> Self {
+        let lanes = [
+            cols.saturating_sub(from).min(8),
+            cols.saturating_sub(from + 8).min(8),
+        ];
+        // SAFETY: the caller's contract.
+        unsafe {
+            let lane = _mm256_setr_epi32(0, 1, 2, 3, 4, 5, 6, 7);
+            Self {
+                lanes,
+                masks: [
+                    _mm256_cmpgt_epi32(_mm256_set1_epi32(lanes[0] as i32), lane),
+                    _mm256_cmpgt_epi32(_mm256_set1_epi32(lanes[1] as i32), lane),
+                ],
+            }
+        }
+    }
+
+    /// The covered columns of the 16 floats at `p` (zero elsewhere).
+    ///
+    /// # Safety
+    /// The CPU has AVX2; the covered floats at `p` are readable.
+    #[inline(always)]
+    unsafe fn load(&self, p: *const f32) -> [__m256; 2] {
+        // SAFETY: the caller's contract; a masked load reads only the covered floats.
+        unsafe { [self.load_part(p, 0), self.load_part(p.add(8), 1)] }
+    }
+
+    /// Vector `v`'s covered columns of the 8 floats at `p`.
+    ///
+    /// # Safety
+    /// As [`Edge::load`].
+    #[inline(always)]
+    unsafe fn load_part(&self, p: *const f32, v: usize) -> __m256 {
+        // SAFETY: the caller's contract.
+        unsafe {
+            match self.lanes[v] {
+                8 => _mm256_loadu_ps(p),
+                _ => _mm256_maskload_ps(p, self.masks[v]),
+            }
+        }
+    }
+
+    /// Stores the covered columns of `x` to the 16 floats at `p`.
+    ///
+    /// # Safety
+    /// The CPU has AVX2; the covered floats at `p` are writable.
+    #[inline(always)]
+    unsafe fn store(&self, p: *mut f32, x: [__m256; 2]) {
+        // SAFETY: the caller's contract; a masked store writes only the covered floats.
+        unsafe {
+            for (v, x) in x.into_iter().enumerate() {
+                match self.lanes[v] {
+                    0 => {}
+                    8 => _mm256_storeu_ps(p.add(8 * v), x),
+                    _ => _mm256_maskstore_ps(p.add(8 * v), self.masks[v], x),
                 }
             }
         }
+    }
+}
+
+/// The FMAs of step `$i` of a 6-row tile, once the half panel's row is in ymm12 and ymm13: for
+/// each row `r` of A, a broadcast of its element `$i` into ymm14 and two FMAs into ymm(2r) and
+/// ymm(2r + 1).
+#[rustfmt::skip] // an instruction a line
+macro_rules! fmas_6x16 {
+    ($i:literal) => {
+        concat!(
+            "vbroadcastss ymm14, dword ptr [{a0} + 4*", $i, "]\n",
+            "vfmadd231ps ymm0, ymm14, ymm12\n",
+            "vfmadd231ps ymm1, ymm14, ymm13\n",
+            "vbroadcastss ymm14, dword ptr [{a0} + {l} + 4*", $i, "]\n",
+            "vfmadd231ps ymm2, ymm14, ymm12\n",
+            "vfmadd231ps ymm3, ymm14, ymm13\n",
+            "vbroadcastss ymm14, dword ptr [{a0} + {l}*2 + 4*", $i, "]\n",
+            "vfmadd231ps ymm4, ymm14, ymm12\n",
+            "vfmadd231ps ymm5, ymm14, ymm13\n",
+            "vbroadcastss ymm14, dword ptr [{a3} + 4*", $i, "]\n",
+            "vfmadd231ps ymm6, ymm14, ymm12\n",
+            "vfmadd231ps ymm7, ymm14, ymm13\n",
+            "vbroadcastss ymm14, dword ptr [{a3} + {l} + 4*", $i, "]\n",
+            "vfmadd231ps ymm8, ymm14, ymm12\n",
+            "vfmadd231ps ymm9, ymm14, ymm13\n",
+            "vbroadcastss ymm14, dword ptr [{a3} + {l}*2 + 4*", $i, "]\n",
+            "vfmadd231ps ymm10, ymm14, ymm12\n",
+            "vfmadd231ps ymm11, ymm14, ymm13\n",
+        )
+    };
+}
+
+/// Step `$i` of [`steps_6x16`]: two loads of the half panel's row `$i` (a panel row is 128
+/// bytes), then [`fmas_6x16`].
+#[rustfmt::skip] // an instruction a line
+macro_rules! step_6x16 {
+    ($i:literal) => {
+        concat!(
+            "vmovaps ymm12, [{b} + 128*", $i, "]\n",
+            "vmovaps ymm13, [{b} + 128*", $i, " + 32]\n",
+            fmas_6x16!($i),
+        )
+    };
+}
+
+/// Step `$i` of [`steps_6x16_bf16`]: one load of the half panel's row `$i` (16 bf16; a panel
+/// row is 64 bytes), widened to two vectors of f32 by placing each value above 16 zero bits (in
+/// [`super::bf16_slot`]'s order), then [`fmas_6x16`].
+#[rustfmt::skip] // an instruction a line
+macro_rules! step_6x16_bf16 {
+    ($i:literal) => {
+        concat!(
+            "vmovdqa ymm13, [{b} + 64*", $i, "]\n",
+            "vpunpcklwd ymm12, ymm15, ymm13\n",
+            "vpunpckhwd ymm13, ymm15, ymm13\n",
+            fmas_6x16!($i),
+        )
+    };
+}
+
+/// The assembly of [`steps_6x16`] and [`steps_6x16_bf16`], as [`steps_12x32_asm`] is of the
+/// AVX-512 ones: `$step!(i)` writes step `i`, a panel row is `$row` bytes and four of them
+/// `$group`; `$extra` are further operands. The sum of row `r` and vector `h` is in ymm(2r + h),
+/// the half panel's row in ymm12 and ymm13, the broadcast element of A in ymm14 (and the bf16
+/// step's zero in ymm15): all 16 registers, named.
+macro_rules! steps_6x16_asm {
+    (
+        $step:ident, $row:literal, $group:literal,
+        $k:expr, $a:expr, $lda:expr, $b:expr, $acc:expr; $($extra:tt)*
+    ) => {
+        std::arch::asm!(
+            "test {n}, {n}",
+            "jz 3f",
+            "2:",
+            $step!(0),
+            $step!(1),
+            $step!(2),
+            $step!(3),
+            "add {a0}, 16",
+            "add {a3}, 16",
+            concat!("add {b}, ", $group),
+            "dec {n}",
+            "jnz 2b",
+            "3:",
+            "test {m}, {m}",
+            "jz 5f",
+            "4:",
+            $step!(0),
+            "add {a0}, 4",
+            "add {a3}, 4",
+            concat!("add {b}, ", $row),
+            "dec {m}",
+            "jnz 4b",
+            "5:",
+            n = inout(reg) $k / 4 => _,
+            m = inout(reg) $k % 4 => _,
+            a0 = inout(reg) $a => _,
+            a3 = inout(reg) $a.add(3 * $lda) => _,
+            l = in(reg) $lda * 4,
+            b = inout(reg) $b => _,
+            out("ymm12") _,
+            out("ymm13") _,
+            out("ymm14") _,
+            inout("ymm0") $acc[0][0],
+            inout("ymm1") $acc[0][1],
+            inout("ymm2") $acc[1][0],
+            inout("ymm3") $acc[1][1],
+            inout("ymm4") $acc[2][0],
+            inout("ymm5") $acc[2][1],
+            inout("ymm6") $acc[3][0],
+            inout("ymm7") $acc[3][1],
+            inout("ymm8") $acc[4][0],
+            inout("ymm9") $acc[4][1],
+            inout("ymm10") $acc[5][0],
+            inout("ymm11") $acc[5][1],
+            $($extra)*
+            options(nostack),
+        )
+    };
+}
+
+/// `k` steps of k of a full 6-row tile over a half panel, written out as assembly for the
+/// reasons [`steps_12x32`] gives: left to the compiler, the accumulators of this loop were
+/// stored to the stack after every FMA, which ran at a third of the speed.
+///
+/// Row `r` of A is read at `a + r·lda + i`, the half panel at `b + i·NR` for step `i`.
+///
+/// # Safety
+/// The CPU has AVX2 and FMA; the 6 rows × `k` floats of A and `k` rows of the 32-byte aligned
+/// half panel are readable.
+#[target_feature(enable = "avx2,fma")]
+unsafe fn steps_6x16(
+    k: usize,
+    a: *const f32,
+    lda: usize,
+    b: *const f32,
+    acc: &mut [[__m256; 2]; 6],
+) {
+    // SAFETY: the caller's contract; the assembly reads only the memory it names and
+    // writes only its register operands.
+    unsafe { steps_6x16_asm!(step_6x16, "128", "512", k, a, lda, b, acc;) }
+}
+
+/// [`steps_6x16`] on a half panel of bf16 ([`super::Format::Bf16`]), each row widened to f32
+/// as it is loaded.
+///
+/// # Safety
+/// As [`steps_6x16`].
+#[target_feature(enable = "avx2,fma")]
+unsafe fn steps_6x16_bf16(
+    k: usize,
+    a: *const f32,
+    lda: usize,
+    b: *const u16,
+    acc: &mut [[__m256; 2]; 6],
+) {
+    // SAFETY: as steps_6x16.
+    unsafe {
+        let zero = _mm256_setzero_ps();
+        steps_6x16_asm!(step_6x16_bf16, "64", "256", k, a, lda, b, acc; in("ymm15") zero,)
     }
 }
