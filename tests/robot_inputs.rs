@@ -8,7 +8,7 @@ use std::path::{Path, PathBuf};
 use std::sync::OnceLock;
 
 use approx::assert_abs_diff_eq;
-use common::{tempdir, topomap, write};
+use common::{tempdir, topomap, topomap_with, write};
 use serde_json::Value;
 use topomap_io::robot::{self, FrameImage};
 
@@ -43,6 +43,16 @@ fn weights() -> String {
 
 /// `topomap extract` of `input` with `flags`, read back.
 fn extract(dir: &Path, input: &Path, flags: &[&str]) -> topomap_io::Frames {
+    extract_with(dir, input, flags, &[])
+}
+
+/// [`extract`] with the environment variables `env` set.
+fn extract_with(
+    dir: &Path,
+    input: &Path,
+    flags: &[&str],
+    env: &[(&str, &str)],
+) -> topomap_io::Frames {
     let out = dir.join("f.safetensors");
     let mut args = vec![
         "extract".to_string(),
@@ -54,8 +64,54 @@ fn extract(dir: &Path, input: &Path, flags: &[&str]) -> topomap_io::Frames {
         s(&out),
     ];
     args.extend(flags.iter().map(|f| f.to_string()));
-    topomap(&args).ok();
+    topomap_with(env, &args).ok();
     topomap_io::features::load(&out).unwrap()
+}
+
+/// The kernels a lesser CPU would run (`TOPOMAP_MAX_ISA`: AVX2, then the portable loops) give the
+/// features the best ones give, to float rounding: on an AVX-512 CPU this runs the whole network on
+/// the AVX2 kernels too. The portable loops round each product before adding it, where the SIMD
+/// kernels fuse the two, so their features differ in the last bits: the cap was obeyed. A value
+/// that names no level stops the command with a one-line error.
+#[test]
+fn every_level_of_kernels_gives_the_same_features() {
+    let dir = tempdir();
+    let kitti = fixtures().join("kitti");
+    let best = extract(dir.path(), &kitti, &[]);
+    for level in ["avx2", "baseline"] {
+        let capped = extract_with(dir.path(), &kitti, &[], &[("TOPOMAP_MAX_ISA", level)]);
+        assert_eq!(capped.images, best.images);
+        for k in 0..best.len() {
+            let (want, got) = (best.feature(k), capped.feature(k));
+            let scale = want.iter().fold(0f32, |m, x| m.max(x.abs()));
+            let worst = want
+                .iter()
+                .zip(got)
+                .fold(0f32, |m, (a, b)| m.max((a - b).abs()));
+            assert!(
+                worst <= 1e-4 * scale,
+                "{level}, frame {k}: {worst} off, features up to {scale}"
+            );
+        }
+        if level == "baseline" {
+            assert_ne!(capped.features, best.features, "the portable loops ran");
+        }
+    }
+    let out = dir.path().join("bad.safetensors");
+    topomap_with(
+        &[("TOPOMAP_MAX_ISA", "sse9")],
+        [
+            "extract",
+            "-i",
+            &s(&kitti),
+            "--weights",
+            &weights(),
+            "-o",
+            &s(&out),
+        ],
+    )
+    .bad_input(&["TOPOMAP_MAX_ISA=\"sse9\"", "baseline, avx2, avx512"]);
+    assert!(!out.exists());
 }
 
 /// The frames against expected.json's: names, positions (the first `dims`), stamps.

@@ -51,6 +51,9 @@ pub enum Error {
     /// An image could not be read or decoded.
     #[error(transparent)]
     Image(#[from] crate::preprocess::Error),
+    /// `TOPOMAP_MAX_ISA` names no level of kernels.
+    #[error(transparent)]
+    MaxIsa(#[from] crate::cpu::BadMaxIsa),
 }
 
 /// The keys a weights source lacks and the keys whose shape is wrong.

@@ -2,6 +2,8 @@
 //! torchvision's eval preprocessing.
 #![warn(missing_docs)]
 
+/// The x86-64 extensions the kernels may use, and `TOPOMAP_MAX_ISA`, which caps them.
+pub mod cpu;
 /// The crate's error type.
 pub mod error;
 /// The extraction pipeline behind one type: image files → decode → preprocess → features, a share per thread.

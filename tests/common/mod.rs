@@ -47,12 +47,22 @@ where
     I: IntoIterator<Item = S>,
     S: AsRef<std::ffi::OsStr>,
 {
+    topomap_with(&[], args)
+}
+
+/// Runs `topomap` with `args` and the environment variables `env` (name, value) set.
+pub fn topomap_with<I, S>(env: &[(&str, &str)], args: I) -> Run
+where
+    I: IntoIterator<Item = S>,
+    S: AsRef<std::ffi::OsStr>,
+{
     let Output {
         status,
         stdout,
         stderr,
     } = Command::new(env!("CARGO_BIN_EXE_topomap"))
         .args(args)
+        .envs(env.iter().copied())
         .output()
         .expect("run topomap");
     Run {

@@ -78,15 +78,9 @@ impl Format {
     }
 }
 
-/// Whether this CPU has AVX-512F and AVX512_BF16.
+/// Whether the kernels may use AVX-512F and AVX512_BF16.
 fn has_avx512_bf16() -> bool {
-    #[cfg(target_arch = "x86_64")]
-    {
-        std::arch::is_x86_feature_detected!("avx512f")
-            && std::arch::is_x86_feature_detected!("avx512bf16")
-    }
-    #[cfg(not(target_arch = "x86_64"))]
-    false
+    crate::cpu::avx512bf16()
 }
 
 /// The elements of a [`Packed`] matrix, in its [`Format`].
@@ -474,16 +468,11 @@ impl Isa {
     fn detect(format: Format) -> Self {
         #[cfg(target_arch = "x86_64")]
         {
-            let avx2 = || {
-                std::arch::is_x86_feature_detected!("avx2")
-                    && std::arch::is_x86_feature_detected!("fma")
-            };
-            let avx512 = || std::arch::is_x86_feature_detected!("avx512f");
-            let bw = || std::arch::is_x86_feature_detected!("avx512bw");
+            use crate::cpu;
             match format {
-                Format::F32 if avx512() => return Isa::Avx512,
-                Format::Bf16 if avx512() && bw() => return Isa::Avx512,
-                Format::F32 | Format::Bf16 if avx2() => return Isa::Avx2,
+                Format::F32 if cpu::avx512f() => return Isa::Avx512,
+                Format::Bf16 if cpu::avx512bw() => return Isa::Avx512,
+                Format::F32 | Format::Bf16 if cpu::avx2_fma() => return Isa::Avx2,
                 Format::Bf16Pairs if has_avx512_bf16() => return Isa::Avx512Bf16,
                 _ => {}
             }
@@ -497,10 +486,7 @@ impl Isa {
         let mut all = vec![Self::detect(format)];
         if all[0] != Isa::Portable {
             #[cfg(target_arch = "x86_64")]
-            if all[0] == Isa::Avx512
-                && std::arch::is_x86_feature_detected!("avx2")
-                && std::arch::is_x86_feature_detected!("fma")
-            {
+            if all[0] == Isa::Avx512 && crate::cpu::avx2_fma() {
                 all.push(Isa::Avx2);
             }
             all.push(Isa::Portable);

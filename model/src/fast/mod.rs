@@ -43,7 +43,8 @@
 //!
 //! The gemm's micro-kernels (AVX-512, AVX512_BF16, AVX2 + FMA, portable) are chosen at run time;
 //! the element-wise loops here are compiled for AVX-512 and AVX2 as well and chosen the same way
-//! ([`simd_dispatch!`]), so the binary runs, and stays fast, on any x86-64 CPU. With
+//! ([`simd_dispatch!`]), so the binary runs, and stays fast, on any x86-64 CPU. [`crate::cpu`]
+//! says what may be chosen: what the CPU has, up to the level `TOPOMAP_MAX_ISA` names. With
 //! [`Precision::Bf16`] the weights are packed in the bf16 format the CPU's kernel reads.
 
 use std::path::Path;
@@ -71,13 +72,11 @@ macro_rules! simd_dispatch {
                 unsafe fn avx512($($arg: $ty),*) { body($($arg),*) }
                 #[target_feature(enable = "avx2,fma")]
                 unsafe fn avx2($($arg: $ty),*) { body($($arg),*) }
-                if std::arch::is_x86_feature_detected!("avx512f") {
+                if crate::cpu::avx512f() {
                     // SAFETY: the CPU has the features avx512 is compiled for.
                     return unsafe { avx512($($arg),*) };
                 }
-                if std::arch::is_x86_feature_detected!("avx2")
-                    && std::arch::is_x86_feature_detected!("fma")
-                {
+                if crate::cpu::avx2_fma() {
                     // SAFETY: the CPU has the features avx2 is compiled for.
                     return unsafe { avx2($($arg),*) };
                 }
@@ -791,6 +790,7 @@ impl FastGoogLeNet {
     /// Packs the folded convolutions of a reference network built with
     /// [`BatchNormMode::Folded`], which has read and checked every weight.
     fn from_reference(net: &GoogLeNet, precision: Precision) -> Result<Self, Error> {
+        crate::cpu::max_level()?;
         Self::from_reference_as(net, precision, Format::for_cpu(precision))
     }
 

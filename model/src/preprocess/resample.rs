@@ -195,7 +195,7 @@ pub fn resize_window_rows(
         vertical,
     };
     #[cfg(target_arch = "x86_64")]
-    if std::arch::is_x86_feature_detected!("avx2") {
+    if crate::cpu::avx2() {
         // SAFETY: the CPU has AVX2.
         return unsafe { passes.run_avx2(emit) };
     }
@@ -594,7 +594,7 @@ mod tests {
                     let portable = run(&horizontal_rows);
                     assert_eq!(portable.len(), rows.len() * width as usize * 3);
                     #[cfg(target_arch = "x86_64")]
-                    if std::arch::is_x86_feature_detected!("avx2") {
+                    if crate::cpu::avx2() {
                         // SAFETY: the CPU has AVX2.
                         let avx2 =
                             run(&|s, st, r, t, m| unsafe { horizontal_rows_avx2(s, st, r, t, m) });

@@ -1,0 +1,128 @@
+//! The x86-64 extensions the kernels may use: those the CPU has, up to the level that the
+//! environment variable [`MAX_ISA_VAR`] names (`avx512`, `avx2` or `baseline`). With it a CPU
+//! runs, and can be measured on, the kernels of a lesser one; unset, every kernel the CPU has
+//! may run.
+//!
+//! The variable is read once, the first time a kernel is chosen. [`max_level`] reads it too and
+//! says what is wrong with a value the kernels would not understand; the constructors of the fast
+//! path check it, so a bad value stops a program before its first image.
+
+use std::ffi::OsString;
+use std::sync::OnceLock;
+
+/// The environment variable that caps the kernels' instruction set.
+pub const MAX_ISA_VAR: &str = "TOPOMAP_MAX_ISA";
+
+/// A level of kernels; each includes the ones below it.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord)]
+pub enum Level {
+    /// The portable loops, as compiled for x86-64's baseline (SSE2) or another architecture.
+    Baseline,
+    /// AVX2 and FMA.
+    Avx2,
+    /// AVX-512 (F and BW) and, where the CPU has it, AVX512_BF16.
+    Avx512,
+}
+
+impl Level {
+    /// The names [`MAX_ISA_VAR`] takes, in the order of [`Level`].
+    pub const NAMES: [&'static str; 3] = ["baseline", "avx2", "avx512"];
+
+    /// The level a name of [`Level::NAMES`] stands for.
+    pub fn from_name(name: &str) -> Option<Self> {
+        match name {
+            "baseline" => Some(Self::Baseline),
+            "avx2" => Some(Self::Avx2),
+            "avx512" => Some(Self::Avx512),
+            _ => None,
+        }
+    }
+}
+
+/// A value of [`MAX_ISA_VAR`] that names no [`Level`].
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+#[error("{MAX_ISA_VAR}={value:?} is not one of baseline, avx2, avx512")]
+pub struct BadMaxIsa {
+    /// The value found (lossily decoded, if it is not UTF-8).
+    pub value: String,
+}
+
+/// The cap [`MAX_ISA_VAR`] sets now: [`Level::Avx512`] (none) when it is unset or empty.
+pub fn max_level() -> Result<Level, BadMaxIsa> {
+    parse(std::env::var_os(MAX_ISA_VAR))
+}
+
+fn parse(value: Option<OsString>) -> Result<Level, BadMaxIsa> {
+    let Some(value) = value.filter(|v| !v.is_empty()) else {
+        return Ok(Level::Avx512);
+    };
+    let value = value.to_string_lossy();
+    Level::from_name(&value).ok_or_else(|| BadMaxIsa {
+        value: value.into_owned(),
+    })
+}
+
+/// The cap the kernels run under, read once; a bad value (which [`max_level`] reports) caps
+/// nothing.
+fn cap() -> Level {
+    static CAP: OnceLock<Level> = OnceLock::new();
+    *CAP.get_or_init(|| max_level().unwrap_or(Level::Avx512))
+}
+
+/// Whether the CPU has `$feature`, all x86-64 CPUs' answer being no elsewhere.
+macro_rules! detected {
+    ($($feature:tt),+) => {{
+        #[cfg(target_arch = "x86_64")]
+        let has = true $(&& std::arch::is_x86_feature_detected!($feature))+;
+        #[cfg(not(target_arch = "x86_64"))]
+        let has = false;
+        has
+    }};
+}
+
+/// AVX-512F may be used.
+pub(crate) fn avx512f() -> bool {
+    cap() >= Level::Avx512 && detected!("avx512f")
+}
+
+/// AVX-512F and BW may be used.
+pub(crate) fn avx512bw() -> bool {
+    cap() >= Level::Avx512 && detected!("avx512f", "avx512bw")
+}
+
+/// AVX-512F and AVX512_BF16 may be used.
+pub(crate) fn avx512bf16() -> bool {
+    cap() >= Level::Avx512 && detected!("avx512f", "avx512bf16")
+}
+
+/// AVX2 and FMA may be used.
+pub(crate) fn avx2_fma() -> bool {
+    cap() >= Level::Avx2 && detected!("avx2", "fma")
+}
+
+/// AVX2 may be used.
+pub(crate) fn avx2() -> bool {
+    cap() >= Level::Avx2 && detected!("avx2")
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_names_parse_to_their_levels_and_anything_else_is_an_error() {
+        assert_eq!(parse(None), Ok(Level::Avx512));
+        assert_eq!(parse(Some("".into())), Ok(Level::Avx512));
+        for (i, name) in Level::NAMES.iter().enumerate() {
+            let level = parse(Some(name.into())).unwrap();
+            assert_eq!(Level::NAMES[level as usize], *name, "{name} at {i}");
+        }
+        assert!(Level::Baseline < Level::Avx2 && Level::Avx2 < Level::Avx512);
+        let err = parse(Some("AVX2".into())).unwrap_err();
+        assert_eq!(err.value, "AVX2");
+        assert_eq!(
+            err.to_string(),
+            "TOPOMAP_MAX_ISA=\"AVX2\" is not one of baseline, avx2, avx512"
+        );
+    }
+}
