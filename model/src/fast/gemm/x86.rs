@@ -392,8 +392,50 @@ macro_rules! fmas_12x32 {
     };
 }
 
-/// The assembly of [`steps_12x32`] and [`steps_12x32_bf16`]: `$step!(i)` writes step `i`, a
-/// panel row is `$row` bytes and four of them `$group`; `$extra` are further operands.
+/// The assembly of a full tile's `k` steps, for the AVX-512 and AVX2 kernels: groups of four
+/// steps, then the rest one at a time. `$step!(i)` writes step `i`, reading row `r` of A at
+/// `{aR} + 4·i` (one pointer for every third row, `$ptr = $row0` being row `$row0`, and `{l}` the
+/// row stride in bytes) and the panel's row `i` at `{b}` plus `i` rows; a panel row is `$row`
+/// bytes and four of them `$group`. `$operands` name the vector registers.
+macro_rules! steps_asm {
+    (
+        $step:ident, $row:literal, $group:literal, $k:expr, $a:expr, $lda:expr, $b:expr;
+        [$($ptr:ident = $row0:literal),+]; $($operands:tt)*
+    ) => {
+        std::arch::asm!(
+            "test {n}, {n}",
+            "jz 3f",
+            "2:",
+            $step!(0),
+            $step!(1),
+            $step!(2),
+            $step!(3),
+            $(concat!("add {", stringify!($ptr), "}, 16"),)+
+            concat!("add {b}, ", $group),
+            "dec {n}",
+            "jnz 2b",
+            "3:",
+            "test {m}, {m}",
+            "jz 5f",
+            "4:",
+            $step!(0),
+            $(concat!("add {", stringify!($ptr), "}, 4"),)+
+            concat!("add {b}, ", $row),
+            "dec {m}",
+            "jnz 4b",
+            "5:",
+            n = inout(reg) $k / 4 => _,
+            m = inout(reg) $k % 4 => _,
+            $($ptr = inout(reg) $a.add($row0 * $lda) => _,)+
+            l = in(reg) $lda * 4,
+            b = inout(reg) $b => _,
+            $($operands)*
+            options(nostack),
+        )
+    };
+}
+
+/// [`steps_asm`] for [`steps_12x32`] and [`steps_12x32_bf16`]; `$extra` are further operands.
 ///
 /// The vector registers are named, not left to the compiler: the sum of row `r` and half `h` is
 /// in zmm(2r + h), the panel's row in zmm24 and zmm25, the broadcast element of A in zmm26 (and
@@ -406,42 +448,9 @@ macro_rules! steps_12x32_asm {
         $step:ident, $row:literal, $group:literal,
         $k:expr, $a:expr, $lda:expr, $b:expr, $acc:expr; $($extra:tt)*
     ) => {
-        std::arch::asm!(
-            "test {n}, {n}",
-            "jz 3f",
-            "2:",
-            $step!(0),
-            $step!(1),
-            $step!(2),
-            $step!(3),
-            "add {a0}, 16",
-            "add {a3}, 16",
-            "add {a6}, 16",
-            "add {a9}, 16",
-            concat!("add {b}, ", $group),
-            "dec {n}",
-            "jnz 2b",
-            "3:",
-            "test {m}, {m}",
-            "jz 5f",
-            "4:",
-            $step!(0),
-            "add {a0}, 4",
-            "add {a3}, 4",
-            "add {a6}, 4",
-            "add {a9}, 4",
-            concat!("add {b}, ", $row),
-            "dec {m}",
-            "jnz 4b",
-            "5:",
-            n = inout(reg) $k / 4 => _,
-            m = inout(reg) $k % 4 => _,
-            a0 = inout(reg) $a => _,
-            a3 = inout(reg) $a.add(3 * $lda) => _,
-            a6 = inout(reg) $a.add(6 * $lda) => _,
-            a9 = inout(reg) $a.add(9 * $lda) => _,
-            l = in(reg) $lda * 4,
-            b = inout(reg) $b => _,
+        steps_asm!(
+            $step, $row, $group, $k, $a, $lda, $b;
+            [a0 = 0, a3 = 3, a6 = 6, a9 = 9];
             out("zmm24") _,
             out("zmm25") _,
             out("zmm26") _,
@@ -470,7 +479,6 @@ macro_rules! steps_12x32_asm {
             inout("zmm22") $acc[11][0],
             inout("zmm23") $acc[11][1],
             $($extra)*
-            options(nostack),
         )
     };
 }
@@ -955,46 +963,18 @@ macro_rules! step_6x16_bf16 {
     };
 }
 
-/// The assembly of [`steps_6x16`] and [`steps_6x16_bf16`], as [`steps_12x32_asm`] is of the
-/// AVX-512 ones: `$step!(i)` writes step `i`, a panel row is `$row` bytes and four of them
-/// `$group`; `$extra` are further operands. The sum of row `r` and vector `h` is in ymm(2r + h),
-/// the half panel's row in ymm12 and ymm13, the broadcast element of A in ymm14 (and the bf16
-/// step's zero in ymm15): all 16 registers, named.
+/// [`steps_asm`] for [`steps_6x16`] and [`steps_6x16_bf16`], as [`steps_12x32_asm`] is for the
+/// AVX-512 ones; `$extra` are further operands. The sum of row `r` and vector `h` is in
+/// ymm(2r + h), the half panel's row in ymm12 and ymm13, the broadcast element of A in ymm14 (and
+/// the bf16 step's zero in ymm15): all 16 registers, named.
 macro_rules! steps_6x16_asm {
     (
         $step:ident, $row:literal, $group:literal,
         $k:expr, $a:expr, $lda:expr, $b:expr, $acc:expr; $($extra:tt)*
     ) => {
-        std::arch::asm!(
-            "test {n}, {n}",
-            "jz 3f",
-            "2:",
-            $step!(0),
-            $step!(1),
-            $step!(2),
-            $step!(3),
-            "add {a0}, 16",
-            "add {a3}, 16",
-            concat!("add {b}, ", $group),
-            "dec {n}",
-            "jnz 2b",
-            "3:",
-            "test {m}, {m}",
-            "jz 5f",
-            "4:",
-            $step!(0),
-            "add {a0}, 4",
-            "add {a3}, 4",
-            concat!("add {b}, ", $row),
-            "dec {m}",
-            "jnz 4b",
-            "5:",
-            n = inout(reg) $k / 4 => _,
-            m = inout(reg) $k % 4 => _,
-            a0 = inout(reg) $a => _,
-            a3 = inout(reg) $a.add(3 * $lda) => _,
-            l = in(reg) $lda * 4,
-            b = inout(reg) $b => _,
+        steps_asm!(
+            $step, $row, $group, $k, $a, $lda, $b;
+            [a0 = 0, a3 = 3];
             out("ymm12") _,
             out("ymm13") _,
             out("ymm14") _,
@@ -1011,7 +991,6 @@ macro_rules! steps_6x16_asm {
             inout("ymm10") $acc[5][0],
             inout("ymm11") $acc[5][1],
             $($extra)*
-            options(nostack),
         )
     };
 }
