@@ -25,23 +25,26 @@ pub enum Level {
 }
 
 impl Level {
-    /// The names [`MAX_ISA_VAR`] takes, in the order of [`Level`].
+    /// Every level, lowest first.
+    pub const ALL: [Self; 3] = [Self::Baseline, Self::Avx2, Self::Avx512];
+
+    /// The names [`MAX_ISA_VAR`] takes, in the order of [`Level::ALL`].
     pub const NAMES: [&'static str; 3] = ["baseline", "avx2", "avx512"];
+
+    /// The level's name in [`MAX_ISA_VAR`].
+    pub fn name(self) -> &'static str {
+        Self::NAMES[self as usize]
+    }
 
     /// The level a name of [`Level::NAMES`] stands for.
     pub fn from_name(name: &str) -> Option<Self> {
-        match name {
-            "baseline" => Some(Self::Baseline),
-            "avx2" => Some(Self::Avx2),
-            "avx512" => Some(Self::Avx512),
-            _ => None,
-        }
+        Self::ALL.into_iter().find(|level| level.name() == name)
     }
 }
 
 /// A value of [`MAX_ISA_VAR`] that names no [`Level`].
 #[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
-#[error("{MAX_ISA_VAR}={value:?} is not one of baseline, avx2, avx512")]
+#[error("{MAX_ISA_VAR}={value:?} is not one of {}", Level::NAMES.join(", "))]
 pub struct BadMaxIsa {
     /// The value found (lossily decoded, if it is not UTF-8).
     pub value: String,
@@ -113,9 +116,9 @@ mod tests {
     fn the_names_parse_to_their_levels_and_anything_else_is_an_error() {
         assert_eq!(parse(None), Ok(Level::Avx512));
         assert_eq!(parse(Some("".into())), Ok(Level::Avx512));
-        for (i, name) in Level::NAMES.iter().enumerate() {
-            let level = parse(Some(name.into())).unwrap();
-            assert_eq!(Level::NAMES[level as usize], *name, "{name} at {i}");
+        for (level, name) in Level::ALL.into_iter().zip(Level::NAMES) {
+            assert_eq!(parse(Some(name.into())), Ok(level), "{name}");
+            assert_eq!(level.name(), name);
         }
         assert!(Level::Baseline < Level::Avx2 && Level::Avx2 < Level::Avx512);
         let err = parse(Some("AVX2".into())).unwrap_err();

@@ -72,15 +72,10 @@ impl Format {
     pub(crate) fn for_cpu(precision: Precision) -> Self {
         match precision {
             Precision::F32 => Format::F32,
-            Precision::Bf16 if has_avx512_bf16() => Format::Bf16Pairs,
+            Precision::Bf16 if crate::cpu::avx512bf16() => Format::Bf16Pairs,
             Precision::Bf16 => Format::Bf16,
         }
     }
-}
-
-/// Whether the kernels may use AVX-512F and AVX512_BF16.
-fn has_avx512_bf16() -> bool {
-    crate::cpu::avx512bf16()
 }
 
 /// The elements of a [`Packed`] matrix, in its [`Format`].
@@ -473,7 +468,7 @@ impl Isa {
                 Format::F32 if cpu::avx512f() => return Isa::Avx512,
                 Format::Bf16 if cpu::avx512bw() => return Isa::Avx512,
                 Format::F32 | Format::Bf16 if cpu::avx2_fma() => return Isa::Avx2,
-                Format::Bf16Pairs if has_avx512_bf16() => return Isa::Avx512Bf16,
+                Format::Bf16Pairs if cpu::avx512bf16() => return Isa::Avx512Bf16,
                 _ => {}
             }
         }
