@@ -12,7 +12,15 @@ use topomap_io::{error, progress, signals};
 /// Topological semantic maps from a robot's camera images, after Sousa & Bassani, "Topological Semantic Mapping
 /// by Consolidation of Deep Visual Features".
 #[derive(Debug, Parser)]
-#[command(name = "topomap", version, about, propagate_version = true)]
+#[command(
+    name = "topomap",
+    version,
+    about,
+    propagate_version = true,
+    after_help = "Environment: TOPOMAP_MAX_ISA=avx2 or =baseline runs the network on the kernels of a lesser \
+                  CPU (AVX2 and FMA, or the portable loops), to measure them or to rule them out; unset or \
+                  avx512, it uses every kernel this CPU has."
+)]
 struct Cli {
     /// No progress bars or status lines on stderr (errors are still printed).
     #[arg(long, short, global = true)]
