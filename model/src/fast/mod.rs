@@ -59,19 +59,25 @@ use crate::googlenet::{
 use crate::{Error, Precision, FEATURE_DIM};
 
 /// Compiles the body of an element-wise function three times — for AVX-512, for AVX2 + FMA and
-/// for the baseline — and calls the best one the running CPU supports.
+/// for the baseline — and calls the best one the running CPU supports. A function declared with
+/// a type parameter, `fn name<V>(..)`, is generic over [`vector::Vector`] and has `V` =
+/// [`vector::Avx512`], [`vector::Avx2`] or [`vector::Lanes`] in the three.
 macro_rules! simd_dispatch {
-    ($(#[$doc:meta])* fn $name:ident($($arg:ident: $ty:ty),* $(,)?) $body:block) => {
+    ($(#[$doc:meta])* fn $name:ident $(<$v:ident>)? ($($arg:ident: $ty:ty),* $(,)?) $body:block) => {
         $(#[$doc])*
         pub(crate) fn $name($($arg: $ty),*) {
             #[inline(always)]
-            fn body($($arg: $ty),*) $body
+            fn body$(<$v: $crate::fast::vector::Vector>)?($($arg: $ty),*) $body
             #[cfg(target_arch = "x86_64")]
             {
                 #[target_feature(enable = "avx512f")]
-                unsafe fn avx512($($arg: $ty),*) { body($($arg),*) }
+                unsafe fn avx512($($arg: $ty),*) {
+                    body$(::<simd_dispatch!(@kind $v $crate::fast::vector::Avx512)>)?($($arg),*)
+                }
                 #[target_feature(enable = "avx2,fma")]
-                unsafe fn avx2($($arg: $ty),*) { body($($arg),*) }
+                unsafe fn avx2($($arg: $ty),*) {
+                    body$(::<simd_dispatch!(@kind $v $crate::fast::vector::Avx2)>)?($($arg),*)
+                }
                 if crate::cpu::avx512f() {
                     // SAFETY: the CPU has the features avx512 is compiled for.
                     return unsafe { avx512($($arg),*) };
@@ -81,9 +87,11 @@ macro_rules! simd_dispatch {
                     return unsafe { avx2($($arg),*) };
                 }
             }
-            body($($arg),*)
+            body$(::<simd_dispatch!(@kind $v $crate::fast::vector::Lanes)>)?($($arg),*)
         }
     };
+    // The vector type of a variant, for a function with type parameter `$v`.
+    (@kind $v:ident $kind:ty) => { $kind };
 }
 
 mod aligned;
@@ -95,6 +103,7 @@ mod gemm;
 mod pool;
 mod profile;
 mod team;
+mod vector;
 mod winograd;
 
 use aligned::Aligned;
@@ -305,31 +314,6 @@ impl SendPtr {
     /// The pointer (a method, so that closures capture the whole `SendPtr`).
     pub(crate) fn get(self) -> *mut f32 {
         self.0
-    }
-}
-
-/// Channels the element-wise loops take at a time: one AVX-512 register of f32.
-pub(crate) const LANES: usize = 16;
-
-/// `lanes[..src.len()] = src`; a full register's worth as one fixed-size move, since a
-/// variable-length copy becomes a call to memcpy.
-#[inline(always)]
-pub(crate) fn load(lanes: &mut [f32; LANES], src: &[f32]) {
-    match <&[f32; LANES]>::try_from(src) {
-        Ok(full) => *lanes = *full,
-        Err(_) => lanes[..src.len()].copy_from_slice(src),
-    }
-}
-
-/// `dst = lanes[..dst.len()]`, as [`load`].
-#[inline(always)]
-pub(crate) fn store(dst: &mut [f32], lanes: &[f32; LANES]) {
-    match <&mut [f32; LANES]>::try_from(&mut *dst) {
-        Ok(full) => *full = *lanes,
-        Err(_) => {
-            let n = dst.len();
-            dst.copy_from_slice(&lanes[..n]);
-        }
     }
 }
 

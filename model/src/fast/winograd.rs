@@ -26,12 +26,15 @@
 //! scratch, which stays in L2; U is then read once a block instead of once. Both ways compute
 //! each tile's floats identically.
 
+use std::ops::Range;
+use std::ptr::NonNull;
 use std::sync::Mutex;
 
 use super::gemm::Format;
 use super::gemm::{gemm, Epilogue, Packed};
 use super::team::{self, Parts, Work};
-use super::{load, store, ColumnsMut, View, LANES};
+use super::vector::Vector;
+use super::{ColumnsMut, View};
 
 /// Output pixels along a tile's side.
 const M: usize = 4;
@@ -389,136 +392,235 @@ fn kernel_transform(g: &[f32; 9]) -> [f32; XI] {
 
 /// `Bᵀ d` along one axis: six vectors to six.
 #[inline(always)]
-fn b_t(d: &[[f32; LANES]; T]) -> [[f32; LANES]; T] {
-    let mut t = [[0f32; LANES]; T];
-    for l in 0..LANES {
-        t[0][l] = 4.0 * d[0][l] - 5.0 * d[2][l] + d[4][l];
-        t[1][l] = -4.0 * (d[1][l] + d[2][l]) + d[3][l] + d[4][l];
-        t[2][l] = 4.0 * (d[1][l] - d[2][l]) - d[3][l] + d[4][l];
-        t[3][l] = 2.0 * (d[3][l] - d[1][l]) - d[2][l] + d[4][l];
-        t[4][l] = 2.0 * (d[1][l] - d[3][l]) - d[2][l] + d[4][l];
-        t[5][l] = 4.0 * d[1][l] - 5.0 * d[3][l] + d[5][l];
-    }
-    t
+fn b_t<V: Vector>([d0, d1, d2, d3, d4, d5]: [V; T]) -> [V; T] {
+    // SAFETY: values of V exist, so the CPU has its features (see `vector`).
+    let [two, four, five] = unsafe { [V::splat(2.0), V::splat(4.0), V::splat(5.0)] };
+    // SAFETY: as above.
+    let minus_four = unsafe { V::splat(-4.0) };
+    [
+        four.mul(d0).sub(five.mul(d2)).add(d4),
+        minus_four.mul(d1.add(d2)).add(d3).add(d4),
+        four.mul(d1.sub(d2)).sub(d3).add(d4),
+        two.mul(d3.sub(d1)).sub(d2).add(d4),
+        two.mul(d1.sub(d3)).sub(d2).add(d4),
+        four.mul(d1).sub(five.mul(d3)).add(d5),
+    ]
 }
 
 /// `Aᵀ m` along one axis: six vectors to four.
 #[inline(always)]
-fn a_t(m: &[[f32; LANES]; T]) -> [[f32; LANES]; M] {
-    let mut y = [[0f32; LANES]; M];
-    for l in 0..LANES {
-        let (p12, d12) = (m[1][l] + m[2][l], m[1][l] - m[2][l]);
-        let (p34, d34) = (m[3][l] + m[4][l], m[3][l] - m[4][l]);
-        y[0][l] = m[0][l] + p12 + p34;
-        y[1][l] = d12 + 2.0 * d34;
-        y[2][l] = p12 + 4.0 * p34;
-        y[3][l] = d12 + 8.0 * d34 + m[5][l];
-    }
-    y
-}
-
-/// Sixteen channels of `src` from `start`, zero past its end.
-#[inline(always)]
-fn lanes(src: &[f32], start: usize, len: usize) -> [f32; LANES] {
-    let mut v = [0f32; LANES];
-    load(&mut v, &src[start..start + len]);
-    v
-}
-
-/// [`lanes`] of the six pixels of column `col` of a tile (`pixels[r][col]`, r = 0..6).
-#[inline(always)]
-fn pixel_column(
-    pixels: &[[&[f32]; T]; T],
-    col: usize,
-    start: usize,
-    len: usize,
-) -> [[f32; LANES]; T] {
+fn a_t<V: Vector>([m0, m1, m2, m3, m4, m5]: [V; T]) -> [V; M] {
+    // SAFETY: as in `b_t`.
+    let [two, four, eight] = unsafe { [V::splat(2.0), V::splat(4.0), V::splat(8.0)] };
+    let (p12, d12) = (m1.add(m2), m1.sub(m2));
+    let (p34, d34) = (m3.add(m4), m3.sub(m4));
     [
-        lanes(pixels[0][col], start, len),
-        lanes(pixels[1][col], start, len),
-        lanes(pixels[2][col], start, len),
-        lanes(pixels[3][col], start, len),
-        lanes(pixels[4][col], start, len),
-        lanes(pixels[5][col], start, len),
-    ]
-}
-
-/// [`lanes`] of the six positions of column `col` of a transformed tile (`planes[r·T + col]`).
-#[inline(always)]
-fn plane_column(planes: &[&[f32]; XI], col: usize, start: usize, len: usize) -> [[f32; LANES]; T] {
-    [
-        lanes(planes[col], start, len),
-        lanes(planes[T + col], start, len),
-        lanes(planes[2 * T + col], start, len),
-        lanes(planes[3 * T + col], start, len),
-        lanes(planes[4 * T + col], start, len),
-        lanes(planes[5 * T + col], start, len),
+        m0.add(p12).add(p34),
+        d12.add(two.mul(d34)),
+        p12.add(four.mul(p34)),
+        d12.add(eight.mul(d34)).add(m5),
     ]
 }
 
 simd_dispatch! {
     /// `Bᵀ d B` of one 6×6 tile, for all its channels: `pixels[r][col]` holds the channels of
     /// the tile's pixel (r, col); position ξ goes to `planes[ξ][at ..]`.
-    fn input_transform(pixels: &[[&[f32]; T]; T], planes: &mut [&mut [f32]], at: usize) {
+    fn input_transform<V>(pixels: &[[&[f32]; T]; T], planes: &mut [&mut [f32]], at: usize) {
         let c = pixels[0][0].len();
-        let mut start = 0;
-        while start < c {
-            let len = LANES.min(c - start);
-            // Bᵀ d, column by column, the array built whole: a zeroed one filled in a loop was a
-            // call to memset, and std::array::from_fn ran its closures as out-of-line calls,
-            // compiled without the SIMD features (a closure called directly, as here, is inlined).
-            let column = |col| b_t(&pixel_column(pixels, col, start, len));
-            let columns = [column(0), column(1), column(2), column(3), column(4), column(5)];
-            // (Bᵀ d) B: combine the columns of each row.
-            for r in 0..T {
-                let mut row = [[0f32; LANES]; T];
-                for (col, v) in row.iter_mut().enumerate() {
-                    *v = columns[col][r];
-                }
-                let row = b_t(&row);
-                for (j, v) in row.iter().enumerate() {
-                    let to = at + start;
-                    store(&mut planes[r * T + j][to..to + len], v);
-                }
+        assert!(
+            pixels.iter().flatten().all(|p| p.len() == c)
+                && planes.len() == XI
+                && planes.iter().all(|p| p.len() >= at + c),
+            "Winograd input transform: {c} channels a pixel and a position"
+        );
+        // The pixels column by column: columns[col][r] is pixel (r, col).
+        let mut columns = [[std::ptr::null(); T]; T];
+        for (r, pixels) in pixels.iter().enumerate() {
+            for (column, pixel) in columns.iter_mut().zip(pixels) {
+                column[r] = pixel.as_ptr();
             }
-            start += len;
         }
+        let mut dst = [std::ptr::null_mut(); XI];
+        for (dst, plane) in dst.iter_mut().zip(planes.iter_mut()) {
+            *dst = plane[at..].as_mut_ptr();
+        }
+        let full = c - c % V::LANES;
+        // SAFETY: every pointer is to c floats, checked above, and channels end at c.
+        unsafe {
+            input_channels::<V>(&columns, &dst, 0..full);
+            input_channels::<f32>(&columns, &dst, full..c);
+        }
+    }
+}
+
+/// [`input_transform`] of `channels`, [`Vector::LANES`] of them at a time (their count a
+/// multiple of it), from the tile's pixels (`src[col][r]`: pixel (r, col)) to the positions
+/// `dst[ξ]`.
+///
+/// # Safety
+/// Each pointer is to `channels.end` floats, `dst`'s to floats nothing else uses meanwhile, and
+/// only the variant of [`input_transform`] compiled for `V`'s features calls this with `V`.
+#[inline(always)]
+unsafe fn input_channels<V: Vector>(
+    src: &[[*const f32; T]; T],
+    dst: &[*mut f32; XI],
+    channels: Range<usize>,
+) {
+    for start in channels.step_by(V::LANES) {
+        // Row r of (Bᵀ d) B is b_t of row r of Bᵀ d. Each row's six vectors are computed as
+        // the row needs them, from the pixels again: the 36 of Bᵀ d do not fit in the
+        // registers at once, and their spills to the stack cost more than the loads from L1
+        // this repeats. (Functions, not closures: a closure called at several places ran as an
+        // out-of-line call compiled without the SIMD features.)
+        // SAFETY: the caller's contract.
+        unsafe {
+            input_row::<V, 0>(src, dst, start);
+            input_row::<V, 1>(src, dst, start);
+            input_row::<V, 2>(src, dst, start);
+            input_row::<V, 3>(src, dst, start);
+            input_row::<V, 4>(src, dst, start);
+            input_row::<V, 5>(src, dst, start);
+        }
+    }
+}
+
+/// Row `R` of `(Bᵀ d) B` for the channels from `start` (a constant row, so that only its row of
+/// each column's b_t is computed).
+///
+/// # Safety
+/// As [`input_channels`], `start + V::LANES` within its channels.
+#[inline(always)]
+unsafe fn input_row<V: Vector, const R: usize>(
+    src: &[[*const f32; T]; T],
+    dst: &[*mut f32; XI],
+    start: usize,
+) {
+    // SAFETY: the caller's contract.
+    let row = unsafe {
+        [
+            b_t(column::<V>(&src[0], start))[R],
+            b_t(column::<V>(&src[1], start))[R],
+            b_t(column::<V>(&src[2], start))[R],
+            b_t(column::<V>(&src[3], start))[R],
+            b_t(column::<V>(&src[4], start))[R],
+            b_t(column::<V>(&src[5], start))[R],
+        ]
+    };
+    for (j, v) in b_t(row).into_iter().enumerate() {
+        // SAFETY: the caller's contract.
+        unsafe { v.store(dst[R * T + j].add(start)) };
+    }
+}
+
+/// The vectors of the six pixels or positions at `column` from channel `start`.
+///
+/// # Safety
+/// As [`input_row`].
+#[inline(always)]
+unsafe fn column<V: Vector>(column: &[*const f32; T], start: usize) -> [V; T] {
+    // SAFETY: the caller's contract.
+    unsafe {
+        [
+            V::load(column[0].add(start)),
+            V::load(column[1].add(start)),
+            V::load(column[2].add(start)),
+            V::load(column[3].add(start)),
+            V::load(column[4].add(start)),
+            V::load(column[5].add(start)),
+        ]
     }
 }
 
 simd_dispatch! {
     /// `Aᵀ M A` of one tile (`planes[ξ]` holds position ξ's channels), plus bias, through ReLU:
     /// output pixel (dy, dx) of the tile goes to `pixels[dy][dx]` unless it is outside the image.
-    fn output_transform(
+    fn output_transform<V>(
         planes: &[&[f32]; XI],
         bias: &[f32],
         pixels: &mut [[Option<&mut [f32]>; M]; M]
     ) {
         let c = bias.len();
-        let mut start = 0;
-        while start < c {
-            let len = LANES.min(c - start);
-            // Aᵀ M, column by column, the array built whole (as in `input_transform`).
-            let column = |col| a_t(&plane_column(planes, col, start, len));
-            let columns = [column(0), column(1), column(2), column(3), column(4), column(5)];
-            let b = lanes(bias, start, len);
-            // (Aᵀ M) A, + bias, ReLU.
-            for dy in 0..M {
-                let mut row = [[0f32; LANES]; T];
-                for (col, v) in row.iter_mut().enumerate() {
-                    *v = columns[col][dy];
-                }
-                for (dx, y) in a_t(&row).iter().enumerate() {
-                    if let Some(pixel) = &mut pixels[dy][dx] {
-                        let mut out = [0f32; LANES];
-                        for l in 0..LANES {
-                            out[l] = (y[l] + b[l]).max(0.0);
-                        }
-                        store(&mut pixel[start..start + len], &out);
-                    }
-                }
+        assert!(
+            planes.iter().all(|p| p.len() == c)
+                && pixels.iter().flatten().flatten().all(|p| p.len() == c),
+            "Winograd output transform: {c} channels a position and a pixel"
+        );
+        // The positions column by column: columns[col][r] is position r·T + col.
+        let mut columns = [[std::ptr::null(); T]; T];
+        for (xi, plane) in planes.iter().enumerate() {
+            columns[xi % T][xi / T] = plane.as_ptr();
+        }
+        let mut dst = [[None; M]; M];
+        for (dst, pixels) in dst.iter_mut().zip(pixels.iter_mut()) {
+            for (dst, pixel) in dst.iter_mut().zip(pixels.iter_mut()) {
+                *dst = pixel.as_mut().map(|p| NonNull::from(&mut **p).cast());
             }
-            start += len;
+        }
+        let full = c - c % V::LANES;
+        // SAFETY: as in `input_transform`.
+        unsafe {
+            output_channels::<V>(&columns, bias.as_ptr(), &dst, 0..full);
+            output_channels::<f32>(&columns, bias.as_ptr(), &dst, full..c);
+        }
+    }
+}
+
+/// [`output_transform`] of `channels`, as [`input_channels`]: from the transformed tile
+/// (`src[col][r]`: position r·T + col) and the bias at `bias` to the pixels `dst[dy][dx]` inside
+/// the image.
+///
+/// # Safety
+/// As [`input_channels`].
+#[inline(always)]
+unsafe fn output_channels<V: Vector>(
+    src: &[[*const f32; T]; T],
+    bias: *const f32,
+    dst: &[[Option<NonNull<f32>>; M]; M],
+    channels: Range<usize>,
+) {
+    for start in channels.step_by(V::LANES) {
+        // Row dy of (Aᵀ M) A is a_t of row dy of Aᵀ M, computed as the row needs it (as in
+        // `input_channels`).
+        // SAFETY: the caller's contract.
+        unsafe {
+            let b = V::load(bias.add(start));
+            output_row::<V, 0>(src, b, dst, start);
+            output_row::<V, 1>(src, b, dst, start);
+            output_row::<V, 2>(src, b, dst, start);
+            output_row::<V, 3>(src, b, dst, start);
+        }
+    }
+}
+
+/// Row `DY` of `(Aᵀ M) A` + `b`, through ReLU, for the channels from `start` (a constant row,
+/// as in [`input_row`]).
+///
+/// # Safety
+/// As [`input_row`].
+#[inline(always)]
+unsafe fn output_row<V: Vector, const DY: usize>(
+    src: &[[*const f32; T]; T],
+    b: V,
+    dst: &[[Option<NonNull<f32>>; M]; M],
+    start: usize,
+) {
+    // SAFETY: the caller's contract.
+    let row = unsafe {
+        [
+            a_t(column::<V>(&src[0], start))[DY],
+            a_t(column::<V>(&src[1], start))[DY],
+            a_t(column::<V>(&src[2], start))[DY],
+            a_t(column::<V>(&src[3], start))[DY],
+            a_t(column::<V>(&src[4], start))[DY],
+            a_t(column::<V>(&src[5], start))[DY],
+        ]
+    };
+    // SAFETY: as in `b_t`.
+    let zero = unsafe { V::splat(0.0) };
+    for (y, pixel) in a_t(row).into_iter().zip(dst[DY]) {
+        if let Some(pixel) = pixel {
+            // SAFETY: the caller's contract.
+            unsafe { y.add(b).max(zero).store(pixel.as_ptr().add(start)) };
         }
     }
 }
@@ -547,16 +649,24 @@ mod tests {
 
     #[test]
     fn matches_the_direct_convolution_on_odd_sizes_and_column_views() {
-        // Three 9x10 images (the last tile row and column are partial: 9 tiles an image), 3
-        // channels in, 2 out; the input is columns 1..4 of a 5-wide matrix, the output columns
-        // 1..3 of a 4-wide one; the conv by the definition beside it, in f64. On 1 thread the
-        // bands of tile rows of the three steps cross from one image to the next; on 2 and 3,
-        // each band is one tile row. The fused step's blocks of 12 tiles cross images too, and
-        // the last is short; it must give the three steps' floats bit for bit.
-        let (n, h, w, ci, co) = (3, 9, 10, 3, 2);
+        // 3 channels in and 2 out (the transforms' single-channel loop alone), then 19 in and
+        // 27 out: whole vectors of 16 or 8 lanes and then single channels, in both transforms.
+        for (ci, co) in [(3, 2), (19, 27)] {
+            matches_the_direct_convolution(ci, co);
+        }
+    }
+
+    fn matches_the_direct_convolution(ci: usize, co: usize) {
+        // Three 9x10 images (the last tile row and column are partial: 9 tiles an image), ci
+        // channels in, co out; the input is columns 1..ci + 1 of a matrix one column wider on
+        // each side, the output likewise; the conv by the definition beside it, in f64. On 1
+        // thread the bands of tile rows of the three steps cross from one image to the next; on
+        // 2 and 3, each band is one tile row. The fused step's blocks of 12 tiles cross images
+        // too, and the last is short; it must give the three steps' floats bit for bit.
+        let (n, h, w) = (3, 9, 10);
         let val = |i: usize| ((i * 7919 % 23) as f32 - 11.0) / 8.0;
         let kernel: Vec<f32> = (0..co * ci * 9).map(|i| val(i + 5)).collect();
-        let bias = [0.25f32, -0.5];
+        let bias: Vec<f32> = (0..co).map(|o| [0.25f32, -0.5][o % 2]).collect();
         let weight = Tensor::from_slice(&kernel, (co, ci, 3, 3), &Device::Cpu).unwrap();
         let b = Tensor::from_slice(&bias, co, &Device::Cpu).unwrap();
         let config = Conv2dConfig {
@@ -566,14 +676,14 @@ mod tests {
         let conv = Winograd::new(&Conv2d::new(weight, Some(b), config), Format::F32).unwrap();
         assert!(tiles(n, h, w).2 > 2 * BLOCK, "more than two blocks");
         let input = View {
-            stride: 5,
+            stride: ci + 2,
             offset: 1,
             ..View::dense(n, h, w, ci)
         };
         let x: Vec<f32> = (0..input.len()).map(val).collect();
         let (vl, ml) = conv.scratch_len(n, h, w);
         let out = View {
-            stride: 4,
+            stride: co + 2,
             offset: 1,
             ..View::dense(n, h, w, co)
         };
@@ -595,13 +705,15 @@ mod tests {
             assert_eq!(
                 bits(&fused),
                 bits(&y),
-                "{threads} threads: fused and three steps"
+                "{ci} -> {co} channels, {threads} threads: fused and three steps"
             );
             for b in 0..n {
                 for oy in 0..h {
                     for ox in 0..w {
                         for o in 0..co {
                             let mut s = f64::from(bias[o]);
+                            // The sum of the terms' sizes, which the rounding errors scale with.
+                            let mut size = s.abs();
                             for c in 0..ci {
                                 for ky in 0..3 {
                                     for kx in 0..3 {
@@ -610,7 +722,9 @@ mod tests {
                                         if iy < h && ix < w {
                                             let k = kernel[((o * ci + c) * 3 + ky) * 3 + kx];
                                             let at = input.at(b, iy, ix) + c;
-                                            s += f64::from(k) * f64::from(x[at]);
+                                            let term = f64::from(k) * f64::from(x[at]);
+                                            s += term;
+                                            size += term.abs();
                                         }
                                     }
                                 }
@@ -618,8 +732,9 @@ mod tests {
                             let got = y[out.at(b, oy, ox) + o];
                             let want = s.max(0.0) as f32;
                             assert!(
-                                (got - want).abs() < 1e-5,
-                                "{threads} threads, image {b} ({oy},{ox},{o}): {got} vs {want}"
+                                f64::from((got - want).abs()) < 1e-6 * size,
+                                "{ci} -> {co}, {threads} threads, image {b} ({oy},{ox},{o}): \
+                                 {got} vs {want}"
                             );
                         }
                     }
@@ -627,14 +742,15 @@ mod tests {
             }
             // The columns beside the output's are left alone.
             for p in 0..n * h * w {
+                let first = p * out.stride;
                 assert!(
-                    y[p * 4].is_nan(),
+                    y[first].is_nan(),
                     "{threads} threads: column 0 of pixel {p}"
                 );
-                if p * 4 + 3 < y.len() {
+                if first + co + 1 < y.len() {
                     assert!(
-                        y[p * 4 + 3].is_nan(),
-                        "{threads} threads: column 3 of pixel {p}"
+                        y[first + co + 1].is_nan(),
+                        "{threads} threads: the column after pixel {p}'s"
                     );
                 }
             }

@@ -1,0 +1,297 @@
+//! Vectors of f32 for the element-wise loops that keep more values live than the compiler
+//! manages in plain arrays (the Winograd transforms): one AVX-512 or AVX2 register, or eight
+//! portable lanes, and a single `f32` for a row's last channels. The loops are written once,
+//! generic over [`Vector`], and [`simd_dispatch!`] compiles them for each kind.
+//!
+//! Values of an x86 kind exist only in code compiled for its features: [`Vector::load`] and
+//! [`Vector::splat`] are unsafe, and `simd_dispatch!` calls them only where the CPU has them.
+//! Loads and stores take pointers, so that a loop checks its slices' lengths once, not at
+//! every vector.
+
+/// A register's worth of f32 lanes and the operations the loops use on them; each is the same
+/// IEEE operation in every lane as on one `f32`, so all kinds give the same floats.
+pub(crate) trait Vector: Copy {
+    /// Lanes in a vector.
+    const LANES: usize;
+
+    /// The `LANES` floats at `src`.
+    ///
+    /// # Safety
+    /// The CPU has the vector's features, and `src` points to `LANES` floats.
+    unsafe fn load(src: *const f32) -> Self;
+
+    /// `x` in every lane.
+    ///
+    /// # Safety
+    /// The CPU has the vector's features.
+    unsafe fn splat(x: f32) -> Self;
+
+    /// Writes the lanes to the `LANES` floats at `dst`.
+    ///
+    /// # Safety
+    /// `dst` points to `LANES` floats that nothing else reads or writes meanwhile.
+    unsafe fn store(self, dst: *mut f32);
+
+    fn add(self, b: Self) -> Self;
+    fn sub(self, b: Self) -> Self;
+    fn mul(self, b: Self) -> Self;
+    /// The larger of each pair, the other one where either is NaN (the loops apply it only to
+    /// numbers).
+    fn max(self, b: Self) -> Self;
+}
+
+impl Vector for f32 {
+    const LANES: usize = 1;
+
+    #[inline(always)]
+    unsafe fn load(src: *const f32) -> Self {
+        // SAFETY: the caller's contract.
+        unsafe { *src }
+    }
+
+    #[inline(always)]
+    unsafe fn splat(x: f32) -> Self {
+        x
+    }
+
+    #[inline(always)]
+    unsafe fn store(self, dst: *mut f32) {
+        // SAFETY: the caller's contract.
+        unsafe { *dst = self }
+    }
+
+    #[inline(always)]
+    fn add(self, b: Self) -> Self {
+        self + b
+    }
+
+    #[inline(always)]
+    fn sub(self, b: Self) -> Self {
+        self - b
+    }
+
+    #[inline(always)]
+    fn mul(self, b: Self) -> Self {
+        self * b
+    }
+
+    #[inline(always)]
+    fn max(self, b: Self) -> Self {
+        if self > b {
+            self
+        } else {
+            b
+        }
+    }
+}
+
+/// Eight lanes as an array, for the baseline: its loops over the lanes vectorize for whatever
+/// the target has (SSE2, NEON).
+#[derive(Clone, Copy)]
+pub(crate) struct Lanes([f32; 8]);
+
+impl Lanes {
+    #[inline(always)]
+    fn zip(self, b: Self, f: impl Fn(f32, f32) -> f32) -> Self {
+        let mut out = self.0;
+        for (o, b) in out.iter_mut().zip(b.0) {
+            *o = f(*o, b);
+        }
+        Self(out)
+    }
+}
+
+impl Vector for Lanes {
+    const LANES: usize = 8;
+
+    #[inline(always)]
+    unsafe fn load(src: *const f32) -> Self {
+        // SAFETY: the caller's contract.
+        Self(unsafe { src.cast::<[f32; 8]>().read_unaligned() })
+    }
+
+    #[inline(always)]
+    unsafe fn splat(x: f32) -> Self {
+        Self([x; 8])
+    }
+
+    #[inline(always)]
+    unsafe fn store(self, dst: *mut f32) {
+        // SAFETY: the caller's contract.
+        unsafe { dst.cast::<[f32; 8]>().write_unaligned(self.0) }
+    }
+
+    #[inline(always)]
+    fn add(self, b: Self) -> Self {
+        self.zip(b, |a, b| a + b)
+    }
+
+    #[inline(always)]
+    fn sub(self, b: Self) -> Self {
+        self.zip(b, |a, b| a - b)
+    }
+
+    #[inline(always)]
+    fn mul(self, b: Self) -> Self {
+        self.zip(b, |a, b| a * b)
+    }
+
+    #[inline(always)]
+    fn max(self, b: Self) -> Self {
+        self.zip(b, <f32 as Vector>::max)
+    }
+}
+
+#[cfg(target_arch = "x86_64")]
+pub(crate) use x86::{Avx2, Avx512};
+
+#[cfg(target_arch = "x86_64")]
+mod x86 {
+    use std::arch::x86_64::*;
+
+    use super::Vector;
+
+    /// Implements [`Vector`] for `$name`, a wrapper of `$reg` with `$lanes` lanes, by the
+    /// intrinsics named after it. Every method is inlined into the `simd_dispatch!` variant
+    /// compiled for the features, where the intrinsics inline in turn.
+    macro_rules! vector {
+        ($name:ident, $reg:ty, $lanes:literal, $load:ident, $store:ident, $set1:ident,
+         $add:ident, $sub:ident, $mul:ident, $max:ident) => {
+            #[derive(Clone, Copy)]
+            pub(crate) struct $name($reg);
+
+            impl Vector for $name {
+                const LANES: usize = $lanes;
+
+                #[inline(always)]
+                unsafe fn load(src: *const f32) -> Self {
+                    // SAFETY: the caller's contract.
+                    Self(unsafe { $load(src) })
+                }
+
+                #[inline(always)]
+                unsafe fn splat(x: f32) -> Self {
+                    // SAFETY: the caller's contract.
+                    Self(unsafe { $set1(x) })
+                }
+
+                #[inline(always)]
+                unsafe fn store(self, dst: *mut f32) {
+                    // SAFETY: the caller's contract; a vector exists only where the CPU has
+                    // its features (see the module docs).
+                    unsafe { $store(dst, self.0) }
+                }
+
+                #[inline(always)]
+                fn add(self, b: Self) -> Self {
+                    // SAFETY: a vector exists only where the CPU has its features.
+                    Self(unsafe { $add(self.0, b.0) })
+                }
+
+                #[inline(always)]
+                fn sub(self, b: Self) -> Self {
+                    // SAFETY: a vector exists only where the CPU has its features.
+                    Self(unsafe { $sub(self.0, b.0) })
+                }
+
+                #[inline(always)]
+                fn mul(self, b: Self) -> Self {
+                    // SAFETY: a vector exists only where the CPU has its features.
+                    Self(unsafe { $mul(self.0, b.0) })
+                }
+
+                #[inline(always)]
+                fn max(self, b: Self) -> Self {
+                    // SAFETY: a vector exists only where the CPU has its features. `maxps` returns its second operand where either
+                    // is NaN.
+                    Self(unsafe { $max(self.0, b.0) })
+                }
+            }
+        };
+    }
+
+    vector!(
+        Avx512,
+        __m512,
+        16,
+        _mm512_loadu_ps,
+        _mm512_storeu_ps,
+        _mm512_set1_ps,
+        _mm512_add_ps,
+        _mm512_sub_ps,
+        _mm512_mul_ps,
+        _mm512_max_ps
+    );
+    vector!(
+        Avx2,
+        __m256,
+        8,
+        _mm256_loadu_ps,
+        _mm256_storeu_ps,
+        _mm256_set1_ps,
+        _mm256_add_ps,
+        _mm256_sub_ps,
+        _mm256_mul_ps,
+        _mm256_max_ps
+    );
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// `V`'s add, sub, mul and max of each lane of `a` and `b` (16 floats each), as bits.
+    ///
+    /// # Safety
+    /// The CPU has `V`'s features.
+    #[inline(always)]
+    unsafe fn ops<V: Vector>(a: &[f32; 16], b: &[f32; 16]) -> [[u32; 4]; 16] {
+        let mut out = [[0u32; 4]; 16];
+        for start in (0..16).step_by(V::LANES) {
+            // SAFETY: the caller's contract; start + LANES ≤ 16, and 16 is a multiple of LANES.
+            let (x, y) = unsafe { (V::load(a[start..].as_ptr()), V::load(b[start..].as_ptr())) };
+            for (op, v) in [x.add(y), x.sub(y), x.mul(y), x.max(y)]
+                .into_iter()
+                .enumerate()
+            {
+                let mut lanes = [0f32; 16];
+                // SAFETY: `lanes` holds 16 floats.
+                unsafe { v.store(lanes.as_mut_ptr()) };
+                for (lane, got) in lanes.iter().take(V::LANES).enumerate() {
+                    out[start + lane][op] = got.to_bits();
+                }
+            }
+        }
+        out
+    }
+
+    #[test]
+    fn every_kind_computes_what_f32_does_in_each_lane() {
+        let a: [f32; 16] = std::array::from_fn(|i| (i as f32 - 7.5) / 3.0);
+        let b: [f32; 16] = std::array::from_fn(|i| (5.0 - i as f32) * 0.7);
+        // SAFETY: f32 and Lanes need no features.
+        let (want, lanes) = unsafe { (ops::<f32>(&a, &b), ops::<Lanes>(&a, &b)) };
+        assert_eq!(lanes, want, "eight portable lanes");
+        #[cfg(target_arch = "x86_64")]
+        {
+            #[target_feature(enable = "avx2,fma")]
+            unsafe fn avx2(a: &[f32; 16], b: &[f32; 16]) -> [[u32; 4]; 16] {
+                // SAFETY: the caller's contract.
+                unsafe { ops::<Avx2>(a, b) }
+            }
+            #[target_feature(enable = "avx512f")]
+            unsafe fn avx512(a: &[f32; 16], b: &[f32; 16]) -> [[u32; 4]; 16] {
+                // SAFETY: the caller's contract.
+                unsafe { ops::<Avx512>(a, b) }
+            }
+            if crate::cpu::avx2_fma() {
+                // SAFETY: the CPU has AVX2 and FMA.
+                assert_eq!(unsafe { avx2(&a, &b) }, want, "AVX2");
+            }
+            if crate::cpu::avx512f() {
+                // SAFETY: the CPU has AVX-512.
+                assert_eq!(unsafe { avx512(&a, &b) }, want, "AVX-512");
+            }
+        }
+    }
+}
