@@ -212,6 +212,48 @@ mod tests {
     }
 
     #[test]
+    fn every_channel_of_many_matches_the_definition_on_any_band() {
+        // 83 channels: a block of 64 in registers, then 19 one by one. Two 7 × 9 images,
+        // stored with 2 floats after each pixel's channels; 1 to 3 threads, so that bands start
+        // and end inside output rows. The values are all different, so any wrong window shows.
+        let (n, h, w, c) = (2, 7, 9, 83);
+        let input = View {
+            stride: c + 2,
+            ..View::dense(n, h, w, c)
+        };
+        let x: Vec<f32> = (0..input.pixels() * input.stride)
+            .map(|i| (i * 7919 % 10007) as f32 - 5000.0)
+            .collect();
+        for geometry in [(3, 1, 1), (3, 2, 0), (2, 2, 0)] {
+            let (kernel, stride, padding) = geometry;
+            let out = max_pool_view(input, kernel, stride, padding).unwrap();
+            for threads in [1, 2, 3] {
+                let mut y = vec![f32::NAN; out.len()];
+                max_pool(&x, input, geometry, &mut y, out, threads);
+                for (b, oy, ox, ch) in (0..n).flat_map(|b| {
+                    (0..out.h).flat_map(move |oy| {
+                        (0..out.w).flat_map(move |ox| (0..c).map(move |ch| (b, oy, ox, ch)))
+                    })
+                }) {
+                    let window = |o: usize, len: usize| {
+                        (o * stride).saturating_sub(padding)
+                            ..(o * stride + kernel - padding).min(len)
+                    };
+                    let want = window(oy, h)
+                        .flat_map(|iy| window(ox, w).map(move |ix| (iy, ix)))
+                        .map(|(iy, ix)| x[input.at(b, iy, ix) + ch])
+                        .fold(f32::NEG_INFINITY, f32::max);
+                    assert_eq!(
+                        y[out.at(b, oy, ox) + ch],
+                        want,
+                        "{geometry:?}, {threads} threads, image {b} ({oy},{ox}) channel {ch}"
+                    );
+                }
+            }
+        }
+    }
+
+    #[test]
     fn global_average_is_the_mean_of_each_images_pixels() {
         // 2 images of 1x2 pixels, 2 channels: image 0 (1,10),(3,30) → (2, 20); image 1
         // (-1,0),(1,4) → (0, 2).
