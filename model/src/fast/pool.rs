@@ -97,15 +97,18 @@ simd_dispatch! {
                 }
                 out.copy_from_slice(&max);
             }
+            // The rest, if any (a copy of nothing would still be a call to memcpy).
             let rest = blocks.into_remainder();
-            let (done, left) = (c - rest.len(), rest.len());
-            let at = input.at(b, ys.start, xs.start) + done;
-            rest.copy_from_slice(&src[at..at + left]);
-            for y in ys {
-                for x in xs.clone() {
-                    let at = input.at(b, y, x) + done;
-                    for (o, &v) in rest.iter_mut().zip(&src[at..at + left]) {
-                        *o = max_of(*o, v);
+            if !rest.is_empty() {
+                let (done, left) = (c - rest.len(), rest.len());
+                let at = input.at(b, ys.start, xs.start) + done;
+                rest.copy_from_slice(&src[at..at + left]);
+                for y in ys {
+                    for x in xs.clone() {
+                        let at = input.at(b, y, x) + done;
+                        for (o, &v) in rest.iter_mut().zip(&src[at..at + left]) {
+                            *o = max_of(*o, v);
+                        }
                     }
                 }
             }

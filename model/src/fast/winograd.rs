@@ -259,9 +259,13 @@ impl Winograd {
                 gemm(count, lhs, ci, u, plane, co, Epilogue::None, 1);
             }
             for local in 0..count {
-                let planes = positions(m, BLOCK * co, local * co, co);
+                let tile = Positions {
+                    m,
+                    plane: BLOCK * co,
+                    at: local * co,
+                };
                 // SAFETY: a block's tiles, and so their pixels, are its own.
-                unsafe { tile_out(&planes, &self.bias, &out, locate(first + local, (th, tw))) };
+                unsafe { tile_out(tile, &self.bias, &out, locate(first + local, (th, tw))) };
             }
         })
     }
@@ -287,23 +291,25 @@ impl Winograd {
                 let (b, ty) = (r / th, r % th);
                 for tx in 0..tw {
                     let t = r * tw + tx;
-                    let planes = positions(m, tiles * co, t * co, co);
+                    let tile = Positions {
+                        m,
+                        plane: tiles * co,
+                        at: t * co,
+                    };
                     // SAFETY: a band's tiles, and so their pixels, are its own.
-                    unsafe { tile_out(&planes, &self.bias, &out, (b, ty, tx)) };
+                    unsafe { tile_out(tile, &self.bias, &out, (b, ty, tx)) };
                 }
             }
         })
     }
 }
 
-/// The `len` values at `at` of each of the 36 position planes of `m`, `plane` values apart: one
-/// tile's transformed outputs.
-fn positions(m: &[f32], plane: usize, at: usize, len: usize) -> [&[f32]; XI] {
-    let mut planes: [&[f32]; XI] = [&[]; XI];
-    for (xi, p) in planes.iter_mut().enumerate() {
-        *p = &m[xi * plane + at..][..len];
-    }
-    planes
+/// One tile's transformed outputs: position ξ's channels start at `m[ξ · plane + at]`.
+#[derive(Clone, Copy)]
+pub(crate) struct Positions<'a> {
+    m: &'a [f32],
+    plane: usize,
+    at: usize,
 }
 
 /// Tile `t` of a batch whose images have `th` × `tw` tiles: (image, tile row, tile column).
@@ -339,13 +345,12 @@ fn tile_in(
     input_transform(&pixels, planes, at);
 }
 
-/// `Aᵀ M A` + bias through ReLU of tile `(b, ty, tx)` (`planes[ξ]`: position ξ's channels) into
-/// its pixels of `out` inside the image.
+/// `Aᵀ M A` + bias through ReLU of tile `(b, ty, tx)` into its pixels of `out` inside the image.
 ///
 /// # Safety
 /// No other thread touches the tile's pixels of `out` meanwhile.
 unsafe fn tile_out(
-    planes: &[&[f32]; XI],
+    tile: Positions,
     bias: &[f32],
     out: &ColumnsMut,
     (b, ty, tx): (usize, usize, usize),
@@ -362,7 +367,7 @@ unsafe fn tile_out(
             }
         }
     }
-    output_transform(planes, bias, &mut pixels);
+    output_transform(tile, bias, &mut pixels);
 }
 
 /// `G g Gᵀ` for one 3×3 kernel (row-major), computed in f64 and rounded once.
@@ -532,23 +537,23 @@ unsafe fn column<V: Vector>(column: &[*const f32; T], start: usize) -> [V; T] {
 }
 
 simd_dispatch! {
-    /// `Aᵀ M A` of one tile (`planes[ξ]` holds position ξ's channels), plus bias, through ReLU:
-    /// output pixel (dy, dx) of the tile goes to `pixels[dy][dx]` unless it is outside the image.
+    /// `Aᵀ M A` of one tile, plus bias, through ReLU: output pixel (dy, dx) of the tile goes to
+    /// `pixels[dy][dx]` unless it is outside the image.
     fn output_transform<V>(
-        planes: &[&[f32]; XI],
+        tile: Positions,
         bias: &[f32],
         pixels: &mut [[Option<&mut [f32]>; M]; M]
     ) {
         let c = bias.len();
         assert!(
-            planes.iter().all(|p| p.len() == c)
+            tile.at + (XI - 1) * tile.plane + c <= tile.m.len()
                 && pixels.iter().flatten().flatten().all(|p| p.len() == c),
             "Winograd output transform: {c} channels a position and a pixel"
         );
         // The positions column by column: columns[col][r] is position r·T + col.
         let mut columns = [[std::ptr::null(); T]; T];
-        for (xi, plane) in planes.iter().enumerate() {
-            columns[xi % T][xi / T] = plane.as_ptr();
+        for xi in 0..XI {
+            columns[xi % T][xi / T] = tile.m[xi * tile.plane + tile.at..].as_ptr();
         }
         let mut dst = [[None; M]; M];
         for (dst, pixels) in dst.iter_mut().zip(pixels.iter_mut()) {
