@@ -517,21 +517,21 @@ unsafe fn input_row<V: Vector, const R: usize>(
     }
 }
 
-/// The vectors of the six pixels or positions at `column` from channel `start`.
+/// The vectors at the six pointers of a column of pixels or positions, from channel `start`.
 ///
 /// # Safety
 /// As [`input_row`].
 #[inline(always)]
-unsafe fn column<V: Vector>(column: &[*const f32; T], start: usize) -> [V; T] {
+unsafe fn column<V: Vector>(pointers: &[*const f32; T], start: usize) -> [V; T] {
     // SAFETY: the caller's contract.
     unsafe {
         [
-            V::load(column[0].add(start)),
-            V::load(column[1].add(start)),
-            V::load(column[2].add(start)),
-            V::load(column[3].add(start)),
-            V::load(column[4].add(start)),
-            V::load(column[5].add(start)),
+            V::load(pointers[0].add(start)),
+            V::load(pointers[1].add(start)),
+            V::load(pointers[2].add(start)),
+            V::load(pointers[3].add(start)),
+            V::load(pointers[4].add(start)),
+            V::load(pointers[5].add(start)),
         ]
     }
 }
