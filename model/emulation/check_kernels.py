@@ -9,7 +9,8 @@ operands, a stack) is mapped one to one into the emulated CPU's page tables. The
 with a float64 reference of the same operands as the kernel's format rounds them (bf16 panels: B;
 bf16 pairs: A and B), within 1e-5 · (1 + |c|), as in model/src/fast/gemm.rs: the AVX-512 kernel on f32
 and on bf16 panels (also with rows of A in runs, as the stem reads them), and the AVX512_BF16 kernel on
-bf16 pairs.
+bf16 pairs. The AVX-512 vectors of the element-wise loops (the Winograd transforms) are held to
+float32 arithmetic, bit for bit.
 """
 
 import ctypes
@@ -45,8 +46,10 @@ PAGE = bochscpu.memory.page_size()
 SAPPHIRE_RAPIDS = 30  # Bochs's cpu.model index: AVX-512 and AVX512_BF16 (this build of Bochs has no AMX)
 XCR0 = 0xE7  # x87, SSE, AVX, opmask, ZMM_Hi256, Hi16_ZMM
 
-# The kernels of topomap_probe_run and the panel formats of topomap_probe_pack.
+# The kernels of topomap_probe_run, the panel formats of topomap_probe_pack, and topomap_probe_vectors's
+# AVX-512 kind.
 AVX512, AVX512_BF16 = 0, 1
+AVX512_VECTORS = 0
 F32, BF16, BF16_PAIRS = 0, 1, 2
 
 
@@ -211,6 +214,20 @@ def check(emulator, probe, isa, fmt, rows, k, n, relu, runs=None):
     )
 
 
+def check_vectors(emulator, probe):
+    """The AVX-512 vector kind's add, sub, mul and max of 16 lanes against numpy's float32, bit for bit."""
+    lanes = np.arange(16, dtype=np.float32)
+    a = ((lanes - 7.5) / 3).astype(np.float32)
+    b = ((5 - lanes) * np.float32(0.7)).astype(np.float32)
+    out = np.full(64, np.nan, np.float32)
+    for array in (a, b, out):
+        emulator.map(array.ctypes.data, array.nbytes)
+    emulator.call(probe.topomap_probe_vectors, AVX512_VECTORS, a.ctypes.data, b.ctypes.data, out.ctypes.data)
+    want = np.stack([a + b, a - b, a * b, np.maximum(a, b)]).astype(np.float32)
+    got = out.reshape(4, 16)
+    assert (got.view(np.uint32) == want.view(np.uint32)).all(), f"AVX-512 vectors: {got} vs {want}"
+
+
 def libc_path():
     """The C library this process runs, as /proc/self/maps names it."""
     for line in open("/proc/self/maps"):
@@ -254,7 +271,9 @@ def main():
             check(emulator, probe, isa, fmt, rows, 147, n, True, runs=(21, 700, 6))
             runs += 1
         print(f"{name}: 2 products of rows in runs match the definition")
-    print(f"ok: {runs} products on an emulated Sapphire Rapids")
+    check_vectors(emulator, probe)
+    print("AVX-512 vectors: add, sub, mul and max of 16 lanes match float32")
+    print(f"ok: {runs} products and the vectors on an emulated Sapphire Rapids")
 
 
 if __name__ == "__main__":

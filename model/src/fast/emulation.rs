@@ -1,7 +1,8 @@
-//! The gemm's micro-kernels behind a C interface, for running them on an emulated CPU
-//! (`model/emulation/`): a CPU this machine lacks (AVX-512, AVX512_BF16) runs them on this
-//! process's own memory, and they are held to the same definition as the kernels the machine
-//! has. Only with the `emulation` feature; not part of the crate's interface.
+//! The gemm's micro-kernels, and the vector kinds of the element-wise loops, behind a C interface,
+//! for running them on an emulated CPU (`model/emulation/`): a CPU this machine lacks (AVX-512,
+//! AVX512_BF16) runs them on this process's own memory, and they are held to the same definition
+//! as the kernels the machine has. Only with the `emulation` feature; not part of the crate's
+//! interface.
 //!
 //! [`topomap_probe_pack`] packs (and allocates) on the real CPU; [`topomap_probe_run`] is the
 //! call the emulator makes: it allocates nothing, takes no lock, detects nothing (the CPU
@@ -106,6 +107,35 @@ pub unsafe extern "C" fn topomap_probe_run(
     };
     // SAFETY: the caller's contract.
     unsafe { job.run(isa, 0..rows, 0..packed.n.div_ceil(super::gemm::NR)) };
+}
+
+/// The vector kinds of the element-wise loops (`fast::vector`): add, sub, mul and max of the 16
+/// lanes at `a` and `b` into the 64 floats at `out`, operation by operation, on kind `kind`: 0
+/// AVX-512, 1 AVX2, else eight portable lanes.
+///
+/// # Safety
+/// `a` and `b` point to 16 floats, `out` to 64; the CPU (real or emulated) has the kind's features.
+#[no_mangle]
+pub unsafe extern "C" fn topomap_probe_vectors(
+    kind: u32,
+    a: *const f32,
+    b: *const f32,
+    out: *mut f32,
+) {
+    // SAFETY: the caller's contract.
+    let (a, b) = unsafe { (&*a.cast::<[f32; 16]>(), &*b.cast::<[f32; 16]>()) };
+    // SAFETY: the caller's contract, for each kind.
+    let ops = unsafe {
+        match kind {
+            #[cfg(target_arch = "x86_64")]
+            0 => super::vector::lane_ops_avx512(a, b),
+            #[cfg(target_arch = "x86_64")]
+            1 => super::vector::lane_ops_avx2(a, b),
+            _ => super::vector::lane_ops::<super::vector::Lanes>(a, b),
+        }
+    };
+    // SAFETY: the caller's contract.
+    unsafe { out.cast::<[[f32; 16]; 4]>().write_unaligned(ops) };
 }
 
 /// Frees a probe.

@@ -236,61 +236,77 @@ mod x86 {
     );
 }
 
+/// `V`'s add, sub, mul and max of each lane of `a` and `b`, operation by operation: for the
+/// tests, and for the check of the kinds on an emulated CPU (`model/emulation/`).
+///
+/// # Safety
+/// The CPU has `V`'s features.
+#[cfg(any(test, feature = "emulation"))]
+#[inline(always)]
+pub(crate) unsafe fn lane_ops<V: Vector>(a: &[f32; 16], b: &[f32; 16]) -> [[f32; 16]; 4] {
+    let mut out = [[0f32; 16]; 4];
+    for start in (0..16).step_by(V::LANES) {
+        // SAFETY: the caller's contract; start + LANES ≤ 16, and 16 is a multiple of LANES.
+        let (x, y) = unsafe { (V::load(a[start..].as_ptr()), V::load(b[start..].as_ptr())) };
+        for (op, v) in [x.add(y), x.sub(y), x.mul(y), x.max(y)]
+            .into_iter()
+            .enumerate()
+        {
+            // SAFETY: start + LANES ≤ 16.
+            unsafe { v.store(out[op][start..].as_mut_ptr()) };
+        }
+    }
+    out
+}
+
+/// [`lane_ops`] on one AVX-512 register.
+///
+/// # Safety
+/// The CPU has AVX-512.
+#[cfg(all(target_arch = "x86_64", any(test, feature = "emulation")))]
+#[target_feature(enable = "avx512f")]
+pub(crate) unsafe fn lane_ops_avx512(a: &[f32; 16], b: &[f32; 16]) -> [[f32; 16]; 4] {
+    // SAFETY: the caller's contract.
+    unsafe { lane_ops::<Avx512>(a, b) }
+}
+
+/// [`lane_ops`] on AVX2 registers.
+///
+/// # Safety
+/// The CPU has AVX2 and FMA.
+#[cfg(all(target_arch = "x86_64", any(test, feature = "emulation")))]
+#[target_feature(enable = "avx2,fma")]
+pub(crate) unsafe fn lane_ops_avx2(a: &[f32; 16], b: &[f32; 16]) -> [[f32; 16]; 4] {
+    // SAFETY: the caller's contract.
+    unsafe { lane_ops::<Avx2>(a, b) }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
-
-    /// `V`'s add, sub, mul and max of each lane of `a` and `b` (16 floats each), as bits.
-    ///
-    /// # Safety
-    /// The CPU has `V`'s features.
-    #[inline(always)]
-    unsafe fn ops<V: Vector>(a: &[f32; 16], b: &[f32; 16]) -> [[u32; 4]; 16] {
-        let mut out = [[0u32; 4]; 16];
-        for start in (0..16).step_by(V::LANES) {
-            // SAFETY: the caller's contract; start + LANES ≤ 16, and 16 is a multiple of LANES.
-            let (x, y) = unsafe { (V::load(a[start..].as_ptr()), V::load(b[start..].as_ptr())) };
-            for (op, v) in [x.add(y), x.sub(y), x.mul(y), x.max(y)]
-                .into_iter()
-                .enumerate()
-            {
-                let mut lanes = [0f32; 16];
-                // SAFETY: `lanes` holds 16 floats.
-                unsafe { v.store(lanes.as_mut_ptr()) };
-                for (lane, got) in lanes.iter().take(V::LANES).enumerate() {
-                    out[start + lane][op] = got.to_bits();
-                }
-            }
-        }
-        out
-    }
 
     #[test]
     fn every_kind_computes_what_f32_does_in_each_lane() {
         let a: [f32; 16] = std::array::from_fn(|i| (i as f32 - 7.5) / 3.0);
         let b: [f32; 16] = std::array::from_fn(|i| (5.0 - i as f32) * 0.7);
+        let bits = |ops: [[f32; 16]; 4]| ops.map(|op| op.map(f32::to_bits));
         // SAFETY: f32 and Lanes need no features.
-        let (want, lanes) = unsafe { (ops::<f32>(&a, &b), ops::<Lanes>(&a, &b)) };
-        assert_eq!(lanes, want, "eight portable lanes");
+        let (want, lanes) = unsafe { (lane_ops::<f32>(&a, &b), lane_ops::<Lanes>(&a, &b)) };
+        assert_eq!(bits(lanes), bits(want), "eight portable lanes");
         #[cfg(target_arch = "x86_64")]
         {
-            #[target_feature(enable = "avx2,fma")]
-            unsafe fn avx2(a: &[f32; 16], b: &[f32; 16]) -> [[u32; 4]; 16] {
-                // SAFETY: the caller's contract.
-                unsafe { ops::<Avx2>(a, b) }
-            }
-            #[target_feature(enable = "avx512f")]
-            unsafe fn avx512(a: &[f32; 16], b: &[f32; 16]) -> [[u32; 4]; 16] {
-                // SAFETY: the caller's contract.
-                unsafe { ops::<Avx512>(a, b) }
-            }
             if crate::cpu::avx2_fma() {
                 // SAFETY: the CPU has AVX2 and FMA.
-                assert_eq!(unsafe { avx2(&a, &b) }, want, "AVX2");
+                assert_eq!(bits(unsafe { lane_ops_avx2(&a, &b) }), bits(want), "AVX2");
             }
+            // (model/emulation/ checks AVX-512 on an emulated CPU where this one lacks it.)
             if crate::cpu::avx512f() {
                 // SAFETY: the CPU has AVX-512.
-                assert_eq!(unsafe { avx512(&a, &b) }, want, "AVX-512");
+                assert_eq!(
+                    bits(unsafe { lane_ops_avx512(&a, &b) }),
+                    bits(want),
+                    "AVX-512"
+                );
             }
         }
     }
