@@ -1,7 +1,10 @@
 //! Pooling on NHWC activations: every window is a handful of contiguous channel rows, so the
-//! max runs across channels in SIMD lanes.
+//! max runs across channels in SIMD lanes. It is [`Vector::max`], one `maxps` a vector:
+//! `f32::max` also picks the number out of a NaN pair, which costs two more instructions a
+//! vector. No NaN reaches a pool: every one follows a ReLU, which maps NaN to 0.
 
 use super::team::Parts;
+use super::vector::Vector;
 use super::{RowBands, View};
 use crate::googlenet::ceil_mode_output_len;
 
@@ -91,7 +94,7 @@ simd_dispatch! {
                         let at = input.at(b, y, x) + j * BLOCK;
                         let v: &[f32; BLOCK] = src[at..at + BLOCK].try_into().expect("a block");
                         for (m, &v) in max.iter_mut().zip(v) {
-                            *m = max_of(*m, v);
+                            *m = Vector::max(*m, v);
                         }
                     }
                 }
@@ -107,7 +110,7 @@ simd_dispatch! {
                     for x in xs.clone() {
                         let at = input.at(b, y, x) + done;
                         for (o, &v) in rest.iter_mut().zip(&src[at..at + left]) {
-                            *o = max_of(*o, v);
+                            *o = Vector::max(*o, v);
                         }
                     }
                 }
@@ -120,18 +123,6 @@ simd_dispatch! {
                 }
             }
         }
-    }
-}
-
-/// The larger of `m` and `v`, as one `maxps`: `f32::max` also picks the number out of a NaN
-/// pair, which costs two more instructions a vector. No NaN reaches a pool: every one follows a
-/// ReLU, which maps NaN to 0.
-#[inline(always)]
-fn max_of(m: f32, v: f32) -> f32 {
-    if m > v {
-        m
-    } else {
-        v
     }
 }
 
