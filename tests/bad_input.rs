@@ -539,3 +539,374 @@ fn plot_draws_a_map_without_nodes() {
     topomap(["plot", "--map", &s(&empty), "-o", &s(&fig)]).ok();
     assert!(std::fs::read_to_string(&fig).unwrap().starts_with("<svg"));
 }
+
+/// The most memory a refused bomb may take: the binary's own (about 20 MiB) and room to spare, far below what
+/// any of them declares (hundreds of MiB to GiB).
+const BOMB_BUDGET_MIB: u64 = 100;
+
+/// Each hostile input ends within this; a hang would otherwise stall the catalogue.
+const HANG_LIMIT: std::time::Duration = std::time::Duration::from_secs(60);
+
+/// Asserts a measured run refused bad input in one line containing `expect`, within `budget_mib`.
+fn refused_within(m: common::hostile::Measured, budget_mib: u64, expect: &[&str]) {
+    assert!(
+        m.peak_mib < budget_mib,
+        "peak memory {} MiB, over the budget of {budget_mib} MiB; stderr: {}",
+        m.peak_mib,
+        m.run.stderr
+    );
+    m.run.bad_input(expect);
+}
+
+/// Decompression bombs: chunks that honestly expand past the chunk limit (zstd of zeros, 10000 : 1; bzip2 of
+/// zeros), and chunks whose header understates what they expand to. Each is refused naming the file, the
+/// chunk's offset and the sizes, having decompressed at most what the header states.
+#[test]
+fn decompression_bombs_are_refused_within_a_memory_budget() {
+    use common::hostile::{bz2_zeros, mcap_with_chunk, ros1_with_chunk, run_measured, zstd_zeros};
+    let dir = tempdir();
+    let d = dir.path();
+    let over = topomap_io::robot::CHUNK_LIMIT + (16 << 20);
+    let file = |name: &str, bytes: &[u8]| {
+        let path = d.join(name);
+        std::fs::write(&path, bytes).unwrap();
+        s(&path)
+    };
+    let zstd = zstd_zeros(over);
+    assert!(zstd.len() < 100_000, "{} bytes", zstd.len());
+    let honest = file("bomb.mcap", &mcap_with_chunk("zstd", &zstd, over));
+    let lying = file("lying.mcap", &mcap_with_chunk("zstd", &zstd, 1 << 20));
+    let bz2 = bz2_zeros(over);
+    let honest_bag = file("bomb.bag", &ros1_with_chunk("bz2", &bz2, over as u32));
+    let lying_bag = file("lying.bag", &ros1_with_chunk("bz2", &bz2, 1 << 20));
+    let over = over.to_string();
+    for (input, expect) in [
+        (
+            &honest,
+            vec!["bomb.mcap", "chunk at offset 41", &over, "more than the"],
+        ),
+        (
+            &lying,
+            vec![
+                "lying.mcap",
+                "chunk at offset 41",
+                "expands past the 1048576 bytes",
+            ],
+        ),
+        (
+            &honest_bag,
+            vec!["bomb.bag", "chunk at offset", &over, "more than the"],
+        ),
+        (
+            &lying_bag,
+            vec![
+                "lying.bag",
+                "chunk at offset",
+                "expands past the 1048576 bytes",
+            ],
+        ),
+    ] {
+        refused_within(
+            run_measured(&["info", input], HANG_LIMIT),
+            BOMB_BUDGET_MIB,
+            &expect,
+        );
+    }
+}
+
+/// SQLite bags whose `topics` or `messages` is a view (rows without end from `WITH RECURSIVE`, or 900 MB blobs
+/// from `zeroblob`) are refused before a query runs.
+#[test]
+fn sqlite_views_are_refused_quickly_within_a_memory_budget() {
+    use common::hostile::run_measured;
+    let dir = tempdir();
+    let topics = "CREATE TABLE topics(id INTEGER PRIMARY KEY, name TEXT, type TEXT, serialization_format TEXT); \
+                  INSERT INTO topics VALUES (1, '/camera', 'sensor_msgs/msg/Image', 'cdr');";
+    let messages = "CREATE TABLE messages(id INTEGER PRIMARY KEY, topic_id INTEGER, timestamp INTEGER, data BLOB);";
+    let endless = "WITH RECURSIVE n(i) AS (SELECT 1 UNION ALL SELECT i + 1 FROM n)";
+    let weights = s(googlenet_weights());
+    let never = s(&dir.path().join("never.map"));
+    let cases = [
+        (
+            "endless_messages.db3",
+            format!("{topics} CREATE VIEW messages AS {endless} SELECT i AS id, 1 AS topic_id, i AS timestamp, x'00' AS data FROM n;"),
+            "`messages` is a view",
+        ),
+        (
+            "endless_topics.db3",
+            format!("{messages} CREATE VIEW topics AS {endless} SELECT i AS id, 't' || i AS name, 'std_msgs/msg/String' AS type, 'cdr' AS serialization_format FROM n;"),
+            "`topics` is a view",
+        ),
+        (
+            "zeroblob.db3",
+            format!("{topics} CREATE VIEW messages AS SELECT 1 AS id, 1 AS topic_id, 5 AS timestamp, zeroblob(900000000) AS data;"),
+            "`messages` is a view",
+        ),
+    ];
+    for (name, sql, expect) in cases {
+        let path = dir.path().join(name);
+        rusqlite::Connection::open(&path)
+            .unwrap()
+            .execute_batch(&sql)
+            .unwrap();
+        let path = s(&path);
+        for args in [
+            vec!["info", path.as_str()],
+            vec!["map", "-i", &path, "--weights", &weights, "-o", &never],
+        ] {
+            let m = run_measured(&args, HANG_LIMIT);
+            refused_within(m, BOMB_BUDGET_MIB, &[name, expect]);
+        }
+    }
+}
+
+/// FIFOs and devices wherever a file is named: `--weights`, the files a bag's metadata.yaml lists (MCAP and
+/// SQLite storage), an image a TUM folder lists when `view` makes its thumbnail. Each is refused at once, naming
+/// it, not waited on or read without end; a bag folder listing itself (`.`) is refused the same way.
+#[test]
+fn special_files_are_refused_not_waited_for() {
+    use common::hostile::{mkfifo, run_measured};
+    let dir = tempdir();
+    let d = dir.path();
+    let fifo = d.join("weights.fifo");
+    mkfifo(&fifo);
+    write(d, "readme.jpg", "a text file with an image's name\n");
+    let manifest = s(&write(d, "images.csv", "image,x,y\nreadme.jpg,0,0\n"));
+    let bag = |name: &str, storage: &str, file: &str| {
+        let bag = d.join(name);
+        std::fs::create_dir(&bag).unwrap();
+        std::fs::write(
+            bag.join("metadata.yaml"),
+            format!(
+                "rosbag2_bagfile_information:\n  storage_identifier: {storage}\n  relative_file_paths:\n    - {file}\n"
+            ),
+        )
+        .unwrap();
+        bag
+    };
+    let mcap_bag = bag("fifo_mcap", "mcap", "split_0.mcap");
+    mkfifo(&mcap_bag.join("split_0.mcap"));
+    let db3_bag = bag("fifo_db3", "sqlite3", "split_0.db3");
+    mkfifo(&db3_bag.join("split_0.db3"));
+    let dot_bag = bag("dot", "mcap", ".");
+    let fifo_weights = s(&fifo);
+    let (mcap_bag, db3_bag, dot_bag) = (s(&mcap_bag), s(&db3_bag), s(&dot_bag));
+    let walk_map = s(&d.join("walk.map"));
+    topomap([
+        "map",
+        "-i",
+        &s(&write(d, "walk.csv", WALK)),
+        "-o",
+        &walk_map,
+    ])
+    .ok();
+    #[rustfmt::skip]
+    let cases: Vec<(Vec<&str>, Vec<&str>)> = vec![
+        (vec!["extract", "-i", &manifest, "--weights", &fifo_weights, "-o", "f.safetensors"], vec!["weights.fifo", "not a regular file"]),
+        (vec!["extract", "-i", &manifest, "--weights", "/dev/zero", "-o", "f.safetensors"], vec!["/dev/zero", "not a regular file"]),
+        (vec!["objects", "--map", &walk_map, "--weights", &fifo_weights], vec!["weights.fifo", "not a regular file"]),
+        (vec!["info", &mcap_bag], vec!["split_0.mcap", "is a FIFO, not a regular file"]),
+        (vec!["info", &db3_bag], vec!["split_0.db3", "is a FIFO, not a regular file"]),
+        (vec!["info", &dot_bag], vec!["dot", "is a folder, not a regular file"]),
+    ];
+    for (args, expect) in cases {
+        let m = run_measured(&args, HANG_LIMIT);
+        assert!(!m.run.stderr.contains("os error 21): "), "{}", m.run.stderr);
+        refused_within(m, BOMB_BUDGET_MIB, &expect);
+    }
+
+    // A TUM folder mapped from its one image, which is then replaced by a FIFO: `view` makes no thumbnail of it.
+    let tum = d.join("tum");
+    std::fs::create_dir(&tum).unwrap();
+    image::RgbImage::from_pixel(32, 24, image::Rgb([90, 120, 30]))
+        .save(tum.join("1.000000.png"))
+        .unwrap();
+    std::fs::write(
+        tum.join("rgb.txt"),
+        "# timestamp filename\n1.0 1.000000.png\n",
+    )
+    .unwrap();
+    std::fs::write(
+        tum.join("groundtruth.txt"),
+        "0.9 0 0 0 0 0 0 1\n1.1 0.2 0 0 0 0 0 1\n",
+    )
+    .unwrap();
+    let (tum, map) = (s(&tum), s(&d.join("tum.map")));
+    let weights = s(googlenet_weights());
+    topomap(["map", "-i", &tum, "--weights", &weights, "-o", &map]).ok();
+    std::fs::remove_file(d.join("tum/1.000000.png")).unwrap();
+    mkfifo(&d.join("tum/1.000000.png"));
+    let page = s(&d.join("page.html"));
+    let m = run_measured(
+        &["view", "--map", &map, "-i", &tum, "-o", &page],
+        HANG_LIMIT,
+    );
+    refused_within(
+        m,
+        BOMB_BUDGET_MIB * 4,
+        &["1.000000.png", "not a regular file"],
+    );
+    assert!(!d.join("page.html").exists());
+}
+
+/// A gradient JPEG of 320 × 240, as cameras write them.
+fn camera_jpeg() -> Vec<u8> {
+    let img = image::RgbImage::from_fn(320, 240, |x, y| {
+        image::Rgb([(x * 7 % 251) as u8, (y * 3) as u8, ((x + y) % 200) as u8])
+    });
+    let mut jpeg = Vec::new();
+    image::codecs::jpeg::JpegEncoder::new_with_quality(&mut jpeg, 90)
+        .encode_image(&img)
+        .unwrap();
+    jpeg
+}
+
+/// Images that declare more pixels than any camera frame are refused from their header, before a pixel is
+/// decoded; JPEGs whose data ends before the rows their header declares (cut, then closed by an end marker; a
+/// height patched up) are refused as truncated, or skipped under `--skip-bad`, never decoded to grey rows.
+#[test]
+fn huge_and_truncated_images_are_refused_or_skipped() {
+    use common::hostile::run_measured;
+    use image::ImageEncoder as _;
+    let dir = tempdir();
+    let d = dir.path();
+    let weights = s(googlenet_weights());
+    let out = s(&d.join("f.safetensors"));
+    let jpeg = camera_jpeg();
+    std::fs::write(d.join("good.jpg"), &jpeg).unwrap();
+    let mut cut = jpeg[..jpeg.len() / 2].to_vec();
+    cut.extend([0xFF, 0xD9]);
+    std::fs::write(d.join("cut.jpg"), &cut).unwrap();
+    let mut taller = jpeg.clone();
+    let sof = taller
+        .windows(2)
+        .position(|w| w == [0xFF, 0xC0])
+        .expect("a baseline JPEG");
+    taller[sof + 5..sof + 7].copy_from_slice(&480u16.to_be_bytes());
+    std::fs::write(d.join("taller.jpg"), &taller).unwrap();
+    // 12000 × 12000 grey: 144 MB of pixels in 200 KB of PNG, 432 MB once decoded to RGB.
+    let huge = image::GrayImage::new(12_000, 12_000);
+    let mut png = Vec::new();
+    image::codecs::png::PngEncoder::new_with_quality(
+        &mut png,
+        image::codecs::png::CompressionType::Fast,
+        image::codecs::png::FilterType::NoFilter,
+    )
+    .write_image(huge.as_raw(), 12_000, 12_000, image::ExtendedColorType::L8)
+    .unwrap();
+    drop(huge);
+    std::fs::write(d.join("huge.png"), &png).unwrap();
+    let manifest = |name: &str, images: &[&str]| {
+        let rows: String = images
+            .iter()
+            .enumerate()
+            .map(|(i, f)| format!("{f},{i},0\n"))
+            .collect();
+        s(&write(d, name, &format!("image,x,y\n{rows}")))
+    };
+    let extract = |input: &str| {
+        run_measured(
+            &["extract", "-i", input, "--weights", &weights, "-o", &out],
+            HANG_LIMIT,
+        )
+    };
+    let baseline = extract(&manifest("good.csv", &["good.jpg"]));
+    assert_eq!(baseline.run.code, 0, "{}", baseline.run.stderr);
+    std::fs::remove_file(&out).unwrap();
+    let budget = baseline.peak_mib + 64;
+    for (image, expect) in [
+        (
+            "huge.png",
+            vec!["huge.png", "12000 × 12000 pixels", "more than the 67108864"],
+        ),
+        ("cut.jpg", vec!["cut.jpg", "truncated"]),
+        (
+            "taller.jpg",
+            vec!["taller.jpg", "truncated", "before the last row"],
+        ),
+    ] {
+        let m = extract(&manifest(&format!("{image}.csv"), &[image]));
+        refused_within(m, budget, &expect);
+    }
+    // Under --skip-bad the bad ones are passed over and counted; the good one is extracted.
+    let all = manifest(
+        "all.csv",
+        &["good.jpg", "cut.jpg", "taller.jpg", "huge.png"],
+    );
+    let run = topomap([
+        "extract",
+        "-i",
+        &all,
+        "--weights",
+        &weights,
+        "--skip-bad",
+        "-o",
+        &out,
+    ]);
+    assert_eq!(run.code, 0, "{}", run.stderr);
+    assert!(run.stderr.contains('3'), "{}", run.stderr);
+    let frames = topomap_io::features::load(Path::new(&out)).unwrap();
+    assert_eq!(frames.images, ["good.jpg"]);
+}
+
+/// `view` of an image 1 pixel wide and 100000 tall (a PNG of a few hundred bytes): its thumbnail is bounded
+/// (at most 96 × 384) and so is the memory making it takes, where a 96 × 9600000 thumbnail took 2.7 GB.
+#[test]
+fn a_thumbnail_of_a_needle_image_is_bounded() {
+    use common::hostile::run_measured;
+    let dir = tempdir();
+    let d = dir.path();
+    image::RgbImage::from_pixel(1, 100_000, image::Rgb([200, 30, 30]))
+        .save(d.join("needle.png"))
+        .unwrap();
+    assert!(std::fs::metadata(d.join("needle.png")).unwrap().len() < 50_000);
+    let manifest = s(&write(d, "needle.csv", "image,x,y\nneedle.png,0,0\n"));
+    let map = s(&d.join("needle.map"));
+    let weights = s(googlenet_weights());
+    topomap(["map", "-i", &manifest, "--weights", &weights, "-o", &map]).ok();
+    let page = d.join("page.html");
+    let m = run_measured(
+        &["view", "--map", &map, "-i", &manifest, "-o", &s(&page)],
+        HANG_LIMIT,
+    );
+    assert_eq!(m.run.code, 0, "{}", m.run.stderr);
+    assert!(m.peak_mib < 200, "view took {} MiB", m.peak_mib);
+    let html = std::fs::read_to_string(&page).unwrap();
+    assert!(html.contains("data:image/jpeg;base64,"));
+}
+
+/// An MCAP whose Statistics record claims 2^64 - 1 messages on each channel: `info` counts the messages, which
+/// the file can hold far fewer of, instead of printing the claim.
+#[test]
+fn info_counts_frames_when_the_statistics_claim_more_than_the_file_holds() {
+    let fixture = common::workspace().join("io/tests/fixtures/robot/ros2_mcap/ros2_mcap.mcap");
+    let mut bytes = std::fs::read(&fixture).unwrap();
+    let frames = |path: &Path| {
+        let text = topomap(["info", &s(path), "--json", "--image-topic", "/camera/rgb"]).ok();
+        let info: serde_json::Value = serde_json::from_str(&text).unwrap();
+        info["frames"].as_u64().expect("a frame count")
+    };
+    let honest = frames(&fixture);
+    // Footer: opcode, length, summary_start, …; then the Statistics record among the summary's.
+    let footer = bytes.len() - 8 - 29;
+    let mut at = u64::from_le_bytes(bytes[footer + 9..footer + 17].try_into().unwrap()) as usize;
+    let mut patched = 0;
+    while at < footer {
+        let len = u64::from_le_bytes(bytes[at + 1..at + 9].try_into().unwrap()) as usize;
+        if bytes[at] == 0x0B {
+            // message_count .. message_end_time take 42 bytes, then the map's byte length and its entries.
+            let map = at + 9 + 42;
+            let map_len = u32::from_le_bytes(bytes[map..map + 4].try_into().unwrap()) as usize;
+            for entry in (map + 4..map + 4 + map_len).step_by(10) {
+                bytes[entry + 2..entry + 10].copy_from_slice(&u64::MAX.to_le_bytes());
+                patched += 1;
+            }
+        }
+        at += 9 + len;
+    }
+    assert!(patched > 0, "no channel counts in the fixture's statistics");
+    let dir = tempdir();
+    let lying = dir.path().join("lying.mcap");
+    std::fs::write(&lying, &bytes).unwrap();
+    assert_eq!(frames(&lying), honest);
+}

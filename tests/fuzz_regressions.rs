@@ -225,3 +225,38 @@ fn a_wide_header_of_short_names_stays_within_the_table_bound() {
         "the heap counter missed the table: {peak} bytes"
     );
 }
+
+/// Decompression bombs (`fuzz/regressions/make_bombs.py`): one chunk of 400 MiB of zeros, zstd in an MCAP
+/// (13 KB) and bzip2 in a ROS 1 bag (0.5 KB), with their true size and with a header that says 1 MiB. Each is
+/// refused growing the heap by no more than the input's plain bound, without the chunk-limit slack: a chunk over
+/// the limit is refused before it is decompressed, an understated one after at most the size it states.
+#[test]
+fn decompression_bombs_are_refused_within_the_heap_bound_of_their_size() {
+    let _one = one_at_a_time();
+    for (target, name, expect) in [
+        ("mcap", "zstd-chunk-of-400mib.mcap", "more than the"),
+        (
+            "mcap",
+            "zstd-chunk-understated.mcap",
+            "expands past the 1048576 bytes",
+        ),
+        ("ros1_bag", "bz2-chunk-of-400mib.bag", "more than the"),
+        (
+            "ros1_bag",
+            "bz2-chunk-understated.bag",
+            "expands past the 1048576 bytes",
+        ),
+    ] {
+        let path = fuzz_dir().join("regressions").join(target).join(name);
+        let len = std::fs::metadata(&path).unwrap().len() as usize;
+        let (err, peak) = readers::peak_heap(|| {
+            let opts = topomap_io::robot::Options::default();
+            topomap_io::robot::describe(&path, &opts)
+                .map(|_| ())
+                .unwrap_err()
+        });
+        assert!(err.to_string().contains(expect), "{name}: {err}");
+        let bound = 1024 * len + (4 << 20);
+        assert!(peak <= bound, "{name}: heap grew by {peak}, bound {bound}");
+    }
+}

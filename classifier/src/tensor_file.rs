@@ -10,13 +10,27 @@ use safetensors::SafeTensors;
 use crate::error::During;
 use crate::Error;
 
-/// The bytes of a file.
+/// The bytes of a file, which must be a regular file: a FIFO would wait for a writer, a device such as
+/// `/dev/zero` would be read until memory ran out.
 pub(crate) fn read(path: &Path) -> Result<Vec<u8>, Error> {
-    std::fs::read(path).map_err(|source| Error::Io {
+    let failed = |source| Error::Io {
         action: "reading",
         path: path.to_path_buf(),
         source,
-    })
+    };
+    let meta = std::fs::metadata(path).map_err(failed)?;
+    if !meta.is_file() {
+        let kind = if meta.is_dir() {
+            "a folder"
+        } else {
+            "a device, FIFO or socket"
+        };
+        return Err(failed(std::io::Error::new(
+            std::io::ErrorKind::InvalidInput,
+            format!("it is {kind}, not a regular file"),
+        )));
+    }
+    std::fs::read(path).map_err(failed)
 }
 
 /// The parsed safetensors header and tensors of a file's bytes.

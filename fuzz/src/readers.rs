@@ -30,12 +30,14 @@ pub const TARGETS: [&str; 10] = [
 /// storage shared by two tensors is copied into each) within the reader's own budget of 8 × the file + 1 MiB,
 /// hence its larger constant.
 ///
-/// A bag's chunks are decompressed whole (bounded by the size their header states), and a compressed chunk can
-/// be far smaller than what it holds: the bag targets may grow by 1024 × the input plus 4 MiB.
+/// A bag's chunks are decompressed whole, and a compressed chunk can be far smaller than what it holds: the bag
+/// targets may grow by 1024 × the input plus 4 MiB, plus twice the reader's chunk limit (a chunk, and a message
+/// copied out of it). The fuzz build's chunk limit is 1 MiB (see `topomap_io::robot::CHUNK_LIMIT`).
 pub fn allowed_bytes(target: &str, len: usize) -> usize {
+    let chunk = usize::try_from(topomap_io::robot::CHUNK_LIMIT).unwrap_or(usize::MAX);
     let (factor, slack) = match target {
         "pth" => (64, 2 << 20),
-        "ros1_bag" | "mcap" => (1024, 4 << 20),
+        "ros1_bag" | "mcap" => (1024, (4 << 20) + 2 * chunk),
         _ => (64, 256 << 10),
     };
     len.saturating_mul(factor).saturating_add(slack)

@@ -272,7 +272,7 @@ pub fn features_of_decoded(
     use rayon::prelude::*;
     let len = topomap_model::preprocess::TENSOR_LEN;
     let (threads, batch) = (rayon::current_num_threads().max(1), batch.max(1));
-    let mut pixels = vec![0f32; batch.min(images.len()) * len];
+    let mut pixels = topomap_model::preprocess::batch_buffer(batch.min(images.len()))?;
     let mut features = Vec::with_capacity(images.len() * net.dim());
     for images in images.chunks(batch) {
         let pixels = &mut pixels[..images.len() * len];
@@ -302,6 +302,8 @@ pub fn load_extractor(weights: &Path, reference: bool, precision: Precision) -> 
             "--precision {precision} runs on the fast path; the reference network (--reference-cnn) is f32 only"
         ));
     }
+    // A FIFO would block the open below, a device such as /dev/zero would be read until memory ran out.
+    crate::input::check_regular_file(weights, "weights")?;
     let mut head = [0u8; 4];
     if let Ok(mut file) = std::fs::File::open(weights) {
         use std::io::Read;

@@ -12,11 +12,11 @@ use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 
 use anyhow::Result;
-use image::RgbImage;
+use topomap_model::preprocess::TENSOR_LEN;
 
 use crate::dataset::Dataset;
 use crate::error::bad;
-use crate::features::{features_of_decoded, image_name, robot_error, ExtractOptions, Extractor};
+use crate::features::{image_name, robot_error, ExtractOptions, Extractor};
 use crate::frames::Frames;
 use crate::provenance::Provenance;
 use crate::robot::{self, FrameImage};
@@ -361,6 +361,11 @@ fn dataset_frames(
     }
 }
 
+/// Whether a frame of a robot chunk had a decoded image, now a tensor of the chunk's pixels.
+fn is_tensor(frame: &robot::Frame) -> bool {
+    matches!(frame.image, FrameImage::NotRead)
+}
+
 /// The next chunk of a robot stream's frames through the network, `None` at its end.
 fn robot_chunk(
     net: &Extractor,
@@ -371,9 +376,21 @@ fn robot_chunk(
     path: &Path,
 ) -> Result<Option<Chunk>> {
     let len = chunk_len(opts);
+    // A decoded image is preprocessed into its slot of `pixels` as it comes and dropped: the chunk holds a
+    // batch of 224 × 224 tensors, never a batch of full-size images. Its frame keeps `NotRead`.
     let mut chunk: Vec<robot::Frame> = Vec::with_capacity(len);
+    let (mut pixels, mut tensors) = (Vec::new(), 0);
     for frame in stream.by_ref().take(len) {
-        chunk.push(frame.map_err(robot_error)?);
+        let mut frame = frame.map_err(robot_error)?;
+        if let FrameImage::Decoded(img) = std::mem::replace(&mut frame.image, FrameImage::NotRead) {
+            if pixels.is_empty() {
+                pixels = topomap_model::preprocess::batch_buffer(len).map_err(bad)?;
+            }
+            let out = &mut pixels[tensors * TENSOR_LEN..(tensors + 1) * TENSOR_LEN];
+            topomap_model::preprocess::preprocess_into(&img, out);
+            tensors += 1;
+        }
+        chunk.push(frame);
     }
     if chunk.is_empty() {
         return Ok(None);
@@ -393,27 +410,19 @@ fn robot_chunk(
         provenance: Some(Provenance::of_extractor(net)),
     };
     let mut items = Vec::new();
-    let same_kind = |a: &robot::Frame, b: &robot::Frame| {
-        matches!(
-            (&a.image, &b.image),
-            (FrameImage::Decoded(_), FrameImage::Decoded(_))
-                | (FrameImage::File(_), FrameImage::File(_))
-        )
-    };
-    for run in chunk.chunk_by(same_kind) {
+    let mut tensors_done = 0;
+    let threads = rayon::current_num_threads().max(1);
+    for run in chunk.chunk_by(|a, b| is_tensor(a) == is_tensor(b)) {
         let (features, kept): (Vec<f32>, Vec<usize>) = match &run[0].image {
-            FrameImage::Decoded(_) => {
-                let images: Vec<&RgbImage> = run
-                    .iter()
-                    .map(|f| match &f.image {
-                        FrameImage::Decoded(img) => img,
-                        _ => unreachable!("runs are of one kind"),
-                    })
-                    .collect();
-                let features = features_of_decoded(net, &images, len).map_err(bad)?;
-                (features, (0..run.len()).collect())
+            // The same computation as `features_of_decoded` on the run's images: one batch of them.
+            FrameImage::NotRead => {
+                let n = run.len();
+                let batch = &pixels[tensors_done * TENSOR_LEN..(tensors_done + n) * TENSOR_LEN];
+                tensors_done += n;
+                let features = net.features_nchw(batch, n, threads).map_err(bad)?;
+                (features, (0..n).collect())
             }
-            FrameImage::NotRead => unreachable!("a source reads its stream with images"),
+            FrameImage::Decoded(_) => unreachable!("decoded images are preprocessed as they come"),
             FrameImage::File(_) => {
                 let files: Vec<PathBuf> = run
                     .iter()

@@ -45,6 +45,14 @@ pub enum Error {
         /// The dtype received.
         dtype: candle_core::DType,
     },
+    /// A batch's buffer could not be allocated: the batch is too large for the memory there is.
+    #[error("cannot allocate {bytes} bytes for a batch of {images} images; try a smaller batch")]
+    BatchMemory {
+        /// The images of the batch.
+        images: usize,
+        /// The bytes asked for.
+        bytes: usize,
+    },
     /// A tensor operation failed.
     #[error(transparent)]
     Candle(#[from] candle_core::Error),

@@ -181,7 +181,7 @@ impl Extractor {
 
     /// The features of images of any size, one row of [`FEATURE_DIM`] per image.
     pub fn features_of_images(&self, images: &[RgbImage]) -> Result<Vec<f32>, Error> {
-        let mut pixels = vec![0f32; images.len() * TENSOR_LEN];
+        let mut pixels = preprocess::batch_buffer(images.len())?;
         for (img, out) in images.iter().zip(pixels.chunks_mut(TENSOR_LEN)) {
             preprocess::preprocess_into(img, out);
         }
@@ -254,7 +254,7 @@ impl Extractor {
     ) -> Result<Extracted, Error> {
         let threads = rayon::current_num_threads().max(1);
         let batch = opts.batch.max(1);
-        let mut pixels = vec![0f32; batch.min(paths.len()) * TENSOR_LEN];
+        let mut pixels = preprocess::batch_buffer(batch.min(paths.len()))?;
         let mut features = Vec::with_capacity(paths.len() * FEATURE_DIM);
         let (mut rows, mut skipped) = (Vec::with_capacity(paths.len()), Vec::new());
         for (b, paths) in paths.chunks(batch).enumerate() {

@@ -10,8 +10,11 @@ use image::imageops::FilterType;
 use rayon::prelude::*;
 use topomap_io::bad_input;
 
-/// Thumbnail width in pixels (the height keeps the image's aspect).
+/// Thumbnail width in pixels (the height keeps the image's aspect, up to [`MAX_HEIGHT`]).
 pub const WIDTH: u32 = 96;
+/// The tallest thumbnail: an image more than four times as tall as wide is narrowed to fit (a 1 × 100000 image
+/// would otherwise make a 96 × 9600000 thumbnail, 2.7 GB).
+pub const MAX_HEIGHT: u32 = 4 * WIDTH;
 /// JPEG quality of a thumbnail: small files; faces and furniture still read at this size.
 const QUALITY: u8 = 70;
 /// Frames shown per node.
@@ -26,24 +29,36 @@ pub fn pick<T: Copy>(won: &[T]) -> Vec<T> {
 }
 
 /// The thumbnail of the image at `path` as a `data:image/jpeg;base64,…` URI; an unreadable image is bad input.
+/// The image is read as `extract` reads it (a regular file, at most
+/// [`MAX_IMAGE_PIXELS`](topomap_model::preprocess::MAX_IMAGE_PIXELS), a JPEG whole).
 pub fn data_uri(path: &Path) -> Result<String> {
-    let img = image::open(path).map_err(|e| {
+    let img = topomap_model::preprocess::load_rgb(path).map_err(|e| {
         bad_input!(
-            "{}: cannot read the image for its thumbnail: {e}",
-            path.display()
+            "{}: cannot make its thumbnail: {:#}",
+            path.display(),
+            anyhow::Error::new(e)
         )
     })?;
-    let height =
-        (u64::from(WIDTH) * u64::from(img.height()) / u64::from(img.width().max(1))).max(1);
-    let small = img
-        .resize_exact(WIDTH, height as u32, FilterType::Triangle)
-        .to_rgb8();
+    let (width, height) = size(img.width(), img.height());
+    let small = image::imageops::resize(&img, width, height, FilterType::Triangle);
     let mut jpeg = Vec::new();
     JpegEncoder::new_with_quality(&mut jpeg, QUALITY).encode_image(&small)?;
     Ok(format!(
         "data:image/jpeg;base64,{}",
         base64::engine::general_purpose::STANDARD.encode(jpeg)
     ))
+}
+
+/// The size of the thumbnail of a `width` × `height` image: [`WIDTH`] wide, as tall as the aspect says, within
+/// [`MAX_HEIGHT`]; never 0.
+fn size(width: u32, height: u32) -> (u32, u32) {
+    let (w, h) = (u64::from(width.max(1)), u64::from(height.max(1)));
+    let tall = (u64::from(WIDTH) * h / w).max(1);
+    if tall <= u64::from(MAX_HEIGHT) {
+        return (WIDTH, tall as u32);
+    }
+    let narrow = (u64::from(MAX_HEIGHT) * w / h).max(1);
+    (narrow as u32, MAX_HEIGHT)
 }
 
 /// The thumbnails of `paths`, in order, decoded on every core.
@@ -61,6 +76,15 @@ mod tests {
         assert_eq!(pick(&(0..12).collect::<Vec<_>>()), [1, 3, 5, 7, 9, 11]);
         assert_eq!(pick(&(0..3).collect::<Vec<_>>()), [0, 1, 2]);
         assert!(pick::<u8>(&[]).is_empty());
+    }
+
+    #[test]
+    fn thumbnails_keep_the_aspect_within_bounds() {
+        assert_eq!(size(320, 240), (96, 72));
+        assert_eq!(size(1, 100_000), (1, MAX_HEIGHT));
+        assert_eq!(size(100, 400), (96, 384));
+        assert_eq!(size(100, 500), (76, 384));
+        assert_eq!(size(100_000, 1), (96, 1));
     }
 
     #[test]

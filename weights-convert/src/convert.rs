@@ -1,6 +1,5 @@
 //! `.pth` → safetensors conversion and `inspect`.
 
-use std::fs::File;
 use std::path::Path;
 
 use crate::pth::{looks_like_pth, read_pth_with_format, read_up_to, PthFormat};
@@ -64,7 +63,7 @@ pub fn convert(input: &Path, output: &Path, drop: &[String]) -> Result<ConvertSu
 /// first bytes, not their extension. `.pth` tensors come in file order, safetensors ones in data order.
 pub fn inspect(path: &Path) -> Result<Vec<TensorInfo>, Error> {
     let mut head = [0u8; 4];
-    let mut file = File::open(path).map_err(|e| Error::io(path, "opening", e))?;
+    let mut file = Error::open_regular(path)?;
     let n = read_up_to(&mut file, &mut head).map_err(|e| Error::io(path, "reading", e))?;
     drop(file);
     if n == 0 {

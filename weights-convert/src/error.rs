@@ -163,6 +163,28 @@ impl Error {
         }
     }
 
+    /// `path` opened for reading, if it is a regular file: it is opened without waiting and then looked at, so a
+    /// FIFO (whose `open` would wait for a writer) or a device such as `/dev/zero` (read until memory runs out)
+    /// is refused.
+    pub(crate) fn open_regular(path: &std::path::Path) -> Result<std::fs::File, Error> {
+        use std::os::unix::fs::OpenOptionsExt;
+        let file = std::fs::OpenOptions::new()
+            .read(true)
+            .custom_flags(libc::O_NONBLOCK)
+            .open(path)
+            .map_err(|e| Error::io(path, "opening", e))?;
+        let meta = file
+            .metadata()
+            .map_err(|e| Error::io(path, "reading metadata of", e))?;
+        if meta.is_file() {
+            return Ok(file);
+        }
+        Err(Error::Format {
+            path: path.into(),
+            reason: "not a regular file but a folder, device, FIFO or socket".into(),
+        })
+    }
+
     pub(crate) fn io(
         path: impl Into<PathBuf>,
         action: &'static str,

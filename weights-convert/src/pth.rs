@@ -14,7 +14,6 @@
 //! (storages read plus tensors made contiguous) may not exceed [`EXPANSION_LIMIT`](crate::pth::EXPANSION_LIMIT) times the file's size.
 
 use std::collections::HashMap;
-use std::fs::File;
 use std::io::Read;
 use std::path::{Path, PathBuf};
 
@@ -55,7 +54,7 @@ pub fn read_pth(path: &Path) -> Result<Vec<TensorData>, Error> {
 
 /// [`read_pth`], also saying which format the file was in.
 pub fn read_pth_with_format(path: &Path) -> Result<(Vec<TensorData>, PthFormat), Error> {
-    let mut file = File::open(path).map_err(|e| Error::io(path, "opening", e))?;
+    let mut file = Error::open_regular(path)?;
     let len = file
         .metadata()
         .map_err(|e| Error::io(path, "reading metadata of", e))?

@@ -1,6 +1,5 @@
 //! safetensors on disk: header-only reading for `inspect`, and atomic writing.
 
-use std::fs::File;
 use std::io::{Read, Write};
 use std::path::Path;
 
@@ -17,7 +16,7 @@ pub fn read_safetensors_info(path: &Path) -> Result<Vec<TensorInfo>, Error> {
         path: path.into(),
         reason,
     };
-    let mut file = File::open(path).map_err(|e| Error::io(path, "opening", e))?;
+    let mut file = Error::open_regular(path)?;
     let len = file
         .metadata()
         .map_err(|e| Error::io(path, "reading metadata of", e))?

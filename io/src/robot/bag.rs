@@ -8,6 +8,10 @@ use super::error::RobotError;
 use super::wire::Wire;
 use super::{mcap_file, ros1, ros2};
 
+/// The largest message read, 256 MiB: well above any camera image (a 4K bgra8 frame is 33 MB), and a bound
+/// on what a corrupt length or blob can make a reader allocate.
+pub(crate) const MESSAGE_LIMIT: u64 = 256 << 20;
+
 /// One serialized message, with its topic resolved.
 pub(crate) struct RawMessage {
     pub topic: Rc<str>,
@@ -90,7 +94,7 @@ impl Bag {
                     count: 0,
                     log_range: None,
                 });
-            e.count += s.count;
+            e.count = e.count.saturating_add(s.count);
             e.log_range = match (e.log_range, s.log_range) {
                 (Some((a, b)), Some((c, d))) => Some((a.min(c), b.max(d))),
                 (x, y) => x.or(y),

@@ -1,12 +1,34 @@
 //! Decompressing a chunk of records (ROS 1 bags: none, bz2, lz4; MCAP: "", zstd, lz4).
 //!
-//! A chunk is decompressed whole, reading at most one byte more than its header's uncompressed
-//! size, so a lying header can neither make the reader allocate in advance nor read without end.
+//! A chunk is decompressed whole, within a budget: its header's uncompressed size must be at most
+//! [`CHUNK_LIMIT`], checked before anything is decompressed, and the decompressor is read for at most one
+//! byte more than that size, so a lying header can make the reader neither allocate in advance nor read
+//! without end. Only one chunk is held at a time, so [`CHUNK_LIMIT`] also bounds the decompressed data in
+//! memory whatever the bag: a 200 KB zstd chunk of zeros can honestly declare 6 GiB.
 
 use std::io::Read;
 
+use super::bag::MESSAGE_LIMIT;
+
+/// The largest chunk decompressed, 320 MiB: the largest message read (256 MiB) and 64 MiB of others. Writers
+/// close a chunk once it passes a target size (rosbag: 768 KiB, rosbag2's MCAP: 768 KiB to a few MiB), so an
+/// honest chunk is at most its target and one message.
+#[cfg(not(fuzzing))]
+pub const CHUNK_LIMIT: u64 = MESSAGE_LIMIT + (64 << 20);
+/// The fuzz targets' chunk limit, 1 MiB, so that their heap bound stays proportional to the input: a chunk
+/// can expand 30000-fold, and the full limit would hide every other allocation a bag makes.
+#[cfg(fuzzing)]
+pub const CHUNK_LIMIT: u64 = 1 << 20;
+
 /// `data` decompressed by `compression`; `size` is the uncompressed size the chunk header states.
 pub(crate) fn decompress(compression: &str, data: &[u8], size: u64) -> Result<Vec<u8>, String> {
+    if size > CHUNK_LIMIT && !matches!(compression, "none" | "") {
+        return Err(format!(
+            "{compression} data of {} bytes declares {size} bytes uncompressed, more than the {CHUNK_LIMIT} \
+             a chunk may have",
+            data.len()
+        ));
+    }
     let out = match compression {
         "none" | "" => data.to_vec(),
         "bz2" => read_bounded(bzip2::read::BzDecoder::new(data), size)?,
@@ -25,10 +47,16 @@ pub(crate) fn decompress(compression: &str, data: &[u8], size: u64) -> Result<Ve
             ))
         }
     };
-    if out.len() as u64 != size {
+    let len = out.len() as u64;
+    if len > size {
         return Err(format!(
-            "{compression:?} data is {} bytes uncompressed, the header says {size}",
-            out.len()
+            "{compression} data of {} bytes expands past the {size} bytes its header states",
+            data.len()
+        ));
+    }
+    if len != size {
+        return Err(format!(
+            "{compression:?} data is {len} bytes uncompressed, the header says {size}"
         ));
     }
     Ok(out)
@@ -40,4 +68,20 @@ fn read_bounded(r: impl Read, size: u64) -> Result<Vec<u8>, String> {
         .read_to_end(&mut out)
         .map_err(|e| format!("does not decompress: {e}"))?;
     Ok(out)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_chunk_over_the_limit_is_refused_before_decompressing() {
+        let zeros = zstd::encode_all(&[0u8; 4096][..], 1).unwrap();
+        let err = decompress("zstd", &zeros, CHUNK_LIMIT + 1).unwrap_err();
+        assert!(err.contains("more than the"), "{err}");
+        // The same data with its true size, and with a header that understates it.
+        assert_eq!(decompress("zstd", &zeros, 4096).unwrap(), [0u8; 4096]);
+        let err = decompress("zstd", &zeros, 1000).unwrap_err();
+        assert!(err.contains("expands past the 1000 bytes"), "{err}");
+    }
 }

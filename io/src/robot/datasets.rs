@@ -22,7 +22,7 @@ pub(crate) struct ImageFiles {
 }
 
 fn read_text(path: &Path) -> Result<String, RobotError> {
-    let bytes = std::fs::read(path).map_err(|e| RobotError::io(path, e))?;
+    let bytes = super::read_regular(path)?;
     String::from_utf8(bytes).map_err(|_| RobotError::bad_file(path, "not UTF-8 text"))
 }
 

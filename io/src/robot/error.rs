@@ -67,8 +67,9 @@ impl fmt::Display for MessageAt {
 /// Everything that can go wrong reading robot data.
 #[derive(Debug, thiserror::Error)]
 pub enum RobotError {
-    /// The operating system failed to read a file (not a fault of the data).
-    #[error("reading {path:?}: {source}")]
+    /// The operating system failed to read a file (not a fault of the data). The message names the file; what
+    /// the system said is the error's source (shown after it by `{:#}`, once).
+    #[error("reading {path:?}")]
     Io {
         /// The file.
         path: PathBuf,

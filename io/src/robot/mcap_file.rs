@@ -28,9 +28,9 @@ use super::chunk;
 use super::error::RobotError;
 use super::wire::Wire;
 
-/// The largest record accepted: well above any camera image (a 4K bgra8 frame is 33 MB) and a bound
-/// on what a corrupt length can make the reader reserve.
-const RECORD_LIMIT: usize = 256 << 20;
+/// The largest record accepted (a message, or a chunk as stored): a bound on what a corrupt length can make
+/// the reader reserve.
+const RECORD_LIMIT: usize = super::bag::MESSAGE_LIMIT as usize;
 
 /// Reads from the file in pieces of at least this size.
 const READ_SIZE: usize = 1 << 16;
@@ -56,6 +56,8 @@ struct Scan {
     file: File,
     remaining: u64,
     reader: LinearReader,
+    /// Where the next record starts in the file (the reader emits every record after the magic).
+    offset: u64,
     /// The current chunk's decompressed records, and the position in them.
     chunk: Vec<u8>,
     chunk_pos: usize,
@@ -66,7 +68,7 @@ pub(crate) fn messages(
     path: &Path,
     want: Option<HashSet<String>>,
 ) -> Result<MessageIter, RobotError> {
-    let file = File::open(path).map_err(|e| RobotError::io(path, e))?;
+    let file = super::open_regular(path)?;
     let remaining = file.metadata().map_err(|e| RobotError::io(path, e))?.len();
     let options = LinearReaderOptions::default()
         .with_record_length_limit(RECORD_LIMIT)
@@ -82,6 +84,7 @@ pub(crate) fn messages(
         file,
         remaining,
         reader: LinearReader::new_with_options(options),
+        offset: mcap::MAGIC.len() as u64,
         chunk: Vec::new(),
         chunk_pos: 0,
     };
@@ -206,6 +209,8 @@ impl Scan {
                 }
                 LinearReadEvent::Record { opcode, data } => (opcode, data),
             };
+            let at = self.offset;
+            self.offset += 9 + data.len() as u64;
             let record = match parse_record(opcode, data) {
                 Ok(Some(r)) => r,
                 Ok(None) => continue,
@@ -217,7 +222,9 @@ impl Scan {
                         self.chunk = records;
                         self.chunk_pos = 0;
                     }
-                    Err(e) => return Some(Err(self.tables.bad(format!("chunk: {e}")))),
+                    Err(e) => {
+                        return Some(Err(self.tables.bad(format!("chunk at offset {at}: {e}"))))
+                    }
                 }
                 continue;
             }
@@ -331,7 +338,7 @@ fn records(mut buf: &[u8]) -> impl Iterator<Item = (u8, &[u8])> {
 pub(crate) fn summary_stats(path: &Path) -> Result<Option<Vec<TopicStats>>, RobotError> {
     // Footer record (opcode, length 20, summary_start, summary_offset_start, crc) + end magic.
     const TAIL: u64 = 1 + 8 + 20 + 8;
-    let mut file = File::open(path).map_err(|e| RobotError::io(path, e))?;
+    let mut file = super::open_regular(path)?;
     let len = file.metadata().map_err(|e| RobotError::io(path, e))?.len();
     if len < TAIL + 8 {
         return Ok(None);
@@ -355,7 +362,15 @@ pub(crate) fn summary_stats(path: &Path) -> Result<Option<Vec<TopicStats>>, Robo
     let mut schemas = HashMap::new();
     let mut channels = Vec::new();
     let mut stats = None;
+    // What the chunks can hold, from their index records (the uncompressed size is a chunk index's last field).
+    let mut chunked: u64 = 0;
     for (opcode, body) in records(&summary) {
+        if opcode == op::CHUNK_INDEX {
+            if let Some((_, size)) = body.split_last_chunk::<8>() {
+                chunked = chunked.saturating_add(u64::from_le_bytes(*size).min(chunk::CHUNK_LIMIT));
+            }
+            continue;
+        }
         match parse_record(opcode, body) {
             Ok(Some(Record::Schema { header, .. })) => {
                 schemas.insert(header.id, header.name);
@@ -369,6 +384,14 @@ pub(crate) fn summary_stats(path: &Path) -> Result<Option<Vec<TopicStats>>, Robo
     let Some(stats) = stats else {
         return Ok(None);
     };
+    // Declared counts that the file cannot hold are not believed: the messages are counted in a pass instead.
+    let declared = stats
+        .channel_message_counts
+        .values()
+        .fold(0u64, |sum, &n| sum.saturating_add(n));
+    if declared > most_messages(len, chunked) {
+        return Ok(None);
+    }
     let range = (stats.message_start_time, stats.message_end_time);
     Ok(Some(
         channels
@@ -388,4 +411,11 @@ pub(crate) fn summary_stats(path: &Path) -> Result<Option<Vec<TopicStats>>, Robo
             })
             .collect(),
     ))
+}
+
+/// The most messages a file of `len` bytes can hold, `chunked` bytes of them (uncompressed) in chunks: a
+/// message record takes at least 31 bytes (opcode, length, channel, sequence, two times).
+fn most_messages(len: u64, chunked: u64) -> u64 {
+    const SMALLEST_MESSAGE: u64 = 1 + 8 + 2 + 4 + 8 + 8;
+    len.saturating_add(chunked) / SMALLEST_MESSAGE
 }

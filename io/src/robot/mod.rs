@@ -34,6 +34,7 @@ use std::path::{Path, PathBuf};
 
 use image::RgbImage;
 
+pub use chunk::CHUNK_LIMIT;
 pub use datasets::stamp_of_file_name;
 pub use error::{MessageAt, RobotError, TopicInfo, TopicList};
 pub use trajectory::{
@@ -183,6 +184,48 @@ pub struct Info {
     pub pose_source: Option<String>,
     /// Why a topic could not be chosen, if it could not.
     pub problems: Vec<String>,
+}
+
+/// The file at `path` opened for reading, if it is a regular file (links followed): every file the readers
+/// open, the bags' own files and those a `metadata.yaml` names included, comes through here. The file is
+/// opened without waiting and then looked at, so a FIFO (whose `open` would wait for a writer), a device
+/// (`/dev/zero` never ends) or a folder is refused, naming the path.
+pub(crate) fn open_regular(path: &Path) -> Result<std::fs::File, RobotError> {
+    use std::os::unix::fs::{FileTypeExt, OpenOptionsExt};
+    let file = std::fs::OpenOptions::new()
+        .read(true)
+        .custom_flags(libc::O_NONBLOCK)
+        .open(path)
+        .map_err(|e| RobotError::io(path, e))?;
+    let kind = file
+        .metadata()
+        .map_err(|e| RobotError::io(path, e))?
+        .file_type();
+    let what = if kind.is_file() {
+        return Ok(file);
+    } else if kind.is_dir() {
+        "a folder"
+    } else if kind.is_fifo() {
+        "a FIFO"
+    } else if kind.is_socket() {
+        "a socket"
+    } else {
+        "a device"
+    };
+    Err(RobotError::bad_file(
+        path,
+        format!("is {what}, not a regular file"),
+    ))
+}
+
+/// The bytes of the regular file `path` (see [`open_regular`]).
+pub(crate) fn read_regular(path: &Path) -> Result<Vec<u8>, RobotError> {
+    use std::io::Read;
+    let mut bytes = Vec::new();
+    open_regular(path)?
+        .read_to_end(&mut bytes)
+        .map_err(|e| RobotError::io(path, e))?;
+    Ok(bytes)
 }
 
 enum Source {

@@ -147,13 +147,9 @@ fn compressed(r: &mut Reader) -> Result<RgbImage> {
             "compressed image format {format:?} is neither jpeg nor png"
         )));
     };
-    let mut reader = image::ImageReader::with_format(std::io::Cursor::new(data), fmt);
-    // The default limits bound what a corrupt header can make the decoder allocate.
-    reader.limits(image::Limits::default());
-    let img = reader
-        .decode()
-        .map_err(|e| DecodeError::new(format!("{format} image does not decode: {e}")))?;
-    Ok(img.to_rgb8())
+    // The pixel limit and the JPEG checks of image files hold for images in bags too.
+    topomap_model::preprocess::decode_rgb(data, Some(fmt))
+        .map_err(|e| DecodeError::new(format!("{format} image does not decode: {e}")))
 }
 
 fn raw(r: &mut Reader) -> Result<RgbImage> {
@@ -181,6 +177,8 @@ fn raw(r: &mut Reader) -> Result<RgbImage> {
     if w == 0 || h == 0 {
         return Err(DecodeError::new(format!("empty {width}x{height} image")));
     }
+    topomap_model::preprocess::check_pixels(width, height)
+        .map_err(|e| DecodeError::new(format!("{encoding} image of {e}")))?;
     if step < row || step.checked_mul(h) != Some(data.len()) {
         return Err(DecodeError::new(format!(
             "{width}x{height} {encoding} image with step {step} needs {} bytes (rows of at least {row}), has {}",

@@ -144,7 +144,7 @@ pub(crate) fn messages(
     path: &Path,
     want: Option<HashSet<String>>,
 ) -> Result<MessageIter, RobotError> {
-    let file = File::open(path).map_err(|e| RobotError::io(path, e))?;
+    let file = super::open_regular(path)?;
     let len = file.metadata().map_err(|e| RobotError::io(path, e))?.len();
     let mut scan = Scan {
         path: path.to_path_buf(),

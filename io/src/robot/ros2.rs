@@ -13,9 +13,9 @@ use std::collections::{HashMap, HashSet};
 use std::path::{Path, PathBuf};
 use std::rc::Rc;
 
-use rusqlite::{Connection, OpenFlags};
+use rusqlite::{Connection, OpenFlags, OptionalExtension};
 
-use super::bag::{MessageIter, RawMessage, TopicStats};
+use super::bag::{MessageIter, RawMessage, TopicStats, MESSAGE_LIMIT};
 use super::error::RobotError;
 use super::wire::Wire;
 
@@ -30,7 +30,7 @@ pub(crate) struct Metadata {
 /// `key: value` and `- item` lines, which is all rosbag2 writes for these keys).
 pub(crate) fn read_metadata(dir: &Path) -> Result<Metadata, RobotError> {
     let path = dir.join("metadata.yaml");
-    let bytes = std::fs::read(&path).map_err(|e| RobotError::io(&path, e))?;
+    let bytes = super::read_regular(&path)?;
     let text = String::from_utf8(bytes).map_err(|_| RobotError::bad_file(&path, "not UTF-8"))?;
     let mut storage = None;
     let mut files = Vec::new();
@@ -78,16 +78,56 @@ fn unquote(s: &str) -> &str {
         .unwrap_or(s)
 }
 
+/// How much memory SQLite may take in all (its page cache, sorts and temporary tables, which are kept in memory,
+/// and the message being read): beyond it a query fails, naming the file, instead of growing without end.
+const SQLITE_HEAP_LIMIT: i64 = (super::bag::MESSAGE_LIMIT as i64) + (256 << 20);
+
+/// The page cache of an open `.db3`, in KiB (SQLite's unit for a negative `cache_size`).
+const SQLITE_CACHE_KIB: i64 = 16 << 10;
+
+/// The `.db3` file at `path`, opened read-only: it must be a regular file, and `topics` and `messages` real
+/// tables. A view can compute rows without end (`WITH RECURSIVE`) or of any size (`zeroblob`), which a bag
+/// never needs.
 fn open_db(path: &Path) -> Result<Connection, RobotError> {
-    if !path.is_file() {
-        let e = std::io::Error::new(std::io::ErrorKind::NotFound, "no such file");
-        return Err(RobotError::io(path, e));
-    }
-    Connection::open_with_flags(
+    drop(super::open_regular(path)?);
+    let db = Connection::open_with_flags(
         path,
         OpenFlags::SQLITE_OPEN_READ_ONLY | OpenFlags::SQLITE_OPEN_NO_MUTEX,
     )
-    .map_err(|e| sql_error(path, e))
+    .map_err(|e| sql_error(path, e))?;
+    db.execute_batch(&format!(
+        "PRAGMA hard_heap_limit = {SQLITE_HEAP_LIMIT}; PRAGMA cache_size = -{SQLITE_CACHE_KIB}; \
+         PRAGMA temp_store = MEMORY;"
+    ))
+    .map_err(|e| sql_error(path, e))?;
+    for table in ["topics", "messages"] {
+        let found: Option<(String, String)> = db
+            .query_row(
+                "SELECT type, coalesce(sql, '') FROM sqlite_master WHERE name = ?1 COLLATE NOCASE",
+                [table],
+                |r| Ok((r.get(0)?, r.get(1)?)),
+            )
+            .optional()
+            .map_err(|e| sql_error(path, e))?;
+        let problem = match found {
+            None => format!("it has no table `{table}`"),
+            Some((kind, _)) if kind != "table" => format!("`{table}` is a {kind}, not a table"),
+            Some((_, sql))
+                if sql
+                    .trim_start()
+                    .to_ascii_uppercase()
+                    .starts_with("CREATE VIRTUAL") =>
+            {
+                format!("`{table}` is a virtual table, not a table")
+            }
+            Some(_) => continue,
+        };
+        return Err(RobotError::bad_file(
+            path,
+            format!("not a rosbag2 SQLite file: {problem}"),
+        ));
+    }
+    Ok(db)
 }
 
 fn sql_error(path: &Path, e: rusqlite::Error) -> RobotError {
@@ -212,20 +252,7 @@ pub(crate) fn db3_messages(
         }
         let id = ids[next];
         next += 1;
-        let row = db
-            .query_row(
-                "SELECT topic_id, timestamp, data FROM messages WHERE id = ?1",
-                [id],
-                |r| {
-                    Ok((
-                        r.get::<_, i64>(0)?,
-                        r.get::<_, i64>(1)?,
-                        r.get::<_, Vec<u8>>(2)?,
-                    ))
-                },
-            )
-            .map_err(|e| sql_error(&path, e));
-        let msg = row.and_then(|(topic_id, ts, data)| {
+        let msg = read_message(&db, &path, id, MESSAGE_LIMIT).and_then(|(topic_id, ts, data)| {
             let t = topics.get(&topic_id).ok_or_else(|| {
                 RobotError::bad_file(
                     &path,
@@ -252,4 +279,89 @@ pub(crate) fn db3_messages(
         });
         Some(msg)
     }))
+}
+
+/// The topic id, timestamp and data of message `id`, its data's length checked against `limit` before the
+/// data is read.
+fn read_message(
+    db: &Connection,
+    path: &Path,
+    id: i64,
+    limit: u64,
+) -> Result<(i64, i64, Vec<u8>), RobotError> {
+    let (topic_id, ts, len, data) = db
+        .query_row(
+            "SELECT topic_id, timestamp, length(data), CASE WHEN length(data) <= ?2 THEN data END \
+             FROM messages WHERE id = ?1",
+            rusqlite::params![id, limit as i64],
+            |r| {
+                Ok((
+                    r.get::<_, i64>(0)?,
+                    r.get::<_, i64>(1)?,
+                    r.get::<_, Option<i64>>(2)?,
+                    r.get::<_, Option<Vec<u8>>>(3)?,
+                ))
+            },
+        )
+        .map_err(|e| sql_error(path, e))?;
+    match data {
+        Some(data) => Ok((topic_id, ts, data)),
+        None => Err(RobotError::bad_file(
+            path,
+            format!(
+                "message {id} holds {} bytes, more than the {limit} a message may have",
+                len.unwrap_or(0)
+            ),
+        )),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn db3(dir: &Path, setup: &str) -> PathBuf {
+        let path = dir.join("bag.db3");
+        let db = Connection::open(&path).unwrap();
+        db.execute_batch(setup).unwrap();
+        path
+    }
+
+    const TOPICS: &str = "CREATE TABLE topics(id INTEGER PRIMARY KEY, name TEXT, type TEXT, \
+                          serialization_format TEXT); \
+                          INSERT INTO topics VALUES (1, '/camera', 'sensor_msgs/msg/Image', 'cdr');";
+
+    #[test]
+    fn views_are_refused_before_any_query_runs() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = db3(
+            dir.path(),
+            &format!(
+                "{TOPICS} CREATE VIEW messages AS WITH RECURSIVE n(i) AS (SELECT 1 UNION ALL SELECT i + 1 FROM n) \
+                 SELECT i AS id, 1 AS topic_id, i AS timestamp, zeroblob(900000000) AS data FROM n;"
+            ),
+        );
+        let err = db3_stats(&path).err().expect("a view is refused");
+        assert!(err.to_string().contains("`messages` is a view"), "{err}");
+    }
+
+    #[test]
+    fn a_blob_over_the_limit_is_refused_before_it_is_read() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = db3(
+            dir.path(),
+            &format!(
+                "{TOPICS} CREATE TABLE messages(id INTEGER PRIMARY KEY, topic_id INTEGER, timestamp INTEGER, \
+                 data BLOB); INSERT INTO messages VALUES (7, 1, 5, zeroblob(2000));"
+            ),
+        );
+        let db = open_db(&path).unwrap();
+        assert_eq!(read_message(&db, &path, 7, 2000).unwrap().2.len(), 2000);
+        let err = read_message(&db, &path, 7, 1999).unwrap_err();
+        assert!(
+            err.to_string()
+                .contains("message 7 holds 2000 bytes, more than the 1999"),
+            "{err}"
+        );
+    }
 }

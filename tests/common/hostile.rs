@@ -1,0 +1,186 @@
+//! Inputs that demand memory or block, made in the test, and a run of the binary that measures what it took: its
+//! peak resident memory and whether it ended in time.
+
+use std::io::Read;
+use std::path::Path;
+use std::process::{Command, Stdio};
+use std::time::{Duration, Instant};
+
+use super::Run;
+
+/// A run of `topomap` and the most memory it held at once.
+pub struct Measured {
+    pub run: Run,
+    /// Peak resident set size in MiB (`ru_maxrss` of the child alone, from `wait4`).
+    pub peak_mib: u64,
+}
+
+/// Runs `topomap args`, killing it after `limit` (a hang fails the test instead of stalling it).
+pub fn run_measured(args: &[&str], limit: Duration) -> Measured {
+    let mut child = Command::new(env!("CARGO_BIN_EXE_topomap"))
+        .args(args)
+        .stdin(Stdio::null())
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .expect("run topomap");
+    let pid = child.id() as libc::pid_t;
+    let read_all = |mut pipe: Box<dyn Read + Send>| {
+        std::thread::spawn(move || {
+            let mut bytes = Vec::new();
+            pipe.read_to_end(&mut bytes).ok();
+            String::from_utf8_lossy(&bytes).into_owned()
+        })
+    };
+    let stdout = read_all(Box::new(child.stdout.take().expect("piped")));
+    let stderr = read_all(Box::new(child.stderr.take().expect("piped")));
+    let start = Instant::now();
+    let mut status = 0;
+    // SAFETY: an all-zero `rusage` is a valid value of the plain C struct.
+    let mut usage: libc::rusage = unsafe { std::mem::zeroed() };
+    loop {
+        // SAFETY: `pid` is our own child, not yet reaped (std's `Child` is never waited on); `status` and
+        // `usage` are valid for writes.
+        let done = unsafe { libc::wait4(pid, &mut status, libc::WNOHANG, &mut usage) };
+        assert!(done >= 0, "wait4: {}", std::io::Error::last_os_error());
+        if done == pid {
+            break;
+        }
+        if start.elapsed() > limit {
+            // SAFETY: signalling our own unreaped child.
+            unsafe { libc::kill(pid, libc::SIGKILL) };
+            // SAFETY: as above; blocks until the killed child is reaped.
+            unsafe { libc::wait4(pid, &mut status, 0, &mut usage) };
+            panic!("topomap {args:?} still ran after {limit:?}");
+        }
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    let code = if libc::WIFEXITED(status) {
+        libc::WEXITSTATUS(status)
+    } else {
+        -1
+    };
+    Measured {
+        run: Run {
+            code,
+            stdout: stdout.join().expect("reader"),
+            stderr: stderr.join().expect("reader"),
+        },
+        // Linux reports kilobytes.
+        peak_mib: usage.ru_maxrss as u64 / 1024,
+    }
+}
+
+/// The MCAP file magic.
+const MCAP_MAGIC: &[u8] = b"\x89MCAP0\r\n";
+
+fn mcap_record(out: &mut Vec<u8>, opcode: u8, body: &[u8]) {
+    out.push(opcode);
+    out.extend((body.len() as u64).to_le_bytes());
+    out.extend(body);
+}
+
+fn mcap_string(out: &mut Vec<u8>, s: &str) {
+    out.extend((s.len() as u32).to_le_bytes());
+    out.extend(s.as_bytes());
+}
+
+/// An MCAP file of one chunk holding `compressed` (`compression` "zstd" or "lz4") that declares `declared`
+/// bytes uncompressed; header, data end and footer as writers make them, no summary.
+pub fn mcap_with_chunk(compression: &str, compressed: &[u8], declared: u64) -> Vec<u8> {
+    let mut out = MCAP_MAGIC.to_vec();
+    let mut header = Vec::new();
+    mcap_string(&mut header, "ros2");
+    mcap_string(&mut header, "topomap test");
+    mcap_record(&mut out, 0x01, &header);
+    let mut chunk = Vec::new();
+    chunk.extend(0u64.to_le_bytes()); // message start time
+    chunk.extend(0u64.to_le_bytes()); // message end time
+    chunk.extend(declared.to_le_bytes());
+    chunk.extend(0u32.to_le_bytes()); // no CRC
+    mcap_string(&mut chunk, compression);
+    chunk.extend((compressed.len() as u64).to_le_bytes());
+    chunk.extend(compressed);
+    mcap_record(&mut out, 0x06, &chunk);
+    mcap_record(&mut out, 0x0F, &0u32.to_le_bytes()); // data end, no CRC
+    let mut footer = Vec::new();
+    footer.extend(0u64.to_le_bytes()); // no summary
+    footer.extend(0u64.to_le_bytes());
+    footer.extend(0u32.to_le_bytes());
+    mcap_record(&mut out, 0x02, &footer);
+    out.extend(MCAP_MAGIC);
+    out
+}
+
+fn ros1_record(out: &mut Vec<u8>, fields: &[(&str, &[u8])], data: &[u8]) {
+    let mut header = Vec::new();
+    for (name, value) in fields {
+        header.extend(((name.len() + 1 + value.len()) as u32).to_le_bytes());
+        header.extend(name.as_bytes());
+        header.push(b'=');
+        header.extend(*value);
+    }
+    out.extend((header.len() as u32).to_le_bytes());
+    out.extend(header);
+    out.extend((data.len() as u32).to_le_bytes());
+    out.extend(data);
+}
+
+/// A ROS 1 bag (format 2.0, not closed: no index) of one chunk holding `compressed` (`compression` "bz2" or
+/// "lz4") that declares `declared` bytes uncompressed.
+pub fn ros1_with_chunk(compression: &str, compressed: &[u8], declared: u32) -> Vec<u8> {
+    let mut out = b"#ROSBAG V2.0\n".to_vec();
+    ros1_record(
+        &mut out,
+        &[
+            ("op", &[0x03]),
+            ("index_pos", &0u64.to_le_bytes()),
+            ("conn_count", &0u32.to_le_bytes()),
+            ("chunk_count", &0u32.to_le_bytes()),
+        ],
+        &[b' '; 16],
+    );
+    ros1_record(
+        &mut out,
+        &[
+            ("op", &[0x05]),
+            ("compression", compression.as_bytes()),
+            ("size", &declared.to_le_bytes()),
+        ],
+        compressed,
+    );
+    out
+}
+
+/// `len` zero bytes compressed by zstd (about 10000 : 1), streamed: the zeros are never held whole.
+pub fn zstd_zeros(len: u64) -> Vec<u8> {
+    let mut enc = zstd::stream::write::Encoder::new(Vec::new(), 3).expect("zstd encoder");
+    enc.set_pledged_src_size(Some(len)).expect("pledged size");
+    write_zeros(&mut enc, len);
+    enc.finish().expect("zstd")
+}
+
+/// `len` zero bytes compressed by bzip2, streamed.
+pub fn bz2_zeros(len: u64) -> Vec<u8> {
+    let mut enc = bzip2::write::BzEncoder::new(Vec::new(), bzip2::Compression::best());
+    write_zeros(&mut enc, len);
+    enc.finish().expect("bz2")
+}
+
+fn write_zeros(w: &mut impl std::io::Write, mut len: u64) {
+    let zeros = vec![0u8; 1 << 20];
+    while len > 0 {
+        let n = len.min(zeros.len() as u64) as usize;
+        w.write_all(&zeros[..n]).expect("compressing to memory");
+        len -= n as u64;
+    }
+}
+
+/// Makes a FIFO at `path`.
+pub fn mkfifo(path: &Path) {
+    use std::os::unix::ffi::OsStrExt;
+    let c = std::ffi::CString::new(path.as_os_str().as_bytes()).expect("no NUL in a temp path");
+    // SAFETY: `c` is a valid NUL-terminated path.
+    let rc = unsafe { libc::mkfifo(c.as_ptr(), 0o644) };
+    assert_eq!(rc, 0, "mkfifo: {}", std::io::Error::last_os_error());
+}
