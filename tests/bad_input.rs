@@ -140,8 +140,8 @@ fn every_bad_input_exits_2_with_one_line_naming_the_file_and_leaves_nothing() {
     let mut bytes = std::fs::read(&walk_map).unwrap();
     let at = bytes
         .windows(13)
-        .position(|w| w == b"\"version\":\"1\"")
-        .expect("a version-1 map");
+        .position(|w| w == b"\"version\":\"2\"")
+        .expect("a version-2 map (the finished map of `topomap map`)");
     bytes[at + 11] = b'9';
     let newer = d.join("newer.map");
     std::fs::write(&newer, bytes).unwrap();
@@ -204,6 +204,17 @@ fn every_bad_input_exits_2_with_one_line_naming_the_file_and_leaves_nothing() {
     std::fs::create_dir(&victim).unwrap();
     std::fs::write(victim.join("notes.txt"), "x").unwrap();
     let victim = s(&victim);
+    // A user's site whose top-level names are all names a report has, with a photo of their own inside.
+    let site = d.join("site");
+    std::fs::create_dir_all(site.join("frames")).unwrap();
+    std::fs::write(site.join("index.html"), "<h1>mine</h1>").unwrap();
+    std::fs::write(site.join("frames/family_photo.jpg"), "a photo").unwrap();
+    let site = s(&site);
+    let report_dir = out("rep");
+    // A bag whose every image is undecodable bytes.
+    let garbled_bag = d.join("garbled.mcap");
+    common::ros2_bag::write_bag(&garbled_bag, 5, &[b"not a jpeg".to_vec()]);
+    let garbled_bag = s(&garbled_bag);
     let zero_rows = s(&safetensors(
         &d.join("zero.safetensors"),
         &[("features", &[0, 2]), ("positions", &[0, 2])],
@@ -374,6 +385,11 @@ fn every_bad_input_exits_2_with_one_line_naming_the_file_and_leaves_nothing() {
         case("train-places output = input", &["train-places", "-i", &walk, "-o", &walk], &["walk.csv", "is the input"]),
         case("demo into a folder that is not a report", &["demo", "--frames", "90", "--output", &victim], &["victim", "not a demo report", "--force"]),
         case("demo into a file", &["demo", "--frames", "90", "--output", &walk], &["walk.csv", "is a file"]),
+        case("a bag of undecodable images under --skip-bad", &["extract", "-i", &garbled_bag, "--skip-bad", "--weights", &weights, "-o", &out("f.safetensors")], &["garbled.mcap", "no image could be decoded", "5 undecodable"]),
+        case("demo into a folder of report names without the marker", &["demo", "--frames", "90", "--output", &site], &["site", "not a demo report", "frames/family_photo.jpg", "--force"]),
+        case("demo whose world is its report", &["demo", "--frames", "90", "--output", &report_dir, "--write-world", &report_dir], &["--write-world", "rep", "one folder holds the other"]),
+        case("demo whose world is inside its report", &["demo", "--frames", "90", "--output", &report_dir, "--write-world", &format!("{report_dir}/world")], &["--write-world", "rep/world", "does not exist"]),
+        case("demo whose report is inside its world", &["demo", "--frames", "90", "--output", &format!("{}/rep", out("world")), "--write-world", &out("world")], &["--output", "world/rep", "does not exist"]),
         // robot data
         case("a truncated bag", &["extract", "-i", &cut_bag, "--image-topic", "/camera/rgb", "--pose-topic", "/odom", "--weights", &weights, "-o", &out("f.safetensors")], &["cut.bag", "truncated"]),
         case("an unknown image encoding", &["extract", "-i", &bad_bag, "--image-topic", "/camera/depth", "--pose-topic", "/pose", "--weights", &weights, "-o", &out("f.safetensors")], &["ros2_bad.mcap", "/camera/depth", "16UC1"]),
@@ -439,6 +455,11 @@ fn every_bad_input_exits_2_with_one_line_naming_the_file_and_leaves_nothing() {
         std::fs::read_to_string(Path::new(&victim).join("notes.txt")).unwrap(),
         "x",
         "the folder given to demo was touched"
+    );
+    assert_eq!(
+        std::fs::read_to_string(Path::new(&site).join("frames/family_photo.jpg")).unwrap(),
+        "a photo",
+        "the user's photo was deleted"
     );
     assert_eq!(
         std::fs::read_to_string(&walk).unwrap(),
@@ -526,6 +547,17 @@ fn outputs_follow_links_write_devices_in_place_and_respect_the_umask() {
         r#"set -o pipefail; "$TOPOMAP" weights inspect {weights} | head -c 10 > /dev/null"#
     ));
     assert_eq!((code, err.as_str()), (0, ""));
+    // A closed standard output (`>&-`): nothing can be written, which is a failure, not a success.
+    let exported = s(&d.join("mode.map"));
+    for command in [
+        format!(r#""$TOPOMAP" export --map {exported} --format json >&-"#),
+        format!(r#""$TOPOMAP" weights inspect {weights} >&-"#),
+    ] {
+        let (code, err) = sh(&command);
+        assert_eq!(code, 1, "{command}: {err}");
+        assert_eq!(err.trim_end().lines().count(), 1, "{err}");
+        assert!(err.contains("writing to standard output"), "{err}");
+    }
 }
 
 /// A map with no node (the library can write one) is drawn, not a hang.

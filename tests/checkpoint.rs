@@ -59,8 +59,7 @@ struct Fixture {
     inputs: Vec<PathBuf>,
     /// The map of one uninterrupted run over the inputs.
     whole: Vec<u8>,
-    /// The map of one uninterrupted run with `--checkpoint-every`: the same map, with the record of its
-    /// finished run.
+    /// The map of one uninterrupted run with `--checkpoint-every`: the same file.
     checkpointed: Vec<u8>,
 }
 
@@ -89,11 +88,11 @@ fn fixture() -> Fixture {
         .output()
         .unwrap();
     assert!(out.status.success());
-    let (map, mut extras) = mapfile::load_with(&checkpointed).unwrap();
-    let record = extras.checkpoint.take();
-    assert!(mapfile::to_bytes_with(&map, &extras).unwrap() == std::fs::read(&whole).unwrap());
+    // Every finished run records what it fed: with checkpoints or without, the same file.
+    assert!(std::fs::read(&checkpointed).unwrap() == std::fs::read(&whole).unwrap());
+    let (_, extras) = mapfile::load_with(&whole).unwrap();
     assert_eq!(
-        record.map(|c| (c.input, c.frame)),
+        extras.checkpoint.map(|c| (c.input, c.frame)),
         Some((2, 0)),
         "a finished run's record"
     );
@@ -438,7 +437,8 @@ fn map_draws_a_progress_bar_on_a_terminal_only() {
 }
 
 /// The recovery command of a run that had finished (`--resume` with the inputs it fed) is refused, so that
-/// its inputs are not mapped twice; the finished map goes on with new inputs as any map does.
+/// its inputs are not mapped twice, whether the run wrote checkpoints or not; the finished map goes on with new
+/// inputs as any map does.
 #[test]
 fn a_finished_run_refuses_its_inputs_again_and_takes_new_ones() {
     let dir = tempdir();
@@ -447,34 +447,36 @@ fn a_finished_run_refuses_its_inputs_again_and_takes_new_ones() {
     let map = dir.path().join("walk.map");
     let run =
         |inputs: &[PathBuf], extra: &[&str]| map_command(inputs, &map, extra).output().unwrap();
-    assert!(
-        run(std::slice::from_ref(&walk), &["--checkpoint-every", "2"])
-            .status
-            .success()
-    );
-    let finished = std::fs::read(&map).unwrap();
-    let resume = ["--resume", map.to_str().unwrap()];
+    for first_run in [&[][..], &["--checkpoint-every", "2"][..]] {
+        assert!(run(std::slice::from_ref(&walk), first_run).status.success());
+        let finished = std::fs::read(&map).unwrap();
+        let resume = ["--resume", map.to_str().unwrap()];
 
-    let out = run(std::slice::from_ref(&walk), &resume);
-    let stderr = String::from_utf8_lossy(&out.stderr);
-    assert_eq!(out.status.code(), Some(2), "{stderr}");
-    assert_eq!(stderr.lines().count(), 1, "{stderr}");
-    assert!(
-        stderr.contains("the map already holds every frame of ")
-            && stderr.contains("walk.csv (3 items): its run finished"),
-        "{stderr}"
-    );
-    assert!(std::fs::read(&map).unwrap() == finished, "map untouched");
+        let out = run(std::slice::from_ref(&walk), &resume);
+        let stderr = String::from_utf8_lossy(&out.stderr);
+        assert_eq!(out.status.code(), Some(2), "{first_run:?}: {stderr}");
+        assert_eq!(stderr.lines().count(), 1, "{stderr}");
+        assert!(
+            stderr.contains("the map already holds every frame of ")
+                && stderr.contains("walk.csv (3 items): its run finished"),
+            "{stderr}"
+        );
+        assert!(std::fs::read(&map).unwrap() == finished, "map untouched");
 
-    assert!(run(std::slice::from_ref(&more), &resume).status.success());
-    let plain = dir.path().join("plain.map");
-    let out = map_command(&[walk, more], &plain, &[]).output().unwrap();
-    assert!(out.status.success());
-    // The same map as a plain run of both, besides the record of the run that fed `more`.
-    let (continued, mut extras) = mapfile::load_with(&map).unwrap();
-    assert_eq!(extras.checkpoint.take().map(|c| c.inputs.len()), Some(1));
-    let bytes = mapfile::to_bytes_with(&continued, &extras).unwrap();
-    assert!(bytes == std::fs::read(&plain).unwrap());
+        assert!(run(std::slice::from_ref(&more), &resume).status.success());
+        let plain = dir.path().join("plain.map");
+        let out = map_command(&[walk.clone(), more.clone()], &plain, &[])
+            .output()
+            .unwrap();
+        assert!(out.status.success());
+        // The same map as a plain run of both, besides the records of what each run fed.
+        let without_record = |path: &Path, inputs: usize| {
+            let (map, mut extras) = mapfile::load_with(path).unwrap();
+            assert_eq!(extras.checkpoint.take().map(|c| c.inputs.len()), Some(inputs));
+            mapfile::to_bytes_with(&map, &extras).unwrap()
+        };
+        assert!(without_record(&map, 1) == without_record(&plain, 2));
+    }
 }
 
 /// A command with nothing to save stops at the first Ctrl-C, within a second, with code 130 — even when its
@@ -689,4 +691,60 @@ fn extract_stopped_by_ctrl_c_keeps_its_features_and_resume_finishes_them() {
         Some(2),
         "a finished file has nothing to continue"
     );
+}
+
+/// A bag whose summary declares 2 images while it holds 300: the run counts what the bag holds, says so, and
+/// its checkpoints record that; killed after a checkpoint, `--resume` continues it and ends in the map of an
+/// uninterrupted run.
+#[test]
+fn a_bag_that_misdeclares_its_images_checkpoints_what_it_holds_and_resumes() {
+    let dir = tempdir();
+    let d = dir.path();
+    let (_, weights) = image_walk(d, 0);
+    let jpegs: Vec<Vec<u8>> = (0..3u8)
+        .map(|k| {
+            let img = image::RgbImage::from_fn(48, 32, |x, y| {
+                image::Rgb([(x * 5) as u8 ^ k * 60, (y * 7) as u8, k * 80])
+            });
+            let mut jpeg = Vec::new();
+            img.write_to(&mut std::io::Cursor::new(&mut jpeg), image::ImageFormat::Jpeg)
+                .unwrap();
+            jpeg
+        })
+        .collect();
+    let bag = d.join("misdeclared.mcap");
+    common::ros2_bag::write_bag(&bag, 300, &jpegs);
+    common::ros2_bag::misdeclare_counts(&bag, 2);
+    let flags = ["--weights", weights.to_str().unwrap()];
+    let run = |map: &Path, extra: &[&str]| {
+        let extra: Vec<&str> = flags.iter().chain(extra).copied().collect();
+        map_command(std::slice::from_ref(&bag), map, &extra)
+    };
+
+    let whole = d.join("whole.map");
+    let (status, stderr) = stderr_of(run(&whole, &[]).spawn().unwrap());
+    assert!(status.success(), "{stderr}");
+    assert!(
+        stderr.contains("holds 300 image messages where its summary declares 2"),
+        "{stderr}"
+    );
+
+    let map = d.join("killed.map");
+    let mut child = run(&map, &["--checkpoint-every", "10"]).spawn().unwrap();
+    assert!(
+        wait_for_checkpoint(&mut child, &map, 10),
+        "the run ended before its first checkpoint"
+    );
+    child.kill().unwrap();
+    let (status, _) = stderr_of(child);
+    assert_eq!(status.signal(), Some(9), "killed");
+    let (_, extras) = mapfile::load_with(&map).expect("the checkpoint reads back");
+    let checkpoint = extras.checkpoint.unwrap();
+    assert_eq!(checkpoint.inputs[0].frames, 300);
+    assert!(checkpoint.frame >= 10, "{checkpoint:?}");
+
+    let map_arg = map.to_str().unwrap().to_string();
+    let (status, stderr) = stderr_of(run(&map, &["--resume", &map_arg]).spawn().unwrap());
+    assert!(status.success(), "{stderr}");
+    assert!(std::fs::read(&map).unwrap() == std::fs::read(&whole).unwrap());
 }

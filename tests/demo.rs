@@ -186,6 +186,35 @@ fn the_demo_runs_at_a_reduced_size_with_sensible_numbers_and_a_report_that_opens
         .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
         .collect();
     assert_eq!(beside, ["report"], "left beside the report");
+    // An earlier report is replaced only while it holds just what the demo wrote: a file added to it, or one
+    // changed since, is the user's, and the demo refuses to delete it.
+    let rerun = || {
+        let out = std::process::Command::new(env!("CARGO_BIN_EXE_topomap"))
+            .args(["demo", "-q", "--frames", "90", "--seed", "3", "--output"])
+            .arg(&report)
+            .output()
+            .unwrap();
+        (out.status.code(), String::from_utf8_lossy(&out.stderr).into_owned())
+    };
+    let photo = report.join("frames/family_photo.jpg");
+    std::fs::write(&photo, "a photo").unwrap();
+    let (code, stderr) = rerun();
+    assert_eq!(code, Some(2), "{stderr}");
+    assert!(
+        stderr.contains("frames/family_photo.jpg, which was not written by the demo"),
+        "{stderr}"
+    );
+    std::fs::remove_file(&photo).unwrap();
+    let index = std::fs::read(report.join("index.html")).unwrap();
+    std::fs::write(report.join("index.html"), "<h1>edited</h1>").unwrap();
+    let (code, stderr) = rerun();
+    assert_eq!(code, Some(2), "{stderr}");
+    assert!(stderr.contains("index.html, which was changed since"), "{stderr}");
+    assert_eq!(
+        std::fs::read_to_string(report.join("index.html")).unwrap(),
+        "<h1>edited</h1>"
+    );
+    std::fs::write(report.join("index.html"), index).unwrap();
     let map = image::open(report.join("map.png")).unwrap();
 
     // In a real browser, offline: the report shows the static figure and the viewer, whose page holds every

@@ -66,7 +66,8 @@ fn main() {
     let mut last_loss = f32::NAN;
     let start = Instant::now();
     let model = PlaceModel::train_with_progress(&train_x, &train_y, m, &config, &mut |_, loss| {
-        last_loss = loss
+        last_loss = loss;
+        std::ops::ControlFlow::Continue(())
     })
     .expect("training");
     let elapsed = start.elapsed();

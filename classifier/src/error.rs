@@ -128,6 +128,12 @@ pub enum Error {
     #[error("invalid training configuration: {0}")]
     Config(String),
 
+    /// The caller stopped the training (its `on_epoch` said so); nothing was kept.
+    #[error("training stopped after epoch {epoch}")]
+    Stopped {
+        /// The last epoch run (from 0).
+        epoch: usize,
+    },
     /// Training produced a non-finite loss: the learning rate is too high for the data (or the features'
     /// scale); nothing was kept.
     #[error("training diverged at epoch {epoch} (loss {loss}); try a lower --lr than {lr}")]

@@ -18,6 +18,7 @@
 
 use std::collections::{BTreeMap, BTreeSet};
 use std::path::Path;
+use std::ops::ControlFlow;
 
 use candle_core::{DType, Device, Tensor, Var};
 use candle_nn::optim::{AdamW, Optimizer, ParamsAdamW};
@@ -143,11 +144,12 @@ impl PlaceModel {
         m: usize,
         config: &TrainConfig,
     ) -> Result<Self, Error> {
-        Self::train_with_progress(features, labels, m, config, &mut |_, _| {})
+        Self::train_with_progress(features, labels, m, config, &mut |_, _| ControlFlow::Continue(()))
     }
 
     /// [`PlaceModel::train`], calling `on_epoch(epoch, loss)` after each epoch with the training loss of the
-    /// parameters that epoch started from (epochs count from 0). Training whose loss becomes NaN or infinite
+    /// parameters that epoch started from (epochs count from 0); `ControlFlow::Break` stops the training with
+    /// [`Error::Stopped`] (a caller's Ctrl-C, say). Training whose loss becomes NaN or infinite
     /// (or whose final parameters are not finite) stops with [`Error::Diverged`]: a model that diverged is
     /// never returned.
     pub fn train_with_progress<S: AsRef<str>>(
@@ -155,7 +157,7 @@ impl PlaceModel {
         labels: &[S],
         m: usize,
         config: &TrainConfig,
-        on_epoch: &mut dyn FnMut(usize, f32),
+        on_epoch: &mut dyn FnMut(usize, f32) -> ControlFlow<()>,
     ) -> Result<Self, Error> {
         check_config(config)?;
         if labels.is_empty() {
@@ -482,7 +484,7 @@ fn fit(
     m: usize,
     classes: usize,
     config: &TrainConfig,
-    on_epoch: &mut dyn FnMut(usize, f32),
+    on_epoch: &mut dyn FnMut(usize, f32) -> ControlFlow<()>,
 ) -> Result<Mlp, Error> {
     let diverged = |epoch, loss| Error::Diverged {
         epoch,
@@ -499,7 +501,9 @@ fn fit(
             return Err(diverged(epoch, value));
         }
         optimizer.backward_step(&loss).during(during)?;
-        on_epoch(epoch, value);
+        if on_epoch(epoch, value).is_break() {
+            return Err(Error::Stopped { epoch });
+        }
     }
     // The last step's parameters have no loss yet. An infinite weight can still leave the loss finite (a
     // bias of −∞), so the weights are checked too.
@@ -757,12 +761,30 @@ mod tests {
     }
 
     #[test]
+    fn a_break_from_on_epoch_stops_the_training_after_that_epoch() {
+        let (features, labels) = blobs(1);
+        let mut seen = Vec::new();
+        let err = PlaceModel::train_with_progress(&features, &labels, 5, &config(3), &mut |e, _| {
+            seen.push(e);
+            if e == 2 {
+                ControlFlow::Break(())
+            } else {
+                ControlFlow::Continue(())
+            }
+        })
+        .unwrap_err();
+        assert!(matches!(err, Error::Stopped { epoch: 2 }), "{err}");
+        assert_eq!(seen, [0, 1, 2]);
+    }
+
+    #[test]
     fn learns_separable_blobs_to_full_training_accuracy() {
         let (features, labels) = blobs(1);
         let mut losses = Vec::new();
         let model =
             PlaceModel::train_with_progress(&features, &labels, 5, &config(3), &mut |e, l| {
-                losses.push((e, l))
+                losses.push((e, l));
+                ControlFlow::Continue(())
             })
             .unwrap();
         assert_eq!(model.classes(), ["a", "b", "c"]);
@@ -949,7 +971,8 @@ mod tests {
             let mut last = None;
             let err =
                 PlaceModel::train_with_progress(&features, &labels, 5, &config, &mut |e, _| {
-                    last = Some(e)
+                    last = Some(e);
+                    ControlFlow::Continue(())
                 })
                 .unwrap_err();
             let Error::Diverged { epoch, loss, lr } = err else {

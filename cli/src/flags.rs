@@ -71,7 +71,7 @@ impl ParamArgs {
 
 /// Sets the network's thread count; candle's CPU kernels read `RAYON_NUM_THREADS`.
 pub fn set_threads(threads: usize) -> Result<()> {
-    crate::limits::check("--threads", threads, crate::limits::THREADS)?;
+    topomap::limits::check("--threads", threads, topomap::limits::THREADS)?;
     // Set before any of our threads starts; candle reads it whenever it splits work.
     std::env::set_var("RAYON_NUM_THREADS", threads.to_string());
     Ok(())

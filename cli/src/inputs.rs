@@ -46,7 +46,7 @@ pub struct InputArgs {
 impl InputArgs {
     /// The weights and extraction options, or a clear error when no weights can be found.
     pub fn extract_options(&self, dataset: &Path) -> Result<(PathBuf, ExtractOptions)> {
-        crate::limits::check("--batch", self.batch, crate::limits::BATCH)?;
+        topomap::limits::check("--batch", self.batch, topomap::limits::BATCH)?;
         let weights = match &self.weights {
             Some(w) => w.clone(),
             None => {

@@ -50,6 +50,7 @@ enum Command {
 }
 
 fn main() -> ExitCode {
+    topomap_io::atomic::guard_standard_output();
     signals::ignore_file_size_limit_signal();
     if let Err(err) = signals::handle_ctrl_c() {
         eprintln!("topomap: {err:#}");

@@ -5,8 +5,9 @@
 //!
 //! The folder is built beside its destination and renamed into place once complete, so a failed run never
 //! leaves half a report (a previous report is replaced only by a finished one). A report carries the marker
-//! file [`MARKER`]; an existing folder is replaced only when it is an earlier report (or holds nothing but what
-//! a report holds), or when the user says `--force`.
+//! file [`MARKER`], written last, which lists every file the demo wrote with its SHA-256. An existing folder is
+//! replaced only when it is empty, or an earlier report holding nothing but the files its marker lists,
+//! unchanged, or when the user says `--force`: a file the demo did not write is never deleted without it.
 
 use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
@@ -22,19 +23,13 @@ use topomap_sim::world::{Place, Run, World};
 /// The file that marks a folder as a demo report, which a later demo may replace.
 pub const MARKER: &str = ".topomap-demo-report";
 
-/// What a report folder holds: a folder holding only these (or nothing) may be replaced without `--force`.
-const REPORT_ENTRIES: [&str; 6] = [
-    MARKER,
-    "index.html",
-    "map.html",
-    "map.png",
-    "frames",
-    "summary.json",
-];
+/// The marker's first line; the lines after it are `SHA256  PATH` for every file of the report, as
+/// `sha256sum` prints them.
+const MARKER_HEADER: &str = "written by topomap demo; a later demo may replace this folder if it holds only these files";
 
-/// Checks `--output` before any work and returns the folder to write: refuses a file, and a folder that is not
-/// an earlier report unless `force`. An existing folder is returned as its canonical path, so that `.` or `..`
-/// name a folder that can be renamed.
+/// Checks `--output` before any work and returns the folder to write: refuses a file, and a folder that may
+/// not be replaced (see the module docs) unless `force`. An existing folder is returned as its canonical path,
+/// so that `.` or `..` name a folder that can be renamed.
 pub fn check_output(out: &Path, force: bool) -> Result<PathBuf> {
     let Ok(meta) = std::fs::metadata(out) else {
         return Ok(out.to_path_buf());
@@ -53,25 +48,114 @@ pub fn check_output(out: &Path, force: bool) -> Result<PathBuf> {
             out.display()
         ));
     }
-    if force || out.join(MARKER).is_file() {
-        return Ok(canonical);
-    }
-    let entries = std::fs::read_dir(out)
-        .with_context(|| format!("--output {}: listing the folder", out.display()))?;
-    for entry in entries {
-        let entry =
-            entry.with_context(|| format!("--output {}: listing the folder", out.display()))?;
-        let name = entry.file_name();
-        if !REPORT_ENTRIES.iter().any(|r| name == *r) {
-            return Err(topomap_io::bad_input!(
-                "--output {}: an existing folder that is not a demo report (it holds {:?}); give a new folder, \
-                 or --force to replace it with everything in it",
-                out.display(),
-                name
-            ));
-        }
+    if !force {
+        check_replaceable(out)?;
     }
     Ok(canonical)
+}
+
+/// Refuses a folder that holds anything the demo did not write: a folder without the marker that is not
+/// empty, and a file the marker does not list or whose content has changed since.
+fn check_replaceable(out: &Path) -> Result<()> {
+    let refuse = |why: String| {
+        topomap_io::bad_input!(
+            "--output {}: {why}; give a new folder, or --force to replace it with everything in it",
+            out.display()
+        )
+    };
+    let files = files_under(out)?;
+    if files.is_empty() {
+        return Ok(());
+    }
+    let Ok(marker) = std::fs::read_to_string(out.join(MARKER)) else {
+        return Err(refuse(format!(
+            "an existing folder that is not a demo report (it holds {:?})",
+            files[0]
+        )));
+    };
+    let listed = parse_marker(&marker).ok_or_else(|| {
+        refuse(format!(
+            "{MARKER} does not list the report's files (an older topomap wrote it), so its files cannot be told from others"
+        ))
+    })?;
+    for file in files.iter().filter(|f| f.as_os_str() != MARKER) {
+        let written = file.to_str().and_then(|f| listed.get(f));
+        let same = match written {
+            Some(digest) => &sha256_of(&out.join(file))? == digest,
+            None => false,
+        };
+        if !same {
+            let what = if written.is_some() {
+                "was changed since the demo wrote it"
+            } else {
+                "was not written by the demo"
+            };
+            return Err(refuse(format!(
+                "the report folder holds {}, which {what}",
+                file.display()
+            )));
+        }
+    }
+    Ok(())
+}
+
+/// Every entry below `dir` that is not a folder, relative to it, in name order; a link counts as a file (it
+/// is never followed).
+fn files_under(dir: &Path) -> Result<Vec<PathBuf>> {
+    let mut found = Vec::new();
+    let mut pending = vec![PathBuf::new()];
+    while let Some(rel) = pending.pop() {
+        let listing = || format!("--output {}: listing {}", dir.display(), dir.join(&rel).display());
+        let mut entries = std::fs::read_dir(dir.join(&rel))
+            .with_context(listing)?
+            .map(|e| e.map(|e| e.file_name()))
+            .collect::<std::io::Result<Vec<_>>>()
+            .with_context(listing)?;
+        entries.sort();
+        for name in entries {
+            let path = rel.join(name);
+            let meta = std::fs::symlink_metadata(dir.join(&path)).with_context(listing)?;
+            if meta.is_dir() {
+                pending.push(path);
+            } else {
+                found.push(path);
+            }
+        }
+    }
+    found.sort();
+    Ok(found)
+}
+
+/// The files a marker lists, with their SHA-256 in hex; `None` for a marker of another form.
+fn parse_marker(text: &str) -> Option<std::collections::BTreeMap<String, String>> {
+    let mut lines = text.lines();
+    if lines.next()? != MARKER_HEADER {
+        return None;
+    }
+    lines
+        .map(|line| {
+            let (digest, path) = line.split_once("  ")?;
+            Some((path.to_string(), digest.to_string()))
+        })
+        .collect()
+}
+
+/// The SHA-256 of a file's content, in hex (a report's files are small: read whole).
+fn sha256_of(path: &Path) -> Result<String> {
+    use sha2::Digest;
+    let bytes = std::fs::read(path).with_context(|| format!("reading {}", path.display()))?;
+    let digest = sha2::Sha256::digest(&bytes);
+    Ok(digest.iter().map(|b| format!("{b:02x}")).collect())
+}
+
+/// The marker of the report folder `dir`: every file in it, with its SHA-256.
+fn marker_of(dir: &Path) -> Result<String> {
+    let mut text = format!("{MARKER_HEADER}\n");
+    for file in files_under(dir)? {
+        let name = file.to_str().context("a report file name that is not UTF-8")?;
+        writeln!(text, "{}  {name}", sha256_of(&dir.join(&file))?)?;
+    }
+    Ok(text)
 }
 
 /// Width of the map figure in pixels.
@@ -143,8 +227,9 @@ pub struct Report<'a> {
     pub viewer: String,
 }
 
-/// Writes the report folder `out` atomically.
-pub fn write(report: &Report, out: &Path) -> Result<()> {
+/// Writes the report folder `out` atomically; an existing `out` is replaced only as [`check_output`] allows
+/// (always with `force`).
+pub fn write(report: &Report, out: &Path, force: bool) -> Result<()> {
     let parent = match out.parent() {
         Some(p) if !p.as_os_str().is_empty() => p,
         _ => Path::new("."),
@@ -155,25 +240,39 @@ pub fn write(report: &Report, out: &Path) -> Result<()> {
         .tempdir_in(parent)
         .with_context(|| format!("creating a folder in {}", parent.display()))?;
     let dir = tmp.path();
-    let (w, h) = draw_map(report, &dir.join("map.png"))?;
-    std::fs::create_dir(dir.join("frames"))?;
+    let (w, h) = draw_map(report, &dir.join("map.png"))
+        .with_context(|| format!("writing {}", out.join("map.png").display()))?;
+    std::fs::create_dir(dir.join("frames"))
+        .with_context(|| format!("creating {}", out.join("frames").display()))?;
     let mut frames = Vec::new();
     for (i, ex) in report.examples.iter().enumerate() {
         let name = format!("frames/{i:02}.jpeg");
-        std::fs::copy(&ex.image, dir.join(&name))
-            .with_context(|| format!("copying {}", ex.image.display()))?;
+        std::fs::copy(&ex.image, dir.join(&name)).with_context(|| {
+            format!(
+                "copying {} to {}",
+                ex.image.display(),
+                out.join(&name).display()
+            )
+        })?;
         frames.push((name, ex.caption.as_str()));
     }
-    std::fs::write(dir.join("map.html"), &report.viewer)?;
-    std::fs::write(dir.join("index.html"), html(report, (w, h), &frames))?;
-    std::fs::write(
-        dir.join("summary.json"),
-        serde_json::to_string_pretty(&report.summary)? + "\n",
+    // Every write names its file (a full disk says where it was full) as the report will hold it.
+    let put = |name: &str, bytes: &[u8]| {
+        std::fs::write(dir.join(name), bytes)
+            .with_context(|| format!("writing {}", out.join(name).display()))
+    };
+    put("map.html", report.viewer.as_bytes())?;
+    put("index.html", html(report, (w, h), &frames).as_bytes())?;
+    put(
+        "summary.json",
+        (serde_json::to_string_pretty(&report.summary)? + "\n").as_bytes(),
     )?;
-    std::fs::write(
-        dir.join(MARKER),
-        "written by topomap demo; a later demo may replace this folder\n",
-    )?;
+    // Last, so that a folder with a marker is a whole report.
+    put(MARKER, marker_of(dir)?.as_bytes())?;
+    // The folder was checked before the minutes of work: check again that nothing was added since.
+    if !force {
+        check_replaceable(out)?;
+    }
     replace_dir(tmp, out)
 }
 

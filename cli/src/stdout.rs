@@ -7,10 +7,18 @@ use anyhow::{Context, Result};
 
 /// Writes `args` to standard output.
 pub fn write(args: std::fmt::Arguments) -> Result<()> {
+    topomap_io::atomic::check_stdout_open()?;
     let mut out = std::io::stdout().lock();
     out.write_fmt(args)
         .and_then(|()| out.flush())
         .context("writing to standard output")
+}
+
+/// Standard output, buffered, for a command's results; a closed standard output (`>&-`) is an error here, before
+/// anything is written, since the standard library would discard every write to it without one.
+pub fn buffered() -> Result<std::io::BufWriter<std::io::StdoutLock<'static>>> {
+    topomap_io::atomic::check_stdout_open()?;
+    Ok(std::io::BufWriter::new(std::io::stdout().lock()))
 }
 
 /// Whether `err` is a write to a pipe whose reader has gone: the reader wanted no more, nothing failed.

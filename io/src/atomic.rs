@@ -8,12 +8,16 @@
 //! - a device, FIFO or socket (`/dev/null`, `/dev/stdout`, a named pipe) is written to directly, never replaced;
 //! - a new file gets the mode `0666 & !umask`, like every Unix tool; a replaced file keeps its mode.
 //!
-//! A write also removes what an earlier, killed write of the same output left beside it (`.topomap-NAME.*.tmp`).
+//! A temporary file is named `.topomap-NAME.PID.RANDOM.tmp` after its target's name and the writing process. A
+//! write also removes what earlier, killed writes of the same output left beside it: the temporary files of
+//! exactly that name whose process is gone. A live writer's file is never touched, whether it is another
+//! process writing the same output or the same folder's other outputs (`m.map` and `m.map.x` are told apart).
 
 use std::fs::{File, OpenOptions, Permissions};
 use std::io::{BufWriter, Write};
 use std::os::unix::fs::{MetadataExt, PermissionsExt};
 use std::path::{Path, PathBuf};
+use std::sync::atomic::{AtomicBool, Ordering};
 
 use anyhow::{Context, Result};
 use tempfile::NamedTempFile;
@@ -90,6 +94,7 @@ pub fn write_atomic(path: &Path, fill: impl FnOnce(&mut dyn Write) -> Result<()>
     let context = || format!("writing {}", path.display());
     match resolve(path)? {
         Target::Stdout => {
+            check_stdout_open()?;
             let mut out = BufWriter::new(std::io::stdout().lock());
             fill(&mut out).with_context(context)?;
             out.flush().with_context(context)
@@ -111,12 +116,54 @@ pub fn write_atomic(path: &Path, fill: impl FnOnce(&mut dyn Write) -> Result<()>
                 .map_err(|e| e.into_error())
                 .with_context(context)?;
             tmp.as_file().sync_all().with_context(context)?;
+            // The persist error's message repeats its cause's: keep the cause alone.
             tmp.persist(&target)
+                .map_err(|e| e.error)
                 .with_context(|| format!("renaming the finished file to {}", path.display()))?;
             remove_stale_temps(&target);
             Ok(())
         }
     }
+}
+
+/// Whether standard output was closed when the program started ([`guard_standard_output`]).
+static STDOUT_CLOSED: AtomicBool = AtomicBool::new(false);
+
+/// For a binary's `main`: remembers whether standard output was closed when the program started (`>&-`), so
+/// that [`check_stdout_open`] refuses to write results nowhere.
+///
+/// Rust's runtime, before `main`, reopens a closed standard descriptor on `/dev/null` for reading and writing,
+/// so that no file the program opens takes its place; a closed standard output is told by that: `/dev/null`
+/// open for reading and writing, which a shell's `> /dev/null` (write only) is not.
+pub fn guard_standard_output() {
+    let null = std::fs::metadata("/dev/null").map(|m| m.rdev()).ok();
+    // SAFETY: fstat writes into the zeroed struct it is given; F_GETFL only reads the descriptor's flags.
+    let (stat, flags) = unsafe {
+        let mut stat: libc::stat = std::mem::zeroed();
+        let ok = libc::fstat(libc::STDOUT_FILENO, &mut stat) == 0;
+        (ok.then_some(stat), libc::fcntl(libc::STDOUT_FILENO, libc::F_GETFL))
+    };
+    let closed = match stat {
+        None => true,
+        Some(stat) => {
+            let is_null = stat.st_mode & libc::S_IFMT == libc::S_IFCHR && Some(stat.st_rdev) == null;
+            is_null && flags != -1 && flags & libc::O_ACCMODE == libc::O_RDWR
+        }
+    };
+    STDOUT_CLOSED.store(closed, Ordering::Relaxed);
+}
+
+/// Refuses to write to a closed standard output (`>&-`): the standard library would discard every write to it
+/// without an error, and the command would end as if it had written its output.
+pub fn check_stdout_open() -> Result<()> {
+    // SAFETY: F_GETFD only reads the descriptor's flags.
+    let closed = STDOUT_CLOSED.load(Ordering::Relaxed)
+        || unsafe { libc::fcntl(libc::STDOUT_FILENO, libc::F_GETFD) } == -1;
+    if closed {
+        return Err(std::io::Error::from_raw_os_error(libc::EBADF))
+            .context("writing to standard output");
+    }
+    Ok(())
 }
 
 /// Writes `path` with a writer that wants a path of its own: `write` fills a temporary path in the same folder,
@@ -127,7 +174,9 @@ pub fn write_atomic_with(path: &Path, write: impl FnOnce(&Path) -> Result<()>) -
         Target::File(target) => {
             let tmp = temp_beside(path, &target)?.into_temp_path();
             write(&tmp).with_context(|| format!("writing {}", path.display()))?;
+            // The persist error's message repeats its cause's: keep the cause alone.
             tmp.persist(&target)
+                .map_err(|e| e.error)
                 .with_context(|| format!("renaming the finished file to {}", path.display()))?;
             remove_stale_temps(&target);
             Ok(())
@@ -201,13 +250,39 @@ fn folder_of(path: &Path) -> &Path {
     }
 }
 
-/// The name stem of the temporary files written for `target`: `.topomap-NAME.`.
+/// The name stem of the temporary files this process writes for `target`: `.topomap-NAME.PID.`.
 fn temp_prefix(target: &Path) -> String {
+    format!("{}{}.", temp_stem(target), std::process::id())
+}
+
+/// The name stem of every process's temporary files for `target`: `.topomap-NAME.`.
+fn temp_stem(target: &Path) -> String {
     let name = target
         .file_name()
         .map(|n| n.to_string_lossy().into_owned())
         .unwrap_or_default();
     format!(".topomap-{name}.")
+}
+
+/// The process that wrote the temporary file `file_name` for `target`, if it is one: `.topomap-NAME.PID.RANDOM.tmp`
+/// with NAME exactly the target's name (the random part, from [`tempfile`], holds no dot).
+fn temp_writer(target: &Path, file_name: &str) -> Option<u32> {
+    let rest = file_name.strip_prefix(&temp_stem(target))?;
+    let rest = rest.strip_suffix(".tmp")?;
+    let (pid, random) = rest.split_once('.')?;
+    let random_ok = !random.is_empty() && random.bytes().all(|b| b.is_ascii_alphanumeric());
+    let pid_ok = !pid.is_empty() && pid.bytes().all(|b| b.is_ascii_digit());
+    (random_ok && pid_ok).then(|| pid.parse().ok()).flatten()
+}
+
+/// Whether the process `pid` has ended (a process that exists but is not ours to signal still runs).
+fn process_gone(pid: u32) -> bool {
+    let Ok(pid) = libc::pid_t::try_from(pid) else {
+        return false;
+    };
+    // SAFETY: signal 0 checks for the process and sends nothing.
+    let alive = unsafe { libc::kill(pid, 0) } == 0;
+    !alive && std::io::Error::last_os_error().raw_os_error() == Some(libc::ESRCH)
 }
 
 /// A temporary file in the folder of `target` (so the final rename stays on one file system), created with
@@ -235,17 +310,20 @@ fn temp_beside(named: &Path, target: &Path) -> Result<NamedTempFile> {
     Ok(tmp)
 }
 
-/// Removes the temporary files that killed writes of `target` left beside it. Best effort: a file that cannot be
-/// removed is left alone.
+/// Removes the temporary files that killed writes of `target` left beside it: those named for exactly `target`
+/// by a process that has ended. Best effort: a file that cannot be removed is left alone.
 fn remove_stale_temps(target: &Path) {
-    let prefix = temp_prefix(target);
     let Ok(entries) = std::fs::read_dir(folder_of(target)) else {
         return;
     };
+    let me = std::process::id();
     for entry in entries.flatten() {
         let name = entry.file_name();
-        let name = name.to_string_lossy();
-        if name.starts_with(&prefix) && name.ends_with(".tmp") {
+        let stale = name
+            .to_str()
+            .and_then(|name| temp_writer(target, name))
+            .is_some_and(|pid| pid != me && process_gone(pid));
+        if stale {
             std::fs::remove_file(entry.path()).ok();
         }
     }
@@ -343,19 +421,63 @@ mod tests {
         check_not_an_input(&dir.path().join("other.csv"), "--output", &[&input]).unwrap();
     }
 
+    /// The pid of a process that has ended (a child that was waited for).
+    fn ended_pid() -> u32 {
+        let mut child = std::process::Command::new("true").spawn().unwrap();
+        let pid = child.id();
+        child.wait().unwrap();
+        pid
+    }
+
     #[test]
-    fn a_write_removes_what_killed_writes_of_the_same_output_left() {
+    fn a_write_removes_only_what_ended_writers_of_exactly_that_output_left() {
         let dir = tempfile::tempdir().unwrap();
         let path = dir.path().join("a.map");
-        let stale = dir.path().join(".topomap-a.map.XyZ123.tmp");
-        let other = dir.path().join(".topomap-b.map.XyZ123.tmp");
+        let at = |name: String| dir.path().join(name);
+        let gone = ended_pid();
+        let mut live = std::process::Command::new("sleep").arg("30").spawn().unwrap();
+        let stale = at(format!(".topomap-a.map.{gone}.XyZ123.tmp"));
+        let kept = [
+            // Another process writing the same output right now.
+            at(format!(".topomap-a.map.{}.XyZ123.tmp", live.id())),
+            // This process's own other write.
+            at(format!(".topomap-a.map.{}.XyZ123.tmp", std::process::id())),
+            // The temporary files of other outputs, whose names start the same.
+            at(format!(".topomap-a.map.x.{gone}.XyZ123.tmp")),
+            at(format!(".topomap-b.map.{gone}.XyZ123.tmp")),
+            // An older writer's name, without a pid: nothing proves it stale.
+            at(".topomap-a.map.XyZ123.tmp".into()),
+        ];
         std::fs::write(&stale, "half").unwrap();
-        std::fs::write(&other, "half").unwrap();
+        for k in &kept {
+            std::fs::write(k, "half").unwrap();
+        }
         write_bytes_atomic(&path, b"whole").unwrap();
-        assert!(!stale.exists());
-        assert!(
-            other.exists(),
-            "another output's temporary file is not ours"
+        live.kill().ok();
+        live.wait().ok();
+        assert!(!stale.exists(), "a killed write's file stays behind");
+        for k in &kept {
+            assert!(k.exists(), "{} is not a stale file of a.map", k.display());
+        }
+        assert_eq!(std::fs::read(&path).unwrap(), b"whole");
+    }
+
+    #[test]
+    fn temporary_names_are_told_apart_exactly() {
+        let t = Path::new("/d/m.map");
+        assert_eq!(temp_writer(t, ".topomap-m.map.42.aB3.tmp"), Some(42));
+        assert_eq!(temp_writer(t, ".topomap-m.map.x.42.aB3.tmp"), None);
+        assert_eq!(temp_writer(t, ".topomap-m.map.42.a.b.tmp"), None);
+        assert_eq!(temp_writer(t, ".topomap-m.map.aB3.tmp"), None);
+        assert_eq!(temp_writer(t, ".topomap-m.map.42..tmp"), None);
+        assert_eq!(temp_writer(t, ".topomap-m.map.42.aB3.tmp.x"), None);
+        let dir = tempfile::tempdir().unwrap();
+        let tmp = temp_beside(&dir.path().join("m.map"), &dir.path().join("m.map")).unwrap();
+        let name = tmp.path().file_name().unwrap().to_str().unwrap().to_string();
+        assert_eq!(
+            temp_writer(&dir.path().join("m.map"), &name),
+            Some(std::process::id()),
+            "{name}"
         );
     }
 }

@@ -9,9 +9,8 @@
 //!
 //! A *checkpoint* — the map of a run that has not fed all its inputs yet (`map --checkpoint-every`, Ctrl-C, a
 //! failed final write) — also has the key `checkpoint`: the run's inputs (file name and frame count) and the
-//! position it reached ([`Checkpoint`]). A run that can be continued (`--checkpoint-every`, or itself resumed)
-//! keeps the key once finished, with the position past its last input, so that its recovery command run
-//! again is refused instead of feeding the inputs twice. Version 2 is version 1 plus that key; a file is
+//! position it reached ([`Checkpoint`]). A finished run of `topomap map` keeps the key, with the position past
+//! its last input, so that `--resume` with the same inputs is refused instead of feeding them twice. Version 2 is version 1 plus that key; a file is
 //! written with the lowest version that can read it, so maps without the key stay version 1 and a version-1
 //! reader refuses a checkpoint rather than continuing it from the wrong place.
 
@@ -122,6 +121,10 @@ pub fn to_bytes_checkpoint(map: &Map, checkpoint: Option<&Checkpoint>) -> Result
 /// The bytes of a map file with `extras`.
 pub fn to_bytes_with(map: &Map, extras: &Extras) -> Result<Vec<u8>> {
     let checkpoint = extras.checkpoint.as_ref();
+    // A checkpoint that `load` would refuse is never written: the run's work would be lost in it.
+    if let Some(c) = checkpoint {
+        c.validate()?;
+    }
     let parts = map.to_parts();
     let (n, d, m) = (
         parts.positions.len() / parts.position_dims.max(1),

@@ -114,6 +114,13 @@ impl<'a> Source<'a> {
             return Err(bad_input!("--dims must be 2 or 3, not {dims}"));
         }
         let stream = robot::open(path, robot_opts).map_err(robot_error)?;
+        if let Some(declared) = stream.misdeclared_items() {
+            status!(
+                "{}: holds {} image messages where its summary declares {declared}; reading what it holds",
+                path.display(),
+                stream.items()
+            );
+        }
         Ok(Source {
             source: path.to_path_buf(),
             items: stream.items() as usize,
@@ -262,12 +269,19 @@ impl<'a> Source<'a> {
             } => {
                 let mut skipped = stream.skipped();
                 skipped.bad += undecodable;
-                if skipped.total() > 0 {
+                let nothing = self.yielded == 0 && started_at == 0;
+                if skipped.total() > 0 && !nothing {
                     status!("{path}: {}", skipped.summary(robot_opts.max_pose_gap));
                 }
-                if self.yielded == 0 && started_at == 0 {
+                if nothing {
+                    let unplaced = skipped.before_first + skipped.after_last + skipped.gap;
+                    let what = match (unplaced, skipped.bad) {
+                        (0, 1..) => "no image could be decoded",
+                        (_, 0) => "no frame has a pose",
+                        _ => "no frame has both a pose and an image that decodes",
+                    };
                     return Err(bad_input!(
-                        "{path}: no frame has a pose ({})",
+                        "{path}: {what} ({})",
                         skipped.summary(robot_opts.max_pose_gap)
                     ));
                 }

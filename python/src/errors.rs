@@ -33,6 +33,19 @@ pub fn value_error(message: impl Into<String>) -> PyErr {
     PyValueError::new_err(message.into())
 }
 
+/// Refuses `value` of the argument `name` outside `range` with ValueError: the ranges of the command line's
+/// flags (`topomap::limits`), so that no argument sizes memory or work without bound.
+pub fn limit(name: &str, value: usize, range: std::ops::RangeInclusive<usize>) -> PyResult<()> {
+    if range.contains(&value) {
+        return Ok(());
+    }
+    Err(value_error(format!(
+        "{name}={value}: must be at least {} and at most {}",
+        range.start(),
+        range.end()
+    )))
+}
+
 /// The errno of an OS error.
 fn os_errno(err: &(dyn StdError + 'static)) -> Option<i32> {
     err.downcast_ref::<std::io::Error>()?.raw_os_error()

@@ -61,16 +61,26 @@ impl PyExtractor {
     /// The features of `images`: a list of image paths (JPEG or PNG) and/or H×W×3 uint8 RGB arrays of any
     /// size, or one N×H×W×3 uint8 array. Returns (N, 1024) float32, in order: the numbers `topomap extract`
     /// writes for the same files, whatever the batch or thread count. An unreadable file raises OSError, an
-    /// undecodable one ValueError. Releases the GIL.
+    /// undecodable one ValueError. Releases the GIL; Ctrl-C raises KeyboardInterrupt after the batch of
+    /// eight images running.
     fn features<'py>(
         &self,
         py: Python<'py>,
         images: &Bound<'py, PyAny>,
     ) -> PyResult<Bound<'py, PyArray2<f32>>> {
-        let images = image_list(images)?;
+        let mut images = image_list(images)?;
         let n = images.len();
         let net = &self.net;
-        let features = py.detach(|| features_of(net, images)).map_err(from_error)?;
+        // A batch at a time, as `extract_files` cuts them (so each image runs in the same company), with the
+        // GIL taken back between batches so that Ctrl-C raises KeyboardInterrupt.
+        let batch = ExtractOptions::default().batch;
+        let mut features = Vec::new();
+        while !images.is_empty() {
+            let rest = images.split_off(batch.min(images.len()));
+            let part = std::mem::replace(&mut images, rest);
+            features.extend(py.detach(|| features_of(net, part)).map_err(from_error)?);
+            py.check_signals()?;
+        }
         Ok(owned(py, features, n, FEATURE_DIM))
     }
 

@@ -17,7 +17,8 @@ use crate::errors::{from_anyhow, readable, value_error};
 /// `place`, `label` where the input has them; also `t` and `yaw` for robot data) and `feature_names`
 /// (a table's feature columns; empty for GoogLeNet features), and `provenance` (what made the features, as
 /// JSON text, or None where the file does not say; give it to `Map` and `PlaceModel.train` so that their
-/// files record it as the command line's do). Image datasets need `Extractor.features` first.
+/// files record it as the command line's do), and `path` (the path as given, which `Map.feed` records).
+/// Image datasets need `Extractor.features` first.
 #[pyfunction]
 pub fn read_features(py: Python<'_>, path: PathBuf) -> PyResult<Bound<'_, PyDict>> {
     readable(&path)?;
@@ -46,5 +47,6 @@ pub fn read_features(py: Python<'_>, path: PathBuf) -> PyResult<Bound<'_, PyDict
     d.set_item("labels", f.labels)?;
     d.set_item("feature_names", f.feature_names)?;
     d.set_item("provenance", f.provenance.map(|p| p.to_json()))?;
+    d.set_item("path", path.display().to_string())?;
     Ok(d)
 }

@@ -6,13 +6,14 @@ use std::path::PathBuf;
 use numpy::{PyArray1, PyArray2};
 use pyo3::prelude::*;
 use pyo3::types::{PyBytes, PyDict};
-use topomap::io::mapfile;
+use topomap::io::mapfile::{self, Checkpoint, CheckpointInput};
+use topomap::limits;
 use topomap::io::provenance::Provenance;
 use topomap::mapper::Error as MapError;
 use topomap::{Localizer, Map, Params, Step, DEFAULT_SLOPE};
 
 use crate::arrays::{decimal, matrix, owned, vector};
-use crate::errors::{from_anyhow, from_error, readable, value_error, writable};
+use crate::errors::{from_anyhow, from_error, limit, readable, value_error, writable};
 
 /// The node ids (Q, k) and activations (Q, k) of a `localize`.
 type Ranked<'py> = (Bound<'py, PyArray2<i64>>, Bound<'py, PyArray2<f32>>);
@@ -37,6 +38,9 @@ pub struct PyMap {
     map: Map,
     /// What made the features, recorded in the map's file.
     provenance: Option<Provenance>,
+    /// The inputs `feed` stepped through whole, in order, recorded in the map's file as `topomap map` records
+    /// its inputs (so that `map --resume` refuses to feed them again).
+    fed: Vec<CheckpointInput>,
     /// The localizer of the last `localize`, kept current as steps change nodes.
     localizer: Option<Cached>,
 }
@@ -53,7 +57,21 @@ impl PyMap {
         Self {
             map,
             provenance,
+            fed: Vec::new(),
             localizer: None,
+        }
+    }
+
+    /// A map read from a file: its record of inputs fed is kept when its run finished (an unfinished
+    /// checkpoint's position means nothing to steps taken here).
+    fn from_file((map, extras): (Map, mapfile::Extras)) -> Self {
+        let fed = match extras.checkpoint {
+            Some(c) if c.input == c.inputs.len() => c.inputs,
+            _ => Vec::new(),
+        };
+        Self {
+            fed,
+            ..Self::wrap(map, extras.provenance)
         }
     }
 
@@ -61,8 +79,41 @@ impl PyMap {
     fn extras(&self) -> mapfile::Extras {
         mapfile::Extras {
             provenance: self.provenance.clone(),
-            checkpoint: None,
+            checkpoint: (!self.fed.is_empty()).then(|| Checkpoint {
+                inputs: self.fed.clone(),
+                input: self.fed.len(),
+                frame: 0,
+            }),
         }
+    }
+
+    /// Steps every row in order with the GIL released, taking it back every few thousand steps so that
+    /// Ctrl-C raises KeyboardInterrupt (the steps before it are kept). Rows are checked by the caller.
+    fn step_rows(&mut self, py: Python<'_>, s: &[f64], v: &[f32]) -> PyResult<Vec<i64>> {
+        /// Steps between checks for Ctrl-C: well under a second on the largest maps.
+        const ROWS_PER_CHECK: usize = 4096;
+        let (n, m) = (self.map.position_dims(), self.map.feature_dims());
+        let mut winners = Vec::with_capacity(s.len() / n);
+        for (s, v) in s
+            .chunks(n * ROWS_PER_CHECK)
+            .zip(v.chunks(m * ROWS_PER_CHECK))
+        {
+            let (map, localizer, first) = (&mut self.map, &mut self.localizer, winners.len());
+            let part = py.detach(|| {
+                let mut winners = Vec::with_capacity(s.len() / n);
+                for (k, (s, v)) in s.chunks_exact(n).zip(v.chunks_exact(m)).enumerate() {
+                    let step = map.step(s, v).map_err(|e| format!("row {}: {e}", first + k))?;
+                    if let Some(cached) = localizer.as_mut() {
+                        cached.changed.extend(&step.consolidated);
+                    }
+                    winners.push(step.winner as i64);
+                }
+                Ok::<_, String>(winners)
+            });
+            winners.extend(part.map_err(value_error)?);
+            py.check_signals()?;
+        }
+        Ok(winners)
     }
 
     /// Notes the nodes a step changed, for the next `localize`.
@@ -113,9 +164,10 @@ impl PyMap {
             persistence,
             habituation,
         };
-        Map::new(params, dims, features)
-            .map(|map| Self::wrap(map, provenance))
-            .map_err(from_error)
+        let map = Map::new(params, dims, features).map_err(from_error)?;
+        // After the mapper's own checks, which say what a dimension of 0 means.
+        limit("features", features, limits::FEATURES)?;
+        Ok(Self::wrap(map, provenance))
     }
 
     /// One frame: position (`dims` floats) and features (`features` floats), Eqs. 1–6. Returns what the
@@ -134,7 +186,8 @@ impl PyMap {
 
     /// Many frames in order: positions (N, dims) and features (N, m), the same as N calls of `step`.
     /// Returns the (N,) int64 winners (the inserted node where a step inserted one). Every row is checked
-    /// before the first step, so a bad row raises ValueError and leaves the map unchanged. Releases the GIL.
+    /// before the first step, so a bad row raises ValueError and leaves the map unchanged. Releases the GIL;
+    /// Ctrl-C raises KeyboardInterrupt within a few thousand steps, keeping the steps before it.
     fn step_many<'py>(
         &mut self,
         py: Python<'py>,
@@ -153,27 +206,37 @@ impl PyMap {
         }
         check_rows(s.values(), s.shape()[1], n, "input position")?;
         check_rows(v.values(), v.shape()[1], m, "input features")?;
-        let (s, v) = (s.values(), v.values());
-        let map = &mut self.map;
-        let localizer = &mut self.localizer;
-        let winners = py.detach(|| {
-            let mut winners = Vec::with_capacity(s.len() / n);
-            for (k, (s, v)) in s.chunks_exact(n).zip(v.chunks_exact(m)).enumerate() {
-                let step = map.step(s, v).map_err(|e| format!("row {k}: {e}"))?;
-                if let Some(cached) = localizer.as_mut() {
-                    cached.changed.extend(&step.consolidated);
-                }
-                winners.push(step.winner as i64);
-            }
-            Ok::<_, String>(winners)
+        let winners = self.step_rows(py, s.values(), v.values())?;
+        Ok(PyArray1::from_vec(py, winners))
+    }
+
+    /// Every frame of `frames`, the dict `read_features` gives, in order (as `step_many` of its positions and
+    /// features), and records its input in the map: `save` then writes the file `topomap map` writes from the
+    /// same inputs, which `topomap map --resume` refuses to feed the same input again. Returns the winners.
+    fn feed<'py>(
+        &mut self,
+        py: Python<'py>,
+        frames: &Bound<'py, PyDict>,
+    ) -> PyResult<Bound<'py, PyArray1<i64>>> {
+        let item = |key: &str| {
+            frames
+                .get_item(key)?
+                .ok_or_else(|| value_error(format!("frames: no key {key:?}; give what read_features returns")))
+        };
+        let path: String = item("path")?.extract()?;
+        let (positions, features) = (item("positions")?, item("features")?);
+        let winners = self.step_many(py, &positions, &features)?;
+        self.fed.push(CheckpointInput {
+            file: path,
+            frames: winners.len()?,
         });
-        Ok(PyArray1::from_vec(py, winners.map_err(value_error)?))
+        Ok(winners)
     }
 
     /// Eqs. 7–10 for every row of queries (Q, m): the `top` nodes of highest activation under the distance
     /// weighted by each node's relevance (slope `slope` of Eq. 8), best first, ties to the lower index.
     /// Returns ids (Q, k) int64 and activations (Q, k) float32 with k = min(top, len(map)); the defaults are
-    /// those of `topomap localize`. Releases the GIL.
+    /// those of `topomap localize`. Releases the GIL; Ctrl-C raises KeyboardInterrupt.
     // The text signature spells DEFAULT_SLOPE out, which the generated one cannot (the tests compare the two).
     #[pyo3(signature = (queries, top = 5, slope = DEFAULT_SLOPE), text_signature = "($self, queries, top=5, slope=0.01)")]
     fn localize<'py>(
@@ -200,26 +263,31 @@ impl PyMap {
         let k = top.min(self.map.len());
         let map = &self.map;
         let cached = &mut self.localizer;
-        let queries = x.values();
-        let tops = py
-            .detach(|| {
-                match cached {
-                    Some(c) if c.slope.to_bits() == slope.to_bits() => {
-                        c.localizer.refresh(map, &c.changed);
-                        c.changed.clear();
-                    }
-                    _ => {
-                        *cached = Some(Cached {
-                            slope,
-                            localizer: Localizer::new(map, slope)?,
-                            changed: Vec::new(),
-                        })
-                    }
+        py.detach(|| {
+            match cached {
+                Some(c) if c.slope.to_bits() == slope.to_bits() => {
+                    c.localizer.refresh(map, &c.changed);
+                    c.changed.clear();
                 }
-                let localizer = &cached.as_ref().expect("set above").localizer;
-                localizer.top_k(queries, k)
-            })
-            .map_err(from_error)?;
+                _ => {
+                    *cached = Some(Cached {
+                        slope,
+                        localizer: Localizer::new(map, slope)?,
+                        changed: Vec::new(),
+                    })
+                }
+            }
+            Ok(())
+        })
+        .map_err(from_error)?;
+        let localizer = &cached.as_ref().expect("set above").localizer;
+        // A few hundred queries at a time, with Ctrl-C checked between them.
+        const QUERIES_PER_CHECK: usize = 256;
+        let mut tops = Vec::with_capacity(q);
+        for part in x.values().chunks(m * QUERIES_PER_CHECK) {
+            tops.extend(py.detach(|| localizer.top_k(part, k)).map_err(from_error)?);
+            py.check_signals()?;
+        }
         let mut ids = Vec::with_capacity(q * k);
         let mut scores = Vec::with_capacity(q * k);
         for row in tops {
@@ -341,7 +409,7 @@ impl PyMap {
     fn load(py: Python<'_>, path: PathBuf) -> PyResult<Self> {
         readable(&path)?;
         py.detach(|| mapfile::load_with(&path))
-            .map(|(map, extras)| Self::wrap(map, extras.provenance))
+            .map(Self::from_file)
             .map_err(from_anyhow)
     }
 
@@ -355,7 +423,7 @@ impl PyMap {
     #[staticmethod]
     fn from_bytes(data: &[u8]) -> PyResult<Self> {
         mapfile::from_bytes_with(data)
-            .map(|(map, extras)| Self::wrap(map, extras.provenance))
+            .map(Self::from_file)
             .map_err(from_anyhow)
     }
 

@@ -1,14 +1,16 @@
 //! `topomap.PlaceModel`: the place-category MLP of `topomap train-places` and `topomap classify`.
 
+use std::ops::ControlFlow;
 use std::path::PathBuf;
 
 use numpy::PyArray2;
 use pyo3::prelude::*;
 use topomap::classifier::mlp::{PlaceModel, Prediction, TrainConfig};
 use topomap::io::placemodel;
+use topomap::limits;
 
 use crate::arrays::{matrix, owned, Input};
-use crate::errors::{from_anyhow, from_error, readable, value_error, writable};
+use crate::errors::{from_anyhow, from_error, limit, readable, value_error, writable};
 
 /// A place-category classifier: one hidden layer of ReLU units over standardized features, softmax over
 /// the classes (the distinct training labels, sorted), trained full-batch by Adam on cross-entropy from
@@ -35,7 +37,9 @@ impl PyPlaceModel {
 #[pymethods]
 impl PyPlaceModel {
     /// Trains on the rows of `features` (N, m) with one label (str) each; `provenance` records what made the
-    /// features (the JSON text `read_features` gives), as `topomap train-places` does. Releases the GIL.
+    /// features (the JSON text `read_features` gives), as `topomap train-places` does. `hidden` and `epochs`
+    /// out of the ranges `train-places` takes raise ValueError. Releases the GIL; Ctrl-C raises
+    /// KeyboardInterrupt after the epoch running.
     #[staticmethod]
     #[pyo3(signature = (features, labels, hidden = 20, epochs = 500, lr = 1e-3, seed = 0, standardize = true, provenance = None))]
     #[allow(clippy::too_many_arguments)]
@@ -54,6 +58,10 @@ impl PyPlaceModel {
             topomap::io::provenance::Provenance::from_json(p)
                 .map_err(|e| value_error(format!("provenance: {e:#}")))?;
         }
+        limit("hidden", hidden, limits::HIDDEN)?;
+        limit("epochs", epochs, limits::EPOCHS)?;
+        limit("hidden", hidden, limits::HIDDEN)?;
+        limit("epochs", epochs, limits::EPOCHS)?;
         let x: Input<f32> = matrix(features, "features", "(N, m)")?;
         if x.shape()[0] != labels.len() {
             return Err(value_error(format!(
@@ -70,8 +78,23 @@ impl PyPlaceModel {
             standardize,
         };
         let (values, m) = (x.values(), x.shape()[1]);
-        let mut model =
-            py.detach(|| PlaceModel::train(values, &labels, m, &config)).map_err(from_error)?;
+        // Ctrl-C: Python's handlers run between epochs, with the GIL taken back for a moment.
+        let mut interrupt = None;
+        let trained = py.detach(|| {
+            PlaceModel::train_with_progress(values, &labels, m, &config, &mut |_, _| {
+                match Python::attach(|py| py.check_signals()) {
+                    Ok(()) => ControlFlow::Continue(()),
+                    Err(e) => {
+                        interrupt = Some(e);
+                        ControlFlow::Break(())
+                    }
+                }
+            })
+        });
+        if let Some(e) = interrupt {
+            return Err(e);
+        }
+        let mut model = trained.map_err(from_error)?;
         model.set_provenance(provenance);
         Ok(Self { model })
     }

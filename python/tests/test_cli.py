@@ -11,7 +11,7 @@ import topomap
 
 
 def map_in_python(tables, path, **params):
-    """Feeds the tables to one map in order with step_many and saves it."""
+    """Feeds the tables to one map in order (recording them as inputs, as `topomap map` does) and saves it."""
     frames = [topomap.read_features(t) for t in tables]
     first = frames[0]
     m = topomap.Map(
@@ -21,7 +21,7 @@ def map_in_python(tables, path, **params):
         **params,
     )
     for f in frames:
-        winners = m.step_many(f["positions"], f["features"])
+        winners = m.feed(f)
         assert winners.shape == (len(f["positions"]),)
     m.save(path)
     return m

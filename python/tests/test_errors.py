@@ -134,8 +134,9 @@ def test_bad_map_files(topomap_bin, synthetic_table, tmp_path):
     garbage = tmp_path / "garbage.map"
     garbage.write_bytes(b"\x08\x00\x00\x00\x00\x00\x00\x00{}")
     newer = tmp_path / "newer.map"
-    assert good.count(b'"version":"1"') == 1
-    newer.write_bytes(good.replace(b'"version":"1"', b'"version":"9"'))
+    # A finished run of `topomap map` records its inputs: version 2.
+    assert good.count(b'"version":"2"') == 1
+    newer.write_bytes(good.replace(b'"version":"2"', b'"version":"9"'))
     table_as_map = synthetic_table
     for path in (garbage, newer, table_as_map, tmp_path):
         stderr = topomap_bin("export", "--map", path, "--format", "json", expect_failure=True)
@@ -271,3 +272,57 @@ def test_bad_predictions(tmp_path):
     with pytest.raises(ValueError, match="is not a topomap place model"):
         topomap.PlaceModel.load(tmp_path / "a.map")
     assert pm.predict(np.zeros((0, 2))) == []
+
+
+@pytest.mark.parametrize(
+    "call, message",
+    [
+        (lambda: topomap.Map(features=10**8), "features=100000000: must be at least 1 and at most 100000"),
+        (
+            lambda: topomap.PlaceModel.train(np.zeros((2, 3)), ["a", "b"], hidden=2**40),
+            "hidden=1099511627776: must be at least 1 and at most 10000",
+        ),
+        (
+            lambda: topomap.PlaceModel.train(np.zeros((2, 3)), ["a", "b"], epochs=0),
+            "epochs=0: must be at least 1 and at most 1000000",
+        ),
+    ],
+)
+def test_arguments_that_size_memory_have_the_command_line_s_ranges(call, message):
+    with pytest.raises(ValueError) as e:
+        call()
+    assert str(e.value) == message
+
+
+def interrupt_after(seconds):
+    """Raises KeyboardInterrupt from a SIGALRM `seconds` from now, as Ctrl-C's SIGINT would."""
+    import signal
+
+    def handler(signum, frame):
+        raise KeyboardInterrupt
+
+    signal.signal(signal.SIGALRM, handler)
+    signal.setitimer(signal.ITIMER_REAL, seconds)
+
+
+def test_ctrl_c_interrupts_a_long_step_many_and_keeps_the_steps_before_it():
+    n = 3_000_000
+    positions = np.zeros((n, 2))
+    positions[:, 0] = np.arange(n) * 0.01
+    features = np.ones((n, 4), dtype=np.float32)
+    m = topomap.Map(dims=2, features=4, habituation=False)
+    interrupt_after(0.05)
+    with pytest.raises(KeyboardInterrupt):
+        m.step_many(positions, features)
+    # Without the checks the handler runs once all n steps are done.
+    assert 0 < m.steps < n
+
+
+def test_ctrl_c_interrupts_training():
+    rng = np.random.default_rng(0)
+    features = rng.normal(size=(40, 5)).astype(np.float32)
+    labels = ["a", "b"] * 20
+    interrupt_after(0.05)
+    with pytest.raises(KeyboardInterrupt):
+        # A million epochs: minutes, were Ctrl-C not checked between them.
+        topomap.PlaceModel.train(features, labels, epochs=1_000_000)

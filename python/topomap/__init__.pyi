@@ -58,7 +58,11 @@ class Map:
     def step(self, position: npt.ArrayLike, features: npt.ArrayLike) -> Step:
         """One frame: position (dims,) and features (m,), Eqs. 1-6."""
     def step_many(self, positions: npt.ArrayLike, features: npt.ArrayLike) -> npt.NDArray[np.int64]:
-        """Many frames in order: positions (N, dims), features (N, m) -> (N,) winners. Releases the GIL."""
+        """Many frames in order: positions (N, dims), features (N, m) -> (N,) winners. Releases the GIL;
+        Ctrl-C raises KeyboardInterrupt, keeping the steps before it."""
+    def feed(self, frames: "_Features") -> npt.NDArray[np.int64]:
+        """Every frame of what `read_features` returned, in order, recording its input in the map as
+        `topomap map` does (so `save` writes the same file): -> (N,) winners."""
     def localize(
         self, queries: npt.ArrayLike, top: int = 5, slope: float = 0.01
     ) -> Tuple[npt.NDArray[np.int64], npt.NDArray[np.float32]]:
@@ -166,6 +170,7 @@ class _Features(TypedDict):
     labels: Dict[str, List[str]]
     feature_names: List[str]
     provenance: Optional[str]
+    path: str
 
 def read_features(path: _Path) -> _Features:
     """The frames of a feature file (.safetensors) or a feature table (.csv)."""

@@ -5,6 +5,7 @@ use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
 
 pub mod browser;
+pub mod ros2_bag;
 
 /// The result of one run of the binary.
 pub struct Run {

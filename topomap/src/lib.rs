@@ -35,6 +35,9 @@
 
 /// The error of every [`Pipeline`] call.
 pub mod error;
+/// The range of every number that sizes work or memory (a thread count, a batch, hidden units), one list for
+/// every front end.
+pub mod limits;
 /// [`Pipeline`]: images and positions in, a map that localizes and names objects out.
 pub mod pipeline;
 

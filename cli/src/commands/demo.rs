@@ -102,7 +102,7 @@ impl Stages {
 }
 
 pub fn run(args: Args) -> Result<()> {
-    crate::limits::check("--frames", args.frames, crate::limits::DEMO_FRAMES)?;
+    topomap::limits::check("--frames", args.frames, topomap::limits::DEMO_FRAMES)?;
     if let Some(t) = args.threads {
         crate::flags::set_threads(t)?;
     }
@@ -121,19 +121,32 @@ pub fn run(args: Args) -> Result<()> {
                 dir.display()
             ));
         }
+        let parent = folder_of(dir);
+        if !parent.is_dir() {
+            return Err(bad_input!(
+                "--write-world {}: the folder {} does not exist",
+                dir.display(),
+                parent.display()
+            ));
+        }
     }
-    let output = report::check_output(&args.output, args.force)?;
-    let parent = match output.parent() {
-        Some(p) if !p.as_os_str().is_empty() => p,
-        _ => Path::new("."),
+    let output = if args.world_only {
+        args.output.clone()
+    } else {
+        let output = report::check_output(&args.output, args.force)?;
+        let parent = folder_of(&output);
+        if !parent.is_dir() {
+            return Err(bad_input!(
+                "--output {}: the folder {} does not exist",
+                output.display(),
+                parent.display()
+            ));
+        }
+        if let Some(world) = &args.write_world {
+            check_apart(world, &args.output)?;
+        }
+        output
     };
-    if !parent.is_dir() {
-        return Err(bad_input!(
-            "--output {}: the folder {} does not exist",
-            output.display(),
-            parent.display()
-        ));
-    }
     // The report's figure needs the font: say so before minutes of work, not after.
     if !args.world_only {
         topomap_eval::figure::register_font().map_err(bad)?;
@@ -146,10 +159,7 @@ pub fn run(args: Args) -> Result<()> {
     let scratch = tempfile::tempdir().context("creating a temporary folder")?;
     let world_dir = match &args.write_world {
         Some(dir) => {
-            let parent = match dir.parent() {
-                Some(p) if !p.as_os_str().is_empty() => p,
-                _ => Path::new("."),
-            };
+            let parent = folder_of(dir);
             let tmp = tempfile::Builder::new()
                 .prefix(".topomap-world-")
                 .permissions(std::os::unix::fs::PermissionsExt::from_mode(0o777))
@@ -220,7 +230,10 @@ pub fn run(args: Args) -> Result<()> {
         ..TrainConfig::default()
     };
     let bar = topomap_io::progress::bar(config.epochs as u64, "training");
-    let model = PlaceModel::train_with_progress(&x, &labels, m, &config, &mut |_, _| bar.inc(1))
+    let model = PlaceModel::train_with_progress(&x, &labels, m, &config, &mut |_, _| {
+        bar.inc(1);
+        std::ops::ControlFlow::Continue(())
+    })
         .map_err(bad)?;
     bar.finish_and_clear();
     stages.lap("train place MLP");
@@ -341,7 +354,7 @@ pub fn run(args: Args) -> Result<()> {
         viewer,
     };
     let report_start = Instant::now();
-    report::write(&report, &output)?;
+    report::write(&report, &output, args.force)?;
     // The report cannot hold its own writing time: only the printed summary has it.
     report.summary.stages.push((
         "write report".to_string(),
@@ -445,8 +458,7 @@ fn examples(
 }
 
 fn print_summary(s: &Summary, output: &Path) -> Result<()> {
-    let stdout = std::io::stdout();
-    let mut out = stdout.lock();
+    let mut out = crate::stdout::buffered()?;
     let runs: Vec<String> = s.runs.iter().map(|(n, k)| format!("{n} {k}")).collect();
     writeln!(out, "frames          {} ({})", s.frames, runs.join(", "))?;
     writeln!(
@@ -485,6 +497,7 @@ fn print_summary(s: &Summary, output: &Path) -> Result<()> {
         "report          {}",
         output.join("index.html").display()
     )?;
+    out.flush()?;
     Ok(())
 }
 
@@ -521,5 +534,48 @@ mod tests {
         let (categories, share) = majority(&truth);
         assert_eq!(categories, 2);
         approx::assert_relative_eq!(share, 2.0 / 3.0, epsilon = 1e-12);
+    }
+}
+
+/// The folder `path` is in (`.` for a bare name).
+fn folder_of(path: &Path) -> &Path {
+    match path.parent() {
+        Some(p) if !p.as_os_str().is_empty() => p,
+        _ => Path::new("."),
+    }
+}
+
+/// Refuses a world folder inside the report folder or around it: the report replaces its folder whole, which
+/// would delete the world written into it (or the world's folder would hold the report).
+fn check_apart(world: &Path, report: &Path) -> Result<()> {
+    let (w, r) = (absolute(world)?, absolute(report)?);
+    if w.starts_with(&r) || r.starts_with(&w) {
+        return Err(bad_input!(
+            "--write-world {} and --output {}: one folder holds the other, and the report replaces its folder \
+             whole; give two folders side by side",
+            world.display(),
+            report.display()
+        ));
+    }
+    Ok(())
+}
+
+/// `path` made absolute with links resolved, as far as it exists (the rest joined as named).
+fn absolute(path: &Path) -> Result<PathBuf> {
+    let path = std::path::absolute(path)
+        .with_context(|| format!("resolving {}", path.display()))?;
+    let mut existing = path.as_path();
+    let mut rest = Vec::new();
+    loop {
+        if let Ok(canonical) = std::fs::canonicalize(existing) {
+            return Ok(rest.iter().rev().fold(canonical, |p, c| p.join(c)));
+        }
+        match (existing.parent(), existing.file_name()) {
+            (Some(parent), Some(name)) => {
+                rest.push(name.to_os_string());
+                existing = parent;
+            }
+            _ => return Ok(path),
+        }
     }
 }

@@ -65,8 +65,7 @@ pub fn run(args: Args) -> Result<()> {
     let places = nodes::places(&map, model.as_ref())?;
     let facts = nodes::facts(&map, wins.as_ref(), places.as_deref());
 
-    let stdout = std::io::stdout();
-    let mut out = std::io::BufWriter::new(stdout.lock());
+    let mut out = crate::stdout::buffered()?;
     match args.format {
         Format::Json => graph::write_json(&map, &facts, &mut out)?,
         Format::Csv => graph::write_csv(&map, &facts, &feature_names, &mut out)?,

@@ -48,7 +48,7 @@ struct Report<'a> {
 }
 
 pub fn run(args: Args) -> Result<()> {
-    crate::limits::check("--top", args.top, crate::limits::TOP)?;
+    topomap::limits::check("--top", args.top, topomap::limits::TOP)?;
     let (map, extras) = mapfile::load_with(&args.map)?;
     let frames = inputs::load_all(std::slice::from_ref(&args.input), &args.sources)?.remove(0);
     topomap_io::provenance::check_same(
@@ -60,8 +60,7 @@ pub fn run(args: Args) -> Result<()> {
     frames.warn_if_degenerate();
     let queries = localize(&map, &frames, args.top, args.slope)?;
     let acc = accuracy(&queries, args.top);
-    let stdout = std::io::stdout();
-    let mut out = std::io::BufWriter::new(stdout.lock());
+    let mut out = crate::stdout::buffered()?;
     if args.json {
         serde_json::to_writer(
             &mut out,

@@ -111,13 +111,11 @@ pub fn run(args: Args) -> Result<()> {
         (Some(c), Some(path)) => resume_position(c, &run_inputs, path)?,
         _ => (0, 0),
     };
-    // A run that can be continued records, once finished, what it fed, so that running its recovery command
-    // after it finished does not feed the inputs twice.
-    let record_inputs = args.checkpoint_every.is_some() || checkpoint.is_some();
     let to_feed = sources.iter().map(Source::items).sum::<usize>()
         - sources[..start.0].iter().map(Source::items).sum::<usize>()
         - start.1;
-    if let (Some(_), Some(path)) = (&checkpoint, args.inputs.get(start.0)) {
+    let unfinished = checkpoint.as_ref().filter(|c| c.input < c.inputs.len());
+    if let (Some(_), Some(path)) = (unfinished, args.inputs.get(start.0)) {
         status!(
             "resuming after frame {} of {} ({to_feed} to go)",
             start.1,
@@ -197,15 +195,9 @@ pub fn run(args: Args) -> Result<()> {
     let Some(map) = map else {
         return Err(bad_input!("no frames in the inputs: nothing to map"));
     };
-    if record_inputs {
-        checkpoint_at(&map, (n_inputs, 0))?;
-    } else {
-        let extras = mapfile::Extras {
-            provenance: provenance.clone(),
-            checkpoint: None,
-        };
-        mapfile::save_with(&map, &extras, &args.output)?;
-    }
+    // The finished map records what it fed, so that `--resume` with the same inputs (its recovery command run
+    // after it finished, say) is refused instead of feeding them twice.
+    checkpoint_at(&map, (n_inputs, 0))?;
     status!(
         "{fed} frames -> {} nodes, {} edges: {}",
         map.len(),

@@ -95,7 +95,7 @@ fn map_and_head(
 }
 
 pub fn objects(args: ObjectsArgs) -> Result<()> {
-    crate::limits::check("--top", args.top, crate::limits::TOP)?;
+    topomap::limits::check("--top", args.top, topomap::limits::TOP)?;
     let (map, head) = map_and_head(&args.map, args.weights.as_deref(), "`topomap objects`")?;
     let c = node_features(&map, &head, &args.map)?;
     let names = imagenet_class_names();
@@ -133,8 +133,7 @@ pub fn objects(args: ObjectsArgs) -> Result<()> {
                 .collect(),
         })
         .collect();
-    let stdout = std::io::stdout();
-    let mut out = std::io::BufWriter::new(stdout.lock());
+    let mut out = crate::stdout::buffered()?;
     if args.json {
         serde_json::to_writer(&mut out, &nodes)?;
         writeln!(out)?;
@@ -154,14 +153,13 @@ pub fn objects(args: ObjectsArgs) -> Result<()> {
 }
 
 pub fn find(args: FindArgs) -> Result<()> {
-    crate::limits::check("--top", args.top, crate::limits::TOP)?;
+    topomap::limits::check("--top", args.top, topomap::limits::TOP)?;
     let (map, head) = map_and_head(&args.map, args.weights.as_deref(), "`topomap find`")?;
     let class = resolve_classes(std::slice::from_ref(&args.class)).map_err(bad)?[0];
     let c = node_features(&map, &head, &args.map)?;
     let probs = head.probabilities(&c).map_err(bad)?;
     let ranked = rank_by_class(&probs, class, args.top);
-    let stdout = std::io::stdout();
-    let mut out = std::io::BufWriter::new(stdout.lock());
+    let mut out = crate::stdout::buffered()?;
     if args.json {
         let rows: Vec<_> = ranked
             .iter()

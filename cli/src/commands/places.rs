@@ -75,8 +75,8 @@ pub struct ClassifyArgs {
 
 pub fn train(args: TrainArgs) -> Result<()> {
     // Checked before the inputs are read (which can take minutes for image datasets).
-    crate::limits::check("--epochs", args.epochs, crate::limits::EPOCHS)?;
-    crate::limits::check("--hidden", args.hidden, crate::limits::HIDDEN)?;
+    topomap::limits::check("--epochs", args.epochs, topomap::limits::EPOCHS)?;
+    topomap::limits::check("--hidden", args.hidden, topomap::limits::HIDDEN)?;
     if !(args.lr.is_finite() && args.lr > 0.0) {
         return Err(bad_input!("--lr {}: expected a finite number > 0", args.lr));
     }
@@ -109,7 +109,10 @@ pub fn train(args: TrainArgs) -> Result<()> {
         names.join(", ")
     };
     let mut model =
-        PlaceModel::train_with_progress(&features, &labels, m, &config, &mut |_, _| bar.inc(1))
+        PlaceModel::train_with_progress(&features, &labels, m, &config, &mut |_, _| {
+            bar.inc(1);
+            std::ops::ControlFlow::Continue(())
+        })
             .map_err(|e| bad_input!("{}: `{}` labels: {e}", sources(), args.label))?;
     model.set_provenance(provenance.as_ref().map(Provenance::to_json));
     bar.finish_and_clear();
@@ -169,8 +172,7 @@ pub fn classify(args: ClassifyArgs) -> Result<()> {
         }
         (None, None) => unreachable!("clap requires --map or --input"),
     };
-    let stdout = std::io::stdout();
-    let mut out = std::io::BufWriter::new(stdout.lock());
+    let mut out = crate::stdout::buffered()?;
     if args.json {
         // Nodes and frames named as in every other output: `node` and `frame`; accuracy in the shape of
         // `localize --json`'s.

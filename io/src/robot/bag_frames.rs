@@ -11,23 +11,32 @@ use super::tf::TfTree;
 use super::trajectory::{PoseSample, Trajectory};
 use super::{Frame, FrameImage, Options, Skipped};
 
-/// The trajectory a bag's pose source gives; bad messages skipped and counted under `skip_bad`.
+/// The trajectory a bag's pose source gives, and the number of messages the image topic `images` really
+/// holds, counted in the same pass (a summary's count may be wrong); bad messages skipped and counted under
+/// `skip_bad`.
 fn read_poses(
     bag_path: &Path,
     bag: &Bag,
     source: &PoseSource,
+    images: &str,
     opts: &Options,
     skipped: &mut Skipped,
-) -> Result<Trajectory, RobotError> {
-    let topics: HashSet<String> = match source {
+) -> Result<(Trajectory, u64), RobotError> {
+    let mut topics: HashSet<String> = match source {
         PoseSource::Topic(t, _) => [t.clone()].into(),
         PoseSource::Tf => ["/tf".to_string(), "/tf_static".to_string()].into(),
     };
+    topics.insert(images.to_string());
     let mut samples = Vec::new();
     let mut tree = TfTree::default();
     let mut index: HashMap<String, u64> = HashMap::new();
+    let mut image_count = 0;
     for m in bag.messages(Some(topics)) {
         let m = m?;
+        if &*m.topic == images {
+            image_count += 1;
+            continue;
+        }
         let i = index.entry(m.topic.to_string()).or_default();
         let idx = *i;
         *i += 1;
@@ -54,16 +63,17 @@ fn read_poses(
             skipped.bad += 1;
         }
     }
-    match source {
-        PoseSource::Topic(..) => Ok(Trajectory::new(samples)),
+    let trajectory = match source {
+        PoseSource::Topic(..) => Trajectory::new(samples),
         PoseSource::Tf => {
             // tf2 ignores a leading '/', as the transforms' frame ids have lost theirs.
             let parent = opts.tf_frames.0.trim_start_matches('/');
             let child = opts.tf_frames.1.trim_start_matches('/');
             tree.trajectory(parent, child, opts.max_pose_gap)
-                .map_err(|what| RobotError::bad_file(bag_path, what))
+                .map_err(|what| RobotError::bad_file(bag_path, what))?
         }
-    }
+    };
+    Ok((trajectory, image_count))
 }
 
 pub(super) struct BagFrames {
@@ -77,8 +87,10 @@ pub(super) struct BagFrames {
     pub(super) done: bool,
     /// Bad pose messages skipped while reading the poses.
     pub(super) skipped_poses: u64,
-    /// The image topic's message count.
+    /// The image topic's message count, as counted in the file.
     pub(super) items: u64,
+    /// The image topic's message count as the bag's summary or index declares it.
+    pub(super) declared: u64,
     /// Whether images are decoded (else they come as `FrameImage::NotRead`).
     pub(super) decode: bool,
 }
@@ -95,13 +107,15 @@ impl BagFrames {
             let (t, k) = choose_image_topic(path, &stats, opts)?;
             (t, k, choose_pose_source(path, &stats, opts)?)
         };
-        let items = stats
+        let declared: u64 = stats
             .iter()
             .filter(|s| s.name == topic)
             .map(|s| s.count)
             .sum();
         let mut skipped = Skipped::default();
-        let trajectory = read_poses(path, &bag, &source, opts, &mut skipped)?;
+        // What the bag holds, not what its summary declares: checkpoints and `--resume` count these items.
+        let (trajectory, items) = read_poses(path, &bag, &source, &topic, opts, &mut skipped)?;
+
         let messages = bag.messages(Some([topic.clone()].into()));
         Ok(BagFrames {
             topic,
@@ -113,6 +127,7 @@ impl BagFrames {
             done: false,
             skipped_poses: skipped.bad,
             items,
+            declared,
             decode: true,
         })
     }

@@ -352,6 +352,15 @@ impl Frames {
         }
     }
 
+    /// The image count that the bag's summary or index declares, where it differs from the messages the bag
+    /// holds ([`Frames::items`] counts those).
+    pub fn misdeclared_items(&self) -> Option<u64> {
+        match &self.inner {
+            Inner::Bag(b) => (b.declared != b.items).then_some(b.declared),
+            Inner::Files { .. } => None,
+        }
+    }
+
     /// Passes over the images before the `item`-th without reading or decoding them, so that the next frame
     /// is the first from `item` on.
     pub fn skip_to(&mut self, item: u64) -> Result<(), RobotError> {

@@ -52,8 +52,8 @@ pub fn run(args: Args) -> Result<()> {
             "--no-habituation: eval localization runs both PM and PM-VH (habituation off) already; drop the flag"
         ));
     }
-    crate::limits::check("--runs", args.runs, crate::limits::RUNS)?;
-    crate::limits::check("--top", args.top, crate::limits::TOP)?;
+    topomap::limits::check("--runs", args.runs, topomap::limits::RUNS)?;
+    topomap::limits::check("--top", args.top, topomap::limits::TOP)?;
     let cfg = Config {
         data: Some(args.data.display().to_string()),
         params: args.params.apply(Params::default())?,

@@ -89,9 +89,9 @@ impl CommonArgs {
     /// The experiment's config for the label column `label`, after checking the flags' ranges.
     pub fn config(&self, label: &str) -> Result<Config> {
         let mlp = &self.mlp;
-        crate::limits::check("--runs", self.runs, crate::limits::RUNS)?;
-        crate::limits::check("--epochs", mlp.epochs, crate::limits::EPOCHS)?;
-        crate::limits::check("--hidden", mlp.hidden, crate::limits::HIDDEN)?;
+        topomap::limits::check("--runs", self.runs, topomap::limits::RUNS)?;
+        topomap::limits::check("--epochs", mlp.epochs, topomap::limits::EPOCHS)?;
+        topomap::limits::check("--hidden", mlp.hidden, topomap::limits::HIDDEN)?;
         if !(mlp.lr.is_finite() && mlp.lr > 0.0) {
             return Err(bad_input!("--lr {}: must be a positive number", mlp.lr));
         }

@@ -32,7 +32,7 @@ pub struct Args {
 }
 
 pub fn run(args: Args) -> Result<()> {
-    crate::limits::check("--runs", args.runs, crate::limits::RUNS)?;
+    topomap::limits::check("--runs", args.runs, topomap::limits::RUNS)?;
     let cfg = Config {
         data: Some(args.data.display().to_string()),
         params: args.params.apply(Params::default())?,

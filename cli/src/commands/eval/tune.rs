@@ -110,8 +110,8 @@ pub fn parse_range(text: &str) -> Result<(f64, f64), String> {
 }
 
 pub fn run(args: Args) -> Result<()> {
-    crate::limits::check("--samples", args.samples, crate::limits::SAMPLES)?;
-    crate::limits::check("--runs", args.runs, crate::limits::RUNS)?;
+    topomap::limits::check("--samples", args.samples, topomap::limits::SAMPLES)?;
+    topomap::limits::check("--runs", args.runs, topomap::limits::RUNS)?;
     let objective = Objective::from(args.objective);
     if objective == Objective::Places {
         single_threaded_candle();

@@ -1,5 +1,6 @@
-//! The range of every numeric flag, checked before any work: a value outside is bad input naming the flag, its
-//! value and the range, never a panic, an abort or memory without bound.
+//! The range of every number a front end takes that sizes work or memory, checked before any work: a value
+//! outside is bad input naming the flag (or argument), its value and the range, never a panic, an abort or
+//! memory without bound. The command line and the Python module check the same ranges.
 
 use std::fmt::Display;
 use std::ops::RangeInclusive;
@@ -21,6 +22,9 @@ pub const TOP: RangeInclusive<usize> = 1..=1000;
 pub const RUNS: RangeInclusive<u64> = 1..=1000;
 /// `--samples` of `eval tune`.
 pub const SAMPLES: RangeInclusive<usize> = 1..=10_000;
+/// Components of a feature vector: GoogLeNet gives 1,024; a map or model of more than this is a mistake, not a
+/// network (a node of 100,000 components is 400 KB, twice over).
+pub const FEATURES: RangeInclusive<usize> = 1..=100_000;
 /// `demo --frames`: at least 30 per run of three; at most what renders in minutes (≈ 30 KB of JPEG each).
 pub const DEMO_FRAMES: RangeInclusive<usize> = 90..=20_000;
 
