@@ -215,12 +215,65 @@ fn every_bad_input_exits_2_with_one_line_naming_the_file_and_leaves_nothing() {
             ("feature_names", "[]"),
         ],
     ));
-    let huge = s(&write(
+    // Positions beyond the mapper's ±1e9 m, from every kind of reader: a feature-table row, a feature file's
+    // row, a COLD image name, a manifest row, a TUM trajectory, and a map file's nodes at ±9e307 (which no
+    // command writes: a map at ±12345.678 with those eight bytes patched).
+    let far = s(&write(d, "far.csv", "x,y,f0,f1\n0,0,1,0\n1e15,1e15,1,0\n"));
+    let far_features = {
+        let mut frames = topomap_io::frames::read_table(Path::new(&walk)).unwrap();
+        frames.positions[3] = 1e15;
+        let path = d.join("far.safetensors");
+        topomap_io::features::save(&frames, &path).unwrap();
+        s(&path)
+    };
+    let far_cold = d.join("seq_far");
+    std::fs::create_dir_all(far_cold.join("std_cam")).unwrap();
+    std::fs::write(far_cold.join("std_cam/t1_x1e15_y1e15_a0.jpeg"), b"").unwrap();
+    let far_cold = s(&far_cold);
+    let far_manifest = s(&write(
         d,
-        "huge.csv",
-        "x,y,f0\n9e307,0,1\n-9e307,0,1\n0,0,2\n",
+        "farimages.csv",
+        "image,x,y\nreadme.jpg,0,-1e15\n",
     ));
-    let huge_map = s(&d.join("huge.map"));
+    let far_tum = d.join("tum_far");
+    let tum = common::workspace().join("io/tests/fixtures/robot/tum");
+    std::fs::create_dir_all(far_tum.join("rgb")).unwrap();
+    for entry in std::fs::read_dir(tum.join("rgb")).unwrap() {
+        let entry = entry.unwrap();
+        std::fs::copy(entry.path(), far_tum.join("rgb").join(entry.file_name())).unwrap();
+    }
+    std::fs::copy(tum.join("rgb.txt"), far_tum.join("rgb.txt")).unwrap();
+    let groundtruth = std::fs::read_to_string(tum.join("groundtruth.txt")).unwrap();
+    let shifted: String = groundtruth
+        .lines()
+        .map(|l| match l.split_once(' ') {
+            Some((t, rest)) if !l.starts_with('#') => {
+                format!("{t} 1e15{}\n", &rest[rest.find(' ').unwrap()..])
+            }
+            _ => format!("{l}\n"),
+        })
+        .collect();
+    std::fs::write(far_tum.join("groundtruth.txt"), shifted).unwrap();
+    let far_tum = s(&far_tum);
+    let huge_map = {
+        let table = write(
+            d,
+            "marked.csv",
+            "x,y,f0\n12345.678,0,1\n-12345.678,0,1\n0,0,2\n",
+        );
+        let path = d.join("huge.map");
+        topomap(["map", "-i", &s(&table), "-o", &s(&path)]).ok();
+        let mut bytes = std::fs::read(&path).unwrap();
+        for (from, to) in [(12345.678f64, 9e307f64), (-12345.678, -9e307)] {
+            let at = bytes
+                .windows(8)
+                .position(|w| w == from.to_le_bytes())
+                .expect("the marker position");
+            bytes[at..at + 8].copy_from_slice(&to.to_le_bytes());
+        }
+        std::fs::write(&path, bytes).unwrap();
+        s(&path)
+    };
     let cold = |name: &str| {
         let dir = d.join(name);
         std::fs::create_dir_all(dir.join("std_cam")).unwrap();
@@ -250,7 +303,6 @@ fn every_bad_input_exits_2_with_one_line_naming_the_file_and_leaves_nothing() {
         &format!("x,y,f0\n0,0,\x1b[31m{}\n", "9".repeat(1 << 20)),
     ));
     let long_line = s(&write(d, "long.csv", &"x".repeat(17 << 20)));
-    topomap(["map", "-i", &huge, "-o", &huge_map]).ok();
     // Robot data: a bag cut in half, an image encoding the readers refuse, a manifest with a stray column.
     let robot = common::workspace().join("io/tests/fixtures/robot");
     let bag = std::fs::read(robot.join("ros1.bag")).unwrap();
@@ -361,7 +413,20 @@ fn every_bad_input_exits_2_with_one_line_naming_the_file_and_leaves_nothing() {
         case("places.lst as a folder", &["extract", "-i", &lst_folder, "--weights", &weights, "-o", &out("f.safetensors")], &["places.lst", "is not a file"]),
         case("places.lst with conflicting lines", &["extract", "-i", &lst_conflict, "--weights", &weights, "-o", &out("f.safetensors")], &["places.lst:2", "labelled KT-A here and CR-A"]),
         case("a feature file of 0 frames", &["map", "-i", &zero_rows, "-o", &out("a.map")], &["zero.safetensors", "no frames"]),
-        case("plot positions at ±9e307", &["plot", "--map", &huge_map, "-o", &out("fig.svg")], &["fig.svg", "9.0e307", "1e9"]),
+        // positions beyond ±1e9 m and λ beyond 1e-6..=1e9 m: refused as they are read, never a hang
+        case("plot positions at ±9e307", &["plot", "--map", &huge_map, "-o", &out("fig.svg")], &["huge.map", "node 0", "9e307", "outside -1e9..=1e9 m"]),
+        case("view positions at ±9e307", &["view", "--map", &huge_map, "-o", &out("v.html")], &["huge.map", "node 0", "9e307", "outside -1e9..=1e9 m"]),
+        case("map a row at 1e15", &["map", "-i", &far, "-o", &out("a.map")], &["far.csv:3", "`x`", "`1e15`", "outside -1e9..=1e9 m"]),
+        case("localize a row at 1e15", &["localize", "--map", &walk_map, "-i", &far], &["far.csv:3", "`1e15`", "outside"]),
+        case("export with a row at 1e15", &["export", "--map", &walk_map, "-i", &far], &["far.csv:3", "`1e15`", "outside"]),
+        case("view with a row at 1e15", &["view", "--map", &walk_map, "-i", &far, "-o", &out("v.html")], &["far.csv:3", "`1e15`", "outside"]),
+        case("plot a row at 1e15", &["plot", "--map", &walk_map, "-i", &far, "-o", &out("fig.svg")], &["far.csv:3", "`1e15`", "outside"]),
+        case("a feature file row at 1e15", &["map", "-i", &far_features, "-o", &out("a.map")], &["far.safetensors", "row 1", "1e15", "outside"]),
+        case("a COLD image at 1e15", &["map", "-i", &far_cold, "--weights", &weights, "-o", &out("a.map")], &["t1_x1e15_y1e15_a0.jpeg", "1e15", "outside"]),
+        case("a manifest row at -1e15", &["map", "-i", &far_manifest, "--weights", &weights, "-o", &out("a.map")], &["farimages.csv:2", "-1e15", "outside"]),
+        case("a TUM pose at 1e15", &["map", "-i", &far_tum, "--weights", &weights, "-o", &out("a.map")], &["tum_far", "its pose", "1e15", "outside"]),
+        case("lambda 1e-12", &["map", "-i", &walk, "-o", &out("a.map"), "--lambda", "1e-12"], &["lambda = 1e-12", "out of range", "1e-6 to 1e9"]),
+        case("lambda 1e300", &["map", "-i", &walk, "-o", &out("a.map"), "--lambda", "1e300"], &["lambda = 1e300", "out of range"]),
         // outputs that are inputs, or folders the project did not make
         case("map output = input", &["map", "-i", &walk, "-o", &walk], &["--output", "walk.csv", "is the input"]),
         case("map output = input by a hard link", &["map", "-i", &walk, "-o", &hard_link], &["walk-link.csv", "is the input"]),

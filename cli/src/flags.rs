@@ -8,8 +8,8 @@ use topomap_mapper::Params;
 /// The method's parameters as flags; unset flags keep the defaults (the paper's values).
 #[derive(Debug, Clone, Default, clap::Args)]
 pub struct ParamArgs {
-    /// λ: spatial threshold in metres (a new node is inserted farther than this from every node)
-    /// [default: 0.9].
+    /// λ: spatial threshold in metres, 1e-6 to 1e9 (a new node is inserted farther than this from every
+    /// node) [default: 0.9].
     #[arg(long)]
     pub lambda: Option<f64>,
     /// α: learning rate of the consolidated features, in ]0, 1[ [default: 0.01].

@@ -63,18 +63,17 @@ impl Wins {
             counts: vec![vec![0; classes.len()]; if labelled.is_some() { map.len() } else { 0 }],
             classes,
         };
-        let lambda = map.params().lambda;
         for (i, frames) in inputs.iter().enumerate() {
             if frames.position_dims != map.position_dims() {
                 continue;
             }
             for k in 0..frames.len() {
-                let Some((j, d)) = map.nearest(frames.position(k)) else {
+                // The nearest node within λ, as `Map::nearest` picks it (ties: lower index), without its scan
+                // of every node when none is within λ.
+                let near = map.nodes_within_lambda(frames.position(k));
+                let Some(&(j, _)) = near.iter().reduce(|a, b| if b.1 < a.1 { b } else { a }) else {
                     continue;
                 };
-                if d > lambda {
-                    continue;
-                }
                 wins.frames[j].push((i, k));
                 if let Some(columns) = &labelled {
                     let class = wins

@@ -388,6 +388,7 @@ pub fn read_cold(dir: &Path) -> Result<Dataset> {
                 path.display()
             )
         })?;
+        crate::frames::check_position(&[x, y], || path.display().to_string())?;
         frames.push((t, name, path, x, y));
     }
     if frames.is_empty() {
@@ -620,6 +621,9 @@ pub fn read_manifest_with(path: &Path, opts: &ReadOptions) -> Result<Dataset> {
                 let t = t.expect("a trajectory needs `t`");
                 match traj.interpolate(t, opts.max_pose_gap) {
                     Ok((p, y)) => {
+                        crate::frames::check_position(&p[..position_dims], || {
+                            format!("{at}: at t = {t} the trajectory")
+                        })?;
                         data.positions.extend_from_slice(&p[..position_dims]);
                         yaw = yaw.or(Some(y));
                     }
@@ -633,6 +637,8 @@ pub fn read_manifest_with(path: &Path, opts: &ReadOptions) -> Result<Dataset> {
                 for &i in &pos {
                     data.positions.push(number(i)?);
                 }
+                let start = data.positions.len() - pos.len();
+                crate::frames::check_position(&data.positions[start..], || at.clone())?;
             }
         }
         data.images.push(base.join(file));

@@ -220,6 +220,17 @@ pub fn from_bytes_partial(path: &Path, bytes: &[u8]) -> Result<(Frames, Option<P
     if let Some(i) = positions.iter().position(|v| !v.is_finite()) {
         anyhow::bail!("row {}: position is not finite", i / d);
     }
+    if let Some(i) = positions
+        .iter()
+        .position(|&v| !topomap_mapper::is_supported_coordinate(v))
+    {
+        anyhow::bail!(
+            "row {}: position {:e} is {}",
+            i / d,
+            positions[i],
+            topomap_mapper::params::COORDINATE_RANGE
+        );
+    }
     let frames = Frames {
         source: path.to_path_buf(),
         position_dims: d,

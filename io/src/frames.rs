@@ -280,7 +280,7 @@ pub fn read_table_from(path: &Path, reader: impl std::io::Read) -> Result<Frames
         for &i in &pos_cols {
             frames
                 .positions
-                .push(parse_cell(&record[i], &header[i], || at(line))?);
+                .push(parse_coordinate(&record[i], &header[i], || at(line))?);
         }
         for &i in &feature_cols {
             frames
@@ -308,6 +308,37 @@ pub fn read_table_from(path: &Path, reader: impl std::io::Read) -> Result<Frames
         return Err(bad_input!("{}: no rows after the header", path.display()));
     }
     Ok(frames)
+}
+
+/// Parses one position cell: a number the mapper supports (within ±1e9 m).
+fn parse_coordinate(cell: &str, column: &str, at: impl Fn() -> String) -> Result<f64> {
+    let value: f64 = parse_cell(cell, column, &at)?;
+    if !topomap_mapper::is_supported_coordinate(value) {
+        return Err(bad_input!(
+            "{}: column `{}`: `{}` is {}",
+            at(),
+            quote(column),
+            quote(cell.trim()),
+            topomap_mapper::params::COORDINATE_RANGE
+        ));
+    }
+    Ok(value)
+}
+
+/// A clear error (bad input, `{at}: position … is outside …`) unless every coordinate of `position` is one the
+/// mapper supports (within ±1e9 m, see [`topomap_mapper::MAX_COORDINATE`]); `at` names the file and row.
+pub fn check_position(position: &[f64], at: impl Fn() -> String) -> Result<()> {
+    match position
+        .iter()
+        .find(|&&x| !topomap_mapper::is_supported_coordinate(x))
+    {
+        Some(x) => Err(bad_input!(
+            "{}: position {x:e} is {}",
+            at(),
+            topomap_mapper::params::COORDINATE_RANGE
+        )),
+        None => Ok(()),
+    }
 }
 
 /// Parses one numeric cell; NaN and infinities are refused.

@@ -373,7 +373,16 @@ fn robot_chunk(
     let len = chunk_len(opts);
     let mut chunk: Vec<robot::Frame> = Vec::with_capacity(len);
     for frame in stream.by_ref().take(len) {
-        chunk.push(frame.map_err(robot_error)?);
+        let frame = frame.map_err(robot_error)?;
+        crate::frames::check_position(&frame.position[..dims], || {
+            format!(
+                "{}: image {} (t = {}): its pose",
+                path.display(),
+                crate::error::quote(&frame.name),
+                frame.stamp
+            )
+        })?;
+        chunk.push(frame);
     }
     if chunk.is_empty() {
         return Ok(None);

@@ -4,7 +4,7 @@
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
 pub enum Error {
     /// A parameter is out of its range.
-    #[error("parameter {name} = {value} is out of range: expected {expected}")]
+    #[error("parameter {name} = {} is out of range: expected {expected}", number(.value))]
     InvalidParam {
         /// The parameter's name (`lambda`, `alpha`, `tau`, `gamma`, `beta`, `slope`).
         name: &'static str,
@@ -39,6 +39,17 @@ pub enum Error {
         /// The offending value.
         value: f64,
     },
+    /// An input position lies outside the range the mapper supports (see
+    /// [`MAX_COORDINATE`](crate::params::MAX_COORDINATE)).
+    #[error("{what} component {index} is {}: {}", number(.value), crate::params::COORDINATE_RANGE)]
+    OutOfRange {
+        /// Which vector (`input position`).
+        what: &'static str,
+        /// The component's index.
+        index: usize,
+        /// The offending value.
+        value: f64,
+    },
     /// A saved map's array has the wrong length.
     #[error("map parts: {field} has length {got}, expected {expected}")]
     PartsLength {
@@ -50,7 +61,7 @@ pub enum Error {
         got: usize,
     },
     /// A saved map holds a value that no sequence of steps can produce.
-    #[error("map parts: {field} of node {node}, component {index}, is {value}: {reason}")]
+    #[error("map parts: {field} of node {node}, component {index}, is {}: {reason}", number(.value))]
     PartsValue {
         /// The field (`positions`, `c`, `delta`, `last`).
         field: &'static str,
@@ -85,4 +96,15 @@ pub enum Error {
     /// The step counter is at its maximum (a map read with a counter near 2^64): no step can be counted.
     #[error("the map has counted {0} steps, the most its counter holds")]
     StepCount(u64),
+}
+
+/// A value as a message shows it: as Rust writes it (`0.9`, `-1`, `inf`), or in exponent notation (`9e307`,
+/// `1e-300`) where that would run to dozens of digits.
+fn number(v: &f64) -> String {
+    let v = *v;
+    if v == 0.0 || !v.is_finite() || (1e-6..1e16).contains(&v.abs()) {
+        v.to_string()
+    } else {
+        format!("{v:e}")
+    }
 }

@@ -1,7 +1,8 @@
 //! Uniform grid over node positions: the spatial index behind the winner search.
 //!
-//! Cells are squares (cubes) of side λ, so the nodes within λ of a point lie in at most 3 cells per
-//! axis around it: a lookup costs 3^n cell visits whatever the map's size. Cells are grouped in blocks
+//! Cells are squares (cubes) of side λ, so the nodes within λ of a point lie in 3 (rarely 4) cells per
+//! axis around it: a lookup costs 3^n cell visits whatever the map's size, and wherever the point lies
+//! (the window's margin for rounding is relative to λ, not to the coordinates). Cells are grouped in blocks
 //! of 8 per axis; a hash map finds a block, and a block is a dense array of per-cell list heads. A
 //! robot's consecutive inputs then mostly touch one block, which stays in cache, instead of 3^n
 //! scattered hash entries. The nodes of a cell form a linked list through `next`.
@@ -119,16 +120,29 @@ impl Grid {
     }
 
     /// Calls `f` with every node filed in a cell that may hold points within `r` of `s`; every node whose
-    /// computed Euclidean distance to `s` is ≤ `r` is among them (others may be too).
+    /// computed Euclidean distance to `s` is ≤ `r` is among them (others may be too). A lookup visits the
+    /// cells of a window of about `2r` per axis, or, when that window holds more cells than the grid holds
+    /// nodes (a map of a few nodes, or, beyond the mapper's range, an `s / r` too large for cell numbers to be
+    /// exact), offers every node instead: its cost is the lesser of the two whatever `s` and `r` are.
     pub(crate) fn for_each_near(&self, s: &[f64], r: f64, mut f: impl FnMut(usize)) {
+        // A node whose computed distance is ≤ r lies within r (1 + 5ε) of s along every axis: the
+        // difference, its square, the sum of non-negative squares and the square root each round by at most
+        // ε relative (no square underflows while r is above 1e-150, see `Params::validate`). So the margin
+        // is relative to r alone, and the window spans 3 or 4 cells per axis wherever s lies. The window's
+        // ends are rounded, but rounding and `coord` are monotone, so every node within the true window
+        // falls in a cell of the computed one.
+        let reach = r + r * 1e-9;
         let mut lo = [0i64; 3];
         let mut hi = [0i64; 3];
+        let mut cells = 1u128;
         for i in 0..self.dims {
-            // The margin covers rounding in the caller's distance: a node whose computed distance is
-            // ≤ r may sit a few ulps beyond r along one axis.
-            let reach = r + (r + s[i].abs()) * 1e-9;
             lo[i] = self.coord(s[i] - reach);
             hi[i] = self.coord(s[i] + reach);
+            cells = cells.saturating_mul((i128::from(hi[i]) - i128::from(lo[i]) + 1) as u128);
+        }
+        if cells > self.next.len() as u128 {
+            (0..self.next.len()).for_each(f);
+            return;
         }
         let block_len = self.block_len();
         let mut cached: Option<(Key, Option<usize>)> = None;
@@ -162,6 +176,50 @@ impl Grid {
                     break;
                 }
                 cell[axis] = lo[axis];
+            }
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use proptest::prelude::*;
+
+    fn distance(a: &[f64], b: &[f64]) -> f64 {
+        a.iter()
+            .zip(b)
+            .map(|(x, y)| (x - y) * (x - y))
+            .sum::<f64>()
+            .sqrt()
+    }
+
+    proptest! {
+        /// Beyond the mapper's range too (the grid is not what refuses such positions): every node whose
+        /// distance is ≤ r is offered, and a lookup at 1e300 or with r = 1e-100 returns at once instead of
+        /// walking a window of 10^30 cells.
+        #[test]
+        fn every_node_within_r_is_offered_at_any_position_and_radius(
+            centre in prop_oneof![Just(0.0), -1e300f64..1e300, -1e15f64..1e15],
+            r in (-100.0f64..300.0).prop_map(|e| 10f64.powf(e)),
+            offsets in prop::collection::vec(prop::collection::vec(-8i32..=8, 2), 1..40),
+        ) {
+            let mut grid = Grid::new(r, 2);
+            let positions: Vec<[f64; 2]> = offsets
+                .iter()
+                .map(|o| [centre + f64::from(o[0]) * r / 4.0, centre + f64::from(o[1]) * r / 4.0])
+                .collect();
+            for (j, p) in positions.iter().enumerate() {
+                grid.insert(j, p);
+            }
+            for s in &positions {
+                let mut offered = Vec::new();
+                grid.for_each_near(s, r, |j| offered.push(j));
+                for (j, p) in positions.iter().enumerate() {
+                    if distance(p, s) <= r {
+                        prop_assert!(offered.contains(&j), "node {j} at {p:?} missed from {s:?}");
+                    }
+                }
             }
         }
     }

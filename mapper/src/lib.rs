@@ -17,4 +17,4 @@ pub mod params;
 pub use error::Error;
 pub use localize::{Localizer, DEFAULT_EPS, DEFAULT_SLOPE};
 pub use map::{Map, MapParts, NodeRef, Step};
-pub use params::Params;
+pub use params::{is_supported_coordinate, Params, MAX_COORDINATE, MAX_LAMBDA, MIN_LAMBDA};

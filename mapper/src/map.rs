@@ -149,6 +149,7 @@ impl Map {
     /// step counter is at `u64::MAX` refuses further steps.
     pub fn step(&mut self, s: &[f64], v: &[f32]) -> Result<Step, Error> {
         check_input("input position", s, self.n)?;
+        check_position(s)?;
         check_input("input features", v, self.m)?;
         self.steps = self
             .steps
@@ -470,7 +471,9 @@ impl Map {
                 });
             }
         }
-        check_parts_values("positions", &positions, n, |_| None)?;
+        check_parts_values("positions", &positions, n, |x| {
+            (!crate::params::is_supported_coordinate(x)).then_some(crate::params::COORDINATE_RANGE)
+        })?;
         check_parts_values("c", &c, m, |_| None)?;
         check_parts_values("delta", &delta, m, |x| {
             (x < 0.0).then_some("δ is an average of absolute values, never negative")
@@ -536,6 +539,21 @@ impl Map {
         map.steps = steps;
         map.wide = beyond_no_overflow(&map.c);
         Ok(map)
+    }
+}
+
+/// Every coordinate of `s` (finite already) within the range the mapper supports.
+fn check_position(s: &[f64]) -> Result<(), Error> {
+    match s
+        .iter()
+        .position(|&x| !crate::params::is_supported_coordinate(x))
+    {
+        Some(index) => Err(Error::OutOfRange {
+            what: "input position",
+            index,
+            value: s[index],
+        }),
+        None => Ok(()),
     }
 }
 

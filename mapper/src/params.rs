@@ -2,6 +2,22 @@
 
 use crate::Error;
 
+/// The largest |coordinate| of a position the mapper supports, in metres: 1e9 m, a million kilometres, beyond
+/// any robot's map (UTM and Earth-centred coordinates stay below 1e7 m). Within it a coordinate resolves to
+/// better than 1.2e-7 m, a fraction of [`MIN_LAMBDA`].
+pub const MAX_COORDINATE: f64 = 1e9;
+/// The smallest λ the mapper supports, in metres.
+pub const MIN_LAMBDA: f64 = 1e-6;
+/// The largest λ the mapper supports, in metres (any two supported positions are within 3.5e9 m).
+pub const MAX_LAMBDA: f64 = 1e9;
+/// The supported range of a coordinate, in words, for error messages.
+pub const COORDINATE_RANGE: &str = "outside -1e9..=1e9 m, the positions the mapper supports";
+
+/// Whether `x` is a coordinate the mapper supports: within ±[`MAX_COORDINATE`] (so not NaN or infinite).
+pub fn is_supported_coordinate(x: f64) -> bool {
+    x.abs() <= MAX_COORDINATE
+}
+
 /// Parameters of the topological mapper.
 ///
 /// Only λ has a value stated in the paper (0.9 m, the topology experiment). The paper tuned α, τ, γ and β
@@ -11,8 +27,9 @@ use crate::Error;
 #[cfg_attr(feature = "serde", derive(serde::Serialize, serde::Deserialize))]
 #[cfg_attr(feature = "serde", serde(deny_unknown_fields))]
 pub struct Params {
-    /// λ: spatial threshold in position units (metres). A node consolidates an input whose position lies
-    /// within λ of it; an input farther than λ from every node inserts a new node. Default 0.9 (the paper).
+    /// λ: spatial threshold in position units (metres), from [`MIN_LAMBDA`] to [`MAX_LAMBDA`]. A node
+    /// consolidates an input whose position lies within λ of it; an input farther than λ from every node
+    /// inserts a new node. Default 0.9 (the paper).
     pub lambda: f64,
     /// α ∈ ]0, 1[: consolidation rate of Eqs. (4) and (6). Default 0.01: a node's c_j is then an
     /// exponential average over roughly the last 1/α = 100 images it consolidated, about the number of
@@ -51,7 +68,7 @@ impl Default for Params {
 }
 
 impl Params {
-    /// Checks every parameter's range: `λ > 0` finite, `α ∈ ]0, 1[`, `τ ≥ 0` finite, `γ ∈ [0, 1]`,
+    /// Checks every parameter's range: `λ` in [[`MIN_LAMBDA`], [`MAX_LAMBDA`]] (1e-6 to 1e9 m), `α ∈ ]0, 1[`, `τ ≥ 0` finite, `γ ∈ [0, 1]`,
     /// `β ∈ ]0, 1[`.
     /// The error names the first parameter out of range and its value.
     pub fn validate(&self) -> Result<(), Error> {
@@ -62,8 +79,8 @@ impl Params {
                 expected,
             })
         };
-        if !(self.lambda.is_finite() && self.lambda > 0.0) {
-            return bad("lambda", self.lambda, "a finite number > 0");
+        if !(MIN_LAMBDA..=MAX_LAMBDA).contains(&self.lambda) {
+            return bad("lambda", self.lambda, "a number from 1e-6 to 1e9 (metres)");
         }
         if !(self.alpha > 0.0 && self.alpha < 1.0) {
             return bad("alpha", self.alpha.into(), "a number in ]0, 1[");

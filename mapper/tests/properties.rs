@@ -181,3 +181,64 @@ proptest! {
         prop_assert_eq!(whole.to_parts(), resumed.to_parts());
     }
 }
+
+/// A cluster of inputs a few λ across around `origin`: far from the origin (up to the supported ±1e9 m) and
+/// with λ from the smallest supported to metres, positions on a lattice of λ / 4 so that exact ties and
+/// distances of exactly λ happen.
+fn arb_far_case() -> impl Strategy<Value = (Params, usize, Vec<Input>, Vec<Vec<f64>>)> {
+    let origin = prop_oneof![
+        Just(0.0),
+        -1e7f64..1e7,
+        Just(topomap_mapper::MAX_COORDINATE),
+        Just(-topomap_mapper::MAX_COORDINATE),
+        -1e9f64..1e9,
+    ];
+    let lambda = prop_oneof![
+        Just(topomap_mapper::MIN_LAMBDA),
+        (-6.0f64..1.0).prop_map(|e| 10f64.powf(e)),
+    ];
+    (origin, lambda, 2usize..=3).prop_flat_map(|(origin, lambda, dims)| {
+        let offset = move |k: i32| {
+            (origin + f64::from(k) * lambda / 4.0).clamp(
+                -topomap_mapper::MAX_COORDINATE,
+                topomap_mapper::MAX_COORDINATE,
+            )
+        };
+        let position = move || prop::collection::vec((-12i32..=12).prop_map(offset), dims);
+        let features = prop::collection::vec((-2i8..=2).prop_map(f32::from), M);
+        (
+            Just(Params {
+                lambda,
+                ..Params::default()
+            }),
+            Just(dims),
+            prop::collection::vec((position(), features), 1..80),
+            prop::collection::vec(position(), 1..20),
+        )
+    })
+}
+
+proptest! {
+    #![proptest_config(ProptestConfig { cases: 256, ..ProptestConfig::default() })]
+
+    /// The grid's lookups equal a scan of every node, far from the origin and at the smallest λ too.
+    #[test]
+    fn grid_lookups_equal_a_scan_far_away_and_at_tiny_lambda(
+        (p, dims, inputs, queries) in arb_far_case()
+    ) {
+        let map = run(p, dims, &inputs);
+        let inputs = inputs.iter().map(|(s, _)| s);
+        for s in inputs.chain(&queries) {
+            let d: Vec<f64> = (0..map.len()).map(|j| dist(map.node(j).position, s)).collect();
+            let within: Vec<(usize, f64)> =
+                (0..d.len()).filter(|&j| d[j] <= p.lambda).map(|j| (j, d[j])).collect();
+            prop_assert_eq!(map.nodes_within_lambda(s), within);
+            // The nearest node, ties to the lower index.
+            let nearest = (0..d.len()).fold(None, |best: Option<(usize, f64)>, j| match best {
+                Some((_, bd)) if bd <= d[j] => best,
+                _ => Some((j, d[j])),
+            });
+            prop_assert_eq!(map.nearest(s), nearest);
+        }
+    }
+}

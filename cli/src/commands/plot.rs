@@ -175,9 +175,10 @@ pub struct Figure<'a> {
 const LEGEND_FONT: u32 = 13;
 const LEGEND_CHAR: u32 = 8;
 
-/// The farthest from the origin, in metres, a figure draws: beyond, the axes' ticks lose all precision (and at
-/// ±1e308 the plotting library never finishes).
-const MAX_EXTENT: f64 = 1e9;
+/// The farthest from the origin, in metres, a figure draws: the mapper's range, which every reader holds
+/// positions to (beyond, the axes' ticks would lose all precision, and at ±1e308 the plotting library never
+/// finishes).
+const MAX_EXTENT: f64 = topomap_mapper::MAX_COORDINATE;
 
 /// Renders `figure` to `output` (SVG or PNG by extension), atomically.
 pub fn write_figure(figure: &Figure, output: &Path, width: u32) -> Result<()> {
