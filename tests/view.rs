@@ -449,3 +449,56 @@ fn a_cold_map_makes_a_page_under_five_megabytes_that_opens() {
     keep_screenshot(&page.screenshot(), "viewer-cold.png", dir.path());
     assert_offline_and_clean(&page);
 }
+
+/// Text from files that the HTML tokenizer reads specially inside a script (`<!--<script>` sends it into its
+/// double-escaped state, where `</script>` no longer ends the data) leaves the page whole: the data element
+/// holds no `<` at all, and in a browser the viewer's script runs and draws every node.
+#[test]
+fn a_label_or_title_with_script_markup_leaves_the_page_drawing_the_map() {
+    let dir = tempdir();
+    let d = dir.path();
+    let hostile = "<!--<script>";
+    let walk = d.join("walk.csv");
+    std::fs::write(
+        &walk,
+        format!(
+            "x,y,place,f0\n0,0,{hostile},1\n1,0,{hostile},1\n2,0,b</script><!--,1\n3,0,c & d > e,1\n"
+        ),
+    )
+    .unwrap();
+    let map = d.join("<!--<script>.map");
+    let page_path = d.join("page.html");
+    topomap(["map", "-q", "-i", &s(&walk), "-o", &s(&map)]).ok();
+    topomap([
+        "view",
+        "-q",
+        "--map",
+        &s(&map),
+        "-i",
+        &s(&walk),
+        "-o",
+        &s(&page_path),
+    ])
+    .ok();
+    let html = std::fs::read_to_string(&page_path).unwrap();
+    let start = html.find("application/json\">").unwrap() + "application/json\">".len();
+    let end = start + html[start..].find("</script>").unwrap();
+    let data = &html[start..end];
+    assert!(
+        !data.contains(['<', '>', '&']),
+        "the embedded JSON holds markup: {data}"
+    );
+    assert_eq!(json(data)["classes"][0], "<!--<script>");
+
+    let Some(mut browser) = Browser::launch() else {
+        return;
+    };
+    let mut page = browser.page(800, 600);
+    page.open(&page_path);
+    page.wait_for("document.body.getAttribute('data-ready')");
+    assert_eq!(
+        page.eval("document.querySelectorAll('[data-node]').length"),
+        4
+    );
+    assert_offline_and_clean(&page);
+}

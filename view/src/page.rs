@@ -170,7 +170,7 @@ fn trajectory(frames: &Frames) -> Vec<f64> {
 /// The page for `view`: one HTML file with everything inline.
 pub fn html(view: &View) -> Result<String> {
     let data = gather(view)?;
-    let json = serde_json::to_string(&data)?.replace("</", "<\\/");
+    let json = script_json(&serde_json::to_string(&data)?);
     Ok(format!(
         r#"<!DOCTYPE html>
 <html lang="en"><head><meta charset="utf-8">
@@ -197,6 +197,24 @@ pub fn html(view: &View) -> Result<String> {
         css = include_str!("viewer.css"),
         js = include_str!("viewer.js"),
     ))
+}
+
+/// JSON as it can sit inside a `<script>` element: `<`, `>` and `&` written as `\u003c`, `\u003e`, `\u0026`, so
+/// that no text from a file (`</script>`, `<!--<script>`, which sends the HTML tokenizer into its
+/// double-escaped state and swallows the viewer's script) can end or change the element, and U+2028/U+2029 as
+/// `\u2028`/`\u2029`, which older JavaScript reads as line ends. serde_json writes those characters only inside
+/// strings, where the escapes mean the same.
+fn script_json(json: &str) -> String {
+    let mut out = String::with_capacity(json.len());
+    for c in json.chars() {
+        match c {
+            '<' | '>' | '&' | '\u{2028}' | '\u{2029}' => {
+                out.push_str(&format!("\\u{:04x}", u32::from(c)));
+            }
+            c => out.push(c),
+        }
+    }
+    out
 }
 
 /// Text with HTML's special characters escaped.
@@ -419,7 +437,7 @@ mod tests {
     fn data(page: &str) -> serde_json::Value {
         let start = page.find("application/json\">").unwrap() + "application/json\">".len();
         let end = start + page[start..].find("</script>").unwrap();
-        serde_json::from_str(&page[start..end].replace("<\\/", "</")).unwrap()
+        serde_json::from_str(&page[start..end]).unwrap()
     }
 
     #[test]
@@ -464,6 +482,22 @@ mod tests {
             4,
             "every node, at most 5"
         );
+    }
+
+    #[test]
+    fn embedded_json_holds_no_character_that_html_or_javascript_reads_specially() {
+        let text = "<!--<script> </script> a & b > c \u{2028}\u{2029}";
+        let json = serde_json::to_string(&serde_json::json!({ "label": text })).unwrap();
+        let embedded = script_json(&json);
+        for special in ['<', '>', '&', '\u{2028}', '\u{2029}'] {
+            assert!(!embedded.contains(special), "{special:?} in {embedded}");
+        }
+        assert!(
+            embedded.contains(r"\u003c!--\u003cscript\u003e"),
+            "{embedded}"
+        );
+        let back: serde_json::Value = serde_json::from_str(&embedded).unwrap();
+        assert_eq!(back["label"], text);
     }
 
     #[test]
