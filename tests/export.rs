@@ -226,3 +226,102 @@ fn csv_writes_nodes_to_stdout_and_edges_to_a_file() {
     ])
     .bad_input(&["walk.csv", "no `room` labels"]);
 }
+
+/// Labels from files that other programs would run or choke on: CSV cells a spreadsheet reads as formulas get
+/// a leading `'` (numbers, negative ones too, stay numbers), and a character XML 1.0 forbids (U+0001) leaves the
+/// GraphML and the SVG of `topomap plot` well-formed, as a real XML parser (Python's xml.etree) reads them.
+#[test]
+fn hostile_labels_stay_text_in_csv_and_well_formed_in_graphml_and_svg() {
+    let dir = tempdir();
+    let d = dir.path();
+    let labels = [
+        "=cmd|' /C calc'!A0",
+        "+SUM(1+1)",
+        "-2+3+cmd",
+        "@SUM(1+1)",
+        "bad\u{1}label",
+    ];
+    let mut table = String::from("x,y,place,f0\n");
+    for (k, label) in labels.iter().enumerate() {
+        table.push_str(&format!("{}.0,-{k}.5,\"{label}\",-1\n", 2 * k));
+    }
+    let walk = write(d, "hostile.csv", &table);
+    let map = d.join("hostile.map");
+    topomap(["map", "-q", "-i", &s(&walk), "-o", &s(&map)]).ok();
+    let export = |format: &str| {
+        topomap([
+            "export",
+            "--map",
+            &s(&map),
+            "--format",
+            format,
+            "-i",
+            &s(&walk),
+        ])
+        .ok()
+    };
+
+    let csv = export("csv");
+    let mut reader = csv::Reader::from_reader(csv.as_bytes());
+    assert_eq!(
+        reader.headers().unwrap().iter().collect::<Vec<_>>(),
+        ["node", "x", "y", "frames", "label", "c_f0", "delta_f0"]
+    );
+    let rows: Vec<csv::StringRecord> = reader.records().map(Result::unwrap).collect();
+    let cells = |column: usize| {
+        rows.iter()
+            .map(|r| r[column].to_string())
+            .collect::<Vec<_>>()
+    };
+    assert_eq!(
+        cells(4),
+        [
+            "'=cmd|' /C calc'!A0",
+            "'+SUM(1+1)",
+            "'-2+3+cmd",
+            "'@SUM(1+1)",
+            "bad\u{1}label"
+        ]
+    );
+    assert_eq!(cells(2), ["-0.5", "-1.5", "-2.5", "-3.5", "-4.5"]);
+    assert_eq!(cells(5), ["-1"; 5]);
+
+    let graphml = write(d, "hostile.graphml", &export("graphml"));
+    let svg = d.join("hostile.svg");
+    topomap([
+        "plot",
+        "--map",
+        &s(&map),
+        "-i",
+        &s(&walk),
+        "--color-by",
+        "label",
+        "-o",
+        &s(&svg),
+    ])
+    .ok();
+    let script = r#"
+import sys, xml.etree.ElementTree as ET
+ns = {"g": "http://graphml.graphdrawing.org/xmlns"}
+labels = [e.text for e in ET.parse(sys.argv[1]).getroot().iterfind(".//g:data[@key='label']", ns)]
+texts = ["".join(e.itertext()) for e in ET.parse(sys.argv[2]).getroot().iter() if e.tag.endswith("text")]
+print(labels[4])
+print("\ufffd" in "".join(texts) and "bad" in "".join(texts))
+"#;
+    let out = Command::new("python3")
+        .args(["-c", script, &s(&graphml), &s(&svg)])
+        .output();
+    let Ok(out) = out else {
+        eprintln!("skipped the XML parser checks: no python3");
+        return;
+    };
+    assert!(
+        out.status.success(),
+        "not well-formed: {}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    assert_eq!(
+        String::from_utf8(out.stdout).unwrap(),
+        "bad\u{fffd}label\nTrue\n"
+    );
+}

@@ -105,12 +105,23 @@ fn fact_columns(facts: &[NodeFacts]) -> Vec<&'static str> {
     columns
 }
 
-/// One fact as text, empty when unknown.
+/// A text cell as a spreadsheet will not run it: a cell starting with `=`, `+`, `-`, `@`, a tab or a carriage
+/// return gets a leading `'` (OWASP's defence against CSV injection), so that a label `=cmd|' /C calc'!A0` stays
+/// text. Only text cells pass through here; numbers (negative ones too) are written as they are.
+pub fn csv_text(s: &str) -> String {
+    if s.starts_with(['=', '+', '-', '@', '\t', '\r']) {
+        format!("'{s}")
+    } else {
+        s.to_string()
+    }
+}
+
+/// One fact as CSV text (labels through [`csv_text`]), empty when unknown.
 fn fact_text(facts: &NodeFacts, column: &str) -> String {
     match column {
         "frames" => facts.frames.map(|n| n.to_string()),
-        "label" => facts.label.clone(),
-        "place" => facts.place.clone(),
+        "label" => facts.label.as_deref().map(csv_text),
+        "place" => facts.place.as_deref().map(csv_text),
         "place_probability" => facts.place_probability.map(|p| p.to_string()),
         _ => unreachable!("fact_columns lists only these"),
     }
@@ -255,9 +266,23 @@ pub fn write_node_link(map: &Map, facts: &[NodeFacts], out: &mut dyn Write) -> R
     Ok(())
 }
 
-/// Text with XML's five special characters escaped.
+/// `s` with every character XML 1.0 forbids (U+0000–U+0008, U+000B, U+000C, U+000E–U+001F, U+FFFE, U+FFFF)
+/// replaced by U+FFFD, so that a label read from a file keeps a GraphML or SVG document well-formed (no XML
+/// 1.0 escape can write them: `&#1;` is not well-formed either).
+pub fn xml_chars(s: &str) -> std::borrow::Cow<'_, str> {
+    let forbidden = |c: char| matches!(c, '\0'..='\u{8}' | '\u{b}' | '\u{c}' | '\u{e}'..='\u{1f}' | '\u{fffe}' | '\u{ffff}');
+    if s.contains(forbidden) {
+        s.replace(forbidden, "\u{fffd}").into()
+    } else {
+        s.into()
+    }
+}
+
+/// Text with XML's five special characters escaped and the characters XML 1.0 forbids replaced
+/// ([`xml_chars`]).
 fn xml_escape(s: &str) -> String {
-    s.replace('&', "&amp;")
+    xml_chars(s)
+        .replace('&', "&amp;")
         .replace('<', "&lt;")
         .replace('>', "&gt;")
         .replace('"', "&quot;")
@@ -393,5 +418,61 @@ mod tests {
             json!({"source": 0, "target": 1, "length": 5.0})
         );
         assert_eq!(data["graph"]["params"]["lambda"], 0.9);
+    }
+
+    #[test]
+    fn csv_text_cells_that_a_spreadsheet_would_run_start_with_a_quote() {
+        let labels = [
+            "=cmd|' /C calc'!A0",
+            "+SUM(1)",
+            "-2+3",
+            "@SUM(1+1)",
+            "\tx",
+            "\rx",
+            "a=b",
+            "b",
+        ];
+        let facts: Vec<NodeFacts> = (0..3)
+            .map(|j| NodeFacts {
+                label: Some(labels[j].to_string()),
+                place: Some(labels[j + 3].to_string()),
+                ..NodeFacts::default()
+            })
+            .collect();
+        let csv = text(|out| write_csv(&map(), &facts, &[], out));
+        let mut reader = csv::Reader::from_reader(csv.as_bytes());
+        let cells: Vec<Vec<String>> = reader
+            .records()
+            .map(|r| r.unwrap().iter().map(str::to_string).collect())
+            .collect();
+        // node, x, y, label, place, c_0, delta_0.
+        assert_eq!(cells[0][3..5], ["'=cmd|' /C calc'!A0", "'@SUM(1+1)"]);
+        assert_eq!(cells[1][3..5], ["'+SUM(1)", "'\tx"]);
+        assert_eq!(cells[2][3..5], ["'-2+3", "'\rx"]);
+        assert_eq!(csv_text("a=b"), "a=b");
+        // Numbers stay numbers, negative ones too.
+        let mut map = Map::new(Params::default(), 2, 1).unwrap();
+        map.step(&[-1.5, -2.0], &[-3.0]).unwrap();
+        let csv = text(|out| write_csv(&map, &[], &[], out));
+        assert_eq!(csv.lines().nth(1).unwrap(), "0,-1.5,-2,-3,0");
+    }
+
+    #[test]
+    fn graphml_replaces_the_characters_xml_forbids() {
+        assert_eq!(
+            xml_chars("a\u{1}b\u{b}\u{fffe}\tc\n"),
+            "a\u{fffd}b\u{fffd}\u{fffd}\tc\n"
+        );
+        assert!(matches!(xml_chars("plain"), std::borrow::Cow::Borrowed(_)));
+        let facts = vec![NodeFacts {
+            label: Some("bad\u{1}\u{0}label".to_string()),
+            ..NodeFacts::default()
+        }];
+        let xml = text(|out| write_graphml(&map(), &facts, out));
+        assert!(
+            xml.contains("<data key=\"label\">bad\u{fffd}\u{fffd}label</data>"),
+            "{xml}"
+        );
+        assert!(!xml.contains(['\u{0}', '\u{1}']));
     }
 }

@@ -39,8 +39,11 @@ pub enum Format {
     Json,
     /// One row per node: node, x, y[, z], facts, then c_…, delta_… named after the feature table's columns
     /// when the map records them (c_f0, delta_f0, …), by index otherwise (c_0…c_{m-1}, delta_0…delta_{m-1}).
+    /// A text cell starting with =, +, -, @, a tab or a carriage return gets a leading ' (a spreadsheet then
+    /// shows it as text instead of running it as a formula); numbers are written as they are.
     Csv,
-    /// GraphML: node attributes x, y[, z] and the facts, edge attribute length.
+    /// GraphML: node attributes x, y[, z] and the facts, edge attribute length. Characters XML 1.0 forbids
+    /// are written as U+FFFD.
     Graphml,
     /// networkx's node_link_data JSON: nodes with id and the GraphML attributes, edges with source and target.
     NodeLink,

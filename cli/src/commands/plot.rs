@@ -355,9 +355,10 @@ fn draw_legend<DB: DrawingBackend>(
 ) -> Result<(), DrawingAreaErrorKind<DB::ErrorType>> {
     let font = ("sans-serif", LEGEND_FONT).into_font();
     let line = LEGEND_FONT as i32 + 7;
+    // A name from a file may hold characters XML 1.0 forbids; the SVG stays well-formed without them.
     let text = |name: &str, y: i32| {
         Text::new(
-            name.to_string(),
+            topomap_io::graph::xml_chars(name).into_owned(),
             (30, y - LEGEND_FONT as i32 / 2 - 1),
             font.clone(),
         )
