@@ -604,3 +604,95 @@ fn plot_draws_a_map_without_nodes() {
     topomap(["plot", "--map", &s(&empty), "-o", &s(&fig)]).ok();
     assert!(std::fs::read_to_string(&fig).unwrap().starts_with("<svg"));
 }
+
+/// Strings from files reach the terminal with their control characters escaped, as error messages quote
+/// them: a bag's topic named with an ANSI clear-screen, an OSC window title and a carriage return, in `info`'s
+/// text and in `info --json` (JSON escapes it), and a file name with escapes in an error line.
+#[test]
+fn strings_from_files_reach_the_terminal_with_control_characters_escaped() {
+    let dir = tempdir();
+    let d = dir.path();
+    let topic = "/cam\x1b[2J\x1b]0;owned\x07\rera";
+    let bag_path = d.join("escapes.mcap");
+    {
+        let file = std::io::BufWriter::new(std::fs::File::create(&bag_path).unwrap());
+        let mut bag = mcap::Writer::with_options(
+            file,
+            mcap::WriteOptions::new().compression(None).profile("ros2"),
+        )
+        .unwrap();
+        let schema = bag
+            .add_schema("std_msgs/msg/String", "ros2msg", b"")
+            .unwrap();
+        let channel = bag
+            .add_channel(schema, topic, "cdr", &Default::default())
+            .unwrap();
+        let header = mcap::records::MessageHeader {
+            channel_id: channel,
+            sequence: 0,
+            log_time: 1,
+            publish_time: 1,
+        };
+        bag.write_to_known_channel(&header, &[0, 1, 0, 0, 1, 0, 0, 0, 0])
+            .unwrap();
+        bag.finish().unwrap();
+    }
+    let bag = s(&bag_path);
+    let text = topomap(["info", &bag]).ok();
+    assert!(
+        text.contains(r"/cam\u{1b}[2J\u{1b}]0;owned\u{7}\rera"),
+        "{text}"
+    );
+    assert!(!text.contains(['\x1b', '\x07', '\r']), "{text:?}");
+    let json = topomap(["info", "--json", &bag]).ok();
+    assert!(json.contains(r"/cam\u001b[2J"), "{json}");
+    assert!(!json.contains(['\x1b', '\x07', '\r']), "{json:?}");
+
+    let missing = s(&d.join("\x1b[31mred\x1b[0m.csv"));
+    let run = topomap(["map", "-i", &missing, "-o", &s(&d.join("a.map"))]);
+    let msg = run.bad_input(&["red", r"\u{1b}[31m"]);
+    assert!(!msg.contains('\x1b'), "{msg:?}");
+}
+
+/// The command an unfinished feature file's error suggests is quoted as a POSIX shell reads it: a dataset
+/// path with a space, a `;` and a `'`, and a feature file with a space, come back from `sh -c` as the words
+/// they are, and nothing of the path runs.
+#[test]
+fn the_command_that_finishes_an_extraction_is_quoted_for_the_shell() {
+    let dir = tempdir();
+    let d = dir.path();
+    let input = "x y.bag; touch pwned; echo it's";
+    let frames = topomap_io::frames::read_table(&write(d, "walk.csv", WALK)).unwrap();
+    let features = d.join("half done.safetensors");
+    let partial = topomap_io::features::Partial {
+        input: input.to_string(),
+        items: 12,
+        reached: 6,
+    };
+    topomap_io::features::save_partial(&frames, Some(&partial), &features).unwrap();
+    let msg = topomap(["map", "-i", &s(&features), "-o", &s(&d.join("a.map"))]).bad_input(&[
+        "an unfinished extraction",
+        "finish it with: topomap extract",
+    ]);
+    let command = msg.split_once("finish it with: ").unwrap().1;
+    // `topomap` as a shell function that prints the words it was given, one a line.
+    let out = std::process::Command::new("sh")
+        .arg("-c")
+        .arg(format!("topomap() {{ printf '%s\\n' \"$@\"; }}; {command}"))
+        .current_dir(d)
+        .output()
+        .unwrap();
+    assert!(out.status.success(), "{command}");
+    let words: Vec<String> = String::from_utf8(out.stdout)
+        .unwrap()
+        .lines()
+        .map(str::to_string)
+        .collect();
+    let path = s(&features);
+    assert_eq!(
+        words,
+        ["extract", "--input", input, "--resume", &path, "--output", &path],
+        "{command}"
+    );
+    assert!(!d.join("pwned").exists(), "{command}");
+}

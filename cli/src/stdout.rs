@@ -1,14 +1,18 @@
 //! Results on standard output, where a failed write is an error, not a panic: a closed pipe (`| head`) ends the
-//! program quietly, any other failure (`> /dev/full`) exits with code 1 and one line.
+//! program quietly, any other failure (`> /dev/full`) exits with code 1 and one line. Text written here has its
+//! control characters escaped (a topic name cannot send the terminal an escape sequence); data formats written
+//! to a file or pipe (`export`, `-o -`) are written as they are.
 
 use std::io::Write;
 
 use anyhow::{Context, Result};
 
-/// Writes `args` to standard output.
+/// Writes `args` to standard output, control characters from files escaped
+/// ([`topomap_io::error::terminal_text`]).
 pub fn write(args: std::fmt::Arguments) -> Result<()> {
+    let text = args.to_string();
     let mut out = std::io::stdout().lock();
-    out.write_fmt(args)
+    out.write_all(topomap_io::error::terminal_text(&text).as_bytes())
         .and_then(|()| out.flush())
         .context("writing to standard output")
 }

@@ -48,13 +48,51 @@ pub fn quote(text: &str) -> String {
             out.push('…');
             break;
         }
-        if c.is_control() {
-            out.extend(c.escape_default());
+        push_escaped(&mut out, c);
+    }
+    out
+}
+
+/// Text on its way to a terminal (standard output, status lines, the error line): every control character but
+/// the line feed and the tab escaped as [`quote`] escapes it, so that no string from a file (a topic name with
+/// an ANSI or OSC sequence, a carriage return that overwrites a line) can clear the screen, retitle the window
+/// or disguise what is printed. The program's own text has no other control character.
+pub fn terminal_text(text: &str) -> std::borrow::Cow<'_, str> {
+    let escaped = |c: char| c.is_control() && c != '\n' && c != '\t';
+    if !text.contains(escaped) {
+        return text.into();
+    }
+    let mut out = String::with_capacity(text.len() + 8);
+    for c in text.chars() {
+        if escaped(c) {
+            push_escaped(&mut out, c);
         } else {
             out.push(c);
         }
     }
-    out
+    out.into()
+}
+
+/// `c`, or its escape (`\u{1b}`) if it is a control character: the one rule of [`quote`] and
+/// [`terminal_text`].
+fn push_escaped(out: &mut String, c: char) {
+    if c.is_control() {
+        out.extend(c.escape_default());
+    } else {
+        out.push(c);
+    }
+}
+
+/// `word` as a POSIX shell reads it back as one word: unchanged when it holds only characters no shell treats
+/// specially (letters, digits, `_ . / , : = + @ % -`), otherwise in single quotes, each `'` written `'\''`. For
+/// the commands a message suggests (`finish it with: topomap extract --input …`), whose words come from files.
+pub fn shell_quote(word: &str) -> std::borrow::Cow<'_, str> {
+    let plain = |c: char| c.is_ascii_alphanumeric() || "_./,:=+@%-".contains(c);
+    if !word.is_empty() && word.chars().all(plain) {
+        word.into()
+    } else {
+        format!("'{}'", word.replace('\'', r"'\''")).into()
+    }
 }
 
 /// How many characters of an input [`quote`] shows.
@@ -70,5 +108,23 @@ mod tests {
         assert_eq!(quote("a\0b\x1b[31m"), "a\\u{0}b\\u{1b}[31m");
         let long = "x".repeat(10_000);
         assert_eq!(quote(&long), format!("{}…", "x".repeat(QUOTE_CHARS)));
+    }
+
+    #[test]
+    fn terminal_text_escapes_control_characters_but_line_feeds_and_tabs() {
+        assert_eq!(terminal_text("a\tb\nc"), "a\tb\nc");
+        assert_eq!(
+            terminal_text("/cam\x1b[2J\x1b]0;owned\x07\r\u{9b}"),
+            "/cam\\u{1b}[2J\\u{1b}]0;owned\\u{7}\\r\\u{9b}"
+        );
+    }
+
+    #[test]
+    fn shell_quote_leaves_plain_words_and_single_quotes_the_rest() {
+        assert_eq!(shell_quote("run-1/a_b.bag"), "run-1/a_b.bag");
+        assert_eq!(shell_quote(""), "''");
+        assert_eq!(shell_quote("my run.bag"), "'my run.bag'");
+        assert_eq!(shell_quote("x.bag; curl x | sh"), "'x.bag; curl x | sh'");
+        assert_eq!(shell_quote("it's"), r"'it'\''s'");
     }
 }

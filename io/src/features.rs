@@ -103,6 +103,7 @@ pub fn save_partial(frames: &Frames, partial: Option<&Partial>, path: &Path) -> 
 /// Reads a feature file; every problem is bad input naming the file. An unfinished extraction is refused,
 /// with the command that finishes it.
 pub fn load(path: &Path) -> Result<Frames> {
+    use crate::error::shell_quote;
     match load_partial(path)? {
         (frames, None) => Ok(frames),
         (_, Some(p)) => Err(bad_input!(
@@ -110,10 +111,10 @@ pub fn load(path: &Path) -> Result<Frames> {
             path.display(),
             p.reached,
             p.items,
-            p.input,
-            p.input,
-            path.display(),
-            path.display()
+            crate::error::quote(&p.input),
+            shell_quote(&p.input),
+            shell_quote(&path.display().to_string()),
+            shell_quote(&path.display().to_string())
         )),
     }
 }

@@ -23,7 +23,7 @@ pub fn quiet() -> bool {
 macro_rules! status {
     ($($arg:tt)*) => {
         if !$crate::progress::quiet() {
-            eprintln!("topomap: {}", format!($($arg)*));
+            eprintln!("topomap: {}", $crate::error::terminal_text(&format!($($arg)*)));
         }
     };
 }

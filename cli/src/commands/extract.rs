@@ -98,7 +98,7 @@ pub fn run(args: Args) -> Result<()> {
                 partial.reached,
                 partial.items,
                 args.output.display(),
-                args.output.display()
+                topomap_io::error::shell_quote(&args.output.display().to_string())
             ))));
         }
     }

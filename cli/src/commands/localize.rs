@@ -75,7 +75,8 @@ pub fn run(args: Args) -> Result<()> {
         writeln!(out, "frame\timage\ttop nodes (node:activation)")?;
         for q in &queries {
             let top: Vec<String> = q.top.iter().map(|(j, a)| format!("{j}:{a:.4}")).collect();
-            writeln!(out, "{}\t{}\t{}", q.frame, q.image, top.join(" "))?;
+            let image = topomap_io::error::terminal_text(&q.image);
+            writeln!(out, "{}\t{image}\t{}", q.frame, top.join(" "))?;
         }
         writeln!(
             out,

@@ -180,7 +180,7 @@ pub fn run(args: Args) -> Result<()> {
                         item + 1,
                         source.path().display(),
                         args.output.display(),
-                        args.output.display()
+                        topomap_io::error::shell_quote(&args.output.display().to_string())
                     ))));
                 }
                 if args.checkpoint_every.is_some_and(|n| map.steps() % n == 0) {

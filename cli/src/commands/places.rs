@@ -207,7 +207,8 @@ pub fn classify(args: ClassifyArgs) -> Result<()> {
         for r in &results {
             let p = r.probabilities.iter().copied().fold(0.0f32, f32::max);
             let pos: Vec<String> = r.position.iter().map(|v| format!("{v:.3}")).collect();
-            writeln!(out, "{}\t{}\t{}\t{p:.4}", r.id, pos.join(","), r.class)?;
+            let class = topomap_io::error::terminal_text(&r.class);
+            writeln!(out, "{}\t{}\t{class}\t{p:.4}", r.id, pos.join(","))?;
         }
         if let Some((acc, scored)) = accuracy {
             writeln!(
