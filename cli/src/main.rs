@@ -50,6 +50,7 @@ enum Command {
 }
 
 fn main() -> ExitCode {
+    topomap_io::atomic::guard_standard_output();
     signals::ignore_file_size_limit_signal();
     if let Err(err) = signals::handle_ctrl_c() {
         eprintln!("topomap: {err:#}");
@@ -77,7 +78,7 @@ fn main() -> ExitCode {
         Ok(()) => ExitCode::SUCCESS,
         Err(err) if stdout::is_broken_pipe(&err) => ExitCode::SUCCESS,
         Err(err) => {
-            eprintln!("topomap: {err:#}");
+            eprintln!("topomap: {}", error::terminal_text(&format!("{err:#}")));
             if signals::is_interrupted(&err) {
                 ExitCode::from(signals::EXIT_INTERRUPTED)
             } else if error::is_bad_input(&err) {

@@ -6,6 +6,7 @@ use std::process::{Command, Output};
 
 pub mod browser;
 pub mod hostile;
+pub mod ros2_bag;
 
 /// The result of one run of the binary.
 pub struct Run {
