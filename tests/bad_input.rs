@@ -637,9 +637,20 @@ fn plot_draws_a_map_without_nodes() {
     assert!(std::fs::read_to_string(&fig).unwrap().starts_with("<svg"));
 }
 
+/// Not a check: the entry point through which `common::hostile::run_measured` runs the binary from a fresh
+/// process, so that its peak memory is its own (in the suite, without the launcher's variable, it returns).
+#[test]
+fn measure_launcher() {
+    common::hostile::launch_if_asked();
+}
+
 /// The most memory a refused bomb may take: the binary's own (about 20 MiB) and room to spare, far below what
 /// any of them declares (hundreds of MiB to GiB).
 const BOMB_BUDGET_MIB: u64 = 100;
+
+/// What a command that loads the network may take beyond that: GoogLeNet's 6.6 M parameters as f32 (27 MB),
+/// read from their file, and candle's copies of them.
+const NETWORK_MIB: u64 = 100;
 
 /// Each hostile input ends within this; a hang would otherwise stall the catalogue.
 const HANG_LIMIT: std::time::Duration = std::time::Duration::from_secs(60);
@@ -747,12 +758,15 @@ fn sqlite_views_are_refused_quickly_within_a_memory_budget() {
             .execute_batch(&sql)
             .unwrap();
         let path = s(&path);
-        for args in [
-            vec!["info", path.as_str()],
-            vec!["map", "-i", &path, "--weights", &weights, "-o", &never],
+        for (args, budget) in [
+            (vec!["info", path.as_str()], BOMB_BUDGET_MIB),
+            (
+                vec!["map", "-i", &path, "--weights", &weights, "-o", &never],
+                BOMB_BUDGET_MIB + NETWORK_MIB,
+            ),
         ] {
             let m = run_measured(&args, HANG_LIMIT);
-            refused_within(m, BOMB_BUDGET_MIB, &[name, expect]);
+            refused_within(m, budget, &[name, expect]);
         }
     }
 }
@@ -953,9 +967,13 @@ fn a_thumbnail_of_a_needle_image_is_bounded() {
     use common::hostile::run_measured;
     let dir = tempdir();
     let d = dir.path();
-    image::RgbImage::from_pixel(1, 100_000, image::Rgb([200, 30, 30]))
-        .save(d.join("needle.png"))
-        .unwrap();
+    {
+        use image::codecs::png::{CompressionType, FilterType, PngEncoder};
+        let needle = image::RgbImage::from_pixel(1, 100_000, image::Rgb([200, 30, 30]));
+        let file = std::fs::File::create(d.join("needle.png")).unwrap();
+        let png = PngEncoder::new_with_quality(file, CompressionType::Best, FilterType::NoFilter);
+        needle.write_with_encoder(png).unwrap();
+    }
     assert!(std::fs::metadata(d.join("needle.png")).unwrap().len() < 50_000);
     let manifest = s(&write(d, "needle.csv", "image,x,y\nneedle.png,0,0\n"));
     let map = s(&d.join("needle.map"));

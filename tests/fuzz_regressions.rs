@@ -228,23 +228,28 @@ fn a_wide_header_of_short_names_stays_within_the_table_bound() {
 
 /// Decompression bombs (`fuzz/regressions/make_bombs.py`): one chunk of 400 MiB of zeros, zstd in an MCAP
 /// (13 KB) and bzip2 in a ROS 1 bag (0.5 KB), with their true size and with a header that says 1 MiB. Each is
-/// refused growing the heap by no more than the input's plain bound, without the chunk-limit slack: a chunk over
-/// the limit is refused before it is decompressed, an understated one after at most the size it states.
+/// refused growing the heap by no more than the input's plain bound and what the chunk may honestly take: one
+/// over the limit is refused before it is decompressed (nothing), an understated one after at most the size it
+/// states and the decompressor's own state (bzip2's is 3.7 MB at its 900 k block size, per its manual).
 #[test]
 fn decompression_bombs_are_refused_within_the_heap_bound_of_their_size() {
     let _one = one_at_a_time();
-    for (target, name, expect) in [
-        ("mcap", "zstd-chunk-of-400mib.mcap", "more than the"),
+    const STATED: usize = 1 << 20;
+    const BZIP2_STATE: usize = 3_700_000;
+    for (target, name, expect, allowed) in [
+        ("mcap", "zstd-chunk-of-400mib.mcap", "more than the", 0),
         (
             "mcap",
             "zstd-chunk-understated.mcap",
             "expands past the 1048576 bytes",
+            STATED,
         ),
-        ("ros1_bag", "bz2-chunk-of-400mib.bag", "more than the"),
+        ("ros1_bag", "bz2-chunk-of-400mib.bag", "more than the", 0),
         (
             "ros1_bag",
             "bz2-chunk-understated.bag",
             "expands past the 1048576 bytes",
+            STATED + BZIP2_STATE,
         ),
     ] {
         let path = fuzz_dir().join("regressions").join(target).join(name);
@@ -256,7 +261,7 @@ fn decompression_bombs_are_refused_within_the_heap_bound_of_their_size() {
                 .unwrap_err()
         });
         assert!(err.to_string().contains(expect), "{name}: {err}");
-        let bound = 1024 * len + (4 << 20);
+        let bound = 1024 * len + (4 << 20) + allowed;
         assert!(peak <= bound, "{name}: heap grew by {peak}, bound {bound}");
     }
 }

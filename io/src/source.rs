@@ -404,13 +404,16 @@ fn robot_chunk(
                 frame.stamp
             )
         })?;
-        if let FrameImage::Decoded(img) = std::mem::replace(&mut frame.image, FrameImage::NotRead) {
-            if pixels.is_empty() {
-                pixels = topomap_model::preprocess::batch_buffer(len).map_err(bad)?;
+        match std::mem::replace(&mut frame.image, FrameImage::NotRead) {
+            FrameImage::Decoded(img) => {
+                if pixels.is_empty() {
+                    pixels = topomap_model::preprocess::batch_buffer(len).map_err(bad)?;
+                }
+                let out = &mut pixels[tensors * TENSOR_LEN..(tensors + 1) * TENSOR_LEN];
+                topomap_model::preprocess::preprocess_into(&img, out);
+                tensors += 1;
             }
-            let out = &mut pixels[tensors * TENSOR_LEN..(tensors + 1) * TENSOR_LEN];
-            topomap_model::preprocess::preprocess_into(&img, out);
-            tensors += 1;
+            other => frame.image = other,
         }
         chunk.push(frame);
     }

@@ -1,7 +1,6 @@
 //! Inputs that demand memory or block, made in the test, and a run of the binary that measures what it took: its
 //! peak resident memory and whether it ended in time.
 
-use std::io::Read;
 use std::path::Path;
 use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
@@ -15,60 +14,107 @@ pub struct Measured {
     pub peak_mib: u64,
 }
 
+/// The environment variable under which a test binary's `measure_launcher` test runs one measured child: it
+/// names a folder holding the arguments, where the launcher writes the child's output and peak memory.
+pub const LAUNCH: &str = "TOPOMAP_TEST_MEASURE";
+
 /// Runs `topomap args`, killing it after `limit` (a hang fails the test instead of stalling it).
+///
+/// `ru_maxrss` outlives `exec`: a child spawned from this test process (`vfork`, or `fork`, then `exec`) starts
+/// with this process's peak, which the other tests' work makes hundreds of MiB. So the binary is run from a fresh
+/// copy of the test binary (the calling binary's `measure_launcher` test, a few MiB), which reports the child's
+/// own `ru_maxrss` from `wait4`.
 pub fn run_measured(args: &[&str], limit: Duration) -> Measured {
-    let mut child = Command::new(env!("CARGO_BIN_EXE_topomap"))
-        .args(args)
+    let dir = tempfile::tempdir().expect("temp dir");
+    let mut spec = format!("{}\n", limit.as_millis());
+    for arg in args {
+        assert!(!arg.contains('\n'), "an argument with a newline: {arg:?}");
+        spec.push_str(arg);
+        spec.push('\n');
+    }
+    std::fs::write(dir.path().join("args"), spec).expect("writing the arguments");
+    let launcher = Command::new(std::env::current_exe().expect("the test binary"))
+        .args(["measure_launcher", "--exact", "--test-threads=1", "--quiet"])
+        .env(LAUNCH, dir.path())
         .stdin(Stdio::null())
-        .stdout(Stdio::piped())
-        .stderr(Stdio::piped())
+        .output()
+        .expect("run the launcher");
+    let read = |name: &str| std::fs::read_to_string(dir.path().join(name)).unwrap_or_default();
+    let result = read("result");
+    let mut words = result.split_whitespace();
+    let (Some(code), Some(peak_kib)) = (words.next(), words.next()) else {
+        panic!(
+            "the launcher of topomap {args:?} reported nothing: {}{}",
+            String::from_utf8_lossy(&launcher.stdout),
+            String::from_utf8_lossy(&launcher.stderr)
+        );
+    };
+    if code == "hang" {
+        panic!("topomap {args:?} still ran after {limit:?}");
+    }
+    Measured {
+        run: Run {
+            code: code.parse().expect("an exit code"),
+            stdout: read("stdout"),
+            stderr: read("stderr"),
+        },
+        // Linux reports kilobytes.
+        peak_mib: peak_kib.parse::<u64>().expect("a size") / 1024,
+    }
+}
+
+/// The launcher's work, when [`LAUNCH`] is set (else nothing): runs `topomap` on the arguments its folder holds,
+/// its output to files, and writes `CODE PEAK_KIB` (or `hang` after the time limit) to the folder's `result`.
+pub fn launch_if_asked() {
+    let Some(dir) = std::env::var_os(LAUNCH) else {
+        return;
+    };
+    let dir = Path::new(&dir);
+    let spec = std::fs::read_to_string(dir.join("args")).expect("the arguments");
+    let mut lines = spec.lines();
+    let limit = Duration::from_millis(
+        lines
+            .next()
+            .expect("a limit")
+            .parse()
+            .expect("milliseconds"),
+    );
+    let file = |name: &str| std::fs::File::create(dir.join(name)).expect("an output file");
+    let child = Command::new(env!("CARGO_BIN_EXE_topomap"))
+        .args(lines)
+        .stdin(Stdio::null())
+        .stdout(file("stdout"))
+        .stderr(file("stderr"))
         .spawn()
         .expect("run topomap");
     let pid = child.id() as libc::pid_t;
-    let read_all = |mut pipe: Box<dyn Read + Send>| {
-        std::thread::spawn(move || {
-            let mut bytes = Vec::new();
-            pipe.read_to_end(&mut bytes).ok();
-            String::from_utf8_lossy(&bytes).into_owned()
-        })
-    };
-    let stdout = read_all(Box::new(child.stdout.take().expect("piped")));
-    let stderr = read_all(Box::new(child.stderr.take().expect("piped")));
     let start = Instant::now();
     let mut status = 0;
     // SAFETY: an all-zero `rusage` is a valid value of the plain C struct.
     let mut usage: libc::rusage = unsafe { std::mem::zeroed() };
-    loop {
+    let result = loop {
         // SAFETY: `pid` is our own child, not yet reaped (std's `Child` is never waited on); `status` and
         // `usage` are valid for writes.
         let done = unsafe { libc::wait4(pid, &mut status, libc::WNOHANG, &mut usage) };
         assert!(done >= 0, "wait4: {}", std::io::Error::last_os_error());
         if done == pid {
-            break;
+            let code = if libc::WIFEXITED(status) {
+                libc::WEXITSTATUS(status)
+            } else {
+                -1
+            };
+            break format!("{code} {}", usage.ru_maxrss);
         }
         if start.elapsed() > limit {
             // SAFETY: signalling our own unreaped child.
             unsafe { libc::kill(pid, libc::SIGKILL) };
             // SAFETY: as above; blocks until the killed child is reaped.
             unsafe { libc::wait4(pid, &mut status, 0, &mut usage) };
-            panic!("topomap {args:?} still ran after {limit:?}");
+            break "hang".to_string();
         }
         std::thread::sleep(Duration::from_millis(20));
-    }
-    let code = if libc::WIFEXITED(status) {
-        libc::WEXITSTATUS(status)
-    } else {
-        -1
     };
-    Measured {
-        run: Run {
-            code,
-            stdout: stdout.join().expect("reader"),
-            stderr: stderr.join().expect("reader"),
-        },
-        // Linux reports kilobytes.
-        peak_mib: usage.ru_maxrss as u64 / 1024,
-    }
+    std::fs::write(dir.join("result"), result).expect("writing the result");
 }
 
 /// The MCAP file magic.

@@ -62,11 +62,29 @@ pub(crate) fn decompress(compression: &str, data: &[u8], size: u64) -> Result<Ve
     Ok(out)
 }
 
-fn read_bounded(r: impl Read, size: u64) -> Result<Vec<u8>, String> {
-    let mut out = Vec::new();
-    r.take(size.saturating_add(1))
-        .read_to_end(&mut out)
-        .map_err(|e| format!("does not decompress: {e}"))?;
+/// What `r` yields, up to one byte more than `size`. The buffer grows by doubling but never past `size + 1`,
+/// so an honest chunk takes its own size, not the next power of two.
+fn read_bounded(mut r: impl Read, size: u64) -> Result<Vec<u8>, String> {
+    let cap = usize::try_from(size.saturating_add(1)).unwrap_or(usize::MAX);
+    let (mut out, mut filled) = (Vec::new(), 0);
+    loop {
+        if filled == out.len() {
+            if filled == cap {
+                break;
+            }
+            let grown = (2 * out.len()).max(1 << 16).min(cap);
+            out.try_reserve_exact(grown - out.len())
+                .map_err(|_| format!("no memory for {grown} bytes of it"))?;
+            out.resize(grown, 0);
+        }
+        match r.read(&mut out[filled..]) {
+            Ok(0) => break,
+            Ok(n) => filled += n,
+            Err(e) if e.kind() == std::io::ErrorKind::Interrupted => {}
+            Err(e) => return Err(format!("does not decompress: {e}")),
+        }
+    }
+    out.truncate(filled);
     Ok(out)
 }
 
