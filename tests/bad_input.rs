@@ -657,6 +657,11 @@ const HANG_LIMIT: std::time::Duration = std::time::Duration::from_secs(60);
 
 /// Asserts a measured run refused bad input in one line containing `expect`, within `budget_mib`.
 fn refused_within(m: common::hostile::Measured, budget_mib: u64, expect: &[&str]) {
+    eprintln!(
+        "peak {} MiB (budget {budget_mib}): {}",
+        m.peak_mib,
+        m.run.stderr.trim_end()
+    );
     assert!(
         m.peak_mib < budget_mib,
         "peak memory {} MiB, over the budget of {budget_mib} MiB; stderr: {}",
@@ -823,6 +828,11 @@ fn special_files_are_refused_not_waited_for() {
     for (args, expect) in cases {
         let m = run_measured(&args, HANG_LIMIT);
         assert!(!m.run.stderr.contains("os error 21): "), "{}", m.run.stderr);
+        assert!(
+            m.run.stderr.matches("not a regular file").count() == 1,
+            "said twice: {}",
+            m.run.stderr
+        );
         refused_within(m, BOMB_BUDGET_MIB, &expect);
     }
 
@@ -870,6 +880,68 @@ fn camera_jpeg() -> Vec<u8> {
         .encode_image(&img)
         .unwrap();
     jpeg
+}
+
+/// Honest large images are decoded one at a time into their batch's 224 × 224 tensors: eight 6000 × 4000 JPEGs
+/// (72 MB each once decoded) at `--batch 8`, from a manifest and from a bag, take at most two decoded images more
+/// than one small image does, where a batch held decoded took eight (576 MB).
+#[test]
+fn a_batch_holds_tensors_not_decoded_images() {
+    use common::hostile::run_measured;
+    let dir = tempdir();
+    let d = dir.path();
+    let weights = s(googlenet_weights());
+    let out = s(&d.join("f.safetensors"));
+    let big = image::RgbImage::from_fn(6000, 4000, |x, y| {
+        image::Rgb([(x / 24) as u8, (y / 16) as u8, ((x ^ y) & 0x3F) as u8])
+    });
+    let mut jpeg = Vec::new();
+    image::codecs::jpeg::JpegEncoder::new_with_quality(&mut jpeg, 40)
+        .encode_image(&big)
+        .unwrap();
+    drop(big);
+    std::fs::write(d.join("big.jpg"), &jpeg).unwrap();
+    std::fs::write(d.join("small.jpg"), camera_jpeg()).unwrap();
+    let rows = |name: &str| -> String { (0..8).map(|i| format!("{name},{i},0\n")).collect() };
+    let small = s(&write(
+        d,
+        "small.csv",
+        &format!("image,x,y\n{}", rows("small.jpg")),
+    ));
+    let manifest = s(&write(
+        d,
+        "big.csv",
+        &format!("image,x,y\n{}", rows("big.jpg")),
+    ));
+    let bag = d.join("big.mcap");
+    common::ros2_bag::write_bag(&bag, 8, &[jpeg]);
+    let extract = |input: &str| {
+        let args = [
+            "extract",
+            "-i",
+            input,
+            "--weights",
+            &weights,
+            "--batch",
+            "8",
+            "--threads",
+            "2",
+        ];
+        let m = run_measured(&[&args[..], &["-o", &out]].concat(), HANG_LIMIT);
+        assert_eq!(m.run.code, 0, "{input}: {}", m.run.stderr);
+        std::fs::remove_file(&out).unwrap();
+        m.peak_mib
+    };
+    let baseline = extract(&small);
+    let decoded_mib = 6000 * 4000 * 3 / (1 << 20);
+    for input in [manifest, s(&bag)] {
+        let peak = extract(&input);
+        eprintln!("{input}: peak {peak} MiB, one small image {baseline} MiB");
+        assert!(
+            peak < baseline + 2 * decoded_mib + 32,
+            "{input}: {peak} MiB, one small image took {baseline} MiB"
+        );
+    }
 }
 
 /// Images that declare more pixels than any camera frame are refused from their header, before a pixel is

@@ -164,7 +164,8 @@ fn extract_reads_bags_tum_kitti_and_image_folders() {
     check(&frames, &exp["stamped"], 2);
 }
 
-/// `topomap map` of `input` (with `flags`), as bytes.
+/// `topomap map` of `input` (with `flags`), as bytes, without the record of the inputs it consumed (which names
+/// them, so a bag's and a manifest's differ there by design): the map, its features' provenance and all else.
 fn map_bytes(dir: &Path, input: &Path, flags: &[&str]) -> Vec<u8> {
     let out = dir.join("m.map");
     let mut args = vec![
@@ -178,7 +179,12 @@ fn map_bytes(dir: &Path, input: &Path, flags: &[&str]) -> Vec<u8> {
     ];
     args.extend(flags.iter().map(|f| f.to_string()));
     topomap(&args).ok();
-    std::fs::read(out).unwrap()
+    let (map, mut extras) = topomap_io::mapfile::load_with(&out).unwrap();
+    assert!(
+        extras.checkpoint.take().is_some(),
+        "a map records its inputs"
+    );
+    topomap_io::mapfile::to_bytes_with(&map, &extras).unwrap()
 }
 
 /// The central property: a bag maps exactly as a manifest of its images (written as PNGs, lossless) at the

@@ -78,7 +78,7 @@ fn main() -> ExitCode {
         Ok(()) => ExitCode::SUCCESS,
         Err(err) if stdout::is_broken_pipe(&err) => ExitCode::SUCCESS,
         Err(err) => {
-            eprintln!("topomap: {}", error::terminal_text(&format!("{err:#}")));
+            eprintln!("topomap: {}", error::terminal_text(&error::message(&err)));
             if signals::is_interrupted(&err) {
                 ExitCode::from(signals::EXIT_INTERRUPTED)
             } else if error::is_bad_input(&err) {

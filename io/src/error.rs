@@ -31,7 +31,24 @@ pub fn bad(err: impl Into<anyhow::Error>) -> anyhow::Error {
     if is_bad_input(&err) {
         return err;
     }
-    anyhow::Error::new(BadInput(format!("{err:#}")))
+    anyhow::Error::new(BadInput(message(&err)))
+}
+
+/// The one line an error is shown as: its chain's messages joined by `: ` (as `{err:#}` joins them), leaving
+/// out a cause that the line already ends with. An error type that prints its source in its own message (an
+/// `Io { path, source }` showing "reading x: it is a FIFO") would otherwise show that source twice.
+pub fn message(err: &anyhow::Error) -> String {
+    let mut line = String::new();
+    for cause in err.chain() {
+        let text = cause.to_string();
+        if line.is_empty() {
+            line = text;
+        } else if !line.ends_with(&text) {
+            line.push_str(": ");
+            line.push_str(&text);
+        }
+    }
+    line
 }
 
 /// Whether any error in the chain is bad input.
@@ -101,6 +118,35 @@ pub const QUOTE_CHARS: usize = 80;
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// An error that shows its source in its message, as many do.
+    #[derive(Debug)]
+    struct Reading(std::io::Error);
+    impl fmt::Display for Reading {
+        fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+            write!(f, "reading x: {}", self.0)
+        }
+    }
+    impl std::error::Error for Reading {
+        fn source(&self) -> Option<&(dyn std::error::Error + 'static)> {
+            Some(&self.0)
+        }
+    }
+
+    #[test]
+    fn a_message_shows_each_cause_once() {
+        let io = || std::io::Error::new(std::io::ErrorKind::InvalidInput, "it is a FIFO");
+        let err = anyhow::Error::new(Reading(io()));
+        assert_eq!(format!("{err:#}"), "reading x: it is a FIFO: it is a FIFO");
+        assert_eq!(message(&err), "reading x: it is a FIFO");
+        // A cause that the message does not end with is shown, after context too.
+        let err = anyhow::Error::new(io()).context("opening y");
+        assert_eq!(message(&err), "opening y: it is a FIFO");
+        assert_eq!(
+            message(&bad(anyhow::Error::new(Reading(io())))),
+            "reading x: it is a FIFO"
+        );
+    }
 
     #[test]
     fn quotes_are_short_and_escape_control_characters() {

@@ -16,7 +16,7 @@ use pyo3::prelude::*;
 
 /// An error of the io crate (anyhow, bad input or not) as a Python exception.
 pub fn from_anyhow(err: anyhow::Error) -> PyErr {
-    let message = format!("{err:#}");
+    let message = topomap::io::error::message(&err);
     match err.chain().find_map(os_errno) {
         Some(errno) => PyOSError::new_err((errno, message)),
         None => PyValueError::new_err(message),
