@@ -676,7 +676,9 @@ fn refused_within(m: common::hostile::Measured, budget_mib: u64, expect: &[&str]
 /// chunk's offset and the sizes, having decompressed at most what the header states.
 #[test]
 fn decompression_bombs_are_refused_within_a_memory_budget() {
-    use common::hostile::{bz2_zeros, mcap_with_chunk, ros1_with_chunk, run_measured, zstd_zeros};
+    use common::hostile::{
+        bz2_zeros, lz4_zeros, mcap_with_chunk, ros1_with_chunk, run_measured, zstd_zeros,
+    };
     let dir = tempdir();
     let d = dir.path();
     let over = topomap_io::robot::CHUNK_LIMIT + (16 << 20);
@@ -692,7 +694,28 @@ fn decompression_bombs_are_refused_within_a_memory_budget() {
     let bz2 = bz2_zeros(over);
     let honest_bag = file("bomb.bag", &ros1_with_chunk("bz2", &bz2, over as u32));
     let lying_bag = file("lying.bag", &ros1_with_chunk("bz2", &bz2, 1 << 20));
+    // LZ4 frames (ROS 1's roslz4 and MCAP both write them) of zeros, about 250 : 1.
+    let lz4 = lz4_zeros(over);
+    let lz4_mcap = file("lz4.mcap", &mcap_with_chunk("lz4", &lz4, over));
+    let lz4_lying_mcap = file("lz4_lying.mcap", &mcap_with_chunk("lz4", &lz4, 1 << 20));
+    let lz4_bag = file("lz4.bag", &ros1_with_chunk("lz4", &lz4, over as u32));
+    let lz4_lying_bag = file("lz4_lying.bag", &ros1_with_chunk("lz4", &lz4, 1 << 20));
     let over = over.to_string();
+    let lz4_cases = [
+        (&lz4_mcap, "lz4.mcap", "more than the"),
+        (
+            &lz4_lying_mcap,
+            "lz4_lying.mcap",
+            "expands past the 1048576 bytes",
+        ),
+        (&lz4_bag, "lz4.bag", "more than the"),
+        (
+            &lz4_lying_bag,
+            "lz4_lying.bag",
+            "expands past the 1048576 bytes",
+        ),
+    ]
+    .map(|(input, name, expect)| (input, vec![name, "chunk at offset", "lz4", expect]));
     for (input, expect) in [
         (
             &honest,
@@ -718,7 +741,10 @@ fn decompression_bombs_are_refused_within_a_memory_budget() {
                 "expands past the 1048576 bytes",
             ],
         ),
-    ] {
+    ]
+    .into_iter()
+    .chain(lz4_cases)
+    {
         refused_within(
             run_measured(&["info", input], HANG_LIMIT),
             BOMB_BUDGET_MIB,

@@ -213,6 +213,17 @@ pub fn bz2_zeros(len: u64) -> Vec<u8> {
     enc.finish().expect("bz2")
 }
 
+/// `len` zero bytes as an LZ4 frame, streamed.
+pub fn lz4_zeros(len: u64) -> Vec<u8> {
+    let mut enc = lz4::EncoderBuilder::new()
+        .build(Vec::new())
+        .expect("lz4 encoder");
+    write_zeros(&mut enc, len);
+    let (out, result) = enc.finish();
+    result.expect("lz4");
+    out
+}
+
 fn write_zeros(w: &mut impl std::io::Write, mut len: u64) {
     let zeros = vec![0u8; 1 << 20];
     while len > 0 {
