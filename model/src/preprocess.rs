@@ -483,6 +483,16 @@ mod tests {
     use super::*;
 
     #[test]
+    fn a_batch_buffer_too_large_is_an_error_not_an_abort() {
+        assert_eq!(batch_buffer(2).unwrap(), vec![0.0; 2 * TENSOR_LEN]);
+        // 2^40 images of 602112 bytes: more than the address space; usize::MAX images overflow the count.
+        for images in [1 << 40, usize::MAX] {
+            let err = batch_buffer(images).unwrap_err().to_string();
+            assert!(err.contains(&format!("a batch of {images} images")), "{err}");
+        }
+    }
+
+    #[test]
     fn jpeg_end_is_found_past_segments_stuffing_and_restarts() {
         // SOI, APP0 (length 4) whose payload holds a fake EOI, SOS (length 3), entropy data with a
         // stuffed FF 00 and a restart marker, then EOI.

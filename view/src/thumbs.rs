@@ -33,10 +33,10 @@ pub fn pick<T: Copy>(won: &[T]) -> Vec<T> {
 /// [`MAX_IMAGE_PIXELS`](topomap_model::preprocess::MAX_IMAGE_PIXELS), a JPEG whole).
 pub fn data_uri(path: &Path) -> Result<String> {
     let img = topomap_model::preprocess::load_rgb(path).map_err(|e| {
+        // The reader's error names the image.
         bad_input!(
-            "{}: cannot make its thumbnail: {:#}",
-            path.display(),
-            anyhow::Error::new(e)
+            "cannot make a thumbnail: {}",
+            topomap_io::error::message(&anyhow::Error::new(e))
         )
     })?;
     let (width, height) = size(img.width(), img.height());
