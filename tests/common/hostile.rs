@@ -65,6 +65,8 @@ pub fn run_measured(args: &[&str], limit: Duration) -> Measured {
 
 /// The launcher's work, when [`LAUNCH`] is set (else nothing): runs `topomap` on the arguments its folder holds,
 /// its output to files, and writes `CODE PEAK_KIB` (or `hang` after the time limit) to the folder's `result`.
+// The child is reaped by `wait4` (for its resource usage), which clippy does not see.
+#[allow(clippy::zombie_processes)]
 pub fn launch_if_asked() {
     let Some(dir) = std::env::var_os(LAUNCH) else {
         return;

@@ -341,7 +341,9 @@ mod tests {
                  SELECT i AS id, 1 AS topic_id, i AS timestamp, zeroblob(900000000) AS data FROM n;"
             ),
         );
-        let err = db3_stats(&path).err().expect("a view is refused");
+        let Err(err) = db3_stats(&path) else {
+            panic!("a view is refused")
+        };
         assert!(err.to_string().contains("`messages` is a view"), "{err}");
     }
 
