@@ -2,7 +2,7 @@
 
 mod common;
 
-use common::{cold_data, tempdir, topomap, write};
+use common::{cold_data, map_content, tempdir, topomap, write};
 use std::path::Path;
 
 /// A short walk along x with 2-d features: three nodes 1 m apart, each consolidating a few frames.
@@ -83,11 +83,7 @@ fn resuming_a_saved_map_equals_one_uninterrupted_run() {
     ])
     .ok();
     assert_eq!(export(&ab), export(&whole));
-    assert_eq!(
-        std::fs::read(&ab).unwrap(),
-        std::fs::read(&whole).unwrap(),
-        "identical map files"
-    );
+    assert_eq!(map_content(&ab), map_content(&whole), "identical maps");
 }
 
 #[test]

@@ -6,7 +6,7 @@ mod common;
 use std::io::Write;
 use std::path::{Path, PathBuf};
 
-use common::{tempdir, topomap};
+use common::{map_content, tempdir, topomap};
 
 /// Writes a COLD sequence folder: `n` frames along x, the first half in a red corridor (CR-A), the rest in a
 /// blue kitchen (KT-A), each frame with its own noise.
@@ -89,10 +89,7 @@ fn images_to_map_to_places_and_objects() {
         "0",
     ])
     .ok();
-    assert_eq!(
-        std::fs::read(&from_file).unwrap(),
-        std::fs::read(&from_images).unwrap()
-    );
+    assert_eq!(map_content(&from_file), map_content(&from_images));
     let json: serde_json::Value =
         serde_json::from_str(&topomap(["export", "--map", &s(&from_file)]).ok()).unwrap();
     assert_eq!(

@@ -8,7 +8,7 @@ use std::path::{Path, PathBuf};
 use std::sync::OnceLock;
 
 use approx::assert_abs_diff_eq;
-use common::{tempdir, topomap, topomap_with, write};
+use common::{map_content, tempdir, topomap, topomap_with, write};
 use serde_json::Value;
 use topomap_io::robot::{self, FrameImage};
 
@@ -164,7 +164,7 @@ fn extract_reads_bags_tum_kitti_and_image_folders() {
     check(&frames, &exp["stamped"], 2);
 }
 
-/// `topomap map` of `input` (with `flags`), as bytes.
+/// `topomap map` of `input` (with `flags`), as bytes without the record that names the input.
 fn map_bytes(dir: &Path, input: &Path, flags: &[&str]) -> Vec<u8> {
     let out = dir.join("m.map");
     let mut args = vec![
@@ -178,7 +178,7 @@ fn map_bytes(dir: &Path, input: &Path, flags: &[&str]) -> Vec<u8> {
     ];
     args.extend(flags.iter().map(|f| f.to_string()));
     topomap(&args).ok();
-    std::fs::read(out).unwrap()
+    map_content(&out)
 }
 
 /// The central property: a bag maps exactly as a manifest of its images (written as PNGs, lossless) at the

@@ -33,8 +33,8 @@ pub struct ParamArgs {
 }
 
 impl ParamArgs {
-    /// Whether any parameter was given on the command line.
-    pub fn any(&self) -> bool {
+    /// The parameters the flags ask for.
+    pub fn overrides(&self) -> topomap::ParamOverrides {
         let ParamArgs {
             lambda,
             alpha,
@@ -43,29 +43,21 @@ impl ParamArgs {
             beta,
             no_persistence,
             no_habituation,
-        } = self;
-        lambda.is_some()
-            || alpha.is_some()
-            || tau.is_some()
-            || gamma.is_some()
-            || beta.is_some()
-            || *no_persistence
-            || *no_habituation
+        } = *self;
+        topomap::ParamOverrides {
+            lambda,
+            alpha,
+            tau,
+            gamma,
+            beta,
+            no_persistence,
+            no_habituation,
+        }
     }
 
     /// `base` with the given flags applied, validated.
     pub fn apply(&self, base: Params) -> Result<Params> {
-        let p = Params {
-            lambda: self.lambda.unwrap_or(base.lambda),
-            alpha: self.alpha.unwrap_or(base.alpha),
-            tau: self.tau.unwrap_or(base.tau),
-            gamma: self.gamma.unwrap_or(base.gamma),
-            beta: self.beta.unwrap_or(base.beta),
-            persistence: base.persistence && !self.no_persistence,
-            habituation: base.habituation && !self.no_habituation,
-        };
-        p.validate().map_err(bad)?;
-        Ok(p)
+        self.overrides().apply(base)
     }
 }
 

@@ -63,6 +63,9 @@ fn check_replaceable(out: &Path) -> Result<()> {
             out.display()
         )
     };
+    if !out.exists() {
+        return Ok(()); // a new folder
+    }
     let files = files_under(out)?;
     if files.is_empty() {
         return Ok(());

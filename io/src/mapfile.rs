@@ -422,6 +422,18 @@ mod tests {
         assert_eq!(to_bytes(&back).unwrap(), to_bytes(&map).unwrap());
     }
 
+    /// `bytes` with the one occurrence of `from` replaced by `to`, of the same length.
+    fn replace(bytes: &[u8], from: &[u8], to: &[u8]) -> Vec<u8> {
+        assert_eq!(from.len(), to.len());
+        let at = bytes
+            .windows(from.len())
+            .position(|w| w == from)
+            .expect("the text to replace is in the file");
+        let mut out = bytes.to_vec();
+        out[at..at + to.len()].copy_from_slice(to);
+        out
+    }
+
     #[test]
     fn positions_outside_the_inputs_are_refused() {
         // Input 0 has 3 frames: frame 3 is past its end (that position is spelled (1, 0)); input 2 is the end
@@ -434,7 +446,16 @@ mod tests {
             (2, 1, false),
             (3, 0, false),
         ] {
-            let bytes = to_bytes_checkpoint(&small_map(), Some(&checkpoint(input, frame))).unwrap();
+            // Never written: a checkpoint that cannot be read back would lose the run's work.
+            let written = to_bytes_checkpoint(&small_map(), Some(&checkpoint(input, frame)));
+            assert_eq!(written.is_ok(), ok, "({input}, {frame}): {:?}", written.err());
+            // Nor read, from a file whose position was changed after it was written (same digit count).
+            let valid = to_bytes_checkpoint(&small_map(), Some(&checkpoint(0, 0))).unwrap();
+            let bytes = replace(
+                &valid,
+                br#"\"input\":0,\"frame\":0"#,
+                format!(r#"\"input\":{input},\"frame\":{frame}"#).as_bytes(),
+            );
             let result = from_bytes_checkpoint(&bytes);
             assert_eq!(result.is_ok(), ok, "({input}, {frame}): {:?}", result.err());
         }

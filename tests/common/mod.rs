@@ -108,3 +108,15 @@ pub fn write(dir: &Path, name: &str, text: &str) -> PathBuf {
     std::fs::write(&path, text).expect("write fixture");
     path
 }
+
+/// The bytes of the map file at `path` without its record of the inputs it fed (which names them): what two
+/// runs over different files that hold the same frames must agree on, the map and what made its features.
+pub fn map_content(path: &Path) -> Vec<u8> {
+    use topomap_io::mapfile;
+    let (map, extras) = mapfile::load_with(path).unwrap();
+    let extras = mapfile::Extras {
+        checkpoint: None,
+        ..extras
+    };
+    mapfile::to_bytes_with(&map, &extras).unwrap()
+}

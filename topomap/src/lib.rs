@@ -40,9 +40,12 @@ pub mod error;
 pub mod limits;
 /// [`Pipeline`]: images and positions in, a map that localizes and names objects out.
 pub mod pipeline;
+/// [`MapRun`]: a map built from recorded inputs in one run, with checkpoints and resumption.
+pub mod run;
 
 pub use error::Error;
 pub use pipeline::Pipeline;
+pub use run::{MapOptions, MapRun, Mapped, ParamOverrides};
 pub use topomap_classifier as classifier;
 pub use topomap_io as io;
 pub use topomap_mapper as mapper;
