@@ -277,7 +277,7 @@ impl PyMap {
                     })
                 }
             }
-            Ok(())
+            Ok::<(), MapError>(())
         })
         .map_err(from_error)?;
         let localizer = &cached.as_ref().expect("set above").localizer;
