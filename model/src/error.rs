@@ -1,6 +1,8 @@
 use std::fmt;
 use std::path::PathBuf;
 
+use crate::Precision;
+
 /// Everything that can go wrong in this crate; each variant says what and where.
 #[derive(Debug, thiserror::Error)]
 pub enum Error {
@@ -22,10 +24,12 @@ pub enum Error {
     },
     /// The weights do not fit the network: `problems` holds every missing key and every wrong shape (the
     /// message shows the first 8 missing keys and the count).
-    #[error("{origin} does not hold torchvision's GoogLeNet weights: {problems}")]
+    #[error("{origin} does not hold {network} weights: {problems}")]
     BadWeights {
         /// Where the weights came from (a file path, or "the VarBuilder").
         origin: String,
+        /// The network they were read for ("torchvision's GoogLeNet", "EfficientNet-Lite0").
+        network: &'static str,
         /// All the problems found, not just the first.
         problems: WeightProblems,
     },
@@ -37,9 +41,11 @@ pub enum Error {
         /// The dtype received.
         dtype: candle_core::DType,
     },
-    /// Feature vectors given to the classifier are not N×1024 float32.
-    #[error("feature batch has shape {shape:?} and dtype {dtype:?}, expected N x 1024 f32")]
+    /// Feature vectors given to the classifier are not N×`dim` float32.
+    #[error("feature batch has shape {shape:?} and dtype {dtype:?}, expected N x {dim} f32")]
     FeatureShape {
+        /// The classifier's feature dimension.
+        dim: usize,
         /// The shape received.
         shape: Vec<usize>,
         /// The dtype received.
@@ -51,6 +57,20 @@ pub enum Error {
     /// An image could not be read or decoded.
     #[error(transparent)]
     Image(#[from] crate::preprocess::Error),
+    /// A weights file holds the tensors of no network this crate knows.
+    #[error("weights {} hold neither GoogLeNet's nor EfficientNet-Lite0's tensors (no conv1.conv.weight or _conv_stem.weight)", path.display())]
+    UnknownBackbone {
+        /// The file.
+        path: PathBuf,
+    },
+    /// Weights stored in a precision the backbone's network does not offer.
+    #[error("{backbone} runs with f32 weights only; {precision} is for googlenet")]
+    PrecisionUnsupported {
+        /// The backbone asked for.
+        backbone: crate::Backbone,
+        /// The precision asked for.
+        precision: Precision,
+    },
     /// `TOPOMAP_MAX_ISA` names no level of kernels.
     #[error(transparent)]
     MaxIsa(#[from] crate::cpu::BadMaxIsa),

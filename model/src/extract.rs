@@ -1,9 +1,10 @@
-//! The extraction pipeline: image files → decode → torchvision's eval preprocessing → GoogLeNet's 1024-d
-//! pooled features, as `topomap extract` runs it, behind one type, [`Extractor`].
+//! The extraction pipeline: image files → decode → torchvision's eval preprocessing → a backbone's pooled
+//! features (GoogLeNet's 1024-d, or EfficientNet-Lite0's 1280-d), as `topomap extract` runs it, behind one
+//! type, [`Extractor`].
 //!
-//! An [`Extractor`] runs the fast path ([`FastGoogLeNet`]) unless built as the plain candle reference
-//! ([`GoogLeNet`], the readable network the fast path is tested against); both give the same features within
-//! float rounding. [`Extractor::extract_files`] decodes and preprocesses the images of a batch side by side
+//! For GoogLeNet an [`Extractor`] runs the fast path ([`FastGoogLeNet`]) unless built as the plain candle
+//! reference ([`GoogLeNet`], the readable network the fast path is tested against); both give the same
+//! features within float rounding. EfficientNet-Lite0 runs on its candle network ([`EfficientNetLite0`]). [`Extractor::extract_files`] decodes and preprocesses the images of a batch side by side
 //! on every thread, then runs the network on the whole batch with all of them, so that decoding is never a
 //! serial step a core waits on and the batch's images share each layer's pass over the weights.
 
@@ -14,9 +15,9 @@ use candle_nn::VarBuilder;
 use image::RgbImage;
 use rayon::prelude::*;
 
-use crate::googlenet::{FEATURE_DIM, INPUT_SIZE};
+use crate::googlenet::INPUT_SIZE;
 use crate::preprocess::TENSOR_LEN;
-use crate::{preprocess, random_weights, Error, FastGoogLeNet, GoogLeNet, Precision};
+use crate::{preprocess, Backbone, EfficientNetLite0, Error, FastGoogLeNet, GoogLeNet, Precision};
 
 /// Where an extractor's weights came from: what made its features.
 #[derive(Debug, Clone, PartialEq, Eq)]
@@ -28,7 +29,7 @@ pub enum WeightsSource {
         /// Its SHA-256.
         sha256: String,
     },
-    /// [`random_weights`] for this seed.
+    /// [`crate::random_weights`] for this seed.
     Random(u64),
 }
 
@@ -72,7 +73,8 @@ impl std::fmt::Display for WeightsSource {
     }
 }
 
-/// GoogLeNet as a feature extractor: the fast path, or the plain candle reference.
+/// A backbone as a feature extractor: GoogLeNet's fast path or its plain candle reference, or
+/// EfficientNet-Lite0.
 #[derive(Debug)]
 pub struct Extractor {
     net: Network,
@@ -83,6 +85,7 @@ pub struct Extractor {
 enum Network {
     Fast(Box<FastGoogLeNet>),
     Reference(Box<GoogLeNet>),
+    EfficientNetLite0(Box<EfficientNetLite0>),
 }
 
 /// How [`Extractor::extract_files`] runs.
@@ -106,7 +109,7 @@ impl Default for ExtractOptions {
 /// The features of the images that could be read.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Extracted {
-    /// `rows.len()` × [`FEATURE_DIM`] features, row-major, in input order.
+    /// `rows.len()` × [`Extractor::dim`] features, row-major, in input order.
     pub features: Vec<f32>,
     /// The input index of each row.
     pub rows: Vec<usize>,
@@ -115,25 +118,46 @@ pub struct Extracted {
 }
 
 impl Extractor {
-    /// The fast path with the weights of a safetensors file in torchvision's `state_dict` layout.
+    /// The network whose `state_dict` a safetensors file holds (told by [`Backbone::of_weights_file`]):
+    /// GoogLeNet's fast path with torchvision's layout, EfficientNet-Lite0 with its checkpoint's.
     pub fn load(weights: impl AsRef<Path>) -> Result<Self, Error> {
         Self::load_in(weights, Precision::F32)
     }
 
-    /// [`Extractor::load`] with the convolutions' weights stored in `precision` (see [`Precision`]).
+    /// [`Extractor::load`] with the convolutions' weights stored in `precision` (see [`Precision`]); only
+    /// GoogLeNet's fast path stores them in bf16.
     pub fn load_in(weights: impl AsRef<Path>, precision: Precision) -> Result<Self, Error> {
         let path = weights.as_ref();
+        let backbone = Backbone::of_weights_file(path)?;
+        let net = match backbone {
+            Backbone::GoogLeNet => {
+                Network::Fast(Box::new(FastGoogLeNet::load_in(path, precision)?))
+            }
+            Backbone::EfficientNetLite0 => {
+                only_f32(backbone, precision)?;
+                Network::EfficientNetLite0(Box::new(EfficientNetLite0::load(path, &Device::Cpu)?))
+            }
+        };
         Ok(Self {
-            net: Network::Fast(Box::new(FastGoogLeNet::load_in(path, precision)?)),
+            net,
             source: WeightsSource::of_file(path)?,
         })
     }
 
-    /// The plain candle reference network with the weights of `weights` (several times slower).
+    /// The plain candle reference network with the weights of `weights` (for GoogLeNet several times slower
+    /// than the fast path; EfficientNet-Lite0 has only this one).
     pub fn load_reference(weights: impl AsRef<Path>) -> Result<Self, Error> {
         let path = weights.as_ref();
+        let net = match Backbone::of_weights_file(path)? {
+            Backbone::GoogLeNet => {
+                Network::Reference(Box::new(GoogLeNet::load(path, &Device::Cpu)?))
+            }
+            Backbone::EfficientNetLite0 => {
+                Network::EfficientNetLite0(Box::new(EfficientNetLite0::load(path, &Device::Cpu)?))
+            }
+        };
         Ok(Self {
-            net: Network::Reference(Box::new(GoogLeNet::load(path, &Device::Cpu)?)),
+            net,
             source: WeightsSource::of_file(path)?,
         })
     }
@@ -146,12 +170,27 @@ impl Extractor {
 
     /// [`Extractor::random`] with the weights stored in `precision`.
     pub fn random_in(seed: u64, precision: Precision) -> Result<Self, Error> {
-        let tensors = random_weights::googlenet_weights(seed)?
-            .into_iter()
-            .collect();
+        Self::random_backbone(Backbone::GoogLeNet, seed, precision)
+    }
+
+    /// `backbone` with its deterministic random weights for `seed` ([`Backbone::random_weights`]), stored in
+    /// `precision` (bf16 only for GoogLeNet).
+    pub fn random_backbone(
+        backbone: Backbone,
+        seed: u64,
+        precision: Precision,
+    ) -> Result<Self, Error> {
+        let tensors = backbone.random_weights(seed)?.into_iter().collect();
         let vb = VarBuilder::from_tensors(tensors, DType::F32, &Device::Cpu);
+        let net = match backbone {
+            Backbone::GoogLeNet => Network::Fast(Box::new(FastGoogLeNet::new_in(vb, precision)?)),
+            Backbone::EfficientNetLite0 => {
+                only_f32(backbone, precision)?;
+                Network::EfficientNetLite0(Box::new(EfficientNetLite0::new(vb)?))
+            }
+        };
         Ok(Self {
-            net: Network::Fast(Box::new(FastGoogLeNet::new_in(vb, precision)?)),
+            net,
             source: WeightsSource::Random(seed),
         })
     }
@@ -161,25 +200,36 @@ impl Extractor {
         &self.source
     }
 
-    /// Whether this is the plain candle reference network.
-    pub fn is_reference(&self) -> bool {
-        matches!(self.net, Network::Reference(_))
-    }
-
-    /// The format the network's convolution weights are stored in (the reference network's: f32).
-    pub fn precision(&self) -> Precision {
-        match &self.net {
-            Network::Fast(net) => net.precision(),
-            Network::Reference(_) => Precision::F32,
+    /// The network that extracts the features.
+    pub fn backbone(&self) -> Backbone {
+        match self.net {
+            Network::Fast(_) | Network::Reference(_) => Backbone::GoogLeNet,
+            Network::EfficientNetLite0(_) => Backbone::EfficientNetLite0,
         }
     }
 
-    /// The feature dimension: 1024.
-    pub fn dim(&self) -> usize {
-        FEATURE_DIM
+    /// Whether this is a plain candle reference network.
+    pub fn is_reference(&self) -> bool {
+        matches!(
+            self.net,
+            Network::Reference(_) | Network::EfficientNetLite0(_)
+        )
     }
 
-    /// The features of images of any size, one row of [`FEATURE_DIM`] per image.
+    /// The format the network's convolution weights are stored in (the candle networks': f32).
+    pub fn precision(&self) -> Precision {
+        match &self.net {
+            Network::Fast(net) => net.precision(),
+            Network::Reference(_) | Network::EfficientNetLite0(_) => Precision::F32,
+        }
+    }
+
+    /// The feature dimension: 1024 for GoogLeNet, 1280 for EfficientNet-Lite0.
+    pub fn dim(&self) -> usize {
+        self.backbone().feature_dim()
+    }
+
+    /// The features of images of any size, one row of [`Extractor::dim`] per image.
     pub fn features_of_images(&self, images: &[RgbImage]) -> Result<Vec<f32>, Error> {
         let mut pixels = vec![0f32; images.len() * TENSOR_LEN];
         for (img, out) in images.iter().zip(pixels.chunks_mut(TENSOR_LEN)) {
@@ -201,22 +251,24 @@ impl Extractor {
         self.features_nchw(&pixels, 1, 1)
     }
 
-    /// ImageNet logits (1000 per row) of feature rows, through GoogLeNet's fc layer.
+    /// ImageNet logits (1000 per row) of feature rows, through the network's last, fully connected layer.
     pub fn logits_of_features(&self, features: &[f32]) -> Result<Vec<f32>, Error> {
-        let n = features.len() / FEATURE_DIM;
-        let x = Tensor::from_slice(features, (n, FEATURE_DIM), &Device::Cpu)?;
+        let dim = self.dim();
+        let x = Tensor::from_slice(features, (features.len() / dim, dim), &Device::Cpu)?;
         let logits = match &self.net {
             Network::Fast(net) => net.classify_features(&x)?,
             Network::Reference(net) => net.classify_features(&x)?,
+            Network::EfficientNetLite0(net) => net.classify_features(&x)?,
         };
         Ok(logits.flatten_all()?.to_vec1::<f32>()?)
     }
 
-    /// The N × 1024 features of an N × 3 × 224 × 224 normalized batch.
+    /// The N × [`Extractor::dim`] features of an N × 3 × 224 × 224 normalized batch.
     pub fn features(&self, x: &Tensor) -> Result<Tensor, Error> {
         match &self.net {
             Network::Fast(net) => net.features(x),
             Network::Reference(net) => net.features(x),
+            Network::EfficientNetLite0(net) => net.features(x),
         }
     }
 
@@ -232,9 +284,9 @@ impl Extractor {
             Network::Fast(net) => {
                 net.features_nchw_on(pixels, (n, INPUT_SIZE, INPUT_SIZE), threads)
             }
-            Network::Reference(net) => {
+            Network::Reference(_) | Network::EfficientNetLite0(_) => {
                 let x = Tensor::from_slice(pixels, (n, 3, INPUT_SIZE, INPUT_SIZE), &Device::Cpu)?;
-                Ok(net.features(&x)?.flatten_all()?.to_vec1::<f32>()?)
+                Ok(self.features(&x)?.flatten_all()?.to_vec1::<f32>()?)
             }
         }
     }
@@ -255,7 +307,7 @@ impl Extractor {
         let threads = rayon::current_num_threads().max(1);
         let batch = opts.batch.max(1);
         let mut pixels = vec![0f32; batch.min(paths.len()) * TENSOR_LEN];
-        let mut features = Vec::with_capacity(paths.len() * FEATURE_DIM);
+        let mut features = Vec::with_capacity(paths.len() * self.dim());
         let (mut rows, mut skipped) = (Vec::with_capacity(paths.len()), Vec::new());
         for (b, paths) in paths.chunks(batch).enumerate() {
             let read: Vec<Result<(), preprocess::Error>> = paths
@@ -288,6 +340,17 @@ impl Extractor {
             rows,
             skipped,
         })
+    }
+}
+
+/// Bad input unless `precision` is f32: the candle networks keep their weights as they were read.
+fn only_f32(backbone: Backbone, precision: Precision) -> Result<(), Error> {
+    match precision {
+        Precision::F32 => Ok(()),
+        other => Err(Error::PrecisionUnsupported {
+            backbone,
+            precision: other,
+        }),
     }
 }
 

@@ -27,6 +27,8 @@ use crate::Error;
 
 /// Length of the feature vector: the pooled output of `inception5b`, the input of `fc`.
 pub const FEATURE_DIM: usize = 1024;
+/// The network's name in error messages.
+const NETWORK: &str = "torchvision's GoogLeNet";
 /// Number of ImageNet classes scored by `fc`.
 pub const NUM_CLASSES: usize = 1000;
 /// Side of the square input images the network and its weights were made for.
@@ -186,6 +188,7 @@ impl GoogLeNet {
         Self::new_with(vb, mode).map_err(|err| match err {
             Error::BadWeights { problems, .. } => Error::BadWeights {
                 origin: format!("weights file {}", path.display()),
+                network: NETWORK,
                 problems,
             },
             other => other,
@@ -208,6 +211,7 @@ impl GoogLeNet {
             } else {
                 Error::BadWeights {
                     origin: "the VarBuilder".to_owned(),
+                    network: NETWORK,
                     problems,
                 }
             }
@@ -298,6 +302,7 @@ impl GoogLeNet {
     pub fn classify_features(&self, features: &Tensor) -> Result<Tensor, Error> {
         if features.dtype() != DType::F32 || features.dims().get(1..) != Some(&[FEATURE_DIM]) {
             return Err(Error::FeatureShape {
+                dim: FEATURE_DIM,
                 shape: features.dims().to_vec(),
                 dtype: features.dtype(),
             });
@@ -382,13 +387,20 @@ fn pad_neg_inf(x: &Tensor, dim: usize, left: usize, right: usize) -> candle_core
 
 /// The `(key, shape)` of every tensor [`GoogLeNet::new`] reads, in the order it reads them.
 pub fn tensor_shapes() -> Vec<KeyShape> {
+    recorded_shapes(|vb| GoogLeNet::build(vb, BatchNormMode::Separate).map(drop))
+}
+
+/// The `(key, shape)` of every tensor `build` reads from its `VarBuilder`, in the order it reads them.
+pub(crate) fn recorded_shapes(
+    build: impl FnOnce(&VarBuilder) -> candle_core::Result<()>,
+) -> Vec<KeyShape> {
     let seen = Arc::new(Mutex::new(Vec::new()));
     let vb = VarBuilder::from_backend(
         Box::new(ShapeRecorder(Arc::clone(&seen))),
         DType::F32,
         Device::Cpu,
     );
-    GoogLeNet::build(&vb, BatchNormMode::Separate)
+    build(&vb)
         .expect("building from zero-cost placeholder tensors of the requested shapes cannot fail");
     let seen = seen.lock().expect("no other thread holds the recorder");
     seen.clone()
@@ -398,7 +410,7 @@ pub fn tensor_shapes() -> Vec<KeyShape> {
 struct ShapeRecorder(Arc<Mutex<Vec<KeyShape>>>);
 
 /// A `state_dict` key and the shape of its tensor.
-type KeyShape = (String, Vec<usize>);
+pub(crate) type KeyShape = (String, Vec<usize>);
 
 impl SimpleBackend for ShapeRecorder {
     fn get(
@@ -427,8 +439,13 @@ impl SimpleBackend for ShapeRecorder {
 
 /// Every key of [`tensor_shapes`] that `vb` lacks or holds with another shape.
 fn check_weights(vb: &VarBuilder) -> WeightProblems {
+    check_weights_against(vb, tensor_shapes())
+}
+
+/// Every key of `shapes` that `vb` lacks or holds with another shape.
+pub(crate) fn check_weights_against(vb: &VarBuilder, shapes: Vec<KeyShape>) -> WeightProblems {
     let mut problems = WeightProblems::default();
-    for (key, expected) in tensor_shapes() {
+    for (key, expected) in shapes {
         if vb.get(expected.as_slice(), &key).is_ok() {
             continue;
         }

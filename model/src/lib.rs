@@ -1,9 +1,13 @@
 //! GoogLeNet (Inception v1) in candle, as torchvision builds it, with torchvision's weight names, and
-//! torchvision's eval preprocessing.
+//! torchvision's eval preprocessing; EfficientNet-Lite0 as a second backbone, with its checkpoint's names.
 #![warn(missing_docs)]
 
+/// Which network extracts the features: GoogLeNet or EfficientNet-Lite0.
+pub mod backbone;
 /// The x86-64 extensions the kernels may use, and `TOPOMAP_MAX_ISA`, which caps them.
 pub mod cpu;
+/// EfficientNet-Lite0: 1280-d pooled features and ImageNet logits, loaded from its `state_dict` keys.
+pub mod efficientnet_lite0;
 /// The crate's error type.
 pub mod error;
 /// The extraction pipeline behind one type: image files → decode → preprocess → features, a share per thread.
@@ -19,6 +23,8 @@ pub mod preprocess;
 /// Seeded, counter-based random weights in torchvision's key layout, reproducible from Python.
 pub mod random_weights;
 
+pub use backbone::Backbone;
+pub use efficientnet_lite0::EfficientNetLite0;
 pub use error::Error;
 pub use extract::{ExtractOptions, Extracted, Extractor, WeightsSource};
 pub use fast::FastGoogLeNet;

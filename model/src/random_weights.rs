@@ -1,6 +1,8 @@
 //! Deterministic pseudo-random GoogLeNet weights in torchvision's exact `state_dict` layout, for
 //! tests and demos where the pretrained weights are not available. The layout includes `aux1.*`,
-//! `aux2.*` and `*.num_batches_tracked`, so a written file looks like a converted checkpoint.
+//! `aux2.*` and `*.num_batches_tracked`, so a written file looks like a converted checkpoint. The
+//! same formula gives EfficientNet-Lite0 weights in the layout of its checkpoint
+//! ([`efficientnet_lite0_weights`]).
 //!
 //! Every value comes from a counter-based formula that `model/fixtures/make_fixtures.py`
 //! implements again, bit for bit, so the parity fixture stores outputs only:
@@ -23,12 +25,14 @@
 //! |-----------------------------------------|---------------------|--------------------------------------|
 //! | conv weight, fan_in = c_in·k_h·k_w      | ±√(6/fan_in)        | He-uniform (variance 2/fan_in): ReLU layers keep their scale |
 //! | linear weight, fan_in = in features     | ±√(3/fan_in)        | variance 1/fan_in: logits of order 1 |
-//! | `*.bn.weight` (γ)                       | 0.6, 1.4            | away from 1, so a dropped γ shows    |
-//! | `*.bn.bias` (β), `*.bn.running_mean`    | −0.2, 0.2           | away from 0, so a dropped term shows |
-//! | `*.bn.running_var`                      | 0.6, 1.6            | away from 1                          |
+//! | BatchNorm weight (γ)                    | 0.6, 1.4            | away from 1, so a dropped γ shows    |
+//! | BatchNorm bias (β), running mean        | −0.2, 0.2           | away from 0, so a dropped term shows |
+//! | BatchNorm running variance              | 0.6, 1.6            | away from 1                          |
 //! | any other 1-d tensor (linear biases)    | −0.1, 0.1           |                                      |
 //! | `input` (see [`input_batch`])           | −2, 2               | the span of ImageNet-normalized pixels |
 //!
+//! A BatchNorm's tensors are those of a module named `bn` (torchvision's `conv1.bn.weight`) or
+//! `_bn` and a digit (the EfficientNet checkpoint's `_bn0.weight`, `_blocks.3._bn1.running_var`).
 //! `num_batches_tracked` is an i64 scalar 0; the network never reads it.
 
 use std::collections::HashMap;
@@ -37,7 +41,7 @@ use std::path::Path;
 use candle_core::{Device, Tensor};
 
 use crate::googlenet::{tensor_shapes, INPUT_SIZE, NUM_CLASSES};
-use crate::Error;
+use crate::{efficientnet_lite0, Error};
 
 /// splitmix64's increment, the golden ratio in 64-bit fixed point.
 const GAMMA: u64 = 0x9E37_79B9_7F4A_7C15;
@@ -67,15 +71,25 @@ pub fn value_range(key: &str, shape: &[usize]) -> (f64, f64) {
         symmetric((6.0 / fan_in()).sqrt())
     } else if shape.len() == 2 {
         symmetric((3.0 / fan_in()).sqrt())
-    } else if key.ends_with(".bn.weight") {
-        (0.6, 1.4)
-    } else if key.ends_with(".bn.bias") || key.ends_with(".bn.running_mean") {
-        (-0.2, 0.2)
-    } else if key.ends_with(".bn.running_var") {
-        (0.6, 1.6)
     } else {
-        (-0.1, 0.1)
+        match batch_norm_tensor(key) {
+            Some("weight") => (0.6, 1.4),
+            Some("bias" | "running_mean") => (-0.2, 0.2),
+            Some("running_var") => (0.6, 1.6),
+            _ => (-0.1, 0.1),
+        }
     }
+}
+
+/// The tensor's name within its module (`weight`, `running_var`, …) if `key` belongs to a
+/// BatchNorm: a module named `bn`, or `_bn` and digits.
+fn batch_norm_tensor(key: &str) -> Option<&str> {
+    let (module, name) = key.rsplit_once('.')?;
+    let module = module.rsplit('.').next()?;
+    let numbered = module
+        .strip_prefix("_bn")
+        .is_some_and(|n| !n.is_empty() && n.bytes().all(|b| b.is_ascii_digit()));
+    (module == "bn" || numbered).then_some(name)
 }
 
 /// The values of tensor `key` (row-major, `shape.iter().product()` of them) for `seed`, by the
@@ -129,8 +143,22 @@ fn aux_shapes() -> Vec<(String, Vec<usize>)> {
 /// on the CPU: f32 values by the module's formula, and an i64 scalar 0 for each
 /// `num_batches_tracked`.
 pub fn googlenet_weights(seed: u64) -> Result<Vec<(String, Tensor)>, Error> {
+    weights_of(seed, tensor_shapes().into_iter().chain(aux_shapes()))
+}
+
+/// All 296 tensors of the EfficientNet-Lite0 checkpoint's `state_dict` for `seed`, on the CPU, as
+/// [`googlenet_weights`] makes them.
+pub fn efficientnet_lite0_weights(seed: u64) -> Result<Vec<(String, Tensor)>, Error> {
+    weights_of(seed, efficientnet_lite0::tensor_shapes())
+}
+
+/// The formula's tensors of `shapes`, with a `num_batches_tracked` beside each running variance.
+fn weights_of(
+    seed: u64,
+    shapes: impl IntoIterator<Item = (String, Vec<usize>)>,
+) -> Result<Vec<(String, Tensor)>, Error> {
     let mut weights = Vec::new();
-    for (key, shape) in tensor_shapes().into_iter().chain(aux_shapes()) {
+    for (key, shape) in shapes {
         let values = Tensor::from_vec(tensor_values(seed, &key, &shape), shape, &Device::Cpu)?;
         if let Some(bn) = key.strip_suffix(".running_var") {
             weights.push((
@@ -145,7 +173,16 @@ pub fn googlenet_weights(seed: u64) -> Result<Vec<(String, Tensor)>, Error> {
 
 /// Writes [`googlenet_weights`] for `seed` to a safetensors file at `path`.
 pub fn write_googlenet_weights(path: &Path, seed: u64) -> Result<(), Error> {
-    let weights: HashMap<String, Tensor> = googlenet_weights(seed)?.into_iter().collect();
+    write_weights(path, googlenet_weights(seed)?)
+}
+
+/// Writes [`efficientnet_lite0_weights`] for `seed` to a safetensors file at `path`.
+pub fn write_efficientnet_lite0_weights(path: &Path, seed: u64) -> Result<(), Error> {
+    write_weights(path, efficientnet_lite0_weights(seed)?)
+}
+
+fn write_weights(path: &Path, weights: Vec<(String, Tensor)>) -> Result<(), Error> {
+    let weights: HashMap<String, Tensor> = weights.into_iter().collect();
     candle_core::safetensors::save(&weights, path).map_err(|source| Error::WriteWeights {
         path: path.to_owned(),
         source,

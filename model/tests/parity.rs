@@ -192,7 +192,10 @@ fn missing_keys_are_all_listed() {
     }
     candle_core::safetensors::save(&w, &path).unwrap();
     let err = GoogLeNet::load(&path, &Device::Cpu).unwrap_err();
-    let Error::BadWeights { origin, problems } = &err else {
+    let Error::BadWeights {
+        origin, problems, ..
+    } = &err
+    else {
         panic!("{err}")
     };
     assert_eq!(origin, &format!("weights file {}", path.display()));

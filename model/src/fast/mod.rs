@@ -898,6 +898,7 @@ impl FastGoogLeNet {
     pub fn classify_features(&self, features: &Tensor) -> Result<Tensor, Error> {
         if features.dtype() != DType::F32 || features.dims().get(1..) != Some(&[FEATURE_DIM]) {
             return Err(Error::FeatureShape {
+                dim: FEATURE_DIM,
                 shape: features.dims().to_vec(),
                 dtype: features.dtype(),
             });
