@@ -255,3 +255,60 @@ fn broken_images_stop_extraction_unless_skipped() {
     ])
     .bad_input(&["none.safetensors"]);
 }
+
+/// EfficientNet-Lite0 weights are told from their keys: `extract` writes 1280-d features recorded as that
+/// backbone's, and `map` refuses to combine them with GoogLeNet's, naming both.
+#[test]
+fn features_of_two_backbones_never_mix() {
+    let dir = tempdir();
+    let d = dir.path();
+    let seq = cold_sequence(d, 3);
+    let mut features = Vec::new();
+    for backbone in ["googlenet", "efficientnet-lite0"] {
+        let weights = d.join(format!("{backbone}.safetensors"));
+        let out = d.join(format!("{backbone}-features.safetensors"));
+        topomap([
+            "weights",
+            "random",
+            "--backbone",
+            backbone,
+            "-o",
+            &s(&weights),
+        ])
+        .ok();
+        topomap([
+            "extract",
+            "-i",
+            &s(&seq),
+            "--weights",
+            &s(&weights),
+            "-o",
+            &s(&out),
+        ])
+        .ok();
+        features.push(out);
+    }
+    let bytes = std::fs::read(&features[1]).unwrap();
+    let (_, meta) = safetensors::SafeTensors::read_metadata(&bytes).unwrap();
+    let tensors = meta.tensors();
+    assert_eq!(tensors["features"].shape, [3, 1280]);
+    let provenance = &meta.metadata().as_ref().unwrap()["provenance"];
+    assert!(
+        provenance.contains(r#""backbone":"efficientnet-lite0""#),
+        "{provenance}"
+    );
+    topomap([
+        "map",
+        "-i",
+        &s(&features[0]),
+        "-i",
+        &s(&features[1]),
+        "-o",
+        &s(&d.join("mixed.map")),
+    ])
+    .bad_input(&[
+        "1024-d googlenet features",
+        "1280-d efficientnet-lite0 features",
+        "cannot be combined",
+    ]);
+}

@@ -166,3 +166,60 @@ fn download_verifies_the_checksum_and_converts() {
         run.stderr
     );
 }
+
+#[test]
+fn random_weights_of_each_backbone_in_its_checkpoints_layout() {
+    let dir = tempdir();
+    let lite0 = dir.path().join("lite0.safetensors");
+    let stderr = topomap([
+        "weights",
+        "random",
+        "--backbone",
+        "efficientnet-lite0",
+        "--seed",
+        "3",
+        "-o",
+        lite0.to_str().unwrap(),
+    ]);
+    assert!(
+        stderr
+            .stderr
+            .contains("random efficientnet-lite0 weights (seed 3)"),
+        "{}",
+        stderr.stderr
+    );
+    assert_eq!(stderr.code, 0);
+    let listing = topomap(["weights", "inspect", lite0.to_str().unwrap()]).ok();
+    assert_eq!(listing.lines().count(), 296, "{listing}");
+    assert!(
+        listing.contains("_conv_stem.weight\tF32\t[32, 3, 3, 3]"),
+        "{listing}"
+    );
+    assert!(
+        listing.contains("_fc.weight\tF32\t[1000, 1280]"),
+        "{listing}"
+    );
+
+    let googlenet = dir.path().join("googlenet.safetensors");
+    topomap(["weights", "random", "-o", googlenet.to_str().unwrap()]).ok();
+    let listing = topomap(["weights", "inspect", googlenet.to_str().unwrap()]).ok();
+    assert_eq!(listing.lines().count(), 364, "{listing}");
+
+    // A usage error, as clap reports it: exit code 2, the value and the backbones there are.
+    let unknown = topomap([
+        "weights",
+        "random",
+        "--backbone",
+        "resnet50",
+        "-o",
+        lite0.to_str().unwrap(),
+    ]);
+    assert_eq!(unknown.code, 2, "{}", unknown.stderr);
+    assert!(
+        unknown.stderr.contains(
+            "unknown backbone \"resnet50\": expected one of googlenet, efficientnet-lite0"
+        ),
+        "{}",
+        unknown.stderr
+    );
+}

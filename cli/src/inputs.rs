@@ -17,8 +17,9 @@ use topomap_io::{bad_input, paths, progress, robot};
 /// Flags of every command that reads inputs: how to get features out of image datasets.
 #[derive(Debug, Clone, clap::Args)]
 pub struct InputArgs {
-    /// GoogLeNet weights for image datasets (safetensors with torchvision's keys; see `topomap weights`)
-    /// [default: the file `topomap weights download` writes, if present].
+    /// Network weights for image datasets: GoogLeNet's (safetensors with torchvision's keys) or
+    /// EfficientNet-Lite0's (its checkpoint's keys), told apart by their keys; see `topomap weights`
+    /// [default: the GoogLeNet file `topomap weights download` writes, if present].
     #[arg(long, value_name = "FILE")]
     pub weights: Option<PathBuf>,
     /// Images per GoogLeNet batch, 1 to 1024: the threads decode a batch's images side by side, then run the

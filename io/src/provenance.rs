@@ -6,11 +6,12 @@
 //! apart: bf16 weights give features within a cosine of 0.999 of the f32 ones, made by the same network.
 
 use serde::{Deserialize, Serialize};
-use topomap_model::{Extractor, Precision, WeightsSource};
+use topomap_model::{Backbone, Extractor, Precision, WeightsSource};
 
 use crate::bad_input;
 
-/// The backbone of extracted features: torchvision's GoogLeNet up to its 1024-d average pool.
+/// The backbone of extracted features: torchvision's GoogLeNet up to its 1024-d average pool. The other
+/// backbones are named as [`Backbone::name`] says (`efficientnet-lite0`).
 pub const GOOGLENET: &str = "googlenet";
 /// The "backbone" of a feature table's columns.
 pub const TABLE: &str = "table";
@@ -22,7 +23,7 @@ pub const TORCHVISION_EVAL: &str =
 #[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct Provenance {
-    /// [`GOOGLENET`] for extracted features, [`TABLE`] for the feature columns of a table.
+    /// [`Backbone::name`] ([`GOOGLENET`], …) for extracted features, [`TABLE`] for the feature columns of a table.
     pub backbone: String,
     /// The network's weights: `sha256:<hex>` of the weights file, or `random seed N`.
     #[serde(default, skip_serializing_if = "Option::is_none")]
@@ -48,7 +49,7 @@ impl Provenance {
             WeightsSource::Random(seed) => format!("random seed {seed}"),
         };
         Provenance {
-            backbone: GOOGLENET.into(),
+            backbone: net.backbone().name().into(),
             weights: Some(weights),
             preprocess: Some(TORCHVISION_EVAL.into()),
             precision: (net.precision() != Precision::F32).then(|| net.precision().to_string()),
@@ -125,15 +126,19 @@ impl Provenance {
 }
 
 /// Bad input unless `a` (of `what_a`) and `b` (of `what_b`) could be the same features: equal, or either
-/// unknown. Features of different dimensions pass: every reader checks dimensions, and says so better.
+/// unknown. Features of different dimensions pass, but for those of two networks: every reader checks
+/// dimensions, and says so better, where the names of the two backbones say it best.
 pub fn check_same(
     what_a: &str,
     a: Option<&Provenance>,
     what_b: &str,
     b: Option<&Provenance>,
 ) -> anyhow::Result<()> {
+    let networks = |a: &Provenance, b: &Provenance| {
+        a.backbone != b.backbone && a.backbone != TABLE && b.backbone != TABLE
+    };
     match (a, b) {
-        (Some(a), Some(b)) if !a.same_features(b) && a.dims == b.dims => Err(bad_input!(
+        (Some(a), Some(b)) if !a.same_features(b) && (a.dims == b.dims || networks(a, b)) => Err(bad_input!(
             "{what_a} holds {}, but {what_b} holds {}: features made differently cannot be combined",
             a.describe(),
             b.describe()
@@ -158,18 +163,19 @@ pub fn common(
     Ok(first.map(|(_, p)| p))
 }
 
-/// The features GoogLeNet extracts with the weights file at `weights`.
+/// The features the network whose weights are in the file at `weights` extracts.
 pub fn of_weights_file(weights: &std::path::Path) -> anyhow::Result<Provenance> {
+    let backbone = Backbone::of_weights_file(weights).map_err(crate::error::bad)?;
     let source = WeightsSource::of_file(weights).map_err(crate::error::bad)?;
     let WeightsSource::File { sha256, .. } = source else {
         unreachable!("a file's source")
     };
     Ok(Provenance {
-        backbone: GOOGLENET.into(),
+        backbone: backbone.name().into(),
         weights: Some(format!("sha256:{sha256}")),
         preprocess: Some(TORCHVISION_EVAL.into()),
         precision: None,
-        dims: topomap_model::FEATURE_DIM,
+        dims: backbone.feature_dim(),
         columns: Vec::new(),
     })
 }
@@ -220,6 +226,30 @@ mod tests {
             "{err:#}"
         );
         assert_eq!(Provenance::from_json(&net.to_json()).unwrap(), net);
+    }
+
+    /// Features of two networks are refused naming both, though their dimensions differ.
+    #[test]
+    fn the_backbone_is_recorded_and_keeps_features_apart() {
+        let googlenet = Provenance::of_extractor(&Extractor::random(0).unwrap());
+        let lite0 = Provenance::of_extractor(
+            &Extractor::random_backbone(Backbone::EfficientNetLite0, 0, Precision::F32).unwrap(),
+        );
+        assert_eq!(lite0.backbone, "efficientnet-lite0");
+        assert_eq!(lite0.dims, 1280);
+        assert!(lite0
+            .to_json()
+            .contains(r#""backbone":"efficientnet-lite0""#));
+        let err = check_same("a.map", Some(&googlenet), "q", Some(&lite0)).unwrap_err();
+        let msg = format!("{err:#}");
+        assert!(crate::is_bad_input(&err));
+        assert!(
+            msg.contains("a.map holds 1024-d googlenet features (weights random seed 0)")
+                && msg
+                    .contains("q holds 1280-d efficientnet-lite0 features (weights random seed 0)"),
+            "{msg}"
+        );
+        check_same("a", Some(&lite0), "b", Some(&lite0)).unwrap();
     }
 
     /// bf16 weights are recorded (f32 files stay as they were) and combine with f32 features of the same

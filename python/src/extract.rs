@@ -9,7 +9,7 @@ use pyo3::exceptions::PyTypeError;
 use pyo3::prelude::*;
 use topomap::io::features::{features_of_decoded, load_extractor};
 use topomap::model::preprocess::load_rgb;
-use topomap::model::{Error as ModelError, FEATURE_DIM};
+use topomap::model::Error as ModelError;
 use topomap::{ExtractOptions, Extractor, Precision};
 
 use crate::arrays::{owned, shape_text, Input};
@@ -59,9 +59,9 @@ impl PyExtractor {
     }
 
     /// The features of `images`: a list of image paths (JPEG or PNG) and/or H×W×3 uint8 RGB arrays of any
-    /// size, or one N×H×W×3 uint8 array. Returns (N, 1024) float32, in order: the numbers `topomap extract`
-    /// writes for the same files, whatever the batch or thread count. An unreadable file raises OSError, an
-    /// undecodable one ValueError. Releases the GIL.
+    /// size, or one N×H×W×3 uint8 array. Returns (N, dim) float32 (dim 1024 for GoogLeNet), in order: the
+    /// numbers `topomap extract` writes for the same files, whatever the batch or thread count. An unreadable
+    /// file raises OSError, an undecodable one ValueError. Releases the GIL.
     fn features<'py>(
         &self,
         py: Python<'py>,
@@ -71,10 +71,10 @@ impl PyExtractor {
         let n = images.len();
         let net = &self.net;
         let features = py.detach(|| features_of(net, images)).map_err(from_error)?;
-        Ok(owned(py, features, n, FEATURE_DIM))
+        Ok(owned(py, features, n, net.dim()))
     }
 
-    /// The feature dimension: 1024.
+    /// The feature dimension: 1024 for GoogLeNet, 1280 for EfficientNet-Lite0 weights.
     #[getter]
     fn dim(&self) -> usize {
         self.net.dim()

@@ -8,7 +8,8 @@ use crate::inputs::{self, InputArgs};
 use topomap_io::frames::Frames;
 use topomap_io::{bad_input, features, progress, signals, status};
 
-/// Extract GoogLeNet's 1024-d features of every image of a dataset or robot recording.
+/// Extract GoogLeNet's 1024-d features of every image of a dataset or robot recording (EfficientNet-Lite0's
+/// 1280-d ones with its weights).
 ///
 /// DATASET is a COLD sequence folder (std_cam/*.jpeg, positions from the file names, labels from
 /// localization/places.lst when present), a CSV manifest `image,x,y[,z][,t][,yaw][,room|place|label]` with image

@@ -8,6 +8,7 @@ use topomap_weights::{convert, download, inspect, GOOGLENET_SHA256_PREFIX, GOOGL
 use topomap_io::atomic::{check_not_an_input, write_atomic_with};
 use topomap_io::error::bad;
 use topomap_io::{paths, progress, status};
+use topomap_model::{random_weights, Backbone};
 
 /// Convert, inspect or download model weights.
 ///
@@ -20,18 +21,23 @@ pub enum Weights {
     Random(RandomArgs),
 }
 
-/// Write deterministic random GoogLeNet weights in torchvision's key layout.
+/// Write deterministic random weights of a backbone in its checkpoint's key layout (GoogLeNet: torchvision's).
 ///
 /// Objects read from such weights are meaningless, but the features still separate what the images show, so
 /// places and localization work: useful for trying the pipeline without the pretrained file, and for tests.
 /// The values come from a counter-based formula of (seed, key, index), reproducible without this program.
 ///
 /// Example: topomap weights random --seed 0 -o random-googlenet.safetensors
+///
+/// Example: topomap weights random --backbone efficientnet-lite0 -o random-lite0.safetensors
 #[derive(Debug, clap::Args)]
 pub struct RandomArgs {
     /// The seed of the formula.
     #[arg(long, default_value_t = 0)]
     pub seed: u64,
+    /// The network: googlenet or efficientnet-lite0.
+    #[arg(long, default_value_t = Backbone::GoogLeNet)]
+    pub backbone: Backbone,
     /// The safetensors file to write (atomically).
     #[arg(long, short)]
     pub output: PathBuf,
@@ -130,11 +136,15 @@ pub fn run(cmd: Weights) -> Result<()> {
         }
         Weights::Random(args) => {
             write_atomic_with(&args.output, |tmp| {
-                topomap_model::random_weights::write_googlenet_weights(tmp, args.seed)
-                    .map_err(Into::into)
+                let write = match args.backbone {
+                    Backbone::GoogLeNet => random_weights::write_googlenet_weights,
+                    Backbone::EfficientNetLite0 => random_weights::write_efficientnet_lite0_weights,
+                };
+                write(tmp, args.seed).map_err(Into::into)
             })?;
             status!(
-                "random GoogLeNet weights (seed {}) -> {}",
+                "random {} weights (seed {}) -> {}",
+                args.backbone,
                 args.seed,
                 args.output.display()
             );
