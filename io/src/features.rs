@@ -103,6 +103,7 @@ pub fn save_partial(frames: &Frames, partial: Option<&Partial>, path: &Path) -> 
 /// Reads a feature file; every problem is bad input naming the file. An unfinished extraction is refused,
 /// with the command that finishes it.
 pub fn load(path: &Path) -> Result<Frames> {
+    use crate::error::shell_quote;
     match load_partial(path)? {
         (frames, None) => Ok(frames),
         (_, Some(p)) => Err(bad_input!(
@@ -110,10 +111,10 @@ pub fn load(path: &Path) -> Result<Frames> {
             path.display(),
             p.reached,
             p.items,
-            p.input,
-            p.input,
-            path.display(),
-            path.display()
+            crate::error::quote(&p.input),
+            shell_quote(&p.input),
+            shell_quote(&path.display().to_string()),
+            shell_quote(&path.display().to_string())
         )),
     }
 }
@@ -219,6 +220,17 @@ pub fn from_bytes_partial(path: &Path, bytes: &[u8]) -> Result<(Frames, Option<P
     }
     if let Some(i) = positions.iter().position(|v| !v.is_finite()) {
         anyhow::bail!("row {}: position is not finite", i / d);
+    }
+    if let Some(i) = positions
+        .iter()
+        .position(|&v| !topomap_mapper::is_supported_coordinate(v))
+    {
+        anyhow::bail!(
+            "row {}: position {:e} is {}",
+            i / d,
+            positions[i],
+            topomap_mapper::params::COORDINATE_RANGE
+        );
     }
     let frames = Frames {
         source: path.to_path_buf(),
