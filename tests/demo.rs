@@ -194,7 +194,10 @@ fn the_demo_runs_at_a_reduced_size_with_sensible_numbers_and_a_report_that_opens
             .arg(&report)
             .output()
             .unwrap();
-        (out.status.code(), String::from_utf8_lossy(&out.stderr).into_owned())
+        (
+            out.status.code(),
+            String::from_utf8_lossy(&out.stderr).into_owned(),
+        )
     };
     let photo = report.join("frames/family_photo.jpg");
     std::fs::write(&photo, "a photo").unwrap();
@@ -209,7 +212,10 @@ fn the_demo_runs_at_a_reduced_size_with_sensible_numbers_and_a_report_that_opens
     std::fs::write(report.join("index.html"), "<h1>edited</h1>").unwrap();
     let (code, stderr) = rerun();
     assert_eq!(code, Some(2), "{stderr}");
-    assert!(stderr.contains("index.html, which was changed since"), "{stderr}");
+    assert!(
+        stderr.contains("index.html, which was changed since"),
+        "{stderr}"
+    );
     assert_eq!(
         std::fs::read_to_string(report.join("index.html")).unwrap(),
         "<h1>edited</h1>"
@@ -296,4 +302,44 @@ fn bf16_weights_keep_the_demo_s_place_accuracy_and_localization() {
     }
     assert_eq!(f32["localized"], bf16["localized"]);
     assert_eq!(f32["nodes"], bf16["nodes"]);
+}
+
+/// With --backbone efficientnet-lite0 and no weights installed, the demo runs on that network's random
+/// weights, says so, and names the network in its summary.
+#[test]
+fn the_demo_runs_on_efficientnet_lite0() {
+    let dir = tempdir();
+    let report = dir.path().join("report");
+    let home = dir.path().join("home");
+    std::fs::create_dir(&home).unwrap();
+    std::fs::create_dir(&report).unwrap();
+    let run = common::topomap_with(
+        &[("TOPOMAP_HOME", home.to_str().unwrap())],
+        [
+            "demo",
+            "--frames",
+            "90",
+            "--backbone",
+            "efficientnet-lite0",
+            "--output",
+            &s(&report),
+        ],
+    );
+    assert!(
+        run.stderr
+            .contains("no pretrained EfficientNet-Lite0 weights"),
+        "{}",
+        run.stderr
+    );
+    let stdout = run.ok();
+    assert!(
+        stdout.contains("EfficientNet-Lite0  ") && stdout.contains("images/s"),
+        "{stdout}"
+    );
+    let summary: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(report.join("summary.json")).unwrap())
+            .unwrap();
+    assert_eq!(summary["backbone"], "EfficientNet-Lite0", "{summary}");
+    assert_eq!(summary["weights"], "random (seed 0)", "{summary}");
+    assert!(summary["nodes"].as_f64().unwrap() >= 5.0, "{summary}");
 }

@@ -312,3 +312,145 @@ fn features_of_two_backbones_never_mix() {
         "cannot be combined",
     ]);
 }
+
+/// `--backbone` picks the network's default weights in the data folder, is checked against --weights and
+/// against the features a command combines (exit 2 naming both), and `objects`, `find` and `view` take the
+/// network from the map's record when neither flag is given.
+#[test]
+fn the_backbone_flag_picks_checks_and_is_inferred() {
+    let dir = tempdir();
+    let d = dir.path();
+    let seq = cold_sequence(d, 6);
+    let home = d.join("home");
+    std::fs::create_dir(&home).unwrap();
+    let empty = d.join("empty");
+    std::fs::create_dir(&empty).unwrap();
+    let lite0_weights = home.join("efficientnet-lite0.safetensors");
+    let googlenet_weights = home.join("googlenet.safetensors");
+    for (backbone, path) in [
+        ("efficientnet-lite0", &lite0_weights),
+        ("googlenet", &googlenet_weights),
+    ] {
+        topomap([
+            "weights",
+            "random",
+            "--backbone",
+            backbone,
+            "--seed",
+            "5",
+            "-o",
+            &s(path),
+        ])
+        .ok();
+    }
+    let in_home = [("TOPOMAP_HOME", home.to_str().unwrap())];
+    let with_home = |args: &[&str]| common::topomap_with(&in_home, args);
+
+    // The default weights of the backbone asked for, and none when they are not installed.
+    let features = d.join("lite0.safetensors");
+    with_home(&[
+        "extract",
+        "-q",
+        "-i",
+        &s(&seq),
+        "--backbone",
+        "efficientnet-lite0",
+        "-o",
+        &s(&features),
+    ])
+    .ok();
+    let bytes = std::fs::read(&features).unwrap();
+    let (_, meta) = safetensors::SafeTensors::read_metadata(&bytes).unwrap();
+    assert_eq!(meta.tensors()["features"].shape, [6, 1280]);
+    common::topomap_with(
+        &[("TOPOMAP_HOME", empty.to_str().unwrap())],
+        [
+            "extract",
+            "-i",
+            &s(&seq),
+            "--backbone",
+            "efficientnet-lite0",
+            "-o",
+            &s(&d.join("none.safetensors")),
+        ],
+    )
+    .bad_input(&[
+        "needs efficientnet-lite0 weights",
+        "topomap weights convert",
+        "efficientnet-lite0.safetensors",
+    ]);
+
+    // --backbone and --weights disagree; features of the other network are refused.
+    with_home(&[
+        "extract",
+        "-i",
+        &s(&seq),
+        "--backbone",
+        "googlenet",
+        "--weights",
+        &s(&lite0_weights),
+        "-o",
+        &s(&d.join("x.safetensors")),
+    ])
+    .bad_input(&["--backbone googlenet", "holds efficientnet-lite0 weights"]);
+    let map = d.join("lite0.map");
+    with_home(&[
+        "map",
+        "-i",
+        &s(&features),
+        "--backbone",
+        "googlenet",
+        "-o",
+        &s(&map),
+    ])
+    .bad_input(&[
+        "1280-d efficientnet-lite0 features",
+        "--backbone is googlenet",
+    ]);
+    with_home(&["map", "-q", "-i", &s(&features), "-o", &s(&map)]).ok();
+
+    // objects and find read the map's network from its record: EfficientNet-Lite0's _fc, 1280 -> 1000.
+    let objects = with_home(&["objects", "--map", &s(&map), "--top", "1", "--json"]).ok();
+    let nodes: serde_json::Value = serde_json::from_str(&objects).unwrap();
+    let nodes = nodes.as_array().unwrap();
+    assert!(!nodes.is_empty(), "{objects}");
+    let class = nodes[0]["objects"][0]["class"]
+        .as_str()
+        .unwrap()
+        .to_string();
+    let found = with_home(&["find", "--map", &s(&map), "--class", &class, "--json"]).ok();
+    assert!(found.contains("\"node\""), "{found}");
+    for command in ["objects", "find"] {
+        let mut args = vec![command, "--map", map.to_str().unwrap()];
+        if command == "find" {
+            args.extend(["--class", &class]);
+        }
+        args.extend(["--backbone", "googlenet"]);
+        with_home(&args).bad_input(&[
+            "1280-d efficientnet-lite0 features",
+            "1024-d googlenet features",
+            "cannot be combined",
+        ]);
+    }
+    with_home(&[
+        "view",
+        "-q",
+        "--map",
+        &s(&map),
+        "--backbone",
+        "efficientnet-lite0",
+        "-o",
+        &s(&d.join("lite0.html")),
+    ])
+    .ok();
+    with_home(&[
+        "view",
+        "--map",
+        &s(&map),
+        "--weights",
+        &s(&googlenet_weights),
+        "-o",
+        &s(&d.join("mixed.html")),
+    ])
+    .bad_input(&["1280-d efficientnet-lite0 features", "1024-d googlenet"]);
+}

@@ -1,11 +1,13 @@
-//! Objects seen around a node: GoogLeNet's own classification layer applied to a node's consolidated features.
+//! Objects seen around a node: the network's own classification layer applied to a node's consolidated
+//! features.
 //!
 //! The paper reads object classes off the map without retraining anything: a node's c_j is a 1024-d GoogLeNet
 //! feature vector, so GoogLeNet's final fully connected layer (torchvision's `fc`, 1024 → 1000) turns it into
-//! ImageNet logits. Two views of them:
+//! ImageNet logits. A map of EfficientNet-Lite0's 1280-d features is read through that network's `_fc`
+//! (1280 → 1000) the same way. Two views of the logits:
 //!
 //! ```text
-//! z = W c + b                                  W: [1000, 1024], b: [1000]
+//! z = W c + b                                  W: [1000, 1024] (or [1000, 1280]), b: [1000]
 //! p_k = exp(z_k) / Σ_{l=1..1000} exp(z_l)      top-k labels with probabilities
 //! o_k = exp(z_k) / Σ_{l ∈ S} exp(z_l), k ∈ S   the paper's object vector o_j over a class subset S
 //! ```
@@ -25,9 +27,15 @@ use crate::Error;
 /// Dimension of GoogLeNet's pooled features, the input of its `fc` layer.
 pub const GOOGLENET_FEATURE_DIM: usize = 1024;
 
-/// torchvision's `state_dict` names of GoogLeNet's classification layer.
-const FC_WEIGHT: &str = "fc.weight";
-const FC_BIAS: &str = "fc.bias";
+/// Dimension of EfficientNet-Lite0's pooled features, the input of its `_fc` layer.
+pub const EFFICIENTNET_LITE0_FEATURE_DIM: usize = 1280;
+
+/// The classification layers a weights file may hold, by their `state_dict` names: torchvision's GoogLeNet
+/// (`fc.*`), and EfficientNet-Lite0's checkpoint (`_fc.*`), with their input dimensions.
+const HEADS: [(&str, &str, usize); 2] = [
+    ("fc.weight", "fc.bias", GOOGLENET_FEATURE_DIM),
+    ("_fc.weight", "_fc.bias", EFFICIENTNET_LITE0_FEATURE_DIM),
+];
 
 /// A linear classification layer `z = W x + b` read as class probabilities.
 #[derive(Debug, Clone)]
@@ -59,18 +67,20 @@ impl ObjectHead {
         })
     }
 
-    /// GoogLeNet's `fc` layer (`fc.weight` `[1000, 1024]`, `fc.bias` `[1000]`) from a safetensors file with
-    /// torchvision's key names; other tensors in the file are ignored.
+    /// The classification layer of a safetensors file of network weights: GoogLeNet's `fc` (`fc.weight`
+    /// `[1000, 1024]`, `fc.bias` `[1000]`, torchvision's names) or, in a file without `fc.weight`,
+    /// EfficientNet-Lite0's `_fc` (`_fc.weight` `[1000, 1280]`, `_fc.bias`); other tensors in the file are
+    /// ignored. A file with neither is reported as missing GoogLeNet's.
     pub fn load_fc(path: &Path) -> Result<Self, Error> {
         let bytes = tensor_file::read(path)?;
         let file = tensor_file::parse(path, &bytes)?;
-        let weight = tensor_file::load_float(
-            path,
-            &file,
-            FC_WEIGHT,
-            &[NUM_CLASSES, GOOGLENET_FEATURE_DIM],
-        )?;
-        let bias = tensor_file::load_float(path, &file, FC_BIAS, &[NUM_CLASSES])?;
+        let names = file.names();
+        let (weight, bias, dim) = HEADS
+            .into_iter()
+            .find(|(weight, _, _)| names.iter().any(|n| n == weight))
+            .unwrap_or(HEADS[0]);
+        let weight = tensor_file::load_float(path, &file, weight, &[NUM_CLASSES, dim])?;
+        let bias = tensor_file::load_float(path, &file, bias, &[NUM_CLASSES])?;
         Self::from_tensors(weight, bias)
     }
 
@@ -193,6 +203,8 @@ mod tests {
     use candle_core::Device;
 
     const EPS: f32 = 1e-6;
+    const FC_WEIGHT: &str = HEADS[0].0;
+    const FC_BIAS: &str = HEADS[0].1;
 
     /// Deterministic pseudo-random values in [-1, 1) for test tensors.
     fn pseudo_random(n: usize, seed: u64) -> Vec<f32> {
@@ -333,6 +345,33 @@ mod tests {
             tiny_head().subset_softmax(&x, &[]),
             Err(Error::EmptyClassList)
         ));
+    }
+
+    /// A file of EfficientNet-Lite0 weights gives its `_fc` layer, 1280 → 1000, whatever else it holds.
+    #[test]
+    fn load_fc_reads_efficientnet_lite0s_classifier() {
+        let dir = tempfile::tempdir().unwrap();
+        let (c, d) = (NUM_CLASSES, EFFICIENTNET_LITE0_FEATURE_DIM);
+        let weight = Tensor::from_vec(pseudo_random(c * d, 7), (c, d), &Device::Cpu).unwrap();
+        let bias = Tensor::from_vec(pseudo_random(c, 8), c, &Device::Cpu).unwrap();
+        let stem = Tensor::zeros((32, 3, 3, 3), DType::F32, &Device::Cpu).unwrap();
+        let path = dir.path().join("lite0.safetensors");
+        let tensors = [
+            ("_conv_stem.weight".to_string(), stem),
+            ("_fc.weight".to_string(), weight.clone()),
+            ("_fc.bias".to_string(), bias.clone()),
+        ];
+        candle_core::safetensors::save(&tensors.into(), &path).unwrap();
+        let head = ObjectHead::load_fc(&path).unwrap();
+        assert_eq!(head.feature_dim(), 1280);
+        assert_eq!(
+            head.weight().to_vec2::<f32>().unwrap(),
+            weight.to_vec2::<f32>().unwrap()
+        );
+        assert_eq!(
+            head.bias().to_vec1::<f32>().unwrap(),
+            bias.to_vec1::<f32>().unwrap()
+        );
     }
 
     #[test]

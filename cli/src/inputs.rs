@@ -12,7 +12,8 @@ use topomap_io::dataset::{self, InputKind, ReadOptions};
 use topomap_io::features::{self, ExtractOptions, Extractor, Precision};
 use topomap_io::frames::{self, Frames};
 use topomap_io::source::Source;
-use topomap_io::{bad_input, paths, progress, robot};
+use topomap_io::{bad_input, paths, progress, provenance, robot};
+use topomap_model::Backbone;
 
 /// Flags of every command that reads inputs: how to get features out of image datasets.
 #[derive(Debug, Clone, clap::Args)]
@@ -22,7 +23,12 @@ pub struct InputArgs {
     /// [default: the GoogLeNet file `topomap weights download` writes, if present].
     #[arg(long, value_name = "FILE")]
     pub weights: Option<PathBuf>,
-    /// Images per GoogLeNet batch, 1 to 1024: the threads decode a batch's images side by side, then run the
+    /// The network for image datasets: googlenet or efficientnet-lite0 [default: the one --weights holds,
+    /// else googlenet]; without --weights, its file in the data folder (`topomap weights` says where). A
+    /// feature file or map of the other network's features is refused.
+    #[arg(long, value_name = "NAME")]
+    pub backbone: Option<Backbone>,
+    /// Images per network batch, 1 to 1024: the threads decode a batch's images side by side, then run the
     /// network on it together.
     #[arg(long, default_value_t = 8)]
     pub batch: usize,
@@ -48,20 +54,11 @@ impl InputArgs {
     /// The weights and extraction options, or a clear error when no weights can be found.
     pub fn extract_options(&self, dataset: &Path) -> Result<(PathBuf, ExtractOptions)> {
         topomap::limits::check("--batch", self.batch, topomap::limits::BATCH)?;
-        let weights = match &self.weights {
-            Some(w) => w.clone(),
-            None => {
-                let default = paths::default_weights();
-                if !default.is_file() {
-                    return Err(bad_input!(
-                        "{}: an image dataset needs GoogLeNet weights: give --weights FILE, or run `topomap weights download` (it writes {})",
-                        dataset.display(),
-                        default.display()
-                    ));
-                }
-                default
-            }
-        };
+        let (weights, _) = paths::resolve_weights(
+            self.weights.as_deref(),
+            self.backbone,
+            &format!("{}: an image dataset", dataset.display()),
+        )?;
         Ok((
             weights,
             ExtractOptions {
@@ -197,7 +194,11 @@ pub fn open_all<'a>(
         .map(|path| {
             let kind = args.kind(path)?;
             if !kind.has_images() {
-                return Ok(Source::loaded(read_features(path, kind)?));
+                let frames = read_features(path, kind)?;
+                if let (Some(asked), Some(made)) = (args.backbone, &frames.provenance) {
+                    provenance::check_backbone(&path.display().to_string(), made, asked)?;
+                }
+                return Ok(Source::loaded(frames));
             }
             // Flags and layout first: a bad flag or a folder that is no dataset fails before the network loads.
             let robot_opts = args.robot_options()?;

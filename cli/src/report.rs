@@ -25,7 +25,8 @@ pub const MARKER: &str = ".topomap-demo-report";
 
 /// The marker's first line; the lines after it are `SHA256  PATH` for every file of the report, as
 /// `sha256sum` prints them.
-const MARKER_HEADER: &str = "written by topomap demo; a later demo may replace this folder if it holds only these files";
+const MARKER_HEADER: &str =
+    "written by topomap demo; a later demo may replace this folder if it holds only these files";
 
 /// Checks `--output` before any work and returns the folder to write: refuses a file, and a folder that may
 /// not be replaced (see the module docs) unless `force`. An existing folder is returned as its canonical path,
@@ -105,7 +106,13 @@ fn files_under(dir: &Path) -> Result<Vec<PathBuf>> {
     let mut found = Vec::new();
     let mut pending = vec![PathBuf::new()];
     while let Some(rel) = pending.pop() {
-        let listing = || format!("--output {}: listing {}", dir.display(), dir.join(&rel).display());
+        let listing = || {
+            format!(
+                "--output {}: listing {}",
+                dir.display(),
+                dir.join(&rel).display()
+            )
+        };
         let mut entries = std::fs::read_dir(dir.join(&rel))
             .with_context(listing)?
             .map(|e| e.map(|e| e.file_name()))
@@ -152,7 +159,9 @@ fn sha256_of(path: &Path) -> Result<String> {
 fn marker_of(dir: &Path) -> Result<String> {
     let mut text = format!("{MARKER_HEADER}\n");
     for file in files_under(dir)? {
-        let name = file.to_str().context("a report file name that is not UTF-8")?;
+        let name = file
+            .to_str()
+            .context("a report file name that is not UTF-8")?;
         writeln!(text, "{}  {name}", sha256_of(&dir.join(&file))?)?;
     }
     Ok(text)
@@ -165,6 +174,8 @@ const MAP_WIDTH: u32 = 1100;
 #[derive(Debug, Clone, Serialize)]
 pub struct Summary {
     pub seed: u64,
+    /// The network that extracted the features: `GoogLeNet` or `EfficientNet-Lite0`.
+    pub backbone: String,
     /// `pretrained` or `random (seed N)`.
     pub weights: String,
     /// How the network's convolution weights were stored: `fp32` or `bf16`.
@@ -444,11 +455,12 @@ figure {{ margin: 0; width: 320px; }} figcaption {{ font-size: 0.85em; }}
 </style></head><body>
 <h1>topomap demo</h1>
 <p>A topological semantic map (Sousa &amp; Bassani) built by <code>topomap demo</code> from a procedural office
-building (seed {seed}): {frames} camera frames in {runs} runs, GoogLeNet features ({weights} weights, stored in {precision}).</p>
+building (seed {seed}): {frames} camera frames in {runs} runs, {backbone} features ({weights} weights, stored in {precision}).</p>
 "#,
         seed = s.seed,
         frames = s.frames,
         runs = s.runs.len(),
+        backbone = esc(&s.backbone),
         weights = esc(&s.weights),
         precision = esc(&s.precision),
     );
@@ -507,7 +519,7 @@ pick a frame of {held} to see where it was localized (<a href="map.html">open th
     }
     h.push_str(
         "</table>\n<h2>Nodes</h2>\n<table>\n<tr><th>node</th><th>position (m)</th><th>true place (most frames won)</th>\
-         <th>predicted place</th><th>top objects (GoogLeNet's fc layer on c<sub>j</sub>)</th></tr>\n",
+         <th>predicted place</th><th>top objects (the network's classification layer on c<sub>j</sub>)</th></tr>\n",
     );
     for (j, node) in report.nodes.iter().enumerate() {
         let p = report.map.node(j).position;

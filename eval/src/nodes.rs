@@ -13,7 +13,7 @@
 //! nodes never move), so they are all counted.
 
 use std::collections::BTreeSet;
-use std::path::Path;
+use std::path::{Path, PathBuf};
 
 use anyhow::Result;
 use candle_core::{Device, Tensor};
@@ -22,8 +22,9 @@ use topomap_classifier::{ObjectHead, PlaceModel};
 use topomap_io::error::bad;
 use topomap_io::frames::Frames;
 use topomap_io::graph::NodeFacts;
-use topomap_io::{bad_input, paths};
+use topomap_io::{bad_input, mapfile, paths, provenance};
 use topomap_mapper::Map;
+use topomap_model::Backbone;
 
 use crate::classify::{classify_nodes, Classified};
 use crate::harness::node_class;
@@ -131,17 +132,45 @@ pub fn places(map: &Map, model: Option<&PlaceModel>) -> Result<Option<Vec<Classi
     model.map(|m| classify_nodes(map, m)).transpose()
 }
 
-/// GoogLeNet's fc layer from `weights`, or from the file `topomap weights download` writes; `what` names
-/// the command that needs it in the message when neither exists.
-pub fn load_head(weights: Option<&Path>, what: &str) -> Result<ObjectHead> {
-    let path = weights.map_or_else(paths::default_weights, Path::to_path_buf);
-    if weights.is_none() && !path.is_file() {
-        return Err(bad_input!(
-            "{what} needs GoogLeNet weights: give --weights FILE, or run `topomap weights download` (it writes {})",
-            path.display()
-        ));
+/// The classification layer (GoogLeNet's `fc`, EfficientNet-Lite0's `_fc`) of the weights that
+/// [`paths::resolve_weights`] picks from `weights` and `backbone`, with that file's path; `what` names the
+/// command that needs it in the message when no file exists.
+pub fn load_head(
+    weights: Option<&Path>,
+    backbone: Option<Backbone>,
+    what: &str,
+) -> Result<(ObjectHead, PathBuf)> {
+    let (path, _) = paths::resolve_weights(weights, backbone, what)?;
+    let head = ObjectHead::load_fc(&path).map_err(bad)?;
+    Ok((head, path))
+}
+
+/// The map at `map_path` and the classification layer of its network, from `weights` and `backbone` as
+/// given, else the network the map records having made its features (else GoogLeNet); refused when the map
+/// records features made with other weights or by another network (or by no network at all, for features
+/// of the same dimension), naming both.
+pub fn map_and_head(
+    map_path: &Path,
+    weights: Option<&Path>,
+    backbone: Option<Backbone>,
+    what: &str,
+) -> Result<(Map, ObjectHead)> {
+    let (map, extras) = mapfile::load_with(map_path)?;
+    let made = extras.provenance.as_ref();
+    let backbone = match (weights, backbone) {
+        (None, None) => made.and_then(provenance::backbone_of),
+        (_, asked) => asked,
+    };
+    let (head, path) = load_head(weights, backbone, what)?;
+    if made.is_some() {
+        provenance::check_same(
+            &format!("--map {}", map_path.display()),
+            made,
+            &format!("--weights {}", path.display()),
+            Some(&provenance::of_weights_file(&path)?),
+        )?;
     }
-    ObjectHead::load_fc(&path).map_err(bad)
+    Ok((map, head))
 }
 
 /// The consolidated features of every node as an n × m tensor, checked against the head's input; `source`
@@ -149,7 +178,7 @@ pub fn load_head(weights: Option<&Path>, what: &str) -> Result<ObjectHead> {
 pub fn node_features(map: &Map, head: &ObjectHead, source: &Path) -> Result<Tensor> {
     if map.feature_dims() != head.feature_dim() {
         return Err(bad_input!(
-            "{}: the map holds {}-d features, but GoogLeNet's fc layer takes {}-d",
+            "{}: the map holds {}-d features, but the network's classification layer takes {}-d",
             source.display(),
             map.feature_dims(),
             head.feature_dim()

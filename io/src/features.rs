@@ -1,5 +1,5 @@
-//! Extracted feature files, and the extraction of a dataset into frames: GoogLeNet's 1024-d pooled features of
-//! every image, by `topomap_model`'s [`Extractor`].
+//! Extracted feature files, and the extraction of a dataset into frames: a backbone's pooled features of every
+//! image (GoogLeNet's 1024-d, EfficientNet-Lite0's 1280-d), by `topomap_model`'s [`Extractor`].
 //!
 //! A feature file is one safetensors file: `features` (f32, n × m) and `positions` (f64, n × d), with metadata
 //! `format` = `topomap-features`, `version`, `images` (JSON list of image names), `labels` (JSON object of label
@@ -306,14 +306,8 @@ pub fn robot_error(err: robot::RobotError) -> anyhow::Error {
     }
 }
 
-/// Loads GoogLeNet from `weights` (the plain candle reference if `reference`, which is f32 only), its
-/// convolution weights stored in `precision`; a bad file is bad input.
-pub fn load_extractor(weights: &Path, reference: bool, precision: Precision) -> Result<Extractor> {
-    if reference && precision != Precision::F32 {
-        return Err(bad_input!(
-            "--precision {precision} runs on the fast path; the reference network (--reference-cnn) is f32 only"
-        ));
-    }
+/// Bad input if `weights` is a PyTorch checkpoint, with the command that converts it.
+pub fn refuse_checkpoint(weights: &Path) -> Result<()> {
     let mut head = [0u8; 4];
     if let Ok(mut file) = std::fs::File::open(weights) {
         use std::io::Read;
@@ -327,6 +321,19 @@ pub fn load_extractor(weights: &Path, reference: bool, precision: Precision) -> 
             ));
         }
     }
+    Ok(())
+}
+
+/// Loads the network whose weights `weights` holds (GoogLeNet or EfficientNet-Lite0, told from the keys):
+/// GoogLeNet's plain candle reference if `reference` (f32 only), its convolution weights stored in
+/// `precision`; a bad file is bad input.
+pub fn load_extractor(weights: &Path, reference: bool, precision: Precision) -> Result<Extractor> {
+    if reference && precision != Precision::F32 {
+        return Err(bad_input!(
+            "--precision {precision} runs on the fast path; the reference network (--reference-cnn) is f32 only"
+        ));
+    }
+    refuse_checkpoint(weights)?;
     let net = if reference {
         Extractor::load_reference(weights)
     } else {

@@ -147,6 +147,23 @@ pub fn check_same(
     }
 }
 
+/// Bad input unless `made` (of `what`) is a table's features or `asked`'s: `--backbone` names the network
+/// whose features a command combines, so another network's are refused, naming both.
+pub fn check_backbone(what: &str, made: &Provenance, asked: Backbone) -> anyhow::Result<()> {
+    if made.backbone == TABLE || made.backbone == asked.name() {
+        return Ok(());
+    }
+    Err(bad_input!(
+        "{what} holds {}, but --backbone is {asked}: features of two networks cannot be combined",
+        made.describe()
+    ))
+}
+
+/// The backbone that made `p`'s features, if a network this build knows made them.
+pub fn backbone_of(p: &Provenance) -> Option<Backbone> {
+    p.backbone.parse().ok()
+}
+
 /// The provenance shared by `items` (name, provenance), or bad input naming the first two that differ;
 /// unknown ones are passed over.
 pub fn common(

@@ -73,6 +73,22 @@ impl Backbone {
             Self::EfficientNetLite0 => random_weights::efficientnet_lite0_weights(seed),
         }
     }
+
+    /// Writes [`Backbone::random_weights`] for `seed` to the safetensors file `path`.
+    pub fn write_random_weights(self, path: &Path, seed: u64) -> Result<(), Error> {
+        match self {
+            Self::GoogLeNet => random_weights::write_googlenet_weights(path, seed),
+            Self::EfficientNetLite0 => random_weights::write_efficientnet_lite0_weights(path, seed),
+        }
+    }
+
+    /// The name in prose: `GoogLeNet`, `EfficientNet-Lite0`.
+    pub fn title(self) -> &'static str {
+        match self {
+            Self::GoogLeNet => "GoogLeNet",
+            Self::EfficientNetLite0 => "EfficientNet-Lite0",
+        }
+    }
 }
 
 impl std::fmt::Display for Backbone {

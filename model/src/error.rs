@@ -63,6 +63,16 @@ pub enum Error {
         /// The file.
         path: PathBuf,
     },
+    /// A weights file holds another backbone's tensors than the one asked for.
+    #[error("weights {} hold {found} weights, not {expected}'s", path.display())]
+    WrongBackbone {
+        /// The file.
+        path: PathBuf,
+        /// The backbone asked for.
+        expected: crate::Backbone,
+        /// The backbone the file holds.
+        found: crate::Backbone,
+    },
     /// Weights stored in a precision the backbone's network does not offer.
     #[error("{backbone} runs with f32 weights only; {precision} is for googlenet")]
     PrecisionUnsupported {

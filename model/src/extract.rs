@@ -144,6 +144,25 @@ impl Extractor {
         })
     }
 
+    /// [`Extractor::load_in`], refused unless the file holds `backbone`'s weights
+    /// ([`Error::WrongBackbone`] names both).
+    pub fn load_backbone(
+        weights: impl AsRef<Path>,
+        backbone: Backbone,
+        precision: Precision,
+    ) -> Result<Self, Error> {
+        let path = weights.as_ref();
+        let held = Backbone::of_weights_file(path)?;
+        if held != backbone {
+            return Err(Error::WrongBackbone {
+                path: path.to_owned(),
+                expected: backbone,
+                found: held,
+            });
+        }
+        Self::load_in(path, precision)
+    }
+
     /// The plain candle reference network with the weights of `weights` (for GoogLeNet several times slower
     /// than the fast path; EfficientNet-Lite0 has only this one).
     pub fn load_reference(weights: impl AsRef<Path>) -> Result<Self, Error> {

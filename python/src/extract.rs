@@ -1,5 +1,6 @@
 //! `topomap.Extractor`: the extraction pipeline of `topomap extract` (decode, torchvision's eval transform,
-//! GoogLeNet up to its 1024-d average pool) on image files or on pixel arrays.
+//! GoogLeNet up to its 1024-d average pool, or EfficientNet-Lite0 up to its 1280-d one) on image files or on
+//! pixel arrays.
 
 use std::path::PathBuf;
 
@@ -8,19 +9,22 @@ use numpy::{PyArray2, PyArrayDescrMethods, PyUntypedArray, PyUntypedArrayMethods
 use pyo3::exceptions::PyTypeError;
 use pyo3::prelude::*;
 use topomap::io::features::{features_of_decoded, load_extractor};
+use topomap::io::paths::resolve_weights;
 use topomap::model::preprocess::load_rgb;
-use topomap::model::Error as ModelError;
+use topomap::model::{Backbone, Error as ModelError};
 use topomap::{ExtractOptions, Extractor, Precision};
 
 use crate::arrays::{owned, shape_text, Input};
 use crate::errors::{from_anyhow, from_error, readable, value_error};
 
-/// GoogLeNet (torchvision's, Inception v1) as a feature extractor: images in, 1024-d features out.
+/// A network as a feature extractor: GoogLeNet (torchvision's, Inception v1; 1024-d features) or
+/// EfficientNet-Lite0 (1280-d), images in, features out.
 ///
 /// `Extractor("googlenet.safetensors")` loads weights in torchvision's layout (`topomap weights download` or
-/// `topomap weights convert` write them); `Extractor.random(seed=0)` builds the deterministic random
-/// weights of `topomap weights random`, whose features still tell places apart (object names read from
-/// them are meaningless). `reference=True` runs the plain candle network instead of the fast path (same
+/// `topomap weights convert` write them), or EfficientNet-Lite0's converted checkpoint, told from its keys;
+/// `backbone="efficientnet-lite0"` refuses a file of the other network's. `Extractor.random(seed=0)` builds
+/// the deterministic random weights of `topomap weights random` (`backbone=` picks the network), whose
+/// features still tell places apart (object names read from them are meaningless). `reference=True` runs the plain candle network instead of the fast path (same
 /// features within float rounding, several times slower). `precision="bf16"` stores the fast path's
 /// convolution weights in bf16 (half the memory; features within a cosine of 0.999 of "fp32"'s).
 #[pyclass(module = "topomap", name = "Extractor", frozen)]
@@ -36,24 +40,36 @@ enum Image {
 
 #[pymethods]
 impl PyExtractor {
-    /// Loads GoogLeNet weights from a safetensors file; a PyTorch checkpoint or a file of other weights
-    /// raises ValueError saying so.
+    /// Loads a network's weights from a safetensors file; a PyTorch checkpoint, a file of other weights or
+    /// of another network than `backbone` raises ValueError saying so.
     #[new]
-    #[pyo3(signature = (weights, reference = false, precision = "fp32"))]
-    fn new(py: Python<'_>, weights: PathBuf, reference: bool, precision: &str) -> PyResult<Self> {
+    #[pyo3(signature = (weights, reference = false, precision = "fp32", backbone = None))]
+    fn new(
+        py: Python<'_>,
+        weights: PathBuf,
+        reference: bool,
+        precision: &str,
+        backbone: Option<&str>,
+    ) -> PyResult<Self> {
         let precision = parse_precision(precision)?;
+        let backbone = backbone.map(parse_backbone).transpose()?;
         readable(&weights)?;
-        py.detach(|| load_extractor(&weights, reference, precision))
-            .map(|net| Self { net })
-            .map_err(from_anyhow)
+        py.detach(|| {
+            resolve_weights(Some(&weights), backbone, "Extractor")?;
+            load_extractor(&weights, reference, precision)
+        })
+        .map(|net| Self { net })
+        .map_err(from_anyhow)
     }
 
-    /// The fast path with the deterministic random weights of `topomap weights random --seed SEED`.
+    /// The network with the deterministic random weights of `topomap weights random --seed SEED --backbone
+    /// BACKBONE` (GoogLeNet on its fast path).
     #[staticmethod]
-    #[pyo3(signature = (seed = 0, precision = "fp32"))]
-    fn random(py: Python<'_>, seed: u64, precision: &str) -> PyResult<Self> {
+    #[pyo3(signature = (seed = 0, precision = "fp32", backbone = "googlenet"))]
+    fn random(py: Python<'_>, seed: u64, precision: &str, backbone: &str) -> PyResult<Self> {
         let precision = parse_precision(precision)?;
-        py.detach(|| Extractor::random_in(seed, precision))
+        let backbone = parse_backbone(backbone)?;
+        py.detach(|| Extractor::random_backbone(backbone, seed, precision))
             .map(|net| Self { net })
             .map_err(from_error)
     }
@@ -90,6 +106,12 @@ impl PyExtractor {
         self.net.dim()
     }
 
+    /// The network: "googlenet" or "efficientnet-lite0".
+    #[getter]
+    fn backbone(&self) -> &'static str {
+        self.net.backbone().name()
+    }
+
     /// Where the weights came from: the file, or "random seed N".
     #[getter]
     fn weights(&self) -> String {
@@ -121,6 +143,10 @@ impl PyExtractor {
 /// "fp32" or "bf16", else ValueError.
 fn parse_precision(name: &str) -> PyResult<Precision> {
     name.parse().map_err(|e: topomap::model::precision::UnknownPrecision| value_error(e.to_string()))
+}
+
+fn parse_backbone(name: &str) -> PyResult<Backbone> {
+    name.parse().map_err(value_error)
 }
 
 /// The features of `images` in order: files alone go through `Extractor::extract_files` as `topomap extract`

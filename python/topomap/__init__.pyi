@@ -108,18 +108,25 @@ class Map:
         """A map from the bytes of a map file."""
 
 class Extractor:
-    """GoogLeNet as a feature extractor: images in, 1024-d features out, as `topomap extract`."""
+    """GoogLeNet (1024-d) or EfficientNet-Lite0 (1280-d) as a feature extractor: images in, features out, as
+    `topomap extract`."""
 
-    def __init__(self, weights: _Path, reference: bool = False, precision: str = "fp32") -> None:
-        """Loads GoogLeNet weights from a safetensors file in torchvision's layout; precision "fp32" or "bf16"."""
+    def __init__(
+        self, weights: _Path, reference: bool = False, precision: str = "fp32", backbone: Optional[str] = None
+    ) -> None:
+        """Loads a network's weights from a safetensors file, its backbone told from its keys (and checked
+        against backbone, "googlenet" or "efficientnet-lite0", when given); precision "fp32" or "bf16"."""
     @staticmethod
-    def random(seed: int = 0, precision: str = "fp32") -> "Extractor":
-        """The deterministic random weights of `topomap weights random --seed SEED`."""
+    def random(seed: int = 0, precision: str = "fp32", backbone: str = "googlenet") -> "Extractor":
+        """The deterministic random weights of `topomap weights random --seed SEED --backbone BACKBONE`."""
     def features(self, images: Union[Sequence[_Image], npt.NDArray[np.uint8]]) -> npt.NDArray[np.float32]:
-        """Paths and/or HxWx3 uint8 arrays (or one NxHxWx3 array) -> (N, 1024) float32. Releases the GIL."""
+        """Paths and/or HxWx3 uint8 arrays (or one NxHxWx3 array) -> (N, dim) float32. Releases the GIL."""
     @property
     def dim(self) -> int:
-        """The feature dimension: 1024."""
+        """The feature dimension: 1024 for GoogLeNet, 1280 for EfficientNet-Lite0."""
+    @property
+    def backbone(self) -> str:
+        """The network: "googlenet" or "efficientnet-lite0"."""
     @property
     def weights(self) -> str:
         """Where the weights came from: the file, or "random seed N"."""

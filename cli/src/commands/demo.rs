@@ -23,6 +23,7 @@ use topomap_io::features::{self, ExtractOptions, Precision};
 use topomap_io::frames::Frames;
 use topomap_io::{bad_input, dataset, paths, status};
 use topomap_mapper::DEFAULT_SLOPE;
+use topomap_model::Backbone;
 use topomap_sim::world::{Place, World};
 use topomap_view::{Run as ViewRun, View};
 
@@ -36,13 +37,14 @@ const TOP_K: usize = 5;
 const TOP_OBJECTS: usize = 3;
 /// The stage whose speed the summary reports.
 const EXTRACT_STAGE: &str = "extract features";
-/// Seed of the random GoogLeNet weights used when no pretrained ones are installed.
+/// Seed of the random weights used when no pretrained ones are installed.
 const RANDOM_WEIGHTS_SEED: u64 = 0;
 
 /// Run the whole pipeline on a built-in, procedurally generated office building and write a report.
 ///
 /// Renders three runs through six kinds of room (two mapped, one held out) as COLD sequences, extracts
-/// GoogLeNet features (the pretrained weights from `topomap weights download` if present, else random ones),
+/// GoogLeNet features (the pretrained weights from `topomap weights download` if present, else random ones;
+/// EfficientNet-Lite0's with --backbone efficientnet-lite0 or its weights),
 /// builds the map, trains the place MLP, classifies the nodes, localizes the held-out run, lists each node's
 /// objects, prints a summary and writes DIR/index.html (open it in a browser).
 ///
@@ -67,9 +69,13 @@ pub struct Args {
     /// Only write the world (with --write-world), run nothing.
     #[arg(long, requires = "write_world")]
     pub world_only: bool,
-    /// GoogLeNet weights [default: the file `topomap weights download` writes, else random weights].
+    /// The network's weights [default: the file of --backbone in the data folder (`topomap weights download`
+    /// writes GoogLeNet's), else random weights].
     #[arg(long, value_name = "FILE")]
     pub weights: Option<PathBuf>,
+    /// The network: googlenet or efficientnet-lite0 [default: the one --weights holds, else googlenet].
+    #[arg(long, value_name = "NAME")]
+    pub backbone: Option<Backbone>,
     /// Threads for rendering and the network, 1 to 256 [default: all cores].
     #[arg(long)]
     pub threads: Option<usize>,
@@ -109,11 +115,13 @@ pub fn run(args: Args) -> Result<()> {
     let threads = args.threads.unwrap_or_else(|| {
         std::thread::available_parallelism().map_or(1, std::num::NonZeroUsize::get)
     });
-    if let Some(w) = &args.weights {
-        if !w.is_file() {
-            return Err(bad_input!("--weights {}: no such file", w.display()));
+    let given = match &args.weights {
+        Some(w) if !w.is_file() => {
+            return Err(bad_input!("--weights {}: no such file", w.display()))
         }
-    }
+        Some(w) => Some(paths::resolve_weights(Some(w), args.backbone, "the demo")?),
+        None => None,
+    };
     if let Some(dir) = &args.write_world {
         if dir.exists() {
             return Err(bad_input!(
@@ -190,20 +198,33 @@ pub fn run(args: Args) -> Result<()> {
     }
 
     // Weights: pretrained if installed, else random ones written to the scratch folder.
-    let (weights, pretrained) = match &args.weights {
-        Some(w) => (w.clone(), true),
-        None if paths::default_weights().is_file() => (paths::default_weights(), true),
+    let backbone = given
+        .as_ref()
+        .map_or(args.backbone.unwrap_or_default(), |g| g.1);
+    let installed = paths::default_weights_of(backbone);
+    let (weights, pretrained) = match given {
+        Some((w, _)) => (w, true),
+        None if installed.is_file() => (installed.clone(), true),
         None => {
-            let path = scratch.path().join("random-googlenet.safetensors");
-            topomap_model::random_weights::write_googlenet_weights(&path, RANDOM_WEIGHTS_SEED)?;
+            let path = scratch
+                .path()
+                .join(format!("random-{backbone}.safetensors"));
+            backbone.write_random_weights(&path, RANDOM_WEIGHTS_SEED)?;
             (path, false)
         }
     };
     let notice = (!pretrained).then(|| {
+        let how = match backbone {
+            Backbone::GoogLeNet => "run `topomap weights download`",
+            Backbone::EfficientNetLite0 => {
+                "convert its checkpoint, see `topomap weights convert --help`"
+            }
+        };
         format!(
-            "no pretrained GoogLeNet weights at {} (run `topomap weights download`): using random weights, so the \
-             object names are meaningless, but places and localization still work",
-            paths::default_weights().display()
+            "no pretrained {} weights at {} ({how}): using random weights, so the object names are \
+             meaningless, but places and localization still work",
+            backbone.title(),
+            installed.display()
         )
     });
     if let Some(n) = &notice {
@@ -234,7 +255,7 @@ pub fn run(args: Args) -> Result<()> {
         bar.inc(1);
         std::ops::ControlFlow::Continue(())
     })
-        .map_err(bad)?;
+    .map_err(bad)?;
     bar.finish_and_clear();
     stages.lap("train place MLP");
 
@@ -318,6 +339,7 @@ pub fn run(args: Args) -> Result<()> {
     let (categories, majority_baseline) = majority(&truth);
     let summary = Summary {
         seed: args.seed,
+        backbone: backbone.title().to_string(),
         weights: if pretrained {
             "pretrained".to_string()
         } else {
@@ -487,8 +509,8 @@ fn print_summary(s: &Summary, output: &Path) -> Result<()> {
         let rate = s.frames as f64 / t;
         writeln!(
             out,
-            "GoogLeNet       {rate:.1} images/s ({} weights)",
-            s.precision
+            "{:<16}{rate:.1} images/s ({} weights)",
+            s.backbone, s.precision
         )?;
     }
     writeln!(out, "time            {}", stages.join(", "))?;
@@ -562,8 +584,8 @@ fn check_apart(world: &Path, report: &Path) -> Result<()> {
 
 /// `path` made absolute with links resolved, as far as it exists (the rest joined as named).
 fn absolute(path: &Path) -> Result<PathBuf> {
-    let path = std::path::absolute(path)
-        .with_context(|| format!("resolving {}", path.display()))?;
+    let path =
+        std::path::absolute(path).with_context(|| format!("resolving {}", path.display()))?;
     let mut existing = path.as_path();
     let mut rest = Vec::new();
     loop {

@@ -1,32 +1,37 @@
-//! `topomap objects` and `topomap find`: the ImageNet objects seen around each node, read through GoogLeNet's
-//! own classification layer from the node's consolidated features (no retraining), and the reverse query.
+//! `topomap objects` and `topomap find`: the ImageNet objects seen around each node, read through the
+//! network's own classification layer (GoogLeNet's or EfficientNet-Lite0's) from the node's consolidated
+//! features (no retraining), and the reverse query.
 
 use std::io::Write;
-use std::path::{Path, PathBuf};
+use std::path::PathBuf;
 
 use anyhow::Result;
 use serde::Serialize;
 use topomap_classifier::imagenet::{imagenet_class_names, resolve_classes};
 use topomap_classifier::objects::top_classes;
-use topomap_eval::nodes::{load_head, node_features, rank_by_class};
-
+use topomap_eval::nodes::{map_and_head, node_features, rank_by_class};
 use topomap_io::error::bad;
-use topomap_io::{mapfile, provenance};
-use topomap_mapper::Map;
+use topomap_model::Backbone;
 
-/// List the objects seen around every node of a map (softmax of GoogLeNet's fc layer on c_j).
+/// List the objects seen around every node of a map (softmax of the network's classification layer on c_j:
+/// GoogLeNet's fc, or EfficientNet-Lite0's _fc for a map of its features).
 ///
 /// With --classes, the softmax runs over those classes only (the paper's 13-class view is `--classes paper`).
 ///
 /// Example: topomap objects --map cold.map --weights googlenet.safetensors --top 5
 #[derive(Debug, clap::Args)]
 pub struct ObjectsArgs {
-    /// The map (built from 1024-d GoogLeNet features).
+    /// The map (built from a network's features: GoogLeNet's 1024-d or EfficientNet-Lite0's 1280-d).
     #[arg(long, value_name = "MAP")]
     pub map: PathBuf,
-    /// GoogLeNet weights (its `fc` layer is used) [default: the file `topomap weights download` writes].
+    /// The network's weights (its classification layer is used) [default: the file of --backbone in the data
+    /// folder; see `topomap weights`].
     #[arg(long, value_name = "FILE")]
     pub weights: Option<PathBuf>,
+    /// The network: googlenet or efficientnet-lite0 [default: the one --weights holds, else the one the map
+    /// records, else googlenet].
+    #[arg(long, value_name = "NAME")]
+    pub backbone: Option<Backbone>,
     /// How many classes to list per node, 1 to 1000.
     #[arg(long, default_value_t = 5)]
     pub top: usize,
@@ -43,12 +48,16 @@ pub struct ObjectsArgs {
 /// Example: topomap find --map cold.map --weights googlenet.safetensors --class photocopier --top 10
 #[derive(Debug, clap::Args)]
 pub struct FindArgs {
-    /// The map (built from 1024-d GoogLeNet features).
+    /// The map (built from a network's features: GoogLeNet's 1024-d or EfficientNet-Lite0's 1280-d).
     #[arg(long, value_name = "MAP")]
     pub map: PathBuf,
-    /// GoogLeNet weights [default: the file `topomap weights download` writes].
+    /// The network's weights [default: the file of --backbone in the data folder; see `topomap weights`].
     #[arg(long, value_name = "FILE")]
     pub weights: Option<PathBuf>,
+    /// The network: googlenet or efficientnet-lite0 [default: the one --weights holds, else the one the map
+    /// records, else googlenet].
+    #[arg(long, value_name = "NAME")]
+    pub backbone: Option<Backbone>,
     /// The ImageNet class name.
     #[arg(long)]
     pub class: String,
@@ -73,30 +82,14 @@ struct Object {
     probability: f32,
 }
 
-/// The map at `map_path` and GoogLeNet's fc layer of `weights`, refused when the map records features made
-/// with other weights (or by no network at all) of the same dimension.
-fn map_and_head(
-    map_path: &Path,
-    weights: Option<&Path>,
-    what: &str,
-) -> Result<(Map, topomap_classifier::objects::ObjectHead)> {
-    let (map, extras) = mapfile::load_with(map_path)?;
-    let head = load_head(weights, what)?;
-    if extras.provenance.is_some() {
-        let path = weights.map_or_else(topomap_io::paths::default_weights, Path::to_path_buf);
-        provenance::check_same(
-            &format!("--map {}", map_path.display()),
-            extras.provenance.as_ref(),
-            &format!("--weights {}", path.display()),
-            Some(&provenance::of_weights_file(&path)?),
-        )?;
-    }
-    Ok((map, head))
-}
-
 pub fn objects(args: ObjectsArgs) -> Result<()> {
     topomap::limits::check("--top", args.top, topomap::limits::TOP)?;
-    let (map, head) = map_and_head(&args.map, args.weights.as_deref(), "`topomap objects`")?;
+    let (map, head) = map_and_head(
+        &args.map,
+        args.weights.as_deref(),
+        args.backbone,
+        "`topomap objects`",
+    )?;
     let c = node_features(&map, &head, &args.map)?;
     let names = imagenet_class_names();
     let rows: Vec<Vec<(usize, f32)>> = if args.classes.is_empty() {
@@ -154,7 +147,12 @@ pub fn objects(args: ObjectsArgs) -> Result<()> {
 
 pub fn find(args: FindArgs) -> Result<()> {
     topomap::limits::check("--top", args.top, topomap::limits::TOP)?;
-    let (map, head) = map_and_head(&args.map, args.weights.as_deref(), "`topomap find`")?;
+    let (map, head) = map_and_head(
+        &args.map,
+        args.weights.as_deref(),
+        args.backbone,
+        "`topomap find`",
+    )?;
     let class = resolve_classes(std::slice::from_ref(&args.class)).map_err(bad)?[0];
     let c = node_features(&map, &head, &args.map)?;
     let probs = head.probabilities(&c).map_err(bad)?;

@@ -50,17 +50,23 @@ pub fn run(args: Args) -> Result<()> {
     );
     topomap_io::atomic::check_not_an_input(&args.output, "--output", &sources)?;
     topomap_io::atomic::check_writable(&args.output)?;
-    let map = mapfile::load(&args.map)?;
     let NodeSources {
         runs: frames,
         model,
     } = args.nodes.read(&args.sources.robot)?;
-    let head = args
-        .sources
-        .weights
-        .as_deref()
-        .map(|w| topomap_eval::nodes::load_head(Some(w), "`topomap view`"))
-        .transpose()?;
+    // Objects with --weights or --backbone (the default weights of that network), of the map's network.
+    let (map, head) = match (&args.sources.weights, args.sources.backbone) {
+        (None, None) => (mapfile::load(&args.map)?, None),
+        (weights, backbone) => {
+            let (map, head) = topomap_eval::nodes::map_and_head(
+                &args.map,
+                weights.as_deref(),
+                backbone,
+                "`topomap view`",
+            )?;
+            (map, Some(head))
+        }
+    };
     let queries = match &args.localize {
         Some(path) => Some(inputs::load_all(std::slice::from_ref(path), &args.sources)?.remove(0)),
         None => None,

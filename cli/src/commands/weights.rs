@@ -8,7 +8,7 @@ use topomap_weights::{convert, download, inspect, GOOGLENET_SHA256_PREFIX, GOOGL
 use topomap_io::atomic::{check_not_an_input, write_atomic_with};
 use topomap_io::error::bad;
 use topomap_io::{paths, progress, status};
-use topomap_model::{random_weights, Backbone};
+use topomap_model::Backbone;
 
 /// Convert, inspect or download model weights.
 ///
@@ -136,11 +136,9 @@ pub fn run(cmd: Weights) -> Result<()> {
         }
         Weights::Random(args) => {
             write_atomic_with(&args.output, |tmp| {
-                let write = match args.backbone {
-                    Backbone::GoogLeNet => random_weights::write_googlenet_weights,
-                    Backbone::EfficientNetLite0 => random_weights::write_efficientnet_lite0_weights,
-                };
-                write(tmp, args.seed).map_err(Into::into)
+                args.backbone
+                    .write_random_weights(tmp, args.seed)
+                    .map_err(Into::into)
             })?;
             status!(
                 "random {} weights (seed {}) -> {}",
