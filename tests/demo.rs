@@ -333,7 +333,7 @@ fn the_demo_runs_on_efficientnet_lite0() {
     );
     let stdout = run.ok();
     assert!(
-        stdout.contains("EfficientNet-Lite0  ") && stdout.contains("images/s"),
+        stdout.contains("\nEfficientNet-Lite0 ") && stdout.contains("images/s"),
         "{stdout}"
     );
     let summary: serde_json::Value =

@@ -68,11 +68,14 @@ fn random_net(mode: BatchNormMode) -> EfficientNetLite0 {
     EfficientNetLite0::new_with(vb, mode).unwrap()
 }
 
-/// The checkpoint, if it is beside the repository.
+/// The checkpoint, if it is beside the repository (in `../shared/weights`, or in the `weights` folder of
+/// the folder `TOPOMAP_SHARED_DIR` names, for a checkout elsewhere).
 fn checkpoint() -> Option<PathBuf> {
-    let path = Path::new(env!("CARGO_MANIFEST_DIR"))
-        .join("../../shared/weights")
-        .join(CHECKPOINT);
+    let shared = std::env::var_os("TOPOMAP_SHARED_DIR").map_or_else(
+        || Path::new(env!("CARGO_MANIFEST_DIR")).join("../../shared"),
+        PathBuf::from,
+    );
+    let path = shared.join("weights").join(CHECKPOINT);
     path.exists().then_some(path)
 }
 

@@ -81,9 +81,11 @@ pub fn workspace() -> PathBuf {
         .to_path_buf()
 }
 
-/// `../shared` beside the repository, when it exists (CI has it).
+/// `../shared` beside the repository (or the folder `TOPOMAP_SHARED_DIR` names, for a checkout elsewhere),
+/// when it exists (CI has it).
 pub fn shared() -> Option<PathBuf> {
-    let dir = workspace().join("../shared");
+    let dir = std::env::var_os("TOPOMAP_SHARED_DIR")
+        .map_or_else(|| workspace().join("../shared"), PathBuf::from);
     dir.is_dir()
         .then(|| dir.canonicalize().expect("canonical ../shared"))
 }

@@ -509,7 +509,7 @@ fn print_summary(s: &Summary, output: &Path) -> Result<()> {
         let rate = s.frames as f64 / t;
         writeln!(
             out,
-            "{:<16}{rate:.1} images/s ({} weights)",
+            "{:<15} {rate:.1} images/s ({} weights)",
             s.backbone, s.precision
         )?;
     }
