@@ -1,6 +1,6 @@
 //! What can be read off each node of a finished map: the frames of some inputs it wins, their majority label,
-//! the place the MLP predicts from c_j, the ImageNet objects GoogLeNet's fc layer names, and the nodes one
-//! object class ranks first. `topomap view`, `export`, `plot --color-by`, `objects` and `find` read nodes
+//! the place the MLP predicts from c_j, the ImageNet objects the network's classification layer names, and the
+//! nodes one object class ranks first. `topomap view`, `export`, `plot --color-by`, `objects` and `find` read nodes
 //! through these.
 //!
 //! ```text

@@ -9,7 +9,6 @@ use numpy::{PyArray2, PyArrayDescrMethods, PyUntypedArray, PyUntypedArrayMethods
 use pyo3::exceptions::PyTypeError;
 use pyo3::prelude::*;
 use topomap::io::features::{features_of_decoded, load_extractor};
-use topomap::io::paths::resolve_weights;
 use topomap::model::preprocess::load_rgb;
 use topomap::model::{Backbone, Error as ModelError};
 use topomap::{ExtractOptions, Extractor, Precision};
@@ -54,12 +53,17 @@ impl PyExtractor {
         let precision = parse_precision(precision)?;
         let backbone = backbone.map(parse_backbone).transpose()?;
         readable(&weights)?;
-        py.detach(|| {
-            resolve_weights(Some(&weights), backbone, "Extractor")?;
-            load_extractor(&weights, reference, precision)
-        })
-        .map(|net| Self { net })
-        .map_err(from_anyhow)
+        let net = py
+            .detach(|| load_extractor(&weights, reference, precision))
+            .map_err(from_anyhow)?;
+        match backbone {
+            Some(asked) if asked != net.backbone() => Err(from_error(ModelError::WrongBackbone {
+                path: weights,
+                expected: asked,
+                found: net.backbone(),
+            })),
+            _ => Ok(Self { net }),
+        }
     }
 
     /// The network with the deterministic random weights of `topomap weights random --seed SEED --backbone
@@ -132,8 +136,9 @@ impl PyExtractor {
 
     fn __repr__(&self) -> String {
         format!(
-            "Extractor(weights={:?}, reference={}, precision={:?})",
+            "Extractor(weights={:?}, backbone={:?}, reference={}, precision={:?})",
             self.weights(),
+            self.backbone(),
             if self.reference() { "True" } else { "False" },
             self.precision()
         )

@@ -129,6 +129,34 @@ def test_bf16_extractor_equals_topomap_extract_precision_bf16_and_stays_close_to
         topomap.Extractor(weights, reference=True, precision="bf16")
 
 
+def test_efficientnet_lite0_extractor_equals_topomap_extract_and_its_backbone_is_checked(topomap_bin, images, tmp_path):
+    paths, pixels = images
+    _, manifest = random_weights_and_manifest(topomap_bin, paths, tmp_path)
+    weights = tmp_path / "lite0.safetensors"
+    topomap_bin("weights", "random", "--backbone", "efficientnet-lite0", "--seed", "2", "-o", weights)
+    out = tmp_path / "lite0-frames.safetensors"
+    topomap_bin("extract", "--input", manifest, "--weights", weights, "-o", out)
+    want = topomap.read_features(out)
+    assert '"backbone":"efficientnet-lite0"' in want["provenance"]
+
+    from_file = topomap.Extractor(weights, backbone="efficientnet-lite0")
+    random = topomap.Extractor.random(seed=2, backbone="efficientnet-lite0")
+    for ex in (from_file, random):
+        assert (ex.backbone, ex.dim) == ("efficientnet-lite0", 1280)
+        got = ex.features(paths)
+        assert got.shape == (3, 1280) and got.dtype == np.float32
+        np.testing.assert_allclose(got, want["features"], rtol=0, atol=1e-5)
+    assert np.array_equal(random.features(pixels), random.features(paths))
+    assert 'backbone="efficientnet-lite0"' in repr(random)
+    assert topomap.Extractor.random(seed=0).backbone == "googlenet"
+    with pytest.raises(ValueError, match=r"lite0.safetensors hold efficientnet-lite0 weights, not googlenet's"):
+        topomap.Extractor(weights, backbone="googlenet")
+    with pytest.raises(ValueError, match='unknown backbone "resnet50": expected one of googlenet, efficientnet-lite0'):
+        topomap.Extractor.random(backbone="resnet50")
+    with pytest.raises(ValueError, match="efficientnet-lite0 runs with f32 weights only"):
+        topomap.Extractor.random(backbone="efficientnet-lite0", precision="bf16")
+
+
 def test_place_model_is_the_file_topomap_train_places_writes(topomap_bin, synthetic_table, tmp_path):
     topomap_bin("train-places", "-i", synthetic_table, "--epochs", "60", "-o", tmp_path / "cli.model")
     f = topomap.read_features(synthetic_table)

@@ -233,7 +233,7 @@ def test_bad_weights(tmp_path):
     assert "a PyTorch checkpoint, not safetensors weights; convert it first: topomap weights convert" in str(e.value)
     other = tmp_path / "other.safetensors"
     a_map().save(other)
-    with pytest.raises(ValueError, match="does not hold torchvision's GoogLeNet weights"):
+    with pytest.raises(ValueError, match="hold neither GoogLeNet's nor EfficientNet-Lite0's tensors"):
         topomap.Extractor(other)
 
 

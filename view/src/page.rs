@@ -6,8 +6,9 @@
 //! - the runs' trajectories, points closer than [`TRAJECTORY_STEP`] to the previous one left out;
 //! - the frames each node wins and their majority `label` ([`topomap_eval::nodes::Wins`]);
 //! - with a place model, every node's predicted place and probabilities ([`topomap_eval::nodes::places`]);
-//! - with GoogLeNet's fc layer, every node's top [`TOP_OBJECTS`] ImageNet classes and, for each of the 1000
-//!   classes, the [`FIND_TOP`] nodes `topomap find` ranks first;
+//! - with the network's classification layer (GoogLeNet's fc, EfficientNet-Lite0's _fc), every node's top
+//!   [`TOP_OBJECTS`] ImageNet classes and, for each of the 1000 classes, the [`FIND_TOP`] nodes `topomap find`
+//!   ranks first;
 //! - with thumbnails, up to six of the frames each node wins, from runs whose images are files;
 //! - with query frames, each one's [`LOCALIZE_TOP`] nodes by activation (Eqs. 7–10) and the nodes within λ.
 //!
@@ -65,7 +66,7 @@ pub struct View<'a> {
     pub label: &'a str,
     /// The place model that predicts each node's place.
     pub model: Option<&'a PlaceModel>,
-    /// GoogLeNet's fc layer, which names each node's objects.
+    /// The network's classification layer, which names each node's objects.
     pub head: Option<&'a ObjectHead>,
     /// Frames to localize on the map (with features of the map's dimension).
     pub queries: Option<&'a Frames>,

@@ -298,7 +298,7 @@
       panel.appendChild(bars(rows));
     }
     if (D.objects) {
-      panel.appendChild(html("h2", {}, "Objects (GoogLeNet's fc on c_j)"));
+      panel.appendChild(html("h2", {}, "Objects (the network's classifier on c_j)"));
       const box = bars(D.objects.top[j].map(([k, p]) => [D.objects.names[k], p]));
       box.setAttribute("data-field", "objects");
       panel.appendChild(box);
