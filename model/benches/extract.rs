@@ -1,16 +1,18 @@
-//! Throughput of GoogLeNet feature extraction (1024-d pooled output, 224×224 input) on the CPU,
-//! printed in the format of `shared/bench/peers.py`, which measures PyTorch and ONNX Runtime:
+//! Throughput of GoogLeNet feature extraction (1024-d pooled output, 224×224 input) on the CPU, and of
+//! EfficientNet-Lite0's (1280-d), printed in the format of `shared/bench/peers.py`, which measures
+//! PyTorch and ONNX Runtime (on GoogLeNet):
 //!
 //! ```text
 //! peer=topomap-candle threads=<t> batch=<b> img_per_s=<median>          reference, BatchNorm separate
 //! peer=topomap-candle-folded threads=<t> batch=<b> img_per_s=<median>   reference, BatchNorm folded
 //! peer=topomap-fast threads=<t> batch=<b> img_per_s=<median>            the fast path (what `topomap extract` runs)
 //! peer=topomap-fast-bf16 threads=<t> batch=<b> img_per_s=<median>       the fast path, weights in bf16 (`--precision bf16`)
+//! peer=topomap-efficientnet-lite0 threads=<t> batch=<b> img_per_s=<median>  EfficientNet-Lite0 in candle (what `extract` runs with its weights)
 //! ```
 //!
 //! `cargo bench -p topomap-model --bench extract [-- --threads 1,2 --batch 1,8 --seconds 5
-//! --nets candle,candle-folded,fast,fast-bf16 --peers ort --rounds 1]` (default nets: all but
-//! fast-bf16)
+//! --nets candle,candle-folded,fast,fast-bf16,efficientnet-lite0 --peers ort --rounds 1]` (default
+//! nets: candle, candle-folded, fast)
 //!
 //! With `--peers LIST` (or `TOPOMAP_BENCH_PEERS=LIST`; LIST as peers.py's `--peers`, e.g.
 //! `ort` or `torch,torch_cl,ort`) the same run also runs peers.py for every thread count and
@@ -45,11 +47,17 @@ use candle_core::{DType, Device, Tensor};
 use candle_nn::VarBuilder;
 use topomap_model::fast::StageTime;
 use topomap_model::googlenet::BatchNormMode;
-use topomap_model::random_weights::{googlenet_weights, input_batch};
-use topomap_model::{FastGoogLeNet, GoogLeNet, Precision};
+use topomap_model::random_weights::{efficientnet_lite0_weights, googlenet_weights, input_batch};
+use topomap_model::{EfficientNetLite0, FastGoogLeNet, GoogLeNet, Precision};
 
 /// The nets `--nets` may name.
-const NETS: [&str; 4] = ["candle", "candle-folded", "fast", "fast-bf16"];
+const NETS: [&str; 5] = [
+    "candle",
+    "candle-folded",
+    "fast",
+    "fast-bf16",
+    "efficientnet-lite0",
+];
 
 /// Set in a child process: the thread count it measures.
 const CHILD_ENV: &str = "TOPOMAP_BENCH_THREADS";
@@ -162,6 +170,13 @@ fn measure(threads: usize, args: &Args) -> Result<(), String> {
                     BatchNormMode::Folded
                 };
                 let net = GoogLeNet::new_with(vb(), mode).map_err(err)?;
+                Box::new(move |x| drop(net.features(x).expect("the bench input fits")))
+            }
+            "efficientnet-lite0" => {
+                let weights = efficientnet_lite0_weights(0).map_err(err)?;
+                let vb =
+                    VarBuilder::from_tensors(weights.into_iter().collect(), DType::F32, &device);
+                let net = EfficientNetLite0::new(vb).map_err(err)?;
                 Box::new(move |x| drop(net.features(x).expect("the bench input fits")))
             }
             _ => {
@@ -335,6 +350,18 @@ fn parent(args: &Args) -> Result<(), String> {
         for ((peer, t, b), r) in &rates {
             let m = median(&mut r.clone());
             println!("median peer={peer} threads={t} batch={b} img_per_s={m:.1}");
+        }
+    }
+    // EfficientNet-Lite0 against GoogLeNet's fast path, measured in the same child run.
+    for &t in &args.threads {
+        for &b in &args.batches {
+            let lite0 = rates.get(&("topomap-efficientnet-lite0".into(), t, b));
+            let fast = rates.get(&("topomap-fast".into(), t, b));
+            if let (Some(l), Some(f)) = (lite0, fast) {
+                let mut ratios: Vec<f64> = l.iter().zip(f).map(|(l, f)| l / f).collect();
+                let m = median(&mut ratios);
+                println!("ratio=efficientnet-lite0/fast threads={t} batch={b} value={m:.2}");
+            }
         }
     }
     if args.peers.is_some() {
