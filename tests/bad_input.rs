@@ -384,7 +384,7 @@ fn every_bad_input_exits_2_with_one_line_naming_the_file_and_leaves_nothing() {
         case("classify with a map as the model", &["classify", "--map", &walk_map, "--model", &walk_map], &["walk.map"]),
         case("classify mismatched dims", &["classify", "-i", &three_features, "--model", &model], &["three.csv", "3"]),
         // objects and find
-        case("objects without fc weights", &["objects", "--map", &walk_map, "--weights", &other_net], &["resnet.safetensors", "fc"]),
+        case("objects without fc weights", &["objects", "--map", &walk_map, "--weights", &other_net], &["resnet.safetensors", "neither GoogLeNet's nor EfficientNet-Lite0's tensors"]),
         case("objects on a 2-d map", &["objects", "--map", &walk_map, "--weights", &weights], &["walk.map", "2-d features", "1024-d"]),
         case("find an unknown class", &["find", "--map", &walk_map, "--weights", &weights, "--class", "unicorn"], &["unicorn"]),
         case("objects top 0", &["objects", "--map", &walk_map, "--weights", &weights, "--top", "0"], &["--top", "at least 1"]),
@@ -394,7 +394,7 @@ fn every_bad_input_exits_2_with_one_line_naming_the_file_and_leaves_nothing() {
         case("a missing image", &["extract", "-i", &missing_image, "--weights", &weights, "-o", &out("f.safetensors")], &["nowhere.jpg"]),
         case("a badly named COLD image", &["extract", "-i", &bad_name, "--weights", &weights, "-o", &out("f.safetensors")], &["holiday.jpeg", "not a COLD image name"]),
         case("a COLD folder without std_cam", &["extract", "-i", &cold_missing, "--weights", &weights, "-o", &out("f.safetensors")], &["cold_empty", "std_cam"]),
-        case("weights of another network", &["extract", "-i", &text_image, "--weights", &other_net, "-o", &out("f.safetensors")], &["resnet.safetensors", "GoogLeNet", "missing key(s): conv1.conv.weight"]),
+        case("weights of another network", &["extract", "-i", &text_image, "--weights", &other_net, "-o", &out("f.safetensors")], &["resnet.safetensors", "neither GoogLeNet's nor EfficientNet-Lite0's tensors", "no conv1.conv.weight or _conv_stem.weight"]),
         case("weights that are not safetensors", &["extract", "-i", &text_image, "--weights", &text_input, "-o", &out("f.safetensors")], &["notes.txt"]),
         case("extract a feature table", &["extract", "-i", &walk, "--weights", &weights, "-o", &out("f.safetensors")], &["walk.csv", "not an image dataset"]),
         case("zero threads", &["extract", "-i", &text_image, "--weights", &weights, "--threads", "0", "-o", &out("f.safetensors")], &["--threads", "at least 1"]),
