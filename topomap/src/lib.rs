@@ -48,4 +48,4 @@ pub use topomap_io as io;
 pub use topomap_mapper as mapper;
 pub use topomap_mapper::{Localizer, Map, Params, Step, DEFAULT_SLOPE};
 pub use topomap_model as model;
-pub use topomap_model::{ExtractOptions, Extractor, Precision};
+pub use topomap_model::{Backbone, ExtractOptions, Extractor, Precision};
