@@ -1,5 +1,6 @@
 //! `topomap.Extractor`: the extraction pipeline of `topomap extract` (decode, torchvision's eval transform,
-//! GoogLeNet up to its 1024-d average pool) on image files or on pixel arrays.
+//! GoogLeNet up to its 1024-d average pool, or EfficientNet-Lite0 up to its 1280-d one) on image files or on
+//! pixel arrays.
 
 use std::path::PathBuf;
 
@@ -9,18 +10,20 @@ use pyo3::exceptions::PyTypeError;
 use pyo3::prelude::*;
 use topomap::io::features::{features_of_decoded, load_extractor};
 use topomap::model::preprocess::load_rgb;
-use topomap::model::{Error as ModelError, FEATURE_DIM};
+use topomap::model::{Backbone, Error as ModelError};
 use topomap::{ExtractOptions, Extractor, Precision};
 
 use crate::arrays::{owned, shape_text, Input};
 use crate::errors::{from_anyhow, from_error, readable, value_error};
 
-/// GoogLeNet (torchvision's, Inception v1) as a feature extractor: images in, 1024-d features out.
+/// A network as a feature extractor: GoogLeNet (torchvision's, Inception v1; 1024-d features) or
+/// EfficientNet-Lite0 (1280-d), images in, features out.
 ///
 /// `Extractor("googlenet.safetensors")` loads weights in torchvision's layout (`topomap weights download` or
-/// `topomap weights convert` write them); `Extractor.random(seed=0)` builds the deterministic random
-/// weights of `topomap weights random`, whose features still tell places apart (object names read from
-/// them are meaningless). `reference=True` runs the plain candle network instead of the fast path (same
+/// `topomap weights convert` write them), or EfficientNet-Lite0's converted checkpoint, told from its keys;
+/// `backbone="efficientnet-lite0"` refuses a file of the other network's. `Extractor.random(seed=0)` builds
+/// the deterministic random weights of `topomap weights random` (`backbone=` picks the network), whose
+/// features still tell places apart (object names read from them are meaningless). `reference=True` runs the plain candle network instead of the fast path (same
 /// features within float rounding, several times slower). `precision="bf16"` stores the fast path's
 /// convolution weights in bf16 (half the memory; features within a cosine of 0.999 of "fp32"'s).
 #[pyclass(module = "topomap", name = "Extractor", frozen)]
@@ -36,33 +39,50 @@ enum Image {
 
 #[pymethods]
 impl PyExtractor {
-    /// Loads GoogLeNet weights from a safetensors file; a PyTorch checkpoint or a file of other weights
-    /// raises ValueError saying so.
+    /// Loads a network's weights from a safetensors file; a PyTorch checkpoint, a file of other weights or
+    /// of another network than `backbone` raises ValueError saying so.
     #[new]
-    #[pyo3(signature = (weights, reference = false, precision = "fp32"))]
-    fn new(py: Python<'_>, weights: PathBuf, reference: bool, precision: &str) -> PyResult<Self> {
+    #[pyo3(signature = (weights, reference = false, precision = "fp32", backbone = None))]
+    fn new(
+        py: Python<'_>,
+        weights: PathBuf,
+        reference: bool,
+        precision: &str,
+        backbone: Option<&str>,
+    ) -> PyResult<Self> {
         let precision = parse_precision(precision)?;
+        let backbone = backbone.map(parse_backbone).transpose()?;
         readable(&weights)?;
-        py.detach(|| load_extractor(&weights, reference, precision))
-            .map(|net| Self { net })
-            .map_err(from_anyhow)
+        let net = py
+            .detach(|| load_extractor(&weights, reference, precision))
+            .map_err(from_anyhow)?;
+        match backbone {
+            Some(asked) if asked != net.backbone() => Err(from_error(ModelError::WrongBackbone {
+                path: weights,
+                expected: asked,
+                found: net.backbone(),
+            })),
+            _ => Ok(Self { net }),
+        }
     }
 
-    /// The fast path with the deterministic random weights of `topomap weights random --seed SEED`.
+    /// The network with the deterministic random weights of `topomap weights random --seed SEED --backbone
+    /// BACKBONE` (GoogLeNet on its fast path).
     #[staticmethod]
-    #[pyo3(signature = (seed = 0, precision = "fp32"))]
-    fn random(py: Python<'_>, seed: u64, precision: &str) -> PyResult<Self> {
+    #[pyo3(signature = (seed = 0, precision = "fp32", backbone = "googlenet"))]
+    fn random(py: Python<'_>, seed: u64, precision: &str, backbone: &str) -> PyResult<Self> {
         let precision = parse_precision(precision)?;
-        py.detach(|| Extractor::random_in(seed, precision))
+        let backbone = parse_backbone(backbone)?;
+        py.detach(|| Extractor::random_backbone(backbone, seed, precision))
             .map(|net| Self { net })
             .map_err(from_error)
     }
 
     /// The features of `images`: a list of image paths (JPEG or PNG) and/or H×W×3 uint8 RGB arrays of any
-    /// size, or one N×H×W×3 uint8 array. Returns (N, 1024) float32, in order: the numbers `topomap extract`
-    /// writes for the same files, whatever the batch or thread count. An unreadable file raises OSError, an
-    /// undecodable one ValueError. Releases the GIL; Ctrl-C raises KeyboardInterrupt after the batch of
-    /// eight images running.
+    /// size, or one N×H×W×3 uint8 array. Returns (N, dim) float32 (dim 1024 for GoogLeNet, 1280 for
+    /// EfficientNet-Lite0), in order: the numbers `topomap extract` writes for the same files, whatever the batch
+    /// or thread count. An unreadable file raises OSError, an undecodable one ValueError. Releases the GIL;
+    /// Ctrl-C raises KeyboardInterrupt after the batch of eight images running.
     fn features<'py>(
         &self,
         py: Python<'py>,
@@ -81,13 +101,19 @@ impl PyExtractor {
             features.extend(py.detach(|| features_of(net, part)).map_err(from_error)?);
             py.check_signals()?;
         }
-        Ok(owned(py, features, n, FEATURE_DIM))
+        Ok(owned(py, features, n, net.dim()))
     }
 
-    /// The feature dimension: 1024.
+    /// The feature dimension: 1024 for GoogLeNet, 1280 for EfficientNet-Lite0 weights.
     #[getter]
     fn dim(&self) -> usize {
         self.net.dim()
+    }
+
+    /// The network: "googlenet" or "efficientnet-lite0".
+    #[getter]
+    fn backbone(&self) -> &'static str {
+        self.net.backbone().name()
     }
 
     /// Where the weights came from: the file, or "random seed N".
@@ -110,8 +136,9 @@ impl PyExtractor {
 
     fn __repr__(&self) -> String {
         format!(
-            "Extractor(weights={:?}, reference={}, precision={:?})",
+            "Extractor(weights={:?}, backbone={:?}, reference={}, precision={:?})",
             self.weights(),
+            self.backbone(),
             if self.reference() { "True" } else { "False" },
             self.precision()
         )
@@ -121,6 +148,10 @@ impl PyExtractor {
 /// "fp32" or "bf16", else ValueError.
 fn parse_precision(name: &str) -> PyResult<Precision> {
     name.parse().map_err(|e: topomap::model::precision::UnknownPrecision| value_error(e.to_string()))
+}
+
+fn parse_backbone(name: &str) -> PyResult<Backbone> {
+    name.parse().map_err(value_error)
 }
 
 /// The features of `images` in order: files alone go through `Extractor::extract_files` as `topomap extract`

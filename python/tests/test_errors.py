@@ -233,7 +233,7 @@ def test_bad_weights(tmp_path):
     assert "a PyTorch checkpoint, not safetensors weights; convert it first: topomap weights convert" in str(e.value)
     other = tmp_path / "other.safetensors"
     a_map().save(other)
-    with pytest.raises(ValueError, match="does not hold torchvision's GoogLeNet weights"):
+    with pytest.raises(ValueError, match="hold neither GoogLeNet's nor EfficientNet-Lite0's tensors"):
         topomap.Extractor(other)
 
 
@@ -245,8 +245,8 @@ def test_bad_training():
         ((x, two[:5]), {}, "5 labels for 6 feature rows: every row needs exactly one label"),
         ((x, ["a", "", "b", "a", "b", "a"]), {}, "training vector 1 has an empty (missing) label"),
         ((np.where(x == 5, np.nan, x), two), {}, "non-finite feature value NaN at row 2, column 1"),
-        ((x, two), dict(hidden=0), "invalid training configuration: the hidden layer needs at least one unit"),
-        ((x, two), dict(epochs=0), "invalid training configuration: training needs at least one epoch"),
+        ((x, two), dict(hidden=0), "hidden=0: must be at least 1 and at most 10000"),
+        ((x, two), dict(epochs=0), "epochs=0: must be at least 1 and at most 1000000"),
         ((x, two), dict(lr=0.0), "invalid training configuration: learning rate 0 is not a positive number"),
         ((x[:0], []), {}, "the training set is empty"),
         ((x[0], two), {}, "features must be a 2-D array (N, m), got shape (2,); for one row pass features[None, :]"),

@@ -82,9 +82,11 @@ pub fn workspace() -> PathBuf {
         .to_path_buf()
 }
 
-/// `../shared` beside the repository, when it exists (CI has it).
+/// `../shared` beside the repository (or the folder `TOPOMAP_SHARED_DIR` names, for a checkout elsewhere),
+/// when it exists (CI has it).
 pub fn shared() -> Option<PathBuf> {
-    let dir = workspace().join("../shared");
+    let dir = std::env::var_os("TOPOMAP_SHARED_DIR")
+        .map_or_else(|| workspace().join("../shared"), PathBuf::from);
     dir.is_dir()
         .then(|| dir.canonicalize().expect("canonical ../shared"))
 }
@@ -108,4 +110,16 @@ pub fn write(dir: &Path, name: &str, text: &str) -> PathBuf {
     let path = dir.join(name);
     std::fs::write(&path, text).expect("write fixture");
     path
+}
+
+/// The bytes of the map file at `path` without its record of the inputs it fed (which names them): what two
+/// runs over different files that hold the same frames must agree on, the map and what made its features.
+pub fn map_content(path: &Path) -> Vec<u8> {
+    use topomap_io::mapfile;
+    let (map, extras) = mapfile::load_with(path).unwrap();
+    let extras = mapfile::Extras {
+        checkpoint: None,
+        ..extras
+    };
+    mapfile::to_bytes_with(&map, &extras).unwrap()
 }
