@@ -488,7 +488,10 @@ mod tests {
         // 2^40 images of 602112 bytes: more than the address space; usize::MAX images overflow the count.
         for images in [1 << 40, usize::MAX] {
             let err = batch_buffer(images).unwrap_err().to_string();
-            assert!(err.contains(&format!("a batch of {images} images")), "{err}");
+            assert!(
+                err.contains(&format!("a batch of {images} images")),
+                "{err}"
+            );
         }
     }
 
