@@ -61,14 +61,6 @@ impl ParamArgs {
     }
 }
 
-/// Sets the network's thread count; candle's CPU kernels read `RAYON_NUM_THREADS`.
-pub fn set_threads(threads: usize) -> Result<()> {
-    topomap::limits::check("--threads", threads, topomap::limits::THREADS)?;
-    // Set before any of our threads starts; candle reads it whenever it splits work.
-    std::env::set_var("RAYON_NUM_THREADS", threads.to_string());
-    Ok(())
-}
-
 /// What says what each node is, for `view`, `export` and `plot`: runs whose frames the nodes win, the label
 /// column counted over them, and a place model.
 #[derive(Debug, Clone, Default, clap::Args)]

@@ -171,7 +171,10 @@ pub struct Network(std::cell::OnceCell<Extractor>);
 impl Network {
     fn get(&self, weights: &Path, args: &InputArgs) -> Result<&Extractor> {
         if self.0.get().is_none() {
-            let net = features::load_extractor(weights, args.reference_cnn, args.precision)?;
+            let mut net = features::load_extractor(weights, args.reference_cnn, args.precision)?;
+            if let Some(threads) = args.threads {
+                net = net.with_threads(threads).map_err(anyhow::Error::new)?;
+            }
             let _ = self.0.set(net);
         }
         Ok(self.0.get().expect("set above"))
@@ -187,7 +190,7 @@ pub fn open_all<'a>(
     net: &'a Network,
 ) -> Result<Vec<Source<'a>>> {
     if let Some(t) = args.threads {
-        crate::flags::set_threads(t)?;
+        topomap::limits::check("--threads", t, topomap::limits::THREADS)?;
     }
     paths
         .iter()

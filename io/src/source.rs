@@ -436,7 +436,7 @@ fn robot_chunk(
     };
     let mut items = Vec::new();
     let mut tensors_done = 0;
-    let threads = rayon::current_num_threads().max(1);
+    let threads = net.threads();
     for run in chunk.chunk_by(|a, b| is_tensor(a) == is_tensor(b)) {
         let (features, kept): (Vec<f32>, Vec<usize>) = match &run[0].image {
             // The same computation as `features_of_decoded` on the run's images: one batch of them.

@@ -33,6 +33,14 @@ pub enum Error {
         /// All the problems found, not just the first.
         problems: WeightProblems,
     },
+    /// A thread pool could not be started.
+    #[error("starting {threads} threads for the network: {message}")]
+    Threads {
+        /// The threads asked for.
+        threads: usize,
+        /// Why they could not be started.
+        message: String,
+    },
     /// An input batch is not N×3×H×W float32.
     #[error("input batch has shape {shape:?} and dtype {dtype:?}, expected N x 3 x H x W f32 (H = W = 224)")]
     InputShape {

@@ -9,6 +9,7 @@
 //! serial step a core waits on and the batch's images share each layer's pass over the weights.
 
 use std::path::{Path, PathBuf};
+use std::sync::Arc;
 
 use candle_core::{DType, Device, Tensor};
 use candle_nn::VarBuilder;
@@ -75,10 +76,14 @@ impl std::fmt::Display for WeightsSource {
 
 /// A backbone as a feature extractor: GoogLeNet's fast path or its plain candle reference, or
 /// EfficientNet-Lite0.
+///
+/// It runs on the caller's rayon pool (by default rayon's global one, of all cores), or on a pool of its
+/// own given by [`Extractor::with_threads`]; the features are the same bits either way.
 #[derive(Debug)]
 pub struct Extractor {
     net: Network,
     source: WeightsSource,
+    pool: Option<Arc<rayon::ThreadPool>>,
 }
 
 #[derive(Debug)]
@@ -141,6 +146,7 @@ impl Extractor {
         Ok(Self {
             net,
             source: WeightsSource::of_file(path)?,
+            pool: None,
         })
     }
 
@@ -178,6 +184,7 @@ impl Extractor {
         Ok(Self {
             net,
             source: WeightsSource::of_file(path)?,
+            pool: None,
         })
     }
 
@@ -211,7 +218,42 @@ impl Extractor {
         Ok(Self {
             net,
             source: WeightsSource::Random(seed),
+            pool: None,
         })
+    }
+
+    /// This extractor on a pool of its own of `threads` threads (decoding, preprocessing and the network's
+    /// steps all run there), instead of the caller's.
+    pub fn with_threads(self, threads: usize) -> Result<Self, Error> {
+        let pool = rayon::ThreadPoolBuilder::new()
+            .num_threads(threads)
+            .thread_name(|i| format!("topomap-extract-{i}"))
+            .build()
+            .map_err(|e| Error::Threads {
+                threads,
+                message: e.to_string(),
+            })?;
+        Ok(Self {
+            pool: Some(Arc::new(pool)),
+            ..self
+        })
+    }
+
+    /// The threads the extractor runs on: its own pool's, else the caller's rayon pool's.
+    pub fn threads(&self) -> usize {
+        match &self.pool {
+            Some(pool) => pool.current_num_threads(),
+            None => rayon::current_num_threads(),
+        }
+        .max(1)
+    }
+
+    /// Runs `work` on the extractor's threads: its own pool, if it has one, else the caller's.
+    pub fn install<R: Send>(&self, work: impl FnOnce() -> R + Send) -> R {
+        match &self.pool {
+            Some(pool) => pool.install(work),
+            None => work(),
+        }
     }
 
     /// Where the weights came from.
@@ -254,7 +296,7 @@ impl Extractor {
         for (img, out) in images.iter().zip(pixels.chunks_mut(TENSOR_LEN)) {
             preprocess::preprocess_into(img, out);
         }
-        self.features_nchw(&pixels, images.len(), rayon::current_num_threads())
+        self.features_nchw(&pixels, images.len(), self.threads())
     }
 
     /// The features of one image of any size.
@@ -284,15 +326,15 @@ impl Extractor {
 
     /// The N × [`Extractor::dim`] features of an N × 3 × 224 × 224 normalized batch.
     pub fn features(&self, x: &Tensor) -> Result<Tensor, Error> {
-        match &self.net {
+        self.install(|| match &self.net {
             Network::Fast(net) => net.features(x),
             Network::Reference(net) => net.features(x),
             Network::EfficientNetLite0(net) => net.features(x),
-        }
+        })
     }
 
     /// The features of `n` normalized 3 × 224 × 224 images laid out one after another, on at most `threads`
-    /// threads (the reference network uses candle's).
+    /// of the extractor's threads (the candle networks use all of them).
     pub fn features_nchw(
         &self,
         pixels: &[f32],
@@ -300,9 +342,8 @@ impl Extractor {
         threads: usize,
     ) -> Result<Vec<f32>, Error> {
         match &self.net {
-            Network::Fast(net) => {
-                net.features_nchw_on(pixels, (n, INPUT_SIZE, INPUT_SIZE), threads)
-            }
+            Network::Fast(net) => self
+                .install(|| net.features_nchw_on(pixels, (n, INPUT_SIZE, INPUT_SIZE), threads)),
             Network::Reference(_) | Network::EfficientNetLite0(_) => {
                 let x = Tensor::from_slice(pixels, (n, 3, INPUT_SIZE, INPUT_SIZE), &Device::Cpu)?;
                 Ok(self.features(&x)?.flatten_all()?.to_vec1::<f32>()?)
@@ -323,7 +364,17 @@ impl Extractor {
         opts: &ExtractOptions,
         progress: &(dyn Fn(usize) + Sync),
     ) -> Result<Extracted, Error> {
-        let threads = rayon::current_num_threads().max(1);
+        self.install(|| self.extract_files_here(paths, opts, progress))
+    }
+
+    /// [`Extractor::extract_files`] on the current pool.
+    fn extract_files_here(
+        &self,
+        paths: &[PathBuf],
+        opts: &ExtractOptions,
+        progress: &(dyn Fn(usize) + Sync),
+    ) -> Result<Extracted, Error> {
+        let threads = self.threads();
         let batch = opts.batch.max(1);
         let mut pixels = preprocess::batch_buffer(batch.min(paths.len()))?;
         let mut features = Vec::with_capacity(paths.len() * self.dim());

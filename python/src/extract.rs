@@ -25,7 +25,8 @@ use crate::errors::{from_anyhow, from_error, readable, value_error};
 /// the deterministic random weights of `topomap weights random` (`backbone=` picks the network), whose
 /// features still tell places apart (object names read from them are meaningless). `reference=True` runs the plain candle network instead of the fast path (same
 /// features within float rounding, several times slower). `precision="bf16"` stores the fast path's
-/// convolution weights in bf16 (half the memory; features within a cosine of 0.999 of "fp32"'s).
+/// convolution weights in bf16 (half the memory; features within a cosine of 0.999 of "fp32"'s). `threads=N`
+/// runs the extractor on N threads of its own (1 to 256; default: all cores); the features do not change.
 #[pyclass(module = "topomap", name = "Extractor", frozen)]
 pub struct PyExtractor {
     net: Extractor,
@@ -42,14 +43,16 @@ impl PyExtractor {
     /// Loads a network's weights from a safetensors file; a PyTorch checkpoint, a file of other weights or
     /// of another network than `backbone` raises ValueError saying so.
     #[new]
-    #[pyo3(signature = (weights, reference = false, precision = "fp32", backbone = None))]
+    #[pyo3(signature = (weights, reference = false, precision = "fp32", backbone = None, threads = None))]
     fn new(
         py: Python<'_>,
         weights: PathBuf,
         reference: bool,
         precision: &str,
         backbone: Option<&str>,
+        threads: Option<usize>,
     ) -> PyResult<Self> {
+        check_threads(threads)?;
         let precision = parse_precision(precision)?;
         let backbone = backbone.map(parse_backbone).transpose()?;
         readable(&weights)?;
@@ -62,20 +65,38 @@ impl PyExtractor {
                 expected: asked,
                 found: net.backbone(),
             })),
-            _ => Ok(Self { net }),
+            _ => Ok(Self {
+                net: on_threads(net, threads)?,
+            }),
         }
     }
 
     /// The network with the deterministic random weights of `topomap weights random --seed SEED --backbone
     /// BACKBONE` (GoogLeNet on its fast path).
     #[staticmethod]
-    #[pyo3(signature = (seed = 0, precision = "fp32", backbone = "googlenet"))]
-    fn random(py: Python<'_>, seed: u64, precision: &str, backbone: &str) -> PyResult<Self> {
+    #[pyo3(signature = (seed = 0, precision = "fp32", backbone = "googlenet", threads = None))]
+    fn random(
+        py: Python<'_>,
+        seed: u64,
+        precision: &str,
+        backbone: &str,
+        threads: Option<usize>,
+    ) -> PyResult<Self> {
+        check_threads(threads)?;
         let precision = parse_precision(precision)?;
         let backbone = parse_backbone(backbone)?;
-        py.detach(|| Extractor::random_backbone(backbone, seed, precision))
-            .map(|net| Self { net })
-            .map_err(from_error)
+        let net = py
+            .detach(|| Extractor::random_backbone(backbone, seed, precision))
+            .map_err(from_error)?;
+        Ok(Self {
+            net: on_threads(net, threads)?,
+        })
+    }
+
+    /// The threads the extractor runs on.
+    #[getter]
+    fn threads(&self) -> usize {
+        self.net.threads()
     }
 
     /// The features of `images`: a list of image paths (JPEG or PNG) and/or H×W×3 uint8 RGB arrays of any
@@ -244,4 +265,20 @@ fn pixels(item: &Bound<'_, PyAny>, k: usize) -> PyResult<RgbImage> {
         u32::try_from(h).map_err(|_| too_big())?,
     );
     Ok(RgbImage::from_raw(w, h, input.values().to_vec()).expect("h × w × 3 values"))
+}
+
+/// ValueError unless `threads` is within the command line's range for `--threads`.
+fn check_threads(threads: Option<usize>) -> PyResult<()> {
+    match threads {
+        Some(t) => crate::errors::limit("threads", t, topomap::limits::THREADS),
+        None => Ok(()),
+    }
+}
+
+/// `net` on a pool of `threads` threads of its own, if given.
+fn on_threads(net: Extractor, threads: Option<usize>) -> PyResult<Extractor> {
+    match threads {
+        Some(t) => net.with_threads(t).map_err(from_error),
+        None => Ok(net),
+    }
 }

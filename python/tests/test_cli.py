@@ -106,6 +106,14 @@ def test_random_extractor_features_equal_topomap_extract(topomap_bin, images, tm
     assert random.features([]).shape == (0, 1024)
     assert (random.dim, random.weights, random.reference) == (1024, "random seed 0", False)
     assert random.precision == "fp32"
+    # On a pool of its own of one or three threads, the same bits.
+    for threads in [1, 3]:
+        own = topomap.Extractor(weights, threads=threads)
+        assert own.threads == threads
+        assert np.array_equal(own.features(paths), got)
+    for threads in [0, 257]:
+        with pytest.raises(ValueError, match=f"threads={threads}: must be at least 1 and at most 256"):
+            topomap.Extractor.random(threads=threads)
 
 
 def test_bf16_extractor_equals_topomap_extract_precision_bf16_and_stays_close_to_fp32(topomap_bin, images, tmp_path):

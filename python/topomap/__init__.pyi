@@ -112,13 +112,24 @@ class Extractor:
     `topomap extract`."""
 
     def __init__(
-        self, weights: _Path, reference: bool = False, precision: str = "fp32", backbone: Optional[str] = None
+        self,
+        weights: _Path,
+        reference: bool = False,
+        precision: str = "fp32",
+        backbone: Optional[str] = None,
+        threads: Optional[int] = None,
     ) -> None:
         """Loads a network's weights from a safetensors file, its backbone told from its keys (and checked
-        against backbone, "googlenet" or "efficientnet-lite0", when given); precision "fp32" or "bf16"."""
+        against backbone, "googlenet" or "efficientnet-lite0", when given); precision "fp32" or "bf16"; threads:
+        a pool of its own of that many threads (1 to 256), else all cores."""
     @staticmethod
-    def random(seed: int = 0, precision: str = "fp32", backbone: str = "googlenet") -> "Extractor":
+    def random(
+        seed: int = 0, precision: str = "fp32", backbone: str = "googlenet", threads: Optional[int] = None
+    ) -> "Extractor":
         """The deterministic random weights of `topomap weights random --seed SEED --backbone BACKBONE`."""
+    @property
+    def threads(self) -> int:
+        """The threads the extractor runs on."""
     def features(self, images: Union[Sequence[_Image], npt.NDArray[np.uint8]]) -> npt.NDArray[np.float32]:
         """Paths and/or HxWx3 uint8 arrays (or one NxHxWx3 array) -> (N, dim) float32. Releases the GIL."""
     @property

@@ -146,3 +146,29 @@ fn features_do_not_depend_on_the_batch_or_the_threads() {
         assert!(one[..] == alone[..1024], "{threads} threads, batch 1");
     }
 }
+
+/// An extractor on threads of its own runs there, whatever pool calls it, with the same bits.
+#[test]
+fn an_extractor_on_its_own_threads_gives_the_same_features() {
+    let images: Vec<_> = (0..5).map(image).collect();
+    let alone: Vec<f32> = {
+        let net = Extractor::random(5).unwrap();
+        images
+            .iter()
+            .flat_map(|i| net.features_of_image_alone(i).unwrap())
+            .collect()
+    };
+    for threads in [1, 3] {
+        let net = Extractor::random(5).unwrap().with_threads(threads).unwrap();
+        assert_eq!(net.threads(), threads);
+        // Called from a pool of two, it still runs on its own `threads`.
+        let (features, inside) = rayon_pool(2).install(|| {
+            (
+                net.features_of_images(&images).unwrap(),
+                net.install(rayon::current_num_threads),
+            )
+        });
+        assert_eq!(inside, threads);
+        assert!(features == alone, "{threads} threads of its own");
+    }
+}

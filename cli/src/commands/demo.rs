@@ -109,12 +109,22 @@ impl Stages {
 
 pub fn run(args: Args) -> Result<()> {
     topomap::limits::check("--frames", args.frames, topomap::limits::DEMO_FRAMES)?;
-    if let Some(t) = args.threads {
-        crate::flags::set_threads(t)?;
-    }
-    let threads = args.threads.unwrap_or_else(|| {
-        std::thread::available_parallelism().map_or(1, std::num::NonZeroUsize::get)
-    });
+    let Some(threads) = args.threads else {
+        let cores = std::thread::available_parallelism().map_or(1, std::num::NonZeroUsize::get);
+        return run_on(args, cores);
+    };
+    // Everything the demo runs in parallel (rendering, the network, the place model's training) runs on a pool
+    // of this many threads.
+    topomap::limits::check("--threads", threads, topomap::limits::THREADS)?;
+    let pool = rayon::ThreadPoolBuilder::new()
+        .num_threads(threads)
+        .build()
+        .with_context(|| format!("starting {threads} threads"))?;
+    pool.install(|| run_on(args, threads))
+}
+
+/// The demo on `threads` threads.
+fn run_on(args: Args, threads: usize) -> Result<()> {
     let given = match &args.weights {
         Some(w) if !w.is_file() => {
             return Err(bad_input!("--weights {}: no such file", w.display()))

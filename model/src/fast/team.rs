@@ -15,7 +15,7 @@
 
 use std::cell::UnsafeCell;
 use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
-use std::sync::{Arc, Condvar, Mutex, OnceLock};
+use std::sync::{Arc, Condvar, Mutex};
 use std::time::{Duration, Instant};
 
 /// How long an idle worker spins before it sleeps.
@@ -111,11 +111,19 @@ fn worker(shared: &Shared, index: usize) {
     }
 }
 
-/// The team for `threads` threads, started on first use.
-fn team(threads: usize) -> Option<&'static Team> {
-    static TEAM: OnceLock<Team> = OnceLock::new();
-    let team = TEAM.get_or_init(|| Team::new(rayon::current_num_threads().max(1) - 1));
-    (threads <= team.workers + 1).then_some(team)
+/// The team for `threads` threads (the caller and `threads - 1` workers), started on first use: one team for
+/// each thread count asked for, so that extractors of different thread counts each get theirs.
+fn team(threads: usize) -> &'static Team {
+    static TEAMS: Mutex<Vec<&'static Team>> = Mutex::new(Vec::new());
+    let mut teams = TEAMS.lock().unwrap_or_else(std::sync::PoisonError::into_inner);
+    match teams.iter().find(|t| t.workers + 1 == threads) {
+        Some(team) => team,
+        None => {
+            let team: &'static Team = Box::leak(Box::new(Team::new(threads - 1)));
+            teams.push(team);
+            team
+        }
+    }
 }
 
 /// Calls `f(i)` for every `i` in `0..threads` and returns when all calls have: on the team's
@@ -125,9 +133,7 @@ pub(crate) fn run(threads: usize, f: impl Fn(usize) + Sync) {
     if threads <= 1 {
         return serial(&f);
     }
-    let Some(team) = team(threads) else {
-        return serial(&f);
-    };
+    let team = team(threads);
     let Ok(_busy) = team.busy.try_lock() else {
         return serial(&f);
     };
