@@ -2,7 +2,7 @@
 //! torchvision's eval preprocessing.
 #![warn(missing_docs)]
 
-/// The x86-64 extensions the kernels may use, and `TOPOMAP_MAX_ISA`, which caps them.
+/// The instruction-set extensions the kernels may use, and `TOPOMAP_MAX_ISA`, which caps them.
 pub mod cpu;
 /// The crate's error type.
 pub mod error;

@@ -72,6 +72,7 @@ impl Format {
     pub(crate) fn for_cpu(precision: Precision) -> Self {
         match precision {
             Precision::F32 => Format::F32,
+            #[cfg(target_arch = "x86_64")]
             Precision::Bf16 if crate::cpu::avx512bf16() => Format::Bf16Pairs,
             Precision::Bf16 => Format::Bf16,
         }

@@ -1,0 +1,129 @@
+#!/usr/bin/env bash
+# Builds topomap for aarch64 (64-bit ARM: Jetson, Raspberry Pi 5, Graviton) with Debian's Rust and
+# cross linker, and runs it under qemu-user: the test binaries of the crates with architecture-
+# specific or numerically delicate code, then `extract` and `map` on a small recording, whose
+# features are held to those of the x86-64 binary. Run as root on Debian 12 (it installs what is
+# missing); `.ci/run` calls it.
+#
+#   scripts/aarch64.sh            # everything
+#   scripts/aarch64.sh --build    # only build (the tests, and the topomap binary)
+#
+# The binaries are linked statically (+crt-static): Debian's qemu-user 7.2 hangs in pthread_create
+# and join in dynamically linked aarch64 programs, and every test harness starts threads.
+set -euo pipefail
+cd "$(dirname "$0")/.."
+export CARGO_TERM_COLOR=never
+
+packages=(rustc-web cargo-web libstd-rust-web-dev:arm64 gcc-aarch64-linux-gnu qemu-user-static)
+if ! dpkg -s "${packages[@]}" >/dev/null 2>&1; then
+    dpkg --print-foreign-architectures | grep -qx arm64 || dpkg --add-architecture arm64
+    apt-get update -q
+    DEBIAN_FRONTEND=noninteractive apt-get install -y -q "${packages[@]}"
+fi
+
+# Debian's cargo and rustc (they install beside rustup's, which has no aarch64 standard library).
+cargo=/usr/bin/cargo
+export RUSTC=/usr/bin/rustc RUSTDOC=/usr/bin/rustdoc
+export CARGO_TARGET_AARCH64_UNKNOWN_LINUX_GNU_LINKER=aarch64-linux-gnu-gcc
+export CARGO_TARGET_AARCH64_UNKNOWN_LINUX_GNU_RUSTFLAGS="-C target-feature=+crt-static -D warnings"
+target=aarch64-unknown-linux-gnu
+target_dir=${CARGO_TARGET_DIR:-target}
+qemu=qemu-aarch64-static
+
+# The crates whose tests run emulated: the network and its kernels, the mapper's maths, the readers
+# of robot recordings (byte order, decompression), the facade's pipeline.
+crates=(topomap-model topomap-mapper topomap-io topomap)
+# The model's integration tests, less `fast` and `bf16` (the whole network at several batch sizes
+# and thread counts: minutes each, emulated); `fast`'s two tests below run the network once on each
+# kernel level instead.
+model_tests=(parity preprocess max_pool jpeg_parity)
+
+build_json=$(mktemp)
+trap 'rm -f "$build_json"' EXIT
+package_args=()
+for crate in "${crates[@]}"; do package_args+=(-p "$crate"); done
+"$cargo" test --release --no-run --target "$target" "${package_args[@]}" --lib \
+    $(for t in "${model_tests[@]}" fast; do echo "--test $t"; done) \
+    --test robot --test robot_props --test pipeline \
+    --message-format=json-render-diagnostics >"$build_json"
+"$cargo" build --release --target "$target" -p topomap-cli --bin topomap
+[ "${1:-}" = --build ] && exit 0
+
+# The test executables cargo just built, as "crate-name:kind:path" lines.
+executables=$(python3 - "$build_json" <<'EOF'
+import json, sys
+for line in open(sys.argv[1]):
+    m = json.loads(line)
+    if m.get("reason") == "compiler-artifact" and m.get("executable") and m["profile"]["test"]:
+        print(f'{m["target"]["name"]}:{",".join(m["target"]["kind"])}:{m["executable"]}')
+EOF
+)
+
+run() {
+    echo "aarch64: $*" >&2
+    (cd "$1" && shift && TOPOMAP_TEST_TIMEOUT= "$qemu" "$@")
+}
+
+while IFS=: read -r name kind path; do
+    case "$name:$kind" in
+        topomap_model:lib) dir=model ;;
+        topomap_mapper:lib) dir=mapper ;;
+        topomap_io:lib) dir=io ;;
+        topomap:lib) dir=topomap ;;
+        robot:test | robot_props:test) dir=io ;;
+        pipeline:test) dir=topomap ;;
+        fast:test) continue ;;
+        *) dir=model ;;
+    esac
+    run "$dir" "$path" -q
+done <<<"$executables"
+
+# The network on every kernel level of the architecture: NEON and the portable loops, each held
+# to the reference network and torchvision's fixture at batch 1.
+fast=$(grep '^fast:' <<<"$executables" | cut -d: -f3)
+for level in neon baseline; do
+    TOPOMAP_MAX_ISA=$level run model "$fast" -q --exact batch_1_one_thread_matches_reference_and_torchvision
+done
+
+# End to end: a small recording extracted and mapped by the aarch64 binary, the features held to
+# the x86-64 binary's (the same network to float rounding: the kernels sum in other orders), the maps'
+# nodes and edges the same (they follow the positions).
+host="$target_dir/debug/topomap"
+[ -x "$host" ] || cargo build -p topomap-cli --bin topomap
+arm="$target_dir/$target/release/topomap"
+work=$(mktemp -d)
+trap 'rm -f "$build_json"; rm -rf "$work"' EXIT
+"$host" -q demo --frames 30 --seed 3 --write-world "$work/world" --world-only
+"$host" -q weights random --seed 0 -o "$work/weights.safetensors"
+sequence=$(ls -d "$work"/world/*/ | head -1)
+"$host" -q extract --input "$sequence" --weights "$work/weights.safetensors" --output "$work/x86.safetensors"
+"$host" -q map --input "$work/x86.safetensors" --output "$work/x86.map"
+run . "$arm" -q extract --input "$sequence" --weights "$work/weights.safetensors" \
+    --output "$work/arm.safetensors" --threads 2
+run . "$arm" -q map --input "$work/arm.safetensors" --output "$work/arm.map"
+for side in x86 arm; do "$host" -q export --map "$work/$side.map" >"$work/$side.json"; done
+python3 - "$work" <<'EOF'
+import json, struct, sys
+
+def features(path):
+    data = open(path, "rb").read()
+    n = struct.unpack("<Q", data[:8])[0]
+    t = json.loads(data[8 : 8 + n])["features"]
+    start, end = t["data_offsets"]
+    raw = data[8 + n + start : 8 + n + end]
+    values = struct.unpack(f"<{len(raw) // 4}f", raw)
+    width = t["shape"][1]
+    return [values[i : i + width] for i in range(0, len(values), width)]
+
+work = sys.argv[1]
+arm, x86 = features(f"{work}/arm.safetensors"), features(f"{work}/x86.safetensors")
+assert len(arm) == len(x86) > 0, (len(arm), len(x86))
+# Per row, max |arm - x86| / max |x86|, the worst row (the fast path's parity norm).
+err = max(max(abs(a - b) for a, b in zip(r, s)) / max(abs(b) for b in s) for r, s in zip(arm, x86))
+print(f"aarch64: {len(arm)} images, features within {err:.1e} of x86-64's (worst row, relative)")
+assert err < 1e-4, err
+maps = [json.load(open(f"{work}/{side}.json")) for side in ("arm", "x86")]
+nodes = [[n["position"] for n in m["nodes"]] for m in maps]
+assert nodes[0] == nodes[1] and maps[0]["edges"] == maps[1]["edges"], "the maps differ"
+print(f"aarch64: the same map, {len(nodes[0])} nodes")
+EOF
