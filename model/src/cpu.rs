@@ -133,6 +133,12 @@ pub(crate) fn avx2() -> bool {
     cap() >= Level::Avx2 && detected!("avx2")
 }
 
+/// The NEON kernels may be used: NEON is part of the aarch64 baseline, so only the cap decides.
+#[cfg(target_arch = "aarch64")]
+pub(crate) fn neon() -> bool {
+    cap() >= Level::Neon
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

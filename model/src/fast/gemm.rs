@@ -23,7 +23,8 @@
 //! bf16 too.
 //!
 //! The kernel is chosen at run time: AVX-512, else AVX2 + FMA, else a portable loop; for bf16
-//! pairs, AVX512_BF16, else the portable loop. The kernels this CPU lacks are tested on an
+//! pairs, AVX512_BF16, else the portable loop. On aarch64 f32 and bf16 panels run on NEON
+//! (12 rows × a quarter panel of 8 columns, [`neon`]), unless `TOPOMAP_MAX_ISA=baseline`. The kernels this CPU lacks are tested on an
 //! emulated one (`model/emulation/`).
 
 use std::marker::PhantomData;
@@ -455,6 +456,8 @@ pub(crate) enum Isa {
     Avx512Bf16,
     #[cfg(target_arch = "x86_64")]
     Avx2,
+    #[cfg(target_arch = "aarch64")]
+    Neon,
     Portable,
 }
 
@@ -472,6 +475,10 @@ impl Isa {
                 Format::Bf16Pairs if cpu::avx512bf16() => return Isa::Avx512Bf16,
                 _ => {}
             }
+        }
+        #[cfg(target_arch = "aarch64")]
+        if format != Format::Bf16Pairs && crate::cpu::neon() {
+            return Isa::Neon;
         }
         Isa::Portable
     }
@@ -497,6 +504,8 @@ impl Isa {
             Isa::Avx512 | Isa::Avx512Bf16 => x86::MR_AVX512,
             #[cfg(target_arch = "x86_64")]
             Isa::Avx2 => x86::MR_AVX2,
+            #[cfg(target_arch = "aarch64")]
+            Isa::Neon => neon::MR_NEON,
             Isa::Portable => 4,
         }
     }
@@ -542,6 +551,10 @@ impl Job<'_> {
                 (Isa::Avx512, Panels::Bf16(b)) => {
                     x86::run_avx512_widen(self, b.as_slice(), rows, panels)
                 }
+                #[cfg(target_arch = "aarch64")]
+                (Isa::Neon, Panels::F32(b)) => neon::run_neon(self, b.as_slice(), rows, panels),
+                #[cfg(target_arch = "aarch64")]
+                (Isa::Neon, Panels::Bf16(b)) => neon::run_neon(self, b.as_slice(), rows, panels),
                 (Isa::Portable, Panels::F32(b)) => {
                     self.blocks(b.as_slice(), rows, panels, 4, |t| portable_tile(&t))
                 }
@@ -689,6 +702,9 @@ fn portable_tile<E: Element>(t: &Tile<E>) {
 #[cfg(target_arch = "x86_64")]
 mod x86;
 
+#[cfg(target_arch = "aarch64")]
+mod neon;
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -811,6 +827,48 @@ mod tests {
                         }
                     }
                     assert!(c[..offset].iter().all(|&v| v == 99.0), "wrote before C");
+                }
+            }
+        }
+    }
+
+    /// Every number of rows a tile of each kernel takes (1 ..= 12, and 13: a full tile and one
+    /// row), with k odd and even (the NEON kernel's pairs of steps and its single last step) and
+    /// 20 columns (a full quarter, a half and a tail of a panel), f32 and bf16 panels.
+    #[test]
+    fn every_tile_height_matches_the_definition() {
+        for format in [Format::F32, Format::Bf16] {
+            for (rows, k) in (1..=13).flat_map(|rows| [(rows, 9), (rows, 4)]) {
+                let n = 20;
+                let a: Vec<f32> = (0..rows * k).map(|i| val(i) + 1.0 / 256.0).collect();
+                let b: Vec<f32> = (0..k * n).map(|i| val(i + 5)).collect();
+                let packed = Packed::new(&b, k, n, format);
+                let b = if format == Format::F32 {
+                    b
+                } else {
+                    rounded(&b)
+                };
+                let want = reference(rows, &a, k, &b, k, n);
+                for isa in Isa::available(format) {
+                    let mut c = vec![f32::NAN; rows * n];
+                    let job = Job {
+                        a: SendPtr(a.as_ptr().cast_mut()),
+                        lda: k,
+                        runs: Runs::PLAIN,
+                        b: &packed,
+                        c: SendPtr(c.as_mut_ptr()),
+                        ldc: n,
+                        epilogue: Epilogue::None,
+                    };
+                    // SAFETY: A holds rows × k floats, C rows × n.
+                    unsafe { job.run(isa, 0..rows, 0..packed.panels()) };
+                    for (i, (&got, &w)) in c.iter().zip(&want).enumerate() {
+                        let tol = 1e-5 * (1.0 + w.abs());
+                        assert!(
+                            (f64::from(got) - w).abs() < tol,
+                            "{rows}x{k}x{n} {format:?} {isa:?}, value {i}: {got} vs {w}"
+                        );
+                    }
                 }
             }
         }

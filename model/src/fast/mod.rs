@@ -41,9 +41,10 @@
 //!   machine shared with other tenants the threads run at different speeds from moment to
 //!   moment, and an even split would make every step wait for the slower one.
 //!
-//! The gemm's micro-kernels (AVX-512, AVX512_BF16, AVX2 + FMA, portable) are chosen at run time;
-//! the element-wise loops here are compiled for AVX-512 and AVX2 as well and chosen the same way
-//! ([`simd_dispatch!`]), so the binary runs, and stays fast, on any x86-64 CPU. [`crate::cpu`]
+//! The gemm's micro-kernels (AVX-512, AVX512_BF16, AVX2 + FMA, NEON, portable) are chosen at run
+//! time; the element-wise loops here are compiled for AVX-512 and AVX2 as well and chosen the same
+//! way ([`simd_dispatch!`]), so the binary runs, and stays fast, on any x86-64 CPU; on aarch64
+//! they run on NEON registers. [`crate::cpu`]
 //! says what may be chosen: what the CPU has, up to the level `TOPOMAP_MAX_ISA` names. With
 //! [`Precision::Bf16`] the weights are packed in the bf16 format the CPU's kernel reads.
 
@@ -61,7 +62,9 @@ use crate::{Error, Precision, FEATURE_DIM};
 /// Compiles the body of an element-wise function three times — for AVX-512, for AVX2 + FMA and
 /// for the baseline — and calls the best one the running CPU supports. A function declared with
 /// a type parameter, `fn name<V>(..)`, is generic over [`vector::Vector`] and has `V` =
-/// [`vector::Avx512`], [`vector::Avx2`] or [`vector::Lanes`] in the three.
+/// [`vector::Avx512`], [`vector::Avx2`] or [`vector::Lanes`] in the three. On aarch64 the body
+/// is compiled twice, with `V` = [`vector::Neon`] and [`vector::Lanes`] (a function without `V`
+/// is then the same code in both: the baseline has NEON).
 macro_rules! simd_dispatch {
     ($(#[$doc:meta])* fn $name:ident $(<$v:ident>)? ($($arg:ident: $ty:ty),* $(,)?) $body:block) => {
         $(#[$doc])*
@@ -86,6 +89,11 @@ macro_rules! simd_dispatch {
                     // SAFETY: the CPU has the features avx2 is compiled for.
                     return unsafe { avx2($($arg),*) };
                 }
+            }
+            // NEON is in every aarch64 target's baseline: the body is compiled for it as is.
+            #[cfg(target_arch = "aarch64")]
+            if crate::cpu::neon() {
+                return body$(::<simd_dispatch!(@kind $v $crate::fast::vector::Neon)>)?($($arg),*);
             }
             body$(::<simd_dispatch!(@kind $v $crate::fast::vector::Lanes)>)?($($arg),*)
         }

@@ -1,9 +1,10 @@
 //! Vectors of f32 for the element-wise loops that keep more values live than the compiler
-//! manages in plain arrays (the Winograd transforms): one AVX-512 or AVX2 register, or eight
-//! portable lanes, and a single `f32` for a row's last channels. The loops are written once,
+//! manages in plain arrays (the Winograd transforms): one AVX-512, AVX2 or NEON register, or
+//! eight portable lanes, and a single `f32` for a row's last channels. The loops are written once,
 //! generic over [`Vector`], and [`simd_dispatch!`] compiles them for each kind.
 //!
-//! Values of an x86 kind exist only in code compiled for its features: [`Vector::load`] and
+//! Values of an x86 kind exist only in code compiled for its features (NEON is part of every
+//! aarch64 target, so its kind needs none): [`Vector::load`] and
 //! [`Vector::splat`] are unsafe, and `simd_dispatch!` calls them only where the CPU has them.
 //! Loads and stores take pointers, so that a loop checks its slices' lengths once, not at
 //! every vector.
@@ -236,6 +237,68 @@ mod x86 {
     );
 }
 
+#[cfg(target_arch = "aarch64")]
+pub(crate) use arm::Neon;
+
+#[cfg(target_arch = "aarch64")]
+mod arm {
+    use std::arch::aarch64::*;
+
+    use super::Vector;
+
+    /// One NEON register of four lanes.
+    #[derive(Clone, Copy)]
+    pub(crate) struct Neon(float32x4_t);
+
+    impl Vector for Neon {
+        const LANES: usize = 4;
+
+        #[inline(always)]
+        unsafe fn load(src: *const f32) -> Self {
+            // SAFETY: the caller's contract.
+            Self(unsafe { vld1q_f32(src) })
+        }
+
+        #[inline(always)]
+        unsafe fn splat(x: f32) -> Self {
+            // SAFETY: every aarch64 CPU has NEON.
+            Self(unsafe { vdupq_n_f32(x) })
+        }
+
+        #[inline(always)]
+        unsafe fn store(self, dst: *mut f32) {
+            // SAFETY: the caller's contract.
+            unsafe { vst1q_f32(dst, self.0) }
+        }
+
+        #[inline(always)]
+        fn add(self, b: Self) -> Self {
+            // SAFETY: every aarch64 CPU has NEON.
+            Self(unsafe { vaddq_f32(self.0, b.0) })
+        }
+
+        #[inline(always)]
+        fn sub(self, b: Self) -> Self {
+            // SAFETY: every aarch64 CPU has NEON.
+            Self(unsafe { vsubq_f32(self.0, b.0) })
+        }
+
+        #[inline(always)]
+        fn mul(self, b: Self) -> Self {
+            // SAFETY: every aarch64 CPU has NEON.
+            Self(unsafe { vmulq_f32(self.0, b.0) })
+        }
+
+        /// `fmax` would differ from `f32`'s `max` on NaN and on zeros of both signs (it takes
+        /// +0 over −0 whichever comes first): a comparison and a select give `f32`'s bits.
+        #[inline(always)]
+        fn max(self, b: Self) -> Self {
+            // SAFETY: every aarch64 CPU has NEON.
+            Self(unsafe { vbslq_f32(vcgtq_f32(self.0, b.0), self.0, b.0) })
+        }
+    }
+}
+
 /// `V`'s add, sub, mul and max of each lane of `a` and `b`, operation by operation: for the
 /// tests, and for the check of the kinds on an emulated CPU (`model/emulation/`).
 ///
@@ -257,6 +320,13 @@ pub(crate) unsafe fn lane_ops<V: Vector>(a: &[f32; 16], b: &[f32; 16]) -> [[f32;
         }
     }
     out
+}
+
+/// [`lane_ops`] on NEON registers.
+#[cfg(all(target_arch = "aarch64", any(test, feature = "emulation")))]
+pub(crate) fn lane_ops_neon(a: &[f32; 16], b: &[f32; 16]) -> [[f32; 16]; 4] {
+    // SAFETY: every aarch64 CPU has NEON.
+    unsafe { lane_ops::<Neon>(a, b) }
 }
 
 /// [`lane_ops`] on one AVX-512 register.
@@ -293,6 +363,8 @@ mod tests {
         // SAFETY: f32 and Lanes need no features.
         let (want, lanes) = unsafe { (lane_ops::<f32>(&a, &b), lane_ops::<Lanes>(&a, &b)) };
         assert_eq!(bits(lanes), bits(want), "eight portable lanes");
+        #[cfg(target_arch = "aarch64")]
+        assert_eq!(bits(lane_ops_neon(&a, &b)), bits(want), "NEON");
         #[cfg(target_arch = "x86_64")]
         {
             if crate::cpu::avx2_fma() {
@@ -308,6 +380,41 @@ mod tests {
                     "AVX-512"
                 );
             }
+        }
+    }
+
+    /// The max of zeros of both signs, of NaN and of infinities in either order: what `f32`'s
+    /// `if a > b { a } else { b }` gives, on every kind (`fmax` would take +0 and the NaN).
+    #[test]
+    fn every_kind_takes_f32s_max_of_signed_zeros_and_nan() {
+        let (nan, inf) = (f32::NAN, f32::INFINITY);
+        let pairs = [
+            (-0.0, 0.0),
+            (0.0, -0.0),
+            (nan, 1.0),
+            (1.0, nan),
+            (-inf, -1.0),
+            (inf, nan),
+            (-0.0, -0.0),
+            (2.0, 3.0),
+        ];
+        let a: [f32; 16] = std::array::from_fn(|i| pairs[i % 8].0);
+        let b: [f32; 16] = std::array::from_fn(|i| pairs[i % 8].1);
+        let max_bits = |ops: [[f32; 16]; 4]| ops[3].map(f32::to_bits);
+        // SAFETY: f32 and Lanes need no features.
+        let want = max_bits(unsafe { lane_ops::<f32>(&a, &b) });
+        assert_eq!(want[0], 0f32.to_bits(), "-0 > +0 is false: +0, the second");
+        assert_eq!(want[1], (-0f32).to_bits());
+        assert_eq!(want[2], 1f32.to_bits());
+        assert!(f32::from_bits(want[3]).is_nan());
+        // SAFETY: as above.
+        assert_eq!(max_bits(unsafe { lane_ops::<Lanes>(&a, &b) }), want, "lanes");
+        #[cfg(target_arch = "aarch64")]
+        assert_eq!(max_bits(lane_ops_neon(&a, &b)), want, "NEON");
+        #[cfg(target_arch = "x86_64")]
+        if crate::cpu::avx2_fma() {
+            // SAFETY: the CPU has AVX2 and FMA.
+            assert_eq!(max_bits(unsafe { lane_ops_avx2(&a, &b) }), want, "AVX2");
         }
     }
 }

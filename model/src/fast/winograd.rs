@@ -636,6 +636,74 @@ mod tests {
     use candle_core::{Device, Tensor};
     use candle_nn::{Conv2d, Conv2dConfig};
 
+    /// Both transforms of one tile of `c` channels on vectors of kind `V` (then single floats
+    /// for the channels after the last whole vector), as the dispatched functions run them:
+    /// (the 36 positions, the 16 output pixels). Pixel (r, col) and position ξ of channel `i`
+    /// hold distinct values, some negative, so that the ReLU keeps some outputs and not others.
+    ///
+    /// # Safety
+    /// The CPU has `V`'s features.
+    unsafe fn transforms_on<V: Vector>(c: usize) -> (Vec<f32>, Vec<f32>) {
+        let val = |i: usize| ((i * 7919 % 61) as f32 - 30.0) / 7.0;
+        let pixels: Vec<Vec<f32>> = (0..XI)
+            .map(|p| (0..c).map(|i| val(p * c + i)).collect())
+            .collect();
+        let mut src = [[std::ptr::null(); T]; T];
+        for (p, pixel) in pixels.iter().enumerate() {
+            src[p % T][p / T] = pixel.as_ptr();
+        }
+        let mut planes = vec![f32::NAN; XI * c];
+        let dst: [*mut f32; XI] = std::array::from_fn(|xi| planes[xi * c..].as_mut_ptr());
+        let full = c - c % V::LANES;
+        // SAFETY: every pointer is to c floats; the caller's contract.
+        unsafe {
+            input_channels::<V>(&src, &dst, 0..full);
+            input_channels::<f32>(&src, &dst, full..c);
+        }
+        // The positions back through the output transform (as if the products were the identity).
+        let mut columns = [[std::ptr::null(); T]; T];
+        for xi in 0..XI {
+            columns[xi % T][xi / T] = planes[xi * c..].as_ptr();
+        }
+        let bias: Vec<f32> = (0..c).map(|i| val(i + 3) / 4.0).collect();
+        let mut out = vec![f32::NAN; M * M * c];
+        let pixel = |i: usize| NonNull::new(out[i * c..].as_mut_ptr());
+        let dst: [[Option<NonNull<f32>>; M]; M] = std::array::from_fn(|dy| {
+            std::array::from_fn(|dx| pixel(dy * M + dx))
+        });
+        // SAFETY: as above.
+        unsafe {
+            output_channels::<V>(&columns, bias.as_ptr(), &dst, 0..full);
+            output_channels::<f32>(&columns, bias.as_ptr(), &dst, full..c);
+        }
+        (planes, out)
+    }
+
+    /// Every vector kind computes both transforms with the same operations in the same order as
+    /// single floats do, so their floats are the same bits: whole vectors and a tail of single
+    /// channels (19 and 5 channels), and fewer channels than a vector (3).
+    fn transforms_match_single_floats<V: Vector>(kind: &str) {
+        let bits = |v: Vec<f32>| v.into_iter().map(f32::to_bits).collect::<Vec<_>>();
+        for c in [19, 5, 3] {
+            // SAFETY: f32 needs no features; the caller's CPU has V's.
+            let (want, got) = unsafe { (transforms_on::<f32>(c), transforms_on::<V>(c)) };
+            assert_eq!(bits(got.0), bits(want.0.clone()), "{kind}, {c} channels: input");
+            assert_eq!(bits(got.1), bits(want.1.clone()), "{kind}, {c} channels: output");
+            assert!(want.1.iter().any(|&v| v == 0.0) && want.1.iter().any(|&v| v > 0.0));
+        }
+    }
+
+    #[test]
+    fn portable_lanes_transform_as_single_floats() {
+        transforms_match_single_floats::<crate::fast::vector::Lanes>("lanes");
+    }
+
+    #[cfg(target_arch = "aarch64")]
+    #[test]
+    fn neon_transforms_as_single_floats() {
+        transforms_match_single_floats::<crate::fast::vector::Neon>("NEON");
+    }
+
     #[test]
     fn kernel_transform_by_hand() {
         // g = 1 2 3 / 4 5 6 / 7 8 9. Corners: G's first row picks ¼ g[0][·] and its last row
