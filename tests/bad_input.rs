@@ -140,8 +140,8 @@ fn every_bad_input_exits_2_with_one_line_naming_the_file_and_leaves_nothing() {
     let mut bytes = std::fs::read(&walk_map).unwrap();
     let at = bytes
         .windows(13)
-        .position(|w| w == b"\"version\":\"1\"")
-        .expect("a version-1 map");
+        .position(|w| w == b"\"version\":\"2\"")
+        .expect("a version-2 map (the finished map of `topomap map`)");
     bytes[at + 11] = b'9';
     let newer = d.join("newer.map");
     std::fs::write(&newer, bytes).unwrap();
@@ -204,6 +204,17 @@ fn every_bad_input_exits_2_with_one_line_naming_the_file_and_leaves_nothing() {
     std::fs::create_dir(&victim).unwrap();
     std::fs::write(victim.join("notes.txt"), "x").unwrap();
     let victim = s(&victim);
+    // A user's site whose top-level names are all names a report has, with a photo of their own inside.
+    let site = d.join("site");
+    std::fs::create_dir_all(site.join("frames")).unwrap();
+    std::fs::write(site.join("index.html"), "<h1>mine</h1>").unwrap();
+    std::fs::write(site.join("frames/family_photo.jpg"), "a photo").unwrap();
+    let site = s(&site);
+    let report_dir = out("rep");
+    // A bag whose every image is undecodable bytes.
+    let garbled_bag = d.join("garbled.mcap");
+    common::ros2_bag::write_bag(&garbled_bag, 5, &[b"not a jpeg".to_vec()]);
+    let garbled_bag = s(&garbled_bag);
     let zero_rows = s(&safetensors(
         &d.join("zero.safetensors"),
         &[("features", &[0, 2]), ("positions", &[0, 2])],
@@ -215,12 +226,65 @@ fn every_bad_input_exits_2_with_one_line_naming_the_file_and_leaves_nothing() {
             ("feature_names", "[]"),
         ],
     ));
-    let huge = s(&write(
+    // Positions beyond the mapper's ±1e9 m, from every kind of reader: a feature-table row, a feature file's
+    // row, a COLD image name, a manifest row, a TUM trajectory, and a map file's nodes at ±9e307 (which no
+    // command writes: a map at ±12345.678 with those eight bytes patched).
+    let far = s(&write(d, "far.csv", "x,y,f0,f1\n0,0,1,0\n1e15,1e15,1,0\n"));
+    let far_features = {
+        let mut frames = topomap_io::frames::read_table(Path::new(&walk)).unwrap();
+        frames.positions[3] = 1e15;
+        let path = d.join("far.safetensors");
+        topomap_io::features::save(&frames, &path).unwrap();
+        s(&path)
+    };
+    let far_cold = d.join("seq_far");
+    std::fs::create_dir_all(far_cold.join("std_cam")).unwrap();
+    std::fs::write(far_cold.join("std_cam/t1_x1e15_y1e15_a0.jpeg"), b"").unwrap();
+    let far_cold = s(&far_cold);
+    let far_manifest = s(&write(
         d,
-        "huge.csv",
-        "x,y,f0\n9e307,0,1\n-9e307,0,1\n0,0,2\n",
+        "farimages.csv",
+        "image,x,y\nreadme.jpg,0,-1e15\n",
     ));
-    let huge_map = s(&d.join("huge.map"));
+    let far_tum = d.join("tum_far");
+    let tum = common::workspace().join("io/tests/fixtures/robot/tum");
+    std::fs::create_dir_all(far_tum.join("rgb")).unwrap();
+    for entry in std::fs::read_dir(tum.join("rgb")).unwrap() {
+        let entry = entry.unwrap();
+        std::fs::copy(entry.path(), far_tum.join("rgb").join(entry.file_name())).unwrap();
+    }
+    std::fs::copy(tum.join("rgb.txt"), far_tum.join("rgb.txt")).unwrap();
+    let groundtruth = std::fs::read_to_string(tum.join("groundtruth.txt")).unwrap();
+    let shifted: String = groundtruth
+        .lines()
+        .map(|l| match l.split_once(' ') {
+            Some((t, rest)) if !l.starts_with('#') => {
+                format!("{t} 1e15{}\n", &rest[rest.find(' ').unwrap()..])
+            }
+            _ => format!("{l}\n"),
+        })
+        .collect();
+    std::fs::write(far_tum.join("groundtruth.txt"), shifted).unwrap();
+    let far_tum = s(&far_tum);
+    let huge_map = {
+        let table = write(
+            d,
+            "marked.csv",
+            "x,y,f0\n12345.678,0,1\n-12345.678,0,1\n0,0,2\n",
+        );
+        let path = d.join("huge.map");
+        topomap(["map", "-i", &s(&table), "-o", &s(&path)]).ok();
+        let mut bytes = std::fs::read(&path).unwrap();
+        for (from, to) in [(12345.678f64, 9e307f64), (-12345.678, -9e307)] {
+            let at = bytes
+                .windows(8)
+                .position(|w| w == from.to_le_bytes())
+                .expect("the marker position");
+            bytes[at..at + 8].copy_from_slice(&to.to_le_bytes());
+        }
+        std::fs::write(&path, bytes).unwrap();
+        s(&path)
+    };
     let cold = |name: &str| {
         let dir = d.join(name);
         std::fs::create_dir_all(dir.join("std_cam")).unwrap();
@@ -250,7 +314,6 @@ fn every_bad_input_exits_2_with_one_line_naming_the_file_and_leaves_nothing() {
         &format!("x,y,f0\n0,0,\x1b[31m{}\n", "9".repeat(1 << 20)),
     ));
     let long_line = s(&write(d, "long.csv", &"x".repeat(17 << 20)));
-    topomap(["map", "-i", &huge, "-o", &huge_map]).ok();
     // Robot data: a bag cut in half, an image encoding the readers refuse, a manifest with a stray column.
     let robot = common::workspace().join("io/tests/fixtures/robot");
     let bag = std::fs::read(robot.join("ros1.bag")).unwrap();
@@ -361,7 +424,20 @@ fn every_bad_input_exits_2_with_one_line_naming_the_file_and_leaves_nothing() {
         case("places.lst as a folder", &["extract", "-i", &lst_folder, "--weights", &weights, "-o", &out("f.safetensors")], &["places.lst", "is not a file"]),
         case("places.lst with conflicting lines", &["extract", "-i", &lst_conflict, "--weights", &weights, "-o", &out("f.safetensors")], &["places.lst:2", "labelled KT-A here and CR-A"]),
         case("a feature file of 0 frames", &["map", "-i", &zero_rows, "-o", &out("a.map")], &["zero.safetensors", "no frames"]),
-        case("plot positions at ±9e307", &["plot", "--map", &huge_map, "-o", &out("fig.svg")], &["fig.svg", "9.0e307", "1e9"]),
+        // positions beyond ±1e9 m and λ beyond 1e-6..=1e9 m: refused as they are read, never a hang
+        case("plot positions at ±9e307", &["plot", "--map", &huge_map, "-o", &out("fig.svg")], &["huge.map", "node 0", "9e307", "outside -1e9..=1e9 m"]),
+        case("view positions at ±9e307", &["view", "--map", &huge_map, "-o", &out("v.html")], &["huge.map", "node 0", "9e307", "outside -1e9..=1e9 m"]),
+        case("map a row at 1e15", &["map", "-i", &far, "-o", &out("a.map")], &["far.csv:3", "`x`", "`1e15`", "outside -1e9..=1e9 m"]),
+        case("localize a row at 1e15", &["localize", "--map", &walk_map, "-i", &far], &["far.csv:3", "`1e15`", "outside"]),
+        case("export with a row at 1e15", &["export", "--map", &walk_map, "-i", &far], &["far.csv:3", "`1e15`", "outside"]),
+        case("view with a row at 1e15", &["view", "--map", &walk_map, "-i", &far, "-o", &out("v.html")], &["far.csv:3", "`1e15`", "outside"]),
+        case("plot a row at 1e15", &["plot", "--map", &walk_map, "-i", &far, "-o", &out("fig.svg")], &["far.csv:3", "`1e15`", "outside"]),
+        case("a feature file row at 1e15", &["map", "-i", &far_features, "-o", &out("a.map")], &["far.safetensors", "row 1", "1e15", "outside"]),
+        case("a COLD image at 1e15", &["map", "-i", &far_cold, "--weights", &weights, "-o", &out("a.map")], &["t1_x1e15_y1e15_a0.jpeg", "1e15", "outside"]),
+        case("a manifest row at -1e15", &["map", "-i", &far_manifest, "--weights", &weights, "-o", &out("a.map")], &["farimages.csv:2", "-1e15", "outside"]),
+        case("a TUM pose at 1e15", &["map", "-i", &far_tum, "--weights", &weights, "-o", &out("a.map")], &["tum_far", "its pose", "1e15", "outside"]),
+        case("lambda 1e-12", &["map", "-i", &walk, "-o", &out("a.map"), "--lambda", "1e-12"], &["lambda = 1e-12", "out of range", "1e-6 to 1e9"]),
+        case("lambda 1e300", &["map", "-i", &walk, "-o", &out("a.map"), "--lambda", "1e300"], &["lambda = 1e300", "out of range"]),
         // outputs that are inputs, or folders the project did not make
         case("map output = input", &["map", "-i", &walk, "-o", &walk], &["--output", "walk.csv", "is the input"]),
         case("map output = input by a hard link", &["map", "-i", &walk, "-o", &hard_link], &["walk-link.csv", "is the input"]),
@@ -374,6 +450,11 @@ fn every_bad_input_exits_2_with_one_line_naming_the_file_and_leaves_nothing() {
         case("train-places output = input", &["train-places", "-i", &walk, "-o", &walk], &["walk.csv", "is the input"]),
         case("demo into a folder that is not a report", &["demo", "--frames", "90", "--output", &victim], &["victim", "not a demo report", "--force"]),
         case("demo into a file", &["demo", "--frames", "90", "--output", &walk], &["walk.csv", "is a file"]),
+        case("a bag of undecodable images under --skip-bad", &["extract", "-i", &garbled_bag, "--skip-bad", "--weights", &weights, "-o", &out("f.safetensors")], &["garbled.mcap", "no image could be decoded", "5 undecodable"]),
+        case("demo into a folder of report names without the marker", &["demo", "--frames", "90", "--output", &site], &["site", "not a demo report", "frames/family_photo.jpg", "--force"]),
+        case("demo whose world is its report", &["demo", "--frames", "90", "--output", &report_dir, "--write-world", &report_dir], &["--write-world", "rep", "one folder holds the other"]),
+        case("demo whose world is inside its report", &["demo", "--frames", "90", "--output", &report_dir, "--write-world", &format!("{report_dir}/world")], &["--write-world", "rep/world", "does not exist"]),
+        case("demo whose report is inside its world", &["demo", "--frames", "90", "--output", &format!("{}/rep", out("world")), "--write-world", &out("world")], &["--output", "world/rep", "does not exist"]),
         // robot data
         case("a truncated bag", &["extract", "-i", &cut_bag, "--image-topic", "/camera/rgb", "--pose-topic", "/odom", "--weights", &weights, "-o", &out("f.safetensors")], &["cut.bag", "truncated"]),
         case("an unknown image encoding", &["extract", "-i", &bad_bag, "--image-topic", "/camera/depth", "--pose-topic", "/pose", "--weights", &weights, "-o", &out("f.safetensors")], &["ros2_bad.mcap", "/camera/depth", "16UC1"]),
@@ -439,6 +520,11 @@ fn every_bad_input_exits_2_with_one_line_naming_the_file_and_leaves_nothing() {
         std::fs::read_to_string(Path::new(&victim).join("notes.txt")).unwrap(),
         "x",
         "the folder given to demo was touched"
+    );
+    assert_eq!(
+        std::fs::read_to_string(Path::new(&site).join("frames/family_photo.jpg")).unwrap(),
+        "a photo",
+        "the user's photo was deleted"
     );
     assert_eq!(
         std::fs::read_to_string(&walk).unwrap(),
@@ -526,6 +612,17 @@ fn outputs_follow_links_write_devices_in_place_and_respect_the_umask() {
         r#"set -o pipefail; "$TOPOMAP" weights inspect {weights} | head -c 10 > /dev/null"#
     ));
     assert_eq!((code, err.as_str()), (0, ""));
+    // A closed standard output (`>&-`): nothing can be written, which is a failure, not a success.
+    let exported = s(&d.join("mode.map"));
+    for command in [
+        format!(r#""$TOPOMAP" export --map {exported} --format json >&-"#),
+        format!(r#""$TOPOMAP" weights inspect {weights} >&-"#),
+    ] {
+        let (code, err) = sh(&command);
+        assert_eq!(code, 1, "{command}: {err}");
+        assert_eq!(err.trim_end().lines().count(), 1, "{err}");
+        assert!(err.contains("writing to standard output"), "{err}");
+    }
 }
 
 /// A map with no node (the library can write one) is drawn, not a hang.
@@ -538,4 +635,96 @@ fn plot_draws_a_map_without_nodes() {
     let fig = dir.path().join("empty.svg");
     topomap(["plot", "--map", &s(&empty), "-o", &s(&fig)]).ok();
     assert!(std::fs::read_to_string(&fig).unwrap().starts_with("<svg"));
+}
+
+/// Strings from files reach the terminal with their control characters escaped, as error messages quote
+/// them: a bag's topic named with an ANSI clear-screen, an OSC window title and a carriage return, in `info`'s
+/// text and in `info --json` (JSON escapes it), and a file name with escapes in an error line.
+#[test]
+fn strings_from_files_reach_the_terminal_with_control_characters_escaped() {
+    let dir = tempdir();
+    let d = dir.path();
+    let topic = "/cam\x1b[2J\x1b]0;owned\x07\rera";
+    let bag_path = d.join("escapes.mcap");
+    {
+        let file = std::io::BufWriter::new(std::fs::File::create(&bag_path).unwrap());
+        let mut bag = mcap::Writer::with_options(
+            file,
+            mcap::WriteOptions::new().compression(None).profile("ros2"),
+        )
+        .unwrap();
+        let schema = bag
+            .add_schema("std_msgs/msg/String", "ros2msg", b"")
+            .unwrap();
+        let channel = bag
+            .add_channel(schema, topic, "cdr", &Default::default())
+            .unwrap();
+        let header = mcap::records::MessageHeader {
+            channel_id: channel,
+            sequence: 0,
+            log_time: 1,
+            publish_time: 1,
+        };
+        bag.write_to_known_channel(&header, &[0, 1, 0, 0, 1, 0, 0, 0, 0])
+            .unwrap();
+        bag.finish().unwrap();
+    }
+    let bag = s(&bag_path);
+    let text = topomap(["info", &bag]).ok();
+    assert!(
+        text.contains(r"/cam\u{1b}[2J\u{1b}]0;owned\u{7}\rera"),
+        "{text}"
+    );
+    assert!(!text.contains(['\x1b', '\x07', '\r']), "{text:?}");
+    let json = topomap(["info", "--json", &bag]).ok();
+    assert!(json.contains(r"/cam\u001b[2J"), "{json}");
+    assert!(!json.contains(['\x1b', '\x07', '\r']), "{json:?}");
+
+    let missing = s(&d.join("\x1b[31mred\x1b[0m.csv"));
+    let run = topomap(["map", "-i", &missing, "-o", &s(&d.join("a.map"))]);
+    let msg = run.bad_input(&["red", r"\u{1b}[31m"]);
+    assert!(!msg.contains('\x1b'), "{msg:?}");
+}
+
+/// The command an unfinished feature file's error suggests is quoted as a POSIX shell reads it: a dataset
+/// path with a space, a `;` and a `'`, and a feature file with a space, come back from `sh -c` as the words
+/// they are, and nothing of the path runs.
+#[test]
+fn the_command_that_finishes_an_extraction_is_quoted_for_the_shell() {
+    let dir = tempdir();
+    let d = dir.path();
+    let input = "x y.bag; touch pwned; echo it's";
+    let frames = topomap_io::frames::read_table(&write(d, "walk.csv", WALK)).unwrap();
+    let features = d.join("half done.safetensors");
+    let partial = topomap_io::features::Partial {
+        input: input.to_string(),
+        items: 12,
+        reached: 6,
+    };
+    topomap_io::features::save_partial(&frames, Some(&partial), &features).unwrap();
+    let msg = topomap(["map", "-i", &s(&features), "-o", &s(&d.join("a.map"))]).bad_input(&[
+        "an unfinished extraction",
+        "finish it with: topomap extract",
+    ]);
+    let command = msg.split_once("finish it with: ").unwrap().1;
+    // `topomap` as a shell function that prints the words it was given, one a line.
+    let out = std::process::Command::new("sh")
+        .arg("-c")
+        .arg(format!("topomap() {{ printf '%s\\n' \"$@\"; }}; {command}"))
+        .current_dir(d)
+        .output()
+        .unwrap();
+    assert!(out.status.success(), "{command}");
+    let words: Vec<String> = String::from_utf8(out.stdout)
+        .unwrap()
+        .lines()
+        .map(str::to_string)
+        .collect();
+    let path = s(&features);
+    assert_eq!(
+        words,
+        ["extract", "--input", input, "--resume", &path, "--output", &path],
+        "{command}"
+    );
+    assert!(!d.join("pwned").exists(), "{command}");
 }

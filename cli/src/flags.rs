@@ -8,8 +8,8 @@ use topomap_mapper::Params;
 /// The method's parameters as flags; unset flags keep the defaults (the paper's values).
 #[derive(Debug, Clone, Default, clap::Args)]
 pub struct ParamArgs {
-    /// λ: spatial threshold in metres (a new node is inserted farther than this from every node)
-    /// [default: 0.9].
+    /// λ: spatial threshold in metres, 1e-6 to 1e9 (a new node is inserted farther than this from every
+    /// node) [default: 0.9].
     #[arg(long)]
     pub lambda: Option<f64>,
     /// α: learning rate of the consolidated features, in ]0, 1[ [default: 0.01].
@@ -71,7 +71,7 @@ impl ParamArgs {
 
 /// Sets the network's thread count; candle's CPU kernels read `RAYON_NUM_THREADS`.
 pub fn set_threads(threads: usize) -> Result<()> {
-    crate::limits::check("--threads", threads, crate::limits::THREADS)?;
+    topomap::limits::check("--threads", threads, topomap::limits::THREADS)?;
     // Set before any of our threads starts; candle reads it whenever it splits work.
     std::env::set_var("RAYON_NUM_THREADS", threads.to_string());
     Ok(())
