@@ -89,7 +89,8 @@ done
 # the x86-64 binary's (the same network to float rounding: the kernels sum in other orders), the maps'
 # nodes and edges the same (they follow the positions).
 host="$target_dir/debug/topomap"
-[ -x "$host" ] || cargo build -p topomap-cli --bin topomap
+# (rustup's rustc for the host: Debian's would compile every dependency again.)
+[ -x "$host" ] || env -u RUSTC -u RUSTDOC cargo build -p topomap-cli --bin topomap
 arm="$target_dir/$target/release/topomap"
 work=$(mktemp -d)
 trap 'rm -f "$build_json"; rm -rf "$work"' EXIT

@@ -24,8 +24,9 @@
 //!
 //! The kernel is chosen at run time: AVX-512, else AVX2 + FMA, else a portable loop; for bf16
 //! pairs, AVX512_BF16, else the portable loop. On aarch64 f32 and bf16 panels run on NEON
-//! (12 rows × a quarter panel of 8 columns, [`neon`]), unless `TOPOMAP_MAX_ISA=baseline`. The kernels this CPU lacks are tested on an
-//! emulated one (`model/emulation/`).
+//! (12 rows × a quarter panel of 8 columns, [`neon`]), unless `TOPOMAP_MAX_ISA=baseline`. The
+//! x86 kernels this CPU lacks are tested on an emulated one (`model/emulation/`), the NEON
+//! kernel under qemu-user (`scripts/aarch64.sh`).
 
 use std::marker::PhantomData;
 use std::ops::Range;

@@ -408,7 +408,11 @@ mod tests {
         assert_eq!(want[2], 1f32.to_bits());
         assert!(f32::from_bits(want[3]).is_nan());
         // SAFETY: as above.
-        assert_eq!(max_bits(unsafe { lane_ops::<Lanes>(&a, &b) }), want, "lanes");
+        assert_eq!(
+            max_bits(unsafe { lane_ops::<Lanes>(&a, &b) }),
+            want,
+            "lanes"
+        );
         #[cfg(target_arch = "aarch64")]
         assert_eq!(max_bits(lane_ops_neon(&a, &b)), want, "NEON");
         #[cfg(target_arch = "x86_64")]

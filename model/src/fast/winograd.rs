@@ -652,8 +652,10 @@ mod tests {
         for (p, pixel) in pixels.iter().enumerate() {
             src[p % T][p / T] = pixel.as_ptr();
         }
+        // Every pointer into a buffer from one pointer to its start.
         let mut planes = vec![f32::NAN; XI * c];
-        let dst: [*mut f32; XI] = std::array::from_fn(|xi| planes[xi * c..].as_mut_ptr());
+        let base = planes.as_mut_ptr();
+        let dst: [*mut f32; XI] = std::array::from_fn(|xi| base.wrapping_add(xi * c));
         let full = c - c % V::LANES;
         // SAFETY: every pointer is to c floats; the caller's contract.
         unsafe {
@@ -663,14 +665,14 @@ mod tests {
         // The positions back through the output transform (as if the products were the identity).
         let mut columns = [[std::ptr::null(); T]; T];
         for xi in 0..XI {
-            columns[xi % T][xi / T] = planes[xi * c..].as_ptr();
+            columns[xi % T][xi / T] = base.wrapping_add(xi * c).cast_const();
         }
         let bias: Vec<f32> = (0..c).map(|i| val(i + 3) / 4.0).collect();
         let mut out = vec![f32::NAN; M * M * c];
-        let pixel = |i: usize| NonNull::new(out[i * c..].as_mut_ptr());
-        let dst: [[Option<NonNull<f32>>; M]; M] = std::array::from_fn(|dy| {
-            std::array::from_fn(|dx| pixel(dy * M + dx))
-        });
+        let base = out.as_mut_ptr();
+        let pixel = |i: usize| NonNull::new(base.wrapping_add(i * c));
+        let dst: [[Option<NonNull<f32>>; M]; M] =
+            std::array::from_fn(|dy| std::array::from_fn(|dx| pixel(dy * M + dx)));
         // SAFETY: as above.
         unsafe {
             output_channels::<V>(&columns, bias.as_ptr(), &dst, 0..full);
@@ -687,8 +689,16 @@ mod tests {
         for c in [19, 5, 3] {
             // SAFETY: f32 needs no features; the caller's CPU has V's.
             let (want, got) = unsafe { (transforms_on::<f32>(c), transforms_on::<V>(c)) };
-            assert_eq!(bits(got.0), bits(want.0.clone()), "{kind}, {c} channels: input");
-            assert_eq!(bits(got.1), bits(want.1.clone()), "{kind}, {c} channels: output");
+            assert_eq!(
+                bits(got.0),
+                bits(want.0.clone()),
+                "{kind}, {c} channels: input"
+            );
+            assert_eq!(
+                bits(got.1),
+                bits(want.1.clone()),
+                "{kind}, {c} channels: output"
+            );
             assert!(want.1.iter().any(|&v| v == 0.0) && want.1.iter().any(|&v| v > 0.0));
         }
     }
