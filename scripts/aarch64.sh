@@ -38,15 +38,22 @@ crates=(topomap-model topomap-mapper topomap-io topomap)
 # kernel level instead.
 model_tests=(parity preprocess max_pool jpeg_parity)
 
+# The mapper's equations and invariants.
+mapper_tests=(equations finite localize properties)
+
 build_json=$(mktemp)
 trap 'rm -f "$build_json"' EXIT
 package_args=()
 for crate in "${crates[@]}"; do package_args+=(-p "$crate"); done
+# One build: the `topomap` binary comes with the command-line crate's `help` test, which needs it,
+# so that the binary and the tests share one resolution of the dependencies' features (a separate
+# `cargo build` of the binary would compile most of them a second time).
+start=$SECONDS
 "$cargo" test --release --no-run --target "$target" "${package_args[@]}" --lib \
-    $(for t in "${model_tests[@]}" fast; do echo "--test $t"; done) \
-    --test robot --test robot_props --test pipeline \
+    $(for t in "${model_tests[@]}" fast "${mapper_tests[@]}"; do echo "--test $t"; done) \
+    --test robot --test robot_props --test pipeline -p topomap-cli --test help \
     --message-format=json-render-diagnostics >"$build_json"
-"$cargo" build --release --target "$target" -p topomap-cli --bin topomap
+echo "aarch64: built in $((SECONDS - start)) s" >&2
 [ "${1:-}" = --build ] && exit 0
 
 # The test executables cargo just built, as "crate-name:kind:path" lines.
@@ -64,18 +71,27 @@ run() {
     (cd "$1" && shift && TOPOMAP_TEST_TIMEOUT= "$qemu" "$@")
 }
 
+start=$SECONDS
 while IFS=: read -r name kind path; do
+    skip=()
     case "$name:$kind" in
         topomap_model:lib) dir=model ;;
-        topomap_mapper:lib) dir=mapper ;;
-        topomap_io:lib) dir=io ;;
+        topomap_mapper:lib | equations:test | finite:test | localize:test | properties:test) dir=mapper ;;
+        # Less the whole network against the reference (minutes, emulated): `fast` below does that.
+        topomap_io:lib)
+            dir=io
+            skip=(--skip features::tests::the_fast_path_is_the_default_and_agrees_with_the_reference)
+            ;;
         topomap:lib) dir=topomap ;;
         robot:test | robot_props:test) dir=io ;;
         pipeline:test) dir=topomap ;;
+        # The command line's tests start the binary, which qemu-user would not follow into; the
+        # binary runs end to end below.
+        topomap_cli:lib | topomap_cli:bin | help:test) continue ;;
         fast:test) continue ;;
         *) dir=model ;;
     esac
-    run "$dir" "$path" -q
+    run "$dir" "$path" -q "${skip[@]}"
 done <<<"$executables"
 
 # The network on every kernel level of the architecture: NEON and the portable loops, each held
@@ -84,6 +100,7 @@ fast=$(grep '^fast:' <<<"$executables" | cut -d: -f3)
 for level in neon baseline; do
     TOPOMAP_MAX_ISA=$level run model "$fast" -q --exact batch_1_one_thread_matches_reference_and_torchvision
 done
+echo "aarch64: the tests passed under qemu in $((SECONDS - start)) s" >&2
 
 # End to end: a small recording extracted and mapped by the aarch64 binary, the features held to
 # the x86-64 binary's (the same network to float rounding: the kernels sum in other orders), the maps'
@@ -94,9 +111,14 @@ host="$target_dir/debug/topomap"
 arm="$target_dir/$target/release/topomap"
 work=$(mktemp -d)
 trap 'rm -f "$build_json"; rm -rf "$work"' EXIT
-"$host" -q demo --frames 30 --seed 3 --write-world "$work/world" --world-only
+"$host" -q demo --frames 90 --seed 3 --write-world "$work/world" --world-only
 "$host" -q weights random --seed 0 -o "$work/weights.safetensors"
-sequence=$(ls -d "$work"/world/*/ | head -1)
+# The first 6 images of one of its sequences (each image is seconds of emulated network).
+sequence="$work/sequence"
+first=$(ls -d "$work"/world/*/ | head -1)
+mkdir -p "$sequence/std_cam"
+cp -r "$first/localization" "$sequence/"
+ls "$first/std_cam" | head -6 | while read -r image; do cp "$first/std_cam/$image" "$sequence/std_cam/"; done
 "$host" -q extract --input "$sequence" --weights "$work/weights.safetensors" --output "$work/x86.safetensors"
 "$host" -q map --input "$work/x86.safetensors" --output "$work/x86.map"
 run . "$arm" -q extract --input "$sequence" --weights "$work/weights.safetensors" \
