@@ -61,7 +61,10 @@ executables=$(python3 - "$build_json" <<'EOF'
 import json, sys
 for line in open(sys.argv[1]):
     m = json.loads(line)
-    if m.get("reason") == "compiler-artifact" and m.get("executable") and m["profile"]["test"]:
+    # The command line's tests start the binary, which qemu-user would not follow into (the binary
+    # runs end to end below); they are built only for it.
+    cli = m.get("manifest_path", "").endswith("/cli/Cargo.toml")
+    if m.get("reason") == "compiler-artifact" and m.get("executable") and m["profile"]["test"] and not cli:
         print(f'{m["target"]["name"]}:{",".join(m["target"]["kind"])}:{m["executable"]}')
 EOF
 )
@@ -85,9 +88,6 @@ while IFS=: read -r name kind path; do
         topomap:lib) dir=topomap ;;
         robot:test | robot_props:test) dir=io ;;
         pipeline:test) dir=topomap ;;
-        # The command line's tests start the binary, which qemu-user would not follow into; the
-        # binary runs end to end below.
-        topomap_cli:lib | topomap_cli:bin | help:test) continue ;;
         fast:test) continue ;;
         *) dir=model ;;
     esac
