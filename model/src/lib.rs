@@ -4,7 +4,7 @@
 
 /// Which network extracts the features: GoogLeNet or EfficientNet-Lite0.
 pub mod backbone;
-/// The x86-64 extensions the kernels may use, and `TOPOMAP_MAX_ISA`, which caps them.
+/// The instruction-set extensions the kernels may use, and `TOPOMAP_MAX_ISA`, which caps them.
 pub mod cpu;
 /// EfficientNet-Lite0: 1280-d pooled features and ImageNet logits, loaded from its `state_dict` keys.
 pub mod efficientnet_lite0;
