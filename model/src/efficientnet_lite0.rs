@@ -86,6 +86,8 @@ struct ConvBn {
     bn: Option<BatchNorm>,
     kernel: usize,
     stride: usize,
+    /// One k×k filter per channel (`groups` = channels): run by [`depthwise`], not `conv`'s forward.
+    depthwise: bool,
 }
 
 impl ConvBn {
@@ -120,6 +122,7 @@ impl ConvBn {
             bn,
             kernel,
             stride,
+            depthwise: groups > 1 && groups == c_in && c_in == c_out,
         })
     }
 
@@ -130,12 +133,58 @@ impl ConvBn {
         let x = x
             .pad_with_zeros(2, top, bottom)?
             .pad_with_zeros(3, left, right)?;
-        let x = self.conv.forward(&x)?;
+        let x = if self.depthwise {
+            let x = depthwise(&x, self.conv.weight(), self.stride)?;
+            match self.conv.bias() {
+                Some(b) => x.broadcast_add(&b.reshape((1, (), 1, 1))?)?,
+                None => x,
+            }
+        } else {
+            self.conv.forward(&x)?
+        };
         match &self.bn {
             Some(bn) => bn.forward_t(&x, false),
             None => Ok(x),
         }
     }
+}
+
+/// A depthwise convolution without padding (one k×k filter per channel, `weight` C×1×k×k) of `x`
+/// (N×C×H×W) at `stride`, as the sum over the k² filter taps of the input window each tap sees,
+/// scaled by that tap's weight of every channel. The products are those of candle's `conv2d` with
+/// `groups` = C, which runs a separate convolution per channel (hundreds of tiny ones per block);
+/// this is k² passes over the output instead.
+pub fn depthwise(x: &Tensor, weight: &Tensor, stride: usize) -> candle_core::Result<Tensor> {
+    let (_, c, h, w) = x.dims4()?;
+    let (_, _, k, _) = weight.dims4()?;
+    let (out_h, out_w) = ((h - k) / stride + 1, (w - k) / stride + 1);
+    let taps = |start: usize, len: usize| -> candle_core::Result<Tensor> {
+        let at: Vec<u32> = (0..len).map(|o| (start + o * stride) as u32).collect();
+        Tensor::new(at.as_slice(), x.device())
+    };
+    let mut sum: Option<Tensor> = None;
+    for i in 0..k {
+        let rows = match stride {
+            1 => x.narrow(2, i, out_h)?,
+            _ => x.index_select(&taps(i, out_h)?, 2)?,
+        };
+        for j in 0..k {
+            let window = match stride {
+                1 => rows.narrow(3, j, out_w)?,
+                _ => rows.index_select(&taps(j, out_w)?, 3)?,
+            };
+            let tap = weight
+                .narrow(2, i, 1)?
+                .narrow(3, j, 1)?
+                .reshape((1, c, 1, 1))?;
+            let term = window.broadcast_mul(&tap)?;
+            sum = Some(match sum {
+                None => term,
+                Some(s) => (s + term)?,
+            });
+        }
+    }
+    sum.ok_or_else(|| candle_core::Error::Msg("a depthwise filter of no taps".into()))
 }
 
 /// TensorFlow's `padding='SAME'` along one axis, as `Conv2dStaticSamePadding` computes it: the

@@ -17,7 +17,7 @@ use std::sync::OnceLock;
 
 use candle_core::{DType, Device, IndexOp, Tensor};
 use candle_nn::VarBuilder;
-use topomap_model::efficientnet_lite0::{same_padding, FEATURE_DIM, NUM_CLASSES};
+use topomap_model::efficientnet_lite0::{depthwise, same_padding, FEATURE_DIM, NUM_CLASSES};
 use topomap_model::googlenet::BatchNormMode;
 use topomap_model::preprocess::{load_rgb, preprocess, TENSOR_LEN};
 use topomap_model::random_weights::{
@@ -365,4 +365,46 @@ fn the_extractor_tells_the_backbone_from_the_weights_file() {
         matches!(&err, Error::UnknownBackbone { path } if path == &neither),
         "{err}"
     );
+}
+
+/// The depthwise convolution as k² scaled windows gives candle's grouped `conv2d` (groups = channels)
+/// for the network's kernels and strides, on odd and even sizes, to float rounding.
+#[test]
+fn depthwise_equals_candles_grouped_convolution() {
+    let device = Device::Cpu;
+    let values = |n: usize, seed: usize| -> Vec<f32> {
+        (0..n)
+            .map(|i| ((i * 7919 + seed * 104_729) % 2001) as f32 / 1000.0 - 1.0)
+            .collect()
+    };
+    let c = 7;
+    for (k, stride) in [(3, 1), (3, 2), (5, 1), (5, 2)] {
+        for size in [11, 12] {
+            let x = Tensor::from_vec(values(2 * c * size * size, k), (2, c, size, size), &device)
+                .unwrap();
+            let w = Tensor::from_vec(values(c * k * k, size), (c, 1, k, k), &device).unwrap();
+            let want = x.conv2d(&w, 0, stride, 1, c).unwrap();
+            let got = depthwise(&x, &w, stride).unwrap();
+            assert_eq!(got.dims(), want.dims(), "k {k} stride {stride} size {size}");
+            let scale = want
+                .abs()
+                .unwrap()
+                .max_all()
+                .unwrap()
+                .to_scalar::<f32>()
+                .unwrap();
+            let diff = (got - &want)
+                .unwrap()
+                .abs()
+                .unwrap()
+                .max_all()
+                .unwrap()
+                .to_scalar::<f32>()
+                .unwrap();
+            assert!(
+                diff <= 1e-6 * scale,
+                "k {k} stride {stride} size {size}: max |diff| {diff} of {scale}"
+            );
+        }
+    }
 }
