@@ -472,7 +472,10 @@ fn a_finished_run_refuses_its_inputs_again_and_takes_new_ones() {
         // The same map as a plain run of both, besides the records of what each run fed.
         let without_record = |path: &Path, inputs: usize| {
             let (map, mut extras) = mapfile::load_with(path).unwrap();
-            assert_eq!(extras.checkpoint.take().map(|c| c.inputs.len()), Some(inputs));
+            assert_eq!(
+                extras.checkpoint.take().map(|c| c.inputs.len()),
+                Some(inputs)
+            );
             mapfile::to_bytes_with(&map, &extras).unwrap()
         };
         assert!(without_record(&map, 1) == without_record(&plain, 2));
@@ -707,8 +710,11 @@ fn a_bag_that_misdeclares_its_images_checkpoints_what_it_holds_and_resumes() {
                 image::Rgb([(x * 5) as u8 ^ k * 60, (y * 7) as u8, k * 80])
             });
             let mut jpeg = Vec::new();
-            img.write_to(&mut std::io::Cursor::new(&mut jpeg), image::ImageFormat::Jpeg)
-                .unwrap();
+            img.write_to(
+                &mut std::io::Cursor::new(&mut jpeg),
+                image::ImageFormat::Jpeg,
+            )
+            .unwrap();
             jpeg
         })
         .collect();

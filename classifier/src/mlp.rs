@@ -17,8 +17,8 @@
 //! training set fix the model bit for bit. Classes are the distinct labels in sorted order.
 
 use std::collections::{BTreeMap, BTreeSet};
-use std::path::Path;
 use std::ops::ControlFlow;
+use std::path::Path;
 
 use candle_core::{DType, Device, Tensor, Var};
 use candle_nn::optim::{AdamW, Optimizer, ParamsAdamW};
@@ -144,7 +144,9 @@ impl PlaceModel {
         m: usize,
         config: &TrainConfig,
     ) -> Result<Self, Error> {
-        Self::train_with_progress(features, labels, m, config, &mut |_, _| ControlFlow::Continue(()))
+        Self::train_with_progress(features, labels, m, config, &mut |_, _| {
+            ControlFlow::Continue(())
+        })
     }
 
     /// [`PlaceModel::train`], calling `on_epoch(epoch, loss)` after each epoch with the training loss of the
@@ -764,15 +766,16 @@ mod tests {
     fn a_break_from_on_epoch_stops_the_training_after_that_epoch() {
         let (features, labels) = blobs(1);
         let mut seen = Vec::new();
-        let err = PlaceModel::train_with_progress(&features, &labels, 5, &config(3), &mut |e, _| {
-            seen.push(e);
-            if e == 2 {
-                ControlFlow::Break(())
-            } else {
-                ControlFlow::Continue(())
-            }
-        })
-        .unwrap_err();
+        let err =
+            PlaceModel::train_with_progress(&features, &labels, 5, &config(3), &mut |e, _| {
+                seen.push(e);
+                if e == 2 {
+                    ControlFlow::Break(())
+                } else {
+                    ControlFlow::Continue(())
+                }
+            })
+            .unwrap_err();
         assert!(matches!(err, Error::Stopped { epoch: 2 }), "{err}");
         assert_eq!(seen, [0, 1, 2]);
     }

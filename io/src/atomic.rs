@@ -141,12 +141,16 @@ pub fn guard_standard_output() {
     let (stat, flags) = unsafe {
         let mut stat: libc::stat = std::mem::zeroed();
         let ok = libc::fstat(libc::STDOUT_FILENO, &mut stat) == 0;
-        (ok.then_some(stat), libc::fcntl(libc::STDOUT_FILENO, libc::F_GETFL))
+        (
+            ok.then_some(stat),
+            libc::fcntl(libc::STDOUT_FILENO, libc::F_GETFL),
+        )
     };
     let closed = match stat {
         None => true,
         Some(stat) => {
-            let is_null = stat.st_mode & libc::S_IFMT == libc::S_IFCHR && Some(stat.st_rdev) == null;
+            let is_null =
+                stat.st_mode & libc::S_IFMT == libc::S_IFCHR && Some(stat.st_rdev) == null;
             is_null && flags != -1 && flags & libc::O_ACCMODE == libc::O_RDWR
         }
     };
@@ -435,7 +439,10 @@ mod tests {
         let path = dir.path().join("a.map");
         let at = |name: String| dir.path().join(name);
         let gone = ended_pid();
-        let mut live = std::process::Command::new("sleep").arg("30").spawn().unwrap();
+        let mut live = std::process::Command::new("sleep")
+            .arg("30")
+            .spawn()
+            .unwrap();
         let stale = at(format!(".topomap-a.map.{gone}.XyZ123.tmp"));
         let kept = [
             // Another process writing the same output right now.
@@ -473,7 +480,13 @@ mod tests {
         assert_eq!(temp_writer(t, ".topomap-m.map.42.aB3.tmp.x"), None);
         let dir = tempfile::tempdir().unwrap();
         let tmp = temp_beside(&dir.path().join("m.map"), &dir.path().join("m.map")).unwrap();
-        let name = tmp.path().file_name().unwrap().to_str().unwrap().to_string();
+        let name = tmp
+            .path()
+            .file_name()
+            .unwrap()
+            .to_str()
+            .unwrap()
+            .to_string();
         assert_eq!(
             temp_writer(&dir.path().join("m.map"), &name),
             Some(std::process::id()),

@@ -448,7 +448,12 @@ mod tests {
         ] {
             // Never written: a checkpoint that cannot be read back would lose the run's work.
             let written = to_bytes_checkpoint(&small_map(), Some(&checkpoint(input, frame)));
-            assert_eq!(written.is_ok(), ok, "({input}, {frame}): {:?}", written.err());
+            assert_eq!(
+                written.is_ok(),
+                ok,
+                "({input}, {frame}): {:?}",
+                written.err()
+            );
             // Nor read, from a file whose position was changed after it was written (same digit count).
             let valid = to_bytes_checkpoint(&small_map(), Some(&checkpoint(0, 0))).unwrap();
             let bytes = replace(

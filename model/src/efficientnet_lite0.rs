@@ -81,11 +81,12 @@ impl Stage {
 /// A convolution without bias and its BatchNorm, under the two sibling key prefixes the
 /// checkpoint gives them (`_expand_conv` and `_bn0`, …), with TensorFlow's "same" padding.
 #[derive(Debug, Clone)]
-struct ConvBn {
-    conv: Conv2d,
+pub(crate) struct ConvBn {
+    /// With [`BatchNormMode::Folded`], the convolution with its BatchNorm folded in (and a bias).
+    pub(crate) conv: Conv2d,
     bn: Option<BatchNorm>,
-    kernel: usize,
-    stride: usize,
+    pub(crate) kernel: usize,
+    pub(crate) stride: usize,
     /// One k×k filter per channel (`groups` = channels): run by [`depthwise`], not `conv`'s forward.
     depthwise: bool,
 }
@@ -208,11 +209,11 @@ fn relu6(x: &Tensor) -> candle_core::Result<Tensor> {
 /// `MBConvBlock` without squeeze-excitation: 1x1 expansion (absent when `expand` is 1),
 /// depthwise k×k, 1x1 projection, and the identity added back when the shapes allow.
 #[derive(Debug, Clone)]
-struct MbConv {
-    expand: Option<ConvBn>,
-    depthwise: ConvBn,
-    project: ConvBn,
-    skip: bool,
+pub(crate) struct MbConv {
+    pub(crate) expand: Option<ConvBn>,
+    pub(crate) depthwise: ConvBn,
+    pub(crate) project: ConvBn,
+    pub(crate) skip: bool,
 }
 
 impl MbConv {
@@ -281,9 +282,9 @@ impl MbConv {
 /// EfficientNet-Lite0 in eval mode.
 #[derive(Debug, Clone)]
 pub struct EfficientNetLite0 {
-    stem: ConvBn,
-    blocks: Vec<MbConv>,
-    head: ConvBn,
+    pub(crate) stem: ConvBn,
+    pub(crate) blocks: Vec<MbConv>,
+    pub(crate) head: ConvBn,
     fc: Linear,
 }
 

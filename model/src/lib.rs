@@ -27,6 +27,6 @@ pub use backbone::Backbone;
 pub use efficientnet_lite0::EfficientNetLite0;
 pub use error::Error;
 pub use extract::{ExtractOptions, Extracted, Extractor, WeightsSource};
-pub use fast::FastGoogLeNet;
+pub use fast::{FastEfficientNetLite0, FastGoogLeNet};
 pub use googlenet::{GoogLeNet, FEATURE_DIM, INPUT_SIZE, NUM_CLASSES};
 pub use precision::Precision;

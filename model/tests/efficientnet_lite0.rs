@@ -23,7 +23,9 @@ use topomap_model::preprocess::{load_rgb, preprocess, TENSOR_LEN};
 use topomap_model::random_weights::{
     efficientnet_lite0_weights, googlenet_weights, input_batch, tensor_values,
 };
-use topomap_model::{Backbone, EfficientNetLite0, Error, Extractor, Precision};
+use topomap_model::{
+    Backbone, EfficientNetLite0, Error, Extractor, FastEfficientNetLite0, Precision,
+};
 
 use common::{cosine, fixtures};
 
@@ -61,6 +63,11 @@ fn weights() -> &'static HashMap<String, Tensor> {
             .into_iter()
             .collect()
     })
+}
+
+fn random_fast() -> FastEfficientNetLite0 {
+    let vb = VarBuilder::from_tensors(weights().clone(), DType::F32, &Device::Cpu);
+    FastEfficientNetLite0::new(vb).unwrap()
 }
 
 fn random_net(mode: BatchNormMode) -> EfficientNetLite0 {
@@ -209,6 +216,66 @@ fn random_weights_match_pytorch_batch_3_both_batch_norm_modes() {
     }
 }
 
+/// The fast path against PyTorch on the seeded weights, and against the candle network it is built
+/// from, on the same batch.
+#[test]
+fn the_fast_path_matches_pytorch_and_the_candle_network_on_random_weights() {
+    let x = input_batch(SEED, 3, &Device::Cpu).unwrap();
+    let (want_f, want_l) = (&random_fixture()["features"], &random_fixture()["logits"]);
+    let fast = random_fast();
+    let features = fast.features(&x).unwrap();
+    let logits = fast.classify_features(&features).unwrap();
+    assert_eq!(features.dims(), [3, FEATURE_DIM]);
+    let candle = random_net(BatchNormMode::Separate);
+    let (cf, cl) = (candle.features(&x).unwrap(), candle.logits(&x).unwrap());
+    for i in 0..3 {
+        let row = |t: &Tensor| t.i(i).unwrap();
+        let (f, l) = (row(&features), row(&logits));
+        assert_close(
+            &format!("fast vs PyTorch, input {i}"),
+            (&f, &l),
+            (&row(want_f), &row(want_l)),
+        );
+        assert_close(
+            &format!("fast vs candle, input {i}"),
+            (&f, &l),
+            (&row(&cf), &row(&cl)),
+        );
+    }
+}
+
+/// An image's fast features are the same bits whatever batch it runs in and on however many
+/// threads.
+#[test]
+fn fast_features_do_not_depend_on_the_batch_or_the_threads() {
+    let fast = random_fast();
+    let x = input_batch(SEED, 3, &Device::Cpu).unwrap();
+    let pixels = x.flatten_all().unwrap().to_vec1::<f32>().unwrap();
+    let bits = |v: &[f32]| v.iter().map(|f| f.to_bits()).collect::<Vec<_>>();
+    let whole = fast.features_nchw_on(&pixels, (3, 224, 224), 1).unwrap();
+    for threads in [1, 2, 3] {
+        let batch = fast
+            .features_nchw_on(&pixels, (3, 224, 224), threads)
+            .unwrap();
+        assert_eq!(
+            bits(&batch),
+            bits(&whole),
+            "batch of 3 on {threads} threads"
+        );
+        for (i, image) in pixels.chunks(3 * 224 * 224).enumerate() {
+            let alone = fast
+                .features_nchw_on(image, (1, 224, 224), threads)
+                .unwrap();
+            let row = &whole[i * FEATURE_DIM..][..FEATURE_DIM];
+            assert_eq!(
+                bits(&alone),
+                bits(row),
+                "image {i} alone on {threads} threads"
+            );
+        }
+    }
+}
+
 #[test]
 fn one_image_alone_gives_its_row_of_the_batch() {
     let net = random_net(BatchNormMode::Separate);
@@ -253,6 +320,7 @@ fn real_weights_match_pytorch_on_six_photos() {
     let weights = dir.path().join("efficientnet-lite0.safetensors");
     topomap_weights::convert(&pth, &weights, &[]).unwrap();
     let net = EfficientNetLite0::load(&weights, &Device::Cpu).unwrap();
+    let fast = FastEfficientNetLite0::load(&weights).unwrap();
 
     let mut pixels = Vec::with_capacity(PHOTOS.len() * TENSOR_LEN);
     for name in PHOTOS {
@@ -260,18 +328,24 @@ fn real_weights_match_pytorch_on_six_photos() {
         pixels.extend(preprocess(&img));
     }
     let x = Tensor::from_vec(pixels, (PHOTOS.len(), 3, 224, 224), &Device::Cpu).unwrap();
-    let features = net.features(&x).unwrap();
-    let logits = net.classify_features(&features).unwrap();
     let want = load_fixture("efficientnet_lite0_photos.safetensors");
-    for (i, name) in PHOTOS.iter().enumerate() {
-        assert_close(
-            name,
-            (&features.i(i).unwrap(), &logits.i(i).unwrap()),
-            (
-                &want[&format!("features.{name}")],
-                &want[&format!("logits.{name}")],
-            ),
-        );
+    let fast_features = fast.features(&x).unwrap();
+    let runs = [
+        ("candle", net.features(&x).unwrap()),
+        ("fast", fast_features),
+    ];
+    for (path, features) in runs {
+        let logits = net.classify_features(&features).unwrap();
+        for (i, name) in PHOTOS.iter().enumerate() {
+            assert_close(
+                &format!("{path}: {name}"),
+                (&features.i(i).unwrap(), &logits.i(i).unwrap()),
+                (
+                    &want[&format!("features.{name}")],
+                    &want[&format!("logits.{name}")],
+                ),
+            );
+        }
     }
 }
 

@@ -276,7 +276,9 @@ impl MapRun {
                 .map(|(_, s)| s.items())
                 .sum::<usize>()
             - start.1;
-        let unfinished = checkpoint.as_ref().filter(|(_, c)| c.input < c.inputs.len());
+        let unfinished = checkpoint
+            .as_ref()
+            .filter(|(_, c)| c.input < c.inputs.len());
         if let (Some(_), Some((path, _))) = (unfinished, inputs.get(start.0)) {
             status!(
                 "resuming after frame {} of {} ({to_feed} to go)",

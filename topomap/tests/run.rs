@@ -149,7 +149,10 @@ fn a_finished_run_refuses_its_inputs_again_and_keeps_its_parameters() {
     };
     let err = MapRun::new(inputs[1..].to_vec(), &[], opts).unwrap_err();
     assert!(topomap::io::is_bad_input(&err), "{err:#}");
-    assert!(err.to_string().contains("keeps its own parameters"), "{err}");
+    assert!(
+        err.to_string().contains("keeps its own parameters"),
+        "{err}"
+    );
 }
 
 #[test]
@@ -164,7 +167,10 @@ fn parameter_overrides_apply_over_a_base_and_are_validated() {
     };
     assert!(o.any());
     let p = o.apply(base).unwrap();
-    assert_eq!((p.alpha, p.habituation, p.lambda), (0.5, false, base.lambda));
+    assert_eq!(
+        (p.alpha, p.habituation, p.lambda),
+        (0.5, false, base.lambda)
+    );
     let bad = ParamOverrides {
         alpha: Some(1.5),
         ..ParamOverrides::default()

@@ -108,12 +108,11 @@ pub fn train(args: TrainArgs) -> Result<()> {
             .collect();
         names.join(", ")
     };
-    let mut model =
-        PlaceModel::train_with_progress(&features, &labels, m, &config, &mut |_, _| {
-            bar.inc(1);
-            std::ops::ControlFlow::Continue(())
-        })
-            .map_err(|e| bad_input!("{}: `{}` labels: {e}", sources(), args.label))?;
+    let mut model = PlaceModel::train_with_progress(&features, &labels, m, &config, &mut |_, _| {
+        bar.inc(1);
+        std::ops::ControlFlow::Continue(())
+    })
+    .map_err(|e| bad_input!("{}: `{}` labels: {e}", sources(), args.label))?;
     model.set_provenance(provenance.as_ref().map(Provenance::to_json));
     bar.finish_and_clear();
     let predictions = model.predict(&features, labels.len()).map_err(bad)?;

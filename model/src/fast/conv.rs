@@ -164,6 +164,41 @@ impl Conv {
         });
     }
 
+    /// The folded bias, one per output channel.
+    pub(crate) fn bias(&self) -> &[f32] {
+        &self.bias
+    }
+
+    /// `dst = a · W`, then `+ b` and ReLU if `relu`, for `rows` dense rows of `patch_len()`
+    /// floats in `a` into `rows` dense rows of `c_out` in `dst`: a pointwise conv on a dense
+    /// activation, or any conv on the patches its caller gathered. Without `relu` the bias is
+    /// left to the caller, which adds it in its own pass (with a residual, say).
+    pub(crate) fn multiply_dense(
+        &self,
+        rows: usize,
+        a: &[f32],
+        dst: &mut [f32],
+        relu: bool,
+        threads: usize,
+    ) {
+        let epilogue = match relu {
+            true => Epilogue::BiasRelu(&self.bias),
+            false => Epilogue::None,
+        };
+        let (k, n) = (self.patch_len(), self.c_out);
+        GemmStep::new(
+            rows,
+            &a[..rows * k],
+            k,
+            &self.weight,
+            &mut dst[..rows * n],
+            n,
+            epilogue,
+            threads,
+        )
+        .run_alone(threads);
+    }
+
     /// Floats of one pixel's patch: a row of the patch matrix.
     pub(crate) fn patch_len(&self) -> usize {
         self.kernel * self.kernel * self.c_in

@@ -96,6 +96,7 @@ macro_rules! simd_dispatch {
 
 mod aligned;
 mod conv;
+mod efficientnet;
 #[cfg(feature = "emulation")]
 #[doc(hidden)]
 pub mod emulation;
@@ -108,6 +109,7 @@ mod winograd;
 
 use aligned::Aligned;
 use conv::Conv;
+pub use efficientnet::FastEfficientNetLite0;
 use gemm::Format;
 use profile::Clock;
 pub use profile::StageTime;
