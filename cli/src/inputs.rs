@@ -38,8 +38,8 @@ pub struct InputArgs {
     /// Skip images that cannot be read or decoded (counted in a summary line) instead of stopping.
     #[arg(long)]
     pub skip_bad: bool,
-    /// Run the plain candle GoogLeNet (the readable reference the fast path is tested against) instead of the
-    /// fast path; same features within float rounding, several times slower.
+    /// Run the plain candle network (GoogLeNet's or EfficientNet-Lite0's readable reference, which its fast path
+    /// is tested against) instead of the fast path; same features within float rounding, several times slower.
     #[arg(long)]
     pub reference_cnn: bool,
     /// How the fast path stores GoogLeNet's convolution weights: fp32, or bf16 (half the memory and the

@@ -7,11 +7,12 @@
 //! peer=topomap-candle-folded threads=<t> batch=<b> img_per_s=<median>   reference, BatchNorm folded
 //! peer=topomap-fast threads=<t> batch=<b> img_per_s=<median>            the fast path (what `topomap extract` runs)
 //! peer=topomap-fast-bf16 threads=<t> batch=<b> img_per_s=<median>       the fast path, weights in bf16 (`--precision bf16`)
-//! peer=topomap-efficientnet-lite0 threads=<t> batch=<b> img_per_s=<median>  EfficientNet-Lite0 in candle (what `extract` runs with its weights)
+//! peer=topomap-efficientnet-lite0 threads=<t> batch=<b> img_per_s=<median>  EfficientNet-Lite0's fast path (what `extract` runs with its weights)
+//! peer=topomap-efficientnet-lite0-candle threads=<t> batch=<b> img_per_s=<median>  EfficientNet-Lite0 in candle, the reference
 //! ```
 //!
 //! `cargo bench -p topomap-model --bench extract [-- --threads 1,2 --batch 1,8 --seconds 5
-//! --nets candle,candle-folded,fast,fast-bf16,efficientnet-lite0 --peers ort --rounds 1]` (default
+//! --nets candle,candle-folded,fast,fast-bf16,efficientnet-lite0,efficientnet-lite0-candle --peers ort --rounds 1]` (default
 //! nets: candle, candle-folded, fast)
 //!
 //! With `--peers LIST` (or `TOPOMAP_BENCH_PEERS=LIST`; LIST as peers.py's `--peers`, e.g.
@@ -48,15 +49,18 @@ use candle_nn::VarBuilder;
 use topomap_model::fast::StageTime;
 use topomap_model::googlenet::BatchNormMode;
 use topomap_model::random_weights::{efficientnet_lite0_weights, googlenet_weights, input_batch};
-use topomap_model::{EfficientNetLite0, FastGoogLeNet, GoogLeNet, Precision};
+use topomap_model::{
+    EfficientNetLite0, FastEfficientNetLite0, FastGoogLeNet, GoogLeNet, Precision,
+};
 
 /// The nets `--nets` may name.
-const NETS: [&str; 5] = [
+const NETS: [&str; 6] = [
     "candle",
     "candle-folded",
     "fast",
     "fast-bf16",
     "efficientnet-lite0",
+    "efficientnet-lite0-candle",
 ];
 
 /// Set in a child process: the thread count it measures.
@@ -172,12 +176,34 @@ fn measure(threads: usize, args: &Args) -> Result<(), String> {
                 let net = GoogLeNet::new_with(vb(), mode).map_err(err)?;
                 Box::new(move |x| drop(net.features(x).expect("the bench input fits")))
             }
-            "efficientnet-lite0" => {
+            "efficientnet-lite0-candle" => {
                 let weights = efficientnet_lite0_weights(0).map_err(err)?;
                 let vb =
                     VarBuilder::from_tensors(weights.into_iter().collect(), DType::F32, &device);
                 let net = EfficientNetLite0::new(vb).map_err(err)?;
                 Box::new(move |x| drop(net.features(x).expect("the bench input fits")))
+            }
+            "efficientnet-lite0" => {
+                let weights = efficientnet_lite0_weights(0).map_err(err)?;
+                let vb =
+                    VarBuilder::from_tensors(weights.into_iter().collect(), DType::F32, &device);
+                let net = FastEfficientNetLite0::new(vb).map_err(err)?;
+                for &batch in &args.batches {
+                    let x = input_batch(0, batch, &device).map_err(err)?;
+                    let pixels = x.flatten_all().and_then(|x| x.to_vec1::<f32>());
+                    let pixels = pixels.map_err(|e| e.to_string())?;
+                    let size = (batch, 224, 224);
+                    let r = rate(batch, args.seconds, || {
+                        drop(
+                            net.features_nchw_on(&pixels, size, threads)
+                                .expect("input fits"),
+                        )
+                    });
+                    println!(
+                        "peer=topomap-{name} threads={threads} batch={batch} img_per_s={r:.1}"
+                    );
+                }
+                continue;
             }
             _ => {
                 let precision = match name.as_str() {

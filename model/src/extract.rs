@@ -4,9 +4,11 @@
 //!
 //! For GoogLeNet an [`Extractor`] runs the fast path ([`FastGoogLeNet`]) unless built as the plain candle
 //! reference ([`GoogLeNet`], the readable network the fast path is tested against); both give the same
-//! features within float rounding. EfficientNet-Lite0 runs on its candle network ([`EfficientNetLite0`]). [`Extractor::extract_files`] decodes and preprocesses the images of a batch side by side
-//! on every thread, then runs the network on the whole batch with all of them, so that decoding is never a
-//! serial step a core waits on and the batch's images share each layer's pass over the weights.
+//! features within float rounding. EfficientNet-Lite0 likewise runs its fast path ([`FastEfficientNetLite0`])
+//! unless built as its candle reference ([`EfficientNetLite0`]). [`Extractor::extract_files`] decodes and
+//! preprocesses the images of a batch side by side on every thread, then runs the network on the whole batch
+//! with all of them, so that decoding is never a serial step a core waits on and the batch's images share
+//! each layer's pass over the weights.
 
 use std::path::{Path, PathBuf};
 
@@ -17,7 +19,10 @@ use rayon::prelude::*;
 
 use crate::googlenet::INPUT_SIZE;
 use crate::preprocess::TENSOR_LEN;
-use crate::{preprocess, Backbone, EfficientNetLite0, Error, FastGoogLeNet, GoogLeNet, Precision};
+use crate::{
+    preprocess, Backbone, EfficientNetLite0, Error, FastEfficientNetLite0, FastGoogLeNet,
+    GoogLeNet, Precision,
+};
 
 /// Where an extractor's weights came from: what made its features.
 #[derive(Debug, Clone, PartialEq, Eq)]
@@ -73,8 +78,8 @@ impl std::fmt::Display for WeightsSource {
     }
 }
 
-/// A backbone as a feature extractor: GoogLeNet's fast path or its plain candle reference, or
-/// EfficientNet-Lite0.
+/// A backbone as a feature extractor: GoogLeNet's or EfficientNet-Lite0's fast path, or its plain candle
+/// reference.
 #[derive(Debug)]
 pub struct Extractor {
     net: Network,
@@ -86,6 +91,7 @@ enum Network {
     Fast(Box<FastGoogLeNet>),
     Reference(Box<GoogLeNet>),
     EfficientNetLite0(Box<EfficientNetLite0>),
+    FastEfficientNetLite0(Box<FastEfficientNetLite0>),
 }
 
 /// How [`Extractor::extract_files`] runs.
@@ -135,7 +141,7 @@ impl Extractor {
             }
             Backbone::EfficientNetLite0 => {
                 only_f32(backbone, precision)?;
-                Network::EfficientNetLite0(Box::new(EfficientNetLite0::load(path, &Device::Cpu)?))
+                Network::FastEfficientNetLite0(Box::new(FastEfficientNetLite0::load(path)?))
             }
         };
         Ok(Self {
@@ -163,8 +169,8 @@ impl Extractor {
         Self::load_in(path, precision)
     }
 
-    /// The plain candle reference network with the weights of `weights` (for GoogLeNet several times slower
-    /// than the fast path; EfficientNet-Lite0 has only this one).
+    /// The plain candle reference network with the weights of `weights` (several times slower than the fast
+    /// path).
     pub fn load_reference(weights: impl AsRef<Path>) -> Result<Self, Error> {
         let path = weights.as_ref();
         let net = match Backbone::of_weights_file(path)? {
@@ -205,7 +211,7 @@ impl Extractor {
             Backbone::GoogLeNet => Network::Fast(Box::new(FastGoogLeNet::new_in(vb, precision)?)),
             Backbone::EfficientNetLite0 => {
                 only_f32(backbone, precision)?;
-                Network::EfficientNetLite0(Box::new(EfficientNetLite0::new(vb)?))
+                Network::FastEfficientNetLite0(Box::new(FastEfficientNetLite0::new(vb)?))
             }
         };
         Ok(Self {
@@ -223,7 +229,9 @@ impl Extractor {
     pub fn backbone(&self) -> Backbone {
         match self.net {
             Network::Fast(_) | Network::Reference(_) => Backbone::GoogLeNet,
-            Network::EfficientNetLite0(_) => Backbone::EfficientNetLite0,
+            Network::EfficientNetLite0(_) | Network::FastEfficientNetLite0(_) => {
+                Backbone::EfficientNetLite0
+            }
         }
     }
 
@@ -239,7 +247,9 @@ impl Extractor {
     pub fn precision(&self) -> Precision {
         match &self.net {
             Network::Fast(net) => net.precision(),
-            Network::Reference(_) | Network::EfficientNetLite0(_) => Precision::F32,
+            Network::Reference(_)
+            | Network::EfficientNetLite0(_)
+            | Network::FastEfficientNetLite0(_) => Precision::F32,
         }
     }
 
@@ -278,6 +288,7 @@ impl Extractor {
             Network::Fast(net) => net.classify_features(&x)?,
             Network::Reference(net) => net.classify_features(&x)?,
             Network::EfficientNetLite0(net) => net.classify_features(&x)?,
+            Network::FastEfficientNetLite0(net) => net.classify_features(&x)?,
         };
         Ok(logits.flatten_all()?.to_vec1::<f32>()?)
     }
@@ -288,6 +299,7 @@ impl Extractor {
             Network::Fast(net) => net.features(x),
             Network::Reference(net) => net.features(x),
             Network::EfficientNetLite0(net) => net.features(x),
+            Network::FastEfficientNetLite0(net) => net.features(x),
         }
     }
 
@@ -301,6 +313,9 @@ impl Extractor {
     ) -> Result<Vec<f32>, Error> {
         match &self.net {
             Network::Fast(net) => {
+                net.features_nchw_on(pixels, (n, INPUT_SIZE, INPUT_SIZE), threads)
+            }
+            Network::FastEfficientNetLite0(net) => {
                 net.features_nchw_on(pixels, (n, INPUT_SIZE, INPUT_SIZE), threads)
             }
             Network::Reference(_) | Network::EfficientNetLite0(_) => {

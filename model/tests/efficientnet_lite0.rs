@@ -245,33 +245,38 @@ fn the_fast_path_matches_pytorch_and_the_candle_network_on_random_weights() {
 }
 
 /// An image's fast features are the same bits whatever batch it runs in and on however many
-/// threads.
+/// threads split each step (the parts of a step change which thread computes an output, never
+/// how), so a map built frame by frame equals one built from batched extraction.
 #[test]
-fn fast_features_do_not_depend_on_the_batch_or_the_threads() {
+fn fast_features_are_the_same_bits_on_any_thread_count_and_batch() {
     let fast = random_fast();
     let x = input_batch(SEED, 3, &Device::Cpu).unwrap();
     let pixels = x.flatten_all().unwrap().to_vec1::<f32>().unwrap();
-    let bits = |v: &[f32]| v.iter().map(|f| f.to_bits()).collect::<Vec<_>>();
-    let whole = fast.features_nchw_on(&pixels, (3, 224, 224), 1).unwrap();
-    for threads in [1, 2, 3] {
-        let batch = fast
-            .features_nchw_on(&pixels, (3, 224, 224), threads)
+    let on = |threads: usize, pixels: &[f32], n: usize| {
+        let pool = rayon::ThreadPoolBuilder::new()
+            .num_threads(threads)
+            .build()
             .unwrap();
+        let out = pool.install(|| fast.features_nchw_on(pixels, (n, 224, 224), threads));
+        out.unwrap().iter().map(|f| f.to_bits()).collect::<Vec<_>>()
+    };
+    let whole = on(1, &pixels, 3);
+    let image = 3 * 224 * 224;
+    for threads in [1, 2, 3] {
         assert_eq!(
-            bits(&batch),
-            bits(&whole),
+            on(threads, &pixels, 3),
+            whole,
             "batch of 3 on {threads} threads"
         );
-        for (i, image) in pixels.chunks(3 * 224 * 224).enumerate() {
-            let alone = fast
-                .features_nchw_on(image, (1, 224, 224), threads)
-                .unwrap();
+        assert_eq!(
+            on(threads, &pixels[..2 * image], 2),
+            whole[..2 * FEATURE_DIM],
+            "batch of 2 on {threads} threads"
+        );
+        for i in 0..3 {
+            let alone = on(threads, &pixels[i * image..][..image], 1);
             let row = &whole[i * FEATURE_DIM..][..FEATURE_DIM];
-            assert_eq!(
-                bits(&alone),
-                bits(row),
-                "image {i} alone on {threads} threads"
-            );
+            assert_eq!(alone, row, "image {i} alone on {threads} threads");
         }
     }
 }
@@ -423,6 +428,23 @@ fn the_extractor_tells_the_backbone_from_the_weights_file() {
         &want,
     );
     assert!(e <= LOGITS_TOL, "{e}");
+    // The fast path by default, the candle network as the reference; the fast one's features are
+    // its own, the same bits as the network run alone.
+    assert!(!extractor.is_reference());
+    let fast = FastEfficientNetLite0::load(&path).unwrap();
+    assert_eq!(
+        features,
+        fast.features_nchw_on(&pixels, (1, 224, 224), 1).unwrap()
+    );
+    let reference = Extractor::load_reference(&path).unwrap();
+    assert!(reference.is_reference());
+    assert_eq!(reference.backbone(), Backbone::EfficientNetLite0);
+    let slow = reference.features_nchw(&pixels, 1, 1).unwrap();
+    let cos = cosine(&features, &slow);
+    assert!(
+        cos >= MIN_COSINE,
+        "fast against the reference: cosine {cos}"
+    );
 
     let err = Extractor::load_in(&path, Precision::Bf16).unwrap_err();
     assert_eq!(
