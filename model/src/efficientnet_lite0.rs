@@ -81,11 +81,14 @@ impl Stage {
 /// A convolution without bias and its BatchNorm, under the two sibling key prefixes the
 /// checkpoint gives them (`_expand_conv` and `_bn0`, …), with TensorFlow's "same" padding.
 #[derive(Debug, Clone)]
-struct ConvBn {
-    conv: Conv2d,
+pub(crate) struct ConvBn {
+    /// With [`BatchNormMode::Folded`], the convolution with its BatchNorm folded in (and a bias).
+    pub(crate) conv: Conv2d,
     bn: Option<BatchNorm>,
-    kernel: usize,
-    stride: usize,
+    pub(crate) kernel: usize,
+    pub(crate) stride: usize,
+    /// One k×k filter per channel (`groups` = channels): run by [`depthwise`], not `conv`'s forward.
+    depthwise: bool,
 }
 
 impl ConvBn {
@@ -120,6 +123,7 @@ impl ConvBn {
             bn,
             kernel,
             stride,
+            depthwise: groups > 1 && groups == c_in && c_in == c_out,
         })
     }
 
@@ -130,12 +134,58 @@ impl ConvBn {
         let x = x
             .pad_with_zeros(2, top, bottom)?
             .pad_with_zeros(3, left, right)?;
-        let x = self.conv.forward(&x)?;
+        let x = if self.depthwise {
+            let x = depthwise(&x, self.conv.weight(), self.stride)?;
+            match self.conv.bias() {
+                Some(b) => x.broadcast_add(&b.reshape((1, (), 1, 1))?)?,
+                None => x,
+            }
+        } else {
+            self.conv.forward(&x)?
+        };
         match &self.bn {
             Some(bn) => bn.forward_t(&x, false),
             None => Ok(x),
         }
     }
+}
+
+/// A depthwise convolution without padding (one k×k filter per channel, `weight` C×1×k×k) of `x`
+/// (N×C×H×W) at `stride`, as the sum over the k² filter taps of the input window each tap sees,
+/// scaled by that tap's weight of every channel. The products are those of candle's `conv2d` with
+/// `groups` = C, which runs a separate convolution per channel (hundreds of tiny ones per block);
+/// this is k² passes over the output instead.
+pub fn depthwise(x: &Tensor, weight: &Tensor, stride: usize) -> candle_core::Result<Tensor> {
+    let (_, c, h, w) = x.dims4()?;
+    let (_, _, k, _) = weight.dims4()?;
+    let (out_h, out_w) = ((h - k) / stride + 1, (w - k) / stride + 1);
+    let taps = |start: usize, len: usize| -> candle_core::Result<Tensor> {
+        let at: Vec<u32> = (0..len).map(|o| (start + o * stride) as u32).collect();
+        Tensor::new(at.as_slice(), x.device())
+    };
+    let mut sum: Option<Tensor> = None;
+    for i in 0..k {
+        let rows = match stride {
+            1 => x.narrow(2, i, out_h)?,
+            _ => x.index_select(&taps(i, out_h)?, 2)?,
+        };
+        for j in 0..k {
+            let window = match stride {
+                1 => rows.narrow(3, j, out_w)?,
+                _ => rows.index_select(&taps(j, out_w)?, 3)?,
+            };
+            let tap = weight
+                .narrow(2, i, 1)?
+                .narrow(3, j, 1)?
+                .reshape((1, c, 1, 1))?;
+            let term = window.broadcast_mul(&tap)?;
+            sum = Some(match sum {
+                None => term,
+                Some(s) => (s + term)?,
+            });
+        }
+    }
+    sum.ok_or_else(|| candle_core::Error::Msg("a depthwise filter of no taps".into()))
 }
 
 /// TensorFlow's `padding='SAME'` along one axis, as `Conv2dStaticSamePadding` computes it: the
@@ -159,11 +209,11 @@ fn relu6(x: &Tensor) -> candle_core::Result<Tensor> {
 /// `MBConvBlock` without squeeze-excitation: 1x1 expansion (absent when `expand` is 1),
 /// depthwise k×k, 1x1 projection, and the identity added back when the shapes allow.
 #[derive(Debug, Clone)]
-struct MbConv {
-    expand: Option<ConvBn>,
-    depthwise: ConvBn,
-    project: ConvBn,
-    skip: bool,
+pub(crate) struct MbConv {
+    pub(crate) expand: Option<ConvBn>,
+    pub(crate) depthwise: ConvBn,
+    pub(crate) project: ConvBn,
+    pub(crate) skip: bool,
 }
 
 impl MbConv {
@@ -232,9 +282,9 @@ impl MbConv {
 /// EfficientNet-Lite0 in eval mode.
 #[derive(Debug, Clone)]
 pub struct EfficientNetLite0 {
-    stem: ConvBn,
-    blocks: Vec<MbConv>,
-    head: ConvBn,
+    pub(crate) stem: ConvBn,
+    pub(crate) blocks: Vec<MbConv>,
+    pub(crate) head: ConvBn,
     fc: Linear,
 }
 

@@ -17,13 +17,15 @@ use std::sync::OnceLock;
 
 use candle_core::{DType, Device, IndexOp, Tensor};
 use candle_nn::VarBuilder;
-use topomap_model::efficientnet_lite0::{same_padding, FEATURE_DIM, NUM_CLASSES};
+use topomap_model::efficientnet_lite0::{depthwise, same_padding, FEATURE_DIM, NUM_CLASSES};
 use topomap_model::googlenet::BatchNormMode;
 use topomap_model::preprocess::{load_rgb, preprocess, TENSOR_LEN};
 use topomap_model::random_weights::{
     efficientnet_lite0_weights, googlenet_weights, input_batch, tensor_values,
 };
-use topomap_model::{Backbone, EfficientNetLite0, Error, Extractor, Precision};
+use topomap_model::{
+    Backbone, EfficientNetLite0, Error, Extractor, FastEfficientNetLite0, Precision,
+};
 
 use common::{cosine, fixtures};
 
@@ -61,6 +63,11 @@ fn weights() -> &'static HashMap<String, Tensor> {
             .into_iter()
             .collect()
     })
+}
+
+fn random_fast() -> FastEfficientNetLite0 {
+    let vb = VarBuilder::from_tensors(weights().clone(), DType::F32, &Device::Cpu);
+    FastEfficientNetLite0::new(vb).unwrap()
 }
 
 fn random_net(mode: BatchNormMode) -> EfficientNetLite0 {
@@ -209,6 +216,71 @@ fn random_weights_match_pytorch_batch_3_both_batch_norm_modes() {
     }
 }
 
+/// The fast path against PyTorch on the seeded weights, and against the candle network it is built
+/// from, on the same batch.
+#[test]
+fn the_fast_path_matches_pytorch_and_the_candle_network_on_random_weights() {
+    let x = input_batch(SEED, 3, &Device::Cpu).unwrap();
+    let (want_f, want_l) = (&random_fixture()["features"], &random_fixture()["logits"]);
+    let fast = random_fast();
+    let features = fast.features(&x).unwrap();
+    let logits = fast.classify_features(&features).unwrap();
+    assert_eq!(features.dims(), [3, FEATURE_DIM]);
+    let candle = random_net(BatchNormMode::Separate);
+    let (cf, cl) = (candle.features(&x).unwrap(), candle.logits(&x).unwrap());
+    for i in 0..3 {
+        let row = |t: &Tensor| t.i(i).unwrap();
+        let (f, l) = (row(&features), row(&logits));
+        assert_close(
+            &format!("fast vs PyTorch, input {i}"),
+            (&f, &l),
+            (&row(want_f), &row(want_l)),
+        );
+        assert_close(
+            &format!("fast vs candle, input {i}"),
+            (&f, &l),
+            (&row(&cf), &row(&cl)),
+        );
+    }
+}
+
+/// An image's fast features are the same bits whatever batch it runs in and on however many
+/// threads split each step (the parts of a step change which thread computes an output, never
+/// how), so a map built frame by frame equals one built from batched extraction.
+#[test]
+fn fast_features_are_the_same_bits_on_any_thread_count_and_batch() {
+    let fast = random_fast();
+    let x = input_batch(SEED, 3, &Device::Cpu).unwrap();
+    let pixels = x.flatten_all().unwrap().to_vec1::<f32>().unwrap();
+    let on = |threads: usize, pixels: &[f32], n: usize| {
+        let pool = rayon::ThreadPoolBuilder::new()
+            .num_threads(threads)
+            .build()
+            .unwrap();
+        let out = pool.install(|| fast.features_nchw_on(pixels, (n, 224, 224), threads));
+        out.unwrap().iter().map(|f| f.to_bits()).collect::<Vec<_>>()
+    };
+    let whole = on(1, &pixels, 3);
+    let image = 3 * 224 * 224;
+    for threads in [1, 2, 3] {
+        assert_eq!(
+            on(threads, &pixels, 3),
+            whole,
+            "batch of 3 on {threads} threads"
+        );
+        assert_eq!(
+            on(threads, &pixels[..2 * image], 2),
+            whole[..2 * FEATURE_DIM],
+            "batch of 2 on {threads} threads"
+        );
+        for i in 0..3 {
+            let alone = on(threads, &pixels[i * image..][..image], 1);
+            let row = &whole[i * FEATURE_DIM..][..FEATURE_DIM];
+            assert_eq!(alone, row, "image {i} alone on {threads} threads");
+        }
+    }
+}
+
 #[test]
 fn one_image_alone_gives_its_row_of_the_batch() {
     let net = random_net(BatchNormMode::Separate);
@@ -253,6 +325,7 @@ fn real_weights_match_pytorch_on_six_photos() {
     let weights = dir.path().join("efficientnet-lite0.safetensors");
     topomap_weights::convert(&pth, &weights, &[]).unwrap();
     let net = EfficientNetLite0::load(&weights, &Device::Cpu).unwrap();
+    let fast = FastEfficientNetLite0::load(&weights).unwrap();
 
     let mut pixels = Vec::with_capacity(PHOTOS.len() * TENSOR_LEN);
     for name in PHOTOS {
@@ -260,18 +333,24 @@ fn real_weights_match_pytorch_on_six_photos() {
         pixels.extend(preprocess(&img));
     }
     let x = Tensor::from_vec(pixels, (PHOTOS.len(), 3, 224, 224), &Device::Cpu).unwrap();
-    let features = net.features(&x).unwrap();
-    let logits = net.classify_features(&features).unwrap();
     let want = load_fixture("efficientnet_lite0_photos.safetensors");
-    for (i, name) in PHOTOS.iter().enumerate() {
-        assert_close(
-            name,
-            (&features.i(i).unwrap(), &logits.i(i).unwrap()),
-            (
-                &want[&format!("features.{name}")],
-                &want[&format!("logits.{name}")],
-            ),
-        );
+    let fast_features = fast.features(&x).unwrap();
+    let runs = [
+        ("candle", net.features(&x).unwrap()),
+        ("fast", fast_features),
+    ];
+    for (path, features) in runs {
+        let logits = net.classify_features(&features).unwrap();
+        for (i, name) in PHOTOS.iter().enumerate() {
+            assert_close(
+                &format!("{path}: {name}"),
+                (&features.i(i).unwrap(), &logits.i(i).unwrap()),
+                (
+                    &want[&format!("features.{name}")],
+                    &want[&format!("logits.{name}")],
+                ),
+            );
+        }
     }
 }
 
@@ -349,6 +428,23 @@ fn the_extractor_tells_the_backbone_from_the_weights_file() {
         &want,
     );
     assert!(e <= LOGITS_TOL, "{e}");
+    // The fast path by default, the candle network as the reference; the fast one's features are
+    // its own, the same bits as the network run alone.
+    assert!(!extractor.is_reference());
+    let fast = FastEfficientNetLite0::load(&path).unwrap();
+    assert_eq!(
+        features,
+        fast.features_nchw_on(&pixels, (1, 224, 224), 1).unwrap()
+    );
+    let reference = Extractor::load_reference(&path).unwrap();
+    assert!(reference.is_reference());
+    assert_eq!(reference.backbone(), Backbone::EfficientNetLite0);
+    let slow = reference.features_nchw(&pixels, 1, 1).unwrap();
+    let cos = cosine(&features, &slow);
+    assert!(
+        cos >= MIN_COSINE,
+        "fast against the reference: cosine {cos}"
+    );
 
     let err = Extractor::load_in(&path, Precision::Bf16).unwrap_err();
     assert_eq!(
@@ -365,4 +461,46 @@ fn the_extractor_tells_the_backbone_from_the_weights_file() {
         matches!(&err, Error::UnknownBackbone { path } if path == &neither),
         "{err}"
     );
+}
+
+/// The depthwise convolution as k² scaled windows gives candle's grouped `conv2d` (groups = channels)
+/// for the network's kernels and strides, on odd and even sizes, to float rounding.
+#[test]
+fn depthwise_equals_candles_grouped_convolution() {
+    let device = Device::Cpu;
+    let values = |n: usize, seed: usize| -> Vec<f32> {
+        (0..n)
+            .map(|i| ((i * 7919 + seed * 104_729) % 2001) as f32 / 1000.0 - 1.0)
+            .collect()
+    };
+    let c = 7;
+    for (k, stride) in [(3, 1), (3, 2), (5, 1), (5, 2)] {
+        for size in [11, 12] {
+            let x = Tensor::from_vec(values(2 * c * size * size, k), (2, c, size, size), &device)
+                .unwrap();
+            let w = Tensor::from_vec(values(c * k * k, size), (c, 1, k, k), &device).unwrap();
+            let want = x.conv2d(&w, 0, stride, 1, c).unwrap();
+            let got = depthwise(&x, &w, stride).unwrap();
+            assert_eq!(got.dims(), want.dims(), "k {k} stride {stride} size {size}");
+            let scale = want
+                .abs()
+                .unwrap()
+                .max_all()
+                .unwrap()
+                .to_scalar::<f32>()
+                .unwrap();
+            let diff = (got - &want)
+                .unwrap()
+                .abs()
+                .unwrap()
+                .max_all()
+                .unwrap()
+                .to_scalar::<f32>()
+                .unwrap();
+            assert!(
+                diff <= 1e-6 * scale,
+                "k {k} stride {stride} size {size}: max |diff| {diff} of {scale}"
+            );
+        }
+    }
 }

@@ -104,6 +104,7 @@ macro_rules! simd_dispatch {
 
 mod aligned;
 mod conv;
+mod efficientnet;
 #[cfg(feature = "emulation")]
 #[doc(hidden)]
 pub mod emulation;
@@ -116,6 +117,7 @@ mod winograd;
 
 use aligned::Aligned;
 use conv::Conv;
+pub use efficientnet::FastEfficientNetLite0;
 use gemm::Format;
 use profile::Clock;
 pub use profile::StageTime;
