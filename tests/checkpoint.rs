@@ -707,7 +707,7 @@ fn a_bag_that_misdeclares_its_images_checkpoints_what_it_holds_and_resumes() {
     let jpegs: Vec<Vec<u8>> = (0..3u8)
         .map(|k| {
             let img = image::RgbImage::from_fn(48, 32, |x, y| {
-                image::Rgb([(x * 5) as u8 ^ k * 60, (y * 7) as u8, k * 80])
+                image::Rgb([(x * 5) as u8 ^ (k * 60), (y * 7) as u8, k * 80])
             });
             let mut jpeg = Vec::new();
             img.write_to(

@@ -12,10 +12,11 @@
 
 use std::collections::BTreeMap;
 use std::fs;
-use std::path::Path;
 use std::time::Instant;
 
 mod common;
+// The tests' bag writer; the bench uses only part of it.
+#[allow(dead_code)]
 #[path = "../../tests/common/ros2_bag.rs"]
 mod ros2_bag;
 

@@ -1,5 +1,5 @@
-//! Reading any input the command line accepts into [`Frames`], chosen by what the path is
-//! ([`dataset::detect`]): a feature table (CSV with feature columns), an extracted feature file
+//! Reading any input the command line accepts into [`Frames`](topomap_io::frames::Frames), chosen by what the path is
+//! ([`dataset::detect`](topomap_io::dataset::detect)): a feature table (CSV with feature columns), an extracted feature file
 //! (`.safetensors`), an image dataset (a COLD sequence folder or a CSV manifest of images), or robot data (a
 //! ROS 1 or ROS 2 bag, a TUM RGB-D or KITTI folder, a folder of images with `--trajectory`), whose features
 //! are extracted on the fly with `--weights`.

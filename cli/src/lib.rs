@@ -2,6 +2,8 @@
 //!
 //! The binary (`main.rs`) only parses arguments and dispatches to [`commands`]; files and datasets are
 //! `topomap_io`'s.
+// The arguments' doc comments are their `--help` text, where `<lab>_seq<N>.csv` is meant literally.
+#![allow(rustdoc::invalid_html_tags)]
 
 /// One module per subcommand: its clap arguments and its `run`.
 pub mod commands;

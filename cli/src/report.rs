@@ -5,7 +5,7 @@
 //!
 //! The folder is built beside its destination and renamed into place once complete, so a failed run never
 //! leaves half a report (a previous report is replaced only by a finished one). A report carries the marker
-//! file [`MARKER`], written last, which lists every file the demo wrote with its SHA-256. An existing folder is
+//! file [`MARKER`](crate::report::MARKER), written last, which lists every file the demo wrote with its SHA-256. An existing folder is
 //! replaced only when it is empty, or an earlier report holding nothing but the files its marker lists,
 //! unchanged, or when the user says `--force`: a file the demo did not write is never deleted without it.
 

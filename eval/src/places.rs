@@ -14,7 +14,7 @@
 //!
 //! A class the training folds never saw cannot be predicted and counts as wrong. Results are mean and sample
 //! standard deviation over runs; the maps of a fold do not depend on the run, so runs differ in the MLP's
-//! initial weights only, drawn from [`run_rng`]`(seed, run)`, one seed per fold.
+//! initial weights only, drawn from [`run_rng`](crate::harness::run_rng)`(seed, run)`, one seed per fold.
 
 use std::collections::{BTreeMap, BTreeSet};
 

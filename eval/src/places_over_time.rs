@@ -5,7 +5,7 @@
 //! sequences, in a random order, to one map, and after each sequence classifies every node of the map so far:
 //! the accuracy at instant i is the share of nodes whose predicted class is their true class
 //! ([`crate::harness::node_class`] over the frames each node won over all sequences fed so far). Mean and sample
-//! std per instant over runs; run r draws its MLP seed and then its order from [`run_rng`]`(seed, r)`, the same
+//! std per instant over runs; run r draws its MLP seed and then its order from [`run_rng`](crate::harness::run_rng)`(seed, r)`, the same
 //! for every training sequence.
 
 use std::collections::{BTreeMap, BTreeSet};

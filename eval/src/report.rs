@@ -1,7 +1,7 @@
 //! What every experiment's report shares — the contract `topomap eval render` and the results page rely on —
 //! and the report writer: JSON, and markdown in the paper's table layouts.
 //!
-//! Every report is ONE JSON object: `"experiment"` (the subcommand's name), `"settings"` ([`Settings`]: data,
+//! Every report is ONE JSON object: `"experiment"` (the subcommand's name), `"settings"` ([`Settings`](crate::report::Settings): data,
 //! sequences per area, runs, seed, the method's parameters, feature dimensions), the experiment's results, and
 //! the paper's values beside them (`"paper"`, from [`crate::paper`]).
 

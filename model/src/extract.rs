@@ -354,10 +354,12 @@ impl Extractor {
         threads: usize,
     ) -> Result<Vec<f32>, Error> {
         match &self.net {
-            Network::Fast(net) => self
-                .install(|| net.features_nchw_on(pixels, (n, INPUT_SIZE, INPUT_SIZE), threads)),
-            Network::FastEfficientNetLite0(net) => self
-                .install(|| net.features_nchw_on(pixels, (n, INPUT_SIZE, INPUT_SIZE), threads)),
+            Network::Fast(net) => {
+                self.install(|| net.features_nchw_on(pixels, (n, INPUT_SIZE, INPUT_SIZE), threads))
+            }
+            Network::FastEfficientNetLite0(net) => {
+                self.install(|| net.features_nchw_on(pixels, (n, INPUT_SIZE, INPUT_SIZE), threads))
+            }
             Network::Reference(_) | Network::EfficientNetLite0(_) => {
                 let x = Tensor::from_slice(pixels, (n, 3, INPUT_SIZE, INPUT_SIZE), &Device::Cpu)?;
                 Ok(self.features(&x)?.flatten_all()?.to_vec1::<f32>()?)

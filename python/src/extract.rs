@@ -168,7 +168,8 @@ impl PyExtractor {
 
 /// "fp32" or "bf16", else ValueError.
 fn parse_precision(name: &str) -> PyResult<Precision> {
-    name.parse().map_err(|e: topomap::model::precision::UnknownPrecision| value_error(e.to_string()))
+    name.parse()
+        .map_err(|e: topomap::model::precision::UnknownPrecision| value_error(e.to_string()))
 }
 
 fn parse_backbone(name: &str) -> PyResult<Backbone> {

@@ -7,8 +7,8 @@ use numpy::{PyArray1, PyArray2};
 use pyo3::prelude::*;
 use pyo3::types::{PyBytes, PyDict};
 use topomap::io::mapfile::{self, Checkpoint, CheckpointInput};
-use topomap::limits;
 use topomap::io::provenance::Provenance;
+use topomap::limits;
 use topomap::mapper::Error as MapError;
 use topomap::{Localizer, Map, Params, Step, DEFAULT_SLOPE};
 
@@ -102,7 +102,9 @@ impl PyMap {
             let part = py.detach(|| {
                 let mut winners = Vec::with_capacity(s.len() / n);
                 for (k, (s, v)) in s.chunks_exact(n).zip(v.chunks_exact(m)).enumerate() {
-                    let step = map.step(s, v).map_err(|e| format!("row {}: {e}", first + k))?;
+                    let step = map
+                        .step(s, v)
+                        .map_err(|e| format!("row {}: {e}", first + k))?;
                     if let Some(cached) = localizer.as_mut() {
                         cached.changed.extend(&step.consolidated);
                     }
@@ -219,9 +221,11 @@ impl PyMap {
         frames: &Bound<'py, PyDict>,
     ) -> PyResult<Bound<'py, PyArray1<i64>>> {
         let item = |key: &str| {
-            frames
-                .get_item(key)?
-                .ok_or_else(|| value_error(format!("frames: no key {key:?}; give what read_features returns")))
+            frames.get_item(key)?.ok_or_else(|| {
+                value_error(format!(
+                    "frames: no key {key:?}; give what read_features returns"
+                ))
+            })
         };
         let path: String = item("path")?.extract()?;
         let (positions, features) = (item("positions")?, item("features")?);

@@ -40,7 +40,9 @@ impl Error {
     /// of the machine (a full disk, a bug).
     pub fn is_bad_input(&self) -> bool {
         match self {
-            Self::Model(topomap_model::Error::Candle(_) | topomap_model::Error::Threads { .. }) => false,
+            Self::Model(topomap_model::Error::Candle(_) | topomap_model::Error::Threads { .. }) => {
+                false
+            }
             Self::Model(_) | Self::Map(_) | Self::NoSuchNode { .. } | Self::Extractor { .. } => {
                 true
             }

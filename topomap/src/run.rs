@@ -1,8 +1,8 @@
 //! A map built from recorded inputs in one run, as `topomap map` builds it: the inputs fed in order a chunk at a
 //! time (images extracted as they are mapped), checkpoints, `--resume` of a checkpoint or of a finished map, the
 //! provenance checks that keep features of different networks apart, and a stop asked for between two steps.
-//! Front ends supply the inputs, opened ([`Source`]), and a [`Progress`] that shows the run and says when to
-//! stop.
+//! Front ends supply the inputs, opened ([`Source`](topomap_io::source::Source)), and a
+//! [`Progress`](crate::run::Progress) that shows the run and says when to stop.
 //!
 //! ```
 //! use topomap::io::{frames::read_table, source::Source};
@@ -23,8 +23,8 @@
 //! ```
 //!
 //! Every map a run writes, the final one included, records the inputs it fed and how far it got
-//! ([`Checkpoint`]), so that resuming a finished run with the same inputs is refused instead of feeding them
-//! twice, and resuming a checkpoint continues after its last frame.
+//! ([`Checkpoint`](topomap_io::mapfile::Checkpoint)), so that resuming a finished run with the same inputs is
+//! refused instead of feeding them twice, and resuming a checkpoint continues after its last frame.
 
 use std::path::{Path, PathBuf};
 

@@ -3,11 +3,11 @@
 //!
 //! What the page holds, beside the map's nodes (positions) and edges:
 //!
-//! - the runs' trajectories, points closer than [`TRAJECTORY_STEP`] to the previous one left out;
+//! - the runs' trajectories, points closer than [`TRAJECTORY_STEP`](crate::page::TRAJECTORY_STEP) to the previous one left out;
 //! - the frames each node wins and their majority `label` ([`topomap_eval::nodes::Wins`]);
 //! - with a place model, every node's predicted place and probabilities ([`topomap_eval::nodes::places`]);
 //! - with the network's classification layer (GoogLeNet's fc, EfficientNet-Lite0's _fc), every node's top
-//!   [`TOP_OBJECTS`] ImageNet classes and, for each of the 1000 classes, the [`FIND_TOP`] nodes `topomap find`
+//!   [`TOP_OBJECTS`](crate::page::TOP_OBJECTS) ImageNet classes and, for each of the 1000 classes, the [`FIND_TOP`](crate::page::FIND_TOP) nodes `topomap find`
 //!   ranks first;
 //! - with thumbnails, up to six of the frames each node wins, from runs whose images are files;
 //! - with query frames, each one's [`LOCALIZE_TOP`] nodes by activation (Eqs. 7–10) and the nodes within λ.

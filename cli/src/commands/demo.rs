@@ -533,42 +533,6 @@ fn print_summary(s: &Summary, output: &Path) -> Result<()> {
     Ok(())
 }
 
-#[cfg(test)]
-mod tests {
-    use super::*;
-
-    fn query(truth: Vec<usize>) -> localize::Query {
-        localize::Query {
-            frame: 0,
-            image: String::new(),
-            position: vec![0.0, 0.0],
-            top: Vec::new(),
-            truth,
-        }
-    }
-
-    #[test]
-    fn guessing_finds_one_of_t_right_nodes_among_n_with_the_hypergeometric_chance() {
-        // n = 4 nodes. One right node: TOP-1 1/4, TOP-2 1 − (3/4)(2/3) = 1/2. Two right nodes: TOP-1 2/4,
-        // TOP-2 1 − (2/4)(1/3) = 5/6. Frames without a right node are not counted. Mean: (1/4 + 2/4) / 2 = 3/8
-        // and (1/2 + 5/6) / 2 = 2/3.
-        let queries = [query(vec![1]), query(vec![0, 3]), query(vec![])];
-        let (c1, c2) = localization_chance(&queries, 4, 2);
-        approx::assert_relative_eq!(c1, 3.0 / 8.0, epsilon = 1e-12);
-        approx::assert_relative_eq!(c2, 2.0 / 3.0, epsilon = 1e-12);
-        // k ≥ n: every node is listed, a hit is certain.
-        assert_eq!(localization_chance(&queries, 4, 9).1, 1.0);
-    }
-
-    #[test]
-    fn the_majority_baseline_is_the_share_of_the_commonest_category() {
-        let truth = ["corridor", "kitchen", "corridor"].map(String::from);
-        let (categories, share) = majority(&truth);
-        assert_eq!(categories, 2);
-        approx::assert_relative_eq!(share, 2.0 / 3.0, epsilon = 1e-12);
-    }
-}
-
 /// The folder `path` is in (`.` for a bare name).
 fn folder_of(path: &Path) -> &Path {
     match path.parent() {
@@ -609,5 +573,41 @@ fn absolute(path: &Path) -> Result<PathBuf> {
             }
             _ => return Ok(path),
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn query(truth: Vec<usize>) -> localize::Query {
+        localize::Query {
+            frame: 0,
+            image: String::new(),
+            position: vec![0.0, 0.0],
+            top: Vec::new(),
+            truth,
+        }
+    }
+
+    #[test]
+    fn guessing_finds_one_of_t_right_nodes_among_n_with_the_hypergeometric_chance() {
+        // n = 4 nodes. One right node: TOP-1 1/4, TOP-2 1 − (3/4)(2/3) = 1/2. Two right nodes: TOP-1 2/4,
+        // TOP-2 1 − (2/4)(1/3) = 5/6. Frames without a right node are not counted. Mean: (1/4 + 2/4) / 2 = 3/8
+        // and (1/2 + 5/6) / 2 = 2/3.
+        let queries = [query(vec![1]), query(vec![0, 3]), query(vec![])];
+        let (c1, c2) = localization_chance(&queries, 4, 2);
+        approx::assert_relative_eq!(c1, 3.0 / 8.0, epsilon = 1e-12);
+        approx::assert_relative_eq!(c2, 2.0 / 3.0, epsilon = 1e-12);
+        // k ≥ n: every node is listed, a hit is certain.
+        assert_eq!(localization_chance(&queries, 4, 9).1, 1.0);
+    }
+
+    #[test]
+    fn the_majority_baseline_is_the_share_of_the_commonest_category() {
+        let truth = ["corridor", "kitchen", "corridor"].map(String::from);
+        let (categories, share) = majority(&truth);
+        assert_eq!(categories, 2);
+        approx::assert_relative_eq!(share, 2.0 / 3.0, epsilon = 1e-12);
     }
 }

@@ -115,7 +115,9 @@ fn worker(shared: &Shared, index: usize) {
 /// each thread count asked for, so that extractors of different thread counts each get theirs.
 fn team(threads: usize) -> &'static Team {
     static TEAMS: Mutex<Vec<&'static Team>> = Mutex::new(Vec::new());
-    let mut teams = TEAMS.lock().unwrap_or_else(std::sync::PoisonError::into_inner);
+    let mut teams = TEAMS
+        .lock()
+        .unwrap_or_else(std::sync::PoisonError::into_inner);
     match teams.iter().find(|t| t.workers + 1 == threads) {
         Some(team) => team,
         None => {

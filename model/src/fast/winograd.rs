@@ -699,7 +699,7 @@ mod tests {
                 bits(want.1.clone()),
                 "{kind}, {c} channels: output"
             );
-            assert!(want.1.iter().any(|&v| v == 0.0) && want.1.iter().any(|&v| v > 0.0));
+            assert!(want.1.contains(&0.0) && want.1.iter().any(|&v| v > 0.0));
         }
     }
 
