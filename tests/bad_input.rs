@@ -623,6 +623,13 @@ fn outputs_follow_links_write_devices_in_place_and_respect_the_umask() {
         assert_eq!(err.trim_end().lines().count(), 1, "{err}");
         assert!(err.contains("writing to standard output"), "{err}");
     }
+    // `/dev/null` opened for reading and writing (as Python's `subprocess.DEVNULL` gives it) is an open output.
+    for mode in ["1<>/dev/null", "> /dev/null"] {
+        let (code, err) = sh(&format!(
+            r#""$TOPOMAP" export --map {exported} --format json {mode}"#
+        ));
+        assert_eq!((code, err.as_str()), (0, ""), "{mode}");
+    }
 }
 
 /// A map with no node (the library can write one) is drawn, not a hang.

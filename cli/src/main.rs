@@ -49,8 +49,22 @@ enum Command {
     Weights(commands::weights::Weights),
 }
 
+/// Notes a standard output closed at start (`topomap export … >&-`), which Rust's runtime would hide: it runs
+/// from `.init_array`, before the runtime reopens a closed descriptor on `/dev/null`.
+#[cfg(target_os = "linux")]
+#[used]
+#[link_section = ".init_array"]
+static NOTE_CLOSED_STDOUT: extern "C" fn() = {
+    extern "C" fn note() {
+        // SAFETY: F_GETFD only reads the descriptor table.
+        if unsafe { libc::fcntl(libc::STDOUT_FILENO, libc::F_GETFD) } == -1 {
+            topomap_io::atomic::note_stdout_closed();
+        }
+    }
+    note
+};
+
 fn main() -> ExitCode {
-    topomap_io::atomic::guard_standard_output();
     signals::ignore_file_size_limit_signal();
     if let Err(err) = signals::handle_ctrl_c() {
         eprintln!("topomap: {err:#}");

@@ -126,35 +126,15 @@ pub fn write_atomic(path: &Path, fill: impl FnOnce(&mut dyn Write) -> Result<()>
     }
 }
 
-/// Whether standard output was closed when the program started ([`guard_standard_output`]).
+/// Whether standard output was closed when the program started ([`note_stdout_closed`]).
 static STDOUT_CLOSED: AtomicBool = AtomicBool::new(false);
 
-/// For a binary's `main`: remembers whether standard output was closed when the program started (`>&-`), so
-/// that [`check_stdout_open`] refuses to write results nowhere.
-///
-/// Rust's runtime, before `main`, reopens a closed standard descriptor on `/dev/null` for reading and writing,
-/// so that no file the program opens takes its place; a closed standard output is told by that: `/dev/null`
-/// open for reading and writing, which a shell's `> /dev/null` (write only) is not.
-pub fn guard_standard_output() {
-    let null = std::fs::metadata("/dev/null").map(|m| m.rdev()).ok();
-    // SAFETY: fstat writes into the zeroed struct it is given; F_GETFL only reads the descriptor's flags.
-    let (stat, flags) = unsafe {
-        let mut stat: libc::stat = std::mem::zeroed();
-        let ok = libc::fstat(libc::STDOUT_FILENO, &mut stat) == 0;
-        (
-            ok.then_some(stat),
-            libc::fcntl(libc::STDOUT_FILENO, libc::F_GETFL),
-        )
-    };
-    let closed = match stat {
-        None => true,
-        Some(stat) => {
-            let is_null =
-                stat.st_mode & libc::S_IFMT == libc::S_IFCHR && Some(stat.st_rdev) == null;
-            is_null && flags != -1 && flags & libc::O_ACCMODE == libc::O_RDWR
-        }
-    };
-    STDOUT_CLOSED.store(closed, Ordering::Relaxed);
+/// Notes that standard output was closed when the program started (`>&-`), so that [`check_stdout_open`]
+/// refuses to write results nowhere. For a binary to call before Rust's runtime starts (from an `.init_array`
+/// function): the runtime reopens a closed standard descriptor on `/dev/null` before `main`, after which a
+/// closed standard output cannot be told from `/dev/null` itself.
+pub fn note_stdout_closed() {
+    STDOUT_CLOSED.store(true, Ordering::Relaxed);
 }
 
 /// Refuses to write to a closed standard output (`>&-`): the standard library would discard every write to it

@@ -228,8 +228,10 @@ impl Extractor {
         })
     }
 
-    /// This extractor on a pool of its own of `threads` threads (decoding, preprocessing and the network's
-    /// steps all run there), instead of the caller's.
+    /// This extractor on a pool of its own of `threads` threads (decoding, preprocessing and the fast paths'
+    /// steps all run there), instead of the caller's. The candle reference networks run their matrix products
+    /// there too, but their element-wise steps on candle's own process-wide pool, which candle sizes once from
+    /// `CANDLE_NUM_THREADS` or `RAYON_NUM_THREADS` (else the cores).
     pub fn with_threads(self, threads: usize) -> Result<Self, Error> {
         let pool = rayon::ThreadPoolBuilder::new()
             .num_threads(threads)

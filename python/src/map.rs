@@ -214,7 +214,8 @@ impl PyMap {
 
     /// Every frame of `frames`, the dict `read_features` gives, in order (as `step_many` of its positions and
     /// features), and records its input in the map: `save` then writes the file `topomap map` writes from the
-    /// same inputs, which `topomap map --resume` refuses to feed the same input again. Returns the winners.
+    /// same inputs, which `topomap map --resume` refuses to feed the same input again. Features that another
+    /// network or other weights made than the map's raise ValueError naming both. Returns the winners.
     fn feed<'py>(
         &mut self,
         py: Python<'py>,
@@ -229,7 +230,24 @@ impl PyMap {
         };
         let path: String = item("path")?.extract()?;
         let (positions, features) = (item("positions")?, item("features")?);
+        // Features of another network or other weights never join the map's; a map that does not say what
+        // made its features takes the first input's word for it, as `topomap map` does.
+        let made: Option<String> = item("provenance")?.extract()?;
+        let made = made
+            .map(|p| Provenance::from_json(&p))
+            .transpose()
+            .map_err(|e| value_error(format!("frames: provenance: {e:#}")))?;
+        topomap::io::provenance::check_same(
+            "the map",
+            self.provenance.as_ref(),
+            &path,
+            made.as_ref(),
+        )
+        .map_err(from_anyhow)?;
         let winners = self.step_many(py, &positions, &features)?;
+        if self.provenance.is_none() {
+            self.provenance = made;
+        }
         self.fed.push(CheckpointInput {
             file: path,
             frames: winners.len()?,

@@ -33,6 +33,23 @@ def test_synthetic_map_is_the_file_topomap_map_writes(topomap_bin, synthetic_tab
     assert (tmp_path / "py.map").read_bytes() == (tmp_path / "cli.map").read_bytes()
 
 
+def test_feed_takes_the_inputs_provenance_and_refuses_other_features(topomap_bin, synthetic_table, tmp_path):
+    import json
+
+    f = topomap.read_features(synthetic_table)
+    m = topomap.Map(dims=f["positions"].shape[1], features=f["features"].shape[1])
+    m.feed(f)
+    assert m.provenance == f["provenance"]
+    m.save(tmp_path / "py.map")
+    topomap_bin("map", "-i", synthetic_table, "-o", tmp_path / "cli.map")
+    assert (tmp_path / "py.map").read_bytes() == (tmp_path / "cli.map").read_bytes()
+    other = json.loads(f["provenance"])
+    other["columns"] = ["other_" + c for c in other["columns"]]
+    with pytest.raises(ValueError, match="the map"):
+        m.feed(dict(f, provenance=json.dumps(other)))
+    assert len(m.edges) == len(topomap.Map.load(tmp_path / "py.map").edges)
+
+
 def test_cold_map_is_the_file_topomap_map_writes(topomap_bin, cold, tmp_path):
     tables = [cold / "freiburg_seq1_cloudy1.csv", cold / "freiburg_seq2_cloudy1.csv"]
     topomap_bin("map", "-i", tables[0], "-i", tables[1], "-o", tmp_path / "cli.map")

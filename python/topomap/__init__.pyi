@@ -62,7 +62,8 @@ class Map:
         Ctrl-C raises KeyboardInterrupt, keeping the steps before it."""
     def feed(self, frames: "_Features") -> npt.NDArray[np.int64]:
         """Every frame of what `read_features` returned, in order, recording its input in the map as
-        `topomap map` does (so `save` writes the same file): -> (N,) winners."""
+        `topomap map` does (so `save` writes the same file): -> (N,) winners. Features of another network or
+        other weights than the map's raise ValueError; a map without a provenance takes the input's."""
     def localize(
         self, queries: npt.ArrayLike, top: int = 5, slope: float = 0.01
     ) -> Tuple[npt.NDArray[np.int64], npt.NDArray[np.float32]]:

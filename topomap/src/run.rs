@@ -22,7 +22,7 @@
 //! # }
 //! ```
 //!
-//! Every map a run writes, the final one included, records the inputs it fed and how far it got
+//! Every map a run writes, the final one included, records the inputs of that run and how far it got
 //! ([`Checkpoint`](topomap_io::mapfile::Checkpoint)), so that resuming a finished run with the same inputs is
 //! refused instead of feeding them twice, and resuming a checkpoint continues after its last frame.
 

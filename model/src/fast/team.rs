@@ -111,14 +111,20 @@ fn worker(shared: &Shared, index: usize) {
     }
 }
 
-/// The team for `threads` threads (the caller and `threads - 1` workers), started on first use: one team for
-/// each thread count asked for, so that extractors of different thread counts each get theirs.
+/// The team for `threads` threads (the caller and at least `threads - 1` workers; those beyond idle through
+/// the step), started on first use: the smallest team of at least that size, else a new one of exactly it, so
+/// that extractors of different thread counts each get theirs. Steps ask with their extractor's thread count
+/// ([`run_parts`]), which keeps the teams to one per count.
 fn team(threads: usize) -> &'static Team {
     static TEAMS: Mutex<Vec<&'static Team>> = Mutex::new(Vec::new());
     let mut teams = TEAMS
         .lock()
         .unwrap_or_else(std::sync::PoisonError::into_inner);
-    match teams.iter().find(|t| t.workers + 1 == threads) {
+    let fitting = teams
+        .iter()
+        .filter(|t| t.workers + 1 >= threads)
+        .min_by_key(|t| t.workers);
+    match fitting {
         Some(team) => team,
         None => {
             let team: &'static Team = Box::leak(Box::new(Team::new(threads - 1)));
@@ -175,7 +181,10 @@ pub(crate) fn run(threads: usize, f: impl Fn(usize) + Sync) {
 /// every step wait for it. `member < threads` tells a part whose scratch space it may use.
 pub(crate) fn run_parts(threads: usize, parts: usize, f: impl Fn(usize, usize) + Sync) {
     let next = AtomicUsize::new(0);
-    run(threads.min(parts), |member| loop {
+    // The whole team even when there are fewer parts than members (those without a part return at once): a
+    // team is chosen by the extractor's thread count, never by a step's size.
+    let members = if parts <= 1 { 1 } else { threads };
+    run(members, |member| loop {
         let part = next.fetch_add(1, Ordering::Relaxed);
         if part >= parts {
             break;
