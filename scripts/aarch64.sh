@@ -30,9 +30,9 @@ target=aarch64-unknown-linux-gnu
 target_dir=${CARGO_TARGET_DIR:-target}
 qemu=qemu-aarch64-static
 
-# The crates whose tests run emulated: the network and its kernels, the mapper's maths, the readers
-# of robot recordings (byte order, decompression), the facade's pipeline.
-crates=(topomap-model topomap-mapper topomap-io topomap)
+# The crates whose tests run emulated: image decoding, the network and its kernels, the mapper's maths,
+# the readers of robot recordings (byte order, decompression), the files, the facade's pipeline.
+crates=(topomap-decode topomap-model topomap-mapper topomap-robot topomap-io topomap)
 # The model's integration tests, less `fast` and `bf16` (the whole network at several batch sizes
 # and thread counts: minutes each, emulated); `fast`'s two tests below run the network once on each
 # kernel level instead.
@@ -86,7 +86,8 @@ while IFS=: read -r name kind path; do
             skip=(--skip features::tests::the_fast_path_is_the_default_and_agrees_with_the_reference)
             ;;
         topomap:lib) dir=topomap ;;
-        robot:test | robot_props:test) dir=io ;;
+        topomap_decode:lib) dir=decode ;;
+        topomap_robot:lib | robot:test | robot_props:test) dir=robot ;;
         pipeline:test) dir=topomap ;;
         fast:test) continue ;;
         *) dir=model ;;

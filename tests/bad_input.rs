@@ -247,7 +247,7 @@ fn every_bad_input_exits_2_with_one_line_naming_the_file_and_leaves_nothing() {
         "image,x,y\nreadme.jpg,0,-1e15\n",
     ));
     let far_tum = d.join("tum_far");
-    let tum = common::workspace().join("io/tests/fixtures/robot/tum");
+    let tum = common::workspace().join("robot/tests/fixtures/tum");
     std::fs::create_dir_all(far_tum.join("rgb")).unwrap();
     for entry in std::fs::read_dir(tum.join("rgb")).unwrap() {
         let entry = entry.unwrap();
@@ -315,7 +315,7 @@ fn every_bad_input_exits_2_with_one_line_naming_the_file_and_leaves_nothing() {
     ));
     let long_line = s(&write(d, "long.csv", &"x".repeat(17 << 20)));
     // Robot data: a bag cut in half, an image encoding the readers refuse, a manifest with a stray column.
-    let robot = common::workspace().join("io/tests/fixtures/robot");
+    let robot = common::workspace().join("robot/tests/fixtures");
     let bag = std::fs::read(robot.join("ros1.bag")).unwrap();
     let cut_bag = d.join("cut.bag");
     std::fs::write(&cut_bag, &bag[..bag.len() / 2]).unwrap();
@@ -688,7 +688,7 @@ fn decompression_bombs_are_refused_within_a_memory_budget() {
     };
     let dir = tempdir();
     let d = dir.path();
-    let over = topomap_io::robot::CHUNK_LIMIT + (16 << 20);
+    let over = topomap_robot::CHUNK_LIMIT + (16 << 20);
     let file = |name: &str, bytes: &[u8]| {
         let path = d.join(name);
         std::fs::write(&path, bytes).unwrap();
@@ -1099,7 +1099,7 @@ fn a_thumbnail_of_a_needle_image_is_bounded() {
 /// the file can hold far fewer of, instead of printing the claim.
 #[test]
 fn info_counts_frames_when_the_statistics_claim_more_than_the_file_holds() {
-    let fixture = common::workspace().join("io/tests/fixtures/robot/ros2_mcap/ros2_mcap.mcap");
+    let fixture = common::workspace().join("robot/tests/fixtures/ros2_mcap/ros2_mcap.mcap");
     let mut bytes = std::fs::read(&fixture).unwrap();
     let frames = |path: &Path| {
         let text = topomap(["info", &s(path), "--json", "--image-topic", "/camera/rgb"]).ok();

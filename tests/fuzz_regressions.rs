@@ -255,8 +255,8 @@ fn decompression_bombs_are_refused_within_the_heap_bound_of_their_size() {
         let path = fuzz_dir().join("regressions").join(target).join(name);
         let len = std::fs::metadata(&path).unwrap().len() as usize;
         let (err, peak) = readers::peak_heap(|| {
-            let opts = topomap_io::robot::Options::default();
-            topomap_io::robot::describe(&path, &opts)
+            let opts = topomap_robot::Options::default();
+            topomap_robot::describe(&path, &opts)
                 .map(|_| ())
                 .unwrap_err()
         });

@@ -1,5 +1,5 @@
 //! Robot data on the command line: bags, TUM and KITTI folders, image folders and manifests placed on a
-//! trajectory, read by the real binary, against the readers' fixtures (io/tests/fixtures/robot, written by
+//! trajectory, read by the real binary, against the readers' fixtures (robot/tests/fixtures, written by
 //! rosbags; expected.json holds the frames each must give). Random GoogLeNet weights keep it quick.
 
 mod common;
@@ -10,13 +10,13 @@ use std::sync::OnceLock;
 use approx::assert_abs_diff_eq;
 use common::{map_content, tempdir, topomap, topomap_with, write};
 use serde_json::Value;
-use topomap_io::robot::{self, FrameImage};
+use topomap_robot::{self as robot, FrameImage};
 
 /// Positions agree with numpy's to this (a few f64 operations apart).
 const EPS: f64 = 1e-9;
 
 fn fixtures() -> PathBuf {
-    common::workspace().join("io/tests/fixtures/robot")
+    common::workspace().join("robot/tests/fixtures")
 }
 
 fn expected() -> Value {

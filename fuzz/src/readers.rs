@@ -32,9 +32,9 @@ pub const TARGETS: [&str; 10] = [
 ///
 /// A bag's chunks are decompressed whole, and a compressed chunk can be far smaller than what it holds: the bag
 /// targets may grow by 1024 × the input plus 4 MiB, plus twice the reader's chunk limit (a chunk, and a message
-/// copied out of it). The fuzz build's chunk limit is 1 MiB (see `topomap_io::robot::CHUNK_LIMIT`).
+/// copied out of it). The fuzz build's chunk limit is 1 MiB (see `topomap_robot::CHUNK_LIMIT`).
 pub fn allowed_bytes(target: &str, len: usize) -> usize {
-    let chunk = usize::try_from(topomap_io::robot::CHUNK_LIMIT).unwrap_or(usize::MAX);
+    let chunk = usize::try_from(topomap_robot::CHUNK_LIMIT).unwrap_or(usize::MAX);
     let (factor, slack) = match target {
         "pth" => (64, 2 << 20),
         "ros1_bag" | "mcap" => (1024, (4 << 20) + 2 * chunk),
@@ -54,12 +54,12 @@ fn as_file(name: &str, data: &[u8]) -> std::path::PathBuf {
 
 /// Reads every frame of a recording, checking what each one holds.
 fn read_recording(path: &Path) {
-    let opts = topomap_io::robot::Options {
+    let opts = topomap_robot::Options {
         skip_bad: true,
         ..Default::default()
     };
-    let _ = topomap_io::robot::describe(path, &opts);
-    if let Ok(frames) = topomap_io::robot::open(path, &opts) {
+    let _ = topomap_robot::describe(path, &opts);
+    if let Ok(frames) = topomap_robot::open(path, &opts) {
         for frame in frames.flatten() {
             assert!(
                 frame.stamp.is_finite() && frame.yaw.is_finite(),
@@ -138,14 +138,13 @@ fn read(target: &str, data: &[u8]) {
         "ros1_bag" => read_recording(&as_file("fuzz.bag", data)),
         "mcap" => read_recording(&as_file("fuzz.mcap", data)),
         "tum_trajectory" => {
-            if let Ok(t) = topomap_io::robot::read_tum_trajectory(&as_file("fuzz.txt", data)) {
+            if let Ok(t) = topomap_robot::read_tum_trajectory(&as_file("fuzz.txt", data)) {
                 check_trajectory(&t);
             }
         }
         "kitti_poses" => {
             let times: Vec<f64> = (0..64).map(|k| 0.1 * f64::from(k)).collect();
-            if let Ok(t) = topomap_io::robot::read_kitti_poses(&as_file("poses.txt", data), &times)
-            {
+            if let Ok(t) = topomap_robot::read_kitti_poses(&as_file("poses.txt", data), &times) {
                 check_trajectory(&t);
             }
         }
@@ -153,7 +152,7 @@ fn read(target: &str, data: &[u8]) {
     }
 }
 
-fn check_trajectory(t: &topomap_io::robot::Trajectory) {
+fn check_trajectory(t: &topomap_robot::Trajectory) {
     for s in t.samples() {
         assert!(
             s.stamp.is_finite() && s.position.iter().all(|v| v.is_finite()),

@@ -31,14 +31,16 @@ pub mod placemodel;
 pub mod progress;
 /// What made a file's features (weights, preprocessing, table columns), so that unlike features are not combined.
 pub mod provenance;
-/// Robot data as streams of posed camera frames: ROS 1 and ROS 2 bags, TUM RGB-D, KITTI, trajectories.
-pub mod robot;
 /// A deterministic safetensors writer (sorted header, byte-identical for equal inputs).
 pub mod safetensors_file;
 /// Ctrl-C as a request to stop and save; file-size limits as write errors.
 pub mod signals;
 /// Inputs as streams of frames a chunk at a time, counted in items so that runs can stop and continue.
 pub mod source;
+
+/// Robot data as streams of posed camera frames (ROS 1 and ROS 2 bags, TUM RGB-D, KITTI, trajectories): the
+/// readers' own crate, which links no network.
+pub use topomap_robot as robot;
 
 pub use error::{is_bad_input, BadInput};
 pub use frames::Frames;

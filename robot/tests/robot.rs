@@ -1,12 +1,12 @@
 //! The robot-data readers against fixtures written by an independent tool (rosbags, mcap, numpy):
-//! io/tests/fixtures/robot/make_fixtures.py, whose expected.json holds the frames each must give.
+//! robot/tests/fixtures/make_fixtures.py, whose expected.json holds the frames each must give.
 
 use std::path::{Path, PathBuf};
 
 use approx::assert_abs_diff_eq;
 use image::RgbImage;
 use serde_json::Value;
-use topomap_io::robot::{
+use topomap_robot::{
     describe, open, trajectory::wrap_angle, Frame, FrameImage, Options, RobotError, Skipped,
     SourceKind,
 };
@@ -15,7 +15,7 @@ use topomap_io::robot::{
 const EPS: f64 = 1e-9;
 
 fn fixtures() -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures/robot")
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures")
 }
 
 fn expected() -> Value {

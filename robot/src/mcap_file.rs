@@ -88,9 +88,7 @@ pub(crate) fn messages(
         chunk: Vec::new(),
         chunk_pos: 0,
     };
-    Ok(crate::robot::bag::until_first_error(move || {
-        scan.next_message()
-    }))
+    Ok(crate::bag::until_first_error(move || scan.next_message()))
 }
 
 impl Tables {

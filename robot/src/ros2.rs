@@ -246,7 +246,7 @@ pub(crate) fn db3_messages(
     let path = path.to_path_buf();
     let file: Rc<Path> = path.as_path().into();
     let mut next = 0;
-    Ok(crate::robot::bag::until_first_error(move || {
+    Ok(crate::bag::until_first_error(move || {
         if next >= ids.len() {
             return None;
         }

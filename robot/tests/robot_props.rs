@@ -4,9 +4,7 @@
 use std::f64::consts::PI;
 
 use proptest::prelude::*;
-use topomap_io::robot::{
-    open, trajectory::wrap_angle, Options, PoseSample, SkipReason, Trajectory,
-};
+use topomap_robot::{open, trajectory::wrap_angle, Options, PoseSample, SkipReason, Trajectory};
 
 fn samples() -> impl Strategy<Value = Vec<PoseSample>> {
     prop::collection::vec((0.0f64..10.0, -5.0f64..5.0, -5.0f64..5.0, -PI..PI), 1..20).prop_map(

@@ -16,6 +16,8 @@
 //! then the poses of the chosen pose source (small), then the image topic, one message at a time.
 //! Frames come in file order, which is stamp order for bags as recorders write them.
 
+#![deny(missing_docs)]
+
 mod bag;
 mod bag_frames;
 mod chunk;

@@ -148,7 +148,7 @@ fn compressed(r: &mut Reader) -> Result<RgbImage> {
         )));
     };
     // The pixel limit and the JPEG checks of image files hold for images in bags too.
-    topomap_model::preprocess::decode_rgb(data, Some(fmt))
+    topomap_decode::decode_rgb(data, Some(fmt))
         .map_err(|e| DecodeError::new(format!("{format} image does not decode: {e}")))
 }
 
@@ -177,7 +177,7 @@ fn raw(r: &mut Reader) -> Result<RgbImage> {
     if w == 0 || h == 0 {
         return Err(DecodeError::new(format!("empty {width}x{height} image")));
     }
-    topomap_model::preprocess::check_pixels(width, height)
+    topomap_decode::check_pixels(width, height)
         .map_err(|e| DecodeError::new(format!("{encoding} image of {e}")))?;
     if step < row || step.checked_mul(h) != Some(data.len()) {
         return Err(DecodeError::new(format!(

@@ -168,9 +168,7 @@ pub(crate) fn messages(
             "not a ROS 1 bag of format 2.0 (no \"#ROSBAG V2.0\" line)",
         ));
     }
-    Ok(crate::robot::bag::until_first_error(move || {
-        scan.next_message()
-    }))
+    Ok(crate::bag::until_first_error(move || scan.next_message()))
 }
 
 impl Scan {
