@@ -10,7 +10,7 @@ use std::sync::OnceLock;
 use common::{tempdir, topomap, write};
 use topomap_io::mapfile::{self, Checkpoint, CheckpointInput};
 use topomap_io::provenance::Provenance;
-use topomap_io::safetensors_file::{serialize, Entry};
+use topomap_weights::{serialize, Entry};
 
 /// A walk with 2-d features and place labels (three nodes at λ = 0.9).
 const WALK: &str = "frame,x,y,place,f0,f1\n0,0,0,corridor,1,0\n1,0.1,0,corridor,1,0.5\n\

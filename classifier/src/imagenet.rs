@@ -9,8 +9,8 @@ use std::sync::OnceLock;
 
 use crate::Error;
 
-/// Number of ImageNet classes.
-pub const NUM_CLASSES: usize = 1000;
+/// Number of ImageNet classes (the networks' own constant).
+pub use topomap_model::NUM_CLASSES;
 
 const NAMES_TXT: &str = include_str!("imagenet_classes.txt");
 

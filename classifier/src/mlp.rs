@@ -28,6 +28,7 @@ use crate::error::During;
 use crate::objects::softmax;
 use crate::tensor_file;
 use crate::Error;
+use topomap_weights::Entry;
 
 /// Format tag in a saved model's metadata.
 const FORMAT: &str = "topomap-place-mlp";
@@ -313,7 +314,16 @@ impl PlaceModel {
         .chain(self.provenance.clone().map(|p| ("provenance", p)))
         .map(|(k, v)| (k.to_string(), v))
         .collect();
-        Ok(tensor_file::serialize(&tensors, &metadata))
+        let entries: Vec<Entry> = tensors
+            .iter()
+            .map(|(name, shape, data)| Entry {
+                name,
+                dtype: safetensors::Dtype::F32,
+                shape: shape.clone(),
+                data,
+            })
+            .collect();
+        Ok(topomap_weights::serialize(&entries, &metadata))
     }
 
     /// Reads a model file (the bytes of [`PlaceModel::to_bytes`]).

@@ -25,10 +25,10 @@ use crate::tensor_file;
 use crate::Error;
 
 /// Dimension of GoogLeNet's pooled features, the input of its `fc` layer.
-pub const GOOGLENET_FEATURE_DIM: usize = 1024;
+pub const GOOGLENET_FEATURE_DIM: usize = topomap_model::googlenet::FEATURE_DIM;
 
 /// Dimension of EfficientNet-Lite0's pooled features, the input of its `_fc` layer.
-pub const EFFICIENTNET_LITE0_FEATURE_DIM: usize = 1280;
+pub const EFFICIENTNET_LITE0_FEATURE_DIM: usize = topomap_model::efficientnet_lite0::FEATURE_DIM;
 
 /// The classification layers a weights file may hold, by their `state_dict` names: torchvision's GoogLeNet
 /// (`fc.*`), and EfficientNet-Lite0's checkpoint (`_fc.*`), with their input dimensions.

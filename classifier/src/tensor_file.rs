@@ -1,7 +1,6 @@
-//! Reading tensors out of safetensors files with errors that name the file and key, and writing them
-//! byte-for-byte deterministically.
+//! Reading tensors out of safetensors files with errors that name the file and key (the one writer is
+//! `topomap_weights::serialize`).
 
-use std::collections::BTreeMap;
 use std::path::Path;
 
 use candle_core::{DType, Device, Tensor};
@@ -83,44 +82,4 @@ pub(crate) fn load_float(
         });
     }
     Ok(tensor)
-}
-
-/// The bytes of a safetensors file holding the f32 tensors `(name, shape, little-endian bytes)` and
-/// `metadata`, the same for the same arguments: the `safetensors` crate's own writer takes the metadata as a
-/// `HashMap`, whose order (and so the header's bytes) changes from run to run. Tensors are laid out sorted
-/// by name, as that writer lays out tensors of one dtype; the JSON header is padded with spaces to a
-/// multiple of 8 bytes as the format asks.
-pub(crate) fn serialize(
-    tensors: &[(&str, Vec<usize>, Vec<u8>)],
-    metadata: &BTreeMap<String, String>,
-) -> Vec<u8> {
-    let mut sorted: Vec<_> = tensors.iter().collect();
-    sorted.sort_by_key(|(name, _, _)| *name);
-    // Written as text in a fixed order rather than through `serde_json::Map`, whose order depends on
-    // serde_json's `preserve_order` feature.
-    let mut header = format!(
-        "{{\"__metadata__\":{}",
-        serde_json::to_string(metadata).expect("strings serialize")
-    );
-    let mut offset = 0;
-    for (name, shape, bytes) in &sorted {
-        let end = offset + bytes.len();
-        header.push_str(&format!(
-            ",{}:{{\"dtype\":\"F32\",\"shape\":{},\"data_offsets\":[{offset},{end}]}}",
-            serde_json::to_string(name).expect("strings serialize"),
-            serde_json::to_string(shape).expect("integers serialize"),
-        ));
-        offset = end;
-    }
-    header.push('}');
-    while !header.len().is_multiple_of(8) {
-        header.push(' ');
-    }
-    let mut out = Vec::with_capacity(8 + header.len() + offset);
-    out.extend_from_slice(&(header.len() as u64).to_le_bytes());
-    out.extend_from_slice(header.as_bytes());
-    for (_, _, bytes) in sorted {
-        out.extend_from_slice(bytes);
-    }
-    out
 }

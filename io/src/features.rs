@@ -21,9 +21,9 @@ use crate::error::bad;
 use crate::frames::Frames;
 use crate::provenance::Provenance;
 use crate::robot;
-use crate::safetensors_file::{self, Entry};
 use crate::source::Source;
 use crate::{bad_input, progress};
+use topomap_weights::safetensors_io::{self, Entry};
 
 const FORMAT: &str = "topomap-features";
 /// The newest version this build reads (and writes, for unfinished extractions).
@@ -97,7 +97,7 @@ pub fn save_partial(frames: &Frames, partial: Option<&Partial>, path: &Path) -> 
     if let Some(p) = &frames.provenance {
         metadata.insert("provenance".into(), p.to_json());
     }
-    write_bytes_atomic(path, &safetensors_file::serialize(&tensors, &metadata))
+    write_bytes_atomic(path, &safetensors_io::serialize(&tensors, &metadata))
 }
 
 /// Reads a feature file; every problem is bad input naming the file. An unfinished extraction is refused,

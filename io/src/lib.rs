@@ -31,8 +31,6 @@ pub mod placemodel;
 pub mod progress;
 /// What made a file's features (weights, preprocessing, table columns), so that unlike features are not combined.
 pub mod provenance;
-/// A deterministic safetensors writer (sorted header, byte-identical for equal inputs).
-pub mod safetensors_file;
 /// Ctrl-C as a request to stop and save; file-size limits as write errors.
 pub mod signals;
 /// Inputs as streams of frames a chunk at a time, counted in items so that runs can stop and continue.

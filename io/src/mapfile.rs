@@ -26,7 +26,7 @@ use topomap_mapper::{Map, MapParts, Params};
 use crate::atomic::write_bytes_atomic;
 use crate::bad_input;
 use crate::provenance::Provenance;
-use crate::safetensors_file::{self, Entry};
+use topomap_weights::safetensors_io::{self, Entry};
 
 /// The `format` value that marks a topomap map file.
 const FORMAT: &str = "topomap-map";
@@ -189,7 +189,7 @@ pub fn to_bytes_with(map: &Map, extras: &Extras) -> Result<Vec<u8>> {
     if let Some(p) = &extras.provenance {
         metadata.insert("provenance".into(), p.to_json());
     }
-    Ok(safetensors_file::serialize(&tensors, &metadata))
+    Ok(safetensors_io::serialize(&tensors, &metadata))
 }
 
 /// Reads a map file; every problem is bad input naming the file.

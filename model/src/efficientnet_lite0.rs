@@ -23,16 +23,12 @@ use std::path::Path;
 use crate::googlenet::{
     check_weights_against, recorded_shapes, BatchNormMode, KeyShape, IMAGENET_MEAN, IMAGENET_STD,
 };
-use crate::Error;
+use crate::{Error, NUM_CLASSES};
 
 /// Length of the feature vector: the pooled output of the head convolution, the input of `_fc`.
 pub const FEATURE_DIM: usize = 1280;
 /// The network's name in error messages.
 const NETWORK: &str = "EfficientNet-Lite0";
-/// Number of ImageNet classes scored by `_fc`.
-pub const NUM_CLASSES: usize = 1000;
-/// Side of the square input images the network and its weights were made for.
-pub const INPUT_SIZE: usize = 224;
 
 /// `GlobalParams.batch_norm_epsilon` = 1e-3, TensorFlow's default, not PyTorch's 1e-5. (The
 /// momentum, 0.99 in TensorFlow's sense and 0.01 in PyTorch's, matters only in training.)

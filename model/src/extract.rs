@@ -18,8 +18,8 @@ use candle_nn::VarBuilder;
 use image::RgbImage;
 use rayon::prelude::*;
 
-use crate::googlenet::INPUT_SIZE;
 use crate::preprocess::TENSOR_LEN;
+use crate::INPUT_SIZE;
 use crate::{
     preprocess, Backbone, EfficientNetLite0, Error, FastEfficientNetLite0, FastGoogLeNet,
     GoogLeNet, Precision,

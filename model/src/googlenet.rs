@@ -23,16 +23,12 @@ use candle_nn::var_builder::SimpleBackend;
 use candle_nn::{BatchNorm, BatchNormConfig, Conv2d, Conv2dConfig, Init, Linear, VarBuilder};
 
 use crate::error::{ShapeMismatch, WeightProblems};
-use crate::Error;
+use crate::{Error, NUM_CLASSES};
 
 /// Length of the feature vector: the pooled output of `inception5b`, the input of `fc`.
 pub const FEATURE_DIM: usize = 1024;
 /// The network's name in error messages.
 const NETWORK: &str = "torchvision's GoogLeNet";
-/// Number of ImageNet classes scored by `fc`.
-pub const NUM_CLASSES: usize = 1000;
-/// Side of the square input images the network and its weights were made for.
-pub const INPUT_SIZE: usize = 224;
 
 /// torchvision's `BasicConv2d` builds `BatchNorm2d(eps=0.001)`, not PyTorch's default 1e-5.
 const BN_EPS: f64 = 1e-3;

@@ -28,5 +28,10 @@ pub use efficientnet_lite0::EfficientNetLite0;
 pub use error::Error;
 pub use extract::{ExtractOptions, Extracted, Extractor, WeightsSource};
 pub use fast::{FastEfficientNetLite0, FastGoogLeNet};
-pub use googlenet::{GoogLeNet, FEATURE_DIM, INPUT_SIZE, NUM_CLASSES};
+pub use googlenet::{GoogLeNet, FEATURE_DIM};
+
+/// Number of ImageNet classes the networks' classification layers score (GoogLeNet's `fc`, EfficientNet's `_fc`).
+pub const NUM_CLASSES: usize = 1000;
+/// Side of the square input images both networks and their weights were made for: preprocessing's crop.
+pub const INPUT_SIZE: usize = preprocess::CROP as usize;
 pub use precision::Precision;

@@ -40,8 +40,9 @@ use std::path::Path;
 
 use candle_core::{Device, Tensor};
 
-use crate::googlenet::{tensor_shapes, INPUT_SIZE, NUM_CLASSES};
+use crate::googlenet::tensor_shapes;
 use crate::{efficientnet_lite0, Error};
+use crate::{INPUT_SIZE, NUM_CLASSES};
 
 /// splitmix64's increment, the golden ratio in 64-bit fixed point.
 const GAMMA: u64 = 0x9E37_79B9_7F4A_7C15;

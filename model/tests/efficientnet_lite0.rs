@@ -17,12 +17,13 @@ use std::sync::OnceLock;
 
 use candle_core::{DType, Device, IndexOp, Tensor};
 use candle_nn::VarBuilder;
-use topomap_model::efficientnet_lite0::{depthwise, same_padding, FEATURE_DIM, NUM_CLASSES};
+use topomap_model::efficientnet_lite0::{depthwise, same_padding, FEATURE_DIM};
 use topomap_model::googlenet::BatchNormMode;
 use topomap_model::preprocess::{load_rgb, preprocess, TENSOR_LEN};
 use topomap_model::random_weights::{
     efficientnet_lite0_weights, googlenet_weights, input_batch, tensor_values,
 };
+use topomap_model::NUM_CLASSES;
 use topomap_model::{
     Backbone, EfficientNetLite0, Error, Extractor, FastEfficientNetLite0, Precision,
 };

@@ -16,7 +16,7 @@ pub mod error;
 mod pickle;
 /// Reading `.pth` files in the zip and legacy formats.
 pub mod pth;
-/// Reading safetensors headers and writing safetensors files atomically.
+/// Reading safetensors headers; the one deterministic safetensors writer; writing weights files atomically.
 pub mod safetensors_io;
 /// Element types and in-memory tensors.
 pub mod tensor;
@@ -24,7 +24,7 @@ pub mod tensor;
 pub use convert::{convert, inspect, ConvertSummary};
 pub use error::Error;
 pub use pth::{read_pth, read_pth_bytes, read_pth_with_format, PthFormat};
-pub use safetensors_io::{read_safetensors_info, write_safetensors};
+pub use safetensors_io::{read_safetensors_info, serialize, write_safetensors, Entry};
 pub use tensor::{Dtype, TensorData, TensorInfo};
 
 /// torchvision's ImageNet-pretrained GoogLeNet checkpoint.

@@ -1,5 +1,7 @@
-//! safetensors on disk: header-only reading for `inspect`, and atomic writing.
+//! safetensors on disk: header-only reading for `inspect`, the project's one writer ([`serialize`]: the
+//! same bytes for the same tensors and metadata), and atomic writing of converted weights.
 
+use std::collections::BTreeMap;
 use std::io::{Read, Write};
 use std::path::Path;
 
@@ -111,6 +113,61 @@ pub(crate) fn check_key(name: &str, path: &Path) -> Result<(), Error> {
     Ok(())
 }
 
+/// One tensor to write: name, dtype, shape and little-endian bytes.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Entry<'a> {
+    /// The tensor's key.
+    pub name: &'a str,
+    /// Its element type.
+    pub dtype: safetensors::Dtype,
+    /// Its shape.
+    pub shape: Vec<usize>,
+    /// Its elements, little-endian, row-major.
+    pub data: &'a [u8],
+}
+
+/// The bytes of a safetensors file holding `tensors` and `metadata`, laid out as the `safetensors` crate lays
+/// them out (tensors by descending dtype alignment, then by name; each header entry `dtype`, `shape`,
+/// `data_offsets`; the header padded with spaces to a multiple of 8), but the same for the same arguments: the
+/// crate takes metadata as a `HashMap`, whose order changes from run to run, where this writes its keys sorted
+/// (and leaves `__metadata__` out when there is none, as the crate does for `None`). The caller checks that
+/// names are unique and that each `data` fits its shape and dtype.
+pub fn serialize(tensors: &[Entry], metadata: &BTreeMap<String, String>) -> Vec<u8> {
+    let mut sorted: Vec<&Entry> = tensors.iter().collect();
+    sorted.sort_by(|a, b| b.dtype.cmp(&a.dtype).then(a.name.cmp(b.name)));
+    let mut fields = Vec::with_capacity(sorted.len() + 1);
+    if !metadata.is_empty() {
+        fields.push(format!("\"__metadata__\":{}", json(metadata)));
+    }
+    let mut offset = 0;
+    for t in &sorted {
+        let end = offset + t.data.len();
+        fields.push(format!(
+            "{}:{{\"dtype\":{},\"shape\":{},\"data_offsets\":[{offset},{end}]}}",
+            json(&t.name),
+            json(&t.dtype),
+            json(&t.shape),
+        ));
+        offset = end;
+    }
+    let mut header = format!("{{{}}}", fields.join(","));
+    while !header.len().is_multiple_of(8) {
+        header.push(' ');
+    }
+    let mut bytes = Vec::with_capacity(8 + header.len() + offset);
+    bytes.extend_from_slice(&(header.len() as u64).to_le_bytes());
+    bytes.extend_from_slice(header.as_bytes());
+    for t in sorted {
+        bytes.extend_from_slice(t.data);
+    }
+    bytes
+}
+
+/// `value` as JSON text.
+fn json<T: serde::Serialize + ?Sized>(value: &T) -> String {
+    serde_json::to_string(value).expect("strings, numbers and dtypes serialize")
+}
+
 /// Writes the tensors to a safetensors file: to a temporary file in the output's folder, flushed to disk, then
 /// renamed over `output`, so that `output` is either absent, its previous content, or complete. A tensor named
 /// `__metadata__` is refused ([`Error::ReservedKey`]): the format reserves that key.
@@ -144,11 +201,16 @@ pub fn write_safetensors(tensors: &[TensorData], output: &Path) -> Result<(), Er
     };
     // Serialized in memory rather than with `serialize_to_file`, which replaces the file at its path by one of
     // its own (mode 0600) and so would defeat both the flush below and the file mode.
-    let bytes = safetensors::serialize(tensors.iter().map(|t| (t.name.as_str(), t)), None)
-        .map_err(|e| Error::Safetensors {
-            path: output.into(),
-            reason: e.to_string(),
-        })?;
+    let entries: Vec<Entry> = tensors
+        .iter()
+        .map(|t| Entry {
+            name: &t.name,
+            dtype: t.dtype.to_safetensors(),
+            shape: t.shape.clone(),
+            data: &t.data,
+        })
+        .collect();
+    let bytes = serialize(&entries, &BTreeMap::new());
     let mut builder = tempfile::Builder::new();
     builder.prefix(".topomap-weights-").suffix(".tmp");
     // A temporary file is private (0600) by default; the output gets the mode of any new file (umask applies).
@@ -165,4 +227,83 @@ pub fn write_safetensors(tensors: &[TensorData], output: &Path) -> Result<(), Er
     tmp.persist(output)
         .map_err(|e| Error::io(output, "renaming the temporary file to", e.error))?;
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use proptest::prelude::*;
+    use safetensors::Dtype as St;
+
+    /// Tensors with distinct names, of several dtypes, as (name, dtype, shape, bytes).
+    fn tensors() -> impl Strategy<Value = Vec<(String, St, Vec<usize>, Vec<u8>)>> {
+        let dtypes =
+            prop::sample::select(vec![St::U8, St::I16, St::F16, St::F32, St::I64, St::F64]);
+        let tensor = (dtypes, prop::collection::vec(0usize..4, 0..3));
+        prop::collection::btree_map("[a-z_.0-9]{1,8}", tensor, 0..6).prop_map(|m| {
+            m.into_iter()
+                .enumerate()
+                .map(|(i, (name, (dtype, shape)))| {
+                    let len = shape.iter().product::<usize>() * dtype.bitsize() / 8;
+                    (
+                        name,
+                        dtype,
+                        shape,
+                        (0..len).map(|b| (b * 7 + i) as u8).collect(),
+                    )
+                })
+                .collect()
+        })
+    }
+
+    fn entries(t: &[(String, St, Vec<usize>, Vec<u8>)]) -> Vec<Entry<'_>> {
+        t.iter()
+            .map(|(name, dtype, shape, data)| Entry {
+                name,
+                dtype: *dtype,
+                shape: shape.clone(),
+                data,
+            })
+            .collect()
+    }
+
+    proptest! {
+        /// Byte for byte what the `safetensors` crate writes, wherever its output is deterministic: no metadata,
+        /// or one key (a `HashMap` of one entry has one order).
+        #[test]
+        fn the_bytes_are_the_safetensors_crates(t in tensors(), key in prop::option::of("[a-z]{1,5}")) {
+            let views: Vec<(&str, safetensors::tensor::TensorView)> = t
+                .iter()
+                .map(|(n, d, s, b)| (n.as_str(), safetensors::tensor::TensorView::new(*d, s.clone(), b).unwrap()))
+                .collect();
+            let meta: BTreeMap<String, String> = key.iter().map(|k| (k.clone(), "v\"\n".to_string())).collect();
+            let theirs = safetensors::serialize(views, (!meta.is_empty()).then(|| meta.clone().into_iter().collect())).unwrap();
+            prop_assert_eq!(serialize(&entries(&t), &meta), theirs);
+        }
+    }
+
+    #[test]
+    fn metadata_keys_are_written_sorted_whatever_their_order() {
+        let data = [0u8; 4];
+        let v = [Entry {
+            name: "v",
+            dtype: St::F32,
+            shape: vec![1],
+            data: &data,
+        }];
+        let meta = BTreeMap::from([
+            ("b".to_string(), "2".to_string()),
+            ("a".to_string(), "1".to_string()),
+        ]);
+        let bytes = serialize(&v, &meta);
+        // 8-byte length, then the header: {"__metadata__":{"a":"1","b":"2"},"v":{...}} padded to 8.
+        let header = std::str::from_utf8(&bytes[8..bytes.len() - 4]).unwrap();
+        assert_eq!(
+            header.trim_end(),
+            r#"{"__metadata__":{"a":"1","b":"2"},"v":{"dtype":"F32","shape":[1],"data_offsets":[0,4]}}"#
+        );
+        assert_eq!(header.len() % 8, 0);
+        let (_, read) = safetensors::SafeTensors::read_metadata(&bytes).unwrap();
+        assert_eq!(read.metadata().as_ref().unwrap()["b"], "2");
+    }
 }
