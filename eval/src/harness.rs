@@ -25,6 +25,9 @@ use topomap_io::error::bad;
 use topomap_io::frames::{check_dims, Frames};
 use topomap_mapper::Map;
 
+/// A node's true class: the rule lives with the map's semantics, which the viewer and commands share.
+pub use topomap_semantics::nodes::node_class;
+
 /// The random generator of run `run` of an experiment seeded with `seed`: independent streams per run, so a
 /// run's numbers do not depend on how many runs come before it.
 pub fn run_rng(seed: u64, run: u64) -> ChaCha8Rng {
@@ -302,19 +305,6 @@ pub fn class_indices(names: &[String], classes: &[String]) -> Vec<usize> {
         .collect()
 }
 
-/// The true class of a node from the counts of the frames of each class it won: the most frequent one; ties
-/// go to the lower index (the class first in name order). The one rule of every experiment here.
-pub fn node_class(counts: &[u32]) -> usize {
-    counts
-        .iter()
-        .enumerate()
-        .fold(
-            (0, 0),
-            |best, (k, &n)| if n > best.1 { (k, n) } else { best },
-        )
-        .0
-}
-
 /// For every node j of a map and class k, the frames of class k that node j won, as frames are fed.
 #[derive(Debug, Clone, Default, PartialEq, Eq)]
 pub struct NodeWins {
@@ -361,14 +351,6 @@ mod tests {
         // mean = 2; squared deviations 1, 0, 1 → var = 2 / (3 − 1) = 1.
         assert_eq!(mean_std(&[1.0, 2.0, 3.0]), (2.0, 1.0));
         assert_eq!(mean_std(&[5.0]), (5.0, 0.0));
-    }
-
-    #[test]
-    fn node_class_breaks_ties_towards_the_first_class() {
-        assert_eq!(node_class(&[1, 3, 2]), 1);
-        // Classes 1 and 2 both won 3 frames: the lower index, the class first in name order, wins.
-        assert_eq!(node_class(&[2, 3, 3]), 1);
-        assert_eq!(node_class(&[0, 0, 1]), 2);
     }
 
     #[test]

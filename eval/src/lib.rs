@@ -8,17 +8,10 @@
 //! line turns its flags into these configs.
 #![warn(missing_docs)]
 
-/// Applying a place model to a map's nodes or to frames, and the training set of labelled frames.
-pub mod classify;
 /// Figures: the font plotters draws text with, and SVG or PNG output written atomically.
 pub mod figure;
 /// Areas of sequences, k-fold by sequence, runs and seeds, mean and std, and a node's true class.
 pub mod harness;
-/// Localizing frames on a map (Eqs. (7)–(10)) and scoring the answers against positions: TOP-1 and TOP-k.
-pub mod localize;
-/// What can be read off each node: frames won and their majority label, predicted place, objects, the
-/// nodes one object class ranks first.
-pub mod nodes;
 /// The paper's published values, from `data/paper-tables.json`.
 pub mod paper;
 /// What every report shares: its settings, JSON output, and the markdown renderers of `topomap eval render`.

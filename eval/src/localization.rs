@@ -4,7 +4,7 @@
 //! Per area, k-fold by sequence: for each held-out sequence, the area's other sequences are fed in a random
 //! order (seeded per run) to one map, and every frame of the held-out one is localized (Eqs. (7)–(10)). A frame
 //! counts as localized when a node within λ of its capture position is among its TOP-1 (TOP-k) nodes; frames
-//! with no node within λ cannot be right and are left out (see [`crate::localize`]). A run's accuracy pools the
+//! with no node within λ cannot be right and are left out (see [`topomap_semantics::localize`]). A run's accuracy pools the
 //! frames of all its folds.
 //!
 //! Image replication IR simulates a robot that stops: in each map-building sequence, a share of the frames
@@ -24,9 +24,9 @@ use topomap_io::{bad_input, progress, status};
 use topomap_mapper::{Map, Params};
 
 use crate::harness::{k_fold, mean_std, need_two_sequences, run_rng, Area};
-use crate::localize::localize;
 use crate::paper::{paper, LocalizationCell};
 use crate::report::{self, Settings};
+use topomap_semantics::localize::localize;
 
 /// The two methods of Table V.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord, Serialize)]

@@ -29,10 +29,10 @@ use topomap_io::frames::Frames;
 use topomap_io::{bad_input, progress, status};
 use topomap_mapper::{Map, Params};
 
-use crate::classify::{classify_frames, classify_nodes, predicted, training_set};
 use crate::harness::{k_fold, need_two_sequences, run_rng, Area, MeanStd, NodeWins};
 use crate::paper::{paper, PlacesCell};
 use crate::report::{self, Settings};
+use topomap_semantics::classify::{classify_frames, classify_nodes, predicted, training_set};
 
 /// Training epochs of the place MLP by default in these experiments (each one Adam step on the whole training
 /// set). The defaults converge on the COLD data's 18-d object scores: 100 epochs at 0.03 reach the training

@@ -4,7 +4,7 @@
 //! long-path sequences: path 1 is a part of path 2 and misses some rooms). Each run then feeds the area's other
 //! sequences, in a random order, to one map, and after each sequence classifies every node of the map so far:
 //! the accuracy at instant i is the share of nodes whose predicted class is their true class
-//! ([`crate::harness::node_class`] over the frames each node won over all sequences fed so far). Mean and sample
+//! ([`topomap_semantics::nodes::node_class`] over the frames each node won over all sequences fed so far). Mean and sample
 //! std per instant over runs; run r draws its MLP seed and then its order from [`run_rng`](crate::harness::run_rng)`(seed, r)`, the same
 //! for every training sequence.
 
@@ -23,12 +23,12 @@ use topomap_io::error::bad;
 use topomap_io::{bad_input, status};
 use topomap_mapper::{Map, Params};
 
-use crate::classify::{classify_nodes, predicted, training_set};
 use crate::figure::{self, colour, Draw};
 use crate::harness::{need_two_sequences, run_rng, Area, MeanStd, NodeWins};
 use crate::paper::paper;
 use crate::places::{Config, PlacesSettings};
 use crate::report;
+use topomap_semantics::classify::{classify_nodes, predicted, training_set};
 
 /// The accuracy curve of one training sequence.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]

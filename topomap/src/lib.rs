@@ -52,3 +52,4 @@ pub use topomap_mapper as mapper;
 pub use topomap_mapper::{Localizer, Map, Params, Step, DEFAULT_SLOPE};
 pub use topomap_model as model;
 pub use topomap_model::{Backbone, ExtractOptions, Extractor, Precision};
+pub use topomap_semantics as semantics;

@@ -4,8 +4,8 @@
 //! What the page holds, beside the map's nodes (positions) and edges:
 //!
 //! - the runs' trajectories, points closer than [`TRAJECTORY_STEP`](crate::page::TRAJECTORY_STEP) to the previous one left out;
-//! - the frames each node wins and their majority `label` ([`topomap_eval::nodes::Wins`]);
-//! - with a place model, every node's predicted place and probabilities ([`topomap_eval::nodes::places`]);
+//! - the frames each node wins and their majority `label` ([`topomap_semantics::nodes::Wins`]);
+//! - with a place model, every node's predicted place and probabilities ([`topomap_semantics::nodes::places`]);
 //! - with the network's classification layer (GoogLeNet's fc, EfficientNet-Lite0's _fc), every node's top
 //!   [`TOP_OBJECTS`](crate::page::TOP_OBJECTS) ImageNet classes and, for each of the 1000 classes, the [`FIND_TOP`](crate::page::FIND_TOP) nodes `topomap find`
 //!   ranks first;
@@ -23,11 +23,11 @@ use topomap_classifier::imagenet::imagenet_class_names;
 use topomap_classifier::objects::top_classes;
 use topomap_classifier::{ObjectHead, PlaceModel};
 use topomap_eval::figure::{class_colour, colour, RGBColor};
-use topomap_eval::localize::localize;
-use topomap_eval::nodes::{self, Wins};
 use topomap_io::error::bad;
 use topomap_io::frames::Frames;
 use topomap_mapper::{Map, DEFAULT_SLOPE};
+use topomap_semantics::localize::localize;
+use topomap_semantics::nodes::{self, Wins};
 
 use crate::thumbs;
 

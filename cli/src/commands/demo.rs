@@ -15,9 +15,9 @@ use topomap_classifier::objects::ObjectHead;
 use topomap_mapper::{Map, Params};
 
 use crate::report::{self, Example, NodeRow, Report, Summary};
-use topomap_eval::classify as places;
-use topomap_eval::localize;
-use topomap_eval::nodes::{node_features, Wins};
+use topomap::semantics::classify as places;
+use topomap::semantics::localize;
+use topomap::semantics::nodes::{node_features, Wins};
 use topomap_io::error::bad;
 use topomap_io::features::{self, ExtractOptions, Precision};
 use topomap_io::frames::Frames;

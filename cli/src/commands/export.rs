@@ -5,7 +5,7 @@ use std::io::Write;
 use std::path::PathBuf;
 
 use anyhow::Result;
-use topomap_eval::nodes::{self, Wins};
+use topomap::semantics::nodes::{self, Wins};
 use topomap_io::{bad_input, graph, mapfile};
 
 use crate::flags::{NodeArgs, NodeSources};

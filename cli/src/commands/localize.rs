@@ -6,7 +6,7 @@ use std::path::PathBuf;
 
 use anyhow::Result;
 use serde::Serialize;
-use topomap_eval::localize::{accuracy, localize, Accuracy, Query};
+use topomap::semantics::localize::{accuracy, localize, Accuracy, Query};
 
 use crate::inputs;
 use crate::inputs::InputArgs;

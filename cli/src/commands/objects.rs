@@ -7,9 +7,9 @@ use std::path::PathBuf;
 
 use anyhow::Result;
 use serde::Serialize;
+use topomap::semantics::nodes::{map_and_head, node_features, rank_by_class};
 use topomap_classifier::imagenet::{imagenet_class_names, resolve_classes};
 use topomap_classifier::objects::top_classes;
-use topomap_eval::nodes::{map_and_head, node_features, rank_by_class};
 use topomap_io::error::bad;
 use topomap_model::Backbone;
 

@@ -5,8 +5,8 @@ use std::io::Write;
 use std::path::PathBuf;
 
 use anyhow::Result;
+use topomap::semantics::classify::{classify_frames, classify_nodes, training_set, Classified};
 use topomap_classifier::mlp::{PlaceModel, TrainConfig};
-use topomap_eval::classify::{classify_frames, classify_nodes, training_set, Classified};
 
 use crate::inputs::{self, InputArgs};
 use topomap_io::error::bad;

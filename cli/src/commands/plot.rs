@@ -7,9 +7,9 @@ use std::path::{Path, PathBuf};
 use anyhow::Result;
 use plotters::coord::Shift;
 use plotters::prelude::*;
+use topomap::semantics::nodes::{self, Wins};
 use topomap_classifier::PlaceModel;
 use topomap_eval::figure::{class_colour, colour, register_font};
-use topomap_eval::nodes::{self, Wins};
 use topomap_mapper::Map;
 
 use topomap_io::atomic::write_bytes_atomic;

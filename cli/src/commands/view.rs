@@ -58,7 +58,7 @@ pub fn run(args: Args) -> Result<()> {
     let (map, head) = match (&args.sources.weights, args.sources.backbone) {
         (None, None) => (mapfile::load(&args.map)?, None),
         (weights, backbone) => {
-            let (map, head) = topomap_eval::nodes::map_and_head(
+            let (map, head) = topomap::semantics::nodes::map_and_head(
                 &args.map,
                 weights.as_deref(),
                 backbone,

@@ -50,7 +50,7 @@ pub fn run(args: Args) -> Result<()> {
     let sequences = inputs::load_all(&paths, &args.sources)?;
     // The features are checked before the weights are read: a wrong input fails without them.
     objects::check_features(&sequences)?;
-    let (head, _) = topomap_eval::nodes::load_head(
+    let (head, _) = topomap::semantics::nodes::load_head(
         args.sources.weights.as_deref(),
         args.sources.backbone,
         "eval objects",

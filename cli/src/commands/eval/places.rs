@@ -4,8 +4,8 @@
 use std::path::PathBuf;
 
 use anyhow::Result;
+use topomap::semantics::classify::single_threaded_candle;
 use topomap_classifier::mlp::TrainConfig;
-use topomap_eval::classify::single_threaded_candle;
 use topomap_eval::harness::{self, Area, Grouping};
 use topomap_eval::places::{self, Config, DEFAULT_EPOCHS, DEFAULT_HIDDEN, DEFAULT_LR};
 use topomap_io::bad_input;

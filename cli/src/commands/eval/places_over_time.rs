@@ -4,7 +4,7 @@
 use std::path::PathBuf;
 
 use anyhow::Result;
-use topomap_eval::classify::single_threaded_candle;
+use topomap::semantics::classify::single_threaded_candle;
 use topomap_eval::figure::Format;
 use topomap_eval::harness;
 use topomap_eval::{places_over_time, Grouping};

@@ -2,7 +2,7 @@
 //! (see [`topomap_eval::rooms`]).
 
 use anyhow::Result;
-use topomap_eval::classify::single_threaded_candle;
+use topomap::semantics::classify::single_threaded_candle;
 use topomap_eval::harness;
 use topomap_eval::{rooms, Grouping};
 

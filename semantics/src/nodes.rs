@@ -27,7 +27,6 @@ use topomap_mapper::Map;
 use topomap_model::Backbone;
 
 use crate::classify::{classify_nodes, Classified};
-use crate::harness::node_class;
 
 /// The frames each node wins, by input, and their labels.
 #[derive(Debug, Clone, Default, PartialEq, Eq)]
@@ -198,11 +197,32 @@ pub fn rank_by_class(probabilities: &[Vec<f32>], class: usize, k: usize) -> Vec<
     top_classes(&column, k)
 }
 
+/// The true class of a node from the counts of the frames of each class it won: the most frequent one; ties
+/// go to the lower index (the class first in name order). The one rule of every experiment here.
+pub fn node_class(counts: &[u32]) -> usize {
+    counts
+        .iter()
+        .enumerate()
+        .fold(
+            (0, 0),
+            |best, (k, &n)| if n > best.1 { (k, n) } else { best },
+        )
+        .0
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
     use std::collections::BTreeMap;
     use topomap_mapper::Params;
+
+    #[test]
+    fn node_class_breaks_ties_towards_the_first_class() {
+        assert_eq!(node_class(&[1, 3, 2]), 1);
+        // Classes 1 and 2 both won 3 frames: the lower index, the class first in name order, wins.
+        assert_eq!(node_class(&[2, 3, 3]), 1);
+        assert_eq!(node_class(&[0, 0, 1]), 2);
+    }
 
     fn frames(positions: &[[f64; 2]], labels: &[&str]) -> Frames {
         Frames {
