@@ -1,6 +1,6 @@
 //! Reading a topological map: the ImageNet objects seen around a node, and the place category of a node or an
 //! image (Sousa & Bassani, "Topological Semantic Mapping by Consolidation of Deep Visual Features").
-#![warn(missing_docs)]
+#![deny(missing_docs)]
 
 /// The 1000 ImageNet class names (torchvision's list), lookup by name, and the paper's 13 object classes.
 pub mod imagenet;

@@ -6,7 +6,7 @@
 //! page. The paper's published values (`data/paper-tables.json`, copied from its Section IV tables) sit beside
 //! ours in every report and table where the paper has them ([`paper`]). No argument parsing here: the command
 //! line turns its flags into these configs.
-#![warn(missing_docs)]
+#![deny(missing_docs)]
 
 /// Figures: the font plotters draws text with, and SVG or PNG output written atomically.
 pub mod figure;

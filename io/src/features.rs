@@ -1,5 +1,5 @@
 //! Extracted feature files, and the extraction of a dataset into frames: a backbone's pooled features of every
-//! image (GoogLeNet's 1024-d, EfficientNet-Lite0's 1280-d), by `topomap_model`'s [`Extractor`].
+//! image (GoogLeNet's 1024-d, EfficientNet-Lite0's 1280-d), by `topomap_model`'s [`Extractor`](topomap_model::Extractor).
 //!
 //! A feature file is one safetensors file: `features` (f32, n × m) and `positions` (f64, n × d), with metadata
 //! `format` = `topomap-features`, `version`, `images` (JSON list of image names), `labels` (JSON object of label

@@ -1,5 +1,5 @@
 //! A map as a graph for other tools: `topomap export`'s formats. Each node is written with its position and,
-//! where known, its [`NodeFacts`] (frames won, majority label, predicted place); edges are the map's
+//! where known, its [`NodeFacts`](crate::graph::NodeFacts) (frames won, majority label, predicted place); edges are the map's
 //! undirected edges, each once, lower node first. The schemas are documented in `docs/formats.md`.
 //!
 //! - JSON: `{"params", "nodes": [{"node", "position", "c", "delta", facts…}], "edges": [[a, b], …]}`;

@@ -3,7 +3,7 @@
 //!
 //! Errors are `anyhow` errors; those the user can fix by changing an input carry [`error::BadInput`] (see
 //! [`error::is_bad_input`]), which the command line turns into exit code 2.
-#![warn(missing_docs)]
+#![deny(missing_docs)]
 
 /// Atomic file writes: a temporary file beside the target, fsync, rename; links, devices and `-` respected.
 pub mod atomic;

@@ -1,4 +1,4 @@
-//! Map files: the whole state of a [`Map`] in one safetensors file.
+//! Map files: the whole state of a [`Map`](topomap_mapper::Map) in one safetensors file.
 //!
 //! Vectors are tensors — `positions` (f64, n × d), `c` and `delta` (f32, n × m), `last` (f32, n × m) with
 //! `has_last` (u8, n) marking which rows hold a last consolidated vector, `edges` (i64, e × 2). The metadata
@@ -9,7 +9,7 @@
 //!
 //! A *checkpoint* — the map of a run that has not fed all its inputs yet (`map --checkpoint-every`, Ctrl-C, a
 //! failed final write) — also has the key `checkpoint`: the run's inputs (file name and frame count) and the
-//! position it reached ([`Checkpoint`]). A finished run of `topomap map` keeps the key, with the position past
+//! position it reached ([`Checkpoint`](crate::mapfile::Checkpoint)). A finished run of `topomap map` keeps the key, with the position past
 //! its last input, so that `--resume` with the same inputs is refused instead of feeding them twice. Version 2 is version 1 plus that key; a file is
 //! written with the lowest version that can read it, so maps without the key stay version 1 and a version-1
 //! reader refuses a checkpoint rather than continuing it from the wrong place.

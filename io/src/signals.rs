@@ -1,10 +1,10 @@
 //! Signals a long run must survive: Ctrl-C (SIGINT) asks a command to stop at a safe point and save its work,
 //! and a file-size limit (SIGXFSZ) becomes an ordinary write error.
 //!
-//! [`handle_ctrl_c`], at the start of the program, makes Ctrl-C end it at once with code 130 (even when the
+//! [`handle_ctrl_c`](crate::signals::handle_ctrl_c), at the start of the program, makes Ctrl-C end it at once with code 130 (even when the
 //! shell started it with SIGINT ignored, as it does for background jobs); that is safe because every output
-//! is written atomically. A stage that can save its work calls [`catch_ctrl_c`]: from then on the first Ctrl-C
-//! only sets the flag [`interrupted`] reads (the mapping loop polls it, saves and stops), and a second one
+//! is written atomically. A stage that can save its work calls [`catch_ctrl_c`](crate::signals::catch_ctrl_c): from then on the first Ctrl-C
+//! only sets the flag [`interrupted`](crate::signals::interrupted) reads (the mapping loop polls it, saves and stops), and a second one
 //! exits at once, leaving the previous output intact.
 
 use std::fmt;

@@ -3,10 +3,10 @@
 //! and `map` can stop and continue where they were.
 //!
 //! An input is a list of *items*: the rows of a feature table or file, the images of a dataset, the image
-//! messages or files of robot data. A [`Source`] yields frames in [`Chunk`]s, each frame tagged with its item.
+//! messages or files of robot data. A [`Source`](crate::source::Source) yields frames in [`Chunk`](crate::source::Chunk)s, each frame tagged with its item.
 //! An item that gives no frame (an unreadable image under `--skip-bad`, an image without a pose) is passed
 //! over all the same, so "after item k" names the same place in every run: checkpoints and `--resume` count
-//! items, and [`Source::skip_to`] passes over items without extracting them.
+//! items, and [`Source::skip_to`](crate::source::Source::skip_to) passes over items without extracting them.
 
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};

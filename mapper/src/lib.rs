@@ -1,7 +1,7 @@
 //! topomap-mapper: the topological map of Sousa & Bassani, "Topological Semantic Mapping by
 //! Consolidation of Deep Visual Features" — node insertion and consolidation of visual features
 //! (Eqs. (1)–(6)) and image localization (Eqs. (7)–(10)). Pure maths: no I/O, no randomness.
-#![warn(missing_docs)]
+#![deny(missing_docs)]
 
 /// The crate's error type.
 pub mod error;

@@ -1,6 +1,6 @@
 //! GoogLeNet (Inception v1) in candle, as torchvision builds it, with torchvision's weight names, and
 //! torchvision's eval preprocessing; EfficientNet-Lite0 as a second backbone, with its checkpoint's names.
-#![warn(missing_docs)]
+#![deny(missing_docs)]
 
 /// Which network extracts the features: GoogLeNet or EfficientNet-Lite0.
 pub mod backbone;

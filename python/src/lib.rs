@@ -4,7 +4,7 @@
 //! Every number comes from the Rust crates: this crate only converts arrays and errors, releases the GIL
 //! around the heavy calls (mapping a batch, localizing, extracting features, training), and keeps the
 //! command line's defaults and messages.
-#![warn(missing_docs)]
+#![deny(missing_docs)]
 
 use pyo3::prelude::*;
 

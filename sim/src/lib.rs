@@ -1,6 +1,6 @@
 //! `topomap demo`'s built-in world: a procedural, seeded office building, the robot's runs through it, and
 //! camera images ray-cast from every pose, written as COLD sequences so that every command reads them.
-#![warn(missing_docs)]
+#![deny(missing_docs)]
 
 use std::io::Write;
 use std::path::Path;

@@ -31,7 +31,7 @@
 //! The parts are public too: [`io`] reads and writes every file the command line does (frames, feature files,
 //! map files, COLD folders, manifests), [`mapper`] is the map's maths, [`model`] the network, [`classifier`] the
 //! place MLP and the object head.
-#![warn(missing_docs)]
+#![deny(missing_docs)]
 
 /// The error of every [`Pipeline`] call.
 pub mod error;

@@ -6,7 +6,7 @@
 //! objects, thumbnails, localized frames) into one JSON object embedded in the page, and `viewer.js` draws it
 //! as SVG, with one element per node (`data-node="<id>"`) and per edge (`data-edge="<a>-<b>"`). The same
 //! inputs give the same bytes.
-#![warn(missing_docs)]
+#![deny(missing_docs)]
 
 /// The page: what it shows, gathered from the map and its inputs, and the HTML around it.
 pub mod page;

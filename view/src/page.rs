@@ -10,7 +10,7 @@
 //!   [`TOP_OBJECTS`](crate::page::TOP_OBJECTS) ImageNet classes and, for each of the 1000 classes, the [`FIND_TOP`](crate::page::FIND_TOP) nodes `topomap find`
 //!   ranks first;
 //! - with thumbnails, up to six of the frames each node wins, from runs whose images are files;
-//! - with query frames, each one's [`LOCALIZE_TOP`] nodes by activation (Eqs. 7–10) and the nodes within λ.
+//! - with query frames, each one's [`LOCALIZE_TOP`](crate::page::LOCALIZE_TOP) nodes by activation (Eqs. 7–10) and the nodes within λ.
 //!
 //! Positions are rounded to the millimetre and probabilities to four decimals: the page stays small, and it is
 //! the same bytes for the same inputs.

@@ -1,4 +1,4 @@
-//! Thumbnails: a few of the frames a node wins, scaled to [`WIDTH`] pixels wide and embedded in the page as
+//! Thumbnails: a few of the frames a node wins, scaled to [`WIDTH`](crate::thumbs::WIDTH) pixels wide and embedded in the page as
 //! JPEG data URIs, so that the page needs no file beside it.
 
 use std::path::Path;

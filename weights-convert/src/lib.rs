@@ -4,7 +4,7 @@
 //! what a `state_dict` needs; [`convert()`] writes the tensors, keys unchanged, to a safetensors file atomically;
 //! [`inspect()`] lists the tensors of either kind of file; [`download::download()`] fetches and converts torchvision's
 //! GoogLeNet. This is the library behind `topomap weights convert|inspect|download`.
-#![warn(missing_docs)]
+#![deny(missing_docs)]
 
 /// Converting and inspecting files, and the drop-prefix rule.
 pub mod convert;
