@@ -35,6 +35,8 @@
 
 /// The error of every [`Pipeline`] call.
 pub mod error;
+/// [`ExtractRun`]: the features of one input written to a feature file, stopped and continued.
+pub mod extract;
 /// The range of every number that sizes work or memory (a thread count, a batch, hidden units), one list for
 /// every front end.
 pub mod limits;
@@ -44,6 +46,7 @@ pub mod pipeline;
 pub mod run;
 
 pub use error::Error;
+pub use extract::{ExtractRun, Extracted};
 pub use pipeline::Pipeline;
 pub use run::{MapOptions, MapRun, Mapped, ParamOverrides};
 pub use topomap_classifier as classifier;
