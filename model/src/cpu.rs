@@ -1,9 +1,9 @@
 //! The instruction-set extensions the kernels may use: those the CPU has, up to the level that
-//! the environment variable [`MAX_ISA_VAR`] names — on x86-64 `avx512`, `avx2` or `baseline`, on
+//! the environment variable [`MAX_ISA_VAR`](crate::cpu::MAX_ISA_VAR) names — on x86-64 `avx512`, `avx2` or `baseline`, on
 //! aarch64 `neon` or `baseline`. With it a CPU runs, and can be measured on, the kernels of a
 //! lesser one (or the portable loops); unset, every kernel the CPU has may run.
 //!
-//! The variable is read once, the first time a kernel is chosen. [`max_level`] reads it too and
+//! The variable is read once, the first time a kernel is chosen. [`max_level`](crate::cpu::max_level) reads it too and
 //! says what is wrong with a value the kernels would not understand; the constructors of the fast
 //! path check it, so a bad value stops a program before its first image.
 

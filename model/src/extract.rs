@@ -194,7 +194,7 @@ impl Extractor {
         })
     }
 
-    /// The fast path with deterministic random weights for `seed` ([`random_weights`]): the features still
+    /// The fast path with deterministic random weights for `seed` ([`random_weights`](crate::random_weights)): the features still
     /// separate what images show, the object names are meaningless.
     pub fn random(seed: u64) -> Result<Self, Error> {
         Self::random_in(seed, Precision::F32)

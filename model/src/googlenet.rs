@@ -11,8 +11,8 @@
 //! BatchNorm eps = 1e-3, `ceil_mode=True` max-pools, and the "5x5" branch being 3x3 (torchvision
 //! issue #906). Dropout (p = 0.2, before `fc`) is the identity in eval mode.
 //!
-//! [`BatchNormMode::Separate`] evaluates every BatchNorm from its four stored tensors as PyTorch
-//! does, and is the readable reference; [`BatchNormMode::Folded`] folds each BatchNorm into its
+//! [`BatchNormMode::Separate`](crate::googlenet::BatchNormMode::Separate) evaluates every BatchNorm from its four stored tensors as PyTorch
+//! does, and is the readable reference; [`BatchNormMode::Folded`](crate::googlenet::BatchNormMode::Folded) folds each BatchNorm into its
 //! convolution at load time. The parity tests hold both to torchvision's outputs.
 
 use std::path::Path;

@@ -2,7 +2,7 @@
 //! tests and demos where the pretrained weights are not available. The layout includes `aux1.*`,
 //! `aux2.*` and `*.num_batches_tracked`, so a written file looks like a converted checkpoint. The
 //! same formula gives EfficientNet-Lite0 weights in the layout of its checkpoint
-//! ([`efficientnet_lite0_weights`]).
+//! ([`efficientnet_lite0_weights`](crate::random_weights::efficientnet_lite0_weights)).
 //!
 //! Every value comes from a counter-based formula that `model/fixtures/make_fixtures.py`
 //! implements again, bit for bit, so the parity fixture stores outputs only:
@@ -17,7 +17,7 @@
 //! ```
 //!
 //! Each step is exact or a single correctly rounded IEEE operation, so any language gets the same
-//! bits. The range `[lo, hi)` of each tensor ([`value_range`]) keeps activations healthy through
+//! bits. The range `[lo, hi)` of each tensor ([`value_range`](crate::random_weights::value_range)) keeps activations healthy through
 //! all nine inception blocks (the pooled features have a standard deviation near 2), where
 //! torchvision's own `init_weights` lets them vanish to ~1e-11 and makes any tolerance meaningless:
 //!
@@ -29,7 +29,7 @@
 //! | BatchNorm bias (β), running mean        | −0.2, 0.2           | away from 0, so a dropped term shows |
 //! | BatchNorm running variance              | 0.6, 1.6            | away from 1                          |
 //! | any other 1-d tensor (linear biases)    | −0.1, 0.1           |                                      |
-//! | `input` (see [`input_batch`])           | −2, 2               | the span of ImageNet-normalized pixels |
+//! | `input` (see [`input_batch`](crate::random_weights::input_batch))           | −2, 2               | the span of ImageNet-normalized pixels |
 //!
 //! A BatchNorm's tensors are those of a module named `bn` (torchvision's `conv1.bn.weight`) or
 //! `_bn` and a digit (the EfficientNet checkpoint's `_bn0.weight`, `_blocks.3._bn1.running_var`).

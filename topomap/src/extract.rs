@@ -1,7 +1,8 @@
 //! Features of every image of one input, written to a feature file, as `topomap extract` writes it: the input's
 //! images extracted a chunk at a time, a stop asked for between two chunks (the features so far are then written
 //! as an unfinished file that a later run continues), and `--resume` of such a file without extracting its
-//! images again. Front ends supply the input, opened ([`Source`]), and a [`Progress`].
+//! images again. Front ends supply the input, opened ([`Source`](topomap_io::source::Source)), and a
+//! [`Progress`](crate::run::Progress).
 //!
 //! ```
 //! use topomap::io::{frames::read_table, source::Source};
