@@ -4,7 +4,9 @@
 //! own, made on the node's DDS participant with an adapter that hands the payload on unchanged instead of
 //! deserializing it, so that no message type is declared here. RustDDS keeps the representation id of a
 //! payload's encapsulation header but not its two option bytes, which RTPS says a receiver ignores: a received
-//! message gets them as zero, as ROS 2 writers send them.
+//! message gets them as zero, as ROS 2 writers send them. Writers that pad their payload to a multiple of 4 bytes
+//! (Cyclone DDS does, saying how many padding bytes in those options) deliver 0 to 3 zero bytes after the
+//! message's last field, which a CDR decoder reads past.
 
 use std::collections::BTreeSet;
 use std::sync::atomic::{AtomicI32, Ordering};
