@@ -4,9 +4,9 @@
 //! own, made on the node's DDS participant with an adapter that hands the payload on unchanged instead of
 //! deserializing it, so that no message type is declared here. RustDDS keeps the representation id of a
 //! payload's encapsulation header but not its two option bytes, which RTPS says a receiver ignores: a received
-//! message gets them as zero, as ROS 2 writers send them. Writers that pad their payload to a multiple of 4 bytes
-//! (Cyclone DDS does, saying how many padding bytes in those options) deliver 0 to 3 zero bytes after the
-//! message's last field, which a CDR decoder reads past.
+//! message gets them as zero, as ROS 2 writers send them. Writers pad a payload with zeros to a multiple of 4
+//! bytes (Cyclone DDS and RustDDS both do; XTypes has the options say how many), so a message may end with 0 to 3
+//! zero bytes after its last field, which a CDR decoder reads past.
 
 use std::collections::BTreeSet;
 use std::sync::atomic::{AtomicI32, Ordering};
@@ -39,7 +39,8 @@ pub struct RawMessage {
     pub topic: String,
     /// Its ROS message type.
     pub ros_type: String,
-    /// Its CDR serialization with the 4-byte encapsulation header, as a ROS 2 bag (.db3, .mcap) stores it.
+    /// Its CDR serialization with the 4-byte encapsulation header, as a ROS 2 bag (.db3, .mcap) stores it; the
+    /// writer may have padded it with up to 3 zero bytes to a multiple of 4.
     pub data: Vec<u8>,
     /// When it was taken from the reader: nanoseconds since the Unix epoch, on this machine's clock.
     pub received_ns: u64,
@@ -110,12 +111,13 @@ impl no_key::SerializerAdapter<Payload> for RawAdapter {
 
 /// One DDS domain participant with one ROS 2 node on it.
 pub struct Participant {
-    context: Context,
+    // Fields drop in this order: the node and the DDS entities before the context whose participant holds them.
     // Held for the node's lifetime: dropping it withdraws the node from the ROS graph.
     _node: Mutex<Node>,
-    node_name: String,
     subscriber: rustdds::Subscriber,
     publisher: rustdds::Publisher,
+    context: Context,
+    node_name: String,
 }
 
 impl Participant {

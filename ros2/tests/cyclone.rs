@@ -22,6 +22,23 @@ const NETNS_SETUP: &str =
 /// How long any one peer may run before the test kills it.
 const PEER_TIMEOUT: Duration = Duration::from_secs(30);
 const FRAMES: usize = 30;
+/// How many of the frames also go out as raw rgb8 images.
+const RAW_FRAMES: usize = 5;
+
+/// Prints RustDDS's warnings and errors, so that a failed exchange shows what the DDS layer saw.
+struct StderrLog;
+
+impl log::Log for StderrLog {
+    fn enabled(&self, m: &log::Metadata) -> bool {
+        m.level() <= log::Level::Warn
+    }
+    fn log(&self, r: &log::Record) {
+        if self.enabled(r.metadata()) {
+            eprintln!("{} {}: {}", r.level(), r.target(), r.args());
+        }
+    }
+    fn flush(&self) {}
+}
 
 /// The Python with cyclonedds, when the test runs here at all; re-runs `test` in a fresh network namespace and
 /// returns `None` when this is the outer run.
@@ -31,6 +48,9 @@ fn in_namespace(test: &str) -> Option<String> {
         return None;
     };
     if std::env::var_os(INSIDE).is_some() {
+        if log::set_logger(&StderrLog).is_ok() {
+            log::set_max_level(log::LevelFilter::Warn);
+        }
         return Some(python);
     }
     let probe = Command::new("unshare")
@@ -125,8 +145,10 @@ fn finish(mut peer: Peer) -> Vec<Value> {
 fn jpegs() -> tempfile::TempDir {
     let dir = tempfile::tempdir().unwrap();
     for i in 0..FRAMES {
-        let img = image::RgbImage::from_fn(160, 120, |x, y| {
-            image::Rgb([(x * 3 + i as u32 * 8) as u8, (y * 2) as u8, (i * 40) as u8])
+        // Texture that JPEG compresses poorly, so that a frame needs many DDS fragments.
+        let img = image::RgbImage::from_fn(320, 240, |x, y| {
+            let h = (x.wrapping_mul(2_654_435_761) ^ y.wrapping_mul(40_503) ^ (i as u32 * 97)) >> 7;
+            image::Rgb([(h & 0xff) as u8, ((h >> 8) & 0xff) as u8, (x + y) as u8])
         });
         img.save(dir.path().join(format!("{i:03}.jpg"))).unwrap();
     }
@@ -165,6 +187,13 @@ fn cyclone_publishes_and_every_message_arrives_byte_for_byte() {
     let mut odom = participant
         .subscribe("odom", "nav_msgs/msg/Odometry", Qos::Reliable)
         .unwrap();
+    let mut raw = participant
+        .subscribe(
+            "/camera/image_raw",
+            "sensor_msgs/msg/Image",
+            Qos::SensorData,
+        )
+        .unwrap();
     let dir = jpegs();
     let child = peer(
         &python,
@@ -174,14 +203,21 @@ fn cyclone_publishes_and_every_message_arrives_byte_for_byte() {
             dir.path().to_str().unwrap(),
             "--rate",
             "20",
+            "--raw",
+            &RAW_FRAMES.to_string(),
             "--timeout",
             "20",
         ],
     );
 
-    let (mut got_images, mut got_odom) = (Vec::new(), Vec::new());
+    let (mut got_images, mut got_odom, mut got_raw) = (Vec::new(), Vec::new(), Vec::new());
     let deadline = Instant::now() + Duration::from_secs(25);
-    while (got_images.len() < FRAMES || got_odom.len() < FRAMES) && Instant::now() < deadline {
+    while (got_images.len() < FRAMES || got_odom.len() < FRAMES || got_raw.len() < RAW_FRAMES)
+        && Instant::now() < deadline
+    {
+        if let Some(m) = raw.recv_timeout(Duration::from_millis(10)) {
+            got_raw.push(m.unwrap());
+        }
         if let Some(m) = images.recv_timeout(Duration::from_millis(10)) {
             got_images.push(m.unwrap());
         }
@@ -211,6 +247,7 @@ fn cyclone_publishes_and_every_message_arrives_byte_for_byte() {
         of("/odom"),
         of("/tf_static"),
     );
+    let sent_raw = of("/camera/image_raw");
     assert_eq!(sent_images.len(), FRAMES);
     assert_eq!(got_images.len(), FRAMES, "images received (best effort)");
     assert_eq!(got_odom.len(), FRAMES, "odometry received (reliable)");
@@ -219,11 +256,32 @@ fn cyclone_publishes_and_every_message_arrives_byte_for_byte() {
         assert_eq!(got.ros_type, "sensor_msgs/msg/CompressedImage");
         assert_eq!(&got.data, want, "image {i}");
         assert!(
-            got.data.len() > 1500,
+            got.data.len() > 20_000,
             "image {i} is {} bytes: it should need several DDS fragments",
             got.data.len()
         );
     }
+    assert_eq!(
+        got_raw.len(),
+        RAW_FRAMES,
+        "raw images received (best effort)"
+    );
+    for (i, (got, want)) in got_raw.iter().zip(&sent_raw).enumerate() {
+        assert_eq!(got.data.len(), want.len(), "raw image {i}");
+        assert!(got.data == *want, "raw image {i} differs");
+    }
+    let now_ns = std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .unwrap()
+        .as_nanos() as u64;
+    let first_ns = got_images[0].received_ns;
+    assert!(
+        now_ns - first_ns < 60_000_000_000,
+        "receive times are this machine's clock: {first_ns} vs {now_ns}"
+    );
+    assert!(got_images
+        .windows(2)
+        .all(|w| w[0].received_ns <= w[1].received_ns));
     for (i, (got, want)) in got_odom.iter().zip(&sent_odom).enumerate() {
         assert_eq!(&got.data, want, "odometry {i}");
     }
@@ -235,6 +293,7 @@ fn cyclone_publishes_and_every_message_arrives_byte_for_byte() {
         ),
         ("/odom", "nav_msgs/msg/Odometry"),
         ("/tf_static", "tf2_msgs/msg/TFMessage"),
+        ("/camera/image_raw", "sensor_msgs/msg/Image"),
     ] {
         let info = TopicInfo {
             topic: topic.to_string(),
@@ -246,9 +305,10 @@ fn cyclone_publishes_and_every_message_arrives_byte_for_byte() {
         );
     }
     println!(
-        "{FRAMES} images of {}..{} bytes, {FRAMES} odometry and /tf_static received in {:.2} s",
+        "{FRAMES} images of {}..{} bytes, {RAW_FRAMES} raw images of {} bytes, {FRAMES} odometry and /tf_static received in {:.2} s",
         got_images.iter().map(|m| m.data.len()).min().unwrap(),
         got_images.iter().map(|m| m.data.len()).max().unwrap(),
+        got_raw[0].data.len(),
         started.elapsed().as_secs_f64()
     );
 }

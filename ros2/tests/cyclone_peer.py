@@ -6,7 +6,8 @@ participant to: an independent DDS implementation, speaking ROS 2's DDS topic na
         publishes /tf_static (latched), then every JPEG of DIR (sorted) as sensor_msgs/msg/CompressedImage on
         /camera/image_raw/compressed (best effort, as camera drivers do) with a nav_msgs/msg/Odometry on /odom
         (reliable) for each, at --rate per second, once both writers have a subscriber; then stays until its standard
-        input closes. Prints one JSON line per message sent: topic, type and the CDR bytes it serialized (hex).
+        input closes; with --raw N, also N raw 320x240 rgb8 sensor_msgs/msg/Image on /camera/image_raw (best
+        effort). Prints one JSON line per message sent: topic, type and the CDR bytes it serialized (hex).
     python cyclone_peer.py subscribe --domain 0 --timeout 20
         reads /topomap/markers, /topomap/pose (reliable) and /topomap/graph (latched) until it has one of each or
         the timeout passes, printing each message's fields as a JSON line.
@@ -150,6 +151,17 @@ class CompressedImage_(IdlStruct, typename="sensor_msgs::msg::dds_::CompressedIm
 
 
 @dataclass
+class Image_(IdlStruct, typename="sensor_msgs::msg::dds_::Image_"):
+    header: Header_ = field(default_factory=Header_)
+    height: t.uint32 = 0
+    width: t.uint32 = 0
+    encoding: str = ""
+    is_bigendian: t.uint8 = 0
+    step: t.uint32 = 0
+    data: t.sequence[t.uint8] = field(default_factory=list)
+
+
+@dataclass
 class UVCoordinate_(IdlStruct, typename="visualization_msgs::msg::dds_::UVCoordinate_"):
     u: t.float32 = 0.0
     v: t.float32 = 0.0
@@ -216,6 +228,7 @@ def publish(args):
     images = DataWriter(dp, Topic(dp, "rt/camera/image_raw/compressed", CompressedImage_), qos=SENSOR_DATA)
     odom = DataWriter(dp, Topic(dp, "rt/odom", Odometry_), qos=RELIABLE)
     tf_static = DataWriter(dp, Topic(dp, "rt/tf_static", TFMessage_), qos=LATCHED)
+    raw = DataWriter(dp, Topic(dp, "rt/camera/image_raw", Image_), qos=SENSOR_DATA) if args.raw else None
 
     def send(writer, topic, ros_type, message):
         writer.write(message)
@@ -231,6 +244,8 @@ def publish(args):
     jpegs = sorted(f for f in os.listdir(args.jpeg_dir) if f.endswith(".jpg"))
     wait_until(lambda: images.get_publication_matched_status().current_count > 0, args.timeout, "an image reader")
     wait_until(lambda: odom.get_publication_matched_status().current_count > 0, args.timeout, "an odometry reader")
+    if raw:
+        wait_until(lambda: raw.get_publication_matched_status().current_count > 0, args.timeout, "a raw image reader")
     # Matching is two-sided: give the remote reader time to learn of these writers too.
     time.sleep(0.5)
     for i, name in enumerate(jpegs):
@@ -250,6 +265,19 @@ def publish(args):
         twist = TwistWithCovariance_(twist=Twist_(linear=Vector3_(x=0.5)))
         message = Odometry_(header=Header_(stamp=stamp, frame_id="odom"), child_frame_id="base_link", pose=pose, twist=twist)
         send(odom, "/odom", "nav_msgs/msg/Odometry", message)
+        if raw and i < args.raw:
+            # An uncompressed rgb8 frame, 320 x 240, as a camera driver's image_raw (230 kB: many DDS fragments).
+            width, height = 320, 240
+            pixels = [(x * 7 + y * 3 + i * 11) % 256 for y in range(height) for x in range(width * 3)]
+            image = Image_(
+                header=Header_(stamp=stamp, frame_id="camera"),
+                height=height,
+                width=width,
+                encoding="rgb8",
+                step=width * 3,
+                data=pixels,
+            )
+            send(raw, "/camera/image_raw", "sensor_msgs/msg/Image", image)
         time.sleep(1.0 / args.rate)
     # Stay (serving /tf_static to late readers, and resending reliable data) until told to go.
     ready, _, _ = select.select([sys.stdin], [], [], args.timeout)
@@ -283,6 +311,7 @@ def main():
     parser.add_argument("--domain", type=int, default=0)
     parser.add_argument("--jpeg-dir")
     parser.add_argument("--rate", type=float, default=20.0)
+    parser.add_argument("--raw", type=int, default=0, help="also publish this many raw rgb8 sensor_msgs/msg/Image")
     parser.add_argument("--timeout", type=float, default=20.0)
     args = parser.parse_args()
     publish(args) if args.mode == "publish" else subscribe(args)
