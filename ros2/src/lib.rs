@@ -34,3 +34,18 @@ mod qos;
 pub use error::Ros2Error;
 pub use participant::{Participant, Publisher, RawMessage, Subscription, TopicInfo};
 pub use qos::Qos;
+
+#[cfg(test)]
+mod tests {
+    /// A live node reads each topic on a thread of its own and shares the participant between them.
+    #[test]
+    fn handles_cross_threads() {
+        fn send<T: Send>() {}
+        fn sync<T: Sync>() {}
+        send::<crate::Participant>();
+        sync::<crate::Participant>();
+        send::<crate::Subscription>();
+        send::<crate::Publisher>();
+        sync::<crate::Publisher>();
+    }
+}

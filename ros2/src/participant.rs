@@ -1,6 +1,8 @@
 //! The DDS participant and ROS 2 node, and the raw-bytes readers and writers created on it.
 //!
-//! The node is ros2-client's, so that ROS 2 tools list it (`ros2 node list`); its readers and writers are RustDDS's
+//! The node is ros2-client's, so that ROS 2 tools list it (`ros2 node list`; it announces itself in the graph
+//! format of Iron and later, whose 16-byte ids Humble's tools do not read: there the topics work, the node's name
+//! is not listed); its readers and writers are RustDDS's
 //! own, made on the node's DDS participant with an adapter that hands the payload on unchanged instead of
 //! deserializing it, so that no message type is declared here. RustDDS keeps the representation id of a
 //! payload's encapsulation header but not its two option bytes, which RTPS says a receiver ignores: a received

@@ -392,6 +392,16 @@ fn topomap_publishes_and_cyclone_decodes_the_same_fields() {
             .unwrap_or_else(|| panic!("nothing on {topic}: {received:?}"))["message"]
     };
     assert_eq!(on("/topomap/graph")["data"], graph_json);
+    // ROS 2 tools would list the node: its participant announces it on ros_discovery_info.
+    let nodes_info = &on("ros_discovery_info")["node_entities_info_seq"];
+    assert!(
+        nodes_info
+            .as_array()
+            .unwrap()
+            .iter()
+            .any(|n| n["node_namespace"] == "/" && n["node_name"] == "topomap_test"),
+        "{nodes_info}"
+    );
 
     let p = on("/topomap/pose");
     assert_eq!(p["header"]["stamp"]["sec"], 1_700_000_000);

@@ -9,8 +9,9 @@ participant to: an independent DDS implementation, speaking ROS 2's DDS topic na
         input closes; with --raw N, also N raw 320x240 rgb8 sensor_msgs/msg/Image on /camera/image_raw (best
         effort). Prints one JSON line per message sent: topic, type and the CDR bytes it serialized (hex).
     python cyclone_peer.py subscribe --domain 0 --timeout 20
-        reads /topomap/markers, /topomap/pose (reliable) and /topomap/graph (latched) until it has one of each or
-        the timeout passes, printing each message's fields as a JSON line.
+        reads /topomap/markers, /topomap/pose (reliable), /topomap/graph (latched) and ROS 2's graph of nodes
+        (ros_discovery_info) until it has one of each or the timeout passes, printing each message's fields as a
+        JSON line.
 
 Every wait is bounded (--timeout, 20 s by default); the exit code is 0 unless something failed.
 """
@@ -201,6 +202,26 @@ class MarkerArray_(IdlStruct, typename="visualization_msgs::msg::dds_::MarkerArr
     markers: t.sequence[Marker_] = field(default_factory=list)
 
 
+# ROS 2's graph (rmw_dds_common, Iron and later: a Gid is 16 bytes; Humble's were 24), which `ros2 node list` reads.
+@dataclass
+class Gid_(IdlStruct, typename="rmw_dds_common::msg::dds_::Gid_"):
+    data: t.array[t.uint8, 16] = field(default_factory=lambda: [0] * 16)
+
+
+@dataclass
+class NodeEntitiesInfo_(IdlStruct, typename="rmw_dds_common::msg::dds_::NodeEntitiesInfo_"):
+    node_namespace: str = ""
+    node_name: str = ""
+    reader_gid_seq: t.sequence[Gid_] = field(default_factory=list)
+    writer_gid_seq: t.sequence[Gid_] = field(default_factory=list)
+
+
+@dataclass
+class ParticipantEntitiesInfo_(IdlStruct, typename="rmw_dds_common::msg::dds_::ParticipantEntitiesInfo_"):
+    gid: Gid_ = field(default_factory=Gid_)
+    node_entities_info_seq: t.sequence[NodeEntitiesInfo_] = field(default_factory=list)
+
+
 # ROS 2's QoS presets (rmw's qos_profiles.h): sensor data, default, and tf2's static-transform profile.
 SENSOR_DATA = Qos(Policy.Reliability.BestEffort, Policy.History.KeepLast(5), Policy.Durability.Volatile)
 RELIABLE = Qos(
@@ -212,7 +233,8 @@ LATCHED = Qos(
 
 
 def emit(record):
-    print(json.dumps(record), flush=True)
+    # Arrays of octets decode as bytes: written as lists of numbers.
+    print(json.dumps(record, default=list), flush=True)
 
 
 def wait_until(condition, timeout, what):
@@ -291,6 +313,9 @@ def subscribe(args):
         "/topomap/markers": DataReader(dp, Topic(dp, "rt/topomap/markers", MarkerArray_), qos=RELIABLE),
         "/topomap/pose": DataReader(dp, Topic(dp, "rt/topomap/pose", PoseStamped_), qos=RELIABLE),
         "/topomap/graph": DataReader(dp, Topic(dp, "rt/topomap/graph", String_), qos=LATCHED),
+        "ros_discovery_info": DataReader(
+            dp, Topic(dp, "ros_discovery_info", ParticipantEntitiesInfo_), qos=LATCHED
+        ),
     }
     emit({"ready": True})
     pending = set(readers)
