@@ -110,3 +110,53 @@ fn two_participants_of_one_process_exchange_messages() {
         started.elapsed().as_secs_f64()
     );
 }
+
+/// A sensor-data reader keeps the newest 5 messages until they are taken, in order: a slow consumer finds the
+/// latest frames. RustDDS trims its history lazily, so a few older ones may still precede them (up to three of
+/// the seven seen here): a consumer that wants only the newest drains with `recv_timeout(Duration::ZERO)`, which
+/// takes without waiting.
+#[test]
+fn a_sensor_data_reader_keeps_the_newest_five() {
+    let a = Participant::new(43, "topomap_camera").unwrap();
+    let b = Participant::new(43, "topomap_slow").unwrap();
+    let publisher = a
+        .publisher("/frames", "std_msgs/msg/String", Qos::SensorData)
+        .unwrap();
+    let mut subscription = b
+        .subscribe("/frames", "std_msgs/msg/String", Qos::SensorData)
+        .unwrap();
+    let deadline = Instant::now() + Duration::from_secs(10);
+    while publisher.subscriptions() == 0 && Instant::now() < deadline {
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    // Both sides must know each other before best-effort data flows.
+    std::thread::sleep(Duration::from_millis(300));
+    let mut burst = |from: usize| {
+        for i in from..from + 12 {
+            publisher
+                .publish(&msgs::string(&format!("frame {i:02}")))
+                .unwrap();
+        }
+        std::thread::sleep(Duration::from_millis(500));
+        let mut got = Vec::new();
+        while let Some(m) = subscription.recv_timeout(Duration::ZERO) {
+            got.push(String::from_utf8_lossy(&m.unwrap().data[8..16]).into_owned());
+        }
+        got
+    };
+    for from in [0, 12, 24] {
+        let got = burst(from);
+        let newest: Vec<String> = (from + 7..from + 12)
+            .map(|i| format!("frame {i:02}"))
+            .collect();
+        assert!(got.ends_with(&newest), "burst from {from}: {got:?}");
+        assert!(
+            got.windows(2).all(|w| w[0] < w[1]),
+            "burst from {from}: out of order: {got:?}"
+        );
+        assert!(
+            got[0] >= format!("frame {from:02}"),
+            "burst from {from}: an earlier burst's frame: {got:?}"
+        );
+    }
+}
