@@ -274,8 +274,8 @@ impl Subscription {
         &self.topic
     }
 
-    /// The next message, waiting at most `timeout` for one; `None` when none came. An error is one sample that
-    /// could not be taken: the next call goes on with the next.
+    /// The next message, waiting at most `timeout` for one (`Duration::ZERO`: not at all); `None` when none came.
+    /// An error is one sample that could not be taken: the next call goes on with the next.
     pub fn recv_timeout(&mut self, timeout: Duration) -> Option<Result<RawMessage, Ros2Error>> {
         let deadline = Instant::now() + timeout;
         loop {

@@ -194,6 +194,15 @@ fn cyclone_publishes_and_every_message_arrives_byte_for_byte() {
             Qos::SensorData,
         )
         .unwrap();
+    // A reliable reader does not match a best-effort writer (DDS's rule, which Cyclone and RustDDS share): it
+    // gets nothing, while the sensor-data reader of the same topic gets every frame.
+    let mut too_strict = participant
+        .subscribe(
+            "/camera/image_raw/compressed",
+            "sensor_msgs/msg/CompressedImage",
+            Qos::Reliable,
+        )
+        .unwrap();
     let dir = jpegs();
     let child = peer(
         &python,
@@ -286,6 +295,10 @@ fn cyclone_publishes_and_every_message_arrives_byte_for_byte() {
         assert_eq!(&got.data, want, "odometry {i}");
     }
     assert_eq!(latched.data, sent_tf[0]);
+    assert!(
+        too_strict.recv_timeout(Duration::ZERO).is_none(),
+        "a reliable reader matched a best-effort writer"
+    );
     for (topic, ros_type) in [
         (
             "/camera/image_raw/compressed",
