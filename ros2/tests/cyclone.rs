@@ -15,10 +15,9 @@ use std::time::{Duration, Instant};
 use serde_json::Value;
 use topomap_ros2::{msgs, Participant, Qos, TopicInfo};
 
-/// Set inside the namespace, so that the re-run test does its work instead of re-running itself.
-const INSIDE: &str = "TOPOMAP_ROS2_IN_NETNS";
-const NETNS_SETUP: &str =
-    "ip link set lo up && ip link set lo multicast on && ip route add 224.0.0.0/4 dev lo";
+#[path = "../../tests/common/netns.rs"]
+mod netns;
+
 /// How long any one peer may run before the test kills it.
 const PEER_TIMEOUT: Duration = Duration::from_secs(30);
 const FRAMES: usize = 30;
@@ -40,50 +39,14 @@ impl log::Log for StderrLog {
     fn flush(&self) {}
 }
 
-/// The Python with cyclonedds, when the test runs here at all; re-runs `test` in a fresh network namespace and
-/// returns `None` when this is the outer run.
+/// The Python with cyclonedds inside the test's own network namespace (see [`netns::in_namespace`]), with
+/// RustDDS's warnings printed; `None` in the outer run.
 fn in_namespace(test: &str) -> Option<String> {
-    let Ok(python) = std::env::var("TOPOMAP_CYCLONE_PYTHON") else {
-        println!("skipped: TOPOMAP_CYCLONE_PYTHON (a Python with cyclonedds) is not set");
-        return None;
-    };
-    if std::env::var_os(INSIDE).is_some() {
-        if log::set_logger(&StderrLog).is_ok() {
-            log::set_max_level(log::LevelFilter::Warn);
-        }
-        return Some(python);
+    let python = netns::in_namespace(test)?;
+    if log::set_logger(&StderrLog).is_ok() {
+        log::set_max_level(log::LevelFilter::Warn);
     }
-    let probe = Command::new("unshare")
-        .args(["--net", "sh", "-c", NETNS_SETUP])
-        .output();
-    if !probe.is_ok_and(|o| o.status.success()) {
-        println!("skipped: cannot make a network namespace with multicast on its loopback (needs root and unshare)");
-        return None;
-    }
-    let exe = std::env::current_exe().unwrap();
-    let out = Command::new("unshare")
-        .args([
-            "--net",
-            "sh",
-            "-c",
-            &format!("{NETNS_SETUP} && exec \"$0\" \"$@\""),
-        ])
-        .arg(exe)
-        .args([test, "--exact", "--nocapture", "--test-threads=1"])
-        .env(INSIDE, "1")
-        .output()
-        .unwrap();
-    print!("{}", String::from_utf8_lossy(&out.stdout));
-    eprint!("{}", String::from_utf8_lossy(&out.stderr));
-    assert!(
-        out.status.success(),
-        "{test} failed in its network namespace"
-    );
-    assert!(
-        String::from_utf8_lossy(&out.stdout).contains("1 passed"),
-        "{test} did not run in its namespace"
-    );
-    None
+    Some(python)
 }
 
 /// A running Cyclone DDS peer; its output is read as it comes, so that a full pipe never blocks it.

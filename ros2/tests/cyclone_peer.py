@@ -8,10 +8,10 @@ participant to: an independent DDS implementation, speaking ROS 2's DDS topic na
         (reliable) for each, at --rate per second, once both writers have a subscriber; then stays until its standard
         input closes; with --raw N, also N raw 320x240 rgb8 sensor_msgs/msg/Image on /camera/image_raw (best
         effort). Prints one JSON line per message sent: topic, type and the CDR bytes it serialized (hex).
-    python cyclone_peer.py subscribe --domain 0 --timeout 20
+    python cyclone_peer.py subscribe --domain 0 --timeout 20 [--topics T1,T2] [--follow]
         reads /topomap/markers, /topomap/pose (reliable), /topomap/graph (latched) and ROS 2's graph of nodes
-        (ros_discovery_info) until it has one of each or the timeout passes, printing each message's fields as a
-        JSON line.
+        (ros_discovery_info), or only the --topics named, until it has one of each or the timeout passes, printing
+        each message's fields as a JSON line; with --follow, every message until its standard input closes.
 
 Every wait is bounded (--timeout, 20 s by default); the exit code is 0 unless something failed.
 """
@@ -317,14 +317,18 @@ def subscribe(args):
             dp, Topic(dp, "ros_discovery_info", ParticipantEntitiesInfo_), qos=LATCHED
         ),
     }
+    if args.topics:
+        readers = {topic: readers[topic] for topic in args.topics.split(",")}
     emit({"ready": True})
     pending = set(readers)
     deadline = time.monotonic() + args.timeout
-    while pending and time.monotonic() < deadline:
+    while (args.follow or pending) and time.monotonic() < deadline:
         for topic, reader in readers.items():
             for sample in reader.take(N=10):
                 emit({"topic": topic, "message": dataclasses.asdict(sample)})
                 pending.discard(topic)
+        if args.follow and select.select([sys.stdin], [], [], 0)[0] and not sys.stdin.read(1):
+            break
         time.sleep(0.02)
     if pending:
         sys.exit(f"cyclone_peer: timed out after {args.timeout} s; nothing on {sorted(pending)}")
@@ -338,6 +342,8 @@ def main():
     parser.add_argument("--rate", type=float, default=20.0)
     parser.add_argument("--raw", type=int, default=0, help="also publish this many raw rgb8 sensor_msgs/msg/Image")
     parser.add_argument("--timeout", type=float, default=20.0)
+    parser.add_argument("--topics", help="subscribe: only these topics, comma-separated")
+    parser.add_argument("--follow", action="store_true", help="subscribe: every message until stdin closes")
     args = parser.parse_args()
     publish(args) if args.mode == "publish" else subscribe(args)
 
