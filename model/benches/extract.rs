@@ -193,7 +193,9 @@ fn measure(threads: usize, args: &Args) -> Result<(), String> {
                     let pixels = x.flatten_all().and_then(|x| x.to_vec1::<f32>());
                     let pixels = pixels.map_err(|e| e.to_string())?;
                     let size = (batch, 224, 224);
+                    let mut passes = 0;
                     let r = rate(batch, args.seconds, || {
+                        passes += 1;
                         drop(
                             net.features_nchw_on(&pixels, size, threads)
                                 .expect("input fits"),
@@ -202,6 +204,13 @@ fn measure(threads: usize, args: &Args) -> Result<(), String> {
                     println!(
                         "peer=topomap-{name} threads={threads} batch={batch} img_per_s={r:.1}"
                     );
+                    if args.profile {
+                        let profile = (0..passes.max(5))
+                            .map(|_| net.profile(&pixels, size, threads).map(|(_, s)| s))
+                            .collect::<Result<Vec<_>, _>>()
+                            .map_err(err)?;
+                        print_profile(&profile, threads, batch);
+                    }
                 }
                 continue;
             }
@@ -280,8 +289,12 @@ fn print_profile(profile: &[Vec<StageTime>], threads: usize, batch: usize) {
 /// The kind of work a stage (`layer.part`) does: 1×1 gemms, 3×3 convs, conv1's 7×7, pools, or
 /// the rest (layout changes and copies).
 fn stage_kind(stage: &str) -> &'static str {
-    let (layer, part) = stage.split_once('.').unwrap_or((stage, ""));
+    let (layer, part) = stage.rsplit_once('.').unwrap_or((stage, ""));
     match (layer, part) {
+        // EfficientNet-Lite0's stages (`_blocks.<i>.<part>`, `_conv_stem.conv`, …)
+        (_, "expand" | "project") | ("_conv_head", _) => "1x1",
+        (_, "depthwise") => "depthwise",
+        ("_conv_stem", _) => "3x3",
         ("conv1", _) => "7x7",
         // On several threads the 1×1 convs share a step with branch4's pool, and the 3×3 convs
         // theirs with branch4's 1×1 conv: counted as the bigger work.

@@ -132,6 +132,31 @@ impl Conv {
         let (h, w) = (padded.h - 2 * self.padding, padded.w - 2 * self.padding);
         let (oh, ow) = self.out_size(h, w);
         assert_eq!((output.n, output.h, output.w), (padded.n, oh, ow));
+        self.forward_in_place(src, padded, dst, output, threads);
+    }
+
+    /// [`Conv::forward_padded`] on an input whose border (of any width on each side: the
+    /// asymmetric "same" padding of a strided conv, say) the caller chose: output pixel `(y, x)`
+    /// reads the padded input's window at `(y·stride, x·stride)`, which must lie inside it.
+    pub(crate) fn forward_in_place(
+        &self,
+        src: &[f32],
+        padded: View,
+        dst: &mut [f32],
+        output: View,
+        threads: usize,
+    ) {
+        assert_eq!(
+            (padded.c, padded.stride),
+            (self.c_in, self.c_in),
+            "dense conv input"
+        );
+        assert!(
+            output.n == padded.n
+                && (output.h - 1) * self.stride + self.kernel <= padded.h
+                && (output.w - 1) * self.stride + self.kernel <= padded.w,
+            "the windows of {output:?} inside {padded:?}"
+        );
         assert_eq!(
             (output.c, output.stride),
             (self.c_out, self.c_out),
@@ -295,13 +320,40 @@ fn im2col_rows(
 /// needs one pass for all three.
 pub(crate) fn nchw_to_nhwc(
     src: &[f32],
-    (scale, shift): (&[f32], &[f32]),
+    scale_shift: (&[f32], &[f32]),
     out: View,
     padding: usize,
     dst: &mut [f32],
     threads: usize,
 ) {
-    let (h, w, c) = (out.h - 2 * padding, out.w - 2 * padding, out.c);
+    let size = (out.h - 2 * padding, out.w - 2 * padding);
+    nchw_to_nhwc_at(
+        src,
+        scale_shift,
+        out,
+        (padding, padding),
+        size,
+        dst,
+        threads,
+    );
+}
+
+/// [`nchw_to_nhwc`] with a border of its own width on each side: the `h` × `w` images start at
+/// row `top`, column `left` of `out`, and the rest of `out` is zero.
+pub(crate) fn nchw_to_nhwc_at(
+    src: &[f32],
+    (scale, shift): (&[f32], &[f32]),
+    out: View,
+    (top, left): (usize, usize),
+    (h, w): (usize, usize),
+    dst: &mut [f32],
+    threads: usize,
+) {
+    let c = out.c;
+    assert!(
+        top + h <= out.h && left + w <= out.w,
+        "the images inside {out:?}"
+    );
     par_rows(
         threads,
         out.n * out.h,
@@ -310,13 +362,13 @@ pub(crate) fn nchw_to_nhwc(
         |first, chunk| {
             for (i, row) in chunk.chunks_exact_mut(out.w * c).enumerate() {
                 let (b, y) = ((first + i) / out.h, (first + i) % out.h);
-                let Some(y) = y.checked_sub(padding).filter(|&y| y < h) else {
+                let Some(y) = y.checked_sub(top).filter(|&y| y < h) else {
                     row.fill(0.0);
                     continue;
                 };
-                row[..padding * c].fill(0.0);
-                row[(padding + w) * c..].fill(0.0);
-                let inside = &mut row[padding * c..(padding + w) * c];
+                row[..left * c].fill(0.0);
+                row[(left + w) * c..].fill(0.0);
+                let inside = &mut row[left * c..(left + w) * c];
                 for ch in 0..c {
                     let line = &src[((b * c + ch) * h + y) * w..][..w];
                     for (x, v) in line.iter().enumerate() {

@@ -21,12 +21,36 @@ use candle_core::{DType, Device, Tensor};
 use candle_nn::{Linear, Module, VarBuilder};
 use std::path::Path;
 
-use super::conv::Conv;
+use std::sync::Mutex;
+
+use super::conv::{self, Conv};
+use super::depthwise;
 use super::gemm::Format;
-use super::par_rows;
+use super::profile::{Clock, StageTime};
+use super::{par_rows, Floats, View};
 use crate::efficientnet_lite0::{same_padding, ConvBn, EfficientNetLite0, FEATURE_DIM};
 use crate::googlenet::{BatchNormMode, IMAGENET_MEAN, IMAGENET_STD};
 use crate::Error;
+
+/// The blocks' names in the checkpoint, for the profile.
+const BLOCK_NAMES: [&str; 16] = [
+    "_blocks.0",
+    "_blocks.1",
+    "_blocks.2",
+    "_blocks.3",
+    "_blocks.4",
+    "_blocks.5",
+    "_blocks.6",
+    "_blocks.7",
+    "_blocks.8",
+    "_blocks.9",
+    "_blocks.10",
+    "_blocks.11",
+    "_blocks.12",
+    "_blocks.13",
+    "_blocks.14",
+    "_blocks.15",
+];
 
 /// ReLU6's upper bound.
 const SIX: f32 = 6.0;
@@ -45,6 +69,11 @@ impl Depthwise {
     fn new(layer: &ConvBn) -> candle_core::Result<Self> {
         let weight = layer.conv.weight();
         let (c, _, kernel, _) = weight.dims4()?;
+        if !matches!(kernel, 3 | 5) {
+            candle_core::bail!(
+                "a depthwise {kernel}x{kernel} filter (EfficientNet-Lite0 has 3x3 and 5x5)"
+            );
+        }
         // (c, 1, ky, kx) → (ky, kx, 1, c)
         let taps = weight.permute((2, 3, 1, 0))?.flatten_all()?.to_vec1()?;
         Ok(Self {
@@ -56,19 +85,24 @@ impl Depthwise {
         })
     }
 
-    /// Output height and width, and the top and left "same" padding, for an `h` × `w` input.
-    fn geometry(&self, h: usize, w: usize) -> ((usize, usize), (usize, usize)) {
+    /// The kernel's geometry on an `h` × `w` input, TensorFlow's "same" padding included.
+    fn geometry(&self, h: usize, w: usize) -> depthwise::Geometry {
         let (top, _) = same_padding(h, self.kernel, self.stride);
         let (left, _) = same_padding(w, self.kernel, self.stride);
-        (
-            (h.div_ceil(self.stride), w.div_ceil(self.stride)),
-            (top, left),
-        )
+        depthwise::Geometry {
+            h,
+            w,
+            c: self.c,
+            kernel: self.kernel,
+            stride: self.stride,
+            top,
+            left,
+        }
     }
 
     /// `dst = relu6(depthwise(min(src, 6)) + b)`: `src` is `n` dense images of `h` × `w`
     /// pixels of `c` channels, whose ReLU6 is finished here (the gemm that wrote it applied
-    /// the lower clamp); `dst` the dense output.
+    /// the lower clamp); `dst` the dense output, its rows shared out among the threads.
     fn forward(
         &self,
         src: &[f32],
@@ -76,41 +110,15 @@ impl Depthwise {
         dst: &mut [f32],
         threads: usize,
     ) {
-        let ((oh, ow), (top, left)) = self.geometry(h, w);
-        let (c, k, s) = (self.c, self.kernel, self.stride);
+        let g = self.geometry(h, w);
+        let (oh, ow) = g.out_size();
+        let weights = (&self.taps[..], &self.bias[..]);
         par_rows(
             threads,
             n * oh,
-            ow * c,
-            &mut dst[..n * oh * ow * c],
-            |first, chunk| {
-                for (i, row) in chunk.chunks_exact_mut(ow * c).enumerate() {
-                    let (b, oy) = ((first + i) / oh, (first + i) % oh);
-                    for (ox, out) in row.chunks_exact_mut(c).enumerate() {
-                        out.copy_from_slice(&self.bias);
-                        for ky in 0..k {
-                            let iy = (oy * s + ky).wrapping_sub(top);
-                            if iy >= h {
-                                continue;
-                            }
-                            for kx in 0..k {
-                                let ix = (ox * s + kx).wrapping_sub(left);
-                                if ix >= w {
-                                    continue;
-                                }
-                                let x = &src[((b * h + iy) * w + ix) * c..][..c];
-                                let t = &self.taps[(ky * k + kx) * c..][..c];
-                                for ((o, &x), &t) in out.iter_mut().zip(x).zip(t) {
-                                    *o += x.min(SIX) * t;
-                                }
-                            }
-                        }
-                        for o in out.iter_mut() {
-                            *o = o.clamp(0.0, SIX);
-                        }
-                    }
-                }
-            },
+            ow * self.c,
+            &mut dst[..n * oh * ow * self.c],
+            |first, chunk| depthwise::rows(src, g, weights, first, chunk),
         );
     }
 }
@@ -120,6 +128,22 @@ fn folded_bias(layer: &ConvBn) -> candle_core::Result<Vec<f32>> {
     match layer.conv.bias() {
         Some(b) => b.to_vec1(),
         None => candle_core::bail!("a folded convolution without a bias"),
+    }
+}
+
+/// `rows += bias` (each row of `rows` is one pixel's channels), plus the block's input where it
+/// has a residual (`skip`, from the same pixel on): the projection's epilogue.
+fn add_bias_and_residual(rows: &mut [f32], bias: &[f32], skip: Option<&[f32]>) {
+    let c = bias.len();
+    for (i, row) in rows.chunks_exact_mut(c).enumerate() {
+        for (o, &b) in row.iter_mut().zip(bias) {
+            *o += b;
+        }
+        if let Some(x) = skip {
+            for (o, &r) in row.iter_mut().zip(&x[i * c..][..c]) {
+                *o += r;
+            }
+        }
     }
 }
 
@@ -150,6 +174,23 @@ pub struct FastEfficientNetLite0 {
     fc: Linear,
     /// The edge models' input scaling as a per-channel `x·scale + shift` of the normalized input.
     transform: ([f32; 3], [f32; 3]),
+    /// Buffers of earlier passes, for the next ones (one per pass that runs at once).
+    workspaces: Mutex<Vec<Workspace>>,
+}
+
+/// The buffers one pass runs in, grown to the largest batch seen and kept across passes, so
+/// that no layer allocates (a fresh buffer costs a page fault per 4 KiB the layer writes).
+#[derive(Debug, Default)]
+struct Workspace {
+    /// The input in NHWC with the stem's "same" padding.
+    input: Floats,
+    /// A block's input, and its output (they trade places after each block).
+    x: Floats,
+    y: Floats,
+    /// The expansion's output.
+    mid: Floats,
+    /// The depthwise convolution's output.
+    dw: Floats,
 }
 
 impl FastEfficientNetLite0 {
@@ -190,6 +231,7 @@ impl FastEfficientNetLite0 {
                 IMAGENET_STD.map(|s| (255.0 * s / 128.0) as f32),
                 IMAGENET_MEAN.map(|m| ((255.0 * m - 127.0) / 128.0) as f32),
             ),
+            workspaces: Mutex::new(Vec::new()),
         })
     }
 
@@ -216,6 +258,29 @@ impl FastEfficientNetLite0 {
         (n, h, w): (usize, usize, usize),
         threads: usize,
     ) -> Result<Vec<f32>, Error> {
+        Ok(self.run(pixels, (n, h, w), threads, Clock::off())?.0)
+    }
+
+    /// [`FastEfficientNetLite0::features_nchw_on`], timing each stage of the pass: the
+    /// features, and the wall time of each stage, summed over the images of the batch, in the
+    /// order the stages first ran.
+    pub fn profile(
+        &self,
+        pixels: &[f32],
+        size: (usize, usize, usize),
+        threads: usize,
+    ) -> Result<(Vec<f32>, Vec<StageTime>), Error> {
+        let (out, clock) = self.run(pixels, size, threads, Clock::on())?;
+        Ok((out, clock.stages()))
+    }
+
+    fn run(
+        &self,
+        pixels: &[f32],
+        (n, h, w): (usize, usize, usize),
+        threads: usize,
+        mut clock: Clock,
+    ) -> Result<(Vec<f32>, Clock), Error> {
         if pixels.len() != n * 3 * h * w || h == 0 || w == 0 {
             return Err(Error::InputShape {
                 shape: vec![pixels.len()],
@@ -224,91 +289,95 @@ impl FastEfficientNetLite0 {
         }
         let mut out = vec![0f32; n * FEATURE_DIM];
         if n == 0 {
-            return Ok(out);
+            return Ok((out, clock));
         }
         let threads = threads.clamp(1, rayon::current_num_threads().max(1));
-        // The stem: gathered patches, one gemm; its ReLU6 is finished by the next reader.
+        let taken = self.workspaces.lock().expect("no panics while held").pop();
+        let mut ws = taken.unwrap_or_default();
+        clock.restart();
+        self.forward(pixels, (n, h, w), &mut ws, &mut out, threads, &mut clock);
+        self.workspaces
+            .lock()
+            .expect("no panics while held")
+            .push(ws);
+        Ok((out, clock))
+    }
+
+    /// The pass over a batch of `n` images of `h` × `w` (NCHW `pixels`) in the buffers of `ws`,
+    /// its features into `out`.
+    fn forward(
+        &self,
+        pixels: &[f32],
+        (n, h, w): (usize, usize, usize),
+        ws: &mut Workspace,
+        out: &mut [f32],
+        threads: usize,
+        clock: &mut Clock,
+    ) {
+        // The stem: the input laid out NHWC inside its "same" padding, then each output row one
+        // gemm that reads its 3×3×3 patches in place. Its ReLU6 is finished by the next reader.
         let (k, s) = (self.stem.kernel, self.stem_stride);
         let (oh, ow) = (h.div_ceil(s), w.div_ceil(s));
-        let (top, _) = same_padding(h, k, s);
-        let (left, _) = same_padding(w, k, s);
-        let patch = self.stem.patch_len();
-        let mut col = vec![0f32; n * oh * ow * patch];
-        let (scale, shift) = self.transform;
-        par_rows(threads, n * oh, ow * patch, &mut col, |first, chunk| {
-            for (i, row) in chunk.chunks_exact_mut(ow * patch).enumerate() {
-                let (b, oy) = ((first + i) / oh, (first + i) % oh);
-                for (ox, p) in row.chunks_exact_mut(patch).enumerate() {
-                    for ky in 0..k {
-                        let iy = (oy * s + ky).wrapping_sub(top);
-                        for kx in 0..k {
-                            let ix = (ox * s + kx).wrapping_sub(left);
-                            for ch in 0..3 {
-                                p[(ky * k + kx) * 3 + ch] = match iy < h && ix < w {
-                                    true => {
-                                        let v = pixels[((b * 3 + ch) * h + iy) * w + ix];
-                                        v * scale[ch] + shift[ch]
-                                    }
-                                    false => 0.0,
-                                };
-                            }
-                        }
-                    }
-                }
-            }
-        });
-        let (mut h, mut w) = (oh, ow);
-        let mut x = vec![0f32; n * h * w * self.stem.c_out];
+        let (top, bottom) = same_padding(h, k, s);
+        let (left, right) = same_padding(w, k, s);
+        let padded = View::dense(n, h + top + bottom, w + left + right, 3);
+        let (scale, shift) = &self.transform;
+        let input = ws.input.grow(padded.len());
+        conv::nchw_to_nhwc_at(
+            pixels,
+            (scale, shift),
+            padded,
+            (top, left),
+            (h, w),
+            input,
+            threads,
+        );
+        clock.lap("input", "layout");
+        let stem_out = View::dense(n, oh, ow, self.stem.c_out);
+        let x = ws.x.grow(stem_out.len());
         self.stem
-            .multiply_dense(n * h * w, &col, &mut x, true, threads);
-        drop(col);
-        let mut mid = Vec::new();
-        let mut dw = Vec::new();
-        for block in &self.blocks {
+            .forward_in_place(input, padded, x, stem_out, threads);
+        clock.lap("_conv_stem", "conv");
+        let (mut h, mut w) = (oh, ow);
+        for (block, name) in self.blocks.iter().zip(BLOCK_NAMES) {
             let pixels = n * h * w;
-            // `x` holds the block's input: finished values, except for the stem's and the
-            // head-bound ReLU6 upper clamps, which the depthwise pass applies as it reads.
+            // `ws.x` holds the block's input: finished values, except for the stem's ReLU6
+            // upper clamp, which the depthwise pass applies as it reads.
             let input: &[f32] = match &block.expand {
                 Some(expand) => {
-                    mid.resize(pixels * expand.c_out, 0.0);
-                    expand.multiply_dense(pixels, &x, &mut mid, true, threads);
-                    &mid
+                    let mid = ws.mid.grow(pixels * expand.c_out);
+                    expand.multiply_dense(pixels, &ws.x, mid, true, threads);
+                    clock.lap(name, "expand");
+                    mid
                 }
-                None => &x,
+                None => &ws.x,
             };
             let dwc = &block.depthwise;
-            let ((oh, ow), _) = dwc.geometry(h, w);
-            dw.resize(n * oh * ow * dwc.c, 0.0);
-            dwc.forward(input, (n, h, w), &mut dw, threads);
+            let (oh, ow) = dwc.geometry(h, w).out_size();
             let rows = n * oh * ow;
+            let dw = ws.dw.grow(rows * dwc.c);
+            dwc.forward(input, (n, h, w), dw, threads);
+            clock.lap(name, "depthwise");
             let c_out = block.project.c_out;
-            let mut y = vec![0f32; rows * c_out];
-            block
-                .project
-                .multiply_dense(rows, &dw, &mut y, false, threads);
+            let y = ws.y.grow(rows * c_out);
+            block.project.multiply_dense(rows, dw, y, false, threads);
             let bias = block.project.bias();
-            let skip = block.skip.then_some(&x[..]);
-            par_rows(threads, rows, c_out, &mut y, |first, chunk| {
-                for (i, row) in chunk.chunks_exact_mut(c_out).enumerate() {
-                    for (o, &b) in row.iter_mut().zip(bias) {
-                        *o += b;
-                    }
-                    if let Some(x) = skip {
-                        for (o, &r) in row.iter_mut().zip(&x[(first + i) * c_out..][..c_out]) {
-                            *o += r;
-                        }
-                    }
-                }
+            let skip = block.skip.then_some(&ws.x[..]);
+            par_rows(threads, rows, c_out, y, |first, chunk| {
+                add_bias_and_residual(chunk, bias, skip.map(|x| &x[first * c_out..]));
             });
-            x = y;
+            clock.lap(name, "project");
+            std::mem::swap(&mut ws.x, &mut ws.y);
             (h, w) = (oh, ow);
         }
         // The head: 1×1 to 1280 with ReLU6, then the global average pool.
         let pixels_per_image = h * w;
-        let mut y = vec![0f32; n * pixels_per_image * FEATURE_DIM];
+        let y = ws.y.grow(n * pixels_per_image * FEATURE_DIM);
         self.head
-            .multiply_dense(n * pixels_per_image, &x, &mut y, true, threads);
-        par_rows(threads, n, FEATURE_DIM, &mut out, |first, chunk| {
+            .multiply_dense(n * pixels_per_image, &ws.x, y, true, threads);
+        clock.lap("_conv_head", "conv");
+        let y = &*y;
+        par_rows(threads, n, FEATURE_DIM, out, |first, chunk| {
             for (i, pooled) in chunk.chunks_exact_mut(FEATURE_DIM).enumerate() {
                 let image = &y[(first + i) * pixels_per_image * FEATURE_DIM..];
                 for pixel in image[..pixels_per_image * FEATURE_DIM].chunks_exact(FEATURE_DIM) {
@@ -321,7 +390,7 @@ impl FastEfficientNetLite0 {
                 }
             }
         });
-        Ok(out)
+        clock.lap("_avg_pooling", "pool");
     }
 
     /// The ImageNet logits (N×1000) of a batch laid out as for [`FastEfficientNetLite0::features`].

@@ -104,6 +104,7 @@ macro_rules! simd_dispatch {
 
 mod aligned;
 mod conv;
+mod depthwise;
 mod efficientnet;
 #[cfg(feature = "emulation")]
 #[doc(hidden)]

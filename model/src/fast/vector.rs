@@ -39,6 +39,8 @@ pub(crate) trait Vector: Copy {
     /// The larger of each pair, the other one where either is NaN (the loops apply it only to
     /// numbers).
     fn max(self, b: Self) -> Self;
+    /// The smaller of each pair, the other one where either is NaN (as `max`).
+    fn min(self, b: Self) -> Self;
 }
 
 impl Vector for f32 {
@@ -79,6 +81,15 @@ impl Vector for f32 {
     #[inline(always)]
     fn max(self, b: Self) -> Self {
         if self > b {
+            self
+        } else {
+            b
+        }
+    }
+
+    #[inline(always)]
+    fn min(self, b: Self) -> Self {
+        if self < b {
             self
         } else {
             b
@@ -141,6 +152,11 @@ impl Vector for Lanes {
     fn max(self, b: Self) -> Self {
         self.zip(b, <f32 as Vector>::max)
     }
+
+    #[inline(always)]
+    fn min(self, b: Self) -> Self {
+        self.zip(b, <f32 as Vector>::min)
+    }
 }
 
 #[cfg(target_arch = "x86_64")]
@@ -157,7 +173,7 @@ mod x86 {
     /// compiled for the features, where the intrinsics inline in turn.
     macro_rules! vector {
         ($name:ident, $reg:ty, $lanes:literal, $load:ident, $store:ident, $set1:ident,
-         $add:ident, $sub:ident, $mul:ident, $max:ident) => {
+         $add:ident, $sub:ident, $mul:ident, $max:ident, $min:ident) => {
             #[derive(Clone, Copy)]
             pub(crate) struct $name($reg);
 
@@ -207,6 +223,13 @@ mod x86 {
                     // is NaN.
                     Self(unsafe { $max(self.0, b.0) })
                 }
+
+                #[inline(always)]
+                fn min(self, b: Self) -> Self {
+                    // SAFETY: a vector exists only where the CPU has its features. `minps`
+                    // returns its second operand where either is NaN.
+                    Self(unsafe { $min(self.0, b.0) })
+                }
             }
         };
     }
@@ -221,7 +244,8 @@ mod x86 {
         _mm512_add_ps,
         _mm512_sub_ps,
         _mm512_mul_ps,
-        _mm512_max_ps
+        _mm512_max_ps,
+        _mm512_min_ps
     );
     vector!(
         Avx2,
@@ -233,7 +257,8 @@ mod x86 {
         _mm256_add_ps,
         _mm256_sub_ps,
         _mm256_mul_ps,
-        _mm256_max_ps
+        _mm256_max_ps,
+        _mm256_min_ps
     );
 }
 
@@ -295,6 +320,13 @@ mod arm {
         fn max(self, b: Self) -> Self {
             // SAFETY: every aarch64 CPU has NEON.
             Self(unsafe { vbslq_f32(vcgtq_f32(self.0, b.0), self.0, b.0) })
+        }
+
+        /// As `max`: a comparison and a select give `f32`'s bits.
+        #[inline(always)]
+        fn min(self, b: Self) -> Self {
+            // SAFETY: every aarch64 CPU has NEON.
+            Self(unsafe { vbslq_f32(vcltq_f32(self.0, b.0), self.0, b.0) })
         }
     }
 }
@@ -379,6 +411,72 @@ mod tests {
                     bits(want),
                     "AVX-512"
                 );
+            }
+        }
+    }
+
+    /// `min` as `f32`'s `if a < b { a } else { b }` on every kind: the second of zeros of both
+    /// signs and where either is NaN, the smaller of numbers (what the depthwise kernel's clamp
+    /// at 6 relies on).
+    #[test]
+    fn every_kind_takes_f32s_min() {
+        #[inline(always)]
+        unsafe fn mins<V: Vector>(a: &[f32; 16], b: &[f32; 16]) -> [u32; 16] {
+            let mut out = [0f32; 16];
+            for at in (0..16).step_by(V::LANES) {
+                // SAFETY: the caller's contract; at + LANES ≤ 16.
+                unsafe {
+                    let v = V::load(a[at..].as_ptr()).min(V::load(b[at..].as_ptr()));
+                    v.store(out[at..].as_mut_ptr());
+                }
+            }
+            out.map(f32::to_bits)
+        }
+        #[cfg(target_arch = "x86_64")]
+        #[target_feature(enable = "avx2,fma")]
+        unsafe fn avx2(a: &[f32; 16], b: &[f32; 16]) -> [u32; 16] {
+            // SAFETY: forwarded.
+            unsafe { mins::<Avx2>(a, b) }
+        }
+        #[cfg(target_arch = "x86_64")]
+        #[target_feature(enable = "avx512f")]
+        unsafe fn avx512(a: &[f32; 16], b: &[f32; 16]) -> [u32; 16] {
+            // SAFETY: forwarded.
+            unsafe { mins::<Avx512>(a, b) }
+        }
+        let (nan, inf) = (f32::NAN, f32::INFINITY);
+        let pairs = [
+            (-0.0, 0.0),
+            (0.0, -0.0),
+            (nan, 6.0),
+            (7.5, nan),
+            (inf, 6.0),
+            (-inf, 6.0),
+            (5.0, 6.0),
+            (6.5, 6.0),
+        ];
+        let a: [f32; 16] = std::array::from_fn(|i| pairs[i % 8].0);
+        let b: [f32; 16] = std::array::from_fn(|i| pairs[i % 8].1);
+        // SAFETY: f32 and Lanes need no features.
+        let want = unsafe { mins::<f32>(&a, &b) };
+        let by_hand = [0.0, -0.0, 6.0, nan, 6.0, -inf, 5.0, 6.0];
+        for (i, (&got, want)) in want.iter().zip(by_hand).enumerate() {
+            assert_eq!(f32::from_bits(got).to_bits(), want.to_bits(), "pair {i}");
+        }
+        // SAFETY: as above.
+        assert_eq!(unsafe { mins::<Lanes>(&a, &b) }, want, "lanes");
+        #[cfg(target_arch = "aarch64")]
+        // SAFETY: every aarch64 CPU has NEON.
+        assert_eq!(unsafe { mins::<Neon>(&a, &b) }, want, "NEON");
+        #[cfg(target_arch = "x86_64")]
+        {
+            if crate::cpu::avx2_fma() {
+                // SAFETY: the CPU has AVX2 and FMA.
+                assert_eq!(unsafe { avx2(&a, &b) }, want, "AVX2");
+            }
+            if crate::cpu::avx512f() {
+                // SAFETY: the CPU has AVX-512.
+                assert_eq!(unsafe { avx512(&a, &b) }, want, "AVX-512");
             }
         }
     }
