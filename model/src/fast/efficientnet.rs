@@ -27,7 +27,7 @@ use super::conv::{self, Conv};
 use super::depthwise;
 use super::gemm::Format;
 use super::profile::{Clock, StageTime};
-use super::{par_rows, Floats, View};
+use super::{par_rows, team, Floats, View};
 use crate::efficientnet_lite0::{same_padding, ConvBn, EfficientNetLite0, FEATURE_DIM};
 use crate::googlenet::{BatchNormMode, IMAGENET_MEAN, IMAGENET_STD};
 use crate::Error;
@@ -178,10 +178,28 @@ pub struct FastEfficientNetLite0 {
     workspaces: Mutex<Vec<Workspace>>,
 }
 
+/// The blocks before this one (the stem and blocks 0–5, at 112 down to 28 pixels a side) run one
+/// image at a time: a batch's activations there (4.8 MB an image after block 1's expansion) would
+/// spill from the caches between layers, and their gemms have rows to spare. From block 6 on
+/// (14 × 14 and 7 × 7, where the weights are larger than the activations) the images run
+/// together, so that each layer's weights are read once a batch.
+const BATCHED_FROM: usize = 6;
+
 /// The buffers one pass runs in, grown to the largest batch seen and kept across passes, so
 /// that no layer allocates (a fresh buffer costs a page fault per 4 KiB the layer writes).
 #[derive(Debug, Default)]
 struct Workspace {
+    /// What the steps split across the team run in.
+    shared: Buffers,
+    /// One set for each member of the team, where it runs the first blocks of images of its own.
+    members: Vec<Buffers>,
+    /// The batch's activations where the batched blocks start.
+    batch: Floats,
+}
+
+/// The buffers of a run of layers.
+#[derive(Debug, Default)]
+struct Buffers {
     /// The input in NHWC with the stem's "same" padding.
     input: Floats,
     /// A block's input, and its output (they trade places after each block).
@@ -304,7 +322,10 @@ impl FastEfficientNetLite0 {
     }
 
     /// The pass over a batch of `n` images of `h` × `w` (NCHW `pixels`) in the buffers of `ws`,
-    /// its features into `out`.
+    /// its features into `out`. On several threads, while the batch has an image left for each,
+    /// every member of the team runs the first blocks of images of its own, in buffers of its
+    /// own, with no step to wait at; the rest run one at a time, each step split across the
+    /// threads.
     fn forward(
         &self,
         pixels: &[f32],
@@ -314,67 +335,60 @@ impl FastEfficientNetLite0 {
         threads: usize,
         clock: &mut Clock,
     ) {
-        // The stem: the input laid out NHWC inside its "same" padding, then each output row one
-        // gemm that reads its 3×3×3 patches in place. Its ReLU6 is finished by the next reader.
-        let (k, s) = (self.stem.kernel, self.stem_stride);
-        let (oh, ow) = (h.div_ceil(s), w.div_ceil(s));
-        let (top, bottom) = same_padding(h, k, s);
-        let (left, right) = same_padding(w, k, s);
-        let padded = View::dense(n, h + top + bottom, w + left + right, 3);
-        let (scale, shift) = &self.transform;
-        let input = ws.input.grow(padded.len());
-        conv::nchw_to_nhwc_at(
-            pixels,
-            (scale, shift),
-            padded,
-            (top, left),
-            (h, w),
-            input,
-            threads,
-        );
-        clock.lap("input", "layout");
-        let stem_out = View::dense(n, oh, ow, self.stem.c_out);
-        let x = ws.x.grow(stem_out.len());
-        self.stem
-            .forward_in_place(input, padded, x, stem_out, threads);
-        clock.lap("_conv_stem", "conv");
-        let (mut h, mut w) = (oh, ow);
-        for (block, name) in self.blocks.iter().zip(BLOCK_NAMES) {
-            let pixels = n * h * w;
-            // `ws.x` holds the block's input: finished values, except for the stem's ReLU6
-            // upper clamp, which the depthwise pass applies as it reads.
-            let input: &[f32] = match &block.expand {
-                Some(expand) => {
-                    let mid = ws.mid.grow(pixels * expand.c_out);
-                    expand.multiply_dense(pixels, &ws.x, mid, true, threads);
-                    clock.lap(name, "expand");
-                    mid
-                }
-                None => &ws.x,
-            };
-            let dwc = &block.depthwise;
-            let (oh, ow) = dwc.geometry(h, w).out_size();
-            let rows = n * oh * ow;
-            let dw = ws.dw.grow(rows * dwc.c);
-            dwc.forward(input, (n, h, w), dw, threads);
-            clock.lap(name, "depthwise");
-            let c_out = block.project.c_out;
-            let y = ws.y.grow(rows * c_out);
-            block.project.multiply_dense(rows, dw, y, false, threads);
-            let bias = block.project.bias();
-            let skip = block.skip.then_some(&ws.x[..]);
-            par_rows(threads, rows, c_out, y, |first, chunk| {
-                add_bias_and_residual(chunk, bias, skip.map(|x| &x[first * c_out..]));
+        let Workspace {
+            shared,
+            members,
+            batch,
+        } = ws;
+        let (bh, bw, bc) = self.first_blocks_size(h, w);
+        let slot = bh * bw * bc;
+        let image = 3 * h * w;
+        let gathered = batch.grow(n * slot);
+        let own = if threads > 1 { n - n % threads } else { 0 };
+        if own > 0 {
+            members.resize_with(members.len().max(threads), Buffers::default);
+            let members: Vec<_> = members
+                .iter_mut()
+                .map(|buffers| Mutex::new((buffers, clock.another())))
+                .collect();
+            let slots: Vec<_> = gathered.chunks_exact_mut(slot).map(Mutex::new).collect();
+            team::run_parts(threads, own, |member, i| {
+                let mut member = members[member].lock().expect("no panics while held");
+                let (buffers, clock) = &mut *member;
+                clock.restart();
+                self.first_blocks(&pixels[i * image..][..image], (h, w), buffers, 1, clock);
+                let mut slot = slots[i].lock().expect("no panics while held");
+                let len = slot.len();
+                slot.copy_from_slice(&buffers.x[..len]);
+                clock.lap("_blocks.5", "gather");
             });
-            clock.lap(name, "project");
-            std::mem::swap(&mut ws.x, &mut ws.y);
-            (h, w) = (oh, ow);
+            for member in members {
+                let (_, theirs) = member.into_inner().expect("no panics while held");
+                clock.absorb(theirs, threads);
+            }
+            clock.restart();
         }
+        for i in own..n {
+            let one = &pixels[i * image..][..image];
+            self.first_blocks(one, (h, w), shared, threads, clock);
+            gathered[i * slot..][..slot].copy_from_slice(&shared.x[..slot]);
+            clock.lap("_blocks.5", "gather");
+        }
+        // The batched blocks start from the gathered activations.
+        std::mem::swap(&mut shared.x, batch);
+        let (h, w) = self.run_blocks(
+            BATCHED_FROM..self.blocks.len(),
+            n,
+            (bh, bw),
+            shared,
+            threads,
+            clock,
+        );
         // The head: 1×1 to 1280 with ReLU6, then the global average pool.
         let pixels_per_image = h * w;
-        let y = ws.y.grow(n * pixels_per_image * FEATURE_DIM);
+        let y = shared.y.grow(n * pixels_per_image * FEATURE_DIM);
         self.head
-            .multiply_dense(n * pixels_per_image, &ws.x, y, true, threads);
+            .multiply_dense(n * pixels_per_image, &shared.x, y, true, threads);
         clock.lap("_conv_head", "conv");
         let y = &*y;
         par_rows(threads, n, FEATURE_DIM, out, |first, chunk| {
@@ -391,6 +405,101 @@ impl FastEfficientNetLite0 {
             }
         });
         clock.lap("_avg_pooling", "pool");
+    }
+
+    /// Height, width and channels of the output of the blocks before [`BATCHED_FROM`] for an
+    /// `h` × `w` input.
+    fn first_blocks_size(&self, h: usize, w: usize) -> (usize, usize, usize) {
+        let s = self.stem_stride;
+        let (mut h, mut w) = (h.div_ceil(s), w.div_ceil(s));
+        for block in &self.blocks[..BATCHED_FROM] {
+            (h, w) = block.depthwise.geometry(h, w).out_size();
+        }
+        (h, w, self.blocks[BATCHED_FROM - 1].project.c_out)
+    }
+
+    /// The stem and the blocks before [`BATCHED_FROM`] on one image of `h` × `w` (NCHW
+    /// `pixels`): the dense output, of [`FastEfficientNetLite0::first_blocks_size`], ends at the
+    /// start of `bufs.x`.
+    fn first_blocks(
+        &self,
+        pixels: &[f32],
+        (h, w): (usize, usize),
+        bufs: &mut Buffers,
+        threads: usize,
+        clock: &mut Clock,
+    ) {
+        // The stem: the input laid out NHWC inside its "same" padding, then each output row one
+        // gemm that reads its 3×3×3 patches in place. Its ReLU6 is finished by the next reader.
+        let (k, s) = (self.stem.kernel, self.stem_stride);
+        let (oh, ow) = (h.div_ceil(s), w.div_ceil(s));
+        let (top, bottom) = same_padding(h, k, s);
+        let (left, right) = same_padding(w, k, s);
+        let padded = View::dense(1, h + top + bottom, w + left + right, 3);
+        let (scale, shift) = &self.transform;
+        let input = bufs.input.grow(padded.len());
+        conv::nchw_to_nhwc_at(
+            pixels,
+            (scale, shift),
+            padded,
+            (top, left),
+            (h, w),
+            input,
+            threads,
+        );
+        clock.lap("input", "layout");
+        let stem_out = View::dense(1, oh, ow, self.stem.c_out);
+        let x = bufs.x.grow(stem_out.len());
+        self.stem
+            .forward_in_place(input, padded, x, stem_out, threads);
+        clock.lap("_conv_stem", "conv");
+        self.run_blocks(0..BATCHED_FROM, 1, (oh, ow), bufs, threads, clock);
+    }
+
+    /// The blocks `range` on `n` dense images of `h` × `w` at the start of `bufs.x`, where their
+    /// output ends; returns its height and width.
+    fn run_blocks(
+        &self,
+        range: std::ops::Range<usize>,
+        n: usize,
+        (mut h, mut w): (usize, usize),
+        bufs: &mut Buffers,
+        threads: usize,
+        clock: &mut Clock,
+    ) -> (usize, usize) {
+        let names = &BLOCK_NAMES[range.clone()];
+        for (block, &name) in self.blocks[range].iter().zip(names) {
+            let pixels = n * h * w;
+            // `bufs.x` holds the block's input: finished values, except for the stem's ReLU6
+            // upper clamp, which the depthwise pass applies as it reads.
+            let input: &[f32] = match &block.expand {
+                Some(expand) => {
+                    let mid = bufs.mid.grow(pixels * expand.c_out);
+                    expand.multiply_dense(pixels, &bufs.x, mid, true, threads);
+                    clock.lap(name, "expand");
+                    mid
+                }
+                None => &bufs.x,
+            };
+            let dwc = &block.depthwise;
+            let (oh, ow) = dwc.geometry(h, w).out_size();
+            let rows = n * oh * ow;
+            let dw = bufs.dw.grow(rows * dwc.c);
+            dwc.forward(input, (n, h, w), dw, threads);
+            clock.lap(name, "depthwise");
+            let c_out = block.project.c_out;
+            let y = bufs.y.grow(rows * c_out);
+            block.project.multiply_dense(rows, dw, y, false, threads);
+            let bias = block.project.bias();
+            let skip = block.skip.then_some(&bufs.x[..]);
+            par_rows(threads, rows, c_out, y, |first, chunk| {
+                add_bias_and_residual(chunk, bias, skip.map(|x| &x[first * c_out..]));
+            });
+            clock.lap(name, "project");
+            std::mem::swap(&mut bufs.x, &mut bufs.y);
+            (h, w) = (oh, ow);
+        }
+        (h, w)
     }
 
     /// The ImageNet logits (N×1000) of a batch laid out as for [`FastEfficientNetLite0::features`].
