@@ -58,14 +58,15 @@ for peer in a.peers.split(","):
     elif peer == "ort":
         import onnxruntime as ort
 
-        path = os.path.join(tempfile.mkdtemp(), "efficientnet_lite0_features.onnx")
-        torch.onnx.export(net.to(memory_format=torch.contiguous_format), (x[:1],), path, input_names=["x"],
-                          output_names=["y"], dynamic_axes={"x": {0: "b"}, "y": {0: "b"}}, opset_version=17,
-                          dynamo=False)
-        so = ort.SessionOptions()
-        so.intra_op_num_threads = a.threads
-        so.inter_op_num_threads = 1
-        s = ort.InferenceSession(path, so, providers=["CPUExecutionProvider"])
+        with tempfile.TemporaryDirectory() as tmp:
+            path = os.path.join(tmp, "efficientnet_lite0_features.onnx")
+            torch.onnx.export(net.to(memory_format=torch.contiguous_format), (x[:1],), path, input_names=["x"],
+                              output_names=["y"], dynamic_axes={"x": {0: "b"}, "y": {0: "b"}}, opset_version=17,
+                              dynamo=False)
+            so = ort.SessionOptions()
+            so.intra_op_num_threads = a.threads
+            so.inter_op_num_threads = 1
+            s = ort.InferenceSession(path, so, providers=["CPUExecutionProvider"])
         xn = x.numpy()
         assert s.run(None, {"x": xn})[0].shape == (a.batch, 1280), "the pooled features"
         r = rate(lambda: s.run(None, {"x": xn}), a.batch)

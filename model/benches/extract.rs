@@ -19,7 +19,11 @@
 //! `ort` or `torch,torch_cl,ort`) the same run also runs peers.py for every thread count and
 //! batch, right after measuring ours on that configuration, and ends with the ratios
 //! `ratio=fast/ort threads=<t> batch=<b> value=<v>` (and `ratio=fast-bf16/ort …` when that net
-//! ran). With `--rounds R` ours and the peers take R turns on each
+//! ran). When `--nets` names `efficientnet-lite0`, the same turns run `benches/efficientnet_peers.py`
+//! (override with `TOPOMAP_EFFICIENTNET_PEERS_SCRIPT`; its environment also needs
+//! `efficientnet-lite-pytorch==0.1.0`), which measures the peers on EfficientNet-Lite0
+//! (`peer=ort-efficientnet-lite0 …`), and the run ends with
+//! `ratio=efficientnet-lite0/ort-efficientnet-lite0 …` too. With `--rounds R` ours and the peers take R turns on each
 //! configuration, and ours one more after the peers' last (a shared machine's speed drifts by tens
 //! of percent within minutes); each peer's turn is set against the mean of ours just before and
 //! just after it, the run prints each one's median rate, and each ratio is the median of the R
@@ -27,11 +31,12 @@
 //! workspace and run by `~/.cache/topomap-peers/bin/python` (override with `TOPOMAP_PEERS_SCRIPT`
 //! and `TOPOMAP_PEERS_PYTHON`).
 //!
-//! With `--profile`, the fast path is also timed stage by stage (`FastGoogLeNet::profile`) over
+//! With `--profile`, the fast path is also timed stage by stage (`FastGoogLeNet::profile`,
+//! `FastEfficientNetLite0::profile`) over
 //! as many passes as its rate was measured with, and each stage's median printed as
 //! `stage=<layer>.<part> threads=<t> batch=<b> ms_per_image=<m> share=<percent of the pass>`,
 //! largest first, after the rate lines, then the stages summed by kind
-//! (`kind=<1x1|3x3|7x7|pool|other> … share=…`).
+//! (`kind=<1x1|3x3|7x7|depthwise|pool|other> … share=…`; EfficientNet-Lite0's stem counts as 3x3).
 //!
 //! Timing follows peers.py: 3 warm-up runs, then runs until at least 5 were timed and `--seconds`
 //! have passed; the rate is batch / median run time. Weights are the seeded random ones (the same
@@ -350,6 +355,20 @@ fn parent(args: &Args) -> Result<(), String> {
         },
         PathBuf::from,
     );
+    // peers.py for GoogLeNet's nets, efficientnet_peers.py for EfficientNet-Lite0's.
+    let lite0 = |net: &String| net.starts_with("efficientnet-lite0");
+    let mut scripts = Vec::new();
+    if args.nets.iter().any(|net| !lite0(net)) {
+        scripts.push(script);
+    }
+    if args.nets.iter().any(lite0) {
+        scripts.push(
+            std::env::var_os("TOPOMAP_EFFICIENTNET_PEERS_SCRIPT").map_or_else(
+                || PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("benches/efficientnet_peers.py"),
+                PathBuf::from,
+            ),
+        );
+    }
     let mut rates = Rates::new();
     for &t in &args.threads {
         for &b in &args.batches {
@@ -365,10 +384,11 @@ fn parent(args: &Args) -> Result<(), String> {
             };
             for _ in 0..args.rounds {
                 ours(&mut rates)?;
-                if let Some(peers) = &args.peers {
+                let Some(peers) = &args.peers else { continue };
+                for script in &scripts {
                     let mut theirs = Command::new(&python);
                     theirs
-                        .arg(&script)
+                        .arg(script)
                         .args(["--threads", &t.to_string(), "--batch", &b.to_string()])
                         .args(["--seconds", &args.seconds.to_string(), "--peers", peers])
                         // torch.onnx.export's deprecation notice, once per run
@@ -408,16 +428,20 @@ fn parent(args: &Args) -> Result<(), String> {
             "# topomap-<net> img/s (the mean of its turns before and after) over ort img/s: \
              the median of the rounds' ratios"
         );
-        for net in ["fast", "fast-bf16"] {
+        for (net, peer) in [
+            ("fast", "ort"),
+            ("fast-bf16", "ort"),
+            ("efficientnet-lite0", "ort-efficientnet-lite0"),
+        ] {
             for &t in &args.threads {
                 for &b in &args.batches {
                     let ours = rates.get(&(format!("topomap-{net}"), t, b));
-                    let ort = rates.get(&("ort".into(), t, b));
+                    let ort = rates.get(&(peer.into(), t, b));
                     if let (Some(f), Some(o)) = (ours, ort) {
                         let around = f.windows(2).map(|w| (w[0] + w[1]) / 2.0);
                         let mut ratios: Vec<f64> = around.zip(o).map(|(f, o)| f / o).collect();
                         let m = median(&mut ratios);
-                        println!("ratio={net}/ort threads={t} batch={b} value={m:.2}");
+                        println!("ratio={net}/{peer} threads={t} batch={b} value={m:.2}");
                     }
                 }
             }

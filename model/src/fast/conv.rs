@@ -30,6 +30,8 @@ pub(crate) struct Conv {
     pub(crate) kernel: usize,
     pub(crate) stride: usize,
     pub(crate) padding: usize,
+    /// ReLU6 in place of ReLU where the bias is added ([`Conv::with_relu6`]).
+    relu6: bool,
 }
 
 impl Conv {
@@ -66,7 +68,25 @@ impl Conv {
             kernel,
             stride,
             padding,
+            relu6: false,
         })
+    }
+
+    /// This conv with ReLU6, `min(max(x + b, 0), 6)`, in place of ReLU wherever it applies its
+    /// bias and activation.
+    pub(crate) fn with_relu6(self) -> Self {
+        Self {
+            relu6: true,
+            ..self
+        }
+    }
+
+    /// The bias and activation, as the gemm applies them.
+    fn epilogue(&self) -> Epilogue<'_> {
+        match self.relu6 {
+            true => Epilogue::BiasRelu6(&self.bias),
+            false => Epilogue::BiasRelu(&self.bias),
+        }
     }
 
     /// Output height and width for an input of `h` × `w`.
@@ -105,7 +125,7 @@ impl Conv {
         assert!(self.is_pointwise(), "a pointwise conv");
         assert_eq!(input.c, self.c_in, "conv input channels");
         assert_eq!((output.n, output.h, output.w), (input.n, input.h, input.w));
-        let (lhs, epilogue) = (&src[input.offset..], Epilogue::BiasRelu(&self.bias));
+        let (lhs, epilogue) = (&src[input.offset..], self.epilogue());
         GemmStep::on_columns(lhs, input.stride, &self.weight, out, epilogue, threads)
     }
 
@@ -175,7 +195,7 @@ impl Conv {
             // SAFETY: the parts are the output's rows, each written by one part only, and `dst`
             // is borrowed mutably for the whole call.
             let c = unsafe { std::slice::from_raw_parts_mut(dst.get().add(r * row), row) };
-            let epilogue = Epilogue::BiasRelu(&self.bias);
+            let epilogue = self.epilogue();
             gemm_runs(
                 output.w,
                 a,
@@ -194,7 +214,7 @@ impl Conv {
         &self.bias
     }
 
-    /// `dst = a · W`, then `+ b` and ReLU if `relu`, for `rows` dense rows of `patch_len()`
+    /// `dst = a · W`, then `+ b` and ReLU (ReLU6, [`Conv::with_relu6`]) if `relu`, for `rows` dense rows of `patch_len()`
     /// floats in `a` into `rows` dense rows of `c_out` in `dst`: a pointwise conv on a dense
     /// activation, or any conv on the patches its caller gathered. Without `relu` the bias is
     /// left to the caller, which adds it in its own pass (with a residual, say).
@@ -207,7 +227,7 @@ impl Conv {
         threads: usize,
     ) {
         let epilogue = match relu {
-            true => Epilogue::BiasRelu(&self.bias),
+            true => self.epilogue(),
             false => Epilogue::None,
         };
         let (k, n) = (self.patch_len(), self.c_out);
@@ -259,7 +279,7 @@ impl Conv {
         out: ColumnsMut<'a>,
         threads: usize,
     ) -> GemmStep<'a> {
-        let epilogue = Epilogue::BiasRelu(&self.bias);
+        let epilogue = self.epilogue();
         GemmStep::on_columns(col, self.patch_len(), &self.weight, out, epilogue, threads)
     }
 }
@@ -454,7 +474,7 @@ mod tests {
         let mut patches = vec![0.0; out.pixels() * conv.patch_len()];
         im2col_rows(&x, input, (k, 2, 3), 0, &mut patches);
         let mut gathered = vec![f32::NAN; out.len()];
-        let epilogue = Epilogue::BiasRelu(&conv.bias);
+        let epilogue = conv.epilogue();
         let lda = conv.patch_len();
         GemmStep::new(
             out.pixels(),

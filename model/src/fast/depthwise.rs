@@ -1,10 +1,9 @@
 //! EfficientNet-Lite0's depthwise convolutions on NHWC activations: one k×k filter per channel
-//! (k = 3 or 5), at stride 1 or 2, with TensorFlow's "same" padding, the folded BatchNorm's bias
-//! and ReLU6 after it, and the upper clamp of the input's ReLU6 (left by the gemm that wrote it)
-//! applied as each value is read:
+//! (k = 3 or 5), at stride 1 or 2, with TensorFlow's "same" padding, and the folded BatchNorm's
+//! bias and ReLU6 after it:
 //!
 //! ```text
-//! dst[b, oy, ox, ch] = min(max(bias[ch] + Σ_{ky, kx} min(src[b, oy·s + ky − top, ox·s + kx − left, ch], 6)
+//! dst[b, oy, ox, ch] = min(max(bias[ch] + Σ_{ky, kx} src[b, oy·s + ky − top, ox·s + kx − left, ch]
 //!                                                    · taps[(ky·k + kx)·c + ch], 0), 6)
 //! ```
 //!
@@ -70,7 +69,7 @@ pub(crate) fn reference(
                         let ix = (ox * g.stride + kx).wrapping_sub(g.left);
                         if iy < g.h && ix < g.w {
                             let x = src[((b * g.h + iy) * g.w + ix) * c + ch];
-                            acc += min(x, SIX) * taps[(ky * k + kx) * c + ch];
+                            acc += x * taps[(ky * k + kx) * c + ch];
                         }
                     }
                 }
@@ -301,7 +300,7 @@ unsafe fn channels<V: Vector, const K: usize>(
                 for ky in ky0..ky1 {
                     let p = src.add(((y0 + ky - g.top) * g.w + x0 - g.left) * c);
                     for kx in 0..K {
-                        let x = V::load(p.add(kx * c)).min(six);
+                        let x = V::load(p.add(kx * c));
                         acc = acc.add(x.mul(t[ky * K + kx]));
                     }
                 }
@@ -309,7 +308,7 @@ unsafe fn channels<V: Vector, const K: usize>(
                 for ky in ky0..ky1 {
                     let p = src.add((y0 + ky - g.top) * g.w * c);
                     for kx in kx0..kx1 {
-                        let x = V::load(p.add((x0 + kx - g.left) * c)).min(six);
+                        let x = V::load(p.add((x0 + kx - g.left) * c));
                         acc = acc.add(x.mul(t[ky * K + kx]));
                     }
                 }
@@ -325,10 +324,9 @@ mod tests {
     use proptest::prelude::*;
 
     /// A 3 × 3 image of one channel, 3 × 3 taps at stride 1, padding 1 all round: the output's
-    /// centre sums all nine products, a corner four. Inputs 1..9 (7, 8 and 9 clamped to 6 as they
-    /// are read), taps 0.5, bias −1: top-left corner −1 + 0.5 · (1 + 2 + 4 + 5) = 5, top middle
-    /// −1 + 0.5 · 21 = 9.5 → 6 (ReLU6), and the rest more; with taps −0.5 everything is below
-    /// zero → 0.
+    /// centre sums all nine products, a corner four. Inputs 1..9, taps 0.5, bias −1: top-left
+    /// corner −1 + 0.5 · (1 + 2 + 4 + 5) = 5, top middle −1 + 0.5 · 21 = 9.5 → 6 (ReLU6), and the
+    /// rest more; with taps −0.5 everything is below zero → 0.
     #[test]
     fn a_three_by_three_image_by_hand() {
         let g = Geometry {
@@ -352,7 +350,7 @@ mod tests {
             }
         }
         // The corner by itself, smaller values: taps 0.25, bias 0: top-left 0.25 · 12 = 3,
-        // top-middle 0.25 · (1 + 2 + 3 + 4 + 5 + 6) = 5.25, centre 0.25 · 39 = 9.75 → 6.
+        // top-middle 0.25 · (1 + 2 + 3 + 4 + 5 + 6) = 5.25, centre 0.25 · 45 = 11.25 → 6.
         let mut dst = [f32::NAN; 9];
         reference(&src, g, (&[0.25; 9], &[0.0]), 0, &mut dst);
         assert_eq!(dst[..2], [3.0, 5.25]);
@@ -380,8 +378,8 @@ mod tests {
         }
     }
 
-    /// A geometry, an input, taps and a bias from `seed`, with values past 6 and below 0 (both
-    /// clamps work) and NaN-free.
+    /// A geometry, an input, taps and a bias from `seed`, NaN-free, with sums past 6 and below 0
+    /// (both clamps work).
     fn case(g: Geometry, images: usize, seed: u64) -> (Vec<f32>, Vec<f32>, Vec<f32>) {
         let value = |i: usize, salt: u64| {
             let x = (i as u64 + 1).wrapping_mul(0x9E37_79B9_7F4A_7C15) ^ seed.wrapping_mul(salt);
@@ -449,11 +447,7 @@ mod tests {
         reference(&src, g, (&taps, &bias), 0, &mut got);
         let dev = &Device::Cpu;
         let x = Tensor::from_slice(&src, (2, g.h, g.w, g.c), dev).unwrap();
-        let x = x
-            .permute((0, 3, 1, 2))
-            .unwrap()
-            .clamp(f32::MIN, SIX)
-            .unwrap();
+        let x = x.permute((0, 3, 1, 2)).unwrap();
         let x = x.pad_with_zeros(2, top, bottom).unwrap();
         let x = x.pad_with_zeros(3, left, right).unwrap();
         let wt = Tensor::from_slice(&taps, (5, 5, g.c), dev).unwrap();

@@ -4,15 +4,17 @@
 //!
 //! - The 1×1 convolutions (expansion, projection, head: nearly all of the network's
 //!   multiply-adds) are one gemm each on the activation itself, through the packed weights and
-//!   runtime-dispatched micro-kernels GoogLeNet's fast path uses; bias and ReLU leave the
-//!   registers with each block of the output, and the upper clamp of ReLU6 follows in the pass
-//!   that next reads the output. The projection has no activation: its bias and the residual
-//!   are added in one pass.
-//! - The stem (3×3, stride 2, 3 channels) gathers its 27-float patches, TensorFlow's "same"
-//!   padding included, with the edge models' input scaling applied on the way, then is one gemm.
+//!   runtime-dispatched micro-kernels GoogLeNet's fast path uses; bias and ReLU6 leave the
+//!   registers with each block of the output. The projection has no activation: its bias and the
+//!   residual are added in one pass.
+//! - The stem (3×3, stride 2, 3 channels) reads its patches in place from the input laid out in
+//!   NHWC inside TensorFlow's "same" padding, with the edge models' input scaling applied on the
+//!   way ([`Conv::forward_in_place`]).
 //! - The depthwise 3×3 and 5×5 convolutions are memory-bound (k² multiply-adds per value read):
-//!   a loop over output pixels whose inner loop runs along the channels, which sit contiguous in
-//!   NHWC, so it vectorizes and reads each input pixel's channels as one run.
+//!   channels in vector lanes, taps in registers, bias and ReLU6 fused ([`depthwise`]).
+//! - The stem and the blocks at 112 down to 28 pixels a side run one image at a time, on several
+//!   threads each member its own images while the batch has one for each; from 14 × 14 on the
+//!   batch runs together ([`BATCHED_FROM`]). Buffers are kept across passes.
 //! - Each output value is computed in an order that depends on neither the batch nor the thread
 //!   count (the gemm's sums run over k in one order, the depthwise taps in one order), so an
 //!   image's features are the same bits whatever batch or team ran it.
@@ -51,9 +53,6 @@ const BLOCK_NAMES: [&str; 16] = [
     "_blocks.14",
     "_blocks.15",
 ];
-
-/// ReLU6's upper bound.
-const SIX: f32 = 6.0;
 
 /// A depthwise k×k convolution with its BatchNorm folded in: `taps[(ky·k + kx)·c + ch]`.
 #[derive(Debug, Clone)]
@@ -100,9 +99,8 @@ impl Depthwise {
         }
     }
 
-    /// `dst = relu6(depthwise(min(src, 6)) + b)`: `src` is `n` dense images of `h` × `w`
-    /// pixels of `c` channels, whose ReLU6 is finished here (the gemm that wrote it applied
-    /// the lower clamp); `dst` the dense output, its rows shared out among the threads.
+    /// `dst = relu6(depthwise(src) + b)`: `src` is `n` dense images of `h` × `w` pixels of `c`
+    /// channels; `dst` the dense output, its rows shared out among the threads.
     fn forward(
         &self,
         src: &[f32],
@@ -147,9 +145,9 @@ fn add_bias_and_residual(rows: &mut [f32], bias: &[f32], skip: Option<&[f32]>) {
     }
 }
 
-/// A pointwise convolution packed for the gemm.
+/// A pointwise convolution packed for the gemm, with ReLU6 where it has an activation.
 fn pointwise(layer: &ConvBn) -> candle_core::Result<Conv> {
-    Conv::new(&[&layer.conv], Format::F32)
+    Ok(Conv::new(&[&layer.conv], Format::F32)?.with_relu6())
 }
 
 /// An MBConv block: expansion (absent at expand ratio 1), depthwise, projection, residual.
@@ -240,7 +238,7 @@ impl FastEfficientNetLite0 {
             })
             .collect::<candle_core::Result<Vec<_>>>()?;
         Ok(Self {
-            stem: Conv::new(&[&net.stem.conv], Format::F32)?,
+            stem: Conv::new(&[&net.stem.conv], Format::F32)?.with_relu6(),
             stem_stride: net.stem.stride,
             blocks,
             head: pointwise(&net.head)?,
@@ -396,7 +394,7 @@ impl FastEfficientNetLite0 {
                 let image = &y[(first + i) * pixels_per_image * FEATURE_DIM..];
                 for pixel in image[..pixels_per_image * FEATURE_DIM].chunks_exact(FEATURE_DIM) {
                     for (p, &v) in pooled.iter_mut().zip(pixel) {
-                        *p += v.min(SIX);
+                        *p += v;
                     }
                 }
                 for p in pooled.iter_mut() {
@@ -430,7 +428,7 @@ impl FastEfficientNetLite0 {
         clock: &mut Clock,
     ) {
         // The stem: the input laid out NHWC inside its "same" padding, then each output row one
-        // gemm that reads its 3×3×3 patches in place. Its ReLU6 is finished by the next reader.
+        // gemm that reads its 3×3×3 patches in place, bias and ReLU6 applied on the way out.
         let (k, s) = (self.stem.kernel, self.stem_stride);
         let (oh, ow) = (h.div_ceil(s), w.div_ceil(s));
         let (top, bottom) = same_padding(h, k, s);
@@ -470,8 +468,6 @@ impl FastEfficientNetLite0 {
         let names = &BLOCK_NAMES[range.clone()];
         for (block, &name) in self.blocks[range].iter().zip(names) {
             let pixels = n * h * w;
-            // `bufs.x` holds the block's input: finished values, except for the stem's ReLU6
-            // upper clamp, which the depthwise pass applies as it reads.
             let input: &[f32] = match &block.expand {
                 Some(expand) => {
                     let mid = bufs.mid.grow(pixels * expand.c_out);

@@ -190,6 +190,27 @@ pub(crate) enum Epilogue<'a> {
     None,
     /// `max(x + bias[column], 0)`.
     BiasRelu(&'a [f32]),
+    /// `min(max(x + bias[column], 0), 6)`: ReLU6 (EfficientNet-Lite0's activation).
+    BiasRelu6(&'a [f32]),
+}
+
+impl<'a> Epilogue<'a> {
+    /// The bias, where there is one.
+    pub(crate) fn bias(self) -> Option<&'a [f32]> {
+        match self {
+            Epilogue::None => None,
+            Epilogue::BiasRelu(bias) | Epilogue::BiasRelu6(bias) => Some(bias),
+        }
+    }
+
+    /// The upper clamp that follows the bias and ReLU: 6 for ReLU6, else none (+∞, which leaves
+    /// every number as it is).
+    pub(crate) fn upper(self) -> f32 {
+        match self {
+            Epilogue::BiasRelu6(_) => 6.0,
+            _ => f32::INFINITY,
+        }
+    }
 }
 
 /// `C = epilogue(A·B)`: `rows` rows of A (`k` floats each, row stride `lda`) times `b` into the
@@ -322,7 +343,7 @@ impl<'a> GemmStep<'a> {
         }
         assert!(runs != Runs::PLAIN || lda >= b.k, "gemm: row stride of A");
         assert!(ldc >= b.n, "gemm: row stride of C");
-        if let Epilogue::BiasRelu(bias) = epilogue {
+        if let Some(bias) = epilogue.bias() {
             assert_eq!(bias.len(), b.n, "gemm: bias length");
         }
         // SAFETY (of every `run`): the asserts keep rows × k of A at stride lda and rows × n of C
@@ -529,6 +550,8 @@ struct Tile<E> {
     rows: usize,
     cols: usize,
     bias: Option<*const f32>,
+    /// With a bias, the upper clamp after its ReLU ([`Epilogue::upper`]).
+    upper: f32,
 }
 
 impl Job<'_> {
@@ -596,10 +619,7 @@ impl Job<'_> {
             let group = first..(first + group).min(panels.end);
             for r0 in rows.clone().step_by(mr) {
                 for p in group.clone() {
-                    let bias = match self.epilogue {
-                        Epilogue::None => None,
-                        Epilogue::BiasRelu(bias) => Some(bias[p * NR..].as_ptr()),
-                    };
+                    let bias = self.epilogue.bias().map(|bias| bias[p * NR..].as_ptr());
                     kernel(Tile {
                         k,
                         // SAFETY: row r0 < rows.end is inside A by the contract.
@@ -614,6 +634,7 @@ impl Job<'_> {
                         rows: mr.min(rows.end - r0),
                         cols: NR.min(n - p * NR),
                         bias,
+                        upper: self.epilogue.upper(),
                     });
                 }
             }
@@ -691,7 +712,7 @@ fn portable_tile<E: Element>(t: &Tile<E>) {
         for (j, &v) in acc.iter().enumerate().take(t.cols) {
             let v = match t.bias {
                 // SAFETY: the bias holds one float per stored column.
-                Some(bias) => (v + unsafe { *bias.add(j) }).max(0.0),
+                Some(bias) => (v + unsafe { *bias.add(j) }).max(0.0).min(t.upper),
                 None => v,
             };
             // SAFETY: the tile's rows × cols of C are writable.
@@ -734,9 +755,11 @@ mod tests {
 
     /// Every kernel the CPU has, for f32, bf16 and bf16-pair panels, on sizes that leave short
     /// row blocks and short panels, an odd k, with strided A and C, with k and the rows longer than
-    /// a kernel's blocks, with and without the epilogue, on one and two threads. Neither A's nor
+    /// a kernel's blocks, with no epilogue, bias and ReLU, and bias and ReLU6 (some sums
+    /// above 6), on one and two threads. Neither A's nor
     /// B's elements are all representable in bf16: bf16 products must equal those of the rounded
-    /// B, bf16-pair products those of the rounded A and B.
+    /// B, bf16-pair products those of the rounded A and B. The epilogues: none, bias and ReLU,
+    /// bias and ReLU6 (sums here reach ±50, so the clamp at 6 is exercised).
     #[test]
     fn matches_the_definition_on_ragged_sizes_strides_and_threads() {
         for format in [Format::F32, Format::Bf16, Format::Bf16Pairs] {
@@ -745,6 +768,7 @@ mod tests {
     }
 
     fn matches_the_definition_in(format: Format) {
+        let mut above_six = 0;
         for (rows, k, n) in [
             (1, 1, 1),
             (13, 5, 33),
@@ -777,12 +801,12 @@ mod tests {
                 .into_iter()
                 .chain(Isa::available(format).into_iter().map(|isa| (Some(isa), 1)));
             for (isa, threads) in runs {
-                for relu in [false, true] {
+                for relu in ["none", "relu", "relu6"] {
                     let mut c = vec![99f32; offset + rows * ldc];
-                    let epilogue = if relu {
-                        Epilogue::BiasRelu(&bias)
-                    } else {
-                        Epilogue::None
+                    let epilogue = match relu {
+                        "relu" => Epilogue::BiasRelu(&bias),
+                        "relu6" => Epilogue::BiasRelu6(&bias),
+                        _ => Epilogue::None,
                     };
                     match isa {
                         None => gemm(
@@ -817,8 +841,13 @@ mod tests {
                                 continue;
                             }
                             let mut w = want[r * n + j];
-                            if relu {
-                                w = (w + f64::from(bias[j])).max(0.0);
+                            match relu {
+                                "relu" => w = (w + f64::from(bias[j])).max(0.0),
+                                "relu6" => {
+                                    above_six += usize::from(w + f64::from(bias[j]) > 6.0);
+                                    w = (w + f64::from(bias[j])).clamp(0.0, 6.0);
+                                }
+                                _ => {}
                             }
                             let tol = 1e-5 * (1.0 + w.abs());
                             assert!(
@@ -831,6 +860,10 @@ mod tests {
                 }
             }
         }
+        assert!(
+            above_six > 0,
+            "{format:?}: the clamp at 6 was never exercised"
+        );
     }
 
     /// Every number of rows a tile of each kernel takes (1 ..= 12, and 13: a full tile and one

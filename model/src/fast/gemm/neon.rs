@@ -11,7 +11,7 @@
 use std::arch::aarch64::*;
 use std::ops::Range;
 
-use super::{bf16_slot, Epilogue, Job, Runs, Tile, NR};
+use super::{bf16_slot, Job, Runs, Tile, NR};
 
 pub(super) const MR_NEON: usize = 12;
 /// Columns of one tile: a quarter of a panel.
@@ -87,8 +87,8 @@ pub(super) unsafe fn run_neon<E: QuarterRow>(
             let m1 = (m0 + MC_NEON).min(rows.end);
             for p in panels.clone() {
                 let cols = NR.min(n - p * NR);
-                let bias = match job.epilogue {
-                    Epilogue::BiasRelu(bias) if last => Some(bias[p * NR..].as_ptr()),
+                let bias = match job.epilogue.bias() {
+                    Some(bias) if last => Some(bias[p * NR..].as_ptr()),
                     _ => None,
                 };
                 for from in (0..NR).step_by(QUARTER) {
@@ -111,6 +111,7 @@ pub(super) unsafe fn run_neon<E: QuarterRow>(
                             rows: MR_NEON.min(m1 - r0),
                             cols,
                             bias,
+                            upper: job.epilogue.upper(),
                         };
                         // SAFETY: forwarded.
                         unsafe { tile_neon_rows(&t, from, groups, k0 > 0) };
@@ -189,11 +190,13 @@ unsafe fn tile_neon<const R: usize, E: QuarterRow>(
                 load_lanes(bias.add(groups[1]), lanes[1]),
             ]
         });
-        // `fmaxnm`, as `f32::max`: a NaN sum gives 0, as on x86.
+        // `fmaxnm`, as `f32::max`: a NaN sum gives 0, as on x86; the upper clamp then sees a
+        // number.
+        let upper = vdupq_n_f32(t.upper);
         for (r, [mut lo, mut hi]) in acc.into_iter().enumerate() {
             if let Some([b0, b1]) = bias {
-                lo = vmaxnmq_f32(vaddq_f32(lo, b0), zero);
-                hi = vmaxnmq_f32(vaddq_f32(hi, b1), zero);
+                lo = vminq_f32(vmaxnmq_f32(vaddq_f32(lo, b0), zero), upper);
+                hi = vminq_f32(vmaxnmq_f32(vaddq_f32(hi, b1), zero), upper);
             }
             let c = t.c.add(r * t.ldc);
             store_lanes(c.add(groups[0]), lanes[0], lo);

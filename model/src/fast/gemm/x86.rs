@@ -6,7 +6,7 @@
 use std::arch::x86_64::*;
 use std::ops::Range;
 
-use super::{Epilogue, Job, Runs, Tile, NR};
+use super::{Job, Runs, Tile, NR};
 
 /// `kernel::<R, …>(args)` for `rows`, one of the row counts listed (`ROWS_AVX512`,
 /// `ROWS_AVX2`): the kernels are compiled once per row count, so that their accumulators stay in
@@ -98,8 +98,8 @@ pub(super) unsafe fn run_avx512_bf16(
                     unsafe { round_pairs(row, floats, a16[r * KP_AVX512_BF16..].as_mut_ptr()) };
                 }
                 for p in group.clone() {
-                    let bias = match job.epilogue {
-                        Epilogue::BiasRelu(bias) if last => Some(bias[p * NR..].as_ptr()),
+                    let bias = match job.epilogue.bias() {
+                        Some(bias) if last => Some(bias[p * NR..].as_ptr()),
                         _ => None,
                     };
                     let t = Tile {
@@ -115,6 +115,7 @@ pub(super) unsafe fn run_avx512_bf16(
                         rows: rows_here,
                         cols: NR.min(n - p * NR),
                         bias,
+                        upper: job.epilogue.upper(),
                     };
                     // SAFETY: a16 holds the tile's rows × qc pairs at stride
                     // KP_AVX512_BF16; the rest is forwarded.
@@ -286,8 +287,8 @@ pub(super) unsafe fn run_avx2<E: HalfRow>(
             let m1 = (m0 + MC_AVX2).min(rows.end);
             for p in panels.clone() {
                 let cols = NR.min(n - p * NR);
-                let bias = match job.epilogue {
-                    Epilogue::BiasRelu(bias) if last => Some(bias[p * NR..].as_ptr()),
+                let bias = match job.epilogue.bias() {
+                    Some(bias) if last => Some(bias[p * NR..].as_ptr()),
                     _ => None,
                 };
                 for from in [0, 16].into_iter().filter(|&from| from < cols) {
@@ -306,6 +307,7 @@ pub(super) unsafe fn run_avx2<E: HalfRow>(
                             rows: MR_AVX2.min(m1 - r0),
                             cols,
                             bias,
+                            upper: job.epilogue.upper(),
                         };
                         // SAFETY: forwarded; the CPU has AVX2 and FMA.
                         unsafe { tile_avx2_rows(&t, from, k0 > 0) };
@@ -705,7 +707,7 @@ unsafe fn store_avx512<const R: usize, E: ColumnOrder>(t: &Tile<E>, acc: &[[__m5
     // SAFETY: the caller's contract; loads and stores are masked to the columns (a zero mask
     // touches no memory).
     unsafe {
-        let zero = _mm512_setzero_ps();
+        let (zero, upper) = (_mm512_setzero_ps(), _mm512_set1_ps(t.upper));
         let [m0, m1] = masks_avx512(t);
         let bias = t.bias.map(|p| {
             [
@@ -718,8 +720,8 @@ unsafe fn store_avx512<const R: usize, E: ColumnOrder>(t: &Tile<E>, acc: &[[__m5
         for (r, &sums) in acc.iter().enumerate() {
             let [mut lo, mut hi] = E::in_column_order(sums);
             if let Some([b0, b1]) = bias {
-                lo = _mm512_max_ps(_mm512_add_ps(lo, b0), zero);
-                hi = _mm512_max_ps(_mm512_add_ps(hi, b1), zero);
+                lo = _mm512_min_ps(_mm512_max_ps(_mm512_add_ps(lo, b0), zero), upper);
+                hi = _mm512_min_ps(_mm512_max_ps(_mm512_add_ps(hi, b1), zero), upper);
             }
             let c = t.c.add(r * t.ldc);
             _mm512_mask_storeu_ps(c, m0, lo);
@@ -783,13 +785,13 @@ unsafe fn tile_avx2<const R: usize, E: HalfRow>(t: &Tile<E>, from: usize, accumu
             Some(bias) => Some(edge.load(bias.add(from))),
             None => None,
         };
-        let zero = _mm256_setzero_ps();
+        let (zero, upper) = (_mm256_setzero_ps(), _mm256_set1_ps(t.upper));
         // Both vectors of a row in one iteration: indexing the sums by a variable kept them in
         // memory, stored after every FMA.
         for (r, &[mut lo, mut hi]) in acc.iter().enumerate() {
             if let Some([b0, b1]) = bias {
-                lo = _mm256_max_ps(_mm256_add_ps(lo, b0), zero);
-                hi = _mm256_max_ps(_mm256_add_ps(hi, b1), zero);
+                lo = _mm256_min_ps(_mm256_max_ps(_mm256_add_ps(lo, b0), zero), upper);
+                hi = _mm256_min_ps(_mm256_max_ps(_mm256_add_ps(hi, b1), zero), upper);
             }
             edge.store(t.c.add(r * t.ldc + from), [lo, hi]);
         }
