@@ -542,6 +542,54 @@ mod tests {
         want[10..14].copy_from_slice(&[2.0, 15.0, 4.0, 16.0]);
         want[18..22].copy_from_slice(&[6.0, 17.0, 8.0, 18.0]);
         assert_eq!(y, want);
+        // "Same" padding at stride 2, (0, 1) on both axes: 3 × 3 pixels, the image at the top
+        // left, the last row and column zero.
+        let mut y = vec![f32::NAN; 18];
+        let out = View::dense(1, 3, 3, 2);
+        nchw_to_nhwc_at(&x, affine, out, (0, 0), (2, 2), &mut y, 2);
+        let mut want = [0.0; 18];
+        want[..4].copy_from_slice(&[2.0, 15.0, 4.0, 16.0]);
+        want[6..10].copy_from_slice(&[6.0, 17.0, 8.0, 18.0]);
+        assert_eq!(y, want);
+    }
+
+    /// A 3×3 conv at stride 2 read in place from an input padded only at the bottom and right
+    /// (TensorFlow's "same" padding of a 2 × 2 image: (0, 1)), as EfficientNet-Lite0's stem runs:
+    /// the one output pixel's window is the image and its zero border. Input 1 2 / 3 4, kernel
+    /// 1..9 (row-major), bias −10, ReLU6: 1·1 + 2·2 + 3·4 + 4·5 = 37 → 27 → 6; with ReLU, 27.
+    #[test]
+    fn a_conv_reads_its_windows_in_place_inside_an_uneven_border() {
+        let w: Vec<f32> = (1..=9).map(|v| v as f32).collect();
+        let mut conv = conv2d(&w, (1, 1, 3, 3), &[-10.0], 0);
+        conv = Conv2d::new(
+            conv.weight().clone(),
+            conv.bias().cloned(),
+            Conv2dConfig {
+                stride: 2,
+                ..Default::default()
+            },
+        );
+        let padded = View::dense(1, 3, 3, 1);
+        let mut x = vec![f32::NAN; 9];
+        nchw_to_nhwc_at(
+            &[1.0, 2.0, 3.0, 4.0],
+            (&[1.0], &[0.0]),
+            padded,
+            (0, 0),
+            (2, 2),
+            &mut x,
+            1,
+        );
+        let out = View::dense(1, 1, 1, 1);
+        for (relu6, want) in [(false, 27.0), (true, 6.0)] {
+            let mut conv = Conv::new(&[&conv], Format::F32).unwrap();
+            if relu6 {
+                conv = conv.with_relu6();
+            }
+            let mut y = [f32::NAN];
+            conv.forward_in_place(&x, padded, &mut y, out, 1);
+            assert_eq!(y, [want], "ReLU6: {relu6}");
+        }
     }
 
     #[test]

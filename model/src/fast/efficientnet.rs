@@ -183,6 +183,11 @@ pub struct FastEfficientNetLite0 {
 /// together, so that each layer's weights are read once a batch.
 const BATCHED_FROM: usize = 6;
 
+/// Floats below which an element-wise pass runs on one thread: about 10 µs of work, less than a
+/// step across the team costs when the other thread is not already spinning (and far less than
+/// when it waits for a core on a busy machine).
+const SMALL_PASS: usize = 1 << 16;
+
 /// The buffers one pass runs in, grown to the largest batch seen and kept across passes, so
 /// that no layer allocates (a fresh buffer costs a page fault per 4 KiB the layer writes).
 #[derive(Debug, Default)]
@@ -488,7 +493,13 @@ impl FastEfficientNetLite0 {
             block.project.multiply_dense(rows, dw, y, false, threads);
             let bias = block.project.bias();
             let skip = block.skip.then_some(&bufs.x[..]);
-            par_rows(threads, rows, c_out, y, |first, chunk| {
+            // A pass of a few microseconds (from 28 × 28 on, at batch 1) runs on this thread
+            // alone: a step across the team would cost more than it saves.
+            let team = match rows * c_out < SMALL_PASS {
+                true => 1,
+                false => threads,
+            };
+            par_rows(team, rows, c_out, y, |first, chunk| {
                 add_bias_and_residual(chunk, bias, skip.map(|x| &x[first * c_out..]));
             });
             clock.lap(name, "project");
