@@ -30,6 +30,8 @@ pub(crate) struct Conv {
     pub(crate) kernel: usize,
     pub(crate) stride: usize,
     pub(crate) padding: usize,
+    /// ReLU6 in place of ReLU where the bias is added ([`Conv::with_relu6`]).
+    relu6: bool,
 }
 
 impl Conv {
@@ -66,7 +68,25 @@ impl Conv {
             kernel,
             stride,
             padding,
+            relu6: false,
         })
+    }
+
+    /// This conv with ReLU6, `min(max(x + b, 0), 6)`, in place of ReLU wherever it applies its
+    /// bias and activation.
+    pub(crate) fn with_relu6(self) -> Self {
+        Self {
+            relu6: true,
+            ..self
+        }
+    }
+
+    /// The bias and activation, as the gemm applies them.
+    fn epilogue(&self) -> Epilogue<'_> {
+        match self.relu6 {
+            true => Epilogue::BiasRelu6(&self.bias),
+            false => Epilogue::BiasRelu(&self.bias),
+        }
     }
 
     /// Output height and width for an input of `h` × `w`.
@@ -105,7 +125,7 @@ impl Conv {
         assert!(self.is_pointwise(), "a pointwise conv");
         assert_eq!(input.c, self.c_in, "conv input channels");
         assert_eq!((output.n, output.h, output.w), (input.n, input.h, input.w));
-        let (lhs, epilogue) = (&src[input.offset..], Epilogue::BiasRelu(&self.bias));
+        let (lhs, epilogue) = (&src[input.offset..], self.epilogue());
         GemmStep::on_columns(lhs, input.stride, &self.weight, out, epilogue, threads)
     }
 
@@ -132,6 +152,31 @@ impl Conv {
         let (h, w) = (padded.h - 2 * self.padding, padded.w - 2 * self.padding);
         let (oh, ow) = self.out_size(h, w);
         assert_eq!((output.n, output.h, output.w), (padded.n, oh, ow));
+        self.forward_in_place(src, padded, dst, output, threads);
+    }
+
+    /// [`Conv::forward_padded`] on an input whose border (of any width on each side: the
+    /// asymmetric "same" padding of a strided conv, say) the caller chose: output pixel `(y, x)`
+    /// reads the padded input's window at `(y·stride, x·stride)`, which must lie inside it.
+    pub(crate) fn forward_in_place(
+        &self,
+        src: &[f32],
+        padded: View,
+        dst: &mut [f32],
+        output: View,
+        threads: usize,
+    ) {
+        assert_eq!(
+            (padded.c, padded.stride),
+            (self.c_in, self.c_in),
+            "dense conv input"
+        );
+        assert!(
+            output.n == padded.n
+                && (output.h - 1) * self.stride + self.kernel <= padded.h
+                && (output.w - 1) * self.stride + self.kernel <= padded.w,
+            "the windows of {output:?} inside {padded:?}"
+        );
         assert_eq!(
             (output.c, output.stride),
             (self.c_out, self.c_out),
@@ -150,7 +195,7 @@ impl Conv {
             // SAFETY: the parts are the output's rows, each written by one part only, and `dst`
             // is borrowed mutably for the whole call.
             let c = unsafe { std::slice::from_raw_parts_mut(dst.get().add(r * row), row) };
-            let epilogue = Epilogue::BiasRelu(&self.bias);
+            let epilogue = self.epilogue();
             gemm_runs(
                 output.w,
                 a,
@@ -169,7 +214,7 @@ impl Conv {
         &self.bias
     }
 
-    /// `dst = a · W`, then `+ b` and ReLU if `relu`, for `rows` dense rows of `patch_len()`
+    /// `dst = a · W`, then `+ b` and ReLU (ReLU6, [`Conv::with_relu6`]) if `relu`, for `rows` dense rows of `patch_len()`
     /// floats in `a` into `rows` dense rows of `c_out` in `dst`: a pointwise conv on a dense
     /// activation, or any conv on the patches its caller gathered. Without `relu` the bias is
     /// left to the caller, which adds it in its own pass (with a residual, say).
@@ -182,7 +227,7 @@ impl Conv {
         threads: usize,
     ) {
         let epilogue = match relu {
-            true => Epilogue::BiasRelu(&self.bias),
+            true => self.epilogue(),
             false => Epilogue::None,
         };
         let (k, n) = (self.patch_len(), self.c_out);
@@ -234,7 +279,7 @@ impl Conv {
         out: ColumnsMut<'a>,
         threads: usize,
     ) -> GemmStep<'a> {
-        let epilogue = Epilogue::BiasRelu(&self.bias);
+        let epilogue = self.epilogue();
         GemmStep::on_columns(col, self.patch_len(), &self.weight, out, epilogue, threads)
     }
 }
@@ -295,13 +340,40 @@ fn im2col_rows(
 /// needs one pass for all three.
 pub(crate) fn nchw_to_nhwc(
     src: &[f32],
-    (scale, shift): (&[f32], &[f32]),
+    scale_shift: (&[f32], &[f32]),
     out: View,
     padding: usize,
     dst: &mut [f32],
     threads: usize,
 ) {
-    let (h, w, c) = (out.h - 2 * padding, out.w - 2 * padding, out.c);
+    let size = (out.h - 2 * padding, out.w - 2 * padding);
+    nchw_to_nhwc_at(
+        src,
+        scale_shift,
+        out,
+        (padding, padding),
+        size,
+        dst,
+        threads,
+    );
+}
+
+/// [`nchw_to_nhwc`] with a border of its own width on each side: the `h` × `w` images start at
+/// row `top`, column `left` of `out`, and the rest of `out` is zero.
+pub(crate) fn nchw_to_nhwc_at(
+    src: &[f32],
+    (scale, shift): (&[f32], &[f32]),
+    out: View,
+    (top, left): (usize, usize),
+    (h, w): (usize, usize),
+    dst: &mut [f32],
+    threads: usize,
+) {
+    let c = out.c;
+    assert!(
+        top + h <= out.h && left + w <= out.w,
+        "the images inside {out:?}"
+    );
     par_rows(
         threads,
         out.n * out.h,
@@ -310,13 +382,13 @@ pub(crate) fn nchw_to_nhwc(
         |first, chunk| {
             for (i, row) in chunk.chunks_exact_mut(out.w * c).enumerate() {
                 let (b, y) = ((first + i) / out.h, (first + i) % out.h);
-                let Some(y) = y.checked_sub(padding).filter(|&y| y < h) else {
+                let Some(y) = y.checked_sub(top).filter(|&y| y < h) else {
                     row.fill(0.0);
                     continue;
                 };
-                row[..padding * c].fill(0.0);
-                row[(padding + w) * c..].fill(0.0);
-                let inside = &mut row[padding * c..(padding + w) * c];
+                row[..left * c].fill(0.0);
+                row[(left + w) * c..].fill(0.0);
+                let inside = &mut row[left * c..(left + w) * c];
                 for ch in 0..c {
                     let line = &src[((b * c + ch) * h + y) * w..][..w];
                     for (x, v) in line.iter().enumerate() {
@@ -402,7 +474,7 @@ mod tests {
         let mut patches = vec![0.0; out.pixels() * conv.patch_len()];
         im2col_rows(&x, input, (k, 2, 3), 0, &mut patches);
         let mut gathered = vec![f32::NAN; out.len()];
-        let epilogue = Epilogue::BiasRelu(&conv.bias);
+        let epilogue = conv.epilogue();
         let lda = conv.patch_len();
         GemmStep::new(
             out.pixels(),
@@ -470,6 +542,54 @@ mod tests {
         want[10..14].copy_from_slice(&[2.0, 15.0, 4.0, 16.0]);
         want[18..22].copy_from_slice(&[6.0, 17.0, 8.0, 18.0]);
         assert_eq!(y, want);
+        // "Same" padding at stride 2, (0, 1) on both axes: 3 × 3 pixels, the image at the top
+        // left, the last row and column zero.
+        let mut y = vec![f32::NAN; 18];
+        let out = View::dense(1, 3, 3, 2);
+        nchw_to_nhwc_at(&x, affine, out, (0, 0), (2, 2), &mut y, 2);
+        let mut want = [0.0; 18];
+        want[..4].copy_from_slice(&[2.0, 15.0, 4.0, 16.0]);
+        want[6..10].copy_from_slice(&[6.0, 17.0, 8.0, 18.0]);
+        assert_eq!(y, want);
+    }
+
+    /// A 3×3 conv at stride 2 read in place from an input padded only at the bottom and right
+    /// (TensorFlow's "same" padding of a 2 × 2 image: (0, 1)), as EfficientNet-Lite0's stem runs:
+    /// the one output pixel's window is the image and its zero border. Input 1 2 / 3 4, kernel
+    /// 1..9 (row-major), bias −10, ReLU6: 1·1 + 2·2 + 3·4 + 4·5 = 37 → 27 → 6; with ReLU, 27.
+    #[test]
+    fn a_conv_reads_its_windows_in_place_inside_an_uneven_border() {
+        let w: Vec<f32> = (1..=9).map(|v| v as f32).collect();
+        let mut conv = conv2d(&w, (1, 1, 3, 3), &[-10.0], 0);
+        conv = Conv2d::new(
+            conv.weight().clone(),
+            conv.bias().cloned(),
+            Conv2dConfig {
+                stride: 2,
+                ..Default::default()
+            },
+        );
+        let padded = View::dense(1, 3, 3, 1);
+        let mut x = vec![f32::NAN; 9];
+        nchw_to_nhwc_at(
+            &[1.0, 2.0, 3.0, 4.0],
+            (&[1.0], &[0.0]),
+            padded,
+            (0, 0),
+            (2, 2),
+            &mut x,
+            1,
+        );
+        let out = View::dense(1, 1, 1, 1);
+        for (relu6, want) in [(false, 27.0), (true, 6.0)] {
+            let mut conv = Conv::new(&[&conv], Format::F32).unwrap();
+            if relu6 {
+                conv = conv.with_relu6();
+            }
+            let mut y = [f32::NAN];
+            conv.forward_in_place(&x, padded, &mut y, out, 1);
+            assert_eq!(y, [want], "ReLU6: {relu6}");
+        }
     }
 
     #[test]

@@ -4,15 +4,17 @@
 //!
 //! - The 1×1 convolutions (expansion, projection, head: nearly all of the network's
 //!   multiply-adds) are one gemm each on the activation itself, through the packed weights and
-//!   runtime-dispatched micro-kernels GoogLeNet's fast path uses; bias and ReLU leave the
-//!   registers with each block of the output, and the upper clamp of ReLU6 follows in the pass
-//!   that next reads the output. The projection has no activation: its bias and the residual
-//!   are added in one pass.
-//! - The stem (3×3, stride 2, 3 channels) gathers its 27-float patches, TensorFlow's "same"
-//!   padding included, with the edge models' input scaling applied on the way, then is one gemm.
+//!   runtime-dispatched micro-kernels GoogLeNet's fast path uses; bias and ReLU6 leave the
+//!   registers with each block of the output. The projection has no activation: its bias and the
+//!   residual are added in one pass.
+//! - The stem (3×3, stride 2, 3 channels) reads its patches in place from the input laid out in
+//!   NHWC inside TensorFlow's "same" padding, with the edge models' input scaling applied on the
+//!   way ([`Conv::forward_in_place`]).
 //! - The depthwise 3×3 and 5×5 convolutions are memory-bound (k² multiply-adds per value read):
-//!   a loop over output pixels whose inner loop runs along the channels, which sit contiguous in
-//!   NHWC, so it vectorizes and reads each input pixel's channels as one run.
+//!   channels in vector lanes, taps in registers, bias and ReLU6 fused ([`depthwise`]).
+//! - The stem and the blocks at 112 down to 28 pixels a side run one image at a time, on several
+//!   threads each member its own images while the batch has one for each; from 14 × 14 on the
+//!   batch runs together ([`BATCHED_FROM`]). Buffers are kept across passes.
 //! - Each output value is computed in an order that depends on neither the batch nor the thread
 //!   count (the gemm's sums run over k in one order, the depthwise taps in one order), so an
 //!   image's features are the same bits whatever batch or team ran it.
@@ -21,15 +23,36 @@ use candle_core::{DType, Device, Tensor};
 use candle_nn::{Linear, Module, VarBuilder};
 use std::path::Path;
 
-use super::conv::Conv;
+use std::sync::Mutex;
+
+use super::conv::{self, Conv};
+use super::depthwise;
 use super::gemm::Format;
-use super::par_rows;
+use super::profile::{Clock, StageTime};
+use super::{par_rows, team, Floats, View};
 use crate::efficientnet_lite0::{same_padding, ConvBn, EfficientNetLite0, FEATURE_DIM};
 use crate::googlenet::{BatchNormMode, IMAGENET_MEAN, IMAGENET_STD};
 use crate::Error;
 
-/// ReLU6's upper bound.
-const SIX: f32 = 6.0;
+/// The blocks' names in the checkpoint, for the profile.
+const BLOCK_NAMES: [&str; 16] = [
+    "_blocks.0",
+    "_blocks.1",
+    "_blocks.2",
+    "_blocks.3",
+    "_blocks.4",
+    "_blocks.5",
+    "_blocks.6",
+    "_blocks.7",
+    "_blocks.8",
+    "_blocks.9",
+    "_blocks.10",
+    "_blocks.11",
+    "_blocks.12",
+    "_blocks.13",
+    "_blocks.14",
+    "_blocks.15",
+];
 
 /// A depthwise k×k convolution with its BatchNorm folded in: `taps[(ky·k + kx)·c + ch]`.
 #[derive(Debug, Clone)]
@@ -45,6 +68,11 @@ impl Depthwise {
     fn new(layer: &ConvBn) -> candle_core::Result<Self> {
         let weight = layer.conv.weight();
         let (c, _, kernel, _) = weight.dims4()?;
+        if !matches!(kernel, 3 | 5) {
+            candle_core::bail!(
+                "a depthwise {kernel}x{kernel} filter (EfficientNet-Lite0 has 3x3 and 5x5)"
+            );
+        }
         // (c, 1, ky, kx) → (ky, kx, 1, c)
         let taps = weight.permute((2, 3, 1, 0))?.flatten_all()?.to_vec1()?;
         Ok(Self {
@@ -56,19 +84,23 @@ impl Depthwise {
         })
     }
 
-    /// Output height and width, and the top and left "same" padding, for an `h` × `w` input.
-    fn geometry(&self, h: usize, w: usize) -> ((usize, usize), (usize, usize)) {
+    /// The kernel's geometry on an `h` × `w` input, TensorFlow's "same" padding included.
+    fn geometry(&self, h: usize, w: usize) -> depthwise::Geometry {
         let (top, _) = same_padding(h, self.kernel, self.stride);
         let (left, _) = same_padding(w, self.kernel, self.stride);
-        (
-            (h.div_ceil(self.stride), w.div_ceil(self.stride)),
-            (top, left),
-        )
+        depthwise::Geometry {
+            h,
+            w,
+            c: self.c,
+            kernel: self.kernel,
+            stride: self.stride,
+            top,
+            left,
+        }
     }
 
-    /// `dst = relu6(depthwise(min(src, 6)) + b)`: `src` is `n` dense images of `h` × `w`
-    /// pixels of `c` channels, whose ReLU6 is finished here (the gemm that wrote it applied
-    /// the lower clamp); `dst` the dense output.
+    /// `dst = relu6(depthwise(src) + b)`: `src` is `n` dense images of `h` × `w` pixels of `c`
+    /// channels; `dst` the dense output, its rows shared out among the threads.
     fn forward(
         &self,
         src: &[f32],
@@ -76,41 +108,15 @@ impl Depthwise {
         dst: &mut [f32],
         threads: usize,
     ) {
-        let ((oh, ow), (top, left)) = self.geometry(h, w);
-        let (c, k, s) = (self.c, self.kernel, self.stride);
+        let g = self.geometry(h, w);
+        let (oh, ow) = g.out_size();
+        let weights = (&self.taps[..], &self.bias[..]);
         par_rows(
             threads,
             n * oh,
-            ow * c,
-            &mut dst[..n * oh * ow * c],
-            |first, chunk| {
-                for (i, row) in chunk.chunks_exact_mut(ow * c).enumerate() {
-                    let (b, oy) = ((first + i) / oh, (first + i) % oh);
-                    for (ox, out) in row.chunks_exact_mut(c).enumerate() {
-                        out.copy_from_slice(&self.bias);
-                        for ky in 0..k {
-                            let iy = (oy * s + ky).wrapping_sub(top);
-                            if iy >= h {
-                                continue;
-                            }
-                            for kx in 0..k {
-                                let ix = (ox * s + kx).wrapping_sub(left);
-                                if ix >= w {
-                                    continue;
-                                }
-                                let x = &src[((b * h + iy) * w + ix) * c..][..c];
-                                let t = &self.taps[(ky * k + kx) * c..][..c];
-                                for ((o, &x), &t) in out.iter_mut().zip(x).zip(t) {
-                                    *o += x.min(SIX) * t;
-                                }
-                            }
-                        }
-                        for o in out.iter_mut() {
-                            *o = o.clamp(0.0, SIX);
-                        }
-                    }
-                }
-            },
+            ow * self.c,
+            &mut dst[..n * oh * ow * self.c],
+            |first, chunk| depthwise::rows(src, g, weights, first, chunk),
         );
     }
 }
@@ -123,9 +129,25 @@ fn folded_bias(layer: &ConvBn) -> candle_core::Result<Vec<f32>> {
     }
 }
 
-/// A pointwise convolution packed for the gemm.
+/// `rows += bias` (each row of `rows` is one pixel's channels), plus the block's input where it
+/// has a residual (`skip`, from the same pixel on): the projection's epilogue.
+fn add_bias_and_residual(rows: &mut [f32], bias: &[f32], skip: Option<&[f32]>) {
+    let c = bias.len();
+    for (i, row) in rows.chunks_exact_mut(c).enumerate() {
+        for (o, &b) in row.iter_mut().zip(bias) {
+            *o += b;
+        }
+        if let Some(x) = skip {
+            for (o, &r) in row.iter_mut().zip(&x[i * c..][..c]) {
+                *o += r;
+            }
+        }
+    }
+}
+
+/// A pointwise convolution packed for the gemm, with ReLU6 where it has an activation.
 fn pointwise(layer: &ConvBn) -> candle_core::Result<Conv> {
-    Conv::new(&[&layer.conv], Format::F32)
+    Ok(Conv::new(&[&layer.conv], Format::F32)?.with_relu6())
 }
 
 /// An MBConv block: expansion (absent at expand ratio 1), depthwise, projection, residual.
@@ -150,6 +172,46 @@ pub struct FastEfficientNetLite0 {
     fc: Linear,
     /// The edge models' input scaling as a per-channel `x·scale + shift` of the normalized input.
     transform: ([f32; 3], [f32; 3]),
+    /// Buffers of earlier passes, for the next ones (one per pass that runs at once).
+    workspaces: Mutex<Vec<Workspace>>,
+}
+
+/// The blocks before this one (the stem and blocks 0–5, at 112 down to 28 pixels a side) run one
+/// image at a time: a batch's activations there (4.8 MB an image after block 1's expansion) would
+/// spill from the caches between layers, and their gemms have rows to spare. From block 6 on
+/// (14 × 14 and 7 × 7, where the weights are larger than the activations) the images run
+/// together, so that each layer's weights are read once a batch.
+const BATCHED_FROM: usize = 6;
+
+/// Floats below which an element-wise pass runs on one thread: about 10 µs of work, less than a
+/// step across the team costs when the other thread is not already spinning (and far less than
+/// when it waits for a core on a busy machine).
+const SMALL_PASS: usize = 1 << 16;
+
+/// The buffers one pass runs in, grown to the largest batch seen and kept across passes, so
+/// that no layer allocates (a fresh buffer costs a page fault per 4 KiB the layer writes).
+#[derive(Debug, Default)]
+struct Workspace {
+    /// What the steps split across the team run in.
+    shared: Buffers,
+    /// One set for each member of the team, where it runs the first blocks of images of its own.
+    members: Vec<Buffers>,
+    /// The batch's activations where the batched blocks start.
+    batch: Floats,
+}
+
+/// The buffers of a run of layers.
+#[derive(Debug, Default)]
+struct Buffers {
+    /// The input in NHWC with the stem's "same" padding.
+    input: Floats,
+    /// A block's input, and its output (they trade places after each block).
+    x: Floats,
+    y: Floats,
+    /// The expansion's output.
+    mid: Floats,
+    /// The depthwise convolution's output.
+    dw: Floats,
 }
 
 impl FastEfficientNetLite0 {
@@ -181,7 +243,7 @@ impl FastEfficientNetLite0 {
             })
             .collect::<candle_core::Result<Vec<_>>>()?;
         Ok(Self {
-            stem: Conv::new(&[&net.stem.conv], Format::F32)?,
+            stem: Conv::new(&[&net.stem.conv], Format::F32)?.with_relu6(),
             stem_stride: net.stem.stride,
             blocks,
             head: pointwise(&net.head)?,
@@ -190,6 +252,7 @@ impl FastEfficientNetLite0 {
                 IMAGENET_STD.map(|s| (255.0 * s / 128.0) as f32),
                 IMAGENET_MEAN.map(|m| ((255.0 * m - 127.0) / 128.0) as f32),
             ),
+            workspaces: Mutex::new(Vec::new()),
         })
     }
 
@@ -216,6 +279,29 @@ impl FastEfficientNetLite0 {
         (n, h, w): (usize, usize, usize),
         threads: usize,
     ) -> Result<Vec<f32>, Error> {
+        Ok(self.run(pixels, (n, h, w), threads, Clock::off())?.0)
+    }
+
+    /// [`FastEfficientNetLite0::features_nchw_on`], timing each stage of the pass: the
+    /// features, and the wall time of each stage, summed over the images of the batch, in the
+    /// order the stages first ran.
+    pub fn profile(
+        &self,
+        pixels: &[f32],
+        size: (usize, usize, usize),
+        threads: usize,
+    ) -> Result<(Vec<f32>, Vec<StageTime>), Error> {
+        let (out, clock) = self.run(pixels, size, threads, Clock::on())?;
+        Ok((out, clock.stages()))
+    }
+
+    fn run(
+        &self,
+        pixels: &[f32],
+        (n, h, w): (usize, usize, usize),
+        threads: usize,
+        mut clock: Clock,
+    ) -> Result<(Vec<f32>, Clock), Error> {
         if pixels.len() != n * 3 * h * w || h == 0 || w == 0 {
             return Err(Error::InputShape {
                 shape: vec![pixels.len()],
@@ -224,96 +310,96 @@ impl FastEfficientNetLite0 {
         }
         let mut out = vec![0f32; n * FEATURE_DIM];
         if n == 0 {
-            return Ok(out);
+            return Ok((out, clock));
         }
         let threads = threads.clamp(1, rayon::current_num_threads().max(1));
-        // The stem: gathered patches, one gemm; its ReLU6 is finished by the next reader.
-        let (k, s) = (self.stem.kernel, self.stem_stride);
-        let (oh, ow) = (h.div_ceil(s), w.div_ceil(s));
-        let (top, _) = same_padding(h, k, s);
-        let (left, _) = same_padding(w, k, s);
-        let patch = self.stem.patch_len();
-        let mut col = vec![0f32; n * oh * ow * patch];
-        let (scale, shift) = self.transform;
-        par_rows(threads, n * oh, ow * patch, &mut col, |first, chunk| {
-            for (i, row) in chunk.chunks_exact_mut(ow * patch).enumerate() {
-                let (b, oy) = ((first + i) / oh, (first + i) % oh);
-                for (ox, p) in row.chunks_exact_mut(patch).enumerate() {
-                    for ky in 0..k {
-                        let iy = (oy * s + ky).wrapping_sub(top);
-                        for kx in 0..k {
-                            let ix = (ox * s + kx).wrapping_sub(left);
-                            for ch in 0..3 {
-                                p[(ky * k + kx) * 3 + ch] = match iy < h && ix < w {
-                                    true => {
-                                        let v = pixels[((b * 3 + ch) * h + iy) * w + ix];
-                                        v * scale[ch] + shift[ch]
-                                    }
-                                    false => 0.0,
-                                };
-                            }
-                        }
-                    }
-                }
-            }
-        });
-        let (mut h, mut w) = (oh, ow);
-        let mut x = vec![0f32; n * h * w * self.stem.c_out];
-        self.stem
-            .multiply_dense(n * h * w, &col, &mut x, true, threads);
-        drop(col);
-        let mut mid = Vec::new();
-        let mut dw = Vec::new();
-        for block in &self.blocks {
-            let pixels = n * h * w;
-            // `x` holds the block's input: finished values, except for the stem's and the
-            // head-bound ReLU6 upper clamps, which the depthwise pass applies as it reads.
-            let input: &[f32] = match &block.expand {
-                Some(expand) => {
-                    mid.resize(pixels * expand.c_out, 0.0);
-                    expand.multiply_dense(pixels, &x, &mut mid, true, threads);
-                    &mid
-                }
-                None => &x,
-            };
-            let dwc = &block.depthwise;
-            let ((oh, ow), _) = dwc.geometry(h, w);
-            dw.resize(n * oh * ow * dwc.c, 0.0);
-            dwc.forward(input, (n, h, w), &mut dw, threads);
-            let rows = n * oh * ow;
-            let c_out = block.project.c_out;
-            let mut y = vec![0f32; rows * c_out];
-            block
-                .project
-                .multiply_dense(rows, &dw, &mut y, false, threads);
-            let bias = block.project.bias();
-            let skip = block.skip.then_some(&x[..]);
-            par_rows(threads, rows, c_out, &mut y, |first, chunk| {
-                for (i, row) in chunk.chunks_exact_mut(c_out).enumerate() {
-                    for (o, &b) in row.iter_mut().zip(bias) {
-                        *o += b;
-                    }
-                    if let Some(x) = skip {
-                        for (o, &r) in row.iter_mut().zip(&x[(first + i) * c_out..][..c_out]) {
-                            *o += r;
-                        }
-                    }
-                }
+        let taken = self.workspaces.lock().expect("no panics while held").pop();
+        let mut ws = taken.unwrap_or_default();
+        clock.restart();
+        self.forward(pixels, (n, h, w), &mut ws, &mut out, threads, &mut clock);
+        self.workspaces
+            .lock()
+            .expect("no panics while held")
+            .push(ws);
+        Ok((out, clock))
+    }
+
+    /// The pass over a batch of `n` images of `h` × `w` (NCHW `pixels`) in the buffers of `ws`,
+    /// its features into `out`. On several threads, while the batch has an image left for each,
+    /// every member of the team runs the first blocks of images of its own, in buffers of its
+    /// own, with no step to wait at; the rest run one at a time, each step split across the
+    /// threads.
+    fn forward(
+        &self,
+        pixels: &[f32],
+        (n, h, w): (usize, usize, usize),
+        ws: &mut Workspace,
+        out: &mut [f32],
+        threads: usize,
+        clock: &mut Clock,
+    ) {
+        let Workspace {
+            shared,
+            members,
+            batch,
+        } = ws;
+        let (bh, bw, bc) = self.first_blocks_size(h, w);
+        let slot = bh * bw * bc;
+        let image = 3 * h * w;
+        let gathered = batch.grow(n * slot);
+        let own = if threads > 1 { n - n % threads } else { 0 };
+        if own > 0 {
+            members.resize_with(members.len().max(threads), Buffers::default);
+            let members: Vec<_> = members
+                .iter_mut()
+                .map(|buffers| Mutex::new((buffers, clock.another())))
+                .collect();
+            let slots: Vec<_> = gathered.chunks_exact_mut(slot).map(Mutex::new).collect();
+            team::run_parts(threads, own, |member, i| {
+                let mut member = members[member].lock().expect("no panics while held");
+                let (buffers, clock) = &mut *member;
+                clock.restart();
+                self.first_blocks(&pixels[i * image..][..image], (h, w), buffers, 1, clock);
+                let mut slot = slots[i].lock().expect("no panics while held");
+                let len = slot.len();
+                slot.copy_from_slice(&buffers.x[..len]);
+                clock.lap("_blocks.5", "gather");
             });
-            x = y;
-            (h, w) = (oh, ow);
+            for member in members {
+                let (_, theirs) = member.into_inner().expect("no panics while held");
+                clock.absorb(theirs, threads);
+            }
+            clock.restart();
         }
+        for i in own..n {
+            let one = &pixels[i * image..][..image];
+            self.first_blocks(one, (h, w), shared, threads, clock);
+            gathered[i * slot..][..slot].copy_from_slice(&shared.x[..slot]);
+            clock.lap("_blocks.5", "gather");
+        }
+        // The batched blocks start from the gathered activations.
+        std::mem::swap(&mut shared.x, batch);
+        let (h, w) = self.run_blocks(
+            BATCHED_FROM..self.blocks.len(),
+            n,
+            (bh, bw),
+            shared,
+            threads,
+            clock,
+        );
         // The head: 1×1 to 1280 with ReLU6, then the global average pool.
         let pixels_per_image = h * w;
-        let mut y = vec![0f32; n * pixels_per_image * FEATURE_DIM];
+        let y = shared.y.grow(n * pixels_per_image * FEATURE_DIM);
         self.head
-            .multiply_dense(n * pixels_per_image, &x, &mut y, true, threads);
-        par_rows(threads, n, FEATURE_DIM, &mut out, |first, chunk| {
+            .multiply_dense(n * pixels_per_image, &shared.x, y, true, threads);
+        clock.lap("_conv_head", "conv");
+        let y = &*y;
+        par_rows(threads, n, FEATURE_DIM, out, |first, chunk| {
             for (i, pooled) in chunk.chunks_exact_mut(FEATURE_DIM).enumerate() {
                 let image = &y[(first + i) * pixels_per_image * FEATURE_DIM..];
                 for pixel in image[..pixels_per_image * FEATURE_DIM].chunks_exact(FEATURE_DIM) {
                     for (p, &v) in pooled.iter_mut().zip(pixel) {
-                        *p += v.min(SIX);
+                        *p += v;
                     }
                 }
                 for p in pooled.iter_mut() {
@@ -321,7 +407,106 @@ impl FastEfficientNetLite0 {
                 }
             }
         });
-        Ok(out)
+        clock.lap("_avg_pooling", "pool");
+    }
+
+    /// Height, width and channels of the output of the blocks before [`BATCHED_FROM`] for an
+    /// `h` × `w` input.
+    fn first_blocks_size(&self, h: usize, w: usize) -> (usize, usize, usize) {
+        let s = self.stem_stride;
+        let (mut h, mut w) = (h.div_ceil(s), w.div_ceil(s));
+        for block in &self.blocks[..BATCHED_FROM] {
+            (h, w) = block.depthwise.geometry(h, w).out_size();
+        }
+        (h, w, self.blocks[BATCHED_FROM - 1].project.c_out)
+    }
+
+    /// The stem and the blocks before [`BATCHED_FROM`] on one image of `h` × `w` (NCHW
+    /// `pixels`): the dense output, of [`FastEfficientNetLite0::first_blocks_size`], ends at the
+    /// start of `bufs.x`.
+    fn first_blocks(
+        &self,
+        pixels: &[f32],
+        (h, w): (usize, usize),
+        bufs: &mut Buffers,
+        threads: usize,
+        clock: &mut Clock,
+    ) {
+        // The stem: the input laid out NHWC inside its "same" padding, then each output row one
+        // gemm that reads its 3×3×3 patches in place, bias and ReLU6 applied on the way out.
+        let (k, s) = (self.stem.kernel, self.stem_stride);
+        let (oh, ow) = (h.div_ceil(s), w.div_ceil(s));
+        let (top, bottom) = same_padding(h, k, s);
+        let (left, right) = same_padding(w, k, s);
+        let padded = View::dense(1, h + top + bottom, w + left + right, 3);
+        let (scale, shift) = &self.transform;
+        let input = bufs.input.grow(padded.len());
+        conv::nchw_to_nhwc_at(
+            pixels,
+            (scale, shift),
+            padded,
+            (top, left),
+            (h, w),
+            input,
+            threads,
+        );
+        clock.lap("input", "layout");
+        let stem_out = View::dense(1, oh, ow, self.stem.c_out);
+        let x = bufs.x.grow(stem_out.len());
+        self.stem
+            .forward_in_place(input, padded, x, stem_out, threads);
+        clock.lap("_conv_stem", "conv");
+        self.run_blocks(0..BATCHED_FROM, 1, (oh, ow), bufs, threads, clock);
+    }
+
+    /// The blocks `range` on `n` dense images of `h` × `w` at the start of `bufs.x`, where their
+    /// output ends; returns its height and width.
+    fn run_blocks(
+        &self,
+        range: std::ops::Range<usize>,
+        n: usize,
+        (mut h, mut w): (usize, usize),
+        bufs: &mut Buffers,
+        threads: usize,
+        clock: &mut Clock,
+    ) -> (usize, usize) {
+        let names = &BLOCK_NAMES[range.clone()];
+        for (block, &name) in self.blocks[range].iter().zip(names) {
+            let pixels = n * h * w;
+            let input: &[f32] = match &block.expand {
+                Some(expand) => {
+                    let mid = bufs.mid.grow(pixels * expand.c_out);
+                    expand.multiply_dense(pixels, &bufs.x, mid, true, threads);
+                    clock.lap(name, "expand");
+                    mid
+                }
+                None => &bufs.x,
+            };
+            let dwc = &block.depthwise;
+            let (oh, ow) = dwc.geometry(h, w).out_size();
+            let rows = n * oh * ow;
+            let dw = bufs.dw.grow(rows * dwc.c);
+            dwc.forward(input, (n, h, w), dw, threads);
+            clock.lap(name, "depthwise");
+            let c_out = block.project.c_out;
+            let y = bufs.y.grow(rows * c_out);
+            block.project.multiply_dense(rows, dw, y, false, threads);
+            let bias = block.project.bias();
+            let skip = block.skip.then_some(&bufs.x[..]);
+            // A pass of a few microseconds (from 28 × 28 on, at batch 1) runs on this thread
+            // alone: a step across the team would cost more than it saves.
+            let team = match rows * c_out < SMALL_PASS {
+                true => 1,
+                false => threads,
+            };
+            par_rows(team, rows, c_out, y, |first, chunk| {
+                add_bias_and_residual(chunk, bias, skip.map(|x| &x[first * c_out..]));
+            });
+            clock.lap(name, "project");
+            std::mem::swap(&mut bufs.x, &mut bufs.y);
+            (h, w) = (oh, ow);
+        }
+        (h, w)
     }
 
     /// The ImageNet logits (N×1000) of a batch laid out as for [`FastEfficientNetLite0::features`].
