@@ -12,7 +12,7 @@
 //!   every branch writes straight into its channel slice (the gemm takes a row stride), so there
 //!   is no concatenation copy, and the next layer reads columns `reduce2 + reduce3 ..` in place.
 //! - The 3×3 convs (two thirds of the network's FLOPs) run as Winograd F(4×4, 3×3): 36 gemms
-//!   on transformed tiles, 4× fewer multiplications ([`winograd`]); at 7 × 7 (inception 5a,
+//!   on transformed tiles, 4× fewer multiplications (`winograd`); at 7 × 7 (inception 5a,
 //!   5b), where an image has only four tiles, and for the narrow branch3 at 14 × 14, they run as
 //!   direct gemms at every batch size, so that an image's features are the same bits whatever
 //!   batch it ran in (`Branch3x3`). conv3, at 56 × 56, runs its three phases a block of tiles at
@@ -24,10 +24,10 @@
 //!   Winograd scratch for several images would spill from the caches); from 14 × 14 on, the
 //!   images of a batch run together, so that the small layers' gemms get enough rows.
 //! - Buffers live in a pool of workspaces that grow to the largest batch seen and are reused.
-//!   They start on a cache line ([`Floats`]): AVX-512 loads and stores that straddle two lines
+//!   They start on a cache line (`Floats`): AVX-512 loads and stores that straddle two lines
 //!   made a pass 4–5 % slower.
 //! - Threads: every step — a gemm, a transform, a pool — is cut into a few parts per thread,
-//!   which a team of spinning threads ([`team`]) takes as each comes free, since a rayon scope
+//!   which a team of spinning threads (`team`) takes as each comes free, since a rayon scope
 //!   per step costs more than many of the steps. A batch runs as one, so that its images
 //!   share each layer's pass over the weights (running a chunk of the batch on each thread
 //!   instead streams every weight once per chunk, and was slower at batch 8 on two threads:
@@ -36,14 +36,14 @@
 //!   thread runs the head of images of its own, in buffers of its own, with no step to wait at
 //!   (the head's hundred steps split across two threads scaled by only 1.3×). Within an
 //!   inception block, works that do not depend on each other run as one step, their parts taken
-//!   from one list ([`team::run_together`]): the 1×1 convs with branch4's pool, the two 3×3
+//!   from one list (`team::run_together`): the 1×1 convs with branch4's pool, the two 3×3
 //!   convs' transforms, their products with branch4's conv, their output transforms. On a
 //!   machine shared with other tenants the threads run at different speeds from moment to
 //!   moment, and an even split would make every step wait for the slower one.
 //!
 //! The gemm's micro-kernels (AVX-512, AVX512_BF16, AVX2 + FMA, NEON, portable) are chosen at run
 //! time; the element-wise loops here are compiled for AVX-512 and AVX2 as well and chosen the same
-//! way ([`simd_dispatch!`]), so the binary runs, and stays fast, on any x86-64 CPU; on aarch64
+//! way (`simd_dispatch!`), so the binary runs, and stays fast, on any x86-64 CPU; on aarch64
 //! they run on NEON registers. [`crate::cpu`]
 //! says what may be chosen: what the CPU has, up to the level `TOPOMAP_MAX_ISA` names. With
 //! [`Precision::Bf16`] the weights are packed in the bf16 format the CPU's kernel reads.
