@@ -678,9 +678,36 @@ fn refused_within(m: common::hostile::Measured, budget_mib: u64, expect: &[&str]
     m.run.bad_input(expect);
 }
 
+/// Asserts a measured run of `info` read past damage with one warning line containing `expect`, within
+/// `budget_mib`.
+fn read_past_within(m: common::hostile::Measured, budget_mib: u64, expect: &[&str]) {
+    eprintln!(
+        "peak {} MiB (budget {budget_mib}): {}",
+        m.peak_mib,
+        m.run.stderr.trim_end()
+    );
+    assert!(
+        m.peak_mib < budget_mib,
+        "peak memory {} MiB, over the budget of {budget_mib} MiB; stderr: {}",
+        m.peak_mib,
+        m.run.stderr
+    );
+    assert_eq!(m.run.code, 0, "{}", m.run.stderr);
+    let warning = m.run.stderr.trim_end();
+    assert_eq!(warning.lines().count(), 1, "{warning}");
+    assert!(warning.starts_with("topomap: warning: "), "{warning}");
+    for part in expect {
+        assert!(
+            warning.contains(part),
+            "{warning:?} does not contain {part:?}"
+        );
+    }
+}
+
 /// Decompression bombs: chunks that honestly expand past the chunk limit (zstd of zeros, 10000 : 1; bzip2 of
-/// zeros), and chunks whose header understates what they expand to. Each is refused naming the file, the
-/// chunk's offset and the sizes, having decompressed at most what the header states.
+/// zeros), and chunks whose header understates what they expand to. `info` reads past each (a chunk that does
+/// not decompress is damage), naming the file, the chunk's offset and the sizes in its warning, having
+/// decompressed at most what the header states.
 #[test]
 fn decompression_bombs_are_refused_within_a_memory_budget() {
     use common::hostile::{
@@ -722,29 +749,29 @@ fn decompression_bombs_are_refused_within_a_memory_budget() {
             "expands past the 1048576 bytes",
         ),
     ]
-    .map(|(input, name, expect)| (input, vec![name, "chunk at offset", "lz4", expect]));
+    .map(|(input, name, expect)| (input, vec![name, "damaged from byte", "lz4", expect]));
     for (input, expect) in [
         (
             &honest,
-            vec!["bomb.mcap", "chunk at offset 41", &over, "more than the"],
+            vec!["bomb.mcap", "damaged from byte 41", &over, "more than the"],
         ),
         (
             &lying,
             vec![
                 "lying.mcap",
-                "chunk at offset 41",
+                "damaged from byte 41",
                 "expands past the 1048576 bytes",
             ],
         ),
         (
             &honest_bag,
-            vec!["bomb.bag", "chunk at offset", &over, "more than the"],
+            vec!["bomb.bag", "damaged from byte", &over, "more than the"],
         ),
         (
             &lying_bag,
             vec![
                 "lying.bag",
-                "chunk at offset",
+                "damaged from byte",
                 "expands past the 1048576 bytes",
             ],
         ),
@@ -752,7 +779,7 @@ fn decompression_bombs_are_refused_within_a_memory_budget() {
     .into_iter()
     .chain(lz4_cases)
     {
-        refused_within(
+        read_past_within(
             run_measured(&["info", input], HANG_LIMIT),
             BOMB_BUDGET_MIB,
             &expect,

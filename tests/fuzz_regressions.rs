@@ -228,7 +228,7 @@ fn a_wide_header_of_short_names_stays_within_the_table_bound() {
 
 /// Decompression bombs (`fuzz/regressions/make_bombs.py`): one chunk of 400 MiB of zeros, zstd in an MCAP
 /// (13 KB) and bzip2 in a ROS 1 bag (0.5 KB), with their true size and with a header that says 1 MiB. Each is
-/// refused growing the heap by no more than the input's plain bound and what the chunk may honestly take: one
+/// read past (or refused, without `skip_bad`) growing the heap by no more than the input's plain bound and what the chunk may honestly take: one
 /// over the limit is refused before it is decompressed (nothing), an understated one after at most the size it
 /// states and the decompressor's own state (bzip2's is 3.7 MB at its 900 k block size, per its manual).
 #[test]
@@ -254,12 +254,17 @@ fn decompression_bombs_are_refused_within_the_heap_bound_of_their_size() {
     ] {
         let path = fuzz_dir().join("regressions").join(target).join(name);
         let len = std::fs::metadata(&path).unwrap().len() as usize;
-        let (err, peak) = readers::peak_heap(|| {
+        // `describe` reads past a chunk it cannot decompress, naming it; `open` without `skip_bad` refuses it.
+        let ((damage, err), peak) = readers::peak_heap(|| {
             let opts = topomap_robot::Options::default();
-            topomap_robot::describe(&path, &opts)
-                .map(|_| ())
-                .unwrap_err()
+            let info = topomap_robot::describe(&path, &opts).unwrap();
+            let damage: Vec<String> = info.damage.iter().map(|d| d.to_string()).collect();
+            (damage, topomap_robot::open(&path, &opts).err().unwrap())
         });
+        assert!(
+            damage.len() == 1 && damage[0].contains(expect),
+            "{name}: {damage:?}"
+        );
         assert!(err.to_string().contains(expect), "{name}: {err}");
         let bound = 1024 * len + (4 << 20) + allowed;
         assert!(peak <= bound, "{name}: heap grew by {peak}, bound {bound}");

@@ -411,3 +411,55 @@ fn plot_export_and_view_read_robot_trajectories() {
     let kitti = s(&fixtures().join("kitti"));
     topomap(["plot", "--map", &map, "--input", &kitti, "-o", &png]).ok();
 }
+
+/// A recording cut off: `info` describes what is intact with one warning line naming the file and where the
+/// damage starts; `extract` refuses it with one line pointing at `--skip-bad`, and with it reads the frames
+/// before the cut, the same as those of the whole bag.
+#[test]
+fn a_cut_off_bag_is_read_for_what_it_holds_under_skip_bad() {
+    let dir = tempdir();
+    let bytes = std::fs::read(fixtures().join("ros1.bag")).unwrap();
+    let cut = dir.path().join("cut.bag");
+    std::fs::write(&cut, &bytes[..bytes.len() / 2]).unwrap();
+    let run = topomap(["info", &s(&cut), "--json"]);
+    assert_eq!(run.code, 0, "{}", run.stderr);
+    let warnings: Vec<&str> = run.stderr.lines().collect();
+    assert_eq!(warnings.len(), 1, "{}", run.stderr);
+    assert!(
+        warnings[0].contains("cut.bag") && warnings[0].contains("damaged from byte"),
+        "{}",
+        warnings[0]
+    );
+    let info: Value = serde_json::from_str(&run.stdout).unwrap();
+    assert_eq!(info["damage"].as_array().unwrap().len(), 1);
+    let rgb = info["topics"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .find(|t| t["name"] == "/camera/rgb")
+        .unwrap()["count"]
+        .as_u64()
+        .unwrap();
+    assert!(0 < rgb && rgb < 12, "{rgb}");
+    let flags = ["--image-topic", "/camera/rgb", "--pose-topic", "/odom"];
+    let out = dir.path().join("f.safetensors");
+    let mut args = vec!["extract", "-i", cut.to_str().unwrap(), "--weights"];
+    let w = weights();
+    args.extend([w.as_str(), "-o", out.to_str().unwrap()]);
+    args.extend(flags);
+    topomap(&args).bad_input(&[
+        "cut.bag",
+        "damaged from byte",
+        "--skip-bad reads the intact part",
+    ]);
+    assert!(!out.exists());
+    let part = extract(dir.path(), &cut, &[&flags[..], &["--skip-bad"]].concat());
+    let whole = extract(dir.path(), &fixtures().join("ros1.bag"), &flags);
+    assert!(
+        !part.is_empty() && part.len() < whole.len(),
+        "{}",
+        part.len()
+    );
+    assert_eq!(part.positions[..], whole.positions[..part.positions.len()]);
+    assert_eq!(part.features[..], whole.features[..part.features.len()]);
+}

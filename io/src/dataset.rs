@@ -319,6 +319,7 @@ fn robot_trajectory(path: &Path, opts: &crate::robot::Options, dims: usize) -> R
     let stream = robot::open(path, opts)
         .map_err(robot_error)?
         .without_images();
+    crate::source::warn_damage(&stream.damage());
     let (mut positions, mut images, mut stamps, mut yaws) = (vec![], vec![], vec![], vec![]);
     for frame in stream {
         let frame = frame.map_err(robot_error)?;

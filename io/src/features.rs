@@ -308,6 +308,9 @@ fn decoded_here(
 
 /// A robot reader's error as the command line reports it: bad input (exit code 2) unless the system failed.
 pub fn robot_error(err: robot::RobotError) -> anyhow::Error {
+    if matches!(err, robot::RobotError::Damaged { .. }) {
+        return crate::bad_input!("{err}; --skip-bad reads the intact part");
+    }
     if err.is_bad_input() {
         bad(err)
     } else {

@@ -114,6 +114,7 @@ impl<'a> Source<'a> {
             return Err(bad_input!("--dims must be 2 or 3, not {dims}"));
         }
         let stream = robot::open(path, robot_opts).map_err(robot_error)?;
+        warn_damage(&stream.damage());
         if let Some(declared) = stream.misdeclared_items() {
             status!(
                 "{}: holds {} image messages where its summary declares {declared}; reading what it holds",
@@ -372,6 +373,13 @@ fn dataset_frames(
             .map(|&k| image_name(&dataset.images[k]))
             .collect(),
         provenance: Some(Provenance::of_extractor(net)),
+    }
+}
+
+/// One warning line for each kind of damage read past in a recording (`--skip-bad`).
+pub fn warn_damage(damage: &[robot::Damage]) {
+    for d in damage {
+        status!("warning: {d}");
     }
 }
 

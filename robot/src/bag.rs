@@ -4,7 +4,7 @@ use std::collections::{BTreeMap, HashSet};
 use std::path::{Path, PathBuf};
 use std::rc::Rc;
 
-use super::error::RobotError;
+use super::error::{DamageLog, RobotError};
 use super::wire::Wire;
 use super::{mcap_file, ros1, ros2};
 
@@ -62,17 +62,58 @@ pub(crate) enum Storage {
 /// A bag: its files in order.
 pub(crate) struct Bag {
     pub files: Vec<(Storage, PathBuf)>,
+    /// Whether damage (a file cut off, a corrupt chunk) is noted in `damage` and read past, instead of failing.
+    pub recover: bool,
+    pub damage: DamageLog,
+}
+
+/// The error for damage at `offset` of `path` when it is not read past, or `None` after noting it in `log`.
+pub(crate) fn damaged(
+    log: Option<&DamageLog>,
+    path: &Path,
+    offset: impl Into<Option<u64>>,
+    what: String,
+    ends_file: bool,
+) -> Option<RobotError> {
+    let offset = offset.into();
+    match log {
+        Some(log) => {
+            log.note(path, offset, what, ends_file);
+            None
+        }
+        None => Some(RobotError::Damaged {
+            path: path.to_path_buf(),
+            offset,
+            what,
+        }),
+    }
 }
 
 impl Bag {
+    /// The bag of `files`, failing at damage.
+    pub(crate) fn new(files: Vec<(Storage, PathBuf)>) -> Bag {
+        Bag {
+            files,
+            recover: false,
+            damage: DamageLog::default(),
+        }
+    }
+
+    /// The damage read past so far.
+    pub(crate) fn damage(&self) -> Vec<super::Damage> {
+        self.damage.list()
+    }
+
     /// All messages of the `want` topics (all topics if `None`), file after file.
     pub(crate) fn messages(&self, want: Option<HashSet<String>>) -> MessageIter {
         let files = self.files.clone();
+        let log = self.recover.then(|| self.damage.clone());
         Box::new(files.into_iter().flat_map(move |(storage, path)| {
+            let log = log.clone();
             let opened = match storage {
-                Storage::Ros1 => ros1::messages(&path, want.clone()),
-                Storage::Mcap => mcap_file::messages(&path, want.clone()),
-                Storage::Sqlite => ros2::db3_messages(&path, want.clone()),
+                Storage::Ros1 => ros1::messages(&path, want.clone(), log),
+                Storage::Mcap => mcap_file::messages(&path, want.clone(), log),
+                Storage::Sqlite => ros2::db3_messages(&path, want.clone(), log),
             };
             match opened {
                 Ok(it) => it,
@@ -102,8 +143,16 @@ impl Bag {
         };
         for (storage, path) in &self.files {
             if *storage == Storage::Sqlite {
-                ros2::db3_stats(path)?.into_iter().for_each(&mut add);
-                continue;
+                let log = self.recover.then_some(&self.damage);
+                match ros2::db3_stats(path, log) {
+                    Ok(stats) => {
+                        stats.into_iter().for_each(&mut add);
+                        continue;
+                    }
+                    Err(e) if !self.recover => return Err(e),
+                    // Counted in a pass below, which notes where the damage is.
+                    Err(_) => {}
+                }
             }
             if *storage == Storage::Mcap {
                 if let Some(stats) = mcap_file::summary_stats(path)? {
@@ -113,6 +162,8 @@ impl Bag {
             }
             let one = Bag {
                 files: vec![(*storage, path.clone())],
+                recover: self.recover,
+                damage: self.damage.clone(),
             };
             for m in one.messages(None) {
                 let m = m?;
@@ -141,9 +192,7 @@ pub(crate) fn open_bag(path: &Path) -> Result<Option<Bag>, RobotError> {
             }
             _ => return Ok(None),
         };
-        return Ok(Some(Bag {
-            files: vec![(storage, path.to_path_buf())],
-        }));
+        return Ok(Some(Bag::new(vec![(storage, path.to_path_buf())])));
     }
     if !path.join("metadata.yaml").is_file() {
         return Ok(None);
@@ -159,7 +208,7 @@ pub(crate) fn open_bag(path: &Path) -> Result<Option<Bag>, RobotError> {
             ))
         }
     };
-    Ok(Some(Bag {
-        files: meta.files.into_iter().map(|f| (storage, f)).collect(),
-    }))
+    Ok(Some(Bag::new(
+        meta.files.into_iter().map(|f| (storage, f)).collect(),
+    )))
 }

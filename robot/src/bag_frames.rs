@@ -4,7 +4,7 @@ use std::collections::{HashMap, HashSet};
 use std::path::Path;
 
 use super::bag::{Bag, MessageIter};
-use super::error::RobotError;
+use super::error::{DamageLog, RobotError};
 use super::msgs::{self, Kind};
 use super::select::{choose_image_topic, choose_pose_source, named_sources, PoseSource};
 use super::tf::TfTree;
@@ -93,6 +93,8 @@ pub(super) struct BagFrames {
     pub(super) declared: u64,
     /// Whether images are decoded (else they come as `FrameImage::NotRead`).
     pub(super) decode: bool,
+    /// The damage the passes over the bag read past.
+    pub(super) damage: DamageLog,
 }
 
 impl BagFrames {
@@ -129,6 +131,7 @@ impl BagFrames {
             items,
             declared,
             decode: true,
+            damage: bag.damage.clone(),
         })
     }
 }

@@ -62,6 +62,43 @@ pub(crate) fn decompress(compression: &str, data: &[u8], size: u64) -> Result<Ve
     Ok(out)
 }
 
+/// As much of the chunk data `data`, cut off, as decompresses: at most `size` bytes (and [`CHUNK_LIMIT`]), up
+/// to the first error of the decompressor. What a chunk cut off by the end of its file still holds.
+pub(crate) fn decompress_prefix(compression: &str, data: &[u8], size: u64) -> Vec<u8> {
+    let size = size.min(CHUNK_LIMIT);
+    let mut out = Vec::new();
+    match compression {
+        "none" | "" => out.extend_from_slice(&data[..data.len().min(size as usize)]),
+        "bz2" => read_prefix(bzip2::read::BzDecoder::new(data), size, &mut out),
+        "lz4" => {
+            if let Ok(d) = lz4::Decoder::new(data) {
+                read_prefix(d, size, &mut out)
+            }
+        }
+        "zstd" => {
+            if let Ok(d) = zstd::stream::read::Decoder::with_buffer(data) {
+                read_prefix(d, size, &mut out)
+            }
+        }
+        _ => {}
+    }
+    out
+}
+
+/// Appends what `r` yields to `out`, up to `size` bytes or its first error.
+fn read_prefix(r: impl Read, size: u64, out: &mut Vec<u8>) {
+    let mut r = r.take(size);
+    let mut buf = vec![0u8; 1 << 16];
+    loop {
+        match r.read(&mut buf) {
+            Ok(0) => break,
+            Ok(n) => out.extend_from_slice(&buf[..n]),
+            Err(e) if e.kind() == std::io::ErrorKind::Interrupted => {}
+            Err(_) => break,
+        }
+    }
+}
+
 /// What `r` yields, up to one byte more than `size`. The buffer grows by doubling but never past `size + 1`,
 /// so an honest chunk takes its own size, not the next power of two.
 fn read_bounded(mut r: impl Read, size: u64) -> Result<Vec<u8>, String> {

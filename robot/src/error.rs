@@ -136,6 +136,17 @@ pub enum RobotError {
         /// All the bag's topics.
         topics: TopicList,
     },
+    /// A recording is damaged from `offset` on (cut off, a torn write, a corrupt chunk): what comes before is
+    /// intact, and is read with `skip_bad` (see [`Damage`]).
+    #[error("{path:?}: bad input: damaged{}: {what}", at_byte(*offset))]
+    Damaged {
+        /// The file.
+        path: PathBuf,
+        /// Where the damage starts, in bytes from the start of the file, when known.
+        offset: Option<u64>,
+        /// What is wrong there.
+        what: String,
+    },
     /// The path is none of the layouts the readers know.
     #[error("{path:?}: bad input: {what}")]
     UnknownLayout {
@@ -164,6 +175,98 @@ impl RobotError {
             path: path.into(),
             what: what.into(),
         }
+    }
+}
+
+/// Damage found in a recording and read past: the intact part before it (and after a corrupt chunk, the chunks
+/// that follow) was read. The same damage found by several passes over a file is one entry.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct Damage {
+    /// The damaged file.
+    pub path: PathBuf,
+    /// Where the damage starts, in bytes from the start of the file (the first such place for `count` > 1), when
+    /// known (SQLite does not say where a page it cannot read is).
+    pub offset: Option<u64>,
+    /// What is wrong there.
+    pub what: String,
+    /// Whether the file is read no further (it is cut off or unreadable from `offset`); else only a chunk, or a
+    /// few messages, were passed over.
+    pub ends_file: bool,
+    /// How many places had this kind of damage (corrupt chunks, say), 1 for a file cut off.
+    pub count: u64,
+}
+
+impl fmt::Display for Damage {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        write!(
+            f,
+            "{:?}: damaged{}: {}",
+            self.path,
+            at_byte(self.offset),
+            self.what
+        )?;
+        if self.count > 1 {
+            write!(f, " (and {} more places like it)", self.count - 1)?;
+        }
+        if self.ends_file {
+            f.write_str("; read what comes before it")
+        } else {
+            f.write_str("; passed over, the rest read")
+        }
+    }
+}
+
+/// ` from byte N`, or nothing when where is not known.
+fn at_byte(offset: Option<u64>) -> String {
+    offset
+        .map(|o| format!(" from byte {o}"))
+        .unwrap_or_default()
+}
+
+/// The damage the passes over a bag found, shared by them: each kind of damage of a file is kept once.
+#[derive(Debug, Clone, Default)]
+pub(crate) struct DamageLog(std::rc::Rc<std::cell::RefCell<Vec<Noted>>>);
+
+/// One kind of damage, and the places found with it.
+type Noted = (Damage, Vec<Option<u64>>);
+
+impl DamageLog {
+    /// Notes damage at `offset` of `path`; the first of its kind (file and whether it ends the file) keeps its
+    /// words, later places of the same kind are counted.
+    pub(crate) fn note(
+        &self,
+        path: &std::path::Path,
+        offset: Option<u64>,
+        what: String,
+        ends_file: bool,
+    ) {
+        let mut log = self.0.borrow_mut();
+        let kind = log
+            .iter_mut()
+            .find(|(d, _)| d.path == path && d.ends_file == ends_file);
+        match kind {
+            Some((d, offsets)) => {
+                if !offsets.contains(&offset) {
+                    offsets.push(offset);
+                    d.count += 1;
+                }
+            }
+            None => log.push((
+                Damage {
+                    path: path.to_path_buf(),
+                    offset,
+                    what,
+                    ends_file,
+                    count: 1,
+                },
+                vec![offset],
+            )),
+        }
+    }
+
+    /// The damage noted, in the order found.
+    pub(crate) fn list(&self) -> Vec<Damage> {
+        self.0.borrow().iter().map(|(d, _)| d.clone()).collect()
     }
 }
 

@@ -38,7 +38,7 @@ use image::RgbImage;
 
 pub use chunk::CHUNK_LIMIT;
 pub use datasets::stamp_of_file_name;
-pub use error::{MessageAt, RobotError, TopicInfo, TopicList};
+pub use error::{Damage, MessageAt, RobotError, TopicInfo, TopicList};
 pub use trajectory::{
     read_kitti_poses, read_tum_trajectory, Pose, PoseSample, SkipReason, Trajectory,
 };
@@ -60,7 +60,9 @@ pub struct Options {
     pub tf_frames: (String, String),
     /// Images whose two bracketing pose samples are further apart than this (seconds) are skipped.
     pub max_pose_gap: f64,
-    /// Skip and count messages that do not decode, instead of failing on the first.
+    /// Skip and count messages that do not decode, instead of failing on the first; and read a damaged recording
+    /// (a file cut off, a corrupt chunk, a torn SQLite write) for what is intact, the damage listed by
+    /// [`Frames::damage`], instead of failing with [`RobotError::Damaged`].
     pub skip_bad: bool,
     /// The trajectory file (TUM format, or KITTI poses for a KITTI sequence) when it is not the
     /// dataset's own (`groundtruth.txt`, `poses.txt`); needed for a folder of timestamp-named images.
@@ -186,6 +188,8 @@ pub struct Info {
     pub pose_source: Option<String>,
     /// Why a topic could not be chosen, if it could not.
     pub problems: Vec<String>,
+    /// Damage read past: a description always reads what is intact.
+    pub damage: Vec<Damage>,
 }
 
 /// The file at `path` opened for reading, if it is a regular file (links followed): every file the readers
@@ -286,7 +290,8 @@ fn read_files(kind: SourceKind, dir: &Path, opts: &Options) -> Result<ImageFiles
 /// What the data at `path` holds (kind, topics, counts, time range) and which topics [`open`] would use.
 pub fn describe(path: &Path, opts: &Options) -> Result<Info, RobotError> {
     match detect(path, opts)? {
-        Source::Bag(kind, bag) => {
+        Source::Bag(kind, mut bag) => {
+            bag.recover = true;
             let stats = bag.stats()?;
             let mut problems = Vec::new();
             let image_topic = choose_image_topic(path, &stats, opts)
@@ -313,6 +318,7 @@ pub fn describe(path: &Path, opts: &Options) -> Result<Info, RobotError> {
                 image_topic,
                 pose_source,
                 problems,
+                damage: bag.damage(),
             })
         }
         Source::Files(kind, dir) => {
@@ -338,6 +344,7 @@ pub fn describe(path: &Path, opts: &Options) -> Result<Info, RobotError> {
                 image_topic: None,
                 pose_source: Some(files.trajectory_file.display().to_string()),
                 problems: Vec::new(),
+                damage: Vec::new(),
             })
         }
     }
@@ -346,7 +353,10 @@ pub fn describe(path: &Path, opts: &Options) -> Result<Info, RobotError> {
 /// The frames of the data at `path`, as a stream; see the module docs.
 pub fn open(path: &Path, opts: &Options) -> Result<Frames, RobotError> {
     let inner = match detect(path, opts)? {
-        Source::Bag(_, bag) => Inner::Bag(BagFrames::new(path, bag, opts)?),
+        Source::Bag(_, mut bag) => {
+            bag.recover = opts.skip_bad;
+            Inner::Bag(BagFrames::new(path, bag, opts)?)
+        }
         Source::Files(kind, dir) => {
             let files = read_files(kind, &dir, opts)?;
             Inner::Files {
@@ -387,6 +397,16 @@ impl Frames {
             s.bad += b.skipped_poses;
         }
         s
+    }
+
+    /// The damage read past so far (under [`Options::skip_bad`]), one entry for each kind of damage of a file:
+    /// complete once the stream has ended, and all found by [`open`] in practice, whose passes over the poses
+    /// read every record of the bag.
+    pub fn damage(&self) -> Vec<Damage> {
+        match &self.inner {
+            Inner::Bag(b) => b.damage.list(),
+            Inner::Files { .. } => Vec::new(),
+        }
     }
 
     /// The input's images, those to be left out included: [`Frame::item`] runs below it.

@@ -23,9 +23,9 @@ use std::rc::Rc;
 use mcap::records::{op, Record};
 use mcap::sans_io::{LinearReadEvent, LinearReader, LinearReaderOptions};
 
-use super::bag::{MessageIter, RawMessage, TopicStats};
+use super::bag::{damaged, MessageIter, RawMessage, TopicStats};
 use super::chunk;
-use super::error::RobotError;
+use super::error::{DamageLog, RobotError};
 use super::wire::Wire;
 
 /// The largest record accepted (a message, or a chunk as stored): a bound on what a corrupt length can make
@@ -54,19 +54,29 @@ struct Tables {
 struct Scan {
     tables: Tables,
     file: File,
+    /// The file's length, and the bytes of it not read yet.
+    len: u64,
     remaining: u64,
     reader: LinearReader,
     /// Where the next record starts in the file (the reader emits every record after the magic).
     offset: u64,
-    /// The current chunk's decompressed records, and the position in them.
+    /// The current chunk's decompressed records, and the position in them, and where the chunk starts in the file.
     chunk: Vec<u8>,
     chunk_pos: usize,
+    chunk_at: u64,
+    /// Where damage is noted and read past; `None`: damage is an error.
+    log: Option<DamageLog>,
+    /// Set at damage that ends the file: what is left of the current chunk is read, then nothing.
+    ended: bool,
 }
 
 /// All messages of the MCAP file at `path` (those of the `want` topics only, if given), in file order.
+/// With `log`, damage is noted there and read past: a file cut off is read up to the cut (the complete records
+/// of a chunk cut off included), a chunk that does not decompress or parse is passed over.
 pub(crate) fn messages(
     path: &Path,
     want: Option<HashSet<String>>,
+    log: Option<DamageLog>,
 ) -> Result<MessageIter, RobotError> {
     let file = super::open_regular(path)?;
     let remaining = file.metadata().map_err(|e| RobotError::io(path, e))?.len();
@@ -82,11 +92,15 @@ pub(crate) fn messages(
             channels: HashMap::new(),
         },
         file,
+        len: remaining,
         remaining,
         reader: LinearReader::new_with_options(options),
         offset: mcap::MAGIC.len() as u64,
         chunk: Vec::new(),
         chunk_pos: 0,
+        chunk_at: 0,
+        log,
+        ended: false,
     };
     Ok(crate::bag::until_first_error(move || scan.next_message()))
 }
@@ -176,6 +190,19 @@ impl<'a> Lengths<'a> {
 }
 
 impl Scan {
+    /// Damage at `offset`: the error to yield, or `None` once it is noted (then the scan reads on, or, when
+    /// `ends_file`, stops after the current chunk).
+    fn damage(&mut self, offset: u64, what: String, ends_file: bool) -> Option<RobotError> {
+        self.ended |= ends_file;
+        damaged(
+            self.log.as_ref(),
+            &self.tables.path,
+            offset,
+            what,
+            ends_file,
+        )
+    }
+
     fn next_message(&mut self) -> Option<Result<RawMessage, RobotError>> {
         loop {
             if self.chunk_pos < self.chunk.len() {
@@ -188,9 +215,42 @@ impl Scan {
                     Err(e) => return Some(Err(e)),
                 }
             }
+            if self.ended {
+                return None;
+            }
             let event = match self.reader.next_event()? {
                 Ok(e) => e,
-                Err(e) => return Some(Err(self.tables.bad(e))),
+                Err(mcap::McapError::BadMagic) if self.offset == mcap::MAGIC.len() as u64 => {
+                    return Some(Err(self
+                        .tables
+                        .bad("it does not start with the MCAP magic")))
+                }
+                Err(mcap::McapError::UnexpectedEof) => {
+                    // A file cut inside its magic is cut before its first record.
+                    let at = self.offset.min(self.len);
+                    let salvaged = self.salvage_tail(at);
+                    let what = match &salvaged {
+                        Some((n, _)) => format!(
+                            "the file ends inside a chunk, {n} bytes of whose records were read"
+                        ),
+                        None => "the file ends inside a record".to_string(),
+                    };
+                    if let Some(e) = self.damage(at, what, true) {
+                        return Some(Err(e));
+                    }
+                    if let Some((_, records)) = salvaged {
+                        self.chunk = records;
+                        self.chunk_pos = 0;
+                        self.chunk_at = at;
+                    }
+                    continue;
+                }
+                Err(e) => {
+                    let at = self.offset;
+                    return self
+                        .damage(at, format!("not a readable MCAP record: {e}"), true)
+                        .map(Err);
+                }
             };
             let (opcode, data) = match event {
                 LinearReadEvent::ReadRequest(need) => {
@@ -212,26 +272,70 @@ impl Scan {
             let record = match parse_record(opcode, data) {
                 Ok(Some(r)) => r,
                 Ok(None) => continue,
-                Err(e) => return Some(Err(self.tables.bad(e))),
+                Err(e) => {
+                    let what = format!("not a readable MCAP record: {e}");
+                    return self.damage(at, what, true).map(Err);
+                }
             };
             if let Record::Chunk { header, data } = record {
                 match chunk::decompress(&header.compression, &data, header.uncompressed_size) {
                     Ok(records) => {
                         self.chunk = records;
                         self.chunk_pos = 0;
+                        self.chunk_at = at;
+                    }
+                    Err(e) if e.starts_with("unknown compression") => {
+                        return Some(Err(self.tables.bad(format!("chunk at offset {at}: {e}"))))
                     }
                     Err(e) => {
-                        return Some(Err(self.tables.bad(format!("chunk at offset {at}: {e}"))))
+                        if let Some(e) =
+                            self.damage(at, format!("a chunk that does not decompress: {e}"), false)
+                        {
+                            return Some(Err(e));
+                        }
                     }
                 }
                 continue;
             }
-            match self.tables.record(record) {
+            match table_record(&mut self.tables, self.log.as_ref(), record, at) {
                 Ok(Some(m)) => return Some(Ok(m)),
                 Ok(None) => {}
                 Err(e) => return Some(Err(e)),
             }
         }
+    }
+
+    /// The complete records of a chunk cut off by the end of the file at `at` (its records decompressed as far as
+    /// its data goes), with the bytes they take; `None` if the record at `at` is not a chunk, or holds no complete
+    /// record.
+    fn salvage_tail(&mut self, at: u64) -> Option<(usize, Vec<u8>)> {
+        // opcode, length, start, end, uncompressed size, crc, compression string, records length
+        let mut head = [0u8; 9 + 8 + 8 + 8 + 4 + 4];
+        self.file.seek(SeekFrom::Start(at)).ok()?;
+        self.file.read_exact(&mut head).ok()?;
+        if head[0] != op::CHUNK {
+            return None;
+        }
+        let size = u64::from_le_bytes(head[25..33].try_into().ok()?);
+        let name_len = u32::from_le_bytes(head[37..41].try_into().ok()?);
+        if name_len > 64 {
+            return None;
+        }
+        let mut name = vec![0u8; name_len as usize + 8];
+        self.file.read_exact(&mut name).ok()?;
+        let compression = std::str::from_utf8(&name[..name_len as usize])
+            .ok()?
+            .to_string();
+        let mut data = Vec::new();
+        // What is left of the file, at most what the chunk's records may take compressed.
+        (&mut self.file)
+            .take(chunk::CHUNK_LIMIT)
+            .read_to_end(&mut data)
+            .ok()?;
+        let mut records = chunk::decompress_prefix(&compression, &data, size);
+        let complete: usize = mcap_records(&records).map(|(_, body)| 9 + body.len()).sum();
+        records.truncate(complete);
+        (complete > 0).then_some((complete, records))
     }
 
     /// The next record of the current chunk: a message (if its topic is wanted) or nothing.
@@ -243,20 +347,48 @@ impl Scan {
             let len = usize::try_from(u64::from_le_bytes(*len)).ok()?;
             Some((opcode, rest.get(..len)?))
         });
+        let chunk_at = self.chunk_at;
+        let bad_chunk = |scan: &mut Scan, what: String| {
+            scan.chunk_pos = chunk.len();
+            let what = format!("a chunk whose records do not parse: {what}");
+            match scan.damage(chunk_at, what, false) {
+                Some(e) => Err(e),
+                None => Ok(None),
+            }
+        };
         let Some((opcode, body)) = parsed else {
-            self.chunk_pos = chunk.len();
-            let what = format!("chunk: record at {at} of its data is cut short");
-            return Err(self.tables.bad(what));
+            return bad_chunk(self, format!("record at {at} of its data is cut short"));
         };
         self.chunk_pos = at + 9 + body.len();
         if opcode == op::CHUNK {
-            return Err(self.tables.bad("chunk inside a chunk"));
+            return bad_chunk(self, "chunk inside a chunk".into());
         }
-        match parse_record(opcode, body).map_err(|e| self.tables.bad(e))? {
-            Some(record) => self.tables.record(record),
-            None => Ok(None),
+        match parse_record(opcode, body) {
+            Ok(Some(record)) => table_record(&mut self.tables, self.log.as_ref(), record, chunk_at),
+            Ok(None) => Ok(None),
+            Err(e) => bad_chunk(self, e),
         }
     }
+}
+
+/// [`Tables::record`], but a message on a channel never declared (its declaration lost with a corrupt chunk, say)
+/// is damage at `at`, where the record or its chunk starts.
+fn table_record(
+    tables: &mut Tables,
+    log: Option<&DamageLog>,
+    record: Record,
+    at: u64,
+) -> Result<Option<RawMessage>, RobotError> {
+    if let Record::Message { header, .. } = &record {
+        if !tables.channels.contains_key(&header.channel_id) {
+            let what = format!("a message on channel {}, never declared", header.channel_id);
+            return match damaged(log, &tables.path, at, what, false) {
+                Some(e) => Err(e),
+                None => Ok(None),
+            };
+        }
+    }
+    tables.record(record)
 }
 
 impl Tables {
@@ -320,7 +452,7 @@ impl Tables {
 }
 
 /// The records of `buf` (opcode, body), until the first one that does not fit.
-fn records(mut buf: &[u8]) -> impl Iterator<Item = (u8, &[u8])> {
+fn mcap_records(mut buf: &[u8]) -> impl Iterator<Item = (u8, &[u8])> {
     std::iter::from_fn(move || {
         let (&opcode, rest) = buf.split_first()?;
         let (len, rest) = rest.split_first_chunk::<8>()?;
@@ -362,7 +494,7 @@ pub(crate) fn summary_stats(path: &Path) -> Result<Option<Vec<TopicStats>>, Robo
     let mut stats = None;
     // What the chunks can hold, from their index records (the uncompressed size is a chunk index's last field).
     let mut chunked: u64 = 0;
-    for (opcode, body) in records(&summary) {
+    for (opcode, body) in mcap_records(&summary) {
         if opcode == op::CHUNK_INDEX {
             if let Some((_, size)) = body.split_last_chunk::<8>() {
                 chunked = chunked.saturating_add(u64::from_le_bytes(*size).min(chunk::CHUNK_LIMIT));

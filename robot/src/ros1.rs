@@ -21,9 +21,9 @@ use std::io::{BufReader, Read};
 use std::path::{Path, PathBuf};
 use std::rc::Rc;
 
-use super::bag::{MessageIter, RawMessage};
+use super::bag::{damaged, MessageIter, RawMessage};
 use super::chunk;
-use super::error::RobotError;
+use super::error::{DamageLog, RobotError};
 use super::wire::Wire;
 
 const MAGIC: &[u8] = b"#ROSBAG V2.0\n";
@@ -137,12 +137,22 @@ struct Scan {
     index_pos: u64,
     chunks_expected: u32,
     chunks_seen: u32,
+    /// Where damage is noted and read past; `None`: damage is an error.
+    log: Option<DamageLog>,
+    /// Set at damage that ends the file: what is left of the current chunk is read, then nothing.
+    ended: bool,
 }
 
+/// A read of the file that found it shorter than a record says.
+struct Truncated;
+
 /// All messages of the bag at `path` (those of the `want` topics only, if given), in file order.
+/// With `log`, damage is noted there and read past: a bag cut off is read up to the cut (the complete records of
+/// a chunk cut off included), a chunk that does not decompress or parse is passed over.
 pub(crate) fn messages(
     path: &Path,
     want: Option<HashSet<String>>,
+    log: Option<DamageLog>,
 ) -> Result<MessageIter, RobotError> {
     let file = super::open_regular(path)?;
     let len = file.metadata().map_err(|e| RobotError::io(path, e))?.len();
@@ -160,9 +170,14 @@ pub(crate) fn messages(
         index_pos: 0,
         chunks_expected: 0,
         chunks_seen: 0,
+        log,
+        ended: false,
     };
-    let magic = scan.read_exact(MAGIC.len() as u64)?;
-    if magic != MAGIC {
+    let magic = scan
+        .read_exact(MAGIC.len() as u64)
+        .ok()
+        .and_then(Result::ok);
+    if magic.as_deref() != Some(MAGIC) {
         return Err(RobotError::bad_file(
             path,
             "not a ROS 1 bag of format 2.0 (no \"#ROSBAG V2.0\" line)",
@@ -176,26 +191,31 @@ impl Scan {
         RobotError::bad_file(&self.path, what.to_string())
     }
 
-    /// `n` bytes from the file, refused before allocating when the file has fewer left.
-    fn read_exact(&mut self, n: u64) -> Result<Vec<u8>, RobotError> {
-        if n > self.remaining {
-            return Err(self.bad(format!(
-                "truncated: a record at offset {} needs {n} bytes, {} remain",
-                self.offset, self.remaining
-            )));
-        }
-        let mut buf = vec![0; n as usize];
-        self.file
-            .read_exact(&mut buf)
-            .map_err(|e| RobotError::io(&self.path, e))?;
-        self.remaining -= n;
-        self.offset += n;
-        Ok(buf)
+    /// Damage at `offset`: the error to yield, or `None` once it is noted (then the scan reads on, or, when
+    /// `ends_file`, stops after the current chunk).
+    fn damage(&mut self, offset: u64, what: String, ends_file: bool) -> Option<RobotError> {
+        self.ended |= ends_file;
+        damaged(self.log.as_ref(), &self.path, offset, what, ends_file)
     }
 
-    fn read_u32(&mut self) -> Result<u32, RobotError> {
-        let b = self.read_exact(4)?;
-        Ok(u32::from_le_bytes([b[0], b[1], b[2], b[3]]))
+    /// `n` bytes from the file, refused before allocating when the file has fewer left.
+    fn read_exact(&mut self, n: u64) -> Result<Result<Vec<u8>, RobotError>, Truncated> {
+        if n > self.remaining {
+            return Err(Truncated);
+        }
+        let mut buf = vec![0; n as usize];
+        if let Err(e) = self.file.read_exact(&mut buf) {
+            return Ok(Err(RobotError::io(&self.path, e)));
+        }
+        self.remaining -= n;
+        self.offset += n;
+        Ok(Ok(buf))
+    }
+
+    fn read_u32(&mut self) -> Result<Result<u32, RobotError>, Truncated> {
+        Ok(self
+            .read_exact(4)?
+            .map(|b| u32::from_le_bytes([b[0], b[1], b[2], b[3]])))
     }
 
     fn next_message(&mut self) -> Option<Result<RawMessage, RobotError>> {
@@ -207,8 +227,12 @@ impl Scan {
                     Err(e) => return Some(Err(e)),
                 }
             }
+            if self.ended {
+                return None;
+            }
             if self.remaining == 0 {
-                return self.check_complete().err().map(Err);
+                self.ended = true;
+                return self.check_complete().map(Err);
             }
             if let Err(e) = self.next_file_record() {
                 return Some(Err(e));
@@ -217,34 +241,40 @@ impl Scan {
     }
 
     /// At the end of the file: a bag whose header promised more than the file holds was cut short.
-    fn check_complete(&self) -> Result<(), RobotError> {
-        if self.index_pos > self.offset {
-            return Err(self.bad(format!(
-                "truncated: the index should start at offset {}, the file ends at {}",
-                self.index_pos, self.offset
-            )));
-        }
-        if self.index_pos != 0 && self.chunks_seen < self.chunks_expected {
-            return Err(self.bad(format!(
+    fn check_complete(&mut self) -> Option<RobotError> {
+        let what = if self.index_pos > self.offset {
+            format!(
+                "truncated: the index should start at offset {}, the file ends",
+                self.index_pos
+            )
+        } else if self.index_pos != 0 && self.chunks_seen < self.chunks_expected {
+            format!(
                 "truncated: {} of {} chunks",
                 self.chunks_seen, self.chunks_expected
-            )));
-        }
-        Ok(())
+            )
+        } else {
+            return None;
+        };
+        let at = self.offset;
+        self.damage(at, what, true)
     }
 
     /// Reads one top-level record; a chunk is decompressed into `self.chunk`.
     fn next_file_record(&mut self) -> Result<(), RobotError> {
         let at = self.offset;
-        let hlen = self.read_u32()?;
-        let header = self.read_exact(u64::from(hlen))?;
-        let dlen = self.read_u32()?;
-        let data = self.read_exact(u64::from(dlen))?;
+        let (header, dlen) = match self.record_head() {
+            Ok(head) => head?,
+            Err(Truncated) => return self.truncated(at, None),
+        };
         let fields =
             Fields::parse(&header).map_err(|e| self.bad(format!("record at offset {at}: {e}")))?;
         let op = fields
             .op()
             .map_err(|e| self.bad(format!("record at offset {at}: {e}")))?;
+        let data = match self.read_exact(u64::from(dlen)) {
+            Ok(data) => data?,
+            Err(Truncated) => return self.truncated(at, (op == OP_CHUNK).then_some(&fields)),
+        };
         match op {
             OP_BAG_HEADER => {
                 self.index_pos = fields.u64("index_pos").map_err(|e| self.bad(e))?;
@@ -254,10 +284,22 @@ impl Scan {
                 self.chunks_seen += 1;
                 let compression = fields.string("compression").map_err(|e| self.bad(e))?;
                 let size = fields.u32("size").map_err(|e| self.bad(e))?;
-                self.chunk = chunk::decompress(&compression, &data, u64::from(size))
-                    .map_err(|e| self.bad(format!("chunk at offset {at}: {e}")))?;
-                self.chunk_pos = 0;
-                self.chunk_offset = at;
+                match chunk::decompress(&compression, &data, u64::from(size)) {
+                    Ok(records) => {
+                        self.chunk = records;
+                        self.chunk_pos = 0;
+                        self.chunk_offset = at;
+                    }
+                    Err(e) if e.starts_with("unknown compression") => {
+                        return Err(self.bad(format!("chunk at offset {at}: {e}")))
+                    }
+                    Err(e) => {
+                        let what = format!("a chunk that does not decompress: {e}");
+                        if let Some(e) = self.damage(at, what, false) {
+                            return Err(e);
+                        }
+                    }
+                }
             }
             OP_CONNECTION => {
                 self.connection(&fields, &data)
@@ -269,6 +311,53 @@ impl Scan {
             _ => {} // index data, chunk info, or records of later formats
         }
         Ok(())
+    }
+
+    /// A record's header and data length.
+    fn record_head(&mut self) -> Result<Result<(Vec<u8>, u32), RobotError>, Truncated> {
+        let hlen = match self.read_u32()? {
+            Ok(n) => n,
+            Err(e) => return Ok(Err(e)),
+        };
+        let header = match self.read_exact(u64::from(hlen))? {
+            Ok(h) => h,
+            Err(e) => return Ok(Err(e)),
+        };
+        Ok(self.read_u32()?.map(|dlen| (header, dlen)))
+    }
+
+    /// The file ends inside the record at `at`; for a chunk (`chunk` its header's fields), the complete records of
+    /// what is left of its data are read.
+    fn truncated(&mut self, at: u64, chunk: Option<&Fields>) -> Result<(), RobotError> {
+        let mut what = "truncated: the file ends inside a record".to_string();
+        if let Some(fields) = chunk {
+            let compression = fields.string("compression").unwrap_or_default();
+            let size = fields.u32("size").unwrap_or(0);
+            let mut data = Vec::new();
+            if let Err(e) = (&mut self.file)
+                .take(self.remaining.min(chunk::CHUNK_LIMIT))
+                .read_to_end(&mut data)
+            {
+                return Err(RobotError::io(&self.path, e));
+            }
+            let mut records = chunk::decompress_prefix(&compression, &data, u64::from(size));
+            let (mut rest, mut complete) = (&records[..], 0);
+            while let Ok((_, next)) = record_in(rest) {
+                complete = records.len() - next.len();
+                rest = next;
+            }
+            records.truncate(complete);
+            if complete > 0 {
+                what = format!("truncated: the file ends inside a chunk, {complete} bytes of whose records were read");
+                self.chunk = records;
+                self.chunk_pos = 0;
+                self.chunk_offset = at;
+            }
+        }
+        match self.damage(at, what, true) {
+            Some(e) => Err(e),
+            None => Ok(()),
+        }
     }
 
     fn connection(&mut self, fields: &Fields, data: &[u8]) -> Result<(), String> {
@@ -287,20 +376,29 @@ impl Scan {
         let chunk = std::mem::take(&mut self.chunk);
         let result = self.chunk_record(&chunk);
         self.chunk = chunk;
-        if result.is_err() {
-            self.chunk_pos = self.chunk.len();
+        match result {
+            Err(Some(e)) => {
+                self.chunk_pos = self.chunk.len();
+                Err(e)
+            }
+            Err(None) => {
+                self.chunk_pos = self.chunk.len();
+                Ok(None)
+            }
+            Ok(m) => Ok(m),
         }
-        result
     }
 
-    fn chunk_record(&mut self, chunk: &[u8]) -> Result<Option<RawMessage>, RobotError> {
+    /// The next record of `chunk`; `Err(None)` once damage in it is noted (the rest of the chunk is passed over).
+    fn chunk_record(&mut self, chunk: &[u8]) -> Result<Option<RawMessage>, Option<RobotError>> {
         let at = self.chunk_pos;
-        let (path, chunk_offset) = (self.path.clone(), self.chunk_offset);
+        let chunk_offset = self.chunk_offset;
+        let log = self.log.clone();
+        let path = self.path.clone();
         let where_ = |e: String| {
-            RobotError::bad_file(
-                &path,
-                format!("chunk at offset {chunk_offset}, record at {at} of its data: {e}"),
-            )
+            let what =
+                format!("a chunk whose records do not parse: record at {at} of its data: {e}");
+            damaged(log.as_ref(), &path, chunk_offset, what, false)
         };
         let ((header, data), rest) = record_in(&chunk[at..]).map_err(where_)?;
         self.chunk_pos = chunk.len() - rest.len();

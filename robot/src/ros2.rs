@@ -15,8 +15,8 @@ use std::rc::Rc;
 
 use rusqlite::{Connection, OpenFlags, OptionalExtension};
 
-use super::bag::{MessageIter, RawMessage, TopicStats, MESSAGE_LIMIT};
-use super::error::RobotError;
+use super::bag::{damaged, MessageIter, RawMessage, TopicStats, MESSAGE_LIMIT};
+use super::error::{DamageLog, RobotError};
 use super::wire::Wire;
 
 /// What `metadata.yaml` says about the bag's files.
@@ -87,17 +87,20 @@ const SQLITE_CACHE_KIB: i64 = 16 << 10;
 
 /// The `.db3` file at `path`, opened read-only: it must be a regular file, and `topics` and `messages` real
 /// tables. A view can compute rows without end (`WITH RECURSIVE`) or of any size (`zeroblob`), which a bag
-/// never needs.
-fn open_db(path: &Path) -> Result<Connection, RobotError> {
+/// never needs. With `recover`, a file shorter than its header says is opened all the same (SQLite refuses it
+/// unless its schema may be written, which a read-only connection never does), for the pages it has.
+fn open_db(path: &Path, recover: bool) -> Result<Connection, RobotError> {
     drop(super::open_regular(path)?);
     let db = Connection::open_with_flags(
         path,
         OpenFlags::SQLITE_OPEN_READ_ONLY | OpenFlags::SQLITE_OPEN_NO_MUTEX,
     )
     .map_err(|e| sql_error(path, e))?;
+    // The schema is read by the first statement that needs it: writable_schema comes first.
     db.execute_batch(&format!(
-        "PRAGMA hard_heap_limit = {SQLITE_HEAP_LIMIT}; PRAGMA cache_size = -{SQLITE_CACHE_KIB}; \
-         PRAGMA temp_store = MEMORY;"
+        "PRAGMA writable_schema = {}; PRAGMA hard_heap_limit = {SQLITE_HEAP_LIMIT}; \
+         PRAGMA cache_size = -{SQLITE_CACHE_KIB}; PRAGMA temp_store = MEMORY;",
+        if recover { "ON" } else { "OFF" }
     ))
     .map_err(|e| sql_error(path, e))?;
     for table in ["topics", "messages"] {
@@ -128,6 +131,66 @@ fn open_db(path: &Path) -> Result<Connection, RobotError> {
         ));
     }
     Ok(db)
+}
+
+/// Damage SQLite cannot be asked about: a database file shorter than its header says (cut off while written or
+/// copied), a write-ahead log (`-wal`) that ends inside a frame (a transaction torn by a crash, which SQLite leaves
+/// out). Noted in `log`, else an error; `Ok(true)` when there is some.
+fn check_db(path: &Path, log: Option<&DamageLog>) -> Result<bool, RobotError> {
+    use std::io::Read;
+    let mut found = false;
+    let mut note = |file: &Path, offset: u64, what: String| -> Result<(), RobotError> {
+        found = true;
+        match damaged(log, file, offset, what, true) {
+            Some(e) => Err(e),
+            None => Ok(()),
+        }
+    };
+    let len = std::fs::metadata(path)
+        .map_err(|e| RobotError::io(path, e))?
+        .len();
+    let mut header = [0u8; 100];
+    let read = super::open_regular(path)?.read(&mut header).unwrap_or(0);
+    if read == 100 && header.starts_with(b"SQLite format 3\0") {
+        let be32 = |at: usize| {
+            u32::from_be_bytes([header[at], header[at + 1], header[at + 2], header[at + 3]])
+        };
+        let page = match u16::from_be_bytes([header[16], header[17]]) {
+            1 => 65536,
+            n => u64::from(n),
+        };
+        // The page count in the header holds when the file was last written by a SQLite of 3.7.0 or later, which
+        // the "version valid for" field says.
+        let pages = u64::from(be32(28));
+        if be32(24) == be32(92) && pages > 0 && len < pages * page {
+            let what = format!(
+                "the file ends at byte {len}, its header says {pages} pages of {page} bytes ({} bytes);                  the messages on the pages it has are read",
+                pages * page
+            );
+            note(path, len - len % page.max(1), what)?;
+        }
+    }
+    let mut wal_name = path.as_os_str().to_owned();
+    wal_name.push("-wal");
+    let wal = PathBuf::from(wal_name);
+    if let Ok(meta) = std::fs::metadata(&wal) {
+        let mut head = [0u8; 32];
+        let read = super::open_regular(&wal)?.read(&mut head).unwrap_or(0);
+        let page = u64::from(u32::from_be_bytes([head[8], head[9], head[10], head[11]]));
+        if read == 32 && matches!(head[..4], [0x37, 0x7f, 0x06, 0x82 | 0x83]) && page > 0 {
+            let frame = 24 + page;
+            let torn = (meta.len().saturating_sub(32)) % frame;
+            if torn != 0 {
+                let at = meta.len() - torn;
+                let what = format!(
+                    "the write-ahead log ends inside a frame of {frame} bytes, the transaction being written \
+                     when it was cut is left out"
+                );
+                note(&wal, at, what)?;
+            }
+        }
+    }
+    Ok(found)
 }
 
 fn sql_error(path: &Path, e: rusqlite::Error) -> RobotError {
@@ -176,9 +239,14 @@ fn topics(path: &Path, db: &Connection) -> Result<HashMap<i64, Topic>, RobotErro
     Ok(out)
 }
 
-/// Topics, counts and log-time range of a `.db3` file, from SQL alone.
-pub(crate) fn db3_stats(path: &Path) -> Result<Vec<TopicStats>, RobotError> {
-    let db = open_db(path)?;
+/// Topics, counts and log-time range of a `.db3` file, from SQL alone; damage is noted in `log` (see
+/// [`db3_messages`]), but a query that fails is an error.
+pub(crate) fn db3_stats(
+    path: &Path,
+    log: Option<&DamageLog>,
+) -> Result<Vec<TopicStats>, RobotError> {
+    check_db(path, log)?;
+    let db = open_db(path, log.is_some())?;
     let topics = topics(path, &db)?;
     let mut st = db
         .prepare("SELECT topic_id, COUNT(*), MIN(timestamp), MAX(timestamp) FROM messages GROUP BY topic_id")
@@ -217,11 +285,16 @@ pub(crate) fn db3_stats(path: &Path) -> Result<Vec<TopicStats>, RobotError> {
 
 /// The messages of the `want` topics (all, if `None`) of a `.db3` file, by timestamp: the ids
 /// first (8 bytes a message), then one row at a time, so only one message is held at once.
+///
+/// With `log`, damage is noted there and read past: the rows are listed in the table's own order as far as SQLite
+/// can read them (then sorted by timestamp), and the messages are read up to the first that cannot be.
 pub(crate) fn db3_messages(
     path: &Path,
     want: Option<HashSet<String>>,
+    log: Option<DamageLog>,
 ) -> Result<MessageIter, RobotError> {
-    let db = open_db(path)?;
+    let known_damage = check_db(path, log.as_ref())?;
+    let db = open_db(path, log.is_some())?;
     let topics = topics(path, &db)?;
     let keep: HashSet<i64> = topics
         .iter()
@@ -230,18 +303,41 @@ pub(crate) fn db3_messages(
         .collect();
     let mut ids = Vec::new();
     {
-        let mut st = db
-            .prepare("SELECT id, topic_id FROM messages ORDER BY timestamp, id")
-            .map_err(|e| sql_error(path, e))?;
+        let query = if log.is_some() {
+            "SELECT id, topic_id, timestamp FROM messages"
+        } else {
+            "SELECT id, topic_id, timestamp FROM messages ORDER BY timestamp, id"
+        };
+        let mut st = db.prepare(query).map_err(|e| sql_error(path, e))?;
         let rows = st
-            .query_map([], |r| Ok((r.get::<_, i64>(0)?, r.get::<_, i64>(1)?)))
+            .query_map([], |r| {
+                Ok((
+                    r.get::<_, i64>(0)?,
+                    r.get::<_, i64>(1)?,
+                    r.get::<_, i64>(2)?,
+                ))
+            })
             .map_err(|e| sql_error(path, e))?;
         for row in rows {
-            let (id, topic) = row.map_err(|e| sql_error(path, e))?;
+            let (id, topic, ts) = match (row, &log) {
+                (Ok(row), _) => row,
+                (Err(e), None) => return Err(sql_error(path, e)),
+                (Err(e), Some(log)) => {
+                    if !known_damage {
+                        let what =
+                            format!("SQLite cannot read its rows past the {}th: {e}", ids.len());
+                        log.note(path, None, what, true);
+                    }
+                    break;
+                }
+            };
             if keep.contains(&topic) {
-                ids.push(id);
+                ids.push((ts, id));
             }
         }
+    }
+    if log.is_some() {
+        ids.sort_unstable();
     }
     let path = path.to_path_buf();
     let file: Rc<Path> = path.as_path().into();
@@ -250,9 +346,21 @@ pub(crate) fn db3_messages(
         if next >= ids.len() {
             return None;
         }
-        let id = ids[next];
+        let id = ids[next].1;
         next += 1;
-        let msg = read_message(&db, &path, id, MESSAGE_LIMIT).and_then(|(topic_id, ts, data)| {
+        let msg = match (read_message(&db, &path, id, MESSAGE_LIMIT), &log) {
+            (Err(RobotError::BadFile { what, .. }), Some(log))
+                if what.starts_with("not a readable") =>
+            {
+                if !known_damage {
+                    let what = format!("SQLite cannot read message {id}: {what}");
+                    log.note(&path, None, what, true);
+                }
+                return None;
+            }
+            (msg, _) => msg,
+        };
+        let msg = msg.and_then(|(topic_id, ts, data)| {
             let t = topics.get(&topic_id).ok_or_else(|| {
                 RobotError::bad_file(
                     &path,
@@ -341,7 +449,7 @@ mod tests {
                  SELECT i AS id, 1 AS topic_id, i AS timestamp, zeroblob(900000000) AS data FROM n;"
             ),
         );
-        let Err(err) = db3_stats(&path) else {
+        let Err(err) = db3_stats(&path, None) else {
             panic!("a view is refused")
         };
         assert!(err.to_string().contains("`messages` is a view"), "{err}");
@@ -357,7 +465,7 @@ mod tests {
                  data BLOB); INSERT INTO messages VALUES (7, 1, 5, zeroblob(2000));"
             ),
         );
-        let db = open_db(&path).unwrap();
+        let db = open_db(&path, false).unwrap();
         assert_eq!(read_message(&db, &path, 7, 2000).unwrap().2.len(), 2000);
         let err = read_message(&db, &path, 7, 1999).unwrap_err();
         assert!(

@@ -484,9 +484,12 @@ fn temp_copy(name: &str, bytes: &[u8]) -> (tempfile::TempDir, PathBuf) {
     (dir, path)
 }
 
+/// The file and what is wrong with it, of an error about a whole file (a damaged one included).
 fn file_error(err: &RobotError) -> (&Path, &str) {
     match err {
-        RobotError::BadFile { path, what } => (path, what.as_str()),
+        RobotError::BadFile { path, what } | RobotError::Damaged { path, what, .. } => {
+            (path, what.as_str())
+        }
         other => panic!("not a bad file: {other}"),
     }
 }
@@ -529,7 +532,7 @@ fn a_corrupt_chunk_is_bad_input() {
     let err = read_all(&path, &Options::default()).unwrap_err();
     let (p, what) = file_error(&err);
     assert_eq!(p, path);
-    assert!(what.contains("chunk at offset"), "{what}");
+    assert!(what.contains("chunk that does not decompress"), "{what}");
     // lz4 ROS 1 chunk: the frame magic 04 22 4d 18, then garbage.
     let mut bytes = std::fs::read(fixtures().join("ros1_lz4.bag")).unwrap();
     let at = find(&bytes, &[0x04, 0x22, 0x4d, 0x18]);

@@ -51,8 +51,14 @@ pub fn run(args: Args) -> Result<()> {
 fn describe_robot(args: &Args, kind: InputKind) -> Result<Value> {
     let opts = args.inputs.robot_options()?;
     let info = robot::describe(&args.input, &opts).map_err(robot_error)?;
+    // A damaged recording is described for what is intact, with a warning line for each kind of damage.
+    topomap_io::source::warn_damage(&info.damage);
+    let intact = robot::Options {
+        skip_bad: true,
+        ..opts.clone()
+    };
     // The poses are one small pass; a bag whose topics cannot be chosen has none to show.
-    let extent = match robot::open(&args.input, &opts) {
+    let extent = match robot::open(&args.input, &intact) {
         Ok(frames) => extent(
             frames
                 .trajectory()
@@ -91,6 +97,13 @@ fn describe_robot(args: &Args, kind: InputKind) -> Result<Value> {
         "image_topic": info.image_topic,
         "pose_source": info.pose_source,
         "problems": info.problems,
+        "damage": info.damage.iter().map(|d| json!({
+            "file": d.path.display().to_string(),
+            "offset": d.offset,
+            "what": d.what,
+            "ends_file": d.ends_file,
+            "count": d.count,
+        })).collect::<Vec<_>>(),
         "labels": {},
     }))
 }
