@@ -115,6 +115,9 @@ impl<'a> Source<'a> {
         }
         let stream = robot::open(path, robot_opts).map_err(robot_error)?;
         warn_damage(&stream.damage());
+        for note in stream.notes() {
+            status!("{}: {note}", path.display());
+        }
         if let Some(declared) = stream.misdeclared_items() {
             status!(
                 "{}: holds {} image messages where its summary declares {declared}; reading what it holds",

@@ -22,6 +22,9 @@ pub(crate) struct RawMessage {
     pub data: Vec<u8>,
     /// The file it came from (one of a split bag's).
     pub file: Rc<Path>,
+    /// The message encoding, when it is not one the readers decode (`json`, `protobuf`…; `wire` then means
+    /// nothing): such messages are counted, never decoded.
+    pub foreign: Option<Rc<str>>,
 }
 
 pub(crate) type MessageIter = Box<dyn Iterator<Item = Result<RawMessage, RobotError>>>;
@@ -49,6 +52,8 @@ pub(crate) struct TopicStats {
     pub type_name: String,
     pub count: u64,
     pub log_range: Option<(u64, u64)>,
+    /// The message encoding, when the readers do not decode it (see [`RawMessage::foreign`]).
+    pub foreign: Option<String>,
 }
 
 /// The storage of one file of a bag.
@@ -134,6 +139,7 @@ impl Bag {
                     type_name: s.type_name.clone(),
                     count: 0,
                     log_range: None,
+                    foreign: s.foreign.clone(),
                 });
             e.count = e.count.saturating_add(s.count);
             e.log_range = match (e.log_range, s.log_range) {
@@ -172,6 +178,7 @@ impl Bag {
                     type_name: m.type_name.to_string(),
                     count: 1,
                     log_range: Some((m.log_time, m.log_time)),
+                    foreign: m.foreign.as_deref().map(str::to_string),
                 });
             }
         }

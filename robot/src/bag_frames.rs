@@ -33,6 +33,9 @@ fn read_poses(
     let mut image_count = 0;
     for m in bag.messages(Some(topics)) {
         let m = m?;
+        if m.foreign.is_some() {
+            continue;
+        }
         if &*m.topic == images {
             image_count += 1;
             continue;
@@ -95,12 +98,15 @@ pub(super) struct BagFrames {
     pub(super) decode: bool,
     /// The damage the passes over the bag read past.
     pub(super) damage: DamageLog,
+    /// The topics left out as their encoding is not decoded, in a line.
+    pub(super) foreign: Option<String>,
 }
 
 impl BagFrames {
     pub(super) fn new(path: &Path, bag: Bag, opts: &Options) -> Result<Self, RobotError> {
         // The stats give the image topic's message count, and the topics when they are not named.
         let stats = bag.stats()?;
+        let foreign = super::select::foreign_note(&stats);
         let (topic, kind, source) = if opts.image_topic.is_some() && opts.pose_topic.is_some() {
             let t = opts.image_topic.clone().unwrap_or_default();
             let p = opts.pose_topic.clone().unwrap_or_default();
@@ -132,6 +138,7 @@ impl BagFrames {
             declared,
             decode: true,
             damage: bag.damage.clone(),
+            foreign,
         })
     }
 }

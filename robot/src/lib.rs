@@ -190,6 +190,8 @@ pub struct Info {
     pub problems: Vec<String>,
     /// Damage read past: a description always reads what is intact.
     pub damage: Vec<Damage>,
+    /// What was left out and why, a line each (topics in encodings the readers do not decode).
+    pub notes: Vec<String>,
 }
 
 /// The file at `path` opened for reading, if it is a regular file (links followed): every file the readers
@@ -319,6 +321,7 @@ pub fn describe(path: &Path, opts: &Options) -> Result<Info, RobotError> {
                 pose_source,
                 problems,
                 damage: bag.damage(),
+                notes: select::foreign_note(&stats).into_iter().collect(),
             })
         }
         Source::Files(kind, dir) => {
@@ -345,6 +348,7 @@ pub fn describe(path: &Path, opts: &Options) -> Result<Info, RobotError> {
                 pose_source: Some(files.trajectory_file.display().to_string()),
                 problems: Vec::new(),
                 damage: Vec::new(),
+                notes: Vec::new(),
             })
         }
     }
@@ -405,6 +409,14 @@ impl Frames {
     pub fn damage(&self) -> Vec<Damage> {
         match &self.inner {
             Inner::Bag(b) => b.damage.list(),
+            Inner::Files { .. } => Vec::new(),
+        }
+    }
+
+    /// What the stream leaves out and why, a line each (topics in encodings the readers do not decode).
+    pub fn notes(&self) -> Vec<String> {
+        match &self.inner {
+            Inner::Bag(b) => b.foreign.iter().cloned().collect(),
             Inner::Files { .. } => Vec::new(),
         }
     }

@@ -404,11 +404,7 @@ impl Tables {
                     .get(&c.schema_id)
                     .cloned()
                     .unwrap_or_else(|| "".into());
-                let wire = match c.message_encoding.as_str() {
-                    "cdr" => Some(Wire::Cdr),
-                    "ros1" => Some(Wire::Ros1),
-                    _ => None,
-                };
+                let wire = known_wire(&c.message_encoding);
                 let channel = Channel {
                     topic: c.topic.into(),
                     type_name,
@@ -427,19 +423,11 @@ impl Tables {
                 if self.want.as_ref().is_some_and(|w| !w.contains(&*ch.topic)) {
                     return Ok(None);
                 }
-                let Some(wire) = ch.wire else {
-                    return Err(RobotError::bad_file(
-                        &self.path,
-                        format!(
-                            "topic {} has message encoding {:?} (cdr and ros1 are known)",
-                            ch.topic, ch.encoding
-                        ),
-                    ));
-                };
                 return Ok(Some(RawMessage {
+                    foreign: ch.wire.is_none().then(|| ch.encoding.as_str().into()),
                     topic: ch.topic.clone(),
                     type_name: ch.type_name.clone(),
-                    wire,
+                    wire: ch.wire.unwrap_or(Wire::Cdr),
                     log_time: header.log_time,
                     data: data.into_owned(),
                     file: self.file_rc.clone(),
@@ -448,6 +436,15 @@ impl Tables {
             _ => {}
         }
         Ok(None)
+    }
+}
+
+/// The wire format of an MCAP message encoding, if the readers decode it.
+fn known_wire(encoding: &str) -> Option<Wire> {
+    match encoding {
+        "cdr" => Some(Wire::Cdr),
+        "ros1" => Some(Wire::Ros1),
+        _ => None,
     }
 }
 
@@ -514,6 +511,15 @@ pub(crate) fn summary_stats(path: &Path) -> Result<Option<Vec<TopicStats>>, Robo
     let Some(stats) = stats else {
         return Ok(None);
     };
+    // A writer may declare its channels only in the chunks (the `mcap` writer without repeated channels): then
+    // the messages are counted in a pass, which reads them there.
+    if stats
+        .channel_message_counts
+        .keys()
+        .any(|id| !channels.iter().any(|c| c.id == *id))
+    {
+        return Ok(None);
+    }
     // Declared counts that the file cannot hold are not believed: the messages are counted in a pass instead.
     let declared = stats
         .channel_message_counts
@@ -537,6 +543,9 @@ pub(crate) fn summary_stats(path: &Path) -> Result<Option<Vec<TopicStats>>, Robo
                     type_name: schemas.get(&c.schema_id).cloned().unwrap_or_default(),
                     count,
                     log_range: (count > 0).then_some(range),
+                    foreign: known_wire(&c.message_encoding)
+                        .is_none()
+                        .then(|| c.message_encoding.clone()),
                 }
             })
             .collect(),

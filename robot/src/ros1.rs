@@ -426,6 +426,7 @@ impl Scan {
                     log_time,
                     data: data.to_vec(),
                     file: self.file_rc.clone(),
+                    foreign: None,
                 }))
             }
             _ => Ok(None),

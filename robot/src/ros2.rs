@@ -278,6 +278,7 @@ pub(crate) fn db3_stats(
                 type_name: t.type_name.to_string(),
                 count: n.max(0) as u64,
                 log_range: (n > 0).then_some((lo.max(0) as u64, hi.max(0) as u64)),
+                foreign: t.wire.is_none().then(|| t.format.clone()),
             }
         })
         .collect())
@@ -367,19 +368,11 @@ pub(crate) fn db3_messages(
                     format!("message {id} of topic id {topic_id}, not in topics"),
                 )
             })?;
-            let wire = t.wire.ok_or_else(|| {
-                RobotError::bad_file(
-                    &path,
-                    format!(
-                        "topic {} has serialization format {:?} (cdr and ros1 are known)",
-                        t.name, t.format
-                    ),
-                )
-            })?;
             Ok(RawMessage {
                 topic: t.name.clone(),
                 type_name: t.type_name.clone(),
-                wire,
+                wire: t.wire.unwrap_or(Wire::Cdr),
+                foreign: t.wire.is_none().then(|| t.format.as_str().into()),
                 log_time: ts.max(0) as u64,
                 data,
                 file: file.clone(),

@@ -33,8 +33,45 @@ pub(super) fn topic_list(stats: &[TopicStats], keep: impl Fn(&TopicStats) -> boo
     )
 }
 
+/// What a topic can serve as: nothing if its messages are in an encoding the readers do not decode.
 pub(super) fn kind_of(s: &TopicStats) -> Option<Kind> {
+    if s.foreign.is_some() {
+        return None;
+    }
     Kind::of(&s.type_name)
+}
+
+/// The error for a topic named as the `kind` topic whose messages are in `encoding`, which is not decoded.
+pub(super) fn foreign_topic(path: &Path, topic: &str, encoding: &str, kind: &str) -> RobotError {
+    RobotError::bad_file(
+        path,
+        format!(
+            "topic {topic} has message encoding {encoding:?}, which topomap does not decode (cdr and ros1 it \
+             does): it cannot be the {kind} topic"
+        ),
+    )
+}
+
+/// One line naming the topics of encodings the readers do not decode, which are left out, if there are any.
+pub(super) fn foreign_note(stats: &[TopicStats]) -> Option<String> {
+    let foreign: Vec<String> = stats
+        .iter()
+        .filter_map(|s| Some(format!("{} ({})", s.name, s.foreign.as_deref()?)))
+        .collect();
+    (!foreign.is_empty()).then(|| {
+        format!(
+            "left out: topics in encodings topomap does not decode: {}",
+            foreign.join(", ")
+        )
+    })
+}
+
+/// The named topic's encoding, if it is one the readers do not decode.
+fn foreign_of<'a>(stats: &'a [TopicStats], topic: &str) -> Option<&'a str> {
+    stats
+        .iter()
+        .find(|s| s.name == topic)
+        .and_then(|s| s.foreign.as_deref())
 }
 
 pub(super) fn choose_image_topic(
@@ -43,6 +80,9 @@ pub(super) fn choose_image_topic(
     opts: &Options,
 ) -> Result<(String, Kind), RobotError> {
     if let Some(t) = &opts.image_topic {
+        if let Some(encoding) = foreign_of(stats, t) {
+            return Err(foreign_topic(path, t, encoding, "image"));
+        }
         return match stats.iter().find(|s| &s.name == t).and_then(kind_of) {
             Some(k) if k.is_image() => Ok((t.clone(), k)),
             _ => Err(RobotError::UnusableTopic {
@@ -83,6 +123,9 @@ pub(super) fn choose_pose_source(
     if let Some(t) = &opts.pose_topic {
         if t == "/tf" && has_tf {
             return Ok(PoseSource::Tf);
+        }
+        if let Some(encoding) = foreign_of(stats, t) {
+            return Err(foreign_topic(path, t, encoding, "pose"));
         }
         return match stats.iter().find(|s| &s.name == t).and_then(kind_of) {
             Some(k) if k.is_pose() => Ok(PoseSource::Topic(t.clone(), k)),
@@ -129,10 +172,13 @@ pub(super) fn named_sources(
     image: String,
     pose: String,
 ) -> Result<(String, Kind, PoseSource), RobotError> {
-    let type_of = |topic: &str| -> Result<Option<Kind>, RobotError> {
+    let type_of = |topic: &str, kind: &str| -> Result<Option<Kind>, RobotError> {
         let mut it = bag.messages(Some([topic.to_string()].into()));
         Ok(match it.next().transpose()? {
-            Some(m) => Kind::of(&m.type_name),
+            Some(m) => match &m.foreign {
+                Some(encoding) => return Err(foreign_topic(path, topic, encoding, kind)),
+                None => Kind::of(&m.type_name),
+            },
             None => None,
         })
     };
@@ -144,11 +190,11 @@ pub(super) fn named_sources(
             topics: topic_list(&bag.stats()?, |_| true),
         })
     };
-    let image_kind = match type_of(&image)? {
+    let image_kind = match type_of(&image, "image")? {
         Some(k) if k.is_image() => k,
         _ => return unusable(image, "image"),
     };
-    let source = match type_of(&pose)? {
+    let source = match type_of(&pose, "pose")? {
         Some(Kind::Tf) if pose == "/tf" => PoseSource::Tf,
         Some(k) if k.is_pose() => PoseSource::Topic(pose, k),
         _ => return unusable(pose, "pose"),

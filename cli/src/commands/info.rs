@@ -53,6 +53,9 @@ fn describe_robot(args: &Args, kind: InputKind) -> Result<Value> {
     let info = robot::describe(&args.input, &opts).map_err(robot_error)?;
     // A damaged recording is described for what is intact, with a warning line for each kind of damage.
     topomap_io::source::warn_damage(&info.damage);
+    for note in &info.notes {
+        topomap_io::status!("{}: {note}", args.input.display());
+    }
     let intact = robot::Options {
         skip_bad: true,
         ..opts.clone()
