@@ -463,3 +463,31 @@ fn a_cut_off_bag_is_read_for_what_it_holds_under_skip_bad() {
     assert_eq!(part.positions[..], whole.positions[..part.positions.len()]);
     assert_eq!(part.features[..], whole.features[..part.features.len()]);
 }
+
+/// A folder of split MCAP files without metadata.yaml is a ROS 2 bag: `info` reads its files in order.
+#[test]
+fn info_reads_a_split_mcap_folder_without_metadata() {
+    let dir = tempdir();
+    let bag = dir.path().join("bag");
+    std::fs::create_dir(&bag).unwrap();
+    for (i, f) in ["split_0.mcap", "split_1.mcap"].iter().enumerate() {
+        std::fs::copy(
+            fixtures().join("ros2_split").join(f),
+            bag.join(format!("rec_{i}.mcap")),
+        )
+        .unwrap();
+    }
+    let info: Value = serde_json::from_str(&topomap(["info", &s(&bag), "--json"]).ok()).unwrap();
+    assert_eq!(info["kind"], "ROS 2 bag");
+    let files: Vec<&str> = info["files"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|f| f.as_str().unwrap())
+        .collect();
+    assert!(
+        files[0].ends_with("rec_0.mcap") && files[1].ends_with("rec_1.mcap"),
+        "{files:?}"
+    );
+    assert_eq!(info["frames"], 12);
+}

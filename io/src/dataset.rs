@@ -60,7 +60,8 @@ pub enum InputKind {
     Manifest,
     /// A ROS 1 bag (`.bag`).
     Ros1Bag,
-    /// A ROS 2 bag: a folder with `metadata.yaml`, or one `.mcap` or `.db3` file.
+    /// A ROS 2 bag: a folder with `metadata.yaml` or of split files `NAME_0.mcap`, `NAME_1.mcap`…, or one
+    /// `.mcap` or `.db3` file.
     Ros2Bag,
     /// A TUM RGB-D folder (`rgb.txt`).
     Tum,
@@ -113,7 +114,7 @@ impl InputKind {
 pub fn detect(path: &Path, has_trajectory: bool) -> Result<InputKind> {
     if path.is_dir() {
         let has = |name: &str| path.join(name).is_file();
-        let kind = if has("metadata.yaml") {
+        let kind = if has("metadata.yaml") || crate::robot::is_split_bag_folder(path) {
             InputKind::Ros2Bag
         } else if has("rgb.txt") {
             InputKind::Tum
@@ -127,7 +128,7 @@ pub fn detect(path: &Path, has_trajectory: bool) -> Result<InputKind> {
             InputKind::ImageFolder
         } else {
             return Err(bad_input!(
-                "{}: not a COLD sequence folder (no std_cam/), a ROS 2 bag (metadata.yaml), a TUM RGB-D folder \
+                "{}: not a COLD sequence folder (no std_cam/), a ROS 2 bag (metadata.yaml, or NAME_0.mcap…), a TUM RGB-D folder \
                  (rgb.txt) or a KITTI sequence (image_2/ or image_0/ and times.txt); a folder of timestamp-named \
                  images needs --trajectory FILE",
                 path.display()

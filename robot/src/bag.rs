@@ -186,6 +186,68 @@ impl Bag {
     }
 }
 
+/// The files of a split bag in a folder without `metadata.yaml` (rosbag2 writes `NAME_0.mcap`, `NAME_1.mcap`, …;
+/// a crash or a copy can lose the metadata): in the order of their numbers, which must run from 0 without a gap.
+/// `None` if the folder holds no `.mcap` or `.db3` file of that form, or files of another layout besides.
+pub(crate) fn split_files(dir: &Path) -> Result<Option<Vec<(Storage, PathBuf)>>, RobotError> {
+    let Ok(entries) = std::fs::read_dir(dir) else {
+        return Ok(None);
+    };
+    let mut found: BTreeMap<(String, String), BTreeMap<u64, PathBuf>> = BTreeMap::new();
+    for e in entries.flatten() {
+        let path = e.path();
+        let (Some(stem), Some(ext)) = (
+            path.file_stem().and_then(|s| s.to_str()),
+            path.extension().and_then(|s| s.to_str()),
+        ) else {
+            continue;
+        };
+        if !matches!(ext, "mcap" | "db3") || !path.is_file() {
+            continue;
+        }
+        let Some((name, n)) = stem.rsplit_once('_') else {
+            continue;
+        };
+        if let Ok(n) = n.parse::<u64>() {
+            found
+                .entry((name.to_string(), ext.to_string()))
+                .or_default()
+                .insert(n, path);
+        }
+    }
+    let mut bags = found.into_iter();
+    let (Some(((name, ext), files)), None) = (bags.next(), bags.next()) else {
+        return Ok(None);
+    };
+    if let Some(missing) = (0..)
+        .zip(files.keys())
+        .find(|(i, n)| i != *n)
+        .map(|(i, _)| i)
+    {
+        let have: Vec<String> = files.keys().map(|n| format!("{name}_{n}.{ext}")).collect();
+        return Err(RobotError::UnknownLayout {
+            path: dir.to_path_buf(),
+            what: format!(
+                "a split bag without metadata.yaml, its files numbered from 0 without a gap, but \
+                 {name}_{missing}.{ext} is missing ({} found)",
+                have.join(", ")
+            ),
+        });
+    }
+    let storage = if ext == "mcap" {
+        Storage::Mcap
+    } else {
+        Storage::Sqlite
+    };
+    Ok(Some(files.into_values().map(|f| (storage, f)).collect()))
+}
+
+/// Whether `dir` is a folder of a split ROS 2 bag without `metadata.yaml` (`NAME_0.mcap`, `NAME_1.mcap`, …), or looks like
+/// one with a file missing.
+pub fn is_split_bag_folder(dir: &Path) -> bool {
+    dir.is_dir() && !matches!(split_files(dir), Ok(None))
+}
+
 /// The bag at `path`: a `.bag`, `.mcap` or `.db3` file, or a ROS 2 bag folder; `None` if it is neither.
 pub(crate) fn open_bag(path: &Path) -> Result<Option<Bag>, RobotError> {
     let ext = path.extension().and_then(|e| e.to_str()).unwrap_or("");
@@ -202,7 +264,7 @@ pub(crate) fn open_bag(path: &Path) -> Result<Option<Bag>, RobotError> {
         return Ok(Some(Bag::new(vec![(storage, path.to_path_buf())])));
     }
     if !path.join("metadata.yaml").is_file() {
-        return Ok(None);
+        return Ok(split_files(path)?.map(Bag::new));
     }
     let meta = ros2::read_metadata(path)?;
     let storage = match meta.storage.as_str() {

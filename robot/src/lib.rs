@@ -1,8 +1,9 @@
 //! Robot data as a stream of posed camera frames.
 //!
 //! [`open`] reads any of these and yields [`Frame`]s (stamp, position, yaw, name, image) one at a time:
-//! - a ROS 2 bag: a folder with `metadata.yaml` and its `.mcap` or `.db3` files (split bags in order),
-//!   or a single `.mcap` / `.db3` file; messages in CDR, MCAP chunks zstd- or lz4-compressed;
+//! - a ROS 2 bag: a folder with `metadata.yaml` and its `.mcap` or `.db3` files (split bags in order), a
+//!   folder of split files `NAME_0.mcap`, `NAME_1.mcap`, … without it (in the order of their numbers), or a
+//!   single `.mcap` / `.db3` file; messages in CDR, MCAP chunks zstd- or lz4-compressed;
 //! - a ROS 1 bag (`.bag`, format 2.0; chunks uncompressed, bz2 or lz4);
 //! - a TUM RGB-D folder (`rgb.txt` + `groundtruth.txt`, or an explicit trajectory file);
 //! - a KITTI odometry sequence (`image_2/` or `image_0/`, `times.txt`, `poses.txt`);
@@ -36,6 +37,7 @@ use std::path::{Path, PathBuf};
 
 use image::RgbImage;
 
+pub use bag::is_split_bag_folder;
 pub use chunk::CHUNK_LIMIT;
 pub use datasets::stamp_of_file_name;
 pub use error::{Damage, MessageAt, RobotError, TopicInfo, TopicList};
@@ -268,7 +270,7 @@ fn detect(path: &Path, opts: &Options) -> Result<Source, RobotError> {
     } else {
         return Err(RobotError::UnknownLayout {
             path: path.to_path_buf(),
-            what: "not a ROS 2 bag (metadata.yaml), TUM (rgb.txt) or KITTI (times.txt, image_2/) folder; \
+            what: "not a ROS 2 bag (metadata.yaml, or split files NAME_0.mcap…), TUM (rgb.txt) or KITTI (times.txt, image_2/) folder; \
                    a folder of timestamp-named images needs a trajectory file"
                 .into(),
         });

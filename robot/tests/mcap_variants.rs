@@ -128,3 +128,49 @@ fn a_topic_of_a_foreign_encoding_named_as_a_source_is_refused_naming_it() {
         }
     }
 }
+
+/// A copy of rosbags' split bag (two .mcap files) in a new folder, without its metadata.yaml, the files named
+/// `names`.
+fn split_copy(names: [&str; 2]) -> (tempfile::TempDir, PathBuf) {
+    let dir = tempfile::tempdir().unwrap();
+    let to = dir.path().join("bag");
+    std::fs::create_dir(&to).unwrap();
+    for (from, name) in ["split_0.mcap", "split_1.mcap"].iter().zip(names) {
+        std::fs::copy(fixtures().join("ros2_split").join(from), to.join(name)).unwrap();
+    }
+    (dir, to)
+}
+
+#[test]
+fn a_split_mcap_folder_without_metadata_reads_as_one_bag_in_file_order() {
+    let with_meta = fixtures().join("ros2_split");
+    let want = describe(&with_meta, &Options::default()).unwrap();
+    let want_frames = read_all(&with_meta, &Options::default()).unwrap();
+    let (_dir, bag) = split_copy(["run_0.mcap", "run_1.mcap"]);
+    let info = describe(&bag, &Options::default()).unwrap();
+    let names: Vec<_> = info
+        .files
+        .iter()
+        .map(|f| f.file_name().unwrap().to_owned())
+        .collect();
+    assert_eq!(names, ["run_0.mcap", "run_1.mcap"]);
+    assert_eq!(info.topics, want.topics);
+    assert_eq!(info.time_range, want.time_range);
+    let frames = read_all(&bag, &Options::default()).unwrap();
+    assert_eq!(frames, want_frames);
+    // The files numbered the other way round give the frames in that order: the numbers decide.
+    let (_other, swapped) = split_copy(["run_1.mcap", "run_0.mcap"]);
+    assert_ne!(
+        read_all(&swapped, &Options::default()).unwrap(),
+        want_frames
+    );
+    // A file missing from the numbers is named.
+    std::fs::remove_file(bag.join("run_0.mcap")).unwrap();
+    let Err(err) = describe(&bag, &Options::default()) else {
+        panic!("a gap in the numbers is refused")
+    };
+    assert!(
+        err.is_bad_input() && err.to_string().contains("run_0.mcap is missing"),
+        "{err}"
+    );
+}
