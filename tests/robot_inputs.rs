@@ -125,8 +125,9 @@ fn check(frames: &topomap_io::Frames, want: &Value, dims: usize) {
         for (i, p) in frames.position(k).iter().enumerate() {
             assert_abs_diff_eq!(*p, w["position"][i].as_f64().unwrap(), epsilon = EPS);
         }
+        // Stamps of 1.4e9 s are f64s an ulp (2.4e-7 s) apart, and serde_json reads a float to within one.
         let t: f64 = frames.labels["t"][k].parse().unwrap();
-        assert_abs_diff_eq!(t, w["stamp"].as_f64().unwrap(), epsilon = EPS);
+        assert_abs_diff_eq!(t, w["stamp"].as_f64().unwrap(), epsilon = 5e-7);
         let yaw: f64 = frames.labels["yaw"][k].parse().unwrap();
         let dyaw = robot::trajectory::wrap_angle(yaw - w["yaw"].as_f64().unwrap());
         assert_abs_diff_eq!(dyaw, 0.0, epsilon = 1e-6);
@@ -490,4 +491,26 @@ fn info_reads_a_split_mcap_folder_without_metadata() {
         "{files:?}"
     );
     assert_eq!(info["frames"], 12);
+}
+
+/// An EuRoC / ASL sequence as it ships (`mav0/cam0/data.csv`, `<ns>.png` images, the ground truth CSV with w
+/// first), and a folder of nanosecond-named images placed on that CSV as a `--trajectory`: the positions and
+/// yaws scipy and numpy computed.
+#[test]
+fn extract_reads_an_euroc_sequence_and_nanosecond_image_names() {
+    let dir = tempdir();
+    let exp = expected();
+    let euroc = fixtures().join("euroc");
+    let frames = extract(dir.path(), &euroc, &["--dims", "3"]);
+    check(&frames, &exp["euroc"], 3);
+    let info: Value = serde_json::from_str(&topomap(["info", &s(&euroc), "--json"]).ok()).unwrap();
+    assert_eq!(info["kind"], "EuRoC / ASL sequence");
+    assert_eq!(info["frames"], 12);
+    let gt = euroc.join("mav0/state_groundtruth_estimate0/data.csv");
+    let frames = extract(
+        dir.path(),
+        &fixtures().join("stamped_ns"),
+        &["--dims", "3", "--trajectory", &s(&gt)],
+    );
+    check(&frames, &exp["euroc"], 3);
 }

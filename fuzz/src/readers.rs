@@ -10,7 +10,7 @@ use std::path::Path;
 use std::sync::atomic::{AtomicUsize, Ordering};
 
 /// Every fuzz target, by the name of its binary in `fuzz/fuzz_targets/` and its corpus folder.
-pub const TARGETS: [&str; 10] = [
+pub const TARGETS: [&str; 13] = [
     "pth",
     "mapfile",
     "features",
@@ -21,6 +21,9 @@ pub const TARGETS: [&str; 10] = [
     "mcap",
     "tum_trajectory",
     "kitti_poses",
+    "asl_csv",
+    "euroc_list",
+    "mcap_prefix",
 ];
 
 /// Bytes the heap may grow by while `target` reads an input of `len` bytes: 64 × the input plus a constant.
@@ -37,17 +40,18 @@ pub fn allowed_bytes(target: &str, len: usize) -> usize {
     let chunk = usize::try_from(topomap_robot::CHUNK_LIMIT).unwrap_or(usize::MAX);
     let (factor, slack) = match target {
         "pth" => (64, 2 << 20),
-        "ros1_bag" | "mcap" => (1024, (4 << 20) + 2 * chunk),
+        "ros1_bag" | "mcap" | "mcap_prefix" => (1024, (4 << 20) + 2 * chunk),
         _ => (64, 256 << 10),
     };
     len.saturating_mul(factor).saturating_add(slack)
 }
 
-/// Writes `data` to a file named `name` in a folder of this process's own, for the readers that take a path.
+/// Writes `data` to a file named `name` (a path, its folders made) in a folder of this process's own, for the
+/// readers that take a path.
 fn as_file(name: &str, data: &[u8]) -> std::path::PathBuf {
     let dir = std::env::temp_dir().join(format!("topomap-fuzz-{}", std::process::id()));
-    std::fs::create_dir_all(&dir).expect("a temporary folder");
     let path = dir.join(name);
+    std::fs::create_dir_all(path.parent().unwrap_or(&dir)).expect("a temporary folder");
     std::fs::write(&path, data).expect("a temporary file");
     path
 }
@@ -148,7 +152,45 @@ fn read(target: &str, data: &[u8]) {
                 check_trajectory(&t);
             }
         }
+        "asl_csv" => {
+            if let Ok(t) = topomap_robot::read_trajectory(&as_file("data.csv", data)) {
+                check_trajectory(&t);
+            }
+        }
+        "euroc_list" => {
+            // `data` as an EuRoC sequence's cam0/data.csv, beside a ground truth of two samples.
+            let list = as_file("euroc/mav0/cam0/data.csv", data);
+            let gt = as_file(
+                "euroc/mav0/state_groundtruth_estimate0/data.csv",
+                b"#t\n0,0,0,0,1,0,0,0\n4000000000000000000,1,2,3,0,0,0,1\n",
+            );
+            let root = list.ancestors().nth(3).expect("the sequence folder");
+            read_recording(root);
+            let _ = std::fs::remove_file(gt);
+        }
+        "mcap_prefix" => mcap_prefix(data),
         other => panic!("no fuzz target {other:?}; the targets are {TARGETS:?}"),
+    }
+}
+
+/// Truncated-file recovery: `data` is a 4-byte cut and an MCAP file. Whatever the file, its prefix reads as a
+/// recording does (no panic, bounded memory); and a file read whole without damage, cut short, reads with the
+/// damage named, at or before the cut.
+fn mcap_prefix(data: &[u8]) {
+    let Some((cut, file)) = data.split_first_chunk::<4>() else {
+        return;
+    };
+    let cut = u32::from_le_bytes(*cut) as usize % (file.len() + 1);
+    let whole = as_file("whole.mcap", file);
+    let opts = topomap_robot::Options::default();
+    let intact = topomap_robot::describe(&whole, &opts).is_ok_and(|i| i.damage.is_empty());
+    let prefix = as_file("prefix.mcap", &file[..cut]);
+    read_recording(&prefix);
+    if intact && cut < file.len() {
+        let info = topomap_robot::describe(&prefix, &opts)
+            .unwrap_or_else(|e| panic!("a prefix of {cut} bytes of a readable file: {e}"));
+        let first = info.damage.first().expect("a prefix is damaged");
+        assert!(first.offset.is_some_and(|o| o <= cut as u64), "{first}");
     }
 }
 

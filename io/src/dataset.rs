@@ -67,6 +67,8 @@ pub enum InputKind {
     Tum,
     /// A KITTI odometry sequence (`image_2/` or `image_0/`, `times.txt`).
     Kitti,
+    /// An EuRoC / ASL sequence (`mav0/cam0/data.csv`).
+    Euroc,
     /// A folder of timestamp-named images, placed on a `--trajectory` file.
     ImageFolder,
 }
@@ -85,6 +87,7 @@ impl InputKind {
                 | InputKind::Ros2Bag
                 | InputKind::Tum
                 | InputKind::Kitti
+                | InputKind::Euroc
                 | InputKind::ImageFolder
         )
     }
@@ -100,6 +103,7 @@ impl InputKind {
             InputKind::Ros2Bag => "ROS 2 bag",
             InputKind::Tum => "TUM RGB-D folder",
             InputKind::Kitti => "KITTI sequence",
+            InputKind::Euroc => "EuRoC / ASL sequence",
             InputKind::ImageFolder => "image folder",
         }
     }
@@ -122,6 +126,9 @@ pub fn detect(path: &Path, has_trajectory: bool) -> Result<InputKind> {
             && has("times.txt")
         {
             InputKind::Kitti
+        } else if path.join("mav0/cam0/data.csv").is_file() || path.join("cam0/data.csv").is_file()
+        {
+            InputKind::Euroc
         } else if path.join("std_cam").is_dir() {
             InputKind::ColdFolder
         } else if has_trajectory {
@@ -129,7 +136,8 @@ pub fn detect(path: &Path, has_trajectory: bool) -> Result<InputKind> {
         } else {
             return Err(bad_input!(
                 "{}: not a COLD sequence folder (no std_cam/), a ROS 2 bag (metadata.yaml, or NAME_0.mcap…), a TUM RGB-D folder \
-                 (rgb.txt) or a KITTI sequence (image_2/ or image_0/ and times.txt); a folder of timestamp-named \
+                 (rgb.txt), a KITTI sequence (image_2/ or image_0/ and times.txt) or an EuRoC / ASL sequence \
+                 (mav0/cam0/data.csv); a folder of timestamp-named \
                  images needs --trajectory FILE",
                 path.display()
             ));
@@ -532,7 +540,7 @@ pub fn read_manifest_with(path: &Path, opts: &ReadOptions) -> Result<Dataset> {
     let trajectory = match (col("x"), col("y"), stamp, &opts.trajectory) {
         (Some(_), Some(_), ..) => None,
         (_, _, Some(_), Some(file)) => Some(
-            crate::robot::read_tum_trajectory(file).map_err(crate::error::bad)?,
+            crate::robot::read_trajectory(file).map_err(crate::error::bad)?,
         ),
         _ => {
             return Err(bad_input!(

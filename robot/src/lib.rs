@@ -7,7 +7,9 @@
 //! - a ROS 1 bag (`.bag`, format 2.0; chunks uncompressed, bz2 or lz4);
 //! - a TUM RGB-D folder (`rgb.txt` + `groundtruth.txt`, or an explicit trajectory file);
 //! - a KITTI odometry sequence (`image_2/` or `image_0/`, `times.txt`, `poses.txt`);
-//! - a folder of images named by their timestamp, with a TUM trajectory file.
+//! - an EuRoC / ASL sequence (`mav0/cam0/data.csv`, `mav0/cam0/data/<ns>.png`, its ground truth CSV);
+//! - a folder of images named by their timestamp (seconds, or nanoseconds), with a trajectory file (TUM or
+//!   ASL CSV).
 //!
 //! Images are placed on the poses by the rule of [`trajectory`]: each image's `header.stamp` (not the
 //! log time) is interpolated between the two pose samples around it; images outside the poses or in a
@@ -42,7 +44,8 @@ pub use chunk::CHUNK_LIMIT;
 pub use datasets::stamp_of_file_name;
 pub use error::{Damage, MessageAt, RobotError, TopicInfo, TopicList};
 pub use trajectory::{
-    read_kitti_poses, read_tum_trajectory, Pose, PoseSample, SkipReason, Trajectory,
+    read_asl_trajectory, read_kitti_poses, read_trajectory, read_tum_trajectory, Pose, PoseSample,
+    SkipReason, Trajectory,
 };
 
 use bag::{Bag, Storage};
@@ -66,7 +69,7 @@ pub struct Options {
     /// (a file cut off, a corrupt chunk, a torn SQLite write) for what is intact, the damage listed by
     /// [`Frames::damage`], instead of failing with [`RobotError::Damaged`].
     pub skip_bad: bool,
-    /// The trajectory file (TUM format, or KITTI poses for a KITTI sequence) when it is not the
+    /// The trajectory file (TUM or ASL CSV, or KITTI poses for a KITTI sequence) when it is not the
     /// dataset's own (`groundtruth.txt`, `poses.txt`); needed for a folder of timestamp-named images.
     pub trajectory: Option<PathBuf>,
 }
@@ -169,6 +172,8 @@ pub enum SourceKind {
     Tum,
     /// A KITTI odometry sequence.
     Kitti,
+    /// An EuRoC / ASL sequence (EuRoC, TUM-VI).
+    Euroc,
     /// A folder of timestamp-named images with a trajectory file.
     ImageFolder,
 }
@@ -265,6 +270,8 @@ fn detect(path: &Path, opts: &Options) -> Result<Source, RobotError> {
         SourceKind::Tum
     } else if datasets::kitti_image_dir(path).is_some() {
         SourceKind::Kitti
+    } else if datasets::euroc_root(path).is_some() {
+        SourceKind::Euroc
     } else if opts.trajectory.is_some() {
         SourceKind::ImageFolder
     } else {
@@ -283,6 +290,7 @@ fn read_files(kind: SourceKind, dir: &Path, opts: &Options) -> Result<ImageFiles
     match (kind, traj) {
         (SourceKind::Tum, _) => datasets::tum(dir, traj),
         (SourceKind::Kitti, _) => datasets::kitti(dir, traj),
+        (SourceKind::Euroc, _) => datasets::euroc(dir, traj),
         (_, Some(t)) => datasets::stamped_folder(dir, t),
         (_, None) => Err(RobotError::UnknownLayout {
             path: dir.to_path_buf(),

@@ -11,6 +11,8 @@
 //! ```
 //!
 //! A TUM trajectory file has one sample a line, `t tx ty tz qx qy qz qw`, `#` comment lines;
+//! an ASL (EuRoC, TUM-VI) CSV one a line, `t_ns, px, py, pz, qw, qx, qy, qz[, more columns]` (nanoseconds, and
+//! the quaternion's w first), `#` header lines;
 //! a KITTI pose file one row-major 3x4 matrix `[R | t]` a line, the pose of frame i.
 
 use std::f64::consts::PI;
@@ -228,9 +230,12 @@ pub(crate) fn parse_numbers<const N: usize>(
 
 /// Reads a TUM trajectory file: `t tx ty tz qx qy qz qw` a line, `#` comments.
 pub fn read_tum_trajectory(path: &Path) -> Result<Trajectory, RobotError> {
-    let text = read_text(path)?;
+    tum_trajectory(path, &read_text(path)?)
+}
+
+fn tum_trajectory(path: &Path, text: &str) -> Result<Trajectory, RobotError> {
     let mut samples = Vec::new();
-    for (line, l) in data_lines(&text) {
+    for (line, l) in data_lines(text) {
         let [t, x, y, z, qx, qy, qz, qw] = parse_numbers::<8>(path, line, l)?;
         let pose = Pose {
             translation: [x, y, z],
@@ -238,6 +243,72 @@ pub fn read_tum_trajectory(path: &Path) -> Result<Trajectory, RobotError> {
         };
         samples.push(PoseSample {
             stamp: t,
+            position: [x, y, z],
+            yaw: pose.yaw(),
+        });
+    }
+    Ok(Trajectory::new(samples))
+}
+
+/// Seconds of a stamp in integer nanoseconds, its whole seconds and the rest added in f64 (as exact as f64
+/// seconds can be).
+pub fn ns_to_seconds(ns: u64) -> f64 {
+    (ns / 1_000_000_000) as f64 + (ns % 1_000_000_000) as f64 * 1e-9
+}
+
+/// Reads a trajectory file of either text format, told from its first data line: an ASL CSV (commas) or a TUM
+/// file (spaces).
+pub fn read_trajectory(path: &Path) -> Result<Trajectory, RobotError> {
+    let text = read_text(path)?;
+    let is_csv = data_lines(&text)
+        .next()
+        .is_some_and(|(_, l)| l.contains(','));
+    if is_csv {
+        asl_trajectory(path, &text)
+    } else {
+        tum_trajectory(path, &text)
+    }
+}
+
+/// Reads an ASL trajectory CSV (EuRoC's `state_groundtruth_estimate0/data.csv`, TUM-VI's `mocap0/data.csv`):
+/// `t_ns, px, py, pz, qw, qx, qy, qz` and any further columns (velocities, biases) a line, `#` header lines.
+pub fn read_asl_trajectory(path: &Path) -> Result<Trajectory, RobotError> {
+    asl_trajectory(path, &read_text(path)?)
+}
+
+fn asl_trajectory(path: &Path, text: &str) -> Result<Trajectory, RobotError> {
+    let mut samples = Vec::new();
+    for (line, l) in data_lines(text) {
+        let bad = |what: String| RobotError::BadLine {
+            path: path.to_path_buf(),
+            line,
+            what,
+        };
+        let fields: Vec<&str> = l.split(',').map(str::trim).collect();
+        if fields.len() < 8 {
+            return Err(bad(format!(
+                "expected at least 8 comma-separated values (t_ns, px, py, pz, qw, qx, qy, qz), found {}",
+                fields.len()
+            )));
+        }
+        let ns: u64 = fields[0]
+            .parse()
+            .map_err(|_| bad(format!("{:?} is not a timestamp in nanoseconds", fields[0])))?;
+        let mut v = [0.0; 7];
+        for (o, f) in v.iter_mut().zip(&fields[1..8]) {
+            *o = f
+                .parse::<f64>()
+                .ok()
+                .filter(|v| v.is_finite())
+                .ok_or_else(|| bad(format!("{f:?} is not a number")))?;
+        }
+        let [x, y, z, qw, qx, qy, qz] = v;
+        let pose = Pose {
+            translation: [x, y, z],
+            rotation: [qx, qy, qz, qw],
+        };
+        samples.push(PoseSample {
+            stamp: ns_to_seconds(ns),
             position: [x, y, z],
             yaw: pose.yaw(),
         });

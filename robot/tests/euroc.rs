@@ -1,0 +1,140 @@
+//! EuRoC / ASL sequences, the ASL CSV as a trajectory, and nanosecond stamps in file names, against the fixtures
+//! of robot/tests/fixtures/make_fixtures.py (poses from scipy's rotations and numpy's interpolation).
+
+use std::path::{Path, PathBuf};
+
+use approx::assert_abs_diff_eq;
+use serde_json::Value;
+use topomap_robot::{
+    describe, open, read_asl_trajectory, read_trajectory, stamp_of_file_name,
+    trajectory::wrap_angle, Frame, FrameImage, Options, RobotError, SourceKind,
+};
+
+fn fixtures() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures")
+}
+
+fn expected() -> Value {
+    let text = std::fs::read_to_string(fixtures().join("expected.json")).unwrap();
+    serde_json::from_str(&text).unwrap()
+}
+
+fn check(frames: &[Frame], want: &Value) {
+    let want = want["frames"].as_array().unwrap();
+    assert_eq!(frames.len(), want.len());
+    for (f, w) in frames.iter().zip(want) {
+        assert_eq!(f.name, w["name"].as_str().unwrap());
+        // Stamps of 1.4e9 s are f64s an ulp (2.4e-7 s) apart, and serde_json reads a float to within one.
+        assert_abs_diff_eq!(f.stamp, w["stamp"].as_f64().unwrap(), epsilon = 5e-7);
+        for k in 0..3 {
+            let p = w["position"][k].as_f64().unwrap();
+            assert_abs_diff_eq!(f.position[k], p, epsilon = 1e-9);
+        }
+        assert_abs_diff_eq!(
+            wrap_angle(f.yaw - w["yaw"].as_f64().unwrap()),
+            0.0,
+            epsilon = 1e-9
+        );
+    }
+}
+
+#[test]
+fn an_euroc_sequence_reads_as_it_ships() {
+    let exp = expected()["euroc"].clone();
+    for path in [fixtures().join("euroc"), fixtures().join("euroc/mav0")] {
+        let mut stream = open(&path, &Options::default()).unwrap();
+        let frames: Vec<Frame> = stream.by_ref().collect::<Result<_, _>>().unwrap();
+        check(&frames, &exp);
+        let skipped = stream.skipped();
+        assert_eq!(
+            (skipped.before_first, skipped.after_last),
+            (
+                exp["skipped"]["before_first"].as_u64().unwrap(),
+                exp["skipped"]["after_last"].as_u64().unwrap()
+            )
+        );
+        let FrameImage::File(file) = &frames[0].image else {
+            panic!("an image file")
+        };
+        assert!(file.ends_with(format!("mav0/cam0/data/{}", frames[0].name)));
+        assert!(file.is_file());
+        let info = describe(&path, &Options::default()).unwrap();
+        assert_eq!(info.kind, SourceKind::Euroc);
+        assert!(info
+            .pose_source
+            .unwrap()
+            .ends_with("state_groundtruth_estimate0/data.csv"));
+    }
+}
+
+#[test]
+fn nanosecond_image_names_on_the_asl_csv_as_a_trajectory() {
+    let exp = expected()["euroc"].clone();
+    let gt = fixtures().join("euroc/mav0/state_groundtruth_estimate0/data.csv");
+    let opts = Options {
+        trajectory: Some(gt.clone()),
+        ..Options::default()
+    };
+    let frames: Vec<Frame> = open(&fixtures().join("stamped_ns"), &opts)
+        .unwrap()
+        .collect::<Result<_, _>>()
+        .unwrap();
+    check(&frames, &exp);
+    // The same file read as an ASL CSV by name, and told from its commas.
+    assert_eq!(
+        read_asl_trajectory(&gt).unwrap(),
+        read_trajectory(&gt).unwrap()
+    );
+}
+
+#[test]
+fn file_name_stamps_in_seconds_and_nanoseconds() {
+    // 19 digits are nanoseconds: 1403715273 s and 262142976 ns.
+    let ns = stamp_of_file_name(Path::new("1403715273262142976.png")).unwrap();
+    assert_eq!(ns, 1403715273.0 + 0.262142976);
+    assert_eq!(
+        stamp_of_file_name(Path::new("1305031102.175304.png")),
+        Some(1305031102.175304)
+    );
+    // 18 digits are not nanoseconds: read as seconds, as any other number.
+    assert_eq!(
+        stamp_of_file_name(Path::new("140371527326214297.png")),
+        Some(140371527326214297.0)
+    );
+    assert_eq!(
+        stamp_of_file_name(Path::new("1403715273262142976.txt")),
+        None
+    );
+}
+
+#[test]
+fn an_asl_csv_sample_is_placed_with_w_first() {
+    // One sample turned 90 degrees about z: q = (w, x, y, z) = (cos 45°, 0, 0, sin 45°), at t = 2.5 s.
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("gt.csv");
+    let h = std::f64::consts::FRAC_PI_4;
+    let text = format!(
+        "#timestamp, p_x, p_y, p_z, q_w, q_x, q_y, q_z\n2500000000, 1, 2, 3, {}, 0, 0, {}, 9, 9\n",
+        h.cos(),
+        h.sin()
+    );
+    std::fs::write(&path, text).unwrap();
+    let t = read_trajectory(&path).unwrap();
+    let s = t.samples()[0];
+    assert_eq!((s.stamp, s.position), (2.5, [1.0, 2.0, 3.0]));
+    assert_abs_diff_eq!(s.yaw, 2.0 * h, epsilon = 1e-12);
+    // Too few columns, and a stamp that is not nanoseconds, name the line.
+    for (bad, what) in [
+        ("#t\n1,2,3\n", "at least 8"),
+        ("#t\n1.5,1,2,3,1,0,0,0\n", "not a timestamp in nanoseconds"),
+    ] {
+        std::fs::write(&path, bad).unwrap();
+        match read_trajectory(&path).unwrap_err() {
+            RobotError::BadLine { line, what: w, .. } => {
+                assert_eq!(line, 2);
+                assert!(w.contains(what), "{w}");
+            }
+            other => panic!("{other}"),
+        }
+    }
+}
