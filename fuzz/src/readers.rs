@@ -10,7 +10,7 @@ use std::path::Path;
 use std::sync::atomic::{AtomicUsize, Ordering};
 
 /// Every fuzz target, by the name of its binary in `fuzz/fuzz_targets/` and its corpus folder.
-pub const TARGETS: [&str; 13] = [
+pub const TARGETS: [&str; 14] = [
     "pth",
     "mapfile",
     "features",
@@ -24,6 +24,7 @@ pub const TARGETS: [&str; 13] = [
     "asl_csv",
     "euroc_list",
     "mcap_prefix",
+    "raw_image",
 ];
 
 /// Bytes the heap may grow by while `target` reads an input of `len` bytes: 64 × the input plus a constant.
@@ -169,6 +170,7 @@ fn read(target: &str, data: &[u8]) {
             let _ = std::fs::remove_file(gt);
         }
         "mcap_prefix" => mcap_prefix(data),
+        "raw_image" => raw_image(data),
         other => panic!("no fuzz target {other:?}; the targets are {TARGETS:?}"),
     }
 }
@@ -191,6 +193,41 @@ fn mcap_prefix(data: &[u8]) {
             .unwrap_or_else(|e| panic!("a prefix of {cut} bytes of a readable file: {e}"));
         let first = info.damage.first().expect("a prefix is damaged");
         assert!(first.offset.is_some_and(|o| o <= cut as u64), "{first}");
+    }
+}
+
+/// The encodings `raw_image` picks from by its first byte.
+const RAW_ENCODINGS: [&str; 16] = [
+    "rgb8",
+    "mono8",
+    "rgb16",
+    "bgra16",
+    "mono16",
+    "bayer_rggb8",
+    "bayer_bggr8",
+    "bayer_gbrg8",
+    "bayer_grbg8",
+    "bayer_rggb16",
+    "bayer_grbg16",
+    "yuv422",
+    "yuyv",
+    "16UC1",
+    "32FC1",
+    "bgr8",
+];
+
+/// A raw image's pixels (demosaic and YUV included): `data` is an encoding, width, height and byte order (a byte
+/// each) and the pixel bytes, rows of equal length. What decodes has its size's pixels.
+fn raw_image(data: &[u8]) {
+    let Some((head, pixels)) = data.split_first_chunk::<4>() else {
+        return;
+    };
+    let encoding = RAW_ENCODINGS[usize::from(head[0]) % RAW_ENCODINGS.len()];
+    let (w, h) = (u32::from(head[1]), u32::from(head[2]));
+    let step = (pixels.len() as u32).checked_div(h).unwrap_or(0);
+    if let Ok(img) = topomap_robot::raw_to_rgb(encoding, w, h, head[3] & 1 == 1, step, pixels) {
+        assert_eq!((img.width(), img.height()), (w, h), "{encoding}");
+        assert_eq!(img.as_raw().len(), (w * h * 3) as usize, "{encoding}");
     }
 }
 

@@ -54,6 +54,8 @@ pub(crate) struct TopicStats {
     pub log_range: Option<(u64, u64)>,
     /// The message encoding, when the readers do not decode it (see [`RawMessage::foreign`]).
     pub foreign: Option<String>,
+    /// For an image topic whose first image is not a camera's (depth: `16UC1`, `32FC1`), its encoding.
+    pub non_camera: Option<String>,
 }
 
 /// The storage of one file of a bag.
@@ -140,6 +142,7 @@ impl Bag {
                     count: 0,
                     log_range: None,
                     foreign: s.foreign.clone(),
+                    non_camera: None,
                 });
             e.count = e.count.saturating_add(s.count);
             e.log_range = match (e.log_range, s.log_range) {
@@ -179,6 +182,7 @@ impl Bag {
                     count: 1,
                     log_range: Some((m.log_time, m.log_time)),
                     foreign: m.foreign.as_deref().map(str::to_string),
+                    non_camera: None,
                 });
             }
         }

@@ -105,7 +105,8 @@ pub(super) struct BagFrames {
 impl BagFrames {
     pub(super) fn new(path: &Path, bag: Bag, opts: &Options) -> Result<Self, RobotError> {
         // The stats give the image topic's message count, and the topics when they are not named.
-        let stats = bag.stats()?;
+        let mut stats = bag.stats()?;
+        super::select::mark_non_camera(&bag, &mut stats)?;
         let foreign = super::select::foreign_note(&stats);
         let (topic, kind, source) = if opts.image_topic.is_some() && opts.pose_topic.is_some() {
             let t = opts.image_topic.clone().unwrap_or_default();

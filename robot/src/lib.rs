@@ -28,6 +28,7 @@ mod datasets;
 mod error;
 mod mcap_file;
 mod msgs;
+mod pixels;
 mod ros1;
 mod ros2;
 mod select;
@@ -43,6 +44,7 @@ pub use bag::is_split_bag_folder;
 pub use chunk::CHUNK_LIMIT;
 pub use datasets::stamp_of_file_name;
 pub use error::{Damage, MessageAt, RobotError, TopicInfo, TopicList};
+pub use pixels::raw_to_rgb;
 pub use trajectory::{
     read_asl_trajectory, read_kitti_poses, read_trajectory, read_tum_trajectory, Pose, PoseSample,
     SkipReason, Trajectory,
@@ -304,7 +306,8 @@ pub fn describe(path: &Path, opts: &Options) -> Result<Info, RobotError> {
     match detect(path, opts)? {
         Source::Bag(kind, mut bag) => {
             bag.recover = true;
-            let stats = bag.stats()?;
+            let mut stats = bag.stats()?;
+            select::mark_non_camera(&bag, &mut stats)?;
             let mut problems = Vec::new();
             let image_topic = choose_image_topic(path, &stats, opts)
                 .map_err(|e| problems.push(e.to_string()))

@@ -546,6 +546,7 @@ pub(crate) fn summary_stats(path: &Path) -> Result<Option<Vec<TopicStats>>, Robo
                     foreign: known_wire(&c.message_encoding)
                         .is_none()
                         .then(|| c.message_encoding.clone()),
+                    non_camera: None,
                 }
             })
             .collect(),

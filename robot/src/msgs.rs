@@ -156,46 +156,20 @@ fn raw(r: &mut Reader) -> Result<RgbImage> {
     let height = r.u32()?;
     let width = r.u32()?;
     let encoding = r.string()?;
-    r.u8()?; // is_bigendian: irrelevant for 8-bit channels
+    let big_endian = r.u8()? != 0;
     let step = r.u32()?;
     let data = r.bytes()?;
-    // (channels, index of red, green, blue in a pixel)
-    let (ch, order): (usize, [usize; 3]) = match encoding.as_str() {
-        "rgb8" => (3, [0, 1, 2]),
-        "bgr8" => (3, [2, 1, 0]),
-        "rgba8" => (4, [0, 1, 2]),
-        "bgra8" => (4, [2, 1, 0]),
-        "mono8" | "8UC1" => (1, [0, 0, 0]),
-        _ => {
-            return Err(DecodeError::new(format!(
-                "image encoding {encoding:?} is not supported (rgb8, bgr8, rgba8, bgra8, mono8 are)"
-            )))
-        }
-    };
-    let (w, h, step) = (width as usize, height as usize, step as usize);
-    let row = w.saturating_mul(ch);
-    if w == 0 || h == 0 {
-        return Err(DecodeError::new(format!("empty {width}x{height} image")));
-    }
-    topomap_decode::check_pixels(width, height)
-        .map_err(|e| DecodeError::new(format!("{encoding} image of {e}")))?;
-    if step < row || step.checked_mul(h) != Some(data.len()) {
-        return Err(DecodeError::new(format!(
-            "{width}x{height} {encoding} image with step {step} needs {} bytes (rows of at least {row}), has {}",
-            step.saturating_mul(h),
-            data.len()
-        )));
-    }
-    // Bounded by data.len(): w * h * 3 <= 3 * step * h.
-    let mut out = Vec::with_capacity(w * h * 3);
-    for y in 0..h {
-        let line = &data[y * step..y * step + row];
-        for px in line.chunks_exact(ch) {
-            out.extend(order.map(|i| px[i]));
-        }
-    }
-    RgbImage::from_raw(width, height, out)
-        .ok_or_else(|| DecodeError::new("image buffer of the wrong size"))
+    super::pixels::raw_to_rgb(&encoding, width, height, big_endian, step, data)
+        .map_err(DecodeError::new)
+}
+
+/// The encoding of an image message, without reading its pixels.
+pub(crate) fn image_encoding(data: &[u8], wire: Wire) -> Result<String> {
+    let mut r = Reader::new(data, wire)?;
+    r.header()?;
+    r.u32()?;
+    r.u32()?;
+    r.string()
 }
 
 #[cfg(test)]

@@ -279,6 +279,7 @@ pub(crate) fn db3_stats(
                 count: n.max(0) as u64,
                 log_range: (n > 0).then_some((lo.max(0) as u64, hi.max(0) as u64)),
                 foreign: t.wire.is_none().then(|| t.format.clone()),
+                non_camera: None,
             }
         })
         .collect())

@@ -35,7 +35,7 @@ pub(super) fn topic_list(stats: &[TopicStats], keep: impl Fn(&TopicStats) -> boo
 
 /// What a topic can serve as: nothing if its messages are in an encoding the readers do not decode.
 pub(super) fn kind_of(s: &TopicStats) -> Option<Kind> {
-    if s.foreign.is_some() {
+    if s.foreign.is_some() || s.non_camera.is_some() {
         return None;
     }
     Kind::of(&s.type_name)
@@ -66,6 +66,41 @@ pub(super) fn foreign_note(stats: &[TopicStats]) -> Option<String> {
     })
 }
 
+/// Marks the raw image topics whose first message is not a camera's picture (depth, `16UC1` or `32FC1`), which
+/// are then never chosen: one pass over the bag up to the first message of each (a message that does not decode
+/// leaves its topic a candidate, to fail where it is read).
+pub(super) fn mark_non_camera(bag: &Bag, stats: &mut [TopicStats]) -> Result<(), RobotError> {
+    let mut left: std::collections::HashSet<String> = stats
+        .iter()
+        .filter(|s| s.count > 0 && kind_of(s) == Some(Kind::Image))
+        .map(|s| s.name.clone())
+        .collect();
+    if left.is_empty() {
+        return Ok(());
+    }
+    let mut found = Vec::new();
+    for m in bag.messages(Some(left.clone())) {
+        let m = m?;
+        if !left.remove(&*m.topic) {
+            continue;
+        }
+        if let Ok(encoding) = super::msgs::image_encoding(&m.data, m.wire) {
+            if !super::pixels::is_camera(&encoding) {
+                found.push((m.topic.to_string(), encoding));
+            }
+        }
+        if left.is_empty() {
+            break;
+        }
+    }
+    for (topic, encoding) in found {
+        if let Some(s) = stats.iter_mut().find(|s| s.name == topic) {
+            s.non_camera = Some(encoding);
+        }
+    }
+    Ok(())
+}
+
 /// The named topic's encoding, if it is one the readers do not decode.
 fn foreign_of<'a>(stats: &'a [TopicStats], topic: &str) -> Option<&'a str> {
     stats
@@ -82,6 +117,18 @@ pub(super) fn choose_image_topic(
     if let Some(t) = &opts.image_topic {
         if let Some(encoding) = foreign_of(stats, t) {
             return Err(foreign_topic(path, t, encoding, "image"));
+        }
+        let non_camera = stats
+            .iter()
+            .find(|s| &s.name == t)
+            .and_then(|s| s.non_camera.as_deref());
+        if let Some(encoding) = non_camera {
+            return Err(RobotError::bad_file(
+                path,
+                format!(
+                    "topic {t} holds {encoding:?} images, not a camera's (depth, say): it cannot be the image topic"
+                ),
+            ));
         }
         return match stats.iter().find(|s| &s.name == t).and_then(kind_of) {
             Some(k) if k.is_image() => Ok((t.clone(), k)),
