@@ -514,3 +514,73 @@ fn extract_reads_an_euroc_sequence_and_nanosecond_image_names() {
     );
     check(&frames, &exp["euroc"], 3);
 }
+
+/// `info` says what `map` will do: the frames that get a pose and why the others do not, and the time range in
+/// the digits its stamps hold; and it describes map files and feature files.
+#[test]
+fn info_says_which_frames_get_a_pose_and_describes_maps_and_feature_files() {
+    let exp = expected();
+    let bag = s(&fixtures().join("ros1.bag"));
+    let json = topomap([
+        "info",
+        &bag,
+        "--json",
+        "--image-topic",
+        "/camera/rgb",
+        "--pose-topic",
+        "/odom",
+    ])
+    .ok();
+    let info: Value = serde_json::from_str(&json).unwrap();
+    let want = &exp["bags"]["/camera/rgb /odom"];
+    assert_eq!(
+        info["posed_frames"],
+        want["frames"].as_array().unwrap().len()
+    );
+    for reason in ["before_first", "after_last", "gap"] {
+        assert_eq!(info["skipped"][reason], want["skipped"][reason], "{reason}");
+    }
+    let text = topomap([
+        "info",
+        &bag,
+        "--image-topic",
+        "/camera/rgb",
+        "--pose-topic",
+        "/odom",
+    ])
+    .ok();
+    assert!(
+        text.contains("With a pose:    8 (skipped 4 frames"),
+        "{text}"
+    );
+    assert!(
+        text.contains("Time:           1699999999.950 .. 1700000002.250 (2.300 s)"),
+        "{text}"
+    );
+
+    let dir = tempdir();
+    let features = dir.path().join("f.safetensors");
+    let map = dir.path().join("f.map");
+    let frames = extract(dir.path(), &fixtures().join("kitti"), &[]);
+    topomap([
+        "map",
+        "-i",
+        &s(&dir.path().join("f.safetensors")),
+        "-o",
+        &s(&map),
+    ])
+    .ok();
+    let info: Value = serde_json::from_str(&topomap(["info", &s(&map), "--json"]).ok()).unwrap();
+    assert_eq!(info["kind"], "map file");
+    let loaded = topomap_io::mapfile::load(&map).unwrap();
+    assert_eq!(info["nodes"], loaded.len());
+    assert_eq!(info["steps"], frames.len());
+    assert_eq!(info["feature_dims"], 1024);
+    assert_eq!(info["params"]["lambda"], 0.9);
+    assert_eq!(info["provenance"]["backbone"], "googlenet");
+    assert_eq!(info["checkpoint"]["inputs"][0]["frames"], frames.len());
+    let info: Value =
+        serde_json::from_str(&topomap(["info", &s(&features), "--json"]).ok()).unwrap();
+    assert_eq!(info["kind"], "feature file");
+    assert_eq!(info["provenance"]["backbone"], "googlenet");
+}

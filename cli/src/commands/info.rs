@@ -13,11 +13,14 @@ use topomap_io::features::robot_error;
 use topomap_io::frames::LABEL_COLUMNS;
 use topomap_io::robot;
 
-/// Describe an input: its kind, frames, time range, position extent and labels; for a bag its topics with
-/// their types and message counts, and the image topic and pose source topomap would use.
+/// Describe an input: its kind, frames, time range, position extent and labels; for robot data the frames that
+/// will get a pose (and why the others will not), for a bag its topics with their types and message counts, and
+/// the image topic and pose source topomap would use; for a map file (`.map`) its nodes, edges, steps,
+/// parameters, provenance and checkpoint.
 ///
 /// Reads no images and needs no weights. Exits with code 2 if the input cannot be read; a bag whose topics
-/// cannot be chosen is described, with the reason.
+/// cannot be chosen is described, with the reason; a damaged recording is described for what is intact, with a
+/// warning line for each kind of damage.
 ///
 /// Example: topomap info run.bag --json
 #[derive(Debug, clap::Args)]
@@ -33,11 +36,14 @@ pub struct Args {
 }
 
 pub fn run(args: Args) -> Result<()> {
-    let kind = args.inputs.kind(&args.input)?;
-    let info = if kind.is_robot() {
-        describe_robot(&args, kind)?
+    let is_map = args
+        .input
+        .extension()
+        .is_some_and(|e| e.eq_ignore_ascii_case("map"));
+    let info = if is_map {
+        describe_map(&args)?
     } else {
-        describe_frames(&args, kind)?
+        describe_input(&args)?
     };
     if args.json {
         outln!("{}", serde_json::to_string_pretty(&info)?);
@@ -45,6 +51,34 @@ pub fn run(args: Args) -> Result<()> {
         print_text(&info)?;
     }
     Ok(())
+}
+
+/// A map file: what `topomap map` wrote.
+fn describe_map(args: &Args) -> Result<Value> {
+    let (map, extras) = topomap_io::mapfile::load_with(&args.input)?;
+    let dims = map.position_dims();
+    Ok(json!({
+        "input": args.input.display().to_string(),
+        "kind": "map file",
+        "nodes": map.len(),
+        "edges": map.edges().count(),
+        "steps": map.steps(),
+        "feature_dims": map.feature_dims(),
+        "position_extent": extent(map.positions().chunks(dims.max(1)).map(<[f64]>::to_vec), dims),
+        "params": serde_json::to_value(map.params())?,
+        "provenance": extras.provenance.as_ref().map(serde_json::to_value).transpose()?,
+        "checkpoint": extras.checkpoint.as_ref().map(serde_json::to_value).transpose()?,
+    }))
+}
+
+fn describe_input(args: &Args) -> Result<Value> {
+    let kind = args.inputs.kind(&args.input)?;
+    let info = if kind.is_robot() {
+        describe_robot(args, kind)?
+    } else {
+        describe_frames(args, kind)?
+    };
+    Ok(info)
 }
 
 /// Robot data: the reader's description, and the extent of the poses it would place the images on.
@@ -60,17 +94,31 @@ fn describe_robot(args: &Args, kind: InputKind) -> Result<Value> {
         skip_bad: true,
         ..opts.clone()
     };
-    // The poses are one small pass; a bag whose topics cannot be chosen has none to show.
-    let extent = match robot::open(&args.input, &intact) {
-        Ok(frames) => extent(
-            frames
-                .trajectory()
-                .samples()
-                .iter()
-                .map(|s| s.position.to_vec()),
-            3,
-        ),
-        Err(_) => Value::Null,
+    // The poses are one small pass, and which frames get one a pass over the image stamps (no image is
+    // decoded); a bag whose topics cannot be chosen has none to show.
+    let (extent, posed, skipped) = match robot::open(&args.input, &intact) {
+        Ok(frames) => {
+            let extent = extent(
+                frames
+                    .trajectory()
+                    .samples()
+                    .iter()
+                    .map(|s| s.position.to_vec()),
+                3,
+            );
+            let mut frames = frames.without_images();
+            let posed = frames.by_ref().filter(Result::is_ok).count();
+            let s = frames.skipped();
+            let skipped = json!({
+                "before_first": s.before_first,
+                "after_last": s.after_last,
+                "gap": s.gap,
+                "bad": s.bad,
+                "summary": s.summary(opts.max_pose_gap),
+            });
+            (extent, json!(posed), skipped)
+        }
+        Err(_) => (Value::Null, Value::Null, Value::Null),
     };
     let frames = match &info.image_topic {
         Some(topic) => info
@@ -90,6 +138,8 @@ fn describe_robot(args: &Args, kind: InputKind) -> Result<Value> {
         "kind": kind.name(),
         "files": info.files.iter().map(|f| f.display().to_string()).collect::<Vec<_>>(),
         "frames": frames,
+        "posed_frames": posed,
+        "skipped": skipped,
         "time_range": info.time_range.map(|(a, b)| [a, b]),
         "position_extent": extent,
         "topics": info.topics.iter().map(|t| json!({
@@ -113,18 +163,31 @@ fn describe_robot(args: &Args, kind: InputKind) -> Result<Value> {
 
 /// Feature tables and files, COLD folders and manifests: read whole (no images decoded).
 fn describe_frames(args: &Args, kind: InputKind) -> Result<Value> {
-    let (frames, dims, feature_dims, positions, labels) = if kind.has_images() {
+    let (frames, dims, feature_dims, positions, labels, provenance) = if kind.has_images() {
         let data = dataset::read_with(&args.input, &args.inputs.read_options()?)?;
         let n = data.images.len();
-        (n, data.position_dims, None, data.positions, data.labels)
+        (
+            n,
+            data.position_dims,
+            None,
+            data.positions,
+            data.labels,
+            None,
+        )
     } else {
         let f = inputs::load(&args.input)?;
+        let provenance = f
+            .provenance
+            .as_ref()
+            .map(serde_json::to_value)
+            .transpose()?;
         (
             f.len(),
             f.position_dims,
             Some(f.feature_dims),
             f.positions,
             f.labels,
+            provenance,
         )
     };
     let time_range = labels.get("t").and_then(|t| {
@@ -140,6 +203,7 @@ fn describe_frames(args: &Args, kind: InputKind) -> Result<Value> {
         "time_range": time_range,
         "position_extent": extent(positions.chunks(dims).map(<[f64]>::to_vec), dims),
         "feature_dims": feature_dims,
+        "provenance": provenance,
         "labels": label_summary(&labels),
         "columns": labels.keys().filter(|k| !LABEL_COLUMNS.contains(&k.as_str())).collect::<Vec<_>>(),
     }))
@@ -202,13 +266,51 @@ fn print_text(info: &Value) -> Result<()> {
             writeln!(out, "{label:<15} {}", f.as_str().unwrap_or_default())?;
         }
     }
-    match field("frames").as_u64() {
-        Some(n) => writeln!(out, "Frames:         {n}")?,
-        None => writeln!(out, "Frames:         unknown (no image topic chosen)")?,
+    if let Some(n) = field("nodes").as_u64() {
+        writeln!(out, "Nodes:          {n}")?;
+        writeln!(
+            out,
+            "Edges:          {}",
+            field("edges").as_u64().unwrap_or(0)
+        )?;
+        writeln!(
+            out,
+            "Steps:          {}",
+            field("steps").as_u64().unwrap_or(0)
+        )?;
+        writeln!(out, "Parameters:     {}", field("params"))?;
+        if let Some(c) = field("checkpoint").as_object() {
+            let inputs = c["inputs"].as_array().map_or(0, Vec::len);
+            let (input, frame) = (
+                c["input"].as_u64().unwrap_or(0),
+                c["frame"].as_u64().unwrap_or(0),
+            );
+            let at = if input as usize >= inputs {
+                format!("every one of its {inputs} inputs fed")
+            } else {
+                format!("input {} of {inputs}, item {frame}", input + 1)
+            };
+            writeln!(out, "Run record:     {at}")?;
+        }
+    } else {
+        match field("frames").as_u64() {
+            Some(n) => writeln!(out, "Frames:         {n}")?,
+            None => writeln!(out, "Frames:         unknown (no image topic chosen)")?,
+        }
+    }
+    if let Some(posed) = field("posed_frames").as_u64() {
+        let why = field("skipped")["summary"].as_str().unwrap_or_default();
+        writeln!(out, "With a pose:    {posed} ({why})")?;
     }
     if let Some([a, b]) = field("time_range").as_array().map(Vec::as_slice) {
         let (a, b) = (a.as_f64().unwrap_or(0.0), b.as_f64().unwrap_or(0.0));
-        writeln!(out, "Time:           {a:.3} .. {b:.3} ({:.3} s)", b - a)?;
+        writeln!(
+            out,
+            "Time:           {} .. {} ({} s)",
+            seconds(a, b),
+            seconds(b, b),
+            seconds(b - a, b)
+        )?;
     }
     if let Some(extent) = field("position_extent").as_object() {
         let text: Vec<String> = extent
@@ -223,6 +325,9 @@ fn print_text(info: &Value) -> Result<()> {
     }
     if let Some(d) = field("feature_dims").as_u64() {
         writeln!(out, "Feature dims:   {d}")?;
+    }
+    if let Some(p) = field("provenance").as_object() {
+        writeln!(out, "Provenance:     {}", Value::Object(p.clone()))?;
     }
     if let Some(labels) = field("labels").as_object() {
         for (name, counts) in labels {
@@ -274,8 +379,37 @@ fn print_text(info: &Value) -> Result<()> {
     Ok(())
 }
 
+/// Seconds `t` with the digits stamps of the size of `of` hold: nanoseconds where f64 keeps them (stamps of 1.7e9
+/// s keep about 6 decimals), at least milliseconds, trailing zeros dropped beyond them: `0.0004`,
+/// `1700000000.050`.
+fn seconds(t: f64, of: f64) -> String {
+    let whole = t.abs().max(of.abs()).max(1.0).log10().floor() as usize + 1;
+    let decimals = 15usize.saturating_sub(whole).clamp(3, 9);
+    let text = format!("{t:.decimals$}");
+    let (int, frac) = text.split_once('.').unwrap_or((&text, ""));
+    let kept = frac.trim_end_matches('0');
+    let kept = &frac[..kept.len().max(3).min(frac.len())];
+    format!("{int}.{kept}")
+}
+
 fn kind_is_bag(info: &Value) -> bool {
     info["kind"]
         .as_str()
         .is_some_and(|k| k == InputKind::Ros1Bag.name() || k == InputKind::Ros2Bag.name())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::seconds;
+
+    #[test]
+    fn seconds_keep_the_digits_their_stamps_hold() {
+        // Sub-millisecond stamps near 0 keep their digits; stamps of 1.7e9 s five decimals, trailing zeros cut
+        // to milliseconds (f64 holds about 15.9 significant digits: 10 before the point leave 5).
+        assert_eq!(seconds(0.0004, 0.0004), "0.0004");
+        assert_eq!(seconds(0.000_000_123, 0.5), "0.000000123");
+        assert_eq!(seconds(1_700_000_000.05, 1_700_000_002.0), "1700000000.050");
+        assert_eq!(seconds(2.299_999_714, 1_700_000_002.25), "2.300");
+        assert_eq!(seconds(12.5, 12.5), "12.500");
+    }
 }
