@@ -584,3 +584,50 @@ fn info_says_which_frames_get_a_pose_and_describes_maps_and_feature_files() {
     assert_eq!(info["kind"], "feature file");
     assert_eq!(info["provenance"]["backbone"], "googlenet");
 }
+
+/// `--every`, `--start` and `--end` on the command line: the kept frames and the flags' checks.
+#[test]
+fn every_start_and_end_subsample_robot_data() {
+    let dir = tempdir();
+    let tum = fixtures().join("tum");
+    let all = extract(dir.path(), &tum, &[]);
+    let part = extract(dir.path(), &tum, &["--every", "2", "--start", "0.3"]);
+    // TUM's images are 0, 0.1, 0.15, 0.43, 0.71, 0.99, 1.3, 1.55, 1.88, 2.09, 2.1, 2.3 s into the recording:
+    // of the even items, 4 (0.71 s), 6 (1.3 s, in the gap of the poses), 8 and 10 are at 0.3 s or later.
+    let names: Vec<&str> = part.images.iter().map(String::as_str).collect();
+    let want: Vec<&str> = [4usize, 8, 10]
+        .iter()
+        .map(|&i| {
+            let name = format!(
+                "rgb/{:.6}.png",
+                1305031102.0
+                    + [-0.1, 0.0, 0.05, 0.33, 0.61, 0.89, 1.2, 1.45, 1.78, 1.99, 2.0, 2.2][i]
+            );
+            all.images.iter().find(|n| **n == name).unwrap().as_str()
+        })
+        .collect();
+    assert_eq!(names, want);
+    let w = weights();
+    for (flags, expect) in [
+        (
+            vec!["--start", "2", "--end", "1"],
+            "--start 2 is after --end 1",
+        ),
+        (vec!["--every", "0"], "--every"),
+    ] {
+        let out = s(&dir.path().join("x.safetensors"));
+        let mut args = vec![
+            "extract",
+            "-i",
+            tum.to_str().unwrap(),
+            "--weights",
+            &w,
+            "-o",
+            &out,
+        ];
+        args.extend(flags);
+        let run = topomap(&args);
+        assert_eq!(run.code, 2, "{}", run.stderr);
+        assert!(run.stderr.contains(expect), "{}", run.stderr);
+    }
+}

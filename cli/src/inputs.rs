@@ -85,7 +85,17 @@ pub struct RobotArgs {
     /// Skip images whose two bracketing pose samples are more than this many seconds apart.
     #[arg(long, value_name = "SECONDS", default_value_t = 0.5)]
     pub max_pose_gap: f64,
-    /// A TUM trajectory file (`t tx ty tz qx qy qz qw` lines; KITTI poses for a KITTI sequence) placing the
+    /// Robot data: keep every N-th image only (by its place among the input's images, counted from 0).
+    #[arg(long, value_name = "N", default_value_t = 1, value_parser = clap::value_parser!(u64).range(1..))]
+    pub every: u64,
+    /// Robot data: leave out the images stamped less than this many seconds into the recording (after a bag's
+    /// earliest log time, a dataset's first image).
+    #[arg(long, value_name = "SECONDS")]
+    pub start: Option<f64>,
+    /// Robot data: leave out the images stamped more than this many seconds into the recording.
+    #[arg(long, value_name = "SECONDS")]
+    pub end: Option<f64>,
+    /// A trajectory file (TUM's `t tx ty tz qx qy qz qw` lines or an ASL CSV; KITTI poses for a KITTI sequence) placing the
     /// images of a folder of timestamp-named images, of a manifest with a `t` column and no `x`, `y`, or
     /// replacing a dataset's own (groundtruth.txt, poses.txt).
     #[arg(long, value_name = "FILE")]
@@ -143,7 +153,27 @@ impl RobotArgs {
                 ))
             }
         };
+        for (flag, v) in [("--start", self.start), ("--end", self.end)] {
+            if v.is_some_and(|v| !v.is_finite()) {
+                return Err(bad_input!(
+                    "{flag} must be a number of seconds, not {}",
+                    v.unwrap_or(0.0)
+                ));
+            }
+        }
+        if let (Some(s), Some(e)) = (self.start, self.end) {
+            if s > e {
+                return Err(bad_input!(
+                    "--start {s} is after --end {e}: no image would be kept"
+                ));
+            }
+        }
         Ok(robot::Options {
+            subsample: robot::Subsample {
+                every: self.every,
+                start: self.start,
+                end: self.end,
+            },
             image_topic: self.image_topic.clone(),
             pose_topic: self.pose_topic.clone(),
             tf_frames: frames,

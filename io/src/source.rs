@@ -280,6 +280,9 @@ impl<'a> Source<'a> {
                 if nothing {
                     let unplaced = skipped.before_first + skipped.after_last + skipped.gap;
                     let what = match (unplaced, skipped.bad) {
+                        _ if skipped.subsampled == skipped.total() => {
+                            "no image is kept by --every, --start and --end"
+                        }
                         (0, 1..) => "no image could be decoded",
                         (_, 0) => "no frame has a pose",
                         _ => "no frame has both a pose and an image that decodes",

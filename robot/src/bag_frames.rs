@@ -9,7 +9,7 @@ use super::msgs::{self, Kind};
 use super::select::{choose_image_topic, choose_pose_source, named_sources, PoseSource};
 use super::tf::TfTree;
 use super::trajectory::{PoseSample, Trajectory};
-use super::{Frame, FrameImage, Options, Skipped};
+use super::{Frame, FrameImage, Options, Skipped, Subsample};
 
 /// The trajectory a bag's pose source gives, and the number of messages the image topic `images` really
 /// holds, counted in the same pass (a summary's count may be wrong); bad messages skipped and counted under
@@ -100,6 +100,8 @@ pub(super) struct BagFrames {
     pub(super) damage: DamageLog,
     /// The topics left out as their encoding is not decoded, in a line.
     pub(super) foreign: Option<String>,
+    /// Where recording time starts: the earliest log time, seconds.
+    start: f64,
 }
 
 impl BagFrames {
@@ -116,6 +118,12 @@ impl BagFrames {
             let (t, k) = choose_image_topic(path, &stats, opts)?;
             (t, k, choose_pose_source(path, &stats, opts)?)
         };
+        let start = stats
+            .iter()
+            .filter_map(|s| s.log_range)
+            .map(|r| r.0)
+            .min()
+            .map_or(0.0, |ns| ns as f64 * 1e-9);
         let declared: u64 = stats
             .iter()
             .filter(|s| s.name == topic)
@@ -140,6 +148,7 @@ impl BagFrames {
             decode: true,
             damage: bag.damage.clone(),
             foreign,
+            start,
         })
     }
 }
@@ -160,6 +169,7 @@ impl BagFrames {
     pub(super) fn next_frame(
         &mut self,
         gap: f64,
+        subsample: &Subsample,
         skipped: &mut Skipped,
     ) -> Option<Result<Frame, RobotError>> {
         loop {
@@ -173,6 +183,10 @@ impl BagFrames {
             let placed = msgs::image_stamp(&m.data, m.wire)
                 .map(|s| (s, self.trajectory.interpolate(s, gap)));
             let decoded = match placed {
+                Ok((stamp, _)) if !subsample.keeps(index, stamp - self.start) => {
+                    skipped.subsampled += 1;
+                    continue;
+                }
                 Ok((_, Err(reason))) => {
                     skipped.count(reason);
                     continue;

@@ -71,6 +71,8 @@ pub struct Options {
     /// (a file cut off, a corrupt chunk, a torn SQLite write) for what is intact, the damage listed by
     /// [`Frames::damage`], instead of failing with [`RobotError::Damaged`].
     pub skip_bad: bool,
+    /// Which images to keep: every N-th, within a window of recording time.
+    pub subsample: Subsample,
     /// The trajectory file (TUM or ASL CSV, or KITTI poses for a KITTI sequence) when it is not the
     /// dataset's own (`groundtruth.txt`, `poses.txt`); needed for a folder of timestamp-named images.
     pub trajectory: Option<PathBuf>,
@@ -85,7 +87,41 @@ impl Default for Options {
             max_pose_gap: 0.5,
             skip_bad: false,
             trajectory: None,
+            subsample: Subsample::default(),
         }
+    }
+}
+
+/// Which of an input's images to keep, decided by each image's place and stamp alone (so that a run stopped and
+/// continued keeps the same ones): the image of item `i` stamped `t` is kept when `i` is a multiple of `every`
+/// and `start <= t - t0 <= end`, `t0` the recording's first stamp (a bag's earliest log time, a dataset's first
+/// image). The others are left out before they are decoded, and counted in [`Skipped::subsampled`].
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Subsample {
+    /// Keep every `every`-th image (1: all).
+    pub every: u64,
+    /// Seconds of recording time before which images are left out.
+    pub start: Option<f64>,
+    /// Seconds of recording time after which images are left out.
+    pub end: Option<f64>,
+}
+
+impl Default for Subsample {
+    fn default() -> Self {
+        Subsample {
+            every: 1,
+            start: None,
+            end: None,
+        }
+    }
+}
+
+impl Subsample {
+    /// Whether the image of item `item`, `since_start` seconds into the recording, is kept.
+    pub fn keeps(&self, item: u64, since_start: f64) -> bool {
+        item.is_multiple_of(self.every.max(1))
+            && self.start.is_none_or(|s| since_start >= s)
+            && self.end.is_none_or(|e| since_start <= e)
     }
 }
 
@@ -130,6 +166,8 @@ pub struct Skipped {
     pub gap: u64,
     /// Messages that did not decode, skipped under `skip_bad` (image and pose messages).
     pub bad: u64,
+    /// Left out by [`Options::subsample`].
+    pub subsampled: u64,
 }
 
 impl Skipped {
@@ -144,14 +182,19 @@ impl Skipped {
 
     /// All images left out.
     pub fn total(&self) -> u64 {
-        self.before_first + self.after_last + self.gap + self.bad
+        self.before_first + self.after_last + self.gap + self.bad + self.subsampled
     }
 
     /// One line for a status message: `skipped N frames: a before the first pose, b after the last, c in
-    /// gaps over 0.5 s, d undecodable`.
+    /// gaps over 0.5 s, d undecodable` (and `, e subsampled` when some were).
     pub fn summary(&self, max_pose_gap: f64) -> String {
+        let subsampled = if self.subsampled > 0 {
+            format!(", {} subsampled", self.subsampled)
+        } else {
+            String::new()
+        };
         format!(
-            "skipped {} frames: {} before the first pose, {} after the last, {} in gaps over {max_pose_gap} s, {} undecodable",
+            "skipped {} frames: {} before the first pose, {} after the last, {} in gaps over {max_pose_gap} s, {} undecodable{subsampled}",
             self.total(),
             self.before_first,
             self.after_last,
@@ -378,6 +421,7 @@ pub fn open(path: &Path, opts: &Options) -> Result<Frames, RobotError> {
             let files = read_files(kind, &dir, opts)?;
             Inner::Files {
                 items: files.images.len() as u64,
+                start: files.images.first().map_or(0.0, |i| i.0),
                 images: files.images.into_iter().enumerate(),
                 trajectory: files.trajectory,
             }
@@ -387,6 +431,7 @@ pub fn open(path: &Path, opts: &Options) -> Result<Frames, RobotError> {
         inner,
         max_pose_gap: opts.max_pose_gap,
         skipped: Skipped::default(),
+        subsample: opts.subsample,
     })
 }
 
@@ -396,6 +441,8 @@ enum Inner {
         images: std::iter::Enumerate<std::vec::IntoIter<(f64, String, PathBuf)>>,
         items: u64,
         trajectory: Trajectory,
+        /// The first image's stamp, where recording time starts.
+        start: f64,
     },
 }
 
@@ -404,6 +451,7 @@ pub struct Frames {
     inner: Inner,
     max_pose_gap: f64,
     skipped: Skipped,
+    subsample: Subsample,
 }
 
 impl Frames {
@@ -491,9 +539,16 @@ impl Iterator for Frames {
         let gap = self.max_pose_gap;
         match &mut self.inner {
             Inner::Files {
-                images, trajectory, ..
+                images,
+                trajectory,
+                start,
+                ..
             } => {
                 for (item, (stamp, name, file)) in images.by_ref() {
+                    if !self.subsample.keeps(item as u64, stamp - *start) {
+                        self.skipped.subsampled += 1;
+                        continue;
+                    }
                     match trajectory.interpolate(stamp, gap) {
                         Ok((position, yaw)) => {
                             return Some(Ok(Frame {
@@ -514,7 +569,7 @@ impl Iterator for Frames {
                 if b.done {
                     return None;
                 }
-                let next = b.next_frame(gap, &mut self.skipped);
+                let next = b.next_frame(gap, &self.subsample, &mut self.skipped);
                 if !matches!(next, Some(Ok(_))) {
                     b.done = true;
                 }

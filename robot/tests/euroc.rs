@@ -138,3 +138,66 @@ fn an_asl_csv_sample_is_placed_with_w_first() {
         }
     }
 }
+
+/// `Options::subsample`: every N-th image and a window of recording time keep the frames the whole stream
+/// gives whose item and stamp pass, and a stream continued from an item keeps the same ones.
+#[test]
+fn subsampling_keeps_the_frames_whose_item_and_stamp_pass() {
+    use topomap_robot::Subsample;
+    for input in [fixtures().join("ros1.bag"), fixtures().join("tum")] {
+        let base = Options {
+            image_topic: Some("/camera/rgb".into()),
+            pose_topic: Some("/odom".into()),
+            ..Options::default()
+        };
+        let all: Vec<Frame> = open(&input, &base)
+            .unwrap()
+            .collect::<Result<_, _>>()
+            .unwrap();
+        // The recording starts at the bag's earliest log time (T0 - 0.1 s + 0.05 s of log delay), at the TUM
+        // folder's first image (T0 - 0.1 s).
+        let t0 = if input.extension().is_some() {
+            1_700_000_000.0 - 0.05
+        } else {
+            1_305_031_101.9
+        };
+        let sub = Subsample {
+            every: 2,
+            start: Some(0.3),
+            end: Some(2.0),
+        };
+        let opts = Options {
+            subsample: sub,
+            ..base.clone()
+        };
+        let mut stream = open(&input, &opts).unwrap();
+        let kept: Vec<Frame> = stream.by_ref().collect::<Result<_, _>>().unwrap();
+        let want: Vec<&Frame> = all
+            .iter()
+            .filter(|f| f.item % 2 == 0 && (0.3..=2.0).contains(&(f.stamp - t0)))
+            .collect();
+        assert_eq!(kept.iter().collect::<Vec<_>>(), want, "{}", input.display());
+        assert!(!kept.is_empty() && kept.len() < all.len());
+        // Items 0..12: 6 are odd; of 0, 2, 4, 6, 8, 10 (stamped T0 - 0.1, + 0.05, + 0.61, + 1.2, + 1.78, + 2.0 s,
+        // 0.05 s or 0.1 s later in recording time) 0 and 2 are before 0.3 s and 10 after 2.0 s.
+        assert_eq!(stream.skipped().subsampled, 9, "{}", input.display());
+        // Continued from the second kept frame's item: the same frames from there.
+        let mut resumed = open(&input, &opts).unwrap();
+        resumed.skip_to(kept[1].item).unwrap();
+        let rest: Vec<Frame> = resumed.collect::<Result<_, _>>().unwrap();
+        assert_eq!(rest, kept[1..]);
+    }
+    // Hand-computed: item 4 of every 2 at 1.5 s is kept in [1, 2], not in [1.6, 2] nor at every 3.
+    let s = Subsample {
+        every: 2,
+        start: Some(1.0),
+        end: Some(2.0),
+    };
+    assert!(s.keeps(4, 1.5) && !s.keeps(3, 1.5) && !s.keeps(4, 2.5));
+    assert!(!Subsample {
+        start: Some(1.6),
+        ..s
+    }
+    .keeps(4, 1.5));
+    assert!(!Subsample { every: 3, ..s }.keeps(4, 1.5));
+}
