@@ -631,3 +631,69 @@ fn every_start_and_end_subsample_robot_data() {
         assert!(run.stderr.contains(expect), "{}", run.stderr);
     }
 }
+
+/// Bad input of the new layouts and formats exits 2 with one line naming the file (and line or topic).
+#[test]
+fn bad_euroc_asl_split_foreign_and_depth_inputs_exit_2_in_one_line() {
+    let dir = tempdir();
+    let d = dir.path();
+    // An EuRoC sequence whose image list has a stamp that is not nanoseconds.
+    let euroc = d.join("seq");
+    std::fs::create_dir_all(euroc.join("mav0/cam0/data")).unwrap();
+    std::fs::write(
+        euroc.join("mav0/cam0/data.csv"),
+        "#timestamp [ns],filename\n1.5,a.png\n",
+    )
+    .unwrap();
+    let gt = fixtures().join("euroc/mav0/state_groundtruth_estimate0/data.csv");
+    // An ASL trajectory of too few columns, for the nanosecond-named images.
+    let short = d.join("short.csv");
+    std::fs::write(&short, "#timestamp, p_x, p_y\n1403715273262142976,1,2\n").unwrap();
+    // A split folder with a file missing from its numbers.
+    let split = d.join("split");
+    std::fs::create_dir(&split).unwrap();
+    std::fs::copy(
+        fixtures().join("ros2_split/split_1.mcap"),
+        split.join("run_1.mcap"),
+    )
+    .unwrap();
+    let foreign = s(&fixtures().join("mcap_variants/foreign.mcap"));
+    let encodings = s(&fixtures().join("ros2_encodings"));
+    let w = weights();
+    let out = s(&d.join("f.safetensors"));
+    let cases: Vec<(Vec<String>, Vec<&str>)> = vec![
+        (
+            vec![s(&euroc), "--trajectory".into(), s(&gt)],
+            vec!["data.csv", "line 2", "not a timestamp in nanoseconds"],
+        ),
+        (
+            vec![
+                s(&fixtures().join("stamped_ns")),
+                "--trajectory".into(),
+                s(&short),
+            ],
+            vec!["short.csv", "line 2", "at least 8"],
+        ),
+        (vec![s(&split)], vec!["split", "run_0.mcap is missing"]),
+        (
+            vec![
+                foreign,
+                "--image-topic".into(),
+                "/diagnostics_json".into(),
+                "--pose-topic".into(),
+                "/pose".into(),
+            ],
+            vec!["foreign.mcap", "/diagnostics_json", "\"json\""],
+        ),
+        (
+            vec![encodings, "--image-topic".into(), "/camera/depth".into()],
+            vec!["ros2_encodings", "/camera/depth", "16UC1"],
+        ),
+    ];
+    for (input, expect) in cases {
+        let mut args: Vec<String> = vec!["extract".into(), "-i".into()];
+        args.extend(input);
+        args.extend(["--weights".into(), w.clone(), "-o".into(), out.clone()]);
+        topomap(&args).bad_input(&expect);
+    }
+}

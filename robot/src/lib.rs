@@ -18,6 +18,10 @@
 //! A bag is read in passes, none holding it in memory: the topics and their counts (SQL for `.db3`),
 //! then the poses of the chosen pose source (small), then the image topic, one message at a time.
 //! Frames come in file order, which is stamp order for bags as recorders write them.
+//!
+//! A damaged bag (cut off, a corrupt chunk, a torn SQLite write) is read for what is intact under
+//! [`Options::skip_bad`], and always by [`describe`]; the damage is listed by [`Frames::damage`] and
+//! [`Info::damage`], one entry for each kind of damage of a file.
 
 #![deny(missing_docs)]
 
