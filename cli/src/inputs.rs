@@ -95,6 +95,9 @@ pub struct RobotArgs {
     /// Robot data: leave out the images stamped more than this many seconds into the recording.
     #[arg(long, value_name = "SECONDS")]
     pub end: Option<f64>,
+    /// Robot data: leave out the images placed less than this many metres from the last one kept.
+    #[arg(long, value_name = "METRES", default_value_t = 0.0)]
+    pub min_distance: f64,
     /// A trajectory file (TUM's `t tx ty tz qx qy qz qw` lines or an ASL CSV; KITTI poses for a KITTI sequence) placing the
     /// images of a folder of timestamp-named images, of a manifest with a `t` column and no `x`, `y`, or
     /// replacing a dataset's own (groundtruth.txt, poses.txt).
@@ -161,6 +164,12 @@ impl RobotArgs {
                 ));
             }
         }
+        if !(self.min_distance.is_finite() && self.min_distance >= 0.0) {
+            return Err(bad_input!(
+                "--min-distance must be a number of metres, 0 or more, not {}",
+                self.min_distance
+            ));
+        }
         if let (Some(s), Some(e)) = (self.start, self.end) {
             if s > e {
                 return Err(bad_input!(
@@ -173,6 +182,7 @@ impl RobotArgs {
                 every: self.every,
                 start: self.start,
                 end: self.end,
+                min_distance: self.min_distance,
             },
             image_topic: self.image_topic.clone(),
             pose_topic: self.pose_topic.clone(),

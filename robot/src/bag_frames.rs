@@ -154,11 +154,24 @@ impl BagFrames {
 }
 
 impl BagFrames {
-    /// Passes over the image messages before the `item`-th without reading them.
-    pub(super) fn skip_to(&mut self, item: u64) -> Result<(), RobotError> {
+    /// Passes over the image messages before the `item`-th without decoding them (reading their stamps only
+    /// when `subsample` keeps images by distance, to place them as reading them would).
+    pub(super) fn skip_to(
+        &mut self,
+        item: u64,
+        gap: f64,
+        subsample: &Subsample,
+        last_kept: &mut Option<[f64; 3]>,
+    ) -> Result<(), RobotError> {
         while self.index < item {
             match self.messages.next() {
-                Some(Ok(_)) => self.index += 1,
+                Some(Ok(m)) => {
+                    if let Ok(stamp) = msgs::image_stamp(&m.data, m.wire) {
+                        let placed = || self.trajectory.interpolate(stamp, gap).ok().map(|p| p.0);
+                        subsample.pass_over(self.index, stamp - self.start, placed, last_kept);
+                    }
+                    self.index += 1
+                }
                 Some(Err(e)) => return Err(e),
                 None => break,
             }
@@ -170,6 +183,7 @@ impl BagFrames {
         &mut self,
         gap: f64,
         subsample: &Subsample,
+        last_kept: &mut Option<[f64; 3]>,
         skipped: &mut Skipped,
     ) -> Option<Result<Frame, RobotError>> {
         loop {
@@ -189,6 +203,10 @@ impl BagFrames {
                 }
                 Ok((_, Err(reason))) => {
                     skipped.count(reason);
+                    continue;
+                }
+                Ok((_, Ok((position, _)))) if !subsample.far_enough(last_kept, position) => {
+                    skipped.subsampled += 1;
                     continue;
                 }
                 Ok((stamp, Ok(pose))) if !self.decode => Ok(((stamp, None), pose)),

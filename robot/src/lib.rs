@@ -96,10 +96,11 @@ impl Default for Options {
     }
 }
 
-/// Which of an input's images to keep, decided by each image's place and stamp alone (so that a run stopped and
-/// continued keeps the same ones): the image of item `i` stamped `t` is kept when `i` is a multiple of `every`
-/// and `start <= t - t0 <= end`, `t0` the recording's first stamp (a bag's earliest log time, a dataset's first
-/// image). The others are left out before they are decoded, and counted in [`Skipped::subsampled`].
+/// Which of an input's images to keep: the image of item `i` stamped `t` is kept when `i` is a multiple of
+/// `every`, `start <= t - t0 <= end` (`t0` the recording's first stamp: a bag's earliest log time, a dataset's
+/// first image), and, once placed on the poses, it lies at least `min_distance` from the last image kept so far.
+/// The others are left out before they are decoded, and counted in [`Skipped::subsampled`]. A stream continued
+/// from an item ([`Frames::skip_to`]) places the images it passes over to keep the same ones.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Subsample {
     /// Keep every `every`-th image (1: all).
@@ -108,6 +109,8 @@ pub struct Subsample {
     pub start: Option<f64>,
     /// Seconds of recording time after which images are left out.
     pub end: Option<f64>,
+    /// Metres an image must lie from the last one kept (0: no minimum).
+    pub min_distance: f64,
 }
 
 impl Default for Subsample {
@@ -116,6 +119,7 @@ impl Default for Subsample {
             every: 1,
             start: None,
             end: None,
+            min_distance: 0.0,
         }
     }
 }
@@ -126,6 +130,36 @@ impl Subsample {
         item.is_multiple_of(self.every.max(1))
             && self.start.is_none_or(|s| since_start >= s)
             && self.end.is_none_or(|e| since_start <= e)
+    }
+
+    /// Whether an image placed at `position` lies far enough from `last`, the last image kept; if so it becomes
+    /// the last one kept.
+    pub(crate) fn far_enough(&self, last: &mut Option<[f64; 3]>, position: [f64; 3]) -> bool {
+        let far = self.min_distance <= 0.0
+            || last.is_none_or(|l| {
+                let d2: f64 = (0..3).map(|k| (position[k] - l[k]).powi(2)).sum();
+                d2.sqrt() >= self.min_distance
+            });
+        if far {
+            *last = Some(position);
+        }
+        far
+    }
+
+    /// What passing over the image of `item` stamped `stamp` without reading it does to `last`, the last image
+    /// kept: the same as reading it would.
+    pub(crate) fn pass_over(
+        &self,
+        item: u64,
+        since_start: f64,
+        placed: impl FnOnce() -> Option<[f64; 3]>,
+        last: &mut Option<[f64; 3]>,
+    ) {
+        if self.min_distance > 0.0 && self.keeps(item, since_start) {
+            if let Some(p) = placed() {
+                self.far_enough(last, p);
+            }
+        }
     }
 }
 
@@ -436,6 +470,7 @@ pub fn open(path: &Path, opts: &Options) -> Result<Frames, RobotError> {
         max_pose_gap: opts.max_pose_gap,
         skipped: Skipped::default(),
         subsample: opts.subsample,
+        last_kept: None,
     })
 }
 
@@ -456,6 +491,8 @@ pub struct Frames {
     max_pose_gap: f64,
     skipped: Skipped,
     subsample: Subsample,
+    /// Where the last image kept was, for `subsample.min_distance`.
+    last_kept: Option<[f64; 3]>,
 }
 
 impl Frames {
@@ -507,11 +544,31 @@ impl Frames {
     /// is the first from `item` on.
     pub fn skip_to(&mut self, item: u64) -> Result<(), RobotError> {
         match &mut self.inner {
-            Inner::Bag(b) => b.skip_to(item),
-            Inner::Files { images, items, .. } => {
+            Inner::Bag(b) => b.skip_to(
+                item,
+                self.max_pose_gap,
+                &self.subsample,
+                &mut self.last_kept,
+            ),
+            Inner::Files {
+                images,
+                items,
+                trajectory,
+                start,
+            } => {
                 let at = *items - images.len() as u64;
-                if item > at {
-                    images.nth((item - at - 1) as usize);
+                for _ in at..item {
+                    let Some((i, (stamp, _, _))) = images.next() else {
+                        break;
+                    };
+                    let placed = || {
+                        trajectory
+                            .interpolate(stamp, self.max_pose_gap)
+                            .ok()
+                            .map(|p| p.0)
+                    };
+                    self.subsample
+                        .pass_over(i as u64, stamp - *start, placed, &mut self.last_kept);
                 }
                 Ok(())
             }
@@ -554,6 +611,11 @@ impl Iterator for Frames {
                         continue;
                     }
                     match trajectory.interpolate(stamp, gap) {
+                        Ok((position, _))
+                            if !self.subsample.far_enough(&mut self.last_kept, position) =>
+                        {
+                            self.skipped.subsampled += 1;
+                        }
                         Ok((position, yaw)) => {
                             return Some(Ok(Frame {
                                 stamp,
@@ -573,7 +635,8 @@ impl Iterator for Frames {
                 if b.done {
                     return None;
                 }
-                let next = b.next_frame(gap, &self.subsample, &mut self.skipped);
+                let next =
+                    b.next_frame(gap, &self.subsample, &mut self.last_kept, &mut self.skipped);
                 if !matches!(next, Some(Ok(_))) {
                     b.done = true;
                 }

@@ -165,6 +165,7 @@ fn subsampling_keeps_the_frames_whose_item_and_stamp_pass() {
             every: 2,
             start: Some(0.3),
             end: Some(2.0),
+            ..Subsample::default()
         };
         let opts = Options {
             subsample: sub,
@@ -192,6 +193,7 @@ fn subsampling_keeps_the_frames_whose_item_and_stamp_pass() {
         every: 2,
         start: Some(1.0),
         end: Some(2.0),
+        ..Subsample::default()
     };
     assert!(s.keeps(4, 1.5) && !s.keeps(3, 1.5) && !s.keeps(4, 2.5));
     assert!(!Subsample {
@@ -200,4 +202,56 @@ fn subsampling_keeps_the_frames_whose_item_and_stamp_pass() {
     }
     .keeps(4, 1.5));
     assert!(!Subsample { every: 3, ..s }.keeps(4, 1.5));
+}
+
+/// `Subsample::min_distance`: the frames kept are those the whole stream gives, each at least that far from the
+/// last one kept before it, and a stream continued from an item keeps the same ones.
+#[test]
+fn a_minimum_distance_keeps_frames_that_far_apart_and_resumes_alike() {
+    use topomap_robot::Subsample;
+    for input in [fixtures().join("ros1.bag"), fixtures().join("tum")] {
+        let base = Options {
+            image_topic: Some("/camera/rgb".into()),
+            pose_topic: Some("/odom".into()),
+            ..Options::default()
+        };
+        let all: Vec<Frame> = open(&input, &base)
+            .unwrap()
+            .collect::<Result<_, _>>()
+            .unwrap();
+        let m = 0.7;
+        let mut want: Vec<&Frame> = Vec::new();
+        for f in &all {
+            let far = want.last().is_none_or(|l| {
+                let d: f64 = (0..3)
+                    .map(|k| (f.position[k] - l.position[k]).powi(2))
+                    .sum();
+                d.sqrt() >= m
+            });
+            if far {
+                want.push(f);
+            }
+        }
+        assert!(want.len() > 2 && want.len() < all.len(), "{}", want.len());
+        let opts = Options {
+            subsample: Subsample {
+                min_distance: m,
+                ..Subsample::default()
+            },
+            ..base.clone()
+        };
+        let kept: Vec<Frame> = open(&input, &opts)
+            .unwrap()
+            .collect::<Result<_, _>>()
+            .unwrap();
+        assert_eq!(kept.iter().collect::<Vec<_>>(), want, "{}", input.display());
+        // Continued just after a kept frame: the frames passed over still count as the last one kept.
+        for k in 1..kept.len() {
+            let from = kept[k - 1].item + 1;
+            let mut resumed = open(&input, &opts).unwrap();
+            resumed.skip_to(from).unwrap();
+            let rest: Vec<Frame> = resumed.collect::<Result<_, _>>().unwrap();
+            assert_eq!(rest, kept[k..], "{} from item {from}", input.display());
+        }
+    }
 }
