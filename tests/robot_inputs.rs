@@ -125,8 +125,9 @@ fn check(frames: &topomap_io::Frames, want: &Value, dims: usize) {
         for (i, p) in frames.position(k).iter().enumerate() {
             assert_abs_diff_eq!(*p, w["position"][i].as_f64().unwrap(), epsilon = EPS);
         }
+        // Stamps of 1.4e9 s are f64s an ulp (2.4e-7 s) apart, and serde_json reads a float to within one.
         let t: f64 = frames.labels["t"][k].parse().unwrap();
-        assert_abs_diff_eq!(t, w["stamp"].as_f64().unwrap(), epsilon = EPS);
+        assert_abs_diff_eq!(t, w["stamp"].as_f64().unwrap(), epsilon = 5e-7);
         let yaw: f64 = frames.labels["yaw"][k].parse().unwrap();
         let dyaw = robot::trajectory::wrap_angle(yaw - w["yaw"].as_f64().unwrap());
         assert_abs_diff_eq!(dyaw, 0.0, epsilon = 1e-6);
@@ -410,4 +411,289 @@ fn plot_export_and_view_read_robot_trajectories() {
 
     let kitti = s(&fixtures().join("kitti"));
     topomap(["plot", "--map", &map, "--input", &kitti, "-o", &png]).ok();
+}
+
+/// A recording cut off: `info` describes what is intact with one warning line naming the file and where the
+/// damage starts; `extract` refuses it with one line pointing at `--skip-bad`, and with it reads the frames
+/// before the cut, the same as those of the whole bag.
+#[test]
+fn a_cut_off_bag_is_read_for_what_it_holds_under_skip_bad() {
+    let dir = tempdir();
+    let bytes = std::fs::read(fixtures().join("ros1.bag")).unwrap();
+    let cut = dir.path().join("cut.bag");
+    std::fs::write(&cut, &bytes[..bytes.len() / 2]).unwrap();
+    let run = topomap(["info", &s(&cut), "--json"]);
+    assert_eq!(run.code, 0, "{}", run.stderr);
+    let warnings: Vec<&str> = run.stderr.lines().collect();
+    assert_eq!(warnings.len(), 1, "{}", run.stderr);
+    assert!(
+        warnings[0].contains("cut.bag") && warnings[0].contains("damaged from byte"),
+        "{}",
+        warnings[0]
+    );
+    let info: Value = serde_json::from_str(&run.stdout).unwrap();
+    assert_eq!(info["damage"].as_array().unwrap().len(), 1);
+    let rgb = info["topics"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .find(|t| t["name"] == "/camera/rgb")
+        .unwrap()["count"]
+        .as_u64()
+        .unwrap();
+    assert!(0 < rgb && rgb < 12, "{rgb}");
+    let flags = ["--image-topic", "/camera/rgb", "--pose-topic", "/odom"];
+    let out = dir.path().join("f.safetensors");
+    let mut args = vec!["extract", "-i", cut.to_str().unwrap(), "--weights"];
+    let w = weights();
+    args.extend([w.as_str(), "-o", out.to_str().unwrap()]);
+    args.extend(flags);
+    topomap(&args).bad_input(&[
+        "cut.bag",
+        "damaged from byte",
+        "--skip-bad reads the intact part",
+    ]);
+    assert!(!out.exists());
+    let part = extract(dir.path(), &cut, &[&flags[..], &["--skip-bad"]].concat());
+    let whole = extract(dir.path(), &fixtures().join("ros1.bag"), &flags);
+    assert!(
+        !part.is_empty() && part.len() < whole.len(),
+        "{}",
+        part.len()
+    );
+    assert_eq!(part.positions[..], whole.positions[..part.positions.len()]);
+    assert_eq!(part.features[..], whole.features[..part.features.len()]);
+}
+
+/// A folder of split MCAP files without metadata.yaml is a ROS 2 bag: `info` reads its files in order.
+#[test]
+fn info_reads_a_split_mcap_folder_without_metadata() {
+    let dir = tempdir();
+    let bag = dir.path().join("bag");
+    std::fs::create_dir(&bag).unwrap();
+    for (i, f) in ["split_0.mcap", "split_1.mcap"].iter().enumerate() {
+        std::fs::copy(
+            fixtures().join("ros2_split").join(f),
+            bag.join(format!("rec_{i}.mcap")),
+        )
+        .unwrap();
+    }
+    let info: Value = serde_json::from_str(&topomap(["info", &s(&bag), "--json"]).ok()).unwrap();
+    assert_eq!(info["kind"], "ROS 2 bag");
+    let files: Vec<&str> = info["files"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|f| f.as_str().unwrap())
+        .collect();
+    assert!(
+        files[0].ends_with("rec_0.mcap") && files[1].ends_with("rec_1.mcap"),
+        "{files:?}"
+    );
+    assert_eq!(info["frames"], 12);
+}
+
+/// An EuRoC / ASL sequence as it ships (`mav0/cam0/data.csv`, `<ns>.png` images, the ground truth CSV with w
+/// first), and a folder of nanosecond-named images placed on that CSV as a `--trajectory`: the positions and
+/// yaws scipy and numpy computed.
+#[test]
+fn extract_reads_an_euroc_sequence_and_nanosecond_image_names() {
+    let dir = tempdir();
+    let exp = expected();
+    let euroc = fixtures().join("euroc");
+    let frames = extract(dir.path(), &euroc, &["--dims", "3"]);
+    check(&frames, &exp["euroc"], 3);
+    let info: Value = serde_json::from_str(&topomap(["info", &s(&euroc), "--json"]).ok()).unwrap();
+    assert_eq!(info["kind"], "EuRoC / ASL sequence");
+    assert_eq!(info["frames"], 12);
+    let gt = euroc.join("mav0/state_groundtruth_estimate0/data.csv");
+    let frames = extract(
+        dir.path(),
+        &fixtures().join("stamped_ns"),
+        &["--dims", "3", "--trajectory", &s(&gt)],
+    );
+    check(&frames, &exp["euroc"], 3);
+}
+
+/// `info` says what `map` will do: the frames that get a pose and why the others do not, and the time range in
+/// the digits its stamps hold; and it describes map files and feature files.
+#[test]
+fn info_says_which_frames_get_a_pose_and_describes_maps_and_feature_files() {
+    let exp = expected();
+    let bag = s(&fixtures().join("ros1.bag"));
+    let json = topomap([
+        "info",
+        &bag,
+        "--json",
+        "--image-topic",
+        "/camera/rgb",
+        "--pose-topic",
+        "/odom",
+    ])
+    .ok();
+    let info: Value = serde_json::from_str(&json).unwrap();
+    let want = &exp["bags"]["/camera/rgb /odom"];
+    assert_eq!(
+        info["posed_frames"],
+        want["frames"].as_array().unwrap().len()
+    );
+    for reason in ["before_first", "after_last", "gap"] {
+        assert_eq!(info["skipped"][reason], want["skipped"][reason], "{reason}");
+    }
+    let text = topomap([
+        "info",
+        &bag,
+        "--image-topic",
+        "/camera/rgb",
+        "--pose-topic",
+        "/odom",
+    ])
+    .ok();
+    assert!(
+        text.contains("With a pose:    8 (skipped 4 frames"),
+        "{text}"
+    );
+    assert!(
+        text.contains("Time:           1699999999.950 .. 1700000002.250 (2.300 s)"),
+        "{text}"
+    );
+
+    let dir = tempdir();
+    let features = dir.path().join("f.safetensors");
+    let map = dir.path().join("f.map");
+    let frames = extract(dir.path(), &fixtures().join("kitti"), &[]);
+    topomap([
+        "map",
+        "-i",
+        &s(&dir.path().join("f.safetensors")),
+        "-o",
+        &s(&map),
+    ])
+    .ok();
+    let info: Value = serde_json::from_str(&topomap(["info", &s(&map), "--json"]).ok()).unwrap();
+    assert_eq!(info["kind"], "map file");
+    let loaded = topomap_io::mapfile::load(&map).unwrap();
+    assert_eq!(info["nodes"], loaded.len());
+    assert_eq!(info["steps"], frames.len());
+    assert_eq!(info["feature_dims"], 1024);
+    assert_eq!(info["params"]["lambda"], 0.9);
+    assert_eq!(info["provenance"]["backbone"], "googlenet");
+    assert_eq!(info["checkpoint"]["inputs"][0]["frames"], frames.len());
+    let info: Value =
+        serde_json::from_str(&topomap(["info", &s(&features), "--json"]).ok()).unwrap();
+    assert_eq!(info["kind"], "feature file");
+    assert_eq!(info["provenance"]["backbone"], "googlenet");
+}
+
+/// `--every`, `--start` and `--end` on the command line: the kept frames and the flags' checks.
+#[test]
+fn every_start_and_end_subsample_robot_data() {
+    let dir = tempdir();
+    let tum = fixtures().join("tum");
+    let all = extract(dir.path(), &tum, &[]);
+    let part = extract(dir.path(), &tum, &["--every", "2", "--start", "0.3"]);
+    // TUM's images are 0, 0.1, 0.15, 0.43, 0.71, 0.99, 1.3, 1.55, 1.88, 2.09, 2.1, 2.3 s into the recording:
+    // of the even items, 4 (0.71 s), 6 (1.3 s, in the gap of the poses), 8 and 10 are at 0.3 s or later.
+    let names: Vec<&str> = part.images.iter().map(String::as_str).collect();
+    let want: Vec<&str> = [4usize, 8, 10]
+        .iter()
+        .map(|&i| {
+            let name = format!(
+                "rgb/{:.6}.png",
+                1305031102.0
+                    + [-0.1, 0.0, 0.05, 0.33, 0.61, 0.89, 1.2, 1.45, 1.78, 1.99, 2.0, 2.2][i]
+            );
+            all.images.iter().find(|n| **n == name).unwrap().as_str()
+        })
+        .collect();
+    assert_eq!(names, want);
+    let w = weights();
+    for (flags, expect) in [
+        (
+            vec!["--start", "2", "--end", "1"],
+            "--start 2 is after --end 1",
+        ),
+        (vec!["--every", "0"], "--every"),
+    ] {
+        let out = s(&dir.path().join("x.safetensors"));
+        let mut args = vec![
+            "extract",
+            "-i",
+            tum.to_str().unwrap(),
+            "--weights",
+            &w,
+            "-o",
+            &out,
+        ];
+        args.extend(flags);
+        let run = topomap(&args);
+        assert_eq!(run.code, 2, "{}", run.stderr);
+        assert!(run.stderr.contains(expect), "{}", run.stderr);
+    }
+}
+
+/// Bad input of the new layouts and formats exits 2 with one line naming the file (and line or topic).
+#[test]
+fn bad_euroc_asl_split_foreign_and_depth_inputs_exit_2_in_one_line() {
+    let dir = tempdir();
+    let d = dir.path();
+    // An EuRoC sequence whose image list has a stamp that is not nanoseconds.
+    let euroc = d.join("seq");
+    std::fs::create_dir_all(euroc.join("mav0/cam0/data")).unwrap();
+    std::fs::write(
+        euroc.join("mav0/cam0/data.csv"),
+        "#timestamp [ns],filename\n1.5,a.png\n",
+    )
+    .unwrap();
+    let gt = fixtures().join("euroc/mav0/state_groundtruth_estimate0/data.csv");
+    // An ASL trajectory of too few columns, for the nanosecond-named images.
+    let short = d.join("short.csv");
+    std::fs::write(&short, "#timestamp, p_x, p_y\n1403715273262142976,1,2\n").unwrap();
+    // A split folder with a file missing from its numbers.
+    let split = d.join("split");
+    std::fs::create_dir(&split).unwrap();
+    std::fs::copy(
+        fixtures().join("ros2_split/split_1.mcap"),
+        split.join("run_1.mcap"),
+    )
+    .unwrap();
+    let foreign = s(&fixtures().join("mcap_variants/foreign.mcap"));
+    let encodings = s(&fixtures().join("ros2_encodings"));
+    let w = weights();
+    let out = s(&d.join("f.safetensors"));
+    let cases: Vec<(Vec<String>, Vec<&str>)> = vec![
+        (
+            vec![s(&euroc), "--trajectory".into(), s(&gt)],
+            vec!["data.csv", "line 2", "not a timestamp in nanoseconds"],
+        ),
+        (
+            vec![
+                s(&fixtures().join("stamped_ns")),
+                "--trajectory".into(),
+                s(&short),
+            ],
+            vec!["short.csv", "line 2", "at least 8"],
+        ),
+        (vec![s(&split)], vec!["split", "run_0.mcap is missing"]),
+        (
+            vec![
+                foreign,
+                "--image-topic".into(),
+                "/diagnostics_json".into(),
+                "--pose-topic".into(),
+                "/pose".into(),
+            ],
+            vec!["foreign.mcap", "/diagnostics_json", "\"json\""],
+        ),
+        (
+            vec![encodings, "--image-topic".into(), "/camera/depth".into()],
+            vec!["ros2_encodings", "/camera/depth", "16UC1"],
+        ),
+    ];
+    for (input, expect) in cases {
+        let mut args: Vec<String> = vec!["extract".into(), "-i".into()];
+        args.extend(input);
+        args.extend(["--weights".into(), w.clone(), "-o".into(), out.clone()]);
+        topomap(&args).bad_input(&expect);
+    }
 }

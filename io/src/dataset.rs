@@ -60,12 +60,15 @@ pub enum InputKind {
     Manifest,
     /// A ROS 1 bag (`.bag`).
     Ros1Bag,
-    /// A ROS 2 bag: a folder with `metadata.yaml`, or one `.mcap` or `.db3` file.
+    /// A ROS 2 bag: a folder with `metadata.yaml` or of split files `NAME_0.mcap`, `NAME_1.mcap`…, or one
+    /// `.mcap` or `.db3` file.
     Ros2Bag,
     /// A TUM RGB-D folder (`rgb.txt`).
     Tum,
     /// A KITTI odometry sequence (`image_2/` or `image_0/`, `times.txt`).
     Kitti,
+    /// An EuRoC / ASL sequence (`mav0/cam0/data.csv`).
+    Euroc,
     /// A folder of timestamp-named images, placed on a `--trajectory` file.
     ImageFolder,
 }
@@ -84,6 +87,7 @@ impl InputKind {
                 | InputKind::Ros2Bag
                 | InputKind::Tum
                 | InputKind::Kitti
+                | InputKind::Euroc
                 | InputKind::ImageFolder
         )
     }
@@ -99,6 +103,7 @@ impl InputKind {
             InputKind::Ros2Bag => "ROS 2 bag",
             InputKind::Tum => "TUM RGB-D folder",
             InputKind::Kitti => "KITTI sequence",
+            InputKind::Euroc => "EuRoC / ASL sequence",
             InputKind::ImageFolder => "image folder",
         }
     }
@@ -113,7 +118,7 @@ impl InputKind {
 pub fn detect(path: &Path, has_trajectory: bool) -> Result<InputKind> {
     if path.is_dir() {
         let has = |name: &str| path.join(name).is_file();
-        let kind = if has("metadata.yaml") {
+        let kind = if has("metadata.yaml") || crate::robot::is_split_bag_folder(path) {
             InputKind::Ros2Bag
         } else if has("rgb.txt") {
             InputKind::Tum
@@ -121,14 +126,18 @@ pub fn detect(path: &Path, has_trajectory: bool) -> Result<InputKind> {
             && has("times.txt")
         {
             InputKind::Kitti
+        } else if path.join("mav0/cam0/data.csv").is_file() || path.join("cam0/data.csv").is_file()
+        {
+            InputKind::Euroc
         } else if path.join("std_cam").is_dir() {
             InputKind::ColdFolder
         } else if has_trajectory {
             InputKind::ImageFolder
         } else {
             return Err(bad_input!(
-                "{}: not a COLD sequence folder (no std_cam/), a ROS 2 bag (metadata.yaml), a TUM RGB-D folder \
-                 (rgb.txt) or a KITTI sequence (image_2/ or image_0/ and times.txt); a folder of timestamp-named \
+                "{}: not a COLD sequence folder (no std_cam/), a ROS 2 bag (metadata.yaml, or NAME_0.mcap…), a TUM RGB-D folder \
+                 (rgb.txt), a KITTI sequence (image_2/ or image_0/ and times.txt) or an EuRoC / ASL sequence \
+                 (mav0/cam0/data.csv); a folder of timestamp-named \
                  images needs --trajectory FILE",
                 path.display()
             ));
@@ -319,6 +328,7 @@ fn robot_trajectory(path: &Path, opts: &crate::robot::Options, dims: usize) -> R
     let stream = robot::open(path, opts)
         .map_err(robot_error)?
         .without_images();
+    crate::source::warn_damage(&stream.damage());
     let (mut positions, mut images, mut stamps, mut yaws) = (vec![], vec![], vec![], vec![]);
     for frame in stream {
         let frame = frame.map_err(robot_error)?;
@@ -530,7 +540,7 @@ pub fn read_manifest_with(path: &Path, opts: &ReadOptions) -> Result<Dataset> {
     let trajectory = match (col("x"), col("y"), stamp, &opts.trajectory) {
         (Some(_), Some(_), ..) => None,
         (_, _, Some(_), Some(file)) => Some(
-            crate::robot::read_tum_trajectory(file).map_err(crate::error::bad)?,
+            crate::robot::read_trajectory(file).map_err(crate::error::bad)?,
         ),
         _ => {
             return Err(bad_input!(

@@ -114,6 +114,10 @@ impl<'a> Source<'a> {
             return Err(bad_input!("--dims must be 2 or 3, not {dims}"));
         }
         let stream = robot::open(path, robot_opts).map_err(robot_error)?;
+        warn_damage(&stream.damage());
+        for note in stream.notes() {
+            status!("{}: {note}", path.display());
+        }
         if let Some(declared) = stream.misdeclared_items() {
             status!(
                 "{}: holds {} image messages where its summary declares {declared}; reading what it holds",
@@ -276,6 +280,9 @@ impl<'a> Source<'a> {
                 if nothing {
                     let unplaced = skipped.before_first + skipped.after_last + skipped.gap;
                     let what = match (unplaced, skipped.bad) {
+                        _ if skipped.subsampled == skipped.total() => {
+                            "no image is kept by --every, --start and --end"
+                        }
                         (0, 1..) => "no image could be decoded",
                         (_, 0) => "no frame has a pose",
                         _ => "no frame has both a pose and an image that decodes",
@@ -372,6 +379,13 @@ fn dataset_frames(
             .map(|&k| image_name(&dataset.images[k]))
             .collect(),
         provenance: Some(Provenance::of_extractor(net)),
+    }
+}
+
+/// One warning line for each kind of damage read past in a recording (`--skip-bad`).
+pub fn warn_damage(damage: &[robot::Damage]) {
+    for d in damage {
+        status!("warning: {d}");
     }
 }
 

@@ -4,12 +4,12 @@ use std::collections::{HashMap, HashSet};
 use std::path::Path;
 
 use super::bag::{Bag, MessageIter};
-use super::error::RobotError;
+use super::error::{DamageLog, RobotError};
 use super::msgs::{self, Kind};
 use super::select::{choose_image_topic, choose_pose_source, named_sources, PoseSource};
 use super::tf::TfTree;
 use super::trajectory::{PoseSample, Trajectory};
-use super::{Frame, FrameImage, Options, Skipped};
+use super::{Frame, FrameImage, Options, Skipped, Subsample};
 
 /// The trajectory a bag's pose source gives, and the number of messages the image topic `images` really
 /// holds, counted in the same pass (a summary's count may be wrong); bad messages skipped and counted under
@@ -33,6 +33,9 @@ fn read_poses(
     let mut image_count = 0;
     for m in bag.messages(Some(topics)) {
         let m = m?;
+        if m.foreign.is_some() {
+            continue;
+        }
         if &*m.topic == images {
             image_count += 1;
             continue;
@@ -93,12 +96,20 @@ pub(super) struct BagFrames {
     pub(super) declared: u64,
     /// Whether images are decoded (else they come as `FrameImage::NotRead`).
     pub(super) decode: bool,
+    /// The damage the passes over the bag read past.
+    pub(super) damage: DamageLog,
+    /// The topics left out as their encoding is not decoded, in a line.
+    pub(super) foreign: Option<String>,
+    /// Where recording time starts: the earliest log time, seconds.
+    start: f64,
 }
 
 impl BagFrames {
     pub(super) fn new(path: &Path, bag: Bag, opts: &Options) -> Result<Self, RobotError> {
         // The stats give the image topic's message count, and the topics when they are not named.
-        let stats = bag.stats()?;
+        let mut stats = bag.stats()?;
+        super::select::mark_non_camera(&bag, &mut stats)?;
+        let foreign = super::select::foreign_note(&stats);
         let (topic, kind, source) = if opts.image_topic.is_some() && opts.pose_topic.is_some() {
             let t = opts.image_topic.clone().unwrap_or_default();
             let p = opts.pose_topic.clone().unwrap_or_default();
@@ -107,6 +118,12 @@ impl BagFrames {
             let (t, k) = choose_image_topic(path, &stats, opts)?;
             (t, k, choose_pose_source(path, &stats, opts)?)
         };
+        let start = stats
+            .iter()
+            .filter_map(|s| s.log_range)
+            .map(|r| r.0)
+            .min()
+            .map_or(0.0, |ns| ns as f64 * 1e-9);
         let declared: u64 = stats
             .iter()
             .filter(|s| s.name == topic)
@@ -129,16 +146,32 @@ impl BagFrames {
             items,
             declared,
             decode: true,
+            damage: bag.damage.clone(),
+            foreign,
+            start,
         })
     }
 }
 
 impl BagFrames {
-    /// Passes over the image messages before the `item`-th without reading them.
-    pub(super) fn skip_to(&mut self, item: u64) -> Result<(), RobotError> {
+    /// Passes over the image messages before the `item`-th without decoding them (reading their stamps only
+    /// when `subsample` keeps images by distance, to place them as reading them would).
+    pub(super) fn skip_to(
+        &mut self,
+        item: u64,
+        gap: f64,
+        subsample: &Subsample,
+        last_kept: &mut Option<[f64; 3]>,
+    ) -> Result<(), RobotError> {
         while self.index < item {
             match self.messages.next() {
-                Some(Ok(_)) => self.index += 1,
+                Some(Ok(m)) => {
+                    if let Ok(stamp) = msgs::image_stamp(&m.data, m.wire) {
+                        let placed = || self.trajectory.interpolate(stamp, gap).ok().map(|p| p.0);
+                        subsample.pass_over(self.index, stamp - self.start, placed, last_kept);
+                    }
+                    self.index += 1
+                }
                 Some(Err(e)) => return Err(e),
                 None => break,
             }
@@ -149,6 +182,8 @@ impl BagFrames {
     pub(super) fn next_frame(
         &mut self,
         gap: f64,
+        subsample: &Subsample,
+        last_kept: &mut Option<[f64; 3]>,
         skipped: &mut Skipped,
     ) -> Option<Result<Frame, RobotError>> {
         loop {
@@ -162,8 +197,16 @@ impl BagFrames {
             let placed = msgs::image_stamp(&m.data, m.wire)
                 .map(|s| (s, self.trajectory.interpolate(s, gap)));
             let decoded = match placed {
+                Ok((stamp, _)) if !subsample.keeps(index, stamp - self.start) => {
+                    skipped.subsampled += 1;
+                    continue;
+                }
                 Ok((_, Err(reason))) => {
                     skipped.count(reason);
+                    continue;
+                }
+                Ok((_, Ok((position, _)))) if !subsample.far_enough(last_kept, position) => {
+                    skipped.subsampled += 1;
                     continue;
                 }
                 Ok((stamp, Ok(pose))) if !self.decode => Ok(((stamp, None), pose)),

@@ -1,12 +1,15 @@
 //! Robot data as a stream of posed camera frames.
 //!
 //! [`open`] reads any of these and yields [`Frame`]s (stamp, position, yaw, name, image) one at a time:
-//! - a ROS 2 bag: a folder with `metadata.yaml` and its `.mcap` or `.db3` files (split bags in order),
-//!   or a single `.mcap` / `.db3` file; messages in CDR, MCAP chunks zstd- or lz4-compressed;
+//! - a ROS 2 bag: a folder with `metadata.yaml` and its `.mcap` or `.db3` files (split bags in order), a
+//!   folder of split files `NAME_0.mcap`, `NAME_1.mcap`, … without it (in the order of their numbers), or a
+//!   single `.mcap` / `.db3` file; messages in CDR, MCAP chunks zstd- or lz4-compressed;
 //! - a ROS 1 bag (`.bag`, format 2.0; chunks uncompressed, bz2 or lz4);
 //! - a TUM RGB-D folder (`rgb.txt` + `groundtruth.txt`, or an explicit trajectory file);
 //! - a KITTI odometry sequence (`image_2/` or `image_0/`, `times.txt`, `poses.txt`);
-//! - a folder of images named by their timestamp, with a TUM trajectory file.
+//! - an EuRoC / ASL sequence (`mav0/cam0/data.csv`, `mav0/cam0/data/<ns>.png`, its ground truth CSV);
+//! - a folder of images named by their timestamp (seconds, or nanoseconds), with a trajectory file (TUM or
+//!   ASL CSV).
 //!
 //! Images are placed on the poses by the rule of [`trajectory`]: each image's `header.stamp` (not the
 //! log time) is interpolated between the two pose samples around it; images outside the poses or in a
@@ -15,6 +18,10 @@
 //! A bag is read in passes, none holding it in memory: the topics and their counts (SQL for `.db3`),
 //! then the poses of the chosen pose source (small), then the image topic, one message at a time.
 //! Frames come in file order, which is stamp order for bags as recorders write them.
+//!
+//! A damaged bag (cut off, a corrupt chunk, a torn SQLite write) is read for what is intact under
+//! [`Options::skip_bad`], and always by [`describe`]; the damage is listed by [`Frames::damage`] and
+//! [`Info::damage`], one entry for each kind of damage of a file.
 
 #![deny(missing_docs)]
 
@@ -25,6 +32,7 @@ mod datasets;
 mod error;
 mod mcap_file;
 mod msgs;
+mod pixels;
 mod ros1;
 mod ros2;
 mod select;
@@ -36,11 +44,14 @@ use std::path::{Path, PathBuf};
 
 use image::RgbImage;
 
+pub use bag::is_split_bag_folder;
 pub use chunk::CHUNK_LIMIT;
 pub use datasets::stamp_of_file_name;
-pub use error::{MessageAt, RobotError, TopicInfo, TopicList};
+pub use error::{Damage, MessageAt, RobotError, TopicInfo, TopicList};
+pub use pixels::raw_to_rgb;
 pub use trajectory::{
-    read_kitti_poses, read_tum_trajectory, Pose, PoseSample, SkipReason, Trajectory,
+    read_asl_trajectory, read_kitti_poses, read_trajectory, read_tum_trajectory, Pose, PoseSample,
+    SkipReason, Trajectory,
 };
 
 use bag::{Bag, Storage};
@@ -60,9 +71,13 @@ pub struct Options {
     pub tf_frames: (String, String),
     /// Images whose two bracketing pose samples are further apart than this (seconds) are skipped.
     pub max_pose_gap: f64,
-    /// Skip and count messages that do not decode, instead of failing on the first.
+    /// Skip and count messages that do not decode, instead of failing on the first; and read a damaged recording
+    /// (a file cut off, a corrupt chunk, a torn SQLite write) for what is intact, the damage listed by
+    /// [`Frames::damage`], instead of failing with [`RobotError::Damaged`].
     pub skip_bad: bool,
-    /// The trajectory file (TUM format, or KITTI poses for a KITTI sequence) when it is not the
+    /// Which images to keep: every N-th, within a window of recording time.
+    pub subsample: Subsample,
+    /// The trajectory file (TUM or ASL CSV, or KITTI poses for a KITTI sequence) when it is not the
     /// dataset's own (`groundtruth.txt`, `poses.txt`); needed for a folder of timestamp-named images.
     pub trajectory: Option<PathBuf>,
 }
@@ -76,6 +91,74 @@ impl Default for Options {
             max_pose_gap: 0.5,
             skip_bad: false,
             trajectory: None,
+            subsample: Subsample::default(),
+        }
+    }
+}
+
+/// Which of an input's images to keep: the image of item `i` stamped `t` is kept when `i` is a multiple of
+/// `every`, `start <= t - t0 <= end` (`t0` the recording's first stamp: a bag's earliest log time, a dataset's
+/// first image), and, once placed on the poses, it lies at least `min_distance` from the last image kept so far.
+/// The others are left out before they are decoded, and counted in [`Skipped::subsampled`]. A stream continued
+/// from an item ([`Frames::skip_to`]) places the images it passes over to keep the same ones.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Subsample {
+    /// Keep every `every`-th image (1: all).
+    pub every: u64,
+    /// Seconds of recording time before which images are left out.
+    pub start: Option<f64>,
+    /// Seconds of recording time after which images are left out.
+    pub end: Option<f64>,
+    /// Metres an image must lie from the last one kept (0: no minimum).
+    pub min_distance: f64,
+}
+
+impl Default for Subsample {
+    fn default() -> Self {
+        Subsample {
+            every: 1,
+            start: None,
+            end: None,
+            min_distance: 0.0,
+        }
+    }
+}
+
+impl Subsample {
+    /// Whether the image of item `item`, `since_start` seconds into the recording, is kept.
+    pub fn keeps(&self, item: u64, since_start: f64) -> bool {
+        item.is_multiple_of(self.every.max(1))
+            && self.start.is_none_or(|s| since_start >= s)
+            && self.end.is_none_or(|e| since_start <= e)
+    }
+
+    /// Whether an image placed at `position` lies far enough from `last`, the last image kept; if so it becomes
+    /// the last one kept.
+    pub(crate) fn far_enough(&self, last: &mut Option<[f64; 3]>, position: [f64; 3]) -> bool {
+        let far = self.min_distance <= 0.0
+            || last.is_none_or(|l| {
+                let d2: f64 = (0..3).map(|k| (position[k] - l[k]).powi(2)).sum();
+                d2.sqrt() >= self.min_distance
+            });
+        if far {
+            *last = Some(position);
+        }
+        far
+    }
+
+    /// What passing over the image of `item` stamped `stamp` without reading it does to `last`, the last image
+    /// kept: the same as reading it would.
+    pub(crate) fn pass_over(
+        &self,
+        item: u64,
+        since_start: f64,
+        placed: impl FnOnce() -> Option<[f64; 3]>,
+        last: &mut Option<[f64; 3]>,
+    ) {
+        if self.min_distance > 0.0 && self.keeps(item, since_start) {
+            if let Some(p) = placed() {
+                self.far_enough(last, p);
+            }
         }
     }
 }
@@ -121,6 +204,8 @@ pub struct Skipped {
     pub gap: u64,
     /// Messages that did not decode, skipped under `skip_bad` (image and pose messages).
     pub bad: u64,
+    /// Left out by [`Options::subsample`].
+    pub subsampled: u64,
 }
 
 impl Skipped {
@@ -135,14 +220,19 @@ impl Skipped {
 
     /// All images left out.
     pub fn total(&self) -> u64 {
-        self.before_first + self.after_last + self.gap + self.bad
+        self.before_first + self.after_last + self.gap + self.bad + self.subsampled
     }
 
     /// One line for a status message: `skipped N frames: a before the first pose, b after the last, c in
-    /// gaps over 0.5 s, d undecodable`.
+    /// gaps over 0.5 s, d undecodable` (and `, e subsampled` when some were).
     pub fn summary(&self, max_pose_gap: f64) -> String {
+        let subsampled = if self.subsampled > 0 {
+            format!(", {} subsampled", self.subsampled)
+        } else {
+            String::new()
+        };
         format!(
-            "skipped {} frames: {} before the first pose, {} after the last, {} in gaps over {max_pose_gap} s, {} undecodable",
+            "skipped {} frames: {} before the first pose, {} after the last, {} in gaps over {max_pose_gap} s, {} undecodable{subsampled}",
             self.total(),
             self.before_first,
             self.after_last,
@@ -165,6 +255,8 @@ pub enum SourceKind {
     Tum,
     /// A KITTI odometry sequence.
     Kitti,
+    /// An EuRoC / ASL sequence (EuRoC, TUM-VI).
+    Euroc,
     /// A folder of timestamp-named images with a trajectory file.
     ImageFolder,
 }
@@ -186,6 +278,10 @@ pub struct Info {
     pub pose_source: Option<String>,
     /// Why a topic could not be chosen, if it could not.
     pub problems: Vec<String>,
+    /// Damage read past: a description always reads what is intact.
+    pub damage: Vec<Damage>,
+    /// What was left out and why, a line each (topics in encodings the readers do not decode).
+    pub notes: Vec<String>,
 }
 
 /// The file at `path` opened for reading, if it is a regular file (links followed): every file the readers
@@ -257,12 +353,14 @@ fn detect(path: &Path, opts: &Options) -> Result<Source, RobotError> {
         SourceKind::Tum
     } else if datasets::kitti_image_dir(path).is_some() {
         SourceKind::Kitti
+    } else if datasets::euroc_root(path).is_some() {
+        SourceKind::Euroc
     } else if opts.trajectory.is_some() {
         SourceKind::ImageFolder
     } else {
         return Err(RobotError::UnknownLayout {
             path: path.to_path_buf(),
-            what: "not a ROS 2 bag (metadata.yaml), TUM (rgb.txt) or KITTI (times.txt, image_2/) folder; \
+            what: "not a ROS 2 bag (metadata.yaml, or split files NAME_0.mcap…), TUM (rgb.txt) or KITTI (times.txt, image_2/) folder; \
                    a folder of timestamp-named images needs a trajectory file"
                 .into(),
         });
@@ -275,6 +373,7 @@ fn read_files(kind: SourceKind, dir: &Path, opts: &Options) -> Result<ImageFiles
     match (kind, traj) {
         (SourceKind::Tum, _) => datasets::tum(dir, traj),
         (SourceKind::Kitti, _) => datasets::kitti(dir, traj),
+        (SourceKind::Euroc, _) => datasets::euroc(dir, traj),
         (_, Some(t)) => datasets::stamped_folder(dir, t),
         (_, None) => Err(RobotError::UnknownLayout {
             path: dir.to_path_buf(),
@@ -286,8 +385,10 @@ fn read_files(kind: SourceKind, dir: &Path, opts: &Options) -> Result<ImageFiles
 /// What the data at `path` holds (kind, topics, counts, time range) and which topics [`open`] would use.
 pub fn describe(path: &Path, opts: &Options) -> Result<Info, RobotError> {
     match detect(path, opts)? {
-        Source::Bag(kind, bag) => {
-            let stats = bag.stats()?;
+        Source::Bag(kind, mut bag) => {
+            bag.recover = true;
+            let mut stats = bag.stats()?;
+            select::mark_non_camera(&bag, &mut stats)?;
             let mut problems = Vec::new();
             let image_topic = choose_image_topic(path, &stats, opts)
                 .map_err(|e| problems.push(e.to_string()))
@@ -313,6 +414,8 @@ pub fn describe(path: &Path, opts: &Options) -> Result<Info, RobotError> {
                 image_topic,
                 pose_source,
                 problems,
+                damage: bag.damage(),
+                notes: select::foreign_note(&stats).into_iter().collect(),
             })
         }
         Source::Files(kind, dir) => {
@@ -338,6 +441,8 @@ pub fn describe(path: &Path, opts: &Options) -> Result<Info, RobotError> {
                 image_topic: None,
                 pose_source: Some(files.trajectory_file.display().to_string()),
                 problems: Vec::new(),
+                damage: Vec::new(),
+                notes: Vec::new(),
             })
         }
     }
@@ -346,11 +451,15 @@ pub fn describe(path: &Path, opts: &Options) -> Result<Info, RobotError> {
 /// The frames of the data at `path`, as a stream; see the module docs.
 pub fn open(path: &Path, opts: &Options) -> Result<Frames, RobotError> {
     let inner = match detect(path, opts)? {
-        Source::Bag(_, bag) => Inner::Bag(BagFrames::new(path, bag, opts)?),
+        Source::Bag(_, mut bag) => {
+            bag.recover = opts.skip_bad;
+            Inner::Bag(BagFrames::new(path, bag, opts)?)
+        }
         Source::Files(kind, dir) => {
             let files = read_files(kind, &dir, opts)?;
             Inner::Files {
                 items: files.images.len() as u64,
+                start: files.images.first().map_or(0.0, |i| i.0),
                 images: files.images.into_iter().enumerate(),
                 trajectory: files.trajectory,
             }
@@ -360,6 +469,8 @@ pub fn open(path: &Path, opts: &Options) -> Result<Frames, RobotError> {
         inner,
         max_pose_gap: opts.max_pose_gap,
         skipped: Skipped::default(),
+        subsample: opts.subsample,
+        last_kept: None,
     })
 }
 
@@ -369,6 +480,8 @@ enum Inner {
         images: std::iter::Enumerate<std::vec::IntoIter<(f64, String, PathBuf)>>,
         items: u64,
         trajectory: Trajectory,
+        /// The first image's stamp, where recording time starts.
+        start: f64,
     },
 }
 
@@ -377,6 +490,9 @@ pub struct Frames {
     inner: Inner,
     max_pose_gap: f64,
     skipped: Skipped,
+    subsample: Subsample,
+    /// Where the last image kept was, for `subsample.min_distance`.
+    last_kept: Option<[f64; 3]>,
 }
 
 impl Frames {
@@ -387,6 +503,24 @@ impl Frames {
             s.bad += b.skipped_poses;
         }
         s
+    }
+
+    /// The damage read past so far (under [`Options::skip_bad`]), one entry for each kind of damage of a file:
+    /// complete once the stream has ended, and all found by [`open`] in practice, whose passes over the poses
+    /// read every record of the bag.
+    pub fn damage(&self) -> Vec<Damage> {
+        match &self.inner {
+            Inner::Bag(b) => b.damage.list(),
+            Inner::Files { .. } => Vec::new(),
+        }
+    }
+
+    /// What the stream leaves out and why, a line each (topics in encodings the readers do not decode).
+    pub fn notes(&self) -> Vec<String> {
+        match &self.inner {
+            Inner::Bag(b) => b.foreign.iter().cloned().collect(),
+            Inner::Files { .. } => Vec::new(),
+        }
     }
 
     /// The input's images, those to be left out included: [`Frame::item`] runs below it.
@@ -410,11 +544,31 @@ impl Frames {
     /// is the first from `item` on.
     pub fn skip_to(&mut self, item: u64) -> Result<(), RobotError> {
         match &mut self.inner {
-            Inner::Bag(b) => b.skip_to(item),
-            Inner::Files { images, items, .. } => {
+            Inner::Bag(b) => b.skip_to(
+                item,
+                self.max_pose_gap,
+                &self.subsample,
+                &mut self.last_kept,
+            ),
+            Inner::Files {
+                images,
+                items,
+                trajectory,
+                start,
+            } => {
                 let at = *items - images.len() as u64;
-                if item > at {
-                    images.nth((item - at - 1) as usize);
+                for _ in at..item {
+                    let Some((i, (stamp, _, _))) = images.next() else {
+                        break;
+                    };
+                    let placed = || {
+                        trajectory
+                            .interpolate(stamp, self.max_pose_gap)
+                            .ok()
+                            .map(|p| p.0)
+                    };
+                    self.subsample
+                        .pass_over(i as u64, stamp - *start, placed, &mut self.last_kept);
                 }
                 Ok(())
             }
@@ -446,10 +600,22 @@ impl Iterator for Frames {
         let gap = self.max_pose_gap;
         match &mut self.inner {
             Inner::Files {
-                images, trajectory, ..
+                images,
+                trajectory,
+                start,
+                ..
             } => {
                 for (item, (stamp, name, file)) in images.by_ref() {
+                    if !self.subsample.keeps(item as u64, stamp - *start) {
+                        self.skipped.subsampled += 1;
+                        continue;
+                    }
                     match trajectory.interpolate(stamp, gap) {
+                        Ok((position, _))
+                            if !self.subsample.far_enough(&mut self.last_kept, position) =>
+                        {
+                            self.skipped.subsampled += 1;
+                        }
                         Ok((position, yaw)) => {
                             return Some(Ok(Frame {
                                 stamp,
@@ -469,7 +635,8 @@ impl Iterator for Frames {
                 if b.done {
                     return None;
                 }
-                let next = b.next_frame(gap, &mut self.skipped);
+                let next =
+                    b.next_frame(gap, &self.subsample, &mut self.last_kept, &mut self.skipped);
                 if !matches!(next, Some(Ok(_))) {
                     b.done = true;
                 }
