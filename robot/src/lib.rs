@@ -23,6 +23,7 @@ mod bag_frames;
 mod chunk;
 mod datasets;
 mod error;
+pub mod live;
 mod mcap_file;
 mod msgs;
 mod ros1;
@@ -42,6 +43,7 @@ pub use error::{MessageAt, RobotError, TopicInfo, TopicList};
 pub use trajectory::{
     read_kitti_poses, read_tum_trajectory, Pose, PoseSample, SkipReason, Trajectory,
 };
+pub use wire::Wire;
 
 use bag::{Bag, Storage};
 use bag_frames::BagFrames;

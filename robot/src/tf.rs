@@ -120,7 +120,7 @@ impl TfTree {
 }
 
 /// A dynamic edge at time `t`, interpolated between the samples around it.
-fn at(samples: &[(f64, Pose)], t: f64, max_pose_gap: f64) -> Option<Pose> {
+pub(crate) fn at(samples: &[(f64, Pose)], t: f64, max_pose_gap: f64) -> Option<Pose> {
     let j = samples.partition_point(|(s, _)| *s <= t);
     if j == 0 {
         return None;

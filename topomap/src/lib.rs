@@ -38,6 +38,8 @@ pub mod error;
 /// The range of every number that sizes work or memory (a thread count, a batch, hidden units), one list for
 /// every front end.
 pub mod limits;
+/// A map built from raw messages as they arrive, with bounded latency and memory.
+pub mod live;
 /// [`Pipeline`]: images and positions in, a map that localizes and names objects out.
 pub mod pipeline;
 /// [`MapRun`]: a map built from recorded inputs in one run, with checkpoints and resumption.

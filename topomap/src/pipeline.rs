@@ -36,7 +36,7 @@ impl Pipeline {
         Self::from_map(extractor, map)
     }
 
-    fn from_map(extractor: Extractor, map: Map) -> Result<Self, Error> {
+    pub(crate) fn from_map(extractor: Extractor, map: Map) -> Result<Self, Error> {
         let localizer = Localizer::new(&map, DEFAULT_SLOPE)?;
         Ok(Self {
             extractor,

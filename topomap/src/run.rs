@@ -242,19 +242,6 @@ impl MapRun {
         let named = |path: &Path| format!("--input {}", path.display());
         let inputs_provenance =
             provenance::common(inputs.iter().map(|(p, s)| (named(p), s.provenance())))?;
-        let (mut map, checkpoint, provenance) = match resume {
-            Some(Resumed { path, map, extras }) => {
-                provenance::check_same(
-                    &format!("--resume {}", path.display()),
-                    extras.provenance.as_ref(),
-                    "the inputs",
-                    inputs_provenance.as_ref(),
-                )?;
-                let provenance = extras.provenance.or(inputs_provenance);
-                (Some(map), extras.checkpoint.map(|c| (path, c)), provenance)
-            }
-            None => (None, None, inputs_provenance),
-        };
         let record: Vec<CheckpointInput> = inputs
             .iter()
             .map(|(path, source)| CheckpointInput {
@@ -262,14 +249,12 @@ impl MapRun {
                 frames: source.items(),
             })
             .collect();
-        let start = match &checkpoint {
-            Some((path, c)) if c.input == c.inputs.len() => {
-                refuse_inputs_fed(c, &record, path)?;
-                (0, 0)
-            }
-            Some((path, c)) => resume_position(c, &record, path)?,
-            None => (0, 0),
-        };
+        let Continued {
+            mut map,
+            checkpoint,
+            provenance,
+            start,
+        } = continued(resume, inputs_provenance, &record)?;
         let to_feed = inputs.iter().map(|(_, s)| s.items()).sum::<usize>()
             - inputs[..start.0]
                 .iter()
@@ -363,6 +348,73 @@ impl MapRun {
             fed,
             nodes: map.len(),
             edges: map.edge_count(),
+        })
+    }
+}
+
+/// Where a run starts: the map it continues (none for a new map), the checkpoint that map records with its
+/// path, what made the features, and the position to continue at (input, item).
+pub(crate) struct Continued {
+    pub(crate) map: Option<Map>,
+    pub(crate) checkpoint: Option<(PathBuf, Checkpoint)>,
+    pub(crate) provenance: Option<provenance::Provenance>,
+    pub(crate) start: (usize, usize),
+}
+
+/// The start of a run over inputs recorded as `record`, whose features `inputs_provenance` made, continuing
+/// `resume` if given: the provenance checks of `--resume`, a finished run's inputs refused, a checkpoint's
+/// position found.
+fn continued(
+    resume: Option<Resumed>,
+    inputs_provenance: Option<provenance::Provenance>,
+    record: &[CheckpointInput],
+) -> Result<Continued> {
+    let (map, checkpoint, provenance) = match resume {
+        Some(Resumed { path, map, extras }) => {
+            provenance::check_same(
+                &format!("--resume {}", path.display()),
+                extras.provenance.as_ref(),
+                "the inputs",
+                inputs_provenance.as_ref(),
+            )?;
+            let provenance = extras.provenance.or(inputs_provenance);
+            (Some(map), extras.checkpoint.map(|c| (path, c)), provenance)
+        }
+        None => (None, None, inputs_provenance),
+    };
+    let start = match &checkpoint {
+        Some((path, c)) if c.input == c.inputs.len() => {
+            refuse_inputs_fed(c, record, path)?;
+            (0, 0)
+        }
+        Some((path, c)) => resume_position(c, record, path)?,
+        None => (0, 0),
+    };
+    Ok(Continued {
+        map,
+        checkpoint,
+        provenance,
+        start,
+    })
+}
+
+/// A run fed online ([`crate::live`]): what [`MapRun::new`] read and checked, continued for inputs recorded as
+/// `record` whose features `inputs_provenance` made.
+pub(crate) struct OnlineStart {
+    pub(crate) params: Params,
+    pub(crate) continued: Continued,
+}
+
+impl MapRun {
+    /// The start of an online run over inputs recorded as `record` (see [`OnlineStart`]).
+    pub(crate) fn online(
+        self,
+        record: &[CheckpointInput],
+        inputs_provenance: Option<provenance::Provenance>,
+    ) -> Result<OnlineStart> {
+        Ok(OnlineStart {
+            params: self.params,
+            continued: continued(self.resume, inputs_provenance, record)?,
         })
     }
 }

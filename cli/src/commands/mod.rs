@@ -5,6 +5,7 @@ pub mod eval;
 pub mod export;
 pub mod extract;
 pub mod info;
+pub mod live;
 pub mod localize;
 pub mod map;
 pub mod objects;
