@@ -382,13 +382,15 @@ fn classify_image(kind: Kind, data: &[u8], wire: Wire) -> Malformed {
             });
         }
         let (height, width) = (r.u32()? as usize, r.u32()? as usize);
-        r.string()?;
+        let encoding = r.string()?;
         r.u8()?;
         let step = r.u32()? as usize;
         let len = r.bytes()?.len();
-        // Any encoding has at least one byte a pixel.
-        let fits =
-            width > 0 && height > 0 && step >= width && step.checked_mul(height) == Some(len);
+        let Some(size) = pixel_size(&encoding) else {
+            return Ok(Malformed::Encoding);
+        };
+        let row = width.saturating_mul(size);
+        let fits = width > 0 && height > 0 && step >= row && step.checked_mul(height) == Some(len);
         Ok(if fits {
             Malformed::Encoding
         } else {
@@ -396,6 +398,24 @@ fn classify_image(kind: Kind, data: &[u8], wire: Wire) -> Malformed {
         })
     };
     read().unwrap_or(Malformed::Unparsable)
+}
+
+/// Bytes per pixel of the `sensor_msgs/Image` encodings ROS defines (`sensor_msgs/image_encodings.hpp`), `None`
+/// for an encoding it does not define.
+fn pixel_size(encoding: &str) -> Option<usize> {
+    Some(match encoding {
+        "mono8" | "8UC1" | "8SC1" => 1,
+        e if e.starts_with("bayer_") && e.ends_with('8') => 1,
+        "mono16" | "16UC1" | "16SC1" | "8UC2" | "yuv422" | "uyvy" | "yuyv" | "yuv422_yuy2" => 2,
+        e if e.starts_with("bayer_") && e.ends_with("16") => 2,
+        "rgb8" | "bgr8" | "8UC3" | "8SC3" => 3,
+        "rgba8" | "bgra8" | "8UC4" | "8SC4" | "32FC1" | "32SC1" | "16UC2" => 4,
+        "rgb16" | "bgr16" | "16UC3" => 6,
+        "rgba16" | "bgra16" | "16UC4" | "32FC2" | "64FC1" => 8,
+        "32FC3" => 12,
+        "32FC4" | "64FC2" => 16,
+        _ => return None,
+    })
 }
 
 /// An image waiting for its pose.
