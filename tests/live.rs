@@ -73,7 +73,7 @@ fn count(stderr: &str, what: &str) -> u64 {
         .find(|l| l.contains("frames ") && l.contains(" received"))
         .unwrap_or_else(|| panic!("no status line in {stderr}"));
     let words: Vec<&str> = line
-        .split(|c: char| c == ' ' || c == ',' || c == '(' || c == ')' || c == ';')
+        .split([' ', ',', '(', ')', ';'])
         .filter(|w| !w.is_empty())
         .collect();
     words

@@ -532,15 +532,12 @@ impl Worker {
         let outcome = self.run(&placed);
         let mut s = self.shared.lock();
         s.busy = false;
-        match &outcome {
-            Ok(Outcome::Update(u)) => {
-                s.mapped += 1;
-                if s.latencies.len() == LATENCY_WINDOW {
-                    s.latencies.pop_front();
-                }
-                s.latencies.push_back(u.latency);
+        if let Ok(Outcome::Update(u)) = &outcome {
+            s.mapped += 1;
+            if s.latencies.len() == LATENCY_WINDOW {
+                s.latencies.pop_front();
             }
-            Err(_) | Ok(_) => {}
+            s.latencies.push_back(u.latency);
         }
         drop(s);
         self.shared.changed.notify_all();

@@ -133,7 +133,7 @@ pub fn run(args: Args) -> Result<()> {
         sources: sources.clone(),
         place: PlaceOptions {
             max_pose_gap: robot_opts.max_pose_gap,
-            max_pose_wait_ns: (!fast).then(|| wait.as_nanos() as u64),
+            max_pose_wait_ns: (!fast).then_some(wait.as_nanos() as u64),
             ..PlaceOptions::default()
         },
         queue: if fast { Queue::All } else { Queue::Newest },
