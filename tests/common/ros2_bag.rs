@@ -47,6 +47,13 @@ impl Cdr {
 
 /// A bag of `frames` images at 10 Hz along a 0.1 m-per-frame walk, with poses at 20 Hz.
 pub fn write_bag(path: &Path, frames: usize, jpegs: &[Vec<u8>]) {
+    write_bag_with(path, frames, jpegs, 2);
+}
+
+/// [`write_bag`] with `poses_per_frame` poses a frame (at least 2): each image is stamped and logged with the
+/// pose after the first of its frame's.
+pub fn write_bag_with(path: &Path, frames: usize, jpegs: &[Vec<u8>], poses_per_frame: usize) {
+    let p = poses_per_frame.max(2);
     let file = std::io::BufWriter::new(fs::File::create(path).expect("create the bag"));
     let mut bag = mcap::Writer::with_options(
         file,
@@ -77,21 +84,21 @@ pub fn write_bag(path: &Path, frames: usize, jpegs: &[Vec<u8>]) {
         bag.write_to_known_channel(&header, data)
             .expect("write a message");
     };
-    for k in 0..2 * frames + 2 {
-        let t = start + k as u64 * 50_000_000;
+    for k in 0..p * frames + 2 {
+        let t = start + k as u64 * (100_000_000 / p as u64);
         let mut pose = Cdr::new();
         pose.header(t, "odom");
-        let x = 0.05 * k as f64;
+        let x = 0.05 * k as f64 * 2.0 / p as f64;
         for v in [x, 0.3 * (x / 4.0).sin(), 0.0, 0.0, 0.0, 0.0, 1.0] {
             pose.f64(v);
         }
         write(poses, k as u32, t, &pose.0);
-        if k % 2 == 1 && k / 2 < frames {
+        if k % p == 1 && k / p < frames {
             let mut image = Cdr::new();
             image.header(t, "camera");
             image.string("jpeg");
-            image.bytes(&jpegs[(k / 2) % jpegs.len()]);
-            write(images, (k / 2) as u32, t, &image.0);
+            image.bytes(&jpegs[(k / p) % jpegs.len()]);
+            write(images, (k / p) as u32, t, &image.0);
         }
     }
     bag.finish().expect("finish the bag");

@@ -345,7 +345,7 @@ impl std::fmt::Display for Status {
         if let (Some(p50), Some(p95)) = (self.latency_p50, self.latency_p95) {
             write!(
                 f,
-                "; latency p50 {:.0} ms, p95 {:.0} ms",
+                "; latency p50 {:.1} ms, p95 {:.1} ms",
                 p50.as_secs_f64() * 1e3,
                 p95.as_secs_f64() * 1e3
             )?;
