@@ -372,3 +372,33 @@ fn bad_flags_and_inputs_exit_2_with_one_line() {
         .bad_input(&["only recordings of messages"]);
     run(&["live", "--play", &bag, "-o", &out]).bad_input(&["several image topics"]);
 }
+
+#[test]
+fn malformed_images_are_counted_and_skipped_with_one_warning() {
+    let dir = tempdir();
+    let d = dir.path();
+    let good = image::RgbImage::from_fn(48, 32, |x, y| image::Rgb([x as u8 * 5, y as u8 * 7, 90]));
+    let mut jpeg = Vec::new();
+    good.write_to(
+        &mut std::io::Cursor::new(&mut jpeg),
+        image::ImageFormat::Jpeg,
+    )
+    .unwrap();
+    let truncated = jpeg[..jpeg.len() / 2].to_vec();
+    let bag = d.join("bad.mcap");
+    // Every third image a truncated JPEG, every third one not a JPEG at all.
+    common::ros2_bag::write_bag(&bag, 30, &[jpeg, truncated, b"not a jpeg".to_vec()]);
+    let out = d.join("bad.map");
+    let r = run(&["live", "--play", &s(&bag), "--rate", "0", "-o", &s(&out)]);
+    let stderr = r.stderr.clone();
+    r.ok();
+    assert_eq!(count(&stderr, "image-data"), 20, "{stderr}");
+    assert_eq!(count(&stderr, "mapped"), 10, "{stderr}");
+    let warnings: Vec<&str> = stderr.lines().filter(|l| l.contains("warning:")).collect();
+    assert_eq!(warnings.len(), 1, "{stderr}");
+    assert!(
+        warnings[0].contains("/camera/image/compressed message #1"),
+        "{stderr}"
+    );
+    assert_eq!(topomap_io::mapfile::load(&out).unwrap().steps(), 10);
+}

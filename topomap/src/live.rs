@@ -552,9 +552,13 @@ impl Worker {
         let image = match placed.decode() {
             Ok(img) => img,
             Err((kind, what)) => {
-                let topic = &self.shared.lock().placer.sources().image_topic.clone();
-                let what = format!("topic {topic} message #{}: {what}", placed.item);
-                self.shared.lock().placer.count_malformed(kind, what);
+                let mut s = self.shared.lock();
+                let what = format!(
+                    "topic {} message #{}: {what}",
+                    s.placer.sources().image_topic,
+                    placed.item
+                );
+                s.placer.count_malformed(kind, what);
                 return Ok(Outcome::Undecodable);
             }
         };
@@ -641,8 +645,16 @@ impl Worker {
 
     /// The state of the run now.
     pub fn status(&self) -> Status {
-        let s = self.shared.lock();
-        let mut sorted: Vec<Duration> = s.latencies.iter().copied().collect();
+        let (counts, mapped, waiting, mut sorted) = {
+            let s = self.shared.lock();
+            let latencies: Vec<Duration> = s.latencies.iter().copied().collect();
+            (
+                s.placer.counts().clone(),
+                s.mapped,
+                s.placer.waiting(),
+                latencies,
+            )
+        };
         sorted.sort();
         let pct = |p: f64| {
             (!sorted.is_empty()).then(|| sorted[((sorted.len() - 1) as f64 * p).round() as usize])
@@ -657,9 +669,9 @@ impl Worker {
             .and_then(|j| self.pipeline.node_objects(j, 3).ok())
             .unwrap_or_default();
         Status {
-            counts: s.placer.counts().clone(),
-            mapped: s.mapped,
-            waiting: s.placer.waiting(),
+            counts,
+            mapped,
+            waiting,
             latency_p50: pct(0.5),
             latency_p95: pct(0.95),
             nodes: map.len(),
