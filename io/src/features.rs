@@ -1,5 +1,5 @@
 //! Extracted feature files, and the extraction of a dataset into frames: a backbone's pooled features of every
-//! image (GoogLeNet's 1024-d, EfficientNet-Lite0's 1280-d), by `topomap_model`'s [`Extractor`].
+//! image (GoogLeNet's 1024-d, EfficientNet-Lite0's 1280-d), by `topomap_model`'s [`Extractor`](topomap_model::Extractor).
 //!
 //! A feature file is one safetensors file: `features` (f32, n × m) and `positions` (f64, n × d), with metadata
 //! `format` = `topomap-features`, `version`, `images` (JSON list of image names), `labels` (JSON object of label
@@ -21,9 +21,9 @@ use crate::error::bad;
 use crate::frames::Frames;
 use crate::provenance::Provenance;
 use crate::robot;
-use crate::safetensors_file::{self, Entry};
 use crate::source::Source;
 use crate::{bad_input, progress};
+use topomap_weights::safetensors_io::{self, Entry};
 
 const FORMAT: &str = "topomap-features";
 /// The newest version this build reads (and writes, for unfinished extractions).
@@ -97,7 +97,7 @@ pub fn save_partial(frames: &Frames, partial: Option<&Partial>, path: &Path) -> 
     if let Some(p) = &frames.provenance {
         metadata.insert("provenance".into(), p.to_json());
     }
-    write_bytes_atomic(path, &safetensors_file::serialize(&tensors, &metadata))
+    write_bytes_atomic(path, &safetensors_io::serialize(&tensors, &metadata))
 }
 
 /// Reads a feature file; every problem is bad input naming the file. An unfinished extraction is refused,

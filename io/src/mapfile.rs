@@ -1,4 +1,4 @@
-//! Map files: the whole state of a [`Map`] in one safetensors file.
+//! Map files: the whole state of a [`Map`](topomap_mapper::Map) in one safetensors file.
 //!
 //! Vectors are tensors — `positions` (f64, n × d), `c` and `delta` (f32, n × m), `last` (f32, n × m) with
 //! `has_last` (u8, n) marking which rows hold a last consolidated vector, `edges` (i64, e × 2). The metadata
@@ -9,7 +9,7 @@
 //!
 //! A *checkpoint* — the map of a run that has not fed all its inputs yet (`map --checkpoint-every`, Ctrl-C, a
 //! failed final write) — also has the key `checkpoint`: the run's inputs (file name and frame count) and the
-//! position it reached ([`Checkpoint`]). A finished run of `topomap map` keeps the key, with the position past
+//! position it reached ([`Checkpoint`](crate::mapfile::Checkpoint)). A finished run of `topomap map` keeps the key, with the position past
 //! its last input, so that `--resume` with the same inputs is refused instead of feeding them twice. Version 2 is version 1 plus that key; a file is
 //! written with the lowest version that can read it, so maps without the key stay version 1 and a version-1
 //! reader refuses a checkpoint rather than continuing it from the wrong place.
@@ -26,7 +26,7 @@ use topomap_mapper::{Map, MapParts, Params};
 use crate::atomic::write_bytes_atomic;
 use crate::bad_input;
 use crate::provenance::Provenance;
-use crate::safetensors_file::{self, Entry};
+use topomap_weights::safetensors_io::{self, Entry};
 
 /// The `format` value that marks a topomap map file.
 const FORMAT: &str = "topomap-map";
@@ -189,7 +189,7 @@ pub fn to_bytes_with(map: &Map, extras: &Extras) -> Result<Vec<u8>> {
     if let Some(p) = &extras.provenance {
         metadata.insert("provenance".into(), p.to_json());
     }
-    Ok(safetensors_file::serialize(&tensors, &metadata))
+    Ok(safetensors_io::serialize(&tensors, &metadata))
 }
 
 /// Reads a map file; every problem is bad input naming the file.

@@ -11,8 +11,8 @@
 //! BatchNorm eps = 1e-3, `ceil_mode=True` max-pools, and the "5x5" branch being 3x3 (torchvision
 //! issue #906). Dropout (p = 0.2, before `fc`) is the identity in eval mode.
 //!
-//! [`BatchNormMode::Separate`] evaluates every BatchNorm from its four stored tensors as PyTorch
-//! does, and is the readable reference; [`BatchNormMode::Folded`] folds each BatchNorm into its
+//! [`BatchNormMode::Separate`](crate::googlenet::BatchNormMode::Separate) evaluates every BatchNorm from its four stored tensors as PyTorch
+//! does, and is the readable reference; [`BatchNormMode::Folded`](crate::googlenet::BatchNormMode::Folded) folds each BatchNorm into its
 //! convolution at load time. The parity tests hold both to torchvision's outputs.
 
 use std::path::Path;
@@ -23,16 +23,12 @@ use candle_nn::var_builder::SimpleBackend;
 use candle_nn::{BatchNorm, BatchNormConfig, Conv2d, Conv2dConfig, Init, Linear, VarBuilder};
 
 use crate::error::{ShapeMismatch, WeightProblems};
-use crate::Error;
+use crate::{Error, NUM_CLASSES};
 
 /// Length of the feature vector: the pooled output of `inception5b`, the input of `fc`.
 pub const FEATURE_DIM: usize = 1024;
 /// The network's name in error messages.
 const NETWORK: &str = "torchvision's GoogLeNet";
-/// Number of ImageNet classes scored by `fc`.
-pub const NUM_CLASSES: usize = 1000;
-/// Side of the square input images the network and its weights were made for.
-pub const INPUT_SIZE: usize = 224;
 
 /// torchvision's `BasicConv2d` builds `BatchNorm2d(eps=0.001)`, not PyTorch's default 1e-5.
 const BN_EPS: f64 = 1e-3;

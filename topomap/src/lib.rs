@@ -31,10 +31,12 @@
 //! The parts are public too: [`io`] reads and writes every file the command line does (frames, feature files,
 //! map files, COLD folders, manifests), [`mapper`] is the map's maths, [`model`] the network, [`classifier`] the
 //! place MLP and the object head.
-#![warn(missing_docs)]
+#![deny(missing_docs)]
 
 /// The error of every [`Pipeline`] call.
 pub mod error;
+/// [`ExtractRun`]: the features of one input written to a feature file, stopped and continued.
+pub mod extract;
 /// The range of every number that sizes work or memory (a thread count, a batch, hidden units), one list for
 /// every front end.
 pub mod limits;
@@ -46,6 +48,7 @@ pub mod pipeline;
 pub mod run;
 
 pub use error::Error;
+pub use extract::{ExtractRun, Extracted};
 pub use pipeline::Pipeline;
 pub use run::{MapOptions, MapRun, Mapped, ParamOverrides};
 pub use topomap_classifier as classifier;
@@ -54,3 +57,4 @@ pub use topomap_mapper as mapper;
 pub use topomap_mapper::{Localizer, Map, Params, Step, DEFAULT_SLOPE};
 pub use topomap_model as model;
 pub use topomap_model::{Backbone, ExtractOptions, Extractor, Precision};
+pub use topomap_semantics as semantics;
