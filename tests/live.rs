@@ -402,3 +402,35 @@ fn malformed_images_are_counted_and_skipped_with_one_warning() {
     );
     assert_eq!(topomap_io::mapfile::load(&out).unwrap().steps(), 10);
 }
+
+#[test]
+fn a_recording_cut_short_ends_the_replay_without_a_stall() {
+    let dir = tempdir();
+    let d = dir.path();
+    let bag = walk_bag(d, 60);
+    let bytes = std::fs::read(&bag).unwrap();
+    std::fs::write(&bag, &bytes[..bytes.len() * 3 / 5]).unwrap();
+    let out = d.join("cut.map");
+    let mut child = live_command(&["--play", &s(&bag), "--rate", "0", "-o", &s(&out)])
+        .spawn()
+        .unwrap();
+    let start = Instant::now();
+    let status = loop {
+        if let Some(status) = child.try_wait().unwrap() {
+            break status;
+        }
+        assert!(start.elapsed() < Duration::from_secs(120), "still running");
+        std::thread::sleep(Duration::from_millis(50));
+    };
+    let stderr = std::io::read_to_string(child.stderr.take().unwrap()).unwrap();
+    // The readers either stop at the cut (bad input, the map so far written as a checkpoint) or recover what
+    // precedes it; either way the replay ends.
+    match status.code() {
+        Some(2) => {
+            let last = stderr.trim_end().lines().last().unwrap();
+            assert!(last.starts_with("topomap: "), "{stderr}");
+        }
+        Some(0) => {}
+        other => panic!("exit {other:?}: {stderr}"),
+    }
+}

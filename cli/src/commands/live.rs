@@ -222,8 +222,17 @@ pub fn run(args: Args) -> Result<()> {
 }
 
 /// Feeds the recording's messages to `intake` in file order, paced by their log times at `rate` (0: as fast as
-/// the worker takes the images), until its end or until the run stops.
+/// the worker takes the images), until its end or until the run stops. A recording that cannot be read further
+/// stops the run (its map is written as a checkpoint).
 fn replay(path: &std::path::Path, topics: &[String], rate: f64, intake: &Intake) -> Result<()> {
+    let fed = feed(path, topics, rate, intake);
+    if fed.is_err() {
+        intake.stop();
+    }
+    fed
+}
+
+fn feed(path: &std::path::Path, topics: &[String], rate: f64, intake: &Intake) -> Result<()> {
     let start = Instant::now();
     let mut first_log: Option<u64> = None;
     for message in recording_messages(path, topics).map_err(robot_error)? {
