@@ -434,3 +434,41 @@ fn a_recording_cut_short_ends_the_replay_without_a_stall() {
         other => panic!("exit {other:?}: {stderr}"),
     }
 }
+
+#[test]
+fn checkpoints_are_written_while_it_runs_so_kill_9_loses_little() {
+    let dir = tempdir();
+    let d = dir.path();
+    let bag = walk_bag(d, 300);
+    let out = d.join("k.map");
+    let cmd = live_command(&[
+        "--play",
+        &s(&bag),
+        "--rate",
+        "1",
+        "-o",
+        &s(&out),
+        "--checkpoint-every",
+        "0.3",
+    ]);
+    let (status, stderr, _) = stopped(cmd, libc::SIGKILL, Duration::from_millis(3000));
+    assert_eq!(status.code(), None, "{stderr}");
+    let (map, extras) = topomap_io::mapfile::load_with(&out).expect("a checkpoint before the kill");
+    let c = extras.checkpoint.expect("a checkpoint");
+    assert!(c.input == 0 && c.frame > 0 && map.steps() > 0);
+    // It continues.
+    run(&[
+        "live",
+        "--play",
+        &s(&bag),
+        "--rate",
+        "0",
+        "--resume",
+        &s(&out),
+        "-o",
+        &s(&out),
+    ])
+    .ok();
+    let (_, extras) = topomap_io::mapfile::load_with(&out).unwrap();
+    assert_eq!(extras.checkpoint.unwrap().input, 1);
+}
