@@ -30,6 +30,7 @@ mod bag_frames;
 mod chunk;
 mod datasets;
 mod error;
+pub mod live;
 mod mcap_file;
 mod msgs;
 mod pixels;
@@ -53,6 +54,7 @@ pub use trajectory::{
     read_asl_trajectory, read_kitti_poses, read_trajectory, read_tum_trajectory, Pose, PoseSample,
     SkipReason, Trajectory,
 };
+pub use wire::Wire;
 
 use bag::{Bag, Storage};
 use bag_frames::BagFrames;

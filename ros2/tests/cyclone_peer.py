@@ -30,7 +30,7 @@ from cyclonedds.domain import DomainParticipant
 from cyclonedds.idl import IdlStruct
 from cyclonedds.idl import types as t
 from cyclonedds.pub import DataWriter
-from cyclonedds.sub import DataReader
+from cyclonedds.sub import DataReader, InvalidSample
 from cyclonedds.topic import Topic
 from cyclonedds.util import duration
 
@@ -325,6 +325,9 @@ def subscribe(args):
     while (args.follow or pending) and time.monotonic() < deadline:
         for topic, reader in readers.items():
             for sample in reader.take(N=10):
+                # A writer gone (the node stopped) arrives as a sample without data.
+                if isinstance(sample, InvalidSample):
+                    continue
                 emit({"topic": topic, "message": dataclasses.asdict(sample)})
                 pending.discard(topic)
         if args.follow and select.select([sys.stdin], [], [], 0)[0] and not sys.stdin.read(1):
