@@ -28,7 +28,7 @@ use crate::inputs::InputArgs;
 /// publishes /topomap/markers (visualization_msgs/MarkerArray: a sphere per node, coloured by place with --model,
 /// and the edges; at most once a second), /topomap/graph (std_msgs/String, latched: the JSON of
 /// `export --format json`, when the map changes), /topomap/status (std_msgs/String) and, when localizing,
-/// /topomap/pose (geometry_msgs/PoseStamped of the best node), all in the frame --tf-frames names first.
+/// /topomap/pose (geometry_msgs/PoseStamped of the best node), all in the frame --pose-frames names first.
 ///
 /// Images are placed on the poses by their header stamp as `map` places them, as soon as a pose after the stamp
 /// has arrived. With --rate 0 every message is fed as fast as the network takes it and nothing is dropped: the
