@@ -2,8 +2,8 @@
 //! is (runs, label column, place model).
 
 use anyhow::Result;
-use topomap_io::error::bad;
-use topomap_mapper::Params;
+use topomap::io::error::bad;
+use topomap::mapper::Params;
 
 /// The method's parameters as flags; unset flags keep the defaults (the paper's values).
 #[derive(Debug, Clone, Default, clap::Args)]
@@ -85,9 +85,9 @@ const DEFAULT_LABEL: &str = "place";
 /// The runs and the place model `NodeArgs` name, read.
 pub struct NodeSources {
     /// Every `--input`'s frames (positions, labels, image paths for datasets).
-    pub runs: Vec<topomap_io::Frames>,
+    pub runs: Vec<topomap::io::Frames>,
     /// The `--model`.
-    pub model: Option<topomap_classifier::PlaceModel>,
+    pub model: Option<topomap::classifier::PlaceModel>,
 }
 
 impl NodeArgs {
@@ -109,7 +109,7 @@ impl NodeArgs {
         let runs = self
             .inputs
             .iter()
-            .map(|p| topomap_io::dataset::trajectory_with(p, &opts, dims))
+            .map(|p| topomap::io::dataset::trajectory_with(p, &opts, dims))
             .collect::<Result<Vec<_>>>()?;
         if let Some(label) = &self.label {
             for run in &runs {
@@ -119,7 +119,7 @@ impl NodeArgs {
         let model = self
             .model
             .as_deref()
-            .map(|m| topomap_classifier::PlaceModel::load(m).map_err(bad))
+            .map(|m| topomap::classifier::PlaceModel::load(m).map_err(bad))
             .transpose()?;
         Ok(NodeSources { runs, model })
     }

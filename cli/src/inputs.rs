@@ -1,5 +1,5 @@
-//! Reading any input the command line accepts into [`Frames`](topomap_io::frames::Frames), chosen by what the path is
-//! ([`dataset::detect`](topomap_io::dataset::detect)): a feature table (CSV with feature columns), an extracted feature file
+//! Reading any input the command line accepts into [`Frames`](topomap::io::frames::Frames), chosen by what the path is
+//! ([`dataset::detect`](topomap::io::dataset::detect)): a feature table (CSV with feature columns), an extracted feature file
 //! (`.safetensors`), an image dataset (a COLD sequence folder or a CSV manifest of images), or robot data (a
 //! ROS 1 or ROS 2 bag, a TUM RGB-D or KITTI folder, a folder of images with `--trajectory`), whose features
 //! are extracted on the fly with `--weights`.
@@ -8,12 +8,12 @@ use std::path::{Path, PathBuf};
 
 use anyhow::Result;
 
-use topomap_io::dataset::{self, InputKind, ReadOptions};
-use topomap_io::features::{self, ExtractOptions, Extractor, Precision};
-use topomap_io::frames::{self, Frames};
-use topomap_io::source::Source;
-use topomap_io::{bad_input, paths, progress, provenance, robot};
-use topomap_model::Backbone;
+use topomap::io::dataset::{self, InputKind, ReadOptions};
+use topomap::io::features::{self, ExtractOptions, Extractor, Precision};
+use topomap::io::frames::{self, Frames};
+use topomap::io::source::Source;
+use topomap::io::{bad_input, paths, progress, provenance, robot};
+use topomap::model::Backbone;
 
 /// Flags of every command that reads inputs: how to get features out of image datasets.
 #[derive(Debug, Clone, clap::Args)]

@@ -1,7 +1,7 @@
 //! The `topomap` command line as a library, so that its end-to-end tests and benchmarks reach its commands.
 //!
-//! The binary (`main.rs`) only parses arguments and dispatches to [`commands`]; files and datasets are
-//! `topomap_io`'s.
+//! The binary (`main.rs`) only parses arguments and dispatches to [`commands`]; what the commands do is the
+//! facade's (`topomap`): files and datasets are `topomap::io`'s.
 // The arguments' doc comments are their `--help` text, where `<lab>_seq<N>.csv` is meant literally.
 #![allow(rustdoc::invalid_html_tags)]
 

@@ -6,8 +6,8 @@
 use std::process::ExitCode;
 
 use clap::{Parser, Subcommand};
+use topomap::io::{error, progress, signals};
 use topomap_cli::{commands, stdout};
-use topomap_io::{error, progress, signals};
 
 /// Topological semantic maps from a robot's camera images, after Sousa & Bassani, "Topological Semantic Mapping
 /// by Consolidation of Deep Visual Features".
@@ -59,7 +59,7 @@ static NOTE_CLOSED_STDOUT: extern "C" fn() = {
     extern "C" fn note() {
         // SAFETY: F_GETFD only reads the descriptor table.
         if unsafe { libc::fcntl(libc::STDOUT_FILENO, libc::F_GETFD) } == -1 {
-            topomap_io::atomic::note_stdout_closed();
+            topomap::io::atomic::note_stdout_closed();
         }
     }
     note

@@ -15,7 +15,7 @@ use std::path::{Path, PathBuf};
 use anyhow::{Context, Result};
 use plotters::prelude::*;
 use serde::Serialize;
-use topomap_mapper::Map;
+use topomap::mapper::Map;
 
 use topomap_eval::figure::register_font;
 use topomap_sim::world::{Place, Run, World};
@@ -36,7 +36,7 @@ pub fn check_output(out: &Path, force: bool) -> Result<PathBuf> {
         return Ok(out.to_path_buf());
     };
     if !meta.is_dir() {
-        return Err(topomap_io::bad_input!(
+        return Err(topomap::io::bad_input!(
             "--output {}: is a file, expected a folder for the report",
             out.display()
         ));
@@ -44,7 +44,7 @@ pub fn check_output(out: &Path, force: bool) -> Result<PathBuf> {
     let canonical = std::fs::canonicalize(out)
         .with_context(|| format!("--output {}: resolving the folder", out.display()))?;
     if canonical.parent().is_none() {
-        return Err(topomap_io::bad_input!(
+        return Err(topomap::io::bad_input!(
             "--output {}: the root folder cannot be replaced by a report",
             out.display()
         ));
@@ -59,7 +59,7 @@ pub fn check_output(out: &Path, force: bool) -> Result<PathBuf> {
 /// empty, and a file the marker does not list or whose content has changed since.
 fn check_replaceable(out: &Path) -> Result<()> {
     let refuse = |why: String| {
-        topomap_io::bad_input!(
+        topomap::io::bad_input!(
             "--output {}: {why}; give a new folder, or --force to replace it with everything in it",
             out.display()
         )

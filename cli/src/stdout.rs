@@ -8,12 +8,12 @@ use std::io::Write;
 use anyhow::{Context, Result};
 
 /// Writes `args` to standard output, control characters from files escaped
-/// ([`topomap_io::error::terminal_text`]).
+/// ([`topomap::io::error::terminal_text`]).
 pub fn write(args: std::fmt::Arguments) -> Result<()> {
-    topomap_io::atomic::check_stdout_open()?;
+    topomap::io::atomic::check_stdout_open()?;
     let text = args.to_string();
     let mut out = std::io::stdout().lock();
-    out.write_all(topomap_io::error::terminal_text(&text).as_bytes())
+    out.write_all(topomap::io::error::terminal_text(&text).as_bytes())
         .and_then(|()| out.flush())
         .context("writing to standard output")
 }
@@ -21,7 +21,7 @@ pub fn write(args: std::fmt::Arguments) -> Result<()> {
 /// Standard output, buffered, for a command's results; a closed standard output (`>&-`) is an error here, before
 /// anything is written, since the standard library would discard every write to it without one.
 pub fn buffered() -> Result<std::io::BufWriter<std::io::StdoutLock<'static>>> {
-    topomap_io::atomic::check_stdout_open()?;
+    topomap::io::atomic::check_stdout_open()?;
     Ok(std::io::BufWriter::new(std::io::stdout().lock()))
 }
 

@@ -9,21 +9,21 @@ use std::path::{Path, PathBuf};
 use std::time::Instant;
 
 use anyhow::{Context, Result};
-use topomap_classifier::imagenet::imagenet_class_names;
-use topomap_classifier::mlp::{PlaceModel, TrainConfig};
-use topomap_classifier::objects::ObjectHead;
-use topomap_mapper::{Map, Params};
+use topomap::classifier::imagenet::imagenet_class_names;
+use topomap::classifier::mlp::{PlaceModel, TrainConfig};
+use topomap::classifier::objects::ObjectHead;
+use topomap::mapper::{Map, Params};
 
 use crate::report::{self, Example, NodeRow, Report, Summary};
+use topomap::io::error::bad;
+use topomap::io::features::{self, ExtractOptions, Precision};
+use topomap::io::frames::Frames;
+use topomap::io::{bad_input, dataset, paths, status};
+use topomap::mapper::DEFAULT_SLOPE;
+use topomap::model::Backbone;
 use topomap::semantics::classify as places;
 use topomap::semantics::localize;
 use topomap::semantics::nodes::{node_features, Wins};
-use topomap_io::error::bad;
-use topomap_io::features::{self, ExtractOptions, Precision};
-use topomap_io::frames::Frames;
-use topomap_io::{bad_input, dataset, paths, status};
-use topomap_mapper::DEFAULT_SLOPE;
-use topomap_model::Backbone;
 use topomap_sim::world::{Place, World};
 use topomap_view::{Run as ViewRun, View};
 
@@ -251,7 +251,7 @@ fn run_on(args: Args, threads: usize) -> Result<()> {
 
     let mut map = Map::new(Params::default(), 2, frames[0].feature_dims).map_err(bad)?;
     for f in &frames[..MAPPED_RUNS] {
-        topomap_io::frames::feed(&mut map, f)?;
+        topomap::io::frames::feed(&mut map, f)?;
     }
     stages.lap("build map");
 
@@ -260,7 +260,7 @@ fn run_on(args: Args, threads: usize) -> Result<()> {
         epochs: 500,
         ..TrainConfig::default()
     };
-    let bar = topomap_io::progress::bar(config.epochs as u64, "training");
+    let bar = topomap::io::progress::bar(config.epochs as u64, "training");
     let model = PlaceModel::train_with_progress(&x, &labels, m, &config, &mut |_, _| {
         bar.inc(1);
         std::ops::ControlFlow::Continue(())

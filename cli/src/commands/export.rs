@@ -1,12 +1,12 @@
 //! `topomap export`: a saved map as JSON, CSV, GraphML or networkx's node-link JSON on stdout
-//! ([`topomap_io::graph`]).
+//! ([`topomap::io::graph`]).
 
 use std::io::Write;
 use std::path::PathBuf;
 
 use anyhow::Result;
+use topomap::io::{bad_input, graph, mapfile};
 use topomap::semantics::nodes::{self, Wins};
-use topomap_io::{bad_input, graph, mapfile};
 
 use crate::flags::{NodeArgs, NodeSources};
 
@@ -58,8 +58,8 @@ pub fn run(args: Args) -> Result<()> {
     if let Some(edges) = &args.edges {
         let mut sources = args.nodes.files();
         sources.push(&args.map);
-        topomap_io::atomic::check_not_an_input(edges, "--edges", &sources)?;
-        topomap_io::atomic::check_writable(edges)?;
+        topomap::io::atomic::check_not_an_input(edges, "--edges", &sources)?;
+        topomap::io::atomic::check_writable(edges)?;
     }
     let (map, extras) = mapfile::load_with(&args.map)?;
     let feature_names = extras.provenance.map(|p| p.columns).unwrap_or_default();
@@ -77,7 +77,7 @@ pub fn run(args: Args) -> Result<()> {
     }
     out.flush()?;
     if let Some(edges) = &args.edges {
-        topomap_io::atomic::write_atomic(edges, |w| graph::write_edges_csv(&map, w))?;
+        topomap::io::atomic::write_atomic(edges, |w| graph::write_edges_csv(&map, w))?;
     }
     Ok(())
 }

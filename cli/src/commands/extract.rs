@@ -3,9 +3,9 @@
 use std::path::{Path, PathBuf};
 
 use anyhow::Result;
+use topomap::io::{bad_input, status};
 use topomap::run::Terminal;
 use topomap::ExtractRun;
-use topomap_io::{bad_input, status};
 
 use crate::inputs::{self, InputArgs};
 

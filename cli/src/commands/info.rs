@@ -8,10 +8,10 @@ use serde_json::{json, Value};
 
 use crate::inputs::{self, InputArgs};
 use crate::outln;
-use topomap_io::dataset::{self, InputKind};
-use topomap_io::features::robot_error;
-use topomap_io::frames::LABEL_COLUMNS;
-use topomap_io::robot;
+use topomap::io::dataset::{self, InputKind};
+use topomap::io::features::robot_error;
+use topomap::io::frames::LABEL_COLUMNS;
+use topomap::io::robot;
 
 /// Describe an input: its kind, frames, time range, position extent and labels; for robot data the frames that
 /// will get a pose (and why the others will not), for a bag its topics with their types and message counts, and
@@ -55,7 +55,7 @@ pub fn run(args: Args) -> Result<()> {
 
 /// A map file: what `topomap map` wrote.
 fn describe_map(args: &Args) -> Result<Value> {
-    let (map, extras) = topomap_io::mapfile::load_with(&args.input)?;
+    let (map, extras) = topomap::io::mapfile::load_with(&args.input)?;
     let dims = map.position_dims();
     Ok(json!({
         "input": args.input.display().to_string(),
@@ -86,9 +86,9 @@ fn describe_robot(args: &Args, kind: InputKind) -> Result<Value> {
     let opts = args.inputs.robot_options()?;
     let info = robot::describe(&args.input, &opts).map_err(robot_error)?;
     // A damaged recording is described for what is intact, with a warning line for each kind of damage.
-    topomap_io::source::warn_damage(&info.damage);
+    topomap::io::source::warn_damage(&info.damage);
     for note in &info.notes {
-        topomap_io::status!("{}: {note}", args.input.display());
+        topomap::io::status!("{}: {note}", args.input.display());
     }
     let intact = robot::Options {
         skip_bad: true,

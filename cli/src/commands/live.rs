@@ -9,11 +9,11 @@ use std::sync::Arc;
 use std::time::{Duration, Instant};
 
 use anyhow::{Context, Result};
+use topomap::io::features::{load_extractor, robot_error};
+use topomap::io::mapfile::CheckpointInput;
+use topomap::io::robot::live::{recording_messages, Message, PlaceOptions, PoseSource, Sources};
+use topomap::io::{bad_input, robot, signals, status};
 use topomap::live::{self, Intake, LiveOptions, Outcome, Queue, Task, Worker};
-use topomap_io::features::{load_extractor, robot_error};
-use topomap_io::mapfile::CheckpointInput;
-use topomap_io::robot::live::{recording_messages, Message, PlaceOptions, PoseSource, Sources};
-use topomap_io::{bad_input, robot, signals, status};
 use topomap_ros2::{msgs, Participant, Publisher, Qos, Subscription};
 
 use crate::flags::ParamArgs;
@@ -161,7 +161,7 @@ pub fn run(args: Args) -> Result<()> {
         .as_deref()
         .map(|m| {
             topomap::classifier::PlaceModel::load(m)
-                .map_err(topomap_io::error::bad)
+                .map_err(topomap::io::error::bad)
                 .with_context(|| format!("--model {}", m.display()))
         })
         .transpose()?;

@@ -10,9 +10,9 @@ use topomap::semantics::localize::{accuracy, localize, Accuracy, Query};
 
 use crate::inputs;
 use crate::inputs::InputArgs;
-use topomap_io::mapfile;
+use topomap::io::mapfile;
 
-pub use topomap_mapper::DEFAULT_SLOPE;
+pub use topomap::mapper::DEFAULT_SLOPE;
 
 /// Localize every frame of an input on a map: its top-k nodes by activation (Eqs. 7–10).
 ///
@@ -51,7 +51,7 @@ pub fn run(args: Args) -> Result<()> {
     topomap::limits::check("--top", args.top, topomap::limits::TOP)?;
     let (map, extras) = mapfile::load_with(&args.map)?;
     let frames = inputs::load_all(std::slice::from_ref(&args.input), &args.sources)?.remove(0);
-    topomap_io::provenance::check_same(
+    topomap::io::provenance::check_same(
         &format!("--map {}", args.map.display()),
         extras.provenance.as_ref(),
         &format!("--input {}", args.input.display()),
@@ -74,7 +74,7 @@ pub fn run(args: Args) -> Result<()> {
         writeln!(out, "frame\timage\ttop nodes (node:activation)")?;
         for q in &queries {
             let top: Vec<String> = q.top.iter().map(|(j, a)| format!("{j}:{a:.4}")).collect();
-            let image = topomap_io::error::terminal_text(&q.image);
+            let image = topomap::io::error::terminal_text(&q.image);
             writeln!(out, "{}\t{image}\t{}", q.frame, top.join(" "))?;
         }
         writeln!(

@@ -7,7 +7,7 @@ use anyhow::Result;
 use crate::flags::ParamArgs;
 use crate::inputs;
 use crate::inputs::InputArgs;
-use topomap_io::status;
+use topomap::io::status;
 
 /// Build a topological map from inputs fed in the order given.
 ///

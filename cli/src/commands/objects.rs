@@ -7,11 +7,11 @@ use std::path::PathBuf;
 
 use anyhow::Result;
 use serde::Serialize;
+use topomap::classifier::imagenet::{imagenet_class_names, resolve_classes};
+use topomap::classifier::objects::top_classes;
+use topomap::io::error::bad;
+use topomap::model::Backbone;
 use topomap::semantics::nodes::{map_and_head, node_features, rank_by_class};
-use topomap_classifier::imagenet::{imagenet_class_names, resolve_classes};
-use topomap_classifier::objects::top_classes;
-use topomap_io::error::bad;
-use topomap_model::Backbone;
 
 /// List the objects seen around every node of a map (softmax of the network's classification layer on c_j:
 /// GoogLeNet's fc, or EfficientNet-Lite0's _fc for a map of its features).
@@ -96,7 +96,7 @@ pub fn objects(args: ObjectsArgs) -> Result<()> {
         head.top_k(&c, args.top).map_err(bad)?
     } else {
         let classes = if args.classes == ["paper"] {
-            topomap_classifier::imagenet::PAPER_OBJECT_INDICES.to_vec()
+            topomap::classifier::imagenet::PAPER_OBJECT_INDICES.to_vec()
         } else {
             resolve_classes(&args.classes).map_err(bad)?
         };

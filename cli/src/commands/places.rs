@@ -5,14 +5,14 @@ use std::io::Write;
 use std::path::PathBuf;
 
 use anyhow::Result;
+use topomap::classifier::mlp::{PlaceModel, TrainConfig};
 use topomap::semantics::classify::{classify_frames, classify_nodes, training_set, Classified};
-use topomap_classifier::mlp::{PlaceModel, TrainConfig};
 
 use crate::inputs::{self, InputArgs};
-use topomap_io::error::bad;
-use topomap_io::frames::Frames;
-use topomap_io::provenance::{self, Provenance};
-use topomap_io::{bad_input, mapfile, status};
+use topomap::io::error::bad;
+use topomap::io::frames::Frames;
+use topomap::io::provenance::{self, Provenance};
+use topomap::io::{bad_input, mapfile, status};
 
 /// Train the place-category MLP on per-image features with labels.
 ///
@@ -82,8 +82,8 @@ pub fn train(args: TrainArgs) -> Result<()> {
     }
     let mut sources: Vec<&std::path::Path> = args.inputs.iter().map(|p| p.as_path()).collect();
     sources.extend(args.sources.weights.as_deref());
-    topomap_io::atomic::check_not_an_input(&args.output, "--output", &sources)?;
-    topomap_io::atomic::check_writable(&args.output)?;
+    topomap::io::atomic::check_not_an_input(&args.output, "--output", &sources)?;
+    topomap::io::atomic::check_writable(&args.output)?;
     let inputs = inputs::load_all(&args.inputs, &args.sources)?;
     let provenance = provenance::common(
         args.inputs
@@ -99,7 +99,7 @@ pub fn train(args: TrainArgs) -> Result<()> {
         seed: args.seed,
         standardize: true,
     };
-    let bar = topomap_io::progress::bar(args.epochs as u64, "training");
+    let bar = topomap::io::progress::bar(args.epochs as u64, "training");
     let sources = || {
         let names: Vec<String> = args
             .inputs
@@ -121,7 +121,7 @@ pub fn train(args: TrainArgs) -> Result<()> {
         .zip(&labels)
         .filter(|(p, l)| &model.classes()[p.class] == *l)
         .count();
-    topomap_io::placemodel::save(&model, &args.output)?;
+    topomap::io::placemodel::save(&model, &args.output)?;
     status!(
         "{} frames, {} classes, training accuracy {:.4} -> {}",
         labels.len(),
@@ -208,7 +208,7 @@ pub fn classify(args: ClassifyArgs) -> Result<()> {
         for r in &results {
             let p = r.probabilities.iter().copied().fold(0.0f32, f32::max);
             let pos: Vec<String> = r.position.iter().map(|v| format!("{v:.3}")).collect();
-            let class = topomap_io::error::terminal_text(&r.class);
+            let class = topomap::io::error::terminal_text(&r.class);
             writeln!(out, "{}\t{}\t{class}\t{p:.4}", r.id, pos.join(","))?;
         }
         if let Some((acc, scored)) = accuracy {

@@ -7,14 +7,14 @@ use std::path::{Path, PathBuf};
 use anyhow::Result;
 use plotters::coord::Shift;
 use plotters::prelude::*;
+use topomap::classifier::PlaceModel;
+use topomap::mapper::Map;
 use topomap::semantics::nodes::{self, Wins};
-use topomap_classifier::PlaceModel;
 use topomap_eval::figure::{class_colour, colour, register_font};
-use topomap_mapper::Map;
 
-use topomap_io::atomic::write_bytes_atomic;
-use topomap_io::frames::Frames;
-use topomap_io::{bad_input, mapfile, status};
+use topomap::io::atomic::write_bytes_atomic;
+use topomap::io::frames::Frames;
+use topomap::io::{bad_input, mapfile, status};
 
 use crate::flags::{NodeArgs, NodeSources};
 
@@ -69,8 +69,8 @@ pub fn run(args: Args) -> Result<()> {
     }
     let mut sources = args.nodes.files();
     sources.push(&args.map);
-    topomap_io::atomic::check_not_an_input(&args.output, "--output", &sources)?;
-    topomap_io::atomic::check_writable(&args.output)?;
+    topomap::io::atomic::check_not_an_input(&args.output, "--output", &sources)?;
+    topomap::io::atomic::check_writable(&args.output)?;
     let map = mapfile::load(&args.map)?;
     let NodeSources {
         runs: trajectories,
@@ -178,7 +178,7 @@ const LEGEND_CHAR: u32 = 8;
 /// The farthest from the origin, in metres, a figure draws: the mapper's range, which every reader holds
 /// positions to (beyond, the axes' ticks would lose all precision, and at ±1e308 the plotting library never
 /// finishes).
-const MAX_EXTENT: f64 = topomap_mapper::MAX_COORDINATE;
+const MAX_EXTENT: f64 = topomap::mapper::MAX_COORDINATE;
 
 /// Renders `figure` to `output` (SVG or PNG by extension), atomically.
 pub fn write_figure(figure: &Figure, output: &Path, width: u32) -> Result<()> {
@@ -358,7 +358,7 @@ fn draw_legend<DB: DrawingBackend>(
     // A name from a file may hold characters XML 1.0 forbids; the SVG stays well-formed without them.
     let text = |name: &str, y: i32| {
         Text::new(
-            topomap_io::graph::xml_chars(name).into_owned(),
+            topomap::io::graph::xml_chars(name).into_owned(),
             (30, y - LEGEND_FONT as i32 / 2 - 1),
             font.clone(),
         )

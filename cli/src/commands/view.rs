@@ -3,8 +3,8 @@
 use std::path::{Path, PathBuf};
 
 use anyhow::Result;
-use topomap_io::dataset::InputKind;
-use topomap_io::{mapfile, status};
+use topomap::io::dataset::InputKind;
+use topomap::io::{mapfile, status};
 use topomap_view::{Run, View};
 
 use crate::flags::{NodeArgs, NodeSources};
@@ -48,8 +48,8 @@ pub fn run(args: Args) -> Result<()> {
             .into_iter()
             .flatten(),
     );
-    topomap_io::atomic::check_not_an_input(&args.output, "--output", &sources)?;
-    topomap_io::atomic::check_writable(&args.output)?;
+    topomap::io::atomic::check_not_an_input(&args.output, "--output", &sources)?;
+    topomap::io::atomic::check_writable(&args.output)?;
     let NodeSources {
         runs: frames,
         model,
@@ -102,7 +102,7 @@ pub fn run(args: Args) -> Result<()> {
         queries: queries.as_ref(),
         thumbs: !args.no_thumbs,
     })?;
-    topomap_io::atomic::write_bytes_atomic(&args.output, page.as_bytes())?;
+    topomap::io::atomic::write_bytes_atomic(&args.output, page.as_bytes())?;
     status!(
         "wrote {} ({} nodes, {:.1} MB)",
         args.output.display(),

@@ -5,10 +5,10 @@ use std::path::PathBuf;
 use anyhow::Result;
 use topomap_weights::{convert, download, inspect, GOOGLENET_SHA256_PREFIX, GOOGLENET_URL};
 
-use topomap_io::atomic::{check_not_an_input, write_atomic_with};
-use topomap_io::error::bad;
-use topomap_io::{paths, progress, status};
-use topomap_model::Backbone;
+use topomap::io::atomic::{check_not_an_input, write_atomic_with};
+use topomap::io::error::bad;
+use topomap::io::{paths, progress, status};
+use topomap::model::Backbone;
 
 /// Convert, inspect or download model weights.
 ///

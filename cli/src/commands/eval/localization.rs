@@ -3,10 +3,10 @@
 use std::path::PathBuf;
 
 use anyhow::Result;
+use topomap::io::bad_input;
+use topomap::mapper::{Params, DEFAULT_SLOPE};
 use topomap_eval::harness;
 use topomap_eval::localization::{self, Config, Variant};
-use topomap_io::bad_input;
-use topomap_mapper::{Params, DEFAULT_SLOPE};
 
 use crate::flags::ParamArgs;
 

@@ -4,9 +4,9 @@
 use std::path::PathBuf;
 
 use anyhow::Result;
+use topomap::io::bad_input;
+use topomap::mapper::Params;
 use topomap_eval::objects::{self, Config};
-use topomap_io::bad_input;
-use topomap_mapper::Params;
 
 use crate::flags::ParamArgs;
 use crate::inputs::{self, InputArgs};

@@ -4,12 +4,12 @@
 use std::path::PathBuf;
 
 use anyhow::Result;
+use topomap::classifier::mlp::TrainConfig;
+use topomap::io::bad_input;
+use topomap::mapper::Params;
 use topomap::semantics::classify::single_threaded_candle;
-use topomap_classifier::mlp::TrainConfig;
 use topomap_eval::harness::{self, Area, Grouping};
 use topomap_eval::places::{self, Config, DEFAULT_EPOCHS, DEFAULT_HIDDEN, DEFAULT_LR};
-use topomap_io::bad_input;
-use topomap_mapper::Params;
 
 use crate::flags::ParamArgs;
 use crate::inputs::{self, InputArgs};

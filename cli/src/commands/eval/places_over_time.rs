@@ -4,11 +4,11 @@
 use std::path::PathBuf;
 
 use anyhow::Result;
+use topomap::io::{bad_input, status};
 use topomap::semantics::classify::single_threaded_candle;
 use topomap_eval::figure::Format;
 use topomap_eval::harness;
 use topomap_eval::{places_over_time, Grouping};
-use topomap_io::{bad_input, status};
 
 use super::places::CommonArgs;
 

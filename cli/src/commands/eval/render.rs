@@ -4,8 +4,8 @@
 use std::path::PathBuf;
 
 use anyhow::Result;
+use topomap::io::atomic::write_atomic;
 use topomap_eval::report;
-use topomap_io::atomic::write_atomic;
 
 /// Render experiment reports (the JSON of `topomap eval … --json`) as markdown, one section per file.
 ///

@@ -4,8 +4,8 @@
 use std::path::PathBuf;
 
 use anyhow::Result;
+use topomap::mapper::Params;
 use topomap_eval::topology::{self, Config};
-use topomap_mapper::Params;
 
 use crate::flags::ParamArgs;
 

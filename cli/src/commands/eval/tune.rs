@@ -4,10 +4,10 @@
 use std::path::PathBuf;
 
 use anyhow::Result;
+use topomap::mapper::Params;
 use topomap::semantics::classify::single_threaded_candle;
 use topomap_eval::harness;
 use topomap_eval::tune::{self, Config, Dim, Objective, Options};
-use topomap_mapper::Params;
 
 /// Search the method's parameters by Latin hypercube sampling, scoring each sample by an experiment.
 ///
@@ -145,7 +145,7 @@ pub fn run(args: Args) -> Result<()> {
         },
     };
     // Ranges are checked before the data is read, so a typo fails at once.
-    base.validate().map_err(topomap_io::error::bad)?;
+    base.validate().map_err(topomap::io::error::bad)?;
     tune::check_ranges(&cfg.dims, base)?;
     let areas = super::folder_areas(&args.data)?;
     let report = tune::run(&areas, &cfg)?;
