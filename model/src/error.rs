@@ -102,6 +102,21 @@ pub enum Error {
     MaxIsa(#[from] crate::cpu::BadMaxIsa),
 }
 
+impl Error {
+    /// `Ok` if `features` is N×`dim` float32, what a network's fc layer takes; else
+    /// [`Error::FeatureShape`].
+    pub(crate) fn check_features(features: &candle_core::Tensor, dim: usize) -> Result<(), Error> {
+        if features.dtype() != candle_core::DType::F32 || features.dims().get(1..) != Some(&[dim]) {
+            return Err(Error::FeatureShape {
+                dim,
+                shape: features.dims().to_vec(),
+                dtype: features.dtype(),
+            });
+        }
+        Ok(())
+    }
+}
+
 /// The keys a weights source lacks and the keys whose shape is wrong.
 #[derive(Debug, Clone, Default, PartialEq, Eq)]
 pub struct WeightProblems {

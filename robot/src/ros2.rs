@@ -197,6 +197,19 @@ fn sql_error(path: &Path, e: rusqlite::Error) -> RobotError {
     RobotError::bad_file(path, format!("not a readable rosbag2 SQLite file: {e}"))
 }
 
+/// Every row `sql` selects, each made by `row`; an SQL error is one naming the file.
+fn query<T>(
+    path: &Path,
+    db: &Connection,
+    sql: &str,
+    row: impl FnMut(&rusqlite::Row<'_>) -> rusqlite::Result<T>,
+) -> Result<Vec<T>, RobotError> {
+    let mut st = db.prepare(sql).map_err(|e| sql_error(path, e))?;
+    let rows = st.query_map([], row).map_err(|e| sql_error(path, e))?;
+    rows.collect::<Result<_, _>>()
+        .map_err(|e| sql_error(path, e))
+}
+
 struct Topic {
     name: Rc<str>,
     type_name: Rc<str>,
@@ -205,22 +218,21 @@ struct Topic {
 }
 
 fn topics(path: &Path, db: &Connection) -> Result<HashMap<i64, Topic>, RobotError> {
-    let mut st = db
-        .prepare("SELECT id, name, type, serialization_format FROM topics")
-        .map_err(|e| sql_error(path, e))?;
-    let rows = st
-        .query_map([], |r| {
+    let rows = query(
+        path,
+        db,
+        "SELECT id, name, type, serialization_format FROM topics",
+        |r| {
             Ok((
                 r.get::<_, i64>(0)?,
                 r.get::<_, String>(1)?,
                 r.get::<_, String>(2)?,
                 r.get::<_, String>(3)?,
             ))
-        })
-        .map_err(|e| sql_error(path, e))?;
+        },
+    )?;
     let mut out = HashMap::new();
-    for row in rows {
-        let (id, name, type_name, format) = row.map_err(|e| sql_error(path, e))?;
+    for (id, name, type_name, format) in rows {
         let wire = match format.as_str() {
             "cdr" => Some(Wire::Cdr),
             "ros1" => Some(Wire::Ros1),
@@ -248,24 +260,14 @@ pub(crate) fn db3_stats(
     check_db(path, log)?;
     let db = open_db(path, log.is_some())?;
     let topics = topics(path, &db)?;
-    let mut st = db
-        .prepare("SELECT topic_id, COUNT(*), MIN(timestamp), MAX(timestamp) FROM messages GROUP BY topic_id")
-        .map_err(|e| sql_error(path, e))?;
-    let rows = st
-        .query_map([], |r| {
-            Ok((
-                r.get::<_, i64>(0)?,
-                r.get::<_, i64>(1)?,
-                r.get::<_, i64>(2)?,
-                r.get::<_, i64>(3)?,
-            ))
-        })
-        .map_err(|e| sql_error(path, e))?;
-    let mut counts = HashMap::new();
-    for row in rows {
-        let (id, n, lo, hi) = row.map_err(|e| sql_error(path, e))?;
-        counts.insert(id, (n, lo, hi));
-    }
+    let counts: HashMap<i64, (i64, i64, i64)> = query(
+        path,
+        &db,
+        "SELECT topic_id, COUNT(*), MIN(timestamp), MAX(timestamp) FROM messages GROUP BY topic_id",
+        |r| Ok((r.get(0)?, (r.get(1)?, r.get(2)?, r.get(3)?))),
+    )?
+    .into_iter()
+    .collect();
     let mut ids: Vec<_> = topics.keys().copied().collect();
     ids.sort_unstable();
     Ok(ids

@@ -516,13 +516,7 @@ impl FastEfficientNetLite0 {
 
     /// The `_fc` layer alone, as [`EfficientNetLite0::classify_features`].
     pub fn classify_features(&self, features: &Tensor) -> Result<Tensor, Error> {
-        if features.dtype() != DType::F32 || features.dims().get(1..) != Some(&[FEATURE_DIM]) {
-            return Err(Error::FeatureShape {
-                dim: FEATURE_DIM,
-                shape: features.dims().to_vec(),
-                dtype: features.dtype(),
-            });
-        }
+        Error::check_features(features, FEATURE_DIM)?;
         Ok(self.fc.forward(features)?)
     }
 }
