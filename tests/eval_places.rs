@@ -376,7 +376,7 @@ fn bad_input_exits_2_with_one_line() {
 #[test]
 fn cold_rooms_sanity() {
     let Some(cold) = cold_data() else { return };
-    // The room counts on path 2 (Freiburg 9, Saarbrücken 8), and a classifier that beats always
+    // COLD's room counts on path 2 (Freiburg 9, Saarbrücken 8), and a classifier that beats always
     // answering the most frequent room (the corridor: 0.44 and 0.37 of the nodes, 0.43 and 0.36 of the frames)
     // even with few epochs; a release build measured 0.55/0.48 (nodes) and 0.49/0.46 (frames) here.
     let report = json(&[

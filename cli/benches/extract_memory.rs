@@ -1,4 +1,4 @@
-//! Peak memory of `topomap extract` as the dataset grows: the bound is ≤ 1 GiB for 10 000 images.
+//! Peak memory of `topomap extract` as the dataset grows: the target is ≤ 1 GiB for 10 000 images.
 //!
 //! Runs the real binary on CSV manifests of N images (a handful of distinct 640×480 JPEGs, the size of COLD's
 //! frames, repeated), with deterministic random weights, and reads each child's peak resident set size from

@@ -1,5 +1,5 @@
-//! End-to-end extraction against the network alone: the issue asks that `topomap extract` on JPEGs
-//! (decode + resize + crop + normalize + CNN) sustain ≥ 90 % of the CNN-only rate.
+//! End-to-end extraction against the network alone: the target is that `topomap extract` on
+//! JPEGs (decode + resize + crop + normalize + CNN) sustain ≥ 90 % of the CNN-only rate.
 //!
 //! In one process, with deterministic random weights and a dataset of N JPEGs (a handful of
 //! distinct seeded pictures, repeated), each round times

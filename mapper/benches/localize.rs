@@ -1,4 +1,4 @@
-//! Batched localization (Eqs. (7)–(10)) at the sizes: 10 k queries against 10 k nodes and
+//! Batched localization (Eqs. (7)–(10)) at the target sizes: 10 k queries against 10 k nodes and
 //! one query against 100 k nodes, m = 1024, top-5, on rayon's default pool (all cores).
 //!
 //! Run: `cargo bench -p topomap-mapper --bench localize`; the `time` line is CPU time per call

@@ -8,7 +8,7 @@ use topomap_mapper::{Error, Localizer, Map, MapParts, Params};
 
 /// f32 evaluation of a handful of terms.
 const HAND: f32 = 1e-6;
-/// The batched path against the per-pair reference (the bound).
+/// The batched path against the per-pair reference (the documented bound).
 const BATCHED: f32 = 1e-5;
 
 /// A map with the given c and δ rows (m = `c[0].len()`), nodes 1 m apart on a line.

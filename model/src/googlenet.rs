@@ -9,7 +9,7 @@
 //!
 //! The details the pretrained weights depend on are marked where they happen: `transform_input`,
 //! BatchNorm eps = 1e-3, `ceil_mode=True` max-pools, and the "5x5" branch being 3x3 (torchvision
-//! issue #906). Dropout (p = 0.2, before `fc`) is the identity in eval mode.
+//! pytorch/vision#906). Dropout (p = 0.2, before `fc`) is the identity in eval mode.
 //!
 //! [`BatchNormMode::Separate`](crate::googlenet::BatchNormMode::Separate) evaluates every BatchNorm from its four stored tensors as PyTorch
 //! does, and is the readable reference; [`BatchNormMode::Folded`](crate::googlenet::BatchNormMode::Folded) folds each BatchNorm into its
@@ -137,7 +137,7 @@ impl Inception {
                 conv(b2.pp(0), (c_in, ch3x3red), 1)?,
                 conv(b2.pp(1), (ch3x3red, ch3x3), 3)?,
             ],
-            // The paper's 5x5 conv is 3x3 in torchvision (issue #906), and so are its weights.
+            // The paper's 5x5 conv is 3x3 in torchvision (pytorch/vision#906), and so are its weights.
             branch3: [
                 conv(b3.pp(0), (c_in, ch5x5red), 1)?,
                 conv(b3.pp(1), (ch5x5red, ch5x5), 3)?,

@@ -14,7 +14,7 @@ use topomap_model::GoogLeNet;
 
 use common::{cosine, fixtures};
 
-/// The bound on the cosine similarity of features computed from the same JPEG file.
+/// The bound on the cosine similarity of features computed from the same JPEG file.
 const MIN_COSINE: f64 = 0.9999;
 const SEED: u64 = 1;
 

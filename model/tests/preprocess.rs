@@ -114,7 +114,7 @@ fn png_crops_equal_torchvision_exactly() {
         let theirs = fixture_image(&case["crop"]);
         let agreement = Agreement::of(&ours, &theirs);
         println!("{name}: crop vs torchvision {agreement}");
-        // The issue asks for >= 99 % exact and within one level; the resampler is Pillow's own
+        // The target is >= 99 % exact and within one level; the resampler is Pillow's own
         // arithmetic, so anything short of identical is a bug.
         assert_eq!(agreement.exact, agreement.values, "{name}: {agreement}");
     }

@@ -506,7 +506,7 @@ impl Block {
             .pointwise_step(src, input, reduce, 1)
             .run_alone(1);
         clock.lap(self.name, "reduce");
-        // branch2, branch3: 3x3 convs (the paper's 5x5 is 3x3 in torchvision, issue #906)
+        // branch2, branch3: 3x3 convs (the paper's 5x5 is 3x3 in torchvision: pytorch/vision#906)
         for (branch, input, out, part) in [
             (&self.branch2, layout.in2, layout.out2, "branch2"),
             (&self.branch3, layout.in3, layout.out3, "branch3"),
