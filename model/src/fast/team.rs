@@ -3,8 +3,10 @@
 //! One forward pass of a single image is about a hundred short parallel steps (a gemm, a
 //! transform, a pool), 50–500 µs each. A rayon scope costs 13 µs on these machines when its
 //! worker is awake and up to 100 µs when it has gone to sleep between two steps; this team's
-//! workers instead spin on a counter for a while after each step (`SPIN`), so that the next step
-//! starts within a microsecond or so, and only then sleep on a condition variable.
+//! workers instead wait on a counter for a while after each step (`SPIN`), spinning and then
+//! yielding their core between looks, so that the next step starts within a microsecond or so,
+//! and only then sleep on a condition variable. The caller waits for the workers to finish a step
+//! the same way, short of sleeping.
 //!
 //! `run(threads, f)` calls `f(0) .. f(threads − 1)` once each, `f(0)` on the caller's thread,
 //! and returns when all have returned. If the team is busy (another caller, or a call from
@@ -18,8 +20,13 @@ use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
 use std::sync::{Arc, Condvar, Mutex};
 use std::time::{Duration, Instant};
 
-/// How long an idle worker spins before it sleeps.
+/// How long an idle worker waits for the next step before it sleeps.
 const SPIN: Duration = Duration::from_micros(200);
+
+/// How many times a waiting thread looks before it starts yielding its core between looks (a
+/// microsecond or so of spinning): a machine with more runnable threads than cores then runs the
+/// thread being waited for instead of the one waiting.
+const SPINS: u32 = 256;
 
 /// One step's work as the workers see it: a pointer to the caller's closure, valid until every
 /// worker has reported back.
@@ -88,9 +95,12 @@ fn worker(shared: &Shared, index: usize) {
         let start = Instant::now();
         let mut spins = 0u32;
         while shared.epoch.load(Ordering::Acquire) == seen {
-            std::hint::spin_loop();
-            spins = spins.wrapping_add(1);
-            if spins.is_multiple_of(256) && start.elapsed() > SPIN {
+            spins = spins.saturating_add(1);
+            if spins < SPINS {
+                std::hint::spin_loop();
+            } else if start.elapsed() < SPIN {
+                std::thread::yield_now();
+            } else {
                 let mut guard = shared.lock.lock().unwrap_or_else(|e| e.into_inner());
                 shared.sleepers.fetch_add(1, Ordering::SeqCst);
                 while shared.epoch.load(Ordering::SeqCst) == seen {
@@ -108,6 +118,22 @@ fn worker(shared: &Shared, index: usize) {
             shared.panicked.store(true, Ordering::Relaxed);
         }
         shared.done.fetch_add(1, Ordering::Release);
+    }
+}
+
+/// Returns once `ready()` holds: spinning [`SPINS`] times, then giving the core away between looks.
+/// On a machine with more runnable threads than cores (a robot's other processes, or extractors
+/// side by side), the worker being waited for may be the one off its core; spinning on would keep
+/// it off for the rest of the caller's time slice, every step.
+fn wait_for(ready: impl Fn() -> bool) {
+    let mut spins = 0u32;
+    while !ready() {
+        spins = spins.saturating_add(1);
+        if spins < SPINS {
+            std::hint::spin_loop();
+        } else {
+            std::thread::yield_now();
+        }
     }
 }
 
@@ -167,9 +193,7 @@ pub(crate) fn run(threads: usize, f: impl Fn(usize) + Sync) {
         shared.wake.notify_all();
     }
     let mine = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| f(0)));
-    while shared.done.load(Ordering::Acquire) < team.workers {
-        std::hint::spin_loop();
-    }
+    wait_for(|| shared.done.load(Ordering::Acquire) >= team.workers);
     if mine.is_err() || shared.panicked.swap(false, Ordering::Relaxed) {
         panic!("a step of the fast GoogLeNet path panicked");
     }
