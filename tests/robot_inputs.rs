@@ -182,6 +182,29 @@ fn map_bytes(dir: &Path, input: &Path, flags: &[&str]) -> Vec<u8> {
     map_content(&out)
 }
 
+/// A manifest in `dir` of the images of `bag`'s `/camera/rgb` placed on `/odom`, written as PNGs (lossless) at
+/// the positions the reader interpolated.
+fn manifest_of_bag(dir: &Path, bag: &Path) -> PathBuf {
+    let opts = robot::Options {
+        image_topic: Some("/camera/rgb".into()),
+        pose_topic: Some("/odom".into()),
+        ..robot::Options::default()
+    };
+    let mut manifest = String::from("image,x,y\n");
+    for (k, frame) in robot::open(bag, &opts).unwrap().enumerate() {
+        let frame = frame.unwrap();
+        let FrameImage::Decoded(image) = &frame.image else {
+            panic!("a bag's images are decoded");
+        };
+        let name = format!("frame{k}.png");
+        image.save(dir.join(&name)).unwrap();
+        let [x, y, _] = frame.position;
+        // `{}` prints the shortest text that parses back to the same f64.
+        manifest.push_str(&format!("{name},{x},{y}\n"));
+    }
+    write(dir, "frames.csv", &manifest)
+}
+
 /// The central property: a bag maps exactly as a manifest of its images (written as PNGs, lossless) at the
 /// positions the reader interpolated does — the same features bit for bit, so the same map byte for byte.
 #[test]
@@ -189,24 +212,7 @@ fn a_bag_maps_byte_identically_to_a_manifest_of_its_images() {
     let dir = tempdir();
     let d = dir.path();
     let bag = fixtures().join("ros2_mcap");
-    let opts = robot::Options {
-        image_topic: Some("/camera/rgb".into()),
-        pose_topic: Some("/odom".into()),
-        ..robot::Options::default()
-    };
-    let mut manifest = String::from("image,x,y\n");
-    for (k, frame) in robot::open(&bag, &opts).unwrap().enumerate() {
-        let frame = frame.unwrap();
-        let FrameImage::Decoded(image) = &frame.image else {
-            panic!("a bag's images are decoded");
-        };
-        let name = format!("frame{k}.png");
-        image.save(d.join(&name)).unwrap();
-        let [x, y, _] = frame.position;
-        // `{}` prints the shortest text that parses back to the same f64.
-        manifest.push_str(&format!("{name},{x},{y}\n"));
-    }
-    let manifest = write(d, "frames.csv", &manifest);
+    let manifest = manifest_of_bag(d, &bag);
     for batch in ["8", "3"] {
         let from_bag = map_bytes(d, &bag, &[&TOPICS[..], &["--batch", batch]].concat());
         let from_manifest = map_bytes(d, &manifest, &["--batch", batch]);
@@ -215,6 +221,63 @@ fn a_bag_maps_byte_identically_to_a_manifest_of_its_images() {
             "--batch {batch}: the maps differ"
         );
     }
+}
+
+/// `topomap view` shows a bag's frames as it shows image files: the page of a map with the bag as its input
+/// holds, node by node, the thumbnails the page with a manifest of the bag's images (PNGs) holds.
+#[test]
+fn a_bags_page_shows_the_thumbnails_of_its_images() {
+    let dir = tempdir();
+    let d = dir.path();
+    let bag = fixtures().join("ros2_mcap");
+    let manifest = manifest_of_bag(d, &bag);
+    let map = d.join("m.map");
+    let (manifest_s, weights, map_s) = (s(&manifest), weights(), s(&map));
+    topomap([
+        "map",
+        "-q",
+        "-i",
+        &manifest_s,
+        "--weights",
+        &weights,
+        "--lambda",
+        "0.3",
+        "-o",
+        &map_s,
+    ])
+    .ok();
+    let thumbs = |input: &Path, flags: &[&str], page: &str| {
+        let page = d.join(page);
+        let mut args = vec![
+            "view".to_string(),
+            "-q".into(),
+            "--map".into(),
+            s(&map),
+            "-i".into(),
+            s(input),
+        ];
+        args.extend(flags.iter().map(|f| f.to_string()));
+        args.extend(["-o".into(), s(&page)]);
+        topomap(&args).ok();
+        let html = std::fs::read_to_string(&page).unwrap();
+        let start = html.find("application/json\">").unwrap() + "application/json\">".len();
+        let end = start + html[start..].find("</script>").unwrap();
+        let data: serde_json::Value = serde_json::from_str(&html[start..end]).unwrap();
+        data["thumbs"].clone()
+    };
+    let from_bag = thumbs(&bag, &TOPICS, "bag.html");
+    let from_files = thumbs(&manifest, &[], "files.html");
+    let shown: usize = from_bag
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|t| t.as_array().unwrap().len())
+        .sum();
+    assert!(shown >= 2, "thumbnails on the bag's page: {from_bag}");
+    assert_eq!(
+        from_bag, from_files,
+        "the bag's thumbnails are those of its images"
+    );
 }
 
 /// A manifest `image,t` placed on a TUM trajectory maps as the TUM folder itself does.
@@ -403,10 +466,10 @@ fn plot_export_and_view_read_robot_trajectories() {
     args.extend(topics);
     topomap(args).ok();
     assert!(
-        !std::fs::read_to_string(&html)
+        std::fs::read_to_string(&html)
             .unwrap()
             .contains("data:image/jpeg"),
-        "no thumbnails of messages"
+        "thumbnails of the bag's messages"
     );
 
     let kitti = s(&fixtures().join("kitti"));

@@ -94,8 +94,8 @@ pub(super) struct BagFrames {
     pub(super) items: u64,
     /// The image topic's message count as the bag's summary or index declares it.
     pub(super) declared: u64,
-    /// Whether images are decoded (else they come as `FrameImage::NotRead`).
-    pub(super) decode: bool,
+    /// Which images are decoded (the others come as `FrameImage::NotRead`).
+    pub(super) decode: Decode,
     /// The damage the passes over the bag read past.
     pub(super) damage: DamageLog,
     /// The topics left out as their encoding is not decoded, in a line.
@@ -145,7 +145,7 @@ impl BagFrames {
             skipped_poses: skipped.bad,
             items,
             declared,
-            decode: true,
+            decode: Decode::All,
             damage: bag.damage.clone(),
             foreign,
             start,
@@ -209,7 +209,7 @@ impl BagFrames {
                     skipped.subsampled += 1;
                     continue;
                 }
-                Ok((stamp, Ok(pose))) if !self.decode => Ok(((stamp, None), pose)),
+                Ok((stamp, Ok(pose))) if !self.decode.decodes(index) => Ok(((stamp, None), pose)),
                 Ok((_, Ok(pose))) => msgs::decode_image(self.kind, &m.data, m.wire)
                     .map(|(stamp, img)| ((stamp, Some(img)), pose)),
                 Err(e) => Err(e),
@@ -228,6 +228,27 @@ impl BagFrames {
                 Err(_) if self.skip_bad => skipped.bad += 1,
                 Err(e) => return Some(Err(e.locate(&m.file, &self.topic, index))),
             }
+        }
+    }
+}
+
+/// Which of a bag's images a stream decodes.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub(super) enum Decode {
+    /// Every image.
+    All,
+    /// None: the stream is read for its poses.
+    None,
+    /// Those of these items (image messages of the topic, from 0).
+    Only(std::collections::HashSet<u64>),
+}
+
+impl Decode {
+    fn decodes(&self, item: u64) -> bool {
+        match self {
+            Decode::All => true,
+            Decode::None => false,
+            Decode::Only(items) => items.contains(&item),
         }
     }
 }

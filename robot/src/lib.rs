@@ -581,7 +581,17 @@ impl Frames {
     /// needs only where and when each frame was taken. Images that would not decode are then not found out.
     pub fn without_images(mut self) -> Frames {
         if let Inner::Bag(b) = &mut self.inner {
-            b.decode = false;
+            b.decode = bag_frames::Decode::None;
+        }
+        self
+    }
+
+    /// The same stream decoding only the images of `items` ([`Frame::item`]) of a bag, the others coming as
+    /// [`FrameImage::NotRead`]: for what needs a few of its images (thumbnails). A dataset's images are files,
+    /// never decoded by the stream.
+    pub fn with_images_of(mut self, items: std::collections::HashSet<u64>) -> Frames {
+        if let Inner::Bag(b) = &mut self.inner {
+            b.decode = bag_frames::Decode::Only(items);
         }
         self
     }

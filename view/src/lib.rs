@@ -13,4 +13,4 @@ pub mod page;
 /// Small JPEG thumbnails of the frames a node wins, as data URIs.
 pub mod thumbs;
 
-pub use page::{html, Run, View};
+pub use page::{html, Images, Run, View};

@@ -9,12 +9,14 @@
 //! - with the network's classification layer (GoogLeNet's fc, EfficientNet-Lite0's _fc), every node's top
 //!   [`TOP_OBJECTS`](crate::page::TOP_OBJECTS) ImageNet classes and, for each of the 1000 classes, the [`FIND_TOP`](crate::page::FIND_TOP) nodes `topomap find`
 //!   ranks first;
-//! - with thumbnails, up to six of the frames each node wins, from runs whose images are files;
+//! - with thumbnails, up to six of the frames each node wins, from runs that have images (files, or a
+//!   recording's messages);
 //! - with query frames, each one's [`LOCALIZE_TOP`](crate::page::LOCALIZE_TOP) nodes by activation (Eqs. 7–10) and the nodes within λ.
 //!
 //! Positions are rounded to the millimetre and probabilities to four decimals: the page stays small, and it is
 //! the same bytes for the same inputs.
 
+use std::collections::HashMap;
 use std::path::{Path, PathBuf};
 
 use anyhow::Result;
@@ -25,6 +27,7 @@ use topomap_classifier::{ObjectHead, PlaceModel};
 use topomap_eval::figure::{class_colour, colour, RGBColor};
 use topomap_io::error::bad;
 use topomap_io::frames::Frames;
+use topomap_io::robot;
 use topomap_mapper::{Map, DEFAULT_SLOPE};
 use topomap_semantics::localize::localize;
 use topomap_semantics::nodes::{self, Wins};
@@ -41,14 +44,24 @@ pub const LOCALIZE_TOP: usize = 5;
 /// that shows a node, and they would make a long run's page large.
 pub const TRAJECTORY_STEP: f64 = 0.02;
 
-/// One input run: its frames (positions, labels, image names), and where its images are when they are files.
+/// One input run: its frames (positions, labels, image names), and where its images are.
 #[derive(Debug, Clone, Copy)]
 pub struct Run<'a> {
     /// The frames.
     pub frames: &'a Frames,
-    /// The folder the frames' image names are relative to (an empty path when they are full paths), for
-    /// thumbnails; `None` when the images are not files (feature tables, feature files).
-    pub images: Option<&'a Path>,
+    /// Where the frames' images are, for thumbnails; `None` when the run has none (feature tables, feature
+    /// files).
+    pub images: Option<Images<'a>>,
+}
+
+/// Where a run's images are.
+#[derive(Debug, Clone, Copy)]
+pub enum Images<'a> {
+    /// Files, named by the frames relative to this folder (an empty path when they are full paths).
+    Files(&'a Path),
+    /// Messages of the recording at this path, read with these options (those the frames were read with):
+    /// the frames are named `<topic>#<item>`, and only the images shown are decoded.
+    Recording(&'a Path, &'a robot::Options),
 }
 
 /// What one page shows.
@@ -332,34 +345,89 @@ fn objects(map: &Map, head: &ObjectHead, source: &Path) -> Result<Objects> {
     })
 }
 
-/// Thumbnails of up to [`thumbs::PER_NODE`] frames each node wins, from the runs whose images are files.
+/// Thumbnails of up to [`thumbs::PER_NODE`] frames each node wins, from the runs that have images.
 fn thumbnails(runs: &[Run], wins: &Wins) -> Result<Vec<Vec<String>>> {
-    let picked: Vec<Vec<PathBuf>> = wins
+    let picked: Vec<Vec<(usize, usize)>> = wins
         .frames
         .iter()
         .map(|won| {
-            let files: Vec<(usize, usize)> = won
+            let shown: Vec<(usize, usize)> = won
                 .iter()
                 .copied()
                 .filter(|&(i, k)| runs[i].images.is_some() && !runs[i].frames.images[k].is_empty())
                 .collect();
-            thumbs::pick(&files)
-                .into_iter()
-                .map(|(i, k)| {
-                    runs[i]
-                        .images
-                        .expect("filtered")
-                        .join(&runs[i].frames.images[k])
-                })
-                .collect()
+            thumbs::pick(&shown)
         })
         .collect();
-    let all: Vec<&Path> = picked.iter().flatten().map(PathBuf::as_path).collect();
-    let mut uris = thumbs::data_uris(&all)?.into_iter();
+    let mut uris: HashMap<(usize, usize), String> = HashMap::new();
+    for (i, run) in runs.iter().enumerate() {
+        let frames: Vec<usize> = picked
+            .iter()
+            .flatten()
+            .filter(|f| f.0 == i)
+            .map(|f| f.1)
+            .collect();
+        match run.images {
+            None => {}
+            Some(Images::Files(dir)) => {
+                let paths: Vec<PathBuf> = frames
+                    .iter()
+                    .map(|&k| dir.join(&run.frames.images[k]))
+                    .collect();
+                let paths: Vec<&Path> = paths.iter().map(PathBuf::as_path).collect();
+                uris.extend(
+                    frames
+                        .iter()
+                        .map(|&k| (i, k))
+                        .zip(thumbs::data_uris(&paths)?),
+                );
+            }
+            Some(Images::Recording(path, options)) => {
+                uris.extend(
+                    recording_thumbnails(path, options, run.frames, &frames)?
+                        .map(|(k, uri)| ((i, k), uri)),
+                );
+            }
+        }
+    }
     Ok(picked
         .iter()
-        .map(|p| uris.by_ref().take(p.len()).collect())
+        .map(|p| p.iter().filter_map(|f| uris.get(f).cloned()).collect())
         .collect())
+}
+
+/// The thumbnails of the frames `wanted` of a recording's `frames`, by frame: one pass over its messages,
+/// decoding only their images. A frame whose image the recording no longer gives (a different `options`) has
+/// none.
+fn recording_thumbnails(
+    path: &Path,
+    options: &robot::Options,
+    frames: &Frames,
+    wanted: &[usize],
+) -> Result<impl Iterator<Item = (usize, String)>> {
+    // The frame of each item: frames are named `<topic>#<item>`.
+    let by_item: HashMap<u64, usize> = wanted
+        .iter()
+        .filter_map(|&k| {
+            let (_, item) = frames.images[k].rsplit_once('#')?;
+            Some((item.parse().ok()?, k))
+        })
+        .collect();
+    let mut uris = Vec::with_capacity(by_item.len());
+    if !by_item.is_empty() {
+        let stream = robot::open(path, options)
+            .map_err(topomap_io::features::robot_error)?
+            .with_images_of(by_item.keys().copied().collect());
+        for frame in stream {
+            let frame = frame.map_err(topomap_io::features::robot_error)?;
+            if let (Some(&k), robot::FrameImage::Decoded(img)) =
+                (by_item.get(&frame.item), &frame.image)
+            {
+                uris.push((k, thumbs::image_uri(img)?));
+            }
+        }
+    }
+    Ok(uris.into_iter())
 }
 
 /// Every query frame's top nodes (Eqs. 7–10) and the nodes within λ of where it was taken.

@@ -7,6 +7,7 @@ use anyhow::Result;
 use base64::Engine as _;
 use image::codecs::jpeg::JpegEncoder;
 use image::imageops::FilterType;
+use image::RgbImage;
 use rayon::prelude::*;
 use topomap_io::bad_input;
 
@@ -39,8 +40,13 @@ pub fn data_uri(path: &Path) -> Result<String> {
             topomap_io::error::message(&anyhow::Error::new(e))
         )
     })?;
+    image_uri(&img)
+}
+
+/// The thumbnail of decoded pixels (a bag's image) as a `data:image/jpeg;base64,…` URI.
+pub fn image_uri(img: &RgbImage) -> Result<String> {
     let (width, height) = size(img.width(), img.height());
-    let small = image::imageops::resize(&img, width, height, FilterType::Triangle);
+    let small = image::imageops::resize(img, width, height, FilterType::Triangle);
     let mut jpeg = Vec::new();
     JpegEncoder::new_with_quality(&mut jpeg, QUALITY).encode_image(&small)?;
     Ok(format!(

@@ -331,7 +331,7 @@ fn run_on(args: Args, threads: usize) -> Result<()> {
         .zip(&image_dirs)
         .map(|(f, dir)| ViewRun {
             frames: f,
-            images: Some(dir),
+            images: Some(topomap_view::Images::Files(dir)),
         })
         .collect();
     let viewer = topomap_view::html(&View {

@@ -5,7 +5,7 @@ use std::path::{Path, PathBuf};
 use anyhow::Result;
 use topomap::io::dataset::InputKind;
 use topomap::io::{mapfile, status};
-use topomap_view::{Run, View};
+use topomap_view::{Images, Run, View};
 
 use crate::flags::{NodeArgs, NodeSources};
 use crate::inputs::{self, InputArgs};
@@ -15,9 +15,9 @@ use crate::inputs::{self, InputArgs};
 /// The map to scale with its edges and the trajectories of the inputs; pan by dragging, zoom with the wheel or
 /// a pinch. Nodes are coloured by predicted place (--model) or by the majority label of the frames they win;
 /// clicking one shows its position, frames won, true and predicted place, top objects (with --weights) and
-/// thumbnails of its frames (inputs that are image datasets). With --weights, a search box highlights the
-/// nodes `topomap find` ranks first for an ImageNet class; with --localize, a list of frames shows where each
-/// was taken and its top 5 nodes. Everything is inline: the page loads nothing from anywhere.
+/// thumbnails of its frames (inputs with images: image datasets and bags). With --weights, a search box
+/// highlights the nodes `topomap find` ranks first for an ImageNet class; with --localize, a list of frames
+/// shows where each was taken and its top 5 nodes. Everything is inline: the page loads nothing from anywhere.
 ///
 /// Example: topomap view --map fr.map --input fr1.csv --input fr2.csv --model places.model -o fr.html
 #[derive(Debug, clap::Args)]
@@ -71,20 +71,21 @@ pub fn run(args: Args) -> Result<()> {
         Some(path) => Some(inputs::load_all(std::slice::from_ref(path), &args.sources)?.remove(0)),
         None => None,
     };
-    // Image datasets and posed image folders name their images by full path: they can be opened for
-    // thumbnails (a bag's images are messages, which its trajectory does not keep).
+    // Image datasets and posed image folders name their images by full path; a bag's frames are named by
+    // their messages, whose images are read again for the thumbnails.
+    let robot = args.sources.robot.robot_options(false)?;
     let runs: Vec<Run> = frames
         .iter()
         .zip(&args.nodes.inputs)
         .map(|(f, path)| Run {
             frames: f,
-            images: args
-                .sources
-                .kind(path)
-                .is_ok_and(|k| {
-                    k.has_images() && !matches!(k, InputKind::Ros1Bag | InputKind::Ros2Bag)
-                })
-                .then_some(Path::new("")),
+            images: match args.sources.kind(path) {
+                Ok(InputKind::Ros1Bag | InputKind::Ros2Bag) => {
+                    Some(Images::Recording(path, &robot))
+                }
+                Ok(kind) if kind.has_images() => Some(Images::Files(Path::new(""))),
+                _ => None,
+            },
         })
         .collect();
     let title = args.map.file_name().map_or_else(
