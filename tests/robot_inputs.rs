@@ -697,3 +697,206 @@ fn bad_euroc_asl_split_foreign_and_depth_inputs_exit_2_in_one_line() {
         topomap(&args).bad_input(&expect);
     }
 }
+
+/// The label of `t` under the half-open intervals `(start, end, label)`, "" outside them.
+fn label_at(intervals: &[(f64, f64, &str)], t: f64) -> String {
+    intervals
+        .iter()
+        .find(|(a, b, _)| *a <= t && t < *b)
+        .map_or(String::new(), |i| i.2.to_string())
+}
+
+/// `--labels`: a bag's frames get the place and room of the interval their stamp falls in (the labels file in
+/// nanosecond stamps), a TUM sequence's by seconds into the recording; unlabelled frames have empty labels,
+/// which `train-places` and `classify` leave out.
+#[test]
+fn labels_by_recording_time_reach_feature_files_and_train_places() {
+    let dir = tempdir();
+    let d = dir.path();
+    let exp = expected();
+    // The scene's T0 is 1700000000 s; its images are at T0 + 0, 0.05, 0.33, 0.61, 0.89, 1.78, 1.99, 2.0 (those
+    // with a pose).
+    let ns = |t: f64| ((1_700_000_000.0 + t) * 1e9).round() as u64;
+    let places = [
+        (-0.2, 0.4, "corridor"),
+        (0.4, 1.0, "office"),
+        (1.9, 3.0, "kitchen"),
+    ];
+    let rooms = ["C1", "O1", "K1"];
+    let mut text = "start_ns,end_ns,place,room\n".to_string();
+    for ((a, b, place), room) in places.iter().zip(rooms) {
+        text += &format!("{},{},{place},{room}\n", ns(*a), ns(*b));
+    }
+    let labels = write(d, "labels.csv", &text);
+    let bag = fixtures().join("ros2_mcap");
+    let mut flags = TOPICS.to_vec();
+    flags.extend(["--labels", labels.to_str().unwrap()]);
+    let frames = extract(d, &bag, &flags);
+    let want = &exp["bags"]["/camera/rgb /odom"];
+    check(&frames, want, 2);
+    let stamps: Vec<f64> = want["frames"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|f| f["stamp"].as_f64().unwrap() - 1_700_000_000.0)
+        .collect();
+    let place: Vec<String> = stamps.iter().map(|&t| label_at(&places, t)).collect();
+    assert_eq!(frames.labels["place"], place);
+    assert_eq!(
+        place.iter().filter(|p| p.is_empty()).count(),
+        1,
+        "{place:?}"
+    );
+    let room: Vec<String> = place
+        .iter()
+        .map(|p| match p.as_str() {
+            "" => String::new(),
+            p => rooms[places.iter().position(|i| i.2 == p).unwrap()].to_string(),
+        })
+        .collect();
+    assert_eq!(frames.labels["room"], room);
+
+    // train-places learns the labelled frames of the feature file, and of the bag itself with --labels.
+    let features = d.join("labelled.safetensors");
+    std::fs::copy(d.join("f.safetensors"), &features).unwrap();
+    let model = s(&d.join("places.model"));
+    let run = topomap([
+        "train-places",
+        "-i",
+        &s(&features),
+        "--epochs",
+        "50",
+        "-o",
+        &model,
+    ]);
+    assert_eq!(run.code, 0, "{}", run.stderr);
+    assert!(
+        run.stderr
+            .contains("1 unlabelled frames (no `place` label) left out"),
+        "{}",
+        run.stderr
+    );
+    assert!(run.stderr.contains("7 frames, 3 classes"), "{}", run.stderr);
+    let w = weights();
+    let mut args = vec!["train-places", "-i", bag.to_str().unwrap(), "--weights", &w];
+    args.extend(&flags);
+    args.extend(["--label", "room", "--epochs", "50", "-o", &model]);
+    let run = topomap(&args);
+    assert_eq!(run.code, 0, "{}", run.stderr);
+    assert!(run.stderr.contains("7 frames, 3 classes"), "{}", run.stderr);
+    let run = topomap([
+        "classify",
+        "-i",
+        &s(&features),
+        "--label",
+        "room",
+        "--model",
+        &model,
+    ])
+    .ok();
+    assert!(run.contains("against `room` (7 frames)"), "{run}");
+
+    // Seconds into the recording: a TUM sequence's starts at its first image, 0.1 s before T0 (1305031102).
+    let tum_places = [(0.0, 0.5, "a"), (0.5, 1.0, "b")];
+    let tum_labels = write(d, "tum.csv", "start,end,place\n0.5,1.0,b\n0,0.5,a\n");
+    let frames = extract(
+        d,
+        &fixtures().join("tum"),
+        &["--labels", tum_labels.to_str().unwrap()],
+    );
+    let want: Vec<String> = exp["tum"]["frames"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|f| label_at(&tum_places, f["stamp"].as_f64().unwrap() - 1305031101.9))
+        .collect();
+    assert_eq!(frames.labels["place"], want);
+    assert_eq!(want.iter().filter(|p| p.is_empty()).count(), 3, "{want:?}");
+}
+
+/// A labels file that cannot be read exits 2 with one line naming the file and line, as does --labels for
+/// inputs that are not robot data, or a count that matches neither one nor every robot input.
+#[test]
+fn bad_labels_exit_2_in_one_line_naming_the_file_and_line() {
+    let dir = tempdir();
+    let d = dir.path();
+    let bag = s(&fixtures().join("ros2_mcap"));
+    let w = weights();
+    let out = s(&d.join("f.safetensors"));
+    let cases = [
+        (
+            "start,end,place\n5,3,a\n",
+            vec![":2:", "starts at 5 and ends at 3"],
+        ),
+        (
+            "start,end,place\n0,10,a\n5,12,b\n",
+            vec![":3:", "overlaps the one of line 2"],
+        ),
+        (
+            "start,end,place\n0,ten,a\n",
+            vec![":2:", "`end` is not a number of seconds"],
+        ),
+        (
+            "start,end,place\n0,1\n",
+            vec![":2:", "2 fields, but the header has 3"],
+        ),
+        (
+            "start,end,place\n0,1,\n",
+            vec![":2:", "empty `place` label"],
+        ),
+        (
+            "start_ns,end_ns,place\n-1,5,a\n",
+            vec![":2:", "not a stamp in integer nanoseconds"],
+        ),
+        (
+            "start,end,floor\n0,1,2\n",
+            vec![":1:", "unknown column `floor`"],
+        ),
+        (
+            "begin,end,place\n0,1,a\n",
+            vec![":1:", "expected the header"],
+        ),
+        ("start,end,place\n", vec![":1:", "no intervals"]),
+    ];
+    for (k, (text, expect)) in cases.iter().enumerate() {
+        let labels = write(d, &format!("bad{k}.csv"), text);
+        let mut expect = expect.clone();
+        let name = format!("bad{k}.csv");
+        expect.push(&name);
+        let args = [
+            "extract",
+            "-i",
+            &bag,
+            "--weights",
+            &w,
+            "-o",
+            &out,
+            "--labels",
+            &s(&labels),
+        ];
+        let mut all: Vec<&str> = args.to_vec();
+        all.extend(TOPICS);
+        topomap(&all).bad_input(&expect);
+    }
+    let good = write(d, "good.csv", "start,end,place\n0,1,a\n");
+    let table = write(d, "t.csv", "x,y,f0\n0,0,1\n1,0,2\n");
+    topomap([
+        "train-places",
+        "-i",
+        &s(&table),
+        "--labels",
+        &s(&good),
+        "-o",
+        &s(&d.join("p.model")),
+    ])
+    .bad_input(&["--labels", "good.csv", "for robot data"]);
+    let mut args = vec!["map", "-i", &bag, "--weights", &w, "-o", &out];
+    args.extend(TOPICS);
+    args.extend([
+        "--labels",
+        good.to_str().unwrap(),
+        "--labels",
+        good.to_str().unwrap(),
+    ]);
+    topomap(&args).bad_input(&["2 --labels files for 1 inputs of robot data"]);
+}

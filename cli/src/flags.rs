@@ -106,10 +106,13 @@ impl NodeArgs {
     pub fn read(&self, robot: &crate::inputs::RobotArgs) -> Result<NodeSources> {
         let opts = robot.robot_options(false)?;
         let dims = robot.dims.map(usize::from);
+        let labels =
+            topomap::inputs::labels_for(&self.inputs, &robot.labels, robot.trajectory.is_some())?;
         let runs = self
             .inputs
             .iter()
-            .map(|p| topomap::io::dataset::trajectory_with(p, &opts, dims))
+            .zip(&labels)
+            .map(|(p, l)| topomap::io::dataset::trajectory_labelled(p, &opts, dims, l.as_ref()))
             .collect::<Result<Vec<_>>>()?;
         if let Some(label) = &self.label {
             for run in &runs {

@@ -1,19 +1,22 @@
-//! Reading any input the command line accepts into [`Frames`](topomap::io::frames::Frames), chosen by what the path is
-//! ([`dataset::detect`](topomap::io::dataset::detect)): a feature table (CSV with feature columns), an extracted feature file
-//! (`.safetensors`), an image dataset (a COLD sequence folder or a CSV manifest of images), or robot data (a
-//! ROS 1 or ROS 2 bag, a TUM RGB-D or KITTI folder, a folder of images with `--trajectory`), whose features
-//! are extracted on the fly with `--weights`.
+//! The flags of every command that reads inputs, resolved once into the facade's
+//! [`InputOptions`](topomap::inputs::InputOptions); the inputs are opened by [`topomap::inputs`] by what each
+//! path is: a feature table, a feature file, an image dataset, or robot data (a ROS 1 or ROS 2 bag, a TUM RGB-D,
+//! KITTI or EuRoC folder, a folder of images with `--trajectory`), whose features are extracted on the fly with
+//! `--weights`.
 
 use std::path::{Path, PathBuf};
 
 use anyhow::Result;
 
-use topomap::io::dataset::{self, InputKind, ReadOptions};
-use topomap::io::features::{self, ExtractOptions, Extractor, Precision};
-use topomap::io::frames::{self, Frames};
+use topomap::inputs::{InputOptions, RobotSettings};
+use topomap::io::dataset::{InputKind, ReadOptions};
+use topomap::io::features::Precision;
+use topomap::io::frames::Frames;
+use topomap::io::robot;
 use topomap::io::source::Source;
-use topomap::io::{bad_input, paths, progress, provenance, robot};
 use topomap::model::Backbone;
+
+pub use topomap::inputs::{load, Network};
 
 /// Flags of every command that reads inputs: how to get features out of image datasets.
 #[derive(Debug, Clone, clap::Args)]
@@ -48,25 +51,6 @@ pub struct InputArgs {
     pub precision: Precision,
     #[command(flatten)]
     pub robot: RobotArgs,
-}
-
-impl InputArgs {
-    /// The weights and extraction options, or a clear error when no weights can be found.
-    pub fn extract_options(&self, dataset: &Path) -> Result<(PathBuf, ExtractOptions)> {
-        topomap::limits::check("--batch", self.batch, topomap::limits::BATCH)?;
-        let (weights, _) = paths::resolve_weights(
-            self.weights.as_deref(),
-            self.backbone,
-            &format!("{}: an image dataset", dataset.display()),
-        )?;
-        Ok((
-            weights,
-            ExtractOptions {
-                batch: self.batch,
-                skip_bad: self.skip_bad,
-            },
-        ))
-    }
 }
 
 /// Flags of every command that reads robot data: which topics, how images are placed on the poses.
@@ -107,9 +91,32 @@ pub struct RobotArgs {
     /// has a `z` column].
     #[arg(long, value_name = "2|3", value_parser = clap::value_parser!(u8).range(2..=3))]
     pub dims: Option<u8>,
+    /// Robot data: label each image by the interval of this CSV its time falls in, as the columns a COLD table
+    /// has: header `start,end,place[,room]` (seconds into the recording, as --start and --end count them) or
+    /// `start_ns,end_ns,place[,room]` (the images' stamps in nanoseconds); an interval holds start <= t < end.
+    /// An image in no interval is unlabelled: its labels are empty, and train-places, classify and the
+    /// experiments leave it out. Repeat to give each robot input its own file, in order.
+    #[arg(long, value_name = "FILE")]
+    pub labels: Vec<PathBuf>,
 }
 
 impl InputArgs {
+    /// The facade's options from these flags, checked.
+    pub fn options(&self) -> Result<InputOptions> {
+        Ok(InputOptions {
+            weights: self.weights.clone(),
+            backbone: self.backbone,
+            batch: self.batch,
+            threads: self.threads,
+            skip_bad: self.skip_bad,
+            reference_cnn: self.reference_cnn,
+            precision: self.precision,
+            robot: self.robot_options()?,
+            dims: self.robot.dims.map(usize::from),
+            labels: self.robot.labels.clone(),
+        })
+    }
+
     /// What `path` is, given these flags.
     pub fn kind(&self, path: &Path) -> Result<InputKind> {
         self.robot.kind(path)
@@ -129,68 +136,27 @@ impl InputArgs {
 impl RobotArgs {
     /// What `path` is, given these flags.
     pub fn kind(&self, path: &Path) -> Result<InputKind> {
-        dataset::detect(path, self.trajectory.is_some())
+        topomap::io::dataset::detect(path, self.trajectory.is_some())
+    }
+
+    /// The flags as the facade takes them.
+    pub fn settings(&self) -> RobotSettings {
+        RobotSettings {
+            image_topic: self.image_topic.clone(),
+            pose_topic: self.pose_topic.clone(),
+            pose_frames: self.pose_frames.clone(),
+            max_pose_gap: self.max_pose_gap,
+            every: self.every,
+            start: self.start,
+            end: self.end,
+            min_distance: self.min_distance,
+            trajectory: self.trajectory.clone(),
+        }
     }
 
     /// The robot readers' options from the flags; bad messages are skipped and counted with `skip_bad`.
     pub fn robot_options(&self, skip_bad: bool) -> Result<robot::Options> {
-        if !(self.max_pose_gap.is_finite() && self.max_pose_gap > 0.0) {
-            return Err(bad_input!(
-                "--max-pose-gap must be a positive number of seconds, not {}",
-                self.max_pose_gap
-            ));
-        }
-        let frames = match self
-            .pose_frames
-            .split(',')
-            .map(str::trim)
-            .collect::<Vec<_>>()[..]
-        {
-            [parent, child] if !parent.is_empty() && !child.is_empty() => {
-                (parent.to_string(), child.to_string())
-            }
-            _ => {
-                return Err(bad_input!(
-                    "--pose-frames must be PARENT,CHILD (e.g. odom,base_link), not {:?}",
-                    self.pose_frames
-                ))
-            }
-        };
-        for (flag, v) in [("--start", self.start), ("--end", self.end)] {
-            if v.is_some_and(|v| !v.is_finite()) {
-                return Err(bad_input!(
-                    "{flag} must be a number of seconds, not {}",
-                    v.unwrap_or(0.0)
-                ));
-            }
-        }
-        if !(self.min_distance.is_finite() && self.min_distance >= 0.0) {
-            return Err(bad_input!(
-                "--min-distance must be a number of metres, 0 or more, not {}",
-                self.min_distance
-            ));
-        }
-        if let (Some(s), Some(e)) = (self.start, self.end) {
-            if s > e {
-                return Err(bad_input!(
-                    "--start {s} is after --end {e}: no image would be kept"
-                ));
-            }
-        }
-        Ok(robot::Options {
-            subsample: robot::Subsample {
-                every: self.every,
-                start: self.start,
-                end: self.end,
-                min_distance: self.min_distance,
-            },
-            image_topic: self.image_topic.clone(),
-            pose_topic: self.pose_topic.clone(),
-            tf_frames: frames,
-            max_pose_gap: self.max_pose_gap,
-            skip_bad,
-            trajectory: self.trajectory.clone(),
-        })
+        self.settings().options(skip_bad)
     }
 
     /// How to read an image dataset (a manifest placed on `--trajectory`, `--dims`).
@@ -204,110 +170,16 @@ impl RobotArgs {
     }
 }
 
-/// The network an input of images needs, loaded once for all inputs of a command.
-#[derive(Default)]
-pub struct Network(std::cell::OnceCell<Extractor>);
-
-impl Network {
-    fn get(&self, weights: &Path, args: &InputArgs) -> Result<&Extractor> {
-        if self.0.get().is_none() {
-            let mut net = features::load_extractor(weights, args.reference_cnn, args.precision)?;
-            if let Some(threads) = args.threads {
-                net = net.with_threads(threads).map_err(anyhow::Error::new)?;
-            }
-            let _ = self.0.set(net);
-        }
-        Ok(self.0.get().expect("set above"))
-    }
-}
-
-/// Opens every input in order, as streams: feature tables and files are read whole, image datasets and robot
-/// data are listed (and a bag's poses read) so that a bad file fails before any work; their images are read
-/// and extracted as the streams are. The network is loaded into `net` only when an input of images needs it.
+/// Opens every input in order, as streams (see [`topomap::inputs::open_all`]).
 pub fn open_all<'a>(
     paths: &[PathBuf],
     args: &InputArgs,
-    net: &'a Network,
+    net: &'a Network<'a>,
 ) -> Result<Vec<Source<'a>>> {
-    if let Some(t) = args.threads {
-        topomap::limits::check("--threads", t, topomap::limits::THREADS)?;
-    }
-    paths
-        .iter()
-        .map(|path| {
-            let kind = args.kind(path)?;
-            if !kind.has_images() {
-                let frames = read_features(path, kind)?;
-                if let (Some(asked), Some(made)) = (args.backbone, &frames.provenance) {
-                    provenance::check_backbone(&path.display().to_string(), made, asked)?;
-                }
-                return Ok(Source::loaded(frames));
-            }
-            // Flags and layout first: a bad flag or a folder that is no dataset fails before the network loads.
-            let robot_opts = args.robot_options()?;
-            let data = match kind {
-                InputKind::ColdFolder | InputKind::Manifest => {
-                    Some(dataset::read_with(path, &args.read_options()?)?)
-                }
-                _ => None,
-            };
-            let (weights, opts) = args.extract_options(path)?;
-            let net = net.get(&weights, args)?;
-            match data {
-                Some(data) => Ok(Source::dataset(net, data, opts)),
-                None => {
-                    let dims = args.robot.dims.map_or(2, usize::from);
-                    Source::robot(net, path, &robot_opts, opts, dims)
-                }
-            }
-        })
-        .collect()
+    topomap::inputs::open_all(paths, &args.options()?, net)
 }
 
-/// Reads every input in order, whole (see [`open_all`]), with a progress bar over the images extracted.
+/// Reads every input in order, whole, with a progress bar over the images extracted.
 pub fn load_all(paths: &[PathBuf], args: &InputArgs) -> Result<Vec<Frames>> {
-    let net = Network::default();
-    let sources = open_all(paths, args, &net)?;
-    let images: usize = sources
-        .iter()
-        .filter(|s| s.extracts())
-        .map(Source::items)
-        .sum();
-    let bar = progress::bar(images as u64, "extracting");
-    let mut done = 0;
-    let mut all = Vec::with_capacity(sources.len());
-    for source in sources {
-        let extracts = source.extracts();
-        let items = source.items();
-        all.push(source.collect(&|at| {
-            if extracts {
-                bar.set_position((done + at) as u64)
-            }
-        })?);
-        if extracts {
-            done += items;
-        }
-    }
-    bar.finish_and_clear();
-    Ok(all)
-}
-
-/// Reads frames from a feature table (`.csv`) or a feature file (`.safetensors`).
-pub fn load(path: &Path) -> Result<Frames> {
-    let kind = dataset::detect(path, false)?;
-    if kind.has_images() {
-        return Err(bad_input!(
-            "{}: is a {}; its images need GoogLeNet features (--weights)",
-            path.display(),
-            kind.name()
-        ));
-    }
-    read_features(path, kind)
-}
-
-fn read_features(path: &Path, kind: InputKind) -> Result<Frames> {
-    match kind {
-        InputKind::FeatureFile => features::load(path),
-        _ => frames::read_table(path),
-    }
+    topomap::inputs::load_all(paths, &args.options()?, &Network::default())
 }

@@ -188,6 +188,32 @@ pub fn load_areas(
     Ok(areas)
 }
 
+/// The areas with their unlabelled frames (an empty `label`: robot data outside every interval of its labels
+/// file) left out, counted in one status line: the experiments that learn and score labels map, train and score
+/// the labelled frames only.
+pub fn keep_labelled(areas: Vec<Area>, label: &str) -> Vec<Area> {
+    let mut left_out = 0;
+    let areas = areas
+        .into_iter()
+        .map(|area| Area {
+            name: area.name,
+            sequences: area
+                .sequences
+                .iter()
+                .map(|f| {
+                    let (kept, n) = f.labelled(label);
+                    left_out += n;
+                    kept
+                })
+                .collect(),
+        })
+        .collect();
+    if left_out > 0 {
+        topomap_io::status!("{left_out} unlabelled frames (no `{label}` label) left out");
+    }
+    areas
+}
+
 /// A warning line on stderr when most frames of the areas have identical features (as 78 % of the COLD tables'
 /// object scores are all zero): localization and classification among identical vectors are chance, and the
 /// user should know why results look so.

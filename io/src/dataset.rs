@@ -289,10 +289,20 @@ pub fn trajectory_with(
     robot: &crate::robot::Options,
     dims: Option<usize>,
 ) -> Result<Frames> {
+    trajectory_labelled(path, robot, dims, None)
+}
+
+/// [`trajectory_with`], robot data labelled by `labels` (see [`crate::labels`]) when given.
+pub fn trajectory_labelled(
+    path: &Path,
+    robot: &crate::robot::Options,
+    dims: Option<usize>,
+    labels: Option<&crate::labels::Labels>,
+) -> Result<Frames> {
     match detect(path, robot.trajectory.is_some())? {
         InputKind::FeatureFile => crate::features::load(path),
         InputKind::FeatureTable => crate::frames::read_table(path),
-        kind if kind.is_robot() => robot_trajectory(path, robot, dims.unwrap_or(2)),
+        kind if kind.is_robot() => robot_trajectory(path, robot, dims.unwrap_or(2), labels),
         _ => {
             let opts = ReadOptions {
                 trajectory: robot.trajectory.clone(),
@@ -319,7 +329,12 @@ pub fn trajectory_with(
     }
 }
 
-fn robot_trajectory(path: &Path, opts: &crate::robot::Options, dims: usize) -> Result<Frames> {
+fn robot_trajectory(
+    path: &Path,
+    opts: &crate::robot::Options,
+    dims: usize,
+    labels: Option<&crate::labels::Labels>,
+) -> Result<Frames> {
     use crate::features::robot_error;
     use crate::robot::{self, FrameImage};
     if !(2..=3).contains(&dims) {
@@ -329,9 +344,12 @@ fn robot_trajectory(path: &Path, opts: &crate::robot::Options, dims: usize) -> R
         .map_err(robot_error)?
         .without_images();
     crate::source::warn_damage(&stream.damage());
+    let start = stream.recording_start();
     let (mut positions, mut images, mut stamps, mut yaws) = (vec![], vec![], vec![], vec![]);
+    let mut times = Vec::new();
     for frame in stream {
         let frame = frame.map_err(robot_error)?;
+        times.push(frame.stamp);
         positions.extend_from_slice(&frame.position[..dims]);
         images.push(match &frame.image {
             FrameImage::File(file) => file.display().to_string(),
@@ -343,6 +361,10 @@ fn robot_trajectory(path: &Path, opts: &crate::robot::Options, dims: usize) -> R
     if images.is_empty() {
         return Err(bad_input!("{}: no frame has a pose", path.display()));
     }
+    let mut columns = BTreeMap::from([("t".to_string(), stamps), ("yaw".to_string(), yaws)]);
+    if let Some(labels) = labels {
+        columns.extend(labels.columns_for(times.into_iter(), start));
+    }
     Ok(Frames {
         source: path.to_path_buf(),
         position_dims: dims,
@@ -350,7 +372,7 @@ fn robot_trajectory(path: &Path, opts: &crate::robot::Options, dims: usize) -> R
         feature_dims: 0,
         features: Vec::new(),
         feature_names: Vec::new(),
-        labels: BTreeMap::from([("t".to_string(), stamps), ("yaw".to_string(), yaws)]),
+        labels: columns,
         images,
         provenance: None,
     })

@@ -106,6 +106,42 @@ impl Frames {
         }
     }
 
+    /// The frames whose `label` is not empty, as frames of the same source, and how many were left out: what
+    /// learns and scores labels when some frames are unlabelled (robot data outside every interval of its
+    /// labels file). Frames without the column are returned whole.
+    pub fn labelled(&self, label: &str) -> (Frames, usize) {
+        let Some(column) = self.labels.get(label) else {
+            return (self.clone(), 0);
+        };
+        let keep: Vec<usize> = (0..self.len()).filter(|&k| !column[k].is_empty()).collect();
+        if keep.len() == self.len() {
+            return (self.clone(), 0);
+        }
+        let (d, m) = (self.position_dims, self.feature_dims);
+        let frames = Frames {
+            source: self.source.clone(),
+            position_dims: d,
+            positions: keep
+                .iter()
+                .flat_map(|&k| self.position(k).iter().copied())
+                .collect(),
+            feature_dims: m,
+            features: keep
+                .iter()
+                .flat_map(|&k| self.feature(k).iter().copied())
+                .collect(),
+            feature_names: self.feature_names.clone(),
+            labels: self
+                .labels
+                .iter()
+                .map(|(name, col)| (name.clone(), keep.iter().map(|&k| col[k].clone()).collect()))
+                .collect(),
+            images: keep.iter().map(|&k| self.images[k].clone()).collect(),
+            provenance: self.provenance.clone(),
+        };
+        (frames, self.len() - keep.len())
+    }
+
     /// Appends `more`, frames of the same kind (dimensions and label columns).
     pub fn append(&mut self, more: Frames) {
         debug_assert_eq!(self.position_dims, more.position_dims);

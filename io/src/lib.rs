@@ -21,6 +21,8 @@ pub mod frames;
 pub mod graph;
 /// Reading inputs within bounds: regular files only, lines of limited length.
 pub mod input;
+/// Labels of robot data by recording time: a CSV of intervals, each naming a place (and room).
+pub mod labels;
 /// Map files (`topomap-map`): one safetensors file with a JSON header.
 pub mod mapfile;
 /// Where topomap keeps its data (weights) on this machine.

@@ -18,6 +18,7 @@ use crate::dataset::Dataset;
 use crate::error::bad;
 use crate::features::{image_name, robot_error, ExtractOptions, Extractor};
 use crate::frames::Frames;
+use crate::labels::Labels;
 use crate::provenance::Provenance;
 use crate::robot::{self, FrameImage};
 use crate::{bad_input, status};
@@ -64,6 +65,8 @@ enum Inner<'a> {
         dims: usize,
         /// Image files that did not decode, passed over under `--skip-bad`.
         undecodable: u64,
+        /// The label columns each frame gets by its time, with `--labels`.
+        labels: Option<Labels>,
     },
 }
 
@@ -135,10 +138,27 @@ impl<'a> Source<'a> {
                 opts,
                 dims,
                 undecodable: 0,
+                labels: None,
             },
             position: 0,
             yielded: 0,
         })
+    }
+
+    /// Robot data labelled by `labels`: each frame gets its label columns by its time, the empty string for one
+    /// in no interval. Other inputs carry labels of their own, and are refused naming the labels file.
+    pub fn with_labels(mut self, labels: Labels) -> Result<Self> {
+        match &mut self.inner {
+            Inner::Robot { labels: l, .. } => {
+                *l = Some(labels);
+                Ok(self)
+            }
+            _ => Err(bad_input!(
+                "--labels {}: labels by recording time are for robot data, and {} is none (feature tables, feature files and image datasets carry labels of their own)",
+                labels.path().display(),
+                self.source.display()
+            )),
+        }
     }
 
     /// The input's path.
@@ -233,8 +253,17 @@ impl<'a> Source<'a> {
                 opts,
                 dims,
                 undecodable,
+                labels,
                 ..
-            } => robot_chunk(net, stream, opts, *dims, undecodable, &self.source)?,
+            } => robot_chunk(
+                net,
+                stream,
+                opts,
+                *dims,
+                undecodable,
+                labels.as_ref(),
+                &self.source,
+            )?,
         };
         match &chunk {
             Some(c) => {
@@ -325,10 +354,12 @@ impl<'a> Source<'a> {
                 dataset.labels.keys().cloned().collect(),
                 Vec::new(),
             ),
-            Inner::Robot { net, dims, .. } => (
+            Inner::Robot {
+                net, dims, labels, ..
+            } => (
                 *dims,
                 net.dim(),
-                vec!["t".to_string(), "yaw".to_string()],
+                robot_label_columns(labels.as_ref()),
                 Vec::new(),
             ),
         };
@@ -344,6 +375,13 @@ impl<'a> Source<'a> {
             provenance: self.provenance(),
         }
     }
+}
+
+/// The label columns of robot data's frames: `t` and `yaw`, and those of its labels file.
+fn robot_label_columns(labels: Option<&Labels>) -> Vec<String> {
+    let mut columns = vec!["t".to_string(), "yaw".to_string()];
+    columns.extend(labels.iter().flat_map(|l| l.columns().iter().cloned()));
+    columns
 }
 
 /// The frames of the dataset's images `items`, whose features `net` made as `features`.
@@ -401,6 +439,7 @@ fn robot_chunk(
     opts: &ExtractOptions,
     dims: usize,
     undecodable: &mut u64,
+    labels: Option<&Labels>,
     path: &Path,
 ) -> Result<Option<Chunk>> {
     let len = chunk_len(opts);
@@ -441,14 +480,15 @@ fn robot_chunk(
         feature_dims: net.dim(),
         features: Vec::new(),
         feature_names: Vec::new(),
-        labels: BTreeMap::from([
-            ("t".to_string(), Vec::new()),
-            ("yaw".to_string(), Vec::new()),
-        ]),
+        labels: robot_label_columns(labels)
+            .into_iter()
+            .map(|c| (c, Vec::new()))
+            .collect::<BTreeMap<_, _>>(),
         images: Vec::new(),
         provenance: Some(Provenance::of_extractor(net)),
     };
     let mut items = Vec::new();
+    let mut stamps = Vec::new();
     let mut tensors_done = 0;
     let threads = net.threads();
     for run in chunk.chunk_by(|a, b| is_tensor(a) == is_tensor(b)) {
@@ -490,6 +530,13 @@ fn robot_chunk(
                 .expect("registered")
                 .push(f.yaw.to_string());
             items.push(f.item as usize);
+            stamps.push(f.stamp);
+        }
+    }
+    if let Some(labels) = labels {
+        let start = stream.recording_start();
+        for (name, column) in labels.columns_for(stamps.into_iter(), start) {
+            frames.labels.insert(name, column);
         }
     }
     let end = chunk.last().map_or(0, |f| f.item as usize + 1);

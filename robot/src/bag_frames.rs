@@ -101,7 +101,7 @@ pub(super) struct BagFrames {
     /// The topics left out as their encoding is not decoded, in a line.
     pub(super) foreign: Option<String>,
     /// Where recording time starts: the earliest log time, seconds.
-    start: f64,
+    pub(super) start: f64,
 }
 
 impl BagFrames {

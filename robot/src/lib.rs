@@ -586,6 +586,15 @@ impl Frames {
         self
     }
 
+    /// Where the recording's time starts, in seconds: a bag's earliest log time, a dataset's first image stamp.
+    /// [`Subsample::start`] and [`Subsample::end`] count from it.
+    pub fn recording_start(&self) -> f64 {
+        match &self.inner {
+            Inner::Bag(b) => b.start,
+            Inner::Files { start, .. } => *start,
+        }
+    }
+
     /// The trajectory the images are placed on.
     pub fn trajectory(&self) -> &Trajectory {
         match &self.inner {

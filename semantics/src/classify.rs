@@ -24,11 +24,15 @@ pub struct Classified {
 }
 
 /// Stacks the features and `label` column of every input, as `(features, labels, dimension)`; dimensions must
-/// agree.
+/// agree. Unlabelled frames (an empty label) are left out, and counted in one status line.
 pub fn training_set(inputs: &[Frames], label: &str) -> Result<(Vec<f32>, Vec<String>, usize)> {
     let m = inputs[0].feature_dims;
     let (mut features, mut labels) = (Vec::new(), Vec::new());
+    let mut unlabelled = 0;
     for frames in inputs {
+        frames.label_column(label)?;
+        let (frames, left_out) = frames.labelled(label);
+        unlabelled += left_out;
         if frames.feature_dims != m {
             return Err(bad_input!(
                 "{}: {}-d features, but {} has {m}-d",
@@ -39,6 +43,18 @@ pub fn training_set(inputs: &[Frames], label: &str) -> Result<(Vec<f32>, Vec<Str
         }
         features.extend_from_slice(&frames.features);
         labels.extend_from_slice(frames.label_column(label)?);
+    }
+    if unlabelled > 0 {
+        topomap_io::status!(
+            "{unlabelled} unlabelled frames (no `{label}` label) left out, {} frames with one",
+            labels.len()
+        );
+    }
+    if labels.is_empty() {
+        return Err(bad_input!(
+            "{}: no frame has a `{label}` label",
+            inputs[0].source.display()
+        ));
     }
     Ok((features, labels, m))
 }

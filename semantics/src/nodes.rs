@@ -53,7 +53,7 @@ impl Wins {
         let classes: Vec<String> = labelled
             .iter()
             .flatten()
-            .flat_map(|column| column.iter().cloned())
+            .flat_map(|column| column.iter().filter(|l| !l.is_empty()).cloned())
             .collect::<BTreeSet<_>>()
             .into_iter()
             .collect();
@@ -75,7 +75,8 @@ impl Wins {
                     continue;
                 };
                 wins.frames[j].push((i, k));
-                if let Some(columns) = &labelled {
+                // An unlabelled frame (robot data outside its labels' intervals) counts for no class.
+                if let Some(columns) = labelled.as_ref().filter(|c| !c[i][k].is_empty()) {
                     let class = wins
                         .classes
                         .binary_search(&columns[i][k])

@@ -100,6 +100,14 @@ impl ExtractRun {
                         source.items()
                     ));
                 }
+                let columns = |f: &Frames| f.labels.keys().cloned().collect::<Vec<_>>().join(", ");
+                let (had, has) = (columns(&frames), columns(&source.empty_frames()));
+                if had != has {
+                    return Err(bad_input!(
+                        "--resume {}: its frames have the label columns {had}, but this run gives {has}: continue with the labels files it started with",
+                        path.display()
+                    ));
+                }
                 source.skip_to(partial.reached)?;
                 (frames, partial.reached)
             }

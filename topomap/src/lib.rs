@@ -37,6 +37,9 @@
 pub mod error;
 /// [`ExtractRun`]: the features of one input written to a feature file, stopped and continued.
 pub mod extract;
+/// Every input a front end accepts (feature tables and files, image datasets, robot data), opened as a stream by
+/// what its path is, with the options resolved once.
+pub mod inputs;
 /// The range of every number that sizes work or memory (a thread count, a batch, hidden units), one list for
 /// every front end.
 pub mod limits;

@@ -53,6 +53,7 @@ pub fn run(args: Args) -> Result<()> {
     let mut also_read: Vec<&Path> = Vec::new();
     also_read.extend(args.inputs.weights.as_deref());
     also_read.extend(args.inputs.robot.trajectory.as_deref());
+    also_read.extend(args.inputs.robot.labels.iter().map(|p| p.as_path()));
     let run = ExtractRun::new(
         args.input.clone(),
         args.output.clone(),

@@ -151,7 +151,7 @@ pub fn run(args: Args) -> Result<()> {
         .play
         .clone()
         .unwrap_or_else(|| "the ROS 2 network".into());
-    let (weights, _) = args.sources.extract_options(&dataset)?;
+    let (weights, _) = args.sources.options()?.extract_options(&dataset)?;
     let mut net = load_extractor(&weights, args.sources.reference_cnn, args.sources.precision)?;
     if let Some(threads) = args.sources.threads {
         net = net.with_threads(threads).map_err(anyhow::Error::new)?;

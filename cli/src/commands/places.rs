@@ -235,6 +235,10 @@ fn accuracy_against(
     let mut unknown: std::collections::BTreeMap<&str, usize> = Default::default();
     let (mut scored, mut correct) = (0, 0);
     for (r, t) in results.iter().zip(truth) {
+        if t.is_empty() {
+            // Unlabelled: no truth to score against.
+            continue;
+        }
         if model.class_index(t).is_err() {
             *unknown.entry(t.as_str()).or_default() += 1;
             continue;

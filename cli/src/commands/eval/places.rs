@@ -126,7 +126,7 @@ impl CommonArgs {
 pub fn run(args: Args) -> Result<()> {
     single_threaded_candle();
     let cfg = args.common.config(&args.label)?;
-    let areas = args.common.areas(Grouping::Areas)?;
+    let areas = harness::keep_labelled(args.common.areas(Grouping::Areas)?, &cfg.label);
     let report = places::run(&areas, &cfg)?;
     harness::warn_if_degenerate(&areas);
     super::print(args.common.json, &report, || {

@@ -38,7 +38,7 @@ pub fn run(args: Args) -> Result<()> {
             ));
         }
     }
-    let areas = args.common.areas(Grouping::Areas)?;
+    let areas = harness::keep_labelled(args.common.areas(Grouping::Areas)?, &cfg.label);
     let plot_name = args.plot.as_ref().map(|p| p.display().to_string());
     let report = places_over_time::run(&areas, &cfg, plot_name)?;
     harness::warn_if_degenerate(&areas);

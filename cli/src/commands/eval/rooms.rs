@@ -23,7 +23,7 @@ pub struct Args {
 pub fn run(args: Args) -> Result<()> {
     single_threaded_candle();
     let cfg = args.common.config(&args.label)?;
-    let areas = args.common.areas(Grouping::PathTwo)?;
+    let areas = harness::keep_labelled(args.common.areas(Grouping::PathTwo)?, &cfg.label);
     let report = rooms::run(&areas, &cfg)?;
     harness::warn_if_degenerate(&areas);
     super::print(args.common.json, &report, || {
