@@ -62,39 +62,75 @@ pub(crate) fn decompress(compression: &str, data: &[u8], size: u64) -> Result<Ve
     Ok(out)
 }
 
-/// As much of the chunk data `data`, cut off, as decompresses: at most `size` bytes (and [`CHUNK_LIMIT`]), up
-/// to the first error of the decompressor. What a chunk cut off by the end of its file still holds.
+/// As much of the chunk data `data`, cut off or damaged, as decompresses: at most `size` bytes (and
+/// [`CHUNK_LIMIT`]). A stream cut off gives what its whole compression blocks hold, as a streaming decoder gives
+/// it; a stream damaged from some byte on (zeros where a power loss left the file's size written before its
+/// data, say) gives what the longest prefix of `data` that decodes without an error gives, found by bisection:
+/// a decoder that fails on a block may already have decoded the blocks before it in the same call, and drops
+/// them.
 pub(crate) fn decompress_prefix(compression: &str, data: &[u8], size: u64) -> Vec<u8> {
     let size = size.min(CHUNK_LIMIT);
-    let mut out = Vec::new();
-    match compression {
-        "none" | "" => out.extend_from_slice(&data[..data.len().min(size as usize)]),
-        "bz2" => read_prefix(bzip2::read::BzDecoder::new(data), size, &mut out),
-        "lz4" => {
-            if let Ok(d) = lz4::Decoder::new(data) {
-                read_prefix(d, size, &mut out)
-            }
-        }
-        "zstd" => {
-            if let Ok(d) = zstd::stream::read::Decoder::with_buffer(data) {
-                read_prefix(d, size, &mut out)
-            }
-        }
-        _ => {}
+    if matches!(compression, "none" | "") {
+        return data[..data.len().min(size as usize)].to_vec();
     }
-    out
+    match decode_prefix(compression, data, size) {
+        (out, Ended::Cleanly | Ended::Cut) => return out,
+        (_, Ended::Damaged) => {}
+    }
+    // The longest prefix that decodes without a damaged block: a longer one holds the same damage.
+    let (mut good, mut bad) = (0, data.len());
+    while bad - good > 1 {
+        let mid = good + (bad - good) / 2;
+        match decode_prefix(compression, &data[..mid], size).1 {
+            Ended::Damaged => bad = mid,
+            Ended::Cleanly | Ended::Cut => good = mid,
+        }
+    }
+    decode_prefix(compression, &data[..good], size).0
 }
 
-/// Appends what `r` yields to `out`, up to `size` bytes or its first error.
-fn read_prefix(r: impl Read, size: u64, out: &mut Vec<u8>) {
+/// How a decoder's stream ended.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Ended {
+    /// At the end of its data, or after `size` bytes.
+    Cleanly,
+    /// Its data ends inside a block or frame.
+    Cut,
+    /// At data that does not decode.
+    Damaged,
+}
+
+/// What `data` decompresses to, up to `size` bytes or the first error, and how the stream ended.
+fn decode_prefix(compression: &str, data: &[u8], size: u64) -> (Vec<u8>, Ended) {
+    let mut out = Vec::new();
+    let ended = match compression {
+        "bz2" => read_prefix(bzip2::read::BzDecoder::new(data), size, &mut out),
+        "lz4" => match lz4::Decoder::new(data) {
+            Ok(d) => read_prefix(d, size, &mut out),
+            Err(_) if data.len() < 15 => Ended::Cut,
+            Err(_) => Ended::Damaged,
+        },
+        "zstd" => match zstd::stream::read::Decoder::with_buffer(data) {
+            Ok(d) => read_prefix(d, size, &mut out),
+            Err(_) => Ended::Damaged,
+        },
+        _ => Ended::Damaged,
+    };
+    (out, ended)
+}
+
+/// Appends what `r` yields to `out`, up to `size` bytes or its first error; an error of data that ends early
+/// is a cut, any other damage.
+fn read_prefix(r: impl Read, size: u64, out: &mut Vec<u8>) -> Ended {
     let mut r = r.take(size);
     let mut buf = vec![0u8; 1 << 16];
     loop {
         match r.read(&mut buf) {
-            Ok(0) => break,
+            Ok(0) => return Ended::Cleanly,
             Ok(n) => out.extend_from_slice(&buf[..n]),
             Err(e) if e.kind() == std::io::ErrorKind::Interrupted => {}
-            Err(_) => break,
+            Err(e) if e.kind() == std::io::ErrorKind::UnexpectedEof => return Ended::Cut,
+            Err(_) => return Ended::Damaged,
         }
     }
 }

@@ -288,10 +288,26 @@ impl Scan {
                         return Some(Err(self.tables.bad(format!("chunk at offset {at}: {e}"))))
                     }
                     Err(e) => {
-                        if let Some(e) =
-                            self.damage(at, format!("a chunk that does not decompress: {e}"), false)
-                        {
+                        // A chunk within the limit is decompressed as far as it goes (its data may be cut by
+                        // zeros where a power loss left the file's size written before its data), and the
+                        // whole records that far are read; one over the limit is refused before decompressing.
+                        let size = header.uncompressed_size;
+                        let salvaged = (size <= chunk::CHUNK_LIMIT)
+                            .then(|| whole_records(&header.compression, &data, size))
+                            .filter(|(n, _)| *n > 0);
+                        let what = match &salvaged {
+                            Some((n, _)) => format!(
+                                "a chunk that does not decompress: {e}; its data decompresses to {n} bytes of whole records, which were read"
+                            ),
+                            None => format!("a chunk that does not decompress: {e}"),
+                        };
+                        if let Some(e) = self.damage(at, what, false) {
                             return Some(Err(e));
+                        }
+                        if let Some((_, records)) = salvaged {
+                            self.chunk = records;
+                            self.chunk_pos = 0;
+                            self.chunk_at = at;
                         }
                     }
                 }
@@ -332,9 +348,7 @@ impl Scan {
             .take(chunk::CHUNK_LIMIT)
             .read_to_end(&mut data)
             .ok()?;
-        let mut records = chunk::decompress_prefix(&compression, &data, size);
-        let complete: usize = mcap_records(&records).map(|(_, body)| 9 + body.len()).sum();
-        records.truncate(complete);
+        let (complete, records) = whole_records(&compression, &data, size);
         (complete > 0).then_some((complete, records))
     }
 
@@ -446,6 +460,15 @@ fn known_wire(encoding: &str) -> Option<Wire> {
         "ros1" => Some(Wire::Ros1),
         _ => None,
     }
+}
+
+/// The chunk data `data`, damaged or cut off, decompressed by `compression` as far as it goes (at most `size`
+/// bytes and [`chunk::CHUNK_LIMIT`]), up to the end of its last whole record; with the length of those records.
+fn whole_records(compression: &str, data: &[u8], size: u64) -> (usize, Vec<u8>) {
+    let mut records = chunk::decompress_prefix(compression, data, size);
+    let complete: usize = mcap_records(&records).map(|(_, body)| 9 + body.len()).sum();
+    records.truncate(complete);
+    (complete, records)
 }
 
 /// The records of `buf` (opcode, body), until the first one that does not fit.
