@@ -29,7 +29,7 @@ use crate::errors::{from_anyhow, from_error, readable, value_error};
 /// runs the extractor on N threads of its own (1 to 256; default: all cores); the features do not change.
 #[pyclass(module = "topomap", name = "Extractor", frozen)]
 pub struct PyExtractor {
-    net: Extractor,
+    pub(crate) net: Extractor,
 }
 
 /// One image of a `features` call.

@@ -14,7 +14,7 @@ mod arrays;
 mod errors;
 /// `Extractor`: GoogLeNet's 1024-d features of image files or pixel arrays.
 mod extract;
-/// `read_features`: the frames of a feature file or a feature table.
+/// `read_features` and `extract`: the frames of every input the command line reads, and feature files written.
 mod features;
 /// `Map` and `Step`: the topological map, Eqs. (1)–(10).
 mod map;
@@ -33,6 +33,7 @@ fn _topomap(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_class::<extract::PyExtractor>()?;
     m.add_class::<places::PyPlaceModel>()?;
     m.add_function(wrap_pyfunction!(features::read_features, m)?)?;
+    m.add_function(wrap_pyfunction!(features::extract, m)?)?;
     m.add("DEFAULT_SLOPE", arrays::decimal(topomap::DEFAULT_SLOPE))?;
     m.add("FEATURE_DIM", topomap::model::FEATURE_DIM)?;
     m.add("__version__", env!("CARGO_PKG_VERSION"))?;

@@ -188,7 +188,7 @@ def test_bad_feature_inputs(tmp_path, synthetic_table, topomap_bin):
     assert str(e.value) == f"{tmp_path / 'a.safetensors'}: this is a map file, not a feature file"
     with pytest.raises(ValueError) as e:
         topomap.read_features(manifest)
-    assert str(e.value) == f"{manifest}: is a image manifest; its images need GoogLeNet features: Extractor.features"
+    assert str(e.value) == f"{manifest}: is a image manifest; its images need network features: give weights= or extractor="
     with pytest.raises(ValueError, match="unknown input kind"):
         topomap.read_features(notes)
     # A table with a NaN: the message `topomap map` prints for it.

@@ -127,7 +127,10 @@ def stub_signatures():
 def _stub_params(fn):
     args = [a.arg for a in fn.args.args if a.arg != "self"]
     defaults = [ast.literal_eval(d) for d in fn.args.defaults]
-    return dict(zip(args, [inspect.Parameter.empty] * (len(args) - len(defaults)) + defaults))
+    params = dict(zip(args, [inspect.Parameter.empty] * (len(args) - len(defaults)) + defaults))
+    for a, d in zip(fn.args.kwonlyargs, fn.args.kw_defaults):
+        params[a.arg] = inspect.Parameter.empty if d is None else ast.literal_eval(d)
+    return params
 
 
 def test_stubs_match_the_module():

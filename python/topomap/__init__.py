@@ -11,6 +11,7 @@ The Rust crates behind the ``topomap`` command, with numpy arrays in and out::
 
     ex = topomap.Extractor.random(seed=0)            # or topomap.Extractor("googlenet.safetensors")
     f = ex.features(["frame0.jpeg", "frame1.jpeg"])  # (2, 1024) float32, as `topomap extract`
+    fr = topomap.extract("run.bag", "run.safetensors", extractor=ex)   # any input `topomap extract` takes
 
 Bad input raises ValueError with the message the command line prints; a missing or unreadable file raises
 OSError (FileNotFoundError, PermissionError, ...). Nothing is printed.
@@ -24,6 +25,7 @@ from ._topomap import (
     PlaceModel,
     Step,
     __version__,
+    extract,
     read_features,
 )
 
@@ -35,5 +37,6 @@ __all__ = [
     "PlaceModel",
     "Step",
     "__version__",
+    "extract",
     "read_features",
 ]

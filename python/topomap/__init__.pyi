@@ -191,5 +191,58 @@ class _Features(TypedDict):
     provenance: Optional[str]
     path: str
 
-def read_features(path: _Path) -> _Features:
-    """The frames of a feature file (.safetensors) or a feature table (.csv)."""
+def read_features(
+    path: _Path,
+    *,
+    weights: Optional[_Path] = None,
+    backbone: Optional[str] = None,
+    extractor: Optional[Extractor] = None,
+    batch: int = 8,
+    threads: Optional[int] = None,
+    skip_bad: bool = False,
+    reference: bool = False,
+    precision: str = "fp32",
+    image_topic: Optional[str] = None,
+    pose_topic: Optional[str] = None,
+    pose_frames: str = "odom,base_link",
+    max_pose_gap: float = 0.5,
+    every: int = 1,
+    start: Optional[float] = None,
+    end: Optional[float] = None,
+    min_distance: float = 0.0,
+    trajectory: Optional[_Path] = None,
+    dims: Optional[int] = None,
+    labels: Union[_Path, Sequence[_Path], None] = None,
+) -> _Features:
+    """The frames of any input the command line reads: a feature file or table as it is, an input of images
+    (COLD folder, manifest, ROS 1/ROS 2 bag, MCAP, TUM, KITTI, EuRoC, image folder with `trajectory`) through
+    the network (`extractor` or `weights`), as `topomap extract` runs it; the keywords are its flags. Releases
+    the GIL."""
+
+def extract(
+    input: _Path,
+    output: _Path,
+    *,
+    resume: Optional[_Path] = None,
+    weights: Optional[_Path] = None,
+    backbone: Optional[str] = None,
+    extractor: Optional[Extractor] = None,
+    batch: int = 8,
+    threads: Optional[int] = None,
+    skip_bad: bool = False,
+    reference: bool = False,
+    precision: str = "fp32",
+    image_topic: Optional[str] = None,
+    pose_topic: Optional[str] = None,
+    pose_frames: str = "odom,base_link",
+    max_pose_gap: float = 0.5,
+    every: int = 1,
+    start: Optional[float] = None,
+    end: Optional[float] = None,
+    min_distance: float = 0.0,
+    trajectory: Optional[_Path] = None,
+    dims: Optional[int] = None,
+    labels: Union[_Path, Sequence[_Path], None] = None,
+) -> _Features:
+    """Extracts `input` to the feature file `output` as `topomap extract` does (the same file for the same
+    options; `resume` continues an unfinished one) and returns its frames as `read_features` does."""
