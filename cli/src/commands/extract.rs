@@ -18,7 +18,8 @@ use crate::inputs::{self, InputArgs};
 /// (folder with metadata.yaml, or one `.mcap` / `.db3` file), a TUM RGB-D folder, a KITTI sequence, or a folder
 /// of timestamp-named images with --trajectory FILE. Each image of robot data is placed at its stamp on the
 /// poses (interpolated); `topomap info DATASET` shows which topics are used. The output holds features,
-/// positions, labels and image names (stamps and yaws as the columns `t`, `yaw`); `topomap map --input` reads
+/// positions, labels and image names (stamps and yaws as the columns `t`, `yaw`; with --labels FILE, robot
+/// data's place and room by recording time, empty for an image in no interval); `topomap map --input` reads
 /// it.
 ///
 /// Ctrl-C stops after the current chunk of images and writes what was extracted (exit code 130); `--resume`
