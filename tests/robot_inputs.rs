@@ -796,6 +796,51 @@ fn labels_by_recording_time_reach_feature_files_and_train_places() {
     .ok();
     assert!(run.contains("against `room` (7 frames)"), "{run}");
 
+    // The experiments run on a bag's labelled features as on COLD tables, leaving the unlabelled frames out.
+    let other = d.join("other.safetensors");
+    std::fs::copy(&features, &other).unwrap();
+    let spec = format!("bag={},{}", s(&features), s(&other));
+    let run = topomap([
+        "eval",
+        "places",
+        "--sequences",
+        &spec,
+        "--runs",
+        "1",
+        "--epochs",
+        "20",
+        "--json",
+    ]);
+    assert_eq!(run.code, 0, "{}", run.stderr);
+    assert!(
+        run.stderr
+            .contains("2 unlabelled frames (no `place` label) left out"),
+        "{}",
+        run.stderr
+    );
+    let report: Value = serde_json::from_str(&run.stdout).unwrap();
+    assert_eq!(report["experiment"], "places", "{report}");
+
+    // An unfinished extraction without labels is not continued with them: its frames would lack the columns.
+    let mut unlabelled = topomap_io::features::load(&features).unwrap();
+    unlabelled.labels.retain(|k, _| k == "t" || k == "yaw");
+    let partial = topomap_io::features::Partial {
+        input: s(&bag),
+        items: 12,
+        reached: 3,
+    };
+    let unfinished = d.join("unfinished.safetensors");
+    topomap_io::features::save_partial(&unlabelled.rows(0..2), Some(&partial), &unfinished)
+        .unwrap();
+    let mut args = vec!["extract", "-i", bag.to_str().unwrap(), "--weights", &w];
+    args.extend(&flags);
+    let out = s(&d.join("resumed.safetensors"));
+    args.extend(["--resume", unfinished.to_str().unwrap(), "-o", &out]);
+    topomap(&args).bad_input(&[
+        "unfinished.safetensors",
+        "label columns t, yaw, but this run gives place, room, t, yaw",
+    ]);
+
     // Seconds into the recording: a TUM sequence's starts at its first image, 0.1 s before T0 (1305031102).
     let tum_places = [(0.0, 0.5, "a"), (0.5, 1.0, "b")];
     let tum_labels = write(d, "tum.csv", "start,end,place\n0.5,1.0,b\n0,0.5,a\n");

@@ -1,9 +1,9 @@
-//! Every input a front end accepts, opened as a [`Source`] by what its path is
+//! Every input a front end accepts, opened as a [`Source`](topomap_io::source::Source) by what its path is
 //! ([`dataset::detect`](topomap_io::dataset::detect)): a feature table (CSV with feature columns), a feature file
 //! (`.safetensors`), an image dataset (a COLD sequence folder or a CSV manifest of images), or robot data (a ROS 1
 //! or ROS 2 bag, an MCAP file, a TUM RGB-D, KITTI or EuRoC sequence, a folder of images with a trajectory), whose
 //! features are extracted as the source is read. The command line and the Python module both open their inputs
-//! here, with the options resolved once into an [`InputOptions`].
+//! here, with the options resolved once into an [`InputOptions`](crate::inputs::InputOptions).
 //!
 //! ```
 //! use topomap::inputs::{self, InputOptions, Network};
