@@ -260,11 +260,6 @@ fn parse_time(cell: &str, column: &str, clock: Clock, at: impl Fn() -> String) -
     }
 }
 
-/// Whether `label` marks an unlabelled frame (one outside every interval of a labels file).
-pub fn is_unlabelled(label: &str) -> bool {
-    label.is_empty()
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
