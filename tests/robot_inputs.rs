@@ -397,6 +397,14 @@ fn plot_export_and_view_read_robot_trajectories() {
         .map(|l| l.split(',').nth(col).unwrap().parse::<usize>().unwrap())
         .sum();
     assert!(won > 0 && won <= 8, "{won} frames won");
+    assert!(!csv.contains("hall"), "{csv}");
+    // With --labels, the nodes' majority labels come from the bag's frames.
+    let labels = write(d, "hall.csv", "start,end,place\n-100,100000,hall\n");
+    let mut args = vec!["export", "--map", &map, "--format", "csv", "--input", &bag];
+    args.extend(topics);
+    args.extend(["--labels", labels.to_str().unwrap()]);
+    let csv = topomap(args).ok();
+    assert!(csv.lines().skip(1).any(|l| l.contains(",hall")), "{csv}");
 
     let html = s(&d.join("bag.html"));
     let mut args = vec!["view", "--map", &map, "--input", &bag, "-o", &html];

@@ -68,7 +68,13 @@ pub fn run(args: Args) -> Result<()> {
         }
     };
     let queries = match &args.localize {
-        Some(path) => Some(inputs::load_all(std::slice::from_ref(path), &args.sources)?.remove(0)),
+        Some(path) => {
+            // --labels label the runs the nodes count; the frames localized need none.
+            let mut opts = args.sources.options()?;
+            opts.labels.clear();
+            let net = inputs::Network::default();
+            Some(topomap::inputs::load_all(std::slice::from_ref(path), &opts, &net)?.remove(0))
+        }
         None => None,
     };
     // Image datasets and posed image folders name their images by full path: they can be opened for
