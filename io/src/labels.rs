@@ -325,7 +325,7 @@ mod tests {
             ),
             (
                 "start,end,place\nx,10,a\n",
-                "l.csv:2: `start` is not a number of seconds: \"x\"",
+                "l.csv:2: `start` is not a number of seconds: x",
             ),
             (
                 "start,end,place\n0,inf,a\n",
