@@ -1,13 +1,15 @@
 //! The experiment harness of topomap and the paper's experiments: Sousa & Bassani, "Topological Semantic
 //! Mapping by Consolidation of Deep Visual Features", Section IV, on any sequences the project reads.
 //!
-//! Every experiment is a function from areas of sequences ([`harness::Area`]) and a config struct to a report
-//! struct that serializes to the JSON `topomap eval … --json` prints and renders as the markdown of the results
-//! page. The paper's published values (`data/paper-tables.json`, copied from its Section IV tables) sit beside
+//! Every experiment implements one trait, [`Experiment`]: from areas of sequences ([`harness::Area`]) and a
+//! config struct to a report struct that serializes to the JSON `topomap eval … --json` prints, reads back from
+//! it, and renders as the markdown of the results page. The paper's published values (`data/paper-tables.json`, copied from its Section IV tables) sit beside
 //! ours in every report and table where the paper has them ([`paper`]). No argument parsing here: the command
 //! line turns its flags into these configs.
 #![deny(missing_docs)]
 
+/// The one trait every experiment implements: name, config, typed report, run, markdown.
+pub mod experiment;
 /// Figures: the font plotters draws text with, and SVG or PNG output written atomically.
 pub mod figure;
 /// Areas of sequences, k-fold by sequence, runs and seeds, mean and std, and a node's true class.
@@ -32,4 +34,12 @@ pub mod topology;
 /// Latin hypercube search of the method's parameters, scored by an experiment.
 pub mod tune;
 
+pub use experiment::Experiment;
 pub use harness::{Area, Grouping, MeanStd};
+pub use localization::Localization;
+pub use objects::Objects;
+pub use places::Places;
+pub use places_over_time::PlacesOverTime;
+pub use rooms::Rooms;
+pub use topology::Topology;
+pub use tune::Tune;

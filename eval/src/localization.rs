@@ -16,20 +16,20 @@
 use anyhow::Result;
 use rand::seq::{index, SliceRandom};
 use rayon::prelude::*;
-use serde::Serialize;
-use serde_json::Value;
+use serde::{Deserialize, Serialize};
 use topomap_io::error::bad;
 use topomap_io::frames::{check_dims, Frames};
 use topomap_io::{bad_input, progress, status};
 use topomap_mapper::{Map, Params};
 
+use crate::experiment::Experiment;
 use crate::harness::{k_fold, mean_std, need_two_sequences, run_rng, Area};
 use crate::paper::{paper, LocalizationCell};
 use crate::report::{self, Settings};
 use topomap_semantics::localize::localize;
 
 /// The two methods of Table V.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord, Serialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord, Serialize, Deserialize)]
 pub enum Variant {
     /// The method as published.
     #[serde(rename = "PM")]
@@ -81,7 +81,7 @@ pub struct Config {
 }
 
 /// One row of Table V: an area, a method and an IR, over all runs.
-#[derive(Debug, Clone, Serialize)]
+#[derive(Debug, Clone, Serialize, Deserialize)]
 pub struct Row {
     /// The area.
     pub area: String,
@@ -133,10 +133,10 @@ impl std::ops::AddAssign for Counts {
 }
 
 /// The report of `eval localization`.
-#[derive(Debug, Clone, Serialize)]
+#[derive(Debug, Clone, Serialize, Deserialize)]
 pub struct Report {
     /// `localization`.
-    pub experiment: &'static str,
+    pub experiment: String,
     /// What it ran with.
     pub settings: LocalizationSettings,
     /// One per area × method × IR; each with the paper's values.
@@ -146,7 +146,7 @@ pub struct Report {
 }
 
 /// The settings of `eval localization`.
-#[derive(Debug, Clone, Serialize)]
+#[derive(Debug, Clone, Serialize, Deserialize)]
 pub struct LocalizationSettings {
     /// Data, sequences, runs, seed, parameters.
     #[serde(flatten)]
@@ -161,35 +161,53 @@ pub struct LocalizationSettings {
     pub replicated: f64,
 }
 
-/// Runs the experiment on every area and makes its report.
-pub fn run(areas: &[Area], cfg: &Config) -> Result<Report> {
-    cfg.check()?;
-    need_two_sequences(areas, "k-fold localization")?;
-    status!(
-        "localization: {} areas, {} runs, IR {:?}",
-        areas.len(),
-        cfg.runs,
-        cfg.irs
-    );
-    let rows = evaluate(areas, cfg)?;
-    Ok(Report {
-        experiment: "localization",
-        settings: LocalizationSettings {
-            common: Settings::new(
-                cfg.data.as_deref(),
-                areas,
-                Some(cfg.runs),
-                Some(cfg.seed),
-                cfg.params,
-            )?,
-            slope: cfg.slope,
-            top: cfg.top,
-            ir: cfg.irs.clone(),
-            replicated: cfg.replicated,
-        },
-        rows,
-        paper: paper().localization.note.clone(),
-    })
+/// Section IV-F (Table V): localization on maps of the area's other sequences.
+pub struct Localization;
+
+impl Experiment for Localization {
+    const NAME: &'static str = "localization";
+    type Input = [Area];
+    type Config = Config;
+    type Report = Report;
+
+    /// Runs the experiment on every area and makes its report.
+    fn run(areas: &[Area], cfg: &Config) -> Result<Report> {
+        cfg.check()?;
+        need_two_sequences(areas, "k-fold localization")?;
+        status!(
+            "localization: {} areas, {} runs, IR {:?}",
+            areas.len(),
+            cfg.runs,
+            cfg.irs
+        );
+        let rows = evaluate(areas, cfg)?;
+        Ok(Report {
+            experiment: Localization::NAME.to_string(),
+            settings: LocalizationSettings {
+                common: Settings::new(
+                    cfg.data.as_deref(),
+                    areas,
+                    Some(cfg.runs),
+                    Some(cfg.seed),
+                    cfg.params,
+                )?,
+                slope: cfg.slope,
+                top: cfg.top,
+                ir: cfg.irs.clone(),
+                replicated: cfg.replicated,
+            },
+            rows,
+            paper: paper().localization.note.clone(),
+        })
+    }
+
+    fn markdown(report: &Report) -> String {
+        markdown(report)
+    }
+
+    fn text(report: &Report) -> String {
+        report.table()
+    }
 }
 
 impl Config {
@@ -452,22 +470,15 @@ fn distinct<T: PartialEq>(items: impl Iterator<Item = T>) -> Vec<T> {
 }
 
 /// The report as a markdown section in Table V's layout.
-pub fn markdown(report: &Value) -> Result<String> {
-    let k = report::number(report, &["settings", "top"])?;
-    let rows = report::array(report, &["rows"])?;
-    let mut irs = Vec::new();
-    for (i, r) in rows.iter().enumerate() {
-        let ir = report::number(r, &["ir"]).map_err(|e| e.context(format!("rows.{i}")))?;
-        if !irs.contains(&ir) {
-            irs.push(ir);
-        }
-    }
+fn markdown(report: &Report) -> String {
+    let irs = distinct(report.rows.iter().map(|r| r.ir));
     let mut md = format!(
-        "## Localization (Section IV-F, Table V)\n\n{}\nEach cell: TOP-1 / TOP-{k} accuracy, mean(std) over runs; \
+        "## Localization (Section IV-F, Table V)\n\n{}\nEach cell: TOP-1 / TOP-{} accuracy, mean(std) over runs; \
          {} of each map-building sequence's frames replicated IR extra times. \
          Beside each IR, the paper's TOP-1 / TOP-5 (Table V; — where it has no such area or IR).\n\n",
-        report::settings_markdown(report)?,
-        percent(report::number(report, &["settings", "replicated"])?),
+        report::settings_markdown(&report.settings.common),
+        report.settings.top,
+        percent(report.settings.replicated),
     );
     md.push_str("| area | method |");
     for ir in &irs {
@@ -476,40 +487,36 @@ pub fn markdown(report: &Value) -> Result<String> {
     md.push_str("\n|---|---|");
     md.push_str(&"---|---|".repeat(irs.len()));
     md.push('\n');
-    let mut current: Option<(String, String)> = None;
-    for (i, r) in rows.iter().enumerate() {
-        let ctx = |e: anyhow::Error| e.context(format!("rows.{i}"));
-        let key = (
-            report::string(r, &["area"]).map_err(ctx)?.to_string(),
-            report::string(r, &["variant"]).map_err(ctx)?.to_string(),
-        );
-        if current.as_ref() != Some(&key) {
-            if current.is_some() {
-                md.push('\n');
-            }
-            md.push_str(&format!("| {} | {} |", key.0, key.1.replace('-', "−")));
-            current = Some(key);
+    for (i, group) in report
+        .rows
+        .chunk_by(|a, b| a.area == b.area && a.variant == b.variant)
+        .enumerate()
+    {
+        if i > 0 {
+            md.push('\n');
         }
-        let n = |k: &str| report::number(r, &[k]).map_err(ctx);
-        let paper = match r.get("paper") {
-            Some(p) if !p.is_null() => {
-                let m = |a: &str, b: &str| report::number(p, &[a, b]).map_err(ctx);
+        let (area, variant) = (&group[0].area, group[0].variant);
+        md.push_str(&format!(
+            "| {area} | {} |",
+            variant.name().replace('-', "−")
+        ));
+        for r in group {
+            let paper = r.paper.map_or("—".to_string(), |p| {
                 format!(
                     "{} / {}",
-                    report::mean_std(m("top1", "mean")?, m("top1", "std")?, 3),
-                    report::mean_std(m("top5", "mean")?, m("top5", "std")?, 3)
+                    report::mean_std(p.top1.mean, p.top1.std, 3),
+                    report::mean_std(p.top5.mean, p.top5.std, 3)
                 )
-            }
-            _ => "—".to_string(),
-        };
-        md.push_str(&format!(
-            " {} / {} | {paper} |",
-            report::mean_std(n("top1")?, n("top1_std")?, 3),
-            report::mean_std(n("topk")?, n("topk_std")?, 3)
-        ));
+            });
+            md.push_str(&format!(
+                " {} / {} | {paper} |",
+                report::mean_std(r.top1, r.top1_std, 3),
+                report::mean_std(r.topk, r.topk_std, 3)
+            ));
+        }
     }
     md.push_str("\n\n");
-    Ok(md)
+    md
 }
 
 fn percent(share: f64) -> String {

@@ -20,8 +20,7 @@ use std::path::{Path, PathBuf};
 
 use anyhow::Result;
 use candle_core::{Device, Tensor};
-use serde::Serialize;
-use serde_json::Value;
+use serde::{Deserialize, Serialize};
 use topomap_classifier::imagenet::{PAPER_OBJECTS, PAPER_OBJECT_INDICES};
 use topomap_classifier::objects::GOOGLENET_FEATURE_DIM;
 use topomap_classifier::ObjectHead;
@@ -30,6 +29,7 @@ use topomap_io::frames::{check_dims, Frames};
 use topomap_io::{bad_input, cold};
 use topomap_mapper::{Map, Params};
 
+use crate::experiment::Experiment;
 use crate::harness::same_dims;
 use crate::paper::{self, paper};
 use crate::report::{self, Settings};
@@ -41,17 +41,19 @@ pub struct Config {
     pub data: Option<String>,
     /// The mapper's parameters of PM (PM−VP turns persistence off).
     pub params: Params,
+    /// GoogLeNet's classification layer, which reads the objects off the features.
+    pub head: ObjectHead,
 }
 
 /// The report of `eval objects`.
-#[derive(Debug, Clone, Serialize)]
+#[derive(Debug, Clone, Serialize, Deserialize)]
 pub struct Report {
     /// `objects`.
-    pub experiment: &'static str,
+    pub experiment: String,
     /// What it ran with (no runs, no seed).
     pub settings: Settings,
     /// The paper's 13 object classes.
-    pub classes: [&'static str; 13],
+    pub classes: [String; 13],
     /// PM and PM−VP.
     pub variants: Vec<VariantResult>,
     /// The paper's Table II, per lab.
@@ -59,10 +61,10 @@ pub struct Report {
 }
 
 /// One method's numbers.
-#[derive(Debug, Clone, Serialize)]
+#[derive(Debug, Clone, Serialize, Deserialize)]
 pub struct VariantResult {
     /// `PM` or `PM-VP`.
-    pub variant: &'static str,
+    pub variant: String,
     /// Share of (image, node that took it) pairs whose image's TOP-1 class is among the node's TOP-5.
     pub accuracy: f64,
     /// (image, node that took it) pairs counted by the accuracy.
@@ -76,7 +78,7 @@ pub struct VariantResult {
 }
 
 /// One map's numbers.
-#[derive(Debug, Clone, Serialize)]
+#[derive(Debug, Clone, Serialize, Deserialize)]
 pub struct SequenceResult {
     /// The sequence.
     pub sequence: String,
@@ -146,37 +148,56 @@ pub fn check_features(sequences: &[Frames]) -> Result<usize> {
     Ok(feature_dims)
 }
 
-/// Runs the experiment on `sequences` (GoogLeNet's 1024-d features) with the classification layer `head`.
-pub fn run(sequences: &[Frames], head: &ObjectHead, cfg: &Config) -> Result<Report> {
-    let feature_dims = check_features(sequences)?;
-    let params = cfg.params;
-    let variants = [
-        ("PM", params),
-        (
-            "PM-VP",
-            Params {
-                persistence: false,
-                ..params
+/// Section IV-C (Table II): do the nodes still name the objects their images show?
+pub struct Objects;
+
+impl Experiment for Objects {
+    const NAME: &'static str = "objects";
+    type Input = [Frames];
+    type Config = Config;
+    type Report = Report;
+
+    /// Runs the experiment on `sequences` (GoogLeNet's 1024-d features) with the classification layer of
+    /// `cfg`.
+    fn run(sequences: &[Frames], cfg: &Config) -> Result<Report> {
+        let feature_dims = check_features(sequences)?;
+        let params = cfg.params;
+        let variants = [
+            ("PM", params),
+            (
+                "PM-VP",
+                Params {
+                    persistence: false,
+                    ..params
+                },
+            ),
+        ]
+        .into_iter()
+        .map(|(name, p)| evaluate(name, sequences, &cfg.head, p))
+        .collect::<Result<Vec<_>>>()?;
+        Ok(Report {
+            experiment: Objects::NAME.to_string(),
+            settings: Settings {
+                data: Some(cfg.data.clone().unwrap_or_else(|| "(inputs)".to_string())),
+                sequences: grouped(sequences),
+                runs: None,
+                seed: None,
+                params,
+                feature_dims,
             },
-        ),
-    ]
-    .into_iter()
-    .map(|(name, p)| evaluate(name, sequences, head, p))
-    .collect::<Result<Vec<_>>>()?;
-    Ok(Report {
-        experiment: "objects",
-        settings: Settings {
-            data: Some(cfg.data.clone().unwrap_or_else(|| "(inputs)".to_string())),
-            sequences: grouped(sequences),
-            runs: None,
-            seed: None,
-            params,
-            feature_dims,
-        },
-        classes: PAPER_OBJECTS,
-        variants,
-        paper: paper().objects.clone(),
-    })
+            classes: PAPER_OBJECTS.map(String::from),
+            variants,
+            paper: paper().objects.clone(),
+        })
+    }
+
+    fn markdown(report: &Report) -> String {
+        markdown(report)
+    }
+
+    fn text(report: &Report) -> String {
+        report.table()
+    }
 }
 
 impl Report {
@@ -250,7 +271,7 @@ fn grouped(sequences: &[Frames]) -> BTreeMap<String, Vec<String>> {
 
 /// One method over every sequence.
 pub fn evaluate(
-    variant: &'static str,
+    variant: &str,
     sequences: &[Frames],
     head: &ObjectHead,
     params: Params,
@@ -271,7 +292,7 @@ pub fn evaluate(
         total.nodes += s.nodes;
     }
     Ok(VariantResult {
-        variant,
+        variant: variant.to_string(),
         accuracy: total.accuracy(),
         pairs: total.pairs,
         err_mean: total.err_mean(PAPER_OBJECT_INDICES.len()),
@@ -360,43 +381,26 @@ fn tensor(values: &[f32], rows: usize, cols: usize) -> Result<Tensor> {
 }
 
 /// The report as a markdown section.
-pub fn markdown(report: &Value) -> Result<String> {
+fn markdown(report: &Report) -> String {
     let mut md = format!(
         "## Objects (Section IV-C)\n\n{}\nAccuracy: how often an image's TOP-1 ImageNet label is among the TOP-5 \
          labels of a node that took it; err_mean: mean L1 distance per class between a node's 13-class object \
          vector and the average one of the images it won. Below ours, the paper's Table II per lab (GoogLeNet features; — \
          where it gives no value).\n\n| method | accuracy | err_mean | nodes | image–node pairs |\n|---|---|---|---|---|\n",
-        report::settings_markdown(report)?
+        report::settings_markdown(&report.settings)
     );
-    for (i, v) in report::array(report, &["variants"])?.iter().enumerate() {
-        let ctx = |e: anyhow::Error| e.context(format!("variants.{i}"));
-        let n = |k: &str| report::number(v, &[k]).map_err(ctx);
+    for v in &report.variants {
         md.push_str(&format!(
             "| {} | {:.4} | {:.5} | {} | {} |\n",
-            report::string(v, &["variant"])
-                .map_err(ctx)?
-                .replace('-', "−"),
-            n("accuracy")?,
-            n("err_mean")?,
-            n("nodes")?,
-            n("pairs")?
+            v.variant.replace('-', "−"),
+            v.accuracy,
+            v.err_mean,
+            v.nodes,
+            v.pairs
         ));
     }
-    if let Ok(labs) = report::object(report, &["paper", "labs"]) {
-        for (lab, p) in labs {
-            let n = |k: &str| {
-                report::number(p, &[k]).map_err(|e| e.context(format!("paper.labs.{lab}")))
-            };
-            md.push_str(&format!(
-                "| paper PM, {lab} | {:.4} | {} | — | — |\n| paper PM−VP, {lab} | — | {} | — | — |\n",
-                n("pm_top5_accuracy")?,
-                report::mean_std(n("pm_err_mean")?, n("pm_err_mean_std")?, 4),
-                report::mean_std(n("pm_vp_err_mean")?, n("pm_vp_err_mean_std")?, 4),
-            ));
-        }
-    }
     md.push('\n');
-    Ok(md)
+    md
 }
 
 #[cfg(test)]

@@ -22,16 +22,16 @@ use anyhow::Result;
 use rand::RngCore;
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
-use serde_json::Value;
 use topomap_classifier::mlp::{PlaceModel, TrainConfig};
 use topomap_io::error::bad;
 use topomap_io::frames::Frames;
 use topomap_io::{bad_input, progress, status};
 use topomap_mapper::{Map, Params};
 
+use crate::experiment::Experiment;
 use crate::harness::{k_fold, need_two_sequences, run_rng, Area, MeanStd, NodeWins};
 use crate::paper::{paper, PlacesCell};
-use crate::report::{self, Settings};
+use crate::report::Settings;
 use topomap_semantics::classify::{classify_frames, classify_nodes, predicted, training_set};
 
 /// Training epochs of the place MLP by default in these experiments (each one Adam step on the whole training
@@ -243,18 +243,32 @@ pub struct Report {
     pub paper: BTreeMap<String, BTreeMap<String, PlacesCell>>,
 }
 
-/// Runs the experiment on every area (each needs two sequences or more) and makes its report.
-pub fn run(areas: &[Area], cfg: &Config) -> Result<Report> {
-    Ok(Report {
-        experiment: "places".to_string(),
-        settings: PlacesSettings::new(cfg, areas)?,
-        areas: evaluate_areas(areas, cfg)?,
-        paper: areas
-            .iter()
-            .map(|a| (a.name.clone(), paper().places.area(&a.name)))
-            .filter(|(_, cells)| !cells.is_empty())
-            .collect(),
-    })
+/// Section IV-D (Table III): place categories read off the map's nodes.
+pub struct Places;
+
+impl Experiment for Places {
+    const NAME: &'static str = "places";
+    type Input = [Area];
+    type Config = Config;
+    type Report = Report;
+
+    /// Runs the experiment on every area (each needs two sequences or more) and makes its report.
+    fn run(areas: &[Area], cfg: &Config) -> Result<Report> {
+        Ok(Report {
+            experiment: Places::NAME.to_string(),
+            settings: PlacesSettings::new(cfg, areas)?,
+            areas: evaluate_areas(areas, cfg)?,
+            paper: areas
+                .iter()
+                .map(|a| (a.name.clone(), paper().places.area(&a.name)))
+                .filter(|(_, cells)| !cells.is_empty())
+                .collect(),
+        })
+    }
+
+    fn markdown(report: &Report) -> String {
+        markdown(report)
+    }
 }
 
 /// Every area's k-fold result.
@@ -406,8 +420,7 @@ pub fn score(
 
 /// The markdown section of an `eval places` report: Table III's layout, categories by area, PM beside IMAGES
 /// beside the paper's PM / IMAGES.
-pub fn markdown(report: &Value) -> Result<String> {
-    let report: Report = report::typed(report, "places")?;
+fn markdown(report: &Report) -> String {
     let mut out = String::from("## Place categories (Table III)\n\n");
     out += &format!(
         "Accuracy of the place category read off each map node (PM) and of the same MLP on the images \
@@ -417,7 +430,7 @@ pub fn markdown(report: &Value) -> Result<String> {
         report.settings.describe()
     );
     out += &category_table(&report.areas, &report.paper);
-    Ok(out)
+    out
 }
 
 /// Rows: categories, then all of them (`overall` in `paper`); per area, PM and IMAGES with their counts, and

@@ -23,11 +23,11 @@ use topomap_io::error::bad;
 use topomap_io::{bad_input, status};
 use topomap_mapper::{Map, Params};
 
+use crate::experiment::Experiment;
 use crate::figure::{self, colour, Draw};
 use crate::harness::{need_two_sequences, run_rng, Area, MeanStd, NodeWins};
 use crate::paper::paper;
-use crate::places::{Config, PlacesSettings};
-use crate::report;
+use crate::places::{self, PlacesSettings};
 use topomap_semantics::classify::{classify_nodes, predicted, training_set};
 
 /// The accuracy curve of one training sequence.
@@ -74,27 +74,51 @@ fn paper_note(note: &str) -> String {
         .to_string()
 }
 
-/// Runs the experiment on every area (each checked first: two sequences or more, one holding every class) and
-/// makes its report; `plot` is the figure's file name for the report, drawn by [`write_plot`].
-pub fn run(areas: &[Area], cfg: &Config, plot: Option<String>) -> Result<Report> {
-    // Every area is checked before the first one runs, so bad input fails at once, on one line.
-    for area in areas {
-        trainers(area, &cfg.label)?;
-    }
-    let results = areas
-        .iter()
-        .map(|area| {
-            let report = evaluate(area, &cfg.label, &cfg.params, &cfg.mlp, cfg.runs, cfg.seed)?;
-            Ok((area.name.clone(), report))
+/// What the experiment runs with: the classification experiments' settings and the figure's file.
+#[derive(Debug, Clone)]
+pub struct Config {
+    /// The label, the mapper's parameters, the MLP, runs and seed.
+    pub places: places::Config,
+    /// The figure's file name for the report, drawn by [`write_plot`]; `None` without a figure.
+    pub plot: Option<String>,
+}
+
+/// Section IV-E (Fig. 4): node accuracy as the map grows.
+pub struct PlacesOverTime;
+
+impl Experiment for PlacesOverTime {
+    const NAME: &'static str = "places-over-time";
+    type Input = [Area];
+    type Config = Config;
+    type Report = Report;
+
+    /// Runs the experiment on every area (each checked first: two sequences or more, one holding every class)
+    /// and makes its report.
+    fn run(areas: &[Area], cfg: &Config) -> Result<Report> {
+        let Config { places: cfg, plot } = cfg;
+        // Every area is checked before the first one runs, so bad input fails at once, on one line.
+        for area in areas {
+            trainers(area, &cfg.label)?;
+        }
+        let results = areas
+            .iter()
+            .map(|area| {
+                let report = evaluate(area, &cfg.label, &cfg.params, &cfg.mlp, cfg.runs, cfg.seed)?;
+                Ok((area.name.clone(), report))
+            })
+            .collect::<Result<BTreeMap<_, _>>>()?;
+        Ok(Report {
+            experiment: PlacesOverTime::NAME.to_string(),
+            settings: PlacesSettings::new(cfg, areas)?,
+            areas: results,
+            plot: plot.clone(),
+            paper: paper().places_over_time.note.clone(),
         })
-        .collect::<Result<BTreeMap<_, _>>>()?;
-    Ok(Report {
-        experiment: "places-over-time".to_string(),
-        settings: PlacesSettings::new(cfg, areas)?,
-        areas: results,
-        plot,
-        paper: paper().places_over_time.note.clone(),
-    })
+    }
+
+    fn markdown(report: &Report) -> String {
+        markdown(report)
+    }
 }
 
 /// The experiment on one area (see the module docs).
@@ -193,8 +217,7 @@ pub fn trainers(area: &Area, label: &str) -> Result<Vec<usize>> {
 
 /// The markdown section of an `eval places-over-time` report: one table per area (rows: training sequences,
 /// columns: sequences fed), and the figure when one was drawn.
-pub fn markdown(report: &serde_json::Value) -> Result<String> {
-    let report: Report = report::typed(report, "places-over-time")?;
+fn markdown(report: &Report) -> String {
     let mut out = String::from("## Place categories over time (Fig. 4)\n\n");
     out += &format!(
         "Node accuracy after each further sequence is fed to one map, in a random order per run, with the MLP \
@@ -227,7 +250,7 @@ pub fn markdown(report: &serde_json::Value) -> Result<String> {
         }
         out += "\n";
     }
-    Ok(out)
+    out
 }
 
 /// Fig. 4 to `path` (SVG or PNG by extension), atomically.

@@ -9,14 +9,22 @@ use std::collections::BTreeMap;
 use std::path::Path;
 
 use anyhow::Result;
+use serde::de::{DeserializeOwned, Visitor};
 use serde::{Deserialize, Serialize};
 use serde_json::Value;
 use topomap_io::bad_input;
 use topomap_io::error::bad;
 use topomap_mapper::Params;
 
+use crate::experiment::Experiment;
 use crate::harness::{self, Area};
-use crate::{localization, objects, places, places_over_time, rooms, topology, tune};
+use crate::localization::Localization;
+use crate::objects::Objects;
+use crate::places::Places;
+use crate::places_over_time::PlacesOverTime;
+use crate::rooms::Rooms;
+use crate::topology::Topology;
+use crate::tune::Tune;
 
 /// The `"settings"` every report holds.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -62,19 +70,24 @@ pub fn json(report: &impl Serialize) -> Result<String> {
     Ok(serde_json::to_string_pretty(report)?)
 }
 
-/// Renders one experiment's report as a markdown section.
+/// Renders one experiment's report, read back from its JSON, as a markdown section.
 pub type Renderer = fn(&Value) -> Result<String>;
 
 /// The experiments this build renders, by the `"experiment"` of their report.
 pub const RENDERERS: [(&str, Renderer); 7] = [
-    ("topology", topology::markdown),
-    ("objects", objects::markdown),
-    ("places", places::markdown),
-    ("places-over-time", places_over_time::markdown),
-    ("rooms", rooms::markdown),
-    ("localization", localization::markdown),
-    ("tune", tune::markdown),
+    (Topology::NAME, render::<Topology>),
+    (Objects::NAME, render::<Objects>),
+    (Places::NAME, render::<Places>),
+    (PlacesOverTime::NAME, render::<PlacesOverTime>),
+    (Rooms::NAME, render::<Rooms>),
+    (Localization::NAME, render::<Localization>),
+    (Tune::NAME, render::<Tune>),
 ];
+
+/// A report of `E` read back from its JSON, as its markdown section.
+fn render<E: Experiment>(report: &Value) -> Result<String> {
+    Ok(E::markdown(&typed::<E::Report>(report, E::NAME)?))
+}
 
 /// One report file as its markdown section; every problem is bad input naming the file (and the key).
 pub fn section(path: &Path) -> Result<String> {
@@ -111,53 +124,53 @@ pub fn join_sections(sections: &[String]) -> String {
         .join("\n")
 }
 
-/// A typed report read back from its JSON, or an error naming the experiment.
-pub fn typed<T: serde::de::DeserializeOwned>(report: &Value, experiment: &str) -> Result<T> {
-    serde_json::from_value(report.clone())
-        .map_err(|e| anyhow::anyhow!("not an `eval {experiment}` report: {e}"))
+/// A typed report read back from its JSON. A report cut short names the first part it lacks (`no key `rows``)
+/// before anything wrong inside the parts it has; any other problem names the experiment.
+pub fn typed<T: DeserializeOwned>(report: &Value, experiment: &str) -> Result<T> {
+    T::deserialize(report).map_err(|e| match missing_key::<T>(report) {
+        Some(key) => bad_input!("no key `{key}` in the report"),
+        None => anyhow::anyhow!("not an `eval {experiment}` report: {e}"),
+    })
 }
 
-/// The value at `path` (object keys and array indices, e.g. `["areas", "fr", "mean"]`) of a report, or an
-/// error naming the path.
-pub fn at<'a>(report: &'a Value, path: &[&str]) -> Result<&'a Value> {
-    let mut v = report;
-    for (i, key) in path.iter().enumerate() {
-        let next = match v {
-            Value::Array(items) => key.parse::<usize>().ok().and_then(|k| items.get(k)),
-            _ => v.get(key),
-        };
-        v = next.ok_or_else(|| bad_input!("no key `{}` in the report", path[..=i].join(".")))?;
+/// The first field of the struct `T` that the top level of `report` lacks.
+fn missing_key<T: DeserializeOwned>(report: &Value) -> Option<&'static str> {
+    let object = report.as_object()?;
+    fields::<T>()
+        .iter()
+        .copied()
+        .find(|field| !object.contains_key(*field))
+}
+
+/// The field names of the struct `T`, in order, as its derived `Deserialize` hands them to a deserializer
+/// (none for a type that is not a plain struct).
+fn fields<T: DeserializeOwned>() -> &'static [&'static str] {
+    struct Probe(&'static [&'static str]);
+    impl<'de> serde::Deserializer<'de> for &mut Probe {
+        type Error = serde::de::value::Error;
+        fn deserialize_any<V: Visitor<'de>>(
+            self,
+            _: V,
+        ) -> std::result::Result<V::Value, Self::Error> {
+            Err(serde::de::Error::custom("not a struct"))
+        }
+        fn deserialize_struct<V: Visitor<'de>>(
+            self,
+            _: &'static str,
+            fields: &'static [&'static str],
+            _: V,
+        ) -> std::result::Result<V::Value, Self::Error> {
+            self.0 = fields;
+            Err(serde::de::Error::custom("probed"))
+        }
+        serde::forward_to_deserialize_any! {
+            bool i8 i16 i32 i64 i128 u8 u16 u32 u64 u128 f32 f64 char str string bytes byte_buf option unit
+            unit_struct newtype_struct seq tuple tuple_struct map enum identifier ignored_any
+        }
     }
-    Ok(v)
-}
-
-/// The number at `path`, or an error naming the path.
-pub fn number(report: &Value, path: &[&str]) -> Result<f64> {
-    at(report, path)?
-        .as_f64()
-        .ok_or_else(|| bad_input!("`{}` is not a number in the report", path.join(".")))
-}
-
-/// The string at `path`, or an error naming the path.
-pub fn string<'a>(report: &'a Value, path: &[&str]) -> Result<&'a str> {
-    at(report, path)?
-        .as_str()
-        .ok_or_else(|| bad_input!("`{}` is not a string in the report", path.join(".")))
-}
-
-/// The object at `path`, or an error naming the path.
-pub fn object<'a>(report: &'a Value, path: &[&str]) -> Result<&'a serde_json::Map<String, Value>> {
-    at(report, path)?
-        .as_object()
-        .ok_or_else(|| bad_input!("`{}` is not an object in the report", path.join(".")))
-}
-
-/// The array at `path`, or an error naming the path.
-pub fn array<'a>(report: &'a Value, path: &[&str]) -> Result<&'a [Value]> {
-    at(report, path)?
-        .as_array()
-        .map(Vec::as_slice)
-        .ok_or_else(|| bad_input!("`{}` is not an array in the report", path.join(".")))
+    let mut probe = Probe(&[]);
+    let _ = T::deserialize(&mut probe);
+    probe.0
 }
 
 /// `mean(std)` with `digits` decimals, the paper's notation.
@@ -165,48 +178,39 @@ pub fn mean_std(mean: f64, std: f64, digits: usize) -> String {
     format!("{mean:.digits$}({std:.digits$})")
 }
 
+/// A number as a report's JSON spells it once read back (`0.9`, `1.0`, `1e-6`): the settings paragraph quotes
+/// the parameters the way the report file holds them.
+fn json_number(x: impl Serialize) -> String {
+    let text = serde_json::to_string(&x).unwrap_or_default();
+    serde_json::from_str::<Value>(&text).map_or(text, |v| v.to_string())
+}
+
 /// One markdown paragraph stating a report's settings: data, features, runs and seed, parameters.
-pub fn settings_markdown(report: &Value) -> Result<String> {
-    let s = |k: &str| at(report, &["settings", k]);
-    let p = |k: &str| -> Result<String> {
-        Ok(s("params")?.get(k).map_or("?".into(), |v| v.to_string()))
+pub fn settings_markdown(settings: &Settings) -> String {
+    let data = match &settings.data {
+        None => "the sequences given".to_string(),
+        Some(data) => format!("`{data}`"),
     };
-    let data = match s("data")? {
-        Value::Null => "the sequences given".to_string(),
-        _ => format!("`{}`", string(report, &["settings", "data"])?),
-    };
-    let mut text = format!(
-        "Data {data}, {}-d features",
-        number(report, &["settings", "feature_dims"])?
-    );
-    if let (Ok(runs), Ok(seed)) = (s("runs"), s("seed")) {
+    let mut text = format!("Data {data}, {}-d features", settings.feature_dims);
+    if let (Some(runs), Some(seed)) = (settings.runs, settings.seed) {
         text.push_str(&format!(", {runs} runs, seed {seed}"));
     }
-    let on = |b: String| if b == "true" { "on" } else { "off" };
+    let p = &settings.params;
+    let on = |b: bool| if b { "on" } else { "off" };
     text.push_str(&format!(
         "; λ = {}, α = {}, τ = {}, γ = {}, β = {}, persistence {}, habituation {}.",
-        p("lambda")?,
-        p("alpha")?,
-        p("tau")?,
-        p("gamma")?,
-        p("beta")?,
-        on(p("persistence")?),
-        on(p("habituation")?),
+        json_number(p.lambda),
+        json_number(p.alpha),
+        json_number(p.tau),
+        json_number(p.gamma),
+        json_number(p.beta),
+        on(p.persistence),
+        on(p.habituation),
     ));
-    let areas = object(report, &["settings", "sequences"])?;
-    for (area, names) in areas {
-        let names: Vec<String> = names
-            .as_array()
-            .map(|a| {
-                a.iter()
-                    .filter_map(Value::as_str)
-                    .map(str::to_string)
-                    .collect()
-            })
-            .unwrap_or_default();
+    for (area, names) in &settings.sequences {
         text.push_str(&format!("\n- {area}: {}", names.join(", ")));
     }
-    Ok(text + "\n")
+    text + "\n"
 }
 
 #[cfg(test)]
@@ -214,14 +218,32 @@ mod tests {
     use super::*;
 
     #[test]
-    fn paths_into_a_report_name_what_is_missing() {
-        let r = serde_json::json!({"a": {"b": [1.5, "x"]}});
-        assert_eq!(number(&r, &["a", "b", "0"]).unwrap(), 1.5);
-        assert_eq!(string(&r, &["a", "b", "1"]).unwrap(), "x");
-        let err = number(&r, &["a", "c", "0"]).unwrap_err().to_string();
-        assert_eq!(err, "no key `a.c` in the report");
-        let err = number(&r, &["a", "b", "1"]).unwrap_err().to_string();
-        assert_eq!(err, "`a.b.1` is not a number in the report");
+    fn a_report_cut_short_names_the_key_it_lacks() {
+        #[derive(Debug, serde::Deserialize)]
+        #[allow(dead_code)]
+        struct Inner {
+            x: f64,
+        }
+        #[derive(Debug, serde::Deserialize)]
+        #[allow(dead_code)]
+        struct Report {
+            settings: Inner,
+            rows: Vec<f64>,
+        }
+        let r = serde_json::json!({"settings": {}});
+        let err = typed::<Report>(&r, "test").unwrap_err().to_string();
+        assert_eq!(err, "no key `rows` in the report");
+        let r = serde_json::json!({"settings": {"x": 1.5}, "rows": ["x"]});
+        let err = typed::<Report>(&r, "test").unwrap_err().to_string();
+        assert!(err.starts_with("not an `eval test` report: "), "{err}");
+    }
+
+    #[test]
+    fn parameters_are_quoted_as_the_json_spells_them() {
+        assert_eq!(json_number(0.9f64), "0.9");
+        assert_eq!(json_number(1.0f32), "1.0");
+        assert_eq!(json_number(0.01f32), "0.01");
+        assert_eq!(json_number(1e-6f32), "1e-6");
     }
 
     #[test]

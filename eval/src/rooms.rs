@@ -9,12 +9,11 @@ use std::collections::BTreeMap;
 
 use anyhow::Result;
 use serde::{Deserialize, Serialize};
-use serde_json::Value;
 
+use crate::experiment::Experiment;
 use crate::harness::{Area, MeanStd};
 use crate::paper::{self, paper};
 use crate::places::{self, AreaReport, Config, PlacesSettings};
-use crate::report;
 
 /// The report of `eval rooms`.
 #[derive(Debug, Clone, Serialize, Deserialize)]
@@ -29,19 +28,32 @@ pub struct Report {
     pub paper: BTreeMap<String, paper::Rooms>,
 }
 
-/// Runs the experiment on every area (each lab's path 2) and makes its report.
-pub fn run(areas: &[Area], cfg: &Config) -> Result<Report> {
-    Ok(Report {
-        experiment: "rooms".to_string(),
-        settings: PlacesSettings::new(cfg, areas)?,
-        areas: places::evaluate_areas(areas, cfg)?,
-        paper: paper().rooms.clone(),
-    })
+/// Table IV: rooms read off the nodes of each lab's path 2.
+pub struct Rooms;
+
+impl Experiment for Rooms {
+    const NAME: &'static str = "rooms";
+    type Input = [Area];
+    type Config = Config;
+    type Report = Report;
+
+    /// Runs the experiment on every area (each lab's path 2) and makes its report.
+    fn run(areas: &[Area], cfg: &Config) -> Result<Report> {
+        Ok(Report {
+            experiment: Rooms::NAME.to_string(),
+            settings: PlacesSettings::new(cfg, areas)?,
+            areas: places::evaluate_areas(areas, cfg)?,
+            paper: paper().rooms.clone(),
+        })
+    }
+
+    fn markdown(report: &Report) -> String {
+        markdown(report)
+    }
 }
 
 /// The markdown section of an `eval rooms` report: Table IV's layout, ours beside the paper's, then the rooms.
-pub fn markdown(report: &Value) -> Result<String> {
-    let report: Report = report::typed(report, "rooms")?;
+fn markdown(report: &Report) -> String {
     let mut out = String::from("## Rooms (Table IV)\n\n");
     out += &format!(
         "Accuracy of the room read off each map node (PM) and of the same MLP on the images (IMAGES), k-fold by \
@@ -70,5 +82,5 @@ pub fn markdown(report: &Value) -> Result<String> {
     out += "\nPer room (the paper gives no per-room values):\n\n";
     out += &places::category_table(&report.areas, &BTreeMap::new())
         .replace("| category |", "| room |");
-    Ok(out)
+    out
 }

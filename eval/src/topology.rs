@@ -9,12 +9,12 @@ use std::collections::BTreeMap;
 
 use anyhow::Result;
 use rand::seq::SliceRandom;
-use serde::Serialize;
-use serde_json::Value;
+use serde::{Deserialize, Serialize};
 use topomap_io::error::bad;
 use topomap_io::frames::{feed, Frames};
 use topomap_mapper::{Map, Params};
 
+use crate::experiment::Experiment;
 use crate::harness::{mean_std, run_rng, Area};
 use crate::paper::{self, paper};
 use crate::report::{self, Settings};
@@ -33,7 +33,7 @@ pub struct Config {
 }
 
 /// One area's result over all runs.
-#[derive(Debug, Clone, Serialize)]
+#[derive(Debug, Clone, Serialize, Deserialize)]
 pub struct AreaResult {
     /// The area's sequences.
     pub sequences: Vec<String>,
@@ -77,10 +77,10 @@ pub struct Coverage {
 }
 
 /// The report of `eval topology`.
-#[derive(Debug, Clone, Serialize)]
+#[derive(Debug, Clone, Serialize, Deserialize)]
 pub struct Report {
     /// `topology`.
-    pub experiment: &'static str,
+    pub experiment: String,
     /// What it ran with.
     pub settings: Settings,
     /// By area.
@@ -89,27 +89,45 @@ pub struct Report {
     pub paper: BTreeMap<String, paper::Topology>,
 }
 
-/// Runs the experiment on every area.
-pub fn run(areas: &[Area], cfg: &Config) -> Result<Report> {
-    let mut results = BTreeMap::new();
-    for area in areas {
-        results.insert(
-            area.name.clone(),
-            evaluate(&area.sequences, &cfg.params, cfg.runs, cfg.seed)?,
-        );
+/// Section IV-B: how well the nodes cover the trajectories.
+pub struct Topology;
+
+impl Experiment for Topology {
+    const NAME: &'static str = "topology";
+    type Input = [Area];
+    type Config = Config;
+    type Report = Report;
+
+    /// Runs the experiment on every area.
+    fn run(areas: &[Area], cfg: &Config) -> Result<Report> {
+        let mut results = BTreeMap::new();
+        for area in areas {
+            results.insert(
+                area.name.clone(),
+                evaluate(&area.sequences, &cfg.params, cfg.runs, cfg.seed)?,
+            );
+        }
+        Ok(Report {
+            experiment: Topology::NAME.to_string(),
+            settings: Settings::new(
+                cfg.data.as_deref(),
+                areas,
+                Some(cfg.runs),
+                Some(cfg.seed),
+                cfg.params,
+            )?,
+            areas: results,
+            paper: paper().topology.clone(),
+        })
     }
-    Ok(Report {
-        experiment: "topology",
-        settings: Settings::new(
-            cfg.data.as_deref(),
-            areas,
-            Some(cfg.runs),
-            Some(cfg.seed),
-            cfg.params,
-        )?,
-        areas: results,
-        paper: paper().topology.clone(),
-    })
+
+    fn markdown(report: &Report) -> String {
+        markdown(report)
+    }
+
+    fn text(report: &Report) -> String {
+        report.table()
+    }
 }
 
 /// Runs the experiment on one area's sequences.
@@ -216,38 +234,35 @@ impl Report {
 }
 
 /// The report as a markdown section in Table I's layout: ours beside the paper's.
-pub fn markdown(report: &Value) -> Result<String> {
-    let lambda = report::number(report, &["settings", "params", "lambda"])?;
+fn markdown(report: &Report) -> String {
     let mut md = format!(
         "## Topology (Section IV-B, Table I)\n\n{}\nDistance from every input position to its nearest node \
-         (λ = {lambda}), mean(std) over runs; the paper's values (λ = {}) beside ours, — where the paper has \
+         (λ = {}), mean(std) over runs; the paper's values (λ = {}) beside ours, — where the paper has \
          no such area.\n\n\
          | area | mean distance | paper | max distance | paper | nodes | edges | longest edge |\n\
          |---|---|---|---|---|---|---|---|\n",
-        report::settings_markdown(report)?,
+        report::settings_markdown(&report.settings),
+        report.settings.params.lambda,
         paper().lambda,
     );
-    for (area, r) in report::object(report, &["areas"])? {
-        let n = |k: &str| report::number(r, &[k]).map_err(|e| e.context(format!("areas.{area}")));
-        let paper = |k: &str, s: &str| match report.get("paper").and_then(|p| p.get(area)) {
-            Some(p) => Ok::<_, anyhow::Error>(report::mean_std(
-                report::number(p, &[k])?,
-                report::number(p, &[s])?,
-                3,
-            )),
-            None => Ok("—".to_string()),
+    for (area, r) in &report.areas {
+        let paper = |f: fn(&paper::Topology) -> (f64, f64)| {
+            report.paper.get(area).map_or("—".to_string(), |p| {
+                let (mean, std) = f(p);
+                report::mean_std(mean, std, 3)
+            })
         };
         md.push_str(&format!(
             "| {area} | {} | {} | {} | {} | {} | {} | {} |\n",
-            report::mean_std(n("mean")?, n("mean_std")?, 3),
-            paper("mean", "mean_std")?,
-            report::mean_std(n("max")?, n("max_std")?, 3),
-            paper("max", "max_std")?,
-            report::mean_std(n("nodes")?, n("nodes_std")?, 1),
-            report::mean_std(n("edges")?, n("edges_std")?, 1),
-            report::mean_std(n("longest_edge")?, n("longest_edge_std")?, 3),
+            report::mean_std(r.mean, r.mean_std, 3),
+            paper(|p| (p.mean, p.mean_std)),
+            report::mean_std(r.max, r.max_std, 3),
+            paper(|p| (p.max, p.max_std)),
+            report::mean_std(r.nodes, r.nodes_std, 1),
+            report::mean_std(r.edges, r.edges_std, 1),
+            report::mean_std(r.longest_edge, r.longest_edge_std, 3),
         ));
     }
     md.push('\n');
-    Ok(md)
+    md
 }

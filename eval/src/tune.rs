@@ -20,21 +20,21 @@ use rand::seq::SliceRandom;
 use rand::Rng;
 use rand_chacha::ChaCha8Rng;
 use rayon::prelude::*;
-use serde::Serialize;
-use serde_json::Value;
+use serde::{Deserialize, Deserializer, Serialize};
 use topomap_io::error::bad;
 use topomap_io::{bad_input, progress, status};
 use topomap_mapper::{Params, DEFAULT_SLOPE};
 
+use crate::experiment::Experiment;
 use crate::harness::{run_rng, Area};
 use crate::localization::{self, Variant};
 use crate::paper::paper;
 use crate::places;
-use crate::report::{self, Settings};
+use crate::report::Settings;
 
 /// What a sample is scored by; higher is better. Adding an experiment is one variant and one arm of
 /// [`Objective::score`].
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "kebab-case")]
 pub enum Objective {
     /// TOP-1 accuracy of `eval localization` (PM), averaged over the areas.
@@ -117,10 +117,13 @@ pub struct Options {
     pub replicated: f64,
 }
 
+/// The names of the sampled parameters, as their flags spell them.
+pub const PARAMETERS: [&str; 5] = ["alpha", "tau", "gamma", "beta", "slope"];
+
 /// One sampled parameter: its range and scale.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize)]
 pub struct Dim {
-    /// The parameter's name, as its flag spells it (`alpha`, …, `slope`).
+    /// The parameter's name, as its flag spells it (`alpha`, …, `slope`: one of [`PARAMETERS`]).
     pub name: &'static str,
     /// The low end.
     pub lo: f64,
@@ -128,6 +131,25 @@ pub struct Dim {
     pub hi: f64,
     /// Sampled on a log scale (else linearly).
     pub log: bool,
+}
+
+/// A range read back from a report: its name is one of [`PARAMETERS`], which a `Dim` holds as a `&'static str`.
+impl<'de> Deserialize<'de> for Dim {
+    fn deserialize<D: Deserializer<'de>>(d: D) -> std::result::Result<Dim, D::Error> {
+        #[derive(Deserialize)]
+        struct Read {
+            name: String,
+            lo: f64,
+            hi: f64,
+            log: bool,
+        }
+        let Read { name, lo, hi, log } = Read::deserialize(d)?;
+        let name = PARAMETERS
+            .into_iter()
+            .find(|p| *p == name)
+            .ok_or_else(|| serde::de::Error::unknown_variant(&name, &PARAMETERS))?;
+        Ok(Dim { name, lo, hi, log })
+    }
 }
 
 impl Dim {
@@ -143,7 +165,7 @@ impl Dim {
 }
 
 /// One sample: a value per parameter.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct Sample {
     /// α.
     pub alpha: f64,
@@ -211,7 +233,7 @@ pub fn samples(dims: &[Dim; 5], n: usize, seed: u64) -> Vec<Sample> {
 }
 
 /// One scored sample.
-#[derive(Debug, Clone, Serialize)]
+#[derive(Debug, Clone, Serialize, Deserialize)]
 pub struct Scored {
     /// The sample's index.
     pub index: usize,
@@ -238,10 +260,10 @@ pub struct Config {
 }
 
 /// The report of `eval tune`.
-#[derive(Debug, Clone, Serialize)]
+#[derive(Debug, Clone, Serialize, Deserialize)]
 pub struct Report {
     /// `tune`.
-    pub experiment: &'static str,
+    pub experiment: String,
     /// What it ran with.
     pub settings: TuneSettings,
     /// Every sample, in sample order.
@@ -253,7 +275,7 @@ pub struct Report {
 }
 
 /// The settings of `eval tune`.
-#[derive(Debug, Clone, Serialize)]
+#[derive(Debug, Clone, Serialize, Deserialize)]
 pub struct TuneSettings {
     /// Data, sequences, runs, seed, λ and the switches.
     #[serde(flatten)]
@@ -270,33 +292,51 @@ pub struct TuneSettings {
     pub replicated: f64,
 }
 
-/// Checks the ranges, scores every sample on `areas`, and makes the report.
-pub fn run(areas: &[Area], cfg: &Config) -> Result<Report> {
-    let opts = &cfg.options;
-    opts.base.validate().map_err(bad)?;
-    check_ranges(&cfg.dims, opts.base)?;
-    let scored = tune(areas, &cfg.dims, cfg.samples, cfg.objective, opts)?;
-    let best = best(&scored).clone();
-    Ok(Report {
-        experiment: "tune",
-        settings: TuneSettings {
-            common: Settings::new(
-                cfg.data.as_deref(),
-                areas,
-                Some(opts.runs),
-                Some(opts.seed),
-                opts.base,
-            )?,
-            objective: cfg.objective,
-            samples: cfg.samples,
-            ranges: cfg.dims,
-            ir: opts.ir,
-            replicated: opts.replicated,
-        },
-        samples: scored,
-        best,
-        paper: paper().hyperparameter_ranges.clone(),
-    })
+/// Latin hypercube search of the method's parameters, scored by an experiment.
+pub struct Tune;
+
+impl Experiment for Tune {
+    const NAME: &'static str = "tune";
+    type Input = [Area];
+    type Config = Config;
+    type Report = Report;
+
+    /// Checks the ranges, scores every sample on `areas`, and makes the report.
+    fn run(areas: &[Area], cfg: &Config) -> Result<Report> {
+        let opts = &cfg.options;
+        opts.base.validate().map_err(bad)?;
+        check_ranges(&cfg.dims, opts.base)?;
+        let scored = tune(areas, &cfg.dims, cfg.samples, cfg.objective, opts)?;
+        let best = best(&scored).clone();
+        Ok(Report {
+            experiment: Tune::NAME.to_string(),
+            settings: TuneSettings {
+                common: Settings::new(
+                    cfg.data.as_deref(),
+                    areas,
+                    Some(opts.runs),
+                    Some(opts.seed),
+                    opts.base,
+                )?,
+                objective: cfg.objective,
+                samples: cfg.samples,
+                ranges: cfg.dims,
+                ir: opts.ir,
+                replicated: opts.replicated,
+            },
+            samples: scored,
+            best,
+            paper: paper().hyperparameter_ranges.clone(),
+        })
+    }
+
+    fn markdown(report: &Report) -> String {
+        markdown(report)
+    }
+
+    fn text(report: &Report) -> String {
+        report.table()
+    }
 }
 
 impl Report {
@@ -396,73 +436,47 @@ pub fn best(scored: &[Scored]) -> &Scored {
 }
 
 /// The report as a markdown section: the ranges, the best sample and the ten best.
-pub fn markdown(report: &Value) -> Result<String> {
-    let objective = report::string(report, &["settings", "objective"])?;
+fn markdown(report: &Report) -> String {
+    let settings = &report.settings;
+    let common = &settings.common;
     let mut md = format!(
         "## Parameter search (Latin hypercube sampling)\n\n\
-         Data `{}`, {}-d features, {} samples scored by `{objective}` ({} runs, seed {}, IR = {}), λ = {}.\n\n\
+         Data `{}`, {}-d features, {} samples scored by `{}` ({} runs, seed {}, IR = {}), λ = {}.\n\n\
          | parameter | range | scale | paper's range (Table I) |\n|---|---|---|---|\n",
-        report::string(report, &["settings", "data"])?,
-        report::number(report, &["settings", "feature_dims"])?,
-        report::number(report, &["settings", "samples"])?,
-        report::number(report, &["settings", "runs"])?,
-        report::number(report, &["settings", "seed"])?,
-        report::number(report, &["settings", "ir"])?,
-        report::number(report, &["settings", "params", "lambda"])?,
+        common.data.as_deref().unwrap_or_default(),
+        common.feature_dims,
+        settings.samples,
+        settings.objective.name(),
+        common.runs.unwrap_or_default(),
+        common.seed.unwrap_or_default(),
+        settings.ir,
+        common.params.lambda,
     );
-    for (i, d) in report::array(report, &["settings", "ranges"])?
-        .iter()
-        .enumerate()
-    {
-        let ctx = |e: anyhow::Error| e.context(format!("settings.ranges.{i}"));
-        let log = at_bool(d, "log").map_err(ctx)?;
-        let name = report::string(d, &["name"]).map_err(ctx)?;
-        let paper = match report.get("paper").and_then(|p| p.get(name)) {
-            Some(r) => format!(
-                "[{}, {}]",
-                report::number(r, &["0"])?,
-                report::number(r, &["1"])?
-            ),
-            None => "—".to_string(),
-        };
+    for d in &settings.ranges {
+        let paper = report
+            .paper
+            .get(d.name)
+            .map_or("—".to_string(), |[lo, hi]| format!("[{lo}, {hi}]"));
         md.push_str(&format!(
             "| {} | [{}, {}] | {} | {paper} |\n",
-            name,
-            report::number(d, &["lo"]).map_err(ctx)?,
-            report::number(d, &["hi"]).map_err(ctx)?,
-            if log { "log" } else { "linear" }
+            d.name,
+            d.lo,
+            d.hi,
+            if d.log { "log" } else { "linear" }
         ));
     }
-    let mut samples: Vec<&Value> = report::array(report, &["samples"])?.iter().collect();
-    for (i, s) in samples.iter().enumerate() {
-        report::number(s, &["score"]).map_err(|e| e.context(format!("samples.{i}")))?;
-    }
-    samples.sort_by(|a, b| {
-        let score = |v: &Value| v["score"].as_f64().unwrap_or(f64::NEG_INFINITY);
-        score(b).total_cmp(&score(a))
-    });
+    let mut samples: Vec<&Scored> = report.samples.iter().collect();
+    samples.sort_by(|a, b| b.score.total_cmp(&a.score));
     md.push_str("\nThe best samples, best first:\n\n| sample | α | τ | γ | β | s | score |\n|---|---|---|---|---|---|---|\n");
     for s in samples.iter().take(10) {
-        let n = |k: &str| report::number(s, &[k]);
+        let p = &s.sample;
         md.push_str(&format!(
             "| {} | {:.5} | {:.4} | {:.3} | {:.3} | {:.5} | {:.4} |\n",
-            n("index")?,
-            n("alpha")?,
-            n("tau")?,
-            n("gamma")?,
-            n("beta")?,
-            n("slope")?,
-            n("score")?
+            s.index, p.alpha, p.tau, p.gamma, p.beta, p.slope, s.score
         ));
     }
     md.push('\n');
-    Ok(md)
-}
-
-fn at_bool(v: &Value, key: &str) -> Result<bool> {
-    report::at(v, &[key])?
-        .as_bool()
-        .ok_or_else(|| bad_input!("`{key}` is not true or false in the report"))
+    md
 }
 
 #[cfg(test)]

@@ -1,13 +1,13 @@
 //! `topomap eval localization`: the paper's Section IV-F (Table V) (see [`topomap_eval::localization`]).
 
-use std::path::PathBuf;
-
 use anyhow::Result;
 use topomap::io::bad_input;
 use topomap::mapper::{Params, DEFAULT_SLOPE};
 use topomap_eval::harness;
-use topomap_eval::localization::{self, Config, Variant};
+use topomap_eval::localization::{Config, Localization, Variant};
+use topomap_eval::Experiment;
 
+use super::EvalArgs;
 use crate::flags::ParamArgs;
 
 /// Localize every frame of each held-out sequence on a map of the area's other sequences (Table V).
@@ -18,15 +18,8 @@ use crate::flags::ParamArgs;
 /// Example: topomap eval localization --data ../shared/data/cold --runs 10 --ir 0,20,40
 #[derive(Debug, clap::Args)]
 pub struct Args {
-    /// Folder of sequences named <lab>_seq<N>_<condition><k>.csv (feature tables).
-    #[arg(long, value_name = "DIR")]
-    pub data: PathBuf,
-    /// Runs per area, 1 to 1000, each with its own random order of the sequences and its own replicated frames.
-    #[arg(long, default_value_t = 10)]
-    pub runs: u64,
-    /// Seed of the random orders and replicated frames.
-    #[arg(long, default_value_t = 0)]
-    pub seed: u64,
+    #[command(flatten)]
+    pub eval: EvalArgs,
     /// Image replication: how many extra copies of each replicated frame (one experiment per value).
     #[arg(long, value_delimiter = ',', default_value = "0,20,40")]
     pub ir: Vec<usize>,
@@ -39,9 +32,6 @@ pub struct Args {
     /// The slope s of the relevance weights, Eq. (8); > 0.
     #[arg(long, default_value_t = DEFAULT_SLOPE)]
     pub slope: f32,
-    /// Print JSON (the results page's report) instead of a table.
-    #[arg(long)]
-    pub json: bool,
     #[command(flatten)]
     pub params: ParamArgs,
 }
@@ -52,22 +42,22 @@ pub fn run(args: Args) -> Result<()> {
             "--no-habituation: eval localization runs both PM and PM-VH (habituation off) already; drop the flag"
         ));
     }
-    topomap::limits::check("--runs", args.runs, topomap::limits::RUNS)?;
+    let runs = args.eval.runs(super::RUNS)?;
     topomap::limits::check("--top", args.top, topomap::limits::TOP)?;
     let cfg = Config {
-        data: Some(args.data.display().to_string()),
+        data: args.eval.data_name(),
         params: args.params.apply(Params::default())?,
         slope: args.slope,
         top: args.top,
         replicated: args.replicated,
         irs: args.ir.clone(),
         variants: vec![Variant::Pm, Variant::PmVh],
-        runs: args.runs,
-        seed: args.seed,
+        runs,
+        seed: args.eval.seed(),
     };
     cfg.check()?;
-    let areas = super::folder_areas(&args.data)?;
-    let report = localization::run(&areas, &cfg)?;
+    let areas = args.eval.folder_areas()?;
+    let report = Localization::run(&areas, &cfg)?;
     harness::warn_if_degenerate(&areas);
-    super::print(args.json, &report, || Ok(report.table()))
+    args.eval.print::<Localization>(&report)
 }

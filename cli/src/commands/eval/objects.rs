@@ -6,28 +6,27 @@ use std::path::PathBuf;
 use anyhow::Result;
 use topomap::io::bad_input;
 use topomap::mapper::Params;
-use topomap_eval::objects::{self, Config};
+use topomap_eval::objects::{self, Config, Objects};
+use topomap_eval::Experiment;
 
+use super::EvalArgs;
 use crate::flags::ParamArgs;
 use crate::inputs::{self, InputArgs};
 
 /// Labels of the nodes against labels of their images (Sec. IV-C), for PM and PM−VP.
 ///
 /// Needs GoogLeNet's 1024-d features (feature files from `topomap extract`, or image datasets with --weights)
-/// and GoogLeNet's weights for its classification layer.
+/// and GoogLeNet's weights for its classification layer. Every feature table (.csv) and feature file
+/// (.safetensors) in --data is one sequence, mapped once in capture order: no runs, no seed.
 ///
 /// Example: topomap eval objects --data features/ --weights googlenet.safetensors --json
 #[derive(Debug, clap::Args)]
 pub struct Args {
-    /// Folder of sequences: every feature table (.csv) and feature file (.safetensors) in it, in name order.
-    #[arg(long, value_name = "DIR")]
-    pub data: Option<PathBuf>,
+    #[command(flatten)]
+    pub eval: EvalArgs,
     /// More sequences (any input: feature file, feature table, image dataset); repeat.
     #[arg(long = "input", short, value_name = "FILE")]
     pub inputs: Vec<PathBuf>,
-    /// Print JSON (the results page's report) instead of a table.
-    #[arg(long)]
-    pub json: bool,
     #[command(flatten)]
     pub params: ParamArgs,
     #[command(flatten)]
@@ -35,7 +34,8 @@ pub struct Args {
 }
 
 pub fn run(args: Args) -> Result<()> {
-    let mut paths = match &args.data {
+    args.eval.no_runs(Objects::NAME)?;
+    let mut paths = match &args.eval.data {
         Some(dir) => objects::sequence_files(dir)?,
         None => Vec::new(),
     };
@@ -43,10 +43,7 @@ pub fn run(args: Args) -> Result<()> {
     if paths.is_empty() {
         return Err(bad_input!("give --data DIR or --input FILE"));
     }
-    let cfg = Config {
-        data: args.data.as_ref().map(|d| d.display().to_string()),
-        params: args.params.apply(Params::default())?,
-    };
+    let params = args.params.apply(Params::default())?;
     let sequences = inputs::load_all(&paths, &args.sources)?;
     // The features are checked before the weights are read: a wrong input fails without them.
     objects::check_features(&sequences)?;
@@ -55,6 +52,10 @@ pub fn run(args: Args) -> Result<()> {
         args.sources.backbone,
         "eval objects",
     )?;
-    let report = objects::run(&sequences, &head, &cfg)?;
-    super::print(args.json, &report, || Ok(report.table()))
+    let cfg = Config {
+        data: args.eval.data_name(),
+        params,
+        head,
+    };
+    args.eval.print::<Objects>(&Objects::run(&sequences, &cfg)?)
 }

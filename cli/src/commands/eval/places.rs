@@ -9,8 +9,10 @@ use topomap::io::bad_input;
 use topomap::mapper::Params;
 use topomap::semantics::classify::single_threaded_candle;
 use topomap_eval::harness::{self, Area, Grouping};
-use topomap_eval::places::{self, Config, DEFAULT_EPOCHS, DEFAULT_HIDDEN, DEFAULT_LR};
+use topomap_eval::places::{Config, Places, DEFAULT_EPOCHS, DEFAULT_HIDDEN, DEFAULT_LR};
+use topomap_eval::Experiment;
 
+use super::EvalArgs;
 use crate::flags::ParamArgs;
 use crate::inputs::{self, InputArgs};
 
@@ -29,23 +31,12 @@ pub struct Args {
 /// The data, runs and settings every classification experiment takes.
 #[derive(Debug, Clone, clap::Args)]
 pub struct CommonArgs {
-    /// Folder of sequences named <lab>_seq<N>_<condition><k> (.csv feature tables or .safetensors feature
-    /// files), grouped into areas by their names.
-    #[arg(long, value_name = "DIR", required_unless_present = "sequences")]
-    pub data: Option<PathBuf>,
+    #[command(flatten)]
+    pub eval: EvalArgs,
     /// One area and its sequences, `AREA=FILE[,FILE…]` (any input `map` reads; relative to --data when given);
     /// repeat for several areas. Replaces the grouping by name.
     #[arg(long, value_name = "AREA=FILES")]
     pub sequences: Vec<String>,
-    /// Runs, 1 to 1000, each with its own seeds.
-    #[arg(long, default_value_t = 10)]
-    pub runs: u64,
-    /// Seed of the runs.
-    #[arg(long, default_value_t = 0)]
-    pub seed: u64,
-    /// Print the report as one JSON object instead of markdown tables.
-    #[arg(long)]
-    pub json: bool,
     #[command(flatten)]
     pub mlp: MlpArgs,
     #[command(flatten)]
@@ -89,19 +80,19 @@ impl CommonArgs {
     /// The experiment's config for the label column `label`, after checking the flags' ranges.
     pub fn config(&self, label: &str) -> Result<Config> {
         let mlp = &self.mlp;
-        topomap::limits::check("--runs", self.runs, topomap::limits::RUNS)?;
+        let runs = self.eval.runs(super::RUNS)?;
         topomap::limits::check("--epochs", mlp.epochs, topomap::limits::EPOCHS)?;
         topomap::limits::check("--hidden", mlp.hidden, topomap::limits::HIDDEN)?;
         if !(mlp.lr.is_finite() && mlp.lr > 0.0) {
             return Err(bad_input!("--lr {}: must be a positive number", mlp.lr));
         }
         Ok(Config {
-            data: self.data.as_ref().map(|d| d.display().to_string()),
+            data: self.eval.data_name(),
             label: label.to_string(),
             params: self.params.apply(Params::default())?,
             mlp: mlp.config(),
-            runs: self.runs,
-            seed: self.seed,
+            runs,
+            seed: self.eval.seed(),
         })
     }
 
@@ -110,12 +101,13 @@ impl CommonArgs {
     pub fn areas(&self, grouping: Grouping) -> Result<Vec<Area>> {
         let groups = if self.sequences.is_empty() {
             let dir = self
+                .eval
                 .data
                 .as_deref()
                 .ok_or_else(|| bad_input!("give --data DIR or --sequences AREA=FILES"))?;
             harness::group(dir, grouping)?
         } else {
-            harness::parse_sequences(&self.sequences, self.data.as_deref())?
+            harness::parse_sequences(&self.sequences, self.eval.data.as_deref())?
         };
         harness::load_areas(groups, |files: &[PathBuf]| {
             inputs::load_all(files, &self.sources)
@@ -127,9 +119,7 @@ pub fn run(args: Args) -> Result<()> {
     single_threaded_candle();
     let cfg = args.common.config(&args.label)?;
     let areas = args.common.areas(Grouping::Areas)?;
-    let report = places::run(&areas, &cfg)?;
+    let report = Places::run(&areas, &cfg)?;
     harness::warn_if_degenerate(&areas);
-    super::print(args.common.json, &report, || {
-        places::markdown(&serde_json::to_value(&report)?)
-    })
+    args.common.eval.print::<Places>(&report)
 }

@@ -8,7 +8,8 @@ use topomap::io::{bad_input, status};
 use topomap::semantics::classify::single_threaded_candle;
 use topomap_eval::figure::Format;
 use topomap_eval::harness;
-use topomap_eval::{places_over_time, Grouping};
+use topomap_eval::places_over_time::{self, Config, PlacesOverTime};
+use topomap_eval::{Experiment, Grouping};
 
 use super::places::CommonArgs;
 
@@ -29,7 +30,7 @@ pub struct Args {
 
 pub fn run(args: Args) -> Result<()> {
     single_threaded_candle();
-    let cfg = args.common.config(&args.label)?;
+    let places = args.common.config(&args.label)?;
     if let Some(plot) = &args.plot {
         if Format::of(plot).is_none() {
             return Err(bad_input!(
@@ -39,14 +40,15 @@ pub fn run(args: Args) -> Result<()> {
         }
     }
     let areas = args.common.areas(Grouping::Areas)?;
-    let plot_name = args.plot.as_ref().map(|p| p.display().to_string());
-    let report = places_over_time::run(&areas, &cfg, plot_name)?;
+    let cfg = Config {
+        places,
+        plot: args.plot.as_ref().map(|p| p.display().to_string()),
+    };
+    let report = PlacesOverTime::run(&areas, &cfg)?;
     harness::warn_if_degenerate(&areas);
     if let Some(plot) = &args.plot {
         places_over_time::write_plot(&report, plot)?;
         status!("wrote {}", plot.display());
     }
-    super::print(args.common.json, &report, || {
-        places_over_time::markdown(&serde_json::to_value(&report)?)
-    })
+    args.common.eval.print::<PlacesOverTime>(&report)
 }

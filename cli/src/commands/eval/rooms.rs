@@ -4,7 +4,7 @@
 use anyhow::Result;
 use topomap::semantics::classify::single_threaded_candle;
 use topomap_eval::harness;
-use topomap_eval::{rooms, Grouping};
+use topomap_eval::{Experiment, Grouping, Rooms};
 
 use super::places::CommonArgs;
 
@@ -24,9 +24,7 @@ pub fn run(args: Args) -> Result<()> {
     single_threaded_candle();
     let cfg = args.common.config(&args.label)?;
     let areas = args.common.areas(Grouping::PathTwo)?;
-    let report = rooms::run(&areas, &cfg)?;
+    let report = Rooms::run(&areas, &cfg)?;
     harness::warn_if_degenerate(&areas);
-    super::print(args.common.json, &report, || {
-        rooms::markdown(&serde_json::to_value(&report)?)
-    })
+    args.common.eval.print::<Rooms>(&report)
 }

@@ -1,13 +1,14 @@
 //! `topomap eval tune`: Latin hypercube sampling of the method's parameters, scored by one of the experiments
 //! (see [`topomap_eval::tune`]).
 
-use std::path::PathBuf;
-
 use anyhow::Result;
 use topomap::mapper::Params;
 use topomap::semantics::classify::single_threaded_candle;
 use topomap_eval::harness;
-use topomap_eval::tune::{self, Config, Dim, Objective, Options};
+use topomap_eval::tune::{self, Config, Dim, Objective, Options, Tune};
+use topomap_eval::Experiment;
+
+use super::EvalArgs;
 
 /// Search the method's parameters by Latin hypercube sampling, scoring each sample by an experiment.
 ///
@@ -18,21 +19,14 @@ use topomap_eval::tune::{self, Config, Dim, Objective, Options};
 /// Example: topomap eval tune --data ../shared/data/cold --samples 32 --objective localization-top1 --tau 0.001:1
 #[derive(Debug, clap::Args)]
 pub struct Args {
-    /// Folder of sequences named <lab>_seq<N>_<condition><k>.csv (feature tables).
-    #[arg(long, value_name = "DIR")]
-    pub data: PathBuf,
+    #[command(flatten)]
+    pub eval: EvalArgs,
     /// N, the number of samples (and of strata per parameter), 1 to 10,000.
     #[arg(long, default_value_t = 20)]
     pub samples: usize,
     /// What to maximize.
     #[arg(long, value_enum, default_value_t = ObjectiveArg::LocalizationTop1)]
     pub objective: ObjectiveArg,
-    /// Seed of the samples and of the experiment's random choices (the same for every sample).
-    #[arg(long, default_value_t = 0)]
-    pub seed: u64,
-    /// Runs of the experiment per sample, 1 to 1000.
-    #[arg(long, default_value_t = 1)]
-    pub runs: u64,
     /// Range of α, log scale.
     #[arg(long, value_name = "LO:HI", value_parser = parse_range, default_value = "0.001:0.1")]
     pub alpha: (f64, f64),
@@ -63,9 +57,6 @@ pub struct Args {
     /// Tune PM−VH (habituation off; τ then has no effect).
     #[arg(long)]
     pub no_habituation: bool,
-    /// Print JSON (the results page's report) instead of a table.
-    #[arg(long)]
-    pub json: bool,
 }
 
 /// What a sample is scored by; higher is better. Each value is one [`Objective`] of the eval crate.
@@ -111,7 +102,8 @@ pub fn parse_range(text: &str) -> Result<(f64, f64), String> {
 
 pub fn run(args: Args) -> Result<()> {
     topomap::limits::check("--samples", args.samples, topomap::limits::SAMPLES)?;
-    topomap::limits::check("--runs", args.runs, topomap::limits::RUNS)?;
+    // The experiment's runs, the same for every sample.
+    let runs = args.eval.runs(1)?;
     let objective = Objective::from(args.objective);
     if objective == Objective::Places {
         single_threaded_candle();
@@ -132,14 +124,14 @@ pub fn run(args: Args) -> Result<()> {
     ]
     .map(|(name, (lo, hi), log)| Dim { name, lo, hi, log });
     let cfg = Config {
-        data: Some(args.data.display().to_string()),
+        data: args.eval.data_name(),
         dims,
         samples: args.samples,
         objective,
         options: Options {
             base,
-            runs: args.runs,
-            seed: args.seed,
+            runs,
+            seed: args.eval.seed(),
             ir: args.ir,
             replicated: args.replicated,
         },
@@ -147,10 +139,10 @@ pub fn run(args: Args) -> Result<()> {
     // Ranges are checked before the data is read, so a typo fails at once.
     base.validate().map_err(topomap::io::error::bad)?;
     tune::check_ranges(&cfg.dims, base)?;
-    let areas = super::folder_areas(&args.data)?;
-    let report = tune::run(&areas, &cfg)?;
+    let areas = args.eval.folder_areas()?;
+    let report = Tune::run(&areas, &cfg)?;
     harness::warn_if_degenerate(&areas);
-    super::print(args.json, &report, || Ok(report.table()))
+    args.eval.print::<Tune>(&report)
 }
 
 #[cfg(test)]
