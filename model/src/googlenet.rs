@@ -34,8 +34,7 @@ const NETWORK: &str = "torchvision's GoogLeNet";
 const BN_EPS: f64 = 1e-3;
 
 /// The per-channel statistics torchvision's eval transform normalizes with.
-pub(crate) const IMAGENET_MEAN: [f64; 3] = [0.485, 0.456, 0.406];
-pub(crate) const IMAGENET_STD: [f64; 3] = [0.229, 0.224, 0.225];
+pub(crate) use crate::preprocess::{MEAN as IMAGENET_MEAN, STD as IMAGENET_STD};
 
 /// The nine inception blocks, with torchvision's `Inception(...)` arguments.
 #[rustfmt::skip]

@@ -32,10 +32,12 @@ pub use topomap_decode::{
 pub const RESIZE: u32 = 256;
 /// Side of the square `CenterCrop(224)`: the network's input size.
 pub const CROP: u32 = 224;
-/// ImageNet channel means (R, G, B) of `Normalize`.
-pub const MEAN: [f32; 3] = [0.485, 0.456, 0.406];
-/// ImageNet channel standard deviations (R, G, B) of `Normalize`.
-pub const STD: [f32; 3] = [0.229, 0.224, 0.225];
+/// ImageNet channel means (R, G, B) of `Normalize`: the one definition. The networks fold it into their first
+/// layer in f64 (`transform_input`, EfficientNet-Lite0's rescaling); the pixel table rounds it to f32, the
+/// same f32 as the literals.
+pub const MEAN: [f64; 3] = [0.485, 0.456, 0.406];
+/// ImageNet channel standard deviations (R, G, B) of `Normalize`, likewise.
+pub const STD: [f64; 3] = [0.229, 0.224, 0.225];
 /// Number of `f32`s in one preprocessed image: 3 × [`CROP`] × [`CROP`].
 pub const TENSOR_LEN: usize = 3 * (CROP as usize) * (CROP as usize);
 
@@ -96,7 +98,9 @@ pub fn center_crop(img: &RgbImage, size: u32) -> RgbImage {
 /// `ToTensor` then `Normalize` in f32, for every channel and level: `(v / 255 - mean) / std`, the
 /// same IEEE operations torch performs, so the values are identical, not merely close.
 fn normalization_table() -> [[f32; 256]; 3] {
-    std::array::from_fn(|c| std::array::from_fn(|v| (v as f32 / 255.0 - MEAN[c]) / STD[c]))
+    std::array::from_fn(|c| {
+        std::array::from_fn(|v| (v as f32 / 255.0 - MEAN[c] as f32) / STD[c] as f32)
+    })
 }
 
 /// `ToTensor` + `Normalize` of any RGB image into `out`, channel-major (CHW).
