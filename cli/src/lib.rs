@@ -11,7 +11,5 @@ pub mod commands;
 pub mod flags;
 /// The `--input` arguments shared by commands that read frames.
 pub mod inputs;
-/// `topomap demo`'s report: the map over the trajectories, example frames, the numbers.
-pub mod report;
 /// Results on standard output: a failed write is an error, a closed pipe a quiet end.
 pub mod stdout;

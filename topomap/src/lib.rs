@@ -30,9 +30,14 @@
 //!
 //! The parts are public too: [`io`] reads and writes every file the command line does (frames, feature files,
 //! map files, COLD folders, manifests), [`mapper`] is the map's maths, [`model`] the network, [`classifier`] the
-//! place MLP and the object head.
+//! place MLP and the object head, [`weights`] the checkpoint converter and downloader. Behind cargo features,
+//! for the command line's other commands: `eval` (the paper's experiments), `sim` (the demo world), `view`
+//! (the map's page) and `demo` (all three, and [`demo::run`]).
 #![deny(missing_docs)]
 
+/// The whole pipeline on a built-in world, one call writing its report (`topomap demo`).
+#[cfg(feature = "demo")]
+pub mod demo;
 /// The error of every [`Pipeline`] call.
 pub mod error;
 /// [`ExtractRun`]: the features of one input written to a feature file, stopped and continued.
@@ -52,9 +57,16 @@ pub use extract::{ExtractRun, Extracted};
 pub use pipeline::Pipeline;
 pub use run::{MapOptions, MapRun, Mapped, ParamOverrides};
 pub use topomap_classifier as classifier;
+#[cfg(feature = "eval")]
+pub use topomap_eval as eval;
 pub use topomap_io as io;
 pub use topomap_mapper as mapper;
 pub use topomap_mapper::{Localizer, Map, Params, Step, DEFAULT_SLOPE};
 pub use topomap_model as model;
 pub use topomap_model::{Backbone, ExtractOptions, Extractor, Precision};
 pub use topomap_semantics as semantics;
+#[cfg(feature = "sim")]
+pub use topomap_sim as sim;
+#[cfg(feature = "view")]
+pub use topomap_view as view;
+pub use topomap_weights as weights;

@@ -506,7 +506,7 @@ impl Outputs {
                 let place = places.as_ref().and_then(|p| p.get(j));
                 let rgba = match place {
                     Some((class, _, _)) => {
-                        let c = topomap_eval::figure::class_colour(*class);
+                        let c = topomap::eval::figure::class_colour(*class);
                         [
                             c.0 as f32 / 255.0,
                             c.1 as f32 / 255.0,

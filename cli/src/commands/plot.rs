@@ -8,9 +8,9 @@ use anyhow::Result;
 use plotters::coord::Shift;
 use plotters::prelude::*;
 use topomap::classifier::PlaceModel;
+use topomap::eval::figure::{class_colour, colour, register_font};
 use topomap::mapper::Map;
 use topomap::semantics::nodes::{self, Wins};
-use topomap_eval::figure::{class_colour, colour, register_font};
 
 use topomap::io::atomic::write_bytes_atomic;
 use topomap::io::frames::Frames;

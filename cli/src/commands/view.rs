@@ -1,11 +1,11 @@
-//! `topomap view`: a map as one interactive HTML page that opens from disk ([`topomap_view`]).
+//! `topomap view`: a map as one interactive HTML page that opens from disk ([`topomap::view`]).
 
 use std::path::{Path, PathBuf};
 
 use anyhow::Result;
 use topomap::io::dataset::InputKind;
 use topomap::io::{mapfile, status};
-use topomap_view::{Run, View};
+use topomap::view::{Run, View};
 
 use crate::flags::{NodeArgs, NodeSources};
 use crate::inputs::{self, InputArgs};
@@ -91,7 +91,7 @@ pub fn run(args: Args) -> Result<()> {
         || args.map.display().to_string(),
         |n| n.to_string_lossy().into_owned(),
     );
-    let page = topomap_view::html(&View {
+    let page = topomap::view::html(&View {
         title: &title,
         map: &map,
         source: &args.map,

@@ -3,7 +3,7 @@
 use std::path::PathBuf;
 
 use anyhow::Result;
-use topomap_weights::{convert, download, inspect, GOOGLENET_SHA256_PREFIX, GOOGLENET_URL};
+use topomap::weights::{convert, download, inspect, GOOGLENET_SHA256_PREFIX, GOOGLENET_URL};
 
 use topomap::io::atomic::{check_not_an_input, write_atomic_with};
 use topomap::io::error::bad;
@@ -159,7 +159,7 @@ pub fn run(cmd: Weights) -> Result<()> {
 
 /// A weights error as the exit code should see it: bad input (2) for what is wrong with the input file, a
 /// failure (1) for the machine's I/O (a full disk, a file-size limit, a read-only folder).
-fn by_kind(err: topomap_weights::Error) -> anyhow::Error {
+fn by_kind(err: topomap::weights::Error) -> anyhow::Error {
     if err.is_bad_input() {
         bad(err)
     } else {

@@ -1,11 +1,11 @@
-//! `topomap eval localization`: the paper's Section IV-F (Table V) (see [`topomap_eval::localization`]).
+//! `topomap eval localization`: the paper's Section IV-F (Table V) (see [`topomap::eval::localization`]).
 
 use anyhow::Result;
+use topomap::eval::harness;
+use topomap::eval::localization::{Config, Localization, Variant};
+use topomap::eval::Experiment;
 use topomap::io::bad_input;
 use topomap::mapper::{Params, DEFAULT_SLOPE};
-use topomap_eval::harness;
-use topomap_eval::localization::{Config, Localization, Variant};
-use topomap_eval::Experiment;
 
 use super::EvalArgs;
 use crate::flags::ParamArgs;

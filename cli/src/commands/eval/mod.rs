@@ -5,9 +5,9 @@
 use std::path::{Path, PathBuf};
 
 use anyhow::Result;
+use topomap::eval::harness::{self, Area, Grouping};
+use topomap::eval::Experiment;
 use topomap::io::bad_input;
-use topomap_eval::harness::{self, Area, Grouping};
-use topomap_eval::Experiment;
 
 use crate::inputs;
 
@@ -122,7 +122,7 @@ impl EvalArgs {
     /// Prints a report of `E`: its JSON with `--json`, else its text.
     pub fn print<E: Experiment>(&self, report: &E::Report) -> Result<()> {
         if self.json {
-            crate::outln!("{}", topomap_eval::report::json(report)?);
+            crate::outln!("{}", topomap::eval::report::json(report)?);
         } else {
             crate::out!("{}", E::text(report));
         }

@@ -1,13 +1,13 @@
 //! `topomap eval objects`: the paper's Section IV-C — do the nodes still name the objects their images show?
-//! (see [`topomap_eval::objects`]).
+//! (see [`topomap::eval::objects`]).
 
 use std::path::PathBuf;
 
 use anyhow::Result;
+use topomap::eval::objects::{self, Config, Objects};
+use topomap::eval::Experiment;
 use topomap::io::bad_input;
 use topomap::mapper::Params;
-use topomap_eval::objects::{self, Config, Objects};
-use topomap_eval::Experiment;
 
 use super::EvalArgs;
 use crate::flags::ParamArgs;
@@ -21,6 +21,7 @@ use crate::inputs::{self, InputArgs};
 ///
 /// Example: topomap eval objects --data features/ --weights googlenet.safetensors --json
 #[derive(Debug, clap::Args)]
+#[command(mut_arg("runs", |a| a.hide(true)), mut_arg("seed", |a| a.hide(true)))]
 pub struct Args {
     #[command(flatten)]
     pub eval: EvalArgs,

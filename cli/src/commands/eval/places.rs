@@ -1,16 +1,16 @@
-//! `topomap eval places`: the paper's Section IV-D (Table III) (see [`topomap_eval::places`]), and the flags
+//! `topomap eval places`: the paper's Section IV-D (Table III) (see [`topomap::eval::places`]), and the flags
 //! `eval rooms` and `eval places-over-time` share with it.
 
 use std::path::PathBuf;
 
 use anyhow::Result;
 use topomap::classifier::mlp::TrainConfig;
+use topomap::eval::harness::{self, Area, Grouping};
+use topomap::eval::places::{Config, Places, DEFAULT_EPOCHS, DEFAULT_HIDDEN, DEFAULT_LR};
+use topomap::eval::Experiment;
 use topomap::io::bad_input;
 use topomap::mapper::Params;
 use topomap::semantics::classify::single_threaded_candle;
-use topomap_eval::harness::{self, Area, Grouping};
-use topomap_eval::places::{Config, Places, DEFAULT_EPOCHS, DEFAULT_HIDDEN, DEFAULT_LR};
-use topomap_eval::Experiment;
 
 use super::EvalArgs;
 use crate::flags::ParamArgs;

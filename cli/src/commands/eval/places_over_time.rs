@@ -1,15 +1,15 @@
 //! `topomap eval places-over-time`: the paper's Section IV-E (Fig. 4) — node accuracy as the map grows (see
-//! [`topomap_eval::places_over_time`]).
+//! [`topomap::eval::places_over_time`]).
 
 use std::path::PathBuf;
 
 use anyhow::Result;
+use topomap::eval::figure::Format;
+use topomap::eval::harness;
+use topomap::eval::places_over_time::{self, Config, PlacesOverTime};
+use topomap::eval::{Experiment, Grouping};
 use topomap::io::{bad_input, status};
 use topomap::semantics::classify::single_threaded_candle;
-use topomap_eval::figure::Format;
-use topomap_eval::harness;
-use topomap_eval::places_over_time::{self, Config, PlacesOverTime};
-use topomap_eval::{Experiment, Grouping};
 
 use super::places::CommonArgs;
 

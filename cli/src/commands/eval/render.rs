@@ -4,8 +4,8 @@
 use std::path::PathBuf;
 
 use anyhow::Result;
+use topomap::eval::report;
 use topomap::io::atomic::write_atomic;
-use topomap_eval::report;
 
 /// Render experiment reports (the JSON of `topomap eval … --json`) as markdown, one section per file.
 ///

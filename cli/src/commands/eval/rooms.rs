@@ -1,10 +1,10 @@
 //! `topomap eval rooms`: the paper's Table IV — the room a node lies in, read off its consolidated features
-//! (see [`topomap_eval::rooms`]).
+//! (see [`topomap::eval::rooms`]).
 
 use anyhow::Result;
+use topomap::eval::harness;
+use topomap::eval::{Experiment, Grouping, Rooms};
 use topomap::semantics::classify::single_threaded_candle;
-use topomap_eval::harness;
-use topomap_eval::{Experiment, Grouping, Rooms};
 
 use super::places::CommonArgs;
 

@@ -1,10 +1,10 @@
 //! `topomap eval topology`: the paper's Section IV-B — how well the nodes cover the trajectories (see
-//! [`topomap_eval::topology`]).
+//! [`topomap::eval::topology`]).
 
 use anyhow::Result;
+use topomap::eval::topology::{Config, Topology};
+use topomap::eval::Experiment;
 use topomap::mapper::Params;
-use topomap_eval::topology::{Config, Topology};
-use topomap_eval::Experiment;
 
 use super::EvalArgs;
 use crate::flags::ParamArgs;

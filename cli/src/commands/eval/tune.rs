@@ -1,12 +1,12 @@
 //! `topomap eval tune`: Latin hypercube sampling of the method's parameters, scored by one of the experiments
-//! (see [`topomap_eval::tune`]).
+//! (see [`topomap::eval::tune`]).
 
 use anyhow::Result;
+use topomap::eval::harness;
+use topomap::eval::tune::{self, Config, Dim, Objective, Options, Tune};
+use topomap::eval::Experiment;
 use topomap::mapper::Params;
 use topomap::semantics::classify::single_threaded_candle;
-use topomap_eval::harness;
-use topomap_eval::tune::{self, Config, Dim, Objective, Options, Tune};
-use topomap_eval::Experiment;
 
 use super::EvalArgs;
 

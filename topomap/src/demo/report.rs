@@ -5,7 +5,7 @@
 //!
 //! The folder is built beside its destination and renamed into place once complete, so a failed run never
 //! leaves half a report (a previous report is replaced only by a finished one). A report carries the marker
-//! file [`MARKER`](crate::report::MARKER), written last, which lists every file the demo wrote with its SHA-256. An existing folder is
+//! file [`MARKER`], written last, which lists every file the demo wrote with its SHA-256. An existing folder is
 //! replaced only when it is empty, or an earlier report holding nothing but the files its marker lists,
 //! unchanged, or when the user says `--force`: a file the demo did not write is never deleted without it.
 
@@ -15,9 +15,8 @@ use std::path::{Path, PathBuf};
 use anyhow::{Context, Result};
 use plotters::prelude::*;
 use serde::Serialize;
-use topomap::mapper::Map;
-
 use topomap_eval::figure::register_font;
+use topomap_mapper::Map;
 use topomap_sim::world::{Place, Run, World};
 
 /// The file that marks a folder as a demo report, which a later demo may replace.
@@ -36,7 +35,7 @@ pub fn check_output(out: &Path, force: bool) -> Result<PathBuf> {
         return Ok(out.to_path_buf());
     };
     if !meta.is_dir() {
-        return Err(topomap::io::bad_input!(
+        return Err(topomap_io::bad_input!(
             "--output {}: is a file, expected a folder for the report",
             out.display()
         ));
@@ -44,7 +43,7 @@ pub fn check_output(out: &Path, force: bool) -> Result<PathBuf> {
     let canonical = std::fs::canonicalize(out)
         .with_context(|| format!("--output {}: resolving the folder", out.display()))?;
     if canonical.parent().is_none() {
-        return Err(topomap::io::bad_input!(
+        return Err(topomap_io::bad_input!(
             "--output {}: the root folder cannot be replaced by a report",
             out.display()
         ));
@@ -59,7 +58,7 @@ pub fn check_output(out: &Path, force: bool) -> Result<PathBuf> {
 /// empty, and a file the marker does not list or whose content has changed since.
 fn check_replaceable(out: &Path) -> Result<()> {
     let refuse = |why: String| {
-        topomap::io::bad_input!(
+        topomap_io::bad_input!(
             "--output {}: {why}; give a new folder, or --force to replace it with everything in it",
             out.display()
         )
@@ -176,6 +175,7 @@ const MAP_WIDTH: u32 = 1100;
 /// The numbers of one demo run.
 #[derive(Debug, Clone, Serialize)]
 pub struct Summary {
+    /// The world's seed.
     pub seed: u64,
     /// The network that extracted the features: `GoogLeNet` or `EfficientNet-Lite0`.
     pub backbone: String,
@@ -185,27 +185,37 @@ pub struct Summary {
     pub precision: String,
     /// Frames per run, in order.
     pub runs: Vec<(String, usize)>,
+    /// Frames over all runs.
     pub frames: usize,
-    /// The runs the map was built from, and the run localized on it.
+    /// The runs the map was built from.
     pub mapped: Vec<String>,
+    /// The run the place MLP was trained on.
     pub trained_on: String,
+    /// The run localized on the map.
     pub held_out: String,
+    /// Nodes of the map.
     pub nodes: usize,
+    /// Edges of the map.
     pub edges: usize,
-    /// Place categories in the world, and the accuracy of always guessing the commonest.
+    /// Place categories in the world.
     pub categories: usize,
+    /// The accuracy of always guessing the commonest category.
     pub majority_baseline: f64,
     /// Nodes whose predicted place is the majority place of the frames they win (the one rule of `eval places`).
     pub node_accuracy: f64,
     /// Held-out frames whose predicted place (from their own features) is their room's category.
     pub image_accuracy: f64,
-    /// Localization of the held-out run: TOP-1 and TOP-k over the frames with a node within λ.
+    /// Localization of the held-out run: TOP-1 over the frames with a node within λ.
     pub top1: f64,
+    /// TOP-k over the same frames.
     pub topk: f64,
+    /// k of TOP-k.
     pub k: usize,
+    /// Frames with a node within λ.
     pub localized: usize,
-    /// TOP-1 and TOP-k of guessing nodes at random, for comparison.
+    /// TOP-1 of guessing nodes at random, for comparison.
     pub top1_chance: f64,
+    /// TOP-k of guessing nodes at random.
     pub topk_chance: f64,
     /// Seconds per stage, in order.
     pub stages: Vec<(String, f64)>,
@@ -213,7 +223,7 @@ pub struct Summary {
 
 /// One node's row of the report.
 #[derive(Debug, Clone)]
-pub struct NodeRow {
+pub(crate) struct NodeRow {
     pub predicted: String,
     /// The majority place of the frames the node wins.
     pub truth: String,
@@ -222,13 +232,13 @@ pub struct NodeRow {
 
 /// An example frame and what the pipeline made of it.
 #[derive(Debug, Clone)]
-pub struct Example {
+pub(crate) struct Example {
     pub image: PathBuf,
     pub caption: String,
 }
 
 /// Everything the report shows.
-pub struct Report<'a> {
+pub(crate) struct Report<'a> {
     pub world: &'a World,
     pub runs: &'a [Run],
     pub map: &'a Map,
@@ -243,7 +253,7 @@ pub struct Report<'a> {
 
 /// Writes the report folder `out` atomically; an existing `out` is replaced only as [`check_output`] allows
 /// (always with `force`).
-pub fn write(report: &Report, out: &Path, force: bool) -> Result<()> {
+pub(crate) fn write(report: &Report, out: &Path, force: bool) -> Result<()> {
     let parent = match out.parent() {
         Some(p) if !p.as_os_str().is_empty() => p,
         _ => Path::new("."),
