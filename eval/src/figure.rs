@@ -1,15 +1,18 @@
 //! Figures drawn with plotters: the font it measures and draws text with, and a figure written as SVG or PNG
-//! (by the file's extension), atomically. `topomap plot` (Fig. 2) and `eval places-over-time` (Fig. 4) use them.
+//! (by the file's extension), atomically; and the map figure's chart and graph. `topomap plot` (Fig. 2), the
+//! demo's map (Fig. 3) and `eval places-over-time` (Fig. 4) use them.
 
 use std::path::Path;
 
 use anyhow::Result;
+use plotters::coord::types::RangedCoordf64;
 use plotters::coord::Shift;
 use plotters::prelude::*;
 /// The colour type of figures, for crates that colour things the same way without drawing with plotters.
 pub use plotters::style::RGBColor;
 use topomap_io::atomic::write_bytes_atomic;
 use topomap_io::bad_input;
+use topomap_mapper::Map;
 
 /// Where plotters finds its font: it measures and draws text with it, in SVG and PNG alike.
 const FONT_PATHS: [&str; 2] = [
@@ -109,4 +112,67 @@ pub const CLASS_COLOURS: [(u8, u8, u8); 12] = [
 pub fn class_colour(i: usize) -> RGBColor {
     let (r, g, b) = CLASS_COLOURS[i % CLASS_COLOURS.len()];
     RGBColor(r, g, b)
+}
+
+/// The chart a map figure is drawn in: x and y in metres over `x` and `y`, with axis descriptions and no grid.
+/// `topomap plot` (Fig. 2) and the demo's map (Fig. 3) draw their trajectories, rooms and legends in it, and
+/// the map with [`draw_map`].
+pub fn map_chart<'a, DB: DrawingBackend>(
+    area: &'a DrawingArea<DB, Shift>,
+    x: (f64, f64),
+    y: (f64, f64),
+    label_areas: (u32, u32),
+) -> Result<MapChart<'a, DB>> {
+    let mut chart = ChartBuilder::on(area)
+        .margin(10)
+        .x_label_area_size(label_areas.0)
+        .y_label_area_size(label_areas.1)
+        .build_cartesian_2d(x.0..x.1, y.0..y.1)
+        .map_err(drawing)?;
+    chart
+        .configure_mesh()
+        .x_desc("x (m)")
+        .y_desc("y (m)")
+        .disable_mesh()
+        .draw()
+        .map_err(drawing)?;
+    Ok(chart)
+}
+
+/// A chart in metres, as [`map_chart`] makes it.
+pub type MapChart<'a, DB> = ChartContext<'a, DB, Cartesian2d<RangedCoordf64, RangedCoordf64>>;
+
+/// The map's edges in black, then its nodes: each filled with its colour of `fills` and ringed in black (so
+/// that pale classes stand out from the white), or, without colours, as small black dots.
+pub fn draw_map<DB: DrawingBackend>(
+    chart: &mut MapChart<'_, DB>,
+    map: &Map,
+    fills: Option<&[RGBColor]>,
+) -> Result<()> {
+    let at = |j: usize| (map.node(j).position[0], map.node(j).position[1]);
+    chart
+        .draw_series(
+            map.edges()
+                .map(|(a, b)| PathElement::new(vec![at(a), at(b)], BLACK.stroke_width(1))),
+        )
+        .map_err(drawing)?;
+    match fills {
+        None => chart
+            .draw_series((0..map.len()).map(|j| Circle::new(at(j), 3, BLACK.filled())))
+            .map_err(drawing)?,
+        Some(fills) => chart
+            .draw_series((0..map.len()).flat_map(|j| {
+                [
+                    Circle::new(at(j), 4, fills[j].filled()),
+                    Circle::new(at(j), 4, BLACK.stroke_width(1)),
+                ]
+            }))
+            .map_err(drawing)?,
+    };
+    Ok(())
+}
+
+/// A plotters error as the figure's.
+pub fn drawing(e: impl std::fmt::Debug) -> anyhow::Error {
+    anyhow::anyhow!("drawing the figure: {e:?}")
 }

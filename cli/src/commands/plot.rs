@@ -8,7 +8,7 @@ use anyhow::Result;
 use plotters::coord::Shift;
 use plotters::prelude::*;
 use topomap::classifier::PlaceModel;
-use topomap::eval::figure::{class_colour, colour, register_font};
+use topomap::eval::figure::{class_colour, colour, draw_map, drawing, map_chart, register_font};
 use topomap::mapper::Map;
 use topomap::semantics::nodes::{self, Wins};
 
@@ -297,54 +297,20 @@ fn draw<DB: DrawingBackend>(
     xr: (f64, f64),
     yr: (f64, f64),
 ) -> Result<()> {
-    let err = |e: DrawingAreaErrorKind<DB::ErrorType>| anyhow::anyhow!("drawing the figure: {e:?}");
-    root.fill(&WHITE).map_err(err)?;
+    root.fill(&WHITE).map_err(drawing)?;
     let width = root.dim_in_pixel().0;
     let (plot, legend) = root.split_horizontally(width - figure.legend_width(width));
-    let mut chart = ChartBuilder::on(&plot)
-        .margin(10)
-        .x_label_area_size(40)
-        .y_label_area_size(50)
-        .build_cartesian_2d(xr.0..xr.1, yr.0..yr.1)
-        .map_err(err)?;
-    chart
-        .configure_mesh()
-        .x_desc("x (m)")
-        .y_desc("y (m)")
-        .disable_mesh()
-        .draw()
-        .map_err(err)?;
+    let mut chart = map_chart(&plot, xr, yr, (40, 50))?;
     for (i, t) in figure.trajectories.iter().enumerate() {
         let points = (0..t.len()).map(|k| (t.position(k)[0], t.position(k)[1]));
         chart
             .draw_series(LineSeries::new(points, colour(i).stroke_width(1)))
-            .map_err(err)?;
+            .map_err(drawing)?;
     }
-    let map = figure.map;
-    let at = |j: usize| (map.node(j).position[0], map.node(j).position[1]);
-    chart
-        .draw_series(
-            map.edges()
-                .map(|(a, b)| PathElement::new(vec![at(a), at(b)], BLACK.stroke_width(1))),
-        )
-        .map_err(err)?;
-    if figure.classes.is_empty() {
-        chart
-            .draw_series((0..map.len()).map(|j| Circle::new(at(j), 3, BLACK.filled())))
-            .map_err(err)?;
-    } else {
-        // Coloured nodes get a black ring, so that pale classes stand out from the white.
-        chart
-            .draw_series((0..map.len()).flat_map(|j| {
-                [
-                    Circle::new(at(j), 4, figure.node_colours[j].filled()),
-                    Circle::new(at(j), 4, BLACK.stroke_width(1)),
-                ]
-            }))
-            .map_err(err)?;
-    }
-    draw_legend(&legend, figure).map_err(err)?;
-    root.present().map_err(err)?;
+    let fills = (!figure.classes.is_empty()).then_some(figure.node_colours.as_slice());
+    draw_map(&mut chart, figure.map, fills)?;
+    draw_legend(&legend, figure).map_err(drawing)?;
+    root.present().map_err(drawing)?;
     Ok(())
 }
 

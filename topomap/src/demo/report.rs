@@ -15,7 +15,7 @@ use std::path::{Path, PathBuf};
 use anyhow::{Context, Result};
 use plotters::prelude::*;
 use serde::Serialize;
-use topomap_eval::figure::register_font;
+use topomap_eval::figure::{self, map_chart, register_font};
 use topomap_mapper::Map;
 use topomap_sim::world::{Place, Run, World};
 
@@ -353,20 +353,8 @@ fn draw_map(report: &Report, path: &Path) -> Result<(u32, u32)> {
     let mut rgb = vec![0u8; size.0 as usize * size.1 as usize * 3];
     {
         let root = BitMapBackend::with_buffer(&mut rgb, size).into_drawing_area();
-        root.fill(&WHITE).map_err(err)?;
-        let mut chart = ChartBuilder::on(&root)
-            .margin(10)
-            .x_label_area_size(35)
-            .y_label_area_size(35)
-            .build_cartesian_2d(xr.0..xr.1, yr.0..yr.1)
-            .map_err(err)?;
-        chart
-            .configure_mesh()
-            .x_desc("x (m)")
-            .y_desc("y (m)")
-            .disable_mesh()
-            .draw()
-            .map_err(err)?;
+        root.fill(&WHITE).map_err(figure::drawing)?;
+        let mut chart = map_chart(&root, xr, yr, (35, 35))?;
         for room in &report.world.rooms {
             let (a, b) = ((room.min[0], room.min[1]), (room.max[0], room.max[1]));
             chart
@@ -374,7 +362,7 @@ fn draw_map(report: &Report, path: &Path) -> Result<(u32, u32)> {
                     Rectangle::new([a, b], colour(room.place).mix(0.18).filled()),
                     Rectangle::new([a, b], RGBColor(90, 90, 90).stroke_width(2)),
                 ])
-                .map_err(err)?;
+                .map_err(figure::drawing)?;
             let label = (room.min[0] + 0.15, room.max[1] - 0.15);
             chart
                 .draw_series([Text::new(
@@ -382,38 +370,25 @@ fn draw_map(report: &Report, path: &Path) -> Result<(u32, u32)> {
                     label,
                     ("sans-serif", 13).into_font(),
                 )])
-                .map_err(err)?;
+                .map_err(figure::drawing)?;
         }
         for (i, run) in report.runs.iter().enumerate() {
             let grey = [150u8, 185, 110][i % 3];
             let style = RGBColor(grey, grey, grey + 40).stroke_width(1);
             chart
                 .draw_series(LineSeries::new(run.poses.iter().map(|p| (p.x, p.y)), style))
-                .map_err(err)?
+                .map_err(figure::drawing)?
                 .label(format!("{} ({} frames)", run.name, run.poses.len()))
                 .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 16, y)], style));
         }
-        let map = report.map;
-        let at = |j: usize| (map.node(j).position[0], map.node(j).position[1]);
-        chart
-            .draw_series(
-                map.edges()
-                    .map(|(a, b)| PathElement::new(vec![at(a), at(b)], BLACK.stroke_width(1))),
-            )
-            .map_err(err)?;
-        for (j, node) in report.nodes.iter().enumerate() {
-            let fill = place_named(&node.predicted).map_or(BLACK, colour);
-            chart
-                .draw_series([
-                    Circle::new(at(j), 4, fill.filled()),
-                    Circle::new(at(j), 4, BLACK.stroke_width(1)),
-                ])
-                .map_err(err)?;
-        }
+        let fills: Vec<RGBColor> = (report.nodes.iter())
+            .map(|node| place_named(&node.predicted).map_or(BLACK, colour))
+            .collect();
+        figure::draw_map(&mut chart, report.map, Some(&fills))?;
         for place in Place::ALL {
             chart
                 .draw_series(std::iter::empty::<Circle<(f64, f64), i32>>())
-                .map_err(err)?
+                .map_err(figure::drawing)?
                 .label(format!("node predicted: {}", place.name()))
                 .legend(move |(x, y)| Circle::new((x + 8, y), 5, colour(place).filled()));
         }
@@ -424,17 +399,13 @@ fn draw_map(report: &Report, path: &Path) -> Result<(u32, u32)> {
             .border_style(BLACK)
             .label_font(("sans-serif", 13))
             .draw()
-            .map_err(err)?;
-        root.present().map_err(err)?;
+            .map_err(figure::drawing)?;
+        root.present().map_err(figure::drawing)?;
     }
     let img = image::RgbImage::from_raw(size.0, size.1, rgb).expect("buffer matches size");
     img.save(path)
         .with_context(|| format!("writing {}", path.display()))?;
     Ok(size)
-}
-
-fn err(e: impl std::fmt::Debug) -> anyhow::Error {
-    anyhow::anyhow!("drawing the map: {e:?}")
 }
 
 fn esc(s: &str) -> String {
