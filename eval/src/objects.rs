@@ -399,6 +399,14 @@ fn markdown(report: &Report) -> String {
             v.pairs
         ));
     }
+    for (lab, p) in &report.paper.labs {
+        md.push_str(&format!(
+            "| paper PM, {lab} | {:.4} | {} | — | — |\n| paper PM−VP, {lab} | — | {} | — | — |\n",
+            p.pm_top5_accuracy,
+            report::mean_std(p.pm_err_mean, p.pm_err_mean_std, 4),
+            report::mean_std(p.pm_vp_err_mean, p.pm_vp_err_mean_std, 4),
+        ));
+    }
     md.push('\n');
     md
 }
