@@ -3,9 +3,9 @@
 //!
 //! Every experiment implements one trait, [`Experiment`]: from areas of sequences ([`harness::Area`]) and a
 //! config struct to a report struct that serializes to the JSON `topomap eval … --json` prints, reads back from
-//! it, and renders as the markdown of the results page. The paper's published values (`data/paper-tables.json`, copied from its Section IV tables) sit beside
-//! ours in every report and table where the paper has them ([`paper`]). No argument parsing here: the command
-//! line turns its flags into these configs.
+//! it, and renders as the markdown of the results page. The paper's published values (`data/paper-tables.json`,
+//! copied from its Section IV tables) sit beside ours in every report and table where the paper has them
+//! ([`paper`]). No argument parsing here: the command line turns its flags into these configs.
 #![deny(missing_docs)]
 
 /// The one trait every experiment implements: name, config, typed report, run, markdown.

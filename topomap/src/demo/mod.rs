@@ -1,7 +1,8 @@
 //! The whole pipeline on a built-in world, as one call: `topomap demo` and any other front end run
-//! [`run`]. A procedurally generated office building seen on three runs ([`topomap_sim`]) is rendered as COLD
-//! sequences, its features extracted, two runs mapped, the place MLP trained on the first, the nodes classified,
-//! the held-out run localized and each node's objects listed; the report folder ([`report`]) shows it all.
+//! [`run`](crate::demo::run). A procedurally generated office building seen on three runs ([`topomap_sim`]) is
+//! rendered as COLD sequences, its features extracted, two runs mapped, the place MLP trained on the first, the
+//! nodes classified, the held-out run localized and each node's objects listed; the report folder
+//! ([`report`](crate::demo::report)) shows it all.
 
 use std::path::{Path, PathBuf};
 use std::time::Instant;
