@@ -1,10 +1,10 @@
 //! `topomap eval rooms`: the paper's Table IV — the room a node lies in, read off its consolidated features
-//! (see [`topomap_eval::rooms`]).
+//! (see [`topomap::eval::rooms`]).
 
 use anyhow::Result;
+use topomap::eval::harness;
+use topomap::eval::{Experiment, Grouping, Rooms};
 use topomap::semantics::classify::single_threaded_candle;
-use topomap_eval::harness;
-use topomap_eval::{rooms, Grouping};
 
 use super::places::CommonArgs;
 
@@ -24,9 +24,7 @@ pub fn run(args: Args) -> Result<()> {
     single_threaded_candle();
     let cfg = args.common.config(&args.label)?;
     let areas = harness::keep_labelled(args.common.areas(Grouping::PathTwo)?, &cfg.label);
-    let report = rooms::run(&areas, &cfg)?;
+    let report = Rooms::run(&areas, &cfg)?;
     harness::warn_if_degenerate(&areas);
-    super::print(args.common.json, &report, || {
-        rooms::markdown(&serde_json::to_value(&report)?)
-    })
+    args.common.eval.print::<Rooms>(&report)
 }

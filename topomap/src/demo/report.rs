@@ -5,7 +5,7 @@
 //!
 //! The folder is built beside its destination and renamed into place once complete, so a failed run never
 //! leaves half a report (a previous report is replaced only by a finished one). A report carries the marker
-//! file [`MARKER`](crate::report::MARKER), written last, which lists every file the demo wrote with its SHA-256. An existing folder is
+//! file [`MARKER`], written last, which lists every file the demo wrote with its SHA-256. An existing folder is
 //! replaced only when it is empty, or an earlier report holding nothing but the files its marker lists,
 //! unchanged, or when the user says `--force`: a file the demo did not write is never deleted without it.
 
@@ -15,9 +15,8 @@ use std::path::{Path, PathBuf};
 use anyhow::{Context, Result};
 use plotters::prelude::*;
 use serde::Serialize;
-use topomap::mapper::Map;
-
-use topomap_eval::figure::register_font;
+use topomap_eval::figure::{self, map_chart, register_font};
+use topomap_mapper::Map;
 use topomap_sim::world::{Place, Run, World};
 
 /// The file that marks a folder as a demo report, which a later demo may replace.
@@ -36,7 +35,7 @@ pub fn check_output(out: &Path, force: bool) -> Result<PathBuf> {
         return Ok(out.to_path_buf());
     };
     if !meta.is_dir() {
-        return Err(topomap::io::bad_input!(
+        return Err(topomap_io::bad_input!(
             "--output {}: is a file, expected a folder for the report",
             out.display()
         ));
@@ -44,7 +43,7 @@ pub fn check_output(out: &Path, force: bool) -> Result<PathBuf> {
     let canonical = std::fs::canonicalize(out)
         .with_context(|| format!("--output {}: resolving the folder", out.display()))?;
     if canonical.parent().is_none() {
-        return Err(topomap::io::bad_input!(
+        return Err(topomap_io::bad_input!(
             "--output {}: the root folder cannot be replaced by a report",
             out.display()
         ));
@@ -59,7 +58,7 @@ pub fn check_output(out: &Path, force: bool) -> Result<PathBuf> {
 /// empty, and a file the marker does not list or whose content has changed since.
 fn check_replaceable(out: &Path) -> Result<()> {
     let refuse = |why: String| {
-        topomap::io::bad_input!(
+        topomap_io::bad_input!(
             "--output {}: {why}; give a new folder, or --force to replace it with everything in it",
             out.display()
         )
@@ -176,6 +175,7 @@ const MAP_WIDTH: u32 = 1100;
 /// The numbers of one demo run.
 #[derive(Debug, Clone, Serialize)]
 pub struct Summary {
+    /// The world's seed.
     pub seed: u64,
     /// The network that extracted the features: `GoogLeNet` or `EfficientNet-Lite0`.
     pub backbone: String,
@@ -185,27 +185,37 @@ pub struct Summary {
     pub precision: String,
     /// Frames per run, in order.
     pub runs: Vec<(String, usize)>,
+    /// Frames over all runs.
     pub frames: usize,
-    /// The runs the map was built from, and the run localized on it.
+    /// The runs the map was built from.
     pub mapped: Vec<String>,
+    /// The run the place MLP was trained on.
     pub trained_on: String,
+    /// The run localized on the map.
     pub held_out: String,
+    /// Nodes of the map.
     pub nodes: usize,
+    /// Edges of the map.
     pub edges: usize,
-    /// Place categories in the world, and the accuracy of always guessing the commonest.
+    /// Place categories in the world.
     pub categories: usize,
+    /// The accuracy of always guessing the commonest category.
     pub majority_baseline: f64,
     /// Nodes whose predicted place is the majority place of the frames they win (the one rule of `eval places`).
     pub node_accuracy: f64,
     /// Held-out frames whose predicted place (from their own features) is their room's category.
     pub image_accuracy: f64,
-    /// Localization of the held-out run: TOP-1 and TOP-k over the frames with a node within λ.
+    /// Localization of the held-out run: TOP-1 over the frames with a node within λ.
     pub top1: f64,
+    /// TOP-k over the same frames.
     pub topk: f64,
+    /// k of TOP-k.
     pub k: usize,
+    /// Frames with a node within λ.
     pub localized: usize,
-    /// TOP-1 and TOP-k of guessing nodes at random, for comparison.
+    /// TOP-1 of guessing nodes at random, for comparison.
     pub top1_chance: f64,
+    /// TOP-k of guessing nodes at random.
     pub topk_chance: f64,
     /// Seconds per stage, in order.
     pub stages: Vec<(String, f64)>,
@@ -213,7 +223,7 @@ pub struct Summary {
 
 /// One node's row of the report.
 #[derive(Debug, Clone)]
-pub struct NodeRow {
+pub(crate) struct NodeRow {
     pub predicted: String,
     /// The majority place of the frames the node wins.
     pub truth: String,
@@ -222,13 +232,13 @@ pub struct NodeRow {
 
 /// An example frame and what the pipeline made of it.
 #[derive(Debug, Clone)]
-pub struct Example {
+pub(crate) struct Example {
     pub image: PathBuf,
     pub caption: String,
 }
 
 /// Everything the report shows.
-pub struct Report<'a> {
+pub(crate) struct Report<'a> {
     pub world: &'a World,
     pub runs: &'a [Run],
     pub map: &'a Map,
@@ -243,7 +253,7 @@ pub struct Report<'a> {
 
 /// Writes the report folder `out` atomically; an existing `out` is replaced only as [`check_output`] allows
 /// (always with `force`).
-pub fn write(report: &Report, out: &Path, force: bool) -> Result<()> {
+pub(crate) fn write(report: &Report, out: &Path, force: bool) -> Result<()> {
     let parent = match out.parent() {
         Some(p) if !p.as_os_str().is_empty() => p,
         _ => Path::new("."),
@@ -343,20 +353,8 @@ fn draw_map(report: &Report, path: &Path) -> Result<(u32, u32)> {
     let mut rgb = vec![0u8; size.0 as usize * size.1 as usize * 3];
     {
         let root = BitMapBackend::with_buffer(&mut rgb, size).into_drawing_area();
-        root.fill(&WHITE).map_err(err)?;
-        let mut chart = ChartBuilder::on(&root)
-            .margin(10)
-            .x_label_area_size(35)
-            .y_label_area_size(35)
-            .build_cartesian_2d(xr.0..xr.1, yr.0..yr.1)
-            .map_err(err)?;
-        chart
-            .configure_mesh()
-            .x_desc("x (m)")
-            .y_desc("y (m)")
-            .disable_mesh()
-            .draw()
-            .map_err(err)?;
+        root.fill(&WHITE).map_err(figure::drawing)?;
+        let mut chart = map_chart(&root, xr, yr, (35, 35))?;
         for room in &report.world.rooms {
             let (a, b) = ((room.min[0], room.min[1]), (room.max[0], room.max[1]));
             chart
@@ -364,7 +362,7 @@ fn draw_map(report: &Report, path: &Path) -> Result<(u32, u32)> {
                     Rectangle::new([a, b], colour(room.place).mix(0.18).filled()),
                     Rectangle::new([a, b], RGBColor(90, 90, 90).stroke_width(2)),
                 ])
-                .map_err(err)?;
+                .map_err(figure::drawing)?;
             let label = (room.min[0] + 0.15, room.max[1] - 0.15);
             chart
                 .draw_series([Text::new(
@@ -372,38 +370,25 @@ fn draw_map(report: &Report, path: &Path) -> Result<(u32, u32)> {
                     label,
                     ("sans-serif", 13).into_font(),
                 )])
-                .map_err(err)?;
+                .map_err(figure::drawing)?;
         }
         for (i, run) in report.runs.iter().enumerate() {
             let grey = [150u8, 185, 110][i % 3];
             let style = RGBColor(grey, grey, grey + 40).stroke_width(1);
             chart
                 .draw_series(LineSeries::new(run.poses.iter().map(|p| (p.x, p.y)), style))
-                .map_err(err)?
+                .map_err(figure::drawing)?
                 .label(format!("{} ({} frames)", run.name, run.poses.len()))
                 .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 16, y)], style));
         }
-        let map = report.map;
-        let at = |j: usize| (map.node(j).position[0], map.node(j).position[1]);
-        chart
-            .draw_series(
-                map.edges()
-                    .map(|(a, b)| PathElement::new(vec![at(a), at(b)], BLACK.stroke_width(1))),
-            )
-            .map_err(err)?;
-        for (j, node) in report.nodes.iter().enumerate() {
-            let fill = place_named(&node.predicted).map_or(BLACK, colour);
-            chart
-                .draw_series([
-                    Circle::new(at(j), 4, fill.filled()),
-                    Circle::new(at(j), 4, BLACK.stroke_width(1)),
-                ])
-                .map_err(err)?;
-        }
+        let fills: Vec<RGBColor> = (report.nodes.iter())
+            .map(|node| place_named(&node.predicted).map_or(BLACK, colour))
+            .collect();
+        figure::draw_map(&mut chart, report.map, Some(&fills))?;
         for place in Place::ALL {
             chart
                 .draw_series(std::iter::empty::<Circle<(f64, f64), i32>>())
-                .map_err(err)?
+                .map_err(figure::drawing)?
                 .label(format!("node predicted: {}", place.name()))
                 .legend(move |(x, y)| Circle::new((x + 8, y), 5, colour(place).filled()));
         }
@@ -414,17 +399,13 @@ fn draw_map(report: &Report, path: &Path) -> Result<(u32, u32)> {
             .border_style(BLACK)
             .label_font(("sans-serif", 13))
             .draw()
-            .map_err(err)?;
-        root.present().map_err(err)?;
+            .map_err(figure::drawing)?;
+        root.present().map_err(figure::drawing)?;
     }
     let img = image::RgbImage::from_raw(size.0, size.1, rgb).expect("buffer matches size");
     img.save(path)
         .with_context(|| format!("writing {}", path.display()))?;
     Ok(size)
-}
-
-fn err(e: impl std::fmt::Debug) -> anyhow::Error {
-    anyhow::anyhow!("drawing the map: {e:?}")
 }
 
 fn esc(s: &str) -> String {
