@@ -84,9 +84,12 @@ impl std::fmt::Display for WeightsSource {
 ///
 /// It runs on the caller's rayon pool (by default rayon's global one, of all cores), or on a pool of its
 /// own given by [`Extractor::with_threads`]; the features are the same bits either way.
-#[derive(Debug)]
+///
+/// A clone shares the network's weights and the thread pool (neither changes once built): the same features
+/// for a fraction of the memory, as a second owner needs them (a pipeline, say).
+#[derive(Debug, Clone)]
 pub struct Extractor {
-    net: Network,
+    net: Arc<Network>,
     source: WeightsSource,
     pool: Option<Arc<rayon::ThreadPool>>,
 }
@@ -150,7 +153,7 @@ impl Extractor {
             }
         };
         Ok(Self {
-            net,
+            net: Arc::new(net),
             source: WeightsSource::of_file(path)?,
             pool: None,
         })
@@ -188,7 +191,7 @@ impl Extractor {
             }
         };
         Ok(Self {
-            net,
+            net: Arc::new(net),
             source: WeightsSource::of_file(path)?,
             pool: None,
         })
@@ -222,7 +225,7 @@ impl Extractor {
             }
         };
         Ok(Self {
-            net,
+            net: Arc::new(net),
             source: WeightsSource::Random(seed),
             pool: None,
         })
@@ -271,7 +274,7 @@ impl Extractor {
 
     /// The network that extracts the features.
     pub fn backbone(&self) -> Backbone {
-        match self.net {
+        match *self.net {
             Network::Fast(_) | Network::Reference(_) => Backbone::GoogLeNet,
             Network::EfficientNetLite0(_) | Network::FastEfficientNetLite0(_) => {
                 Backbone::EfficientNetLite0
@@ -282,14 +285,14 @@ impl Extractor {
     /// Whether this is a plain candle reference network.
     pub fn is_reference(&self) -> bool {
         matches!(
-            self.net,
+            *self.net,
             Network::Reference(_) | Network::EfficientNetLite0(_)
         )
     }
 
     /// The format the network's convolution weights are stored in (the candle networks': f32).
     pub fn precision(&self) -> Precision {
-        match &self.net {
+        match &*self.net {
             Network::Fast(net) => net.precision(),
             Network::Reference(_)
             | Network::EfficientNetLite0(_)
@@ -328,7 +331,7 @@ impl Extractor {
     pub fn logits_of_features(&self, features: &[f32]) -> Result<Vec<f32>, Error> {
         let dim = self.dim();
         let x = Tensor::from_slice(features, (features.len() / dim, dim), &Device::Cpu)?;
-        let logits = match &self.net {
+        let logits = match &*self.net {
             Network::Fast(net) => net.classify_features(&x)?,
             Network::Reference(net) => net.classify_features(&x)?,
             Network::EfficientNetLite0(net) => net.classify_features(&x)?,
@@ -339,7 +342,7 @@ impl Extractor {
 
     /// The N × [`Extractor::dim`] features of an N × 3 × 224 × 224 normalized batch.
     pub fn features(&self, x: &Tensor) -> Result<Tensor, Error> {
-        self.install(|| match &self.net {
+        self.install(|| match &*self.net {
             Network::Fast(net) => net.features(x),
             Network::Reference(net) => net.features(x),
             Network::EfficientNetLite0(net) => net.features(x),
@@ -355,7 +358,7 @@ impl Extractor {
         n: usize,
         threads: usize,
     ) -> Result<Vec<f32>, Error> {
-        match &self.net {
+        match &*self.net {
             Network::Fast(net) => {
                 self.install(|| net.features_nchw_on(pixels, (n, INPUT_SIZE, INPUT_SIZE), threads))
             }

@@ -38,6 +38,13 @@ enum Image {
     Pixels(RgbImage),
 }
 
+impl PyExtractor {
+    /// The network (a clone shares its weights).
+    pub(crate) fn net(&self) -> &Extractor {
+        &self.net
+    }
+}
+
 #[pymethods]
 impl PyExtractor {
     /// Loads a network's weights from a safetensors file; a PyTorch checkpoint, a file of other weights or

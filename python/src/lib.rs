@@ -16,6 +16,8 @@ mod errors;
 mod extract;
 /// `read_features`: the frames of a feature file or a feature table.
 mod features;
+/// `Live` and `recording_messages`: the online pipeline of `topomap live`, raw messages in.
+mod live;
 /// `Map` and `Step`: the topological map, Eqs. (1)–(10).
 mod map;
 /// `PlaceModel`: the place-category MLP.
@@ -32,6 +34,9 @@ fn _topomap(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_class::<map::PyStep>()?;
     m.add_class::<extract::PyExtractor>()?;
     m.add_class::<places::PyPlaceModel>()?;
+    m.add_class::<live::PyLive>()?;
+    m.add_class::<live::PyRecordingMessages>()?;
+    m.add_function(wrap_pyfunction!(live::recording_messages, m)?)?;
     m.add_function(wrap_pyfunction!(features::read_features, m)?)?;
     m.add("DEFAULT_SLOPE", arrays::decimal(topomap::DEFAULT_SLOPE))?;
     m.add("FEATURE_DIM", topomap::model::FEATURE_DIM)?;

@@ -53,7 +53,8 @@ struct Cached {
 }
 
 impl PyMap {
-    fn wrap(map: Map, provenance: Option<Provenance>) -> Self {
+    /// A map that records `provenance` as what made its features, and no input fed.
+    pub(crate) fn wrap(map: Map, provenance: Option<Provenance>) -> Self {
         Self {
             map,
             provenance,

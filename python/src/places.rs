@@ -24,6 +24,11 @@ pub struct PyPlaceModel {
 }
 
 impl PyPlaceModel {
+    /// The model.
+    pub(crate) fn model(&self) -> &PlaceModel {
+        &self.model
+    }
+
     /// The predictions for the rows of `features` (N, m). Releases the GIL.
     fn run(&self, py: Python<'_>, features: &Bound<'_, PyAny>) -> PyResult<Vec<Prediction>> {
         let x: Input<f32> = matrix(features, "features", "(N, m)")?;

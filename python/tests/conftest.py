@@ -95,7 +95,7 @@ def synthetic_table(tmp_path_factory):
     return path
 
 
-def write_png(path, rgb):
+def png_bytes(rgb):
     """An 8-bit RGB PNG of an H×W×3 uint8 array (no compression library beyond zlib)."""
     h, w, _ = rgb.shape
 
@@ -104,8 +104,12 @@ def write_png(path, rgb):
 
     raw = b"".join(b"\x00" + rgb[y].tobytes() for y in range(h))
     png = b"\x89PNG\r\n\x1a\n" + chunk(b"IHDR", struct.pack(">IIBBBBB", w, h, 8, 2, 0, 0, 0))
-    png += chunk(b"IDAT", zlib.compress(raw)) + chunk(b"IEND", b"")
-    Path(path).write_bytes(png)
+    return png + chunk(b"IDAT", zlib.compress(raw)) + chunk(b"IEND", b"")
+
+
+def write_png(path, rgb):
+    """`png_bytes` of `rgb`, written to `path`."""
+    Path(path).write_bytes(png_bytes(rgb))
 
 
 @pytest.fixture(scope="session")

@@ -127,7 +127,10 @@ def stub_signatures():
 def _stub_params(fn):
     args = [a.arg for a in fn.args.args if a.arg != "self"]
     defaults = [ast.literal_eval(d) for d in fn.args.defaults]
-    return dict(zip(args, [inspect.Parameter.empty] * (len(args) - len(defaults)) + defaults))
+    params = dict(zip(args, [inspect.Parameter.empty] * (len(args) - len(defaults)) + defaults))
+    for a, d in zip(fn.args.kwonlyargs, fn.args.kw_defaults):
+        params[a.arg] = inspect.Parameter.empty if d is None else ast.literal_eval(d)
+    return params
 
 
 def test_stubs_match_the_module():
@@ -156,10 +159,10 @@ def test_stubs_match_the_module():
 
 
 def test_every_class_and_method_has_a_docstring():
-    for cls in (topomap.Map, topomap.Step, topomap.Extractor, topomap.PlaceModel):
+    for cls in (topomap.Map, topomap.Step, topomap.Extractor, topomap.PlaceModel, topomap.Live):
         assert cls.__doc__ and len(cls.__doc__) > 40, cls
         for name, member in vars(cls).items():
             if not name.startswith("_"):
                 assert getattr(member, "__doc__", None), f"{cls.__name__}.{name}"
-    assert topomap.read_features.__doc__ and topomap.__doc__
+    assert topomap.read_features.__doc__ and topomap.recording_messages.__doc__ and topomap.__doc__
     assert topomap.Map.__module__ == "topomap"

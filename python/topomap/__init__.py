@@ -12,6 +12,10 @@ The Rust crates behind the ``topomap`` command, with numpy arrays in and out::
     ex = topomap.Extractor.random(seed=0)            # or topomap.Extractor("googlenet.safetensors")
     f = ex.features(["frame0.jpeg", "frame1.jpeg"])  # (2, 1024) float32, as `topomap extract`
 
+    with topomap.Live(ex, "run.map", image_topic="/camera/image_raw/compressed", pose_topic="/odom") as live:
+        live.push(topic, ros_type, cdr_bytes)        # raw ROS 2 messages as a subscription delivers them
+        live.status()["mapped"]                      # the map grows on a thread of its own
+
 Bad input raises ValueError with the message the command line prints; a missing or unreadable file raises
 OSError (FileNotFoundError, PermissionError, ...). Nothing is printed.
 """
@@ -20,20 +24,26 @@ from ._topomap import (
     DEFAULT_SLOPE,
     FEATURE_DIM,
     Extractor,
+    Live,
     Map,
     PlaceModel,
+    RecordingMessages,
     Step,
     __version__,
     read_features,
+    recording_messages,
 )
 
 __all__ = [
     "DEFAULT_SLOPE",
     "FEATURE_DIM",
     "Extractor",
+    "Live",
     "Map",
     "PlaceModel",
+    "RecordingMessages",
     "Step",
     "__version__",
     "read_features",
+    "recording_messages",
 ]

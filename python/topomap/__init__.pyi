@@ -180,6 +180,107 @@ class PlaceModel:
     def load(path: _Path) -> "PlaceModel":
         """Reads a model file of `topomap train-places` (or of `save`)."""
 
+class _Status(TypedDict):
+    """What `Live.status` returns."""
+
+    received: int
+    poses: int
+    mapped: int
+    waiting: int
+    dropped: Dict[str, int]
+    malformed: Dict[str, int]
+    latency_p50: Optional[float]
+    latency_p95: Optional[float]
+    nodes: int
+    edges: int
+    node: Optional[int]
+    place: Optional[Tuple[str, float]]
+    objects: List[Tuple[str, float]]
+    line: str
+
+_Message = Tuple[str, str, bytes, int, str]
+
+class Live:
+    """The online pipeline of `topomap live`: raw ROS messages in, the map grown on a thread of its own.
+
+    Images are placed on the pose stream by their header stamp as `topomap map` places them. queue="newest"
+    keeps one frame waiting (a newer one replaces it, counted as dropped "superseded"); queue="all" maps every
+    frame (an image pushed waits for the worker). With queue="all", max_pose_wait=None and recording=REC, the
+    messages of REC fed in order give the file `topomap live --play REC --rate 0` and `topomap map -i REC`
+    write. Malformed messages are counted by kind in `status()`, never raised. A context manager: leaving the
+    block finishes the stream (after an exception: stops it) and writes the output.
+    """
+
+    def __init__(
+        self,
+        extractor: Extractor,
+        output: Optional[_Path] = None,
+        *,
+        recording: Optional[_Path] = None,
+        image_topic: Optional[str] = None,
+        pose_topic: Optional[str] = None,
+        tf_frames: Tuple[str, str] = ("odom", "base_link"),
+        queue: str = "newest",
+        max_pose_wait: Optional[float] = 1.0,
+        max_pose_gap: float = 0.5,
+        dims: int = 2,
+        lambda_: Optional[float] = None,
+        alpha: Optional[float] = None,
+        tau: Optional[float] = None,
+        gamma: Optional[float] = None,
+        beta: Optional[float] = None,
+        persistence: bool = True,
+        habituation: bool = True,
+        resume: Optional[_Path] = None,
+        checkpoint_every: Optional[float] = None,
+        model: Optional[PlaceModel] = None,
+        threads: Optional[int] = None,
+    ) -> None:
+        """Starts the run. The topics: those of `recording` (by the rules of `topomap map`), else `image_topic`
+        and `pose_topic` ("/tf": the pose of tf_frames[1] in tf_frames[0]). max_pose_wait: seconds an image waits
+        for its pose (None: to the end of the stream); map parameters None: `topomap map`'s defaults, or the
+        resumed map's own; model: a place model for the status and the graph; threads: the extractor's."""
+    def push(
+        self, topic: str, ros_type: str, data: bytes, received_ns: Optional[int] = None, wire: str = "cdr"
+    ) -> None:
+        """One raw message: topic, ROS type name, serialized bytes (CDR with its encapsulation header; "ros1"
+        for a ROS 1 bag's), receive time in nanoseconds (None: since the run started). Releases the GIL."""
+    def tick(self, now_ns: Optional[int] = None) -> None:
+        """Drops the images whose pose has not come within max_pose_wait, now_ns on the receive clock."""
+    @property
+    def topics(self) -> List[str]:
+        """The topics read: the image topic, then the pose topic (or /tf and /tf_static)."""
+    def status(self) -> _Status:
+        """Messages received, frames mapped, dropped by reason, malformed by kind, latency p50/p95 (seconds),
+        nodes and edges, the current node, and `topomap live`'s status line."""
+    def warnings(self) -> List[str]:
+        """The lines not taken yet for the first malformed message of each kind."""
+    def graph_json(self) -> str:
+        """The map as `topomap export --format json` writes it, one line."""
+    @property
+    def map(self) -> Map:
+        """A copy of the map now."""
+    def places(self) -> Optional[List[Tuple[int, str, float]]]:
+        """Every node's place by the model, as (class index, name, probability); None without a model."""
+    def save(self, path: Optional[_Path] = None) -> None:
+        """Writes the map file to path, else the output: a checkpoint before `finish`, the finished run's after."""
+    def finish(self) -> None:
+        """Ends the stream, maps every queued frame and writes the output. Releases the GIL."""
+    def stop(self) -> None:
+        """Ends the stream at once (queued frames unmapped) and writes the output as a checkpoint."""
+    def __enter__(self) -> "Live": ...
+    def __exit__(self, *exc: object) -> bool: ...
+
+class RecordingMessages:
+    """An iterator over a recording's messages, as `recording_messages` gives them."""
+
+    def __iter__(self) -> "RecordingMessages": ...
+    def __next__(self) -> _Message: ...
+
+def recording_messages(path: _Path, topics: List[str]) -> RecordingMessages:
+    """The messages of a recording (ROS 1 bag, ROS 2 bag, MCAP) on `topics`, in file order, as tuples
+    (topic, ros_type, data, received_ns, wire) for `Live.push(*message)`, each received at its log time."""
+
 class _Features(TypedDict):
     """What `read_features` returns."""
 

@@ -189,6 +189,29 @@ impl Intake {
         self.shared.lock().stopped
     }
 
+    /// Waits up to `wait` until a frame is queued or the stream has ended: for a worker on a thread of its own
+    /// that others share between its steps (it then steps without waiting, so that it holds the worker only
+    /// while a frame runs). Whether a frame or the end came.
+    pub fn wait_for_frame(&self, wait: Duration) -> bool {
+        let deadline = Instant::now() + wait;
+        let mut s = self.shared.lock();
+        loop {
+            if !s.queue.is_empty() || s.closed {
+                return true;
+            }
+            let now = Instant::now();
+            if now >= deadline {
+                return false;
+            }
+            s = self
+                .shared
+                .changed
+                .wait_timeout(s, deadline - now)
+                .unwrap_or_else(|e| e.into_inner())
+                .0;
+        }
+    }
+
     /// Waits until the worker has taken every queued frame and finished the one it runs (or the run stopped).
     pub fn wait_idle(&self) {
         let mut s = self.shared.lock();
@@ -606,19 +629,46 @@ impl Worker {
                 .is_some_and(|every| self.last_write.elapsed() >= every)
     }
 
-    fn write(&mut self, (input, frame): (usize, usize)) -> Result<()> {
-        let extras = Extras {
+    fn write(&mut self, at: (usize, usize)) -> Result<()> {
+        mapfile::save_with(self.pipeline.map(), &self.extras(at), &self.output)?;
+        self.last_write = Instant::now();
+        self.dirty = false;
+        Ok(())
+    }
+
+    /// What the map file holds besides the map, the recording reached at (input, item).
+    fn extras(&self, (input, frame): (usize, usize)) -> Extras {
+        Extras {
             provenance: self.provenance.clone(),
             checkpoint: self.recording.as_ref().map(|r| Checkpoint {
                 inputs: vec![r.clone()],
                 input,
                 frame,
             }),
-        };
-        mapfile::save_with(self.pipeline.map(), &extras, &self.output)?;
-        self.last_write = Instant::now();
-        self.dirty = false;
-        Ok(())
+        }
+    }
+
+    /// Writes the map file [`Worker::save`] writes to `path` instead of the output (the output's checkpoints
+    /// go on as before); as bad input when nothing was mapped or when localizing.
+    pub fn save_to(&self, path: &std::path::Path, finished: bool) -> Result<()> {
+        if self.task != Task::Map {
+            return Err(bad_input!(
+                "a run that localizes does not change its map: nothing to save"
+            ));
+        }
+        if self.pipeline.map().is_empty() {
+            return Err(bad_input!(
+                "no frame was mapped (nothing to write): {}",
+                self.status()
+            ));
+        }
+        let at = if finished { (1, 0) } else { self.reached };
+        mapfile::save_with(self.pipeline.map(), &self.extras(at), path)
+    }
+
+    /// What made the map's features, as its file records it.
+    pub fn provenance(&self) -> Option<&Provenance> {
+        self.provenance.as_ref()
     }
 
     /// Writes the map to the output: as a finished run when the whole recording was fed (`finished`), else as a
