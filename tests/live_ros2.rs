@@ -3,7 +3,9 @@
 //! `/tf_static`; after SIGINT the node's map equals the map `topomap map` makes of a recording of the very messages
 //! Cyclone sent, and a Cyclone subscriber has received markers (one node marker per map node) and the graph JSON
 //! of `topomap export --format json`. Then the same faster than the network maps: frames are dropped and counted,
-//! and the node keeps mapping.
+//! and the node keeps mapping. And with malformed messages among the good ones (an unknown encoding or format, a
+//! truncated JPEG, a `step` smaller than a row, NaN and non-unit quaternions, a NaN position, stamps going
+//! backwards): each is counted by its kind, and the map is that of the good messages alone.
 //!
 //! Runs in a network namespace of its own (tests/common/netns.rs); says `skipped` without Cyclone DDS or root.
 
@@ -186,6 +188,57 @@ fn publish(
     (publisher, sent)
 }
 
+/// One message the peer sent: topic, type, CDR bytes, and the kind of malformation it was given, if any.
+struct Sent {
+    topic: String,
+    ros_type: String,
+    cdr: Vec<u8>,
+    bad: Option<String>,
+}
+
+/// Publishes as `args` ask until the peer says it is done, and returns every message it sent, in order.
+fn publish_until_done(python: &str, args: &[&str]) -> (Child, Vec<Sent>) {
+    let mut publisher = peer(python, args);
+    let lines = lines_of(&mut publisher);
+    let mut sent = Vec::new();
+    let deadline = Instant::now() + TIMEOUT;
+    loop {
+        let line = lines
+            .recv_timeout(deadline.saturating_duration_since(Instant::now()))
+            .expect("the publisher sends every message in time");
+        let v: Value = serde_json::from_str(&line).unwrap();
+        if let Some(done) = v["done"].as_u64() {
+            assert_eq!(done as usize, sent.len(), "a line for every message sent");
+            return (publisher, sent);
+        }
+        let hex = v["cdr"].as_str().unwrap();
+        sent.push(Sent {
+            topic: v["topic"].as_str().unwrap().to_string(),
+            ros_type: v["type"].as_str().unwrap().to_string(),
+            cdr: (0..hex.len())
+                .step_by(2)
+                .map(|i| u8::from_str_radix(&hex[i..i + 2], 16).unwrap())
+                .collect(),
+            bad: v["bad"].as_str().map(str::to_string),
+        });
+    }
+}
+
+/// The counts by kind in the malformed part of a status line ("3 malformed (1 encoding, 2 quaternion)").
+fn malformed_counts(line: &str) -> BTreeMap<String, u64> {
+    let Some(at) = line.find(" malformed (") else {
+        return BTreeMap::new();
+    };
+    let rest = &line[at + " malformed (".len()..];
+    rest[..rest.find(')').expect("a closing parenthesis")]
+        .split(", ")
+        .map(|part| {
+            let (n, kind) = part.split_once(' ').expect("a count and a kind");
+            (kind.to_string(), n.parse().unwrap())
+        })
+        .collect()
+}
+
 fn random_weights(dir: &Path) -> PathBuf {
     let path = dir.join("weights.safetensors");
     topomap(["weights", "random", "--seed", "1", "-o", &s(&path)]).ok();
@@ -319,4 +372,118 @@ fn faster_than_the_network_maps_frames_are_dropped_and_counted() {
         "frames are dropped and counted: {last}"
     );
     assert!(count(" mapped") > 0, "frames are mapped: {last}");
+}
+
+#[test]
+fn malformed_messages_among_good_ones_are_counted_by_kind_and_the_good_frames_mapped() {
+    const TEST: &str =
+        "malformed_messages_among_good_ones_are_counted_by_kind_and_the_good_frames_mapped";
+    let Some(python) = netns::in_namespace(TEST) else {
+        return;
+    };
+    const FRAMES: usize = 8;
+    let dir = tempdir();
+    let jpegs = dir.path().join("jpegs");
+    write_jpegs(&jpegs, FRAMES);
+    let weights = random_weights(dir.path());
+    let frames = FRAMES.to_string();
+    // CompressedImage frames with an unknown format, a truncated JPEG, and images and odometry going backwards,
+    // NaN and non-unit quaternions, a NaN position; then rgb8 Image frames with an unknown encoding and a `step`
+    // smaller than a row. Each malformed message has a time slot of its own, at a slot a second (a frame maps in
+    // well under that, even on a loaded machine): no frame is dropped for another.
+    let cases: [(&str, &str, &[(&str, u64)]); 2] = [
+        (
+            "compressed",
+            "/camera/image_raw/compressed",
+            &[
+                ("encoding", 1),
+                ("image-data", 1),
+                ("position", 1),
+                ("quaternion", 2),
+                ("stamp-backwards", 2),
+            ],
+        ),
+        (
+            "raw",
+            "/camera/image_raw",
+            &[("encoding", 1), ("layout", 1)],
+        ),
+    ];
+    for (kind, image_topic, expected) in cases {
+        let live_map = dir.path().join(format!("{kind}.map"));
+        let topics = ["--image-topic", image_topic, "--pose-topic", "/odom"];
+        let mut args = vec!["--max-pose-wait", "5"];
+        args.extend(topics);
+        let mut live = node(&weights, &live_map, &args);
+        let jpeg_dir = s(&jpegs);
+        let (mut publisher, sent) = publish_until_done(
+            &python,
+            &[
+                "publish",
+                "--jpeg-dir",
+                &jpeg_dir,
+                "--image-kind",
+                kind,
+                "--frames",
+                &frames,
+                "--malformed",
+                "--rate",
+                "1",
+            ],
+        );
+        // The last frames are mapped, then the node is stopped: it must still answer, and exit 0.
+        std::thread::sleep(Duration::from_secs(2));
+        let stderr = stop(&mut live);
+        drop(publisher.stdin.take());
+        wait_exit(&mut publisher, Duration::from_secs(10), "the publisher");
+
+        let mut sent_kinds: BTreeMap<String, u64> = BTreeMap::new();
+        for m in &sent {
+            if let Some(bad) = &m.bad {
+                *sent_kinds.entry(bad.clone()).or_default() += 1;
+            }
+        }
+        let expected: BTreeMap<String, u64> =
+            expected.iter().map(|(k, n)| (k.to_string(), *n)).collect();
+        assert_eq!(sent_kinds, expected, "{kind}: what the peer sent");
+        let last = stderr
+            .lines()
+            .rev()
+            .find(|l| l.contains("frames ") && l.contains(" received"))
+            .unwrap_or_else(|| panic!("a status line in {stderr}"));
+        assert_eq!(
+            malformed_counts(last),
+            expected,
+            "{kind}: every malformed message counted by its kind: {stderr}"
+        );
+        assert!(
+            last.contains(&format!("{FRAMES} mapped, 0 dropped")),
+            "{kind}: every good frame mapped: {last}"
+        );
+
+        // The map is the one `topomap map` makes of a recording of the good messages alone.
+        let good: Vec<(String, String, Vec<u8>)> = sent
+            .into_iter()
+            .filter(|m| m.bad.is_none())
+            .map(|m| (m.topic, m.ros_type, m.cdr))
+            .collect();
+        let recording = dir.path().join(format!("{kind}-good.mcap"));
+        write_recording(&recording, &good);
+        let recorded_map = dir.path().join(format!("{kind}-recorded.map"));
+        let mut map_args = vec![
+            "map".to_string(),
+            "-i".into(),
+            s(&recording),
+            "-o".into(),
+            s(&recorded_map),
+            "--weights".into(),
+            s(&weights),
+        ];
+        map_args.extend(topics.iter().map(|t| t.to_string()));
+        topomap(&map_args).ok();
+        assert!(
+            map_content(&live_map) == map_content(&recorded_map),
+            "{kind}: the node's map differs from the good messages' recording: {stderr}"
+        );
+    }
 }

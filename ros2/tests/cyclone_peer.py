@@ -8,6 +8,12 @@ participant to: an independent DDS implementation, speaking ROS 2's DDS topic na
         (reliable) for each, at --rate per second, once both writers have a subscriber; then stays until its standard
         input closes; with --raw N, also N raw 320x240 rgb8 sensor_msgs/msg/Image on /camera/image_raw (best
         effort). Prints one JSON line per message sent: topic, type and the CDR bytes it serialized (hex).
+        With --malformed, a malformed message now and then among the good ones, each on a time slot of its own
+        (its line says which kind in "bad"): with --image-kind compressed (the default) an unknown format, a
+        truncated JPEG, an image stamped before the one before it, and Odometry with a NaN position, NaN and
+        non-unit quaternions and a stamp going backwards (each followed by a good one); with --image-kind raw,
+        the frames are rgb8 sensor_msgs/msg/Image on /camera/image_raw, the malformed ones of an unknown
+        encoding and of a `step` smaller than a row. Ends with the line {"done": N}, N messages sent.
     python cyclone_peer.py subscribe --domain 0 --timeout 20 [--topics T1,T2] [--follow]
         reads /topomap/markers, /topomap/pose (reliable), /topomap/graph (latched) and ROS 2's graph of nodes
         (ros_discovery_info), or only the --topics named, until it has one of each or the timeout passes, printing
@@ -245,16 +251,47 @@ def wait_until(condition, timeout, what):
         time.sleep(0.02)
 
 
+def raw_frame(i, width=64, height=48):
+    """An rgb8 frame of a scene that changes along the walk."""
+    return bytes((x * 7 + y * 3 + i * 11) % 256 for y in range(height) for x in range(width * 3))
+
+
+def malformed_slots(args, jpegs):
+    """The kinds of message the walk sends, one per time slot: a good frame (its JPEG or raw index), or a
+    malformed message's kind; the malformed ones come after the first half of the good frames, between good
+    frames, so that each is taken alone."""
+    good = [("good", k) for k in range(len(jpegs) if args.image_kind == "compressed" else args.frames)]
+    if not args.malformed:
+        return good
+    if args.image_kind == "compressed":
+        bad = ["encoding", "image-data", "image-stamp-backwards", "position", "quaternion", "quaternion-nan",
+               "pose-stamp-backwards"]
+    else:
+        bad = ["encoding", "layout"]
+    half = len(good) // 2
+    slots, rest = good[:half], good[half:]
+    for k, kind in enumerate(bad):
+        slots += [("bad", kind)] + rest[k : k + 1]
+    return slots + rest[len(bad) :]
+
+
 def publish(args):
     dp = DomainParticipant(args.domain)
-    images = DataWriter(dp, Topic(dp, "rt/camera/image_raw/compressed", CompressedImage_), qos=SENSOR_DATA)
+    compressed = args.image_kind == "compressed"
+    images = DataWriter(dp, Topic(dp, "rt/camera/image_raw/compressed", CompressedImage_), qos=SENSOR_DATA) if compressed else None
     odom = DataWriter(dp, Topic(dp, "rt/odom", Odometry_), qos=RELIABLE)
     tf_static = DataWriter(dp, Topic(dp, "rt/tf_static", TFMessage_), qos=LATCHED)
-    raw = DataWriter(dp, Topic(dp, "rt/camera/image_raw", Image_), qos=SENSOR_DATA) if args.raw else None
+    raw = DataWriter(dp, Topic(dp, "rt/camera/image_raw", Image_), qos=SENSOR_DATA) if args.raw or not compressed else None
+    sent = 0
 
-    def send(writer, topic, ros_type, message):
+    def send(writer, topic, ros_type, message, bad=None):
+        nonlocal sent
         writer.write(message)
-        emit({"topic": topic, "type": ros_type, "cdr": message.serialize().hex()})
+        sent += 1
+        record = {"topic": topic, "type": ros_type, "cdr": message.serialize().hex()}
+        if bad:
+            record["bad"] = bad
+        emit(record)
 
     camera = TransformStamped_(
         header=Header_(stamp=Time_(sec=100, nanosec=0), frame_id="base_link"),
@@ -263,44 +300,88 @@ def publish(args):
     )
     send(tf_static, "/tf_static", "tf2_msgs/msg/TFMessage", TFMessage_(transforms=[camera]))
 
-    jpegs = sorted(f for f in os.listdir(args.jpeg_dir) if f.endswith(".jpg"))
-    wait_until(lambda: images.get_publication_matched_status().current_count > 0, args.timeout, "an image reader")
-    wait_until(lambda: odom.get_publication_matched_status().current_count > 0, args.timeout, "an odometry reader")
-    if raw:
-        wait_until(lambda: raw.get_publication_matched_status().current_count > 0, args.timeout, "a raw image reader")
+    jpegs = sorted(f for f in os.listdir(args.jpeg_dir) if f.endswith(".jpg")) if args.jpeg_dir else []
+    for writer, what in ((images, "an image reader"), (odom, "an odometry reader"), (raw, "a raw image reader")):
+        if writer:
+            wait_until(lambda: writer.get_publication_matched_status().current_count > 0, args.timeout, what)
     # Matching is two-sided: give the remote reader time to learn of these writers too.
     time.sleep(0.5)
-    for i, name in enumerate(jpegs):
-        with open(os.path.join(args.jpeg_dir, name), "rb") as f:
-            jpeg = f.read()
-        stamp = Time_(sec=100 + i // 10, nanosec=(i % 10) * 100_000_000)
-        send(
-            images,
-            "/camera/image_raw/compressed",
-            "sensor_msgs/msg/CompressedImage",
-            CompressedImage_(header=Header_(stamp=stamp, frame_id="camera"), format="jpeg", data=list(jpeg)),
+
+    def stamp_of(slot):
+        return Time_(sec=100 + slot // 10, nanosec=(slot % 10) * 100_000_000)
+
+    def jpeg_of(i):
+        with open(os.path.join(args.jpeg_dir, jpegs[i]), "rb") as f:
+            return f.read()
+
+    def compressed_image(stamp, data, fmt="jpeg", bad=None):
+        message = CompressedImage_(header=Header_(stamp=stamp, frame_id="camera"), format=fmt, data=list(data))
+        send(images, "/camera/image_raw/compressed", "sensor_msgs/msg/CompressedImage", message, bad)
+
+    def raw_image(stamp, i, width=64, height=48, encoding="rgb8", step=None, bad=None):
+        step = width * 3 if step is None else step
+        image = Image_(
+            header=Header_(stamp=stamp, frame_id="camera"),
+            height=height,
+            width=width,
+            encoding=encoding,
+            step=step,
+            data=list(raw_frame(i, width, height)[: step * height]),
         )
+        send(raw, "/camera/image_raw", "sensor_msgs/msg/Image", image, bad)
+
+    def odometry(stamp, position, orientation=None, bad=None):
         pose = PoseWithCovariance_(
-            pose=Pose_(position=Point_(x=0.1 * i, y=0.05 * i, z=0.0), orientation=Quaternion_(z=0.6, w=0.8)),
+            pose=Pose_(position=Point_(*position), orientation=orientation or Quaternion_(z=0.6, w=0.8)),
             covariance=[0.01 * k for k in range(36)],
         )
         twist = TwistWithCovariance_(twist=Twist_(linear=Vector3_(x=0.5)))
         message = Odometry_(header=Header_(stamp=stamp, frame_id="odom"), child_frame_id="base_link", pose=pose, twist=twist)
-        send(odom, "/odom", "nav_msgs/msg/Odometry", message)
-        if raw and i < args.raw:
-            # An uncompressed rgb8 frame, 320 x 240, as a camera driver's image_raw (230 kB: many DDS fragments).
-            width, height = 320, 240
-            pixels = [(x * 7 + y * 3 + i * 11) % 256 for y in range(height) for x in range(width * 3)]
-            image = Image_(
-                header=Header_(stamp=stamp, frame_id="camera"),
-                height=height,
-                width=width,
-                encoding="rgb8",
-                step=width * 3,
-                data=pixels,
-            )
-            send(raw, "/camera/image_raw", "sensor_msgs/msg/Image", image)
+        send(odom, "/odom", "nav_msgs/msg/Odometry", message, bad)
+
+    nan = float("nan")
+    for slot, (what, value) in enumerate(malformed_slots(args, jpegs)):
+        stamp = stamp_of(slot)
+        where = (0.1 * slot, 0.05 * slot, 0.0)
+        if what == "good":
+            if compressed:
+                compressed_image(stamp, jpeg_of(value))
+            else:
+                raw_image(stamp, value)
+            odometry(stamp, where)
+            if raw and compressed and value < args.raw:
+                # An uncompressed rgb8 frame, 320 x 240, as a camera driver's image_raw (230 kB: many DDS fragments).
+                raw_image(stamp, value, width=320, height=240)
+        elif value == "encoding":
+            if compressed:
+                compressed_image(stamp, jpeg_of(0), fmt="tiff", bad=value)
+            else:
+                raw_image(stamp, slot, encoding="yuv9000", bad=value)
+            odometry(stamp, where)
+        elif value == "image-data":
+            jpeg = jpeg_of(0)
+            compressed_image(stamp, jpeg[: len(jpeg) // 2], bad=value)
+            odometry(stamp, where)
+        elif value == "layout":
+            raw_image(stamp, slot, step=64 * 3 - 3, bad=value)
+            odometry(stamp, where)
+        elif value == "image-stamp-backwards":
+            compressed_image(stamp_of(0), jpeg_of(0), bad="stamp-backwards")
+            odometry(stamp, where)
+        else:
+            # A malformed pose, then the good one of the slot, so that poses keep coming.
+            before = Time_(sec=stamp.sec, nanosec=stamp.nanosec - 50_000_000 if stamp.nanosec else 0)
+            if value == "position":
+                odometry(before, (nan, 0.0, 0.0), bad=value)
+            elif value == "quaternion":
+                odometry(before, where, Quaternion_(z=0.5, w=0.5), bad=value)
+            elif value == "quaternion-nan":
+                odometry(before, where, Quaternion_(x=nan, y=nan, z=nan, w=nan), bad="quaternion")
+            else:
+                odometry(stamp_of(0), where, bad="stamp-backwards")
+            odometry(stamp, where)
         time.sleep(1.0 / args.rate)
+    emit({"done": sent})
     # Stay (serving /tf_static to late readers, and resending reliable data) until told to go.
     ready, _, _ = select.select([sys.stdin], [], [], args.timeout)
     if ready:
@@ -344,6 +425,9 @@ def main():
     parser.add_argument("--jpeg-dir")
     parser.add_argument("--rate", type=float, default=20.0)
     parser.add_argument("--raw", type=int, default=0, help="also publish this many raw rgb8 sensor_msgs/msg/Image")
+    parser.add_argument("--image-kind", choices=["compressed", "raw"], default="compressed")
+    parser.add_argument("--frames", type=int, default=10, help="with --image-kind raw: the good frames")
+    parser.add_argument("--malformed", action="store_true", help="malformed messages among the good ones")
     parser.add_argument("--timeout", type=float, default=20.0)
     parser.add_argument("--topics", help="subscribe: only these topics, comma-separated")
     parser.add_argument("--follow", action="store_true", help="subscribe: every message until stdin closes")
