@@ -248,8 +248,8 @@ fn is_path(obj: &Bound<'_, PyAny>) -> PyResult<bool> {
     Ok(obj.is_instance_of::<pyo3::types::PyString>() || obj.hasattr("__fspath__")?)
 }
 
-/// An H×W×3 uint8 array as an RGB image.
-fn pixels(item: &Bound<'_, PyAny>, k: usize) -> PyResult<RgbImage> {
+/// An H×W×3 uint8 array as an RGB image (`k` its place in a list, for messages).
+pub(crate) fn pixels(item: &Bound<'_, PyAny>, k: usize) -> PyResult<RgbImage> {
     let array = item.cast::<PyUntypedArray>()?;
     let dtype_ok = array.dtype().is_equiv_to(&numpy::dtype::<u8>(item.py()));
     let shape = array.shape().to_vec();

@@ -304,6 +304,65 @@ impl PyLive {
         self.check()
     }
 
+    /// One camera frame on the image topic, stamped `stamp` (seconds): the bytes of a JPEG or PNG file (sent as
+    /// a `sensor_msgs/msg/CompressedImage`) or an H×W×3 uint8 RGB array (a `sensor_msgs/msg/Image`, rgb8), as a
+    /// camera driver publishes it; `received_ns` as for `push`. Releases the GIL.
+    #[pyo3(signature = (image, stamp, received_ns = None))]
+    fn push_image(
+        &self,
+        py: Python<'_>,
+        image: &Bound<'_, PyAny>,
+        stamp: f64,
+        received_ns: Option<u64>,
+    ) -> PyResult<()> {
+        let stamp = Stamp::of(stamp)?;
+        let (ros_type, data) = if let Ok(bytes) = image.cast::<PyBytes>() {
+            let bytes = bytes.as_bytes();
+            let format = if bytes.starts_with(&[0xff, 0xd8]) {
+                "jpeg"
+            } else if bytes.starts_with(b"\x89PNG") {
+                "png"
+            } else {
+                return Err(value_error(
+                    "image: bytes that are neither a JPEG nor a PNG file",
+                ));
+            };
+            (
+                "sensor_msgs/msg/CompressedImage",
+                cdr::compressed_image(stamp, format, bytes),
+            )
+        } else {
+            let pixels = crate::extract::pixels(image, 0)?;
+            ("sensor_msgs/msg/Image", cdr::rgb8_image(stamp, &pixels))
+        };
+        let topic = self.sources.image_topic.clone();
+        let data = PyBytes::new(py, &data);
+        self.push(py, topic, ros_type.into(), &data, received_ns, "cdr")
+    }
+
+    /// The robot's pose at `stamp` (seconds) on the pose topic, as a `geometry_msgs/msg/PoseStamped`: its
+    /// position (x, y, z) in metres and its orientation as a quaternion (x, y, z, w); `received_ns` as for
+    /// `push`. A run that reads /tf takes its poses as raw messages (`push`).
+    #[pyo3(signature = (position, stamp, orientation = (0.0, 0.0, 0.0, 1.0), received_ns = None))]
+    fn push_pose(
+        &self,
+        py: Python<'_>,
+        position: (f64, f64, f64),
+        stamp: f64,
+        orientation: (f64, f64, f64, f64),
+        received_ns: Option<u64>,
+    ) -> PyResult<()> {
+        let PoseSource::Topic(topic) = &self.sources.pose else {
+            return Err(value_error(
+                "push_pose needs a pose topic; this run reads /tf (push its TFMessages)",
+            ));
+        };
+        let data = cdr::pose_stamped(Stamp::of(stamp)?, position, orientation);
+        let data = PyBytes::new(py, &data);
+        let ros_type = "geometry_msgs/msg/PoseStamped".to_string();
+        self.push(py, topic.clone(), ros_type, &data, received_ns, "cdr")
+    }
+
     /// Drops the images whose pose has not come within `max_pose_wait`, `now_ns` on the clock of the receive
     /// times (None: the time since the run started): for a stream that has gone quiet.
     #[pyo3(signature = (now_ns = None))]
@@ -603,4 +662,106 @@ pub fn recording_messages(
     Ok(PyRecordingMessages {
         messages: Box::new(messages),
     })
+}
+
+/// A `builtin_interfaces/msg/Time`.
+#[derive(Debug, Clone, Copy)]
+struct Stamp {
+    sec: i32,
+    nanosec: u32,
+}
+
+impl Stamp {
+    /// `seconds` as a ROS time, to the nanosecond; ValueError unless it is finite, at least 0 and within a
+    /// ROS time's range.
+    fn of(seconds: f64) -> PyResult<Stamp> {
+        if !(seconds.is_finite() && (0.0..2_147_483_648.0).contains(&seconds)) {
+            return Err(value_error(format!(
+                "stamp must be a number of seconds from 0 to 2^31, not {seconds}"
+            )));
+        }
+        let ns = (seconds * 1e9).round() as u64;
+        Ok(Stamp {
+            sec: (ns / 1_000_000_000) as i32,
+            nanosec: (ns % 1_000_000_000) as u32,
+        })
+    }
+}
+
+/// The messages `push_image` and `push_pose` make, in little-endian CDR (XCDR1) as a ROS 2 publisher sends
+/// them: the encapsulation header, then each primitive aligned to its size from the end of the header.
+mod cdr {
+    use super::Stamp;
+
+    struct Writer(Vec<u8>);
+
+    impl Writer {
+        fn new() -> Writer {
+            Writer(vec![0x00, 0x01, 0x00, 0x00])
+        }
+
+        fn align(&mut self, size: usize) {
+            let pad = (size - (self.0.len() - 4) % size) % size;
+            self.0.resize(self.0.len() + pad, 0);
+        }
+
+        fn u32(&mut self, v: u32) {
+            self.align(4);
+            self.0.extend_from_slice(&v.to_le_bytes());
+        }
+
+        fn f64(&mut self, v: f64) {
+            self.align(8);
+            self.0.extend_from_slice(&v.to_le_bytes());
+        }
+
+        fn octets(&mut self, data: &[u8]) {
+            self.u32(u32::try_from(data.len()).expect("fewer than 2^32 bytes"));
+            self.0.extend_from_slice(data);
+        }
+
+        fn string(&mut self, s: &str) {
+            self.u32(s.len() as u32 + 1);
+            self.0.extend_from_slice(s.as_bytes());
+            self.0.push(0);
+        }
+
+        fn header(&mut self, stamp: Stamp, frame_id: &str) {
+            self.u32(stamp.sec as u32);
+            self.u32(stamp.nanosec);
+            self.string(frame_id);
+        }
+    }
+
+    /// `sensor_msgs/msg/CompressedImage`.
+    pub fn compressed_image(stamp: Stamp, format: &str, data: &[u8]) -> Vec<u8> {
+        let mut w = Writer::new();
+        w.header(stamp, "camera");
+        w.string(format);
+        w.octets(data);
+        w.0
+    }
+
+    /// `sensor_msgs/msg/Image`, rgb8, rows packed.
+    pub fn rgb8_image(stamp: Stamp, image: &image::RgbImage) -> Vec<u8> {
+        let mut w = Writer::new();
+        w.header(stamp, "camera");
+        w.u32(image.height());
+        w.u32(image.width());
+        w.string("rgb8");
+        w.0.push(0); // is_bigendian
+        w.u32(image.width() * 3);
+        w.octets(image.as_raw());
+        w.0
+    }
+
+    /// `geometry_msgs/msg/PoseStamped`.
+    pub fn pose_stamped(stamp: Stamp, p: (f64, f64, f64), q: (f64, f64, f64, f64)) -> Vec<u8> {
+        let mut w = Writer::new();
+        w.header(stamp, "odom");
+        for v in [p.0, p.1, p.2, q.0, q.1, q.2, q.3] {
+            w.f64(v);
+        }
+        w.0
+    }
 }

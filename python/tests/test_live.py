@@ -185,6 +185,44 @@ def test_the_map_graph_and_status_of_a_stream(topomap_bin, extractor, tmp_path):
     assert (tmp_path / "again.map").read_bytes() == (tmp_path / "walk.map").read_bytes()
 
 
+def test_frames_and_poses_pushed_as_values_are_the_messages_a_driver_sends(extractor, tmp_path):
+    frames = 5
+    with live_on_walk(extractor, output=tmp_path / "raw.map", queue="all") as live:
+        for message in walk(frames):
+            live.push(*message)
+    with live_on_walk(extractor, output=tmp_path / "values.map", queue="all") as live:
+        for k in range(frames):
+            t = 1.0 + 0.1 * k
+            live.push_pose((float(k), 0.5 * k, 0.0), t, received_ns=int(t * 1e9))
+            live.push_image(frame_png(k), t, received_ns=int(t * 1e9) + 1_000_000)
+    assert (tmp_path / "values.map").read_bytes() == (tmp_path / "raw.map").read_bytes()
+
+    # Pixels go as an rgb8 Image: the same frame as its lossless PNG.
+    y, x = np.mgrid[0:48, 0:64]
+    rgb = np.stack([(x * 4) % 256, (y * 5) % 256, (x * y) % 256], axis=2).astype(np.uint8)
+    maps = []
+    for image in (png_bytes(rgb), rgb):
+        live = live_on_walk(extractor, queue="all")
+        live.push_pose((0.0, 0.0, 0.0), 1.0)
+        live.push_image(image, 1.0)
+        live.push_pose((1.0, 0.0, 0.0), 1.1)
+        live.finish()
+        assert live.status()["mapped"] == 1
+        maps.append(live.map)
+    assert np.array_equal(maps[0].c, maps[1].c)
+
+    with pytest.raises(ValueError, match="neither a JPEG nor a PNG"):
+        live.push_image(b"GIF89a", 1.0)
+    with pytest.raises(ValueError, match="stamp must be a number of seconds"):
+        live.push_pose((0.0, 0.0, 0.0), float("nan"))
+    with pytest.raises(ValueError, match="stamp must be a number of seconds"):
+        live.push_image(rgb, -1.0)
+    with pytest.raises(ValueError, match="expected an H×W×3 uint8 array"):
+        live.push_image(np.zeros((4, 4), np.uint8), 1.0)
+    with pytest.raises(ValueError, match="push_pose needs a pose topic"):
+        topomap.Live(extractor, image_topic=IMAGE, pose_topic="/tf").push_pose((0.0, 0.0, 0.0), 1.0)
+
+
 def test_newest_drops_the_frames_it_cannot_map_and_counts_them(extractor):
     frames = 40
     live = live_on_walk(extractor, queue="newest")

@@ -245,6 +245,19 @@ class Live:
     ) -> None:
         """One raw message: topic, ROS type name, serialized bytes (CDR with its encapsulation header; "ros1"
         for a ROS 1 bag's), receive time in nanoseconds (None: since the run started). Releases the GIL."""
+    def push_image(
+        self, image: Union[bytes, npt.NDArray[np.uint8]], stamp: float, received_ns: Optional[int] = None
+    ) -> None:
+        """A camera frame on the image topic stamped `stamp` (seconds): JPEG or PNG bytes (a CompressedImage) or
+        an HxWx3 uint8 array (an rgb8 Image)."""
+    def push_pose(
+        self,
+        position: Tuple[float, float, float],
+        stamp: float,
+        orientation: Tuple[float, float, float, float] = (0.0, 0.0, 0.0, 1.0),
+        received_ns: Optional[int] = None,
+    ) -> None:
+        """The robot's pose at `stamp` (seconds) on the pose topic, as a PoseStamped; orientation (x, y, z, w)."""
     def tick(self, now_ns: Optional[int] = None) -> None:
         """Drops the images whose pose has not come within max_pose_wait, now_ns on the receive clock."""
     @property
