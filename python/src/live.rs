@@ -40,10 +40,20 @@ struct Running {
     worker: Mutex<Worker>,
     /// Readers waiting for the worker: its thread does not take it again until they have had it.
     wanted: AtomicUsize,
-    /// The error that ended the worker's thread.
-    failure: Mutex<Option<anyhow::Error>>,
+    /// The error that ended the worker's thread, until it is raised; then what it said.
+    failure: Mutex<Failure>,
     /// The worker ran every frame of a stream that was finished (not stopped).
     closed: Mutex<bool>,
+}
+
+/// How the worker's thread ended.
+enum Failure {
+    /// It has not failed.
+    None,
+    /// It failed: this error is raised by the next call.
+    Pending(anyhow::Error),
+    /// Its error was raised, with this message: every later call raises ValueError saying so.
+    Raised(String),
 }
 
 fn lock<T>(m: &Mutex<T>) -> MutexGuard<'_, T> {
@@ -75,7 +85,7 @@ impl Running {
                 }
                 Ok(_) => {}
                 Err(e) => {
-                    *lock(&self.failure) = Some(e);
+                    *lock(&self.failure) = Failure::Pending(e);
                     intake.stop();
                     return;
                 }
@@ -240,7 +250,7 @@ impl PyLive {
         let running = Arc::new(Running {
             worker: Mutex::new(worker),
             wanted: AtomicUsize::new(0),
-            failure: Mutex::new(None),
+            failure: Mutex::new(Failure::None),
             closed: Mutex::new(false),
         });
         let thread = {
@@ -277,6 +287,11 @@ impl PyLive {
         wire: &str,
     ) -> PyResult<()> {
         self.check()?;
+        if self.thread.is_none() {
+            return Err(value_error(
+                "the stream has ended (finish or stop was called): start another Live",
+            ));
+        }
         let wire = match wire {
             "cdr" => Wire::Cdr,
             "ros1" => Wire::Ros1,
@@ -520,11 +535,20 @@ impl PyLive {
         self.start.elapsed().as_nanos() as u64
     }
 
-    /// Raises the error that ended the worker's thread, once.
+    /// Raises the error that ended the worker's thread (then, on later calls, a ValueError that repeats it).
     fn check(&self) -> PyResult<()> {
-        match lock(&self.running.failure).take() {
-            Some(e) => Err(from_anyhow(e)),
-            None => Ok(()),
+        let mut failure = lock(&self.running.failure);
+        match std::mem::replace(&mut *failure, Failure::None) {
+            Failure::None => Ok(()),
+            Failure::Pending(e) => {
+                *failure = Failure::Raised(topomap::io::error::message(&e));
+                Err(from_anyhow(e))
+            }
+            Failure::Raised(message) => {
+                let err = value_error(format!("the run stopped after an error: {message}"));
+                *failure = Failure::Raised(message);
+                Err(err)
+            }
         }
     }
 

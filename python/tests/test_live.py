@@ -347,6 +347,22 @@ def test_bad_arguments_raise_value_error_with_the_command_lines_message(topomap_
         live.save(tmp_path / "empty.map")
     live.stop()
     assert not (tmp_path / "empty.map").exists()
+    with pytest.raises(ValueError, match="the stream has ended"):
+        live.push(IMAGE, COMPRESSED, b"", 0)
+
+
+def test_a_step_that_fails_is_raised_then_every_call_says_the_run_stopped(extractor, tmp_path):
+    # The output's folder taken away under the run: its checkpoint cannot be written.
+    folder = tmp_path / "gone"
+    folder.mkdir()
+    live = live_on_walk(extractor, output=folder / "run.map", queue="all", checkpoint_every=1e-3)
+    folder.rmdir()
+    with pytest.raises(ValueError, match="cannot write there"):
+        for message in walk(3):
+            live.push(*message)
+        live.finish()
+    with pytest.raises(ValueError, match="the run stopped after an error"):
+        live.push(*walk(1)[0])
 
 
 def test_a_stopped_run_writes_a_checkpoint_that_resume_continues(topomap_bin, weights, extractor, tmp_path):
