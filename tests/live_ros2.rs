@@ -391,7 +391,9 @@ fn malformed_messages_among_good_ones_are_counted_by_kind_and_the_good_frames_ma
     // NaN and non-unit quaternions, a NaN position; then rgb8 Image frames with an unknown encoding and a `step`
     // smaller than a row. Each malformed message has a time slot of its own, at a slot a second (a frame maps in
     // well under that, even on a loaded machine): no frame is dropped for another.
-    let cases: [(&str, &str, &[(&str, u64)]); 2] = [
+    // (the peer's --image-kind, the node's image topic, the malformed kinds and their counts)
+    type Case<'a> = (&'a str, &'a str, &'a [(&'a str, u64)]);
+    let cases: [Case; 2] = [
         (
             "compressed",
             "/camera/image_raw/compressed",

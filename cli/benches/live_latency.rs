@@ -4,7 +4,8 @@
 //! 1. The single-frame cost, measured first in this process: a JPEG decoded and its features extracted on
 //!    `--threads` threads (the median of 20 frames).
 //! 2. Latency: the recording replayed at a rate whose frame interval is twice that cost (input below capacity);
-//!    the arrival-to-map-update latency p50/p95 from the run's last status line, against the single-frame cost.
+//!    the arrival-to-map-update latency p50/p95 from the run's last status line, against the single-frame cost
+//!    (the mean of its medians before and after the replay: a shared machine's speed drifts within a minute).
 //!    It includes the wait for the pose after each image's stamp (10 ms of log time, over the rate).
 //! 3. Memory: peak resident set size of replays of 1,000 and 10,000 frames (320×240) at 50× real time, above
 //!    what the network takes, and the ratio of the two.
@@ -91,18 +92,22 @@ fn main() {
         .expect("weights")
         .with_threads(opts.threads)
         .expect("threads");
-    let mut costs: Vec<Duration> = (0..20)
-        .map(|k| {
-            let start = Instant::now();
-            let img = image::load_from_memory(&vga[k % vga.len()])
-                .expect("JPEG")
-                .to_rgb8();
-            net.features_of_image(&img).expect("features");
-            start.elapsed()
-        })
-        .collect();
-    costs.sort();
-    let frame = costs[costs.len() / 2].as_secs_f64();
+    // The median of 20 frames; measured again after the replay, since a shared machine's speed drifts.
+    let single_frame = || {
+        let mut costs: Vec<Duration> = (0..20)
+            .map(|k| {
+                let start = Instant::now();
+                let img = image::load_from_memory(&vga[k % vga.len()])
+                    .expect("JPEG")
+                    .to_rgb8();
+                net.features_of_image(&img).expect("features");
+                start.elapsed()
+            })
+            .collect();
+        costs.sort();
+        costs[costs.len() / 2].as_secs_f64()
+    };
+    let frame = single_frame();
     println!(
         "live latency: single frame decode+extract median={:.1} ms threads={}",
         frame * 1e3,
@@ -138,6 +143,13 @@ fn main() {
         .find(|l| l.contains("latency p50"))
         .expect("a status line");
     let (p50, p95) = (ms_after(line, "latency p50"), ms_after(line, "p95"));
+    let after = single_frame();
+    println!(
+        "live latency: single frame after the replay median={:.1} ms (before {:.1} ms); the ratios are to their mean",
+        after * 1e3,
+        frame * 1e3
+    );
+    let frame = (frame + after) / 2.0;
     println!(
         "live latency: frames={} rate={rate:.3} (a frame every {:.1} ms) pose_wait={:.1} ms p50={p50:.1} ms p95={p95:.1} ms \
          p50/frame={:.2} p95/frame={:.2}",

@@ -495,6 +495,13 @@ pub fn start(extractor: Extractor, options: LiveOptions) -> Result<(Intake, Work
             ));
         }
     }
+    // What the network sets up on its first image (its buffers, each of its threads' scratch space) is set up
+    // here, on a frame of the camera's usual size, before the stream starts: the first frames then take as long
+    // as the others instead of adding their set-up to the latency.
+    pipeline
+        .extractor()
+        .features_of_image(&image::RgbImage::new(640, 480))
+        .map_err(anyhow::Error::new)?;
     let shared = Arc::new(Shared {
         state: Mutex::new(State {
             placer,
