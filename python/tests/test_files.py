@@ -159,10 +159,10 @@ def test_stubs_match_the_module():
 
 
 def test_every_class_and_method_has_a_docstring():
-    for cls in (topomap.Map, topomap.Step, topomap.Extractor, topomap.PlaceModel):
+    for cls in (topomap.Map, topomap.Step, topomap.Extractor, topomap.PlaceModel, topomap.Live):
         assert cls.__doc__ and len(cls.__doc__) > 40, cls
         for name, member in vars(cls).items():
             if not name.startswith("_"):
                 assert getattr(member, "__doc__", None), f"{cls.__name__}.{name}"
-    assert topomap.read_features.__doc__ and topomap.__doc__
+    assert topomap.read_features.__doc__ and topomap.recording_messages.__doc__ and topomap.__doc__
     assert topomap.Map.__module__ == "topomap"
