@@ -25,7 +25,8 @@ pub enum Level {
     /// AVX-512 (F and BW) and, where the CPU has it, AVX512_BF16.
     #[cfg(target_arch = "x86_64")]
     Avx512,
-    /// The NEON kernels (Advanced SIMD, which every aarch64 CPU has).
+    /// The NEON kernels (Advanced SIMD, which every aarch64 CPU has) and, where the CPU has it,
+    /// BF16 (FEAT_BF16: `bfdot`).
     #[cfg(target_arch = "aarch64")]
     Neon,
 }
@@ -137,6 +138,12 @@ pub(crate) fn avx2() -> bool {
 #[cfg(target_arch = "aarch64")]
 pub(crate) fn neon() -> bool {
     cap() >= Level::Neon
+}
+
+/// The NEON kernels and BF16 (FEAT_BF16) may be used.
+#[cfg(target_arch = "aarch64")]
+pub(crate) fn neon_bf16() -> bool {
+    neon() && std::arch::is_aarch64_feature_detected!("bf16")
 }
 
 #[cfg(test)]

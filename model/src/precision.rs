@@ -15,7 +15,9 @@ pub enum Precision {
     /// with AVX-512 or AVX2 the kernel widens each weight back to f32 as it loads it (exact), so
     /// the products and sums are those of f32 arithmetic on the rounded weights; with
     /// AVX512_BF16 the activations are rounded to bf16 too, and each product of two bf16
-    /// (`vdpbf16ps`) is exact in f32.
+    /// (`vdpbf16ps`) is exact in f32. On aarch64 the NEON kernel widens the weights the same
+    /// way, and on a CPU with BF16 (FEAT_BF16) `bfdot` multiplies bf16 weights by bf16
+    /// activations as AVX512_BF16 does, its sums rounded to odd rather than to nearest.
     Bf16,
 }
 

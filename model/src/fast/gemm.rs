@@ -18,15 +18,16 @@
 //! product is cut into a grid of row bands × panel groups, a few parts per thread, which the
 //! threads take as they come free ([`grid`]).
 //!
-//! B's elements are f32, or bf16 ([`Format`]): widened to f32 as the AVX-512 or AVX2 kernel loads
-//! them, or taken as pairs of rows by AVX512_BF16's `vdpbf16ps`, which rounds the activations to
-//! bf16 too.
+//! B's elements are f32, or bf16 ([`Format`]): widened to f32 as the AVX-512, AVX2 or NEON kernel
+//! loads them, or taken as pairs of rows by AVX512_BF16's `vdpbf16ps` or aarch64 BF16's `bfdot`,
+//! for which the activations are rounded to bf16 too.
 //!
 //! The kernel is chosen at run time: AVX-512, else AVX2 + FMA, else a portable loop; for bf16
 //! pairs, AVX512_BF16, else the portable loop. On aarch64 f32 and bf16 panels run on NEON
-//! (12 rows × a quarter panel of 8 columns, [`neon`]), unless `TOPOMAP_MAX_ISA=baseline`. The
-//! x86 kernels this CPU lacks are tested on an emulated one (`model/emulation/`), the NEON
-//! kernel under qemu-user (`scripts/aarch64.sh`).
+//! (12 rows × a quarter panel of 8 columns, [`neon`]), and bf16 pairs, on a CPU with BF16
+//! (FEAT_BF16), on `bfdot` in the same tiles; `TOPOMAP_MAX_ISA=baseline` chooses the portable
+//! loop instead. The x86 kernels this CPU lacks are tested on an emulated one
+//! (`model/emulation/`), the NEON kernels under qemu-user (`scripts/aarch64.sh`).
 
 use std::marker::PhantomData;
 use std::ops::Range;
@@ -63,7 +64,7 @@ pub(crate) enum Format {
     /// [`bf16_slot`], the order AVX2 widens them in; the activations stay f32.
     Bf16,
     /// bf16 pairs: rows `2q` and `2q + 1` of a column in the low and high half of one u32 (a
-    /// zero pads an odd `k`), as AVX512_BF16's `vdpbf16ps` reads them. The activations are
+    /// zero pads an odd `k`), as AVX512_BF16's `vdpbf16ps` and aarch64's `bfdot` read them. The activations are
     /// rounded to bf16 too as they enter each product, and every product is of two bf16 (exact
     /// in f32), summed in f32.
     Bf16Pairs,
@@ -76,6 +77,8 @@ impl Format {
             Precision::F32 => Format::F32,
             #[cfg(target_arch = "x86_64")]
             Precision::Bf16 if crate::cpu::avx512bf16() => Format::Bf16Pairs,
+            #[cfg(target_arch = "aarch64")]
+            Precision::Bf16 if crate::cpu::neon_bf16() => Format::Bf16Pairs,
             Precision::Bf16 => Format::Bf16,
         }
     }
@@ -480,12 +483,15 @@ pub(crate) enum Isa {
     Avx2,
     #[cfg(target_arch = "aarch64")]
     Neon,
+    /// NEON with BF16's `bfdot`, for [`Format::Bf16Pairs`].
+    #[cfg(target_arch = "aarch64")]
+    NeonBf16,
     Portable,
 }
 
 impl Isa {
     /// The best kernel this CPU has for panels of `format`: f32 and bf16 panels (widened to f32
-    /// as they are loaded) run on AVX-512 or AVX2, bf16 pairs on AVX512_BF16.
+    /// as they are loaded) run on AVX-512 or AVX2, or NEON, bf16 pairs on AVX512_BF16 or BF16.
     fn detect(format: Format) -> Self {
         #[cfg(target_arch = "x86_64")]
         {
@@ -499,8 +505,10 @@ impl Isa {
             }
         }
         #[cfg(target_arch = "aarch64")]
-        if format != Format::Bf16Pairs && crate::cpu::neon() {
-            return Isa::Neon;
+        match format {
+            Format::Bf16Pairs if crate::cpu::neon_bf16() => return Isa::NeonBf16,
+            Format::F32 | Format::Bf16 if crate::cpu::neon() => return Isa::Neon,
+            _ => {}
         }
         Isa::Portable
     }
@@ -527,7 +535,7 @@ impl Isa {
             #[cfg(target_arch = "x86_64")]
             Isa::Avx2 => x86::MR_AVX2,
             #[cfg(target_arch = "aarch64")]
-            Isa::Neon => neon::MR_NEON,
+            Isa::Neon | Isa::NeonBf16 => neon::MR_NEON,
             Isa::Portable => 4,
         }
     }
@@ -579,6 +587,10 @@ impl Job<'_> {
                 (Isa::Neon, Panels::F32(b)) => neon::run_neon(self, b.as_slice(), rows, panels),
                 #[cfg(target_arch = "aarch64")]
                 (Isa::Neon, Panels::Bf16(b)) => neon::run_neon(self, b.as_slice(), rows, panels),
+                #[cfg(target_arch = "aarch64")]
+                (Isa::NeonBf16, Panels::Bf16Pairs(b)) => {
+                    neon::run_neon_bf16(self, b.as_slice(), rows, panels)
+                }
                 (Isa::Portable, Panels::F32(b)) => {
                     self.blocks(b.as_slice(), rows, panels, 4, |t| portable_tile(&t))
                 }
@@ -728,6 +740,9 @@ mod x86;
 mod neon;
 
 #[cfg(test)]
+mod bfdot;
+
+#[cfg(test)]
 mod tests {
     use super::*;
 
@@ -867,20 +882,21 @@ mod tests {
     }
 
     /// Every number of rows a tile of each kernel takes (1 ..= 12, and 13: a full tile and one
-    /// row), with k odd and even (the NEON kernel's pairs of steps and its single last step) and
-    /// 20 columns (a full quarter, a half and a tail of a panel), f32 and bf16 panels.
+    /// row), with k odd and even (the NEON kernels' pairs of steps and their single last step;
+    /// for bf16 pairs, 9 and 4 are an odd and an even number of pairs, 3 one pair and a half) and
+    /// 20 columns (a full quarter, a half and a tail of a panel), f32, bf16 and bf16-pair panels.
     #[test]
     fn every_tile_height_matches_the_definition() {
-        for format in [Format::F32, Format::Bf16] {
-            for (rows, k) in (1..=13).flat_map(|rows| [(rows, 9), (rows, 4)]) {
+        for format in [Format::F32, Format::Bf16, Format::Bf16Pairs] {
+            for (rows, k) in (1..=13).flat_map(|rows| [(rows, 9), (rows, 4), (rows, 3)]) {
                 let n = 20;
                 let a: Vec<f32> = (0..rows * k).map(|i| val(i) + 1.0 / 256.0).collect();
                 let b: Vec<f32> = (0..k * n).map(|i| val(i + 5)).collect();
                 let packed = Packed::new(&b, k, n, format);
-                let b = if format == Format::F32 {
-                    b
-                } else {
-                    rounded(&b)
+                let (a, b) = match format {
+                    Format::F32 => (a, b),
+                    Format::Bf16 => (a, rounded(&b)),
+                    Format::Bf16Pairs => (rounded(&a), rounded(&b)),
                 };
                 let want = reference(rows, &a, k, &b, k, n);
                 for isa in Isa::available(format) {

@@ -158,21 +158,9 @@ unsafe fn tile_neon<const R: usize, E: QuarterRow>(
     groups: [usize; 2],
     accumulate: bool,
 ) {
-    let lanes = groups.map(|g| t.cols.saturating_sub(g).min(4));
-    // SAFETY (whole body): the caller's contract; `load_lanes` and `store_lanes` touch only the
-    // columns below cols.
+    // SAFETY (whole body): the caller's contract.
     unsafe {
-        let zero = vdupq_n_f32(0.0);
-        let mut acc = [[zero; 2]; R];
-        if accumulate {
-            acc = std::array::from_fn(|r| {
-                let c = t.c.add(r * t.ldc);
-                [
-                    load_lanes(c.add(groups[0]), lanes[0]),
-                    load_lanes(c.add(groups[1]), lanes[1]),
-                ]
-            });
-        }
+        let mut acc = start::<R, E>(t, groups, accumulate);
         let b = t.panel.add(from);
         // Plain rows, all but the stem's, make one call for their whole k.
         if t.runs == Runs::PLAIN {
@@ -184,6 +172,53 @@ unsafe fn tile_neon<const R: usize, E: QuarterRow>(
                 b = b.add(k * NR);
             }
         }
+        finish(t, groups, acc);
+    }
+}
+
+/// The columns of each of a tile's two groups of four (from `groups`) that are below its `cols`.
+fn lanes<E>(t: &Tile<E>, groups: [usize; 2]) -> [usize; 2] {
+    groups.map(|g| t.cols.saturating_sub(g).min(4))
+}
+
+/// A tile's `R ≤ 12` rows × two groups of four sums, as they start: zero, or with `accumulate`
+/// what C holds in the groups' columns (`groups`).
+///
+/// # Safety
+/// The tile's rows × cols of C are readable.
+#[inline(always)]
+unsafe fn start<const R: usize, E>(
+    t: &Tile<E>,
+    groups: [usize; 2],
+    accumulate: bool,
+) -> [[float32x4_t; 2]; R] {
+    let lanes = lanes(t, groups);
+    // SAFETY: the caller's contract; `load_lanes` touches only the columns below cols.
+    unsafe {
+        let zero = vdupq_n_f32(0.0);
+        match accumulate {
+            false => [[zero; 2]; R],
+            true => std::array::from_fn(|r| {
+                let c = t.c.add(r * t.ldc);
+                [
+                    load_lanes(c.add(groups[0]), lanes[0]),
+                    load_lanes(c.add(groups[1]), lanes[1]),
+                ]
+            }),
+        }
+    }
+}
+
+/// Stores a tile's sums (`acc`, as [`start`] laid them out) in C, the epilogue applied.
+///
+/// # Safety
+/// The tile's rows × cols of C (and its bias) are valid.
+#[inline(always)]
+unsafe fn finish<const R: usize, E>(t: &Tile<E>, groups: [usize; 2], acc: [[float32x4_t; 2]; R]) {
+    let lanes = lanes(t, groups);
+    // SAFETY: the caller's contract; `load_lanes` and `store_lanes` touch only the columns below
+    // cols.
+    unsafe {
         let bias = t.bias.map(|bias| {
             [
                 load_lanes(bias.add(groups[0]), lanes[0]),
@@ -192,7 +227,7 @@ unsafe fn tile_neon<const R: usize, E: QuarterRow>(
         });
         // `fmaxnm`, as `f32::max`: a NaN sum gives 0, as on x86; the upper clamp then sees a
         // number.
-        let upper = vdupq_n_f32(t.upper);
+        let (zero, upper) = (vdupq_n_f32(0.0), vdupq_n_f32(t.upper));
         for (r, [mut lo, mut hi]) in acc.into_iter().enumerate() {
             if let Some([b0, b1]) = bias {
                 lo = vminq_f32(vmaxnmq_f32(vaddq_f32(lo, b0), zero), upper);
@@ -248,6 +283,235 @@ unsafe fn steps_neon<const R: usize, E: QuarterRow>(
     acc
 }
 
+/// Pairs of k in one slab of the BF16 kernel: a quarter panel of it touches 256 cache lines
+/// (16 KiB) of L1, as a slab of f32 panels does.
+const KP_NEON_BF16: usize = 256;
+
+/// [`Job::run`] with the BF16 kernel on bf16 pairs (`packed` is the job's B), blocked as
+/// [`run_neon`] is, by pairs of k: for each slab of [`KP_NEON_BF16`] pairs and band of
+/// [`MC_NEON`] rows, the band's slab of A is rounded to bf16 pairs once (as the panels were,
+/// to nearest even), and each quarter of each panel's slab is multiplied by it, one tile of
+/// [`MR_NEON`] rows after another.
+///
+/// # Safety
+/// As [`Job::run`]; the CPU has BF16.
+#[target_feature(enable = "bf16")]
+pub(super) unsafe fn run_neon_bf16(
+    job: &Job,
+    packed: &[u32],
+    rows: Range<usize>,
+    panels: Range<usize>,
+) {
+    assert_eq!(
+        job.runs,
+        Runs::PLAIN,
+        "the BF16 kernel reads plain rows of A"
+    );
+    let (k, n) = (job.b.k, job.b.n);
+    let pairs = k.div_ceil(2);
+    // Row `r` of a band's slab of A, `stride` pairs.
+    let stride = KP_NEON_BF16.min(pairs);
+    let mut a16 = vec![0u32; MC_NEON.min(rows.len()) * stride];
+    for q0 in (0..pairs).step_by(KP_NEON_BF16) {
+        let qc = KP_NEON_BF16.min(pairs - q0);
+        let last = q0 + qc == pairs;
+        for m0 in rows.clone().step_by(MC_NEON) {
+            let m1 = (m0 + MC_NEON).min(rows.end);
+            for (r, row16) in (m0..m1).zip(a16.chunks_exact_mut(stride)) {
+                // SAFETY: row r < rows.end and its floats 2·q0 .. k are inside A by the
+                // contract.
+                let row = unsafe { job.a.0.add(r * job.lda + 2 * q0) };
+                // SAFETY: as above, for the slab's floats (the last pair of an odd k has one).
+                unsafe { round_pairs(row, (2 * qc).min(k - 2 * q0), &mut row16[..qc]) };
+            }
+            for p in panels.clone() {
+                let cols = NR.min(n - p * NR);
+                let bias = match job.epilogue.bias() {
+                    Some(bias) if last => Some(bias[p * NR..].as_ptr()),
+                    _ => None,
+                };
+                for from in (0..cols).step_by(QUARTER) {
+                    for r0 in (m0..m1).step_by(MR_NEON) {
+                        let t = Tile {
+                            k: qc,
+                            a: std::ptr::null(),
+                            from: 0,
+                            runs: Runs::PLAIN,
+                            lda: stride,
+                            panel: packed[(p * pairs + q0) * NR..].as_ptr(),
+                            // SAFETY: row r0, column p·NR < n are inside C by the contract.
+                            c: unsafe { job.c.0.add(r0 * job.ldc + p * NR) },
+                            ldc: job.ldc,
+                            rows: MR_NEON.min(m1 - r0),
+                            cols,
+                            bias,
+                            upper: job.epilogue.upper(),
+                        };
+                        let a = a16[(r0 - m0) * stride..].as_ptr();
+                        // SAFETY: a16 holds the tile's rows × qc pairs at stride `stride`; the
+                        // rest is forwarded; the CPU has BF16.
+                        unsafe { tile_neon_bf16_rows(&t, a, from, q0 > 0) };
+                    }
+                }
+            }
+        }
+    }
+}
+
+/// The `floats` floats at `src` rounded to bf16 as [`super::bf16_bits`] rounds them (to nearest
+/// even, a NaN kept quiet), consecutive ones paired into the u32s of `dst` (the first in the low
+/// half), a zero padding an odd count.
+///
+/// # Safety
+/// The `floats` floats at `src` are readable; `dst` holds `floats / 2` pairs, rounded up.
+#[inline(always)]
+unsafe fn round_pairs(src: *const f32, floats: usize, dst: &mut [u32]) {
+    assert_eq!(dst.len(), floats.div_ceil(2), "pairs of A");
+    let eights = floats / 8;
+    // SAFETY: the caller's contract; the vectors take 8 of the floats, 4 of the pairs, at a time.
+    unsafe {
+        for i in 0..eights {
+            let bits = src.add(8 * i).cast::<u32>();
+            let halves = vcombine_u16(bf16_of(vld1q_u32(bits)), bf16_of(vld1q_u32(bits.add(4))));
+            vst1q_u16(dst.as_mut_ptr().add(4 * i).cast(), halves);
+        }
+        for (q, pair) in dst.iter_mut().enumerate().skip(4 * eights) {
+            let low = super::bf16_bits(*src.add(2 * q));
+            let high = match 2 * q + 1 < floats {
+                true => super::bf16_bits(*src.add(2 * q + 1)),
+                false => 0,
+            };
+            *pair = u32::from(low) | u32::from(high) << 16;
+        }
+    }
+}
+
+/// Four f32 (as bits) rounded to bf16 as [`super::bf16_bits`] does: `(x + 0x7FFF + the bit that
+/// will be last) >> 16`, to nearest with ties to even (a carry reaches the exponent, or
+/// infinity), but a NaN keeps its upper bits and is made quiet.
+#[inline(always)]
+fn bf16_of(x: uint32x4_t) -> uint16x4_t {
+    // SAFETY: NEON, part of every aarch64 CPU; no memory is touched.
+    unsafe {
+        let nan = vcgtq_u32(
+            vandq_u32(x, vdupq_n_u32(0x7FFF_FFFF)),
+            vdupq_n_u32(0x7F80_0000),
+        );
+        let last = vandq_u32(vshrq_n_u32::<16>(x), vdupq_n_u32(1));
+        let rounded = vaddq_u32(x, vaddq_u32(vdupq_n_u32(0x7FFF), last));
+        let quiet = vorrq_u32(x, vdupq_n_u32(0x0040_0000));
+        vshrn_n_u32::<16>(vbslq_u32(nan, quiet, rounded))
+    }
+}
+
+/// [`tile_neon_bf16`] for the tile's number of rows.
+///
+/// # Safety
+/// As [`tile_neon_bf16`].
+#[inline(always)]
+unsafe fn tile_neon_bf16_rows(t: &Tile<u32>, a: *const u32, from: usize, accumulate: bool) {
+    macro_rules! by_rows {
+        ($($r:literal)+) => {
+            match t.rows {
+                // SAFETY: forwarded.
+                $($r => unsafe { tile_neon_bf16::<$r>(t, a, from, accumulate) },)+
+                rows => unreachable!("a tile of {rows} rows"),
+            }
+        };
+    }
+    by_rows!(12 11 10 9 8 7 6 5 4 3 2 1)
+}
+
+/// `R ≤ 12` rows × the 8 columns from `from` of the panel, from `t.k` pairs of k: row `r` of A's
+/// bf16 pairs at `a + r·t.lda`; the sums start from zero, or with `accumulate` from what C holds.
+///
+/// # Safety
+/// The CPU has BF16; R rows × t.k pairs at `a` and t.k pair rows of the panel are readable, the
+/// tile's rows × cols of C (and its bias) valid.
+#[inline(always)]
+unsafe fn tile_neon_bf16<const R: usize>(
+    t: &Tile<u32>,
+    a: *const u32,
+    from: usize,
+    accumulate: bool,
+) {
+    // Bf16 pairs are stored in column order.
+    let groups = [from, from + 4];
+    // SAFETY: the caller's contract.
+    unsafe {
+        let acc = start::<R, u32>(t, groups, accumulate);
+        let acc = steps_neon_bf16(acc, a, t.lda, t.k, t.panel.add(from));
+        finish(t, groups, acc);
+    }
+}
+
+/// `acc` plus `pairs` pairs of steps of k, for `R ≤ 12` rows × 8 columns: row `r`'s bf16 pairs
+/// of A at `a + r·lda`, the quarter panel's pair rows from `b`. As [`steps_neon`] does with
+/// floats, each row's next two pairs come in one 64-bit load, and `bfdot` by element adds the
+/// products of either pair with a row of pairs of B (four columns) to four sums: 48 `bfdot`,
+/// 384 multiply-adds, for 16 loads; an odd last pair takes one.
+///
+/// # Safety
+/// The CPU has BF16; the R rows × `pairs` pairs of A and `pairs` pair rows of the quarter panel
+/// are readable.
+#[inline(always)]
+unsafe fn steps_neon_bf16<const R: usize>(
+    mut acc: [[float32x4_t; 2]; R],
+    mut a: *const u32,
+    lda: usize,
+    pairs: usize,
+    mut b: *const u32,
+) -> [[float32x4_t; 2]; R] {
+    // SAFETY: the caller's contract.
+    unsafe {
+        for _ in 0..pairs / 2 {
+            let (b00, b01) = (vld1q_u32(b), vld1q_u32(b.add(4)));
+            let (b10, b11) = (vld1q_u32(b.add(NR)), vld1q_u32(b.add(NR + 4)));
+            for (r, acc) in acc.iter_mut().enumerate() {
+                let x = vld1_u32(a.add(r * lda));
+                acc[0] = bfdot::<0>(acc[0], b00, x);
+                acc[1] = bfdot::<0>(acc[1], b01, x);
+                acc[0] = bfdot::<1>(acc[0], b10, x);
+                acc[1] = bfdot::<1>(acc[1], b11, x);
+            }
+            a = a.add(2);
+            b = b.add(2 * NR);
+        }
+        if pairs % 2 == 1 {
+            let (b0, b1) = (vld1q_u32(b), vld1q_u32(b.add(4)));
+            for (r, acc) in acc.iter_mut().enumerate() {
+                let x = vld1_dup_u32(a.add(r * lda));
+                acc[0] = bfdot::<0>(acc[0], b0, x);
+                acc[1] = bfdot::<0>(acc[1], b1, x);
+            }
+        }
+    }
+    acc
+}
+
+/// `bfdot` by element: to each lane `i` of `acc`, the products of the bf16 pair `i` of `b` with
+/// pair `LANE` of `a` (the Arm ARM's `BFDotAdd`; `super::bfdot` is its definition). Written as
+/// assembly: the standard library's BF16 intrinsics are not stable.
+///
+/// # Safety
+/// The CPU has BF16.
+#[inline(always)]
+unsafe fn bfdot<const LANE: u32>(acc: float32x4_t, b: uint32x4_t, a: uint32x2_t) -> float32x4_t {
+    let mut acc = acc;
+    // SAFETY: the caller's contract; the instruction reads and writes only its registers.
+    unsafe {
+        std::arch::asm!(
+            "bfdot {acc:v}.4s, {b:v}.8h, {a:v}.2h[{lane}]",
+            acc = inout(vreg) acc,
+            b = in(vreg) b,
+            a = in(vreg) a,
+            lane = const LANE,
+            options(pure, nomem, nostack, preserves_flags),
+        );
+    }
+    acc
+}
+
 /// The first `lanes` (≤ 4) floats at `p`, zero after them.
 ///
 /// # Safety
@@ -284,5 +548,245 @@ unsafe fn store_lanes(p: *mut f32, lanes: usize, x: float32x4_t) {
                 std::ptr::copy_nonoverlapping(lanes_of.as_ptr(), p, lanes);
             }
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::super::bfdot::bfdot;
+    use super::super::{bf16_bits, gemm, Epilogue, Format, Isa, Packed};
+    use super::*;
+    use crate::fast::SendPtr;
+    use proptest::prelude::*;
+    use proptest::test_runner::{Config, TestRunner};
+
+    /// Whether this CPU has BF16; if not, `test` says that it is skipped.
+    fn has_bf16(test: &str) -> bool {
+        let has = std::arch::is_aarch64_feature_detected!("bf16");
+        if !has {
+            eprintln!("{test}: skipped, this CPU has no BF16 (FEAT_BF16)");
+        }
+        has
+    }
+
+    /// Values in [−scale, scale) from `seed`, few of them bf16 (13 random bits of significand
+    /// and more).
+    fn values(len: usize, seed: u64, scale: f32) -> Vec<f32> {
+        (0..len as u64)
+            .map(|i| {
+                let x = (i + 1).wrapping_mul(0x9E37_79B9_7F4A_7C15) ^ seed;
+                let x = x.wrapping_mul(0xBF58_476D_1CE4_E5B9);
+                ((x >> 40) as f32 / (1u64 << 24) as f32 * 2.0 - 1.0) * scale
+            })
+            .collect()
+    }
+
+    /// C by `bfdot`'s definition: each sum from zero, adding the pairs of k in order, then the
+    /// epilogue in f32, as the kernel applies it.
+    #[allow(clippy::too_many_arguments)]
+    fn definition(
+        rows: usize,
+        a: &[f32],
+        lda: usize,
+        b: &[f32],
+        k: usize,
+        n: usize,
+        epilogue: Epilogue,
+    ) -> Vec<f32> {
+        let bits = |x: Option<&f32>| u32::from(x.map_or(0, |&x| bf16_bits(x)));
+        let pair = |lo: Option<&f32>, hi: Option<&f32>| bits(lo) | bits(hi) << 16;
+        let mut c = vec![0f32; rows * n];
+        for r in 0..rows {
+            let row = &a[r * lda..][..k];
+            for j in 0..n {
+                let column = |i: usize| (i < k).then(|| &b[i * n + j]);
+                let sum = (0..k.div_ceil(2)).fold(0f32, |sum, q| {
+                    let x = pair(row.get(2 * q), row.get(2 * q + 1));
+                    bfdot(sum, x, pair(column(2 * q), column(2 * q + 1)))
+                });
+                c[r * n + j] = match epilogue.bias() {
+                    Some(bias) => (sum + bias[j]).max(0.0).min(epilogue.upper()),
+                    None => sum,
+                };
+            }
+        }
+        c
+    }
+
+    /// Runs the BF16 kernel (or `gemm` on `threads` threads, which chooses it) on `rows × k` of
+    /// A (row stride `k + pad_a`) and B (`k × n`) into C (row stride `n + pad_c`, after two
+    /// floats), and holds each element of C to [`definition`]'s bits (a zero's sign aside: the
+    /// clamp at 0 may give either) and the rest of C to its 99s.
+    #[allow(clippy::too_many_arguments)]
+    fn check(
+        (rows, k, n): (usize, usize, usize),
+        (pad_a, pad_c): (usize, usize),
+        relu: usize,
+        threads: Option<usize>,
+        seed: u64,
+    ) {
+        let (lda, ldc, offset) = (k + pad_a, n + pad_c, 2);
+        let a = values(rows * lda, seed, 10.0);
+        let b = values(k * n, seed ^ 1, 1.25);
+        let bias = values(n, seed ^ 2, 8.0);
+        let epilogue = match relu {
+            0 => Epilogue::None,
+            1 => Epilogue::BiasRelu(&bias),
+            _ => Epilogue::BiasRelu6(&bias),
+        };
+        let packed = Packed::new(&b, k, n, Format::Bf16Pairs);
+        let mut c = vec![99f32; offset + rows * ldc];
+        match threads {
+            Some(threads) => gemm(
+                rows,
+                &a,
+                lda,
+                &packed,
+                &mut c[offset..],
+                ldc,
+                epilogue,
+                threads,
+            ),
+            None => {
+                let job = Job {
+                    a: SendPtr(a.as_ptr().cast_mut()),
+                    lda,
+                    runs: Runs::PLAIN,
+                    b: &packed,
+                    c: SendPtr(c[offset..].as_mut_ptr()),
+                    ldc,
+                    epilogue,
+                };
+                // SAFETY: A and C hold rows × lda and rows × ldc floats; the CPU has BF16.
+                unsafe { job.run(Isa::NeonBf16, 0..rows, 0..n.div_ceil(NR)) };
+            }
+        }
+        let want = definition(rows, &a, lda, &b, k, n, epilogue);
+        let shape = format!("{rows}x{k}x{n} lda={lda} ldc={ldc} {epilogue:?} threads={threads:?}");
+        assert!(
+            c[..offset].iter().all(|&x| x == 99.0),
+            "{shape}: wrote before C"
+        );
+        for r in 0..rows {
+            for j in 0..ldc {
+                let got = c[offset + r * ldc + j];
+                if j >= n {
+                    assert_eq!(got, 99.0, "{shape}: wrote past n at ({r},{j})");
+                    continue;
+                }
+                let w = want[r * n + j];
+                assert!(
+                    got.to_bits() == w.to_bits() || (got == 0.0 && w == 0.0),
+                    "{shape} ({r},{j}): {got:e} ({:#010x}) vs {w:e} ({:#010x})",
+                    got.to_bits(),
+                    w.to_bits()
+                );
+            }
+        }
+    }
+
+    /// Every tile height (1 ..= 12, and 13: a full tile and one row), numbers of pairs of k odd
+    /// and even with k odd and even (1 to 16), 3, 20 and 40 columns (a short quarter, a quarter
+    /// and a half, a panel and a quarter), each epilogue; then products of two bands of rows, three
+    /// slabs of pairs, or both; all to `bfdot`'s bits.
+    #[test]
+    fn every_tile_shape_gives_bfdots_bits() {
+        if !has_bf16("every_tile_shape_gives_bfdots_bits") {
+            return;
+        }
+        for rows in 1..=13 {
+            for k in [1, 2, 3, 4, 9, 16] {
+                for n in [3, 20, 40] {
+                    for relu in 0..3 {
+                        check((rows, k, n), (1, 3), relu, None, (rows * k * n) as u64);
+                    }
+                }
+            }
+        }
+        for shape in [(110, 600, 50), (20, 1030, 33), (97, 1030, 70)] {
+            check(shape, (3, 5), 2, None, 7);
+        }
+        check((110, 600, 50), (0, 0), 1, Some(2), 8);
+    }
+
+    /// The BF16 kernel gives `bfdot`'s bits on random shapes (up to 40 rows, up to 640 of k, two
+    /// slabs of pairs, and 80 columns), strides and epilogues, alone or as `gemm` cuts it for two
+    /// threads.
+    #[test]
+    fn bf16_kernel_gives_bfdots_bits_on_random_shapes() {
+        if !has_bf16("bf16_kernel_gives_bfdots_bits_on_random_shapes") {
+            return;
+        }
+        let shapes = (1usize..=40, 1usize..=640, 1usize..=80);
+        let cases = (
+            shapes,
+            (0usize..4, 0usize..4),
+            0usize..3,
+            any::<bool>(),
+            any::<u64>(),
+        );
+        let config = Config {
+            cases: 48,
+            // No file to keep failing cases in: the failure and its input are in the output.
+            failure_persistence: None,
+            ..Config::default()
+        };
+        TestRunner::new(config)
+            .run(&cases, |(shape, pads, relu, threads, seed)| {
+                check(shape, pads, relu, threads.then_some(2), seed);
+                Ok(())
+            })
+            .unwrap();
+    }
+
+    /// A's floats rounded to pairs by NEON, as the panels are rounded one by one: ties to even
+    /// both ways (1 + 2^-8 down to 1, 1 + 3·2^-8 up to 1 + 2^-6), past halfway up, the largest
+    /// float up to infinity, NaNs kept quiet, zeros, subnormals and infinities, on every count of
+    /// floats up to 19 (the vectors' 8 and the pairs' tails).
+    #[test]
+    fn rounding_a_to_pairs_is_the_panels_rounding() {
+        let special = [
+            1.0 + 2f32.powi(-8),
+            1.0 + 3.0 * 2f32.powi(-8),
+            1.0 + 2f32.powi(-8) + 2f32.powi(-20),
+            f32::MAX,
+            -f32::MAX,
+            f32::NAN,
+            f32::from_bits(0xFF80_0001),
+            0.0,
+            -0.0,
+            f32::from_bits(1),
+            f32::INFINITY,
+            f32::NEG_INFINITY,
+            -1.0 - 2f32.powi(-8),
+            core::f32::consts::PI,
+        ];
+        let floats: Vec<f32> = special.iter().copied().chain(values(5, 3, 100.0)).collect();
+        for count in 0..=floats.len() {
+            let mut pairs = vec![0u32; count.div_ceil(2)];
+            // SAFETY: `floats` holds `count` floats, `pairs` their pairs.
+            unsafe { round_pairs(floats.as_ptr(), count, &mut pairs) };
+            for (i, &x) in floats[..count].iter().enumerate() {
+                let got = (pairs[i / 2] >> (16 * (i % 2))) as u16;
+                assert_eq!(got, bf16_bits(x), "{count} floats, float {i} ({x:e})");
+            }
+            if count % 2 == 1 {
+                assert_eq!(pairs[count / 2] >> 16, 0, "{count} floats: the padding");
+            }
+        }
+    }
+
+    /// bf16 pairs run on the BF16 kernel exactly where the CPU has BF16 (and the cap allows the
+    /// NEON kernels), and only then are bf16 weights packed as pairs.
+    #[test]
+    fn bf16_pairs_run_on_bfdot_where_the_cpu_has_it() {
+        let bf16 = crate::cpu::neon_bf16();
+        eprintln!("BF16 (FEAT_BF16): {bf16}");
+        let (isa, format) = (
+            Isa::detect(Format::Bf16Pairs),
+            Format::for_cpu(crate::Precision::Bf16),
+        );
+        assert_eq!(isa == Isa::NeonBf16, bf16, "{isa:?}");
+        assert_eq!(format == Format::Bf16Pairs, bf16, "{format:?}");
     }
 }
