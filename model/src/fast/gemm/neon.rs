@@ -464,6 +464,10 @@ unsafe fn steps_neon_bf16<const R: usize>(
 ) -> [[float32x4_t; 2]; R] {
     // SAFETY: the caller's contract.
     unsafe {
+        if let Ok(full) = <&mut [_; 12]>::try_from(&mut acc[..]) {
+            steps_12_bf16(full, a, lda, pairs, b);
+            return acc;
+        }
         for _ in 0..pairs / 2 {
             let (b00, b01) = (vld1q_u32(b), vld1q_u32(b.add(4)));
             let (b10, b11) = (vld1q_u32(b.add(NR)), vld1q_u32(b.add(NR + 4)));
@@ -487,6 +491,155 @@ unsafe fn steps_neon_bf16<const R: usize>(
         }
     }
     acc
+}
+
+/// The four `bfdot` of a row of a 12-row tile in [`steps_12_bf16`], its next two pairs of A in
+/// `v$x`: the row's sums are `v$lo` (columns 0–3) and `v$hi` (4–7), the quarter panel's two pair
+/// rows v24, v25 and v26, v27.
+#[rustfmt::skip] // an instruction a line
+macro_rules! bfdots_12 {
+    ($lo:literal, $hi:literal, $x:literal) => {
+        concat!(
+            "bfdot v", $lo, ".4s, v24.8h, v", $x, ".2h[0]\n",
+            "bfdot v", $hi, ".4s, v25.8h, v", $x, ".2h[0]\n",
+            "bfdot v", $lo, ".4s, v26.8h, v", $x, ".2h[1]\n",
+            "bfdot v", $hi, ".4s, v27.8h, v", $x, ".2h[1]\n",
+        )
+    };
+}
+
+/// The load and the two `bfdot` of row `$p` of a 12-row tile's odd last pair (into lane 0 of
+/// v28), its sums `v$lo` and `v$hi`, the pair row of B in v24 and v25.
+#[rustfmt::skip] // an instruction a line
+macro_rules! bfdots_12_last {
+    ($lo:literal, $hi:literal, $p:literal) => {
+        concat!(
+            "ldr s28, [{p", $p, "}]\n",
+            "bfdot v", $lo, ".4s, v24.8h, v28.2h[0]\n",
+            "bfdot v", $hi, ".4s, v25.8h, v28.2h[0]\n",
+        )
+    };
+}
+
+/// [`steps_neon_bf16`] for a full tile of 12 rows, as assembly: left to the compiler, the loop
+/// over the 12 rows of `bfdot` (opaque to it) was not unrolled, and the 24 sums lived on the
+/// stack, loaded and stored around every instruction. Here they stay in v0–v23, the quarter
+/// panel's two pair rows come in v24–v27, and the rows of A in v28–v31, each row's load four rows
+/// ahead of its `bfdot`: per two pairs, 2 `ldp` of B, 12 loads of A, 48 `bfdot`.
+///
+/// # Safety
+/// The CPU has BF16; the 12 rows × `pairs` pairs at `a` (row stride `lda`) and `pairs` pair rows
+/// of the quarter panel at `b` are readable.
+#[inline(always)]
+unsafe fn steps_12_bf16(
+    acc: &mut [[float32x4_t; 2]; 12],
+    a: *const u32,
+    lda: usize,
+    pairs: usize,
+    b: *const u32,
+) {
+    // SAFETY: the caller's contract; the assembly reads only the memory it is given and writes
+    // only its register operands.
+    unsafe {
+        let row = |r: usize| a.add(r * lda);
+        std::arch::asm!(
+            "cbz {n}, 3f",
+            "2:",
+            "ldp q24, q25, [{b}]",
+            "ldp q26, q27, [{b}, #128]",
+            "add {b}, {b}, #256",
+            "ldr d28, [{p0}], #8",
+            "ldr d29, [{p1}], #8",
+            "ldr d30, [{p2}], #8",
+            "ldr d31, [{p3}], #8",
+            bfdots_12!("0", "1", "28"),
+            "ldr d28, [{p4}], #8",
+            bfdots_12!("2", "3", "29"),
+            "ldr d29, [{p5}], #8",
+            bfdots_12!("4", "5", "30"),
+            "ldr d30, [{p6}], #8",
+            bfdots_12!("6", "7", "31"),
+            "ldr d31, [{p7}], #8",
+            bfdots_12!("8", "9", "28"),
+            "ldr d28, [{p8}], #8",
+            bfdots_12!("10", "11", "29"),
+            "ldr d29, [{p9}], #8",
+            bfdots_12!("12", "13", "30"),
+            "ldr d30, [{p10}], #8",
+            bfdots_12!("14", "15", "31"),
+            "ldr d31, [{p11}], #8",
+            bfdots_12!("16", "17", "28"),
+            bfdots_12!("18", "19", "29"),
+            bfdots_12!("20", "21", "30"),
+            bfdots_12!("22", "23", "31"),
+            "subs {n}, {n}, #1",
+            "b.ne 2b",
+            "3:",
+            "tbz {odd:w}, #0, 4f",
+            "ldp q24, q25, [{b}]",
+            bfdots_12_last!("0", "1", "0"),
+            bfdots_12_last!("2", "3", "1"),
+            bfdots_12_last!("4", "5", "2"),
+            bfdots_12_last!("6", "7", "3"),
+            bfdots_12_last!("8", "9", "4"),
+            bfdots_12_last!("10", "11", "5"),
+            bfdots_12_last!("12", "13", "6"),
+            bfdots_12_last!("14", "15", "7"),
+            bfdots_12_last!("16", "17", "8"),
+            bfdots_12_last!("18", "19", "9"),
+            bfdots_12_last!("20", "21", "10"),
+            bfdots_12_last!("22", "23", "11"),
+            "4:",
+            n = inout(reg) pairs / 2 => _,
+            odd = in(reg) pairs % 2,
+            b = inout(reg) b => _,
+            p0 = inout(reg) row(0) => _,
+            p1 = inout(reg) row(1) => _,
+            p2 = inout(reg) row(2) => _,
+            p3 = inout(reg) row(3) => _,
+            p4 = inout(reg) row(4) => _,
+            p5 = inout(reg) row(5) => _,
+            p6 = inout(reg) row(6) => _,
+            p7 = inout(reg) row(7) => _,
+            p8 = inout(reg) row(8) => _,
+            p9 = inout(reg) row(9) => _,
+            p10 = inout(reg) row(10) => _,
+            p11 = inout(reg) row(11) => _,
+            inout("v0") acc[0][0],
+            inout("v1") acc[0][1],
+            inout("v2") acc[1][0],
+            inout("v3") acc[1][1],
+            inout("v4") acc[2][0],
+            inout("v5") acc[2][1],
+            inout("v6") acc[3][0],
+            inout("v7") acc[3][1],
+            inout("v8") acc[4][0],
+            inout("v9") acc[4][1],
+            inout("v10") acc[5][0],
+            inout("v11") acc[5][1],
+            inout("v12") acc[6][0],
+            inout("v13") acc[6][1],
+            inout("v14") acc[7][0],
+            inout("v15") acc[7][1],
+            inout("v16") acc[8][0],
+            inout("v17") acc[8][1],
+            inout("v18") acc[9][0],
+            inout("v19") acc[9][1],
+            inout("v20") acc[10][0],
+            inout("v21") acc[10][1],
+            inout("v22") acc[11][0],
+            inout("v23") acc[11][1],
+            out("v24") _,
+            out("v25") _,
+            out("v26") _,
+            out("v27") _,
+            out("v28") _,
+            out("v29") _,
+            out("v30") _,
+            out("v31") _,
+            options(nostack, readonly),
+        );
+    }
 }
 
 /// `bfdot` by element: to each lane `i` of `acc`, the products of the bf16 pair `i` of `b` with
