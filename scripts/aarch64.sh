@@ -30,16 +30,18 @@ target=aarch64-unknown-linux-gnu
 target_dir=${CARGO_TARGET_DIR:-target}
 qemu=qemu-aarch64-static
 # The emulated CPU: `max` has every extension qemu implements, BF16 (FEAT_BF16) among them, so that
-# `--precision bf16` runs on the `bfdot` kernel; a Neoverse N1 has none, so the tests of that kernel
-# say they are skipped and bf16 weights are widened on the NEON kernel.
+# `--precision bf16` runs on the `bfdot` kernel; a Neoverse N1 has no BF16, so there the tests of
+# that kernel say they are skipped.
 cpu=max
 
 # The crates whose tests run emulated: image decoding, the network and its kernels, the mapper's maths,
 # the readers of robot recordings (byte order, decompression), the files, the facade's pipeline.
 crates=(topomap-decode topomap-model topomap-mapper topomap-robot topomap-io topomap)
 # The model's integration tests, less `fast` and `bf16` (the whole network at several batch sizes
-# and thread counts: minutes each, emulated); `fast`'s two tests below run the network once on each
-# kernel level instead, and `bf16`'s one test the bf16 network on the `bfdot` kernel.
+# and thread counts, or on six images: minutes each, emulated); `fast`'s two tests below run the
+# network once on each kernel level instead. (The model's library tests hold the bf16 network on
+# the `bfdot` kernel to f32's; `bf16` runs on it too, in minutes: build it with `--test bf16` and
+# run it under `qemu-aarch64-static -cpu max`.)
 model_tests=(parity preprocess max_pool jpeg_parity)
 
 # The mapper's equations and invariants.
@@ -54,7 +56,7 @@ for crate in "${crates[@]}"; do package_args+=(-p "$crate"); done
 # `cargo build` of the binary would compile most of them a second time).
 start=$SECONDS
 "$cargo" test --release --no-run --target "$target" "${package_args[@]}" --lib \
-    $(for t in "${model_tests[@]}" fast bf16 "${mapper_tests[@]}"; do echo "--test $t"; done) \
+    $(for t in "${model_tests[@]}" fast "${mapper_tests[@]}"; do echo "--test $t"; done) \
     --test robot --test robot_props --test pipeline -p topomap-cli --test help \
     --message-format=json-render-diagnostics >"$build_json"
 echo "aarch64: built in $((SECONDS - start)) s" >&2
@@ -93,7 +95,7 @@ while IFS=: read -r name kind path; do
         topomap_decode:lib) dir=decode ;;
         topomap_robot:lib | robot:test | robot_props:test) dir=robot ;;
         pipeline:test) dir=topomap ;;
-        fast:test | bf16:test) continue ;;
+        fast:test) continue ;;
         *) dir=model ;;
     esac
     run "$dir" "$path" -q "${skip[@]}"
@@ -105,8 +107,6 @@ fast=$(grep '^fast:' <<<"$executables" | cut -d: -f3)
 for level in neon baseline; do
     TOPOMAP_MAX_ISA=$level run model "$fast" -q --exact batch_1_one_thread_matches_reference_and_torchvision
 done
-# bf16 weights and activations on `bfdot`: the features of six images held to f32's and torchvision's.
-run model "$(grep '^bf16:' <<<"$executables" | cut -d: -f3)" -q
 # On a CPU without BF16 the `bfdot` kernel's tests say they are skipped, and bf16 pairs run on the
 # portable kernel, held to the same definition.
 model_lib=$(grep '^topomap_model:lib:' <<<"$executables" | cut -d: -f3)
