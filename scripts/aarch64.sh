@@ -29,13 +29,19 @@ export CARGO_TARGET_AARCH64_UNKNOWN_LINUX_GNU_RUSTFLAGS="-C target-feature=+crt-
 target=aarch64-unknown-linux-gnu
 target_dir=${CARGO_TARGET_DIR:-target}
 qemu=qemu-aarch64-static
+# The emulated CPU: `max` has every extension qemu implements, BF16 (FEAT_BF16) among them, so that
+# `--precision bf16` runs on the `bfdot` kernel; a Neoverse N1 has no BF16, so there the tests of
+# that kernel say they are skipped.
+cpu=max
 
 # The crates whose tests run emulated: image decoding, the network and its kernels, the mapper's maths,
 # the readers of robot recordings (byte order, decompression), the files, the facade's pipeline.
 crates=(topomap-decode topomap-model topomap-mapper topomap-robot topomap-io topomap)
 # The model's integration tests, less `fast` and `bf16` (the whole network at several batch sizes
-# and thread counts: minutes each, emulated); `fast`'s two tests below run the network once on each
-# kernel level instead.
+# and thread counts, or on six images: minutes each, emulated); `fast`'s two tests below run the
+# network once on each kernel level instead. (The model's library tests hold the bf16 network on
+# the `bfdot` kernel to f32's; `bf16` runs on it too, in minutes: build it with `--test bf16` and
+# run it under `qemu-aarch64-static -cpu max`.)
 model_tests=(parity preprocess max_pool jpeg_parity)
 
 # The mapper's equations and invariants.
@@ -70,8 +76,8 @@ EOF
 )
 
 run() {
-    echo "aarch64: $*" >&2
-    (cd "$1" && shift && TOPOMAP_TEST_TIMEOUT= "$qemu" "$@")
+    echo "aarch64 ($cpu): $*" >&2
+    (cd "$1" && shift && TOPOMAP_TEST_TIMEOUT= "$qemu" -cpu "$cpu" "$@")
 }
 
 start=$SECONDS
@@ -101,6 +107,10 @@ fast=$(grep '^fast:' <<<"$executables" | cut -d: -f3)
 for level in neon baseline; do
     TOPOMAP_MAX_ISA=$level run model "$fast" -q --exact batch_1_one_thread_matches_reference_and_torchvision
 done
+# On a CPU without BF16 the `bfdot` kernel's tests say they are skipped, and bf16 pairs run on the
+# portable kernel, held to the same definition.
+model_lib=$(grep '^topomap_model:lib:' <<<"$executables" | cut -d: -f3)
+cpu=neoverse-n1 run model "$model_lib" -q --nocapture fast::gemm::
 echo "aarch64: the tests passed under qemu in $((SECONDS - start)) s" >&2
 
 # End to end: a small recording extracted and mapped by the aarch64 binary, the features held to
