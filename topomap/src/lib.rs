@@ -32,7 +32,8 @@
 //! map files, COLD folders, manifests), [`mapper`] is the map's maths, [`model`] the network, [`classifier`] the
 //! place MLP and the object head, [`weights`] the checkpoint converter and downloader. Behind cargo features,
 //! for the command line's other commands: `eval` (the paper's experiments), `sim` (the demo world), `view`
-//! (the map's page) and `demo` (all three, and [`demo::run`]).
+//! (the map's page), `demo` (all three, and [`demo::run`]) and `ros2` (the ROS 2 participant `topomap live`
+//! joins a network with).
 #![deny(missing_docs)]
 
 /// The whole pipeline on a built-in world, one call writing its report (`topomap demo`).
@@ -67,6 +68,8 @@ pub use topomap_mapper as mapper;
 pub use topomap_mapper::{Localizer, Map, Params, Step, DEFAULT_SLOPE};
 pub use topomap_model as model;
 pub use topomap_model::{Backbone, ExtractOptions, Extractor, Precision};
+#[cfg(feature = "ros2")]
+pub use topomap_ros2 as ros2;
 pub use topomap_semantics as semantics;
 #[cfg(feature = "sim")]
 pub use topomap_sim as sim;

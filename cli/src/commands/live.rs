@@ -14,7 +14,7 @@ use topomap::io::mapfile::CheckpointInput;
 use topomap::io::robot::live::{recording_messages, Message, PlaceOptions, PoseSource, Sources};
 use topomap::io::{bad_input, robot, signals, status};
 use topomap::live::{self, Intake, LiveOptions, Outcome, Queue, Task, Worker};
-use topomap_ros2::{msgs, Participant, Publisher, Qos, Subscription};
+use topomap::ros2::{msgs, Participant, Publisher, Qos, Subscription};
 
 use crate::flags::ParamArgs;
 use crate::inputs::InputArgs;
