@@ -766,21 +766,9 @@ impl Worker {
     }
 
     /// The map as `topomap export --format json` writes it (with each node's place when a place model is
-    /// given), one line.
+    /// given), one line: [`graph_json`] of [`Worker::map`] and [`Worker::places`].
     pub fn graph_json(&self) -> Result<String> {
-        let facts: Vec<topomap_io::graph::NodeFacts> = self
-            .places()
-            .unwrap_or_default()
-            .into_iter()
-            .map(|(_, place, p)| topomap_io::graph::NodeFacts {
-                place: Some(place),
-                place_probability: Some(p),
-                ..Default::default()
-            })
-            .collect();
-        let mut out = Vec::new();
-        topomap_io::graph::write_json(self.pipeline.map(), &facts, &mut out)?;
-        Ok(String::from_utf8(out)?)
+        graph_json(self.pipeline.map(), self.places().as_deref())
     }
 
     /// The map.
@@ -792,4 +780,22 @@ impl Worker {
     pub fn pipeline(&self) -> &Pipeline {
         &self.pipeline
     }
+}
+
+/// `map` as `topomap export --format json` writes it, one line, with each node's place (class index, name,
+/// probability) where `places` gives them. Every node's c and δ are written in full, so for a large map this is
+/// work to do off the thread that maps: on a copy of the map, as the live node publishes its graph.
+pub fn graph_json(map: &Map, places: Option<&[(usize, String, f32)]>) -> Result<String> {
+    let facts: Vec<topomap_io::graph::NodeFacts> = places
+        .unwrap_or_default()
+        .iter()
+        .map(|(_, place, p)| topomap_io::graph::NodeFacts {
+            place: Some(place.clone()),
+            place_probability: Some(*p),
+            ..Default::default()
+        })
+        .collect();
+    let mut out = Vec::new();
+    topomap_io::graph::write_json(map, &facts, &mut out)?;
+    Ok(String::from_utf8(out)?)
 }

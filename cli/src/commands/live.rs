@@ -440,14 +440,12 @@ fn has_pose_topic(sources: &Sources, topics: &[(String, String)]) -> bool {
 /// What the node publishes: the map as markers, its graph, a status line, the pose of the best node.
 struct Outputs {
     markers: Publisher,
-    graph: Publisher,
+    graph: GraphPublisher,
     status: Publisher,
     pose: Publisher,
     frame: String,
     /// When markers were last published, and the map's (nodes, edges, steps) then.
     shown: Option<(Instant, (usize, usize, u64))>,
-    /// The graph last published.
-    graph_text: String,
 }
 
 /// Markers go out at most this often.
@@ -466,7 +464,11 @@ impl Outputs {
                 "visualization_msgs/msg/MarkerArray",
                 Qos::Reliable,
             )?,
-            graph: publisher("/topomap/graph", "std_msgs/msg/String", Qos::Latched)?,
+            graph: GraphPublisher::start(publisher(
+                "/topomap/graph",
+                "std_msgs/msg/String",
+                Qos::Latched,
+            )?),
             status: publisher("/topomap/status", "std_msgs/msg/String", Qos::Reliable)?,
             pose: publisher(
                 "/topomap/pose",
@@ -475,7 +477,6 @@ impl Outputs {
             )?,
             frame: frame.to_string(),
             shown: None,
-            graph_text: String::new(),
         })
     }
 
@@ -529,14 +530,7 @@ impl Outputs {
         self.markers
             .publish(&msgs::markers(&self.frame, stamp, &nodes, &edges))
             .map_err(|e| anyhow::anyhow!("/topomap/markers: {e}"))?;
-        let graph = worker.graph_json()?;
-        if graph != self.graph_text {
-            self.graph
-                .publish(&msgs::string(&graph))
-                .map_err(|e| anyhow::anyhow!("/topomap/graph: {e}"))?;
-            self.graph_text = graph;
-        }
-        Ok(())
+        self.graph.offer(map.clone(), places)
     }
 
     fn status(&self, line: &str) -> Result<()> {
@@ -561,6 +555,103 @@ impl Outputs {
                 [0.0, 0.0, 0.0, 1.0],
             ))
             .map_err(|e| anyhow::anyhow!("/topomap/pose: {e}"))
+    }
+}
+
+/// The graph on `/topomap/graph`, written and published on a thread of its own: its JSON holds every node's c
+/// and δ, which for a map of thousands of nodes takes longer than a frame, so the mapping thread hands over a
+/// copy of the map and goes on. A copy not yet taken up is replaced by a newer one; the graph is published
+/// when it changed. Dropping it publishes the last copy handed over, then ends the thread.
+struct GraphPublisher {
+    shared: Arc<GraphShared>,
+    thread: Option<std::thread::JoinHandle<()>>,
+}
+
+type Places = Option<Vec<(usize, String, f32)>>;
+
+#[derive(Default)]
+struct GraphState {
+    /// The newest copy not yet taken up.
+    next: Option<(topomap::Map, Places)>,
+    closed: bool,
+    /// The first failure to write or publish the graph.
+    failed: Option<String>,
+}
+
+#[derive(Default)]
+struct GraphShared {
+    state: std::sync::Mutex<GraphState>,
+    wake: std::sync::Condvar,
+}
+
+impl GraphPublisher {
+    fn start(publisher: Publisher) -> GraphPublisher {
+        let shared = Arc::new(GraphShared::default());
+        let thread = {
+            let shared = Arc::clone(&shared);
+            std::thread::spawn(move || publish_graphs(&shared, &publisher))
+        };
+        GraphPublisher {
+            shared,
+            thread: Some(thread),
+        }
+    }
+
+    /// Hands over a copy of the map (and its nodes' places) to publish; an error if an earlier one failed.
+    fn offer(&self, map: topomap::Map, places: Places) -> Result<()> {
+        let mut state = self.shared.state.lock().unwrap_or_else(|e| e.into_inner());
+        if let Some(e) = &state.failed {
+            return Err(anyhow::anyhow!("/topomap/graph: {e}"));
+        }
+        state.next = Some((map, places));
+        self.shared.wake.notify_one();
+        Ok(())
+    }
+}
+
+impl Drop for GraphPublisher {
+    fn drop(&mut self) {
+        self.shared
+            .state
+            .lock()
+            .unwrap_or_else(|e| e.into_inner())
+            .closed = true;
+        self.shared.wake.notify_one();
+        if let Some(thread) = self.thread.take() {
+            let _ = thread.join();
+        }
+    }
+}
+
+/// The graph thread: each copy handed over, written and published if it changed, until closed with none left.
+fn publish_graphs(shared: &GraphShared, publisher: &Publisher) {
+    let mut last = String::new();
+    loop {
+        let (map, places) = {
+            let mut state = shared.state.lock().unwrap_or_else(|e| e.into_inner());
+            loop {
+                if let Some(next) = state.next.take() {
+                    break next;
+                }
+                if state.closed {
+                    return;
+                }
+                state = shared.wake.wait(state).unwrap_or_else(|e| e.into_inner());
+            }
+        };
+        let published = live::graph_json(&map, places.as_deref()).and_then(|graph| {
+            if graph != last {
+                publisher
+                    .publish(&msgs::string(&graph))
+                    .map_err(|e| anyhow::anyhow!("{e}"))?;
+                last = graph;
+            }
+            Ok(())
+        });
+        if let Err(e) = published {
+            let mut state = shared.state.lock().unwrap_or_else(|e| e.into_inner());
+            state.failed.get_or_insert_with(|| format!("{e:#}"));
+        }
     }
 }
 
