@@ -368,6 +368,7 @@ fn every_bad_input_exits_2_with_one_line_naming_the_file_and_leaves_nothing() {
         case("plot to an unknown format", &["plot", "--map", &walk_map, "-i", &walk, "-o", &out("fig.jpg")], &["fig.jpg", "svg", "png"]),
         case("plot zero width", &["plot", "--map", &walk_map, "-o", &out("fig.svg"), "--width", "0"], &["--width", "0"]),
         case("plot a bad trajectory", &["plot", "--map", &walk_map, "-i", &nan, "-o", &out("fig.svg")], &["nan.csv:3", "not a finite"]),
+        case("map given labels", &["map", "-i", &walk, "--labels", &walk, "-o", &out("l.map")], &["--labels", "walk.csv", "`topomap map` does not use labels"]),
         // localize
         case("localize top 0", &["localize", "--map", &walk_map, "-i", &walk, "--top", "0"], &["--top", "at least 1"]),
         case("localize zero slope", &["localize", "--map", &walk_map, "-i", &walk, "--slope", "0"], &["slope", "0"]),

@@ -12,8 +12,8 @@ use topomap::inputs::{InputOptions, RobotSettings};
 use topomap::io::dataset::{InputKind, ReadOptions};
 use topomap::io::features::Precision;
 use topomap::io::frames::Frames;
-use topomap::io::robot;
 use topomap::io::source::Source;
+use topomap::io::{bad_input, robot};
 use topomap::model::Backbone;
 
 pub use topomap::inputs::{load, Network};
@@ -120,6 +120,18 @@ impl InputArgs {
     /// What `path` is, given these flags.
     pub fn kind(&self, path: &Path) -> Result<InputKind> {
         self.robot.kind(path)
+    }
+
+    /// Bad input if `--labels` was given to `command`, which has no use for labels: a map holds none.
+    pub fn refuse_labels(&self, command: &str) -> Result<()> {
+        match self.robot.labels.first() {
+            Some(file) => Err(bad_input!(
+                "--labels {}: `{command}` does not use labels (extract records them, and train-places, \
+                 classify, view, export, plot and the experiments read them)",
+                file.display()
+            )),
+            None => Ok(()),
+        }
     }
 
     /// The robot readers' options from the flags.

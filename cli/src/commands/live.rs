@@ -104,6 +104,7 @@ fn seconds(flag: &str, value: f64) -> Result<Duration> {
 }
 
 pub fn run(args: Args) -> Result<()> {
+    args.sources.refuse_labels("topomap live")?;
     if !(args.rate.is_finite() && (0.0..=1e6).contains(&args.rate)) {
         return Err(bad_input!(
             "--rate must be 0 (as fast as possible) or a positive speed, not {}",

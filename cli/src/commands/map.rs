@@ -40,6 +40,7 @@ pub struct Args {
 }
 
 pub fn run(args: Args) -> Result<()> {
+    args.sources.refuse_labels("topomap map")?;
     let opts = topomap::MapOptions {
         output: args.output.clone(),
         resume: args.resume,
