@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
 # Runs the fuzz targets one after another, each for a bounded time (the machine's cores are shared).
 #
-#   scripts/fuzz.sh [SECONDS_PER_TARGET] [TARGET…]     # default: 60 s each, all ten targets
+#   scripts/fuzz.sh [SECONDS_PER_TARGET] [TARGET…]     # default: 60 s each, all fourteen targets
 #
 # Needs the nightly toolchain and cargo-fuzz (`cargo install cargo-fuzz`). Each target starts from the
 # committed seeds (fuzz/seeds/T) and crashers (fuzz/regressions/T) and grows a working corpus in fuzz/corpus/T
@@ -14,7 +14,8 @@ seconds=${1:-60}
 shift || true
 targets=("$@")
 if [ ${#targets[@]} -eq 0 ]; then
-    targets=(pth mapfile features table cold_name places_lst ros1_bag mcap tum_trajectory kitti_poses)
+    targets=(pth mapfile features table cold_name places_lst ros1_bag mcap mcap_prefix tum_trajectory kitti_poses
+             asl_csv euroc_list raw_image)
 fi
 
 cd "$(dirname "$0")/../fuzz"
