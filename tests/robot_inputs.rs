@@ -1006,7 +1006,7 @@ fn bad_labels_exit_2_in_one_line_naming_the_file_and_line() {
         &s(&d.join("p.model")),
     ])
     .bad_input(&["--labels", "good.csv", "for robot data"]);
-    let mut args = vec!["map", "-i", &bag, "--weights", &w, "-o", &out];
+    let mut args = vec!["extract", "-i", &bag, "--weights", &w, "-o", &out];
     args.extend(TOPICS);
     args.extend([
         "--labels",
@@ -1015,4 +1015,9 @@ fn bad_labels_exit_2_in_one_line_naming_the_file_and_line() {
         good.to_str().unwrap(),
     ]);
     topomap(&args).bad_input(&["2 --labels files for 1 inputs of robot data"]);
+    // A map holds no labels: `map` refuses them rather than read and drop them.
+    let mut args = vec!["map", "-i", &bag, "--weights", &w, "-o", &out];
+    args.extend(TOPICS);
+    args.extend(["--labels", good.to_str().unwrap()]);
+    topomap(&args).bad_input(&["--labels", "good.csv", "`topomap map` does not use labels"]);
 }
