@@ -2,7 +2,7 @@
 //! with poses at 100 Hz (written here with the tests' bag writer).
 //!
 //! 1. The single-frame cost, measured first in this process: a JPEG decoded and its features extracted on
-//!    `--threads` threads (the median of 20 frames).
+//!    `--threads` threads (the median of 100 frames, and their 95th percentile for the extractor's own tail).
 //! 2. Latency: the recording replayed at a rate whose frame interval is twice that cost (input below capacity);
 //!    the arrival-to-map-update latency p50/p95 from the run's last status line, against the single-frame cost
 //!    (the mean of its medians before and after the replay: a shared machine's speed drifts within a minute).
@@ -92,9 +92,10 @@ fn main() {
         .expect("weights")
         .with_threads(opts.threads)
         .expect("threads");
-    // The median of 20 frames; measured again after the replay, since a shared machine's speed drifts.
+    // The median and 95th percentile of 100 frames; measured again after the replay, since a shared machine's
+    // speed drifts.
     let single_frame = || {
-        let mut costs: Vec<Duration> = (0..20)
+        let mut costs: Vec<Duration> = (0..100)
             .map(|k| {
                 let start = Instant::now();
                 let img = image::load_from_memory(&vga[k % vga.len()])
@@ -105,12 +106,14 @@ fn main() {
             })
             .collect();
         costs.sort();
-        costs[costs.len() / 2].as_secs_f64()
+        let at = |p: f64| costs[((costs.len() - 1) as f64 * p).round() as usize].as_secs_f64();
+        (at(0.5), at(0.95))
     };
-    let frame = single_frame();
+    let (frame, frame_p95) = single_frame();
     println!(
-        "live latency: single frame decode+extract median={:.1} ms threads={}",
+        "live latency: single frame decode+extract median={:.1} ms p95={:.1} ms threads={}",
         frame * 1e3,
+        frame_p95 * 1e3,
         opts.threads
     );
 
@@ -143,10 +146,12 @@ fn main() {
         .find(|l| l.contains("latency p50"))
         .expect("a status line");
     let (p50, p95) = (ms_after(line, "latency p50"), ms_after(line, "p95"));
-    let after = single_frame();
+    let (after, after_p95) = single_frame();
     println!(
-        "live latency: single frame after the replay median={:.1} ms (before {:.1} ms); the ratios are to their mean",
+        "live latency: single frame after the replay median={:.1} ms p95={:.1} ms (before {:.1} ms); the ratios are \
+         to the medians' mean",
         after * 1e3,
+        after_p95 * 1e3,
         frame * 1e3
     );
     let frame = (frame + after) / 2.0;

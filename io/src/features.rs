@@ -281,26 +281,13 @@ pub fn features_of_decoded(
     images: &[&RgbImage],
     batch: usize,
 ) -> Result<Vec<f32>, topomap_model::Error> {
-    net.install(|| decoded_here(net, images, batch))
-}
-
-/// [`features_of_decoded`] on the current pool.
-fn decoded_here(
-    net: &Extractor,
-    images: &[&RgbImage],
-    batch: usize,
-) -> Result<Vec<f32>, topomap_model::Error> {
-    use rayon::prelude::*;
     let len = topomap_model::preprocess::TENSOR_LEN;
     let (threads, batch) = (net.threads(), batch.max(1));
     let mut pixels = topomap_model::preprocess::batch_buffer(batch.min(images.len()))?;
     let mut features = Vec::with_capacity(images.len() * net.dim());
     for images in images.chunks(batch) {
         let pixels = &mut pixels[..images.len() * len];
-        pixels
-            .par_chunks_mut(len)
-            .zip(images.par_iter())
-            .for_each(|(out, img)| topomap_model::preprocess::preprocess_into(img, out));
+        net.preprocess(images, pixels);
         features.extend(net.features_nchw(pixels, images.len(), threads)?);
     }
     Ok(features)

@@ -10,13 +10,13 @@
 //! with all of them, so that decoding is never a serial step a core waits on and the batch's images share
 //! each layer's pass over the weights.
 
+use std::borrow::Borrow;
 use std::path::{Path, PathBuf};
-use std::sync::Arc;
+use std::sync::{Arc, Mutex};
 
 use candle_core::{DType, Device, Tensor};
 use candle_nn::VarBuilder;
 use image::RgbImage;
-use rayon::prelude::*;
 
 use crate::preprocess::TENSOR_LEN;
 use crate::INPUT_SIZE;
@@ -82,8 +82,10 @@ impl std::fmt::Display for WeightsSource {
 /// A backbone as a feature extractor: GoogLeNet's or EfficientNet-Lite0's fast path, or its plain candle
 /// reference.
 ///
-/// It runs on the caller's rayon pool (by default rayon's global one, of all cores), or on a pool of its
-/// own given by [`Extractor::with_threads`]; the features are the same bits either way.
+/// It runs on as many threads as the caller's rayon pool has (by default rayon's global one, of all cores),
+/// or as [`Extractor::with_threads`] gives it: decoding, preprocessing and the fast paths on a team of
+/// threads of the fast path's own, the candle reference networks on the rayon pool. The features are the
+/// same bits whatever the threads.
 ///
 /// A clone shares the network's weights and the thread pool (neither changes once built): the same features
 /// for a fraction of the memory, as a second owner needs them (a pipeline, say).
@@ -231,10 +233,10 @@ impl Extractor {
         })
     }
 
-    /// This extractor on a pool of its own of `threads` threads (decoding, preprocessing and the fast paths'
-    /// steps all run there), instead of the caller's. The candle reference networks run their matrix products
-    /// there too, but their element-wise steps on candle's own process-wide pool, which candle sizes once from
-    /// `CANDLE_NUM_THREADS` or `RAYON_NUM_THREADS` (else the cores).
+    /// This extractor on `threads` threads of its own instead of the caller's pool's: a team of that many for
+    /// decoding, preprocessing and the fast paths' steps, and a rayon pool of that many where the candle
+    /// reference networks run their matrix products (their element-wise steps run on candle's own process-wide
+    /// pool, which candle sizes once from `CANDLE_NUM_THREADS` or `RAYON_NUM_THREADS`, else the cores).
     pub fn with_threads(self, threads: usize) -> Result<Self, Error> {
         let pool = rayon::ThreadPoolBuilder::new()
             .num_threads(threads)
@@ -308,10 +310,42 @@ impl Extractor {
     /// The features of images of any size, one row of [`Extractor::dim`] per image.
     pub fn features_of_images(&self, images: &[RgbImage]) -> Result<Vec<f32>, Error> {
         let mut pixels = preprocess::batch_buffer(images.len())?;
-        for (img, out) in images.iter().zip(pixels.chunks_mut(TENSOR_LEN)) {
-            preprocess::preprocess_into(img, out);
-        }
+        self.preprocess(images, &mut pixels);
         self.features_nchw(&pixels, images.len(), self.threads())
+    }
+
+    /// Preprocesses `images` into `pixels` ([`TENSOR_LEN`] floats each, in order) on the extractor's threads,
+    /// each taking the next image as it finishes one.
+    pub fn preprocess<I: Borrow<RgbImage> + Sync>(&self, images: &[I], pixels: &mut [f32]) {
+        self.each_slot(images, pixels, |img, out| {
+            preprocess::preprocess_into(img.borrow(), out)
+        });
+    }
+
+    /// `f(item, slot)` for each of `items` and its slot of [`TENSOR_LEN`] floats of `pixels`, on the
+    /// extractor's threads (the fast paths' team: a rayon pool's idle workers would take the cores from the
+    /// network's next step), each taking the next item as it finishes one; the results in the items' order.
+    fn each_slot<T: Sync, R: Send>(
+        &self,
+        items: &[T],
+        pixels: &mut [f32],
+        f: impl Fn(&T, &mut [f32]) -> R + Sync,
+    ) -> Vec<R> {
+        let slots: Vec<Mutex<&mut [f32]>> = pixels.chunks_mut(TENSOR_LEN).map(Mutex::new).collect();
+        let results: Vec<Mutex<Option<R>>> = items.iter().map(|_| Mutex::new(None)).collect();
+        crate::fast::run_parts(self.threads(), items.len(), |i| {
+            let mut slot = slots[i].lock().expect("no panics while held");
+            let result = f(&items[i], &mut slot);
+            *results[i].lock().expect("no panics while held") = Some(result);
+        });
+        results
+            .into_iter()
+            .map(|r| {
+                r.into_inner()
+                    .expect("no panics while held")
+                    .expect("every part ran")
+            })
+            .collect()
     }
 
     /// The features of one image of any size.
@@ -358,12 +392,14 @@ impl Extractor {
         n: usize,
         threads: usize,
     ) -> Result<Vec<f32>, Error> {
+        // The fast paths run on their own team of threads, started from this one: from inside a rayon pool,
+        // the pool's idle workers would look for work on the cores the team runs on.
         match &*self.net {
             Network::Fast(net) => {
-                self.install(|| net.features_nchw_on(pixels, (n, INPUT_SIZE, INPUT_SIZE), threads))
+                net.features_nchw_on(pixels, (n, INPUT_SIZE, INPUT_SIZE), threads)
             }
             Network::FastEfficientNetLite0(net) => {
-                self.install(|| net.features_nchw_on(pixels, (n, INPUT_SIZE, INPUT_SIZE), threads))
+                net.features_nchw_on(pixels, (n, INPUT_SIZE, INPUT_SIZE), threads)
             }
             Network::Reference(_) | Network::EfficientNetLite0(_) => {
                 let x = Tensor::from_slice(pixels, (n, 3, INPUT_SIZE, INPUT_SIZE), &Device::Cpu)?;
@@ -385,29 +421,15 @@ impl Extractor {
         opts: &ExtractOptions,
         progress: &(dyn Fn(usize) + Sync),
     ) -> Result<Extracted, Error> {
-        self.install(|| self.extract_files_here(paths, opts, progress))
-    }
-
-    /// [`Extractor::extract_files`] on the current pool.
-    fn extract_files_here(
-        &self,
-        paths: &[PathBuf],
-        opts: &ExtractOptions,
-        progress: &(dyn Fn(usize) + Sync),
-    ) -> Result<Extracted, Error> {
         let threads = self.threads();
         let batch = opts.batch.max(1);
         let mut pixels = preprocess::batch_buffer(batch.min(paths.len()))?;
         let mut features = Vec::with_capacity(paths.len() * self.dim());
         let (mut rows, mut skipped) = (Vec::with_capacity(paths.len()), Vec::new());
         for (b, paths) in paths.chunks(batch).enumerate() {
-            let read: Vec<Result<(), preprocess::Error>> = paths
-                .par_iter()
-                .zip(pixels.par_chunks_mut(TENSOR_LEN))
-                .map(|(path, out)| {
-                    preprocess::load_rgb(path).map(|img| preprocess::preprocess_into(&img, out))
-                })
-                .collect();
+            let read = self.each_slot(paths, &mut pixels, |path, out| {
+                preprocess::load_rgb(path).map(|img| preprocess::preprocess_into(&img, out))
+            });
             // The images read, moved up over the slots of those that could not be.
             let mut kept = 0;
             for (i, done) in read.into_iter().enumerate() {

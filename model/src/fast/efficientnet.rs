@@ -312,7 +312,7 @@ impl FastEfficientNetLite0 {
         if n == 0 {
             return Ok((out, clock));
         }
-        let threads = threads.clamp(1, rayon::current_num_threads().max(1));
+        let threads = threads.max(1);
         let taken = self.workspaces.lock().expect("no panics while held").pop();
         let mut ws = taken.unwrap_or_default();
         clock.restart();

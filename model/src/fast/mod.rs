@@ -125,6 +125,12 @@ pub use profile::StageTime;
 use team::Parts;
 use winograd::Winograd;
 
+/// `f(part)` for every part in `0..parts` on a team of `threads` threads, each taking the next part as it
+/// finishes one (see [`team`]).
+pub(crate) fn run_parts(threads: usize, parts: usize, f: impl Fn(usize) + Sync) {
+    team::run_parts(threads, parts, |_, part| f(part));
+}
+
 /// Where an NHWC activation sits in a buffer: pixel `(b, y, x)` has its `c` channels at
 /// `offset + ((b·h + y)·w + x)·stride ..`, `stride ≥ c`.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -894,7 +900,7 @@ impl FastGoogLeNet {
         }
         let mut out = vec![0f32; n * FEATURE_DIM];
         if n > 0 {
-            let threads = threads.clamp(1, rayon::current_num_threads().max(1));
+            let threads = threads.max(1);
             self.run_batch(pixels, (n, h, w), &mut out, threads, &mut clock)?;
         }
         Ok((out, clock))
