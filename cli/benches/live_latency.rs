@@ -8,7 +8,8 @@
 //!    (the mean of its medians before and after the replay: a shared machine's speed drifts within a minute).
 //!    It includes the wait for the pose after each image's stamp (10 ms of log time, over the rate).
 //! 3. Memory: peak resident set size of replays of 1,000 and 10,000 frames (320×240) at 50× real time, above
-//!    what the network takes, and the ratio of the two.
+//!    what the network takes, and the ratio of the two. The robot drives laps of a circle 31 m round, so that
+//!    both runs end with a map of the same size: what grows with the frames is the pipeline's, not the map's.
 //!
 //!     cargo bench -p topomap-cli --bench live_latency -- [--threads 2] [--latency-frames 100] [--frames 1000,10000]
 
@@ -24,6 +25,9 @@ use common::{random_weights, run_measured, write_image, DISTINCT_IMAGES, NOISE};
 
 /// Poses per frame of the recordings: odometry at 100 Hz.
 const POSES_PER_FRAME: usize = 10;
+
+/// The radius of the memory runs' laps, metres (a lap is 314 frames).
+const LAP_RADIUS: f64 = 5.0;
 
 struct Options {
     threads: usize,
@@ -171,7 +175,12 @@ fn main() {
     let mut peaks = Vec::new();
     for &frames in &opts.frames {
         let bag = dir.path().join(format!("memory-{frames}.mcap"));
-        ros2_bag::write_bag_with(&bag, frames, &qvga, POSES_PER_FRAME);
+        ros2_bag::write_bag_along(&bag, frames, &qvga, POSES_PER_FRAME, |d| {
+            [
+                LAP_RADIUS * (d / LAP_RADIUS).cos(),
+                LAP_RADIUS * (d / LAP_RADIUS).sin(),
+            ]
+        });
         let start = Instant::now();
         let (status, peak) = run_measured(
             std::process::Command::new(exe)

@@ -392,7 +392,8 @@ impl PyLive {
     }
 
     /// The state of the run: a dict of `received` (image messages), `poses`, `mapped`, `waiting` (images
-    /// waiting for their pose), `dropped` and `malformed` (counts by reason and by kind, every one listed),
+    /// waiting for their pose), `ahead` (frames whose features were extracted while their pose was still to
+    /// come), `dropped` and `malformed` (counts by reason and by kind, every one listed),
     /// `latency_p50` and `latency_p95` (seconds from push to the map's update over the last 1024 frames, None
     /// before the first), `nodes`, `edges`, `node` (the node last visited), `place` ((name, probability) by
     /// `model`, or None), `objects` (its three most probable ImageNet objects) and `line`, the status line
@@ -406,6 +407,7 @@ impl PyLive {
         d.set_item("poses", c.poses)?;
         d.set_item("mapped", status.mapped)?;
         d.set_item("waiting", status.waiting)?;
+        d.set_item("ahead", status.ahead)?;
         let dropped = PyDict::new(py);
         for r in Dropped::ALL {
             dropped.set_item(r.name(), c.dropped(r))?;

@@ -19,6 +19,7 @@
 
 use std::collections::{HashMap, VecDeque};
 use std::path::Path;
+use std::sync::Arc;
 use std::time::Instant;
 
 use image::RgbImage;
@@ -354,12 +355,26 @@ pub struct Placed {
     pub received_ns: u64,
     /// When the message was pushed, on this machine's monotonic clock: where latency is measured from.
     pub arrived: Instant,
-    kind: Kind,
-    wire: Wire,
-    data: Vec<u8>,
+    /// The message.
+    pub image: Encoded,
 }
 
 impl Placed {
+    /// The image's pixels, or what is wrong with it.
+    pub fn decode(&self) -> Result<RgbImage, (Malformed, String)> {
+        self.image.decode()
+    }
+}
+
+/// An image message as it came, not decoded yet; a clone shares its bytes.
+#[derive(Debug, Clone)]
+pub struct Encoded {
+    kind: Kind,
+    wire: Wire,
+    data: Arc<Vec<u8>>,
+}
+
+impl Encoded {
     /// The image's pixels, or what is wrong with it.
     pub fn decode(&self) -> Result<RgbImage, (Malformed, String)> {
         msgs::decode_image(self.kind, &self.data, self.wire)
@@ -428,9 +443,7 @@ struct Waiting {
     stamp: f64,
     received_ns: u64,
     arrived: Instant,
-    kind: Kind,
-    wire: Wire,
-    data: Vec<u8>,
+    image: Encoded,
 }
 
 impl Waiting {
@@ -442,9 +455,7 @@ impl Waiting {
             yaw,
             received_ns: self.received_ns,
             arrived: self.arrived,
-            kind: self.kind,
-            wire: self.wire,
-            data: self.data,
+            image: self.image,
         }
     }
 }
@@ -532,6 +543,16 @@ impl Placer {
         self.waiting.len()
     }
 
+    /// The newest image waiting for its pose (the oldest with `newest` false), with its item: what a worker
+    /// may decode and extract while the pose comes.
+    pub fn waiting_image(&self, newest: bool) -> Option<(u64, Encoded)> {
+        let w = match newest {
+            true => self.waiting.back(),
+            false => self.waiting.front(),
+        }?;
+        Some((w.item, w.image.clone()))
+    }
+
     fn malformed(&mut self, kind: Malformed, what: String) {
         self.counts.malformed[kind as usize] += 1;
         if !std::mem::replace(&mut self.warned[kind as usize], true) {
@@ -617,9 +638,11 @@ impl Placer {
             stamp,
             received_ns: msg.received_ns,
             arrived: Instant::now(),
-            kind,
-            wire: msg.wire,
-            data: msg.data,
+            image: Encoded {
+                kind,
+                wire: msg.wire,
+                data: Arc::new(msg.data),
+            },
         });
     }
 

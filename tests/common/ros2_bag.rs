@@ -53,6 +53,19 @@ pub fn write_bag(path: &Path, frames: usize, jpegs: &[Vec<u8>]) {
 /// [`write_bag`] with `poses_per_frame` poses a frame (at least 2): each image is stamped and logged with the
 /// pose after the first of its frame's.
 pub fn write_bag_with(path: &Path, frames: usize, jpegs: &[Vec<u8>], poses_per_frame: usize) {
+    write_bag_along(path, frames, jpegs, poses_per_frame, |x| {
+        [x, 0.3 * (x / 4.0).sin()]
+    });
+}
+
+/// [`write_bag_with`] along the path `at(distance)` (x, y in metres, the distance walked at 0.1 m a frame).
+pub fn write_bag_along(
+    path: &Path,
+    frames: usize,
+    jpegs: &[Vec<u8>],
+    poses_per_frame: usize,
+    at: impl Fn(f64) -> [f64; 2],
+) {
     let p = poses_per_frame.max(2);
     let file = std::io::BufWriter::new(fs::File::create(path).expect("create the bag"));
     let mut bag = mcap::Writer::with_options(
@@ -88,8 +101,8 @@ pub fn write_bag_with(path: &Path, frames: usize, jpegs: &[Vec<u8>], poses_per_f
         let t = start + k as u64 * (100_000_000 / p as u64);
         let mut pose = Cdr::new();
         pose.header(t, "odom");
-        let x = 0.05 * k as f64 * 2.0 / p as f64;
-        for v in [x, 0.3 * (x / 4.0).sin(), 0.0, 0.0, 0.0, 0.0, 1.0] {
+        let [x, y] = at(0.05 * k as f64 * 2.0 / p as f64);
+        for v in [x, y, 0.0, 0.0, 0.0, 0.0, 1.0] {
             pose.f64(v);
         }
         write(poses, k as u32, t, &pose.0);

@@ -6,7 +6,10 @@
 //!                          Queue::Newest holds one frame, a newer one replaces it (counted as superseded);
 //!                          Queue::All keeps every frame (a replay as fast as possible: nothing dropped)
 //! Worker::step()           the queued frame decoded, its features extracted, mapped (Pipeline, Eqs. 1-6) or
-//!                          localized (Eqs. 7-10); checkpoints written every `checkpoint_every`
+//!                          localized (Eqs. 7-10); checkpoints written every `checkpoint_every`. While nothing
+//!                          is queued, the image the queue would take next (the newest waiting for its pose,
+//!                          or the oldest with Queue::All) is decoded and extracted ahead: its pose is needed
+//!                          only by the map's step, so the wait for it overlaps the network
 //! latency                  from Intake::push to the end of the step that mapped the frame, over the last
 //!                          LATENCY_WINDOW frames
 //! ```
@@ -30,7 +33,7 @@ use topomap_io::error::bad;
 use topomap_io::mapfile::{self, Checkpoint, CheckpointInput, Extras};
 use topomap_io::provenance::Provenance;
 use topomap_io::robot::live::{
-    Counts, Dropped, Malformed, Message, PlaceOptions, Placed, Placer, Sources, Warning,
+    Counts, Dropped, Encoded, Malformed, Message, PlaceOptions, Placed, Placer, Sources, Warning,
 };
 use topomap_mapper::{Map, Step};
 use topomap_model::Extractor;
@@ -127,6 +130,17 @@ struct State {
     stopped: bool,
     mapped: u64,
     latencies: VecDeque<Duration>,
+    /// The image the worker has decoded and extracted ahead of its pose (or is doing so).
+    early: Option<u64>,
+}
+
+impl State {
+    /// The image waiting for its pose that the worker would take next and has not started: the newest, or
+    /// the oldest when every frame is mapped.
+    fn early_candidate(&self) -> Option<(u64, Encoded)> {
+        let next = self.placer.waiting_image(self.policy == Queue::Newest)?;
+        (self.early != Some(next.0)).then_some(next)
+    }
 }
 
 struct Shared {
@@ -189,14 +203,14 @@ impl Intake {
         self.shared.lock().stopped
     }
 
-    /// Waits up to `wait` until a frame is queued or the stream has ended: for a worker on a thread of its own
-    /// that others share between its steps (it then steps without waiting, so that it holds the worker only
-    /// while a frame runs). Whether a frame or the end came.
+    /// Waits up to `wait` until a frame is queued, an image waits for its pose that the worker has not started
+    /// ahead, or the stream has ended: for a worker on a thread of its own that others share between its steps
+    /// (it then steps without waiting, so that it holds the worker only while a frame runs). Whether one came.
     pub fn wait_for_frame(&self, wait: Duration) -> bool {
         let deadline = Instant::now() + wait;
         let mut s = self.shared.lock();
         loop {
-            if !s.queue.is_empty() || s.closed {
+            if !s.queue.is_empty() || s.closed || s.early_candidate().is_some() {
                 return true;
             }
             let now = Instant::now();
@@ -319,6 +333,8 @@ pub struct Status {
     pub mapped: u64,
     /// Images waiting for their pose.
     pub waiting: usize,
+    /// Frames run whose features were extracted while their pose was still to come.
+    pub ahead: u64,
     /// Median latency from arrival to the map's update, over the last [`LATENCY_WINDOW`] frames.
     pub latency_p50: Option<Duration>,
     /// Its 95th percentile.
@@ -409,6 +425,16 @@ pub struct Worker {
     dirty: bool,
     places: Option<PlaceModel>,
     last_top: Vec<(usize, f32)>,
+    /// The features of an image extracted before its pose came.
+    early: Option<Early>,
+    /// Frames run on features extracted ahead.
+    ahead: u64,
+}
+
+/// An image's features (or why it did not decode), extracted before the image was placed.
+struct Early {
+    item: u64,
+    features: Result<Vec<f32>, (Malformed, String)>,
 }
 
 /// An online run over `options.sources` with `extractor`: the map to continue (or localize on) read and checked
@@ -512,6 +538,7 @@ pub fn start(extractor: Extractor, options: LiveOptions) -> Result<(Intake, Work
             stopped: false,
             mapped: 0,
             latencies: VecDeque::with_capacity(LATENCY_WINDOW),
+            early: None,
         }),
         changed: Condvar::new(),
     });
@@ -529,12 +556,15 @@ pub fn start(extractor: Extractor, options: LiveOptions) -> Result<(Intake, Work
         dirty: false,
         places,
         last_top: Vec::new(),
+        early: None,
+        ahead: 0,
     };
     Ok((Intake { shared }, worker))
 }
 
 impl Worker {
-    /// Runs the next frame, waiting up to `wait` for one.
+    /// Runs the next frame, waiting up to `wait` for one; while none is queued, decodes and extracts ahead the
+    /// image that waits for its pose.
     pub fn step(&mut self, wait: Duration) -> Result<Outcome> {
         let deadline = Instant::now() + wait;
         let placed = {
@@ -546,6 +576,14 @@ impl Worker {
                 }
                 if s.closed {
                     return Ok(Outcome::Closed);
+                }
+                if let Some((item, image)) = s.early_candidate() {
+                    s.early = Some(item);
+                    drop(s);
+                    let features = self.features_of(&image)?;
+                    self.early = Some(Early { item, features });
+                    s = self.shared.lock();
+                    continue;
                 }
                 let now = Instant::now();
                 if now >= deadline {
@@ -578,9 +616,31 @@ impl Worker {
         Ok(outcome)
     }
 
+    /// The features of an image, or why it does not decode (an error only if the network failed).
+    fn features_of(&self, image: &Encoded) -> Result<Result<Vec<f32>, (Malformed, String)>> {
+        Ok(match image.decode() {
+            Ok(img) => Ok(self
+                .pipeline
+                .extractor()
+                .features_of_image(&img)
+                .map_err(anyhow::Error::new)?),
+            Err(e) => Err(e),
+        })
+    }
+
     fn run(&mut self, placed: &Placed) -> Result<Outcome> {
-        let image = match placed.decode() {
-            Ok(img) => img,
+        // Features extracted ahead are this frame's, or a later one's (kept for it), or those of an earlier one
+        // that the queue passed over.
+        self.early.take_if(|e| e.item < placed.item);
+        let features = match self.early.take_if(|e| e.item == placed.item) {
+            Some(e) => {
+                self.ahead += 1;
+                e.features
+            }
+            None => self.features_of(&placed.image)?,
+        };
+        let v = match features {
+            Ok(v) => v,
             Err((kind, what)) => {
                 let mut s = self.shared.lock();
                 let what = format!(
@@ -597,7 +657,7 @@ impl Worker {
             Task::Map => {
                 let step = self
                     .pipeline
-                    .push_image(&image, &position)
+                    .push_features(&v, &position)
                     .map_err(anyhow::Error::new)?;
                 self.dirty = true;
                 let item = placed.item as usize + 1;
@@ -610,7 +670,7 @@ impl Worker {
             Task::Localize { top } => {
                 let top = self
                     .pipeline
-                    .localize_image(&image, top)
+                    .localize_features(&v, top)
                     .map_err(anyhow::Error::new)?;
                 let best = top.first().map_or(0, |t| t.0);
                 self.last_top = top.clone();
@@ -729,6 +789,7 @@ impl Worker {
             counts,
             mapped,
             waiting,
+            ahead: self.ahead,
             latency_p50: pct(0.5),
             latency_p95: pct(0.95),
             nodes: map.len(),
@@ -798,4 +859,129 @@ pub fn graph_json(map: &Map, places: Option<&[(usize, String, f32)]>) -> Result<
     let mut out = Vec::new();
     topomap_io::graph::write_json(map, &facts, &mut out)?;
     Ok(String::from_utf8(out)?)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use topomap_io::robot::live::PoseSource;
+
+    const IMAGES: &str = "/camera/image/compressed";
+    const POSES: &str = "/pose";
+
+    /// A CDR message (little endian) as ROS 2 writes it, from its `std_msgs/Header` at `t` seconds on.
+    struct Cdr(Vec<u8>);
+
+    impl Cdr {
+        fn header(t: f64) -> Cdr {
+            let mut m = Cdr(vec![0, 1, 0, 0]);
+            m.u32(t.floor() as u32);
+            m.u32((t.fract() * 1e9).round() as u32);
+            m.bytes(b"frame\0");
+            m
+        }
+        fn align(&mut self, n: usize) {
+            while !(self.0.len() - 4).is_multiple_of(n) {
+                self.0.push(0);
+            }
+        }
+        fn u32(&mut self, v: u32) {
+            self.align(4);
+            self.0.extend(v.to_le_bytes());
+        }
+        fn bytes(&mut self, b: &[u8]) {
+            self.u32(b.len() as u32);
+            self.0.extend(b);
+        }
+        fn f64s(mut self, values: &[f64]) -> Vec<u8> {
+            for v in values {
+                self.align(8);
+                self.0.extend(v.to_le_bytes());
+            }
+            self.0
+        }
+    }
+
+    fn image(t: f64, jpeg: &[u8]) -> Message {
+        let mut m = Cdr::header(t);
+        m.bytes(b"jpeg\0");
+        m.bytes(jpeg);
+        Message::cdr(IMAGES, "sensor_msgs/msg/CompressedImage", m.0, 0)
+    }
+
+    fn pose(t: f64, x: f64) -> Message {
+        let data = Cdr::header(t).f64s(&[x, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0]);
+        Message::cdr(POSES, "geometry_msgs/msg/PoseStamped", data, 0)
+    }
+
+    fn jpeg(seed: u8) -> Vec<u8> {
+        let img = image::RgbImage::from_fn(64, 48, |x, y| {
+            image::Rgb([x as u8 * 4, y as u8 * 5, seed.wrapping_mul(37)])
+        });
+        let mut out = Vec::new();
+        image::codecs::jpeg::JpegEncoder::new(&mut out)
+            .encode_image(&img)
+            .expect("encode a JPEG");
+        out
+    }
+
+    fn run(dir: &std::path::Path) -> (Intake, Worker) {
+        let options = LiveOptions {
+            output: dir.join("live.map"),
+            sources: Sources {
+                image_topic: IMAGES.into(),
+                pose: PoseSource::Topic(POSES.into()),
+            },
+            place: PlaceOptions {
+                max_pose_wait_ns: None,
+                ..PlaceOptions::default()
+            },
+            ..LiveOptions::default()
+        };
+        start(Extractor::random(3).expect("weights"), options).expect("a run")
+    }
+
+    /// Feeds frames 1 m apart (an image at t + 0.05 between poses at t and t + 0.1), stepping the worker
+    /// `early`: while each image waits for the pose after it, else only once it is placed; the map and the
+    /// status after the last.
+    fn feed(frames: &[Vec<u8>], early: bool) -> (topomap_mapper::MapParts, Status) {
+        let dir = tempfile::tempdir().expect("a temporary directory");
+        let (intake, mut worker) = run(dir.path());
+        intake.push(pose(10.0, 0.0));
+        for (k, jpeg) in frames.iter().enumerate() {
+            let t = 10.0 + k as f64 * 0.1;
+            intake.push(image(t + 0.05, jpeg));
+            if early {
+                assert_eq!(worker.step(Duration::ZERO).unwrap(), Outcome::Idle);
+            }
+            intake.push(pose(t + 0.1, k as f64 + 1.0));
+            assert!(matches!(
+                worker.step(Duration::ZERO).unwrap(),
+                Outcome::Update(_) | Outcome::Undecodable
+            ));
+        }
+        (worker.pipeline.map().to_parts(), worker.status())
+    }
+
+    #[test]
+    fn an_image_extracted_while_its_pose_comes_is_mapped_as_one_extracted_after() {
+        let frames: Vec<Vec<u8>> = (0..4).map(jpeg).collect();
+        let (ahead, status) = feed(&frames, true);
+        let (after, later) = feed(&frames, false);
+        assert_eq!((status.mapped, status.ahead), (4, 4));
+        assert_eq!((later.mapped, later.ahead), (4, 0));
+        assert_eq!(ahead.positions.len(), 4 * 2, "a node a frame");
+        assert!(ahead == after, "the same map either way");
+    }
+
+    #[test]
+    fn an_image_that_does_not_decode_ahead_is_counted_once_it_is_placed() {
+        let mut frames: Vec<Vec<u8>> = (0..3).map(jpeg).collect();
+        let cut = frames[1].len() / 3;
+        frames[1].truncate(cut);
+        let (map, status) = feed(&frames, true);
+        assert_eq!((status.mapped, status.ahead), (2, 3));
+        assert_eq!(status.counts.malformed(Malformed::ImageData), 1);
+        assert_eq!(map.positions.len(), 2 * 2, "the two frames that decode");
+    }
 }
