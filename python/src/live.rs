@@ -4,7 +4,8 @@
 //!
 //! ```text
 //! Live(...)           topomap::live::start, its worker on a thread of its own that steps whenever a frame is
-//!                     queued (Intake::wait_for_frame, then Worker::step without waiting)
+//!                     queued or an image waits for its pose (Intake::wait_for_frame, then Worker::step without
+//!                     waiting)
 //! push(...)           Intake::push; with queue="all" an image first waits for the worker to be idle, as
 //!                     `live --play --rate 0` feeds it
 //! status(), map, ...  read from the worker between its steps: a reader announces itself (`wanted`) and the

@@ -166,6 +166,8 @@ def test_the_map_graph_and_status_of_a_stream(topomap_bin, extractor, tmp_path):
     status = live.status()
     assert (status["received"], status["poses"], status["mapped"], status["waiting"]) == (frames, frames, frames, 0)
     assert sum(status["dropped"].values()) == 0 and sum(status["malformed"].values()) == 0
+    # Frames extracted while their pose was still to come: as many as the worker's thread came to first.
+    assert 0 <= status["ahead"] <= frames
     assert 0 < status["latency_p50"] <= status["latency_p95"]
     assert status["nodes"] == len(live.map) > 1
     assert status["node"] == live.map.last_visited
