@@ -20,6 +20,7 @@
 //!
 //!     cargo bench -p topomap-cli --bench extract_pipeline -- [--images 400] [--batch 8]
 //!         [--size 640x480] [--rounds 5] [--noise 8] [--slice 200] [--precision fp32|bf16]
+//!         [--backbone googlenet|efficientnet-lite0]
 //!
 //! `--noise` is the seeded pictures' sensor noise in levels (see `common::write_image`): the more,
 //! the bigger the JPEGs and the dearer their decoding.
@@ -33,7 +34,8 @@ use candle_core::{Device, Tensor};
 use topomap_io::dataset::Dataset;
 use topomap_io::features::{self, ExtractOptions, Precision};
 use topomap_model::preprocess::{load_rgb, preprocess, preprocess_into, TENSOR_LEN};
-use topomap_model::random_weights::write_googlenet_weights;
+use topomap_model::random_weights::{write_efficientnet_lite0_weights, write_googlenet_weights};
+use topomap_model::Backbone;
 
 mod common;
 
@@ -47,6 +49,7 @@ struct Options {
     noise: u32,
     slice: usize,
     precision: Precision,
+    backbone: Backbone,
 }
 
 fn parse_options() -> Options {
@@ -58,6 +61,7 @@ fn parse_options() -> Options {
         noise: NOISE,
         slice: 200,
         precision: Precision::F32,
+        backbone: Backbone::GoogLeNet,
     };
     let mut args = std::env::args().skip(1);
     while let Some(arg) = args.next() {
@@ -69,6 +73,11 @@ fn parse_options() -> Options {
             "--noise" => opts.noise = value().parse().expect("--noise takes a number"),
             "--slice" => opts.slice = value().parse().expect("--slice takes a number"),
             "--precision" => opts.precision = value().parse().expect("--precision fp32|bf16"),
+            "--backbone" => {
+                opts.backbone = value()
+                    .parse()
+                    .expect("--backbone googlenet|efficientnet-lite0")
+            }
             "--size" => {
                 let v = value();
                 let parse = |s: &str| s.parse().expect("--size takes WIDTHxHEIGHT");
@@ -107,7 +116,11 @@ fn main() {
         })
         .collect();
     let weights = dir.path().join("weights.safetensors");
-    write_googlenet_weights(&weights, 0).expect("write random weights");
+    match opts.backbone {
+        Backbone::GoogLeNet => write_googlenet_weights(&weights, 0),
+        Backbone::EfficientNetLite0 => write_efficientnet_lite0_weights(&weights, 0),
+    }
+    .expect("write random weights");
     let net = features::load_extractor(&weights, false, opts.precision).expect("load the network");
     let images: Vec<PathBuf> = (0..opts.images)
         .map(|k| distinct[k % DISTINCT_IMAGES].clone())
@@ -159,8 +172,13 @@ fn main() {
         .sum::<f64>()
         / DISTINCT_IMAGES as f64;
     println!(
-        "# {} {w}x{h} JPEGs (noise {}, {kib:.0} KiB on average), batch {}, {threads} threads, {} rounds, {}",
-        opts.images, opts.noise, opts.batch, opts.rounds, opts.precision
+        "# {} {w}x{h} JPEGs (noise {}, {kib:.0} KiB on average), {}, batch {}, {threads} threads, {} rounds, {}",
+        opts.images,
+        opts.noise,
+        opts.backbone.name(),
+        opts.batch,
+        opts.rounds,
+        opts.precision
     );
     let (mut cnn, mut e2e, mut ratios, mut bounds) =
         (Vec::new(), Vec::new(), Vec::new(), Vec::new());
