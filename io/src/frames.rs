@@ -295,24 +295,7 @@ pub fn read_table_from(path: &Path, reader: impl std::io::Read) -> Result<Frames
         feature_names,
     };
     let mut record = csv::StringRecord::new();
-    loop {
-        match csv.read_record(&mut record) {
-            Ok(false) => break,
-            Ok(true) => {}
-            Err(e) => {
-                let line = e.position().map_or(0, |p| p.line());
-                return Err(bad_input!("{}: {e}", at(line)));
-            }
-        }
-        let line = record.position().map_or(0, |p| p.line());
-        if record.len() != header.len() {
-            return Err(bad_input!(
-                "{}: {} fields, but the header has {} columns",
-                at(line),
-                record.len(),
-                header.len()
-            ));
-        }
+    while let Some(line) = crate::input::next_record(&mut csv, &mut record, header.len(), at)? {
         for &i in &pos_cols {
             frames
                 .positions

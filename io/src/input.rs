@@ -103,3 +103,31 @@ mod tests {
         }
     }
 }
+
+/// Reads the next record of a CSV table whose header has `columns` columns into `record`: its line, or `None` at
+/// the end. A record that does not parse, or has another number of fields, is bad input naming its line through
+/// `at(line)`.
+pub(crate) fn next_record<R: Read>(
+    csv: &mut csv::Reader<R>,
+    record: &mut csv::StringRecord,
+    columns: usize,
+    at: impl Fn(u64) -> String,
+) -> Result<Option<u64>> {
+    match csv.read_record(record) {
+        Ok(false) => return Ok(None),
+        Ok(true) => {}
+        Err(e) => {
+            let line = e.position().map_or(0, |p| p.line());
+            return Err(bad_input!("{}: {e}", at(line)));
+        }
+    }
+    let line = record.position().map_or(0, |p| p.line());
+    if record.len() != columns {
+        return Err(bad_input!(
+            "{}: {} fields, but the header has {columns} columns",
+            at(line),
+            record.len()
+        ));
+    }
+    Ok(Some(line))
+}

@@ -117,24 +117,7 @@ impl Labels {
         }
         let mut intervals = Vec::new();
         let mut record = csv::StringRecord::new();
-        loop {
-            match csv.read_record(&mut record) {
-                Ok(false) => break,
-                Ok(true) => {}
-                Err(e) => {
-                    let line = e.position().map_or(0, |p| p.line());
-                    return Err(bad_input!("{}: {e}", at(line)));
-                }
-            }
-            let line = record.position().map_or(0, |p| p.line());
-            if record.len() != header.len() {
-                return Err(bad_input!(
-                    "{}: {} fields, but the header has {} columns",
-                    at(line),
-                    record.len(),
-                    header.len()
-                ));
-            }
+        while let Some(line) = crate::input::next_record(&mut csv, &mut record, header.len(), at)? {
             let time = |i: usize| parse_time(record[i].trim(), names[i], clock, || at(line));
             let (start, end) = (time(start_col)?, time(end_col)?);
             if start >= end {
