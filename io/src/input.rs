@@ -79,31 +79,6 @@ impl<R: Read> Read for LineLimit<R> {
     }
 }
 
-#[cfg(test)]
-mod tests {
-    use super::*;
-
-    #[test]
-    fn a_long_line_fails_naming_it_and_short_lines_pass() {
-        let text = b"ab\ncdef\ngh\n";
-        let mut out = Vec::new();
-        LineLimit::new(&text[..], 4).read_to_end(&mut out).unwrap();
-        assert_eq!(out, text);
-        let err = LineLimit::new(&text[..], 3)
-            .read_to_end(&mut Vec::new())
-            .unwrap_err();
-        assert!(err.to_string().contains("line 2"), "{err}");
-    }
-
-    #[test]
-    fn devices_and_folders_are_not_input_files() {
-        for path in ["/dev/zero", "/"] {
-            let err = check_regular_file(Path::new(path), "feature table").unwrap_err();
-            assert!(crate::is_bad_input(&err), "{err:#}");
-        }
-    }
-}
-
 /// Reads the next record of a CSV table whose header has `columns` columns into `record`: its line, or `None` at
 /// the end. A record that does not parse, or has another number of fields, is bad input naming its line through
 /// `at(line)`.
@@ -130,4 +105,29 @@ pub(crate) fn next_record<R: Read>(
         ));
     }
     Ok(Some(line))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_long_line_fails_naming_it_and_short_lines_pass() {
+        let text = b"ab\ncdef\ngh\n";
+        let mut out = Vec::new();
+        LineLimit::new(&text[..], 4).read_to_end(&mut out).unwrap();
+        assert_eq!(out, text);
+        let err = LineLimit::new(&text[..], 3)
+            .read_to_end(&mut Vec::new())
+            .unwrap_err();
+        assert!(err.to_string().contains("line 2"), "{err}");
+    }
+
+    #[test]
+    fn devices_and_folders_are_not_input_files() {
+        for path in ["/dev/zero", "/"] {
+            let err = check_regular_file(Path::new(path), "feature table").unwrap_err();
+            assert!(crate::is_bad_input(&err), "{err:#}");
+        }
+    }
 }
