@@ -435,7 +435,12 @@ impl Extractor {
             for (i, done) in read.into_iter().enumerate() {
                 match done {
                     Ok(()) => {
-                        pixels.copy_within(i * TENSOR_LEN..(i + 1) * TENSOR_LEN, kept * TENSOR_LEN);
+                        if kept < i {
+                            pixels.copy_within(
+                                i * TENSOR_LEN..(i + 1) * TENSOR_LEN,
+                                kept * TENSOR_LEN,
+                            );
+                        }
                         rows.push(b * batch + i);
                         kept += 1;
                     }
