@@ -299,6 +299,8 @@ fn stage_kind(stage: &str) -> &'static str {
         // EfficientNet-Lite0's stages (`_blocks.<i>.<part>`, `_conv_stem.conv`, …)
         (_, "expand" | "project") | ("_conv_head", _) => "1x1",
         (_, "depthwise") => "depthwise",
+        // An early block, its expansion, depthwise and projection fused.
+        (_, "fused") => "fused",
         ("_conv_stem", _) => "3x3",
         ("conv1", _) => "7x7",
         // On several threads the 1×1 convs share a step with branch4's pool, and the 3×3 convs

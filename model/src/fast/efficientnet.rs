@@ -15,14 +15,19 @@
 //! - The stem and the blocks at 112 down to 28 pixels a side run one image at a time, on several
 //!   threads each member its own images while the batch has one for each; from 14 × 14 on the
 //!   batch runs together ([`BATCHED_FROM`]). Buffers are kept across passes.
+//! - Each of those early blocks runs fused, in bands of output rows ([`Block::forward_rows`]):
+//!   a band's expansion rows, its depthwise rows, then its projection straight into the block's
+//!   output, so that the expanded activations (4.8 MB an image after block 1's expansion) stay in
+//!   L2 instead of going out to memory and back twice. A block is one step across the team, each
+//!   part a run of bands. The batched blocks run layer by layer, each layer a step.
 //! - Each output value is computed in an order that depends on neither the batch nor the thread
 //!   count (the gemm's sums run over k in one order, the depthwise taps in one order), so an
 //!   image's features are the same bits whatever batch or team ran it.
 
 use candle_core::{DType, Device, Tensor};
 use candle_nn::{Linear, Module, VarBuilder};
+use std::ops::Range;
 use std::path::Path;
-
 use std::sync::Mutex;
 
 use super::conv::{self, Conv};
@@ -159,6 +164,91 @@ struct Block {
     skip: bool,
 }
 
+/// Floats of expansion output one band of a fused block holds (256 KiB): with the band's
+/// depthwise output and the weights, well inside a core's L2 (1–2 MiB on the machines this runs
+/// on), so that each expanded row is written and read back there.
+const BAND_FLOATS: usize = 64 * 1024;
+
+impl Block {
+    /// Output rows per band of the fused block on an input `w` pixels wide: as many as keep the
+    /// input rows their windows read within [`BAND_FLOATS`], and at least one.
+    fn band_rows(&self, w: usize) -> usize {
+        let d = &self.depthwise;
+        let rows = BAND_FLOATS / (w * d.c);
+        (rows.saturating_sub(d.kernel - d.stride) / d.stride).max(1)
+    }
+
+    /// The whole block on output rows `rows` of one image (`x`, dense, `h` × `w`), into `y`
+    /// (those rows of the dense output), a band of [`Block::band_rows`] rows at a time: the
+    /// expansion of the input rows the band's depthwise windows reach, the depthwise rows, and
+    /// the projection with its bias and residual. Each output value is summed as the
+    /// layer-by-layer path sums it ([`FastEfficientNetLite0::run_blocks`]): a gemm row's sums do
+    /// not depend on the rows beside it, and the depthwise taps cut to the band are those cut to
+    /// the image.
+    fn forward_rows(
+        &self,
+        x: &[f32],
+        (h, w): (usize, usize),
+        rows: Range<usize>,
+        band: &mut Band,
+        y: &mut [f32],
+    ) {
+        let Band { mid, dw } = band;
+        let d = &self.depthwise;
+        let g = d.geometry(h, w);
+        let (_, ow) = g.out_size();
+        let (s, c, c_out) = (d.stride, d.c, self.project.c_out);
+        // The expansion's input rows that `mid` holds, from its start: consecutive bands' windows
+        // overlap by k − s rows, which move to the front of `mid` rather than being expanded again.
+        let mut held = 0..0;
+        let step = self.band_rows(w);
+        for oy0 in rows.clone().step_by(step) {
+            let oy1 = (oy0 + step).min(rows.end);
+            // The input rows the band's windows reach inside the image.
+            let need = (oy0 * s).saturating_sub(g.top)..((oy1 - 1) * s + d.kernel - g.top).min(h);
+            let input = match &self.expand {
+                None => &x[need.start * w * c..need.end * w * c],
+                Some(expand) => {
+                    let row = w * c;
+                    let kept = need.start.clamp(held.start, held.end)..held.end;
+                    let from = kept.start - held.start;
+                    mid.copy_within(from * row..(from + kept.len()) * row, 0);
+                    let mid = mid.grow(need.len() * row);
+                    let fresh = kept.end.max(need.start)..need.end;
+                    let a = &x[fresh.start * w * expand.c_in..];
+                    let out = &mut mid[(fresh.start - need.start) * row..];
+                    expand.multiply_dense(fresh.len() * w, a, out, true, 1);
+                    held = need.clone();
+                    &*mid
+                }
+            };
+            // The band as an image of its own: its first input row is `need.start`, so the
+            // padding above it shrinks by as much (to none below the image's first rows).
+            let band = depthwise::Geometry {
+                h: need.len(),
+                top: g.top + need.start - oy0 * s,
+                ..g
+            };
+            let pixels = (oy1 - oy0) * ow;
+            let dw = dw.grow(pixels * c);
+            depthwise::rows(input, band, (&d.taps, &d.bias), 0, dw);
+            let out = &mut y[(oy0 - rows.start) * ow * c_out..][..pixels * c_out];
+            self.project.multiply_dense(pixels, dw, out, false, 1);
+            let skip = self.skip.then(|| &x[oy0 * ow * c_out..]);
+            add_bias_and_residual(out, self.project.bias(), skip);
+        }
+    }
+}
+
+/// What one thread runs the bands of a fused block in.
+#[derive(Debug, Default)]
+struct Band {
+    /// The expansion's output on the input rows the band reads.
+    mid: Floats,
+    /// The depthwise convolution's output on the band's rows.
+    dw: Floats,
+}
+
 /// EfficientNet-Lite0 for CPU inference: the function of [`EfficientNetLite0`], computed by the
 /// path the module docs describe. Tests hold it to the reference on seeded random weights and
 /// to PyTorch on the real ones.
@@ -208,10 +298,12 @@ struct Buffers {
     /// A block's input, and its output (they trade places after each block).
     x: Floats,
     y: Floats,
-    /// The expansion's output.
+    /// The expansion's output, in the blocks that run layer by layer.
     mid: Floats,
-    /// The depthwise convolution's output.
+    /// The depthwise convolution's output, in the blocks that run layer by layer.
     dw: Floats,
+    /// One for each member of the team, in the fused blocks.
+    bands: Vec<Band>,
 }
 
 impl FastEfficientNetLite0 {
@@ -387,11 +479,24 @@ impl FastEfficientNetLite0 {
             threads,
             clock,
         );
-        // The head: 1×1 to 1280 with ReLU6, then the global average pool.
+        self.head_and_pool(n, (h, w), shared, out, threads, clock);
+    }
+
+    /// The head (1×1 to 1280 with ReLU6) and the global average pool on the `n` dense images of
+    /// `h` × `w` at the start of `bufs.x`, into `out`.
+    fn head_and_pool(
+        &self,
+        n: usize,
+        (h, w): (usize, usize),
+        bufs: &mut Buffers,
+        out: &mut [f32],
+        threads: usize,
+        clock: &mut Clock,
+    ) {
         let pixels_per_image = h * w;
-        let y = shared.y.grow(n * pixels_per_image * FEATURE_DIM);
+        let y = bufs.y.grow(n * pixels_per_image * FEATURE_DIM);
         self.head
-            .multiply_dense(n * pixels_per_image, &shared.x, y, true, threads);
+            .multiply_dense(n * pixels_per_image, &bufs.x, y, true, threads);
         clock.lap("_conv_head", "conv");
         let y = &*y;
         par_rows(threads, n, FEATURE_DIM, out, |first, chunk| {
@@ -432,6 +537,20 @@ impl FastEfficientNetLite0 {
         threads: usize,
         clock: &mut Clock,
     ) {
+        let size = self.stem(pixels, (h, w), bufs, threads, clock);
+        self.fused_blocks(0..BATCHED_FROM, size, bufs, threads, clock);
+    }
+
+    /// The stem on one image of `h` × `w` (NCHW `pixels`): its dense output ends at the start of
+    /// `bufs.x`; returns its height and width.
+    fn stem(
+        &self,
+        pixels: &[f32],
+        (h, w): (usize, usize),
+        bufs: &mut Buffers,
+        threads: usize,
+        clock: &mut Clock,
+    ) -> (usize, usize) {
         // The stem: the input laid out NHWC inside its "same" padding, then each output row one
         // gemm that reads its 3×3×3 patches in place, bias and ReLU6 applied on the way out.
         let (k, s) = (self.stem.kernel, self.stem_stride);
@@ -456,14 +575,54 @@ impl FastEfficientNetLite0 {
         self.stem
             .forward_in_place(input, padded, x, stem_out, threads);
         clock.lap("_conv_stem", "conv");
-        self.run_blocks(0..BATCHED_FROM, 1, (oh, ow), bufs, threads, clock);
+        (oh, ow)
+    }
+
+    /// The blocks `range`, fused ([`Block::forward_rows`]), on one dense image of `h` × `w` at
+    /// the start of `bufs.x`, where their output ends; returns its height and width. Each block
+    /// is one step, its parts the threads' runs of output rows: one run each, since the rows
+    /// where two runs meet are expanded by both.
+    fn fused_blocks(
+        &self,
+        range: Range<usize>,
+        (mut h, mut w): (usize, usize),
+        bufs: &mut Buffers,
+        threads: usize,
+        clock: &mut Clock,
+    ) -> (usize, usize) {
+        let bands = &mut bufs.bands;
+        bands.resize_with(bands.len().max(threads), Band::default);
+        let names = &BLOCK_NAMES[range.clone()];
+        for (block, &name) in self.blocks[range].iter().zip(names) {
+            let (oh, ow) = block.depthwise.geometry(h, w).out_size();
+            let row = ow * block.project.c_out;
+            let run = oh.div_ceil(threads.min(oh));
+            let runs: Vec<_> = bufs
+                .y
+                .grow(oh * row)
+                .chunks_mut(run * row)
+                .map(Mutex::new)
+                .collect();
+            let bands: Vec<_> = bufs.bands.iter_mut().map(Mutex::new).collect();
+            let x = &bufs.x[..];
+            team::run_parts(threads, runs.len(), |member, i| {
+                let mut band = bands[member].lock().expect("no panics while held");
+                let mut y = runs[i].lock().expect("no panics while held");
+                let rows = i * run..i * run + y.len() / row;
+                block.forward_rows(x, (h, w), rows, &mut band, &mut y);
+            });
+            clock.lap(name, "fused");
+            std::mem::swap(&mut bufs.x, &mut bufs.y);
+            (h, w) = (oh, ow);
+        }
+        (h, w)
     }
 
     /// The blocks `range` on `n` dense images of `h` × `w` at the start of `bufs.x`, where their
     /// output ends; returns its height and width.
     fn run_blocks(
         &self,
-        range: std::ops::Range<usize>,
+        range: Range<usize>,
         n: usize,
         (mut h, mut w): (usize, usize),
         bufs: &mut Buffers,
@@ -518,5 +677,104 @@ impl FastEfficientNetLite0 {
     pub fn classify_features(&self, features: &Tensor) -> Result<Tensor, Error> {
         Error::check_features(features, FEATURE_DIM)?;
         Ok(self.fc.forward(features)?)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use candle_nn::VarBuilder;
+
+    /// Sizes whose padding and bands differ: the checkpoint's, odd ones whose last bands and
+    /// runs are cut short, and one so small that every window reaches past the image.
+    const SIZES: [(usize, usize); 3] = [(224, 224), (97, 131), (9, 5)];
+
+    fn random_net() -> FastEfficientNetLite0 {
+        let weights = crate::random_weights::efficientnet_lite0_weights(1).unwrap();
+        let weights = weights.into_iter().collect();
+        FastEfficientNetLite0::new(VarBuilder::from_tensors(weights, DType::F32, &Device::Cpu))
+            .unwrap()
+    }
+
+    /// `n` images of `h` × `w`, in [−1, 1) as a normalized input roughly is.
+    fn pixels(n: usize, (h, w): (usize, usize)) -> Vec<f32> {
+        let value = |i: usize| (i.wrapping_mul(2_654_435_761) >> 7) % 2000;
+        (0..n * 3 * h * w)
+            .map(|i| value(i) as f32 / 1000.0 - 1.0)
+            .collect()
+    }
+
+    fn bits(v: &[f32]) -> Vec<u32> {
+        v.iter().map(|x| x.to_bits()).collect()
+    }
+
+    /// The features as the network ran before its early blocks were fused: each image's stem,
+    /// then every block layer by layer on the whole batch, then the head.
+    fn layer_by_layer(
+        net: &FastEfficientNetLite0,
+        pixels: &[f32],
+        (n, h, w): (usize, usize, usize),
+        threads: usize,
+    ) -> Vec<f32> {
+        let clock = &mut Clock::off();
+        let mut bufs = Buffers::default();
+        let mut batch = Vec::new();
+        let mut size = (h, w);
+        for one in pixels.chunks_exact(3 * h * w) {
+            size = net.stem(one, (h, w), &mut bufs, threads, clock);
+            batch.extend_from_slice(&bufs.x[..size.0 * size.1 * net.stem.c_out]);
+        }
+        bufs.x.grow(batch.len()).copy_from_slice(&batch);
+        let size = net.run_blocks(0..net.blocks.len(), n, size, &mut bufs, threads, clock);
+        let mut out = vec![0f32; n * FEATURE_DIM];
+        net.head_and_pool(n, size, &mut bufs, &mut out, threads, clock);
+        out
+    }
+
+    /// Block by block, the fused early blocks give the bits of the layer-by-layer ones on the
+    /// same input, on one thread (one run of bands an image) and on two and three (runs that
+    /// meet inside a band's window).
+    #[test]
+    fn each_fused_block_gives_the_layer_by_layer_bits() {
+        let net = random_net();
+        let clock = &mut Clock::off();
+        for size in SIZES {
+            for threads in [1, 2, 3] {
+                let (mut layered, mut fused) = (Buffers::default(), Buffers::default());
+                let mut hw = net.stem(&pixels(1, size), size, &mut layered, threads, clock);
+                fused.x = layered.x.clone();
+                for i in 0..BATCHED_FROM {
+                    let want = net.run_blocks(i..i + 1, 1, hw, &mut layered, threads, clock);
+                    let got = net.fused_blocks(i..i + 1, hw, &mut fused, threads, clock);
+                    assert_eq!(got, want);
+                    let len = want.0 * want.1 * net.blocks[i].project.c_out;
+                    assert!(
+                        bits(&fused.x[..len]) == bits(&layered.x[..len]),
+                        "block {i} on {size:?}, {threads} threads"
+                    );
+                    hw = want;
+                }
+            }
+        }
+    }
+
+    /// The whole forward, early blocks fused and each image on its own or on its member of the
+    /// team, gives the features of the layer-by-layer pass on the whole batch.
+    #[test]
+    fn the_fused_forward_gives_the_layer_by_layer_features() {
+        let net = random_net();
+        for (h, w) in SIZES {
+            for n in [1, 3] {
+                let x = pixels(n, (h, w));
+                for threads in [1, 2] {
+                    let want = layer_by_layer(&net, &x, (n, h, w), threads);
+                    let got = net.features_nchw_on(&x, (n, h, w), threads).unwrap();
+                    assert!(
+                        bits(&got) == bits(&want),
+                        "batch {n} of {h}x{w}, {threads} threads"
+                    );
+                }
+            }
+        }
     }
 }
