@@ -165,8 +165,9 @@ struct Block {
 }
 
 /// Floats of expansion output one band of a fused block holds (256 KiB): with the band's
-/// depthwise output and the weights, well inside a core's L2 (1–2 MiB on the machines this runs
-/// on), so that each expanded row is written and read back there.
+/// depthwise output and the weights, well inside a core's L2 (1 MiB or more on the machines
+/// this runs on), so that each expanded row is written and read back there. A quarter of this
+/// (more bands, smaller gemms) and four times it (out of L2 with the rest) both measured slower.
 const BAND_FLOATS: usize = 64 * 1024;
 
 impl Block {
@@ -198,7 +199,7 @@ impl Block {
         let g = d.geometry(h, w);
         let (_, ow) = g.out_size();
         let (s, c, c_out) = (d.stride, d.c, self.project.c_out);
-        // The expansion's input rows that `mid` holds, from its start: consecutive bands' windows
+        // The input rows whose expansion `mid` holds, from its start: consecutive bands' windows
         // overlap by k − s rows, which move to the front of `mid` rather than being expanded again.
         let mut held = 0..0;
         let step = self.band_rows(w);
@@ -210,6 +211,7 @@ impl Block {
                 None => &x[need.start * w * c..need.end * w * c],
                 Some(expand) => {
                     let row = w * c;
+                    // The rows of the band before that this one reads too (none in the first).
                     let kept = need.start.clamp(held.start, held.end)..held.end;
                     let from = kept.start - held.start;
                     mid.copy_within(from * row..(from + kept.len()) * row, 0);
