@@ -36,7 +36,9 @@
 //! as many passes as its rate was measured with, and each stage's median printed as
 //! `stage=<layer>.<part> threads=<t> batch=<b> ms_per_image=<m> share=<percent of the pass>`,
 //! largest first, after the rate lines, then the stages summed by kind
-//! (`kind=<1x1|3x3|7x7|depthwise|pool|other> … share=…`; EfficientNet-Lite0's stem counts as 3x3).
+//! (`kind=<1x1|3x3|7x7|depthwise|fused|pool|other> … share=…`; EfficientNet-Lite0's stem counts
+//! as 3x3, and its early blocks, whose expansion, depthwise and projection run fused, band by
+//! band, as `fused`: one stage each, `_blocks.<i>.fused`).
 //!
 //! Timing follows peers.py: 3 warm-up runs, then runs until at least 5 were timed and `--seconds`
 //! have passed; the rate is batch / median run time. Weights are the seeded random ones (the same
