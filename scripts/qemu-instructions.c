@@ -1,6 +1,7 @@
 /* Counts the guest instructions a program runs under qemu-user, from qemu's log of the blocks it
    translates and runs: each executed block ("Trace" line) adds the instructions its translation
-   ("IN:" block) listed. What the README's instruction counts of the aarch64 build were made with:
+   ("IN:" block) listed. scripts/aarch64-figures.sh counts with it the instructions docs/aarch64.md
+   gives; by hand:
 
      cc -O2 -o /tmp/qemu-instructions scripts/qemu-instructions.c
      mkfifo /tmp/log && /tmp/qemu-instructions < /tmp/log &
