@@ -960,7 +960,7 @@ mod tests {
                 Outcome::Update(_) | Outcome::Undecodable
             ));
         }
-        (worker.pipeline.map().to_parts(), worker.status())
+        (worker.map().to_parts(), worker.status())
     }
 
     #[test]
