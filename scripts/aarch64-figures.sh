@@ -151,25 +151,8 @@ fi
 
 # The features of the two levels, as scripts/aarch64.sh holds the two architectures': per row,
 # max |neon - baseline| / max |baseline|, the worst row.
-agreement=$(python3 - "$work/neon_one.safetensors" "$work/baseline_one.safetensors" <<'EOF'
-import json, struct, sys
-
-def features(path):
-    data = open(path, "rb").read()
-    n = struct.unpack("<Q", data[:8])[0]
-    t = json.loads(data[8 : 8 + n])["features"]
-    start, end = t["data_offsets"]
-    raw = data[8 + n + start : 8 + n + end]
-    values = struct.unpack(f"<{len(raw) // 4}f", raw)
-    width = t["shape"][1]
-    return [values[i : i + width] for i in range(0, len(values), width)]
-
-neon, baseline = features(sys.argv[1]), features(sys.argv[2])
-assert len(neon) == len(baseline) > 0, (len(neon), len(baseline))
-worst = max(max(abs(a - b) for a, b in zip(r, s)) / max(abs(b) for b in s) for r, s in zip(neon, baseline))
-print(f"{worst:.0e}".replace("e-0", "e-"))
-EOF
-)
+read -r _ worst < <(python3 scripts/features_agreement.py "$work/neon_one.safetensors" "$work/baseline_one.safetensors")
+agreement=$(python3 -c 'import sys; print(f"{float(sys.argv[1]):.0e}".replace("e-0", "e-"))' "$worst")
 
 qemu_version=$("$qemu" --version | head -1)
 rustc_version=$(/usr/bin/rustc --version | cut -d" " -f1-2)

@@ -136,25 +136,13 @@ run . "$arm" -q extract --input "$sequence" --weights "$work/weights.safetensors
     --output "$work/arm.safetensors" --threads 2
 run . "$arm" -q map --input "$work/arm.safetensors" --output "$work/arm.map"
 for side in x86 arm; do "$host" -q export --map "$work/$side.map" >"$work/$side.json"; done
-python3 - "$work" <<'EOF'
-import json, struct, sys
-
-def features(path):
-    data = open(path, "rb").read()
-    n = struct.unpack("<Q", data[:8])[0]
-    t = json.loads(data[8 : 8 + n])["features"]
-    start, end = t["data_offsets"]
-    raw = data[8 + n + start : 8 + n + end]
-    values = struct.unpack(f"<{len(raw) // 4}f", raw)
-    width = t["shape"][1]
-    return [values[i : i + width] for i in range(0, len(values), width)]
-
-work = sys.argv[1]
-arm, x86 = features(f"{work}/arm.safetensors"), features(f"{work}/x86.safetensors")
-assert len(arm) == len(x86) > 0, (len(arm), len(x86))
 # Per row, max |arm - x86| / max |x86|, the worst row (the fast path's parity norm).
-err = max(max(abs(a - b) for a, b in zip(r, s)) / max(abs(b) for b in s) for r, s in zip(arm, x86))
-print(f"aarch64: {len(arm)} images, features within {err:.1e} of x86-64's (worst row, relative)")
+read -r images err < <(python3 scripts/features_agreement.py "$work/arm.safetensors" "$work/x86.safetensors")
+python3 - "$work" "$images" "$err" <<'EOF'
+import json, sys
+
+work, images, err = sys.argv[1], int(sys.argv[2]), float(sys.argv[3])
+print(f"aarch64: {images} images, features within {err:.1e} of x86-64's (worst row, relative)")
 assert err < 1e-4, err
 maps = [json.load(open(f"{work}/{side}.json")) for side in ("arm", "x86")]
 nodes = [[n["position"] for n in m["nodes"]] for m in maps]
