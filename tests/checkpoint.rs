@@ -636,14 +636,17 @@ fn extract_stopped_by_ctrl_c_keeps_its_features_and_resume_finishes_them() {
         cmd
     };
     let whole = dir.path().join("whole.safetensors");
+    let started = Instant::now();
     assert!(extract(&whole, &[]).output().unwrap().status.success());
+    let uninterrupted = started.elapsed();
 
     let part = dir.path().join("part.safetensors");
-    // Ctrl-C once the network is running (the weights load first); later on a loaded machine.
+    // Ctrl-C part-way through a run as long as the uninterrupted one (the weights load first); the
+    // fractions cover a machine whose load changes between the runs.
     let mut stopped = None;
-    for delay_ms in [1500, 3000, 6000] {
+    for fraction in [0.6, 0.4, 0.8, 0.25, 0.9] {
         let child = extract(&part, &[]).spawn().unwrap();
-        std::thread::sleep(Duration::from_millis(delay_ms));
+        std::thread::sleep(uninterrupted.mul_f64(fraction));
         // SAFETY: kill(2) on our own child's pid.
         assert_eq!(unsafe { libc::kill(child.id() as i32, libc::SIGINT) }, 0);
         let (status, stderr) = stderr_of(child);

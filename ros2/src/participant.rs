@@ -361,4 +361,13 @@ impl Publisher {
                 message: e.to_string(),
             })
     }
+
+    /// Waits up to `within` until every matched reliable subscription has acknowledged every message published
+    /// so far, so that a program about to exit does not take its last messages with it; whether they all were
+    /// (true at once with best-effort QoS or no reliable subscription).
+    pub fn delivered(&self, within: Duration) -> bool {
+        self.writer
+            .wait_for_acknowledgments(within)
+            .unwrap_or(false)
+    }
 }

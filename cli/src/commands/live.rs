@@ -291,9 +291,10 @@ pub fn run(args: Args) -> Result<()> {
     let status = worker.status();
     // The map is written whatever stopped the run, so that none of its work is lost.
     let saved = worker.save(finished && result.is_ok());
-    if let Some(out) = &mut outputs {
-        // The final map, for whoever listens last.
-        let _ = out.map(&worker).and_then(|()| out.flush(&worker));
+    if let Some(mut out) = outputs {
+        // The final map, for whoever listens last, delivered before the participant leaves.
+        let _ = out.flush(&worker);
+        out.close(DELIVERY_WAIT);
     }
     result?;
     saved?;
@@ -452,6 +453,10 @@ struct Outputs {
 /// Markers go out at most this often.
 const MARKER_PERIOD: Duration = Duration::from_secs(1);
 
+/// How long a stopped node waits for its subscribers to acknowledge the final map: a stop takes at most a
+/// second of mapping what was received, and this on top.
+const DELIVERY_WAIT: Duration = Duration::from_millis(500);
+
 impl Outputs {
     fn new(participant: &Participant, frame: &str) -> Result<Outputs> {
         let publisher = |topic: &str, ros_type: &str, qos| {
@@ -534,6 +539,19 @@ impl Outputs {
         self.graph.offer(map.clone(), places)
     }
 
+    /// Publishes what is left of the graph and waits up to `within`, for all the topics together, until their
+    /// reliable subscribers have every message; a subscriber that does not answer is told nothing more.
+    fn close(self, within: Duration) {
+        let deadline = Instant::now() + within;
+        let graph = self.graph.close();
+        for publisher in [&self.markers, &self.status, &self.pose]
+            .into_iter()
+            .chain(&graph)
+        {
+            publisher.delivered(deadline.saturating_duration_since(Instant::now()));
+        }
+    }
+
     fn status(&self, line: &str) -> Result<()> {
         self.status
             .publish(&msgs::string(line))
@@ -562,10 +580,10 @@ impl Outputs {
 /// The graph on `/topomap/graph`, written and published on a thread of its own: its JSON holds every node's c
 /// and δ, which for a map of thousands of nodes takes longer than a frame, so the mapping thread hands over a
 /// copy of the map and goes on. A copy not yet taken up is replaced by a newer one; the graph is published
-/// when it changed. Dropping it publishes the last copy handed over, then ends the thread.
+/// when it changed. Closing (or dropping) it publishes the last copy handed over, then ends the thread.
 struct GraphPublisher {
     shared: Arc<GraphShared>,
-    thread: Option<std::thread::JoinHandle<()>>,
+    thread: Option<std::thread::JoinHandle<Publisher>>,
 }
 
 type Places = Option<Vec<(usize, String, f32)>>;
@@ -590,7 +608,7 @@ impl GraphPublisher {
         let shared = Arc::new(GraphShared::default());
         let thread = {
             let shared = Arc::clone(&shared);
-            std::thread::spawn(move || publish_graphs(&shared, &publisher))
+            std::thread::spawn(move || publish_graphs(&shared, publisher))
         };
         GraphPublisher {
             shared,
@@ -608,24 +626,32 @@ impl GraphPublisher {
         self.shared.wake.notify_one();
         Ok(())
     }
-}
 
-impl Drop for GraphPublisher {
-    fn drop(&mut self) {
+    /// Publishes the last copy handed over and ends the thread; its publisher, unless the thread panicked.
+    fn close(mut self) -> Option<Publisher> {
+        self.end()
+    }
+
+    fn end(&mut self) -> Option<Publisher> {
         self.shared
             .state
             .lock()
             .unwrap_or_else(|e| e.into_inner())
             .closed = true;
         self.shared.wake.notify_one();
-        if let Some(thread) = self.thread.take() {
-            let _ = thread.join();
-        }
+        self.thread.take().and_then(|thread| thread.join().ok())
     }
 }
 
-/// The graph thread: each copy handed over, written and published if it changed, until closed with none left.
-fn publish_graphs(shared: &GraphShared, publisher: &Publisher) {
+impl Drop for GraphPublisher {
+    fn drop(&mut self) {
+        self.end();
+    }
+}
+
+/// The graph thread: each copy handed over, written and published if it changed, until closed with none left;
+/// then gives its publisher back.
+fn publish_graphs(shared: &GraphShared, publisher: Publisher) -> Publisher {
     let mut last = String::new();
     loop {
         let (map, places) = {
@@ -635,7 +661,7 @@ fn publish_graphs(shared: &GraphShared, publisher: &Publisher) {
                     break next;
                 }
                 if state.closed {
-                    return;
+                    return publisher;
                 }
                 state = shared.wake.wait(state).unwrap_or_else(|e| e.into_inner());
             }
