@@ -243,7 +243,9 @@ fn a_signal_writes_the_map_and_exits_0_and_resume_continues_it() {
         d.join("cut.map"),
         d.join("resumed.map"),
     );
+    let started = Instant::now();
     run(&["map", "-i", &s(&bag), "-o", &s(&whole)]).ok();
+    let uninterrupted = started.elapsed();
     for signal in [libc::SIGINT, libc::SIGTERM] {
         let cmd = live_command(&[
             "--play",
@@ -303,9 +305,10 @@ fn a_signal_writes_the_map_and_exits_0_and_resume_continues_it() {
         ])
         .bad_input(&["already holds every frame"]);
     }
-    // Nothing dropped before the signal (--rate 0): the resumed map is the uninterrupted one.
+    // Nothing dropped before the signal (--rate 0): the resumed map is the uninterrupted one. The signal
+    // comes half-way through a run as long as `map`'s.
     let cmd = live_command(&["--play", &s(&bag), "--rate", "0", "-o", &s(&cut)]);
-    let (status, stderr, _) = stopped(cmd, libc::SIGINT, Duration::from_millis(1500));
+    let (status, stderr, _) = stopped(cmd, libc::SIGINT, uninterrupted / 2);
     assert_eq!(status.code(), Some(0), "{stderr}");
     run(&[
         "live",
