@@ -45,8 +45,9 @@ pub struct InputArgs {
     /// is tested against) instead of the fast path; same features within float rounding, several times slower.
     #[arg(long)]
     pub reference_cnn: bool,
-    /// How the fast path stores GoogLeNet's convolution weights: fp32, or bf16 (half the memory and the
-    /// bytes each pass reads; features within a cosine of 0.999 of fp32's, which they combine with).
+    /// How the fast path stores the network's convolution weights (EfficientNet-Lite0's pointwise ones): fp32,
+    /// or bf16 (half the memory and the bytes each pass reads, and twice the products an instruction on a CPU
+    /// with AVX512_BF16; features within a cosine of 0.999 of fp32's, which they combine with).
     #[arg(long, value_name = "fp32|bf16", default_value = "fp32")]
     pub precision: Precision,
     #[command(flatten)]

@@ -8,11 +8,13 @@
 //! peer=topomap-fast threads=<t> batch=<b> img_per_s=<median>            the fast path (what `topomap extract` runs)
 //! peer=topomap-fast-bf16 threads=<t> batch=<b> img_per_s=<median>       the fast path, weights in bf16 (`--precision bf16`)
 //! peer=topomap-efficientnet-lite0 threads=<t> batch=<b> img_per_s=<median>  EfficientNet-Lite0's fast path (what `extract` runs with its weights)
+//! peer=topomap-efficientnet-lite0-bf16 threads=<t> batch=<b> img_per_s=<median>  the same, pointwise weights in bf16 (`--precision bf16`)
 //! peer=topomap-efficientnet-lite0-candle threads=<t> batch=<b> img_per_s=<median>  EfficientNet-Lite0 in candle, the reference
 //! ```
 //!
 //! `cargo bench -p topomap-model --bench extract [-- --threads 1,2 --batch 1,8 --seconds 5
-//! --nets candle,candle-folded,fast,fast-bf16,efficientnet-lite0,efficientnet-lite0-candle --peers ort --rounds 1]` (default
+//! --nets candle,candle-folded,fast,fast-bf16,efficientnet-lite0,efficientnet-lite0-bf16,efficientnet-lite0-candle
+//! --peers ort --rounds 1]` (default
 //! nets: candle, candle-folded, fast)
 //!
 //! With `--peers LIST` (or `TOPOMAP_BENCH_PEERS=LIST`; LIST as peers.py's `--peers`, e.g.
@@ -61,12 +63,13 @@ use topomap_model::{
 };
 
 /// The nets `--nets` may name.
-const NETS: [&str; 6] = [
+const NETS: [&str; 7] = [
     "candle",
     "candle-folded",
     "fast",
     "fast-bf16",
     "efficientnet-lite0",
+    "efficientnet-lite0-bf16",
     "efficientnet-lite0-candle",
 ];
 
@@ -190,11 +193,15 @@ fn measure(threads: usize, args: &Args) -> Result<(), String> {
                 let net = EfficientNetLite0::new(vb).map_err(err)?;
                 Box::new(move |x| drop(net.features(x).expect("the bench input fits")))
             }
-            "efficientnet-lite0" => {
+            "efficientnet-lite0" | "efficientnet-lite0-bf16" => {
                 let weights = efficientnet_lite0_weights(0).map_err(err)?;
                 let vb =
                     VarBuilder::from_tensors(weights.into_iter().collect(), DType::F32, &device);
-                let net = FastEfficientNetLite0::new(vb).map_err(err)?;
+                let precision = match name.as_str() {
+                    "efficientnet-lite0-bf16" => Precision::Bf16,
+                    _ => Precision::F32,
+                };
+                let net = FastEfficientNetLite0::new_in(vb, precision).map_err(err)?;
                 for &batch in &args.batches {
                     let x = input_batch(0, batch, &device).map_err(err)?;
                     let pixels = x.flatten_all().and_then(|x| x.to_vec1::<f32>());
@@ -415,15 +422,22 @@ fn parent(args: &Args) -> Result<(), String> {
             println!("median peer={peer} threads={t} batch={b} img_per_s={m:.1}");
         }
     }
-    // EfficientNet-Lite0 against GoogLeNet's fast path, measured in the same child run.
-    for &t in &args.threads {
-        for &b in &args.batches {
-            let lite0 = rates.get(&("topomap-efficientnet-lite0".into(), t, b));
-            let fast = rates.get(&("topomap-fast".into(), t, b));
-            if let (Some(l), Some(f)) = (lite0, fast) {
-                let mut ratios: Vec<f64> = l.iter().zip(f).map(|(l, f)| l / f).collect();
-                let m = median(&mut ratios);
-                println!("ratio=efficientnet-lite0/fast threads={t} batch={b} value={m:.2}");
+    // EfficientNet-Lite0 against GoogLeNet's fast path, measured in the same child run: each precision
+    // against GoogLeNet's in it, and bf16 against GoogLeNet's default, f32.
+    for (lite0, googlenet) in [
+        ("efficientnet-lite0", "fast"),
+        ("efficientnet-lite0-bf16", "fast-bf16"),
+        ("efficientnet-lite0-bf16", "fast"),
+    ] {
+        for &t in &args.threads {
+            for &b in &args.batches {
+                let l = rates.get(&(format!("topomap-{lite0}"), t, b));
+                let f = rates.get(&(format!("topomap-{googlenet}"), t, b));
+                if let (Some(l), Some(f)) = (l, f) {
+                    let mut ratios: Vec<f64> = l.iter().zip(f).map(|(l, f)| l / f).collect();
+                    let m = median(&mut ratios);
+                    println!("ratio={lite0}/{googlenet} threads={t} batch={b} value={m:.2}");
+                }
             }
         }
     }
@@ -436,6 +450,7 @@ fn parent(args: &Args) -> Result<(), String> {
             ("fast", "ort"),
             ("fast-bf16", "ort"),
             ("efficientnet-lite0", "ort-efficientnet-lite0"),
+            ("efficientnet-lite0-bf16", "ort-efficientnet-lite0"),
         ] {
             for &t in &args.threads {
                 for &b in &args.batches {

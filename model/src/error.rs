@@ -1,8 +1,6 @@
 use std::fmt;
 use std::path::PathBuf;
 
-use crate::Precision;
-
 /// Everything that can go wrong in this crate; each variant says what and where.
 #[derive(Debug, thiserror::Error)]
 pub enum Error {
@@ -88,14 +86,6 @@ pub enum Error {
         expected: crate::Backbone,
         /// The backbone the file holds.
         found: crate::Backbone,
-    },
-    /// Weights stored in a precision the backbone's network does not offer.
-    #[error("{backbone} runs with f32 weights only; {precision} is for googlenet")]
-    PrecisionUnsupported {
-        /// The backbone asked for.
-        backbone: crate::Backbone,
-        /// The precision asked for.
-        precision: Precision,
     },
     /// `TOPOMAP_MAX_ISA` names no level of kernels.
     #[error(transparent)]

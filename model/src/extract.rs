@@ -140,8 +140,8 @@ impl Extractor {
         Self::load_in(weights, Precision::F32)
     }
 
-    /// [`Extractor::load`] with the convolutions' weights stored in `precision` (see [`Precision`]); only
-    /// GoogLeNet's fast path stores them in bf16.
+    /// [`Extractor::load`] with the convolutions' weights stored in `precision` (see [`Precision`]; for
+    /// EfficientNet-Lite0, its pointwise convolutions').
     pub fn load_in(weights: impl AsRef<Path>, precision: Precision) -> Result<Self, Error> {
         let path = weights.as_ref();
         let backbone = Backbone::of_weights_file(path)?;
@@ -149,10 +149,9 @@ impl Extractor {
             Backbone::GoogLeNet => {
                 Network::Fast(Box::new(FastGoogLeNet::load_in(path, precision)?))
             }
-            Backbone::EfficientNetLite0 => {
-                only_f32(backbone, precision)?;
-                Network::FastEfficientNetLite0(Box::new(FastEfficientNetLite0::load(path)?))
-            }
+            Backbone::EfficientNetLite0 => Network::FastEfficientNetLite0(Box::new(
+                FastEfficientNetLite0::load_in(path, precision)?,
+            )),
         };
         Ok(Self {
             net: Arc::new(net),
@@ -211,7 +210,7 @@ impl Extractor {
     }
 
     /// `backbone` with its deterministic random weights for `seed` ([`Backbone::random_weights`]), stored in
-    /// `precision` (bf16 only for GoogLeNet).
+    /// `precision`.
     pub fn random_backbone(
         backbone: Backbone,
         seed: u64,
@@ -221,10 +220,9 @@ impl Extractor {
         let vb = VarBuilder::from_tensors(tensors, DType::F32, &Device::Cpu);
         let net = match backbone {
             Backbone::GoogLeNet => Network::Fast(Box::new(FastGoogLeNet::new_in(vb, precision)?)),
-            Backbone::EfficientNetLite0 => {
-                only_f32(backbone, precision)?;
-                Network::FastEfficientNetLite0(Box::new(FastEfficientNetLite0::new(vb)?))
-            }
+            Backbone::EfficientNetLite0 => Network::FastEfficientNetLite0(Box::new(
+                FastEfficientNetLite0::new_in(vb, precision)?,
+            )),
         };
         Ok(Self {
             net: Arc::new(net),
@@ -296,9 +294,8 @@ impl Extractor {
     pub fn precision(&self) -> Precision {
         match &*self.net {
             Network::Fast(net) => net.precision(),
-            Network::Reference(_)
-            | Network::EfficientNetLite0(_)
-            | Network::FastEfficientNetLite0(_) => Precision::F32,
+            Network::FastEfficientNetLite0(net) => net.precision(),
+            Network::Reference(_) | Network::EfficientNetLite0(_) => Precision::F32,
         }
     }
 
@@ -458,17 +455,6 @@ impl Extractor {
             rows,
             skipped,
         })
-    }
-}
-
-/// Bad input unless `precision` is f32: the candle networks keep their weights as they were read.
-fn only_f32(backbone: Backbone, precision: Precision) -> Result<(), Error> {
-    match precision {
-        Precision::F32 => Ok(()),
-        other => Err(Error::PrecisionUnsupported {
-            backbone,
-            precision: other,
-        }),
     }
 }
 

@@ -353,6 +353,25 @@ fn real_weights_match_pytorch_on_six_photos() {
             );
         }
     }
+
+    // The pointwise weights in bf16 (and, with AVX512_BF16, the activations they multiply): each photo's
+    // features within cosine 0.999 of PyTorch's, and the same top-1 class.
+    let rounded = FastEfficientNetLite0::load_in(&weights, Precision::Bf16).unwrap();
+    let features = rounded.features(&x).unwrap();
+    let logits = net.classify_features(&features).unwrap();
+    for (i, name) in PHOTOS.iter().enumerate() {
+        let got = features.i(i).unwrap().to_vec1::<f32>().unwrap();
+        let torch = want[&format!("features.{name}")].to_vec1::<f32>().unwrap();
+        let cos = cosine(&got, &torch);
+        let top = |t: &Tensor| top5(&t.to_vec1::<f32>().unwrap())[0];
+        let (ours, theirs) = (
+            top(&logits.i(i).unwrap()),
+            top(&want[&format!("logits.{name}")]),
+        );
+        eprintln!("bf16, {name}: cosine {cos:.6} to PyTorch, top-1 {ours} (PyTorch {theirs})");
+        assert!(cos >= 0.999, "bf16, {name}: cosine {cos}");
+        assert_eq!(ours, theirs, "bf16, {name}: top-1 class");
+    }
 }
 
 #[test]
@@ -447,10 +466,17 @@ fn the_extractor_tells_the_backbone_from_the_weights_file() {
         "fast against the reference: cosine {cos}"
     );
 
-    let err = Extractor::load_in(&path, Precision::Bf16).unwrap_err();
+    // Its pointwise weights in bf16: features within cosine 0.999 of f32's.
+    let rounded = Extractor::load_in(&path, Precision::Bf16).unwrap();
     assert_eq!(
-        err.to_string(),
-        "efficientnet-lite0 runs with f32 weights only; bf16 is for googlenet"
+        (rounded.backbone(), rounded.precision()),
+        (Backbone::EfficientNetLite0, Precision::Bf16)
+    );
+    let bf16 = rounded.features_nchw(&pixels, 1, 1).unwrap();
+    let cos = cosine(&features, &bf16);
+    assert!(
+        cos >= 0.999 && bf16 != features,
+        "bf16 against f32: cosine {cos}"
     );
 
     let neither = dir.path().join("neither.safetensors");

@@ -178,8 +178,11 @@ def test_efficientnet_lite0_extractor_equals_topomap_extract_and_its_backbone_is
         topomap.Extractor(weights, backbone="googlenet")
     with pytest.raises(ValueError, match='unknown backbone "resnet50": expected one of googlenet, efficientnet-lite0'):
         topomap.Extractor.random(backbone="resnet50")
-    with pytest.raises(ValueError, match="efficientnet-lite0 runs with f32 weights only"):
-        topomap.Extractor.random(backbone="efficientnet-lite0", precision="bf16")
+    rounded = topomap.Extractor.random(seed=2, backbone="efficientnet-lite0", precision="bf16")
+    assert rounded.precision == "bf16"
+    a, b = rounded.features(pixels), random.features(pixels)
+    cosines = (a * b).sum(1) / np.linalg.norm(a, axis=1) / np.linalg.norm(b, axis=1)
+    assert (cosines >= 0.999).all() and not np.array_equal(a, b), cosines
 
 
 def test_place_model_is_the_file_topomap_train_places_writes(topomap_bin, synthetic_table, tmp_path):

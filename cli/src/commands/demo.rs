@@ -52,7 +52,7 @@ pub struct Args {
     /// Threads for rendering and the network, 1 to 256 [default: all cores].
     #[arg(long)]
     pub threads: Option<usize>,
-    /// How GoogLeNet's convolution weights are stored: fp32, or bf16 (half the memory; features within a
+    /// How the network's convolution weights are stored: fp32, or bf16 (half the memory; features within a
     /// cosine of 0.999 of fp32's).
     #[arg(long, value_name = "fp32|bf16", default_value = "fp32")]
     pub precision: Precision,

@@ -37,7 +37,7 @@ use super::profile::{Clock, StageTime};
 use super::{par_rows, team, Floats, View};
 use crate::efficientnet_lite0::{same_padding, ConvBn, EfficientNetLite0, FEATURE_DIM};
 use crate::googlenet::{BatchNormMode, IMAGENET_MEAN, IMAGENET_STD};
-use crate::Error;
+use crate::{Error, Precision};
 
 /// The blocks' names in the checkpoint, for the profile.
 const BLOCK_NAMES: [&str; 16] = [
@@ -150,9 +150,9 @@ fn add_bias_and_residual(rows: &mut [f32], bias: &[f32], skip: Option<&[f32]>) {
     }
 }
 
-/// A pointwise convolution packed for the gemm, with ReLU6 where it has an activation.
-fn pointwise(layer: &ConvBn) -> candle_core::Result<Conv> {
-    Ok(Conv::new(&[&layer.conv], Format::F32)?.with_relu6())
+/// A pointwise convolution packed for the gemm in `format`, with ReLU6 where it has an activation.
+fn pointwise(layer: &ConvBn, format: Format) -> candle_core::Result<Conv> {
+    Ok(Conv::new(&[&layer.conv], format)?.with_relu6())
 }
 
 /// An MBConv block: expansion (absent at expand ratio 1), depthwise, projection, residual.
@@ -253,9 +253,11 @@ struct Band {
 
 /// EfficientNet-Lite0 for CPU inference: the function of [`EfficientNetLite0`], computed by the
 /// path the module docs describe. Tests hold it to the reference on seeded random weights and
-/// to PyTorch on the real ones.
+/// to PyTorch on the real ones; with its pointwise weights in bf16 ([`FastEfficientNetLite0::load_in`]), to
+/// cosine 0.999 of the f32 features.
 #[derive(Debug)]
 pub struct FastEfficientNetLite0 {
+    precision: Precision,
     /// Run on gathered 3×3×3 patches.
     stem: Conv,
     stem_stride: usize,
@@ -312,35 +314,75 @@ impl FastEfficientNetLite0 {
     /// Loads a safetensors file of the checkpoint's `state_dict`; a bad file fails as
     /// [`EfficientNetLite0::load`] does.
     pub fn load(path: &Path) -> Result<Self, Error> {
+        Self::load_in(path, Precision::F32)
+    }
+
+    /// [`FastEfficientNetLite0::load`], the weights of the pointwise convolutions (expansions,
+    /// projections and head: 88 % of the multiply-adds) stored in `precision`, each BatchNorm folded in
+    /// first, in f32. The stem, the depthwise convolutions and the fc layer stay f32: they are small, and
+    /// the depthwise layers are bound by the activations they read, not by their weights.
+    pub fn load_in(path: &Path, precision: Precision) -> Result<Self, Error> {
         let net = EfficientNetLite0::load_with(path, &Device::Cpu, BatchNormMode::Folded)?;
-        Self::from_reference(&net)
+        Self::from_reference(&net, precision)
     }
 
     /// Builds the network from a `VarBuilder` rooted at the `state_dict`'s top level.
     pub fn new(vb: VarBuilder) -> Result<Self, Error> {
-        Self::from_reference(&EfficientNetLite0::new_with(vb, BatchNormMode::Folded)?)
+        Self::new_in(vb, Precision::F32)
+    }
+
+    /// [`FastEfficientNetLite0::new`], the weights stored in `precision` as for
+    /// [`FastEfficientNetLite0::load_in`].
+    pub fn new_in(vb: VarBuilder, precision: Precision) -> Result<Self, Error> {
+        let net = EfficientNetLite0::new_with(vb, BatchNormMode::Folded)?;
+        Self::from_reference(&net, precision)
+    }
+
+    /// The format the pointwise convolutions' weights are stored in.
+    pub fn precision(&self) -> Precision {
+        self.precision
     }
 
     /// Packs the folded layers of a reference network built with [`BatchNormMode::Folded`].
-    fn from_reference(net: &EfficientNetLite0) -> Result<Self, Error> {
+    fn from_reference(net: &EfficientNetLite0, precision: Precision) -> Result<Self, Error> {
         crate::cpu::max_level()?;
+        Ok(Self::from_reference_as(
+            net,
+            precision,
+            Format::for_cpu(precision),
+        )?)
+    }
+
+    /// [`FastEfficientNetLite0::from_reference`] with the pointwise weights packed in `format`.
+    fn from_reference_as(
+        net: &EfficientNetLite0,
+        precision: Precision,
+        format: Format,
+    ) -> candle_core::Result<Self> {
         let blocks = net
             .blocks
             .iter()
             .map(|b| {
                 Ok(Block {
-                    expand: b.expand.as_ref().map(pointwise).transpose()?,
+                    expand: b
+                        .expand
+                        .as_ref()
+                        .map(|e| pointwise(e, format))
+                        .transpose()?,
                     depthwise: Depthwise::new(&b.depthwise)?,
-                    project: pointwise(&b.project)?,
+                    project: pointwise(&b.project, format)?,
                     skip: b.skip,
                 })
             })
             .collect::<candle_core::Result<Vec<_>>>()?;
         Ok(Self {
+            precision,
+            // f32 in every precision, as GoogLeNet's first convolution: f32 panels let it read its
+            // patches in place.
             stem: Conv::new(&[&net.stem.conv], Format::F32)?.with_relu6(),
             stem_stride: net.stem.stride,
             blocks,
-            head: pointwise(&net.head)?,
+            head: pointwise(&net.head, format)?,
             fc: net.fc().clone(),
             transform: (
                 IMAGENET_STD.map(|s| (255.0 * s / 128.0) as f32),
@@ -692,10 +734,29 @@ mod tests {
     const SIZES: [(usize, usize); 3] = [(224, 224), (97, 131), (9, 5)];
 
     fn random_net() -> FastEfficientNetLite0 {
+        random_net_in(Format::F32)
+    }
+
+    /// The network of seeded random weights, its pointwise weights packed in `format`.
+    fn random_net_in(format: Format) -> FastEfficientNetLite0 {
         let weights = crate::random_weights::efficientnet_lite0_weights(1).unwrap();
-        let weights = weights.into_iter().collect();
-        FastEfficientNetLite0::new(VarBuilder::from_tensors(weights, DType::F32, &Device::Cpu))
-            .unwrap()
+        let vb = VarBuilder::from_tensors(weights.into_iter().collect(), DType::F32, &Device::Cpu);
+        let reference = EfficientNetLite0::new_with(vb, BatchNormMode::Folded).unwrap();
+        let precision = match format {
+            Format::F32 => Precision::F32,
+            Format::Bf16 | Format::Bf16Pairs => Precision::Bf16,
+        };
+        FastEfficientNetLite0::from_reference_as(&reference, precision, format).unwrap()
+    }
+
+    fn cosine(a: &[f32], b: &[f32]) -> f64 {
+        let dot: f64 = a
+            .iter()
+            .zip(b)
+            .map(|(&x, &y)| f64::from(x) * f64::from(y))
+            .sum();
+        let norm = |v: &[f32]| v.iter().map(|&x| f64::from(x).powi(2)).sum::<f64>().sqrt();
+        dot / (norm(a) * norm(b))
     }
 
     /// `n` images of `h` × `w`, in [−1, 1) as a normalized input roughly is.
@@ -761,21 +822,53 @@ mod tests {
     }
 
     /// The whole forward, early blocks fused and each image on its own or on its member of the
-    /// team, gives the features of the layer-by-layer pass on the whole batch.
+    /// team, gives the features of the layer-by-layer pass on the whole batch, with the pointwise
+    /// weights in f32 and in either bf16 format.
     #[test]
     fn the_fused_forward_gives_the_layer_by_layer_features() {
-        let net = random_net();
-        for (h, w) in SIZES {
-            for n in [1, 3] {
-                let x = pixels(n, (h, w));
-                for threads in [1, 2] {
-                    let want = layer_by_layer(&net, &x, (n, h, w), threads);
-                    let got = net.features_nchw_on(&x, (n, h, w), threads).unwrap();
-                    assert!(
-                        bits(&got) == bits(&want),
-                        "batch {n} of {h}x{w}, {threads} threads"
-                    );
+        for format in [Format::F32, Format::Bf16, Format::Bf16Pairs] {
+            let net = random_net_in(format);
+            for (h, w) in SIZES {
+                for n in [1, 3] {
+                    let x = pixels(n, (h, w));
+                    for threads in [1, 2] {
+                        let want = layer_by_layer(&net, &x, (n, h, w), threads);
+                        let got = net.features_nchw_on(&x, (n, h, w), threads).unwrap();
+                        assert!(
+                            bits(&got) == bits(&want),
+                            "{format:?}: batch {n} of {h}x{w}, {threads} threads"
+                        );
+                    }
                 }
+            }
+        }
+    }
+
+    /// The bf16 formats, whichever this CPU runs (the portable kernel computes the same products
+    /// where it has not the instructions): features within cosine 0.999 of f32's on the parity
+    /// fixture's three inputs, with bf16 weights (activations f32) and with bf16 pairs (the
+    /// activations rounded to bf16 too, as AVX512_BF16 computes).
+    #[test]
+    fn both_bf16_formats_keep_a_cosine_of_0_999_to_f32() {
+        let x = crate::random_weights::input_batch(1, 3, &Device::Cpu).unwrap();
+        let pixels = x.flatten_all().unwrap().to_vec1::<f32>().unwrap();
+        let features = |format| {
+            random_net_in(format)
+                .features_nchw_on(&pixels, (3, 224, 224), 2)
+                .unwrap()
+        };
+        let exact = features(Format::F32);
+        for format in [Format::Bf16, Format::Bf16Pairs] {
+            let rounded = features(format);
+            for (i, (a, b)) in rounded
+                .chunks(FEATURE_DIM)
+                .zip(exact.chunks(FEATURE_DIM))
+                .enumerate()
+            {
+                let cos = cosine(a, b);
+                eprintln!("{format:?}, input {i}: cosine {cos:.6} to f32");
+                assert!(cos >= 0.999, "{format:?}, input {i}: cosine {cos}");
+                assert_ne!(a, b, "{format:?} changed nothing");
             }
         }
     }
