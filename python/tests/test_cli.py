@@ -183,6 +183,11 @@ def test_efficientnet_lite0_extractor_equals_topomap_extract_and_its_backbone_is
     a, b = rounded.features(pixels), random.features(pixels)
     cosines = (a * b).sum(1) / np.linalg.norm(a, axis=1) / np.linalg.norm(b, axis=1)
     assert (cosines >= 0.999).all() and not np.array_equal(a, b), cosines
+    bf16_out = tmp_path / "lite0-bf16.safetensors"
+    topomap_bin("extract", "--input", manifest, "--weights", weights, "--precision", "bf16", "-o", bf16_out)
+    bf16_file = topomap.read_features(bf16_out)
+    assert '"precision":"bf16"' in bf16_file["provenance"]
+    assert np.array_equal(bf16_file["features"], rounded.features(paths))
 
 
 def test_place_model_is_the_file_topomap_train_places_writes(topomap_bin, synthetic_table, tmp_path):
