@@ -749,16 +749,6 @@ mod tests {
         FastEfficientNetLite0::from_reference_as(&reference, precision, format).unwrap()
     }
 
-    fn cosine(a: &[f32], b: &[f32]) -> f64 {
-        let dot: f64 = a
-            .iter()
-            .zip(b)
-            .map(|(&x, &y)| f64::from(x) * f64::from(y))
-            .sum();
-        let norm = |v: &[f32]| v.iter().map(|&x| f64::from(x).powi(2)).sum::<f64>().sqrt();
-        dot / (norm(a) * norm(b))
-    }
-
     /// `n` images of `h` × `w`, in [−1, 1) as a normalized input roughly is.
     fn pixels(n: usize, (h, w): (usize, usize)) -> Vec<f32> {
         let value = |i: usize| (i.wrapping_mul(2_654_435_761) >> 7) % 2000;
@@ -852,24 +842,10 @@ mod tests {
     fn both_bf16_formats_keep_a_cosine_of_0_999_to_f32() {
         let x = crate::random_weights::input_batch(1, 3, &Device::Cpu).unwrap();
         let pixels = x.flatten_all().unwrap().to_vec1::<f32>().unwrap();
-        let features = |format| {
+        super::super::bf16_check::both_formats_keep_a_cosine_of_0_999(FEATURE_DIM, |format| {
             random_net_in(format)
                 .features_nchw_on(&pixels, (3, 224, 224), 2)
                 .unwrap()
-        };
-        let exact = features(Format::F32);
-        for format in [Format::Bf16, Format::Bf16Pairs] {
-            let rounded = features(format);
-            for (i, (a, b)) in rounded
-                .chunks(FEATURE_DIM)
-                .zip(exact.chunks(FEATURE_DIM))
-                .enumerate()
-            {
-                let cos = cosine(a, b);
-                eprintln!("{format:?}, input {i}: cosine {cos:.6} to f32");
-                assert!(cos >= 0.999, "{format:?}, input {i}: cosine {cos}");
-                assert_ne!(a, b, "{format:?} changed nothing");
-            }
-        }
+        });
     }
 }

@@ -1121,10 +1121,10 @@ impl FastGoogLeNet {
     }
 }
 
+/// What the tests of both networks' bf16 formats share.
 #[cfg(test)]
-mod tests {
-    use super::*;
-    use candle_nn::Conv2dConfig;
+pub(crate) mod bf16_check {
+    use super::gemm::Format;
 
     fn cosine(a: &[f32], b: &[f32]) -> f64 {
         let dot: f64 = a
@@ -1135,6 +1135,30 @@ mod tests {
         let norm = |v: &[f32]| v.iter().map(|&x| f64::from(x).powi(2)).sum::<f64>().sqrt();
         dot / (norm(a) * norm(b))
     }
+
+    /// Each row of `dim` features that `features(format)` computes with weights in either bf16 format
+    /// within cosine 0.999 of its row in f32, and not the same.
+    pub(crate) fn both_formats_keep_a_cosine_of_0_999(
+        dim: usize,
+        features: impl Fn(Format) -> Vec<f32>,
+    ) {
+        let exact = features(Format::F32);
+        for format in [Format::Bf16, Format::Bf16Pairs] {
+            let rounded = features(format);
+            for (i, (a, b)) in rounded.chunks(dim).zip(exact.chunks(dim)).enumerate() {
+                let cos = cosine(a, b);
+                eprintln!("{format:?}, input {i}: cosine {cos:.6} to f32");
+                assert!(cos >= 0.999, "{format:?}, input {i}: cosine {cos}");
+                assert_ne!(a, b, "{format:?} changed nothing");
+            }
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use candle_nn::Conv2dConfig;
 
     /// The bf16 formats, whichever this CPU runs (the portable kernel computes the same products
     /// where it has not the instructions): features within cosine 0.999 of f32's on the parity
@@ -1147,25 +1171,11 @@ mod tests {
         let reference = GoogLeNet::new_with(vb, BatchNormMode::Folded).unwrap();
         let x = crate::random_weights::input_batch(1, 3, &Device::Cpu).unwrap();
         let pixels = x.flatten_all().unwrap().to_vec1::<f32>().unwrap();
-        let features = |format: Format| {
+        bf16_check::both_formats_keep_a_cosine_of_0_999(FEATURE_DIM, |format| {
             let net =
                 FastGoogLeNet::from_reference_as(&reference, Precision::Bf16, format).unwrap();
             net.features_nchw_on(&pixels, (3, 224, 224), 2).unwrap()
-        };
-        let exact = features(Format::F32);
-        for format in [Format::Bf16, Format::Bf16Pairs] {
-            let rounded = features(format);
-            for (i, (a, b)) in rounded
-                .chunks(FEATURE_DIM)
-                .zip(exact.chunks(FEATURE_DIM))
-                .enumerate()
-            {
-                let cos = cosine(a, b);
-                eprintln!("{format:?}, input {i}: cosine {cos:.6} to f32");
-                assert!(cos >= 0.999, "{format:?}, input {i}: cosine {cos}");
-                assert_ne!(a, b, "{format:?} changed nothing");
-            }
-        }
+        });
     }
 
     #[test]
