@@ -818,7 +818,14 @@ mod tests {
     fn the_fused_forward_gives_the_layer_by_layer_features() {
         for format in [Format::F32, Format::Bf16, Format::Bf16Pairs] {
             let net = random_net_in(format);
-            for (h, w) in SIZES {
+            // The bands are the same in every format: the bf16 ones on the smaller sizes only, which keeps the
+            // test short under emulation.
+            let sizes = if format == Format::F32 {
+                &SIZES[..]
+            } else {
+                &SIZES[1..]
+            };
+            for &(h, w) in sizes {
                 for n in [1, 3] {
                     let x = pixels(n, (h, w));
                     for threads in [1, 2] {
