@@ -264,11 +264,13 @@ fn jpeg_layout(data: &[u8]) -> Option<JpegLayout> {
     let is_standalone = |m: u8| matches!(m, 0x00 | 0x01 | 0xD0..=0xD8);
     let mut i = 0;
     let mut progressive = false;
+    // The next `FF` at or after `i`, else the end (memchr's vector search: the entropy-coded data is nearly all of
+    // a JPEG, and an `FF` in it is rare).
+    let next_ff =
+        |i: usize| memchr::memchr(0xFF, &data[i.min(data.len())..]).map_or(data.len(), |k| i + k);
     loop {
         // Find the next marker code: `FF`, any number of `FF` fill bytes, then the code.
-        while i < data.len() && data[i] != 0xFF {
-            i += 1;
-        }
+        i = next_ff(i);
         while i < data.len() && data[i] == 0xFF {
             i += 1;
         }
@@ -294,9 +296,7 @@ fn jpeg_layout(data: &[u8]) -> Option<JpegLayout> {
         if marker == SOS {
             // Skip the entropy-coded data up to the `FF` of the marker that ends it.
             loop {
-                while i < data.len() && data[i] != 0xFF {
-                    i += 1;
-                }
+                i = next_ff(i);
                 let mut j = i;
                 while j < data.len() && data[j] == 0xFF {
                     j += 1;
