@@ -27,7 +27,9 @@
 //! only 87–99.98 % of the values (96 % on one-pixel checkers), short of the 99 % required.
 
 use image::RgbImage;
+use std::cell::RefCell;
 use std::ops::Range;
+use std::rc::Rc;
 
 /// Fractional bits of the fixed-point coefficients: 32 bits less 8 for the result and 2 for
 /// overflow headroom (Pillow's `PRECISION_BITS`).
@@ -116,6 +118,33 @@ impl Taps {
         taps
     }
 
+    /// [`Taps::new`], from a cache of the last few on this thread: a stream of frames of one size asks
+    /// for the same two sets every image, and computing them (f64 weights, normalized one output at a
+    /// time) took about a twentieth of the preprocessing.
+    fn cached(in_size: u32, out_size: u32, outputs: Range<u32>) -> Rc<Taps> {
+        type Key = (u32, u32, Range<u32>);
+        /// Both axes of two image sizes.
+        const KEPT: usize = 4;
+        thread_local! {
+            static CACHE: RefCell<Vec<(Key, Rc<Taps>)>> = const { RefCell::new(Vec::new()) };
+        }
+        let key = (in_size, out_size, outputs);
+        CACHE.with_borrow_mut(|cache| {
+            if let Some(i) = cache.iter().position(|(k, _)| *k == key) {
+                let hit = cache.remove(i);
+                let taps = Rc::clone(&hit.1);
+                cache.push(hit);
+                return taps;
+            }
+            let taps = Rc::new(Taps::new(key.0, key.1, key.2.clone()));
+            if cache.len() == KEPT {
+                cache.remove(0);
+            }
+            cache.push((key, Rc::clone(&taps)));
+            taps
+        })
+    }
+
     fn len(&self) -> usize {
         self.starts.len()
     }
@@ -185,8 +214,8 @@ pub fn resize_window_rows(
         !cols.is_empty() && cols.end <= width && !rows.is_empty() && rows.end <= height,
         "window {cols:?} x {rows:?} is not inside a {width}x{height} resize"
     );
-    let horizontal = (width != in_w).then(|| Taps::new(in_w, width, cols.clone()));
-    let vertical = (height != in_h).then(|| Taps::new(in_h, height, rows.clone()));
+    let horizontal = (width != in_w).then(|| Taps::cached(in_w, width, cols.clone()));
+    let vertical = (height != in_h).then(|| Taps::cached(in_h, height, rows.clone()));
     let passes = Passes {
         img,
         cols,
@@ -207,8 +236,8 @@ struct Passes<'a> {
     img: &'a RgbImage,
     cols: Range<u32>,
     rows: Range<u32>,
-    horizontal: Option<Taps>,
-    vertical: Option<Taps>,
+    horizontal: Option<Rc<Taps>>,
+    vertical: Option<Rc<Taps>>,
 }
 
 impl Passes<'_> {
@@ -261,27 +290,49 @@ impl Passes<'_> {
             return;
         };
 
-        // Vertical pass. Accumulating a whole row tap by tap reorders Pillow's sums, which is
-        // exact in integers and lets the inner loop run over contiguous memory.
-        let mut acc = vec![0i32; stride];
+        // Vertical pass. Accumulating a run of columns tap by tap reorders Pillow's sums, which is
+        // exact in integers and lets the inner loop run over contiguous memory; a run's sums stay in
+        // registers across the taps.
         let mut row = vec![0u8; stride];
         for i in 0..vertical.len() {
-            acc.fill(HALF);
             let first = vertical.starts[i] - needed.start;
-            for (t, &k) in vertical.coeffs(i).iter().enumerate() {
-                if k == 0 {
-                    continue;
-                }
-                let src_row = &mid[(first + t) * stride..(first + t + 1) * stride];
-                for (a, &s) in acc.iter_mut().zip(src_row) {
-                    *a += i32::from(s) * k;
-                }
+            let window = &mid[first * stride..(first + vertical.width) * stride];
+            let coeffs = vertical.coeffs(i);
+            let mut runs = row.chunks_exact_mut(VERTICAL_RUN);
+            for (r, out) in runs.by_ref().enumerate() {
+                vertical_run::<VERTICAL_RUN>(window, stride, r * VERTICAL_RUN, coeffs, out);
             }
-            for (d, &a) in row.iter_mut().zip(&acc) {
-                *d = clip8(a);
+            let done = stride - runs.into_remainder().len();
+            for (c, out) in row[done..].iter_mut().enumerate() {
+                vertical_run::<1>(window, stride, done + c, coeffs, std::slice::from_mut(out));
             }
             emit(i, &row);
         }
+    }
+}
+
+/// Columns of the vertical pass summed together: four AVX2 registers of sums.
+const VERTICAL_RUN: usize = 32;
+
+/// `N` bytes of one output row of the vertical pass, from column `col` of the `coeffs.len()` rows of
+/// `window` (`stride` bytes each) that its filter reads.
+#[inline(always)]
+fn vertical_run<const N: usize>(
+    window: &[u8],
+    stride: usize,
+    col: usize,
+    coeffs: &[i32],
+    out: &mut [u8],
+) {
+    let mut acc = [HALF; N];
+    for (t, &k) in coeffs.iter().enumerate() {
+        let src: &[u8; N] = window[t * stride + col..][..N].try_into().expect("N bytes");
+        for (a, &s) in acc.iter_mut().zip(src) {
+            *a += i32::from(s) * k;
+        }
+    }
+    for (d, &a) in out.iter_mut().zip(&acc) {
+        *d = clip8(a);
     }
 }
 
@@ -585,7 +636,7 @@ mod tests {
                         horizontal: Some(h),
                         vertical: None,
                     };
-                    let taps = Taps::new(in_w, width, 0..width);
+                    let taps = Rc::new(Taps::new(in_w, width, 0..width));
                     let run = |f: &HorizontalRows| {
                         let mut out = Vec::new();
                         passes(taps.clone()).run(|_, row| out.extend_from_slice(row), f);
