@@ -327,8 +327,8 @@ pub fn refuse_checkpoint(weights: &Path) -> Result<()> {
 }
 
 /// Loads the network whose weights `weights` holds (GoogLeNet or EfficientNet-Lite0, told from the keys):
-/// GoogLeNet's plain candle reference if `reference` (f32 only), its convolution weights stored in
-/// `precision`; a bad file is bad input.
+/// its plain candle reference if `reference` (f32 only), else its fast path with the convolution weights stored
+/// in `precision`; a bad file is bad input.
 pub fn load_extractor(weights: &Path, reference: bool, precision: Precision) -> Result<Extractor> {
     if reference && precision != Precision::F32 {
         return Err(bad_input!(
