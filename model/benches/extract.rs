@@ -424,49 +424,66 @@ fn parent(args: &Args) -> Result<(), String> {
     }
     // EfficientNet-Lite0 against GoogLeNet's fast path, measured in the same child run: each precision
     // against GoogLeNet's in it, and bf16 against GoogLeNet's default, f32.
-    for (lite0, googlenet) in [
-        ("efficientnet-lite0", "fast"),
-        ("efficientnet-lite0-bf16", "fast-bf16"),
-        ("efficientnet-lite0-bf16", "fast"),
-    ] {
-        for &t in &args.threads {
-            for &b in &args.batches {
-                let l = rates.get(&(format!("topomap-{lite0}"), t, b));
-                let f = rates.get(&(format!("topomap-{googlenet}"), t, b));
-                if let (Some(l), Some(f)) = (l, f) {
-                    let mut ratios: Vec<f64> = l.iter().zip(f).map(|(l, f)| l / f).collect();
-                    let m = median(&mut ratios);
-                    println!("ratio={lite0}/{googlenet} threads={t} batch={b} value={m:.2}");
-                }
-            }
-        }
-    }
+    let same_run =
+        |l: &[f64], f: &[f64]| -> Vec<f64> { l.iter().zip(f).map(|(l, f)| l / f).collect() };
+    print_ratios(
+        &rates,
+        args,
+        &[
+            ("topomap-efficientnet-lite0", "topomap-fast"),
+            ("topomap-efficientnet-lite0-bf16", "topomap-fast-bf16"),
+            ("topomap-efficientnet-lite0-bf16", "topomap-fast"),
+        ],
+        same_run,
+    );
     if args.peers.is_some() {
         println!(
             "# topomap-<net> img/s (the mean of its turns before and after) over ort img/s: \
              the median of the rounds' ratios"
         );
-        for (net, peer) in [
-            ("fast", "ort"),
-            ("fast-bf16", "ort"),
-            ("efficientnet-lite0", "ort-efficientnet-lite0"),
-            ("efficientnet-lite0-bf16", "ort-efficientnet-lite0"),
-        ] {
-            for &t in &args.threads {
-                for &b in &args.batches {
-                    let ours = rates.get(&(format!("topomap-{net}"), t, b));
-                    let ort = rates.get(&(peer.into(), t, b));
-                    if let (Some(f), Some(o)) = (ours, ort) {
-                        let around = f.windows(2).map(|w| (w[0] + w[1]) / 2.0);
-                        let mut ratios: Vec<f64> = around.zip(o).map(|(f, o)| f / o).collect();
-                        let m = median(&mut ratios);
-                        println!("ratio={net}/{peer} threads={t} batch={b} value={m:.2}");
-                    }
+        let around = |ours: &[f64], ort: &[f64]| -> Vec<f64> {
+            let around = ours.windows(2).map(|w| (w[0] + w[1]) / 2.0);
+            around.zip(ort).map(|(f, o)| f / o).collect()
+        };
+        print_ratios(
+            &rates,
+            args,
+            &[
+                ("topomap-fast", "ort"),
+                ("topomap-fast-bf16", "ort"),
+                ("topomap-efficientnet-lite0", "ort-efficientnet-lite0"),
+                ("topomap-efficientnet-lite0-bf16", "ort-efficientnet-lite0"),
+            ],
+            around,
+        );
+    }
+    Ok(())
+}
+
+/// For each pair of peers that both ran a configuration, `ratio=<a>/<b> threads=<t> batch=<b> value=<v>` (the
+/// peers' names without `topomap-`): the median of the ratios `ratios(a's rates, b's rates)` gives.
+fn print_ratios(
+    rates: &Rates,
+    args: &Args,
+    pairs: &[(&str, &str)],
+    ratios: impl Fn(&[f64], &[f64]) -> Vec<f64>,
+) {
+    for &(a, b) in pairs {
+        for &t in &args.threads {
+            for &batch in &args.batches {
+                let ra = rates.get(&(a.to_string(), t, batch));
+                let rb = rates.get(&(b.to_string(), t, batch));
+                if let (Some(ra), Some(rb)) = (ra, rb) {
+                    let m = median(&mut ratios(ra, rb));
+                    let (na, nb) = (
+                        a.trim_start_matches("topomap-"),
+                        b.trim_start_matches("topomap-"),
+                    );
+                    println!("ratio={na}/{nb} threads={t} batch={batch} value={m:.2}");
                 }
             }
         }
     }
-    Ok(())
 }
 
 fn main() -> ExitCode {
