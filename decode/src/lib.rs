@@ -161,10 +161,9 @@ pub fn check_pixels(width: u32, height: u32) -> Result<(), DecodeFailure> {
 
 /// A JPEG decoded by zune-jpeg, the `image` crate's decoder, called as the `image` crate calls it (so the pixels
 /// are the same), but refusing a sequential JPEG whose data ends before the last row its header declares: zune-jpeg
-/// fills the rows left with grey once it meets the end marker. The scan is decoded with zero bytes in place of its
-/// end marker, in strict mode, where running out of them is an error. (Progressive JPEGs decode as they are: each
-/// scan refines the whole image, and one cut short leaves it coarse, not grey.) Stray bytes between segments, which
-/// libjpeg skips with a warning, are skipped here too.
+/// fills the rows left with grey once it meets the end marker, except in strict mode, where meeting it early is an
+/// error. (Progressive JPEGs decode as they are: each scan refines the whole image, and one cut short leaves it
+/// coarse, not grey.) Stray bytes between segments, which libjpeg skips with a warning, are skipped here too.
 fn decode_jpeg(bytes: &[u8]) -> Result<RgbImage, DecodeFailure> {
     use zune_core::bytestream::ZCursor;
     use zune_core::colorspace::ColorSpace;
@@ -202,9 +201,8 @@ fn decode_jpeg(bytes: &[u8]) -> Result<RgbImage, DecodeFailure> {
     let pixels = if layout.progressive {
         as_is()?
     } else {
-        let mut unended = bytes[..layout.end].to_vec();
-        unended.extend([0; 8]);
-        match decoder(&unended, true, space).decode() {
+        // Through the end-of-image marker: whatever follows it is not the image's.
+        match decoder(&bytes[..layout.end + 2], true, space).decode() {
             Ok(pixels) => pixels,
             Err(DecodeErrors::ExhaustedData) => {
                 return Err(DecodeFailure::Truncated(

@@ -10,14 +10,11 @@
 //! transforms.Normalize(mean=[0.485, 0.456, 0.406], std=[0.229, 0.224, 0.225])
 //! ```
 //!
+//! JPEG files decode to the pixels PIL's libjpeg-turbo gives (zune-jpeg, the `image` crate's decoder, held to
+//! them on 4:2:0, 4:2:2 with restart markers, 4:4:4, progressive and grey files), and
 //! [`resize_shorter`](crate::preprocess::resize_shorter) reproduces Pillow's two-pass fixed-point
-//! resampler exactly (see [`resample`](crate::preprocess::resample)),
-//! so on the same decoded pixels the crop is identical to torchvision's. JPEG decoding is the one
-//! step that is not: the `image` crate's decoder (zune-jpeg) and Pillow's libjpeg-turbo differ by a
-//! few levels, mostly where 4:2:0 chroma is upsampled (zune-jpeg rounds after the vertical and again
-//! after the horizontal step of the "fancy" upsampling, libjpeg-turbo once). On the test fixtures:
-//! 4:2:0 at quality 90, 75 % of values exact, max 4, mean 0.34 levels, network-input cosine
-//! 0.99994; 4:4:4, 99 % exact, max 3.
+//! resampler exactly (see [`resample`](crate::preprocess::resample)), so the network's input is
+//! torchvision's, value for value.
 
 pub mod resample;
 

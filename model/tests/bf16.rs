@@ -53,7 +53,7 @@ fn bf16_features_keep_a_cosine_of_0_999_to_f32_and_to_torchvision() {
         let img = load_rgb(&fixtures().join("preprocess").join(name)).unwrap();
         images.push((name.clone(), preprocess(&img), want.to_vec1().unwrap()));
     }
-    assert_eq!(images.len(), 6);
+    assert_eq!(images.len(), 3 + 6);
     let mut worst = 1f64;
     for (name, pixels, torch) in &images {
         let size = (1, 224, 224);

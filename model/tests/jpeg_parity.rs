@@ -1,8 +1,8 @@
 //! From the same JPEG file to the same features: our decode + preprocessing + GoogLeNet against PIL +
 //! torchvision's eval transform + torchvision's GoogLeNet (fixture: `fixtures/make_jpeg_fixtures.py`).
 //!
-//! The two JPEG decoders differ (the `image` crate's zune-jpeg rounds 4:2:0 chroma upsampling differently
-//! from libjpeg-turbo, a few levels at colour edges), so this is a cosine bound, not the 1e-4 of parity.rs.
+//! The decode gives libjpeg-turbo's pixels (tests/preprocess.rs), so the bound is parity.rs's: what a
+//! different summation order leaves, and nothing more.
 
 mod common;
 
@@ -12,10 +12,11 @@ use topomap_model::preprocess::{load_rgb, preprocess};
 use topomap_model::random_weights::googlenet_weights;
 use topomap_model::GoogLeNet;
 
-use common::{cosine, fixtures};
+use common::fixtures;
 
-/// The bound on the cosine similarity of features computed from the same JPEG file.
-const MIN_COSINE: f64 = 0.9999;
+/// Largest difference allowed between our features and torchvision's, relative to the largest of theirs:
+/// parity.rs's.
+const PARITY_TOL: f32 = 1e-4;
 const SEED: u64 = 1;
 
 #[test]
@@ -27,7 +28,7 @@ fn features_of_jpeg_files_match_torchvision() {
     .expect("fixture");
     let weights = googlenet_weights(SEED).unwrap().into_iter().collect();
     let net = GoogLeNet::new(VarBuilder::from_tensors(weights, DType::F32, &Device::Cpu)).unwrap();
-    assert_eq!(expected.len(), 3);
+    assert_eq!(expected.len(), 6);
     for (name, want) in &expected {
         let img = load_rgb(&fixtures().join("preprocess").join(name)).unwrap();
         let x = Tensor::from_vec(preprocess(&img), (1, 3, 224, 224), &Device::Cpu).unwrap();
@@ -38,8 +39,15 @@ fn features_of_jpeg_files_match_torchvision() {
             .unwrap()
             .to_vec1::<f32>()
             .unwrap();
-        let cos = cosine(&got, &want.to_vec1::<f32>().unwrap());
-        eprintln!("{name}: cosine {cos:.7}");
-        assert!(cos >= MIN_COSINE, "{name}: cosine {cos} < {MIN_COSINE}");
+        let want = want.to_vec1::<f32>().unwrap();
+        // parity.rs's norm: max_j |ours_j − torch_j| / max_j |torch_j|.
+        let largest = want.iter().fold(0f32, |m, v| m.max(v.abs()));
+        let worst = got
+            .iter()
+            .zip(&want)
+            .fold(0f32, |m, (a, b)| m.max((a - b).abs()));
+        let err = worst / largest;
+        eprintln!("{name}: features rel err {err:.2e}");
+        assert!(err < PARITY_TOL, "{name}: features rel err {err}");
     }
 }

@@ -15,15 +15,6 @@ use topomap_model::preprocess::{
 /// Tolerance on the f64 sum of a 150 528-value tensor whose values match exactly: only the order of
 /// the additions differs from torch's.
 const SUM_TOLERANCE: f64 = 1e-6;
-/// Largest per-value difference allowed between the `image` crate's JPEG decode and libjpeg-turbo's
-/// (both are IEEE 1180-accurate IDCTs; they differ in chroma upsampling and rounding).
-const JPEG_MAX_DIFF: u8 = 6;
-/// Mean absolute difference allowed between the two JPEG decodes, in 8-bit levels.
-const JPEG_MEAN_DIFF: f64 = 1.0;
-
-/// Least cosine similarity between the network inputs from the two JPEG decodes.
-const JPEG_MIN_COSINE: f64 = 0.9999;
-
 fn fixtures() -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR")).join("fixtures/preprocess")
 }
@@ -122,8 +113,13 @@ fn png_crops_equal_torchvision_exactly() {
 
 #[test]
 fn tensors_equal_torchvision() {
+    // From PNG and JPEG files alike.
     let expected = expected();
-    for case in expected["cases"].as_array().unwrap() {
+    let pngs = expected["cases"].as_array().unwrap();
+    for case in pngs
+        .iter()
+        .chain(expected["jpeg_cases"].as_array().unwrap())
+    {
         let name = case["name"].as_str().unwrap();
         let tensor = preprocess(&fixture_image(&case["input"]));
         assert_eq!(tensor.len(), TENSOR_LEN);
@@ -179,53 +175,30 @@ fn plain_resizes_equal_pillow_exactly() {
 }
 
 #[test]
-fn jpeg_decode_differs_from_libjpeg_turbo_by_little() {
+fn jpeg_decodes_as_libjpeg_turbo_does() {
+    // 4:2:0 (smooth, and sharp colour edges), 4:4:4, 4:2:2 with restart markers, progressive: PIL's pixels
+    // exactly, so the crop, and the network's input, are torchvision's too.
     let expected = expected();
-    for case in expected["jpeg_cases"].as_array().unwrap() {
+    let cases = expected["jpeg_cases"].as_array().unwrap();
+    assert_eq!(cases.len(), 5);
+    for case in cases {
         let name = case["name"].as_str().unwrap();
         let ours = fixture_image(&case["input"]);
-        let pil_decoded = fixture_image(&case["decoded"]);
-        let decode = Agreement::of(&ours, &pil_decoded);
-        println!("{name}: image-crate decode vs PIL decode {decode}");
-
-        // Resampling PIL's own pixels reproduces torchvision's crop: all the difference is decoding.
-        let pil_crop = fixture_image(&case["crop"]);
-        let from_pil_pixels = center_crop(&resize_shorter(&pil_decoded, RESIZE), CROP);
-        assert_eq!(
-            Agreement::of(&from_pil_pixels, &pil_crop).exact,
-            pil_crop.as_raw().len(),
-            "{name}"
-        );
-
+        let decode = Agreement::of(&ours, &fixture_image(&case["decoded"]));
+        println!("{name}: decode vs PIL {decode}");
+        assert_eq!(decode.exact, decode.values, "{name}: {decode}");
         let crop = Agreement::of(
             &center_crop(&resize_shorter(&ours, RESIZE), CROP),
-            &pil_crop,
+            &fixture_image(&case["crop"]),
         );
-        println!("{name}: crop from our decode vs torchvision {crop}");
-        for (what, a) in [("decode", &decode), ("crop", &crop)] {
-            assert!(a.max_diff <= JPEG_MAX_DIFF, "{name} {what}: {a}");
-            assert!(a.mean_diff() <= JPEG_MEAN_DIFF, "{name} {what}: {a}");
-        }
-
-        // What the network sees: the normalized tensors from the two decodes.
-        let ours = preprocess(&ours);
-        let mut theirs = vec![0.0; TENSOR_LEN];
-        normalize_into(&pil_crop, &mut theirs);
-        let dot = |a: &[f32], b: &[f32]| {
-            a.iter()
-                .zip(b)
-                .map(|(x, y)| f64::from(*x) * f64::from(*y))
-                .sum::<f64>()
-        };
-        let cosine = dot(&ours, &theirs) / (dot(&ours, &ours) * dot(&theirs, &theirs)).sqrt();
-        println!("{name}: network input cosine similarity {cosine:.7}");
-        assert!(cosine >= JPEG_MIN_COSINE, "{name}: cosine {cosine}");
+        println!("{name}: crop vs torchvision {crop}");
+        assert_eq!(crop.exact, crop.values, "{name}: {crop}");
     }
 }
 
 #[test]
 fn other_modes_decode_like_pil_convert_rgb() {
-    // Grey is replicated, alpha dropped (not composited), palettes expanded: exact for PNG.
+    // Grey is replicated, alpha dropped (not composited), palettes expanded, a grey JPEG decoded as libjpeg-turbo does.
     let expected = expected();
     for case in expected["decode_cases"].as_array().unwrap() {
         let name = case["name"].as_str().unwrap();
@@ -234,15 +207,7 @@ fn other_modes_decode_like_pil_convert_rgb() {
             &fixture_image(&case["decoded"]),
         );
         println!("{name} ({}): decode vs PIL {agreement}", case["mode"]);
-        if case["input"].as_str().unwrap().ends_with(".png") {
-            assert_eq!(agreement.exact, agreement.values, "{name}: {agreement}");
-        } else {
-            assert!(agreement.max_diff <= JPEG_MAX_DIFF, "{name}: {agreement}");
-            assert!(
-                agreement.mean_diff() <= JPEG_MEAN_DIFF,
-                "{name}: {agreement}"
-            );
-        }
+        assert_eq!(agreement.exact, agreement.values, "{name}: {agreement}");
     }
 }
 

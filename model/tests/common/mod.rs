@@ -1,4 +1,5 @@
 //! Helpers shared by the model crate's integration tests.
+#![allow(dead_code)] // each test crate uses some of them
 
 use std::path::{Path, PathBuf};
 
