@@ -28,7 +28,7 @@ use topomap_model::{
     Backbone, EfficientNetLite0, Error, Extractor, FastEfficientNetLite0, Precision,
 };
 
-use common::{cosine, fixtures};
+use common::{cosine, fixtures, rel_err};
 
 /// The seed the script used.
 const SEED: u64 = 1;
@@ -85,20 +85,6 @@ fn checkpoint() -> Option<PathBuf> {
     );
     let path = shared.join("weights").join(CHECKPOINT);
     path.exists().then_some(path)
-}
-
-/// Worst per-row max|a − b| / max|b|.
-fn rel_err(a: &Tensor, b: &Tensor) -> f32 {
-    assert_eq!(a.dims(), b.dims());
-    let (a, b) = (a.to_vec2::<f32>().unwrap(), b.to_vec2::<f32>().unwrap());
-    a.iter()
-        .zip(&b)
-        .map(|(ra, rb)| {
-            let diff = ra.iter().zip(rb).map(|(x, y)| (x - y).abs());
-            let scale = rb.iter().fold(0f32, |m, y| m.max(y.abs()));
-            diff.fold(0f32, f32::max) / scale
-        })
-        .fold(0f32, f32::max)
 }
 
 /// The indices of the five largest values, largest first.

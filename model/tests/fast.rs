@@ -4,6 +4,8 @@
 //!
 //! Error norm as in parity.rs: per row, max_j |ours_j − theirs_j| / max_j |theirs_j|, worst row.
 
+mod common;
+
 use std::collections::HashMap;
 use std::path::{Path, PathBuf};
 use std::sync::OnceLock;
@@ -13,6 +15,8 @@ use candle_nn::VarBuilder;
 use topomap_model::googlenet::BatchNormMode;
 use topomap_model::random_weights::{googlenet_weights, input_batch, write_googlenet_weights};
 use topomap_model::{Error, FastGoogLeNet, GoogLeNet, Precision, FEATURE_DIM, NUM_CLASSES};
+
+use common::rel_err;
 
 /// The seed `make_fixtures.py` used.
 const SEED: u64 = 1;
@@ -49,20 +53,6 @@ fn reference() -> &'static (Tensor, Tensor) {
         let l = net.classify_features(&f).unwrap();
         (f, l)
     })
-}
-
-/// Worst per-row max|a − b| / max|b|.
-fn rel_err(a: &Tensor, b: &Tensor) -> f32 {
-    assert_eq!(a.dims(), b.dims());
-    let (a, b) = (a.to_vec2::<f32>().unwrap(), b.to_vec2::<f32>().unwrap());
-    a.iter()
-        .zip(&b)
-        .map(|(ra, rb)| {
-            let diff = ra.iter().zip(rb).map(|(x, y)| (x - y).abs());
-            let scale = rb.iter().fold(0f32, |m, y| m.max(y.abs()));
-            diff.fold(0f32, f32::max) / scale
-        })
-        .fold(0f32, f32::max)
 }
 
 /// Features and logits of the first `n` fixture inputs on a pool of `threads` threads.

@@ -12,7 +12,7 @@ use topomap_model::preprocess::{load_rgb, preprocess};
 use topomap_model::random_weights::googlenet_weights;
 use topomap_model::GoogLeNet;
 
-use common::fixtures;
+use common::{fixtures, row_rel_err};
 
 /// Largest difference allowed between our features and torchvision's, relative to the largest of theirs:
 /// parity.rs's.
@@ -39,14 +39,7 @@ fn features_of_jpeg_files_match_torchvision() {
             .unwrap()
             .to_vec1::<f32>()
             .unwrap();
-        let want = want.to_vec1::<f32>().unwrap();
-        // parity.rs's norm: max_j |ours_j − torch_j| / max_j |torch_j|.
-        let largest = want.iter().fold(0f32, |m, v| m.max(v.abs()));
-        let worst = got
-            .iter()
-            .zip(&want)
-            .fold(0f32, |m, (a, b)| m.max((a - b).abs()));
-        let err = worst / largest;
+        let err = row_rel_err(&got, &want.to_vec1::<f32>().unwrap());
         eprintln!("{name}: features rel err {err:.2e}");
         assert!(err < PARITY_TOL, "{name}: features rel err {err}");
     }

@@ -6,6 +6,8 @@
 //! counts. Torch's own float32-vs-float64 difference under this norm is ~3e-7 (the script
 //! prints it), so 1e-4 leaves room for a different summation order and nothing more.
 
+mod common;
+
 use std::collections::{BTreeMap, HashMap};
 use std::path::{Path, PathBuf};
 use std::sync::OnceLock;
@@ -15,6 +17,8 @@ use candle_nn::VarBuilder;
 use topomap_model::googlenet::BatchNormMode;
 use topomap_model::random_weights::{googlenet_weights, input_batch, tensor_values};
 use topomap_model::{Error, GoogLeNet, FEATURE_DIM, NUM_CLASSES};
+
+use common::rel_err;
 
 /// The seed `make_fixtures.py` used.
 const SEED: u64 = 1;
@@ -55,20 +59,6 @@ fn outputs(mode: BatchNormMode) -> &'static (Tensor, Tensor) {
         let logits = net.classify_features(&features).unwrap();
         (features, logits)
     })
-}
-
-/// Worst per-row max|a − b| / max|b|.
-fn rel_err(a: &Tensor, b: &Tensor) -> f32 {
-    assert_eq!(a.dims(), b.dims());
-    let (a, b) = (a.to_vec2::<f32>().unwrap(), b.to_vec2::<f32>().unwrap());
-    a.iter()
-        .zip(&b)
-        .map(|(ra, rb)| {
-            let diff = ra.iter().zip(rb).map(|(x, y)| (x - y).abs());
-            let scale = rb.iter().fold(0f32, |m, y| m.max(y.abs()));
-            diff.fold(0f32, f32::max) / scale
-        })
-        .fold(0f32, f32::max)
 }
 
 #[test]
